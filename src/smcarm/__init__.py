@@ -1,0 +1,25 @@
+"""smcarm: sliding-mode trajectory-tracking control of robot manipulators.
+
+The public API a notebook needs::
+
+    import smcarm
+    sc = smcarm.paper_scenario(1, "biftsmc")
+    res = smcarm.simulate(sc)
+    smcarm.rms_errors(res, t0=1.0, t1=15.0)
+"""
+
+from .controllers import REGISTRY as CONTROLLERS
+from .errors import ScenarioError, SimulationDiverged, SmcarmError
+from .metrics import metrics, rms_errors
+from .result import Result
+from .scenario import Scenario, SimOptions
+from .scenarios import load_scenarios, paper_scenario, paper_scenarios, scenarios_from_dict
+from .simulate import simulate
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "CONTROLLERS", "Result", "Scenario", "ScenarioError", "SimOptions", "SimulationDiverged",
+    "SmcarmError", "load_scenarios", "metrics", "paper_scenario", "paper_scenarios",
+    "rms_errors", "scenarios_from_dict", "simulate",
+]

@@ -1,0 +1,181 @@
+"""What every control law provides, and the shared pieces of its kernels.
+
+A law is a pair of pure Numba kernels plus a table of parameters:
+
+``torque(t, e, de, qdd_ref, z, Mh, hh, g, w, out)``
+    writes the joint torque into ``out`` from the tracking errors ``e = q − q_ref``,
+    ``de = q̇ − q̇_ref``, the reference acceleration, the law's internal states ``z``, the nominal
+    ``M̂(q)`` and bias ``ĥ = Ĉ(q,q̇)q̇ + Ĝ(q)``, and the gains ``g`` (shape ``(n_params, n)``,
+    one row per parameter, one column per joint). ``w`` is scratch space of at least ``8 n``.
+``zdot(t, e, de, qdd_ref, qdd, z, g, w, out)``
+    writes the derivative of the internal states given the joint acceleration ``qdd`` (the
+    plant's, or an estimate). Laws without states write nothing.
+
+No robot class, no file, no global: the same law runs in a simulation, a batch and a real loop.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from .._jit import inline_kernel, kernel
+from ..errors import ScenarioError
+
+
+@dataclass(frozen=True)
+class Param:
+    """One gain of a control law.
+
+    Parameters
+    ----------
+    name : str
+        Key in scenario files and in ``gains`` dicts.
+    doc : str
+        Meaning and the paper's symbol.
+    lo, hi : float
+        Allowed open interval ``(lo, hi)``; ``lo_closed`` makes it ``[lo, hi)``.
+    default : float, optional
+        Value used when the scenario omits it; ``None`` means required.
+    """
+
+    name: str
+    doc: str
+    lo: float = 0.0
+    hi: float = math.inf
+    lo_closed: bool = False
+    default: float | None = None
+
+    def describe_range(self) -> str:
+        left = "[" if self.lo_closed else "("
+        return f"{left}{self.lo:g}, {self.hi:g})"
+
+    def ok(self, v: float) -> bool:
+        above = v >= self.lo if self.lo_closed else v > self.lo
+        return bool(np.isfinite(v) and above and v < self.hi)
+
+
+@dataclass(frozen=True)
+class ControlLaw:
+    """A registered control law.
+
+    Attributes
+    ----------
+    key : str
+        Registry name (``"biftsmc"``).
+    label : str
+        Display name (``"BIFTSMC"``).
+    params : tuple of Param
+        Its gains, in the row order of the packed gain array.
+    states_per_joint : int
+        Number of internal (integral) states per joint.
+    torque, zdot : callable
+        The Numba kernels (see module docstring).
+    equations : str
+        Where the law is in the paper.
+    derive : callable, optional
+        ``derive(g) -> g_full`` appends rows of constants computed once from the gains (e.g.
+        BIFTSMC's ``φ``) so the kernels need not recompute them at every stage.
+    """
+
+    key: str
+    label: str
+    params: tuple[Param, ...]
+    states_per_joint: int
+    torque: Callable
+    zdot: Callable
+    equations: str = ""
+    derive: Callable | None = None
+
+    def pack(self, gains: Mapping[str, object], n: int, source: str | None = None,
+             prefix: str | None = None) -> np.ndarray:
+        """Validate ``gains`` and pack them into an array of shape ``(len(params), n)``.
+
+        Each gain is a number (used for every joint) or a list of ``n`` numbers.
+
+        Raises
+        ------
+        ScenarioError
+            Unknown name, missing required gain, wrong type or length, out-of-range value.
+        """
+        prefix = prefix or f"controllers.{self.key}"
+        known = {p.name for p in self.params}
+        for k in gains:
+            if k not in known:
+                raise ScenarioError(f"unknown gain for {self.label}; expected one of "
+                                    f"{sorted(known)}", source, f"{prefix}.{k}")
+        out = np.empty((len(self.params), n))
+        for row, p in enumerate(self.params):
+            field = f"{prefix}.{p.name}"
+            v = gains.get(p.name, p.default)
+            if v is None:
+                raise ScenarioError(f"missing required gain ({p.doc})", source, field)
+            vals = _as_joint_vector(v, n, source, field)
+            for x in vals:
+                if not p.ok(x):
+                    raise ScenarioError(f"expected a value in {p.describe_range()} ({p.doc}), "
+                                        f"got {x:g}", source, field)
+            out[row] = vals
+        return self.derive(out) if self.derive is not None else out
+
+    def initial_state(self, n: int) -> np.ndarray:
+        """Zero internal state (integrals start empty)."""
+        return np.zeros(self.states_per_joint * n)
+
+
+def _as_joint_vector(v: object, n: int, source: str | None, field: str) -> np.ndarray:
+    if isinstance(v, bool):
+        raise ScenarioError("expected a number or a list of numbers, got a boolean", source, field)
+    if isinstance(v, int | float):
+        return np.full(n, float(v))
+    if isinstance(v, list | tuple | np.ndarray):
+        if len(v) != n or not all(isinstance(x, int | float) and not isinstance(x, bool)
+                                  for x in v):
+            raise ScenarioError(f"expected a number or a list of {n} numbers (one per joint), "
+                                f"got {list(v)!r}", source, field)
+        return np.asarray(v, dtype=float)
+    raise ScenarioError(f"expected a number or a list of {n} numbers, got {type(v).__name__}",
+                        source, field)
+
+
+# ---- shared kernel pieces -------------------------------------------------------------------
+
+@inline_kernel
+def apply_nominal_inverse_dynamics(v, Mh, hh, out):
+    """``out = M̂ v + ĥ``.
+
+    Every law here ends as ``u = b⁻¹(…)`` with ``b = M̂⁻¹`` and ``f = −M̂⁻¹ĥ``.
+    """
+    n = v.shape[0]
+    for i in range(n):
+        acc = hh[i]
+        for j in range(n):
+            acc += Mh[i, j] * v[j]
+        out[i] = acc
+
+
+@inline_kernel
+def sgn(x):
+    """Sign with ``sgn(0) = 0``."""
+    if x > 0.0:
+        return 1.0
+    if x < 0.0:
+        return -1.0
+    return 0.0
+
+
+@inline_kernel
+def sig_pow(x, b):
+    """``x^[b] = |x|^b sgn(x)`` (notation of Eq. (47))."""
+    if x == 0.0:
+        return 0.0
+    return math.copysign(abs(x) ** b, x)
+
+
+@kernel
+def no_states(t, e, de, qdd_ref, qdd, z, g, w, out):
+    """``zdot`` of a law without internal states."""
+    return

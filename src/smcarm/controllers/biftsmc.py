@@ -1,0 +1,125 @@
+"""Backstepping integral global fast terminal sliding mode control (BIFTSMC), the paper's law.
+
+Per joint ``i`` (symbols as in the paper, ``e = x_e``, ``ė = x_de``):
+
+* sliding variable (READING-NOTES on Eq. (7)): ``s = ∫ ṡ dt`` with, Eq. (17),
+  ``ṡ = ė + A1(e) e + A2(e) |e|^κ sgn(e)``, ``A1 = 2α1 / (1 + exp(−β1(|e| − φ)))``,
+  ``A2 = 2α2 / (1 + exp(β2(|e| − φ)))``, ``φ = (α2/α1)^(1/(1+κ))``;
+* Eq. (19) ``Z = d/dt(ṡ − ė)``, so that ``s̈ = ë + Z`` (20);
+* backstepping coordinates (22)–(24): ``ϑ1 = s``, ``ϑ2 = ṡ − ς1``, ``ϑ3 = s̈ − ς2`` with the
+  virtual controls ``ς1 = −ξ1 ϑ1`` (28) and ``ς2 = −ϑ1 − ξ2 ϑ2 − ξ1 ṡ`` (33);
+* torque (38)–(40): ``u = b⁻¹(u_eq − u_sw)``, ``u_eq = −Z − f + ẍ_d + ς2 − ∫(ξ3 ϑ3 + ϑ2)``,
+  ``u̇_sw = (Λ + ν) sgn(ϑ3)``.
+
+Internal states, three per joint, stored as ``z = [s (n), ∫(ξ3ϑ3 + ϑ2) (n), u_sw (n)]``.
+``ϑ3`` needs the joint acceleration ``q̈`` (through ``s̈ = q̈ − q̈_ref + Z``); it enters the
+torque only through the integral states, so there is no algebraic loop (READING-NOTES on
+Eq. (24)). With the plant's ``q̈`` the closed loop obeys ``ϑ̇3 = −ξ3 ϑ3 − ϑ2 − (Λ+ν) sgn(ϑ3) + Ḋ``.
+
+Safeguard (Eq. (19)): ``|e|^(κ−1) ė`` is unbounded at ``e = 0`` for ``0 < κ < 1``. The kernel
+evaluates ``max(|e|, e_floor)^(κ−1)`` in that one factor. The floor is a parameter
+(``e_floor``, default 1e-6 rad); it bounds the start-up torque peak (at ``t = 0`` the arm starts at
+``e = 0`` with ``ė ≠ 0``) and hardly changes the tracking error (docs/numerics.md).
+The logistic factors use an overflow-free sigmoid so that large errors give finite values.
+"""
+
+import math
+
+import numpy as np
+
+from .._jit import inline_kernel, kernel
+from .base import ControlLaw, Param, apply_nominal_inverse_dynamics, sgn
+
+PARAMS = (
+    Param("alpha1", "α1 of Eq. (17)"),
+    Param("alpha2", "α2 of Eq. (17)"),
+    Param("beta1", "β1 of Eq. (17)"),
+    Param("beta2", "β2 of Eq. (17)"),
+    Param("kappa", "exponent 0 < κ < 1 of Eq. (17)", hi=1.0),
+    Param("Lambda", "bound Λ on the derivative of the lumped disturbance, Eq. (5)"),
+    Param("nu", "small margin ν of Eq. (40)"),
+    Param("xi1", "backstepping gain ξ1, Eq. (28)"),
+    Param("xi2", "backstepping gain ξ2, Eq. (33)"),
+    Param("xi3", "backstepping gain ξ3, Eq. (39)"),
+    Param("e_floor", "safeguard: floor on |e| in the |e|^(κ−1) factor of Eq. (19) [rad]",
+          default=1e-6),
+)
+
+
+@inline_kernel
+def _sigmoid(x):
+    if x >= 0.0:
+        return 1.0 / (1.0 + math.exp(-x))
+    ex = math.exp(x)
+    return ex / (1.0 + ex)
+
+
+@inline_kernel
+def surface_terms(e, de, alpha1, alpha2, beta1, beta2, kappa, e_floor, phi):
+    """Return ``(ṡ, Z)`` of Eqs. (17) and (19) for one joint; ``phi = (α2/α1)^(1/(1+κ))``."""
+    ae = abs(e)
+    sg1 = _sigmoid(beta1 * (ae - phi))   # 1/(1+exp(-β1(|e|-φ)))
+    sg2 = _sigmoid(-beta2 * (ae - phi))  # 1/(1+exp(+β2(|e|-φ)))
+    A1 = 2.0 * alpha1 * sg1
+    A2 = 2.0 * alpha2 * sg2
+    aek = ae ** kappa
+    # |e|^(κ−1), floored (the safeguard); reuse |e|^κ above the floor to save a pow
+    aekm1 = aek / ae if ae > e_floor else e_floor ** (kappa - 1.0)
+    sdot = de + A1 * e + A2 * aek * sgn(e)                                   # Eq. (17)
+    dA1 = 2.0 * alpha1 * beta1 * sg1 * (1.0 - sg1)   # dA1/d|e|
+    dA2 = -2.0 * alpha2 * beta2 * sg2 * (1.0 - sg2)  # dA2/d|e|
+    Z = (A1 * de + dA1 * ae * de                                             # Eq. (19)
+         + A2 * kappa * aekm1 * de
+         + dA2 * aek * de)
+    return sdot, Z
+
+
+@inline_kernel
+def _virtual(s1, sdot, xi1, xi2):
+    """``(ϑ2, ς2)`` of Eqs. (23), (28) and (33)."""
+    theta1 = s1                                   # Eq. (22)
+    theta2 = sdot + xi1 * s1                      # Eq. (23) with ς1 = −ξ1 ϑ1 (28)
+    varsigma2 = -theta1 - xi2 * theta2 - xi1 * sdot  # Eq. (33)
+    return theta2, varsigma2
+
+
+@kernel
+def torque(t, e, de, qdd_ref, z, Mh, hh, g, w, out):
+    n = e.shape[0]
+    v = w[:n]
+    for i in range(n):
+        sdot, Z = surface_terms(e[i], de[i], g[0, i], g[1, i], g[2, i], g[3, i], g[4, i],
+                                g[10, i], g[11, i])
+        theta2, varsigma2 = _virtual(z[i], sdot, g[7, i], g[8, i])
+        # Eqs. (38)-(39): b⁻¹(u_eq − u_sw) with u_eq = −Z − f + ẍ_d + ς2 − ∫(ξ3ϑ3 + ϑ2)
+        v[i] = -Z + qdd_ref[i] + varsigma2 - z[n + i] - z[2 * n + i]
+    apply_nominal_inverse_dynamics(v, Mh, hh, out)
+
+
+@inline_kernel
+def thetas(e, de, qdd_ref, qdd, s1, g, i):
+    """``(ṡ, ϑ2, ϑ3)`` of joint ``i`` given the joint acceleration (Eqs. (17)-(24))."""
+    sdot, Z = surface_terms(e, de, g[0, i], g[1, i], g[2, i], g[3, i], g[4, i], g[10, i],
+                                 g[11, i])
+    theta2, varsigma2 = _virtual(s1, sdot, g[7, i], g[8, i])
+    s3 = qdd - qdd_ref + Z                        # Eq. (20): s̈ = ë + Z
+    return sdot, theta2, s3 - varsigma2           # Eq. (24)
+
+
+@kernel
+def zdot(t, e, de, qdd_ref, qdd, z, g, w, out):
+    n = e.shape[0]
+    for i in range(n):
+        sdot, theta2, th3 = thetas(e[i], de[i], qdd_ref[i], qdd[i], z[i], g, i)
+        out[i] = sdot                              # s = ∫ ṡ
+        out[n + i] = g[9, i] * th3 + theta2        # ∫(ξ3 ϑ3 + ϑ2), Eq. (39)
+        out[2 * n + i] = (g[5, i] + g[6, i]) * sgn(th3)  # Eq. (40)
+
+
+def _derive(g):
+    """Append ``φ = (α2/α1)^(1/(1+κ))`` (row 11), constant for given gains."""
+    return np.vstack([g, (g[1] / g[0]) ** (1.0 / (1.0 + g[4]))])
+
+
+LAW = ControlLaw("biftsmc", "BIFTSMC", PARAMS, 3, torque, zdot,
+                 "Eqs. (17)-(19), (22)-(24), (28), (33), (38)-(40)", derive=_derive)

@@ -1,0 +1,25 @@
+"""Computed torque control, Eq. (42).
+
+``u = b⁻¹(x,t) (−f(x,t) + ẍ_d − K_p x_e − K_d x_de)``: with ``b = M̂⁻¹`` and ``f = −M̂⁻¹ĥ`` this is
+``τ = M̂ (q̈_ref − K_p e − K_d ė) + ĥ``.
+"""
+
+from .._jit import kernel
+from .base import ControlLaw, Param, apply_nominal_inverse_dynamics, no_states
+
+PARAMS = (
+    Param("kp", "proportional gain K_p [1/s²]"),
+    Param("kd", "derivative gain K_d [1/s]"),
+)
+
+
+@kernel
+def torque(t, e, de, qdd_ref, z, Mh, hh, g, w, out):
+    n = e.shape[0]
+    v = w[:n]
+    for i in range(n):
+        v[i] = qdd_ref[i] - g[0, i] * e[i] - g[1, i] * de[i]  # Eq. (42)
+    apply_nominal_inverse_dynamics(v, Mh, hh, out)
+
+
+LAW = ControlLaw("ctc", "CTC", PARAMS, 0, torque, no_states, "Eq. (42)")

@@ -1,0 +1,28 @@
+"""Conventional sliding mode control, Eq. (43).
+
+``s = ė + c e``; ``u = b⁻¹ (−f + ẍ_d − c ė − (Ξ + ν) sgn(s))``, i.e.
+``τ = M̂ (q̈_ref − c ė − (Ξ+ν) sgn(s)) + ĥ``.
+"""
+
+from .._jit import kernel
+from .base import ControlLaw, Param, apply_nominal_inverse_dynamics, no_states, sgn
+
+PARAMS = (
+    Param("c", "sliding-surface slope c [1/s]"),
+    Param("Xi", "bound Ξ on the lumped disturbance, Eq. (4) [rad/s²]"),
+    Param("nu", "small margin ν added to the switching gain [rad/s²]"),
+)
+
+
+@kernel
+def torque(t, e, de, qdd_ref, z, Mh, hh, g, w, out):
+    n = e.shape[0]
+    v = w[:n]
+    for i in range(n):
+        c = g[0, i]
+        s = de[i] + c * e[i]                                    # s = x_de + c x_e
+        v[i] = qdd_ref[i] - c * de[i] - (g[1, i] + g[2, i]) * sgn(s)  # Eq. (43)
+    apply_nominal_inverse_dynamics(v, Mh, hh, out)
+
+
+LAW = ControlLaw("smc", "SMC", PARAMS, 0, torque, no_states, "Eq. (43)")

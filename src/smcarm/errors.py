@@ -1,0 +1,68 @@
+"""Exceptions that smcarm raises for user errors and failed runs.
+
+User errors (a bad scenario file, an unreachable path) are :class:`ScenarioError`; the CLI prints
+their one-line message and exits with status 2. A closed loop that blows up raises
+:class:`SimulationDiverged` carrying the time and state where it was stopped.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+class SmcarmError(Exception):
+    """Base class of every error smcarm raises on purpose."""
+
+
+class ScenarioError(SmcarmError, ValueError):
+    """A scenario (file or object) is invalid.
+
+    Parameters
+    ----------
+    message : str
+        What was expected.
+    source : str, optional
+        File the value came from (or ``"<scenario>"`` for objects built in Python).
+    field : str, optional
+        Dotted path of the offending field, e.g. ``"controllers.biftsmc.kappa"``.
+    """
+
+    def __init__(self, message: str, source: str | None = None, field: str | None = None):
+        self.message = message
+        self.source = source
+        self.field = field
+        super().__init__(self.__str__())
+
+    def __str__(self) -> str:
+        where = []
+        if self.source:
+            where.append(str(self.source))
+        if self.field:
+            where.append(f"field '{self.field}'")
+        prefix = ": ".join(where)
+        return f"{prefix}: {self.message}" if prefix else self.message
+
+
+class SimulationDiverged(SmcarmError, RuntimeError):
+    """The closed loop left the finite, bounded region and was stopped.
+
+    Attributes
+    ----------
+    t : float
+        Time of the last finite state [s].
+    q, dq : ndarray
+        Joint positions [rad] and velocities [rad/s] at ``t``.
+    """
+
+    def __init__(self, t: float, q: np.ndarray, dq: np.ndarray, label: str = ""):
+        self.t = float(t)
+        self.q = np.asarray(q, dtype=float)
+        self.dq = np.asarray(dq, dtype=float)
+        self.label = label
+        super().__init__(self.__str__())
+
+    def __str__(self) -> str:
+        lab = f"{self.label}: " if self.label else ""
+        fmt = lambda a: "[" + ", ".join(f"{v:.4g}" for v in a) + "]"  # noqa: E731
+        return (f"{lab}simulation diverged at t = {self.t:.4f} s "
+                f"(q = {fmt(self.q)} rad, dq = {fmt(self.dq)} rad/s)")

@@ -1,0 +1,94 @@
+"""The model type every robot in smcarm shares.
+
+A model is data (a parameter vector) plus functions over it, in the spirit of Pinocchio's
+``Model``/algorithms split. The two kernels the control loop needs have fixed signatures so that the
+compiled simulator can take any model:
+
+``mass_matrix(q, p, out)``
+    writes the joint-space inertia ``M(q)`` (n × n) into ``out``.
+``bias(q, dq, p, out)``
+    writes ``C(q, q̇) q̇ + G(q)`` (n) into ``out``.
+
+Kernels that Numba compiled (``compiled=True``) run inside the compiled loop; other kernels (for
+instance Pinocchio bindings) run through the same laws from a Python loop.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class RobotModel:
+    """Rigid-body dynamics of a fixed-base serial robot.
+
+    Parameters
+    ----------
+    name : str
+        Human-readable name, e.g. ``"planar2r"``.
+    n : int
+        Number of actuated joints.
+    params : ndarray
+        Parameter vector passed to every kernel.
+    mass_matrix_kernel, bias_kernel : callable
+        See the module docstring for their signatures.
+    inertial_index : tuple of int
+        Entries of ``params`` that scale linearly with the inertia (masses and inertias). Scaling
+        them by ``s`` scales ``M``, ``C`` and ``G`` by ``s``: that is how model error is made.
+    fk, jacobian, jacobian_dot, ik : callable
+        Task-space functions, vectorised over leading axes of ``q``: ``fk(q, p) -> x``,
+        ``jacobian(q, p) -> J``, ``jacobian_dot(q, dq, p) -> J̇``, ``ik(x, p, branch) -> q``.
+    coriolis_matrix : callable, optional
+        ``C(q, q̇)`` as a matrix, used by the identity checks (``Ṁ − 2C`` skew-symmetric).
+    task_labels : tuple of str
+        Names of the task-space coordinates (``("x", "y")`` for a planar arm).
+    compiled : bool
+        Whether the kernels are Numba functions usable inside the compiled loop.
+    """
+
+    name: str
+    n: int
+    params: np.ndarray
+    mass_matrix_kernel: Callable
+    bias_kernel: Callable
+    inertial_index: tuple[int, ...] = ()
+    fk: Callable | None = None
+    jacobian: Callable | None = None
+    jacobian_dot: Callable | None = None
+    ik: Callable | None = None
+    coriolis_matrix: Callable | None = None
+    task_labels: tuple[str, ...] = ("x", "y")
+    compiled: bool = True
+    joint_names: tuple[str, ...] = field(default=())
+
+    def mass_matrix(self, q: np.ndarray) -> np.ndarray:
+        """Joint-space inertia matrix ``M(q)`` (n × n)."""
+        out = np.empty((self.n, self.n))
+        self.mass_matrix_kernel(np.asarray(q, dtype=float), self.params, out)
+        return out
+
+    def bias(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+        """Bias vector ``C(q, q̇) q̇ + G(q)`` (n)."""
+        out = np.empty(self.n)
+        self.bias_kernel(np.asarray(q, dtype=float), np.asarray(dq, dtype=float),
+                         self.params, out)
+        return out
+
+    def gravity(self, q: np.ndarray) -> np.ndarray:
+        """Gravity torque ``G(q)``: the bias at zero velocity."""
+        return self.bias(q, np.zeros(self.n))
+
+    def scaled(self, scale: float) -> RobotModel:
+        """Copy of the model with every inertial parameter multiplied by ``scale``.
+
+        ``M``, ``C`` and ``G`` are linear in masses and inertias, so the copy has exactly
+        ``scale × M``, ``scale × C`` and ``scale × G``.
+        """
+        if not self.inertial_index:
+            raise NotImplementedError(f"model {self.name!r} does not declare inertial parameters")
+        p = self.params.copy()
+        p[list(self.inertial_index)] *= scale
+        return replace(self, params=p)

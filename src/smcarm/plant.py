@@ -1,0 +1,124 @@
+"""The true robot: a rigid-body model plus friction and an external disturbance.
+
+The plant is what the controller does not see. Its acceleration is Eq. (1) as printed,
+
+``q̈ = M(q)⁻¹ (τ − C(q,q̇)q̇ − F(q̇) − G(q) − τ_d(t))``,
+
+with ``F(q̇) = F_v q̇ + F_c sgn(q̇) + F_s sin(q̇)`` per joint (Eq. (52) is ``F_v = −0.5``,
+``F_s = [−0.5, −0.1]``) and ``τ_d(t) = Σ_k A_k sin(ω_k t + φ_k) + offset`` per joint (Eq. (53)).
+With Eq. (52)'s negative coefficients, "friction" subtracted as Eq. (1) prints it *adds* energy;
+smcarm follows the paper as printed (docs/assumptions.md). Model error is a separate, explicit
+choice: the controller's nominal model is a scaled copy of the plant's (``RobotModel.scaled``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ._jit import kernel
+from .models.base import RobotModel
+
+
+@dataclass(frozen=True)
+class Friction:
+    """Joint friction ``F(q̇) = viscous·q̇ + coulomb·sgn(q̇) + sine·sin(q̇)`` [N·m]."""
+
+    viscous: np.ndarray
+    coulomb: np.ndarray
+    sine: np.ndarray
+
+    @classmethod
+    def none(cls, n: int) -> Friction:
+        z = np.zeros(n)
+        return cls(z, z.copy(), z.copy())
+
+    def as_array(self) -> np.ndarray:
+        """Coefficients stacked as ``(3, n)`` for the compiled kernel."""
+        return np.vstack([self.viscous, self.coulomb, self.sine]).astype(float)
+
+    def __call__(self, dq: np.ndarray) -> np.ndarray:
+        dq = np.asarray(dq, dtype=float)
+        return self.viscous * dq + self.coulomb * np.sign(dq) + self.sine * np.sin(dq)
+
+
+@dataclass(frozen=True)
+class Disturbance:
+    """External joint torque ``τ_d(t)``: a sum of sinusoids plus a constant, per joint.
+
+    Parameters
+    ----------
+    amplitude, frequency, phase : ndarray, shape (K, n)
+        Term ``k`` on joint ``i`` is ``amplitude[k,i] sin(frequency[k,i] t + phase[k,i])``
+        (frequency in rad/s).
+    offset : ndarray, shape (n,)
+        Constant part [N·m].
+    """
+
+    amplitude: np.ndarray
+    frequency: np.ndarray
+    phase: np.ndarray
+    offset: np.ndarray
+
+    @classmethod
+    def none(cls, n: int) -> Disturbance:
+        e = np.zeros((0, n))
+        return cls(e, e.copy(), e.copy(), np.zeros(n))
+
+    def __call__(self, t: np.ndarray | float) -> np.ndarray:
+        """``τ_d`` at times ``t``: shape ``(len(t), n)`` (or ``(n,)`` for a scalar)."""
+        t = np.asarray(t, dtype=float)
+        arg = t[..., None, None] * self.frequency + self.phase
+        return (self.amplitude * np.sin(arg)).sum(-2) + self.offset
+
+    def derivative(self, t: np.ndarray | float) -> np.ndarray:
+        """``dτ_d/dt`` at times ``t``."""
+        t = np.asarray(t, dtype=float)
+        arg = t[..., None, None] * self.frequency + self.phase
+        return (self.amplitude * self.frequency * np.cos(arg)).sum(-2)
+
+
+@dataclass(frozen=True)
+class Plant:
+    """The true world the controller acts on.
+
+    Parameters
+    ----------
+    model : RobotModel
+        True rigid-body dynamics.
+    friction : Friction
+    disturbance : Disturbance
+    """
+
+    model: RobotModel
+    friction: Friction = field(default=None)  # type: ignore[assignment]
+    disturbance: Disturbance = field(default=None)  # type: ignore[assignment]
+
+    def __post_init__(self):
+        if self.friction is None:
+            object.__setattr__(self, "friction", Friction.none(self.model.n))
+        if self.disturbance is None:
+            object.__setattr__(self, "disturbance", Disturbance.none(self.model.n))
+
+    @property
+    def n(self) -> int:
+        return self.model.n
+
+    def acceleration(self, t: float, q: np.ndarray, dq: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        """Eq. (1): the joint acceleration under torque ``tau`` (NumPy, for checks)."""
+        rhs = (np.asarray(tau, float) - self.model.bias(q, dq) - self.friction(dq)
+               - self.disturbance(t))
+        return np.linalg.solve(self.model.mass_matrix(q), rhs)
+
+
+@kernel
+def friction_kernel(dq, fr, out):
+    """``out = F(q̇)`` with coefficients ``fr`` stacked as ``(3, n)``."""
+    for i in range(dq.shape[0]):
+        s = 0.0
+        if dq[i] > 0.0:
+            s = 1.0
+        elif dq[i] < 0.0:
+            s = -1.0
+        out[i] = fr[0, i] * dq[i] + fr[1, i] * s + fr[2, i] * np.sin(dq[i])

@@ -1,0 +1,13 @@
+"""Shipped scenario files and their loader."""
+
+from .loader import (
+    load_scenarios,
+    paper_scenario,
+    paper_scenarios,
+    scenarios_from_dict,
+    shipped_names,
+    shipped_path,
+)
+
+__all__ = ["load_scenarios", "paper_scenario", "paper_scenarios", "scenarios_from_dict",
+           "shipped_names", "shipped_path"]

@@ -1,0 +1,275 @@
+"""Read and validate scenario files (TOML).
+
+Every field is checked (type, range, length, known keys only). A bad file raises
+:class:`~smcarm.errors.ScenarioError` whose message names the file and the dotted field, e.g.
+``case.toml: field 'controllers.biftsmc.kappa': expected a value in (0, 1) …``.
+The format is documented with a worked example in docs/scenarios.md.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from ..controllers import get_law
+from ..errors import ScenarioError
+from ..integrators import TABLEAUX
+from ..models.planar2r import planar2r
+from ..plant import Disturbance, Friction, Plant
+from ..references import Circle, TaskSpaceReference
+from ..scenario import Scenario, SimOptions
+
+_NUM = (int, float)
+
+
+class _Table:
+    """A TOML table being validated; remembers which keys were read."""
+
+    def __init__(self, data: dict, source: str, path: str):
+        if not isinstance(data, dict):
+            raise ScenarioError(f"expected a table, got {type(data).__name__}", source,
+                                path or None)
+        self.data, self.source, self.path, self.seen = data, source, path, set()
+
+    def _field(self, key: str) -> str:
+        return f"{self.path}.{key}" if self.path else key
+
+    def err(self, key: str, msg: str) -> ScenarioError:
+        return ScenarioError(msg, self.source, self._field(key))
+
+    def has(self, key: str) -> bool:
+        return key in self.data
+
+    def raw(self, key: str, default=None):
+        self.seen.add(key)
+        return self.data.get(key, default)
+
+    def table(self, key: str, required: bool = False) -> _Table:
+        self.seen.add(key)
+        if key not in self.data:
+            if required:
+                raise self.err(key, "missing required table")
+            return _Table({}, self.source, self._field(key))
+        return _Table(self.data[key], self.source, self._field(key))
+
+    def number(self, key: str, default: float | None = None, lo: float = -math.inf,
+               hi: float = math.inf, lo_closed: bool = True, hi_closed: bool = True) -> float:
+        v = self.raw(key, default)
+        if v is None:
+            raise self.err(key, "missing required number")
+        if isinstance(v, bool) or not isinstance(v, _NUM):
+            raise self.err(key, f"expected a number, got {type(v).__name__} {v!r}")
+        v = float(v)
+        ok = (v >= lo if lo_closed else v > lo) and (v <= hi if hi_closed else v < hi)
+        if not (math.isfinite(v) and ok):
+            rng = f"{'[' if lo_closed else '('}{lo:g}, {hi:g}{']' if hi_closed else ')'}"
+            raise self.err(key, f"expected a value in {rng}, got {v:g}")
+        return v
+
+    def string(self, key: str, default: str | None = None, choices=None) -> str:
+        v = self.raw(key, default)
+        if v is None:
+            raise self.err(key, "missing required string")
+        if not isinstance(v, str):
+            raise self.err(key, f"expected a string, got {type(v).__name__} {v!r}")
+        if choices is not None and v not in choices:
+            raise self.err(key, f"expected one of {sorted(choices)}, got {v!r}")
+        return v
+
+    def vector(self, key: str, n: int, default=None, scalar_ok: bool = True) -> np.ndarray:
+        v = self.raw(key, default)
+        if v is None:
+            raise self.err(key, f"missing required list of {n} numbers")
+        if scalar_ok and isinstance(v, _NUM) and not isinstance(v, bool):
+            return np.full(n, float(v))
+        if (not isinstance(v, list | tuple) or len(v) != n
+                or not all(isinstance(x, _NUM) and not isinstance(x, bool) for x in v)):
+            raise self.err(key, f"expected a list of {n} numbers, got {v!r}")
+        arr = np.asarray(v, dtype=float)
+        if not np.all(np.isfinite(arr)):
+            raise self.err(key, f"expected finite numbers, got {v!r}")
+        return arr
+
+    def finish(self) -> None:
+        unknown = [k for k in self.data if k not in self.seen]
+        if unknown:
+            raise self.err(unknown[0], f"unknown key; expected one of {sorted(self.seen)}")
+
+
+def _read_toml(path: Path, label: str) -> dict:
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ScenarioError("file not found", label) from None
+    except OSError as err:
+        raise ScenarioError(f"cannot read file ({err.strerror})", label) from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ScenarioError(f"TOML syntax error: {err}", label) from None
+
+
+def _robot(tab: _Table):
+    tab.string("model", "planar2r", choices={"planar2r"})
+    params = tab.table("params")
+    over = {k: params.number(k) for k in list(params.data)}
+    params.finish()
+    tab.finish()
+    try:
+        return planar2r(**over)
+    except ScenarioError as err:
+        raise ScenarioError(err.message, tab.source, err.field) from None
+
+
+def _plant(tab: _Table, model) -> Plant:
+    n = model.n
+    fr = tab.table("friction")
+    friction = Friction(fr.vector("viscous", n, 0.0), fr.vector("coulomb", n, 0.0),
+                        fr.vector("sine", n, 0.0))
+    fr.finish()
+    dt = tab.table("disturbance")
+    offset = dt.vector("offset", n, 0.0)
+    terms = dt.raw("sine", [])
+    if not isinstance(terms, list):
+        raise dt.err("sine", "expected an array of tables [[plant.disturbance.sine]]")
+    amp, freq, ph = [], [], []
+    for k, term in enumerate(terms):
+        t = _Table(term, tab.source, f"{dt.path}.sine[{k}]")
+        amp.append(t.vector("amplitude", n))
+        freq.append(t.vector("frequency", n, 1.0))
+        ph.append(t.vector("phase", n, 0.0))
+        t.finish()
+    dt.finish()
+    shape = (len(amp), n)
+    dist = Disturbance(np.reshape(amp, shape), np.reshape(freq, shape), np.reshape(ph, shape),
+                       offset)
+    tab.finish()
+    return Plant(model, friction, dist)
+
+
+def _reference(tab: _Table, model) -> TaskSpaceReference:
+    tab.string("type", "circle", choices={"circle"})
+    center = tab.vector("center", 2, scalar_ok=False)
+    circle = Circle(center, tab.number("radius", lo=0.0, lo_closed=False),
+                    tab.number("omega", 1.0), tab.number("phase", 0.0))
+    branch = tab.string("elbow", "down", choices={"down", "up"})
+    tab.finish()
+    return TaskSpaceReference(model, circle, branch)
+
+
+def scenarios_from_dict(data: dict, source: str = "<scenario>") -> list[Scenario]:
+    """Validate a parsed scenario document and build one :class:`Scenario` per controller."""
+    top = _Table(data, source, "")
+    name = top.string("name", Path(source).stem if source != "<scenario>" else "scenario")
+    description = top.string("description", "")
+    model = _robot(top.table("robot"))
+    n = model.n
+    nom = top.table("nominal")
+    scale = nom.number("scale", 1.0, lo=0.0, lo_closed=False)
+    nom.finish()
+    plant = _plant(top.table("plant"), model)
+    reference = _reference(top.table("reference", required=True), model)
+    ini = top.table("initial")
+    q0_offset = ini.vector("q_offset", n, 0.0)
+    dq0 = ini.vector("dq", n, 0.0)
+    ini.finish()
+    sim_t = top.table("simulation")
+    dt = sim_t.number("dt", 1e-3, lo=0.0, lo_closed=False, hi=0.1)
+    sim = SimOptions(
+        t_end=sim_t.number("t_end", 15.0, lo=0.0, lo_closed=False),
+        dt=dt,
+        method=sim_t.string("method", "dp5", choices=set(TABLEAUX)),
+        control_period=sim_t.number("control_period", 0.0, lo=0.0),
+    )
+    sim_t.finish()
+    met = top.table("metrics")
+    win = met.vector("window", 2, [1.0, 15.0], scalar_ok=False)
+    if not (0.0 <= win[0] < win[1] <= sim.t_end + 1e-12):
+        raise met.err("window", f"expected 0 <= t0 < t1 <= t_end = {sim.t_end:g}, got "
+                                f"{list(win)}")
+    met.finish()
+    ctrl = top.table("controllers", required=True)
+    if not ctrl.data:
+        raise ScenarioError("expected at least one [controllers.<name>] table", source,
+                            "controllers")
+    nominal = model.scaled(scale) if scale != 1.0 else model
+    out = []
+    for key, gains in ctrl.data.items():
+        ctrl.seen.add(key)
+        law = get_law(key, source, f"controllers.{key}")
+        if not isinstance(gains, dict):
+            raise ctrl.err(key, "expected a table of gains")
+        packed = law.pack(gains, n, source, f"controllers.{key}")
+        out.append(Scenario(name=name, plant=plant, nominal=nominal, nominal_scale=scale,
+                            reference=reference, law=law, gains=packed, gains_input=dict(gains),
+                            sim=sim, q0_offset=q0_offset, dq0=dq0,
+                            window=(float(win[0]), float(win[1])), description=description,
+                            source=source))
+    top.finish()
+    # Fail early, with the field named, if the path leaves the workspace or meets a singularity.
+    t_check = np.linspace(0.0, sim.t_end, 2001)
+    reference.sample(t_check)
+    return out
+
+
+def load_scenarios(path: str | Path) -> list[Scenario]:
+    """Load a scenario file: one :class:`Scenario` per ``[controllers.<name>]`` table.
+
+    Raises
+    ------
+    ScenarioError
+        Missing file, TOML syntax error, unknown key, wrong type, out-of-range value,
+        unreachable path; the message names the file and the field.
+    """
+    path = Path(path)
+    label = str(path)
+    data = _read_toml(path, label)
+    try:
+        return scenarios_from_dict(data, label)
+    except ScenarioError as err:
+        if err.source is None:
+            raise ScenarioError(err.message, label, err.field) from None
+        raise
+
+
+def shipped_path(name: str) -> Path:
+    """Path of a scenario file shipped inside the package (``"paper-case1"``, …)."""
+    fname = name if name.endswith(".toml") else f"{name}.toml"
+    p = Path(str(resources.files("smcarm.scenarios").joinpath(fname)))
+    if not p.is_file():
+        raise ScenarioError(f"no shipped scenario {name!r}; available: {shipped_names()}")
+    return p
+
+
+def shipped_names() -> list[str]:
+    """Names of the scenario files shipped with smcarm."""
+    root = resources.files("smcarm.scenarios")
+    return sorted(p.name[:-5] for p in root.iterdir() if p.name.endswith(".toml"))
+
+
+def paper_scenarios(case: int) -> list[Scenario]:
+    """The four controllers of the paper's case ``1`` or ``2``, in the paper's order."""
+    if case not in (1, 2):
+        raise ScenarioError(f"the paper has cases 1 and 2, got {case!r}")
+    return load_scenarios(shipped_path(f"paper-case{case}"))
+
+
+def paper_scenario(case: int, controller: str) -> Scenario:
+    """The paper's case ``1`` or ``2`` with one controller (``"ctc"``, ``"smc"``, ``"nftsmc"``,
+    ``"biftsmc"``), gains from Table 2 or Table 4.
+
+    Examples
+    --------
+    >>> sc = paper_scenario(1, "biftsmc")
+    >>> sc.law.label
+    'BIFTSMC'
+    """
+    for sc in paper_scenarios(case):
+        if sc.law.key == controller.lower():
+            return sc
+    get_law(controller)  # raises the unknown-name error
+    raise ScenarioError(f"controller {controller!r} is not in paper case {case}")
