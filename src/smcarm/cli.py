@@ -1,0 +1,103 @@
+"""Command-line interface: argument parsing and exit codes only.
+
+Exit status: 0 success; 2 bad input (one line on stderr naming the file and field); 3 a run
+diverged (the others are written, the message gives the time and state).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from .errors import ScenarioError, SmcarmError
+
+EXIT_USAGE = 2
+EXIT_DIVERGED = 3
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="smcarm", description="Sliding-mode control of robot arms: "
+                                "reproduce the BIFTSMC paper, run scenario files.")
+    sub = p.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("reproduce", help="run both cases of the paper; write tables, figures, "
+                       "report")
+    r.add_argument("--out", required=True, help="output directory")
+    r.add_argument("--force", action="store_true", help="write into a non-empty directory")
+    r.add_argument("--quiet", action="store_true", help="no progress display")
+    s = sub.add_parser("run", help="run one scenario file (all its controllers)")
+    s.add_argument("scenario", help="scenario TOML file (or the name of a shipped one)")
+    s.add_argument("--out", required=True, help="output directory")
+    s.add_argument("--force", action="store_true", help="write into a non-empty directory")
+    s.add_argument("--quiet", action="store_true", help="no progress display")
+    sub.add_parser("scenarios", help="list the scenario files shipped with smcarm")
+    sub.add_parser("controllers", help="list the control laws and their gains")
+    return p
+
+
+def _resolve_scenario(arg: str):
+    from pathlib import Path
+
+    from .scenarios import load_scenarios, shipped_names, shipped_path
+
+    if not Path(arg).exists() and arg.removesuffix(".toml") in shipped_names():
+        return load_scenarios(shipped_path(arg))
+    return load_scenarios(arg)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``smcarm`` command."""
+    args = _parser().parse_args(argv)
+    try:
+        return _dispatch(args)
+    except ScenarioError as err:
+        print(f"smcarm: error: {err}", file=sys.stderr)
+        return EXIT_USAGE
+    except SmcarmError as err:
+        print(f"smcarm: error: {err}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("smcarm: interrupted", file=sys.stderr)
+        return 130
+
+
+def _report_diverged(comps) -> int:
+    bad = [d for c in comps for d in c.diverged]
+    for d in bad:
+        print(f"smcarm: {d}", file=sys.stderr)
+    return EXIT_DIVERGED if bad else 0
+
+
+def _dispatch(args) -> int:
+    if args.command == "reproduce":
+        from .study import reproduce
+
+        comps = reproduce(args.out, force=args.force, progress=not args.quiet)
+        print(f"wrote {args.out}/table3.csv, table5.csv, report.md and 16 figures")
+        return _report_diverged(comps.values())
+    if args.command == "run":
+        from .study import run_file
+
+        scs = _resolve_scenario(args.scenario)
+        comp = run_file(scs, args.out, force=args.force, progress=not args.quiet)
+        if comp.results:
+            print(f"wrote {args.out}/metrics.csv and figures")
+        return _report_diverged([comp])
+    if args.command == "scenarios":
+        from .scenarios import shipped_names, shipped_path
+
+        for name in shipped_names():
+            print(f"{name:24s} {shipped_path(name)}")
+        return 0
+    if args.command == "controllers":
+        from .controllers import REGISTRY
+
+        for law in REGISTRY.values():
+            gains = ", ".join(p.name + ("" if p.default is None else f"={p.default:g}")
+                              for p in law.params)
+            print(f"{law.key:8s} {law.label:8s} {law.equations:48s} gains: {gains}")
+        return 0
+    raise AssertionError(args.command)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,184 @@
+"""Figures: the paper's Figures 3–18 and an n-joint overview for any run.
+
+Errors of the four laws span six orders of magnitude, so error figures show ``|error|`` on a log
+axis over the whole run, beside a linear panel of the signed error during the first second (the
+transient). Torque figures add an inset that zooms on 50 ms, where switching laws show their
+chattering. Figures never re-run a simulation; they take :class:`~smcarm.result.Result` objects.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+COLORS = {"CTC": "tab:blue", "SMC": "tab:orange", "NFTSMC": "tab:green", "BIFTSMC": "tab:red"}
+#: Switching laws are drawn first so that smooth ones stay visible on top.
+_DRAW_ORDER = {"SMC": 0, "NFTSMC": 1, "CTC": 2, "BIFTSMC": 3}
+_FLOOR = 1e-14
+_TRANSIENT = 1.0
+_ZOOM = (7.0, 7.05)
+
+
+def _color(label: str, k: int) -> str:
+    return COLORS.get(label, f"C{k % 10}")
+
+
+def _ordered(results: Sequence) -> list:
+    return sorted(results, key=lambda r: _DRAW_ORDER.get(r.controller, 99))
+
+
+def _save(fig, path):
+    if path is not None:
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+    return fig
+
+
+def error_figure(results: Sequence, signal: Callable, title: str, unit: str, path=None):
+    """``|signal|`` on a log axis over the run, and the signed signal over the first second.
+
+    Parameters
+    ----------
+    results : sequence of Result
+    signal : callable
+        ``signal(result) -> ndarray (N,)``, e.g. ``lambda r: r.x_ref[:, 0] - r.x[:, 0]``.
+    title, unit : str
+        Figure title and unit of the signal.
+    path : str or Path, optional
+        PNG to write (the figure is closed afterwards).
+    """
+    fig, (ax_log, ax_lin) = plt.subplots(1, 2, figsize=(11, 4.2),
+                                         gridspec_kw={"width_ratios": [2.2, 1]})
+    for k, r in enumerate(_ordered(results)):
+        y = signal(r)
+        c = _color(r.controller, k)
+        ax_log.semilogy(r.t, np.maximum(np.abs(y), _FLOOR), color=c, lw=0.8, label=r.controller)
+        m = r.t <= _TRANSIENT
+        ax_lin.plot(r.t[m], y[m], color=c, lw=1.2)
+    w0, w1 = results[0].window
+    ax_log.axvspan(w0, w1, color="0.93", zorder=0, label="RMS window")
+    ax_log.set(xlabel="time [s]", ylabel=f"|error| [{unit}] (log)", title=title)
+    ax_log.grid(True, which="major", alpha=0.4)
+    ax_log.legend(loc="lower right", fontsize=8, ncol=2)
+    ax_lin.set(xlabel="time [s]", ylabel=f"error [{unit}]", title=f"first {_TRANSIENT:g} s")
+    ax_lin.grid(True, alpha=0.4)
+    ax_lin.ticklabel_format(axis="y", style="sci", scilimits=(-2, 2))
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def path_figure(results: Sequence, title: str = "End-effector path", path=None):
+    """Desired and actual end-effector paths in the plane, with a zoom on the start."""
+    fig, (ax, axz) = plt.subplots(1, 2, figsize=(11, 5))
+    ref = results[0].x_ref
+    for a in (ax, axz):
+        a.plot(ref[:, 0], ref[:, 1], "k--", lw=1.5, label="desired")
+    for k, r in enumerate(_ordered(results)):
+        c = _color(r.controller, k)
+        for a in (ax, axz):
+            a.plot(r.x[:, 0], r.x[:, 1], color=c, lw=1.0, label=r.controller)
+    ax.set(xlabel="X [m]", ylabel="Y [m]", title=title, aspect="equal")
+    ax.legend(fontsize=8)
+    # zoom around the starting point, where the transients are
+    x0 = ref[0]
+    m = results[0].t <= 0.5
+    span = max(2e-3, max(float(np.max(np.abs(r.x[m] - r.x_ref[m]))) for r in results) * 3)
+    axz.set(xlim=(x0[0] - span, x0[0] + span), ylim=(x0[1] - span, x0[1] + 3 * span),
+            xlabel="X [m]", ylabel="Y [m]", title="zoom on the start (t ≤ 0.5 s)")
+    axz.ticklabel_format(useOffset=False)
+    for a in (ax, axz):
+        a.grid(True, alpha=0.4)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def torque_figure(results: Sequence, title: str = "Control torques", path=None):
+    """Torque of every joint, one panel each, with an inset zoom of 50 ms."""
+    n = results[0].n
+    fig, axes = plt.subplots(n, 1, figsize=(11, 3.3 * n), squeeze=False)
+    for i, ax in enumerate(axes[:, 0]):
+        ins = ax.inset_axes([0.62, 0.55, 0.36, 0.4])
+        for k, r in enumerate(_ordered(results)):
+            c = _color(r.controller, k)
+            # switching torques fill a band; smooth ones are drawn thicker on top of it
+            smooth = r.controller not in ("SMC", "NFTSMC")
+            ax.plot(r.t, r.tau[:, i], color=c, lw=1.3 if smooth else 0.5,
+                    alpha=1.0 if smooth else 0.55, label=r.controller)
+            m = (r.t >= _ZOOM[0]) & (r.t <= _ZOOM[1])
+            ins.plot(r.t[m], r.tau[m, i], color=c, lw=0.9)
+        ins.set_title(f"zoom {_ZOOM[0]:g}–{_ZOOM[1]:g} s", fontsize=7)
+        ins.tick_params(labelsize=6)
+        ax.set(ylabel=f"τ{i + 1} [N·m]")
+        ax.grid(True, alpha=0.4)
+        if i == 0:
+            ax.set_title(title)
+            ax.legend(loc="lower left", fontsize=8, ncol=4)
+    axes[-1, 0].set_xlabel("time [s]")
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def paper_figures(results: Sequence, case: int, out_dir: Path) -> list[Path]:
+    """The eight figures of one case, numbered as in the paper (3–10 or 11–18)."""
+    out_dir = Path(out_dir)
+    first = 3 if case == 1 else 11
+    c = f"case {case}"
+    specs = [
+        ("path", lambda p: path_figure(results, f"{c}: assigned and actual path", p)),
+        ("error_x", lambda p: error_figure(results, lambda r: r.x_ref[:, 0] - r.x[:, 0],
+                                           f"{c}: end-effector error, X direction", "m", p)),
+        ("error_y", lambda p: error_figure(results, lambda r: r.x_ref[:, 1] - r.x[:, 1],
+                                           f"{c}: end-effector error, Y direction", "m", p)),
+        ("error_q1", lambda p: error_figure(results, lambda r: r.q_ref[:, 0] - r.q[:, 0],
+                                            f"{c}: joint 1 position error", "rad", p)),
+        ("error_q2", lambda p: error_figure(results, lambda r: r.q_ref[:, 1] - r.q[:, 1],
+                                            f"{c}: joint 2 position error", "rad", p)),
+        ("error_dq1", lambda p: error_figure(results, lambda r: r.dq_ref[:, 0] - r.dq[:, 0],
+                                             f"{c}: joint 1 velocity error", "rad/s", p)),
+        ("error_dq2", lambda p: error_figure(results, lambda r: r.dq_ref[:, 1] - r.dq[:, 1],
+                                             f"{c}: joint 2 velocity error", "rad/s", p)),
+        ("torque", lambda p: torque_figure(results, f"{c}: control inputs", p)),
+    ]
+    paths = []
+    for k, (name, make) in enumerate(specs):
+        p = out_dir / f"fig{first + k:02d}_case{case}_{name}.png"
+        make(p)
+        paths.append(p)
+    return paths
+
+
+def plot_comparison(results: Sequence, path=None, title: str | None = None):
+    """n-joint overview: one row per joint with ``|e_i|``, ``|ė_i|`` (log) and ``τ_i``.
+
+    Scales to 6- and 7-joint arms as a grid of small panels.
+    """
+    n = results[0].n
+    fig, axes = plt.subplots(n, 3, figsize=(13, 1.9 * n + 1.0), squeeze=False, sharex=True)
+    for k, r in enumerate(_ordered(results)):
+        c = _color(r.controller, k)
+        for i in range(n):
+            axes[i, 0].semilogy(r.t, np.maximum(np.abs(r.e[:, i]), _FLOOR), color=c, lw=0.7,
+                                label=r.controller)
+            axes[i, 1].semilogy(r.t, np.maximum(np.abs(r.de[:, i]), _FLOOR), color=c, lw=0.7)
+            axes[i, 2].plot(r.t, r.tau[:, i], color=c, lw=0.6)
+    for i in range(n):
+        axes[i, 0].set_ylabel(f"joint {i + 1}", fontsize=9)
+        for a in axes[i]:
+            a.grid(True, alpha=0.4)
+            a.tick_params(labelsize=7)
+    axes[0, 0].set_title("|position error| [rad]", fontsize=9)
+    axes[0, 1].set_title("|velocity error| [rad/s]", fontsize=9)
+    axes[0, 2].set_title("torque [N·m]", fontsize=9)
+    for a in axes[-1]:
+        a.set_xlabel("time [s]")
+    axes[0, 0].legend(fontsize=7, ncol=2, loc="lower left")
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    return _save(fig, path)

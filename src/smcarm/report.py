@@ -1,0 +1,76 @@
+"""Markdown reports: tables, figures, and the paper's published values beside ours."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from .outputs import write_text_atomic
+from .paper import CASE1_RMS
+
+
+def _fmt(v: float) -> str:
+    return f"{v:.4g}"
+
+
+def markdown_table(comp) -> str:
+    """The comparison's metrics as a Markdown table."""
+    cols = comp.columns()
+    lines = ["| controller | " + " | ".join(cols) + " |", "|---" * (len(cols) + 1) + "|"]
+    for lab, m in comp.table().items():
+        lines.append(f"| {lab} | " + " | ".join(_fmt(m[c]) for c in cols) + " |")
+    return "\n".join(lines)
+
+
+def paper_comparison_table(comp) -> str:
+    """Case-1 RMS errors beside the paper's, with the ratio smcarm / paper."""
+    cols = ["e_x", "e_y", "e_1", "e_2"]
+    head = "| controller | " + " | ".join(f"{c} smcarm | {c} paper | ratio" for c in cols) + " |"
+    lines = [head, "|---" * (3 * len(cols) + 1) + "|"]
+    for lab, m in comp.table().items():
+        ref = CASE1_RMS.get(lab)
+        if ref is None:
+            continue
+        cells = []
+        for c in cols:
+            cells += [_fmt(m[c]), _fmt(ref[c]), f"{m[c] / ref[c]:.2f}"]
+        lines.append(f"| {lab} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def ordering_check(comp) -> str:
+    """Whether BIFTSMC < NFTSMC < SMC < CTC holds on every RMS column."""
+    order = ["BIFTSMC", "NFTSMC", "SMC", "CTC"]
+    tab = comp.table()
+    if not all(k in tab for k in order):
+        return "ordering: not all four controllers completed"
+    cols = [c for c in comp.columns() if c.startswith("e_")]
+    bad = [c for c in cols if not all(tab[a][c] < tab[b][c] for a, b in zip(order, order[1:],
+                                                                               strict=False))]
+    return ("ordering BIFTSMC < NFTSMC < SMC < CTC holds on every RMS column"
+            if not bad else f"ordering BIFTSMC < NFTSMC < SMC < CTC fails on {', '.join(bad)}")
+
+
+def write_reproduce_report(path: Path, comps: dict, figures: dict) -> None:
+    """``report.md`` of ``smcarm reproduce``."""
+    out = ["# smcarm reproduction of the BIFTSMC paper", "",
+           "Both cases of Section IV simulated with smcarm (fixed-step Dormand-Prince 5, "
+           "1 ms, continuous-time controllers). RMS errors over t in [1, 15] s (Eq. (51)); "
+           "`tau_max` is the peak |torque| over the run, `tv_tau` the total variation of the "
+           "torque over the window (chattering). Units: m, rad, rad/s, N m.", ""]
+    for c, comp in comps.items():
+        table = "table3.csv" if c == 1 else "table5.csv"
+        out += [f"## Case {c} ({table})", ""]
+        if comp.results:
+            out += [markdown_table(comp), "", ordering_check(comp), ""]
+        for d in comp.diverged:
+            out += [f"- **diverged**: {d}", ""]
+        if c == 1 and comp.results:
+            out += ["### Case 1 against the paper (Table 3, from the text of Section IV.A)", "",
+                    paper_comparison_table(comp), ""]
+        if c == 2:
+            out += ["The paper's Table 5 did not survive the text extraction; the paper states "
+                    "that CTC degrades badly, SMC and NFTSMC degrade and chatter more, and "
+                    "BIFTSMC keeps its accuracy and stays smooth.", ""]
+        for p in figures.get(c, []):
+            out += [f"![{p.stem}]({p.name})", ""]
+    write_text_atomic(Path(path), "\n".join(out))

@@ -1,0 +1,136 @@
+"""Running several closed loops and writing what they produced: ``smcarm reproduce`` and
+``smcarm run`` are thin wrappers around these functions."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .errors import SimulationDiverged
+from .metrics import metric_columns
+from .outputs import prepare_out_dir, write_metrics_csv
+from .result import Result
+from .scenario import Scenario
+from .scenarios import paper_scenarios
+from .simulate import simulate
+
+
+@dataclass
+class Comparison:
+    """Results of several controllers on one setting.
+
+    Attributes
+    ----------
+    name : str
+        Scenario name.
+    results : list of Result
+        Completed runs, in the scenario's order.
+    metrics : list of dict
+        ``Result.metrics()`` of each completed run.
+    diverged : list of SimulationDiverged
+        Runs that were stopped.
+    """
+
+    name: str
+    results: list[Result] = field(default_factory=list)
+    metrics: list[dict] = field(default_factory=list)
+    diverged: list[SimulationDiverged] = field(default_factory=list)
+
+    @property
+    def labels(self) -> list[str]:
+        return [r.controller for r in self.results]
+
+    def columns(self) -> list[str]:
+        r = self.results[0]
+        return metric_columns(r.n, r.task_labels if r.x is not None else None)
+
+    def table(self) -> dict[str, dict[str, float]]:
+        """Controller label → metrics."""
+        return dict(zip(self.labels, self.metrics, strict=True))
+
+    def write_csv(self, path: Path) -> None:
+        write_metrics_csv(path, self.metrics, self.columns(), self.labels)
+
+
+def compare(scenarios: Sequence[Scenario], progress=None) -> Comparison:
+    """Simulate every scenario; a diverging run is recorded, not raised.
+
+    Parameters
+    ----------
+    scenarios : sequence of Scenario
+    progress : tqdm-like, optional
+        Updated once per finished run.
+    """
+    comp = Comparison(scenarios[0].name)
+    for sc in scenarios:
+        if progress is not None:
+            progress.set_description(f"{sc.name} {sc.law.label}")
+        try:
+            res = simulate(sc)
+        except SimulationDiverged as err:
+            comp.diverged.append(err)
+        else:
+            comp.results.append(res)
+            comp.metrics.append(res.metrics())
+        if progress is not None:
+            progress.update(1)
+    return comp
+
+
+def _progress(total: int, enabled: bool):
+    from tqdm import tqdm
+
+    return tqdm(total=total, disable=not enabled, file=sys.stderr, unit="run",
+                bar_format="{desc:<24} {bar} {n_fmt}/{total_fmt} [{elapsed}<{remaining}]")
+
+
+def reproduce(out_dir: str | Path, force: bool = False, progress: bool = True) -> dict:
+    """Run the paper's two cases and write tables, figures and a report.
+
+    Writes ``table3.csv`` (case 1), ``table5.csv`` (case 2), the figures ``fig03…fig18`` and
+    ``report.md`` into ``out_dir``.
+
+    Returns
+    -------
+    dict
+        ``{1: Comparison, 2: Comparison}``.
+    """
+    from .plots import paper_figures
+    from .report import write_reproduce_report
+
+    out = prepare_out_dir(out_dir, force)
+    cases = {c: paper_scenarios(c) for c in (1, 2)}
+    n_runs = sum(len(v) for v in cases.values())
+    comps, figures = {}, {}
+    with _progress(n_runs + 2, progress) as bar:
+        for c, scs in cases.items():
+            comps[c] = compare(scs, bar)
+        for c, comp in comps.items():
+            bar.set_description(f"figures case {c}")
+            if comp.results:
+                figures[c] = paper_figures(comp.results, c, out)
+            bar.update(1)
+    for c, comp in comps.items():
+        if comp.results:
+            comp.write_csv(out / ("table3.csv" if c == 1 else "table5.csv"))
+    write_reproduce_report(out / "report.md", comps, figures)
+    return comps
+
+
+def run_file(scenarios: Sequence[Scenario], out_dir: str | Path, force: bool = False,
+             progress: bool = True) -> Comparison:
+    """Run one scenario file's controllers; write ``metrics.csv`` and figures into ``out_dir``."""
+    from .plots import path_figure, plot_comparison, torque_figure
+
+    out = prepare_out_dir(out_dir, force)
+    with _progress(len(scenarios), progress) as bar:
+        comp = compare(scenarios, bar)
+    if comp.results:
+        comp.write_csv(out / "metrics.csv")
+        plot_comparison(comp.results, out / "overview.png", title=comp.name)
+        torque_figure(comp.results, f"{comp.name}: control inputs", out / "torque.png")
+        if comp.results[0].x is not None and comp.results[0].x.shape[1] == 2:
+            path_figure(comp.results, f"{comp.name}: end-effector path", out / "path.png")
+    return comp
