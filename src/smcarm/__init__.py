@@ -14,7 +14,7 @@ from .metrics import metrics, rms_errors
 from .result import Result
 from .scenario import Scenario, SimOptions
 from .scenarios import load_scenarios, paper_scenario, paper_scenarios, scenarios_from_dict
-from .simulate import simulate
+from .simulator import simulate
 
 __version__ = "0.1.0"
 

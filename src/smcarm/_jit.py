@@ -1,12 +1,18 @@
-"""The one Numba configuration smcarm compiles with.
+"""The Numba configurations smcarm compiles with.
 
-``cache=True`` keeps compiled code on disk between processes. ``error_model="numpy"`` lets a
+``kernel``: model and control-law kernels. Not cached on their own: they are compiled into the
+closed-loop wrappers of :mod:`smcarm._loopcache`, which are cached on disk as a whole (and keyed
+by the package source, so an edited kernel is never served stale). ``error_model="numpy"`` lets a
 division by zero give ``inf``/``nan`` (caught by the simulator's divergence check) instead of a
-Python exception, which removes a branch from every division in the hot loop. ``inline_kernel``
-additionally inlines small helpers into their callers at the Numba level.
+Python exception, which removes a branch from every division in the hot loop.
+
+``inline_kernel``: small helpers, additionally inlined into their callers at the Numba level.
+
+``cached_kernel``: stand-alone functions called from Python (batched solves), cached on disk.
 """
 
 from numba import njit
 
-kernel = njit(cache=True, error_model="numpy")
-inline_kernel = njit(cache=True, error_model="numpy", inline="always")
+kernel = njit(error_model="numpy")
+inline_kernel = njit(error_model="numpy", inline="always")
+cached_kernel = njit(cache=True, error_model="numpy")

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._jit import kernel
+from ._jit import cached_kernel
 from .errors import ScenarioError
 from .linalg import lu_solve as _lu_solve
 from .models.base import RobotModel
@@ -127,7 +127,7 @@ def solve_batched(J: np.ndarray, rhs: np.ndarray, min_ratio: float) -> tuple[np.
     return out, int(k)
 
 
-@kernel
+@cached_kernel
 def _solve_batched(J, rhs, min_ratio, out):
     n = J.shape[1]
     A = np.empty((n, n))

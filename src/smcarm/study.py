@@ -14,7 +14,7 @@ from .outputs import prepare_out_dir, write_metrics_csv
 from .result import Result
 from .scenario import Scenario
 from .scenarios import paper_scenarios
-from .simulate import simulate
+from .simulator import simulate
 
 
 @dataclass

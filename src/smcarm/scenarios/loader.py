@@ -212,7 +212,10 @@ def scenarios_from_dict(data: dict, source: str = "<scenario>") -> list[Scenario
     top.finish()
     # Fail early, with the field named, if the path leaves the workspace or meets a singularity.
     t_check = np.linspace(0.0, sim.t_end, 2001)
-    reference.sample(t_check)
+    try:
+        reference.sample(t_check)
+    except ScenarioError as err:
+        raise ScenarioError(err.message, source, err.field or "reference") from None
     return out
 
 

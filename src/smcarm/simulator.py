@@ -24,6 +24,7 @@ from collections import OrderedDict
 import numpy as np
 from numba import njit
 
+from ._loopcache import compiled_loop
 from .errors import ScenarioError, SimulationDiverged
 from .integrators import TABLEAUX
 from .linalg import lu_solve
@@ -149,7 +150,9 @@ def _loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, 
     return -1
 
 
-_loop_compiled = njit(cache=True, error_model="numpy")(_loop)
+#: The loop compiled with kernels as arguments: not cacheable on disk (see ``_loopcache``), the
+#: fallback for kernels that cannot be imported by name.
+_loop_generic = njit(error_model="numpy")(_loop)
 
 
 def _exact_scale(model, nominal, scale: float) -> float:
@@ -200,6 +203,11 @@ def exogenous_signals(reference, disturbance, t: np.ndarray, dt: float, tab) -> 
     return ref, dist
 
 
+def clear_signal_cache() -> None:
+    """Forget the cached reference/disturbance samples (see :func:`exogenous_signals`)."""
+    _EXO_CACHE.clear()
+
+
 def simulate(scenario) -> Result:
     """Run one closed loop.
 
@@ -244,12 +252,19 @@ def simulate(scenario) -> Result:
     if model.mass_matrix_kernel is not nominal.mass_matrix_kernel:
         raise ScenarioError("the nominal model must be a re-parameterisation of the plant's",
                             field="nominal")
-    loop = _loop_compiled if (model.compiled and sc.law is not None) else _loop
-    status = loop(q0, dq0, z0, opt.dt, nsteps, tab.A, tab.b, tab.c, ref, dist, model.params,
-                  nominal.params, _exact_scale(model, nominal, sc.nominal_scale),
-                  model.mass_matrix_kernel, model.bias_kernel,
-                  sc.plant.friction.as_array(), sc.law.torque, sc.law.zdot, sc.gains, hold,
-                  DIVERGENCE_BOUND[0], DIVERGENCE_BOUND[1], T_q, T_dq, T_z, T_tau, T_qdd)
+    scale = _exact_scale(model, nominal, sc.nominal_scale)
+    fric = sc.plant.friction.as_array()
+    kernels = (model.mass_matrix_kernel, model.bias_kernel, sc.law.torque, sc.law.zdot)
+    cached = compiled_loop(*kernels) if model.compiled else None
+    common = (q0, dq0, z0, opt.dt, nsteps, tab.A, tab.b, tab.c, ref, dist, model.params,
+              nominal.params, scale)
+    tail = (DIVERGENCE_BOUND[0], DIVERGENCE_BOUND[1], T_q, T_dq, T_z, T_tau, T_qdd)
+    if cached is not None:
+        status = cached(*common, fric, sc.gains, hold, *tail)  # = _loop minus the 4 kernels
+    else:
+        loop = _loop_generic if model.compiled else _loop
+        status = loop(*common, kernels[0], kernels[1], fric, kernels[2], kernels[3], sc.gains,
+                      hold, *tail)
     if status >= 0:
         k = max(status - 1, 0)
         raise SimulationDiverged(t[k], T_q[k], T_dq[k], label=f"{sc.name}/{sc.law.label}")

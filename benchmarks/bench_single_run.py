@@ -1,0 +1,155 @@
+"""Time one 15-s BIFTSMC run of paper case 1: smcarm against a plain NumPy loop and SciPy.
+
+Three implementations of the same closed loop (plant Eq. (1) + (52) + (53), BIFTSMC
+Eqs. (17)-(40), circle Eq. (50)):
+
+1. ``smcarm.simulate`` (Numba-compiled, fixed-step DP5 at 1 ms), warm: once with the reference
+   already sampled (the cached case of sweeps and Monte Carlo batches) and once with the
+   reference cache cleared (a new scenario);
+2. the same fixed-step DP5 written as a plain NumPy/Python loop;
+3. ``scipy.integrate.solve_ivp`` (RK45, rtol 1e-8, atol 1e-10, max_step 1 ms).
+
+Prints wall times, ratios against smcarm, and the RMS joint errors of each (so that a fast but
+wrong loop would show). Run: ``python benchmarks/bench_single_run.py``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+import smcarm
+from smcarm.integrators import DP5
+from smcarm.models.planar2r import PAPER_2R_PARAMS as P
+from smcarm.simulator import clear_signal_cache
+
+SC = smcarm.paper_scenario(1, "biftsmc")
+G = dict(alpha1=10.0, alpha2=7.0, beta1=5.0, beta2=0.3, kappa=0.8, Lam=7.0, nu=0.1,
+         xi1=40.0, xi2=40.0, xi3=40.0, floor=1e-6)
+
+
+def model(q, dq):
+    l1, m1, m2, lc1, lc2, I1, I2, g = (P[k] for k in ("l1", "m1", "m2", "lc1", "lc2", "I1",
+                                                         "I2", "g"))
+    c2, s2 = math.cos(q[1]), math.sin(q[1])
+    M = np.array([[I1 + I2 + m1 * lc1**2 + m2 * (l1**2 + lc2**2 + 2 * l1 * lc2 * c2),
+                   I2 + m2 * (lc2**2 + l1 * lc2 * c2)],
+                  [I2 + m2 * (lc2**2 + l1 * lc2 * c2), I2 + m2 * lc2**2]])
+    h = m2 * l1 * lc2 * s2
+    c12 = math.cos(q[0] + q[1])
+    bias = np.array([-h * (2 * dq[0] * dq[1] + dq[1] ** 2) + (m1 * lc1 + m2 * l1) * g
+                     * math.cos(q[0]) + m2 * lc2 * g * c12, h * dq[0] ** 2 + m2 * lc2 * g * c12])
+    return M, bias
+
+
+def reference(t):
+    q, dq, ddq = SC.reference.sample(np.array([t]))
+    return q[0], dq[0], ddq[0]
+
+
+def surface(e, de):
+    a1, a2, b1, b2, k = G["alpha1"], G["alpha2"], G["beta1"], G["beta2"], G["kappa"]
+    phi = (a2 / a1) ** (1 / (1 + k))
+    ae = np.abs(e)
+    A1 = 2 * a1 / (1 + np.exp(-b1 * (ae - phi)))
+    A2 = 2 * a2 / (1 + np.exp(b2 * (ae - phi)))
+    sdot = de + A1 * e + A2 * ae**k * np.sign(e)
+    E1, E2 = np.exp(-b1 * (ae - phi)), np.exp(b2 * (ae - phi))
+    Z = (A1 * de + 2 * a1 * b1 * de * np.sign(e) * E1 / (1 + E1) ** 2 * e
+         + 2 * a2 * k / (1 + E2) * np.maximum(ae, G["floor"]) ** (k - 1) * de
+         - 2 * a2 * b2 * de * E2 / (1 + E2) ** 2 * ae**k)
+    return sdot, Z
+
+
+def rhs(t, x, ref=None):
+    q, dq, s, I, usw = x[0:2], x[2:4], x[4:6], x[6:8], x[8:10]
+    qr, dqr, ddqr = reference(t) if ref is None else ref
+    e, de = q - qr, dq - dqr
+    M, bias = model(q, dq)
+    sdot, Z = surface(e, de)
+    th2 = sdot + G["xi1"] * s
+    vs2 = -s - G["xi2"] * th2 - G["xi1"] * sdot
+    tau = M @ (-Z + ddqr + vs2 - I - usw) + bias
+    F = np.array([-0.5 * math.sin(dq[0]) - 0.5 * dq[0], -0.1 * math.sin(dq[1]) - 0.5 * dq[1]])
+    td = np.array([3 * math.sin(t), math.sin(t)])
+    qdd = np.linalg.solve(M, tau - bias - F - td)
+    th3 = qdd - ddqr + Z - vs2
+    return np.concatenate([dq, qdd, sdot, G["xi3"] * th3 + th2,
+                           (G["Lam"] + G["nu"]) * np.sign(th3)])
+
+
+def x0():
+    q, dq, _ = reference(0.0)
+    return np.concatenate([q, np.zeros(2), np.zeros(6)])
+
+
+def numpy_loop(t_end=15.0, h=1e-3):
+    n = int(round(t_end / h))
+    t = np.arange(n + 1) * h
+    ts = (t[:, None] + DP5.c * h).ravel()
+    qr, dqr, ddqr = SC.reference.sample(ts)            # precomputed, as smcarm does
+    qr, dqr, ddqr = (a.reshape(n + 1, 6, 2) for a in (qr, dqr, ddqr))
+    x = x0()
+    X = np.empty((n + 1, 10))
+    for k in range(n + 1):
+        X[k] = x
+        if k == n:
+            break
+        K = np.empty((6, 10))
+        for j in range(6):
+            xs = x + h * (DP5.A[j, :j] @ K[:j]) if j else x
+            K[j] = rhs(t[k] + DP5.c[j] * h, xs, (qr[k, j], dqr[k, j], ddqr[k, j]))
+        x = x + h * (DP5.b @ K)
+    return t, X
+
+
+def rms(t, q):
+    m = (t >= 1.0) & (t <= 15.0 + 1e-9)
+    qr, _, _ = SC.reference.sample(t[m])
+    return np.sqrt(np.mean((q[m] - qr) ** 2, axis=0))
+
+
+def best_of(fn, repeat):
+    ts = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        out = fn()
+        ts.append(time.perf_counter() - t0)
+    return min(ts), out
+
+
+def main():
+    smcarm.simulate(SC)  # compile / load from cache
+    t_cached, res = best_of(lambda: smcarm.simulate(SC), 10)
+
+    def fresh():
+        clear_signal_cache()
+        return smcarm.simulate(SC)
+
+    t_fresh, _ = best_of(fresh, 5)
+    t_np, (tn, Xn) = best_of(numpy_loop, 1)
+    t0 = time.perf_counter()
+    sol = solve_ivp(rhs, (0.0, 15.0), x0(), method="RK45", rtol=1e-8, atol=1e-10,
+                    max_step=1e-3, t_eval=np.arange(15001) * 1e-3)
+    t_ivp = time.perf_counter() - t0
+
+    e_sm = res.rms_errors()
+    e_np = rms(tn, Xn[:, :2])
+    e_ivp = rms(sol.t, sol.y[:2].T)
+    print("15-s BIFTSMC run, paper case 1, DP5 fixed step 1 ms (solve_ivp: RK45 adaptive)")
+    print(f"{'implementation':38s} {'wall [s]':>10s} {'ratio':>8s}   e_1 RMS     e_2 RMS")
+    rows = [("smcarm (reference cached)", t_cached, e_sm["e_1"], e_sm["e_2"]),
+            ("smcarm (reference sampled anew)", t_fresh, e_sm["e_1"], e_sm["e_2"]),
+            ("plain NumPy loop (same DP5)", t_np, e_np[0], e_np[1]),
+            (f"scipy solve_ivp RK45 ({sol.nfev} evals)", t_ivp, e_ivp[0], e_ivp[1])]
+    for name, tt, a, b in rows:
+        print(f"{name:38s} {tt:10.4f} {tt / t_cached:8.1f}x  {a:.4e}  {b:.4e}")
+    print(f"target: <= 0.020 s per warm run -> smcarm {1e3 * t_cached:.1f} ms "
+          f"({'met' if t_cached <= 0.02 else 'NOT met'})")
+
+
+if __name__ == "__main__":
+    main()

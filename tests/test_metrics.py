@@ -1,0 +1,105 @@
+"""Performance measures (metrics.py) on hand-built Results with hand-computed values."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import smcarm
+from smcarm.metrics import metric_columns, window_mask
+
+
+def _result(t, q, q_ref, tau=None, x=None, x_ref=None, dq=None, dq_ref=None):
+    K = len(t)
+    z2 = np.zeros((K, 2))
+    return smcarm.Result(t=t, q=q, dq=z2 if dq is None else dq, q_ref=q_ref,
+                         dq_ref=z2 if dq_ref is None else dq_ref, ddq_ref=z2,
+                         tau=z2 if tau is None else tau, qdd=z2, z=np.zeros((K, 0)), x=x,
+                         x_ref=x_ref, controller="X", scenario="synthetic")
+
+
+@pytest.fixture
+def grid():
+    """t = 0, 0.1, ..., 20 s; the window [1, 15] is samples 10..150 inclusive (141 samples)."""
+    t = np.linspace(0.0, 20.0, 201)
+    return t, np.arange(10, 151)
+
+
+def test_rms_errors_over_inclusive_window(grid, rng):
+    t, idx = grid
+    q_ref = rng.normal(size=(len(t), 2))
+    err = rng.normal(size=(len(t), 2)) * [1e-3, 2e-3]
+    x_ref = rng.normal(size=(len(t), 2))
+    xerr = rng.normal(size=(len(t), 2)) * [1e-4, 3e-4]
+    res = _result(t, q_ref + err, q_ref, x=x_ref + xerr, x_ref=x_ref)
+    out = smcarm.rms_errors(res, 1.0, 15.0)
+    assert list(out) == ["e_x", "e_y", "e_1", "e_2"]
+    for j, lab in enumerate(("e_1", "e_2")):
+        hand = np.sqrt(sum(err[k, j] ** 2 for k in idx) / len(idx))
+        np.testing.assert_allclose(out[lab], hand, rtol=1e-13)
+    for j, lab in enumerate(("e_x", "e_y")):
+        hand = np.sqrt(sum(xerr[k, j] ** 2 for k in idx) / len(idx))
+        np.testing.assert_allclose(out[lab], hand, rtol=1e-13)
+    # the Result method uses the default window (1, 15)
+    assert res.rms_errors() == out
+
+
+def test_rms_constant_error_and_no_task_space(grid):
+    """A constant error c has RMS |c|; without x only joint columns appear."""
+    t, _ = grid
+    q_ref = np.zeros((len(t), 2))
+    res = _result(t, q_ref + [0.25, -0.5], q_ref)
+    out = smcarm.rms_errors(res, 1.0, 15.0)
+    assert out == pytest.approx({"e_1": 0.25, "e_2": 0.5}, rel=1e-14)
+
+
+def test_window_excludes_outside_samples(grid):
+    """Errors outside [1, 15] (here huge) do not count."""
+    t, idx = grid
+    q_ref = np.zeros((len(t), 2))
+    q = np.full((len(t), 2), 1e3)
+    q[idx] = 2e-3
+    res = _result(t, q, q_ref)
+    assert smcarm.rms_errors(res, 1.0, 15.0)["e_1"] == pytest.approx(2e-3, rel=1e-13)
+
+
+def test_tv_tau_square_wave(grid):
+    """Square wave ±1 switching every 5 samples on joint 1, ±3 every 10 on joint 2: the total
+    variation over the window is (number of switches inside) × (jump)."""
+    t, idx = grid
+    k = np.arange(len(t))
+    tau = np.stack([np.where((k // 5) % 2 == 0, 1.0, -1.0),
+                    np.where((k // 10) % 2 == 0, 3.0, -3.0)], -1)
+    res = _result(t, np.zeros((len(t), 2)), np.zeros((len(t), 2)), tau=tau)
+    # switches between consecutive window samples (k-1, k), k = 11..150
+    sw1 = sum(1 for kk in range(11, 151) if kk % 5 == 0)
+    sw2 = sum(1 for kk in range(11, 151) if kk % 10 == 0)
+    m = smcarm.metrics(res, 1.0, 15.0)
+    assert m["tv_tau"] == pytest.approx(2.0 * sw1 + 6.0 * sw2, rel=1e-15)
+    assert sw1 == 28 and sw2 == 14
+    assert m["tau_max"] == 3.0
+
+
+def test_metrics_columns_and_velocity_rms(grid, rng):
+    t, idx = grid
+    z = np.zeros((len(t), 2))
+    dv = rng.normal(size=(len(t), 2))
+    tau = rng.normal(size=(len(t), 2))
+    tau[0] = [100.0, -200.0]  # outside the window, still counts for tau_max
+    res = _result(t, z, z, tau=tau, dq=dv, dq_ref=z, x=z, x_ref=z)
+    m = res.metrics()
+    assert list(m) == metric_columns(2, ("x", "y"))
+    np.testing.assert_allclose(m["ev_1"], np.sqrt(np.mean(dv[idx, 0] ** 2)), rtol=1e-13)
+    assert m["tau_max"] == 200.0
+    np.testing.assert_allclose(m["tv_tau"], np.abs(np.diff(tau[idx], axis=0)).sum(), rtol=1e-13)
+
+
+def test_window_with_fewer_than_two_samples_raises(grid):
+    t, _ = grid
+    res = _result(t, np.zeros((len(t), 2)), np.zeros((len(t), 2)))
+    for t0, t1 in [(1.0, 1.0), (1.01, 1.09), (30.0, 40.0)]:
+        with pytest.raises(ValueError, match="fewer than two samples"):
+            smcarm.rms_errors(res, t0, t1)
+        with pytest.raises(ValueError):
+            smcarm.metrics(res, t0, t1)
+    assert window_mask(t, 1.0, 1.1).sum() == 2
