@@ -7,7 +7,7 @@ Eqs. (17)-(40), circle Eq. (50)):
    already sampled (the cached case of sweeps and Monte Carlo batches) and once with the
    reference cache cleared (a new scenario);
 2. the same fixed-step DP5 written as a plain NumPy/Python loop;
-3. ``scipy.integrate.solve_ivp`` (RK45, rtol 1e-8, atol 1e-10, max_step 1 ms).
+3. ``scipy.integrate.solve_ivp`` (RK45, rtol 1e-6, atol 1e-9, max_step 1 ms).
 
 Prints wall times, ratios against smcarm, and the RMS joint errors of each (so that a fast but
 wrong loop would show). Run: ``python benchmarks/bench_single_run.py``.
@@ -123,30 +123,32 @@ def best_of(fn, repeat):
 
 def main():
     smcarm.simulate(SC)  # compile / load from cache
+    print("15-s BIFTSMC run, paper case 1, DP5 fixed step 1 ms (solve_ivp: RK45 adaptive)")
+    print(f"{'implementation':40s} {'wall [s]':>9s} {'ratio':>8s}   e_1 RMS     e_2 RMS",
+          flush=True)
     t_cached, res = best_of(lambda: smcarm.simulate(SC), 10)
+    e = res.rms_errors()
+
+    def row(name, tt, a, b):
+        print(f"{name:40s} {tt:9.4f} {tt / t_cached:7.1f}x  {a:.4e}  {b:.4e}", flush=True)
+
+    row("smcarm (reference cached)", t_cached, e["e_1"], e["e_2"])
 
     def fresh():
         clear_signal_cache()
         return smcarm.simulate(SC)
 
     t_fresh, _ = best_of(fresh, 5)
+    row("smcarm (reference sampled anew)", t_fresh, e["e_1"], e["e_2"])
     t_np, (tn, Xn) = best_of(numpy_loop, 1)
+    e_np = rms(tn, Xn[:, :2])
+    row("plain NumPy loop (same DP5)", t_np, e_np[0], e_np[1])
     t0 = time.perf_counter()
-    sol = solve_ivp(rhs, (0.0, 15.0), x0(), method="RK45", rtol=1e-8, atol=1e-10,
+    sol = solve_ivp(rhs, (0.0, 15.0), x0(), method="RK45", rtol=1e-6, atol=1e-9,
                     max_step=1e-3, t_eval=np.arange(15001) * 1e-3)
     t_ivp = time.perf_counter() - t0
-
-    e_sm = res.rms_errors()
-    e_np = rms(tn, Xn[:, :2])
     e_ivp = rms(sol.t, sol.y[:2].T)
-    print("15-s BIFTSMC run, paper case 1, DP5 fixed step 1 ms (solve_ivp: RK45 adaptive)")
-    print(f"{'implementation':38s} {'wall [s]':>10s} {'ratio':>8s}   e_1 RMS     e_2 RMS")
-    rows = [("smcarm (reference cached)", t_cached, e_sm["e_1"], e_sm["e_2"]),
-            ("smcarm (reference sampled anew)", t_fresh, e_sm["e_1"], e_sm["e_2"]),
-            ("plain NumPy loop (same DP5)", t_np, e_np[0], e_np[1]),
-            (f"scipy solve_ivp RK45 ({sol.nfev} evals)", t_ivp, e_ivp[0], e_ivp[1])]
-    for name, tt, a, b in rows:
-        print(f"{name:38s} {tt:10.4f} {tt / t_cached:8.1f}x  {a:.4e}  {b:.4e}")
+    row(f"scipy solve_ivp RK45 ({sol.nfev} evals)", t_ivp, e_ivp[0], e_ivp[1])
     print(f"target: <= 0.020 s per warm run -> smcarm {1e3 * t_cached:.1f} ms "
           f"({'met' if t_cached <= 0.02 else 'NOT met'})")
 

@@ -9,6 +9,9 @@ from .paper import CASE1_RMS
 
 
 def _fmt(v: float) -> str:
+    """Scientific notation for the tiny and huge values these tables hold."""
+    if v != 0 and (abs(v) < 1e-2 or abs(v) >= 1e4):
+        return f"{v:.3e}"
     return f"{v:.4g}"
 
 
