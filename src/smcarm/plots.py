@@ -129,22 +129,21 @@ def paper_figures(results: Sequence, case: int, out_dir: Path) -> list[Path]:
     out_dir = Path(out_dir)
     first = 3 if case == 1 else 11
     c = f"case {case}"
-    specs = [
-        ("path", lambda p: path_figure(results, f"{c}: assigned and actual path", p)),
-        ("error_x", lambda p: error_figure(results, lambda r: r.x_ref[:, 0] - r.x[:, 0],
-                                           f"{c}: end-effector error, X direction", "m", p)),
-        ("error_y", lambda p: error_figure(results, lambda r: r.x_ref[:, 1] - r.x[:, 1],
-                                           f"{c}: end-effector error, Y direction", "m", p)),
-        ("error_q1", lambda p: error_figure(results, lambda r: r.q_ref[:, 0] - r.q[:, 0],
-                                            f"{c}: joint 1 position error", "rad", p)),
-        ("error_q2", lambda p: error_figure(results, lambda r: r.q_ref[:, 1] - r.q[:, 1],
-                                            f"{c}: joint 2 position error", "rad", p)),
-        ("error_dq1", lambda p: error_figure(results, lambda r: r.dq_ref[:, 0] - r.dq[:, 0],
-                                             f"{c}: joint 1 velocity error", "rad/s", p)),
-        ("error_dq2", lambda p: error_figure(results, lambda r: r.dq_ref[:, 1] - r.dq[:, 1],
-                                             f"{c}: joint 2 velocity error", "rad/s", p)),
-        ("torque", lambda p: torque_figure(results, f"{c}: control inputs", p)),
-    ]
+    def err(kind, j):
+        ref, act = {"x": ("x_ref", "x"), "q": ("q_ref", "q"), "dq": ("dq_ref", "dq")}[kind]
+        return lambda r: getattr(r, ref)[:, j] - getattr(r, act)[:, j]
+
+    # (file suffix, signal, title, unit) in the paper's order: X, Y, q1, q2, q̇1, q̇2
+    errors = [("error_x", err("x", 0), "end-effector error, X direction", "m"),
+              ("error_y", err("x", 1), "end-effector error, Y direction", "m"),
+              ("error_q1", err("q", 0), "joint 1 position error", "rad"),
+              ("error_q2", err("q", 1), "joint 2 position error", "rad"),
+              ("error_dq1", err("dq", 0), "joint 1 velocity error", "rad/s"),
+              ("error_dq2", err("dq", 1), "joint 2 velocity error", "rad/s")]
+    specs = [("path", lambda p: path_figure(results, f"{c}: assigned and actual path", p))]
+    specs += [(name, lambda p, s=sig, t=title, u=unit: error_figure(results, s, f"{c}: {t}", u, p))
+              for name, sig, title, unit in errors]
+    specs.append(("torque", lambda p: torque_figure(results, f"{c}: control inputs", p)))
     paths = []
     for k, (name, make) in enumerate(specs):
         p = out_dir / f"fig{first + k:02d}_case{case}_{name}.png"
