@@ -1,0 +1,389 @@
+"""Any fixed-base serial robot from a URDF, with Pinocchio computing the rigid-body dynamics.
+
+:func:`urdf_model` turns a URDF file (or the name of a built-in robot, see :data:`BUILTIN`) into
+a :class:`~smcarm.models.base.RobotModel` like the closed-form 2R arm: the same two kernels
+(``M(q)`` and ``C(q, q̇) q̇ + G(q)``), task-space functions of an end-effector frame, and a
+parameter vector. Controllers and the simulator do not know the difference, except that the
+kernels are Python functions over Pinocchio (``compiled=False``), so the simulator runs its
+Python-path loop.
+
+Parameter vector
+    ``params`` stacks Pinocchio's ten dynamic parameters of every moving body (one body per
+    joint, fixed links merged): ``[m, m c_x, m c_y, m c_z, I_xx, I_xy, I_yy, I_xz, I_yz, I_zz]``
+    with the inertia about the joint frame. ``M``, ``C`` and ``G`` are linear in them, so
+    ``RobotModel.scaled(s)`` multiplies the three by ``s`` (case 2's global model error) and
+    :func:`scale_links` scales each body separately (per-link model error).
+
+The kernels look the parameter vector up by identity in a small table of Pinocchio models
+(one per distinct parameter vector, built on first use): treat ``params`` as immutable, as
+everywhere in smcarm.
+
+Pinocchio (PyPI ``pin``) and ``example-robot-data`` are the optional ``urdf`` extra; this module
+imports them only when called, and says how to install them if they are missing. Nothing is
+downloaded: example-robot-data's URDF files come with its wheel, and only the kinematic and
+inertial data of a URDF are read (no meshes).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import ScenarioError
+from .base import RobotModel
+
+N_DYN = 10  # dynamic parameters per body (Pinocchio's toDynamicParameters)
+
+
+@dataclass(frozen=True)
+class RobotSpec:
+    """A built-in robot: where its URDF is and which part of it smcarm drives.
+
+    Attributes
+    ----------
+    name : str
+        Name used in scenario files (``[robot] name = "ur5"``).
+    urdf : str
+        ``"erd:<path>"`` (inside example-robot-data's ``robots`` folder) or ``"smcarm:<file>"``
+        (shipped in :mod:`smcarm.robots`).
+    joints : tuple of str or None
+        Arm joints, in order; every other joint is locked at zero (``None``: all joints).
+    end_effector : str
+        Frame whose origin is the tracked point.
+    gravity : tuple of float
+        Gravity vector in the world frame [m/s²].
+    task_axes : tuple of int
+        World axes of the task space (``(0, 1, 2)`` for 3-D, ``(0, 1)`` for a planar arm).
+    description : str
+    """
+
+    name: str
+    urdf: str
+    joints: tuple[str, ...] | None
+    end_effector: str
+    gravity: tuple[float, float, float] = (0.0, 0.0, -9.81)
+    task_axes: tuple[int, ...] = (0, 1, 2)
+    description: str = ""
+
+
+#: Robots available by name. ``planar2r-urdf`` is the paper's arm (Table 1) as a URDF.
+BUILTIN: dict[str, RobotSpec] = {
+    s.name: s for s in (
+        RobotSpec("ur5", "erd:ur_description/urdf/ur5_robot.urdf", None, "tool0",
+                  description="Universal Robots UR5 (example-robot-data)"),
+        RobotSpec("panda", "erd:panda_description/urdf/panda.urdf",
+                  tuple(f"panda_joint{i}" for i in range(1, 8)), "panda_hand_tcp",
+                  description="Franka Emika Panda, arm joints only, fingers locked "
+                              "(example-robot-data)"),
+        RobotSpec("planar2r-urdf", "smcarm:planar2r.urdf", None, "tool", (0.0, -9.81, 0.0),
+                  (0, 1), description="the paper's planar 2R arm (Table 1) as a URDF, "
+                                      "shipped with smcarm"),
+    )
+}
+_AXES = "xyz"
+
+
+def import_pinocchio(field: str = "robot"):
+    """Import Pinocchio, or raise a one-line :class:`ScenarioError` naming ``field``."""
+    try:
+        import pinocchio
+    except ImportError:
+        raise ScenarioError("URDF robots need Pinocchio; install the extra: "
+                            "pip install 'smcarm[urdf]'", field=field) from None
+    return pinocchio
+
+
+def example_robot_data_dir(field: str = "robot.name") -> Path:
+    """The ``robots`` folder of the installed ``example-robot-data`` wheel (no Python module:
+    PyPI's wheel ships data files under ``cmeel.prefix/share/example-robot-data``)."""
+    import importlib.metadata as md
+
+    try:
+        dist = md.distribution("example-robot-data")
+    except md.PackageNotFoundError:
+        raise ScenarioError("built-in robots need example-robot-data; install the extra: "
+                            "pip install 'smcarm[urdf]'", field=field) from None
+    root = Path(str(dist.locate_file("cmeel.prefix/share/example-robot-data/robots")))
+    if not root.is_dir():
+        try:  # an install laid out by cmeel elsewhere
+            import cmeel
+
+            root = Path(cmeel.cmeel_prefix()) / "share" / "example-robot-data" / "robots"
+        except (ImportError, AttributeError):
+            pass
+    if not root.is_dir():
+        raise ScenarioError(f"example-robot-data is installed but its robots folder is "
+                            f"missing ({root})", field=field)
+    return root
+
+
+def shipped_urdf(fname: str) -> Path:
+    """Path of a URDF shipped in :mod:`smcarm.robots`."""
+    return Path(str(resources.files("smcarm.robots").joinpath(fname)))
+
+
+def resolve_spec_path(spec: RobotSpec) -> Path:
+    """File of a built-in robot's URDF."""
+    kind, rel = spec.urdf.split(":", 1)
+    if kind == "smcarm":
+        return shipped_urdf(rel)
+    return example_robot_data_dir() / rel
+
+
+class _Backend:
+    """A Pinocchio model of the arm plus one (model, data) pair per parameter vector."""
+
+    def __init__(self, pin, model, fid: int, axes: tuple[int, ...]):
+        self.pin, self.model, self.fid, self.axes = pin, model, fid, list(axes)
+        self.kin = model.createData()  # kinematics only: the parameters do not matter
+        self._table: dict[int, tuple] = {}
+        n = model.nv
+        self.lower = np.tril_indices(n, -1)
+
+    def dynamic_parameters(self) -> np.ndarray:
+        return np.concatenate([self.model.inertias[j].toDynamicParameters()
+                               for j in range(1, self.model.njoints)])
+
+    def get(self, p: np.ndarray):
+        hit = self._table.get(id(p))
+        if hit is not None and hit[0] is p:
+            return hit[1], hit[2]
+        pin = self.pin
+        m = pin.Model(self.model)
+        for j in range(1, m.njoints):
+            m.inertias[j] = pin.Inertia.FromDynamicParameters(
+                np.asarray(p[N_DYN * (j - 1):N_DYN * j], dtype=float))
+        d = m.createData()
+        if len(self._table) > 16:  # bounded: sweeps create many parameter vectors
+            self._table.clear()
+        self._table[id(p)] = (p, m, d)  # holding p keeps its id from being reused
+        return m, d
+
+
+def _make_functions(be: _Backend, n: int):
+    pin = be.pin
+    lower = be.lower
+    LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+    axes = be.axes
+
+    def mass_matrix_kernel(q, p, out):
+        m, d = be.get(p)
+        M = pin.crba(m, d, q)
+        out[:] = M
+        out[lower] = M.T[lower]  # CRBA's upper triangle is the computed one: mirror it
+
+    def bias_kernel(q, dq, p, out):
+        m, d = be.get(p)
+        out[:] = pin.nonLinearEffects(m, d, q, dq)
+
+    def coriolis_matrix(q, dq, p):
+        m, d = be.get(p)
+        return np.array(pin.computeCoriolisMatrix(m, d, np.asarray(q, float),
+                                                  np.asarray(dq, float)))
+
+    def _rows(q):
+        q = np.asarray(q, dtype=float)
+        return q.reshape(-1, n), q.shape[:-1]
+
+    def fk(q, p=None):
+        qq, lead = _rows(q)
+        out = np.empty((len(qq), len(axes)))
+        for k, qk in enumerate(qq):
+            pin.forwardKinematics(be.model, be.kin, qk)
+            out[k] = pin.updateFramePlacement(be.model, be.kin, be.fid).translation[axes]
+        return out.reshape(lead + (len(axes),))
+
+    def jacobian(q, p=None):
+        qq, lead = _rows(q)
+        out = np.empty((len(qq), len(axes), n))
+        for k, qk in enumerate(qq):
+            out[k] = pin.computeFrameJacobian(be.model, be.kin, qk, be.fid, LWA)[axes]
+        return out.reshape(lead + (len(axes), n))
+
+    def jacobian_dot(q, dq, p=None):
+        qq, lead = _rows(q)
+        vv = np.asarray(dq, dtype=float).reshape(-1, n)
+        out = np.empty((len(qq), len(axes), n))
+        for k in range(len(qq)):
+            pin.computeJointJacobiansTimeVariation(be.model, be.kin, qq[k], vv[k])
+            pin.updateFramePlacement(be.model, be.kin, be.fid)
+            out[k] = pin.getFrameJacobianTimeVariation(be.model, be.kin, be.fid, LWA)[axes]
+        return out.reshape(lead + (len(axes), n))
+
+    return mass_matrix_kernel, bias_kernel, coriolis_matrix, fk, jacobian, jacobian_dot
+
+
+@dataclass(frozen=True)
+class UrdfInfo:
+    """What a URDF model knows beyond :class:`RobotModel`: limits and its Pinocchio backend."""
+
+    path: Path
+    end_effector: str
+    lower: np.ndarray
+    upper: np.ndarray
+    velocity_limit: np.ndarray
+    effort_limit: np.ndarray
+    backend: object
+
+
+#: URDF information of models built here, keyed by ``id(model.mass_matrix_kernel)``.
+_INFO: dict[int, UrdfInfo] = {}
+
+
+def info(model: RobotModel) -> UrdfInfo | None:
+    """URDF information (joint limits, backend) of a model built by :func:`urdf_model`."""
+    return _INFO.get(id(model.mass_matrix_kernel))
+
+
+def urdf_model(urdf: str | Path | None = None, *, name: str | None = None,
+               joints: list[str] | tuple[str, ...] | None = None,
+               end_effector: str | None = None,
+               gravity: list[float] | tuple[float, ...] | None = None,
+               task_axes: str | None = None, field: str = "robot") -> RobotModel:
+    """Build a model from a URDF file or a built-in robot.
+
+    Parameters
+    ----------
+    urdf : str or Path, optional
+        URDF file. Give either ``urdf`` or ``name``.
+    name : str, optional
+        A key of :data:`BUILTIN` (``"ur5"``, ``"panda"``, ``"planar2r-urdf"``).
+    joints : sequence of str, optional
+        Arm joints to keep, in order; all other joints are locked at zero. Default: the built-in
+        robot's choice, or every joint of the file.
+    end_effector : str, optional
+        Frame tracked in task space. Default: the built-in's, or the last frame of the file.
+    gravity : sequence of 3 floats, optional
+        World gravity [m/s²]; default ``[0, 0, -9.81]`` (the built-in's for built-ins).
+    task_axes : str, optional
+        World axes of the task space, e.g. ``"xyz"`` (default) or ``"xy"`` for a planar arm.
+    field : str
+        Scenario field named in errors.
+
+    Raises
+    ------
+    ScenarioError
+        Pinocchio missing, unknown name, missing or invalid URDF, unknown joint or frame,
+        a non-revolute/prismatic arm joint.
+
+    Examples
+    --------
+    >>> ur5 = urdf_model(name="ur5")            # doctest: +SKIP
+    >>> ur5.n, ur5.task_labels                  # doctest: +SKIP
+    (6, ('x', 'y', 'z'))
+    """
+    pin = import_pinocchio(field)
+    spec = None
+    if (urdf is None) == (name is None):
+        raise ScenarioError("give exactly one of 'urdf' (a file) and 'name' (a built-in robot)",
+                            field=field)
+    if name is not None:
+        spec = BUILTIN.get(name)
+        if spec is None:
+            raise ScenarioError(f"unknown robot {name!r}; built-in robots: {sorted(BUILTIN)} "
+                                f"(or give a file with 'urdf')", field=f"{field}.name")
+        path = resolve_spec_path(spec)
+        joints = spec.joints if joints is None else joints
+        end_effector = end_effector or spec.end_effector
+        gravity = spec.gravity if gravity is None else gravity
+        task_axes = task_axes or "".join(_AXES[a] for a in spec.task_axes)
+        label = spec.name
+    else:
+        path = Path(urdf)
+        label = path.stem
+    ufield = f"{field}.name" if name is not None else f"{field}.urdf"
+    if not path.is_file():
+        raise ScenarioError(f"URDF file not found: {path}", field=ufield)
+    try:
+        full = pin.buildModelFromUrdf(str(path))
+    except Exception as err:  # Pinocchio raises ValueError/RuntimeError with long messages
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise ScenarioError(f"invalid URDF {path.name}: {first}", field=ufield) from None
+    names = [full.names[j] for j in range(1, full.njoints)]
+    if joints is None:
+        joints = tuple(names)
+    joints = tuple(joints)
+    for jn in joints:
+        if jn not in names:
+            raise ScenarioError(f"no joint {jn!r} in {path.name}; joints: {names}",
+                                field=f"{field}.joints")
+    lock = [full.getJointId(jn) for jn in names if jn not in joints]
+    model = pin.buildReducedModel(full, lock, pin.neutral(full)) if lock else full
+    if [model.names[j] for j in range(1, model.njoints)] != list(joints):
+        # buildReducedModel keeps the file's order; the arm must be given in that order
+        raise ScenarioError(f"joints must be listed in the file's order "
+                            f"{[j for j in names if j in joints]}", field=f"{field}.joints")
+    if model.nq != model.nv or model.nv != len(joints):
+        raise ScenarioError("every arm joint must be a 1-DOF revolute or prismatic joint "
+                            f"(nq = {model.nq}, nv = {model.nv})", field=f"{field}.joints")
+    if not joints:
+        raise ScenarioError("the robot has no moving joint", field=ufield)
+    if end_effector is None:
+        end_effector = model.frames[len(model.frames) - 1].name
+    if not model.existFrame(end_effector):
+        raise ScenarioError(f"no frame {end_effector!r} in {path.name}",
+                            field=f"{field}.end_effector")
+    fid = model.getFrameId(end_effector)
+    g = np.asarray((0.0, 0.0, -9.81) if gravity is None else gravity, dtype=float)
+    if g.shape != (3,) or not np.all(np.isfinite(g)):
+        raise ScenarioError(f"expected 3 finite numbers, got {list(np.ravel(g))}",
+                            field=f"{field}.gravity")
+    model.gravity = pin.Motion(g, np.zeros(3))
+    task_axes = task_axes or "xyz"
+    if (not task_axes or len(set(task_axes)) != len(task_axes)
+            or any(c not in _AXES for c in task_axes)):
+        raise ScenarioError(f"expected distinct letters among 'xyz', got {task_axes!r}",
+                            field=f"{field}.task_axes")
+    axes = tuple(_AXES.index(c) for c in task_axes)
+    be = _Backend(pin, model, fid, axes)
+    n = model.nv
+    mk, bk, cor, fk, jac, jacd = _make_functions(be, n)
+    params = be.dynamic_parameters()
+    if np.any(params[0::N_DYN] <= 0.0):
+        bad = int(np.flatnonzero(params[0::N_DYN] <= 0.0)[0])
+        raise ScenarioError(f"body of joint {joints[bad]!r} has no mass: M(q) would be "
+                            f"singular", field=ufield)
+    rm = RobotModel(
+        name=label, n=n, params=params, mass_matrix_kernel=mk, bias_kernel=bk,
+        inertial_index=tuple(range(len(params))), fk=fk, jacobian=jac, jacobian_dot=jacd,
+        ik=None, coriolis_matrix=cor, task_labels=tuple(task_axes), compiled=False,
+        joint_names=joints,
+    )
+    _INFO[id(mk)] = UrdfInfo(path, end_effector, np.array(model.lowerPositionLimit),
+                             np.array(model.upperPositionLimit),
+                             np.array(model.velocityLimit), np.array(model.effortLimit), be)
+    return rm
+
+
+def scale_links(model: RobotModel, scales: np.ndarray) -> RobotModel:
+    """Copy of a URDF model with body ``i``'s mass and inertia multiplied by ``scales[i]``.
+
+    Each body's ten dynamic parameters scale together, so its centre of mass stays where it is
+    and its inertia stays physical.
+    """
+    scales = np.asarray(scales, dtype=float)
+    if info(model) is None:
+        raise ScenarioError(f"per-link scaling needs a URDF model, got {model.name!r}",
+                            field="nominal.link_scale")
+    if scales.shape != (model.n,):
+        raise ScenarioError(f"expected {model.n} scales, got {scales.shape}",
+                            field="nominal.link_scale")
+    p = model.params.reshape(model.n, N_DYN) * scales[:, None]
+    return replace(model, params=p.ravel())
+
+
+def builtin_table() -> list[tuple[str, int | None, str]]:
+    """``(name, joint count, description)`` of every built-in robot (count ``None`` if its URDF
+    cannot be loaded here), with the closed-form ``planar2r`` first."""
+    rows: list[tuple[str, int | None, str]] = [
+        ("planar2r", 2, "the paper's planar 2R arm, closed-form model (Table 1)")]
+    for spec in BUILTIN.values():
+        try:
+            n = urdf_model(name=spec.name).n
+        except ScenarioError:
+            n = None
+        rows.append((spec.name, n, spec.description))
+    return rows

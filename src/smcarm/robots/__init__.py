@@ -1,0 +1,1 @@
+"""URDF files shipped with smcarm (the paper's arm, ``planar2r.urdf``)."""
