@@ -159,3 +159,419 @@ def _first_unreachable(model: RobotModel, x: np.ndarray) -> int:
         except ScenarioError:
             return k
     return 0
+
+
+# ---- n-joint references ---------------------------------------------------------------------
+
+def _times(t) -> np.ndarray:
+    return np.atleast_1d(np.asarray(t, dtype=float))
+
+
+@dataclass(frozen=True)
+class JointSine:
+    """Joint-space sinusoids: ``q_i(t) = offset_i + Σ_k A_ki sin(ω_ki t + φ_ki)``.
+
+    Parameters
+    ----------
+    offset : ndarray, shape (n,)
+        Mean position [rad].
+    amplitude, frequency, phase : ndarray, shape (K, n)
+        Amplitudes [rad], angular frequencies [rad/s] and phases [rad] of ``K`` terms.
+    """
+
+    offset: np.ndarray
+    amplitude: np.ndarray
+    frequency: np.ndarray
+    phase: np.ndarray
+
+    def sample(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(q, q̇, q̈)`` at times ``t`` (rows = times), exact derivatives."""
+        t = _times(t)
+        arg = t[:, None, None] * self.frequency + self.phase
+        s, c = np.sin(arg), np.cos(arg)
+        q = self.offset + (self.amplitude * s).sum(1)
+        dq = (self.amplitude * self.frequency * c).sum(1)
+        ddq = -(self.amplitude * self.frequency ** 2 * s).sum(1)
+        return q, dq, ddq
+
+
+@dataclass(frozen=True)
+class Quintic:
+    """Point-to-point joint motion through via points, one quintic polynomial per segment.
+
+    The arm is at ``points[0]`` until ``times[0]``, reaches ``points[k]`` at ``times[k]`` and
+    stays at the last point afterwards. Each segment matches position, velocity and acceleration
+    at its ends, so ``q``, ``q̇`` and ``q̈`` are continuous. Velocities at via points are the mean
+    of the two adjacent segments' average slopes (zero where those slopes change sign, so that a
+    via point that is an extremum is not overshot); accelerations at via points are zero; the
+    motion starts and ends at rest.
+
+    Parameters
+    ----------
+    times : ndarray, shape (P,)
+        Strictly increasing times [s].
+    points : ndarray, shape (P, n)
+        Joint positions [rad].
+    """
+
+    times: np.ndarray
+    points: np.ndarray
+
+    def __post_init__(self):
+        T, P = np.asarray(self.times, float), np.asarray(self.points, float)
+        if T.ndim != 1 or len(T) < 2 or P.shape[0] != len(T) or not np.all(np.diff(T) > 0):
+            raise ScenarioError("expected at least two strictly increasing times and one "
+                                "point per time", field="reference.times")
+        slope = np.diff(P, axis=0) / np.diff(T)[:, None]
+        v = np.zeros_like(P)
+        mid = 0.5 * (slope[:-1] + slope[1:])
+        mid[np.sign(slope[:-1]) != np.sign(slope[1:])] = 0.0
+        v[1:-1] = mid
+        object.__setattr__(self, "_v", v)
+
+    def sample(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(q, q̇, q̈)`` at times ``t`` (rows = times)."""
+        t = _times(t)
+        T, P, V = np.asarray(self.times, float), np.asarray(self.points, float), self._v
+        seg = np.clip(np.searchsorted(T, t, side="right") - 1, 0, len(T) - 2)
+        T0, T1 = T[seg], T[seg + 1]
+        D = (T1 - T0)[:, None]
+        s = np.clip((t - T0) / (T1 - T0), 0.0, 1.0)[:, None]
+        q0, q1, v0, v1 = P[seg], P[seg + 1], V[seg] * D, V[seg + 1] * D
+        # quintic in s with zero end accelerations: Hermite basis of position and slope
+        h00 = 1 - 10 * s**3 + 15 * s**4 - 6 * s**5
+        h01 = 10 * s**3 - 15 * s**4 + 6 * s**5
+        h10 = s - 6 * s**3 + 8 * s**4 - 3 * s**5
+        h11 = -4 * s**3 + 7 * s**4 - 3 * s**5
+        d00 = -30 * s**2 + 60 * s**3 - 30 * s**4
+        d10 = 1 - 18 * s**2 + 32 * s**3 - 15 * s**4
+        d11 = -12 * s**2 + 28 * s**3 - 15 * s**4
+        a00 = -60 * s + 180 * s**2 - 120 * s**3
+        a10 = -36 * s + 96 * s**2 - 60 * s**3
+        a11 = -24 * s + 84 * s**2 - 60 * s**3
+        q = h00 * q0 + h01 * q1 + h10 * v0 + h11 * v1
+        dq = (d00 * q0 - d00 * q1 + d10 * v0 + d11 * v1) / D
+        ddq = (a00 * q0 - a00 * q1 + a10 * v0 + a11 * v1) / D**2
+        outside = ((t < T[0]) | (t > T[-1]))[:, None]
+        dq = np.where(outside, 0.0, dq)
+        ddq = np.where(outside, 0.0, ddq)
+        return q, dq, ddq
+
+
+def _unit(v, field: str) -> np.ndarray:
+    v = np.asarray(v, dtype=float)
+    nv = np.linalg.norm(v)
+    if not nv > 0:
+        raise ScenarioError("expected a non-zero vector", field=field)
+    return v / nv
+
+
+@dataclass(frozen=True)
+class Circle3D:
+    """A circle in space: ``x = c + r (cos(ω t + φ) u + sin(ω t + φ) v)``.
+
+    ``u`` and ``v`` are orthonormal and span the plane normal to ``normal``; ``u`` is the
+    direction of ``start`` (a vector in that plane, default: the projection of the world x axis,
+    or y if the normal is along x).
+    """
+
+    center: np.ndarray
+    radius: float
+    normal: np.ndarray
+    omega: float = 1.0
+    phase: float = 0.0
+    start: np.ndarray | None = None
+
+    def _basis(self):
+        nrm = _unit(self.normal, "reference.normal")
+        s = self.start
+        if s is None:
+            s = np.array([1.0, 0.0, 0.0]) if abs(nrm[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+        u = np.asarray(s, float) - np.dot(s, nrm) * nrm
+        u = _unit(u, "reference.start")
+        return u, np.cross(nrm, u)
+
+    def _trig(self, t, d):
+        a = self.omega * np.asarray(t, dtype=float) + self.phase
+        u, v = self._basis()
+        w = self.omega ** d
+        cs = [np.cos(a), np.sin(a), -np.cos(a), -np.sin(a)]
+        return w * self.radius * (cs[d % 4][..., None] * u + cs[(d + 1) % 4][..., None] * v)
+
+    def position(self, t):
+        return np.asarray(self.center, float) + self._trig(t, 0)
+
+    def velocity(self, t):
+        return self._trig(t, 1)
+
+    def acceleration(self, t):
+        return self._trig(t, 2)
+
+
+@dataclass(frozen=True)
+class Line3D:
+    """Back and forth along a segment: ``x = a + (b − a)(1 − cos(ω t + φ))/2``.
+
+    Starts at ``a`` (for ``φ = 0``) at rest, reaches ``b`` at ``t = π/ω``, and comes back.
+    """
+
+    start: np.ndarray
+    end: np.ndarray
+    omega: float = 1.0
+    phase: float = 0.0
+
+    def _a(self, t):
+        return self.omega * np.asarray(t, dtype=float) + self.phase
+
+    def position(self, t):
+        a, b = np.asarray(self.start, float), np.asarray(self.end, float)
+        return a + (b - a) * (0.5 * (1.0 - np.cos(self._a(t))))[..., None]
+
+    def velocity(self, t):
+        d = np.asarray(self.end, float) - np.asarray(self.start, float)
+        return d * (0.5 * self.omega * np.sin(self._a(t)))[..., None]
+
+    def acceleration(self, t):
+        d = np.asarray(self.end, float) - np.asarray(self.start, float)
+        return d * (0.5 * self.omega ** 2 * np.cos(self._a(t)))[..., None]
+
+
+@dataclass(frozen=True)
+class IKReference:
+    """An end-effector path turned into joint references by numerical inverse kinematics.
+
+    At each time, Newton iterations with damped least squares steps
+    ``Δq = Jᵀ (J Jᵀ + λ² I)⁻¹ (x_d − fk(q))`` on the model's frame Jacobian solve
+    ``fk(q) = x_d`` (position only). An arm with more joints than task coordinates is made
+    square by holding ``hold`` joints at their ``q_init`` values (default: the last ``n − d``
+    joints, so a 6-joint arm tracks a 3-D point with its first three joints and keeps its
+    wrist still); the remaining ``d`` joints are then a locally unique, smooth function of
+    time. Then ``q̇ = J_f⁻¹ ẋ_d`` and ``q̈ = J_f⁻¹ (ẍ_d − J̇ q̇)`` (``J_f``: the columns of the
+    free joints; ``J̇ q̇`` from Pinocchio's classical frame acceleration), which are the exact
+    derivatives of ``q(t)``. Times are solved in increasing order, each one starting from a
+    second-order prediction from the previous one, so the solution stays on the branch of
+    ``q_init``.
+
+    Parameters
+    ----------
+    model : RobotModel
+        A URDF model (:func:`smcarm.models.urdf.urdf_model`).
+    path : Circle, Circle3D or Line3D
+        Desired end-effector positions, in the model's task axes.
+    q_init : ndarray, shape (n,)
+        Initial guess at the first time, and the value of held joints.
+    hold : tuple of int
+        Held joints (0-based).
+    tol : float
+        Position tolerance of the solution [m].
+    max_iter : int
+        Newton iterations allowed per time (the first time gets ten times more).
+    damping : float
+        λ of the damped least-squares step [m].
+    """
+
+    model: RobotModel
+    path: object
+    q_init: np.ndarray
+    hold: tuple[int, ...] | None = None
+    tol: float = 1e-12
+    max_iter: int = 20
+    damping: float = 1e-6
+
+    def task(self, t: np.ndarray) -> np.ndarray:
+        """Desired end-effector position at times ``t``, shape ``(len(t), d)``."""
+        return self.path.position(t)
+
+    def free_joints(self) -> np.ndarray:
+        n, d = self.model.n, len(self.model.task_labels)
+        hold = tuple(range(d, n)) if self.hold is None else tuple(self.hold)
+        free = np.array([i for i in range(n) if i not in hold], dtype=int)
+        if len(free) != d:
+            raise ScenarioError(f"{n} joints minus {len(hold)} held must equal the {d} task "
+                                f"coordinates", field="reference.hold")
+        return free
+
+    def sample(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Joint reference ``(q, q̇, q̈)`` at times ``t`` (any order; rows = times).
+
+        Raises
+        ------
+        ScenarioError
+            IK not converging (target outside the workspace), a singular Jacobian, or a joint
+            limit crossed, naming the time (and the joint).
+        """
+        from .models.urdf import info
+
+        t = _times(t)
+        uinfo = info(self.model)
+        if uinfo is None:
+            raise ScenarioError("inverse kinematics by Jacobian needs a URDF model",
+                                field="reference")
+        be = uinfo.backend
+        pin = be.pin
+        pm, pd, fid = be.model, be.kin, be.fid
+        rows = np.asarray(be.axes, dtype=np.int64)
+        LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+        free = self.free_joints().astype(np.int64)
+        n = self.model.n
+        uniq, inv = np.unique(t, return_inverse=True)
+        X = np.ascontiguousarray(self.path.position(uniq), dtype=float)
+        dX = np.ascontiguousarray(self.path.velocity(uniq), dtype=float)
+        ddX = np.ascontiguousarray(self.path.acceleration(uniq), dtype=float)
+        N = len(uniq)
+        Q, dQ, ddQ = np.empty((N, n)), np.zeros((N, n)), np.zeros((N, n))
+        q = np.asarray(self.q_init, dtype=float).copy()
+        zeros = np.zeros(n)
+        work = np.empty((len(free), len(free) + 2))
+        for k in range(N):
+            if k:
+                _predict(uniq, k, Q, dQ, ddQ, q)
+            limit = self.max_iter * (10 if k == 0 else 1)
+            for it in range(limit + 1):
+                J6 = pin.computeFrameJacobian(pm, pd, q, fid, LWA)
+                res = _ik_step(J6, pd.oMf[fid].translation, X[k], rows, free, q,
+                               self.damping, self.tol, it == limit, work)
+                if res <= self.tol:
+                    break
+                if it == limit:
+                    raise ScenarioError(
+                        f"inverse kinematics did not converge at t = {uniq[k]:.4g} s "
+                        f"(residual {res:.3g} m after {limit} iterations): target "
+                        f"{np.round(X[k], 4).tolist()} m is outside the workspace or at a "
+                        f"singularity", field="reference")
+            _ik_velocity(J6, rows, free, dX[k], dQ[k], work)
+            pin.forwardKinematics(pm, pd, q, dQ[k], zeros)
+            drift = pin.getFrameClassicalAcceleration(pm, pd, fid, LWA).linear
+            ratio = _ik_acceleration(J6, rows, free, ddX[k], drift, ddQ[k], work)
+            if not ratio >= MIN_JACOBIAN_RATIO:
+                raise ScenarioError(
+                    f"the Jacobian is singular on the path at t = {uniq[k]:.4g} s; move the "
+                    f"path away from the workspace boundary", field="reference")
+            Q[k] = q
+        check_limits(self.model, uniq, Q)
+        return Q[inv], dQ[inv], ddQ[inv]
+
+
+def check_limits(model: RobotModel, t: np.ndarray, q: np.ndarray) -> None:
+    """Raise a :class:`ScenarioError` naming the first time and joint where ``q`` leaves the
+    URDF's position limits (no-op for models without limits)."""
+    from .models.urdf import info
+
+    uinfo = info(model)
+    if uinfo is None:
+        return
+    bad = (q < uinfo.lower - 1e-12) | (q > uinfo.upper + 1e-12)
+    if np.any(bad):
+        k, i = np.argwhere(bad)[0]
+        name = model.joint_names[i] if model.joint_names else f"{i + 1}"
+        raise ScenarioError(
+            f"the reference leaves the limits of joint {i + 1} ({name}) at t = {t[k]:.4g} s: "
+            f"q = {q[k, i]:.4g} rad, limits [{uinfo.lower[i]:.4g}, {uinfo.upper[i]:.4g}]",
+            field="reference")
+
+
+@dataclass(frozen=True)
+class LimitChecked:
+    """A joint-space reference whose samples are checked against the model's joint limits."""
+
+    model: RobotModel
+    inner: object
+
+    def sample(self, t):
+        t = _times(t)
+        q, dq, ddq = self.inner.sample(t)
+        check_limits(self.model, t, q)
+        return q, dq, ddq
+
+
+# ---- compiled pieces of the inverse kinematics (small dense algebra, no allocation) ---------
+
+@cached_kernel
+def _predict(t, k, Q, dQ, ddQ, q):
+    """Third-order Taylor prediction of ``q(t_k)`` from the previous solutions (the jerk by a
+    difference of the last two accelerations), so that most times need no Newton step."""
+    h = t[k] - t[k - 1]
+    for i in range(q.shape[0]):
+        jerk = 0.0
+        if k >= 2:
+            jerk = (ddQ[k - 1, i] - ddQ[k - 2, i]) / (t[k - 1] - t[k - 2])
+        q[i] = Q[k - 1, i] + h * (dQ[k - 1, i] + h * (0.5 * ddQ[k - 1, i] + h * jerk / 6.0))
+
+
+@cached_kernel
+def _ik_step(J6, pos, x, rows, free, q, damping, tol, last, work):
+    """Residual ``‖x − fk(q)‖``; above ``tol`` (and not ``last``) also apply one damped
+    least-squares step ``q_f += Jᵀ (J Jᵀ + λ² I)⁻¹ (x − fk(q))`` to the free joints."""
+    d = rows.shape[0]
+    err = np.empty(d)
+    r2 = 0.0
+    for a in range(d):
+        err[a] = x[a] - pos[rows[a]]
+        r2 += err[a] * err[a]
+    res = np.sqrt(r2)
+    if res <= tol or last:
+        return res
+    A = work[:, :d]
+    y = work[:, d]
+    for a in range(d):
+        for b in range(d):
+            acc = 0.0
+            for c in range(d):
+                acc += J6[rows[a], free[c]] * J6[rows[b], free[c]]
+            A[a, b] = acc
+        A[a, a] += damping * damping
+    if not _lu_solve(A, err, y):
+        return np.inf
+    for c in range(d):
+        acc = 0.0
+        for a in range(d):
+            acc += J6[rows[a], free[c]] * y[a]
+        q[free[c]] += acc
+    return res
+
+
+@cached_kernel
+def _ik_velocity(J6, rows, free, dx, dq, work):
+    """``q̇_f = J_f⁻¹ ẋ`` (held joints: 0)."""
+    d = rows.shape[0]
+    A = work[:, :d]
+    b = np.empty(d)
+    y = np.empty(d)
+    for a in range(d):
+        b[a] = dx[a]
+        for c in range(d):
+            A[a, c] = J6[rows[a], free[c]]
+    _lu_solve(A, b, y)
+    for i in range(dq.shape[0]):
+        dq[i] = 0.0
+    for c in range(d):
+        dq[free[c]] = y[c]
+
+
+@cached_kernel
+def _ik_acceleration(J6, rows, free, ddx, drift, ddq, work):
+    """``q̈_f = J_f⁻¹ (ẍ − J̇ q̇)``; returns the Hadamard ratio of ``J_f``."""
+    d = rows.shape[0]
+    A = work[:, :d]
+    b = np.empty(d)
+    y = np.empty(d)
+    norms = 1.0
+    for c in range(d):
+        acc = 0.0
+        for a in range(d):
+            A[a, c] = J6[rows[a], free[c]]
+            acc += A[a, c] ** 2
+        norms *= np.sqrt(acc)
+    for a in range(d):
+        b[a] = ddx[a] - drift[rows[a]]
+    ok = _lu_solve(A, b, y)
+    det = 1.0
+    for a in range(d):
+        det *= abs(A[a, a])
+    for i in range(ddq.shape[0]):
+        ddq[i] = 0.0
+    for c in range(d):
+        ddq[free[c]] = y[c]
+    if not ok or norms == 0.0:
+        return 0.0
+    return det / norms

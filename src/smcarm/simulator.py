@@ -13,8 +13,9 @@ Runge–Kutta method (``dp5`` by default, Simulink's ODE5). Two modes:
 
 Exogenous signals (the reference and the disturbance) depend on time only, so they are evaluated
 once, vectorised, at every stage time before the loop; the loop itself is Numba-compiled for
-compiled models (one specialisation per model/law pair, kept in Numba's on-disk cache) and runs
-as plain Python over the same code for models that are not (e.g. Pinocchio).
+compiled models (one specialisation per model/law pair, kept in Numba's on-disk cache); for models
+that are not (e.g. Pinocchio) :func:`smcarm._pyloop.loop` runs the same algorithm with the time
+stepping in Python and everything between two model calls compiled.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ import numpy as np
 from numba import njit
 
 from ._loopcache import compiled_loop
+from ._pyloop import loop as python_loop
 from .errors import ScenarioError, SimulationDiverged
 from .integrators import TABLEAUX
 from .linalg import lu_solve
@@ -262,7 +264,8 @@ def simulate(scenario) -> Result:
     if cached is not None:
         status = cached(*common, fric, sc.gains, hold, *tail)  # = _loop minus the 4 kernels
     else:
-        loop = _loop_generic if model.compiled else _loop
+        # non-compiled kernels (Pinocchio): the Python-path loop, same algorithm (_pyloop)
+        loop = _loop_generic if model.compiled else python_loop
         status = loop(*common, kernels[0], kernels[1], fric, kernels[2], kernels[3], sc.gains,
                       hold, *tail)
     if status >= 0:

@@ -1,0 +1,168 @@
+"""The closed loop for models whose kernels are not Numba functions (e.g. Pinocchio's).
+
+:func:`loop` is :func:`smcarm.simulator._loop` (same arguments, same stage ordering, same
+continuous and sampled semantics, same records and status) with its time stepping kept in
+Python so that the two model kernels can be any Python callables. Everything between two
+model evaluations (the stage state, the errors, the law's torque, friction, the plant's
+``M q̈ = rhs`` solve, the law's ``ż``, the Runge–Kutta update and the divergence check) runs in
+small compiled helpers, in the same floating-point order as ``_loop``. A stage therefore costs two
+(or four, for a nominal model that is not a scaled copy) model calls plus two compiled calls,
+instead of the thousands of interpreted operations a literal Python run of ``_loop`` takes.
+
+For a compiled model wrapped as non-compiled (its Numba kernels called from Python), the result
+equals the compiled loop's bit for bit; tests/test_pyloop.py checks that to 1e-12.
+
+The helpers that call a law's kernels are compiled once per law and process (a Numba closure;
+the law kernels become compile-time constants). They are small, so that costs well under a
+second, and a process that never simulates a Pinocchio model never compiles them.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from .linalg import lu_solve
+from .plant import friction_kernel
+
+
+@njit(error_model="numpy", cache=True)
+def _stage_state(x, K, A, h, j, n, qs, dqs, zs):
+    """Stage state ``x + h Σ_l A[j, l] K[l]`` split into ``q``, ``q̇``, ``z`` (as ``_loop``)."""
+    nx = x.shape[0]
+    for m in range(nx):
+        acc = x[m]
+        for l in range(j):
+            acc += h * A[j, l] * K[l, m]
+        if m < n:
+            qs[m] = acc
+        elif m < 2 * n:
+            dqs[m - n] = acc
+        else:
+            zs[m - 2 * n] = acc
+
+
+@njit(error_model="numpy", cache=True)
+def _advance(x, K, b, h, hold, sample, dz, n, qmax, dqmax):
+    """Runge–Kutta update of ``x`` in place; True if the new state is bad (as ``_loop``)."""
+    nx = x.shape[0]
+    S = b.shape[0]
+    bad = False
+    for m in range(nx):
+        acc = 0.0
+        for j in range(S):
+            acc += b[j] * K[j, m]
+        x[m] += h * acc
+        if sample and m >= 2 * n:
+            x[m] += hold * h * dz[m - 2 * n]
+        if not np.isfinite(x[m]):
+            bad = True
+        elif m < n and abs(x[m]) > qmax:
+            bad = True
+        elif n <= m < 2 * n and abs(x[m]) > dqmax:
+            bad = True
+    return bad
+
+
+_FINISH: dict[tuple, object] = {}
+
+
+def _stage_finish(torque_k, zdot_k):
+    """Compiled rest of a stage for one law: everything after the model evaluations."""
+    key = (torque_k, zdot_k)
+    fn = _FINISH.get(key)
+    if fn is not None:
+        return fn
+
+    @njit(error_model="numpy")
+    def finish(k, j, t, qs, dqs, zs, ref, dist, Mt, ht, Mh, hh, nom_scale, control, hold,
+               sample, fric, gains, e, de, ddr, fr, rhs, tau, qdd, w, dz, K,
+               T_q, T_dq, T_z, T_tau, T_qdd):
+        n = qs.shape[0]
+        nz = zs.shape[0]
+        for i in range(n):
+            e[i] = qs[i] - ref[k, j, 0, i]
+            de[i] = dqs[i] - ref[k, j, 1, i]
+            ddr[i] = ref[k, j, 2, i]
+        if control:
+            if nom_scale > 0.0:
+                for i in range(n):
+                    hh[i] = nom_scale * ht[i]
+                    for l in range(n):
+                        Mh[i, l] = nom_scale * Mt[i, l]
+            torque_k(t, e, de, ddr, zs, Mh, hh, gains, w, tau)
+        # plant, Eq. (1): M q̈ = τ − C q̇ − G − F(q̇) − τ_d
+        friction_kernel(dqs, fric, fr)
+        for i in range(n):
+            rhs[i] = tau[i] - ht[i] - fr[i] - dist[k, j, i]
+        if not lu_solve(Mt, rhs, qdd):
+            return False
+        for i in range(n):
+            K[j, i] = dqs[i]
+            K[j, n + i] = qdd[i]
+        if hold == 0:
+            zdot_k(t, e, de, ddr, qdd, zs, gains, w, dz)
+            for m in range(nz):
+                K[j, 2 * n + m] = dz[m]
+        else:
+            for m in range(nz):
+                K[j, 2 * n + m] = 0.0
+        if j == 0:
+            for i in range(n):
+                T_q[k, i] = qs[i]
+                T_dq[k, i] = dqs[i]
+                T_tau[k, i] = tau[i]
+                T_qdd[k, i] = qdd[i]
+            for m in range(nz):
+                T_z[k, m] = zs[m]
+            if sample and nz > 0:
+                zdot_k(t, e, de, ddr, qdd, zs, gains, w, dz)
+        return True
+
+    _FINISH[key] = finish
+    return finish
+
+
+def loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, M_k, bias_k,
+         fric, torque_k, zdot_k, gains, hold, qmax, dqmax, T_q, T_dq, T_z, T_tau, T_qdd):
+    """:func:`smcarm.simulator._loop` with Python-callable model kernels ``M_k``, ``bias_k``.
+
+    Same arguments, records and return value (index of the first bad step, ``-1`` when the run
+    completed). ``M_k`` receives the stage's ``q`` and writes into a scratch matrix that the
+    plant's solve overwrites, exactly as in ``_loop``.
+    """
+    finish = _stage_finish(torque_k, zdot_k)
+    n = q0.shape[0]
+    nz = z0.shape[0]
+    S = b.shape[0]
+    x = np.concatenate([q0, dq0, z0]).astype(float)
+    K = np.zeros((S, 2 * n + nz))
+    qs, dqs, zs = np.empty(n), np.empty(n), np.empty(nz)
+    e, de, ddr = np.empty(n), np.empty(n), np.empty(n)
+    Mh, Mt = np.empty((n, n)), np.empty((n, n))
+    hh, ht, fr, rhs = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    tau, qdd = np.zeros(n), np.zeros(n)
+    w = np.empty(8 * n + 8)
+    dz = np.zeros(nz)
+    evaluate_nominal = not nom_scale > 0.0
+    for k in range(nsteps + 1):
+        last = k == nsteps
+        sample = hold > 0 and k % hold == 0
+        for j in range(1 if last else S):
+            _stage_state(x, K, A, h, j, n, qs, dqs, zs)
+            t = (k + c[j]) * h
+            M_k(qs, p_true, Mt)
+            bias_k(qs, dqs, p_true, ht)
+            control = hold == 0 or (j == 0 and sample)
+            if control and evaluate_nominal:
+                M_k(qs, p_nom, Mh)
+                bias_k(qs, dqs, p_nom, hh)
+            if not finish(k, j, t, qs, dqs, zs, ref, dist, Mt, ht, Mh, hh, nom_scale, control,
+                          hold, sample, fric, gains, e, de, ddr, fr, rhs, tau, qdd, w, dz, K,
+                          T_q, T_dq, T_z, T_tau, T_qdd):
+                return k
+        if last:
+            break
+        if _advance(x, K, b, h, hold, sample, dz, n, qmax, dqmax):
+            return k + 1
+    return -1
