@@ -54,12 +54,18 @@ class Disturbance:
         (frequency in rad/s).
     offset : ndarray, shape (n,)
         Constant part [N·m].
+    step_time : ndarray, shape (J,), optional
+        Times [s] of step changes (default: none).
+    step_amplitude : ndarray, shape (J, n), optional
+        Torque added from ``step_time[j]`` on (``t ≥ step_time[j]``) [N·m].
     """
 
     amplitude: np.ndarray
     frequency: np.ndarray
     phase: np.ndarray
     offset: np.ndarray
+    step_time: np.ndarray | None = None
+    step_amplitude: np.ndarray | None = None
 
     @classmethod
     def none(cls, n: int) -> Disturbance:
@@ -70,10 +76,14 @@ class Disturbance:
         """``τ_d`` at times ``t``: shape ``(len(t), n)`` (or ``(n,)`` for a scalar)."""
         t = np.asarray(t, dtype=float)
         arg = t[..., None, None] * self.frequency + self.phase
-        return (self.amplitude * np.sin(arg)).sum(-2) + self.offset
+        out = (self.amplitude * np.sin(arg)).sum(-2) + self.offset
+        if self.step_time is not None and len(self.step_time):
+            on = (t[..., None] >= self.step_time).astype(float)
+            out = out + on @ self.step_amplitude
+        return out
 
     def derivative(self, t: np.ndarray | float) -> np.ndarray:
-        """``dτ_d/dt`` at times ``t``."""
+        """``dτ_d/dt`` at times ``t`` (steps excluded: their derivative is a Dirac pulse)."""
         t = np.asarray(t, dtype=float)
         arg = t[..., None, None] * self.frequency + self.phase
         return (self.amplitude * self.frequency * np.cos(arg)).sum(-2)

@@ -113,7 +113,21 @@ def _read_toml(path: Path, label: str) -> dict:
         raise ScenarioError(f"TOML syntax error: {err}", label) from None
 
 
-def _robot(tab: _Table):
+def _strings(tab: _Table, key: str) -> tuple[str, ...] | None:
+    v = tab.raw(key)
+    if v is None:
+        return None
+    if not isinstance(v, list) or not v or not all(isinstance(x, str) for x in v):
+        raise tab.err(key, f"expected a non-empty list of strings, got {v!r}")
+    return tuple(v)
+
+
+def _robot(tab: _Table, base: Path | None = None):
+    """``[robot]``: the closed-form arm (``model = "planar2r"``, optional ``[robot.params]``),
+    a built-in URDF robot (``name = "ur5"``) or a URDF file (``urdf = "arm.urdf"``, relative to
+    the scenario file, else to smcarm's shipped robots)."""
+    if tab.has("name") or tab.has("urdf"):
+        return _urdf_robot(tab, base)
     tab.string("model", "planar2r", choices={"planar2r"})
     params = tab.table("params")
     over = {k: params.number(k) for k in list(params.data)}
@@ -123,6 +137,57 @@ def _robot(tab: _Table):
         return planar2r(**over)
     except ScenarioError as err:
         raise ScenarioError(err.message, tab.source, err.field) from None
+
+
+def _urdf_robot(tab: _Table, base: Path | None):
+    from ..models.urdf import shipped_urdf, urdf_model
+
+    if tab.has("model"):
+        raise tab.err("model", "give 'model' (closed form) or 'name'/'urdf', not both")
+    name = tab.string("name") if tab.has("name") else None
+    urdf = None
+    if tab.has("urdf"):
+        u = Path(tab.string("urdf"))
+        cands = [u] if u.is_absolute() else [p for p in (base / u if base else None,
+                                                         shipped_urdf(str(u))) if p]
+        urdf = next((c for c in cands if c.is_file()), cands[0])
+    joints = _strings(tab, "joints")
+    ee = tab.string("end_effector") if tab.has("end_effector") else None
+    gravity = tab.vector("gravity", 3, scalar_ok=False) if tab.has("gravity") else None
+    axes = tab.string("task_axes") if tab.has("task_axes") else None
+    tab.finish()
+    try:
+        return urdf_model(urdf, name=name, joints=joints, end_effector=ee, gravity=gravity,
+                          task_axes=axes, field=tab.path)
+    except ScenarioError as err:
+        raise ScenarioError(err.message, tab.source, err.field) from None
+
+
+def _nominal(tab: _Table, model):
+    """``[nominal]``: ``scale`` (global, as case 2), per-link ``link_scale`` and/or a seeded
+    random per-link scale ``1 + U(−link_spread, link_spread)`` (``seed``)."""
+    scale = tab.number("scale", 1.0, lo=0.0, lo_closed=False)
+    links = None
+    if tab.has("link_scale"):
+        links = tab.vector("link_scale", model.n, scalar_ok=False)
+        if np.any(links <= 0):
+            raise tab.err("link_scale", f"expected positive scales, got {list(links)}")
+    spread = tab.number("link_spread", 0.0, lo=0.0, hi=1.0, hi_closed=False)
+    seed = tab.raw("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise tab.err("seed", f"expected a non-negative integer, got {seed!r}")
+    tab.finish()
+    if links is None and spread == 0.0:
+        return (model.scaled(scale) if scale != 1.0 else model), scale
+    from ..models.urdf import info, scale_links
+
+    if info(model) is None:
+        raise tab.err("link_scale" if links is not None else "link_spread",
+                      "per-link model error needs a URDF robot ([robot] name or urdf)")
+    f = np.ones(model.n) if links is None else links
+    if spread > 0.0:
+        f = f * (1.0 + np.random.default_rng(seed).uniform(-spread, spread, model.n))
+    return scale_links(model, scale * f), scale
 
 
 def _plant(tab: _Table, model) -> Plant:
@@ -143,34 +208,135 @@ def _plant(tab: _Table, model) -> Plant:
         freq.append(t.vector("frequency", n, 1.0))
         ph.append(t.vector("phase", n, 0.0))
         t.finish()
+    steps = dt.raw("step", [])
+    if not isinstance(steps, list):
+        raise dt.err("step", "expected an array of tables [[plant.disturbance.step]]")
+    st, sa = [], []
+    for k, term in enumerate(steps):
+        t = _Table(term, tab.source, f"{dt.path}.step[{k}]")
+        st.append(t.number("time", lo=0.0))
+        sa.append(t.vector("amplitude", n))
+        t.finish()
     dt.finish()
     shape = (len(amp), n)
     dist = Disturbance(np.reshape(amp, shape), np.reshape(freq, shape), np.reshape(ph, shape),
-                       offset)
+                       offset, np.asarray(st, dtype=float), np.reshape(sa, (len(sa), n)))
     tab.finish()
     return Plant(model, friction, dist)
 
 
-def _reference(tab: _Table, model) -> TaskSpaceReference:
-    tab.string("type", "circle", choices={"circle"})
-    center = tab.vector("center", 2, scalar_ok=False)
-    circle = Circle(center, tab.number("radius", lo=0.0, lo_closed=False),
-                    tab.number("omega", 1.0), tab.number("phase", 0.0))
-    branch = tab.string("elbow", "down", choices={"down", "up"})
+_REF_TYPES = {"circle", "circle3d", "line", "joint_sine", "quintic"}
+
+
+def _sine_terms(tab: _Table, key: str, n: int):
+    terms = tab.raw(key, [])
+    if not isinstance(terms, list) or not terms:
+        raise tab.err(key, f"expected a non-empty array of tables [[{tab._field(key)}]]")
+    amp, freq, ph = [], [], []
+    for k, term in enumerate(terms):
+        t = _Table(term, tab.source, f"{tab._field(key)}[{k}]")
+        amp.append(t.vector("amplitude", n))
+        freq.append(t.vector("frequency", n, 1.0))
+        ph.append(t.vector("phase", n, 0.0))
+        t.finish()
+    return np.array(amp), np.array(freq), np.array(ph)
+
+
+def _reference(tab: _Table, model):
+    """``[reference]``: a planar ``circle`` (closed form: analytic IK; URDF: numerical IK), a
+    3-D ``circle3d`` or ``line`` (numerical IK), or joint-space ``joint_sine`` / ``quintic``."""
+    from ..references import (
+        Circle3D,
+        IKReference,
+        JointSine,
+        LimitChecked,
+        Line3D,
+        Quintic,
+    )
+
+    n = model.n
+    kind = tab.string("type", "circle", choices=_REF_TYPES)
+    if kind in ("joint_sine", "quintic"):
+        if kind == "joint_sine":
+            offset = tab.vector("offset", n, 0.0)
+            a, f, p = _sine_terms(tab, "sine", n)
+            inner = JointSine(offset, a, f, p)
+        else:
+            times = tab.raw("times")
+            if (not isinstance(times, list) or len(times) < 2
+                    or not all(isinstance(x, _NUM) and not isinstance(x, bool) for x in times)):
+                raise tab.err("times", f"expected a list of at least 2 numbers, got {times!r}")
+            pts = tab.raw("points")
+            if (not isinstance(pts, list) or len(pts) != len(times)
+                    or not all(isinstance(r, list) and len(r) == n
+                               and all(isinstance(x, _NUM) and not isinstance(x, bool)
+                                       for x in r) for r in pts)):
+                raise tab.err("points", f"expected {len(times)} lists of {n} numbers (one per "
+                                        f"time), got {pts!r}")
+            if not all(b > a for a, b in zip(times, times[1:], strict=False)):
+                raise tab.err("times", f"expected strictly increasing times, got {times}")
+            inner = Quintic(np.array(times, float), np.array(pts, float))
+        tab.finish()
+        return LimitChecked(model, inner)
+    d = len(model.task_labels)
+    if kind == "circle":
+        if d != 2:
+            raise tab.err("type", f"'circle' is planar; this robot's task space is "
+                                  f"{''.join(model.task_labels)}: use 'circle3d'")
+        path = Circle(tab.vector("center", 2, scalar_ok=False),
+                      tab.number("radius", lo=0.0, lo_closed=False),
+                      tab.number("omega", 1.0), tab.number("phase", 0.0))
+        if model.ik is not None:
+            branch = tab.string("elbow", "down", choices={"down", "up"})
+            tab.finish()
+            return TaskSpaceReference(model, path, branch)
+    elif d != 3:
+        raise tab.err("type", f"{kind!r} is 3-D; this robot's task space is "
+                              f"{''.join(model.task_labels)}")
+    elif kind == "circle3d":
+        start = tab.vector("start", 3, scalar_ok=False) if tab.has("start") else None
+        path = Circle3D(tab.vector("center", 3, scalar_ok=False),
+                        tab.number("radius", lo=0.0, lo_closed=False),
+                        tab.vector("normal", 3, [0.0, 0.0, 1.0], scalar_ok=False),
+                        tab.number("omega", 1.0), tab.number("phase", 0.0), start)
+        if not np.linalg.norm(path.normal) > 0:
+            raise tab.err("normal", "expected a non-zero vector")
+    else:
+        path = Line3D(tab.vector("start", 3, scalar_ok=False),
+                      tab.vector("end", 3, scalar_ok=False),
+                      tab.number("omega", 1.0), tab.number("phase", 0.0))
+    if model.ik is None and not tab.has("q_init"):
+        raise tab.err("q_init", f"missing required list of {n} numbers: the starting guess "
+                                f"(and branch) of the numerical inverse kinematics")
+    q_init = tab.vector("q_init", n, scalar_ok=False)
+    hold = None
+    if tab.has("hold"):
+        h = tab.raw("hold")
+        if (not isinstance(h, list) or not all(isinstance(i, int) and not isinstance(i, bool)
+                                               and 1 <= i <= n for i in h)
+                or len(set(h)) != len(h)):
+            raise tab.err("hold", f"expected distinct joint numbers in 1..{n}, got {h!r}")
+        hold = tuple(i - 1 for i in h)
+    if len(set(range(n)) - set(hold if hold is not None else range(d, n))) != d:
+        raise tab.err("hold", f"{n} joints minus the held ones must equal the {d} task "
+                              f"coordinates")
+    tol = tab.number("ik_tol", 1e-12, lo=0.0, lo_closed=False, hi=1e-3)
     tab.finish()
-    return TaskSpaceReference(model, circle, branch)
+    return IKReference(model, path, q_init, hold, tol)
 
 
-def scenarios_from_dict(data: dict, source: str = "<scenario>") -> list[Scenario]:
-    """Validate a parsed scenario document and build one :class:`Scenario` per controller."""
+def scenarios_from_dict(data: dict, source: str = "<scenario>",
+                        base: Path | None = None) -> list[Scenario]:
+    """Validate a parsed scenario document and build one :class:`Scenario` per controller.
+
+    ``base`` is the folder relative URDF paths are resolved against (the scenario file's).
+    """
     top = _Table(data, source, "")
     name = top.string("name", Path(source).stem if source != "<scenario>" else "scenario")
     description = top.string("description", "")
-    model = _robot(top.table("robot"))
+    model = _robot(top.table("robot"), base)
     n = model.n
-    nom = top.table("nominal")
-    scale = nom.number("scale", 1.0, lo=0.0, lo_closed=False)
-    nom.finish()
+    nominal, scale = _nominal(top.table("nominal"), model)
     plant = _plant(top.table("plant"), model)
     reference = _reference(top.table("reference", required=True), model)
     ini = top.table("initial")
@@ -196,7 +362,6 @@ def scenarios_from_dict(data: dict, source: str = "<scenario>") -> list[Scenario
     if not ctrl.data:
         raise ScenarioError("expected at least one [controllers.<name>] table", source,
                             "controllers")
-    nominal = model.scaled(scale) if scale != 1.0 else model
     out = []
     for key, gains in ctrl.data.items():
         ctrl.seen.add(key)
@@ -232,7 +397,7 @@ def load_scenarios(path: str | Path) -> list[Scenario]:
     label = str(path)
     data = _read_toml(path, label)
     try:
-        return scenarios_from_dict(data, label)
+        return scenarios_from_dict(data, label, path.parent)
     except ScenarioError as err:
         if err.source is None:
             raise ScenarioError(err.message, label, err.field) from None
