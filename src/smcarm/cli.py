@@ -31,6 +31,7 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--quiet", action="store_true", help="no progress display")
     sub.add_parser("scenarios", help="list the scenario files shipped with smcarm")
     sub.add_parser("controllers", help="list the control laws and their gains")
+    sub.add_parser("robots", help="list the built-in robots and their joint counts")
     return p
 
 
@@ -95,6 +96,14 @@ def _dispatch(args) -> int:
             gains = ", ".join(p.name + ("" if p.default is None else f"={p.default:g}")
                               for p in law.params)
             print(f"{law.key:8s} {law.label:8s} {law.equations:48s} gains: {gains}")
+        return 0
+    if args.command == "robots":
+        from .models.urdf import builtin_table
+
+        for name, n, desc in builtin_table():
+            count = "?" if n is None else str(n)
+            note = "" if n is not None else " (needs: pip install 'smcarm[urdf]')"
+            print(f"{name:14s} {count:>2s} joints  {desc}{note}")
         return 0
     raise AssertionError(args.command)
 

@@ -98,9 +98,54 @@ def path_figure(results: Sequence, title: str = "End-effector path", path=None):
     return _save(fig, path)
 
 
+def path_figure_3d(results: Sequence, title: str = "End-effector path", path=None):
+    """A 3-D path as three projections (x–y, x–z, y–z) plus ``|x_ref − x|`` over time (log)."""
+    fig, axes = plt.subplots(1, 4, figsize=(16, 4.2))
+    ref = results[0].x_ref
+    labels = results[0].task_labels
+    for a, (i, j) in zip(axes[:3], ((0, 1), (0, 2), (1, 2)), strict=True):
+        a.plot(ref[:, i], ref[:, j], "k--", lw=1.5, label="desired")
+        for k, r in enumerate(_ordered(results)):
+            a.plot(r.x[:, i], r.x[:, j], color=_color(r.controller, k), lw=0.9,
+                   label=r.controller)
+        a.set(xlabel=f"{labels[i]} [m]", ylabel=f"{labels[j]} [m]", aspect="equal")
+        a.grid(True, alpha=0.4)
+        a.ticklabel_format(useOffset=False)
+    axes[0].legend(fontsize=7)
+    axes[0].set_title(title, fontsize=10)
+    for k, r in enumerate(_ordered(results)):
+        err = np.linalg.norm(r.x_ref - r.x, axis=1)
+        axes[3].semilogy(r.t, np.maximum(err, _FLOOR), color=_color(r.controller, k), lw=0.8)
+    axes[3].set(xlabel="time [s]", ylabel="|x_ref − x| [m] (log)", title="position error")
+    axes[3].grid(True, alpha=0.4)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
 def torque_figure(results: Sequence, title: str = "Control torques", path=None):
     """Torque of every joint, one panel each, with an inset zoom of 50 ms."""
     n = results[0].n
+    if n > 3:  # many joints: a grid of small panels instead of tall stacked ones
+        cols = 2
+        rows = (n + 1) // 2
+        fig, grid = plt.subplots(rows, cols, figsize=(13, 2.4 * rows + 0.6), squeeze=False,
+                                 sharex=True)
+        for i, ax in enumerate(grid.ravel()):
+            if i >= n:
+                ax.set_visible(False)
+                continue
+            for k, r in enumerate(_ordered(results)):
+                smooth = r.controller not in ("SMC", "NFTSMC")
+                ax.plot(r.t, r.tau[:, i], color=_color(r.controller, k),
+                        lw=1.1 if smooth else 0.4, alpha=1.0 if smooth else 0.55,
+                        label=r.controller)
+            ax.set_ylabel(f"τ{i + 1} [N·m]", fontsize=8)
+            ax.tick_params(labelsize=7)
+            ax.grid(True, alpha=0.4)
+        grid[0, 0].legend(loc="lower left", fontsize=7, ncol=4)
+        fig.suptitle(title)
+        fig.tight_layout()
+        return _save(fig, path)
     fig, axes = plt.subplots(n, 1, figsize=(11, 3.3 * n), squeeze=False)
     for i, ax in enumerate(axes[:, 0]):
         ins = ax.inset_axes([0.62, 0.55, 0.36, 0.4])

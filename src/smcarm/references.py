@@ -295,8 +295,10 @@ class Circle3D:
         a = self.omega * np.asarray(t, dtype=float) + self.phase
         u, v = self._basis()
         w = self.omega ** d
-        cs = [np.cos(a), np.sin(a), -np.cos(a), -np.sin(a)]
-        return w * self.radius * (cs[d % 4][..., None] * u + cs[(d + 1) % 4][..., None] * v)
+        c, s = np.cos(a), np.sin(a)
+        cu = (c, -s, -c, s)[d % 4]  # d-th derivative of cos, and of sin
+        cv = (s, c, -s, -c)[d % 4]
+        return w * self.radius * (cu[..., None] * u + cv[..., None] * v)
 
     def position(self, t):
         return np.asarray(self.center, float) + self._trig(t, 0)

@@ -131,6 +131,11 @@ def run_file(scenarios: Sequence[Scenario], out_dir: str | Path, force: bool = F
         comp.write_csv(out / "metrics.csv")
         plot_comparison(comp.results, out / "overview.png", title=comp.name)
         torque_figure(comp.results, f"{comp.name}: control inputs", out / "torque.png")
-        if comp.results[0].x is not None and comp.results[0].x.shape[1] == 2:
+        x = comp.results[0].x
+        if x is not None and x.shape[1] == 2:
             path_figure(comp.results, f"{comp.name}: end-effector path", out / "path.png")
+        elif x is not None and x.shape[1] == 3:
+            from .plots import path_figure_3d
+
+            path_figure_3d(comp.results, f"{comp.name}: end-effector path", out / "path.png")
     return comp
