@@ -1,0 +1,94 @@
+"""Shipped URDF scenarios, the CLI on them, and bad input (exit status 2)."""
+
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+import pytest
+
+import smcarm
+from smcarm.cli import main
+from smcarm.scenarios import load_scenarios, shipped_path
+
+pin = pytest.importorskip("pinocchio")
+
+
+def test_paper_case1_urdf_matches_closed_form(case1_results):
+    """15 s: CTC to 6 significant digits, the sliding-mode laws within 1 %."""
+    scs = {sc.law.key: sc for sc in load_scenarios(shipped_path("paper-case1-urdf"))}
+    assert not scs["ctc"].plant.model.compiled
+    for key, sc in scs.items():
+        a, b = case1_results[key].metrics(), smcarm.simulate(sc).metrics()
+        assert list(a) == list(b)
+        for col, v in a.items():
+            rel = abs(b[col] - v) / abs(v)
+            assert rel < (5e-7 if key == "ctc" else 1e-2), (key, col, v, b[col])
+
+
+def _short(name, t_end=2.5):
+    return [sc.with_sim(t_end=t_end) for sc in load_scenarios(shipped_path(name))]
+
+
+@pytest.mark.parametrize("name,n,task", [("ur5-circle", 6, ["e_x", "e_y", "e_z"]),
+                                         ("panda-joint-sine", 7, [])])
+def test_shipped_robot_scenarios_write_metrics_and_figures(tmp_path, name, n, task):
+    import dataclasses
+
+    from smcarm.study import run_file
+
+    scs = [dataclasses.replace(sc, window=(1.5, 2.5)) for sc in _short(name)]
+    comp = run_file(scs, tmp_path, progress=False)
+    assert not comp.diverged and len(comp.results) == 4
+    rows = list(csv.reader((tmp_path / "metrics.csv").open()))
+    expect = (["controller", *task] + [f"e_{i}" for i in range(1, n + 1)]
+              + [f"ev_{i}" for i in range(1, n + 1)] + ["tau_max", "tv_tau"])
+    assert rows[0] == expect
+    assert [r[0] for r in rows[1:]] == ["CTC", "SMC", "NFTSMC", "BIFTSMC"]
+    assert all(np.isfinite(float(v)) for r in rows[1:] for v in r[1:])
+    for fig in ("overview.png", "torque.png") + (("path.png",) if task else ()):
+        assert (tmp_path / fig).stat().st_size > 10_000
+    # every controller tracks: joint errors well below the reference's own motion
+    for m in comp.metrics:
+        assert max(m[f"e_{i}"] for i in range(1, n + 1)) < 0.02
+
+
+def test_cli_robots(capsys):
+    assert main(["robots"]) == 0
+    out = capsys.readouterr().out
+    assert "ur5" in out and " 6 joints" in out and "panda" in out and " 7 joints" in out
+
+
+BASE = """
+[robot]
+{robot}
+[reference]
+{reference}
+[controllers.ctc]
+kp = {kp}
+kd = 40
+"""
+GOOD_REF = """type = "joint_sine"
+offset = [0.0, -1.2, 1.5, -1.9, -1.57, 0.0]
+[[reference.sine]]
+amplitude = 0.1"""
+
+
+@pytest.mark.parametrize("robot,reference,kp,field", [
+    ('urdf = "missing.urdf"', GOOD_REF, 400, "robot.urdf"),
+    ('urdf = "bad.urdf"', GOOD_REF, 400, "robot.urdf"),
+    ('name = "kuka"', GOOD_REF, 400, "robot.name"),
+    ('name = "ur5"', GOOD_REF, "[1, 2]", "controllers.ctc.kp"),
+    ('name = "ur5"', 'type = "circle3d"\ncenter = [3.0, 0, 0.3]\nradius = 0.1\n'
+                     'q_init = [0.0, -1.2, 1.5, -1.9, -1.57, 0.0]', 400, "reference"),
+    ('name = "ur5"', 'type = "circle3d"\ncenter = [0.5, 0, 0.3]\nradius = 0.1', 400,
+     "reference.q_init"),
+    ('name = "ur5"\ncolour = "red"', GOOD_REF, 400, "robot.colour"),
+])
+def test_bad_input_exit_2(tmp_path, capsys, robot, reference, kp, field):
+    (tmp_path / "bad.urdf").write_text("<robot name='x'><link name='a'></robot>")
+    f = tmp_path / "s.toml"
+    f.write_text(BASE.format(robot=robot, reference=reference, kp=kp))
+    assert main(["run", str(f), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and f"field '{field}'" in err and str(f) in err
