@@ -108,7 +108,8 @@ def path_figure_3d(results: Sequence, title: str = "End-effector path", path=Non
         for k, r in enumerate(_ordered(results)):
             a.plot(r.x[:, i], r.x[:, j], color=_color(r.controller, k), lw=0.9,
                    label=r.controller)
-        a.set(xlabel=f"{labels[i]} [m]", ylabel=f"{labels[j]} [m]", aspect="equal")
+        a.set(xlabel=f"{labels[i]} [m]", ylabel=f"{labels[j]} [m]")
+        a.set_aspect("equal", adjustable="datalim")  # a flat path keeps a readable panel
         a.grid(True, alpha=0.4)
         a.ticklabel_format(useOffset=False)
     axes[0].legend(fontsize=7)
