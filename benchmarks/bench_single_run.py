@@ -7,7 +7,9 @@ Eqs. (17)-(40), circle Eq. (50)):
    already sampled (the cached case of sweeps and Monte Carlo batches) and once with the
    reference cache cleared (a new scenario);
 2. the same fixed-step DP5 written as a plain NumPy/Python loop;
-3. ``scipy.integrate.solve_ivp`` (RK45, rtol 1e-6, atol 1e-9, max_step 1 ms).
+3. ``scipy.integrate.solve_ivp`` (RK45, rtol 1e-3, atol 1e-6, max_step 1 ms). Tighter
+   tolerances stall on the sliding mode of ``u̇_sw = (Λ+ν) sgn(ϑ3)``: measured here, rtol 1e-6 /
+   atol 1e-9 took 427 310 evaluations (67 s) for the first 0.05 s alone.
 
 Prints wall times, ratios against smcarm, and the RMS joint errors of each (so that a fast but
 wrong loop would show). Run: ``python benchmarks/bench_single_run.py``.
@@ -144,7 +146,7 @@ def main():
     e_np = rms(tn, Xn[:, :2])
     row("plain NumPy loop (same DP5)", t_np, e_np[0], e_np[1])
     t0 = time.perf_counter()
-    sol = solve_ivp(rhs, (0.0, 15.0), x0(), method="RK45", rtol=1e-6, atol=1e-9,
+    sol = solve_ivp(rhs, (0.0, 15.0), x0(), method="RK45", rtol=1e-3, atol=1e-6,
                     max_step=1e-3, t_eval=np.arange(15001) * 1e-3)
     t_ivp = time.perf_counter() - t0
     e_ivp = rms(sol.t, sol.y[:2].T)
