@@ -33,6 +33,13 @@ def _ordered(results: Sequence) -> list:
     return sorted(results, key=lambda r: _DRAW_ORDER.get(r.controller, 99))
 
 
+def _torque_style(label: str) -> dict:
+    """Switching torques fill a band; smooth ones are drawn thicker on top of it."""
+    if label in ("SMC", "NFTSMC"):
+        return {"lw": 0.5, "alpha": 0.55}
+    return {"lw": 1.3, "alpha": 1.0}
+
+
 def _save(fig, path):
     if path is not None:
         fig.savefig(path, dpi=110)
@@ -152,10 +159,7 @@ def torque_figure(results: Sequence, title: str = "Control torques", path=None):
         ins = ax.inset_axes([0.62, 0.55, 0.36, 0.4])
         for k, r in enumerate(_ordered(results)):
             c = _color(r.controller, k)
-            # switching torques fill a band; smooth ones are drawn thicker on top of it
-            smooth = r.controller not in ("SMC", "NFTSMC")
-            ax.plot(r.t, r.tau[:, i], color=c, lw=1.3 if smooth else 0.5,
-                    alpha=1.0 if smooth else 0.55, label=r.controller)
+            ax.plot(r.t, r.tau[:, i], color=c, label=r.controller, **_torque_style(r.controller))
             m = (r.t >= _ZOOM[0]) & (r.t <= _ZOOM[1])
             ins.plot(r.t[m], r.tau[m, i], color=c, lw=0.9)
         ins.set_title(f"zoom {_ZOOM[0]:g}–{_ZOOM[1]:g} s", fontsize=7)
@@ -211,7 +215,7 @@ def plot_comparison(results: Sequence, path=None, title: str | None = None):
             axes[i, 0].semilogy(r.t, np.maximum(np.abs(r.e[:, i]), _FLOOR), color=c, lw=0.7,
                                 label=r.controller)
             axes[i, 1].semilogy(r.t, np.maximum(np.abs(r.de[:, i]), _FLOOR), color=c, lw=0.7)
-            axes[i, 2].plot(r.t, r.tau[:, i], color=c, lw=0.6)
+            axes[i, 2].plot(r.t, r.tau[:, i], color=c, **_torque_style(r.controller))
     for i in range(n):
         axes[i, 0].set_ylabel(f"joint {i + 1}", fontsize=9)
         for a in axes[i]:
