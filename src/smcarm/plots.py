@@ -143,10 +143,8 @@ def torque_figure(results: Sequence, title: str = "Control torques", path=None):
                 ax.set_visible(False)
                 continue
             for k, r in enumerate(_ordered(results)):
-                smooth = r.controller not in ("SMC", "NFTSMC")
-                ax.plot(r.t, r.tau[:, i], color=_color(r.controller, k),
-                        lw=1.1 if smooth else 0.4, alpha=1.0 if smooth else 0.55,
-                        label=r.controller)
+                ax.plot(r.t, r.tau[:, i], color=_color(r.controller, k), label=r.controller,
+                        **_torque_style(r.controller))
             ax.set_ylabel(f"τ{i + 1} [N·m]", fontsize=8)
             ax.tick_params(labelsize=7)
             ax.grid(True, alpha=0.4)
