@@ -12,6 +12,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from .controllers.base import ControlLaw
+from .deployment import Deployment
 from .models.base import RobotModel
 from .plant import Plant
 from .references import TaskSpaceReference
@@ -70,6 +71,8 @@ class Scenario:
     window : tuple of float
         Metric evaluation window [s].
     description, source : str
+    deployment : Deployment
+        Sensor, actuator and estimator conditions of a sampled controller (default: ideal).
     """
 
     name: str
@@ -86,6 +89,7 @@ class Scenario:
     window: tuple[float, float] = (1.0, 15.0)
     description: str = ""
     source: str = "<scenario>"
+    deployment: Deployment = field(default_factory=Deployment)
 
     def __post_init__(self):
         n = self.plant.n
@@ -103,6 +107,10 @@ class Scenario:
         """Copy with some gains changed (validated)."""
         merged = {**self.gains_input, **gains}
         return replace(self, gains=self.law.pack(merged, self.n), gains_input=merged)
+
+    def with_deployment(self, **options) -> Scenario:
+        """Copy with some :class:`~smcarm.deployment.Deployment` fields changed."""
+        return replace(self, deployment=replace(self.deployment, **options))
 
     def with_sim(self, **options) -> Scenario:
         """Copy with some :class:`SimOptions` fields changed."""

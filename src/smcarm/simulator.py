@@ -25,6 +25,7 @@ import numpy as np
 from numba import njit
 
 from ._loopcache import compiled_loop
+from .deployment import actuate, estimate, freeze_winding, measure
 from .errors import ScenarioError, SimulationDiverged
 from .integrators import TABLEAUX
 from .linalg import lu_solve
@@ -36,7 +37,8 @@ DIVERGENCE_BOUND = (1e3, 1e5)
 
 
 def _loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, M_k, bias_k,
-          fric, torque_k, zdot_k, gains, hold, qmax, dqmax, T_q, T_dq, T_z, T_tau, T_qdd):
+          fric, torque_k, zdot_k, gains, hold, dep_i, dep_f, noise, qmax, dqmax, T_q, T_dq, T_z,
+          T_tau, T_qdd):
     """Fixed-step closed loop; fills the ``T_*`` records and returns the index of the first
     non-finite or out-of-bound step (``-1`` when the run completed).
 
@@ -46,6 +48,13 @@ def _loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, 
 
     The state ``x = [q, q̇, z]`` is kept in one vector for the Runge–Kutta update; each stage
     copies it into separate work arrays (no slicing in the hot path, no allocation per step).
+
+    Deployment (issue 3; sampled mode only, ``dep_i[0] = 1``): at each control instant the law
+    sees measured ``q, q̇`` (``deployment.measure``, noise sample ``k // hold`` of ``noise``), its
+    nominal model is evaluated at the measured state, its torque goes through
+    ``deployment.actuate`` (delay, saturation, rate limit), BIFTSMC's ``q̈`` comes from
+    ``deployment.estimate`` when ``dep_i[2] > 0``, and ``deployment.freeze_winding`` protects the
+    internal states when ``dep_i[3] = 1``. ``dep_i[0] = 0`` leaves the loop as it was.
     """
     n = q0.shape[0]
     nz = z0.shape[0]
@@ -72,6 +81,16 @@ def _loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, 
     qdd = np.zeros(n)
     w = np.empty(8 * n + 8)
     dz = np.zeros(nz)
+    deploy = hold > 0 and dep_i[0] > 0
+    qm = np.empty(n)
+    dqm = np.empty(n)
+    cmd = np.zeros(n)
+    pend = np.zeros(n)
+    lim = np.zeros(n)
+    trial = np.zeros(n)
+    zt = np.empty(nz)
+    est = np.zeros((4, n))
+    qdd_est = np.zeros(n)
     for k in range(nsteps + 1):
         last = k == nsteps
         sample = hold > 0 and k % hold == 0
@@ -93,7 +112,17 @@ def _loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, 
                 ddr[i] = ref[k, j, 2, i]
             M_k(qs, p_true, Mt)
             bias_k(qs, dqs, p_true, ht)
-            if hold == 0 or (j == 0 and sample):
+            if deploy and j == 0 and sample:
+                # what a real controller sees: measured state, its own model there
+                measure(qs, dqs, noise, k // hold, dep_f, qm, dqm)
+                for i in range(n):
+                    e[i] = qm[i] - ref[k, j, 0, i]
+                    de[i] = dqm[i] - ref[k, j, 1, i]
+                M_k(qm, p_nom, Mh)
+                bias_k(qm, dqm, p_nom, hh)
+                torque_k(t, e, de, ddr, zs, Mh, hh, gains, w, cmd)
+                actuate(cmd, pend, tau, lim, k == 0, dep_i, dep_f)
+            elif hold == 0 or (j == 0 and sample):
                 if nom_scale > 0.0:
                     for i in range(n):
                         hh[i] = nom_scale * ht[i]
@@ -127,8 +156,20 @@ def _loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, 
                     T_qdd[k, i] = qdd[i]
                 for m in range(nz):
                     T_z[k, m] = zs[m]
-                if sample and nz > 0:
+                if sample and nz > 0 and not deploy:
                     zdot_k(t, e, de, ddr, qdd, zs, gains, w, dz)
+                elif sample and nz > 0:
+                    if dep_i[2] > 0:
+                        estimate(dqm, est, k == 0, hold * h, dep_i, dep_f, qdd_est)
+                    else:
+                        for i in range(n):
+                            qdd_est[i] = qdd[i]
+                    zdot_k(t, e, de, ddr, qdd_est, zs, gains, w, dz)
+                    if dep_i[3] > 0:
+                        for m in range(nz):
+                            zt[m] = zs[m] + hold * h * dz[m]
+                        torque_k(t, e, de, ddr, zt, Mh, hh, gains, w, trial)
+                        freeze_winding(cmd, lim, trial, dz, nz)
         if last:
             break
         bad = False
@@ -173,39 +214,60 @@ def time_grid(t_end: float, dt: float) -> np.ndarray:
     return np.arange(n + 1) * dt
 
 
-_EXO_CACHE: OrderedDict = OrderedDict()
+_REF_CACHE: OrderedDict = OrderedDict()
+_DIST_CACHE: OrderedDict = OrderedDict()
 _EXO_CACHE_SIZE = 4
+
+
+def _cached(cache: OrderedDict, obj, key: tuple, make):
+    """LRU lookup keyed by ``id(obj)`` and the grid; the object is kept to guard against id reuse."""
+    hit = cache.get(key)
+    if hit is not None and hit[0] is obj:
+        cache.move_to_end(key)
+        return hit[1]
+    val = make()
+    val.flags.writeable = False
+    cache[key] = (obj, val)
+    while len(cache) > _EXO_CACHE_SIZE:
+        cache.popitem(last=False)
+    return val
 
 
 def exogenous_signals(reference, disturbance, t: np.ndarray, dt: float, tab) -> tuple:
     """Reference ``(q, q̇, q̈)`` and disturbance at every stage time of every step.
 
     Returns ``ref`` of shape ``(N+1, S, 3, n)`` and ``dist`` of shape ``(N+1, S, n)``. They
-    depend on time only, so they are computed once per (reference, disturbance, grid) and kept
-    in a small cache (read-only arrays): sweeps and Monte Carlo batches that share a reference do
-    not recompute the inverse kinematics.
+    depend on time only, so they are computed once per grid and kept in small caches (read-only
+    arrays). The reference and the disturbance are cached separately: Monte Carlo draws that
+    change the disturbance keep the reference (whose inverse kinematics is the costly part).
     """
-    key = (id(reference), id(disturbance), len(t), float(dt), tab.name)
-    hit = _EXO_CACHE.get(key)
-    if hit is not None and hit[0] is reference and hit[1] is disturbance:
-        _EXO_CACHE.move_to_end(key)
-        return hit[2], hit[3]
-    t_stage = (t[:, None] + tab.c[None, :] * dt).ravel()       # (N+1)·S stage times
-    qr, dqr, ddqr = reference.sample(t_stage)
-    n = qr.shape[1]
-    ref = np.stack([qr, dqr, ddqr], axis=1).reshape(len(t), tab.stages, 3, n)
-    dist = np.ascontiguousarray(disturbance(t_stage).reshape(len(t), tab.stages, n))
-    ref.flags.writeable = False
-    dist.flags.writeable = False
-    _EXO_CACHE[key] = (reference, disturbance, ref, dist)
-    while len(_EXO_CACHE) > _EXO_CACHE_SIZE:
-        _EXO_CACHE.popitem(last=False)
+    grid = (len(t), float(dt), tab.name)
+    t_stage = None
+
+    def stages():
+        nonlocal t_stage
+        if t_stage is None:
+            t_stage = (t[:, None] + tab.c[None, :] * dt).ravel()       # (N+1)·S stage times
+        return t_stage
+
+    def make_ref():
+        qr, dqr, ddqr = reference.sample(stages())
+        n = qr.shape[1]
+        return np.stack([qr, dqr, ddqr], axis=1).reshape(len(t), tab.stages, 3, n)
+
+    def make_dist():
+        d = disturbance(stages())
+        return np.ascontiguousarray(d.reshape(len(t), tab.stages, d.shape[-1]))
+
+    ref = _cached(_REF_CACHE, reference, (id(reference),) + grid, make_ref)
+    dist = _cached(_DIST_CACHE, disturbance, (id(disturbance),) + grid, make_dist)
     return ref, dist
 
 
 def clear_signal_cache() -> None:
     """Forget the cached reference/disturbance samples (see :func:`exogenous_signals`)."""
-    _EXO_CACHE.clear()
+    _REF_CACHE.clear()
+    _DIST_CACHE.clear()
 
 
 def simulate(scenario) -> Result:
@@ -241,6 +303,12 @@ def simulate(scenario) -> Result:
             raise ScenarioError(f"control_period = {opt.control_period} s must be a whole "
                                 f"multiple of dt = {opt.dt} s", field="simulation.control_period")
     n = sc.plant.n
+    dep = sc.deployment
+    if dep.active and hold == 0:
+        raise ScenarioError("deployment options need a sampled controller "
+                            "(simulation.control_period > 0)", field="deployment")
+    dep_i, dep_f = dep.pack(n, opt.control_period)
+    noise = dep.noise(n, nsteps // hold + 1 if hold else 1)
     ref, dist = exogenous_signals(sc.reference, sc.plant.disturbance, t, opt.dt, tab)
     q0 = ref[0, 0, 0] + sc.q0_offset
     dq0 = ref[0, 0, 1] * 0.0 + sc.dq0
@@ -260,11 +328,11 @@ def simulate(scenario) -> Result:
               nominal.params, scale)
     tail = (DIVERGENCE_BOUND[0], DIVERGENCE_BOUND[1], T_q, T_dq, T_z, T_tau, T_qdd)
     if cached is not None:
-        status = cached(*common, fric, sc.gains, hold, *tail)  # = _loop minus the 4 kernels
+        status = cached(*common, fric, sc.gains, hold, dep_i, dep_f, noise, *tail)  # = _loop minus the 4 kernels
     else:
         loop = _loop_generic if model.compiled else _loop
         status = loop(*common, kernels[0], kernels[1], fric, kernels[2], kernels[3], sc.gains,
-                      hold, *tail)
+                      hold, dep_i, dep_f, noise, *tail)
     if status >= 0:
         k = max(status - 1, 0)
         raise SimulationDiverged(t[k], T_q[k], T_dq[k], label=f"{sc.name}/{sc.law.label}")
