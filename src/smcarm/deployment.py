@@ -117,7 +117,9 @@ class Deployment:
         dep_f[_QUANTUM] = 2.0 * math.pi / self.counts_per_rev if self.counts_per_rev > 0 else 0.0
         dep_f[_TAU_MAX] = np.broadcast_to(np.asarray(self.torque_limit, float), (n,))
         rate = np.broadcast_to(np.asarray(self.torque_rate_limit, float), (n,))
-        dep_f[_RATE] = np.where(np.isfinite(rate), rate * period, math.inf)  # max step per sample
+        fin = np.isfinite(rate)
+        dep_f[_RATE] = math.inf
+        dep_f[_RATE, fin] = rate[fin] * period  # largest torque step per sample
         tf = 1.0 / (2.0 * math.pi * self.cutoff_hz)
         dep_f[_FD_A] = period / (period + tf)
         dep_f[_LEV_L] = np.broadcast_to(np.asarray(self.levant_L, float), (n,))

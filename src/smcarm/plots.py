@@ -182,3 +182,41 @@ def plot_comparison(results: Sequence, path=None, title: str | None = None):
         fig.suptitle(title)
     fig.tight_layout()
     return _save(fig, path)
+
+
+def montecarlo_figure(data: dict, metrics: Sequence[str], path=None, title: str | None = None):
+    """Distributions of Monte Carlo metrics: one box plot per metric, one box per controller.
+
+    Parameters
+    ----------
+    data : dict
+        ``{controller: {metric: ndarray of values over the successful runs}}``.
+    metrics : sequence of str
+        Metric names, one panel each; log axis (values span orders of magnitude).
+    path : str or Path, optional
+        PNG to write.
+    """
+    labels = list(data)
+    k = len(metrics)
+    ncol = min(k, 4)
+    nrow = (k + ncol - 1) // ncol
+    fig, axes = plt.subplots(nrow, ncol, figsize=(3.4 * ncol + 0.6, 3.3 * nrow), squeeze=False)
+    for ax, m in zip(axes.ravel(), metrics, strict=False):
+        vals = [np.maximum(data[lab][m], _FLOOR) for lab in labels]
+        keep = [i for i, v in enumerate(vals) if len(v)]
+        if keep:
+            bp = ax.boxplot([vals[i] for i in keep], whis=(5, 95), showfliers=True,
+                            flierprops={"markersize": 2, "alpha": 0.4}, patch_artist=True)
+            for patch, i in zip(bp["boxes"], keep, strict=True):
+                patch.set_facecolor(_color(labels[i], i))
+                patch.set_alpha(0.6)
+            ax.set_xticks(range(1, len(keep) + 1), [labels[i] for i in keep], fontsize=8)
+        ax.set_yscale("log")
+        ax.set_title(m, fontsize=10)
+        ax.grid(True, which="major", axis="y", alpha=0.4)
+    for ax in axes.ravel()[k:]:
+        ax.set_visible(False)
+    if title:
+        fig.suptitle(f"{title} (whiskers 5-95 %)", fontsize=10)
+    fig.tight_layout()
+    return _save(fig, path)

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from ..controllers import get_law
+from ..deployment import ACCELERATION_MODES, ANTI_WINDUP_MODES, Deployment
 from ..errors import ScenarioError
 from ..integrators import TABLEAUX
 from ..models.planar2r import planar2r
@@ -161,6 +162,45 @@ def _reference(tab: _Table, model) -> TaskSpaceReference:
     return TaskSpaceReference(model, circle, branch)
 
 
+def _positive_vector(tab: _Table, key: str, n: int, default, allow_zero: bool = False):
+    v = tab.vector(key, n, default)
+    bad = v < 0 if allow_zero else v <= 0
+    if np.any(bad):
+        rng = ">= 0" if allow_zero else "> 0"
+        raise tab.err(key, f"expected values {rng}, got {list(v)}")
+    return v
+
+
+def _deployment(tab: _Table, n: int, sim: SimOptions) -> Deployment:
+    """The ``[deployment]`` table (issue 3, docs/deployment.md); every option off by default."""
+    delay = tab.raw("delay_samples", 0)
+    if isinstance(delay, bool) or delay not in (0, 1):
+        raise tab.err("delay_samples", f"expected 0 or 1, got {delay!r}")
+    seed = tab.raw("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise tab.err("seed", f"expected a non-negative integer, got {seed!r}")
+    dep = Deployment(
+        delay_samples=int(delay),
+        noise_q=_positive_vector(tab, "noise_q", n, 0.0, allow_zero=True),
+        noise_dq=_positive_vector(tab, "noise_dq", n, 0.0, allow_zero=True),
+        counts_per_rev=tab.number("counts_per_rev", 0.0, lo=0.0),
+        acceleration=tab.string("acceleration", "plant", choices=set(ACCELERATION_MODES)),
+        cutoff_hz=tab.number("cutoff_hz", 50.0, lo=0.0, lo_closed=False),
+        levant_L=_positive_vector(tab, "levant_L", n, 100.0),
+        levant_lambda0=tab.number("levant_lambda0", 1.1, lo=0.0, lo_closed=False),
+        levant_lambda1=tab.number("levant_lambda1", 1.5, lo=0.0, lo_closed=False),
+        torque_limit=_positive_vector(tab, "torque_limit", n, math.inf),
+        torque_rate_limit=_positive_vector(tab, "torque_rate_limit", n, math.inf),
+        anti_windup=tab.string("anti_windup", "conditional", choices=set(ANTI_WINDUP_MODES)),
+        seed=seed,
+    )
+    if dep.active and sim.control_period <= 0:
+        raise tab.err(next(iter(tab.data)), "deployment options need a sampled "
+                      "controller: set simulation.control_period > 0")
+    tab.finish()
+    return dep
+
+
 def scenarios_from_dict(data: dict, source: str = "<scenario>") -> list[Scenario]:
     """Validate a parsed scenario document and build one :class:`Scenario` per controller."""
     top = _Table(data, source, "")
@@ -186,6 +226,8 @@ def scenarios_from_dict(data: dict, source: str = "<scenario>") -> list[Scenario
         control_period=sim_t.number("control_period", 0.0, lo=0.0),
     )
     sim_t.finish()
+    deployment = _deployment(top.table("deployment"), n, sim)
+    top.raw("random")  # the Monte Carlo distributions: validated by smcarm.montecarlo
     met = top.table("metrics")
     win = met.vector("window", 2, [1.0, 15.0], scalar_ok=False)
     if not (0.0 <= win[0] < win[1] <= sim.t_end + 1e-12):
@@ -208,7 +250,7 @@ def scenarios_from_dict(data: dict, source: str = "<scenario>") -> list[Scenario
                             reference=reference, law=law, gains=packed, gains_input=dict(gains),
                             sim=sim, q0_offset=q0_offset, dq0=dq0,
                             window=(float(win[0]), float(win[1])), description=description,
-                            source=source))
+                            source=source, deployment=deployment))
     top.finish()
     # Fail early, with the field named, if the path leaves the workspace or meets a singularity.
     t_check = np.linspace(0.0, sim.t_end, 2001)

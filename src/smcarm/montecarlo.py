@@ -1,0 +1,454 @@
+"""Monte Carlo robustness campaigns: many draws of a scenario's uncertain quantities.
+
+A scenario file marks quantities as random in a ``[random]`` table (docs/montecarlo.md)::
+
+    [random]
+    "nominal.scale" = { dist = "uniform", low = 0.5, high = 0.9 }
+    "plant.disturbance.sine[0].amplitude" = { dist = "uniform", low = [1.5, 0.5], high = [4.5, 1.5] }
+    "initial.q_offset" = { dist = "normal", mean = 0.0, std = 0.01 }
+
+Run ``r`` of a campaign with seed ``S`` draws its values, in the order of the table, from
+``numpy.random.default_rng(SeedSequence([S, r]).spawn(2)[0])``, and its sensor-noise seed from the
+second child. A run therefore depends on ``(S, r)`` only: results are the same whatever the number
+of workers, their order, a resume, or the scheduler. Every controller of the file runs on the same
+draw (common random numbers, so controllers are compared on equal terms).
+
+``runs.csv`` is append-only while the campaign runs (each finished chunk of runs is written with
+one ``write`` then ``flush`` + ``fsync``); a resume drops a torn last line, keeps every complete
+row and runs only the missing ``(run, controller)`` pairs. At the end the file is rewritten sorted
+by ``(run, controller)`` so that it is byte-identical across worker counts.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import io
+import json
+import math
+import os
+import re
+import sys
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from .errors import ScenarioError, SimulationDiverged, SmcarmError
+from .metrics import metric_columns
+from .outputs import OutputExistsError, format_number, write_text_atomic
+from .plant import Disturbance, Friction
+
+DISTRIBUTIONS = {"uniform": ("low", "high"), "normal": ("mean", "std"),
+                 "lognormal": ("mean", "sigma")}
+_VECTOR_QUANTITIES = ("plant.friction.viscous", "plant.friction.coulomb", "plant.friction.sine",
+                      "plant.disturbance.offset", "initial.q_offset", "initial.dq",
+                      "deployment.noise_q", "deployment.noise_dq")
+_SINE = re.compile(r"^plant\.disturbance\.sine\[(\d+)\]\.(amplitude|frequency|phase)$")
+BASE_COLUMNS = ["run", "controller", "status", "t_fail", "message"]
+
+
+@dataclass(frozen=True)
+class RandomEntry:
+    """One random quantity: its dotted name, distribution and parameters (per joint)."""
+
+    name: str
+    dist: str
+    a: np.ndarray
+    b: np.ndarray
+    size: int  # 1 for a scalar quantity, n for a per-joint one
+
+    def columns(self) -> list[str]:
+        return [self.name] if self.size == 1 else [f"{self.name}[{i}]" for i in range(self.size)]
+
+    def draw(self, rng: np.random.Generator) -> np.ndarray:
+        if self.dist == "uniform":
+            return rng.uniform(self.a, self.b)
+        if self.dist == "normal":
+            return rng.normal(self.a, self.b)
+        return rng.lognormal(self.a, self.b)
+
+
+def parse_random(table, n: int, n_sines: int, source: str) -> list[RandomEntry]:
+    """Validate a ``[random]`` table; errors name the file and the dotted field."""
+    if not isinstance(table, dict) or not table:
+        raise ScenarioError("expected a non-empty table [random] of distributions", source,
+                            "random")
+    out = []
+    for name, spec in table.items():
+        field = f"random.{name}"
+        m = _SINE.match(name)
+        if name == "nominal.scale":
+            size = 1
+        elif name in _VECTOR_QUANTITIES:
+            size = n
+        elif m:
+            if int(m.group(1)) >= n_sines:
+                raise ScenarioError(f"the scenario has {n_sines} disturbance sine term(s)",
+                                    source, field)
+            size = n
+        else:
+            raise ScenarioError("unknown random quantity; expected nominal.scale, "
+                                f"{', '.join(_VECTOR_QUANTITIES)} or "
+                                "plant.disturbance.sine[k].amplitude|frequency|phase", source,
+                                field)
+        if not isinstance(spec, dict):
+            raise ScenarioError("expected a table {dist = ..., ...}", source, field)
+        dist = spec.get("dist")
+        if dist not in DISTRIBUTIONS:
+            raise ScenarioError(f"expected dist one of {sorted(DISTRIBUTIONS)}, got {dist!r}",
+                                source, f"{field}.dist")
+        keys = DISTRIBUTIONS[dist]
+        for k in spec:
+            if k != "dist" and k not in keys:
+                raise ScenarioError(f"unknown key; {dist} takes {list(keys)}", source,
+                                    f"{field}.{k}")
+        vals = []
+        for k in keys:
+            v = spec.get(k)
+            f = f"{field}.{k}"
+            if isinstance(v, bool) or v is None:
+                raise ScenarioError("missing required number", source, f)
+            if isinstance(v, int | float):
+                arr = np.full(size, float(v))
+            elif (isinstance(v, list) and size > 1 and len(v) == size
+                  and all(isinstance(x, int | float) and not isinstance(x, bool) for x in v)):
+                arr = np.asarray(v, float)
+            else:
+                want = "a number" if size == 1 else f"a number or a list of {size} numbers"
+                raise ScenarioError(f"expected {want}, got {v!r}", source, f)
+            if not np.all(np.isfinite(arr)):
+                raise ScenarioError("expected finite numbers", source, f)
+            vals.append(arr)
+        a, b = vals
+        if dist == "uniform" and np.any(b < a):
+            raise ScenarioError("expected high >= low", source, f"{field}.high")
+        if dist != "uniform" and np.any(b < 0):
+            raise ScenarioError(f"expected {keys[1]} >= 0", source, f"{field}.{keys[1]}")
+        out.append(RandomEntry(name, dist, a, b, size))
+    return out
+
+
+@dataclass
+class Campaign:
+    """A parsed campaign: the scenario document, its base scenarios and the random entries."""
+
+    doc: dict
+    source: str
+    entries: list[RandomEntry]
+    controllers: list[str]  # law labels, in file order
+
+    @property
+    def draw_columns(self) -> list[str]:
+        return [c for e in self.entries for c in e.columns()]
+
+    def digest(self) -> str:
+        return hashlib.sha1(json.dumps(self.doc, sort_keys=True, default=str).encode()
+                            ).hexdigest()[:16]
+
+
+_BASE: dict[str, list] = {}
+
+
+def _base_scenarios(doc: dict, source: str):
+    """The file's scenarios, built once per process (the reference stays the same object, so its
+    samples stay cached across runs)."""
+    from .scenarios import scenarios_from_dict
+
+    key = hashlib.sha1(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()
+    hit = _BASE.get(key)
+    if hit is None:
+        hit = _BASE[key] = scenarios_from_dict(doc, source)
+    return hit
+
+
+def load_campaign(path: str | Path, controllers: Sequence[str] | None = None) -> Campaign:
+    """Read a scenario file with a ``[random]`` table (raises :class:`ScenarioError`)."""
+    from .scenarios.loader import _read_toml
+
+    path = Path(path)
+    doc = _read_toml(path, str(path))
+    if controllers:
+        ctrl = doc.get("controllers", {})
+        for c in controllers:
+            if c not in ctrl:
+                raise ScenarioError(f"controller {c!r} is not in the file; it has "
+                                    f"{sorted(ctrl)}", str(path), "controllers")
+        doc = {**doc, "controllers": {k: v for k, v in ctrl.items() if k in controllers}}
+    base = _base_scenarios(doc, str(path))
+    if "random" not in doc:
+        raise ScenarioError("missing required table [random] (the quantities to draw)",
+                            str(path), "random")
+    n_sines = base[0].plant.disturbance.amplitude.shape[0]
+    entries = parse_random(doc["random"], base[0].n, n_sines, str(path))
+    return Campaign(doc, str(path), entries, [sc.law.label for sc in base])
+
+
+def draw(entries: Sequence[RandomEntry], seed: int, run: int) -> tuple[dict, int]:
+    """The drawn values of run ``run`` (name → array) and its sensor-noise seed."""
+    ss_draw, ss_noise = np.random.SeedSequence([seed, run]).spawn(2)
+    rng = np.random.default_rng(ss_draw)
+    values = {e.name: e.draw(rng) for e in entries}
+    return values, int(ss_noise.generate_state(1, np.uint64)[0] >> np.uint64(1))
+
+
+def apply_draw(sc, values: dict, noise_seed: int, cache: dict):
+    """Scenario ``sc`` with the drawn values substituted (objects not drawn are kept as they are,
+    so their cached samples are reused). ``cache`` shares the drawn plant between controllers."""
+    plant = cache.get("plant")
+    if plant is None:
+        plant = sc.plant
+        fr, dist = plant.friction, plant.disturbance
+        fkw = {k: values[f"plant.friction.{k}"] for k in ("viscous", "coulomb", "sine")
+               if f"plant.friction.{k}" in values}
+        if fkw:
+            fr = replace(fr, **fkw) if isinstance(fr, Friction) else fr
+        amp, freq, ph = dist.amplitude.copy(), dist.frequency.copy(), dist.phase.copy()
+        changed = False
+        for name, v in values.items():
+            m = _SINE.match(name)
+            if m:
+                k, what = int(m.group(1)), m.group(2)
+                {"amplitude": amp, "frequency": freq, "phase": ph}[what][k] = v
+                changed = True
+        offset = values.get("plant.disturbance.offset", dist.offset)
+        if changed or "plant.disturbance.offset" in values:
+            dist = Disturbance(amp, freq, ph, np.asarray(offset, float))
+        if fkw or dist is not plant.disturbance:
+            plant = replace(plant, friction=fr, disturbance=dist)
+        cache["plant"] = plant
+    kw = {"plant": plant}
+    if "nominal.scale" in values:
+        s = float(values["nominal.scale"][0])
+        if not s > 0:
+            raise ScenarioError(f"drawn nominal.scale = {s:g} is not > 0", field="nominal.scale")
+        kw["nominal"] = plant.model.scaled(s) if s != 1.0 else plant.model
+        kw["nominal_scale"] = s
+    if "initial.q_offset" in values:
+        kw["q0_offset"] = np.asarray(values["initial.q_offset"], float)
+    if "initial.dq" in values:
+        kw["dq0"] = np.asarray(values["initial.dq"], float)
+    dep = {"seed": noise_seed}
+    for k in ("noise_q", "noise_dq"):
+        if f"deployment.{k}" in values:
+            dep[k] = np.maximum(values[f"deployment.{k}"], 0.0)  # a std below 0 means none
+    kw["deployment"] = replace(sc.deployment, **dep)
+    return replace(sc, **kw)
+
+
+def run_chunk(doc: dict, source: str, seed: int, todo: Sequence[tuple[int, Sequence[str]]]
+              ) -> list[list[str]]:
+    """Simulate ``todo`` = [(run, [controller labels])]; return formatted CSV rows.
+
+    Runs in worker processes (local pool or Dask); everything it needs travels as plain data.
+    """
+    from .scenarios.loader import _read_toml  # noqa: F401  (warm the import in workers)
+    from .simulator import simulate
+
+    base = _base_scenarios(doc, source)
+    n_sines = base[0].plant.disturbance.amplitude.shape[0]
+    entries = parse_random(doc["random"], base[0].n, n_sines, source)
+    cols = metric_columns(base[0].n, base[0].plant.model.task_labels)
+    rows = []
+    for run, labels in todo:
+        values, noise_seed = draw(entries, seed, run)
+        drawn = [format_number(x) for e in entries for x in values[e.name]]
+        cache: dict = {}
+        for sc in base:
+            if sc.law.label not in labels:
+                continue
+            head = [str(run), sc.law.label]
+            try:
+                res = simulate(apply_draw(sc, values, noise_seed, cache))
+                m = res.metrics()
+                bad = [c for c in cols if not math.isfinite(m.get(c, math.nan))]
+                if bad:
+                    raise SmcarmError(f"non-finite metric {bad[0]}")
+                rows.append(head + ["ok", "", ""] + drawn + [format_number(m[c]) for c in cols])
+            except SimulationDiverged as err:
+                rows.append(head + ["diverged", format_number(err.t), str(err)] + drawn
+                            + [""] * len(cols))
+            except Exception as err:  # noqa: BLE001 - a failed run is a row, not a crash
+                msg = f"{type(err).__name__}: {err}".replace("\n", " ")
+                rows.append(head + ["error", "", msg] + drawn + [""] * len(cols))
+    return rows
+
+
+def _csv_line(row: Sequence[str]) -> str:
+    buf = io.StringIO()
+    csv.writer(buf, lineterminator="\n").writerow(row)
+    return buf.getvalue()
+
+
+def _read_existing(path: Path, header: list[str]) -> list[list[str]]:
+    """Complete rows of an interrupted ``runs.csv``; the file is cut back to them."""
+    raw = path.read_bytes()
+    end = raw.rfind(b"\n") + 1           # a torn last line has no newline yet
+    text = raw[:end].decode("utf-8")
+    rows = list(csv.reader(io.StringIO(text)))
+    if not rows or rows[0] != header:
+        raise SmcarmError(f"{path}: not a runs.csv of this campaign (header differs)")
+    good = [r for r in rows[1:] if len(r) == len(header)]
+    if end != len(raw) or len(good) != len(rows) - 1:
+        write_text_atomic(path, "".join(_csv_line(r) for r in [header, *good]))
+    return good
+
+
+def _append(fh, rows: list[list[str]]) -> None:
+    fh.write("".join(_csv_line(r) for r in rows))
+    fh.flush()
+    os.fsync(fh.fileno())
+
+
+def run_campaign(scenario: str | Path, out_dir: str | Path, runs: int, seed: int = 0,
+                 workers: int = 1, resume: bool = False, scheduler: str | None = None,
+                 controllers: Sequence[str] | None = None, progress: bool = True,
+                 chunk: int | None = None, figures: bool = True) -> dict:
+    """Run (or finish) a campaign and write ``runs.csv``, ``summary.csv`` and figures.
+
+    Parameters
+    ----------
+    scenario : path
+        Scenario file with a ``[random]`` table.
+    out_dir : path
+        Campaign directory. Refused if it holds files, unless ``resume``.
+    runs, seed : int
+        Number of draws and campaign seed.
+    workers : int
+        Local processes (1 = in this process). Ignored with ``scheduler``.
+    resume : bool
+        Continue the campaign in ``out_dir`` (same scenario and seed), running only missing pairs.
+    scheduler : str, optional
+        Address of a Dask distributed scheduler to run the chunks on.
+    controllers : sequence of str, optional
+        Keys of the controllers to run (default: all in the file).
+    chunk : int, optional
+        Runs per task (default: enough tasks for about 4 per worker, at most 20 runs each).
+
+    Returns
+    -------
+    dict
+        ``{"rows": sorted rows, "summary": summary rows, "columns": header}``.
+    """
+    camp = load_campaign(scenario, controllers)
+    if runs < 1:
+        raise ScenarioError(f"--runs must be >= 1, got {runs}")
+    out = Path(out_dir)
+    base = _base_scenarios(camp.doc, camp.source)
+    cols = metric_columns(base[0].n, base[0].plant.model.task_labels)
+    header = BASE_COLUMNS + camp.draw_columns + cols
+    meta = {"scenario": camp.source, "digest": camp.digest(), "seed": int(seed)}
+    runs_csv, meta_path = out / "runs.csv", out / "campaign.json"
+    existing: list[list[str]] = []
+    if resume and meta_path.exists():
+        old = json.loads(meta_path.read_text())
+        if old.get("digest") != meta["digest"] or old.get("seed") != meta["seed"]:
+            raise SmcarmError(f"{out}: --resume with a different scenario or seed than the "
+                              f"campaign there (seed {old.get('seed')})")
+        if runs_csv.exists():
+            existing = _read_existing(runs_csv, header)
+    else:
+        if out.exists() and (not out.is_dir() or any(out.iterdir())):
+            raise OutputExistsError(f"{out}: campaign directory exists and is not empty; pass "
+                                    "--resume to continue it")
+        out.mkdir(parents=True, exist_ok=True)
+        write_text_atomic(meta_path, json.dumps(meta, indent=1) + "\n")
+    if not runs_csv.exists():
+        write_text_atomic(runs_csv, _csv_line(header))
+    done = {(int(r[0]), r[1]) for r in existing}
+    todo = []
+    for r in range(runs):
+        missing = [c for c in camp.controllers if (r, c) not in done]
+        if missing:
+            todo.append((r, missing))
+    n_pairs = runs * len(camp.controllers)
+    nw = max(1, int(workers))
+    size = chunk or max(1, min(20, math.ceil(len(todo) / (4 * nw))))
+    tasks = [todo[i:i + size] for i in range(0, len(todo), size)]
+    from tqdm import tqdm
+
+    bar = tqdm(total=n_pairs, initial=n_pairs - sum(len(m) for _, m in todo), unit="run",
+               disable=not progress, file=sys.stderr, smoothing=0.1, dynamic_ncols=True)
+    with open(runs_csv, "a", encoding="utf-8", newline="") as fh, bar:
+        def take(rows):
+            _append(fh, rows)
+            bar.update(len(rows))
+
+        args = (camp.doc, camp.source, int(seed))
+        if scheduler:
+            try:
+                from distributed import Client, as_completed as d_completed
+            except ImportError:
+                raise SmcarmError("--scheduler needs dask.distributed: pip install "
+                                  "'smcarm[dist]'") from None
+            with Client(scheduler) as client:
+                futs = [client.submit(run_chunk, *args, t, pure=False) for t in tasks]
+                for f in d_completed(futs):
+                    take(f.result())
+        elif nw == 1 or len(tasks) <= 1:
+            for t in tasks:
+                take(run_chunk(*args, t))
+        else:
+            import multiprocessing as mp
+
+            with ProcessPoolExecutor(nw, mp_context=mp.get_context("spawn")) as pool:
+                futs = [pool.submit(run_chunk, *args, t) for t in tasks]
+                for f in as_completed(futs):
+                    take(f.result())
+    return finalize(out, header, camp, cols, figures)
+
+
+def finalize(out: Path, header: list[str], camp: Campaign, cols: list[str],
+             figures: bool = True) -> dict:
+    """Sort ``runs.csv`` by (run, controller) and write ``summary.csv`` and the figures."""
+    rows = _read_existing(out / "runs.csv", header)
+    order = {c: i for i, c in enumerate(camp.controllers)}
+    rows = sorted({(r[0], r[1]): r for r in rows}.values(),
+                  key=lambda r: (int(r[0]), order.get(r[1], 99)))
+    write_text_atomic(out / "runs.csv", "".join(_csv_line(r) for r in [header, *rows]))
+    summary = summarize(rows, header, camp.controllers, cols)
+    shead = ["controller", "runs", "ok", "diverged", "error", "success_rate"]
+    shead += [f"{c}_{s}" for c in cols for s in ("median", "p95", "worst")]
+    text = _csv_line(shead) + "".join(_csv_line([s.get(k, "") for k in shead]) for s in summary)
+    write_text_atomic(out / "summary.csv", text)
+    if figures:
+        from .plots import montecarlo_figure
+
+        data = _metric_arrays(rows, header, camp.controllers, cols)
+        for group, names in (("errors", [c for c in cols if c.startswith("e_")]),
+                             ("torque", ["tau_max", "tv_tau"])):
+            montecarlo_figure(data, names, out / f"mc_{group}.png",
+                              title=f"{camp.doc.get('name', 'campaign')}: {len(rows)} rows")
+    return {"rows": rows, "summary": summary, "columns": header}
+
+
+def _metric_arrays(rows, header, controllers, cols) -> dict:
+    idx = {c: header.index(c) for c in cols}
+    data = {lab: {c: [] for c in cols} for lab in controllers}
+    for r in rows:
+        if r[2] == "ok" and r[1] in data:
+            for c in cols:
+                data[r[1]][c].append(float(r[idx[c]]))
+    return {lab: {c: np.asarray(v) for c, v in d.items()} for lab, d in data.items()}
+
+
+def summarize(rows, header, controllers, cols) -> list[dict]:
+    """Per controller: counts, success rate, median / 95th percentile / worst of each metric."""
+    data = _metric_arrays(rows, header, controllers, cols)
+    out = []
+    for lab in controllers:
+        mine = [r for r in rows if r[1] == lab]
+        st = [r[2] for r in mine]
+        s = {"controller": lab, "runs": str(len(mine)), "ok": str(st.count("ok")),
+             "diverged": str(st.count("diverged")), "error": str(st.count("error")),
+             "success_rate": format_number(st.count("ok") / len(mine)) if mine else ""}
+        for c in cols:
+            v = data[lab][c]
+            if len(v):
+                s[f"{c}_median"] = format_number(float(np.median(v)))
+                s[f"{c}_p95"] = format_number(float(np.percentile(v, 95)))
+                s[f"{c}_worst"] = format_number(float(np.max(v)))
+        out.append(s)
+    return out
