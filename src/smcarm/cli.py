@@ -7,6 +7,7 @@ diverged (the others are written, the message gives the time and state).
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 from .errors import ScenarioError, SmcarmError
@@ -24,11 +25,28 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--out", required=True, help="output directory")
     r.add_argument("--force", action="store_true", help="write into a non-empty directory")
     r.add_argument("--quiet", action="store_true", help="no progress display")
+    r.add_argument("--realistic", action="store_true", help="also run both cases under the "
+                   "documented realistic deployment (1 kHz, delay, noise, encoder, estimated "
+                   "acceleration, torque limits) and compare against the ideal runs")
     s = sub.add_parser("run", help="run one scenario file (all its controllers)")
     s.add_argument("scenario", help="scenario TOML file (or the name of a shipped one)")
     s.add_argument("--out", required=True, help="output directory")
     s.add_argument("--force", action="store_true", help="write into a non-empty directory")
     s.add_argument("--quiet", action="store_true", help="no progress display")
+    m = sub.add_parser("montecarlo", help="Monte Carlo campaign over a scenario's [random] "
+                       "quantities")
+    m.add_argument("scenario", help="scenario TOML file with a [random] table (or the name of "
+                   "a shipped one)")
+    m.add_argument("--runs", type=int, required=True, help="number of draws")
+    m.add_argument("--seed", type=int, default=0, help="campaign seed (default 0)")
+    m.add_argument("--out", required=True, help="campaign directory")
+    m.add_argument("--workers", type=int, default=os.cpu_count() or 1,
+                   help="local worker processes (default: all cores)")
+    m.add_argument("--resume", action="store_true", help="finish an interrupted campaign")
+    m.add_argument("--scheduler", help="address of a Dask distributed scheduler")
+    m.add_argument("--controllers", help="comma-separated controller keys (default: all)")
+    m.add_argument("--chunk", type=int, help="runs per task (default: automatic)")
+    m.add_argument("--quiet", action="store_true", help="no progress display")
     sub.add_parser("scenarios", help="list the scenario files shipped with smcarm")
     sub.add_parser("controllers", help="list the control laws and their gains")
     return p
@@ -42,6 +60,16 @@ def _resolve_scenario(arg: str):
     if not Path(arg).exists() and arg.removesuffix(".toml") in shipped_names():
         return load_scenarios(shipped_path(arg))
     return load_scenarios(arg)
+
+
+def _resolve_path(arg: str):
+    from pathlib import Path
+
+    from .scenarios import shipped_names, shipped_path
+
+    if not Path(arg).exists() and arg.removesuffix(".toml") in shipped_names():
+        return shipped_path(arg)
+    return Path(arg)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -68,6 +96,29 @@ def _report_diverged(comps) -> int:
 
 
 def _dispatch(args) -> int:
+    if args.command == "reproduce" and args.realistic:
+        from .study import reproduce_realistic
+
+        comps = reproduce_realistic(args.out, force=args.force, progress=not args.quiet)
+        print(f"wrote {args.out}/table3.csv, table5.csv (realistic), table3_ideal.csv, "
+              "table5_ideal.csv, report.md and 16 figures")
+        return _report_diverged([*comps["ideal"].values(), *comps["realistic"].values()])
+    if args.command == "montecarlo":
+        from .montecarlo import run_campaign
+
+        if args.runs < 1 or args.workers < 1 or (args.chunk is not None and args.chunk < 1):
+            raise ScenarioError("--runs, --workers and --chunk must be >= 1")
+        ctrl = ([c.strip().lower() for c in args.controllers.split(",")]
+                if args.controllers else None)
+        res = run_campaign(_resolve_path(args.scenario), args.out, args.runs, seed=args.seed,
+                           workers=args.workers, resume=args.resume, scheduler=args.scheduler,
+                           controllers=ctrl, progress=not args.quiet, chunk=args.chunk)
+        for s in res["summary"]:
+            print(f"{s['controller']:8s} success {float(s['success_rate'] or 0):6.1%}  "
+                  f"median e_1 {s.get('e_1_median', '-')}  median tv_tau "
+                  f"{s.get('tv_tau_median', '-')}")
+        print(f"wrote {args.out}/runs.csv, summary.csv, mc_errors.png, mc_torque.png")
+        return 0
     if args.command == "reproduce":
         from .study import reproduce
 

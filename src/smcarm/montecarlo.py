@@ -4,7 +4,7 @@ A scenario file marks quantities as random in a ``[random]`` table (docs/monteca
 
     [random]
     "nominal.scale" = { dist = "uniform", low = 0.5, high = 0.9 }
-    "plant.disturbance.sine[0].amplitude" = { dist = "uniform", low = [1.5, 0.5], high = [4.5, 1.5] }
+    "plant.disturbance.sine[0].amplitude" = { dist = "uniform", low = [1.5, 0.5], high = [4, 2] }
     "initial.q_offset" = { dist = "normal", mean = 0.0, std = 0.01 }
 
 Run ``r`` of a campaign with seed ``S`` draws its values, in the order of the table, from
@@ -379,7 +379,8 @@ def run_campaign(scenario: str | Path, out_dir: str | Path, runs: int, seed: int
         args = (camp.doc, camp.source, int(seed))
         if scheduler:
             try:
-                from distributed import Client, as_completed as d_completed
+                from distributed import Client
+                from distributed import as_completed as d_completed
             except ImportError:
                 raise SmcarmError("--scheduler needs dask.distributed: pip install "
                                   "'smcarm[dist]'") from None

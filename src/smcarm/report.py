@@ -74,3 +74,47 @@ def write_reproduce_report(path: Path, comps: dict, figures: dict) -> None:
         for p in figures.get(c, []):
             out += [f"![{p.stem}]({p.name})", ""]
     write_text_atomic(Path(path), "\n".join(out))
+
+
+def ratio_table(ideal, real) -> str:
+    """Per controller: ideal and realistic RMS errors and ``tv_tau``, and realistic / ideal."""
+    cols = [c for c in ideal.columns() if c.startswith("e_")] + ["tau_max", "tv_tau"]
+    head = "| controller | " + " | ".join(f"{c} ideal | {c} realistic | ratio" for c in cols)
+    lines = [head + " |", "|---" * (3 * len(cols) + 1) + "|"]
+    tr = real.table()
+    for lab, m in ideal.table().items():
+        r = tr.get(lab)
+        if r is None:
+            lines.append(f"| {lab} | " + " | ".join(f"{_fmt(m[c])} | diverged | -" for c in cols)
+                         + " |")
+            continue
+        cells = []
+        for c in cols:
+            cells += [_fmt(m[c]), _fmt(r[c]), f"{r[c] / m[c]:.3g}" if m[c] else "-"]
+        lines.append(f"| {lab} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def write_realistic_report(path: Path, comps: dict, figures: dict, sim: dict,
+                           deployment: dict) -> None:
+    """``report.md`` of ``smcarm reproduce --realistic``: ideal against realistic."""
+    setting = ", ".join(f"{k} = {v}" for k, v in {**sim, **deployment}.items())
+    out = ["# smcarm: the paper's cases, ideal and under realistic deployment", "",
+           "Ideal: the paper's setting (continuous-time controllers inside every DP5 stage, "
+           "1 ms, true acceleration). Realistic (docs/deployment.md): " + setting + ". "
+           "RMS errors over t in [1, 15] s (Eq. (51)); `tv_tau` is the total variation of the "
+           "applied torque over the window (chattering), `tau_max` the peak |torque|. Ratio = "
+           "realistic / ideal. Units: m, rad, N m.", ""]
+    for c in (1, 2):
+        ideal, real = comps["ideal"][c], comps["realistic"][c]
+        table = "table3" if c == 1 else "table5"
+        out += [f"## Case {c} ({table}.csv realistic, {table}_ideal.csv ideal)", ""]
+        if ideal.results:
+            out += [ratio_table(ideal, real), ""]
+        if real.results:
+            out += ["Realistic: " + ordering_check(real), ""]
+        for d in ideal.diverged + real.diverged:
+            out += [f"- **diverged**: {d}", ""]
+        for p in figures.get(c, []):
+            out += [f"![{p.stem}]({p.name})", ""]
+    write_text_atomic(Path(path), "\n".join(out))

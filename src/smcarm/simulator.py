@@ -220,7 +220,7 @@ _EXO_CACHE_SIZE = 4
 
 
 def _cached(cache: OrderedDict, obj, key: tuple, make):
-    """LRU lookup keyed by ``id(obj)`` and the grid; the object is kept to guard against id reuse."""
+    """LRU lookup keyed by ``id(obj)`` and the grid (the object is kept: ids can be reused)."""
     hit = cache.get(key)
     if hit is not None and hit[0] is obj:
         cache.move_to_end(key)
@@ -328,7 +328,8 @@ def simulate(scenario) -> Result:
               nominal.params, scale)
     tail = (DIVERGENCE_BOUND[0], DIVERGENCE_BOUND[1], T_q, T_dq, T_z, T_tau, T_qdd)
     if cached is not None:
-        status = cached(*common, fric, sc.gains, hold, dep_i, dep_f, noise, *tail)  # = _loop minus the 4 kernels
+        # = _loop minus the 4 kernels
+        status = cached(*common, fric, sc.gains, hold, dep_i, dep_f, noise, *tail)
     else:
         loop = _loop_generic if model.compiled else _loop
         status = loop(*common, kernels[0], kernels[1], fric, kernels[2], kernels[3], sc.gains,

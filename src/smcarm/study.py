@@ -119,6 +119,68 @@ def reproduce(out_dir: str | Path, force: bool = False, progress: bool = True) -
     return comps
 
 
+#: The realistic deployment of ``smcarm reproduce --realistic`` (docs/deployment.md): a 1 kHz
+#: controller with a one-sample computation delay, the plant integrated at 0.2 ms, a 17-bit encoder
+#: plus Gaussian noise on q and dq, BIFTSMC's acceleration from Levant's differentiator, torque and
+#: torque-rate limits with conditional-integration anti-windup.
+REALISTIC_SIM = {"control_period": 1e-3, "dt": 2e-4}
+REALISTIC_DEPLOYMENT = {
+    "delay_samples": 1,
+    "counts_per_rev": 2 ** 17,
+    "noise_q": 1e-5,                     # rad
+    "noise_dq": 1e-3,                    # rad/s
+    "acceleration": "levant",
+    "levant_L": 20.0,                    # rad/s^3, bound on the jerk along the paper's motion
+    "torque_limit": [60.0, 20.0],        # N m
+    "torque_rate_limit": [5000.0, 2000.0],  # N m / s
+    "anti_windup": "conditional",
+    "seed": 2024,
+}
+
+
+def realistic_scenario(sc: Scenario) -> Scenario:
+    """``sc`` under the documented realistic deployment (see ``REALISTIC_DEPLOYMENT``)."""
+    return sc.with_sim(**REALISTIC_SIM).with_deployment(**REALISTIC_DEPLOYMENT)
+
+
+def reproduce_realistic(out_dir: str | Path, force: bool = False, progress: bool = True) -> dict:
+    """Both paper cases, ideal and under the realistic deployment; tables, figures and a report.
+
+    Writes ``table3.csv`` and ``table5.csv`` (realistic), ``table3_ideal.csv`` and
+    ``table5_ideal.csv``, the paper's figures for the realistic runs, and ``report.md`` with the
+    realistic/ideal ratio of every controller's RMS errors and chattering (``tv_tau``).
+
+    Returns
+    -------
+    dict
+        ``{"ideal": {1: Comparison, 2: Comparison}, "realistic": {...}}``.
+    """
+    from .plots import paper_figures
+    from .report import write_realistic_report
+
+    out = prepare_out_dir(out_dir, force)
+    cases = {c: paper_scenarios(c) for c in (1, 2)}
+    n_runs = 2 * sum(len(v) for v in cases.values())
+    comps: dict = {"ideal": {}, "realistic": {}}
+    figures = {}
+    with _progress(n_runs + 2, progress) as bar:
+        for c, scs in cases.items():
+            comps["ideal"][c] = compare(scs, bar)
+            comps["realistic"][c] = compare([realistic_scenario(sc) for sc in scs], bar)
+        for c, comp in comps["realistic"].items():
+            bar.set_description(f"figures case {c}")
+            if comp.results:
+                figures[c] = paper_figures(comp.results, c, out)
+            bar.update(1)
+    for kind, suffix in (("realistic", ""), ("ideal", "_ideal")):
+        for c, comp in comps[kind].items():
+            if comp.results:
+                comp.write_csv(out / f"table{3 if c == 1 else 5}{suffix}.csv")
+    write_realistic_report(out / "report.md", comps, figures, REALISTIC_SIM,
+                           REALISTIC_DEPLOYMENT)
+    return comps
+
+
 def run_file(scenarios: Sequence[Scenario], out_dir: str | Path, force: bool = False,
              progress: bool = True) -> Comparison:
     """Run one scenario file's controllers; write ``metrics.csv`` and figures into ``out_dir``."""
