@@ -1,0 +1,217 @@
+"""Deployment conditions: sensors, actuators, acceleration estimators, anti-windup, loader."""
+
+from __future__ import annotations
+
+import math
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import smcarm
+from smcarm.deployment import Deployment, actuate, estimate_derivative, measure
+from smcarm.study import realistic_scenario
+
+SAMPLED = {"t_end": 2.0, "dt": 1e-3, "control_period": 1e-3}
+
+
+# ---- estimators on known signals -------------------------------------------------------------
+
+def _sin(P, t_end=10.0, noise=0.0, seed=1):
+    t = np.arange(int(round(t_end / P)) + 1) * P
+    f = np.sin(t) + noise * np.random.default_rng(seed).standard_normal(len(t))
+    return t, f
+
+
+@pytest.mark.parametrize("method,kw,tol", [("filtered_difference", {"cutoff_hz": 50.0}, 5e-3),
+                                           ("levant", {"L": 2.0}, 1e-2)])
+def test_estimator_tracks_derivative_of_sine(method, kw, tol):
+    """Noise-free sin(t) at 1 kHz: after 1 s the estimate of d/dt sin = cos is within `tol`
+    (filtered difference: lag T_f + P/2 ≈ 3.7 ms; Levant: O(L P))."""
+    t, f = _sin(1e-3)
+    err = np.abs(estimate_derivative(f, 1e-3, method, **kw) - np.cos(t))[t > 1.0]
+    assert err.max() < tol, err.max()
+
+
+def test_levant_is_exact_in_the_limit():
+    """Levant's differentiator is exact up to its discretisation: error O(L P) shrinks ~10x
+    from P = 1 ms to 0.1 ms (a linear filter's error would only follow its lag)."""
+    errs = []
+    for P in (1e-3, 1e-4):
+        t, f = _sin(P, 6.0)
+        errs.append(np.abs(estimate_derivative(f, P, "levant", L=2.0) - np.cos(t))[t > 2].max())
+    assert errs[1] < errs[0] / 5, errs
+
+
+def test_estimators_with_noise():
+    """sin(t) + N(0, 1e-4²) at 1 kHz: both estimates stay bounded in error (RMS after 1 s),
+    Levant's at the O(√(L ε)) level; the unfiltered difference would be ~0.14 RMS."""
+    t, f = _sin(1e-3, noise=1e-4)
+    raw = np.diff(f) / 1e-3 - np.cos(t[1:])
+    rms = {}
+    for method, kw in (("filtered_difference", {"cutoff_hz": 20.0}), ("levant", {"L": 2.0})):
+        e = (estimate_derivative(f, 1e-3, method, **kw) - np.cos(t))[t > 1.0]
+        rms[method] = float(np.sqrt(np.mean(e ** 2)))
+    assert np.sqrt(np.mean(raw ** 2)) > 0.1
+    assert rms["filtered_difference"] < 0.05, rms
+    assert rms["levant"] < 0.05, rms
+
+
+# ---- sensor and actuator kernels -------------------------------------------------------------
+
+def test_measure_quantizes_and_adds_noise():
+    dep = Deployment(counts_per_rev=1000)
+    _, dep_f = dep.pack(2, 1e-3)
+    noise = np.zeros((1, 2, 2))
+    noise[0, 1] = [0.5, -0.5]
+    qm, dqm = np.empty(2), np.empty(2)
+    q = np.array([0.0031, -1.0])
+    measure(q, np.array([1.0, 2.0]), noise, 0, dep_f, qm, dqm)
+    d = 2 * math.pi / 1000
+    np.testing.assert_allclose(qm, np.round(q / d) * d)
+    np.testing.assert_allclose(dqm, [1.5, 1.5])
+
+
+def test_noise_is_seeded():
+    dep = Deployment(noise_q=1e-3, noise_dq=[1e-2, 2e-2], seed=5)
+    a, b = dep.noise(2, 1000), dep.noise(2, 1000)
+    np.testing.assert_array_equal(a, b)
+    np.testing.assert_allclose(a[:, 1].std(axis=0), [1e-2, 2e-2], rtol=0.1)
+    assert not np.array_equal(a, Deployment(noise_q=1e-3, noise_dq=1e-2, seed=6).noise(2, 1000))
+
+
+def test_actuate_saturation_rate_and_delay():
+    dep = Deployment(delay_samples=1, torque_limit=[10.0, 1.0], torque_rate_limit=[1e3, 1e9])
+    dep_i, dep_f = dep.pack(2, 1e-3)                      # rate 1 N m per sample on joint 1
+    tau, pend, lim = np.zeros(2), np.zeros(2), np.zeros(2)
+    applied = []
+    for k, c in enumerate(([5.0, 5.0], [5.0, -5.0], [-50.0, 0.5], [0.0, 0.0])):
+        actuate(np.array(c), pend, tau, lim, k == 0, dep_i, dep_f)
+        applied.append(tau.copy())
+    # k=0: no previous command, applied as is (clipped); then the previous sample's command
+    np.testing.assert_allclose(applied, [[5, 1], [5, 1], [5, -1], [4, 0.5]])
+
+
+# ---- the closed loop -------------------------------------------------------------------------
+
+def test_default_deployment_changes_nothing(case1_scenarios):
+    sc = case1_scenarios["biftsmc"].with_sim(**SAMPLED)
+    a = smcarm.simulate(sc)
+    b = smcarm.simulate(sc.with_deployment(anti_windup="none", seed=3))
+    np.testing.assert_array_equal(a.q, b.q)
+    np.testing.assert_array_equal(a.tau, b.tau)
+
+
+def test_trivial_deployment_matches_ideal_sampled(case1_scenarios):
+    """Active deployment path with nothing in it (a limit nobody reaches): the same loop."""
+    sc = case1_scenarios["biftsmc"].with_sim(**SAMPLED)
+    a = smcarm.simulate(sc)
+    b = smcarm.simulate(sc.with_deployment(torque_limit=1e9))
+    np.testing.assert_allclose(b.q, a.q, rtol=0, atol=1e-12)
+
+
+def test_limits_hold_in_closed_loop(case1_scenarios):
+    sc = case1_scenarios["smc"].with_sim(**SAMPLED).with_deployment(
+        torque_limit=[50.0, 5.0], torque_rate_limit=[2000.0, 500.0])
+    r = smcarm.simulate(sc)
+    assert np.all(np.abs(r.tau) <= [50.0, 5.0])
+    assert np.all(np.abs(np.diff(r.tau[1:], axis=0)) <= np.array([2.0, 0.5]) + 1e-9)
+
+
+def test_noise_run_is_deterministic(case2_scenarios):
+    sc = case2_scenarios["biftsmc"].with_sim(**SAMPLED).with_deployment(
+        noise_q=1e-5, noise_dq=1e-3, counts_per_rev=2 ** 17, acceleration="levant", seed=11)
+    a, b = smcarm.simulate(sc), smcarm.simulate(sc)
+    np.testing.assert_array_equal(a.q, b.q)
+    c = smcarm.simulate(sc.with_deployment(seed=12))
+    assert not np.array_equal(a.q, c.q)
+
+
+def test_anti_windup_bounds_integral_states(case1_scenarios):
+    """BIFTSMC under |τ1| ≤ 40 N m (gravity needs ~46 at times): unprotected, the integral states
+    wind up to ~1e6 and tracking is lost; conditional integration keeps them bounded and the
+    arm back on the path."""
+    sc = case1_scenarios["biftsmc"].with_sim(t_end=4.0, dt=1e-3, control_period=1e-3)
+    out = {}
+    for aw in ("none", "conditional"):
+        r = smcarm.simulate(sc.with_deployment(torque_limit=[40.0, 20.0], anti_windup=aw))
+        out[aw] = (np.abs(r.z).max(), np.abs(r.e[-1]).max())
+    assert out["none"][0] > 1e5 and out["none"][1] > 1.0, out
+    assert out["conditional"][0] < 1e4 and out["conditional"][1] < 1e-6, out
+
+
+@pytest.mark.parametrize("key", ["ctc", "smc", "nftsmc", "biftsmc"])
+def test_realistic_setting_runs(case2_scenarios, key):
+    sc = realistic_scenario(case2_scenarios[key]).with_sim(t_end=2.0)
+    r = smcarm.simulate(sc)
+    assert np.all(np.isfinite(r.q))
+    assert np.all(np.abs(r.tau) <= [60.0, 20.0])
+
+
+# ---- scenario files --------------------------------------------------------------------------
+
+BASE = """
+[reference]
+center = [0.3, 0.15]
+radius = 0.05
+[simulation]
+t_end = 1.0
+control_period = {cp}
+[metrics]
+window = [0.5, 1.0]
+[controllers.biftsmc]
+alpha1 = 10
+alpha2 = 7
+beta1 = 5
+beta2 = 0.3
+kappa = 0.8
+Lambda = 7
+nu = 0.1
+xi1 = 40
+xi2 = 40
+xi3 = 40
+[deployment]
+"""
+
+
+@pytest.mark.parametrize("body,field", [
+    ('acceleration = "magic"', "deployment.acceleration"),
+    ("delay_samples = 2", "deployment.delay_samples"),
+    ("noise_q = -1.0", "deployment.noise_q"),
+    ("torque_limit = [1.0, 2.0, 3.0]", "deployment.torque_limit"),
+    ("torque_limit = 0", "deployment.torque_limit"),
+    ("bogus = 1", "deployment.bogus"),
+    ('anti_windup = "maybe"', "deployment.anti_windup"),
+])
+def test_deployment_validation(tmp_path, body, field):
+    p = tmp_path / "bad.toml"
+    p.write_text(BASE.replace("{cp}", "0.001") + body + "\n")
+    with pytest.raises(smcarm.ScenarioError) as ei:
+        smcarm.load_scenarios(p)
+    assert f"field '{field}'" in str(ei.value) and "bad.toml" in str(ei.value)
+
+
+def test_deployment_needs_sampled_control(tmp_path):
+    p = tmp_path / "cont.toml"
+    p.write_text(BASE.replace("{cp}", "0.0") + "noise_q = 1e-5\n")
+    with pytest.raises(smcarm.ScenarioError, match="control_period"):
+        smcarm.load_scenarios(p)
+
+
+def test_deployment_file_loads_and_cli_rejects_bad(tmp_path):
+    good = tmp_path / "good.toml"
+    good.write_text(BASE.replace("{cp}", "0.001") + 'acceleration = "levant"\nlevant_L = 30\n'
+                    "torque_limit = [60, 20]\nseed = 4\n")
+    (sc,) = smcarm.load_scenarios(good)
+    assert sc.deployment.acceleration == "levant" and sc.deployment.seed == 4
+    np.testing.assert_array_equal(sc.deployment.torque_limit, [60, 20])
+    bad = tmp_path / "bad.toml"
+    bad.write_text(BASE.replace("{cp}", "0.001") + "counts_per_rev = -4\n")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+    p = subprocess.run([sys.executable, "-m", "smcarm.cli", "run", str(bad), "--out",
+                        str(tmp_path / "o")], capture_output=True, text=True, env=env)
+    assert p.returncode == 2
+    assert "deployment.counts_per_rev" in p.stderr and "Traceback" not in p.stderr
+    assert len(p.stderr.strip().splitlines()) == 1
