@@ -1,0 +1,178 @@
+"""Monte Carlo campaigns: validation, determinism across workers, resume after a kill, Dask."""
+
+from __future__ import annotations
+
+import csv
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import smcarm
+from smcarm.errors import ScenarioError
+from smcarm.montecarlo import draw, parse_random, run_campaign
+from smcarm.scenarios import shipped_path
+
+SHIPPED = shipped_path("paper-case2-montecarlo")
+
+
+def _env():
+    return {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+
+
+def short_campaign(tmp_path: Path, t_end: float = 2.0) -> Path:
+    """The shipped campaign file with a shorter run (same [random] table)."""
+    text = SHIPPED.read_text().replace("t_end = 15.0", f"t_end = {t_end}").replace(
+        "window = [1.0, 15.0]", f"window = [0.5, {t_end}]")
+    p = tmp_path / "mc.toml"
+    p.write_text(text)
+    return p
+
+
+def read_rows(path: Path) -> list[list[str]]:
+    with open(path, newline="") as fh:
+        return list(csv.reader(fh))
+
+
+def test_shipped_campaign_file_is_case2_and_runs_nominally():
+    (sc,) = [s for s in smcarm.load_scenarios(SHIPPED) if s.law.key == "biftsmc"]
+    assert sc.nominal_scale == 0.7
+
+
+@pytest.mark.parametrize("table,field", [
+    ({"plant.mass": {"dist": "uniform", "low": 0, "high": 1}}, "random.plant.mass"),
+    ({"nominal.scale": {"dist": "beta", "low": 0, "high": 1}}, "random.nominal.scale.dist"),
+    ({"nominal.scale": {"dist": "uniform", "low": 1, "high": 0}}, "random.nominal.scale.high"),
+    ({"nominal.scale": {"dist": "uniform", "low": [1, 2], "high": 3}},
+     "random.nominal.scale.low"),
+    ({"initial.q_offset": {"dist": "normal", "mean": 0, "std": -1}},
+     "random.initial.q_offset.std"),
+    ({"initial.q_offset": {"dist": "normal", "mean": 0}}, "random.initial.q_offset.std"),
+    ({"plant.disturbance.sine[3].amplitude": {"dist": "normal", "mean": 0, "std": 1}},
+     "random.plant.disturbance.sine[3].amplitude"),
+    ({"nominal.scale": {"dist": "lognormal", "mean": 0, "sigma": 1, "x": 2}},
+     "random.nominal.scale.x"),
+])
+def test_random_table_validation(table, field):
+    with pytest.raises(ScenarioError) as ei:
+        parse_random(table, 2, 1, "f.toml")
+    assert f"field '{field}'" in str(ei.value) and "f.toml" in str(ei.value)
+
+
+def test_draws_depend_on_seed_and_run_only():
+    entries = parse_random({"nominal.scale": {"dist": "uniform", "low": 0.6, "high": 0.8},
+                            "initial.q_offset": {"dist": "normal", "mean": 0, "std": [1, 2]}},
+                           2, 1, "f")
+    a, sa = draw(entries, 7, 3)
+    b, sb = draw(entries, 7, 3)
+    c, _ = draw(entries, 7, 4)
+    assert sa == sb and all(np.array_equal(a[k], b[k]) for k in a)
+    assert not np.array_equal(a["nominal.scale"], c["nominal.scale"])
+    assert 0.6 <= a["nominal.scale"][0] <= 0.8
+
+
+def test_campaign_outputs_and_determinism_across_workers(tmp_path):
+    """Same seed: workers = 1 and workers = 2 give byte-identical runs.csv and summary.csv."""
+    scen = short_campaign(tmp_path)
+    r1 = run_campaign(scen, tmp_path / "w1", runs=6, seed=3, workers=1, progress=False)
+    run_campaign(scen, tmp_path / "w2", runs=6, seed=3, workers=2, chunk=1, progress=False)
+    for f in ("runs.csv", "summary.csv"):
+        assert (tmp_path / "w1" / f).read_bytes() == (tmp_path / "w2" / f).read_bytes(), f
+    rows = read_rows(tmp_path / "w1" / "runs.csv")
+    head = rows[0]
+    assert head[:5] == ["run", "controller", "status", "t_fail", "message"]
+    assert "nominal.scale" in head and "tv_tau" in head and "initial.q_offset[1]" in head
+    assert len(rows) == 1 + 6 * 4
+    assert [(r[0], r[1]) for r in rows[1:5]] == [("0", "CTC"), ("0", "SMC"), ("0", "NFTSMC"),
+                                                ("0", "BIFTSMC")]
+    assert all(r[2] == "ok" and "nan" not in ",".join(r).lower() for r in rows[1:])
+    # every controller sees the same draw in a run
+    i = head.index("nominal.scale")
+    assert len({r[i] for r in rows[1:5]}) == 1
+    summ = read_rows(tmp_path / "w1" / "summary.csv")
+    assert summ[0][:6] == ["controller", "runs", "ok", "diverged", "error", "success_rate"]
+    assert "e_1_median" in summ[0] and "e_1_p95" in summ[0] and "e_1_worst" in summ[0]
+    assert [s["controller"] for s in r1["summary"]] == ["CTC", "SMC", "NFTSMC", "BIFTSMC"]
+    assert (tmp_path / "w1" / "mc_errors.png").stat().st_size > 10_000
+    # a different seed gives different draws
+    run_campaign(scen, tmp_path / "s4", runs=2, seed=4, workers=1, progress=False,
+                 figures=False)
+    assert read_rows(tmp_path / "s4" / "runs.csv")[1][i] != rows[1][i]
+
+
+def test_failed_draws_are_rows_with_messages(tmp_path):
+    """A draw the scenario cannot take (nominal.scale <= 0) is an error row, never NaN."""
+    text = short_campaign(tmp_path, 1.0).read_text().replace(
+        '"nominal.scale" = { dist = "uniform", low = 0.6, high = 0.8 }',
+        '"nominal.scale" = { dist = "uniform", low = -1.0, high = 0.8 }')
+    p = tmp_path / "neg.toml"
+    p.write_text(text)
+    res = run_campaign(p, tmp_path / "neg", runs=4, seed=1, workers=1, progress=False,
+                       controllers=["ctc"], figures=False)
+    st = {r[2] for r in res["rows"]}
+    assert "error" in st
+    for r in res["rows"]:
+        if r[2] == "error":
+            assert "nominal.scale" in r[4] and all(v == "" for v in r[-8:])
+    s = res["summary"][0]
+    assert 0 <= float(s["success_rate"]) < 1
+
+
+def test_existing_campaign_not_overwritten(tmp_path):
+    scen = short_campaign(tmp_path, 1.0)
+    out = tmp_path / "c"
+    run_campaign(scen, out, runs=1, seed=0, workers=1, progress=False, figures=False)
+    p = subprocess.run([sys.executable, "-m", "smcarm.cli", "montecarlo", str(scen), "--runs",
+                        "2", "--out", str(out), "--quiet"], capture_output=True, text=True,
+                       env=_env())
+    assert p.returncode == 2 and "--resume" in p.stderr and "Traceback" not in p.stderr
+    p = subprocess.run([sys.executable, "-m", "smcarm.cli", "montecarlo", str(scen), "--runs",
+                        "2", "--out", str(out), "--resume", "--seed", "9", "--quiet"],
+                       capture_output=True, text=True, env=_env())
+    assert p.returncode == 2 and "seed" in p.stderr
+
+
+def test_kill_and_resume_loses_and_repeats_nothing(tmp_path):
+    """SIGKILL the CLI mid-campaign, tear its last line, resume: the final runs.csv equals an
+    uninterrupted campaign's with the same seed."""
+    scen = short_campaign(tmp_path, 6.0)
+    ref = tmp_path / "ref"
+    run_campaign(scen, ref, runs=24, seed=5, workers=1, progress=False, figures=False)
+    out = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "smcarm.cli", "montecarlo", str(scen), "--runs", "24",
+           "--seed", "5", "--out", str(out), "--workers", "1", "--chunk", "1", "--quiet"]
+    proc = subprocess.Popen(cmd, env=_env(), stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    runs_csv = out / "runs.csv"
+    deadline = time.time() + 60
+    while time.time() < deadline:
+        if runs_csv.exists() and runs_csv.read_text().count("\n") >= 1 + 4 * 3:
+            break
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    n_before = runs_csv.read_text().count("\n") - 1
+    assert 4 * 3 <= n_before < 24 * 4, n_before
+    with open(runs_csv, "a") as fh:              # a write torn by the kill
+        fh.write("17,SMC,ok,,,0.7")
+    p = subprocess.run(cmd + ["--resume"], env=_env(), capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    assert runs_csv.read_bytes() == (ref / "runs.csv").read_bytes()
+
+
+def test_dask_local_cluster_gives_the_same_rows(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    scen = short_campaign(tmp_path, 1.0)
+    run_campaign(scen, tmp_path / "local", runs=4, seed=2, workers=1, progress=False,
+                 figures=False)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster:
+        run_campaign(scen, tmp_path / "dask", runs=4, seed=2, scheduler=cluster.scheduler_address,
+                     chunk=1, progress=False, figures=False)
+    assert ((tmp_path / "dask" / "runs.csv").read_bytes()
+            == (tmp_path / "local" / "runs.csv").read_bytes())
