@@ -369,7 +369,8 @@ def run_campaign(scenario: str | Path, out_dir: str | Path, runs: int, seed: int
     tasks = [todo[i:i + size] for i in range(0, len(todo), size)]
     from tqdm import tqdm
 
-    bar = tqdm(total=n_pairs, initial=n_pairs - sum(len(m) for _, m in todo), unit="run",
+    bar = tqdm(total=n_pairs, initial=n_pairs - sum(len(m) for _, m in todo), unit="sim",
+               desc="runs x controllers",
                disable=not progress, file=sys.stderr, smoothing=0.1, dynamic_ncols=True)
     with open(runs_csv, "a", encoding="utf-8", newline="") as fh, bar:
         def take(rows):
