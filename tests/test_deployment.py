@@ -215,3 +215,22 @@ def test_deployment_file_loads_and_cli_rejects_bad(tmp_path):
     assert p.returncode == 2
     assert "deployment.counts_per_rev" in p.stderr and "Traceback" not in p.stderr
     assert len(p.stderr.strip().splitlines()) == 1
+
+
+def test_realistic_report(tmp_path, case2_scenarios):
+    """The ideal-vs-realistic report has one row per controller with realistic / ideal ratios."""
+    from smcarm.report import write_realistic_report
+    from smcarm.study import REALISTIC_DEPLOYMENT, REALISTIC_SIM, compare
+
+    scs = [case2_scenarios[k].with_sim(t_end=2.0) for k in ("ctc", "biftsmc")]
+    scs = [s.__class__(**{**s.__dict__, "window": (0.5, 2.0)}) for s in scs]
+    comps = {"ideal": {}, "realistic": {}}
+    for c in (1, 2):
+        comps["ideal"][c] = compare(scs)
+        comps["realistic"][c] = compare([realistic_scenario(s) for s in scs])
+    write_realistic_report(tmp_path / "report.md", comps, {}, REALISTIC_SIM, REALISTIC_DEPLOYMENT)
+    text = (tmp_path / "report.md").read_text()
+    assert "levant" in text and "| BIFTSMC |" in text and "tv_tau realistic" in text
+    ideal = comps["ideal"][2].table()["BIFTSMC"]["e_1"]
+    real = comps["realistic"][2].table()["BIFTSMC"]["e_1"]
+    assert f"{real / ideal:.3g}" in text

@@ -422,7 +422,8 @@ def finalize(out: Path, header: list[str], camp: Campaign, cols: list[str],
         for group, names in (("errors", [c for c in cols if c.startswith("e_")]),
                              ("torque", ["tau_max", "tv_tau"])):
             montecarlo_figure(data, names, out / f"mc_{group}.png",
-                              title=f"{camp.doc.get('name', 'campaign')}: {len(rows)} rows")
+                              title=f"{camp.doc.get('name', 'campaign')}: "
+                                    f"{len({r[0] for r in rows})} runs per controller")
     return {"rows": rows, "summary": summary, "columns": header}
 
 

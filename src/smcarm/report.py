@@ -76,9 +76,8 @@ def write_reproduce_report(path: Path, comps: dict, figures: dict) -> None:
     write_text_atomic(Path(path), "\n".join(out))
 
 
-def ratio_table(ideal, real) -> str:
-    """Per controller: ideal and realistic RMS errors and ``tv_tau``, and realistic / ideal."""
-    cols = [c for c in ideal.columns() if c.startswith("e_")] + ["tau_max", "tv_tau"]
+def ratio_table(ideal, real, cols: list[str]) -> str:
+    """Per controller: ``cols`` ideal and realistic, and the ratio realistic / ideal."""
     head = "| controller | " + " | ".join(f"{c} ideal | {c} realistic | ratio" for c in cols)
     lines = [head + " |", "|---" * (3 * len(cols) + 1) + "|"]
     tr = real.table()
@@ -110,7 +109,10 @@ def write_realistic_report(path: Path, comps: dict, figures: dict, sim: dict,
         table = "table3" if c == 1 else "table5"
         out += [f"## Case {c} ({table}.csv realistic, {table}_ideal.csv ideal)", ""]
         if ideal.results:
-            out += [ratio_table(ideal, real), ""]
+            errs = [c for c in ideal.columns() if c.startswith("e_")]
+            out += ["RMS tracking errors:", "", ratio_table(ideal, real, errs), "",
+                    "Torque peak and chattering:", "",
+                    ratio_table(ideal, real, ["tau_max", "tv_tau"]), ""]
         if real.results:
             out += ["Realistic: " + ordering_check(real), ""]
         for d in ideal.diverged + real.diverged:
