@@ -176,3 +176,23 @@ def test_dask_local_cluster_gives_the_same_rows(tmp_path):
                      chunk=1, progress=False, figures=False)
     assert ((tmp_path / "dask" / "runs.csv").read_bytes()
             == (tmp_path / "local" / "runs.csv").read_bytes())
+
+
+def test_draws_reuse_the_reference_samples():
+    """A new disturbance (a Monte Carlo draw) keeps the cached reference array; the cached sine
+    basis gives exactly Disturbance.__call__."""
+    from smcarm.integrators import DP5
+    from smcarm.plant import Disturbance
+    from smcarm.simulator import _disturbance_samples, exogenous_signals, time_grid
+
+    sc = smcarm.paper_scenario(2, "biftsmc")
+    t = time_grid(1.0, 1e-3)
+    ref1, _ = exogenous_signals(sc.reference, sc.plant.disturbance, t, 1e-3, DP5)
+    d2 = Disturbance(np.array([[2.0, 0.7]]), np.ones((1, 2)), np.zeros((1, 2)), np.zeros(2))
+    ref2, dist2 = exogenous_signals(sc.reference, d2, t, 1e-3, DP5)
+    assert ref2 is ref1
+    ts = (t[:, None] + DP5.c * 1e-3).ravel()
+    np.testing.assert_allclose(dist2.reshape(-1, 2), d2(ts), rtol=0, atol=1e-14)
+    d3 = Disturbance(np.array([[3.0, 1.0], [0.5, 0.2]]), np.array([[1.0, 1.0], [3.0, 2.0]]),
+                     np.array([[0, 0.1], [0.2, 0]]), np.array([0.1, -0.2]))
+    np.testing.assert_allclose(_disturbance_samples(d3, ts, ("x",)), d3(ts), atol=1e-14)

@@ -29,7 +29,7 @@ from .deployment import actuate, estimate, freeze_winding, measure
 from .errors import ScenarioError, SimulationDiverged
 from .integrators import TABLEAUX
 from .linalg import lu_solve
-from .plant import friction_kernel
+from .plant import Disturbance, friction_kernel
 from .result import Result
 
 #: A state beyond these magnitudes counts as diverged (rad, rad/s).
@@ -233,6 +233,28 @@ def _cached(cache: OrderedDict, obj, key: tuple, make):
     return val
 
 
+_BASIS_CACHE: OrderedDict = OrderedDict()
+
+
+def _disturbance_samples(disturbance, t_stage: np.ndarray, grid: tuple) -> np.ndarray:
+    """``τ_d`` at the stage times. For a sum of sinusoids the unit terms ``sin(ω t + φ)`` are
+    cached by frequency and phase, so Monte Carlo draws of the amplitudes or the offset cost a
+    weighted sum instead of new sines."""
+    if not isinstance(disturbance, Disturbance):
+        return disturbance(t_stage)
+    f, ph = disturbance.frequency, disturbance.phase
+    key = (f.shape, f.tobytes(), ph.tobytes()) + grid
+    basis = _BASIS_CACHE.get(key)
+    if basis is None:
+        basis = np.sin(t_stage[:, None, None] * f + ph)          # (M, K, n)
+        _BASIS_CACHE[key] = basis
+        while len(_BASIS_CACHE) > _EXO_CACHE_SIZE:
+            _BASIS_CACHE.popitem(last=False)
+    else:
+        _BASIS_CACHE.move_to_end(key)
+    return np.einsum("mkn,kn->mn", basis, disturbance.amplitude) + disturbance.offset
+
+
 def exogenous_signals(reference, disturbance, t: np.ndarray, dt: float, tab) -> tuple:
     """Reference ``(q, q̇, q̈)`` and disturbance at every stage time of every step.
 
@@ -256,7 +278,7 @@ def exogenous_signals(reference, disturbance, t: np.ndarray, dt: float, tab) -> 
         return np.stack([qr, dqr, ddqr], axis=1).reshape(len(t), tab.stages, 3, n)
 
     def make_dist():
-        d = disturbance(stages())
+        d = _disturbance_samples(disturbance, stages(), grid)
         return np.ascontiguousarray(d.reshape(len(t), tab.stages, d.shape[-1]))
 
     ref = _cached(_REF_CACHE, reference, (id(reference),) + grid, make_ref)
@@ -268,6 +290,7 @@ def clear_signal_cache() -> None:
     """Forget the cached reference/disturbance samples (see :func:`exogenous_signals`)."""
     _REF_CACHE.clear()
     _DIST_CACHE.clear()
+    _BASIS_CACHE.clear()
 
 
 def simulate(scenario) -> Result:
