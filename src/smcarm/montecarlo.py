@@ -61,9 +61,11 @@ class RandomEntry:
     size: int  # 1 for a scalar quantity, n for a per-joint one
 
     def columns(self) -> list[str]:
+        """Its column names in ``runs.csv`` (``name`` or ``name[i]`` per joint)."""
         return [self.name] if self.size == 1 else [f"{self.name}[{i}]" for i in range(self.size)]
 
     def draw(self, rng: np.random.Generator) -> np.ndarray:
+        """One draw (shape ``(size,)``) from ``rng``."""
         if self.dist == "uniform":
             return rng.uniform(self.a, self.b)
         if self.dist == "normal":
@@ -142,9 +144,11 @@ class Campaign:
 
     @property
     def draw_columns(self) -> list[str]:
+        """Columns of the drawn values, in table order."""
         return [c for e in self.entries for c in e.columns()]
 
     def digest(self) -> str:
+        """Hash of the scenario document (a resume must see the same one)."""
         return hashlib.sha1(json.dumps(self.doc, sort_keys=True, default=str).encode()
                             ).hexdigest()[:16]
 

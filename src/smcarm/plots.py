@@ -124,11 +124,14 @@ def torque_figure(results: Sequence, title: str = "Control torques", path=None):
     return _save(fig, path)
 
 
-def paper_figures(results: Sequence, case: int, out_dir: Path) -> list[Path]:
-    """The eight figures of one case, numbered as in the paper (3–10 or 11–18)."""
+def paper_figures(results: Sequence, case: int, out_dir: Path, tag: str = "") -> list[Path]:
+    """The eight figures of one case, numbered as in the paper (3–10 or 11–18).
+
+    ``tag`` is appended to the case in every title (e.g. ``" (realistic)"``).
+    """
     out_dir = Path(out_dir)
     first = 3 if case == 1 else 11
-    c = f"case {case}"
+    c = f"case {case}{tag}"
     specs = [
         ("path", lambda p: path_figure(results, f"{c}: assigned and actual path", p)),
         ("error_x", lambda p: error_figure(results, lambda r: r.x_ref[:, 0] - r.x[:, 0],

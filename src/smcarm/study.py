@@ -170,7 +170,7 @@ def reproduce_realistic(out_dir: str | Path, force: bool = False, progress: bool
         for c, comp in comps["realistic"].items():
             bar.set_description(f"figures case {c}")
             if comp.results:
-                figures[c] = paper_figures(comp.results, c, out)
+                figures[c] = paper_figures(comp.results, c, out, " (realistic deployment)")
             bar.update(1)
     for kind, suffix in (("realistic", ""), ("ideal", "_ideal")):
         for c, comp in comps[kind].items():
