@@ -196,3 +196,20 @@ def test_draws_reuse_the_reference_samples():
     d3 = Disturbance(np.array([[3.0, 1.0], [0.5, 0.2]]), np.array([[1.0, 1.0], [3.0, 2.0]]),
                      np.array([[0, 0.1], [0.2, 0]]), np.array([0.1, -0.2]))
     np.testing.assert_allclose(_disturbance_samples(d3, ts, ("x",)), d3(ts), atol=1e-14)
+
+
+def test_diverging_draws_are_rows_with_time_and_state(tmp_path):
+    """A disturbance no controller can hold makes the run diverge: status, time and state."""
+    text = short_campaign(tmp_path, 1.0).read_text() + (
+        '"plant.disturbance.offset" = { dist = "uniform", low = 1e6, high = 2e6 }\n')
+    p = tmp_path / "div.toml"
+    p.write_text(text)
+    res = run_campaign(p, tmp_path / "div", runs=2, seed=1, workers=1, progress=False,
+                       controllers=["ctc"], figures=False)
+    head = res["columns"]
+    for r in res["rows"]:
+        assert r[2] == "diverged"
+        assert 0.0 <= float(r[head.index("t_fail")]) < 1.0
+        assert "diverged at t =" in r[4] and "q = [" in r[4]
+        assert r[head.index("e_1")] == ""
+    assert res["summary"][0]["success_rate"] == "0"

@@ -280,6 +280,20 @@ def run_chunk(doc: dict, source: str, seed: int, todo: Sequence[tuple[int, Seque
     return rows
 
 
+def _init_worker(parent: int) -> None:
+    """Pool-worker initializer: exit when the campaign process dies (e.g. SIGKILL), instead of
+    lingering as an orphan; only the parent writes files, so nothing is lost."""
+    import threading
+    import time
+
+    def watch():
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os._exit(1)
+
+    threading.Thread(target=watch, daemon=True).start()
+
+
 def _csv_line(row: Sequence[str]) -> str:
     buf = io.StringIO()
     csv.writer(buf, lineterminator="\n").writerow(row)
@@ -399,7 +413,9 @@ def run_campaign(scenario: str | Path, out_dir: str | Path, runs: int, seed: int
         else:
             import multiprocessing as mp
 
-            with ProcessPoolExecutor(nw, mp_context=mp.get_context("spawn")) as pool:
+            with ProcessPoolExecutor(nw, mp_context=mp.get_context("spawn"),
+                                     initializer=_init_worker,
+                                     initargs=(os.getpid(),)) as pool:
                 futs = [pool.submit(run_chunk, *args, t) for t in tasks]
                 for f in as_completed(futs):
                     take(f.result())
