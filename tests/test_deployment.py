@@ -234,3 +234,25 @@ def test_realistic_report(tmp_path, case2_scenarios):
     ideal = comps["ideal"][2].table()["BIFTSMC"]["e_1"]
     real = comps["realistic"][2].table()["BIFTSMC"]["e_1"]
     assert f"{real / ideal:.3g}" in text
+
+
+def test_cli_reproduce_realistic(tmp_path):
+    """`smcarm reproduce --realistic` writes both cases' tables (realistic and ideal), the 16
+    figures and the comparison report."""
+    out = tmp_path / "real"
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+    p = subprocess.run([sys.executable, "-m", "smcarm.cli", "reproduce", "--realistic", "--out",
+                        str(out), "--quiet"], capture_output=True, text=True, env=env)
+    assert p.returncode == 0, p.stderr
+    for f in ("table3.csv", "table5.csv", "table3_ideal.csv", "table5_ideal.csv", "report.md",
+              "fig10_case1_torque.png", "fig18_case2_torque.png"):
+        assert (out / f).is_file(), f
+    assert len(list(out.glob("fig*.png"))) == 16
+    text = (out / "report.md").read_text()
+    assert text.count("| BIFTSMC |") == 4 and "ordering" in text
+    import csv
+
+    real = {r["controller"]: r for r in csv.DictReader(open(out / "table5.csv"))}
+    ideal = {r["controller"]: r for r in csv.DictReader(open(out / "table5_ideal.csv"))}
+    assert float(real["BIFTSMC"]["e_1"]) > float(ideal["BIFTSMC"]["e_1"])
+    assert float(real["BIFTSMC"]["tau_max"]) <= 60.0 + 1e-9
