@@ -22,6 +22,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from .errors import ScenarioError
 from .linalg import lu_solve
 from .plant import friction_kernel
 
@@ -124,13 +125,22 @@ def _stage_finish(torque_k, zdot_k):
 
 
 def loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, M_k, bias_k,
-         fric, torque_k, zdot_k, gains, hold, qmax, dqmax, T_q, T_dq, T_z, T_tau, T_qdd):
+         fric, torque_k, zdot_k, gains, hold, dep_i, dep_f, noise, qmax, dqmax, T_q, T_dq, T_z,
+         T_tau, T_qdd):
     """:func:`smcarm.simulator._loop` with Python-callable model kernels ``M_k``, ``bias_k``.
 
     Same arguments, records and return value (index of the first bad step, ``-1`` when the run
     completed). ``M_k`` receives the stage's ``q`` and writes into a scratch matrix that the
     plant's solve overwrites, exactly as in ``_loop``.
+
+    Deployment conditions (``dep_i[0] = 1``: sensors, estimated acceleration, actuator limits)
+    are implemented in the compiled loop only; asking for them here is an error rather than a
+    silently ideal run.
     """
+    if hold > 0 and dep_i[0] > 0:
+        raise ScenarioError("deployment options are not supported yet for models that are not "
+                            "compiled (URDF/Pinocchio robots); remove the [deployment] table",
+                            field="deployment")
     finish = _stage_finish(torque_k, zdot_k)
     n = q0.shape[0]
     nz = z0.shape[0]
