@@ -37,3 +37,12 @@ def test_python_loop_evaluates_a_nominal_that_is_not_a_scaled_copy():
     a, b = smcarm.simulate(sc), smcarm.simulate(_as_python(sc))
     np.testing.assert_allclose(b.q, a.q, rtol=0, atol=1e-12)
     np.testing.assert_allclose(b.tau, a.tau, rtol=0, atol=1e-12)
+
+
+def test_python_loop_refuses_deployment_options():
+    """The Python path has no sensors/actuator models: asking for them is a named error."""
+    sc = smcarm.paper_scenario(1, "ctc").with_sim(t_end=0.5, control_period=1e-3)
+    sc = sc.with_deployment(noise_q=np.full(2, 1e-5))
+    smcarm.simulate(sc)  # the compiled loop supports it
+    with pytest.raises(smcarm.ScenarioError, match="deployment"):
+        smcarm.simulate(_as_python(sc))
