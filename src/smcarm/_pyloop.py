@@ -22,48 +22,16 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from ._stage import (
+    advance,
+    plant_acceleration,
+    record,
+    scaled_nominal,
+    stage_state,
+    store_derivative,
+    tracking_errors,
+)
 from .errors import ScenarioError
-from .linalg import lu_solve
-from .plant import friction_kernel
-
-
-@njit(error_model="numpy", cache=True)
-def _stage_state(x, K, A, h, j, n, qs, dqs, zs):
-    """Stage state ``x + h Σ_l A[j, l] K[l]`` split into ``q``, ``q̇``, ``z`` (as ``_loop``)."""
-    nx = x.shape[0]
-    for m in range(nx):
-        acc = x[m]
-        for l in range(j):
-            acc += h * A[j, l] * K[l, m]
-        if m < n:
-            qs[m] = acc
-        elif m < 2 * n:
-            dqs[m - n] = acc
-        else:
-            zs[m - 2 * n] = acc
-
-
-@njit(error_model="numpy", cache=True)
-def _advance(x, K, b, h, hold, sample, dz, n, qmax, dqmax):
-    """Runge–Kutta update of ``x`` in place; True if the new state is bad (as ``_loop``)."""
-    nx = x.shape[0]
-    S = b.shape[0]
-    bad = False
-    for m in range(nx):
-        acc = 0.0
-        for j in range(S):
-            acc += b[j] * K[j, m]
-        x[m] += h * acc
-        if sample and m >= 2 * n:
-            x[m] += hold * h * dz[m - 2 * n]
-        if not np.isfinite(x[m]):
-            bad = True
-        elif m < n and abs(x[m]) > qmax:
-            bad = True
-        elif n <= m < 2 * n and abs(x[m]) > dqmax:
-            bad = True
-    return bad
-
 
 _FINISH: dict[tuple, object] = {}
 
@@ -79,43 +47,19 @@ def _stage_finish(torque_k, zdot_k):
     def finish(k, j, t, qs, dqs, zs, ref, dist, Mt, ht, Mh, hh, nom_scale, control, hold,
                sample, fric, gains, e, de, ddr, fr, rhs, tau, qdd, w, dz, K,
                T_q, T_dq, T_z, T_tau, T_qdd):
-        n = qs.shape[0]
         nz = zs.shape[0]
-        for i in range(n):
-            e[i] = qs[i] - ref[k, j, 0, i]
-            de[i] = dqs[i] - ref[k, j, 1, i]
-            ddr[i] = ref[k, j, 2, i]
+        tracking_errors(k, j, qs, dqs, ref, e, de, ddr)
         if control:
             if nom_scale > 0.0:
-                for i in range(n):
-                    hh[i] = nom_scale * ht[i]
-                    for l in range(n):
-                        Mh[i, l] = nom_scale * Mt[i, l]
+                scaled_nominal(nom_scale, Mt, ht, Mh, hh)
             torque_k(t, e, de, ddr, zs, Mh, hh, gains, w, tau)
-        # plant, Eq. (1): M q̈ = τ − C q̇ − G − F(q̇) − τ_d
-        friction_kernel(dqs, fric, fr)
-        for i in range(n):
-            rhs[i] = tau[i] - ht[i] - fr[i] - dist[k, j, i]
-        if not lu_solve(Mt, rhs, qdd):
+        if not plant_acceleration(k, j, dqs, tau, Mt, ht, fric, dist, fr, rhs, qdd):
             return False
-        for i in range(n):
-            K[j, i] = dqs[i]
-            K[j, n + i] = qdd[i]
         if hold == 0:
             zdot_k(t, e, de, ddr, qdd, zs, gains, w, dz)
-            for m in range(nz):
-                K[j, 2 * n + m] = dz[m]
-        else:
-            for m in range(nz):
-                K[j, 2 * n + m] = 0.0
+        store_derivative(K, j, dqs, qdd, dz, hold == 0)
         if j == 0:
-            for i in range(n):
-                T_q[k, i] = qs[i]
-                T_dq[k, i] = dqs[i]
-                T_tau[k, i] = tau[i]
-                T_qdd[k, i] = qdd[i]
-            for m in range(nz):
-                T_z[k, m] = zs[m]
+            record(k, qs, dqs, zs, tau, qdd, T_q, T_dq, T_z, T_tau, T_qdd)
             if sample and nz > 0:
                 zdot_k(t, e, de, ddr, qdd, zs, gains, w, dz)
         return True
@@ -159,7 +103,7 @@ def loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, M
         last = k == nsteps
         sample = hold > 0 and k % hold == 0
         for j in range(1 if last else S):
-            _stage_state(x, K, A, h, j, n, qs, dqs, zs)
+            stage_state(x, K, A, h, j, n, qs, dqs, zs)
             t = (k + c[j]) * h
             M_k(qs, p_true, Mt)
             bias_k(qs, dqs, p_true, ht)
@@ -173,6 +117,6 @@ def loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, M
                 return k
         if last:
             break
-        if _advance(x, K, b, h, hold, sample, dz, n, qmax, dqmax):
+        if advance(x, K, b, h, n, sample, hold, dz, qmax, dqmax):
             return k + 1
     return -1
