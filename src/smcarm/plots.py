@@ -42,7 +42,10 @@ def _torque_style(label: str) -> dict:
 
 def _save(fig, path):
     if path is not None:
-        fig.savefig(path, dpi=110)
+        # no path simplification: it would drop isolated spikes of a few samples (e.g. an
+        # error burst at a friction reversal), which are exactly what a reader must see
+        with matplotlib.rc_context({"path.simplify": False}):
+            fig.savefig(path, dpi=110)
         plt.close(fig)
     return fig
 
