@@ -418,3 +418,27 @@ def test_theta3_dynamics_residual_shrinks_with_dt(case1_scenarios):
         ((err, _),) = _window_checks(res.t, th[2] + res.z[:, 2 * N:] - D, -f, [(0.5, 2.0)])
         res_err.append(np.abs(err).max())
     assert res_err[1] < 0.7 * res_err[0], res_err
+
+
+def test_biftsmc_memo_in_work_buffer_changes_nothing():
+    """zdot after torque (memo hit) equals zdot on a fresh NaN buffer (memo miss), and a
+    buffer holding another stage's values is not reused."""
+    from smcarm.controllers import biftsmc
+
+    sc = smcarm.paper_scenario(1, "biftsmc")
+    g, n = sc.gains, 2
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        e, de, ddr, qdd = (rng.normal(0, 0.1, n) for _ in range(4))
+        z = rng.normal(0, 0.1, 3 * n)
+        Mh, hh = sc.nominal.mass_matrix(e), sc.nominal.bias(e, de)
+        w_hit = np.full(8 * n + 8, np.nan)
+        tau, d_hit, d_miss, d_stale = (np.empty(k) for k in (n, 3 * n, 3 * n, 3 * n))
+        biftsmc.torque(0.0, e, de, ddr, z, Mh, hh, g, w_hit, tau)
+        biftsmc.zdot(0.0, e, de, ddr, qdd, z, g, w_hit, d_hit)
+        biftsmc.zdot(0.0, e, de, ddr, qdd, z, g, np.full(8 * n + 8, np.nan), d_miss)
+        np.testing.assert_array_equal(d_hit, d_miss)
+        e2 = e + 1e-3  # w_hit now holds the memo of e, not e2
+        biftsmc.zdot(0.0, e2, de, ddr, qdd, z, g, w_hit, d_stale)
+        biftsmc.zdot(0.0, e2, de, ddr, qdd, z, g, np.full(8 * n + 8, np.nan), d_miss)
+        np.testing.assert_array_equal(d_stale, d_miss)

@@ -96,7 +96,7 @@ def loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, M
     Mh, Mt = np.empty((n, n)), np.empty((n, n))
     hh, ht, fr, rhs = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
     tau, qdd = np.zeros(n), np.zeros(n)
-    w = np.empty(8 * n + 8)
+    w = np.full(8 * n + 8, np.nan)  # laws' scratch; NaN: no memo hit before a write
     dz = np.zeros(nz)
     evaluate_nominal = not nom_scale > 0.0
     for k in range(nsteps + 1):

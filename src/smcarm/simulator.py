@@ -81,7 +81,7 @@ def _loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, 
     rhs = np.empty(n)
     tau = np.zeros(n)
     qdd = np.zeros(n)
-    w = np.empty(8 * n + 8)
+    w = np.full(8 * n + 8, np.nan)  # laws' scratch; NaN: no memo hit before a write
     dz = np.zeros(nz)
     deploy = hold > 0 and dep_i[0] > 0
     qm = np.empty(n)

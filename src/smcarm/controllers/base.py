@@ -1,12 +1,15 @@
 """What every control law provides, and the shared pieces of its kernels.
 
-A law is a pair of pure Numba kernels plus a table of parameters:
+A law is a pair of Numba kernels (no state outside their arguments) plus a table of parameters:
 
 ``torque(t, e, de, qdd_ref, z, Mh, hh, g, w, out)``
     writes the joint torque into ``out`` from the tracking errors ``e = q − q_ref``,
     ``de = q̇ − q̇_ref``, the reference acceleration, the law's internal states ``z``, the nominal
     ``M̂(q)`` and bias ``ĥ = Ĉ(q,q̇)q̇ + Ĝ(q)``, and the gains ``g`` (shape ``(n_params, n)``,
-    one row per parameter, one column per joint). ``w`` is scratch space of at least ``8 n``.
+    one row per parameter, one column per joint). ``w`` is scratch space of at least ``8 n``,
+    owned by one closed loop (one law, fixed gains) and NaN-filled when the loop starts. A law
+    may keep values in it from ``torque`` to the ``zdot`` call of the same stage, keyed by the
+    inputs they depend on so that a mismatch recomputes (BIFTSMC does: a quarter of its run).
 ``zdot(t, e, de, qdd_ref, qdd, z, g, w, out)``
     writes the derivative of the internal states given the joint acceleration ``qdd`` (the
     plant's, or an estimate). Laws without states write nothing.

@@ -83,13 +83,32 @@ def _virtual(s1, sdot, xi1, xi2):
     return theta2, varsigma2
 
 
+@inline_kernel
+def _surface_memo(e, de, g, w, i, n):
+    """``(ṡ, Z)`` of joint ``i``, remembered in ``w`` with the ``(e, ė)`` they belong to.
+
+    ``torque`` and ``zdot`` are called at the same stage with the same errors; the memo lets the
+    second call skip two exponentials and a power per joint. It is keyed by the exact inputs
+    (the gains are fixed for a given ``w``, see ``base`` on the work buffer), so a miss simply
+    recomputes.
+    """
+    if w[n + i] == e and w[2 * n + i] == de:
+        return w[3 * n + i], w[4 * n + i]
+    sdot, Z = surface_terms(e, de, g[0, i], g[1, i], g[2, i], g[3, i], g[4, i], g[10, i],
+                            g[11, i])
+    w[n + i] = e
+    w[2 * n + i] = de
+    w[3 * n + i] = sdot
+    w[4 * n + i] = Z
+    return sdot, Z
+
+
 @kernel
 def torque(t, e, de, qdd_ref, z, Mh, hh, g, w, out):
     n = e.shape[0]
     v = w[:n]
     for i in range(n):
-        sdot, Z = surface_terms(e[i], de[i], g[0, i], g[1, i], g[2, i], g[3, i], g[4, i],
-                                g[10, i], g[11, i])
+        sdot, Z = _surface_memo(e[i], de[i], g, w, i, n)
         theta2, varsigma2 = _virtual(z[i], sdot, g[7, i], g[8, i])
         # Eqs. (38)-(39): b⁻¹(u_eq − u_sw) with u_eq = −Z − f + ẍ_d + ς2 − ∫(ξ3ϑ3 + ϑ2)
         v[i] = -Z + qdd_ref[i] + varsigma2 - z[n + i] - z[2 * n + i]
@@ -97,20 +116,27 @@ def torque(t, e, de, qdd_ref, z, Mh, hh, g, w, out):
 
 
 @inline_kernel
+def thetas_from(sdot, Z, qdd_ref, qdd, s1, g, i):
+    """``(ϑ2, ϑ3)`` of joint ``i`` from ``(ṡ, Z)`` and the joint acceleration (Eqs. (20)-(24))."""
+    theta2, varsigma2 = _virtual(s1, sdot, g[7, i], g[8, i])
+    return theta2, qdd - qdd_ref + Z - varsigma2   # ϑ3 = s̈ − ς2 with s̈ = ë + Z
+
+
+@inline_kernel
 def thetas(e, de, qdd_ref, qdd, s1, g, i):
     """``(ṡ, ϑ2, ϑ3)`` of joint ``i`` given the joint acceleration (Eqs. (17)-(24))."""
     sdot, Z = surface_terms(e, de, g[0, i], g[1, i], g[2, i], g[3, i], g[4, i], g[10, i],
-                                 g[11, i])
-    theta2, varsigma2 = _virtual(s1, sdot, g[7, i], g[8, i])
-    s3 = qdd - qdd_ref + Z                        # Eq. (20): s̈ = ë + Z
-    return sdot, theta2, s3 - varsigma2           # Eq. (24)
+                            g[11, i])
+    theta2, th3 = thetas_from(sdot, Z, qdd_ref, qdd, s1, g, i)
+    return sdot, theta2, th3
 
 
 @kernel
 def zdot(t, e, de, qdd_ref, qdd, z, g, w, out):
     n = e.shape[0]
     for i in range(n):
-        sdot, theta2, th3 = thetas(e[i], de[i], qdd_ref[i], qdd[i], z[i], g, i)
+        sdot, Z = _surface_memo(e[i], de[i], g, w, i, n)
+        theta2, th3 = thetas_from(sdot, Z, qdd_ref[i], qdd[i], z[i], g, i)
         out[i] = sdot                              # s = ∫ ṡ
         out[n + i] = g[9, i] * th3 + theta2        # ∫(ξ3 ϑ3 + ϑ2), Eq. (39)
         out[2 * n + i] = (g[5, i] + g[6, i]) * sgn(th3)  # Eq. (40)
