@@ -191,6 +191,24 @@ def _nominal(tab: _Table, model):
     return scale_links(model, scale * f), scale
 
 
+def _sine_terms(tab: _Table, key: str, n: int, required: bool = True):
+    """An array of tables ``[[key]]`` of sinusoids: ``(amplitude, frequency, phase)``, each of
+    shape ``(K, n)``."""
+    terms = tab.raw(key, [])
+    if not isinstance(terms, list) or (required and not terms):
+        what = "a non-empty array" if required else "an array"
+        raise tab.err(key, f"expected {what} of tables [[{tab._field(key)}]]")
+    amp, freq, ph = [], [], []
+    for k, term in enumerate(terms):
+        t = _Table(term, tab.source, f"{tab._field(key)}[{k}]")
+        amp.append(t.vector("amplitude", n))
+        freq.append(t.vector("frequency", n, 1.0))
+        ph.append(t.vector("phase", n, 0.0))
+        t.finish()
+    shape = (len(terms), n)
+    return np.reshape(amp, shape), np.reshape(freq, shape), np.reshape(ph, shape)
+
+
 def _plant(tab: _Table, model) -> Plant:
     n = model.n
     fr = tab.table("friction")
@@ -199,16 +217,7 @@ def _plant(tab: _Table, model) -> Plant:
     fr.finish()
     dt = tab.table("disturbance")
     offset = dt.vector("offset", n, 0.0)
-    terms = dt.raw("sine", [])
-    if not isinstance(terms, list):
-        raise dt.err("sine", "expected an array of tables [[plant.disturbance.sine]]")
-    amp, freq, ph = [], [], []
-    for k, term in enumerate(terms):
-        t = _Table(term, tab.source, f"{dt.path}.sine[{k}]")
-        amp.append(t.vector("amplitude", n))
-        freq.append(t.vector("frequency", n, 1.0))
-        ph.append(t.vector("phase", n, 0.0))
-        t.finish()
+    amp, freq, ph = _sine_terms(dt, "sine", n, required=False)
     steps = dt.raw("step", [])
     if not isinstance(steps, list):
         raise dt.err("step", "expected an array of tables [[plant.disturbance.step]]")
@@ -219,28 +228,13 @@ def _plant(tab: _Table, model) -> Plant:
         sa.append(t.vector("amplitude", n))
         t.finish()
     dt.finish()
-    shape = (len(amp), n)
-    dist = Disturbance(np.reshape(amp, shape), np.reshape(freq, shape), np.reshape(ph, shape),
-                       offset, np.asarray(st, dtype=float), np.reshape(sa, (len(sa), n)))
+    dist = Disturbance(amp, freq, ph, offset, np.asarray(st, dtype=float),
+                       np.reshape(sa, (len(sa), n)))
     tab.finish()
     return Plant(model, friction, dist)
 
 
 _REF_TYPES = {"circle", "circle3d", "line", "joint_sine", "quintic"}
-
-
-def _sine_terms(tab: _Table, key: str, n: int):
-    terms = tab.raw(key, [])
-    if not isinstance(terms, list) or not terms:
-        raise tab.err(key, f"expected a non-empty array of tables [[{tab._field(key)}]]")
-    amp, freq, ph = [], [], []
-    for k, term in enumerate(terms):
-        t = _Table(term, tab.source, f"{tab._field(key)}[{k}]")
-        amp.append(t.vector("amplitude", n))
-        freq.append(t.vector("frequency", n, 1.0))
-        ph.append(t.vector("phase", n, 0.0))
-        t.finish()
-    return np.array(amp), np.array(freq), np.array(ph)
 
 
 def _reference(tab: _Table, model):
