@@ -39,10 +39,21 @@ def test_python_loop_evaluates_a_nominal_that_is_not_a_scaled_copy():
     np.testing.assert_allclose(b.tau, a.tau, rtol=0, atol=1e-12)
 
 
-def test_python_loop_refuses_deployment_options():
-    """The Python path has no sensors/actuator models: asking for them is a named error."""
-    sc = smcarm.paper_scenario(1, "ctc").with_sim(t_end=0.5, control_period=1e-3)
-    sc = sc.with_deployment(noise_q=np.full(2, 1e-5))
-    smcarm.simulate(sc)  # the compiled loop supports it
-    with pytest.raises(smcarm.ScenarioError, match="deployment"):
-        smcarm.simulate(_as_python(sc))
+@pytest.mark.parametrize("key,options", [
+    ("biftsmc", dict(noise_q=np.full(2, 1e-5), noise_dq=np.full(2, 1e-3), delay_samples=1,
+                     counts_per_rev=2.0 ** 17, acceleration="levant",
+                     torque_limit=np.array([60.0, 20.0]),
+                     torque_rate_limit=np.array([5000.0, 2000.0]))),
+    ("smc", dict(noise_q=np.full(2, 1e-5), acceleration="filtered_difference",
+                 torque_limit=np.array([40.0, 15.0]))),
+])
+def test_python_loop_equals_compiled_under_deployment(key, options):
+    """Sensors, estimated acceleration, actuator limits and anti-windup on the Python path are
+    the compiled loop's, to round-off (same seeded noise)."""
+    sc = smcarm.paper_scenario(2, key).with_sim(t_end=1.0, dt=2e-4, control_period=1e-3)
+    sc = sc.with_deployment(**options)
+    a, b = smcarm.simulate(sc), smcarm.simulate(_as_python(sc))
+    assert np.ptp(a.tau[:, 0]) > 0  # the run did something
+    for name in ("q", "dq", "tau", "qdd", "z"):
+        np.testing.assert_allclose(getattr(b, name), getattr(a, name), rtol=0, atol=1e-12,
+                                   err_msg=name)

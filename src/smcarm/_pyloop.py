@@ -31,7 +31,7 @@ from ._stage import (
     store_derivative,
     tracking_errors,
 )
-from .errors import ScenarioError
+from .deployment import actuate, estimate, freeze_winding, measure
 
 _FINISH: dict[tuple, object] = {}
 
@@ -46,10 +46,16 @@ def _stage_finish(torque_k, zdot_k):
     @njit(error_model="numpy")
     def finish(k, j, t, qs, dqs, zs, ref, dist, Mt, ht, Mh, hh, nom_scale, control, hold,
                sample, fric, gains, e, de, ddr, fr, rhs, tau, qdd, w, dz, K,
-               T_q, T_dq, T_z, T_tau, T_qdd):
+               T_q, T_dq, T_z, T_tau, T_qdd, deploy, dep_i, dep_f, qm, dqm, cmd, pend, lim,
+               trial, zt, est, qdd_est, h):
         nz = zs.shape[0]
         tracking_errors(k, j, qs, dqs, ref, e, de, ddr)
-        if control:
+        if deploy and j == 0 and sample:
+            # what a real controller sees: measured state (Mh, hh evaluated there by the caller)
+            tracking_errors(k, j, qm, dqm, ref, e, de, ddr)
+            torque_k(t, e, de, ddr, zs, Mh, hh, gains, w, cmd)
+            actuate(cmd, pend, tau, lim, k == 0, dep_i, dep_f)
+        elif control:
             if nom_scale > 0.0:
                 scaled_nominal(nom_scale, Mt, ht, Mh, hh)
             torque_k(t, e, de, ddr, zs, Mh, hh, gains, w, tau)
@@ -60,8 +66,20 @@ def _stage_finish(torque_k, zdot_k):
         store_derivative(K, j, dqs, qdd, dz, hold == 0)
         if j == 0:
             record(k, qs, dqs, zs, tau, qdd, T_q, T_dq, T_z, T_tau, T_qdd)
-            if sample and nz > 0:
+            if sample and nz > 0 and not deploy:
                 zdot_k(t, e, de, ddr, qdd, zs, gains, w, dz)
+            elif sample and nz > 0:
+                if dep_i[2] > 0:
+                    estimate(dqm, est, k == 0, hold * h, dep_i, dep_f, qdd_est)
+                else:
+                    for i in range(qdd.shape[0]):
+                        qdd_est[i] = qdd[i]
+                zdot_k(t, e, de, ddr, qdd_est, zs, gains, w, dz)
+                if dep_i[3] > 0:
+                    for m in range(nz):
+                        zt[m] = zs[m] + hold * h * dz[m]
+                    torque_k(t, e, de, ddr, zt, Mh, hh, gains, w, trial)
+                    freeze_winding(cmd, lim, trial, dz, nz)
         return True
 
     _FINISH[key] = finish
@@ -77,14 +95,11 @@ def loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, M
     completed). ``M_k`` receives the stage's ``q`` and writes into a scratch matrix that the
     plant's solve overwrites, exactly as in ``_loop``.
 
-    Deployment conditions (``dep_i[0] = 1``: sensors, estimated acceleration, actuator limits)
-    are implemented in the compiled loop only; asking for them here is an error rather than a
-    silently ideal run.
+    Deployment conditions (``dep_i[0] = 1``: sensors, estimated acceleration, actuator limits,
+    anti-windup) follow ``_loop`` statement for statement: at a control instant the state is
+    measured here, the nominal model is evaluated at the measured state, and ``finish`` does the
+    rest.
     """
-    if hold > 0 and dep_i[0] > 0:
-        raise ScenarioError("deployment options are not supported yet for models that are not "
-                            "compiled (URDF/Pinocchio robots); remove the [deployment] table",
-                            field="deployment")
     finish = _stage_finish(torque_k, zdot_k)
     n = q0.shape[0]
     nz = z0.shape[0]
@@ -99,6 +114,10 @@ def loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, M
     w = np.full(8 * n + 8, np.nan)  # laws' scratch; NaN: no memo hit before a write
     dz = np.zeros(nz)
     evaluate_nominal = not nom_scale > 0.0
+    deploy = hold > 0 and dep_i[0] > 0
+    qm, dqm = np.empty(n), np.empty(n)
+    cmd, pend, lim, trial = np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n)
+    zt, est, qdd_est = np.empty(nz), np.zeros((4, n)), np.zeros(n)
     for k in range(nsteps + 1):
         last = k == nsteps
         sample = hold > 0 and k % hold == 0
@@ -108,12 +127,17 @@ def loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, M
             M_k(qs, p_true, Mt)
             bias_k(qs, dqs, p_true, ht)
             control = hold == 0 or (j == 0 and sample)
-            if control and evaluate_nominal:
+            if deploy and j == 0 and sample:
+                measure(qs, dqs, noise, k // hold, dep_f, qm, dqm)
+                M_k(qm, p_nom, Mh)
+                bias_k(qm, dqm, p_nom, hh)
+            elif control and evaluate_nominal:
                 M_k(qs, p_nom, Mh)
                 bias_k(qs, dqs, p_nom, hh)
             if not finish(k, j, t, qs, dqs, zs, ref, dist, Mt, ht, Mh, hh, nom_scale, control,
                           hold, sample, fric, gains, e, de, ddr, fr, rhs, tau, qdd, w, dz, K,
-                          T_q, T_dq, T_z, T_tau, T_qdd):
+                          T_q, T_dq, T_z, T_tau, T_qdd, deploy, dep_i, dep_f, qm, dqm, cmd,
+                          pend, lim, trial, zt, est, qdd_est, h):
                 return k
         if last:
             break
