@@ -105,6 +105,7 @@ def _surface_memo(e, de, g, w, i, n):
 
 @kernel
 def torque(t, e, de, qdd_ref, z, Mh, hh, g, w, out):
+    """Torque of Eqs. (38)-(39) (signature in :mod:`smcarm.controllers.base`)."""
     n = e.shape[0]
     v = w[:n]
     for i in range(n):
@@ -133,6 +134,7 @@ def thetas(e, de, qdd_ref, qdd, s1, g, i):
 
 @kernel
 def zdot(t, e, de, qdd_ref, qdd, z, g, w, out):
+    """Derivatives of the three integral states per joint: ``ṡ``, ``ξ3ϑ3 + ϑ2``, Eq. (40)."""
     n = e.shape[0]
     for i in range(n):
         sdot, Z = _surface_memo(e[i], de[i], g, w, i, n)

@@ -35,6 +35,7 @@ def phi_inv_gamma(e, de, a1, a2, b1, b2, de_floor):
 
 @kernel
 def torque(t, e, de, qdd_ref, z, Mh, hh, g, w, out):
+    """Torque of Eqs. (44)-(49) (signature in :mod:`smcarm.controllers.base`)."""
     n = e.shape[0]
     v = w[:n]
     for i in range(n):

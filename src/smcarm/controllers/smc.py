@@ -16,6 +16,7 @@ PARAMS = (
 
 @kernel
 def torque(t, e, de, qdd_ref, z, Mh, hh, g, w, out):
+    """Torque of Eq. (43) (signature in :mod:`smcarm.controllers.base`)."""
     n = e.shape[0]
     v = w[:n]
     for i in range(n):

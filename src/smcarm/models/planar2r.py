@@ -29,6 +29,7 @@ _INERTIAL = (2, 3, 6, 7)  # m1, m2, I1, I2
 
 @kernel
 def mass_matrix_kernel(q, p, out):
+    """``M(q)`` of the 2R arm into ``out`` (2 × 2)."""
     l1, m2, lc1, lc2 = p[0], p[3], p[4], p[5]
     m1, I1, I2 = p[2], p[6], p[7]
     c2 = np.cos(q[1])
@@ -40,6 +41,7 @@ def mass_matrix_kernel(q, p, out):
 
 @kernel
 def bias_kernel(q, dq, p, out):
+    """``C(q, q̇) q̇ + G(q)`` of the 2R arm into ``out``."""
     l1, m1, m2, lc1, lc2, g = p[0], p[2], p[3], p[4], p[5], p[8]
     h = m2 * l1 * lc2 * np.sin(q[1])
     c1 = np.cos(q[0])
