@@ -12,9 +12,9 @@ instead of the thousands of interpreted operations a literal Python run of ``_lo
 For a compiled model wrapped as non-compiled (its Numba kernels called from Python), the result
 equals the compiled loop's bit for bit; tests/test_pyloop.py checks that to 1e-12.
 
-The helpers that call a law's kernels are compiled once per law and process (a Numba closure;
-the law kernels become compile-time constants). They are small, so that costs well under a
-second, and a process that never simulates a Pinocchio model never compiles them.
+The part of a stage that calls the law's kernels (``_finish``) is specialised per law the way
+``_loop`` is (:mod:`smcarm._loopcache`): the kernels are bound as globals of a generated module
+that Numba caches on disk, so only the first process that uses a law pays for its compile.
 """
 
 from __future__ import annotations
@@ -22,6 +22,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from ._jit import cached_kernel
+from ._loopcache import specialise
 from ._stage import (
     advance,
     plant_acceleration,
@@ -33,57 +35,67 @@ from ._stage import (
 )
 from .deployment import actuate, estimate, freeze_winding, measure
 
-_FINISH: dict[tuple, object] = {}
+
+def _finish(k, j, t, qs, dqs, zs, ref, dist, Mt, ht, Mh, hh, nom_scale, control, hold,
+            sample, fric, gains, e, de, ddr, fr, rhs, tau, qdd, w, dz, K,
+            T_q, T_dq, T_z, T_tau, T_qdd, deploy, dep_i, dep_f, qm, dqm, cmd, pend, lim,
+            trial, zt, est, qdd_est, h, torque_k, zdot_k):
+    """Everything of a stage after the model evaluations (``_loop``'s statements, same order).
+
+    Returns False if the plant's mass matrix is singular.
+    """
+    nz = zs.shape[0]
+    tracking_errors(k, j, qs, dqs, ref, e, de, ddr)
+    if deploy and j == 0 and sample:
+        # what a real controller sees: measured state (Mh, hh evaluated there by the caller)
+        tracking_errors(k, j, qm, dqm, ref, e, de, ddr)
+        torque_k(t, e, de, ddr, zs, Mh, hh, gains, w, cmd)
+        actuate(cmd, pend, tau, lim, k == 0, dep_i, dep_f)
+    elif control:
+        if nom_scale > 0.0:
+            scaled_nominal(nom_scale, Mt, ht, Mh, hh)
+        torque_k(t, e, de, ddr, zs, Mh, hh, gains, w, tau)
+    if not plant_acceleration(k, j, dqs, tau, Mt, ht, fric, dist, fr, rhs, qdd):
+        return False
+    if hold == 0:
+        zdot_k(t, e, de, ddr, qdd, zs, gains, w, dz)
+    store_derivative(K, j, dqs, qdd, dz, hold == 0)
+    if j == 0:
+        record(k, qs, dqs, zs, tau, qdd, T_q, T_dq, T_z, T_tau, T_qdd)
+        if sample and nz > 0 and not deploy:
+            zdot_k(t, e, de, ddr, qdd, zs, gains, w, dz)
+        elif sample and nz > 0:
+            if dep_i[2] > 0:
+                estimate(dqm, est, k == 0, hold * h, dep_i, dep_f, qdd_est)
+            else:
+                for i in range(qdd.shape[0]):
+                    qdd_est[i] = qdd[i]
+            zdot_k(t, e, de, ddr, qdd_est, zs, gains, w, dz)
+            if dep_i[3] > 0:
+                for m in range(nz):
+                    zt[m] = zs[m] + hold * h * dz[m]
+                torque_k(t, e, de, ddr, zt, Mh, hh, gains, w, trial)
+                freeze_winding(cmd, lim, trial, dz, nz)
+    return True
+
+
+#: ``_finish`` compiled with the law's kernels as arguments: the fallback for kernels that cannot
+#: be imported by name (specialisations with the kernels bound are cached on disk instead).
+_finish_generic = njit(error_model="numpy")(_finish)
+
+
+# the two stage pieces the Python loop calls directly, compiled once and cached on disk
+_stage_state_py = cached_kernel(stage_state.py_func)
+_advance_py = cached_kernel(advance.py_func)
 
 
 def _stage_finish(torque_k, zdot_k):
-    """Compiled rest of a stage for one law: everything after the model evaluations."""
-    key = (torque_k, zdot_k)
-    fn = _FINISH.get(key)
-    if fn is not None:
-        return fn
-
-    @njit(error_model="numpy")
-    def finish(k, j, t, qs, dqs, zs, ref, dist, Mt, ht, Mh, hh, nom_scale, control, hold,
-               sample, fric, gains, e, de, ddr, fr, rhs, tau, qdd, w, dz, K,
-               T_q, T_dq, T_z, T_tau, T_qdd, deploy, dep_i, dep_f, qm, dqm, cmd, pend, lim,
-               trial, zt, est, qdd_est, h):
-        nz = zs.shape[0]
-        tracking_errors(k, j, qs, dqs, ref, e, de, ddr)
-        if deploy and j == 0 and sample:
-            # what a real controller sees: measured state (Mh, hh evaluated there by the caller)
-            tracking_errors(k, j, qm, dqm, ref, e, de, ddr)
-            torque_k(t, e, de, ddr, zs, Mh, hh, gains, w, cmd)
-            actuate(cmd, pend, tau, lim, k == 0, dep_i, dep_f)
-        elif control:
-            if nom_scale > 0.0:
-                scaled_nominal(nom_scale, Mt, ht, Mh, hh)
-            torque_k(t, e, de, ddr, zs, Mh, hh, gains, w, tau)
-        if not plant_acceleration(k, j, dqs, tau, Mt, ht, fric, dist, fr, rhs, qdd):
-            return False
-        if hold == 0:
-            zdot_k(t, e, de, ddr, qdd, zs, gains, w, dz)
-        store_derivative(K, j, dqs, qdd, dz, hold == 0)
-        if j == 0:
-            record(k, qs, dqs, zs, tau, qdd, T_q, T_dq, T_z, T_tau, T_qdd)
-            if sample and nz > 0 and not deploy:
-                zdot_k(t, e, de, ddr, qdd, zs, gains, w, dz)
-            elif sample and nz > 0:
-                if dep_i[2] > 0:
-                    estimate(dqm, est, k == 0, hold * h, dep_i, dep_f, qdd_est)
-                else:
-                    for i in range(qdd.shape[0]):
-                        qdd_est[i] = qdd[i]
-                zdot_k(t, e, de, ddr, qdd_est, zs, gains, w, dz)
-                if dep_i[3] > 0:
-                    for m in range(nz):
-                        zt[m] = zs[m] + hold * h * dz[m]
-                    torque_k(t, e, de, ddr, zt, Mh, hh, gains, w, trial)
-                    freeze_winding(cmd, lim, trial, dz, nz)
-        return True
-
-    _FINISH[key] = finish
-    return finish
+    """``_finish`` for one law: a cached specialisation, or the generic compile with the
+    kernels appended to the arguments."""
+    spec = specialise(_finish, {"torque_k": torque_k, "zdot_k": zdot_k})
+    if spec is not None:
+        return spec
+    return lambda *args: _finish_generic(*args, torque_k, zdot_k)
 
 
 def loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, M_k, bias_k,
@@ -122,7 +134,7 @@ def loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, M
         last = k == nsteps
         sample = hold > 0 and k % hold == 0
         for j in range(1 if last else S):
-            stage_state(x, K, A, h, j, n, qs, dqs, zs)
+            _stage_state_py(x, K, A, h, j, n, qs, dqs, zs)
             t = (k + c[j]) * h
             M_k(qs, p_true, Mt)
             bias_k(qs, dqs, p_true, ht)
@@ -141,6 +153,6 @@ def loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, M
                 return k
         if last:
             break
-        if advance(x, K, b, h, n, sample, hold, dz, qmax, dqmax):
+        if _advance_py(x, K, b, h, n, sample, hold, dz, qmax, dqmax):
             return k + 1
     return -1
