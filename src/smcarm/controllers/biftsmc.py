@@ -57,6 +57,14 @@ def _sigmoid(x):
 @inline_kernel
 def surface_terms(e, de, alpha1, alpha2, beta1, beta2, kappa, e_floor, phi):
     """Return ``(ṡ, Z)`` of Eqs. (17) and (19) for one joint; ``phi = (α2/α1)^(1/(1+κ))``."""
+    return _surface_terms(e, de, alpha1, alpha2, beta1, beta2, kappa, e_floor,
+                          e_floor ** (kappa - 1.0), phi)
+
+
+@inline_kernel
+def _surface_terms(e, de, alpha1, alpha2, beta1, beta2, kappa, e_floor, floor_pow, phi):
+    """:func:`surface_terms` with ``floor_pow = e_floor^(κ−1)`` given (a gain-derived constant:
+    below the floor, the usual case once the error has converged, it saves a ``pow``)."""
     ae = abs(e)
     sg1 = _sigmoid(beta1 * (ae - phi))   # 1/(1+exp(-β1(|e|-φ)))
     sg2 = _sigmoid(-beta2 * (ae - phi))  # 1/(1+exp(+β2(|e|-φ)))
@@ -64,7 +72,7 @@ def surface_terms(e, de, alpha1, alpha2, beta1, beta2, kappa, e_floor, phi):
     A2 = 2.0 * alpha2 * sg2
     aek = ae ** kappa
     # |e|^(κ−1), floored (the safeguard); reuse |e|^κ above the floor to save a pow
-    aekm1 = aek / ae if ae > e_floor else e_floor ** (kappa - 1.0)
+    aekm1 = aek / ae if ae > e_floor else floor_pow
     sdot = de + A1 * e + A2 * aek * sgn(e)                                   # Eq. (17)
     dA1 = 2.0 * alpha1 * beta1 * sg1 * (1.0 - sg1)   # dA1/d|e|
     dA2 = -2.0 * alpha2 * beta2 * sg2 * (1.0 - sg2)  # dA2/d|e|
@@ -94,8 +102,8 @@ def _surface_memo(e, de, g, w, i, n):
     """
     if w[n + i] == e and w[2 * n + i] == de:
         return w[3 * n + i], w[4 * n + i]
-    sdot, Z = surface_terms(e, de, g[0, i], g[1, i], g[2, i], g[3, i], g[4, i], g[10, i],
-                            g[11, i])
+    sdot, Z = _surface_terms(e, de, g[0, i], g[1, i], g[2, i], g[3, i], g[4, i], g[10, i],
+                             g[12, i], g[11, i])
     w[n + i] = e
     w[2 * n + i] = de
     w[3 * n + i] = sdot
@@ -145,8 +153,9 @@ def zdot(t, e, de, qdd_ref, qdd, z, g, w, out):
 
 
 def _derive(g):
-    """Append ``φ = (α2/α1)^(1/(1+κ))`` (row 11), constant for given gains."""
-    return np.vstack([g, (g[1] / g[0]) ** (1.0 / (1.0 + g[4]))])
+    """Append the constants of the gains: ``φ = (α2/α1)^(1/(1+κ))`` (row 11) and
+    ``e_floor^(κ−1)`` (row 12)."""
+    return np.vstack([g, (g[1] / g[0]) ** (1.0 / (1.0 + g[4])), g[10] ** (g[4] - 1.0)])
 
 
 LAW = ControlLaw("biftsmc", "BIFTSMC", PARAMS, 3, torque, zdot,
