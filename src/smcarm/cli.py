@@ -53,17 +53,8 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def _resolve_scenario(arg: str):
-    from pathlib import Path
-
-    from .scenarios import load_scenarios, shipped_names, shipped_path
-
-    if not Path(arg).exists() and arg.removesuffix(".toml") in shipped_names():
-        return load_scenarios(shipped_path(arg))
-    return load_scenarios(arg)
-
-
 def _resolve_path(arg: str):
+    """``arg`` as a path, or the shipped scenario of that name when no such file exists."""
     from pathlib import Path
 
     from .scenarios import shipped_names, shipped_path
@@ -71,6 +62,13 @@ def _resolve_path(arg: str):
     if not Path(arg).exists() and arg.removesuffix(".toml") in shipped_names():
         return shipped_path(arg)
     return Path(arg)
+
+
+def _resolve_scenario(arg: str):
+    """The scenarios of a file path, or of a shipped file named without its path."""
+    from .scenarios import load_scenarios
+
+    return load_scenarios(_resolve_path(arg))
 
 
 def main(argv: list[str] | None = None) -> int:
