@@ -76,10 +76,7 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         return _dispatch(args)
-    except ScenarioError as err:
-        print(f"smcarm: error: {err}", file=sys.stderr)
-        return EXIT_USAGE
-    except SmcarmError as err:
+    except SmcarmError as err:  # bad input (ScenarioError), an output dir in the way, ...
         print(f"smcarm: error: {err}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
