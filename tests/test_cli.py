@@ -122,6 +122,14 @@ def test_bad_input_is_one_line_naming_file_and_field(tmp_path, capsys, what, edi
     assert not out.exists() or not any(out.iterdir())
 
 
+def test_unwritable_output_is_one_line(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    code = main(["run", str(short_case1(tmp_path)), "--out", str(blocker / "out"), "--quiet"])
+    err = capsys.readouterr().err.strip()
+    assert code == EXIT_USAGE and len(err.splitlines()) == 1 and "file" in err, err
+
+
 def test_missing_file_and_syntax_error(tmp_path, capsys):
     assert main(["run", str(tmp_path / "nope.toml"), "--out", str(tmp_path / "o")]) == EXIT_USAGE
     err = capsys.readouterr().err.strip()

@@ -79,6 +79,10 @@ def main(argv: list[str] | None = None) -> int:
     except SmcarmError as err:  # bad input (ScenarioError), an output dir in the way, ...
         print(f"smcarm: error: {err}", file=sys.stderr)
         return EXIT_USAGE
+    except OSError as err:  # e.g. an output directory that cannot be created or written
+        where = f"{err.filename}: " if err.filename else ""
+        print(f"smcarm: error: {where}{err.strerror or err}", file=sys.stderr)
+        return EXIT_USAGE
     except KeyboardInterrupt:
         print("smcarm: interrupted", file=sys.stderr)
         return 130
