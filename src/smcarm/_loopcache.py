@@ -4,9 +4,10 @@ Why this exists: Numba can compile a loop that takes kernels as arguments, but a
 keyed by a dispatcher-typed argument never matches in a new process (the dispatcher is rebuilt as
 a new object), so such a loop would be recompiled in every process and its cache index would only
 grow (and a dispatcher passed on as a value makes the caller uncacheable too). Instead, for
-each combination of kernels smcarm writes a module holding the source of ``simulator._loop``
-with the four kernels imported as globals; that loop's signature holds only arrays and numbers,
-so Numba's on-disk cache works as intended.
+each combination of kernels :func:`specialise` writes a module holding the source of the
+function (``simulator._loop``, or ``_pyloop._finish`` for non-compiled models) with the kernels
+imported as globals; its signature holds only arrays and numbers, so Numba's on-disk cache works
+as intended.
 
 The wrapper's file name hashes the kernels' qualified names and the source of every module of
 the smcarm package, so editing or upgrading smcarm never loads stale machine code. Kernels that
@@ -49,11 +50,6 @@ def _source(func: Callable, kernel_params: tuple[str, ...], imports: str) -> str
     args = [p for p in params if p and p not in kernel_params]
     return _HEADER.format(module=func.__module__, func=func.__name__, imports=imports,
                           args=", ".join(args)) + src[header_end:]
-
-
-def specialised_arguments(func: Callable, kernel_params: tuple[str, ...]) -> list[str]:
-    """Parameter names of ``func``'s specialisation (its own, minus ``kernel_params``)."""
-    return [p for p in inspect.signature(func).parameters if p not in kernel_params]
 
 
 _LOADED: dict[tuple, Callable] = {}
