@@ -86,6 +86,26 @@ def _progress(total: int, enabled: bool):
                 bar_format="{desc:<24} {bar} {n_fmt}/{total_fmt} [{elapsed}<{remaining}]")
 
 
+def _paper_figures(comps: dict, out: Path, bar, tag: str = "") -> dict:
+    """Figures 3–10 / 11–18 of each case that has results; ``{case: [paths]}``."""
+    from .plots import paper_figures
+
+    figures = {}
+    for c, comp in comps.items():
+        bar.set_description(f"figures case {c}")
+        if comp.results:
+            figures[c] = paper_figures(comp.results, c, out, tag)
+        bar.update(1)
+    return figures
+
+
+def _paper_tables(comps: dict, out: Path, suffix: str = "") -> None:
+    """``table3{suffix}.csv`` (case 1) and ``table5{suffix}.csv`` (case 2)."""
+    for c, comp in comps.items():
+        if comp.results:
+            comp.write_csv(out / f"table{3 if c == 1 else 5}{suffix}.csv")
+
+
 def reproduce(out_dir: str | Path, force: bool = False, progress: bool = True) -> dict:
     """Run the paper's two cases and write tables, figures and a report.
 
@@ -97,24 +117,17 @@ def reproduce(out_dir: str | Path, force: bool = False, progress: bool = True) -
     dict
         ``{1: Comparison, 2: Comparison}``.
     """
-    from .plots import paper_figures
     from .report import write_reproduce_report
 
     out = prepare_out_dir(out_dir, force)
     cases = {c: paper_scenarios(c) for c in (1, 2)}
     n_runs = sum(len(v) for v in cases.values())
-    comps, figures = {}, {}
+    comps = {}
     with _progress(n_runs + 2, progress) as bar:
         for c, scs in cases.items():
             comps[c] = compare(scs, bar)
-        for c, comp in comps.items():
-            bar.set_description(f"figures case {c}")
-            if comp.results:
-                figures[c] = paper_figures(comp.results, c, out)
-            bar.update(1)
-    for c, comp in comps.items():
-        if comp.results:
-            comp.write_csv(out / ("table3.csv" if c == 1 else "table5.csv"))
+        figures = _paper_figures(comps, out, bar)
+    _paper_tables(comps, out)
     write_reproduce_report(out / "report.md", comps, figures)
     return comps
 
@@ -155,27 +168,19 @@ def reproduce_realistic(out_dir: str | Path, force: bool = False, progress: bool
     dict
         ``{"ideal": {1: Comparison, 2: Comparison}, "realistic": {...}}``.
     """
-    from .plots import paper_figures
     from .report import write_realistic_report
 
     out = prepare_out_dir(out_dir, force)
     cases = {c: paper_scenarios(c) for c in (1, 2)}
     n_runs = 2 * sum(len(v) for v in cases.values())
     comps: dict = {"ideal": {}, "realistic": {}}
-    figures = {}
     with _progress(n_runs + 2, progress) as bar:
         for c, scs in cases.items():
             comps["ideal"][c] = compare(scs, bar)
             comps["realistic"][c] = compare([realistic_scenario(sc) for sc in scs], bar)
-        for c, comp in comps["realistic"].items():
-            bar.set_description(f"figures case {c}")
-            if comp.results:
-                figures[c] = paper_figures(comp.results, c, out, " (realistic deployment)")
-            bar.update(1)
-    for kind, suffix in (("realistic", ""), ("ideal", "_ideal")):
-        for c, comp in comps[kind].items():
-            if comp.results:
-                comp.write_csv(out / f"table{3 if c == 1 else 5}{suffix}.csv")
+        figures = _paper_figures(comps["realistic"], out, bar, " (realistic deployment)")
+    _paper_tables(comps["realistic"], out)
+    _paper_tables(comps["ideal"], out, "_ideal")
     write_realistic_report(out / "report.md", comps, figures, REALISTIC_SIM,
                            REALISTIC_DEPLOYMENT)
     return comps
