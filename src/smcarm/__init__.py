@@ -11,7 +11,7 @@ The public API a notebook needs::
 from .controllers import REGISTRY as CONTROLLERS
 from .errors import ScenarioError, SimulationDiverged, SmcarmError
 from .metrics import metrics, rms_errors
-from .result import Result
+from .result import Result, load_result
 from .scenario import Scenario, SimOptions
 from .scenarios import load_scenarios, paper_scenario, paper_scenarios, scenarios_from_dict
 from .simulator import simulate
@@ -20,6 +20,6 @@ __version__ = "0.1.0"
 
 __all__ = [
     "CONTROLLERS", "Result", "Scenario", "ScenarioError", "SimOptions", "SimulationDiverged",
-    "SmcarmError", "load_scenarios", "metrics", "paper_scenario", "paper_scenarios",
+    "SmcarmError", "load_result", "load_scenarios", "metrics", "paper_scenario", "paper_scenarios",
     "rms_errors", "scenarios_from_dict", "simulate",
 ]

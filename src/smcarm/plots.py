@@ -11,11 +11,10 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-import matplotlib
+import matplotlib.pyplot as plt
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+from .outputs import save_figure
 
 COLORS = {"CTC": "tab:blue", "SMC": "tab:orange", "NFTSMC": "tab:green", "BIFTSMC": "tab:red"}
 #: Switching laws are drawn first so that smooth ones stay visible on top.
@@ -42,10 +41,7 @@ def _torque_style(label: str) -> dict:
 
 def _save(fig, path):
     if path is not None:
-        # no path simplification: it would drop isolated spikes of a few samples (e.g. an
-        # error burst at a friction reversal), which are exactly what a reader must see
-        with matplotlib.rc_context({"path.simplify": False}):
-            fig.savefig(path, dpi=110)
+        save_figure(fig, path)  # atomic, in the formats and dpi of outputs.figure_options
         plt.close(fig)
     return fig
 

@@ -4,7 +4,27 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import json
+from pathlib import Path
+
 import numpy as np
+
+#: Format version of :meth:`Result.save` files (docs/outputs.md).
+NPZ_FORMAT = 1
+#: Arrays of a saved result: name → (unit, meaning). ``x``/``x_ref`` only for task-space runs.
+SIGNALS = {
+    "t": ("s", "time"),
+    "q": ("rad", "joint position"),
+    "dq": ("rad/s", "joint velocity"),
+    "q_ref": ("rad", "reference joint position"),
+    "dq_ref": ("rad/s", "reference joint velocity"),
+    "ddq_ref": ("rad/s^2", "reference joint acceleration"),
+    "tau": ("N m", "applied joint torque"),
+    "qdd": ("rad/s^2", "plant joint acceleration"),
+    "z": ("-", "controller internal states"),
+    "x": ("m", "end-effector position"),
+    "x_ref": ("m", "desired end-effector position"),
+}
 
 
 @dataclass
@@ -78,6 +98,42 @@ class Result:
         w0, w1 = self.window
         return rms_errors(self, w0 if t0 is None else t0, w1 if t1 is None else t1)
 
+    def save(self, path) -> Path:
+        """Write the time series and labels to an NPZ file (format: docs/outputs.md).
+
+        Every array is stored as it is (bit for bit); a ``metadata`` entry holds JSON with the
+        signal names, units, controller, scenario, window and task labels.
+        """
+        from .outputs import write_bytes_atomic
+
+        arrays = {k: getattr(self, k) for k in SIGNALS if getattr(self, k) is not None}
+        meta = {"format": "smcarm.Result", "version": NPZ_FORMAT,
+                "controller": self.controller, "scenario": self.scenario,
+                "window": [float(w) for w in self.window],
+                "task_labels": list(self.task_labels),
+                "signals": {k: {"unit": SIGNALS[k][0], "meaning": SIGNALS[k][1],
+                                "shape": list(v.shape)} for k, v in arrays.items()}}
+        extra = self._extra_metadata()
+        if extra:
+            meta["extra"] = extra
+        import io
+
+        buf = io.BytesIO()
+        np.savez(buf, metadata=np.array(json.dumps(meta, sort_keys=True)), **arrays)
+        return write_bytes_atomic(Path(path), buf.getvalue())
+
+    def _extra_metadata(self) -> dict:
+        """JSON-safe scalar fields added to Result after format 1 (kept on a round trip)."""
+        import dataclasses
+
+        known = set(SIGNALS) | {"controller", "scenario", "window", "task_labels"}
+        out = {}
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if f.name not in known and (v is None or isinstance(v, str | int | float | bool)):
+                out[f.name] = v
+        return out
+
     def plot(self, path=None):
         """Overview figure of this run (errors, velocity errors, torques).
 
@@ -89,3 +145,32 @@ class Result:
         from .plots import plot_comparison
 
         return plot_comparison([self], path=path)
+
+
+def load_result(path) -> Result:
+    """Read a file written by :meth:`Result.save`; arrays come back bit for bit.
+
+    Raises
+    ------
+    SmcarmError
+        The file is not a saved smcarm result (the message names the file).
+    """
+    import dataclasses
+    import zipfile
+
+    from .errors import SmcarmError
+
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            meta = json.loads(str(npz["metadata"][()]))
+            arrays = {k: npz[k] for k in SIGNALS if k in npz.files}
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile) as err:
+        raise SmcarmError(f"{path}: not a saved smcarm result ({type(err).__name__})") from None
+    if meta.get("format") != "smcarm.Result":
+        raise SmcarmError(f"{path}: not a saved smcarm result (no smcarm metadata)")
+    names = {f.name for f in dataclasses.fields(Result)}
+    extra = {k: v for k, v in meta.get("extra", {}).items() if k in names}
+    return Result(**{k: arrays.get(k) for k in SIGNALS}, controller=meta["controller"],
+                  scenario=meta["scenario"], window=tuple(meta["window"]),
+                  task_labels=tuple(meta["task_labels"]), **extra)
