@@ -1,7 +1,8 @@
 """Command-line interface: argument parsing and exit codes only.
 
 Exit status: 0 success; 2 bad input (one line on stderr naming the file and field); 3 a run
-diverged (the others are written, the message gives the time and state).
+diverged (the others are written, the message gives the time and state); 4 a Monte Carlo worker
+process died (e.g. killed for memory): the campaign folder is kept and ``--resume`` finishes it.
 """
 
 from __future__ import annotations
@@ -10,10 +11,19 @@ import argparse
 import os
 import sys
 
-from .errors import ScenarioError, SmcarmError
+from .errors import ScenarioError, SmcarmError, WorkerDied
 
 EXIT_USAGE = 2
 EXIT_DIVERGED = 3
+#: A Monte Carlo worker process died (e.g. killed for memory); the folder stays resumable.
+EXIT_WORKER = 4
+
+
+def _figure_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--format", default="png", help="figure formats, comma-separated among png, "
+                   "pdf, svg (default png)")
+    p.add_argument("--dpi", type=int, default=110, help="resolution of raster figures "
+                   "(default 110)")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -28,11 +38,13 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--realistic", action="store_true", help="also run both cases under the "
                    "documented realistic deployment (1 kHz, delay, noise, encoder, estimated "
                    "acceleration, torque limits) and compare against the ideal runs")
+    _figure_args(r)
     s = sub.add_parser("run", help="run one scenario file (all its controllers)")
     s.add_argument("scenario", help="scenario TOML file (or the name of a shipped one)")
     s.add_argument("--out", required=True, help="output directory")
     s.add_argument("--force", action="store_true", help="write into a non-empty directory")
     s.add_argument("--quiet", action="store_true", help="no progress display")
+    _figure_args(s)
     m = sub.add_parser("montecarlo", help="Monte Carlo campaign over a scenario's [random] "
                        "quantities")
     m.add_argument("scenario", help="scenario TOML file with a [random] table (or the name of "
@@ -47,6 +59,7 @@ def _parser() -> argparse.ArgumentParser:
     m.add_argument("--controllers", help="comma-separated controller keys (default: all)")
     m.add_argument("--chunk", type=int, help="runs per task (default: automatic)")
     m.add_argument("--quiet", action="store_true", help="no progress display")
+    _figure_args(m)
     sub.add_parser("scenarios", help="list the scenario files shipped with smcarm")
     sub.add_parser("controllers", help="list the control laws and their gains")
     sub.add_parser("robots", help="list the built-in robots and their joint counts")
@@ -74,8 +87,12 @@ def _resolve_scenario(arg: str):
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``smcarm`` command."""
     args = _parser().parse_args(argv)
+    args.argv = ["smcarm", *(sys.argv[1:] if argv is None else argv)]
     try:
         return _dispatch(args)
+    except WorkerDied as err:
+        print(f"smcarm: error: {err}", file=sys.stderr)
+        return EXIT_WORKER
     except SmcarmError as err:  # bad input (ScenarioError), an output dir in the way, ...
         print(f"smcarm: error: {err}", file=sys.stderr)
         return EXIT_USAGE
@@ -95,11 +112,21 @@ def _report_diverged(comps) -> int:
     return EXIT_DIVERGED if bad else 0
 
 
+def _figures(args) -> dict:
+    """``formats``, ``dpi`` and ``command`` keyword arguments of the writing functions."""
+    from .outputs import parse_formats
+
+    if not 10 <= args.dpi <= 2400:
+        raise SmcarmError(f"--dpi: expected 10 to 2400, got {args.dpi}")
+    return {"formats": parse_formats(args.format), "dpi": args.dpi, "command": args.argv}
+
+
 def _dispatch(args) -> int:
     if args.command == "reproduce" and args.realistic:
         from .study import reproduce_realistic
 
-        comps = reproduce_realistic(args.out, force=args.force, progress=not args.quiet)
+        comps = reproduce_realistic(args.out, force=args.force, progress=not args.quiet,
+                                    **_figures(args))
         print(f"wrote {args.out}/table3.csv, table5.csv (realistic), table3_ideal.csv, "
               "table5_ideal.csv, report.md and 16 figures")
         return _report_diverged([*comps["ideal"].values(), *comps["realistic"].values()])
@@ -112,7 +139,8 @@ def _dispatch(args) -> int:
                 if args.controllers else None)
         res = run_campaign(_resolve_path(args.scenario), args.out, args.runs, seed=args.seed,
                            workers=args.workers, resume=args.resume, scheduler=args.scheduler,
-                           controllers=ctrl, progress=not args.quiet, chunk=args.chunk)
+                           controllers=ctrl, progress=not args.quiet, chunk=args.chunk,
+                           **_figures(args))
         for s in res["summary"]:
             print(f"{s['controller']:8s} success {float(s['success_rate'] or 0):6.1%}  "
                   f"median e_1 {s.get('e_1_median', '-')}  median tv_tau "
@@ -122,16 +150,19 @@ def _dispatch(args) -> int:
     if args.command == "reproduce":
         from .study import reproduce
 
-        comps = reproduce(args.out, force=args.force, progress=not args.quiet)
+        comps = reproduce(args.out, force=args.force, progress=not args.quiet,
+                          **_figures(args))
         print(f"wrote {args.out}/table3.csv, table5.csv, report.md and 16 figures")
         return _report_diverged(comps.values())
     if args.command == "run":
         from .study import run_file
 
         scs = _resolve_scenario(args.scenario)
-        comp = run_file(scs, args.out, force=args.force, progress=not args.quiet)
+        comp = run_file(scs, args.out, force=args.force, progress=not args.quiet,
+                        **_figures(args))
         if comp.results:
-            print(f"wrote {args.out}/metrics.csv and figures")
+            print(f"wrote {args.out}/metrics.csv, report.md, timeseries/, figures, run.json, "
+                  "scenario.toml")
         return _report_diverged([comp])
     if args.command == "scenarios":
         from .scenarios import shipped_names, shipped_path

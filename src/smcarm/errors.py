@@ -14,6 +14,11 @@ class SmcarmError(Exception):
     """Base class of every error smcarm raises on purpose."""
 
 
+class WorkerDied(SmcarmError):
+    """A worker process of a Monte Carlo campaign died (killed, out of memory); the rows
+    written so far are kept and ``--resume`` finishes the campaign."""
+
+
 class ScenarioError(SmcarmError, ValueError):
     """A scenario (file or object) is invalid.
 

@@ -31,14 +31,25 @@ import re
 import sys
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
-from .errors import ScenarioError, SimulationDiverged, SmcarmError
+from .errors import ScenarioError, SimulationDiverged, SmcarmError, WorkerDied
 from .metrics import metric_columns
-from .outputs import OutputExistsError, format_number, write_text_atomic
+from .outputs import (
+    MANIFEST,
+    OutputExistsError,
+    figure_options,
+    format_number,
+    is_tmp,
+    output_folder,
+    remove_stale_tmp,
+    write_run_json,
+    write_text_atomic,
+)
 from .plant import Disturbance, Friction
 
 DISTRIBUTIONS = {"uniform": ("low", "high"), "normal": ("mean", "std"),
@@ -300,18 +311,57 @@ def _csv_line(row: Sequence[str]) -> str:
     return buf.getvalue()
 
 
-def _read_existing(path: Path, header: list[str]) -> list[list[str]]:
-    """Complete rows of an interrupted ``runs.csv``; the file is cut back to them."""
+def _read_existing(path: Path, header: list[str], controllers: Sequence[str] | None = None
+                   ) -> list[list[str]]:
+    """Complete rows of an interrupted ``runs.csv``; the file is cut back to them.
+
+    Only the last line can be torn by a kill (rows are appended whole, then fsync'ed); any other
+    damage is reported in one line naming the file and the line.
+    """
     raw = path.read_bytes()
     end = raw.rfind(b"\n") + 1           # a torn last line has no newline yet
-    text = raw[:end].decode("utf-8")
-    rows = list(csv.reader(io.StringIO(text)))
-    if not rows or rows[0] != header:
+    if end == 0 and raw and not raw.startswith(_csv_line(header).encode()[:len(raw)]):
+        raise SmcarmError(f"{path}: corrupted runs.csv (no complete line)")
+    try:
+        text = raw[:end].decode("utf-8")
+        rows = list(csv.reader(io.StringIO(text)))
+    except (UnicodeDecodeError, csv.Error) as err:
+        raise SmcarmError(f"{path}: corrupted runs.csv ({type(err).__name__})") from None
+    if not rows:  # killed while the header was being written
+        write_text_atomic(path, _csv_line(header))
+        return []
+    if rows[0] != header:
         raise SmcarmError(f"{path}: not a runs.csv of this campaign (header differs)")
-    good = [r for r in rows[1:] if len(r) == len(header)]
+    good = []
+    for k, r in enumerate(rows[1:], start=2):
+        if len(r) != len(header):
+            raise SmcarmError(f"{path}: corrupted runs.csv at line {k} ({len(r)} fields, "
+                              f"expected {len(header)}); move it away to start again")
+        if not r[0].isdigit() or (controllers is not None and r[1] not in controllers):
+            raise SmcarmError(f"{path}: corrupted runs.csv at line {k} (run {r[0]!r}, "
+                              f"controller {r[1]!r})")
+        good.append(r)
     if end != len(raw) or len(good) != len(rows) - 1:
         write_text_atomic(path, "".join(_csv_line(r) for r in [header, *good]))
     return good
+
+
+def _read_meta(path: Path) -> dict:
+    """``campaign.json``, or a one-line diagnosis naming it."""
+    try:
+        meta = json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, ValueError) as err:
+        what = "empty" if not path.stat().st_size else type(err).__name__
+        raise SmcarmError(f"{path}: not a valid campaign file ({what}); move the folder away "
+                          "to start the campaign again") from None
+    if not isinstance(meta, dict) or "digest" not in meta or "seed" not in meta:
+        raise SmcarmError(f"{path}: not a valid campaign file (no digest and seed)")
+    return meta
+
+
+def _only_leftovers(out: Path) -> bool:
+    """Whether ``out`` holds nothing but what a campaign killed at its start leaves."""
+    return all(p.is_file() and (is_tmp(p) or p.name == MANIFEST) for p in out.iterdir())
 
 
 def _append(fh, rows: list[list[str]]) -> None:
@@ -323,7 +373,9 @@ def _append(fh, rows: list[list[str]]) -> None:
 def run_campaign(scenario: str | Path, out_dir: str | Path, runs: int, seed: int = 0,
                  workers: int = 1, resume: bool = False, scheduler: str | None = None,
                  controllers: Sequence[str] | None = None, progress: bool = True,
-                 chunk: int | None = None, figures: bool = True) -> dict:
+                 chunk: int | None = None, figures: bool = True,
+                 formats: Sequence[str] | None = None, dpi: int | None = None,
+                 command: Sequence[str] | None = None) -> dict:
     """Run (or finish) a campaign and write ``runs.csv``, ``summary.csv`` and figures.
 
     Parameters
@@ -344,6 +396,16 @@ def run_campaign(scenario: str | Path, out_dir: str | Path, runs: int, seed: int
         Keys of the controllers to run (default: all in the file).
     chunk : int, optional
         Runs per task (default: enough tasks for about 4 per worker, at most 20 runs each).
+    formats, dpi : optional
+        Figure formats and resolution (:func:`smcarm.outputs.save_figure`).
+    command : sequence of str, optional
+        Command line recorded in ``run.json`` (default ``sys.argv``).
+
+    Raises
+    ------
+    WorkerDied
+        A local worker process died (killed, out of memory); the rows written so far stay in
+        ``runs.csv`` and a ``resume`` finishes the campaign.
 
     Returns
     -------
@@ -360,21 +422,48 @@ def run_campaign(scenario: str | Path, out_dir: str | Path, runs: int, seed: int
     meta = {"scenario": camp.source, "digest": camp.digest(), "seed": int(seed)}
     runs_csv, meta_path = out / "runs.csv", out / "campaign.json"
     existing: list[list[str]] = []
+    if out.is_dir():
+        remove_stale_tmp(out)  # a kill during an atomic write leaves only its temporary file
     if resume and meta_path.exists():
-        old = json.loads(meta_path.read_text())
+        old = _read_meta(meta_path)
         if old.get("digest") != meta["digest"] or old.get("seed") != meta["seed"]:
             raise SmcarmError(f"{out}: --resume with a different scenario or seed than the "
                               f"campaign there (seed {old.get('seed')})")
         if runs_csv.exists():
-            existing = _read_existing(runs_csv, header)
+            existing = _read_existing(runs_csv, header, camp.controllers)
     else:
-        if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        if resume and out.is_dir() and runs_csv.exists():
+            raise SmcarmError(f"{meta_path}: missing; {out} is not a campaign folder smcarm "
+                              "can resume")
+        if out.exists() and (not out.is_dir() or not (_only_leftovers(out) and resume)
+                             and any(out.iterdir())):
             raise OutputExistsError(f"{out}: campaign directory exists and is not empty; pass "
                                     "--resume to continue it")
         out.mkdir(parents=True, exist_ok=True)
-        write_text_atomic(meta_path, json.dumps(meta, indent=1) + "\n")
-    if not runs_csv.exists():
-        write_text_atomic(runs_csv, _csv_line(header))
+    with output_folder(out, fresh=False), figure_options(formats, dpi):
+        if not meta_path.exists():
+            write_text_atomic(meta_path, json.dumps(meta, indent=1) + "\n")
+        if not runs_csv.exists():
+            write_text_atomic(runs_csv, _csv_line(header))
+        _write_provenance(out, camp, base, seed, runs, command, resumed=bool(existing))
+        _execute(out, camp, base, header, existing, runs, seed, workers, scheduler, progress,
+                 chunk)
+        return finalize(out, header, camp, cols, figures)
+
+
+def _write_provenance(out: Path, camp: Campaign, base, seed: int, runs: int, command,
+                      resumed: bool) -> None:
+    from .scenarios.writer import scenario_toml
+
+    write_text_atomic(out / "scenario.toml", scenario_toml(base, random=camp.doc["random"]))
+    write_run_json(out, command, {"campaign": int(seed)}, runs=int(runs), resumed=resumed,
+                   scenario_file=camp.source)
+
+
+def _execute(out: Path, camp: Campaign, base, header, existing, runs, seed, workers, scheduler,
+             progress, chunk) -> None:
+    """Run the missing ``(run, controller)`` pairs, appending their rows to ``runs.csv``."""
+    runs_csv = out / "runs.csv"
     done = {(int(r[0]), r[1]) for r in existing}
     todo = []
     for r in range(runs):
@@ -390,10 +479,12 @@ def run_campaign(scenario: str | Path, out_dir: str | Path, runs: int, seed: int
     bar = tqdm(total=n_pairs, initial=n_pairs - sum(len(m) for _, m in todo), unit="sim",
                desc="runs x controllers",
                disable=not progress, file=sys.stderr, smoothing=0.1, dynamic_ncols=True)
+    have = [n_pairs - sum(len(m) for _, m in todo)]  # a disabled bar does not count
     with open(runs_csv, "a", encoding="utf-8", newline="") as fh, bar:
         def take(rows):
             _append(fh, rows)
             bar.update(len(rows))
+            have[0] += len(rows)
 
         args = (camp.doc, camp.source, int(seed))
         if scheduler:
@@ -417,15 +508,22 @@ def run_campaign(scenario: str | Path, out_dir: str | Path, runs: int, seed: int
                                      initializer=_init_worker,
                                      initargs=(os.getpid(),)) as pool:
                 futs = [pool.submit(run_chunk, *args, t) for t in tasks]
-                for f in as_completed(futs):
-                    take(f.result())
-    return finalize(out, header, camp, cols, figures)
+                try:
+                    for f in as_completed(futs):
+                        take(f.result())
+                except BrokenProcessPool:
+                    for f in futs:
+                        f.cancel()
+                    raise WorkerDied(f"{out}: a worker process died (killed, or out of "
+                                     f"memory) with {have[0]} of {n_pairs} simulations "
+                                     "done; their rows are kept in runs.csv: finish with "
+                                     "--resume (fewer --workers if memory ran out)") from None
 
 
 def finalize(out: Path, header: list[str], camp: Campaign, cols: list[str],
              figures: bool = True) -> dict:
     """Sort ``runs.csv`` by (run, controller) and write ``summary.csv`` and the figures."""
-    rows = _read_existing(out / "runs.csv", header)
+    rows = _read_existing(out / "runs.csv", header, camp.controllers)
     order = {c: i for i, c in enumerate(camp.controllers)}
     rows = sorted({(r[0], r[1]): r for r in rows}.values(),
                   key=lambda r: (int(r[0]), order.get(r[1], 99)))

@@ -44,9 +44,16 @@ def tmp_name(path: Path) -> Path:
     return path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}{_TMP_TAG}")
 
 
+#: Outputs whose ``<name>.tmp`` an earlier smcarm version used as its temporary file.
+_LEGACY_TMP = {"campaign.json", "runs.csv", "summary.csv", "metrics.csv", "report.md"}
+
+
 def is_tmp(path: Path) -> bool:
-    """Whether ``path`` is a temporary file left by an interrupted atomic write."""
-    return path.name.endswith(_TMP_TAG) or path.name.endswith(".tmp")
+    """Whether ``path`` is a temporary file left by an interrupted atomic write of smcarm's
+    (a user's own ``*.tmp`` files are not)."""
+    n = path.name
+    return (n.startswith(".") and n.endswith(_TMP_TAG)) or (n.endswith(".tmp")
+                                                            and n[:-4] in _LEGACY_TMP)
 
 
 def remove_stale_tmp(folder: Path) -> list[Path]:
@@ -177,25 +184,39 @@ def save_figure(fig, path: str | Path, formats: Sequence[str] | None = None,
 # --- output folders and their manifest -------------------------------------------------------
 
 class Manifest:
-    """The files smcarm wrote into one output folder, kept in ``manifest.json`` as it goes."""
+    """The files smcarm wrote into one output folder, kept in ``manifest.json`` as it goes.
 
-    def __init__(self, root: Path):
+    ``files`` lists what the folder holds of smcarm's (earlier outputs not yet replaced
+    included, so that a crash mid-way leaves them still known); ``new`` what this run wrote.
+    """
+
+    def __init__(self, root: Path, files: Sequence[str] = ()):
         self.root = root.resolve()
-        self.files: list[str] = []
+        self.files: list[str] = list(files)
+        self.new: list[str] = []
 
     def add(self, path: Path) -> None:
         try:
             rel = path.resolve().relative_to(self.root).as_posix()
         except ValueError:
             return  # written outside this folder
-        if rel == MANIFEST or rel in self.files:
+        if rel == MANIFEST or rel in self.new:
             return
-        self.files.append(rel)
+        self.new.append(rel)
+        if rel not in self.files:
+            self.files.append(rel)
         self.save()
 
     def save(self) -> None:
         text = json.dumps({"written_by": "smcarm", "files": sorted(self.files)}, indent=1)
         _write_raw(self.root / MANIFEST, text + "\n")
+
+    def drop_stale(self) -> list[Path]:
+        """Remove the earlier outputs this run did not write again; keep only this run's."""
+        gone = _remove(self.root, [f for f in self.files if f not in self.new])
+        self.files = list(self.new)
+        self.save()
+        return gone
 
 
 def _write_raw(path: Path, text: str) -> None:
@@ -228,14 +249,14 @@ def read_manifest(folder: Path) -> list[str]:
         files = data["files"]
     except (OSError, ValueError, KeyError, TypeError):
         return []
-    return [f for f in files if isinstance(f, str)]
+    return [f for f in files if isinstance(f, str)] if isinstance(files, list) else []
 
 
-def remove_listed(folder: Path) -> list[Path]:
-    """Delete the files of ``folder``'s previous manifest (only those, only inside it)."""
+def _remove(folder: Path, names: Iterable[str]) -> list[Path]:
+    """Delete the listed files of ``folder`` (only regular files, only inside it)."""
     root = folder.resolve()
     gone = []
-    for rel in read_manifest(folder):
+    for rel in names:
         p = (root / rel).resolve()
         if root not in p.parents or not p.is_file():
             continue  # never outside the folder, never a directory
@@ -245,16 +266,11 @@ def remove_listed(folder: Path) -> list[Path]:
         while parent != root and parent.is_dir() and not any(parent.iterdir()):
             parent.rmdir()  # an emptied sub-folder of ours (timeseries/)
             parent = parent.parent
-    (folder / MANIFEST).unlink(missing_ok=True)
     return gone
 
 
 def prepare_out_dir(path: str | Path, force: bool = False) -> Path:
-    """Create ``path`` (and parents); refuse a non-empty directory unless ``force``.
-
-    With ``force`` the files of the folder's previous ``manifest.json`` are removed first; other
-    files in the directory are left alone.
-    """
+    """Create ``path`` (and parents); refuse a non-empty directory unless ``force``."""
     p = Path(path)
     if p.exists() and not p.is_dir():
         raise OutputExistsError(f"{p}: exists and is not a directory")
@@ -262,30 +278,32 @@ def prepare_out_dir(path: str | Path, force: bool = False) -> Path:
         raise OutputExistsError(f"{p}: output directory is not empty; pass --force to replace "
                                 "smcarm's earlier outputs there")
     p.mkdir(parents=True, exist_ok=True)
-    if force:
-        remove_listed(p)
-        remove_stale_tmp(p)
     return p
 
 
 @contextlib.contextmanager
 def output_folder(path: str | Path, force: bool = False, fresh: bool = True) -> Iterator[Path]:
-    """Open an output folder: every file written inside the block joins its manifest.
+    """Open an output folder: every file written inside the block joins its ``manifest.json``.
 
-    ``fresh`` prepares it as :func:`prepare_out_dir` does; ``fresh=False`` continues an existing
-    folder (a resumed campaign), keeping its manifest's entries.
+    A non-empty folder is refused unless ``force``. With ``force``, the earlier outputs listed in
+    the folder's manifest that this run does not write again are removed when the block ends
+    normally, so nothing stale remains; files smcarm did not write are never touched. If the
+    block is interrupted, the earlier outputs stay (and stay listed). ``fresh=False`` continues
+    a folder (a resumed campaign) without the emptiness check.
     """
     p = prepare_out_dir(path, force) if fresh else Path(path)
     p.mkdir(parents=True, exist_ok=True)
-    m = Manifest(p)
-    if not fresh:
-        m.files = [f for f in read_manifest(p) if (p / f).is_file()]
+    earlier = [f for f in read_manifest(p) if (p / f).is_file()]
+    remove_stale_tmp(p)
+    m = Manifest(p, earlier)
     m.save()
     tok = _ACTIVE.set((*_ACTIVE.get(), m))
     try:
         yield p
     finally:
         _ACTIVE.reset(tok)
+    if fresh:
+        m.drop_stale()
 
 
 # --- provenance ------------------------------------------------------------------------------

@@ -123,3 +123,18 @@ def write_realistic_report(path: Path, comps: dict, figures: dict, sim: dict,
         for p in figures.get(c, []):
             out += [f"![{p.stem}]({p.name})", ""]
     write_text_atomic(Path(path), "\n".join(out))
+
+
+def write_run_report(path: Path, comp, figures: list[str]) -> None:
+    """``report.md`` of ``smcarm run``: the metrics table, the stopped runs, the figures."""
+    out = [f"# smcarm run: {comp.name}", "",
+           "Metrics over the scenario's window (docs/scenarios.md); `tau_max` is the peak "
+           "|torque|, `tv_tau` the total variation of the torque (chattering). Units: m, rad, "
+           "N m. Time series: `timeseries/*.npz` (docs/outputs.md); the scenario as run: "
+           "`scenario.toml`.", ""]
+    if comp.results:
+        out += ["Results (metrics.csv):", "", markdown_table(comp), ""]
+    for d in comp.diverged:
+        out += [f"- **diverged**: {d}", ""]
+    out += [f"![{Path(f).stem}]({f})" for f in figures]
+    write_text_atomic(Path(path), "\n".join(out) + "\n")

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from .errors import SimulationDiverged
 from .metrics import metric_columns
-from .outputs import prepare_out_dir, write_metrics_csv
+from .outputs import figure_options, output_folder, write_metrics_csv, write_run_json
 from .result import Result
 from .scenario import Scenario
 from .scenarios import paper_scenarios
@@ -106,11 +106,31 @@ def _paper_tables(comps: dict, out: Path, suffix: str = "") -> None:
             comp.write_csv(out / f"table{3 if c == 1 else 5}{suffix}.csv")
 
 
-def reproduce(out_dir: str | Path, force: bool = False, progress: bool = True) -> dict:
+def write_provenance(out: Path, settings: dict[str, Sequence[Scenario]], command=None,
+                     seeds: dict | None = None, **extra) -> None:
+    """``run.json`` and the resolved scenarios: ``scenario.toml`` for one setting, else
+    ``scenario_<key>.toml`` per setting (e.g. ``scenario_case1.toml``)."""
+    from .outputs import write_text_atomic
+    from .scenarios.writer import scenario_toml
+
+    files = {}
+    for key, scs in settings.items():
+        name = "scenario.toml" if len(settings) == 1 else f"scenario_{key}.toml"
+        write_text_atomic(out / name, scenario_toml(scs))
+        files[key] = name
+    dep_seeds = {f"{k}.deployment.seed": int(scs[0].deployment.seed)
+                 for k, scs in settings.items() if scs and scs[0].deployment.active}
+    write_run_json(out, command, {**dep_seeds, **(seeds or {})}, scenarios=files, **extra)
+
+
+def reproduce(out_dir: str | Path, force: bool = False, progress: bool = True,
+              formats: Sequence[str] | None = None, dpi: int | None = None,
+              command: Sequence[str] | None = None) -> dict:
     """Run the paper's two cases and write tables, figures and a report.
 
-    Writes ``table3.csv`` (case 1), ``table5.csv`` (case 2), the figures ``fig03…fig18`` and
-    ``report.md`` into ``out_dir``.
+    Writes ``table3.csv`` (case 1), ``table5.csv`` (case 2), the figures ``fig03…fig18`` (in
+    ``formats``, default png, at ``dpi``), ``report.md``, ``run.json``, ``scenario_case1.toml``,
+    ``scenario_case2.toml`` and ``manifest.json`` into ``out_dir``.
 
     Returns
     -------
@@ -119,16 +139,17 @@ def reproduce(out_dir: str | Path, force: bool = False, progress: bool = True) -
     """
     from .report import write_reproduce_report
 
-    out = prepare_out_dir(out_dir, force)
     cases = {c: paper_scenarios(c) for c in (1, 2)}
     n_runs = sum(len(v) for v in cases.values())
     comps = {}
-    with _progress(n_runs + 2, progress) as bar:
-        for c, scs in cases.items():
-            comps[c] = compare(scs, bar)
-        figures = _paper_figures(comps, out, bar)
-    _paper_tables(comps, out)
-    write_reproduce_report(out / "report.md", comps, figures)
+    with output_folder(out_dir, force) as out, figure_options(formats, dpi):
+        write_provenance(out, {f"case{c}": scs for c, scs in cases.items()}, command)
+        with _progress(n_runs + 2, progress) as bar:
+            for c, scs in cases.items():
+                comps[c] = compare(scs, bar)
+            figures = _paper_figures(comps, out, bar)
+        _paper_tables(comps, out)
+        write_reproduce_report(out / "report.md", comps, figures)
     return comps
 
 
@@ -156,7 +177,9 @@ def realistic_scenario(sc: Scenario) -> Scenario:
     return sc.with_sim(**REALISTIC_SIM).with_deployment(**REALISTIC_DEPLOYMENT)
 
 
-def reproduce_realistic(out_dir: str | Path, force: bool = False, progress: bool = True) -> dict:
+def reproduce_realistic(out_dir: str | Path, force: bool = False, progress: bool = True,
+                        formats: Sequence[str] | None = None, dpi: int | None = None,
+                        command: Sequence[str] | None = None) -> dict:
     """Both paper cases, ideal and under the realistic deployment; tables, figures and a report.
 
     Writes ``table3.csv`` and ``table5.csv`` (realistic), ``table3_ideal.csv`` and
@@ -170,39 +193,62 @@ def reproduce_realistic(out_dir: str | Path, force: bool = False, progress: bool
     """
     from .report import write_realistic_report
 
-    out = prepare_out_dir(out_dir, force)
     cases = {c: paper_scenarios(c) for c in (1, 2)}
+    real = {c: [realistic_scenario(sc) for sc in scs] for c, scs in cases.items()}
     n_runs = 2 * sum(len(v) for v in cases.values())
     comps: dict = {"ideal": {}, "realistic": {}}
-    with _progress(n_runs + 2, progress) as bar:
-        for c, scs in cases.items():
-            comps["ideal"][c] = compare(scs, bar)
-            comps["realistic"][c] = compare([realistic_scenario(sc) for sc in scs], bar)
-        figures = _paper_figures(comps["realistic"], out, bar, " (realistic deployment)")
-    _paper_tables(comps["realistic"], out)
-    _paper_tables(comps["ideal"], out, "_ideal")
-    write_realistic_report(out / "report.md", comps, figures, REALISTIC_SIM,
-                           REALISTIC_DEPLOYMENT)
+    settings = {**{f"case{c}": scs for c, scs in cases.items()},
+                **{f"case{c}_realistic": scs for c, scs in real.items()}}
+    with output_folder(out_dir, force) as out, figure_options(formats, dpi):
+        write_provenance(out, settings, command)
+        with _progress(n_runs + 2, progress) as bar:
+            for c, scs in cases.items():
+                comps["ideal"][c] = compare(scs, bar)
+                comps["realistic"][c] = compare(real[c], bar)
+            figures = _paper_figures(comps["realistic"], out, bar, " (realistic deployment)")
+        _paper_tables(comps["realistic"], out)
+        _paper_tables(comps["ideal"], out, "_ideal")
+        write_realistic_report(out / "report.md", comps, figures, REALISTIC_SIM,
+                               REALISTIC_DEPLOYMENT)
     return comps
 
 
 def run_file(scenarios: Sequence[Scenario], out_dir: str | Path, force: bool = False,
-             progress: bool = True) -> Comparison:
-    """Run one scenario file's controllers; write ``metrics.csv`` and figures into ``out_dir``."""
+             progress: bool = True, formats: Sequence[str] | None = None,
+             dpi: int | None = None, command: Sequence[str] | None = None) -> Comparison:
+    """Run one scenario file's controllers and write what they produced into ``out_dir``.
+
+    ``metrics.csv``, figures (``overview``, ``torque``, ``path``; in ``formats`` at ``dpi``),
+    ``timeseries/<controller key>.npz`` (:meth:`Result.save`), ``report.md``, ``run.json``,
+    ``scenario.toml`` (the resolved scenario) and ``manifest.json``.
+    """
     from .plots import path_figure, plot_comparison, torque_figure
+    from .report import write_run_report
 
-    out = prepare_out_dir(out_dir, force)
-    with _progress(len(scenarios), progress) as bar:
-        comp = compare(scenarios, bar)
-    if comp.results:
-        comp.write_csv(out / "metrics.csv")
-        plot_comparison(comp.results, out / "overview.png", title=comp.name)
-        torque_figure(comp.results, f"{comp.name}: control inputs", out / "torque.png")
-        x = comp.results[0].x
-        if x is not None and x.shape[1] == 2:
-            path_figure(comp.results, f"{comp.name}: end-effector path", out / "path.png")
-        elif x is not None and x.shape[1] == 3:
-            from .plots import path_figure_3d
+    with output_folder(out_dir, force) as out, figure_options(formats, dpi):
+        write_provenance(out, {"run": scenarios}, command)
+        with _progress(len(scenarios), progress) as bar:
+            comp = compare(scenarios, bar)
+        figures = []
+        if comp.results:
+            comp.write_csv(out / "metrics.csv")
+            (out / "timeseries").mkdir(exist_ok=True)
+            keys = {sc.law.label: sc.law.key for sc in scenarios}
+            for res in comp.results:
+                res.save(out / "timeseries" / f"{keys.get(res.controller, res.controller)}.npz")
+            plot_comparison(comp.results, out / "overview.png", title=comp.name)
+            torque_figure(comp.results, f"{comp.name}: control inputs", out / "torque.png")
+            figures = ["overview", "torque"]
+            x = comp.results[0].x
+            if x is not None and x.shape[1] == 2:
+                path_figure(comp.results, f"{comp.name}: end-effector path", out / "path.png")
+                figures.append("path")
+            elif x is not None and x.shape[1] == 3:
+                from .plots import path_figure_3d
 
-            path_figure_3d(comp.results, f"{comp.name}: end-effector path", out / "path.png")
+                path_figure_3d(comp.results, f"{comp.name}: end-effector path",
+                               out / "path.png")
+                figures.append("path")
+        fmt = (formats or ("png",))[0]
+        write_run_report(out / "report.md", comp, [f"{f}.{fmt}" for f in figures])
     return comp
