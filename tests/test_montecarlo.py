@@ -213,3 +213,133 @@ def test_diverging_draws_are_rows_with_time_and_state(tmp_path):
         assert "diverged at t =" in r[4] and "q = [" in r[4]
         assert r[head.index("e_1")] == ""
     assert res["summary"][0]["success_rate"] == "0"
+
+
+def _cli(scen, out, *extra, runs=3, seed=5):
+    return [sys.executable, "-m", "smcarm.cli", "montecarlo", str(scen), "--runs", str(runs),
+            "--seed", str(seed), "--out", str(out), "--workers", "1", "--chunk", "1",
+            "--quiet", *extra]
+
+
+def test_resume_after_a_kill_at_any_instant(tmp_path):
+    """Leftovers of a kill at each instant of a campaign's start (a 0-byte temporary file of
+    the old naming, campaign.json alone, a torn header, a stale temporary runs.csv) resume to
+    the uninterrupted campaign's runs.csv, byte for byte."""
+    scen = short_campaign(tmp_path, 1.0)
+    ref = tmp_path / "ref"
+    run_campaign(scen, ref, runs=3, seed=5, workers=1, progress=False, figures=False)
+    header = (ref / "runs.csv").read_text().splitlines(keepends=True)[0]
+    meta = (ref / "campaign.json").read_text()
+    instants = {
+        "tmp-only": {"campaign.json.tmp": ""},
+        "new-tmp-only": {".campaign.json.77.deadbeef.smcarm-tmp": "{", "manifest.json": "{"},
+        "meta-only": {"campaign.json": meta},
+        "torn-header": {"campaign.json": meta, "runs.csv": header[:7]},
+        "header-and-tmp": {"campaign.json": meta, "runs.csv": header,
+                           ".runs.csv.9.0badc0de.smcarm-tmp": header + "0,CTC"},
+    }
+    for name, files in instants.items():
+        out = tmp_path / name
+        out.mkdir()
+        for f, text in files.items():
+            (out / f).write_text(text)
+        res = run_campaign(scen, out, runs=3, seed=5, workers=1, resume=True, progress=False,
+                           figures=False)
+        assert (out / "runs.csv").read_bytes() == (ref / "runs.csv").read_bytes(), name
+        assert (out / "summary.csv").read_bytes() == (ref / "summary.csv").read_bytes(), name
+        assert len(res["rows"]) == 12
+        assert not [p.name for p in out.iterdir() if "tmp" in p.name], name
+        assert {"run.json", "scenario.toml", "manifest.json"} <= {p.name for p in out.iterdir()}
+
+
+def test_sigkill_before_any_row_then_resume(tmp_path):
+    """SIGKILL the CLI as soon as its folder exists (0 rows), resume: nothing lost."""
+    scen = short_campaign(tmp_path, 1.0)
+    ref = tmp_path / "ref"
+    run_campaign(scen, ref, runs=3, seed=5, workers=1, progress=False, figures=False)
+    out = tmp_path / "k"
+    proc = subprocess.Popen(_cli(scen, out), env=_env(), stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    deadline = time.time() + 60
+    while time.time() < deadline and not (out.is_dir() and any(out.iterdir())):
+        time.sleep(0.001)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert out.is_dir()
+    rows = (out / "runs.csv").read_text().count("\n") if (out / "runs.csv").exists() else 0
+    assert rows <= 1  # killed before any row
+    p = subprocess.run(_cli(scen, out, "--resume"), env=_env(), capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    assert (out / "runs.csv").read_bytes() == (ref / "runs.csv").read_bytes()
+
+
+def test_worker_death_is_one_line_and_resumable(tmp_path):
+    """A pool worker killed mid-campaign (as the OOM killer does): one line, exit status 4,
+    and --resume finishes to the uninterrupted result."""
+    from smcarm.cli import EXIT_WORKER
+
+    scen = short_campaign(tmp_path, 1.0)
+    ref = tmp_path / "ref"
+    run_campaign(scen, ref, runs=8, seed=2, workers=1, progress=False, figures=False)
+    out = tmp_path / "w"
+    cmd = [sys.executable, "-m", "smcarm.cli", "montecarlo", str(scen), "--runs", "8", "--seed",
+           "2", "--out", str(out), "--workers", "2", "--chunk", "1", "--quiet"]
+    proc = subprocess.Popen(cmd, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    children: list[int] = []
+    deadline = time.time() + 120
+    while time.time() < deadline and proc.poll() is None:
+        try:
+            kids = Path(f"/proc/{proc.pid}/task/{proc.pid}/children").read_text().split()
+        except OSError:
+            kids = []
+        # the spawn context starts a resource tracker first, then the workers
+        children = [int(k) for k in kids if b"spawn_main" in Path(f"/proc/{k}/cmdline")
+                    .read_bytes()] if kids else []
+        if len(children) >= 2 and (out / "runs.csv").exists() and \
+                (out / "runs.csv").read_text().count("\n") > 1:
+            break
+        time.sleep(0.05)
+    if not children:
+        pytest.skip("no pool worker seen (finished too fast or no /proc)")
+    os.kill(children[0], signal.SIGKILL)
+    _, err = proc.communicate(timeout=120)
+    if proc.returncode == 0:
+        pytest.skip("the campaign finished before the worker was killed")
+    assert proc.returncode == EXIT_WORKER, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "worker process died" in lines[0] and "--resume" in lines[0], err
+    assert "Traceback" not in err
+    p = subprocess.run(cmd + ["--resume"], env=_env(), capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    assert (out / "runs.csv").read_bytes() == (ref / "runs.csv").read_bytes()
+
+
+def test_damaged_campaign_files_get_a_one_line_diagnosis(tmp_path):
+    scen = short_campaign(tmp_path, 1.0)
+    out = tmp_path / "c"
+    run_campaign(scen, out, runs=2, seed=0, workers=1, progress=False, figures=False)
+    good = (out / "runs.csv").read_bytes()
+    lines = good.decode().splitlines(keepends=True)
+    cases = {
+        "campaign.json": [(b"", "campaign.json: not a valid campaign file (empty)"),
+                          (b"{not json", "campaign.json: not a valid campaign file"),
+                          (b"[1, 2]", "campaign.json: not a valid campaign file")],
+        "runs.csv": [(b"\xff\xfe\x00garbage\n", "runs.csv: corrupted"),
+                     ("".join([lines[0], "1,2,3\n", *lines[1:]]).encode(),
+                      "runs.csv: corrupted runs.csv at line 2"),
+                     ("".join([lines[0], lines[1].replace("0,", "x,", 1)]).encode(),
+                      "runs.csv: corrupted runs.csv at line 2"),
+                     (b"run,other\n", "runs.csv: not a runs.csv of this campaign")],
+    }
+    meta = (out / "campaign.json").read_bytes()
+    for name, variants in cases.items():
+        for data, msg in variants:
+            (out / "campaign.json").write_bytes(meta)
+            (out / "runs.csv").write_bytes(good)
+            (out / name).write_bytes(data)
+            p = subprocess.run(_cli(scen, out, "--resume", runs=2, seed=0), env=_env(),
+                               capture_output=True, text=True)
+            err = p.stderr.strip()
+            assert p.returncode == 2 and len(err.splitlines()) == 1, err
+            assert msg in err and "Traceback" not in err, (msg, err)
