@@ -180,5 +180,77 @@ def test_reproduce_writes_both_tables_figures_and_report(tmp_path):
     report = (out / "report.md").read_text()
     assert "ratio" in report and "holds on every RMS column" in report
     assert all(f"({f})" in report for f in figs)
+    for f in ("run.json", "scenario_case1.toml", "scenario_case2.toml", "manifest.json"):
+        assert (out / f).is_file(), f
+    import smcarm
+    from smcarm.scenarios.writer import scenario_toml
+
+    assert (out / "scenario_case2.toml").read_text() == scenario_toml(smcarm.paper_scenarios(2))
     # a second run without --force must not overwrite
     assert main(["reproduce", "--out", str(out), "--quiet"]) == EXIT_USAGE
+
+
+def test_run_folder_is_self_describing_and_reruns(tmp_path):
+    """run.json, scenario.toml, timeseries, report.md and manifest.json; running the written
+    scenario.toml gives the same metrics.csv."""
+    import json
+
+    import numpy as np
+
+    import smcarm
+
+    out = tmp_path / "out"
+    assert main(["run", str(short_case1(tmp_path)), "--out", str(out), "--quiet"]) == 0
+    info = json.loads((out / "run.json").read_text())
+    assert info["smcarm"] == smcarm.__version__ and info["command"][:2] == ["smcarm", "run"]
+    for k in ("python", "numpy", "numba", "date_utc", "seeds"):
+        assert k in info
+    listed = json.loads((out / "manifest.json").read_text())["files"]
+    on_disk = sorted(p.relative_to(out).as_posix() for p in out.rglob("*")
+                     if p.is_file() and p.name != "manifest.json")
+    assert listed == on_disk
+    for key in ("ctc", "smc", "nftsmc", "biftsmc"):
+        assert f"timeseries/{key}.npz" in listed
+    res = smcarm.load_result(out / "timeseries" / "biftsmc.npz")
+    assert res.controller == "BIFTSMC" and res.window == (1.0, 2.0)
+    rows = {r[0]: r for r in csv.reader((out / "metrics.csv").open())}
+    assert f"{float(rows['BIFTSMC'][3]):.6e}" == f"{res.metrics()['e_1']:.6e}"
+    report = (out / "report.md").read_text()
+    assert "| BIFTSMC |" in report and "(torque.png)" in report
+    again = tmp_path / "again"
+    assert main(["run", str(out / "scenario.toml"), "--out", str(again), "--quiet"]) == 0
+    assert (again / "metrics.csv").read_bytes() == (out / "metrics.csv").read_bytes()
+    a = smcarm.load_result(again / "timeseries" / "smc.npz")
+    assert np.array_equal(a.tau, smcarm.load_result(out / "timeseries" / "smc.npz").tau)
+
+
+def test_force_leaves_nothing_stale_even_when_everything_diverges(tmp_path, capsys):
+    def blow_up(d):
+        d["plant"]["disturbance"]["sine"][0]["amplitude"] = [1e6, 1e6]
+        d["controllers"] = {"ctc": d["controllers"]["ctc"]}
+
+    out = tmp_path / "out"
+    assert main(["run", str(short_case1(tmp_path)), "--out", str(out), "--quiet",
+                 "--format", "png,pdf"]) == 0
+    assert (out / "torque.pdf").exists() and (out / "timeseries" / "ctc.npz").exists()
+    (out / "mine.txt").write_text("user data")
+    code = main(["run", str(short_case1(tmp_path, blow_up, "div.toml")), "--out", str(out),
+                 "--quiet", "--force"])
+    assert code == EXIT_DIVERGED
+    left = sorted(p.relative_to(out).as_posix() for p in out.rglob("*"))
+    assert left == ["manifest.json", "mine.txt", "report.md", "run.json", "scenario.toml"]
+    assert "diverged" in (out / "report.md").read_text()
+
+
+def test_format_and_dpi_options(tmp_path, capsys):
+    out = tmp_path / "out"
+    scen = short_case1(tmp_path, lambda d: d.update(controllers={"ctc": {"kp": 500,
+                                                                         "kd": 50}}))
+    assert main(["run", str(scen), "--out", str(out), "--quiet", "--format", "svg",
+                 "--dpi", "60"]) == 0
+    assert (out / "overview.svg").exists() and not (out / "overview.png").exists()
+    assert "(overview.svg)" in (out / "report.md").read_text()
+    for bad in (["--format", "jpg"], ["--dpi", "0"]):
+        assert main(["run", str(scen), "--out", str(tmp_path / "x"), "--quiet", *bad]) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and bad[0] in err
