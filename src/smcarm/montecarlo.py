@@ -494,10 +494,17 @@ def _execute(out: Path, camp: Campaign, base, header, existing, runs, seed, work
             except ImportError:
                 raise SmcarmError("--scheduler needs dask.distributed: pip install "
                                   "'smcarm[dist]'") from None
+            from distributed.scheduler import KilledWorker
+
             with Client(scheduler) as client:
                 futs = [client.submit(run_chunk, *args, t, pure=False) for t in tasks]
-                for f in d_completed(futs):
-                    take(f.result())
+                try:
+                    for f in d_completed(futs):
+                        take(f.result())
+                except KilledWorker:
+                    raise WorkerDied(f"{out}: Dask workers died running a chunk, with "
+                                     f"{have[0]} of {n_pairs} simulations done; their rows "
+                                     "are kept in runs.csv: finish with --resume") from None
         elif nw == 1 or len(tasks) <= 1:
             for t in tasks:
                 take(run_chunk(*args, t))

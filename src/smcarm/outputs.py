@@ -320,6 +320,16 @@ def git_commit() -> str | None:
     return commit if out.returncode == 0 and len(commit) == 40 else None
 
 
+def _git_dirty() -> bool:
+    try:
+        out = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "."],
+                             cwd=Path(__file__).resolve().parent, capture_output=True,
+                             text=True, timeout=5, check=False)
+    except (OSError, subprocess.SubprocessError):
+        return False
+    return out.returncode == 0 and bool(out.stdout.strip())
+
+
 def _version(module: str) -> str | None:
     try:
         mod = __import__(module)
@@ -337,6 +347,8 @@ def provenance(command: Sequence[str] | None = None, seeds: Mapping | None = Non
     commit = git_commit()
     if commit:
         info["git_commit"] = commit
+        if _git_dirty():
+            info["git_dirty"] = True  # the checkout had uncommitted changes
     info["python"] = platform.python_version()
     for mod in ("numpy", "numba", "matplotlib"):
         info[mod] = _version(mod)
