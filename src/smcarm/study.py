@@ -8,7 +8,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .errors import SimulationDiverged
+from .errors import SimulationDiverged, SmcarmError
 from .metrics import metric_columns
 from .outputs import figure_options, output_folder, write_metrics_csv, write_run_json
 from .result import Result
@@ -116,7 +116,12 @@ def write_provenance(out: Path, settings: dict[str, Sequence[Scenario]], command
     files = {}
     for key, scs in settings.items():
         name = "scenario.toml" if len(settings) == 1 else f"scenario_{key}.toml"
-        write_text_atomic(out / name, scenario_toml(scs))
+        try:
+            text = scenario_toml(scs)
+        except SmcarmError as err:  # a model or reference the writer cannot express: say so,
+            print(f"smcarm: warning: {name} not written: {err}", file=sys.stderr)  # run anyway
+            continue
+        write_text_atomic(out / name, text)
         files[key] = name
     dep_seeds = {f"{k}.deployment.seed": int(scs[0].deployment.seed)
                  for k, scs in settings.items() if scs and scs[0].deployment.active}
