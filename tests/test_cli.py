@@ -254,3 +254,23 @@ def test_format_and_dpi_options(tmp_path, capsys):
         assert main(["run", str(scen), "--out", str(tmp_path / "x"), "--quiet", *bad]) == 2
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and bad[0] in err
+
+
+def test_unwritable_scenario_toml_warns_and_runs(tmp_path, capsys, monkeypatch):
+    """A setting the TOML writer cannot express costs the scenario.toml, not the run."""
+    from smcarm.errors import SmcarmError
+    from smcarm.scenarios import writer
+
+    def cannot(*a, **k):
+        raise SmcarmError("cannot write robot 'odd' as TOML")
+
+    monkeypatch.setattr(writer, "scenario_toml", cannot)
+    out = tmp_path / "out"
+    scen = short_case1(tmp_path, lambda d: d.update(controllers={"ctc": {"kp": 500,
+                                                                         "kd": 50}}))
+    assert main(["run", str(scen), "--out", str(out), "--quiet"]) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["smcarm: warning: scenario.toml not written: cannot write robot 'odd' as "
+                   "TOML"]
+    assert (out / "metrics.csv").exists() and (out / "run.json").exists()
+    assert not (out / "scenario.toml").exists()
