@@ -145,7 +145,8 @@ def _dispatch(args) -> int:
             print(f"{s['controller']:8s} success {float(s['success_rate'] or 0):6.1%}  "
                   f"median e_1 {s.get('e_1_median', '-')}  median tv_tau "
                   f"{s.get('tv_tau_median', '-')}")
-        print(f"wrote {args.out}/runs.csv, summary.csv, mc_errors.png, mc_torque.png")
+        print(f"wrote {args.out}/runs.csv, summary.csv, mc_errors and mc_torque figures, "
+              "run.json, scenario.toml")
         return 0
     if args.command == "reproduce":
         from .study import reproduce

@@ -150,6 +150,11 @@ def figure_options(formats: Sequence[str] | None = None, dpi: int | None = None)
         _FIG_OPTIONS.reset(tok)
 
 
+def figure_suffix() -> str:
+    """Suffix of the first format :func:`save_figure` writes by default (for links to it)."""
+    return "." + _FIG_OPTIONS.get()[0][0]
+
+
 def save_figure(fig, path: str | Path, formats: Sequence[str] | None = None,
                 dpi: int | None = None) -> list[Path]:
     """Save a Matplotlib figure atomically in each format; return the files written.

@@ -10,7 +10,13 @@ from pathlib import Path
 
 from .errors import SimulationDiverged, SmcarmError
 from .metrics import metric_columns
-from .outputs import figure_options, output_folder, write_metrics_csv, write_run_json
+from .outputs import (
+    figure_options,
+    figure_suffix,
+    output_folder,
+    write_metrics_csv,
+    write_run_json,
+)
 from .result import Result
 from .scenario import Scenario
 from .scenarios import paper_scenarios
@@ -93,8 +99,9 @@ def _paper_figures(comps: dict, out: Path, bar, tag: str = "") -> dict:
     figures = {}
     for c, comp in comps.items():
         bar.set_description(f"figures case {c}")
-        if comp.results:
-            figures[c] = paper_figures(comp.results, c, out, tag)
+        if comp.results:  # the report links the first of the --format files
+            figures[c] = [p.with_suffix(figure_suffix())
+                          for p in paper_figures(comp.results, c, out, tag)]
         bar.update(1)
     return figures
 
@@ -254,6 +261,5 @@ def run_file(scenarios: Sequence[Scenario], out_dir: str | Path, force: bool = F
                 path_figure_3d(comp.results, f"{comp.name}: end-effector path",
                                out / "path.png")
                 figures.append("path")
-        fmt = (formats or ("png",))[0]
-        write_run_report(out / "report.md", comp, [f"{f}.{fmt}" for f in figures])
+        write_run_report(out / "report.md", comp, [f"{f}{figure_suffix()}" for f in figures])
     return comp
