@@ -82,6 +82,10 @@ class ControlLaw:
     derive : callable, optional
         ``derive(g) -> g_full`` appends rows of constants computed once from the gains (e.g.
         BIFTSMC's ``φ``) so the kernels need not recompute them at every stage.
+    switching : bool
+        True when the torque jumps between values at the sampling rate (a discontinuous
+        ``sgn`` term acts on it directly, as in SMC); figures draw such torques thin and
+        translucent underneath the smooth ones.
     """
 
     key: str
@@ -92,6 +96,7 @@ class ControlLaw:
     zdot: Callable
     equations: str = ""
     derive: Callable | None = None
+    switching: bool = False
 
     def pack(self, gains: Mapping[str, object], n: int, source: str | None = None,
              prefix: str | None = None) -> np.ndarray:

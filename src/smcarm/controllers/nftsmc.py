@@ -46,5 +46,6 @@ def torque(t, e, de, qdd_ref, z, Mh, hh, g, w, out):
     apply_nominal_inverse_dynamics(v, Mh, hh, out)
 
 
-LAW = ControlLaw("nftsmc", "NFTSMC", PARAMS, 0, torque, no_states, "Eqs. (44)-(49)")
+LAW = ControlLaw("nftsmc", "NFTSMC", PARAMS, 0, torque, no_states, "Eqs. (44)-(49)",
+                 switching=True)
 

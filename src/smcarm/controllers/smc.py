@@ -26,4 +26,5 @@ def torque(t, e, de, qdd_ref, z, Mh, hh, g, w, out):
     apply_nominal_inverse_dynamics(v, Mh, hh, out)
 
 
-LAW = ControlLaw("smc", "SMC", PARAMS, 0, torque, no_states, "Eq. (43)")
+LAW = ControlLaw("smc", "SMC", PARAMS, 0, torque, no_states, "Eq. (43)",
+                 switching=True)
