@@ -443,7 +443,9 @@ def finalize(out: Path, header: list[str], camp: Campaign, cols: list[str],
                              ("torque", ["tau_max", "tv_tau"])):
             montecarlo_figure(data, names, out / f"mc_{group}.png",
                               title=f"{camp.doc.get('name', 'campaign')}: "
-                                    f"{len({r[0] for r in rows})} runs per controller")
+                                    f"{len({r[0] for r in rows})} runs per controller",
+                              failed={s["controller"]: int(s["runs"]) - int(s["ok"])
+                                      for s in summary})
     return {"rows": rows, "summary": summary, "columns": header}
 
 

@@ -2,42 +2,186 @@
 
 Errors of the four laws span six orders of magnitude, so error figures show ``|error|`` on a log
 axis over the whole run, beside a linear panel of the signed error during the first second (the
-transient). Torque figures add an inset that zooms on 50 ms, where switching laws show their
-chattering. Figures never re-run a simulation; they take :class:`~smcarm.result.Result` objects.
+transient). The log axis starts a decade below the 1st percentile of ``|error|`` over the metric
+window, so the exact zero at ``t = 0`` does not stretch it. Torque figures add a zoom on 50 ms,
+beside each joint, where switching laws show their chattering. Figures never re-run a simulation;
+they take :class:`~smcarm.result.Result` objects.
+
+Every law gets a colour (a colour-blind-safe palette, by its order in the figure) and a line style.
+Laws whose torque switches (:attr:`smcarm.controllers.base.ControlLaw.switching`) are drawn thin and
+translucent underneath; smooth laws are drawn on top, each later one thinner and broken so that
+coinciding curves stay visible. Figures are built on :class:`matplotlib.figure.Figure`, without
+pyplot, so a notebook's backend is left as it was.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import matplotlib
+import numpy as np
+from matplotlib import patheffects
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-COLORS = {"CTC": "tab:blue", "SMC": "tab:orange", "NFTSMC": "tab:green", "BIFTSMC": "tab:red"}
-#: Switching laws are drawn first so that smooth ones stay visible on top.
-_DRAW_ORDER = {"SMC": 0, "NFTSMC": 1, "CTC": 2, "BIFTSMC": 3}
-_FLOOR = 1e-14
+#: Okabe & Ito's colour-blind-safe palette (yellow left out: too pale on white), ordered so that
+#: neighbours in the paper's order (CTC, SMC, NFTSMC, BIFTSMC) contrast.
+PALETTE = ("#000000", "#D55E00", "#56B4E9", "#CC79A7", "#009E73", "#E69F00", "#0072B2")
+#: Line styles, taken in turn by the laws of each kind (switching or smooth).
+LINESTYLES = ("-", "--", "-.", ":")
+#: The desired path: grey dots on top, thin enough for the zoom on the start.
+_DESIRED = {"color": "0.4", "ls": (0, (1, 1.5)), "lw": 1.6}
 _TRANSIENT = 1.0
 _ZOOM = (7.0, 7.05)
 
 
-def _color(label: str, k: int) -> str:
-    return COLORS.get(label, f"C{k % 10}")
+@dataclass(frozen=True)
+class LawStyle:
+    """How one law is drawn in every figure.
+
+    Attributes
+    ----------
+    label : str
+        The law's display name.
+    color : str
+        Colour, from :data:`PALETTE` by the law's order in the figure.
+    linestyle : str or tuple
+        From :data:`LINESTYLES`, by the law's order among the laws of its kind (a dash tuple
+        past the first turn of the palette).
+    lw, alpha, zorder : float
+        Width, opacity and stacking: switching laws thin, translucent and underneath.
+    switching : bool
+        Whether the law's torque switches (see :class:`~smcarm.controllers.base.ControlLaw`).
+    """
+
+    label: str
+    color: str
+    linestyle: str | tuple
+    lw: float
+    alpha: float
+    zorder: float
+    switching: bool
+
+    def kw(self, scale: float = 1.0) -> dict:
+        """Keyword arguments for ``Axes.plot`` of a torque; ``scale`` multiplies the width."""
+        return {"color": self.color, "ls": self.linestyle, "lw": self.lw * scale,
+                "alpha": self.alpha, "zorder": self.zorder}
+
+    def trace(self, lw: float = 0.9) -> dict:
+        """Keyword arguments for an error or a path: every law opaque, of one width.
+
+        Only torques switch at the sampling rate; errors and paths of every law are lines that a
+        reader follows, so they are drawn alike, in the stacking order of the torques.
+        """
+        return {"color": self.color, "ls": self.linestyle, "lw": lw, "zorder": self.zorder}
+
+    def handle(self) -> Line2D:
+        """A legend entry, opaque and wide enough to read even for a translucent law."""
+        return Line2D([], [], color=self.color, ls=self.linestyle, lw=max(self.lw, 1.6),
+                      label=self.label)
 
 
-def _ordered(results: Sequence) -> list:
-    return sorted(results, key=lambda r: _DRAW_ORDER.get(r.controller, 99))
+def is_switching(label: str) -> bool:
+    """Whether the registered law with this label (or key) has a switching torque.
+
+    Labels that name no registered law count as smooth.
+    """
+    from .controllers import REGISTRY
+
+    for law in REGISTRY.values():
+        if label in (law.label, law.key):
+            return law.switching
+    return False
 
 
-def _torque_style(label: str) -> dict:
-    """Switching torques fill a band; smooth ones are drawn thicker on top of it."""
-    if label in ("SMC", "NFTSMC"):
-        return {"lw": 0.5, "alpha": 0.55}
-    return {"lw": 1.3, "alpha": 1.0}
+def law_styles(labels: Sequence[str], switching: Sequence[bool] | None = None) -> list[LawStyle]:
+    """One :class:`LawStyle` per law, in the figure's order.
+
+    Parameters
+    ----------
+    labels : sequence of str
+        The laws in the order they appear in the figure (and its legend).
+    switching : sequence of bool, optional
+        Whether each law switches; by default looked up in the registry (:func:`is_switching`).
+
+    Notes
+    -----
+    The colour follows the law's position ``k`` in the palette; the line style follows its
+    position among the laws of its kind. Laws past the first turn of the palette repeat a colour
+    with a dash pattern of their turn's own, so no two laws share a (colour, line style) pair.
+    """
+    sw = [is_switching(lab) for lab in labels] if switching is None else list(switching)
+    seen = {True: 0, False: 0}
+    out = []
+    for k, (lab, s) in enumerate(zip(labels, sw, strict=True)):
+        j = seen[s]
+        seen[s] += 1
+        turn = k // len(PALETTE)
+        # past one turn of the palette, a dash pattern of that turn's own tells colours apart
+        ls = LINESTYLES[j % len(LINESTYLES)] if turn == 0 else (0, (1 + 2 * turn, 1 + turn))
+        if s:
+            out.append(LawStyle(lab, PALETTE[k % len(PALETTE)], ls, 0.6, 0.45, 1.0 + 0.1 * j, s))
+        else:  # each later smooth law thinner and on top, so coinciding curves both show
+            out.append(LawStyle(lab, PALETTE[k % len(PALETTE)], ls, max(2.2 - 0.5 * j, 1.0),
+                                1.0, 3.0 + 0.1 * j, s))
+    return out
+
+
+def _styles(results: Sequence) -> list[LawStyle]:
+    return law_styles([r.controller for r in results])
+
+
+def _legend(fig, styles: Sequence[LawStyle], extra: Sequence = ()) -> None:
+    """One legend for the figure, below the panels, where it covers no data."""
+    handles = [s.handle() for s in styles] + list(extra)
+    fig.legend(handles=handles, loc="outside lower center", ncol=min(len(handles), 7),
+               fontsize=9, frameon=False)
+
+
+def _positive(a: np.ndarray) -> np.ndarray:
+    """``|a|`` with exact zeros as NaN: a log axis has no place for them (``e(0) = 0``)."""
+    a = np.abs(np.asarray(a, dtype=float))
+    return np.where(a > 0.0, a, np.nan)
+
+
+def log_floor(series: Sequence[tuple[np.ndarray, np.ndarray]],
+              window: tuple[float, float]) -> float | None:
+    """Lower limit of a log error axis: a decade below the smallest 1st percentile.
+
+    Parameters
+    ----------
+    series : sequence of (t, values)
+        Each law's times and ``|values|``.
+    window : (float, float)
+        The metric window; the percentile is taken over its samples, ignoring zeros and NaN.
+
+    Returns
+    -------
+    float or None
+        A whole decade, or ``None`` when no series has a positive value in the window.
+    """
+    w0, w1 = window
+    p1 = []
+    for t, v in series:
+        v = np.abs(np.asarray(v, dtype=float))[(t >= w0) & (t <= w1)]
+        v = v[np.isfinite(v) & (v > 0.0)]
+        if v.size:
+            p1.append(np.percentile(v, 1.0))
+    if not p1:
+        return None
+    return float(10.0 ** (np.floor(np.log10(min(p1))) - 1.0))
+
+
+def _set_log_floor(ax, series, window) -> None:
+    lo = log_floor(series, window)
+    if lo is not None:
+        ax.set_ylim(bottom=lo)
+
+
+def _figure(figsize: tuple[float, float]) -> Figure:
+    return Figure(figsize=figsize, layout="constrained")
 
 
 def _save(fig, path):
@@ -46,7 +190,6 @@ def _save(fig, path):
         # error burst at a friction reversal), which are exactly what a reader must see
         with matplotlib.rc_context({"path.simplify": False}):
             fig.savefig(path, dpi=110)
-        plt.close(fig)
     return fig
 
 
@@ -61,40 +204,46 @@ def error_figure(results: Sequence, signal: Callable, title: str, unit: str, pat
     title, unit : str
         Figure title and unit of the signal.
     path : str or Path, optional
-        PNG to write (the figure is closed afterwards).
+        PNG to write.
     """
-    fig, (ax_log, ax_lin) = plt.subplots(1, 2, figsize=(11, 4.2),
-                                         gridspec_kw={"width_ratios": [2.2, 1]})
-    for k, r in enumerate(_ordered(results)):
+    fig = _figure((11, 4.6))
+    ax_log, ax_lin = fig.subplots(1, 2, gridspec_kw={"width_ratios": [2.2, 1]})
+    styles = _styles(results)
+    series = []
+    for st, r in zip(styles, results, strict=True):
         y = signal(r)
-        c = _color(r.controller, k)
-        ax_log.semilogy(r.t, np.maximum(np.abs(y), _FLOOR), color=c, lw=0.8, label=r.controller)
+        ay = _positive(y)
+        series.append((r.t, ay))
+        ax_log.semilogy(r.t, ay, **st.trace(0.8))
         m = r.t <= _TRANSIENT
-        ax_lin.plot(r.t[m], y[m], color=c, lw=1.2)
+        ax_lin.plot(r.t[m], y[m], **st.trace(1.3))
     w0, w1 = results[0].window
-    ax_log.axvspan(w0, w1, color="0.93", zorder=0, label="RMS window")
-    ax_log.set(xlabel="time [s]", ylabel=f"|error| [{unit}] (log)", title=title)
+    window = ax_log.axvspan(w0, w1, color="0.93", zorder=0, label="RMS window")
+    _set_log_floor(ax_log, series, (w0, w1))
+    ax_log.set(xlabel="time [s]", ylabel=f"|error| [{unit}] (log)")
     ax_log.grid(True, which="major", alpha=0.4)
-    ax_log.legend(loc="lower right", fontsize=8, ncol=2)
-    ax_lin.set(xlabel="time [s]", ylabel=f"error [{unit}]", title=f"first {_TRANSIENT:g} s")
+    ax_lin.set(xlabel="time [s]", ylabel=f"error [{unit}]")
+    # on the right: the axis's 1e-3 multiplier sits on the left of the same line
+    ax_lin.set_title(f"first {_TRANSIENT:g} s", fontsize=9, loc="right")
     ax_lin.grid(True, alpha=0.4)
     ax_lin.ticklabel_format(axis="y", style="sci", scilimits=(-2, 2))
-    fig.tight_layout()
+    fig.suptitle(title)
+    _legend(fig, styles, [window])
     return _save(fig, path)
 
 
 def path_figure(results: Sequence, title: str = "End-effector path", path=None):
     """Desired and actual end-effector paths in the plane, with a zoom on the start."""
-    fig, (ax, axz) = plt.subplots(1, 2, figsize=(11, 5))
+    fig = _figure((11, 5.4))
+    ax, axz = fig.subplots(1, 2)
     ref = results[0].x_ref
     for a in (ax, axz):
-        a.plot(ref[:, 0], ref[:, 1], "k--", lw=1.5, label="desired")
-    for k, r in enumerate(_ordered(results)):
-        c = _color(r.controller, k)
+        a.plot(ref[:, 0], ref[:, 1], label="desired", zorder=6, **_DESIRED)
+    styles = _styles(results)
+    for st, r in zip(styles, results, strict=True):
         for a in (ax, axz):
-            a.plot(r.x[:, 0], r.x[:, 1], color=c, lw=1.0, label=r.controller)
-    ax.set(xlabel="X [m]", ylabel="Y [m]", title=title, aspect="equal")
-    ax.legend(fontsize=8)
+            a.plot(r.x[:, 0], r.x[:, 1], **st.trace(1.1))
+    ax.set(xlabel="X [m]", ylabel="Y [m]", title="whole run", aspect="equal")
     # zoom around the starting point, where the transients are
     x0 = ref[0]
     m = results[0].t <= 0.5
@@ -104,74 +253,78 @@ def path_figure(results: Sequence, title: str = "End-effector path", path=None):
     axz.ticklabel_format(useOffset=False)
     for a in (ax, axz):
         a.grid(True, alpha=0.4)
-    fig.tight_layout()
+        a.title.set_fontsize(9)
+    fig.suptitle(title)
+    _legend(fig, styles, [Line2D([], [], label="desired", **_DESIRED)])
     return _save(fig, path)
 
 
 def path_figure_3d(results: Sequence, title: str = "End-effector path", path=None):
     """A 3-D path as three projections (x–y, x–z, y–z) plus ``|x_ref − x|`` over time (log)."""
-    fig, axes = plt.subplots(1, 4, figsize=(16, 4.2))
+    fig = _figure((16, 4.8))
+    axes = fig.subplots(1, 4)
     ref = results[0].x_ref
     labels = results[0].task_labels
+    styles = _styles(results)
     for a, (i, j) in zip(axes[:3], ((0, 1), (0, 2), (1, 2)), strict=True):
-        a.plot(ref[:, i], ref[:, j], "k--", lw=1.5, label="desired")
-        for k, r in enumerate(_ordered(results)):
-            a.plot(r.x[:, i], r.x[:, j], color=_color(r.controller, k), lw=0.9,
-                   label=r.controller)
+        a.plot(ref[:, i], ref[:, j], zorder=6, **_DESIRED)
+        for st, r in zip(styles, results, strict=True):
+            a.plot(r.x[:, i], r.x[:, j], **st.trace(1.0))
         a.set(xlabel=f"{labels[i]} [m]", ylabel=f"{labels[j]} [m]")
         a.set_aspect("equal", adjustable="datalim")  # a flat path keeps a readable panel
         a.grid(True, alpha=0.4)
         a.ticklabel_format(useOffset=False)
-    axes[0].legend(fontsize=7)
-    axes[0].set_title(title, fontsize=10)
-    for k, r in enumerate(_ordered(results)):
-        err = np.linalg.norm(r.x_ref - r.x, axis=1)
-        axes[3].semilogy(r.t, np.maximum(err, _FLOOR), color=_color(r.controller, k), lw=0.8)
+    series = []
+    for st, r in zip(styles, results, strict=True):
+        err = _positive(np.linalg.norm(r.x_ref - r.x, axis=1))
+        series.append((r.t, err))
+        axes[3].semilogy(r.t, err, **st.trace(0.8))
+    _set_log_floor(axes[3], series, results[0].window)
     axes[3].set(xlabel="time [s]", ylabel="|x_ref − x| [m] (log)", title="position error")
+    axes[3].title.set_fontsize(9)
     axes[3].grid(True, alpha=0.4)
-    fig.tight_layout()
+    fig.suptitle(title)
+    _legend(fig, styles, [Line2D([], [], label="desired", **_DESIRED)])
     return _save(fig, path)
 
 
+def _zoom_window(t: np.ndarray) -> tuple[float, float]:
+    """The paper's 50 ms at t = 7 s, or 50 ms from the middle of a shorter run."""
+    width = _ZOOM[1] - _ZOOM[0]
+    if t[-1] >= _ZOOM[1]:
+        return _ZOOM
+    t0 = float(t[0] + 0.5 * (t[-1] - t[0]))
+    return t0, min(t0 + width, float(t[-1]))
+
+
 def torque_figure(results: Sequence, title: str = "Control torques", path=None):
-    """Torque of every joint, one panel each, with an inset zoom of 50 ms."""
+    """Torque of every joint, one row each: the whole run, and a zoom of 50 ms beside it."""
     n = results[0].n
-    if n > 3:  # many joints: a grid of small panels instead of tall stacked ones
-        cols = 2
-        rows = (n + 1) // 2
-        fig, grid = plt.subplots(rows, cols, figsize=(13, 2.4 * rows + 0.6), squeeze=False,
-                                 sharex=True)
-        for i, ax in enumerate(grid.ravel()):
-            if i >= n:
-                ax.set_visible(False)
-                continue
-            for k, r in enumerate(_ordered(results)):
-                ax.plot(r.t, r.tau[:, i], color=_color(r.controller, k), label=r.controller,
-                        **_torque_style(r.controller))
-            ax.set_ylabel(f"τ{i + 1} [N·m]", fontsize=8)
-            ax.tick_params(labelsize=7)
-            ax.grid(True, alpha=0.4)
-        grid[0, 0].legend(loc="lower left", fontsize=7, ncol=4)
-        fig.suptitle(title)
-        fig.tight_layout()
-        return _save(fig, path)
-    fig, axes = plt.subplots(n, 1, figsize=(11, 3.3 * n), squeeze=False)
-    for i, ax in enumerate(axes[:, 0]):
-        ins = ax.inset_axes([0.62, 0.55, 0.36, 0.4])
-        for k, r in enumerate(_ordered(results)):
-            c = _color(r.controller, k)
-            ax.plot(r.t, r.tau[:, i], color=c, label=r.controller, **_torque_style(r.controller))
-            m = (r.t >= _ZOOM[0]) & (r.t <= _ZOOM[1])
-            ins.plot(r.t[m], r.tau[m, i], color=c, lw=0.9)
-        ins.set_title(f"zoom {_ZOOM[0]:g}–{_ZOOM[1]:g} s", fontsize=7)
-        ins.tick_params(labelsize=6)
-        ax.set(ylabel=f"τ{i + 1} [N·m]")
-        ax.grid(True, alpha=0.4)
-        if i == 0:
-            ax.set_title(title)
-            ax.legend(loc="lower left", fontsize=8, ncol=4)
-    axes[-1, 0].set_xlabel("time [s]")
-    fig.tight_layout()
+    styles = _styles(results)
+    z0, z1 = _zoom_window(results[0].t)
+    row_h = 3.0 if n <= 3 else 1.75
+    fig = _figure((12, row_h * n + 0.9))
+    grid = fig.subplots(n, 2, squeeze=False, sharex="col", gridspec_kw={"width_ratios": [2.6, 1]})
+    small = n > 3
+    for i in range(n):
+        ax, axz = grid[i]
+        for st, r in zip(styles, results, strict=True):
+            ax.plot(r.t, r.tau[:, i], **st.kw())
+            m = (r.t >= z0 - 1e-12) & (r.t <= z1 + 1e-12)
+            # in the zoom every law is a readable line: the switching ones included
+            axz.plot(r.t[m], r.tau[m, i], color=st.color, ls=st.linestyle,
+                     lw=max(st.lw * 0.7, 1.1), zorder=st.zorder)
+        ax.set_ylabel(f"τ{i + 1} [N·m]", fontsize=8 if small else 10)
+        for a in (ax, axz):
+            a.grid(True, alpha=0.4)
+            if small:
+                a.tick_params(labelsize=7)
+    grid[0, 0].set_title("whole run", fontsize=9)
+    grid[0, 1].set_title(f"zoom {z0:g}–{z1:g} s, τ [N·m]", fontsize=9)
+    for a in grid[-1]:
+        a.set_xlabel("time [s]")
+    fig.suptitle(title)
+    _legend(fig, styles)
     return _save(fig, path)
 
 
@@ -212,64 +365,133 @@ def plot_comparison(results: Sequence, path=None, title: str | None = None):
     Scales to 6- and 7-joint arms as a grid of small panels.
     """
     n = results[0].n
-    fig, axes = plt.subplots(n, 3, figsize=(13, 1.9 * n + 1.0), squeeze=False, sharex=True)
-    for k, r in enumerate(_ordered(results)):
-        c = _color(r.controller, k)
-        for i in range(n):
-            axes[i, 0].semilogy(r.t, np.maximum(np.abs(r.e[:, i]), _FLOOR), color=c, lw=0.7,
-                                label=r.controller)
-            axes[i, 1].semilogy(r.t, np.maximum(np.abs(r.de[:, i]), _FLOOR), color=c, lw=0.7)
-            axes[i, 2].plot(r.t, r.tau[:, i], color=c, **_torque_style(r.controller))
+    styles = _styles(results)
+    fig = _figure((13, 1.9 * n + 1.3))
+    axes = fig.subplots(n, 3, squeeze=False, sharex=True)
+    window = results[0].window
     for i in range(n):
-        axes[i, 0].set_ylabel(f"joint {i + 1}", fontsize=9)
+        pos, vel = [], []
+        for st, r in zip(styles, results, strict=True):
+            e, de = _positive(r.e[:, i]), _positive(r.de[:, i])
+            pos.append((r.t, e))
+            vel.append((r.t, de))
+            axes[i, 0].semilogy(r.t, e, **st.trace(0.7))
+            axes[i, 1].semilogy(r.t, de, **st.trace(0.7))
+            axes[i, 2].plot(r.t, r.tau[:, i], **st.kw())
+        _set_log_floor(axes[i, 0], pos, window)
+        _set_log_floor(axes[i, 1], vel, window)
+        axes[i, 0].set_ylabel(f"|e{i + 1}| [rad]", fontsize=8)
+        axes[i, 1].set_ylabel(f"|ė{i + 1}| [rad/s]", fontsize=8)
+        axes[i, 2].set_ylabel(f"τ{i + 1} [N·m]", fontsize=8)
         for a in axes[i]:
             a.grid(True, alpha=0.4)
             a.tick_params(labelsize=7)
-    axes[0, 0].set_title("|position error| [rad]", fontsize=9)
-    axes[0, 1].set_title("|velocity error| [rad/s]", fontsize=9)
-    axes[0, 2].set_title("torque [N·m]", fontsize=9)
+    axes[0, 0].set_title("position error (log)", fontsize=9)
+    axes[0, 1].set_title("velocity error (log)", fontsize=9)
+    axes[0, 2].set_title("torque", fontsize=9)
     for a in axes[-1]:
         a.set_xlabel("time [s]")
-    axes[0, 0].legend(fontsize=7, ncol=2, loc="lower left")
     if title:
         fig.suptitle(title)
-    fig.tight_layout()
+    _legend(fig, styles)
     return _save(fig, path)
 
 
-def montecarlo_figure(data: dict, metrics: Sequence[str], path=None, title: str | None = None):
-    """Distributions of Monte Carlo metrics: one box plot per metric, one box per controller.
+def metric_unit(name: str) -> str:
+    """Unit of a ``metrics.csv`` column: ``e_<axis>`` m, ``e_<joint>`` rad, ``ev_<joint>`` rad/s,
+    torques N·m (a prismatic joint's errors are in m and m/s: pass ``units`` where it matters)."""
+    if name.startswith("ev_"):
+        return "rad/s"
+    if name.startswith("e_"):
+        return "rad" if name[2:].isdigit() else "m"
+    if name.startswith("tau") or name.startswith("tv_tau"):
+        return "N·m"
+    return ""
+
+
+_METRIC_NAMES = {"tau_max": "peak |τ|", "tv_tau": "total variation of τ"}
+#: A white rim keeps the median line visible over points of any colour, black included.
+_HALO = [patheffects.withStroke(linewidth=4.0, foreground="white")]
+
+
+def _spans_decades(vals: Sequence[np.ndarray]) -> bool:
+    """Whether values spread over more than a decade and a half (then a log axis reads best)."""
+    v = np.concatenate([np.asarray(x, dtype=float) for x in vals]) if vals else np.empty(0)
+    v = v[np.isfinite(v) & (v > 0.0)]
+    return bool(v.size) and float(v.max() / v.min()) > 10.0 ** 1.5
+
+
+def montecarlo_figure(data: dict, metrics: Sequence[str], path=None, title: str | None = None,
+                      failed: Mapping[str, int] | None = None,
+                      units: Mapping[str, str] | None = None):
+    """Distributions of Monte Carlo metrics: one panel per metric, one box per controller.
+
+    Every run is a point (jittered sideways, so a bimodal outcome shows as two clouds) over a box
+    of its quartiles, with the median as a black line and whiskers at the 5th and 95th
+    percentiles.
 
     Parameters
     ----------
     data : dict
         ``{controller: {metric: ndarray of values over the successful runs}}``.
     metrics : sequence of str
-        Metric names, one panel each; log axis (values span orders of magnitude).
+        Metric names, one panel each; a log axis where the values span more than a decade and a
+        half.
     path : str or Path, optional
         PNG to write.
+    title : str, optional
+        Figure title.
+    failed : mapping, optional
+        ``{controller: number of runs whose status is not ok}``; such runs are not in ``data``,
+        and a count under the controller's name says how many are missing.
+    units : mapping, optional
+        Units by metric name, where :func:`metric_unit`'s guess is wrong.
     """
     labels = list(data)
+    styles = law_styles(labels)
+    failed = dict(failed or {})
+    units = dict(units or {})
     k = len(metrics)
     ncol = min(k, 4)
     nrow = (k + ncol - 1) // ncol
-    fig, axes = plt.subplots(nrow, ncol, figsize=(3.4 * ncol + 0.6, 3.3 * nrow), squeeze=False)
+    fig = _figure((3.5 * ncol + 0.6, 3.6 * nrow + 0.5))
+    axes = fig.subplots(nrow, ncol, squeeze=False)
+    rng = np.random.default_rng(0)  # fixed jitter: the same campaign draws the same figure
+    ticks = [lab if not failed.get(lab) else f"{lab}\n({failed[lab]} failed)" for lab in labels]
     for ax, m in zip(axes.ravel(), metrics, strict=False):
-        vals = [np.maximum(data[lab][m], _FLOOR) for lab in labels]
+        vals = []
+        for lab in labels:
+            v = np.asarray(data[lab][m], dtype=float)
+            vals.append(v[np.isfinite(v) & (v > 0.0)])
         keep = [i for i, v in enumerate(vals) if len(v)]
         if keep:
-            bp = ax.boxplot([vals[i] for i in keep], whis=(5, 95), showfliers=True,
-                            flierprops={"markersize": 2, "alpha": 0.4}, patch_artist=True)
+            bp = ax.boxplot([vals[i] for i in keep], positions=[i + 1 for i in keep],
+                            whis=(5, 95), showfliers=False, patch_artist=True, widths=0.6,
+                            medianprops={"color": "black", "lw": 2.2, "zorder": 4,
+                                         "path_effects": _HALO},
+                            boxprops={"lw": 1.0}, zorder=2)
             for patch, i in zip(bp["boxes"], keep, strict=True):
-                patch.set_facecolor(_color(labels[i], i))
-                patch.set_alpha(0.6)
-            ax.set_xticks(range(1, len(keep) + 1), [labels[i] for i in keep], fontsize=8)
-        ax.set_yscale("log")
+                patch.set_facecolor(styles[i].color)
+                patch.set_alpha(0.25)
+            for i in keep:
+                x = i + 1 + rng.uniform(-0.2, 0.2, len(vals[i]))
+                ax.scatter(x, vals[i], s=9, color=styles[i].color, alpha=0.75, lw=0.3,
+                           edgecolors="white", zorder=3)
+        ax.set_xticks(range(1, len(labels) + 1), ticks, fontsize=8)
+        ax.set_xlim(0.4, len(labels) + 0.6)
+        if _spans_decades(vals):
+            ax.set_yscale("log")
+        unit = units.get(m, metric_unit(m))
+        name = _METRIC_NAMES.get(m, f"RMS {m}")
+        ax.set_ylabel(f"{name} [{unit}]" if unit else name, fontsize=9)
         ax.set_title(m, fontsize=10)
+        ax.set_xlabel("controller", fontsize=8)
         ax.grid(True, which="major", axis="y", alpha=0.4)
     for ax in axes.ravel()[k:]:
         ax.set_visible(False)
-    if title:
-        fig.suptitle(f"{title} (whiskers 5-95 %)", fontsize=10)
-    fig.tight_layout()
+    note = "points: every ok run; box: quartiles; black line: median; whiskers: 5-95 %"
+    n_failed = sum(failed.values())
+    if n_failed:
+        note += f"; {n_failed} failed runs not shown"
+    fig.suptitle(f"{title}\n{note}" if title else note, fontsize=10)
     return _save(fig, path)
