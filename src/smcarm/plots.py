@@ -315,12 +315,13 @@ def torque_figure(results: Sequence, title: str = "Control torques", path=None):
             axz.plot(r.t[m], r.tau[m, i], color=st.color, ls=st.linestyle,
                      lw=max(st.lw * 0.7, 1.1), zorder=st.zorder)
         ax.set_ylabel(f"τ{i + 1} [N·m]", fontsize=8 if small else 10)
+        axz.set_ylabel(f"zoom τ{i + 1} [N·m]", fontsize=8)
         for a in (ax, axz):
             a.grid(True, alpha=0.4)
             if small:
                 a.tick_params(labelsize=7)
     grid[0, 0].set_title("whole run", fontsize=9)
-    grid[0, 1].set_title(f"zoom {z0:g}–{z1:g} s, τ [N·m]", fontsize=9)
+    grid[0, 1].set_title(f"zoom {z0:g}–{z1:g} s", fontsize=9)
     for a in grid[-1]:
         a.set_xlabel("time [s]")
     fig.suptitle(title)
