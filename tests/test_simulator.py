@@ -13,7 +13,7 @@ from smcarm.simulator import DIVERGENCE_BOUND, time_grid
 
 CONTROLLERS = ("ctc", "smc", "nftsmc", "biftsmc")
 
-#: Case-1 RMS values of the paper (Section IV.A prose; READING-NOTES table).
+#: Case-1 RMS values of the paper (Section IV.A prose; docs/paper-notes.md).
 PAPER_CASE1 = {
     "ctc": {"e_x": 7.6694e-4, "e_y": 4.9986e-4, "e_1": 1.4204e-3, "e_2": 1.8633e-3},
     "smc": {"e_x": 1.2397e-4, "e_y": 9.1699e-5, "e_1": 2.7125e-4, "e_2": 2.8427e-4},

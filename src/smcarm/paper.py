@@ -1,4 +1,4 @@
-"""Published numbers of the paper, for comparison (READING-NOTES: Table 3 survives in the prose
+"""Published numbers of the paper, for comparison (docs/paper-notes.md: Table 3 lives in the prose
 of Section IV.A; Table 5 did not survive)."""
 
 #: Case-1 RMS errors over t ∈ [1, 15] s: e_x, e_y [m], e_1, e_2 [rad].

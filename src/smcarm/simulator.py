@@ -5,7 +5,7 @@ Runge–Kutta method (``dp5`` by default, Simulink's ODE5). Two modes:
 
 * **continuous** (``control_period = 0``, the paper's setting): the controller is evaluated inside
   every stage and its internal states are part of the ODE state; BIFTSMC receives the plant's
-  acceleration at the same stage (READING-NOTES on Eq. (24)).
+  acceleration at the same stage (docs/paper-notes.md on Eq. (24)).
 * **sampled** (``control_period = m·dt``): at each control instant the controller reads the state,
   computes a torque held constant (zero-order hold) for ``m`` plant steps, and advances its
   internal states by one forward-Euler step of the control period using the acceleration at that

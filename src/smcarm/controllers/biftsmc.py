@@ -2,7 +2,7 @@
 
 Per joint ``i`` (symbols as in the paper, ``e = x_e``, ``ė = x_de``):
 
-* sliding variable (READING-NOTES on Eq. (7)): ``s = ∫ ṡ dt`` with, Eq. (17),
+* sliding variable (docs/paper-notes.md on Eq. (7)): ``s = ∫ ṡ dt`` with, Eq. (17),
   ``ṡ = ė + A1(e) e + A2(e) |e|^κ sgn(e)``, ``A1 = 2α1 / (1 + exp(−β1(|e| − φ)))``,
   ``A2 = 2α2 / (1 + exp(β2(|e| − φ)))``, ``φ = (α2/α1)^(1/(1+κ))``;
 * Eq. (19) ``Z = d/dt(ṡ − ė)``, so that ``s̈ = ë + Z`` (20);
@@ -13,8 +13,8 @@ Per joint ``i`` (symbols as in the paper, ``e = x_e``, ``ė = x_de``):
 
 Internal states, three per joint, stored as ``z = [s (n), ∫(ξ3ϑ3 + ϑ2) (n), u_sw (n)]``.
 ``ϑ3`` needs the joint acceleration ``q̈`` (through ``s̈ = q̈ − q̈_ref + Z``); it enters the
-torque only through the integral states, so there is no algebraic loop (READING-NOTES on
-Eq. (24)). With the plant's ``q̈`` the closed loop obeys ``ϑ̇3 = −ξ3 ϑ3 − ϑ2 − (Λ+ν) sgn(ϑ3) + Ḋ``.
+torque only through the integral states, so there is no algebraic loop (docs/paper-notes.md
+on Eq. (24)). With the plant's ``q̈`` the closed loop obeys ``ϑ̇3 = −ξ3 ϑ3 − ϑ2 − (Λ+ν) sgn(ϑ3) + Ḋ``.
 
 Safeguard (Eq. (19)): ``|e|^(κ−1) ė`` is unbounded at ``e = 0`` for ``0 < κ < 1``. The kernel
 evaluates ``max(|e|, e_floor)^(κ−1)`` in that one factor. The floor is a parameter

@@ -2,7 +2,7 @@
 
 Joint angles are absolute for link 1 (from the +x axis) and relative for link 2. Gravity acts
 along −y. Centre-of-mass distances ``lc1``, ``lc2`` are measured from each link's joint;
-``I1``, ``I2`` are inertias about each link's centre of mass (READING-NOTES, "Robot (Table 1)").
+``I1``, ``I2`` are inertias about each link's centre of mass (docs/paper-notes.md, "Robot").
 
 Parameter vector ``p = [l1, l2, m1, m2, lc1, lc2, I1, I2, g]``.
 """
