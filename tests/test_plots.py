@@ -106,6 +106,18 @@ def test_torque_figure_draws_five_laws_distinctly(tmp_path):
     assert [t.get_text() for t in fig.legends[0].get_texts()] == FIVE
 
 
+def test_torque_zoom_stays_inside_a_short_run():
+    res = _results(["SMC", "BIFTSMC"])
+    short = [Result(**{**r.__dict__, **{k: getattr(r, k)[:301] for k in (
+        "t", "q", "dq", "q_ref", "dq_ref", "ddq_ref", "tau", "qdd", "z", "x", "x_ref")}})
+             for r in res]  # 3 s
+    zoom = torque_figure(short).axes[1]
+    lo, hi = zoom.get_xlim()
+    assert 0.0 < lo < hi < 3.0
+    assert all(len(ln.get_xdata()) >= 5 for ln in _data_lines(zoom))
+    assert "SMC" in torque_figure(short).axes[0].get_title()
+
+
 # ---- log axes --------------------------------------------------------------------------------
 
 def test_log_floor_is_a_decade_below_the_smallest_first_percentile():

@@ -320,7 +320,10 @@ def torque_figure(results: Sequence, title: str = "Control torques", path=None):
             a.grid(True, alpha=0.4)
             if small:
                 a.tick_params(labelsize=7)
-    grid[0, 0].set_title("whole run", fontsize=9)
+    sw = [st.label for st in styles if st.switching]
+    # the switching bands overlap in the whole-run view; the title says where they part
+    grid[0, 0].set_title("whole run" + (f"; switching laws ({', '.join(sw)}) translucent "
+                                        "underneath, apart in the zoom" if sw else ""), fontsize=9)
     grid[0, 1].set_title(f"zoom {z0:g}–{z1:g} s", fontsize=9)
     for a in grid[-1]:
         a.set_xlabel("time [s]")
