@@ -33,7 +33,7 @@ from ._stage import (
     store_derivative,
     tracking_errors,
 )
-from .deployment import actuate, estimate, freeze_winding, measure
+from .deployment import ACCEL, AW, ON, actuate, estimate, freeze_winding, measure
 
 
 def _finish(k, j, t, qs, dqs, zs, ref, dist, Mt, ht, Mh, hh, nom_scale, control, hold,
@@ -65,13 +65,13 @@ def _finish(k, j, t, qs, dqs, zs, ref, dist, Mt, ht, Mh, hh, nom_scale, control,
         if sample and nz > 0 and not deploy:
             zdot_k(t, e, de, ddr, qdd, zs, gains, w, dz)
         elif sample and nz > 0:
-            if dep_i[2] > 0:
+            if dep_i[ACCEL] > 0:
                 estimate(dqm, est, k == 0, hold * h, dep_i, dep_f, qdd_est)
             else:
                 for i in range(qdd.shape[0]):
                     qdd_est[i] = qdd[i]
             zdot_k(t, e, de, ddr, qdd_est, zs, gains, w, dz)
-            if dep_i[3] > 0:
+            if dep_i[AW] > 0:
                 for m in range(nz):
                     zt[m] = zs[m] + hold * h * dz[m]
                 torque_k(t, e, de, ddr, zt, Mh, hh, gains, w, trial)
@@ -99,15 +99,15 @@ def _stage_finish(torque_k, zdot_k):
 
 
 def loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, M_k, bias_k,
-         fric, torque_k, zdot_k, gains, hold, dep_i, dep_f, noise, qmax, dqmax, T_q, T_dq, T_z,
-         T_tau, T_qdd):
+         fric, torque_k, zdot_k, gains, wsize, hold, dep_i, dep_f, noise, qmax, dqmax, T_q,
+         T_dq, T_z, T_tau, T_qdd):
     """:func:`smcarm.simulator._loop` with Python-callable model kernels ``M_k``, ``bias_k``.
 
     Same arguments, records and return value (index of the first bad step, ``-1`` when the run
     completed). ``M_k`` receives the stage's ``q`` and writes into a scratch matrix that the
     plant's solve overwrites, exactly as in ``_loop``.
 
-    Deployment conditions (``dep_i[0] = 1``: sensors, estimated acceleration, actuator limits,
+    Deployment conditions (``dep_i[ON] = 1``: sensors, estimated acceleration, actuator limits,
     anti-windup) follow ``_loop`` statement for statement: at a control instant the state is
     measured here, the nominal model is evaluated at the measured state, and ``finish`` does the
     rest.
@@ -123,10 +123,10 @@ def loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, M
     Mh, Mt = np.empty((n, n)), np.empty((n, n))
     hh, ht, fr, rhs = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
     tau, qdd = np.zeros(n), np.zeros(n)
-    w = np.full(8 * n + 8, np.nan)  # laws' scratch; NaN: no memo hit before a write
+    w = np.full(wsize, np.nan)  # the law's declared scratch; NaN: no memo hit yet
     dz = np.zeros(nz)
     evaluate_nominal = not nom_scale > 0.0
-    deploy = hold > 0 and dep_i[0] > 0
+    deploy = hold > 0 and dep_i[ON] > 0
     qm, dqm = np.empty(n), np.empty(n)
     cmd, pend, lim, trial = np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n)
     zt, est, qdd_est = np.empty(nz), np.zeros((4, n)), np.zeros(n)

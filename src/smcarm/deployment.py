@@ -50,10 +50,11 @@ from ._jit import inline_kernel, kernel
 ACCELERATION_MODES = {"plant": 0, "filtered_difference": 1, "levant": 2}
 ANTI_WINDUP_MODES = {"none": 0, "conditional": 1}
 
-# rows of the packed float parameters ``dep_f`` (shape (7, n))
-_QUANTUM, _TAU_MAX, _RATE, _FD_A, _LEV_L, _LEV_L0, _LEV_L1 = range(7)
-# entries of the packed integer options ``dep_i``
-_ON, _DELAY, _ACCEL, _AW = range(4)
+#: Rows of the packed float settings ``dep_f`` (shape (7, n)), read by name in every kernel.
+QUANTUM, TAU_MAX, RATE, FD_A, LEV_L, LEV_L0, LEV_L1 = range(7)
+#: Entries of the packed integer options ``dep_i``: deployment on, delay samples, acceleration
+#: mode (:data:`ACCELERATION_MODES`), anti-windup mode (:data:`ANTI_WINDUP_MODES`).
+ON, DELAY, ACCEL, AW = range(4)
 
 
 @dataclass(frozen=True)
@@ -114,17 +115,17 @@ class Deployment:
                           ACCELERATION_MODES[self.acceleration],
                           ANTI_WINDUP_MODES[self.anti_windup]], dtype=np.int64)
         dep_f = np.zeros((7, n))
-        dep_f[_QUANTUM] = 2.0 * math.pi / self.counts_per_rev if self.counts_per_rev > 0 else 0.0
-        dep_f[_TAU_MAX] = np.broadcast_to(np.asarray(self.torque_limit, float), (n,))
+        dep_f[QUANTUM] = 2.0 * math.pi / self.counts_per_rev if self.counts_per_rev > 0 else 0.0
+        dep_f[TAU_MAX] = np.broadcast_to(np.asarray(self.torque_limit, float), (n,))
         rate = np.broadcast_to(np.asarray(self.torque_rate_limit, float), (n,))
         fin = np.isfinite(rate)
-        dep_f[_RATE] = math.inf
-        dep_f[_RATE, fin] = rate[fin] * period  # largest torque step per sample
+        dep_f[RATE] = math.inf
+        dep_f[RATE, fin] = rate[fin] * period  # largest torque step per sample
         tf = 1.0 / (2.0 * math.pi * self.cutoff_hz)
-        dep_f[_FD_A] = period / (period + tf)
-        dep_f[_LEV_L] = np.broadcast_to(np.asarray(self.levant_L, float), (n,))
-        dep_f[_LEV_L0] = self.levant_lambda0
-        dep_f[_LEV_L1] = self.levant_lambda1
+        dep_f[FD_A] = period / (period + tf)
+        dep_f[LEV_L] = np.broadcast_to(np.asarray(self.levant_L, float), (n,))
+        dep_f[LEV_L0] = self.levant_lambda0
+        dep_f[LEV_L1] = self.levant_lambda1
         return dep_i, dep_f
 
     def noise(self, n: int, samples: int) -> np.ndarray:
@@ -149,7 +150,7 @@ class Deployment:
 def measure(qs, dqs, noise, s, dep_f, qm, dqm):
     """Sensor model: ``q_m = Q(q) + n_q``, ``q̇_m = q̇ + n_q̇`` (sample ``s`` of the noise)."""
     for i in range(qs.shape[0]):
-        d = dep_f[0, i]
+        d = dep_f[QUANTUM, i]
         q = qs[i]
         if d > 0.0:
             q = d * math.floor(q / d + 0.5)
@@ -166,11 +167,11 @@ def actuate(cmd, pend, tau, lim, first, dep_i, dep_f):
     n = cmd.shape[0]
     for i in range(n):
         u = cmd[i]
-        if dep_i[1] > 0:
+        if dep_i[DELAY] > 0:
             u = pend[i] if not first else cmd[i]
             pend[i] = cmd[i]
-        tmax = dep_f[1, i]
-        r = dep_f[2, i]
+        tmax = dep_f[TAU_MAX, i]
+        r = dep_f[RATE, i]
         prev = tau[i]
         for pass_ in range(2):
             v = u if pass_ == 0 else cmd[i]
@@ -195,7 +196,7 @@ def estimate(f, est, first, P, dep_i, dep_f, out):
 
     ``est`` rows: previous ``f``, filtered difference ``y``, Levant's ``z0`` and ``z1``.
     """
-    mode = dep_i[2]
+    mode = dep_i[ACCEL]
     for i in range(f.shape[0]):
         if first:
             est[0, i] = f[i]
@@ -204,19 +205,19 @@ def estimate(f, est, first, P, dep_i, dep_f, out):
             est[3, i] = 0.0
         if mode == 1:
             raw = (f[i] - est[0, i]) / P
-            est[1, i] += dep_f[3, i] * (raw - est[1, i])
+            est[1, i] += dep_f[FD_A, i] * (raw - est[1, i])
             est[0, i] = f[i]
             out[i] = est[1, i]
         else:
-            L = dep_f[4, i]
+            L = dep_f[LEV_L, i]
             d = est[2, i] - f[i]
             sd = 1.0 if d > 0.0 else (-1.0 if d < 0.0 else 0.0)
-            v0 = -dep_f[6, i] * math.sqrt(L * abs(d)) * sd + est[3, i]
+            v0 = -dep_f[LEV_L1, i] * math.sqrt(L * abs(d)) * sd + est[3, i]
             out[i] = est[3, i]
             w = est[3, i] - v0
             sw = 1.0 if w > 0.0 else (-1.0 if w < 0.0 else 0.0)
             est[2, i] += P * v0
-            est[3, i] += -P * dep_f[5, i] * L * sw
+            est[3, i] += -P * dep_f[LEV_L0, i] * L * sw
 
 
 @inline_kernel

@@ -27,7 +27,7 @@ from numba import njit
 
 from ._loopcache import compiled_loop
 from ._pyloop import loop as python_loop
-from .deployment import actuate, estimate, freeze_winding, measure
+from .deployment import ACCEL, AW, ON, actuate, estimate, freeze_winding, measure
 from .errors import ScenarioError, SimulationDiverged
 from .integrators import TABLEAUX
 from .linalg import lu_solve
@@ -39,8 +39,8 @@ DIVERGENCE_BOUND = (1e3, 1e5)
 
 
 def _loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, M_k, bias_k,
-          fric, torque_k, zdot_k, gains, hold, dep_i, dep_f, noise, qmax, dqmax, T_q, T_dq, T_z,
-          T_tau, T_qdd):
+          fric, torque_k, zdot_k, gains, wsize, hold, dep_i, dep_f, noise, qmax, dqmax, T_q,
+          T_dq, T_z, T_tau, T_qdd):
     """Fixed-step closed loop; fills the ``T_*`` records and returns the index of the first
     non-finite or out-of-bound step (``-1`` when the run completed).
 
@@ -51,12 +51,12 @@ def _loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, 
     The state ``x = [q, q̇, z]`` is kept in one vector for the Runge–Kutta update; each stage
     copies it into separate work arrays (no slicing in the hot path, no allocation per step).
 
-    Deployment (issue 3; sampled mode only, ``dep_i[0] = 1``): at each control instant the law
+    Deployment (issue 3; sampled mode only, ``dep_i[ON] = 1``): at each control instant the law
     sees measured ``q, q̇`` (``deployment.measure``, noise sample ``k // hold`` of ``noise``), its
     nominal model is evaluated at the measured state, its torque goes through
     ``deployment.actuate`` (delay, saturation, rate limit), BIFTSMC's ``q̈`` comes from
-    ``deployment.estimate`` when ``dep_i[2] > 0``, and ``deployment.freeze_winding`` protects the
-    internal states when ``dep_i[3] = 1``. ``dep_i[0] = 0`` leaves the loop as it was.
+    ``deployment.estimate`` when ``dep_i[ACCEL] > 0``, and ``deployment.freeze_winding`` protects
+    the internal states when ``dep_i[AW] = 1``. ``dep_i[ON] = 0`` leaves the loop as it was.
     """
     n = q0.shape[0]
     nz = z0.shape[0]
@@ -81,9 +81,9 @@ def _loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, 
     rhs = np.empty(n)
     tau = np.zeros(n)
     qdd = np.zeros(n)
-    w = np.full(8 * n + 8, np.nan)  # laws' scratch; NaN: no memo hit before a write
+    w = np.full(wsize, np.nan)  # the law's declared scratch; NaN: no memo hit yet
     dz = np.zeros(nz)
-    deploy = hold > 0 and dep_i[0] > 0
+    deploy = hold > 0 and dep_i[ON] > 0
     qm = np.empty(n)
     dqm = np.empty(n)
     cmd = np.zeros(n)
@@ -161,13 +161,13 @@ def _loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, 
                 if sample and nz > 0 and not deploy:
                     zdot_k(t, e, de, ddr, qdd, zs, gains, w, dz)
                 elif sample and nz > 0:
-                    if dep_i[2] > 0:
+                    if dep_i[ACCEL] > 0:
                         estimate(dqm, est, k == 0, hold * h, dep_i, dep_f, qdd_est)
                     else:
                         for i in range(n):
                             qdd_est[i] = qdd[i]
                     zdot_k(t, e, de, ddr, qdd_est, zs, gains, w, dz)
-                    if dep_i[3] > 0:
+                    if dep_i[AW] > 0:
                         for m in range(nz):
                             zt[m] = zs[m] + hold * h * dz[m]
                         torque_k(t, e, de, ddr, zt, Mh, hh, gains, w, trial)
@@ -347,6 +347,7 @@ def simulate(scenario) -> Result:
                             field="nominal")
     scale = _exact_scale(model, nominal, sc.nominal_scale)
     fric = sc.plant.friction.as_array()
+    wsize = sc.law.work_size(n)
     kernels = (model.mass_matrix_kernel, model.bias_kernel, sc.law.torque, sc.law.zdot)
     cached = compiled_loop(*kernels) if model.compiled else None
     common = (q0, dq0, z0, opt.dt, nsteps, tab.A, tab.b, tab.c, ref, dist, model.params,
@@ -354,12 +355,12 @@ def simulate(scenario) -> Result:
     tail = (DIVERGENCE_BOUND[0], DIVERGENCE_BOUND[1], T_q, T_dq, T_z, T_tau, T_qdd)
     if cached is not None:
         # = _loop minus the 4 kernels
-        status = cached(*common, fric, sc.gains, hold, dep_i, dep_f, noise, *tail)
+        status = cached(*common, fric, sc.gains, wsize, hold, dep_i, dep_f, noise, *tail)
     else:
         # non-compiled kernels (Pinocchio): the Python-path loop, same algorithm (_pyloop)
         loop = _loop_generic if model.compiled else python_loop
         status = loop(*common, kernels[0], kernels[1], fric, kernels[2], kernels[3], sc.gains,
-                      hold, dep_i, dep_f, noise, *tail)
+                      wsize, hold, dep_i, dep_f, noise, *tail)
     if status >= 0:
         k = max(status - 1, 0)
         raise SimulationDiverged(t[k], T_q[k], T_dq[k], label=f"{sc.name}/{sc.law.label}")

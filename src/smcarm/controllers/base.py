@@ -1,18 +1,31 @@
 """What every control law provides, and the shared pieces of its kernels.
 
-A law is a pair of Numba kernels (no state outside their arguments) plus a table of parameters:
+A law is a pair of Numba kernels (no state outside their arguments) plus a declaration of its
+gains, its internal states and its scratch space:
 
 ``torque(t, e, de, qdd_ref, z, Mh, hh, g, w, out)``
     writes the joint torque into ``out`` from the tracking errors ``e = q − q_ref``,
     ``de = q̇ − q̇_ref``, the reference acceleration, the law's internal states ``z``, the nominal
-    ``M̂(q)`` and bias ``ĥ = Ĉ(q,q̇)q̇ + Ĝ(q)``, and the gains ``g`` (shape ``(n_params, n)``,
-    one row per parameter, one column per joint). ``w`` is scratch space of at least ``8 n``,
-    owned by one closed loop (one law, fixed gains) and NaN-filled when the loop starts. A law
-    may keep values in it from ``torque`` to the ``zdot`` call of the same stage, keyed by the
-    inputs they depend on so that a mismatch recomputes (BIFTSMC does: a quarter of its run).
+    ``M̂(q)`` and bias ``ĥ = Ĉ(q,q̇)q̇ + Ĝ(q)``, and the gains ``g`` (shape ``(n_rows, n)``,
+    one row per declared gain then one per derived constant, one column per joint).
 ``zdot(t, e, de, qdd_ref, qdd, z, g, w, out)``
     writes the derivative of the internal states given the joint acceleration ``qdd`` (the
-    plant's, or an estimate). Laws without states write nothing.
+    plant's, or an estimate). Laws without states write nothing (:func:`no_states`).
+
+Reading gains and states by name
+    A law module never writes a raw row number. It unpacks index constants from its declaration,
+    ``KP, KD = gain_rows(PARAMS)`` (derived constants after the declared gains:
+    ``gain_rows(PARAMS, DERIVED)``) and ``S, I = blocks(STATES)``, and reads ``g[KP, i]``
+    and ``z[S * n + i]``. Module-level integers are compile-time constants for Numba, so a named
+    read costs what ``g[0, i]`` costs.
+State layout
+    ``z`` holds the declared states in blocks of ``n``: state ``k`` of joint ``i`` is
+    ``z[k * n + i]`` (the engine's anti-windup relies on it: ``m mod n`` is the joint of ``z[m]``).
+Work buffer ``w``
+    ``work_per_joint × n`` floats of scratch, owned by one closed loop (one law, fixed gains) and
+    NaN-filled when the loop starts. A law may keep values in it from ``torque`` to the ``zdot``
+    call of the same stage, keyed by the inputs they depend on so that a mismatch recomputes
+    (BIFTSMC does: a quarter of its run).
 
 No robot class, no file, no global: the same law runs in a simulation, a batch and a real loop.
 """
@@ -63,7 +76,7 @@ class Param:
 
 @dataclass(frozen=True)
 class ControlLaw:
-    """A registered control law.
+    """A control law: its kernels and what it declares.
 
     Attributes
     ----------
@@ -73,25 +86,62 @@ class ControlLaw:
         Display name (``"BIFTSMC"``).
     params : tuple of Param
         Its gains, in the row order of the packed gain array.
-    states_per_joint : int
-        Number of internal (integral) states per joint.
+    states : tuple of str
+        Names of its internal states per joint (``z`` holds them in blocks of ``n``).
     torque, zdot : callable
         The Numba kernels (see module docstring).
     equations : str
-        Where the law is in the paper.
+        Where the law is in its paper.
     derive : callable, optional
-        ``derive(g) -> g_full`` appends rows of constants computed once from the gains (e.g.
-        BIFTSMC's ``φ``) so the kernels need not recompute them at every stage.
+        ``derive(g) -> g_full`` appends the rows named by ``derived``: constants computed once
+        from the gains (e.g. BIFTSMC's ``φ``) so the kernels need not recompute them.
+    derived : tuple of str
+        Names of the rows ``derive`` appends.
+    work_per_joint : int
+        Floats of scratch ``w`` the kernels use per joint.
+    origin : str
+        Where the law comes from (``"smcarm"``, a plugin's distribution name, or the module of a
+        law registered at run time); set by the registry.
     """
 
     key: str
     label: str
     params: tuple[Param, ...]
-    states_per_joint: int
+    states: tuple[str, ...]
     torque: Callable
     zdot: Callable
     equations: str = ""
     derive: Callable | None = None
+    derived: tuple[str, ...] = ()
+    work_per_joint: int = 1
+    origin: str = "smcarm"
+
+    def __post_init__(self):
+        if (self.derive is None) != (not self.derived):
+            raise ValueError(f"law {self.key!r}: 'derive' and 'derived' go together")
+        if self.work_per_joint < 1:
+            raise ValueError(f"law {self.key!r}: work_per_joint must be >= 1")
+
+    def __repr__(self) -> str:
+        return f"<ControlLaw {self.key!r} ({self.label}, {self.equations or 'no reference'})>"
+
+    @property
+    def states_per_joint(self) -> int:
+        """Number of internal states per joint."""
+        return len(self.states)
+
+    @property
+    def rows(self) -> tuple[str, ...]:
+        """Names of the rows of the packed gain array: declared gains, then derived ones."""
+        return tuple(p.name for p in self.params) + self.derived
+
+    def row(self, name: str) -> int:
+        """Row of the gain (or derived constant) ``name`` in the packed gain array."""
+        return self.rows.index(name)
+
+    def work_size(self, n: int) -> int:
+        """Length of the scratch buffer ``w`` for ``n`` joints."""
+        return self.work_per_joint * n
 
     def pack(self, gains: Mapping[str, object], n: int, source: str | None = None,
              prefix: str | None = None) -> np.ndarray:
@@ -127,6 +177,22 @@ class ControlLaw:
     def initial_state(self, n: int) -> np.ndarray:
         """Zero internal state (integrals start empty)."""
         return np.zeros(self.states_per_joint * n)
+
+
+def gain_rows(params: tuple[Param, ...], derived: tuple[str, ...] = ()) -> tuple[int, ...]:
+    """Row indices of ``params`` followed by ``derived``, for unpacking into named constants.
+
+    ``C, XI, NU = gain_rows(PARAMS)`` in a law module gives ``g[XI, i]`` the meaning of the
+    gain ``Xi``; the unpacking fails at import if the names and the declaration disagree in
+    number.
+    """
+    return tuple(range(len(params) + len(derived)))
+
+
+def blocks(names: tuple[str, ...]) -> tuple[int, ...]:
+    """Block indices of per-joint quantities laid out in blocks of ``n`` (the states ``z``, the
+    scratch ``w``): quantity ``k`` of joint ``i`` is ``z[k * n + i]``."""
+    return tuple(range(len(names)))
 
 
 def _as_joint_vector(v: object, n: int, source: str | None, field: str) -> np.ndarray:

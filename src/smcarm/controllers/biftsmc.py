@@ -28,7 +28,7 @@ import math
 import numpy as np
 
 from .._jit import inline_kernel, kernel
-from .base import ControlLaw, Param, apply_nominal_inverse_dynamics, sgn
+from .base import ControlLaw, Param, apply_nominal_inverse_dynamics, blocks, gain_rows, sgn
 
 PARAMS = (
     Param("alpha1", "α1 of Eq. (17)"),
@@ -44,6 +44,18 @@ PARAMS = (
     Param("e_floor", "safeguard: floor on |e| in the |e|^(κ−1) factor of Eq. (19) [rad]",
           default=1e-6),
 )
+#: Constants computed once from the gains (:func:`_derive`).
+DERIVED = ("phi", "floor_pow")
+(ALPHA1, ALPHA2, BETA1, BETA2, KAPPA, LAMBDA, NU, XI1, XI2, XI3, E_FLOOR,
+ PHI, FLOOR_POW) = gain_rows(PARAMS, DERIVED)
+
+#: Internal states per joint: s, ∫(ξ3ϑ3 + ϑ2) of Eq. (39), u_sw of Eq. (40).
+STATES = ("s", "int_xi3_theta3_theta2", "u_sw")
+S, INT, U_SW = blocks(STATES)
+
+#: Scratch per joint: the torque's v, then the (e, ė) → (ṡ, Z) memo.
+WORK = ("v", "memo_e", "memo_de", "memo_sdot", "memo_Z")
+W_V, W_E, W_DE, W_SDOT, W_Z = blocks(WORK)
 
 
 @inline_kernel
@@ -100,14 +112,14 @@ def _surface_memo(e, de, g, w, i, n):
     (the gains are fixed for a given ``w``, see ``base`` on the work buffer), so a miss simply
     recomputes.
     """
-    if w[n + i] == e and w[2 * n + i] == de:
-        return w[3 * n + i], w[4 * n + i]
-    sdot, Z = _surface_terms(e, de, g[0, i], g[1, i], g[2, i], g[3, i], g[4, i], g[10, i],
-                             g[12, i], g[11, i])
-    w[n + i] = e
-    w[2 * n + i] = de
-    w[3 * n + i] = sdot
-    w[4 * n + i] = Z
+    if w[W_E * n + i] == e and w[W_DE * n + i] == de:
+        return w[W_SDOT * n + i], w[W_Z * n + i]
+    sdot, Z = _surface_terms(e, de, g[ALPHA1, i], g[ALPHA2, i], g[BETA1, i], g[BETA2, i],
+                             g[KAPPA, i], g[E_FLOOR, i], g[FLOOR_POW, i], g[PHI, i])
+    w[W_E * n + i] = e
+    w[W_DE * n + i] = de
+    w[W_SDOT * n + i] = sdot
+    w[W_Z * n + i] = Z
     return sdot, Z
 
 
@@ -115,27 +127,27 @@ def _surface_memo(e, de, g, w, i, n):
 def torque(t, e, de, qdd_ref, z, Mh, hh, g, w, out):
     """Torque of Eqs. (38)-(39) (signature in :mod:`smcarm.controllers.base`)."""
     n = e.shape[0]
-    v = w[:n]
+    v = w[W_V * n:(W_V + 1) * n]
     for i in range(n):
         sdot, Z = _surface_memo(e[i], de[i], g, w, i, n)
-        theta2, varsigma2 = _virtual(z[i], sdot, g[7, i], g[8, i])
+        theta2, varsigma2 = _virtual(z[S * n + i], sdot, g[XI1, i], g[XI2, i])
         # Eqs. (38)-(39): b⁻¹(u_eq − u_sw) with u_eq = −Z − f + ẍ_d + ς2 − ∫(ξ3ϑ3 + ϑ2)
-        v[i] = -Z + qdd_ref[i] + varsigma2 - z[n + i] - z[2 * n + i]
+        v[i] = -Z + qdd_ref[i] + varsigma2 - z[INT * n + i] - z[U_SW * n + i]
     apply_nominal_inverse_dynamics(v, Mh, hh, out)
 
 
 @inline_kernel
 def thetas_from(sdot, Z, qdd_ref, qdd, s1, g, i):
     """``(ϑ2, ϑ3)`` of joint ``i`` from ``(ṡ, Z)`` and the joint acceleration (Eqs. (20)-(24))."""
-    theta2, varsigma2 = _virtual(s1, sdot, g[7, i], g[8, i])
+    theta2, varsigma2 = _virtual(s1, sdot, g[XI1, i], g[XI2, i])
     return theta2, qdd - qdd_ref + Z - varsigma2   # ϑ3 = s̈ − ς2 with s̈ = ë + Z
 
 
 @inline_kernel
 def thetas(e, de, qdd_ref, qdd, s1, g, i):
     """``(ṡ, ϑ2, ϑ3)`` of joint ``i`` given the joint acceleration (Eqs. (17)-(24))."""
-    sdot, Z = surface_terms(e, de, g[0, i], g[1, i], g[2, i], g[3, i], g[4, i], g[10, i],
-                            g[11, i])
+    sdot, Z = surface_terms(e, de, g[ALPHA1, i], g[ALPHA2, i], g[BETA1, i], g[BETA2, i],
+                            g[KAPPA, i], g[E_FLOOR, i], g[PHI, i])
     theta2, th3 = thetas_from(sdot, Z, qdd_ref, qdd, s1, g, i)
     return sdot, theta2, th3
 
@@ -146,17 +158,19 @@ def zdot(t, e, de, qdd_ref, qdd, z, g, w, out):
     n = e.shape[0]
     for i in range(n):
         sdot, Z = _surface_memo(e[i], de[i], g, w, i, n)
-        theta2, th3 = thetas_from(sdot, Z, qdd_ref[i], qdd[i], z[i], g, i)
-        out[i] = sdot                              # s = ∫ ṡ
-        out[n + i] = g[9, i] * th3 + theta2        # ∫(ξ3 ϑ3 + ϑ2), Eq. (39)
-        out[2 * n + i] = (g[5, i] + g[6, i]) * sgn(th3)  # Eq. (40)
+        theta2, th3 = thetas_from(sdot, Z, qdd_ref[i], qdd[i], z[S * n + i], g, i)
+        out[S * n + i] = sdot                                       # s = ∫ ṡ
+        out[INT * n + i] = g[XI3, i] * th3 + theta2                 # ∫(ξ3 ϑ3 + ϑ2), Eq. (39)
+        out[U_SW * n + i] = (g[LAMBDA, i] + g[NU, i]) * sgn(th3)    # Eq. (40)
 
 
 def _derive(g):
-    """Append the constants of the gains: ``φ = (α2/α1)^(1/(1+κ))`` (row 11) and
-    ``e_floor^(κ−1)`` (row 12)."""
-    return np.vstack([g, (g[1] / g[0]) ** (1.0 / (1.0 + g[4])), g[10] ** (g[4] - 1.0)])
+    """Append the constants of the gains, in the order of ``DERIVED``:
+    ``φ = (α2/α1)^(1/(1+κ))`` and ``e_floor^(κ−1)``."""
+    phi = (g[ALPHA2] / g[ALPHA1]) ** (1.0 / (1.0 + g[KAPPA]))
+    return np.vstack([g, phi, g[E_FLOOR] ** (g[KAPPA] - 1.0)])
 
 
-LAW = ControlLaw("biftsmc", "BIFTSMC", PARAMS, 3, torque, zdot,
-                 "Eqs. (17)-(19), (22)-(24), (28), (33), (38)-(40)", derive=_derive)
+LAW = ControlLaw("biftsmc", "BIFTSMC", PARAMS, STATES, torque, zdot,
+                 "Eqs. (17)-(19), (22)-(24), (28), (33), (38)-(40)", derive=_derive,
+                 derived=DERIVED, work_per_joint=len(WORK))

@@ -5,12 +5,13 @@
 """
 
 from .._jit import kernel
-from .base import ControlLaw, Param, apply_nominal_inverse_dynamics, no_states
+from .base import ControlLaw, Param, apply_nominal_inverse_dynamics, gain_rows, no_states
 
 PARAMS = (
     Param("kp", "proportional gain K_p [1/s²]"),
     Param("kd", "derivative gain K_d [1/s]"),
 )
+KP, KD = gain_rows(PARAMS)
 
 
 @kernel
@@ -19,8 +20,8 @@ def torque(t, e, de, qdd_ref, z, Mh, hh, g, w, out):
     n = e.shape[0]
     v = w[:n]
     for i in range(n):
-        v[i] = qdd_ref[i] - g[0, i] * e[i] - g[1, i] * de[i]  # Eq. (42)
+        v[i] = qdd_ref[i] - g[KP, i] * e[i] - g[KD, i] * de[i]  # Eq. (42)
     apply_nominal_inverse_dynamics(v, Mh, hh, out)
 
 
-LAW = ControlLaw("ctc", "CTC", PARAMS, 0, torque, no_states, "Eq. (42)")
+LAW = ControlLaw("ctc", "CTC", PARAMS, (), torque, no_states, "Eq. (42)")

@@ -10,7 +10,15 @@ kernel evaluates that form, exact everywhere. ``de_floor > 0`` instead divides l
 """
 
 from .._jit import inline_kernel, kernel
-from .base import ControlLaw, Param, apply_nominal_inverse_dynamics, no_states, sgn, sig_pow
+from .base import (
+    ControlLaw,
+    Param,
+    apply_nominal_inverse_dynamics,
+    gain_rows,
+    no_states,
+    sgn,
+    sig_pow,
+)
 
 PARAMS = (
     Param("a1", "weight a1 of e^[b1] in Eq. (47)"),
@@ -22,6 +30,7 @@ PARAMS = (
     Param("de_floor", "safeguard: 0 = exact finite form of φ⁻¹Γ; > 0 = literal division with "
           "|ė| floored at this value [rad/s]", lo_closed=True, default=0.0),
 )
+A1, A2, B1, B2, XI, NU, DE_FLOOR = gain_rows(PARAMS)
 
 
 @inline_kernel
@@ -39,12 +48,12 @@ def torque(t, e, de, qdd_ref, z, Mh, hh, g, w, out):
     n = e.shape[0]
     v = w[:n]
     for i in range(n):
-        a1, a2, b1, b2 = g[0, i], g[1, i], g[2, i], g[3, i]
+        a1, a2, b1, b2 = g[A1, i], g[A2, i], g[B1, i], g[B2, i]
         s = e[i] + a1 * sig_pow(e[i], b1) + a2 * sig_pow(de[i], b2)          # Eq. (47)
-        ueq = qdd_ref[i] - phi_inv_gamma(e[i], de[i], a1, a2, b1, b2, g[6, i])  # Eq. (45)
-        v[i] = ueq - (g[4, i] + g[5, i]) * sgn(s)                           # Eqs. (44), (46)
+        ueq = qdd_ref[i] - phi_inv_gamma(e[i], de[i], a1, a2, b1, b2, g[DE_FLOOR, i])  # Eq. (45)
+        v[i] = ueq - (g[XI, i] + g[NU, i]) * sgn(s)                           # Eqs. (44), (46)
     apply_nominal_inverse_dynamics(v, Mh, hh, out)
 
 
-LAW = ControlLaw("nftsmc", "NFTSMC", PARAMS, 0, torque, no_states, "Eqs. (44)-(49)")
+LAW = ControlLaw("nftsmc", "NFTSMC", PARAMS, (), torque, no_states, "Eqs. (44)-(49)")
 

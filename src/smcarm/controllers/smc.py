@@ -5,13 +5,14 @@
 """
 
 from .._jit import kernel
-from .base import ControlLaw, Param, apply_nominal_inverse_dynamics, no_states, sgn
+from .base import ControlLaw, Param, apply_nominal_inverse_dynamics, gain_rows, no_states, sgn
 
 PARAMS = (
     Param("c", "sliding-surface slope c [1/s]"),
     Param("Xi", "bound Ξ on the lumped disturbance, Eq. (4) [rad/s²]"),
     Param("nu", "small margin ν added to the switching gain [rad/s²]"),
 )
+C, XI, NU = gain_rows(PARAMS)
 
 
 @kernel
@@ -20,10 +21,10 @@ def torque(t, e, de, qdd_ref, z, Mh, hh, g, w, out):
     n = e.shape[0]
     v = w[:n]
     for i in range(n):
-        c = g[0, i]
+        c = g[C, i]
         s = de[i] + c * e[i]                                    # s = x_de + c x_e
-        v[i] = qdd_ref[i] - c * de[i] - (g[1, i] + g[2, i]) * sgn(s)  # Eq. (43)
+        v[i] = qdd_ref[i] - c * de[i] - (g[XI, i] + g[NU, i]) * sgn(s)  # Eq. (43)
     apply_nominal_inverse_dynamics(v, Mh, hh, out)
 
 
-LAW = ControlLaw("smc", "SMC", PARAMS, 0, torque, no_states, "Eq. (43)")
+LAW = ControlLaw("smc", "SMC", PARAMS, (), torque, no_states, "Eq. (43)")
