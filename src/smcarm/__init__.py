@@ -9,6 +9,7 @@ The public API a notebook needs::
 """
 
 from .controllers import REGISTRY as CONTROLLERS
+from .controllers import register_law
 from .errors import ScenarioError, SimulationDiverged, SmcarmError
 from .metrics import metrics, rms_errors
 from .result import Result
@@ -21,5 +22,5 @@ __version__ = "0.1.0"
 __all__ = [
     "CONTROLLERS", "Result", "Scenario", "ScenarioError", "SimOptions", "SimulationDiverged",
     "SmcarmError", "load_scenarios", "metrics", "paper_scenario", "paper_scenarios",
-    "rms_errors", "scenarios_from_dict", "simulate",
+    "register_law", "rms_errors", "scenarios_from_dict", "simulate",
 ]

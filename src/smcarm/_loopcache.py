@@ -9,10 +9,13 @@ function (``simulator._loop``, or ``_pyloop._finish`` for non-compiled models) w
 imported as globals; its signature holds only arrays and numbers, so Numba's on-disk cache works
 as intended.
 
-The wrapper's file name hashes the kernels' qualified names and the source of every module of
-the smcarm package, so editing or upgrading smcarm never loads stale machine code. Kernels that
-are not importable by name (defined in ``__main__`` or a closure) fall back to an in-memory
-compile.
+The wrapper's file name hashes the kernels' qualified names and the source of every module whose
+compiled code the loop contains: the loop's own module, the kernels' modules (a plugin law's
+included), and, transitively, the modules of every compiled function they call
+(:func:`dependency_files`). Editing a law, a model or the engine therefore never loads stale
+machine code, while editing code the loop does not contain (plots, reports, the CLI) keeps every
+compiled loop. Kernels that are not importable by name (defined in ``__main__`` or a closure)
+fall back to an in-memory compile.
 """
 
 from __future__ import annotations
@@ -53,7 +56,6 @@ def _source(func: Callable, kernel_params: tuple[str, ...], imports: str) -> str
 
 
 _LOADED: dict[tuple, Callable] = {}
-_PKG_DIGEST: str | None = None
 
 
 def cache_dir() -> Path:
@@ -67,16 +69,45 @@ def cache_dir() -> Path:
     return Path(base) / "smcarm"
 
 
-def _package_digest() -> str:
-    global _PKG_DIGEST
-    if _PKG_DIGEST is None:
-        root = Path(__file__).resolve().parent
-        h = hashlib.sha1()
-        for p in sorted(root.rglob("*.py")):
-            h.update(str(p.relative_to(root)).encode())
-            h.update(p.read_bytes())
-        _PKG_DIGEST = h.hexdigest()[:16]
-    return _PKG_DIGEST
+def _code_names(code) -> set[str]:
+    """Global names a code object (and the code nested in it) refers to."""
+    names = set(code.co_names)
+    for const in code.co_consts:
+        if inspect.iscode(const):
+            names |= _code_names(const)
+    return names
+
+
+def dependency_files(funcs) -> list[Path]:
+    """Source files of ``funcs`` and of every compiled function they reach through their
+    globals (the code a Numba compile of ``funcs`` contains), sorted."""
+    from numba.core.registry import CPUDispatcher
+
+    files: set[Path] = set()
+    seen: set[int] = set()
+    stack = list(funcs)
+    while stack:
+        obj = stack.pop()
+        py = getattr(obj, "py_func", obj)
+        if not inspect.isfunction(py) or id(py) in seen:
+            continue
+        seen.add(id(py))
+        try:
+            files.add(Path(inspect.getsourcefile(py)).resolve())
+        except TypeError:
+            continue
+        glb = py.__globals__
+        stack.extend(glb[k] for k in _code_names(py.__code__)
+                     if isinstance(glb.get(k), CPUDispatcher))
+    return sorted(files)
+
+
+def _code_digest(funcs) -> str:
+    h = hashlib.sha1()
+    for path in dependency_files(funcs):
+        h.update(str(path).encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()[:16]
 
 
 def _importable(fn) -> tuple[str, str] | None:
@@ -103,7 +134,8 @@ def specialise(func: Callable, kernels: dict[str, Callable]) -> Callable | None:
     hit = _LOADED.get(key)
     if hit is not None:
         return hit
-    digest = hashlib.sha1(repr((key, _package_digest())).encode()).hexdigest()[:20]
+    digest = hashlib.sha1(repr((key, _code_digest([func, *kernels.values()]))).encode())
+    digest = digest.hexdigest()[:20]
     modname = f"smcarm_{func.__name__.strip('_')}_{digest}"
     imports = "\n".join(f"from {m} import {q} as {p}" for p, (m, q) in names.items())
     try:

@@ -242,12 +242,17 @@ def apply_draw(sc, values: dict, noise_seed: int, cache: dict):
     return replace(sc, **kw)
 
 
-def run_chunk(doc: dict, source: str, seed: int, todo: Sequence[tuple[int, Sequence[str]]]
-              ) -> list[list[str]]:
+def run_chunk(doc: dict, source: str, seed: int, todo: Sequence[tuple[int, Sequence[str]]],
+              law_modules: Sequence[str] = ()) -> list[list[str]]:
     """Simulate ``todo`` = [(run, [controller labels])]; return formatted CSV rows.
 
     Runs in worker processes (local pool or Dask); everything it needs travels as plain data.
+    ``law_modules`` are imported first: the modules whose laws the parent registered at run time
+    (plugin laws from entry points are found by every process on its own).
     """
+    from .controllers.registry import import_law_modules
+
+    import_law_modules(law_modules)
     from .scenarios.loader import _read_toml  # noqa: F401  (warm the import in workers)
     from .simulator import simulate
 
@@ -395,7 +400,10 @@ def run_campaign(scenario: str | Path, out_dir: str | Path, runs: int, seed: int
             _append(fh, rows)
             bar.update(len(rows))
 
+        from .controllers import REGISTRY
+
         args = (camp.doc, camp.source, int(seed))
+        mods = tuple(REGISTRY.runtime_modules)
         if scheduler:
             try:
                 from distributed import Client
@@ -404,19 +412,19 @@ def run_campaign(scenario: str | Path, out_dir: str | Path, runs: int, seed: int
                 raise SmcarmError("--scheduler needs dask.distributed: pip install "
                                   "'smcarm[dist]'") from None
             with Client(scheduler) as client:
-                futs = [client.submit(run_chunk, *args, t, pure=False) for t in tasks]
+                futs = [client.submit(run_chunk, *args, t, mods, pure=False) for t in tasks]
                 for f in d_completed(futs):
                     take(f.result())
         elif nw == 1 or len(tasks) <= 1:
             for t in tasks:
-                take(run_chunk(*args, t))
+                take(run_chunk(*args, t, mods))
         else:
             import multiprocessing as mp
 
             with ProcessPoolExecutor(nw, mp_context=mp.get_context("spawn"),
                                      initializer=_init_worker,
                                      initargs=(os.getpid(),)) as pool:
-                futs = [pool.submit(run_chunk, *args, t) for t in tasks]
+                futs = [pool.submit(run_chunk, *args, t, mods) for t in tasks]
                 for f in as_completed(futs):
                     take(f.result())
     return finalize(out, header, camp, cols, figures)

@@ -1,28 +1,14 @@
 """Control laws and their registry.
 
 Adding a law: write one module with ``PARAMS``, ``torque``, ``zdot`` and ``LAW`` (see
-:mod:`smcarm.controllers.base`), then add it to ``REGISTRY`` below. Nothing else changes.
+:mod:`smcarm.controllers.base` and docs/own-law.md). Ship it inside smcarm (add it to
+``registry._BUILTIN``), in your own package (entry-point group ``smcarm.laws``), or call
+:func:`register_law` from your code. The engine never changes.
 """
 
 from __future__ import annotations
 
-from ..errors import ScenarioError
-from . import biftsmc, ctc, nftsmc, smc
 from .base import ControlLaw, Param
+from .registry import ENTRY_POINT_GROUP, REGISTRY, get_law, register_law
 
-#: Name → law, in the paper's order of presentation.
-REGISTRY: dict[str, ControlLaw] = {
-    law.key: law for law in (ctc.LAW, smc.LAW, nftsmc.LAW, biftsmc.LAW)
-}
-
-
-def get_law(name: str, source: str | None = None, field: str | None = None) -> ControlLaw:
-    """Look a law up by (case-insensitive) name, with a clear error for unknown names."""
-    try:
-        return REGISTRY[name.lower()]
-    except KeyError:
-        raise ScenarioError(f"unknown controller {name!r}; expected one of {sorted(REGISTRY)}",
-                            source, field or "controllers") from None
-
-
-__all__ = ["REGISTRY", "ControlLaw", "Param", "get_law"]
+__all__ = ["ENTRY_POINT_GROUP", "REGISTRY", "ControlLaw", "Param", "get_law", "register_law"]

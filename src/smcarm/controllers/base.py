@@ -56,6 +56,11 @@ class Param:
         Allowed open interval ``(lo, hi)``; ``lo_closed`` makes it ``[lo, hi)``.
     default : float, optional
         Value used when the scenario omits it; ``None`` means required.
+    tune : (float, float), optional
+        Search range for tuning; ``None`` for derived or safeguard parameters, which are not
+        tuned unless asked for.
+    log : bool
+        Search ``tune`` on a log scale (positive gains spanning decades).
     """
 
     name: str
@@ -64,6 +69,8 @@ class Param:
     hi: float = math.inf
     lo_closed: bool = False
     default: float | None = None
+    tune: tuple[float, float] | None = None
+    log: bool = True
 
     def describe_range(self) -> str:
         left = "[" if self.lo_closed else "("
