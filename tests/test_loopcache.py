@@ -71,11 +71,57 @@ def test_cache_dir_that_is_a_file_falls_back(fresh_cache):
     assert np.isfinite(res.q).all()
 
 
-def test_module_name_changes_with_the_package_source(fresh_cache, monkeypatch):
-    """An edited smcarm (another source digest) never loads an older generated module."""
-    sc = _short()
-    smcarm.simulate(sc)
-    monkeypatch.setattr(_loopcache, "_PKG_DIGEST", "0" * 16)
-    _loopcache._LOADED.clear()
-    smcarm.simulate(sc)
-    assert len(list(fresh_cache.glob("smcarm_loop_*.py"))) == 2
+def test_key_covers_the_code_the_loop_contains_and_nothing_else():
+    """The digest reads the loop's module, the kernels' modules and the compiled helpers they
+    call; code outside the loop (plots, reports, CLI) does not invalidate compiled loops."""
+    from smcarm import simulator
+    from smcarm.controllers import biftsmc
+
+    files = {p.name for p in _loopcache.dependency_files(
+        [simulator._loop, biftsmc.torque, biftsmc.zdot])}
+    assert {"simulator.py", "biftsmc.py", "base.py", "deployment.py", "linalg.py",
+            "plant.py"} <= files
+    assert not files & {"plots.py", "report.py", "cli.py", "study.py", "metrics.py"}
+
+
+_LAW_SRC = """
+from smcarm.controllers.base import ControlLaw, Param, gain_rows, kernel, no_states
+PARAMS = (Param("k", "a torque [N m]"),)
+(K,) = gain_rows(PARAMS)
+
+
+@kernel
+def torque(t, e, de, qdd_ref, z, Mh, hh, g, w, out):
+    for i in range(e.shape[0]):
+        out[i] = OFFSET * g[K, i]
+
+
+LAW = ControlLaw("constlaw", "CONST", PARAMS, (), torque, no_states)
+"""
+
+_RUN = """
+import dataclasses, smcarm, constlaw
+sc = smcarm.paper_scenario(1, "ctc").with_sim(t_end=0.01)
+law = smcarm.register_law(constlaw.LAW)
+sc = dataclasses.replace(sc, law=law, gains=law.pack({"k": 1.0}, 2), gains_input={"k": 1.0})
+print(repr(float(smcarm.simulate(sc).tau[-1, 0])))
+"""
+
+
+def test_an_edited_external_law_is_never_served_stale(tmp_path):
+    """Edit a law outside smcarm, start a new process: the new kernel runs (issue 8)."""
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "SMCARM_CACHE_DIR": str(tmp_path / "cache"),
+           "PYTHONPATH": os.pathsep.join([str(tmp_path), *sys.path])}
+    got = []
+    for offset in (2.0, 5.0):
+        (tmp_path / "constlaw.py").write_text(_LAW_SRC.replace("OFFSET", repr(offset)))
+        p = subprocess.run([sys.executable, "-c", _RUN], capture_output=True, text=True,
+                           env=env, cwd=tmp_path, timeout=300)
+        assert p.returncode == 0, p.stderr
+        got.append(float(p.stdout.split()[-1]))
+    assert got == [2.0, 5.0]
+    assert len(list((tmp_path / "cache").glob("smcarm_loop_*.py"))) == 2

@@ -145,7 +145,9 @@ def _dispatch(args) -> int:
         for law in REGISTRY.values():
             gains = ", ".join(p.name + ("" if p.default is None else f"={p.default:g}")
                               for p in law.params)
-            print(f"{law.key:8s} {law.label:8s} {law.equations:48s} gains: {gains}")
+            print(f"{law.key:8s} {law.label:8s} [{law.origin}] {law.equations:48s} gains: {gains}")
+        for name, why in REGISTRY.failures.items():
+            print(f"{name:8s} (failed to load) {why}")
         return 0
     if args.command == "robots":
         from .models.urdf import builtin_table

@@ -1,0 +1,111 @@
+"""The law registry: built-in laws, register_law, entry-point plugins, named gain rows."""
+
+from __future__ import annotations
+
+import importlib
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+import smcarm
+from smcarm.controllers import REGISTRY, get_law, register_law
+from smcarm.controllers.base import ControlLaw, Param, gain_rows, no_states
+from smcarm.errors import ScenarioError
+
+ROOT = Path(__file__).resolve().parents[1]
+BUILTIN_MODULES = ["ctc", "smc", "nftsmc", "biftsmc"]
+
+
+@pytest.mark.parametrize("mod", BUILTIN_MODULES)
+def test_law_modules_read_gains_and_states_by_name(mod):
+    """No raw row index in a law module; every named row constant is its declared row."""
+    m = importlib.import_module(f"smcarm.controllers.{mod}")
+    src = Path(m.__file__).read_text(encoding="utf-8")
+    assert not re.search(r"\b[gzw]\[\s*\d", src), "raw index into g, z or w"
+    assert not re.search(r"\b[zw]\[\s*\d*\s*\*?\s*n\s*\+", src), "raw block offset into z or w"
+    law = m.LAW
+    for k, name in enumerate(law.rows):
+        assert getattr(m, name.upper()) == k == law.row(name)
+
+
+def test_gain_rows_rejects_a_mismatched_unpacking():
+    with pytest.raises(ValueError):
+        a, b = gain_rows((Param("a", "a"),))  # noqa: F841
+
+
+def _toy(key="toylaw"):
+    params = (Param("k", "gain"),)
+    return ControlLaw(key, "TOY", params, (), smcarm.controllers.registry.ctc.torque, no_states)
+
+
+def test_register_law_makes_a_law_visible_by_name_and_keeps_builtins():
+    law = register_law(_toy())
+    assert get_law("TOYLAW") is law and law.origin == "smcarm.controllers.ctc"
+    with pytest.raises(ValueError, match="clashes"):
+        register_law(ControlLaw("ctc", "X", (), (), _toy().torque, no_states, origin="x"))
+    assert get_law("ctc").origin == "smcarm"
+
+
+def test_unknown_law_suggests_the_nearest_name():
+    with pytest.raises(ScenarioError, match="did you mean 'biftsmc'"):
+        get_law("bifsmc")
+
+
+def _fake_dist(site: Path, name: str, entry: str) -> None:
+    """What pip leaves behind for a distribution declaring one smcarm.laws entry point."""
+    info = site / f"{name}-0.1.dist-info"
+    info.mkdir(parents=True)
+    (info / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {name}\nVersion: 0.1\n")
+    (info / "entry_points.txt").write_text(f"[smcarm.laws]\n{entry}\n")
+
+
+def _run(args, site, tmp_path, timeout=600):
+    env = {**os.environ, "SMCARM_CACHE_DIR": str(tmp_path / "cache"),
+           "PYTHONPATH": os.pathsep.join([str(site), str(ROOT / "src")])}
+    return subprocess.run([sys.executable, *args], capture_output=True, text=True, env=env,
+                          cwd=tmp_path, timeout=timeout)
+
+
+def test_a_broken_plugin_is_reported_not_fatal(tmp_path):
+    site = tmp_path / "site"
+    _fake_dist(site, "broken_plugin", "nolaw = no_such_module_xyz:LAW")
+    p = _run(["-c", "import smcarm; from smcarm.controllers import REGISTRY, get_law\n"
+              "print(sorted(REGISTRY)); print(REGISTRY.failures['nolaw'])\n"
+              "get_law('nolaw')"], site, tmp_path)
+    assert "'biftsmc'" in p.stdout and "broken_plugin" in p.stdout
+    assert "could not be loaded" in p.stderr and "ModuleNotFoundError" in p.stderr
+
+
+@pytest.fixture(scope="module")
+def sta_site(tmp_path_factory):
+    """examples/sta-plugin installed (offline, no build isolation) into a private folder."""
+    site = tmp_path_factory.mktemp("sta-site")
+    p = subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps",
+                        "--no-build-isolation", "--target", str(site),
+                        str(ROOT / "examples" / "sta-plugin")],
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    return site
+
+
+def test_installed_plugin_runs_through_the_cli_and_a_two_worker_campaign(sta_site, tmp_path):
+    scen = ROOT / "examples" / "sta-plugin" / "sta-case1.toml"
+    p = _run(["-m", "smcarm.cli", "controllers"], sta_site, tmp_path)
+    assert p.returncode == 0 and re.search(r"^sta\b.*smcarm-sta", p.stdout, re.M), p.stdout
+    p = _run(["-m", "smcarm.cli", "run", str(scen), "--out", str(tmp_path / "run"), "--quiet"],
+             sta_site, tmp_path)
+    assert p.returncode == 0, p.stderr
+    rows = (tmp_path / "run" / "metrics.csv").read_text().splitlines()
+    sta = next(r for r in rows if r.startswith("STA,"))
+    e1 = float(sta.split(",")[3])
+    assert 0 < e1 < 1e-4  # super-twisting tracks case 1 (2.7e-6 rad measured)
+    p = _run(["-m", "smcarm.cli", "montecarlo", str(scen), "--runs", "4", "--workers", "2",
+              "--controllers", "sta", "--out", str(tmp_path / "mc"), "--quiet"],
+             sta_site, tmp_path)
+    assert p.returncode == 0, p.stderr
+    runs = (tmp_path / "mc" / "runs.csv").read_text().splitlines()
+    assert len(runs) == 5 and all(",STA,ok," in r for r in runs[1:])
