@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 import smcarm
-from smcarm.controllers import REGISTRY, get_law, register_law
+from smcarm.controllers import get_law, register_law
 from smcarm.controllers.base import ControlLaw, Param, gain_rows, no_states
 from smcarm.errors import ScenarioError
 
