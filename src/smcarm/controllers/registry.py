@@ -58,7 +58,9 @@ class _Registry(Mapping):
     def _add(self, law: ControlLaw, origin: str) -> ControlLaw:
         key = law.key.lower()
         old = self._laws.get(key)
-        if old is not None and old is not law and old.origin != origin:
+        if old is not None and old.torque is law.torque and old.zdot is law.zdot:
+            return old  # the same law again (a plugin's law registered by hand too)
+        if old is not None and old.origin != origin:
             raise ValueError(f"law {key!r} from {origin} clashes with the one from {old.origin}")
         from dataclasses import replace
 
