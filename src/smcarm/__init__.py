@@ -8,6 +8,7 @@ The public API a notebook needs::
     smcarm.rms_errors(res, t0=1.0, t1=15.0)
 """
 
+from .controller import Controller, ControllerState
 from .controllers import REGISTRY as CONTROLLERS
 from .controllers import register_law
 from .errors import ScenarioError, SimulationDiverged, SmcarmError
@@ -20,7 +21,8 @@ from .simulator import simulate
 __version__ = "0.1.0"
 
 __all__ = [
-    "CONTROLLERS", "Result", "Scenario", "ScenarioError", "SimOptions", "SimulationDiverged",
+    "CONTROLLERS", "Controller", "ControllerState", "Result", "Scenario", "ScenarioError",
+    "SimOptions", "SimulationDiverged",
     "SmcarmError", "load_scenarios", "metrics", "paper_scenario", "paper_scenarios",
     "register_law", "rms_errors", "scenarios_from_dict", "simulate",
 ]

@@ -6,16 +6,16 @@ Runge–Kutta method (``dp5`` by default, Simulink's ODE5). Two modes:
 * **continuous** (``control_period = 0``, the paper's setting): the controller is evaluated inside
   every stage and its internal states are part of the ODE state; BIFTSMC receives the plant's
   acceleration at the same stage (READING-NOTES on Eq. (24)).
-* **sampled** (``control_period = m·dt``): at each control instant the controller reads the state,
-  computes a torque held constant (zero-order hold) for ``m`` plant steps, and advances its
-  internal states by one forward-Euler step of the control period using the acceleration at that
-  instant.
+* **sampled** (``control_period = m·dt``): at each control instant the controller reads the
+  (measured) state, computes a torque held constant (zero-order hold) for ``m`` plant steps, and
+  advances its internal states by one forward-Euler step of the control period using the
+  acceleration at that instant (the plant's, or an estimate). This is exactly what
+  :class:`smcarm.Controller` does in a real loop: both call the same engine functions.
 
 Exogenous signals (the reference and the disturbance) depend on time only, so they are evaluated
-once, vectorised, at every stage time before the loop; the loop itself is Numba-compiled for
-compiled models (one specialisation per model/law pair, kept in Numba's on-disk cache); for models
-that are not (e.g. Pinocchio) :func:`smcarm._pyloop.loop` runs the same algorithm with the time
-stepping in Python and everything between two model calls compiled.
+once, vectorised, at every stage time before the loop. The loop is the engine's
+(:mod:`smcarm.engine.template`), compiled per (model, law) pair and kept on disk; kernels Numba
+cannot compile run the same loop as plain Python.
 """
 
 from __future__ import annotations
@@ -23,179 +23,15 @@ from __future__ import annotations
 from collections import OrderedDict
 
 import numpy as np
-from numba import njit
 
-from ._loopcache import compiled_loop
-from ._pyloop import loop as python_loop
-from .deployment import ACCEL, AW, ON, actuate, estimate, freeze_winding, measure
+from .engine.cache import call
 from .errors import ScenarioError, SimulationDiverged
 from .integrators import TABLEAUX
-from .linalg import lu_solve
-from .plant import Disturbance, friction_kernel
+from .plant import Disturbance
 from .result import Result
 
 #: A state beyond these magnitudes counts as diverged (rad, rad/s).
 DIVERGENCE_BOUND = (1e3, 1e5)
-
-
-def _loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, M_k, bias_k,
-          fric, torque_k, zdot_k, gains, wsize, hold, dep_i, dep_f, noise, qmax, dqmax, T_q,
-          T_dq, T_z, T_tau, T_qdd):
-    """Fixed-step closed loop; fills the ``T_*`` records and returns the index of the first
-    non-finite or out-of-bound step (``-1`` when the run completed).
-
-    ``nom_scale > 0`` says the nominal model is exactly ``nom_scale ×`` the plant's (true for
-    every scenario built with ``RobotModel.scaled``), so ``M̂`` and ``ĥ`` are obtained by scaling
-    the plant's instead of a second evaluation; ``nom_scale = 0`` evaluates ``p_nom``.
-
-    The state ``x = [q, q̇, z]`` is kept in one vector for the Runge–Kutta update; each stage
-    copies it into separate work arrays (no slicing in the hot path, no allocation per step).
-
-    Deployment (issue 3; sampled mode only, ``dep_i[ON] = 1``): at each control instant the law
-    sees measured ``q, q̇`` (``deployment.measure``, noise sample ``k // hold`` of ``noise``), its
-    nominal model is evaluated at the measured state, its torque goes through
-    ``deployment.actuate`` (delay, saturation, rate limit), BIFTSMC's ``q̈`` comes from
-    ``deployment.estimate`` when ``dep_i[ACCEL] > 0``, and ``deployment.freeze_winding`` protects
-    the internal states when ``dep_i[AW] = 1``. ``dep_i[ON] = 0`` leaves the loop as it was.
-    """
-    n = q0.shape[0]
-    nz = z0.shape[0]
-    S = b.shape[0]
-    nx = 2 * n + nz
-    x = np.empty(nx)
-    x[:n] = q0
-    x[n:2 * n] = dq0
-    x[2 * n:] = z0
-    K = np.zeros((S, nx))
-    qs = np.empty(n)
-    dqs = np.empty(n)
-    zs = np.empty(nz)
-    e = np.empty(n)
-    de = np.empty(n)
-    ddr = np.empty(n)
-    Mh = np.empty((n, n))
-    Mt = np.empty((n, n))
-    hh = np.empty(n)
-    ht = np.empty(n)
-    fr = np.empty(n)
-    rhs = np.empty(n)
-    tau = np.zeros(n)
-    qdd = np.zeros(n)
-    w = np.full(wsize, np.nan)  # the law's declared scratch; NaN: no memo hit yet
-    dz = np.zeros(nz)
-    deploy = hold > 0 and dep_i[ON] > 0
-    qm = np.empty(n)
-    dqm = np.empty(n)
-    cmd = np.zeros(n)
-    pend = np.zeros(n)
-    lim = np.zeros(n)
-    trial = np.zeros(n)
-    zt = np.empty(nz)
-    est = np.zeros((4, n))
-    qdd_est = np.zeros(n)
-    for k in range(nsteps + 1):
-        last = k == nsteps
-        sample = hold > 0 and k % hold == 0
-        for j in range(1 if last else S):
-            for m in range(nx):
-                acc = x[m]
-                for l in range(j):
-                    acc += h * A[j, l] * K[l, m]
-                if m < n:
-                    qs[m] = acc
-                elif m < 2 * n:
-                    dqs[m - n] = acc
-                else:
-                    zs[m - 2 * n] = acc
-            t = (k + c[j]) * h
-            for i in range(n):
-                e[i] = qs[i] - ref[k, j, 0, i]
-                de[i] = dqs[i] - ref[k, j, 1, i]
-                ddr[i] = ref[k, j, 2, i]
-            M_k(qs, p_true, Mt)
-            bias_k(qs, dqs, p_true, ht)
-            if deploy and j == 0 and sample:
-                # what a real controller sees: measured state, its own model there
-                measure(qs, dqs, noise, k // hold, dep_f, qm, dqm)
-                for i in range(n):
-                    e[i] = qm[i] - ref[k, j, 0, i]
-                    de[i] = dqm[i] - ref[k, j, 1, i]
-                M_k(qm, p_nom, Mh)
-                bias_k(qm, dqm, p_nom, hh)
-                torque_k(t, e, de, ddr, zs, Mh, hh, gains, w, cmd)
-                actuate(cmd, pend, tau, lim, k == 0, dep_i, dep_f)
-            elif hold == 0 or (j == 0 and sample):
-                if nom_scale > 0.0:
-                    for i in range(n):
-                        hh[i] = nom_scale * ht[i]
-                        for l in range(n):
-                            Mh[i, l] = nom_scale * Mt[i, l]
-                else:
-                    M_k(qs, p_nom, Mh)
-                    bias_k(qs, dqs, p_nom, hh)
-                torque_k(t, e, de, ddr, zs, Mh, hh, gains, w, tau)
-            # plant, Eq. (1): M q̈ = τ − C q̇ − G − F(q̇) − τ_d
-            friction_kernel(dqs, fric, fr)
-            for i in range(n):
-                rhs[i] = tau[i] - ht[i] - fr[i] - dist[k, j, i]
-            if not lu_solve(Mt, rhs, qdd):
-                return k
-            for i in range(n):
-                K[j, i] = dqs[i]
-                K[j, n + i] = qdd[i]
-            if hold == 0:
-                zdot_k(t, e, de, ddr, qdd, zs, gains, w, dz)
-                for m in range(nz):
-                    K[j, 2 * n + m] = dz[m]
-            else:
-                for m in range(nz):
-                    K[j, 2 * n + m] = 0.0
-            if j == 0:
-                for i in range(n):
-                    T_q[k, i] = qs[i]
-                    T_dq[k, i] = dqs[i]
-                    T_tau[k, i] = tau[i]
-                    T_qdd[k, i] = qdd[i]
-                for m in range(nz):
-                    T_z[k, m] = zs[m]
-                if sample and nz > 0 and not deploy:
-                    zdot_k(t, e, de, ddr, qdd, zs, gains, w, dz)
-                elif sample and nz > 0:
-                    if dep_i[ACCEL] > 0:
-                        estimate(dqm, est, k == 0, hold * h, dep_i, dep_f, qdd_est)
-                    else:
-                        for i in range(n):
-                            qdd_est[i] = qdd[i]
-                    zdot_k(t, e, de, ddr, qdd_est, zs, gains, w, dz)
-                    if dep_i[AW] > 0:
-                        for m in range(nz):
-                            zt[m] = zs[m] + hold * h * dz[m]
-                        torque_k(t, e, de, ddr, zt, Mh, hh, gains, w, trial)
-                        freeze_winding(cmd, lim, trial, dz, nz)
-        if last:
-            break
-        bad = False
-        for m in range(nx):
-            acc = 0.0
-            for j in range(S):
-                acc += b[j] * K[j, m]
-            x[m] += h * acc
-            if sample and m >= 2 * n:
-                x[m] += hold * h * dz[m - 2 * n]
-            if not np.isfinite(x[m]):
-                bad = True
-            elif m < n and abs(x[m]) > qmax:
-                bad = True
-            elif n <= m < 2 * n and abs(x[m]) > dqmax:
-                bad = True
-        if bad:
-            return k + 1
-    return -1
-
-
-#: The loop compiled with kernels as arguments: not cacheable on disk (see ``_loopcache``), the
-#: fallback for kernels that cannot be imported by name.
-_loop_generic = njit(error_model="numpy")(_loop)
 
 
 def _exact_scale(model, nominal, scale: float) -> float:
@@ -295,6 +131,13 @@ def clear_signal_cache() -> None:
     _BASIS_CACHE.clear()
 
 
+def run_loop(law, model, *args) -> int:
+    """``loop(*args)`` of the engine for this (model, law) pair (see
+    :mod:`smcarm.engine.template`): compiled when Numba can compile the kernels, else the
+    Python-path fallback, announced once per pair."""
+    return call("loop", model.mass_matrix_kernel, model.bias_kernel, law, *args)
+
+
 def simulate(scenario) -> Result:
     """Run one closed loop.
 
@@ -347,20 +190,13 @@ def simulate(scenario) -> Result:
                             field="nominal")
     scale = _exact_scale(model, nominal, sc.nominal_scale)
     fric = sc.plant.friction.as_array()
-    wsize = sc.law.work_size(n)
-    kernels = (model.mass_matrix_kernel, model.bias_kernel, sc.law.torque, sc.law.zdot)
-    cached = compiled_loop(*kernels) if model.compiled else None
-    common = (q0, dq0, z0, opt.dt, nsteps, tab.A, tab.b, tab.c, ref, dist, model.params,
-              nominal.params, scale)
-    tail = (DIVERGENCE_BOUND[0], DIVERGENCE_BOUND[1], T_q, T_dq, T_z, T_tau, T_qdd)
-    if cached is not None:
-        # = _loop minus the 4 kernels
-        status = cached(*common, fric, sc.gains, wsize, hold, dep_i, dep_f, noise, *tail)
-    else:
-        # non-compiled kernels (Pinocchio): the Python-path loop, same algorithm (_pyloop)
-        loop = _loop_generic if model.compiled else python_loop
-        status = loop(*common, kernels[0], kernels[1], fric, kernels[2], kernels[3], sc.gains,
-                      wsize, hold, dep_i, dep_f, noise, *tail)
+    tau_limit = np.full(n, np.inf)
+    if getattr(opt, "saturate", False) and getattr(model, "torque_limit", None) is not None:
+        tau_limit = np.broadcast_to(np.asarray(model.torque_limit, float), (n,)).copy()
+    status = run_loop(sc.law, model, q0, dq0, z0, opt.dt, nsteps, tab.A, tab.b, tab.c, ref,
+                      dist, model.params, nominal.params, scale, fric, sc.gains,
+                      sc.law.work_size(n), hold, dep_i, dep_f, noise, tau_limit,
+                      DIVERGENCE_BOUND[0], DIVERGENCE_BOUND[1], T_q, T_dq, T_z, T_tau, T_qdd)
     if status >= 0:
         k = max(status - 1, 0)
         raise SimulationDiverged(t[k], T_q[k], T_dq[k], label=f"{sc.name}/{sc.law.label}")

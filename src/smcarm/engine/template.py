@@ -1,0 +1,256 @@
+"""The closed loop's stage logic, written once.
+
+This module is the template of every compiled loop. :mod:`smcarm.engine.cache` turns it into
+one module per (model, law) pair by replacing the block between the ``kernels`` markers with
+imports of that pair's four kernels (and ``jit`` with Numba's on-disk-cached compiler), so that
+Numba compiles the functions below with the kernels as compile-time constants. The same text,
+executed with ``jit`` = identity, is the Python-path fallback for laws Numba cannot compile.
+
+One set of functions, called from one place each:
+
+* :func:`law_torque` and :func:`plant_acceleration`: what every stage of the continuous loop does
+  (the law sees the true state; its states are part of the ODE state);
+* :func:`control_torque` and :func:`control_states`: one control instant of a sampled
+  controller: the law's torque at the measured state through the actuator, then the derivative
+  of its states from the acceleration (the plant's or an estimate) and the anti-windup.
+  :func:`loop` calls them at every control instant; :func:`controller_update` (the real-loop
+  :class:`smcarm.Controller`) calls the same two functions;
+* :func:`loop`: fixed-step explicit Runge–Kutta time stepping, continuous or sampled.
+
+The plant side (Eq. (1): ``M q̈ = τ − C q̇ − G − F(q̇) − τ_d``) takes the friction table and the
+disturbance samples that :class:`smcarm.plant.Plant` provides.
+"""
+
+import numpy as np
+
+from smcarm.deployment import ACCEL, AW, actuate, estimate, freeze_winding, measure
+from smcarm.linalg import lu_solve
+from smcarm.plant import friction_kernel
+
+# ---- kernels: replaced per (model, law) pair by smcarm.engine.cache --------------------------
+M_k = bias_k = torque_k = zdot_k = None
+
+
+def jit(f):
+    return f
+# ---- end of kernels --------------------------------------------------------------------------
+
+
+@jit
+def law_torque(t, qs, dqs, e, de, ddr, zs, p_nom, nom_scale, Mt, ht, Mh, hh, gains, w, out):
+    """The law's torque at the true state, with its nominal model (continuous mode).
+
+    ``nom_scale > 0`` says the nominal model is exactly ``nom_scale ×`` the plant's, whose
+    ``Mt``, ``ht`` at this state are already known: ``M̂``, ``ĥ`` are scaled copies instead of a
+    second evaluation.
+    """
+    n = qs.shape[0]
+    if nom_scale > 0.0:
+        for i in range(n):
+            hh[i] = nom_scale * ht[i]
+            for l in range(n):
+                Mh[i, l] = nom_scale * Mt[i, l]
+    else:
+        M_k(qs, p_nom, Mh)
+        bias_k(qs, dqs, p_nom, hh)
+    torque_k(t, e, de, ddr, zs, Mh, hh, gains, w, out)
+
+
+@jit
+def control_torque(first, t, qm, dqm, e, de, ddr, zs, p_nom, gains, w, dep_i, dep_f, Mh, hh,
+                   cmd, pend, tau, lim):
+    """A sampled controller's torque: its nominal model at the measured state ``qm, q̇m``, the
+    law's command ``cmd``, and the actuator (delay, saturation, rate limit) into ``tau``."""
+    M_k(qm, p_nom, Mh)
+    bias_k(qm, dqm, p_nom, hh)
+    torque_k(t, e, de, ddr, zs, Mh, hh, gains, w, cmd)
+    actuate(cmd, pend, tau, lim, first, dep_i, dep_f)
+
+
+@jit
+def control_states(first, P, t, e, de, ddr, dqm, qdd, zs, Mh, hh, gains, w, dep_i, dep_f, cmd,
+                   lim, est, qdd_est, trial, zt, dz):
+    """The derivative ``dz`` of a sampled controller's states over the coming period ``P``.
+
+    The acceleration is the given ``qdd`` (``acceleration = "plant"``) or the estimate from the
+    measured velocity; the anti-windup zeroes the derivative of joints whose trial update would
+    wind the command further past what the actuator delivers.
+    """
+    nz = zs.shape[0]
+    if dep_i[ACCEL] > 0:
+        estimate(dqm, est, first, P, dep_i, dep_f, qdd_est)
+    else:
+        for i in range(qdd.shape[0]):
+            qdd_est[i] = qdd[i]
+    zdot_k(t, e, de, ddr, qdd_est, zs, gains, w, dz)
+    if dep_i[AW] > 0:
+        for m in range(nz):
+            zt[m] = zs[m] + P * dz[m]
+        torque_k(t, e, de, ddr, zt, Mh, hh, gains, w, trial)
+        freeze_winding(cmd, lim, trial, dz, nz)
+
+
+@jit
+def plant_acceleration(dqs, tau, Mt, ht, fric, dist, fr, rhs, qdd):
+    """Eq. (1): solve ``M q̈ = τ − C q̇ − G − F(q̇) − τ_d`` (``Mt`` is overwritten); False if
+    ``M`` is singular."""
+    friction_kernel(dqs, fric, fr)
+    for i in range(dqs.shape[0]):
+        rhs[i] = tau[i] - ht[i] - fr[i] - dist[i]
+    return lu_solve(Mt, rhs, qdd)
+
+
+@jit
+def saturate(tau, tau_limit):
+    """Clip ``τ`` at ``±tau_limit`` (the continuous mode's optional saturation)."""
+    for i in range(tau.shape[0]):
+        tau[i] = min(max(tau[i], -tau_limit[i]), tau_limit[i])
+
+
+@jit
+def loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, fric, gains,
+         wsize, hold, dep_i, dep_f, noise, tau_limit, qmax, dqmax, T_q, T_dq, T_z, T_tau, T_qdd):
+    """Fixed-step closed loop; fills the ``T_*`` records and returns the index of the first
+    non-finite or out-of-bound step (``-1`` when the run completed).
+
+    ``hold = 0``: continuous controller, evaluated in every stage, its states in the ODE state
+    ``x = [q, q̇, z]``. ``hold = m``: sampled controller every ``m`` steps (zero-order hold); the
+    sensors (:func:`smcarm.deployment.measure`, noise sample ``k // hold``) give what it sees, and
+    its states advance by one Euler step of the period. ``tau_limit`` (per joint, ``inf`` =
+    none) saturates the continuous controller's torque.
+    """
+    n = q0.shape[0]
+    nz = z0.shape[0]
+    S = b.shape[0]
+    nx = 2 * n + nz
+    P = hold * h
+    x = np.empty(nx)
+    x[:n] = q0
+    x[n:2 * n] = dq0
+    x[2 * n:] = z0
+    K = np.zeros((S, nx))
+    qs = np.empty(n)
+    dqs = np.empty(n)
+    zs = np.empty(nz)
+    e = np.empty(n)
+    de = np.empty(n)
+    ddr = np.empty(n)
+    Mh = np.empty((n, n))
+    Mt = np.empty((n, n))
+    hh = np.empty(n)
+    ht = np.empty(n)
+    fr = np.empty(n)
+    rhs = np.empty(n)
+    tau = np.zeros(n)
+    qdd = np.zeros(n)
+    w = np.full(wsize, np.nan)  # the law's declared scratch; NaN: no memo hit yet
+    dz = np.zeros(nz)
+    qm = np.empty(n)
+    dqm = np.empty(n)
+    cmd = np.zeros(n)
+    pend = np.zeros(n)
+    lim = np.zeros(n)
+    trial = np.zeros(n)
+    zt = np.empty(nz)
+    est = np.zeros((4, n))
+    qdd_est = np.zeros(n)
+    clip = False
+    for i in range(n):
+        clip = clip or tau_limit[i] < np.inf
+    for k in range(nsteps + 1):
+        last = k == nsteps
+        sample = hold > 0 and k % hold == 0
+        for j in range(1 if last else S):
+            for m in range(nx):
+                acc = x[m]
+                for l in range(j):
+                    acc += h * A[j, l] * K[l, m]
+                if m < n:
+                    qs[m] = acc
+                elif m < 2 * n:
+                    dqs[m - n] = acc
+                else:
+                    zs[m - 2 * n] = acc
+            t = (k + c[j]) * h
+            M_k(qs, p_true, Mt)
+            bias_k(qs, dqs, p_true, ht)
+            if hold == 0:
+                for i in range(n):
+                    e[i] = qs[i] - ref[k, j, 0, i]
+                    de[i] = dqs[i] - ref[k, j, 1, i]
+                    ddr[i] = ref[k, j, 2, i]
+                law_torque(t, qs, dqs, e, de, ddr, zs, p_nom, nom_scale, Mt, ht, Mh, hh, gains,
+                           w, tau)
+                if clip:
+                    saturate(tau, tau_limit)
+            elif j == 0 and sample:
+                # what a real controller sees: the measured state, its own model there
+                measure(qs, dqs, noise, k // hold, dep_f, qm, dqm)
+                for i in range(n):
+                    e[i] = qm[i] - ref[k, j, 0, i]
+                    de[i] = dqm[i] - ref[k, j, 1, i]
+                    ddr[i] = ref[k, j, 2, i]
+                control_torque(k == 0, t, qm, dqm, e, de, ddr, zs, p_nom, gains, w, dep_i,
+                               dep_f, Mh, hh, cmd, pend, tau, lim)
+            if not plant_acceleration(dqs, tau, Mt, ht, fric, dist[k, j], fr, rhs, qdd):
+                return k
+            for i in range(n):
+                K[j, i] = dqs[i]
+                K[j, n + i] = qdd[i]
+            if hold == 0:
+                zdot_k(t, e, de, ddr, qdd, zs, gains, w, dz)
+                for m in range(nz):
+                    K[j, 2 * n + m] = dz[m]
+            else:
+                for m in range(nz):
+                    K[j, 2 * n + m] = 0.0
+            if j == 0:
+                for i in range(n):
+                    T_q[k, i] = qs[i]
+                    T_dq[k, i] = dqs[i]
+                    T_tau[k, i] = tau[i]
+                    T_qdd[k, i] = qdd[i]
+                for m in range(nz):
+                    T_z[k, m] = zs[m]
+                if sample and nz > 0:
+                    control_states(k == 0, P, t, e, de, ddr, dqm, qdd, zs, Mh, hh, gains, w,
+                                   dep_i, dep_f, cmd, lim, est, qdd_est, trial, zt, dz)
+        if last:
+            break
+        bad = False
+        for m in range(nx):
+            acc = 0.0
+            for j in range(S):
+                acc += b[j] * K[j, m]
+            x[m] += h * acc
+            if sample and m >= 2 * n:
+                x[m] += P * dz[m - 2 * n]
+            if not np.isfinite(x[m]):
+                bad = True
+            elif m < n and abs(x[m]) > qmax:
+                bad = True
+            elif n <= m < 2 * n and abs(x[m]) > dqmax:
+                bad = True
+        if bad:
+            return k + 1
+    return -1
+
+
+@jit
+def controller_update(first, t, qm, dqm, q_ref, dq_ref, qdd_ref, qdd, zs, p_nom, gains, w,
+                      dep_i, dep_f, P, e, de, Mh, hh, cmd, pend, tau, lim, est, qdd_est, trial,
+                      zt, dz):
+    """One period of the real-loop controller: :func:`control_torque`, then
+    :func:`control_states` and the Euler step of the states, in the sampled loop's order.
+    Writes the torque to apply into ``tau``."""
+    for i in range(qm.shape[0]):
+        e[i] = qm[i] - q_ref[i]
+        de[i] = dqm[i] - dq_ref[i]
+    control_torque(first, t, qm, dqm, e, de, qdd_ref, zs, p_nom, gains, w, dep_i, dep_f, Mh,
+                   hh, cmd, pend, tau, lim)
+    nz = zs.shape[0]
+    if nz > 0:
+        control_states(first, P, t, e, de, qdd_ref, dqm, qdd, zs, Mh, hh, gains, w, dep_i,
+                       dep_f, cmd, lim, est, qdd_est, trial, zt, dz)
+        for m in range(nz):
+            zs[m] += P * dz[m]

@@ -1,0 +1,157 @@
+"""The real-loop Controller: an external loop that steps the plant and calls ``update`` equals
+the simulator's sampled mode; lifecycle, checkpointing, errors."""
+
+from __future__ import annotations
+
+import pickle
+
+import numpy as np
+import pytest
+
+import smcarm
+from smcarm.deployment import measure
+from smcarm.integrators import TABLEAUX
+from smcarm.linalg import lu_solve
+from smcarm.plant import friction_kernel
+from smcarm.simulator import exogenous_signals, time_grid
+
+LAWS = ["ctc", "smc", "nftsmc", "biftsmc"]
+REALISTIC = dict(delay_samples=1, noise_q=1e-5, noise_dq=1e-3, counts_per_rev=2 ** 17,
+                 acceleration="levant", levant_L=20.0, torque_limit=[60.0, 20.0],
+                 torque_rate_limit=[5000.0, 2000.0])
+
+
+def external_loop(sc):
+    """A robot's loop written outside smcarm: the plant stepped by the scenario's Runge–Kutta
+    method at dt (same operation order as the engine), the controller called every period with
+    what the sensors give."""
+    ctrl = smcarm.Controller.from_scenario(sc)
+    h = sc.sim.dt
+    tab = TABLEAUX[sc.sim.method]
+    t = time_grid(sc.sim.t_end, h)
+    hold = int(round(sc.sim.control_period / h))
+    ref, dist = exogenous_signals(sc.reference, sc.plant.disturbance, t, h, tab)
+    n, S = sc.n, tab.stages
+    model, fric = sc.plant.model, sc.plant.friction.as_array()
+    _, dep_f = sc.deployment.pack(n, sc.sim.control_period)
+    noise = sc.deployment.noise(n, (len(t) - 1) // hold + 1)
+    q = ref[0, 0, 0] + sc.q0_offset
+    dq = ref[0, 0, 1] * 0.0 + sc.dq0
+    ctrl.reset(q, 0.0)
+    Q = np.empty((len(t), n))
+    qm, dqm, fr, qdd = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    Kq, Kdq = np.zeros((S, n)), np.zeros((S, n))
+    for k in range(len(t)):
+        Q[k] = q
+        if k == len(t) - 1:
+            break
+        if k % hold == 0:
+            measure(q, dq, noise, k // hold, dep_f, qm, dqm)
+            tau = ctrl.update(t[k], qm, dqm, ref[k, 0, 0].copy(), ref[k, 0, 1].copy(),
+                              ref[k, 0, 2].copy()).copy()
+        for j in range(S):
+            qs, dqs = q.copy(), dq.copy()
+            for l in range(j):
+                qs += h * tab.A[j, l] * Kq[l]
+                dqs += h * tab.A[j, l] * Kdq[l]
+            friction_kernel(dqs, fric, fr)
+            rhs = tau - model.bias(qs, dqs) - fr - dist[k, j]
+            assert lu_solve(model.mass_matrix(qs), rhs, qdd)
+            Kq[j], Kdq[j] = dqs, qdd
+        aq, adq = np.zeros(n), np.zeros(n)
+        for j in range(S):
+            aq += tab.b[j] * Kq[j]
+            adq += tab.b[j] * Kdq[j]
+        q, dq = q + h * aq, dq + h * adq
+    return Q
+
+
+def _sampled(case, key, t_end=1.0, **deployment):
+    sc = smcarm.paper_scenario(case, key).with_sim(t_end=t_end, control_period=1e-3,
+                                                  dt=2e-4)
+    return sc.with_deployment(**deployment) if deployment else sc
+
+
+def _assert_same(sc):
+    sim = smcarm.simulate(sc).q
+    ext = external_loop(sc)
+    scale = np.max(np.abs(sim))
+    assert np.max(np.abs(ext - sim)) <= 1e-12 * scale
+
+
+@pytest.mark.parametrize("key", ["ctc", "smc", "nftsmc"])
+def test_update_reproduces_the_sampled_simulator_ideal(key):
+    _assert_same(_sampled(2, key))
+
+
+@pytest.mark.parametrize("key", LAWS)
+def test_update_reproduces_the_sampled_simulator_realistic(key):
+    """Delay, noise, encoder, Levant-estimated acceleration, torque and rate limits,
+    anti-windup: the paper's realistic setting."""
+    _assert_same(_sampled(1, key, **REALISTIC))
+
+
+@pytest.mark.parametrize("key", ["ctc", "biftsmc"])
+def test_update_reproduces_the_sampled_simulator_on_ur5(key):
+    pytest.importorskip("pinocchio")
+    sc = [s for s in smcarm.load_scenarios("ur5-circle") if s.law.key == key][0]
+    sc = sc.with_sim(t_end=0.05, control_period=1e-3).with_deployment(
+        acceleration="filtered_difference", torque_limit=150.0)
+    _assert_same(sc)
+
+
+def test_reset_forgets_states_and_checkpoints_round_trip():
+    sc = _sampled(1, "biftsmc", acceleration="levant")
+    ctrl = smcarm.Controller.from_scenario(sc)
+    q, dq = np.array([0.1, 0.2]), np.array([0.0, 0.1])
+    ctrl.reset(q)
+    first = ctrl.update(0.0, q, dq).copy()
+    for k in range(1, 5):
+        ctrl.update(k * 1e-3, q, dq)
+    saved = ctrl.get_state()
+    clone = pickle.loads(pickle.dumps(ctrl))
+    a = ctrl.update(5e-3, q, dq).copy()
+    assert np.array_equal(clone.update(5e-3, q, dq), a)
+    ctrl.set_state(saved)
+    assert np.array_equal(ctrl.update(5e-3, q, dq), a)
+    ctrl.reset(q)
+    assert np.array_equal(ctrl.update(0.0, q, dq), first)
+
+
+def test_a_law_with_states_needs_an_acceleration_or_an_estimator():
+    sc = _sampled(1, "biftsmc")
+    ctrl = smcarm.Controller.from_scenario(sc)
+    ctrl.reset()
+    with pytest.raises(ValueError, match="acceleration"):
+        ctrl.update(0.0, np.zeros(2), np.zeros(2))
+    tau = ctrl.update(0.0, np.zeros(2), np.zeros(2), qdd=np.zeros(2))
+    assert np.all(np.isfinite(tau))
+
+
+def test_continuous_scenarios_and_bad_periods_are_refused():
+    with pytest.raises(smcarm.ScenarioError, match="control_period"):
+        smcarm.Controller.from_scenario(smcarm.paper_scenario(1, "ctc"))
+    sc = smcarm.paper_scenario(1, "ctc")
+    with pytest.raises(smcarm.ScenarioError, match="period"):
+        smcarm.Controller(sc.law, {"kp": 1.0, "kd": 1.0}, sc.nominal, 0.0)
+
+
+def test_update_allocates_nothing():
+    """The torque buffer is the same object every period and tracemalloc sees no growth."""
+    import tracemalloc
+
+    sc = _sampled(1, "biftsmc", acceleration="levant")
+    ctrl = smcarm.Controller.from_scenario(sc)
+    q, dq = np.array([0.1, 0.2]), np.zeros(2)
+    r = [np.array([0.1, 0.2]), np.zeros(2), np.zeros(2)]
+    ctrl.reset(q)
+    out = ctrl.update(0.0, q, dq, *r)
+    tracemalloc.start()
+    before = tracemalloc.take_snapshot()
+    for k in range(1, 200):
+        assert ctrl.update(k * 1e-3, q, dq, *r) is out
+    after = tracemalloc.take_snapshot()
+    tracemalloc.stop()
+    grown = sum(s.size_diff for s in after.compare_to(before, "filename")
+                if "smcarm" in str(s.traceback))
+    assert grown <= 0
