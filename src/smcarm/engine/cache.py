@@ -232,12 +232,12 @@ def closed_loop(M_k: Callable, bias_k: Callable, law) -> types.ModuleType:
 def call(name: str, M_k: Callable, bias_k: Callable, law, *args):
     """``closed_loop(M_k, bias_k, law).<name>(*args)``; a law that Numba fails to compile
     falls back to the Python path (with one notice line) instead of failing."""
-    from numba.core.errors import NumbaError
-
     module = closed_loop(M_k, bias_k, law)
     try:
         return getattr(module, name)(*args)
-    except NumbaError as err:
+    except Exception as err:
+        if not type(err).__module__.startswith("numba.core.errors"):
+            raise  # not a compile failure
         key = tuple(id(k) for k in (M_k, bias_k, law.torque, law.zdot))
         if key in _FAILED or not all(is_compiled(k) for k in (M_k, bias_k, law.torque,
                                                                  law.zdot)):

@@ -1,4 +1,5 @@
-"""The on-disk cache of compiled loops: generated modules, fallbacks, equal results."""
+"""The on-disk cache of compiled loops (engine/cache.py): generated modules, fallbacks,
+equal results, keys that follow the code."""
 
 from __future__ import annotations
 
@@ -9,8 +10,8 @@ import pytest
 from numba import njit
 
 import smcarm
-from smcarm import _loopcache
 from smcarm.controllers import ctc
+from smcarm.engine import cache as _loopcache
 
 
 @pytest.fixture
@@ -37,8 +38,8 @@ def test_generated_module_is_written_and_gives_the_generic_result(fresh_cache):
         (fresh_cache / files[0]).read_text()
     # same kernels -> the same compiled function, no second file
     m = sc.plant.model
-    assert _loopcache.compiled_loop(m.mass_matrix_kernel, m.bias_kernel, sc.law.torque,
-                                    sc.law.zdot) is _loopcache.compiled_loop(
+    assert _loopcache.loop_module(m.mass_matrix_kernel, m.bias_kernel, sc.law.torque,
+                                  sc.law.zdot) is _loopcache.loop_module(
         m.mass_matrix_kernel, m.bias_kernel, sc.law.torque, sc.law.zdot)
     assert len(list(fresh_cache.glob("smcarm_loop_*.py"))) == 1
     # the generic (kernels-as-arguments) compile gives the same numbers
@@ -54,8 +55,8 @@ def test_kernels_that_cannot_be_named_fall_back(fresh_cache):
     local = njit(lambda t, e, de, qdd_ref, z, Mh, hh, g, w, out: ctc.torque(
         t, e, de, qdd_ref, z, Mh, hh, g, w, out))
     m = sc.plant.model
-    assert _loopcache.compiled_loop(m.mass_matrix_kernel, m.bias_kernel, local,
-                                    sc.law.zdot) is None
+    mod = _loopcache.loop_module(m.mass_matrix_kernel, m.bias_kernel, local, sc.law.zdot)
+    assert mod.__name__.startswith("smcarm_loop_mem_")
     assert not fresh_cache.exists() or not list(fresh_cache.glob("smcarm_loop_*.py"))
 
 
@@ -65,8 +66,9 @@ def test_cache_dir_that_is_a_file_falls_back(fresh_cache):
     fresh_cache.write_text("not a directory")
     sc = _short()
     m = sc.plant.model
-    assert _loopcache.compiled_loop(m.mass_matrix_kernel, m.bias_kernel, sc.law.torque,
-                                    sc.law.zdot) is None
+    mod = _loopcache.loop_module(m.mass_matrix_kernel, m.bias_kernel, sc.law.torque,
+                                 sc.law.zdot)
+    assert mod.__name__.startswith("smcarm_loop_mem_")
     res = smcarm.simulate(sc)
     assert np.isfinite(res.q).all()
 
@@ -74,12 +76,12 @@ def test_cache_dir_that_is_a_file_falls_back(fresh_cache):
 def test_key_covers_the_code_the_loop_contains_and_nothing_else():
     """The digest reads the loop's module, the kernels' modules and the compiled helpers they
     call; code outside the loop (plots, reports, CLI) does not invalidate compiled loops."""
-    from smcarm import simulator
     from smcarm.controllers import biftsmc
+    from smcarm.engine import template
 
     files = {p.name for p in _loopcache.dependency_files(
-        [simulator._loop, biftsmc.torque, biftsmc.zdot])}
-    assert {"simulator.py", "biftsmc.py", "base.py", "deployment.py", "linalg.py",
+        [template.loop, biftsmc.torque, biftsmc.zdot])}
+    assert {"template.py", "biftsmc.py", "base.py", "deployment.py", "linalg.py",
             "plant.py"} <= files
     assert not files & {"plots.py", "report.py", "cli.py", "study.py", "metrics.py"}
 
