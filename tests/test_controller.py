@@ -94,7 +94,9 @@ def test_update_reproduces_the_sampled_simulator_realistic(key):
 @pytest.mark.parametrize("key", ["ctc", "biftsmc"])
 def test_update_reproduces_the_sampled_simulator_on_ur5(key):
     pytest.importorskip("pinocchio")
-    sc = [s for s in smcarm.load_scenarios("ur5-circle") if s.law.key == key][0]
+    from smcarm.scenarios import shipped_path
+
+    sc = [s for s in smcarm.load_scenarios(shipped_path("ur5-circle")) if s.law.key == key][0]
     sc = sc.with_sim(t_end=0.05, control_period=1e-3).with_deployment(
         acceleration="filtered_difference", torque_limit=150.0)
     _assert_same(sc)
@@ -134,6 +136,21 @@ def test_continuous_scenarios_and_bad_periods_are_refused():
     sc = smcarm.paper_scenario(1, "ctc")
     with pytest.raises(smcarm.ScenarioError, match="period"):
         smcarm.Controller(sc.law, {"kp": 1.0, "kd": 1.0}, sc.nominal, 0.0)
+
+
+@pytest.mark.parametrize("n,nz,nw", [(2, 6, 10), (6, 18, 30), (7, 0, 7)])
+def test_controller_views_tile_the_buffer_exactly(n, nz, nw):
+    """The views that controller_update works on cover the buffer once, without overlap."""
+    from smcarm.engine import template
+
+    buf = np.zeros(template.controller_buffer_size(n, nz, nw))
+    views = template.controller_views(buf, n, nz, nw)
+    seen = np.zeros(buf.size, dtype=int)
+    for v in views:
+        assert v.base is buf or v.base is not None and np.shares_memory(v, buf)
+        idx = (v.__array_interface__["data"][0] - buf.__array_interface__["data"][0]) // 8
+        seen[idx:idx + v.size] += 1
+    assert sum(v.size for v in views) == buf.size and np.all(seen == 1)
 
 
 def test_update_allocates_nothing():

@@ -32,6 +32,7 @@ import numpy as np
 
 from .controllers.base import ControlLaw
 from .deployment import Deployment
+from .engine import template
 from .engine.cache import call, closed_loop
 from .errors import ScenarioError
 from .models.base import RobotModel
@@ -100,15 +101,13 @@ class Controller:
         self.gains = (np.ascontiguousarray(gains, dtype=float) if isinstance(gains, np.ndarray)
                       else law.pack(dict(gains), n))
         self._dep_i, self._dep_f = self.deployment.pack(n, self.period)
-        nz = law.states_per_joint * n
-        self._e, self._de = np.empty(n), np.empty(n)
-        self._Mh, self._hh = np.empty((n, n)), np.empty(n)
-        self._cmd, self._lim, self._trial = np.zeros(n), np.zeros(n), np.zeros(n)
-        self._qdd_est, self._dz, self._zt = np.zeros(n), np.zeros(nz), np.empty(nz)
+        self._nz, self._nw = law.states_per_joint * n, law.work_size(n)
+        self._buf = np.zeros(template.controller_buffer_size(n, self._nz, self._nw))
+        z, work, est, pend, tau = template.controller_views(self._buf, n, self._nz,
+                                                            self._nw)[:5]
+        self.state = ControllerState(z, est, pend, tau, work=work)
         self._no_qdd = np.zeros(n)
-        self.state = ControllerState(np.zeros(nz), np.zeros((4, n)), np.zeros(n), np.zeros(n),
-                                     work=np.full(law.work_size(n), np.nan))
-        self._needs_qdd = nz > 0 and self.deployment.acceleration == "plant"
+        self._needs_qdd = self._nz > 0 and self.deployment.acceleration == "plant"
         self._fn = None  # the engine's controller_update, resolved by the first update
 
     @classmethod
@@ -180,10 +179,9 @@ class Controller:
                                  "configure an estimator (deployment.acceleration)")
             qdd = self._no_qdd
         st = self.state
-        args = (st.first, float(t), q, dq, q_ref, dq_ref, qdd_ref, qdd, st.z,
-                self.nominal.params, self.gains, st.work, self._dep_i, self._dep_f, self.period,
-                self._e, self._de, self._Mh, self._hh, self._cmd, st.pending, st.tau, self._lim,
-                st.estimator, self._qdd_est, self._trial, self._zt, self._dz)
+        args = (st.first, float(t), q, dq, q_ref, dq_ref, qdd_ref, qdd, self.nominal.params,
+                self.gains, self._dep_i, self._dep_f, self.period, self._buf, self._nz,
+                self._nw)
         if self._fn is not None:
             self._fn(*args)
         else:  # first call: compile (or fall back to the Python path), then keep the function
@@ -217,10 +215,15 @@ class Controller:
         d = self.__dict__.copy()
         d["law"] = self.law.key  # laws hold compiled kernels: pickle the name, look it up again
         d["_fn"] = None
+        d["state"] = (self.state.first, self.state.t_last)  # its arrays are views of _buf
         return d
 
     def __setstate__(self, d: dict) -> None:
         from .controllers import get_law
 
         d["law"] = get_law(d["law"])
+        first, t_last = d.pop("state")
         self.__dict__.update(d)
+        z, work, est, pend, tau = template.controller_views(self._buf, self.n, self._nz,
+                                                            self._nw)[:5]
+        self.state = ControllerState(z, est, pend, tau, first, t_last, work)

@@ -236,19 +236,51 @@ def loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, f
     return -1
 
 
+def controller_buffer_size(n, nz, nw):
+    """Floats in the one buffer that holds a real-loop controller's state and work arrays."""
+    return 3 * nz + nw + 13 * n + n * n
+
+
 @jit
-def controller_update(first, t, qm, dqm, q_ref, dq_ref, qdd_ref, qdd, zs, p_nom, gains, w,
-                      dep_i, dep_f, P, e, de, Mh, hh, cmd, pend, tau, lim, est, qdd_est, trial,
-                      zt, dz):
+def controller_views(buf, n, nz, nw):
+    """The arrays :func:`controller_update` works on, as views of one buffer (one argument to
+    pass from Python instead of fifteen: each array argument costs a conversion per call)."""
+    zs = buf[0:nz]
+    w = buf[nz:nz + nw]
+    o = nz + nw
+    est = buf[o:o + 4 * n].reshape((4, n))
+    o += 4 * n
+    pend = buf[o:o + n]
+    tau = buf[o + n:o + 2 * n]
+    e = buf[o + 2 * n:o + 3 * n]
+    de = buf[o + 3 * n:o + 4 * n]
+    hh = buf[o + 4 * n:o + 5 * n]
+    cmd = buf[o + 5 * n:o + 6 * n]
+    lim = buf[o + 6 * n:o + 7 * n]
+    qdd_est = buf[o + 7 * n:o + 8 * n]
+    trial = buf[o + 8 * n:o + 9 * n]
+    o += 9 * n
+    Mh = buf[o:o + n * n].reshape((n, n))
+    o += n * n
+    zt = buf[o:o + nz]
+    dz = buf[o + nz:o + 2 * nz]
+    return zs, w, est, pend, tau, e, de, hh, cmd, lim, qdd_est, Mh, zt, dz, trial
+
+
+@jit
+def controller_update(first, t, qm, dqm, q_ref, dq_ref, qdd_ref, qdd, p_nom, gains, dep_i,
+                      dep_f, P, buf, nz, nw):
     """One period of the real-loop controller: :func:`control_torque`, then
     :func:`control_states` and the Euler step of the states, in the sampled loop's order.
-    Writes the torque to apply into ``tau``."""
-    for i in range(qm.shape[0]):
+    The torque to apply is left in ``tau`` (see :func:`controller_views`)."""
+    n = qm.shape[0]
+    zs, w, est, pend, tau, e, de, hh, cmd, lim, qdd_est, Mh, zt, dz, trial = \
+        controller_views(buf, n, nz, nw)
+    for i in range(n):
         e[i] = qm[i] - q_ref[i]
         de[i] = dqm[i] - dq_ref[i]
     control_torque(first, t, qm, dqm, e, de, qdd_ref, zs, p_nom, gains, w, dep_i, dep_f, Mh,
                    hh, cmd, pend, tau, lim)
-    nz = zs.shape[0]
     if nz > 0:
         control_states(first, P, t, e, de, qdd_ref, dqm, qdd, zs, Mh, hh, gains, w, dep_i,
                        dep_f, cmd, lim, est, qdd_est, trial, zt, dz)
