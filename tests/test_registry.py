@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 import smcarm
-from smcarm.controllers import get_law, register_law
+from smcarm.controllers import get_law, register_law, smc
 from smcarm.controllers.base import ControlLaw, Param, gain_rows, no_states
 from smcarm.errors import ScenarioError
 
@@ -46,7 +46,7 @@ def test_register_law_makes_a_law_visible_by_name_and_keeps_builtins():
     law = register_law(_toy())
     assert get_law("TOYLAW") is law and law.origin == "smcarm.controllers.ctc"
     with pytest.raises(ValueError, match="clashes"):
-        register_law(ControlLaw("ctc", "X", (), (), _toy().torque, no_states, origin="x"))
+        register_law(ControlLaw("ctc", "X", (), (), smc.torque, no_states))
     assert get_law("ctc").origin == "smcarm"
 
 

@@ -74,7 +74,8 @@ def is_compiled(fn) -> bool:
 
 def dependency_files(funcs) -> list[Path]:
     """Source files of ``funcs`` and of every compiled function they reach through their
-    globals (the code a Numba compile of ``funcs`` contains), sorted."""
+    globals (the code a Numba compile of ``funcs`` contains), sorted. Plain functions of the
+    same module are followed too (the template's, before ``jit`` makes them compiled)."""
     files: set[Path] = set()
     seen: set[int] = set()
     stack = list(funcs)
@@ -89,7 +90,10 @@ def dependency_files(funcs) -> list[Path]:
         except TypeError:
             continue
         glb = py.__globals__
-        stack.extend(glb[k] for k in _code_names(py.__code__) if is_compiled(glb.get(k)))
+        for k in _code_names(py.__code__):
+            f = glb.get(k)
+            if is_compiled(f) or (inspect.isfunction(f) and f.__module__ == py.__module__):
+                stack.append(f)
     return sorted(files)
 
 
