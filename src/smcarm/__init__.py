@@ -8,7 +8,9 @@ The public API a notebook needs::
     smcarm.rms_errors(res, t0=1.0, t1=15.0)
 """
 
+from .controller import Controller, ControllerState
 from .controllers import REGISTRY as CONTROLLERS
+from .controllers import register_law
 from .errors import ScenarioError, SimulationDiverged, SmcarmError
 from .metrics import metrics, rms_errors
 from .result import Result, load_result
@@ -19,7 +21,8 @@ from .simulator import simulate
 __version__ = "0.1.0"
 
 __all__ = [
-    "CONTROLLERS", "Result", "Scenario", "ScenarioError", "SimOptions", "SimulationDiverged",
-    "SmcarmError", "load_result", "load_scenarios", "metrics", "paper_scenario", "paper_scenarios",
-    "rms_errors", "scenarios_from_dict", "simulate",
+    "CONTROLLERS", "Controller", "ControllerState", "Result", "Scenario", "ScenarioError",
+    "SimOptions", "SimulationDiverged", "SmcarmError", "load_result", "load_scenarios",
+    "metrics", "paper_scenario", "paper_scenarios", "register_law", "rms_errors",
+    "scenarios_from_dict", "simulate",
 ]

@@ -1,8 +1,8 @@
 """The Numba configurations smcarm compiles with.
 
 ``kernel``: model and control-law kernels. Not cached on their own: they are compiled into the
-closed-loop wrappers of :mod:`smcarm._loopcache`, which are cached on disk as a whole (and keyed
-by the package source, so an edited kernel is never served stale). ``error_model="numpy"`` lets a
+closed loops of :mod:`smcarm.engine.cache`, which are cached on disk as a whole (and keyed
+by the source of the code they contain, so an edited kernel is never served stale). ``error_model="numpy"`` lets a
 division by zero give ``inf``/``nan`` (caught by the simulator's divergence check) instead of a
 Python exception, which removes a branch from every division in the hot loop.
 
