@@ -26,6 +26,7 @@ from ._jit import cached_kernel
 from ._loopcache import specialise
 from ._stage import (
     advance,
+    clip_torque,
     plant_acceleration,
     record,
     scaled_nominal,
@@ -38,8 +39,8 @@ from .deployment import actuate, estimate, freeze_winding, measure
 
 def _finish(k, j, t, qs, dqs, zs, ref, dist, Mt, ht, Mh, hh, nom_scale, control, hold,
             sample, fric, gains, e, de, ddr, fr, rhs, tau, qdd, w, dz, K,
-            T_q, T_dq, T_z, T_tau, T_qdd, deploy, dep_i, dep_f, qm, dqm, cmd, pend, lim,
-            trial, zt, est, qdd_est, h, torque_k, zdot_k):
+            T_q, T_dq, T_z, T_tau, T_qdd, T_fric, T_dist, tau_cap, deploy, dep_i, dep_f, qm, dqm,
+            cmd, pend, lim, trial, zt, est, qdd_est, h, torque_k, zdot_k):
     """Everything of a stage after the model evaluations (``_loop``'s statements, same order).
 
     Returns False if the plant's mass matrix is singular.
@@ -51,17 +52,19 @@ def _finish(k, j, t, qs, dqs, zs, ref, dist, Mt, ht, Mh, hh, nom_scale, control,
         tracking_errors(k, j, qm, dqm, ref, e, de, ddr)
         torque_k(t, e, de, ddr, zs, Mh, hh, gains, w, cmd)
         actuate(cmd, pend, tau, lim, k == 0, dep_i, dep_f)
+        clip_torque(tau, tau_cap)
     elif control:
         if nom_scale > 0.0:
             scaled_nominal(nom_scale, Mt, ht, Mh, hh)
         torque_k(t, e, de, ddr, zs, Mh, hh, gains, w, tau)
+        clip_torque(tau, tau_cap)
     if not plant_acceleration(k, j, dqs, tau, Mt, ht, fric, dist, fr, rhs, qdd):
         return False
     if hold == 0:
         zdot_k(t, e, de, ddr, qdd, zs, gains, w, dz)
     store_derivative(K, j, dqs, qdd, dz, hold == 0)
     if j == 0:
-        record(k, qs, dqs, zs, tau, qdd, T_q, T_dq, T_z, T_tau, T_qdd)
+        record(k, qs, dqs, zs, tau, qdd, fr, dist, T_q, T_dq, T_z, T_tau, T_qdd, T_fric, T_dist)
         if sample and nz > 0 and not deploy:
             zdot_k(t, e, de, ddr, qdd, zs, gains, w, dz)
         elif sample and nz > 0:
@@ -99,8 +102,8 @@ def _stage_finish(torque_k, zdot_k):
 
 
 def loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, M_k, bias_k,
-         fric, torque_k, zdot_k, gains, hold, dep_i, dep_f, noise, qmax, dqmax, T_q, T_dq, T_z,
-         T_tau, T_qdd):
+         fric, torque_k, zdot_k, gains, hold, dep_i, dep_f, noise, tau_cap, qmax, dqmax, T_q,
+         T_dq, T_z, T_tau, T_qdd, T_fric, T_dist):
     """:func:`smcarm.simulator._loop` with Python-callable model kernels ``M_k``, ``bias_k``.
 
     Same arguments, records and return value (index of the first bad step, ``-1`` when the run
@@ -148,8 +151,8 @@ def loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, M
                 bias_k(qs, dqs, p_nom, hh)
             if not finish(k, j, t, qs, dqs, zs, ref, dist, Mt, ht, Mh, hh, nom_scale, control,
                           hold, sample, fric, gains, e, de, ddr, fr, rhs, tau, qdd, w, dz, K,
-                          T_q, T_dq, T_z, T_tau, T_qdd, deploy, dep_i, dep_f, qm, dqm, cmd,
-                          pend, lim, trial, zt, est, qdd_est, h):
+                          T_q, T_dq, T_z, T_tau, T_qdd, T_fric, T_dist, tau_cap, deploy, dep_i,
+                          dep_f, qm, dqm, cmd, pend, lim, trial, zt, est, qdd_est, h):
                 return k
         if last:
             break

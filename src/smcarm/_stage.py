@@ -51,6 +51,16 @@ def scaled_nominal(nom_scale, Mt, ht, Mh, hh):
 
 
 @inline_kernel
+def clip_torque(tau, tau_cap):
+    """``τ`` clipped to ``±tau_cap`` in place (comparisons, so that a NaN torque stays NaN)."""
+    for i in range(tau.shape[0]):
+        if tau[i] > tau_cap[i]:
+            tau[i] = tau_cap[i]
+        elif tau[i] < -tau_cap[i]:
+            tau[i] = -tau_cap[i]
+
+
+@inline_kernel
 def plant_acceleration(k, j, dqs, tau, Mt, ht, fric, dist, fr, rhs, qdd):
     """Eq. (1): solve ``M q̈ = τ − C q̇ − G − F(q̇) − τ_d`` (``Mt`` is overwritten)."""
     friction_kernel(dqs, fric, fr)
@@ -72,13 +82,16 @@ def store_derivative(K, j, dqs, qdd, dz, continuous):
 
 
 @inline_kernel
-def record(k, qs, dqs, zs, tau, qdd, T_q, T_dq, T_z, T_tau, T_qdd):
-    """Store the sample at ``t_k`` (stage 0 of step ``k``)."""
+def record(k, qs, dqs, zs, tau, qdd, fr, dist, T_q, T_dq, T_z, T_tau, T_qdd, T_fric, T_dist):
+    """Store the sample at ``t_k`` (stage 0 of step ``k``), with the friction and disturbance
+    that entered the plant's equation there."""
     for i in range(qs.shape[0]):
         T_q[k, i] = qs[i]
         T_dq[k, i] = dqs[i]
         T_tau[k, i] = tau[i]
         T_qdd[k, i] = qdd[i]
+        T_fric[k, i] = fr[i]
+        T_dist[k, i] = dist[k, 0, i]
     for m in range(zs.shape[0]):
         T_z[k, m] = zs[m]
 

@@ -89,9 +89,16 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _report_diverged(comps) -> int:
-    bad = [d for c in comps for d in c.diverged]
-    for d in bad:
-        print(f"smcarm: {d}", file=sys.stderr)
+    """One stderr line per run that is not a plain ok (lost, diverged, error, over a limit);
+    exit status 3 if a run diverged or failed."""
+    bad = False
+    for c in comps:
+        for lab, st, det, _ in c.outcomes():
+            if st != "ok" or det:
+                kind = "warning: " if st in ("ok", "lost") else ""
+                print(f"smcarm: {kind}{c.name}/{lab}: {st}" + (f": {det}" if det else ""),
+                      file=sys.stderr)
+            bad = bad or st in ("diverged", "error")
     return EXIT_DIVERGED if bad else 0
 
 
@@ -113,10 +120,14 @@ def _dispatch(args) -> int:
         res = run_campaign(_resolve_path(args.scenario), args.out, args.runs, seed=args.seed,
                            workers=args.workers, resume=args.resume, scheduler=args.scheduler,
                            controllers=ctrl, progress=not args.quiet, chunk=args.chunk)
+        from .montecarlo import SUCCESS_MEANING
+
         for s in res["summary"]:
             print(f"{s['controller']:8s} success {float(s['success_rate'] or 0):6.1%}  "
-                  f"median e_1 {s.get('e_1_median', '-')}  median tv_tau "
+                  f"(ok {s['ok']}, lost {s['lost']}, diverged {s['diverged']}, error "
+                  f"{s['error']})  median e_1 {s.get('e_1_median', '-')}  median tv_tau "
                   f"{s.get('tv_tau_median', '-')}")
+        print(SUCCESS_MEANING)
         print(f"wrote {args.out}/runs.csv, summary.csv, mc_errors.png, mc_torque.png")
         return 0
     if args.command == "reproduce":

@@ -10,11 +10,28 @@ actuator requirement, start-up included).
 * ``tv_tau``: chattering measure, the total variation ``Σ_i Σ_k |τ_i(t_{k+1}) − τ_i(t_k)|`` of
   the torque over the window, summed over joints [N·m]. A smooth torque has a total variation of
   the order of its swing; a switching one adds twice its jump at every switch.
+* ``tau_over``, ``dq_over``: ``max_i max_t |τ_i(t)| / τ_max,i`` and the same for ``q̇`` against
+  the model's velocity limits, over the whole run (NaN when the model has no such limits). Above 1
+  the run asked more of the actuators than they can give.
+
+Every run also gets a status (:func:`run_status`): ``ok``; ``lost`` when a window RMS tracking
+error exceeds its threshold (``[metrics] lost_joint``, default 0.1 rad, ``lost_task``, default
+0.05 m); ``diverged`` when the state stops being finite or passes the simulator's bound
+(:class:`~smcarm.errors.SimulationDiverged`, raised by ``simulate``); ``error`` for a run that
+failed otherwise (set by the callers that catch it).
 """
 
 from __future__ import annotations
 
 import numpy as np
+
+#: Default thresholds of the ``lost`` status: window RMS joint error [rad] and task-space error
+#: [m]. 0.1 rad (5.7°) and 5 cm are 30-100x the worst errors of the shipped scenarios' controllers
+#: that track, and well below what a lost controller shows (0.4 rad and more; docs/montecarlo.md).
+DEFAULT_LOST = (0.1, 0.05)
+
+#: The status values a run can have.
+STATUSES = ("ok", "lost", "diverged", "error")
 
 
 def window_mask(t: np.ndarray, t0: float, t1: float) -> np.ndarray:
@@ -58,11 +75,95 @@ def metrics(result, t0: float = 1.0, t1: float = 15.0) -> dict[str, float]:
         out[f"ev_{i + 1}"] = float(v)
     out["tau_max"] = float(np.max(np.abs(result.tau)))
     out["tv_tau"] = float(np.abs(np.diff(result.tau[m], axis=0)).sum())
+    out.update(limit_ratios(result))
     return out
 
 
+def _over(values: np.ndarray, limit) -> tuple[float, int, int]:
+    """``max |values| / limit`` with the (time index, joint) where it is reached; NaN without a
+    limit."""
+    if limit is None:
+        return float("nan"), -1, -1
+    lim = np.broadcast_to(np.asarray(limit, float), values.shape[1:])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = np.abs(values) / lim
+    r = np.where(np.isfinite(lim), r, 0.0)  # an infinite limit is no limit
+    k, i = np.unravel_index(int(np.argmax(r)), r.shape)
+    return float(r[k, i]), int(k), int(i)
+
+
+def limit_ratios(result) -> dict[str, float]:
+    """``tau_over`` and ``dq_over`` (see the module docstring)."""
+    return {"tau_over": _over(result.tau, getattr(result, "torque_limit", None))[0],
+            "dq_over": _over(result.dq, getattr(result, "velocity_limit", None))[0]}
+
+
+def limit_violations(result) -> str:
+    """One phrase per limit the run exceeded (``""`` when none), e.g. ``torque 3.59x its limit
+    (joint 2, t = 0.012 s)``."""
+    parts = []
+    for what, values, limit in (("torque", result.tau, getattr(result, "torque_limit", None)),
+                                ("velocity", result.dq,
+                                 getattr(result, "velocity_limit", None))):
+        r, k, i = _over(values, limit)
+        if r > 1.0:
+            parts.append(f"{what} {r:.3g}x its limit (joint {i + 1}, t = {result.t[k]:.4g} s)")
+    return "; ".join(parts)
+
+
+def run_status(result) -> tuple[str, str]:
+    """Status of a finished run and a one-line detail.
+
+    ``diverged`` if ``q``, ``q̇`` or ``τ`` holds a non-finite value; ``lost`` if a window RMS
+    error exceeds ``result.lost`` (joint space, then task space); else ``ok``. The window is
+    ``result.window`` cut at the end of the run (the whole run if nothing of it is left). The detail names
+    the worst error against its threshold and every limit the run exceeded.
+
+    Returns
+    -------
+    status : str
+        ``"ok"``, ``"lost"`` or ``"diverged"``.
+    detail : str
+        One line (empty for an ``ok`` run within its limits).
+    """
+    for name in ("q", "dq", "tau"):
+        a = getattr(result, name)
+        bad = ~np.all(np.isfinite(a), axis=1)
+        if bad.any():
+            k = int(np.argmax(bad))
+            return "diverged", f"non-finite {name} at t = {result.t[k]:.4g} s"
+    t0, t1 = result.window
+    t1 = min(t1, float(result.t[-1]))  # a run shorter than its window (a quick test run) ...
+    if not t1 - t0 >= 2 * (result.t[1] - result.t[0]):
+        t0, t1 = float(result.t[0]), float(result.t[-1])  # ... that misses it: the whole run
+    lost_joint, lost_task = result.lost
+    err = rms_errors(result, t0, t1)
+    status, detail = "ok", ""
+    joint = {k: v for k, v in err.items() if k[2:].isdigit()}
+    task = {k: v for k, v in err.items() if k not in joint}
+    for group, limit, unit, key in ((joint, lost_joint, "rad", "lost_joint"),
+                                    (task, lost_task, "m", "lost_task")):
+        if not group:
+            continue
+        worst = max(group, key=group.get)
+        if not group[worst] <= limit:
+            status = "lost"
+            detail = (f"RMS {worst} = {group[worst]:.3g} {unit} > {key} = {limit:g} {unit} "
+                      f"over [{t0:g}, {t1:g}] s")
+            break
+    over = limit_violations(result)
+    if over:
+        detail = f"{detail}; {over}" if detail else over
+    return status, detail
+
+
 def metric_columns(n: int, task_labels: tuple[str, ...] | None) -> list[str]:
-    """Column names of ``metrics.csv`` after ``controller``."""
+    """Column names of the metrics in ``metrics.csv`` (after ``controller``, ``status``,
+    ``status_detail``) and ``runs.csv``."""
     cols = [f"e_{lab}" for lab in (task_labels or ())]
     cols += [f"e_{i + 1}" for i in range(n)] + [f"ev_{i + 1}" for i in range(n)]
-    return cols + ["tau_max", "tv_tau"]
+    return cols + ["tau_max", "tv_tau", "tau_over", "dq_over"]
+
+
+#: Metric columns that are empty (NaN) when the model declares no limits.
+OPTIONAL_COLUMNS = ("tau_over", "dq_over")

@@ -37,9 +37,9 @@ from pathlib import Path
 import numpy as np
 
 from .errors import ScenarioError, SimulationDiverged, SmcarmError
-from .metrics import metric_columns
+from .metrics import OPTIONAL_COLUMNS, metric_columns
 from .outputs import OutputExistsError, format_number, write_text_atomic
-from .plant import Disturbance, Friction
+from .plant import Friction
 
 DISTRIBUTIONS = {"uniform": ("low", "high"), "normal": ("mean", "std"),
                  "lognormal": ("mean", "sigma")}
@@ -219,7 +219,9 @@ def apply_draw(sc, values: dict, noise_seed: int, cache: dict):
                 changed = True
         offset = values.get("plant.disturbance.offset", dist.offset)
         if changed or "plant.disturbance.offset" in values:
-            dist = Disturbance(amp, freq, ph, np.asarray(offset, float))
+            # replace, not rebuild: the steps (and any other term) stay as the file gives them
+            dist = replace(dist, amplitude=amp, frequency=freq, phase=ph,
+                           offset=np.asarray(offset, float))
         if fkw or dist is not plant.disturbance:
             plant = replace(plant, friction=fr, disturbance=dist)
         cache["plant"] = plant
@@ -267,10 +269,12 @@ def run_chunk(doc: dict, source: str, seed: int, todo: Sequence[tuple[int, Seque
             try:
                 res = simulate(apply_draw(sc, values, noise_seed, cache))
                 m = res.metrics()
-                bad = [c for c in cols if not math.isfinite(m.get(c, math.nan))]
+                bad = [c for c in cols if c not in OPTIONAL_COLUMNS
+                       and not math.isfinite(m.get(c, math.nan))]
                 if bad:
                     raise SmcarmError(f"non-finite metric {bad[0]}")
-                rows.append(head + ["ok", "", ""] + drawn + [format_number(m[c]) for c in cols])
+                rows.append(head + [res.status, "", res.status_detail] + drawn
+                            + [_cell(m[c]) for c in cols])
             except SimulationDiverged as err:
                 rows.append(head + ["diverged", format_number(err.t), str(err)] + drawn
                             + [""] * len(cols))
@@ -278,6 +282,11 @@ def run_chunk(doc: dict, source: str, seed: int, todo: Sequence[tuple[int, Seque
                 msg = f"{type(err).__name__}: {err}".replace("\n", " ")
                 rows.append(head + ["error", "", msg] + drawn + [""] * len(cols))
     return rows
+
+
+def _cell(v: float) -> str:
+    """A metric as written: empty for NaN (a limit the model does not declare)."""
+    return format_number(v) if math.isfinite(v) else ""
 
 
 def _init_worker(parent: int) -> None:
@@ -431,7 +440,7 @@ def finalize(out: Path, header: list[str], camp: Campaign, cols: list[str],
                   key=lambda r: (int(r[0]), order.get(r[1], 99)))
     write_text_atomic(out / "runs.csv", "".join(_csv_line(r) for r in [header, *rows]))
     summary = summarize(rows, header, camp.controllers, cols)
-    shead = ["controller", "runs", "ok", "diverged", "error", "success_rate"]
+    shead = ["controller", "runs", "ok", "lost", "diverged", "error", "success_rate"]
     shead += [f"{c}_{s}" for c in cols for s in ("median", "p95", "worst")]
     text = _csv_line(shead) + "".join(_csv_line([s.get(k, "") for k in shead]) for s in summary)
     write_text_atomic(out / "summary.csv", text)
@@ -447,25 +456,39 @@ def finalize(out: Path, header: list[str], camp: Campaign, cols: list[str],
     return {"rows": rows, "summary": summary, "columns": header}
 
 
+#: Statuses whose rows hold metric values (a lost run finished: its errors are measured).
+MEASURED = ("ok", "lost")
+
+
 def _metric_arrays(rows, header, controllers, cols) -> dict:
+    """Metric values of the runs that finished (``ok`` and ``lost``), per controller."""
     idx = {c: header.index(c) for c in cols}
     data = {lab: {c: [] for c in cols} for lab in controllers}
     for r in rows:
-        if r[2] == "ok" and r[1] in data:
+        if r[2] in MEASURED and r[1] in data:
             for c in cols:
-                data[r[1]][c].append(float(r[idx[c]]))
+                if r[idx[c]] != "":
+                    data[r[1]][c].append(float(r[idx[c]]))
     return {lab: {c: np.asarray(v) for c, v in d.items()} for lab, d in data.items()}
 
 
+#: What ``success_rate`` means, for the summaries.
+SUCCESS_MEANING = ("success = ok runs / all runs (ok: finished with every window RMS error "
+                   "below the lost thresholds); medians over ok and lost runs")
+
+
 def summarize(rows, header, controllers, cols) -> list[dict]:
-    """Per controller: counts, success rate, median / 95th percentile / worst of each metric."""
+    """Per controller: counts per status, success rate (``ok`` runs only, see
+    ``SUCCESS_MEANING``), median / 95th percentile / worst of each metric over the runs that
+    finished (``ok`` and ``lost``)."""
     data = _metric_arrays(rows, header, controllers, cols)
     out = []
     for lab in controllers:
         mine = [r for r in rows if r[1] == lab]
         st = [r[2] for r in mine]
         s = {"controller": lab, "runs": str(len(mine)), "ok": str(st.count("ok")),
-             "diverged": str(st.count("diverged")), "error": str(st.count("error")),
+             "lost": str(st.count("lost")), "diverged": str(st.count("diverged")),
+             "error": str(st.count("error")),
              "success_rate": format_number(st.count("ok") / len(mine)) if mine else ""}
         for c in cols:
             v = data[lab][c]

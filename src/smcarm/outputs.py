@@ -41,14 +41,24 @@ def format_number(v: float) -> str:
     return f"{v:.10g}"
 
 
+def _cell(v) -> str:
+    """A CSV cell: strings as they are, numbers to ten digits, missing or NaN empty."""
+    if isinstance(v, str):
+        return v
+    if v is None or v != v:
+        return ""
+    return format_number(v)
+
+
 def write_metrics_csv(path: Path, rows: Iterable[Mapping[str, float]], columns: list[str],
                       labels: Iterable[str]) -> None:
-    """One row per controller: ``controller`` then ``columns``."""
+    """One row per controller: ``controller`` then ``columns`` (a missing or NaN value is an
+    empty cell, a string is written as it is)."""
     import io
 
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(["controller", *columns])
     for label, row in zip(labels, rows, strict=True):
-        w.writerow([label, *(format_number(row[c]) for c in columns)])
+        w.writerow([label, *(_cell(row.get(c)) for c in columns)])
     write_text_atomic(Path(path), buf.getvalue())

@@ -13,6 +13,7 @@ choice: the controller's nominal model is a scaled copy of the plant's (``RobotM
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -35,12 +36,23 @@ class Friction:
         return cls(z, z.copy(), z.copy())
 
     def as_array(self) -> np.ndarray:
-        """Coefficients stacked as ``(3, n)`` for the compiled kernel."""
+        """Coefficients stacked as ``(3, n)`` for :func:`friction_kernel`: the one path by
+        which the closed loops (compiled and Python) evaluate this friction."""
         return np.vstack([self.viscous, self.coulomb, self.sine]).astype(float)
 
     def __call__(self, dq: np.ndarray) -> np.ndarray:
+        """``F(q̇)`` (the plain definition; tests hold the loops' kernel to it)."""
         dq = np.asarray(dq, dtype=float)
         return self.viscous * dq + self.coulomb * np.sign(dq) + self.sine * np.sin(dq)
+
+
+_BASIS_CACHE: OrderedDict = OrderedDict()
+_BASIS_CACHE_SIZE = 4
+
+
+def clear_basis_cache() -> None:
+    """Forget the cached unit sines of :meth:`Disturbance.sample`."""
+    _BASIS_CACHE.clear()
 
 
 @dataclass(frozen=True)
@@ -79,6 +91,40 @@ class Disturbance:
         out = (self.amplitude * np.sin(arg)).sum(-2) + self.offset
         if self.step_time is not None and len(self.step_time):
             on = (t[..., None] >= self.step_time).astype(float)
+            out = out + on @ self.step_amplitude
+        return out
+
+    def sample(self, t: np.ndarray, key: tuple | None = None) -> np.ndarray:
+        """``τ_d`` at the times ``t`` (1-D), shape ``(len(t), n)``: what the closed loop applies.
+
+        Equal to :meth:`__call__` (sines, steps and offset); the unit sines
+        ``sin(ω t + φ)`` are cached per frequency, phase and time grid, so that Monte Carlo
+        draws of the amplitudes, offset or steps cost a weighted sum instead of new sines.
+
+        Parameters
+        ----------
+        t : ndarray, shape (M,)
+            Times [s].
+        key : tuple, optional
+            Hashable name of the grid ``t`` (the simulator passes its step count, step and
+            tableau); by default the grid is identified by its bytes.
+        """
+        t = np.ascontiguousarray(t, dtype=float)
+        f, ph = self.frequency, self.phase
+        grid = key if key is not None else (t.shape, hash(t.tobytes()))
+        ck = (f.shape, f.tobytes(), ph.tobytes(), grid)
+        basis = _BASIS_CACHE.get(ck)
+        if basis is None:
+            basis = np.sin(t[:, None, None] * f + ph)          # (M, K, n)
+            basis.flags.writeable = False
+            _BASIS_CACHE[ck] = basis
+            while len(_BASIS_CACHE) > _BASIS_CACHE_SIZE:
+                _BASIS_CACHE.popitem(last=False)
+        else:
+            _BASIS_CACHE.move_to_end(ck)
+        out = np.einsum("mkn,kn->mn", basis, self.amplitude) + self.offset
+        if self.step_time is not None and len(self.step_time):
+            on = (t[:, None] >= self.step_time).astype(float)
             out = out + on @ self.step_amplitude
         return out
 

@@ -9,19 +9,35 @@ from .paper import CASE1_RMS
 
 
 def _fmt(v: float) -> str:
-    """Scientific notation for the tiny and huge values these tables hold."""
+    """Scientific notation for the tiny and huge values these tables hold ("-" for NaN, a
+    limit the model does not declare)."""
+    if v != v:
+        return "-"
     if v != 0 and (abs(v) < 1e-2 or abs(v) >= 1e4):
         return f"{v:.3e}"
     return f"{v:.4g}"
 
 
 def markdown_table(comp) -> str:
-    """The comparison's metrics as a Markdown table."""
+    """The comparison's metrics as a Markdown table, with every run's status (a run that
+    diverged or failed has no metrics)."""
     cols = comp.columns()
-    lines = ["| controller | " + " | ".join(cols) + " |", "|---" * (len(cols) + 1) + "|"]
-    for lab, m in comp.table().items():
-        lines.append(f"| {lab} | " + " | ".join(_fmt(m[c]) for c in cols) + " |")
+    lines = ["| controller | status | " + " | ".join(cols) + " |",
+             "|---" * (len(cols) + 2) + "|"]
+    for lab, st, _, m in comp.outcomes():
+        cells = [_fmt(m[c]) if m is not None else "-" for c in cols]
+        lines.append(f"| {lab} | {st} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def status_notes(comp) -> list[str]:
+    """Markdown lines for every run that is not a plain ``ok``: lost, diverged, failed, or over
+    a torque or velocity limit."""
+    out = []
+    for lab, st, det, _ in comp.outcomes():
+        if st != "ok" or det:
+            out += [f"- **{lab}: {st}**" + (f": {det}" if det else ""), ""]
+    return out
 
 
 def paper_comparison_table(comp) -> str:
@@ -63,10 +79,11 @@ def write_reproduce_report(path: Path, comps: dict, figures: dict) -> None:
     for c, comp in comps.items():
         table = "table3.csv" if c == 1 else "table5.csv"
         out += [f"## Case {c} ({table})", ""]
+        if comp.results or comp.failed:
+            out += [markdown_table(comp), ""]
         if comp.results:
-            out += [markdown_table(comp), "", ordering_check(comp), ""]
-        for d in comp.diverged:
-            out += [f"- **diverged**: {d}", ""]
+            out += [ordering_check(comp), ""]
+        out += status_notes(comp)
         if c == 1 and comp.results:
             out += ["### Case 1 against the paper (Table 3, from the text of Section IV.A)", "",
                     paper_comparison_table(comp), ""]
@@ -118,8 +135,8 @@ def write_realistic_report(path: Path, comps: dict, figures: dict, sim: dict,
                     ratio_table(ideal, real, ["tau_max", "tv_tau"]), ""]
         if real.results:
             out += ["Realistic: " + ordering_check(real), ""]
-        for d in ideal.diverged + real.diverged:
-            out += [f"- **diverged**: {d}", ""]
+        out += [ln.replace("**", "**ideal ", 1) if ln else ln for ln in status_notes(ideal)]
+        out += [ln.replace("**", "**realistic ", 1) if ln else ln for ln in status_notes(real)]
         for p in figures.get(c, []):
             out += [f"![{p.stem}]({p.name})", ""]
     write_text_atomic(Path(path), "\n".join(out))

@@ -6,6 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .metrics import DEFAULT_LOST
+
 
 @dataclass
 class Result:
@@ -31,6 +33,17 @@ class Result:
         Labels.
     window : tuple of float
         Evaluation window of the metrics [s].
+    task_labels : tuple of str
+        Names of the task-space coordinates.
+    lost : tuple of float
+        Thresholds of the ``lost`` status: window RMS joint error [rad] and task error [m].
+    torque_limit, velocity_limit : ndarray (n,) or None
+        The model's limits, for the ``tau_over`` / ``dq_over`` metrics.
+    status : str
+        ``"ok"`` or ``"lost"`` for a finished run (``"diverged"`` / ``"error"`` are rows of
+        runs that gave no Result); see :func:`smcarm.metrics.run_status`.
+    status_detail : str
+        One line saying why (the worst error against its threshold, limits exceeded).
     """
 
     t: np.ndarray
@@ -48,6 +61,11 @@ class Result:
     scenario: str
     window: tuple[float, float] = (1.0, 15.0)
     task_labels: tuple[str, ...] = ("x", "y")
+    lost: tuple[float, float] = DEFAULT_LOST
+    torque_limit: np.ndarray | None = None
+    velocity_limit: np.ndarray | None = None
+    status: str = "ok"
+    status_detail: str = ""
 
     @property
     def n(self) -> int:

@@ -13,6 +13,7 @@ import numpy as np
 
 from .controllers.base import ControlLaw
 from .deployment import Deployment
+from .metrics import DEFAULT_LOST
 from .models.base import RobotModel
 from .plant import Plant
 from .references import TaskSpaceReference
@@ -33,12 +34,15 @@ class SimOptions:
     control_period : float
         0 for a continuous-time controller evaluated at every stage; otherwise the sampling
         period of a zero-order-hold controller, a whole multiple of ``dt`` [s].
+    saturate : bool
+        Clip the applied torque at the model's ``torque_limit`` (default off, as in the paper).
     """
 
     t_end: float = 15.0
     dt: float = 1e-3
     method: str = "dp5"
     control_period: float = 0.0
+    saturate: bool = False
 
 
 @dataclass(frozen=True)
@@ -70,6 +74,9 @@ class Scenario:
         Initial joint velocity [rad/s] (default 0: at rest).
     window : tuple of float
         Metric evaluation window [s].
+    lost : tuple of float
+        Window RMS tracking errors above which a run counts as ``lost``: joint [rad or m] and
+        task space [m] (``[metrics] lost_joint``, ``lost_task``; :mod:`smcarm.metrics`).
     description, source : str
     deployment : Deployment
         Sensor, actuator and estimator conditions of a sampled controller (default: ideal).
@@ -87,6 +94,7 @@ class Scenario:
     q0_offset: np.ndarray | None = None
     dq0: np.ndarray | None = None
     window: tuple[float, float] = (1.0, 15.0)
+    lost: tuple[float, float] = DEFAULT_LOST
     description: str = ""
     source: str = "<scenario>"
     deployment: Deployment = field(default_factory=Deployment)

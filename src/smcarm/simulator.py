@@ -31,7 +31,8 @@ from .deployment import actuate, estimate, freeze_winding, measure
 from .errors import ScenarioError, SimulationDiverged
 from .integrators import TABLEAUX
 from .linalg import lu_solve
-from .plant import Disturbance, friction_kernel
+from .metrics import DEFAULT_LOST
+from .plant import clear_basis_cache, friction_kernel
 from .result import Result
 
 #: A state beyond these magnitudes counts as diverged (rad, rad/s).
@@ -39,10 +40,15 @@ DIVERGENCE_BOUND = (1e3, 1e5)
 
 
 def _loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, M_k, bias_k,
-          fric, torque_k, zdot_k, gains, hold, dep_i, dep_f, noise, qmax, dqmax, T_q, T_dq, T_z,
-          T_tau, T_qdd):
+          fric, torque_k, zdot_k, gains, hold, dep_i, dep_f, noise, tau_cap, qmax, dqmax, T_q,
+          T_dq, T_z, T_tau, T_qdd, T_fric, T_dist):
     """Fixed-step closed loop; fills the ``T_*`` records and returns the index of the first
     non-finite or out-of-bound step (``-1`` when the run completed).
+
+    ``T_fric`` and ``T_dist`` record the friction ``F(q̇)`` and the disturbance ``τ_d`` that
+    entered the plant's equation at each sample (stage 0), so that tests can hold them to the
+    plant objects' own values. ``tau_cap`` (per joint, ``inf`` for none) clips the applied torque
+    (``[simulation] saturate``).
 
     ``nom_scale > 0`` says the nominal model is exactly ``nom_scale ×`` the plant's (true for
     every scenario built with ``RobotModel.scaled``), so ``M̂`` and ``ĥ`` are obtained by scaling
@@ -124,6 +130,11 @@ def _loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, 
                 bias_k(qm, dqm, p_nom, hh)
                 torque_k(t, e, de, ddr, zs, Mh, hh, gains, w, cmd)
                 actuate(cmd, pend, tau, lim, k == 0, dep_i, dep_f)
+                for i in range(n):  # comparisons, not min/max: a NaN torque stays NaN
+                    if tau[i] > tau_cap[i]:
+                        tau[i] = tau_cap[i]
+                    elif tau[i] < -tau_cap[i]:
+                        tau[i] = -tau_cap[i]
             elif hold == 0 or (j == 0 and sample):
                 if nom_scale > 0.0:
                     for i in range(n):
@@ -134,6 +145,11 @@ def _loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, 
                     M_k(qs, p_nom, Mh)
                     bias_k(qs, dqs, p_nom, hh)
                 torque_k(t, e, de, ddr, zs, Mh, hh, gains, w, tau)
+                for i in range(n):  # comparisons, not min/max: a NaN torque stays NaN
+                    if tau[i] > tau_cap[i]:
+                        tau[i] = tau_cap[i]
+                    elif tau[i] < -tau_cap[i]:
+                        tau[i] = -tau_cap[i]
             # plant, Eq. (1): M q̈ = τ − C q̇ − G − F(q̇) − τ_d
             friction_kernel(dqs, fric, fr)
             for i in range(n):
@@ -156,6 +172,8 @@ def _loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, 
                     T_dq[k, i] = dqs[i]
                     T_tau[k, i] = tau[i]
                     T_qdd[k, i] = qdd[i]
+                    T_fric[k, i] = fr[i]
+                    T_dist[k, i] = dist[k, 0, i]
                 for m in range(nz):
                     T_z[k, m] = zs[m]
                 if sample and nz > 0 and not deploy:
@@ -235,28 +253,6 @@ def _cached(cache: OrderedDict, obj, key: tuple, make):
     return val
 
 
-_BASIS_CACHE: OrderedDict = OrderedDict()
-
-
-def _disturbance_samples(disturbance, t_stage: np.ndarray, grid: tuple) -> np.ndarray:
-    """``τ_d`` at the stage times. For a sum of sinusoids the unit terms ``sin(ω t + φ)`` are
-    cached by frequency and phase, so Monte Carlo draws of the amplitudes or the offset cost a
-    weighted sum instead of new sines."""
-    if not isinstance(disturbance, Disturbance):
-        return disturbance(t_stage)
-    f, ph = disturbance.frequency, disturbance.phase
-    key = (f.shape, f.tobytes(), ph.tobytes()) + grid
-    basis = _BASIS_CACHE.get(key)
-    if basis is None:
-        basis = np.sin(t_stage[:, None, None] * f + ph)          # (M, K, n)
-        _BASIS_CACHE[key] = basis
-        while len(_BASIS_CACHE) > _EXO_CACHE_SIZE:
-            _BASIS_CACHE.popitem(last=False)
-    else:
-        _BASIS_CACHE.move_to_end(key)
-    return np.einsum("mkn,kn->mn", basis, disturbance.amplitude) + disturbance.offset
-
-
 def exogenous_signals(reference, disturbance, t: np.ndarray, dt: float, tab) -> tuple:
     """Reference ``(q, q̇, q̈)`` and disturbance at every stage time of every step.
 
@@ -280,7 +276,9 @@ def exogenous_signals(reference, disturbance, t: np.ndarray, dt: float, tab) -> 
         return np.stack([qr, dqr, ddqr], axis=1).reshape(len(t), tab.stages, 3, n)
 
     def make_dist():
-        d = _disturbance_samples(disturbance, stages(), grid)
+        # the plant's own evaluation path (sines, steps, offset; its sine cache behind it)
+        sample = getattr(disturbance, "sample", None)
+        d = sample(stages(), key=grid) if sample is not None else disturbance(stages())
         return np.ascontiguousarray(d.reshape(len(t), tab.stages, d.shape[-1]))
 
     ref = _cached(_REF_CACHE, reference, (id(reference),) + grid, make_ref)
@@ -292,30 +290,25 @@ def clear_signal_cache() -> None:
     """Forget the cached reference/disturbance samples (see :func:`exogenous_signals`)."""
     _REF_CACHE.clear()
     _DIST_CACHE.clear()
-    _BASIS_CACHE.clear()
+    clear_basis_cache()
 
 
-def simulate(scenario) -> Result:
-    """Run one closed loop.
+def torque_cap(scenario) -> np.ndarray:
+    """Per-joint clip of the applied torque: the model's ``torque_limit`` when
+    ``[simulation] saturate`` is on, else ``inf`` (no clip)."""
+    model = scenario.plant.model
+    n = scenario.plant.n
+    if not getattr(scenario.sim, "saturate", False):
+        return np.full(n, np.inf)
+    if model.torque_limit is None:
+        raise ScenarioError("saturate = true needs the robot's torque limits (robot.torque_limit "
+                            "or the URDF's effort limits)", scenario.source, "simulation.saturate")
+    return np.broadcast_to(np.asarray(model.torque_limit, float), (n,)).copy()
 
-    Parameters
-    ----------
-    scenario : Scenario
-        Plant, nominal model, reference, one controller and simulation options.
 
-    Returns
-    -------
-    Result
-        Arrays sampled every ``dt`` (rows = times): ``t``, ``q``, ``dq``, ``q_ref``, ``dq_ref``,
-        ``ddq_ref``, ``tau``, ``qdd``, ``z``, and task-space ``x``, ``x_ref`` when the reference
-        is a task-space one.
-
-    Raises
-    ------
-    SimulationDiverged
-        If the state stops being finite or leaves the bounds ``DIVERGENCE_BOUND``; carries the
-        time and state of the last good sample.
-    """
+def _run(scenario) -> tuple[dict, np.ndarray, np.ndarray]:
+    """The closed loop of :func:`simulate`: its records ``T_*`` (``q``, ``dq``, ``z``, ``tau``,
+    ``qdd``, ``fric``, ``dist``), the time grid and the reference samples."""
     sc = scenario
     opt = sc.sim
     tab = TABLEAUX[opt.method]
@@ -338,20 +331,21 @@ def simulate(scenario) -> Result:
     q0 = ref[0, 0, 0] + sc.q0_offset
     dq0 = ref[0, 0, 1] * 0.0 + sc.dq0
     z0 = sc.law.initial_state(n)
-    T_q = np.full((len(t), n), np.nan)
-    T_dq, T_tau, T_qdd = T_q.copy(), T_q.copy(), T_q.copy()
-    T_z = np.full((len(t), len(z0)), np.nan)
+    rec = {k: np.full((len(t), n), np.nan) for k in ("q", "dq", "tau", "qdd", "fric", "dist")}
+    rec["z"] = np.full((len(t), len(z0)), np.nan)
     model, nominal = sc.plant.model, sc.nominal
     if model.mass_matrix_kernel is not nominal.mass_matrix_kernel:
         raise ScenarioError("the nominal model must be a re-parameterisation of the plant's",
                             field="nominal")
     scale = _exact_scale(model, nominal, sc.nominal_scale)
+    # the plant's friction object gives the loops their coefficients (friction_kernel evaluates)
     fric = sc.plant.friction.as_array()
     kernels = (model.mass_matrix_kernel, model.bias_kernel, sc.law.torque, sc.law.zdot)
     cached = compiled_loop(*kernels) if model.compiled else None
     common = (q0, dq0, z0, opt.dt, nsteps, tab.A, tab.b, tab.c, ref, dist, model.params,
               nominal.params, scale)
-    tail = (DIVERGENCE_BOUND[0], DIVERGENCE_BOUND[1], T_q, T_dq, T_z, T_tau, T_qdd)
+    tail = (torque_cap(sc), DIVERGENCE_BOUND[0], DIVERGENCE_BOUND[1], rec["q"], rec["dq"],
+            rec["z"], rec["tau"], rec["qdd"], rec["fric"], rec["dist"])
     if cached is not None:
         # = _loop minus the 4 kernels
         status = cached(*common, fric, sc.gains, hold, dep_i, dep_f, noise, *tail)
@@ -362,12 +356,64 @@ def simulate(scenario) -> Result:
                       hold, dep_i, dep_f, noise, *tail)
     if status >= 0:
         k = max(status - 1, 0)
-        raise SimulationDiverged(t[k], T_q[k], T_dq[k], label=f"{sc.name}/{sc.law.label}")
+        raise SimulationDiverged(t[k], rec["q"][k], rec["dq"][k],
+                                 label=f"{sc.name}/{sc.law.label}")
+    return rec, t, ref
+
+
+def applied_plant_terms(scenario) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Run ``scenario`` and return what its closed loop applied at each sample time.
+
+    Returns
+    -------
+    t : ndarray (N,)
+    dq : ndarray (N, n)
+        Joint velocity at ``t``.
+    friction, disturbance : ndarray (N, n)
+        ``F(q̇)`` and ``τ_d(t)`` as they entered the plant's equation (``M q̈ = τ − h − F −
+        τ_d``), recorded inside the loop; they equal ``plant.friction(dq)`` and
+        ``plant.disturbance(t)`` (tests/test_plant.py).
+    """
+    rec, t, _ = _run(scenario)
+    return t, rec["dq"], rec["fric"], rec["dist"]
+
+
+def simulate(scenario) -> Result:
+    """Run one closed loop.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Plant, nominal model, reference, one controller and simulation options.
+
+    Returns
+    -------
+    Result
+        Arrays sampled every ``dt`` (rows = times): ``t``, ``q``, ``dq``, ``q_ref``, ``dq_ref``,
+        ``ddq_ref``, ``tau``, ``qdd``, ``z``, and task-space ``x``, ``x_ref`` when the reference
+        is a task-space one; ``status`` (``ok`` or ``lost``) and ``status_detail`` from
+        :func:`smcarm.metrics.run_status`.
+
+    Raises
+    ------
+    SimulationDiverged
+        If the state stops being finite or leaves the bounds ``DIVERGENCE_BOUND``; carries the
+        time and state of the last good sample.
+    """
+    from .metrics import run_status
+
+    sc = scenario
+    rec, t, ref = _run(sc)
+    model = sc.plant.model
     x = x_ref = None
     if hasattr(sc.reference, "task") and model.fk is not None:
-        x = model.fk(T_q, model.params)
+        x = model.fk(rec["q"], model.params)
         x_ref = sc.reference.task(t)
-    return Result(t=t, q=T_q, dq=T_dq, q_ref=ref[:, 0, 0].copy(), dq_ref=ref[:, 0, 1].copy(),
-                  ddq_ref=ref[:, 0, 2].copy(), tau=T_tau, qdd=T_qdd, z=T_z, x=x, x_ref=x_ref,
-                  controller=sc.law.label, scenario=sc.name, window=sc.window,
-                  task_labels=model.task_labels)
+    res = Result(t=t, q=rec["q"], dq=rec["dq"], q_ref=ref[:, 0, 0].copy(),
+                 dq_ref=ref[:, 0, 1].copy(), ddq_ref=ref[:, 0, 2].copy(), tau=rec["tau"],
+                 qdd=rec["qdd"], z=rec["z"], x=x, x_ref=x_ref, controller=sc.law.label,
+                 scenario=sc.name, window=sc.window, task_labels=model.task_labels,
+                 lost=getattr(sc, "lost", None) or DEFAULT_LOST,
+                 torque_limit=model.torque_limit, velocity_limit=model.velocity_limit)
+    res.status, res.status_detail = run_status(res)
+    return res

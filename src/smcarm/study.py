@@ -8,7 +8,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .errors import SimulationDiverged
+from .errors import ScenarioError, SimulationDiverged
 from .metrics import metric_columns
 from .outputs import prepare_out_dir, write_metrics_csv
 from .result import Result
@@ -31,31 +31,62 @@ class Comparison:
         ``Result.metrics()`` of each completed run.
     diverged : list of SimulationDiverged
         Runs that were stopped.
+    failed : list of tuple
+        ``(label, status, detail)`` of every run without a Result (``diverged``, ``error``).
+    order : list of str
+        Every controller label in the scenario's order (completed or not).
     """
 
     name: str
     results: list[Result] = field(default_factory=list)
     metrics: list[dict] = field(default_factory=list)
     diverged: list[SimulationDiverged] = field(default_factory=list)
+    failed: list[tuple[str, str, str]] = field(default_factory=list)
+    order: list[str] = field(default_factory=list)
+    metric_names: list[str] = field(default_factory=list)
 
     @property
     def labels(self) -> list[str]:
         return [r.controller for r in self.results]
 
     def columns(self) -> list[str]:
+        """Metric columns (from the scenarios, or from the first result)."""
+        if self.metric_names:
+            return list(self.metric_names)
         r = self.results[0]
         return metric_columns(r.n, r.task_labels if r.x is not None else None)
 
     def table(self) -> dict[str, dict[str, float]]:
-        """Controller label → metrics."""
+        """Controller label → metrics (completed runs, ``ok`` or ``lost``)."""
         return dict(zip(self.labels, self.metrics, strict=True))
 
-    def write_csv(self, path: Path) -> None:
-        write_metrics_csv(path, self.metrics, self.columns(), self.labels)
+    def outcomes(self) -> list[tuple[str, str, str, dict | None]]:
+        """``(label, status, detail, metrics or None)`` of every run, in the scenario's order."""
+        done = {r.controller: (r.status, r.status_detail, m)
+                for r, m in zip(self.results, self.metrics, strict=True)}
+        done.update({lab: (st, det, None) for lab, st, det in self.failed})
+        order = self.order or [*self.labels, *(f[0] for f in self.failed)]
+        return [(lab, *done[lab]) for lab in order if lab in done]
+
+    def status_lines(self) -> list[str]:
+        """One console line per run that is not a plain ``ok`` (lost, diverged, error, or over
+        a limit)."""
+        return [f"{self.name}/{lab}: {st}" + (f": {det}" if det else "")
+                for lab, st, det, _ in self.outcomes() if st != "ok" or det]
+
+    def write_csv(self, path: Path, columns: list[str] | None = None) -> None:
+        """``metrics.csv``: ``controller, status, status_detail`` then the metrics; a run that
+        diverged or failed has its status and empty metrics."""
+        rows = [{"status": st, "status_detail": det, **(m or {})}
+                for _, st, det, m in self.outcomes()]
+        cols = columns or self.columns()
+        write_metrics_csv(path, rows, ["status", "status_detail", *cols],
+                          [o[0] for o in self.outcomes()])
 
 
 def compare(scenarios: Sequence[Scenario], progress=None) -> Comparison:
-    """Simulate every scenario; a diverging run is recorded, not raised.
+    """Simulate every scenario; a diverging or failing run is recorded, not raised (a bad
+    scenario, :class:`~smcarm.errors.ScenarioError`, still is).
 
     Parameters
     ----------
@@ -64,13 +95,24 @@ def compare(scenarios: Sequence[Scenario], progress=None) -> Comparison:
         Updated once per finished run.
     """
     comp = Comparison(scenarios[0].name)
+    sc0 = scenarios[0]
+    task = hasattr(sc0.reference, "task") and sc0.plant.model.fk is not None
+    comp.metric_names = metric_columns(sc0.n, sc0.plant.model.task_labels if task else None)
     for sc in scenarios:
         if progress is not None:
             progress.set_description(f"{sc.name} {sc.law.label}")
+        comp.order.append(sc.law.label)
         try:
             res = simulate(sc)
         except SimulationDiverged as err:
             comp.diverged.append(err)
+            comp.failed.append((sc.law.label, "diverged",
+                                str(err).removeprefix(f"{err.label}: ")))
+        except ScenarioError:
+            raise
+        except Exception as err:  # noqa: BLE001 - a failed run is a row, not a crash
+            msg = f"{type(err).__name__}: {err}".replace("\n", " ")
+            comp.failed.append((sc.law.label, "error", msg))
         else:
             comp.results.append(res)
             comp.metrics.append(res.metrics())
@@ -102,7 +144,7 @@ def _paper_figures(comps: dict, out: Path, bar, tag: str = "") -> dict:
 def _paper_tables(comps: dict, out: Path, suffix: str = "") -> None:
     """``table3{suffix}.csv`` (case 1) and ``table5{suffix}.csv`` (case 2)."""
     for c, comp in comps.items():
-        if comp.results:
+        if comp.results or comp.failed:
             comp.write_csv(out / f"table{3 if c == 1 else 5}{suffix}.csv")
 
 
@@ -194,8 +236,8 @@ def run_file(scenarios: Sequence[Scenario], out_dir: str | Path, force: bool = F
     out = prepare_out_dir(out_dir, force)
     with _progress(len(scenarios), progress) as bar:
         comp = compare(scenarios, bar)
+    comp.write_csv(out / "metrics.csv")  # every controller has a row, whatever its status
     if comp.results:
-        comp.write_csv(out / "metrics.csv")
         plot_comparison(comp.results, out / "overview.png", title=comp.name)
         torque_figure(comp.results, f"{comp.name}: control inputs", out / "torque.png")
         x = comp.results[0].x

@@ -47,6 +47,13 @@ class RobotModel:
         Names of the task-space coordinates (``("x", "y")`` for a planar arm).
     compiled : bool
         Whether the kernels are Numba functions usable inside the compiled loop.
+    joint_names : tuple of str
+        Names of the actuated joints (URDF models).
+    torque_limit, velocity_limit : ndarray (n,), optional
+        The actuators' torque [N·m or N] and velocity [rad/s or m/s] limits per joint (URDF
+        ``effort`` / ``velocity``, or ``[robot] torque_limit`` / ``velocity_limit``); ``None``
+        when unknown. Metrics report the peaks over them; ``[simulation] saturate`` clips the
+        torque at ``torque_limit``.
     """
 
     name: str
@@ -63,6 +70,8 @@ class RobotModel:
     task_labels: tuple[str, ...] = ("x", "y")
     compiled: bool = True
     joint_names: tuple[str, ...] = field(default=())
+    torque_limit: np.ndarray | None = None
+    velocity_limit: np.ndarray | None = None
 
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
         """Joint-space inertia matrix ``M(q)`` (n × n)."""

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import tomllib
+from dataclasses import replace
 from importlib import resources
 from pathlib import Path
 
@@ -19,6 +20,7 @@ from ..controllers import get_law
 from ..deployment import ACCELERATION_MODES, ANTI_WINDUP_MODES, Deployment
 from ..errors import ScenarioError
 from ..integrators import TABLEAUX
+from ..metrics import DEFAULT_LOST
 from ..models.planar2r import planar2r
 from ..plant import Disturbance, Friction, Plant
 from ..references import Circle, TaskSpaceReference
@@ -114,6 +116,13 @@ def _read_toml(path: Path, label: str) -> dict:
         raise ScenarioError(f"TOML syntax error: {err}", label) from None
 
 
+def _flag(tab: _Table, key: str, default: bool = False) -> bool:
+    v = tab.raw(key, default)
+    if not isinstance(v, bool):
+        raise tab.err(key, f"expected true or false, got {v!r}")
+    return v
+
+
 def _strings(tab: _Table, key: str) -> tuple[str, ...] | None:
     v = tab.raw(key)
     if v is None:
@@ -162,6 +171,22 @@ def _urdf_robot(tab: _Table, base: Path | None):
                           task_axes=axes, field=tab.path)
     except ScenarioError as err:
         raise ScenarioError(err.message, tab.source, err.field) from None
+
+
+_LIMITS = ("torque_limit", "velocity_limit")
+
+
+def _limits(tab: _Table, model):
+    """``[robot] torque_limit`` / ``velocity_limit`` (a number or one per joint, > 0): replace
+    the model's (a URDF's effort / velocity limits) where given."""
+    given = {}
+    for key in _LIMITS:
+        if tab.has(key):
+            v = tab.vector(key, model.n)
+            if not np.all(v > 0):
+                raise tab.err(key, f"expected values > 0, got {[float(x) for x in v]}")
+            given[key] = v
+    return replace(model, **given) if given else model
 
 
 def _nominal(tab: _Table, model):
@@ -368,7 +393,10 @@ def scenarios_from_dict(data: dict, source: str = "<scenario>",
     top = _Table(data, source, "")
     name = top.string("name", Path(source).stem if source != "<scenario>" else "scenario")
     description = top.string("description", "")
-    model = _robot(top.table("robot"), base)
+    robot_t = top.table("robot")
+    for key in _LIMITS:  # read by _limits once the model (and its n) is known
+        robot_t.seen.add(key)
+    model = _limits(robot_t, _robot(robot_t, base))
     n = model.n
     nominal, scale = _nominal(top.table("nominal"), model)
     plant = _plant(top.table("plant"), model)
@@ -384,7 +412,11 @@ def scenarios_from_dict(data: dict, source: str = "<scenario>",
         dt=dt,
         method=sim_t.string("method", "dp5", choices=set(TABLEAUX)),
         control_period=sim_t.number("control_period", 0.0, lo=0.0),
+        saturate=_flag(sim_t, "saturate"),
     )
+    if sim.saturate and model.torque_limit is None:
+        raise sim_t.err("saturate", "saturate = true needs the robot's torque limits "
+                                    "(robot.torque_limit, or a URDF with effort limits)")
     sim_t.finish()
     deployment = _deployment(top.table("deployment"), n, sim)
     top.raw("random")  # the Monte Carlo distributions: validated by smcarm.montecarlo
@@ -393,6 +425,8 @@ def scenarios_from_dict(data: dict, source: str = "<scenario>",
     if not (0.0 <= win[0] < win[1] <= sim.t_end + 1e-12):
         raise met.err("window", f"expected 0 <= t0 < t1 <= t_end = {sim.t_end:g}, got "
                                 f"{list(win)}")
+    lost = (met.number("lost_joint", DEFAULT_LOST[0], lo=0.0, lo_closed=False),
+            met.number("lost_task", DEFAULT_LOST[1], lo=0.0, lo_closed=False))
     met.finish()
     ctrl = top.table("controllers", required=True)
     if not ctrl.data:
@@ -408,7 +442,8 @@ def scenarios_from_dict(data: dict, source: str = "<scenario>",
         out.append(Scenario(name=name, plant=plant, nominal=nominal, nominal_scale=scale,
                             reference=reference, law=law, gains=packed, gains_input=dict(gains),
                             sim=sim, q0_offset=q0_offset, dq0=dq0,
-                            window=(float(win[0]), float(win[1])), description=description,
+                            window=(float(win[0]), float(win[1])), lost=lost,
+                            description=description,
                             source=source, deployment=deployment))
     top.finish()
     # Fail early, with the field named, if the path leaves the workspace or meets a singularity.
