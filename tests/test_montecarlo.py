@@ -90,12 +90,19 @@ def test_campaign_outputs_and_determinism_across_workers(tmp_path):
     assert len(rows) == 1 + 6 * 4
     assert [(r[0], r[1]) for r in rows[1:5]] == [("0", "CTC"), ("0", "SMC"), ("0", "NFTSMC"),
                                                 ("0", "BIFTSMC")]
-    assert all(r[2] == "ok" and "nan" not in ",".join(r).lower() for r in rows[1:])
+    assert all("nan" not in ",".join(r).lower() for r in rows[1:])
+    # every run finished; it is 'lost' exactly when a joint's RMS error passes 0.1 rad (SMC and
+    # NFTSMC on the draws whose model scale is too low for their Xi, docs/montecarlo.md)
+    ie = [head.index(f"e_{j}") for j in (1, 2)]
+    for r in rows[1:]:
+        assert r[2] == ("lost" if max(float(r[j]) for j in ie) > 0.1 else "ok"), r[:5]
+    assert any(r[2] == "lost" for r in rows[1:]) and any(r[2] == "ok" for r in rows[1:])
     # every controller sees the same draw in a run
     i = head.index("nominal.scale")
     assert len({r[i] for r in rows[1:5]}) == 1
     summ = read_rows(tmp_path / "w1" / "summary.csv")
-    assert summ[0][:6] == ["controller", "runs", "ok", "diverged", "error", "success_rate"]
+    assert summ[0][:7] == ["controller", "runs", "ok", "lost", "diverged", "error",
+                           "success_rate"]
     assert "e_1_median" in summ[0] and "e_1_p95" in summ[0] and "e_1_worst" in summ[0]
     assert [s["controller"] for s in r1["summary"]] == ["CTC", "SMC", "NFTSMC", "BIFTSMC"]
     assert (tmp_path / "w1" / "mc_errors.png").stat().st_size > 10_000
@@ -183,7 +190,7 @@ def test_draws_reuse_the_reference_samples():
     basis gives exactly Disturbance.__call__."""
     from smcarm.integrators import DP5
     from smcarm.plant import Disturbance
-    from smcarm.simulator import _disturbance_samples, exogenous_signals, time_grid
+    from smcarm.simulator import exogenous_signals, time_grid
 
     sc = smcarm.paper_scenario(2, "biftsmc")
     t = time_grid(1.0, 1e-3)
@@ -195,7 +202,7 @@ def test_draws_reuse_the_reference_samples():
     np.testing.assert_allclose(dist2.reshape(-1, 2), d2(ts), rtol=0, atol=1e-14)
     d3 = Disturbance(np.array([[3.0, 1.0], [0.5, 0.2]]), np.array([[1.0, 1.0], [3.0, 2.0]]),
                      np.array([[0, 0.1], [0.2, 0]]), np.array([0.1, -0.2]))
-    np.testing.assert_allclose(_disturbance_samples(d3, ts, ("x",)), d3(ts), atol=1e-14)
+    np.testing.assert_allclose(d3.sample(ts, key=("x",)), d3(ts), atol=1e-14)
 
 
 def test_diverging_draws_are_rows_with_time_and_state(tmp_path):
@@ -213,3 +220,42 @@ def test_diverging_draws_are_rows_with_time_and_state(tmp_path):
         assert "diverged at t =" in r[4] and "q = [" in r[4]
         assert r[head.index("e_1")] == ""
     assert res["summary"][0]["success_rate"] == "0"
+
+
+def test_a_drawn_disturbance_keeps_the_files_steps():
+    """Monte Carlo replaces the drawn terms of the disturbance; its steps stay as declared."""
+    from smcarm.montecarlo import apply_draw
+    from smcarm.plant import Disturbance
+
+    sc = smcarm.paper_scenario(2, "ctc")
+    d = Disturbance(np.ones((1, 2)), np.ones((1, 2)), np.zeros((1, 2)), np.zeros(2),
+                    np.array([0.5]), np.array([[2.0, -1.0]]))
+    sc = sc.__class__(**{**sc.__dict__, "plant": sc.plant.__class__(sc.plant.model,
+                                                                    sc.plant.friction, d)})
+    values = {"plant.disturbance.sine[0].amplitude": np.array([3.0, 4.0]),
+              "plant.disturbance.offset": np.array([0.1, 0.2])}
+    got = apply_draw(sc, values, 0, {}).plant.disturbance
+    np.testing.assert_array_equal(got.amplitude, [[3.0, 4.0]])
+    np.testing.assert_array_equal(got.step_time, [0.5])
+    np.testing.assert_array_equal(got.step_amplitude, [[2.0, -1.0]])
+    np.testing.assert_allclose(got(0.7), 3 * np.sin(0.7) * np.array([1, 4 / 3]) + [2.1, -0.8],
+                               atol=1e-14)
+
+
+def test_lost_runs_are_rows_with_metrics_and_not_successes(tmp_path):
+    """A run whose RMS error passes [metrics] lost_joint is 'lost': its metrics are measured and
+    written, it counts in the medians, not in the success rate."""
+    text = short_campaign(tmp_path, 1.0).read_text().replace(
+        "[metrics]\n", "[metrics]\nlost_joint = 1e-12\n")
+    assert "lost_joint" in text
+    p = tmp_path / "lost.toml"
+    p.write_text(text)
+    res = run_campaign(p, tmp_path / "lost", runs=2, seed=1, workers=1, progress=False,
+                       controllers=["ctc"], figures=False)
+    head = res["columns"]
+    for r in res["rows"]:
+        assert r[2] == "lost" and "lost_joint = 1e-12" in r[4]
+        assert float(r[head.index("e_1")]) > 1e-12
+    s = res["summary"][0]
+    assert s["lost"] == "2" and s["ok"] == "0" and s["success_rate"] == "0"
+    assert float(s["e_1_median"]) > 1e-12

@@ -361,21 +361,19 @@ def _run(scenario) -> tuple[dict, np.ndarray, np.ndarray]:
     return rec, t, ref
 
 
-def applied_plant_terms(scenario) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def applied_plant_terms(scenario) -> dict[str, np.ndarray]:
     """Run ``scenario`` and return what its closed loop applied at each sample time.
 
     Returns
     -------
-    t : ndarray (N,)
-    dq : ndarray (N, n)
-        Joint velocity at ``t``.
-    friction, disturbance : ndarray (N, n)
-        ``F(q̇)`` and ``τ_d(t)`` as they entered the plant's equation (``M q̈ = τ − h − F −
-        τ_d``), recorded inside the loop; they equal ``plant.friction(dq)`` and
-        ``plant.disturbance(t)`` (tests/test_plant.py).
+    dict
+        ``t`` (N,) and, shape (N, n): ``q``, ``dq``, ``tau``, ``qdd``, and ``fric``, ``dist``:
+        ``F(q̇)`` and ``τ_d(t)`` as they entered the plant's equation ``M q̈ = τ − h − F − τ_d``,
+        recorded inside the loop. They equal ``plant.friction(dq)`` and ``plant.disturbance(t)``
+        (tests/test_plant.py).
     """
     rec, t, _ = _run(scenario)
-    return t, rec["dq"], rec["fric"], rec["dist"]
+    return {"t": t, **rec}
 
 
 def simulate(scenario) -> Result:
