@@ -14,7 +14,8 @@ import pytest
 from smcarm.cli import EXIT_DIVERGED, EXIT_USAGE, main
 from smcarm.scenarios import shipped_path
 
-HEADER = ["controller", "e_x", "e_y", "e_1", "e_2", "ev_1", "ev_2", "tau_max", "tv_tau"]
+HEADER = ["controller", "status", "status_detail", "e_x", "e_y", "e_1", "e_2", "ev_1", "ev_2",
+          "tau_max", "tv_tau", "tau_over", "dq_over"]
 
 
 def _toml_value(v) -> str:
@@ -71,7 +72,9 @@ def test_run_writes_metrics_and_figures(tmp_path, capsys):
     rows = list(csv.reader((out / "metrics.csv").open()))
     assert rows[0] == HEADER
     assert [r[0] for r in rows[1:]] == ["CTC", "SMC", "NFTSMC", "BIFTSMC"]
-    assert all(float(x) >= 0 for r in rows[1:] for x in r[1:])
+    assert all(r[1] == "ok" and r[2] == "" for r in rows[1:])
+    assert all(float(x) >= 0 for r in rows[1:] for x in r[3:-2])
+    assert all(r[-2:] == ["", ""] for r in rows[1:])  # the closed-form arm declares no limits
     for f in ("overview.png", "torque.png", "path.png"):
         assert (out / f).stat().st_size > 10_000
 
@@ -152,9 +155,11 @@ def test_divergence_is_reported_and_not_written(tmp_path, capsys):
     err = capsys.readouterr().err
     assert code == EXIT_DIVERGED
     assert "diverged at t =" in err and "q = [" in err
-    if (out / "metrics.csv").exists():
-        text = (out / "metrics.csv").read_text().lower()
-        assert "nan" not in text and "inf" not in text
+    text = (out / "metrics.csv").read_text().lower()
+    assert "nan" not in text and "inf" not in text
+    rows = list(csv.reader((out / "metrics.csv").open()))
+    assert [r[:2] for r in rows[1:]] == [["CTC", "diverged"], ["BIFTSMC", "diverged"]]
+    assert all("diverged at t =" in r[2] and set(r[3:]) == {""} for r in rows[1:])
 
 
 def test_console_script_has_no_traceback(tmp_path):

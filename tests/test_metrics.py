@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -103,3 +105,65 @@ def test_window_with_fewer_than_two_samples_raises(grid):
         with pytest.raises(ValueError):
             smcarm.metrics(res, t0, t1)
     assert window_mask(t, 1.0, 1.1).sum() == 2
+
+
+def test_run_status_ok_lost_and_diverged_from_the_thresholds(grid):
+    from dataclasses import replace
+
+    from smcarm.metrics import run_status
+
+    t, _ = grid
+    q_ref = np.zeros((len(t), 2))
+    q = q_ref.copy()
+    q[:, 1] = 0.05  # RMS e_2 = 0.05 rad over the window
+    res = _result(t, q, q_ref, x=np.zeros((len(t), 2)), x_ref=np.zeros((len(t), 2)))
+    assert run_status(res) == ("ok", "")
+    st, det = run_status(replace(res, lost=(0.04, 0.05)))
+    assert st == "lost" and "e_2 = 0.05 rad > lost_joint = 0.04 rad" in det
+    # the task-space threshold is its own
+    x = np.zeros((len(t), 2))
+    x[:, 0] = 0.2
+    st, det = run_status(replace(res, x=x))
+    assert st == "lost" and "e_x = 0.2 m > lost_task = 0.05 m" in det
+    # an error outside the window does not count; a non-finite value anywhere diverges
+    q2 = q_ref.copy()
+    q2[t > 16] = 5.0
+    assert run_status(replace(res, q=q2))[0] == "ok"
+    q2[180, 0] = np.nan
+    st, det = run_status(replace(res, q=q2))
+    assert st == "diverged" and "t = 18" in det
+
+
+def test_limit_ratios_and_violations(grid):
+    from dataclasses import replace
+
+    from smcarm.metrics import run_status
+
+    t, _ = grid
+    z = np.zeros((len(t), 2))
+    tau = z.copy()
+    tau[3] = [-30.0, 5.0]       # before the window: a limit holds over the whole run
+    dq = z.copy()
+    dq[50, 1] = 1.5
+    res = _result(t, z, z, tau=tau, dq=dq)
+    m = res.metrics()
+    assert np.isnan(m["tau_over"]) and np.isnan(m["dq_over"])  # no limits declared
+    lim = replace(res, torque_limit=np.array([20.0, 10.0]), velocity_limit=np.array([2.0, 1.0]))
+    m = lim.metrics()
+    assert m["tau_over"] == 1.5 and m["dq_over"] == 1.5
+    st, det = run_status(lim)
+    assert st == "ok"
+    assert "torque 1.5x its limit (joint 1, t = 0.3 s)" in det
+    assert "velocity 1.5x its limit (joint 2, t = 5 s)" in det
+    within = replace(res, torque_limit=np.array([40.0, 10.0]), velocity_limit=np.array([2.0, 2.0]))
+    assert within.metrics()["tau_over"] == 0.75 and run_status(within) == ("ok", "")
+
+
+def test_ctc_with_vanishing_gains_is_lost_not_ok():
+    """The issue's case: kp = kd = 1e-9 over 3 s falls away from the reference (q2 ≈ −500 rad)
+    without tripping the divergence bound; its status says lost."""
+    sc = smcarm.paper_scenario(1, "ctc").with_gains(kp=1e-9, kd=1e-9).with_sim(t_end=3.0)
+    sc = dataclasses.replace(sc, window=(1.0, 3.0))
+    res = smcarm.simulate(sc)
+    assert abs(res.q[-1, 1]) > 100
+    assert res.status == "lost" and "lost_joint = 0.1 rad" in res.status_detail

@@ -205,3 +205,33 @@ def test_unknown_shipped_and_paper_case():
         smcarm.paper_scenarios(3)
     with pytest.raises(smcarm.ScenarioError, match="unknown controller"):
         smcarm.paper_scenario(1, "pid")
+
+
+def test_robot_limits_metrics_thresholds_and_saturate(doc):
+    doc["robot"]["torque_limit"] = [50, 20]
+    doc["robot"]["velocity_limit"] = 4
+    doc["metrics"]["lost_joint"] = 0.02
+    doc["metrics"]["lost_task"] = 0.01
+    doc["simulation"]["saturate"] = True
+    sc = smcarm.scenarios_from_dict(doc, SRC)[0]
+    np.testing.assert_array_equal(sc.plant.model.torque_limit, [50.0, 20.0])
+    np.testing.assert_array_equal(sc.nominal.velocity_limit, [4.0, 4.0])
+    assert sc.lost == (0.02, 0.01) and sc.sim.saturate is True
+
+
+@pytest.mark.parametrize("path,value,field,words", [
+    (("robot", "torque_limit"), [50, -1], "robot.torque_limit", ("> 0", "-1.0")),
+    (("robot", "velocity_limit"), [1, 2, 3], "robot.velocity_limit", ("list of 2",)),
+    (("metrics", "lost_joint"), 0, "metrics.lost_joint", ("(0,",)),
+    (("simulation", "saturate"), "yes", "simulation.saturate", ("true or false",)),
+    (("simulation", "saturate"), True, "simulation.saturate", ("torque limits",)),
+])
+def test_limit_and_status_fields_are_checked(doc, path, value, field, words):
+    doc[path[0]][path[1]] = value
+    _assert_names(_error(doc), field, *words)
+
+
+def test_default_lost_thresholds(doc):
+    from smcarm.metrics import DEFAULT_LOST
+
+    assert smcarm.scenarios_from_dict(doc, SRC)[0].lost == DEFAULT_LOST == (0.1, 0.05)

@@ -212,3 +212,47 @@ def test_divergence_on_non_finite_torque(case1_scenarios):
     with pytest.raises(smcarm.SimulationDiverged, match="diverged at t = 0.0000") as ei:
         smcarm.simulate(sc)
     np.testing.assert_array_equal(ei.value.q, sc.reference.sample([0.0])[0][0])
+
+
+def _limited(sc, limit, saturate):
+    import dataclasses
+
+    model = dataclasses.replace(sc.plant.model, torque_limit=np.asarray(limit, float))
+    plant = dataclasses.replace(sc.plant, model=model)
+    nominal = dataclasses.replace(sc.nominal, torque_limit=model.torque_limit)
+    return dataclasses.replace(sc, plant=plant, nominal=nominal).with_sim(saturate=saturate)
+
+
+@pytest.mark.parametrize("key,period", [("smc", 0.0), ("biftsmc", 0.0), ("nftsmc", 2e-3)])
+def test_saturate_clips_the_torque_in_both_loops(case1_scenarios, key, period):
+    import dataclasses
+
+    limit = [40.0, 8.0]
+    base = case1_scenarios[key].with_sim(t_end=1.0, control_period=period)
+    free = smcarm.simulate(_limited(base, limit, False))
+    from smcarm.metrics import limit_ratios
+
+    assert limit_ratios(free)["tau_over"] > 1 and "torque" in free.status_detail
+    sat = smcarm.simulate(_limited(base, limit, True))
+    assert np.all(np.abs(sat.tau) <= np.asarray(limit))
+    assert np.any(np.abs(sat.tau) == np.asarray(limit))  # the clip was active
+    assert limit_ratios(sat)["tau_over"] <= 1.0 and "torque" not in sat.status_detail
+    assert not np.allclose(sat.q, free.q)
+    # the Python-path loop clips the same way
+    sc = _limited(base, limit, True)
+    m = dataclasses.replace(sc.plant.model, compiled=False)
+    py = dataclasses.replace(sc, plant=dataclasses.replace(sc.plant, model=m),
+                             nominal=dataclasses.replace(sc.nominal, compiled=False))
+    np.testing.assert_allclose(smcarm.simulate(py).tau, sat.tau, rtol=0, atol=1e-12)
+
+
+def test_saturate_off_leaves_the_run_bit_identical(case1_scenarios):
+    base = case1_scenarios["smc"].with_sim(t_end=0.5)
+    a = smcarm.simulate(base)
+    b = smcarm.simulate(_limited(base, [1e-3, 1e-3], False))
+    np.testing.assert_array_equal(a.tau, b.tau)
+
+
+def test_saturate_without_limits_is_refused(case1_scenarios):
+    with pytest.raises(smcarm.ScenarioError, match="simulation.saturate"):
+        smcarm.simulate(case1_scenarios["ctc"].with_sim(t_end=0.1, saturate=True))
