@@ -1,0 +1,78 @@
+"""Runs of several controllers (study.py): every run has a status row, and the console and the
+report say which runs are lost, diverged, failed or over a limit."""
+
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+from test_cli import short_case1
+
+from smcarm.cli import EXIT_DIVERGED, main
+from smcarm.report import markdown_table
+from smcarm.scenarios import load_scenarios
+from smcarm.study import compare
+
+
+def _vanishing_ctc(d):
+    d["controllers"]["ctc"] = {"kp": 1e-9, "kd": 1e-9}
+
+
+def test_lost_run_is_a_lost_row_with_one_warning_line(tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["run", str(short_case1(tmp_path, _vanishing_ctc)), "--out", str(out),
+                 "--quiet"]) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "warning" in err[0] and "CTC: lost" in err[0]
+    assert "lost_joint = 0.1 rad" in err[0]
+    rows = {r[0]: r for r in csv.reader((out / "metrics.csv").open())}
+    assert rows["CTC"][1] == "lost" and "RMS e_" in rows["CTC"][2]
+    assert float(rows["CTC"][rows["controller"].index("e_1")]) > 0.1  # measured, still written
+    assert all(rows[k][1] == "ok" for k in ("SMC", "NFTSMC", "BIFTSMC"))
+
+
+def test_limit_violation_says_so_in_row_report_and_console(tmp_path, capsys):
+    def limited(d):
+        d["robot"]["torque_limit"] = [30.0, 10.0]
+        d["controllers"] = {"smc": d["controllers"]["smc"]}
+
+    out = tmp_path / "out"
+    assert main(["run", str(short_case1(tmp_path, limited)), "--out", str(out), "--quiet"]) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "SMC: ok: torque" in err[0] and "x its limit" in err[0]
+    rows = list(csv.reader((out / "metrics.csv").open()))
+    r = dict(zip(rows[0], rows[1], strict=True))
+    assert float(r["tau_over"]) > 1 and "torque" in r["status_detail"]
+    comp = compare(load_scenarios(short_case1(tmp_path, limited)))
+    table = markdown_table(comp)
+    assert "| SMC | ok |" in table and "tau_over" in table
+
+
+def test_compare_keeps_every_controller_in_order_with_its_status(tmp_path):
+    def one_diverges(d):
+        _vanishing_ctc(d)
+        d["controllers"]["biftsmc"]["Lambda"] = 1e-3
+        d["plant"]["disturbance"]["sine"][0]["amplitude"] = [1e6, 1e6]
+
+    comp = compare(load_scenarios(short_case1(tmp_path, one_diverges)))
+    out = comp.outcomes()
+    assert [o[0] for o in out] == ["CTC", "SMC", "NFTSMC", "BIFTSMC"]
+    # a 1e6 N m push: the switching laws and CTC leave the bound; BIFTSMC stays inside it but
+    # 100 rad off the reference
+    assert all(o[1] == "diverged" and o[3] is None for o in out[:3])
+    assert out[3][1] == "lost" and out[3][3]["e_2"] > 10
+    table = markdown_table(comp)
+    assert "| CTC | diverged | - |" in table and "| BIFTSMC | lost |" in table
+    path = tmp_path / "m.csv"
+    comp.write_csv(path)
+    rows = list(csv.reader(path.open()))
+    assert [r[1] for r in rows[1:]] == [o[1] for o in out]
+    assert not any(np.isnan(float(x)) for r in rows[1:] for x in r[3:-2] if x)
+
+
+def test_diverging_run_exit_status(tmp_path):
+    def blow_up(d):
+        d["plant"]["disturbance"]["sine"][0]["amplitude"] = [1e6, 1e6]
+
+    assert main(["run", str(short_case1(tmp_path, blow_up)), "--out", str(tmp_path / "o"),
+                 "--quiet"]) == EXIT_DIVERGED
