@@ -6,12 +6,12 @@ from __future__ import annotations
 import csv
 
 import numpy as np
-from test_cli import short_case1
 
 from smcarm.cli import EXIT_DIVERGED, main
 from smcarm.report import markdown_table
 from smcarm.scenarios import load_scenarios
 from smcarm.study import compare
+from test_cli import short_case1
 
 
 def _vanishing_ctc(d):

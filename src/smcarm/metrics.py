@@ -116,8 +116,8 @@ def run_status(result) -> tuple[str, str]:
 
     ``diverged`` if ``q``, ``q̇`` or ``τ`` holds a non-finite value; ``lost`` if a window RMS
     error exceeds ``result.lost`` (joint space, then task space); else ``ok``. The window is
-    ``result.window`` cut at the end of the run (the whole run if nothing of it is left). The detail names
-    the worst error against its threshold and every limit the run exceeded.
+    ``result.window`` cut at the end of the run (the whole run if nothing of it is left). The
+    detail names the worst error against its threshold and every limit the run exceeded.
 
     Returns
     -------
