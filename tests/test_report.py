@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from smcarm.plots import plot_comparison, torque_figure
-from smcarm.report import ordering_check, paper_comparison_table
+from smcarm.report import markdown_table, ordering_check, paper_comparison_table
 from smcarm.result import Result
 from smcarm.study import Comparison
 
@@ -53,3 +53,17 @@ def test_figures_scale_to_seven_joints(tmp_path):
     assert (tmp_path / "grid.png").stat().st_size > 20_000
     fig = torque_figure(res, path=tmp_path / "tau.png")
     assert sum(1 for a in fig.axes if a.get_ylabel().startswith("τ")) == 7
+
+
+def test_table_shows_every_status_and_notes_the_failed_runs():
+    from smcarm.report import status_notes
+
+    c = _comparison({"CTC": 1e-3, "SMC": 0.5})
+    c.results[1].status, c.results[1].status_detail = "lost", "RMS e_1 = 0.5 rad > lost_joint"
+    c.failed.append(("NFTSMC", "diverged", "simulation diverged at t = 1 s"))
+    table = markdown_table(c)
+    assert "| controller | status |" in table
+    assert "| CTC | ok |" in table and "| SMC | lost |" in table
+    assert "| NFTSMC | diverged | - |" in table
+    notes = "\n".join(status_notes(c))
+    assert "SMC: lost" in notes and "NFTSMC: diverged" in notes and "CTC" not in notes

@@ -75,7 +75,10 @@ def write_reproduce_report(path: Path, comps: dict, figures: dict) -> None:
            "Both cases of Section IV simulated with smcarm (fixed-step Dormand-Prince 5, "
            "1 ms, continuous-time controllers). RMS errors over t in [1, 15] s (Eq. (51)); "
            "`tau_max` is the peak |torque| over the run, `tv_tau` the total variation of the "
-           "torque over the window (chattering). Units: m, rad, rad/s, N m.", ""]
+           "torque over the window (chattering). Units: m, rad, rad/s, N m. `status`: ok, "
+           "lost (a window RMS error above the scenario's lost_joint / lost_task), diverged or "
+           "error; `tau_over` / `dq_over` are the peaks over the robot's limits ('-': none "
+           "declared).", ""]
     for c, comp in comps.items():
         table = "table3.csv" if c == 1 else "table5.csv"
         out += [f"## Case {c} ({table})", ""]
