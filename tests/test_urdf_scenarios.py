@@ -22,6 +22,8 @@ def test_paper_case1_urdf_matches_closed_form(case1_results):
         a, b = case1_results[key].metrics(), smcarm.simulate(sc).metrics()
         assert list(a) == list(b)
         for col, v in a.items():
+            if col in ("tau_over", "dq_over"):
+                continue  # the limits' ratios: a URDF declares limits, the closed form none
             rel = abs(b[col] - v) / abs(v)
             assert rel < (5e-7 if key == "ctc" else 1e-2), (key, col, v, b[col])
 
