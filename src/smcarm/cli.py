@@ -1,7 +1,7 @@
 """Command-line interface: argument parsing and exit codes only.
 
 Exit status: 0 success; 2 bad input (one line on stderr naming the file and field); 3 a run
-diverged (the others are written, the message gives the time and state).
+diverged or failed (every row is written, the message gives the time and state).
 """
 
 from __future__ import annotations
@@ -91,15 +91,11 @@ def main(argv: list[str] | None = None) -> int:
 def _report_diverged(comps) -> int:
     """One stderr line per run that is not a plain ok (lost, diverged, error, over a limit);
     exit status 3 if a run diverged or failed."""
-    bad = False
+    comps = list(comps)
     for c in comps:
-        for lab, st, det, _ in c.outcomes():
-            if st != "ok" or det:
-                kind = "warning: " if st in ("ok", "lost") else ""
-                print(f"smcarm: {kind}{c.name}/{lab}: {st}" + (f": {det}" if det else ""),
-                      file=sys.stderr)
-            bad = bad or st in ("diverged", "error")
-    return EXIT_DIVERGED if bad else 0
+        for line in c.status_lines():
+            print(f"smcarm: {line}", file=sys.stderr)
+    return EXIT_DIVERGED if any(c.failed_runs for c in comps) else 0
 
 
 def _dispatch(args) -> int:

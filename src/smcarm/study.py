@@ -69,10 +69,16 @@ class Comparison:
         return [(lab, *done[lab]) for lab in order if lab in done]
 
     def status_lines(self) -> list[str]:
-        """One console line per run that is not a plain ``ok`` (lost, diverged, error, or over
-        a limit)."""
-        return [f"{self.name}/{lab}: {st}" + (f": {det}" if det else "")
+        """One console line per run that is not a plain ``ok``: a warning for a lost run or a
+        run over a limit, the reason for a diverged or failed one."""
+        return [("warning: " if st in ("ok", "lost") else "") + f"{self.name}/{lab}: {st}"
+                + (f": {det}" if det else "")
                 for lab, st, det, _ in self.outcomes() if st != "ok" or det]
+
+    @property
+    def failed_runs(self) -> bool:
+        """Whether a run diverged or failed (the CLI's exit status 3)."""
+        return bool(self.failed)
 
     def write_csv(self, path: Path, columns: list[str] | None = None) -> None:
         """``metrics.csv``: ``controller, status, status_detail`` then the metrics; a run that
