@@ -1,8 +1,9 @@
 """Command-line interface: argument parsing and exit codes only.
 
 Exit status: 0 success; 2 bad input (one line on stderr naming the file and field); 3 a run
-diverged (the others are written, the message gives the time and state); 4 a Monte Carlo worker
-process died (e.g. killed for memory): the campaign folder is kept and ``--resume`` finishes it.
+diverged or failed (every row is written, the message gives the time and state); 4 a
+Monte Carlo worker process died (e.g. killed for memory): the campaign folder is kept and
+``--resume`` finishes it.
 """
 
 from __future__ import annotations
@@ -106,10 +107,13 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _report_diverged(comps) -> int:
-    bad = [d for c in comps for d in c.diverged]
-    for d in bad:
-        print(f"smcarm: {d}", file=sys.stderr)
-    return EXIT_DIVERGED if bad else 0
+    """One stderr line per run that is not a plain ok (lost, diverged, error, over a limit);
+    exit status 3 if a run diverged or failed."""
+    comps = list(comps)
+    for c in comps:
+        for line in c.status_lines():
+            print(f"smcarm: {line}", file=sys.stderr)
+    return EXIT_DIVERGED if any(c.failed_runs for c in comps) else 0
 
 
 def _figures(args) -> dict:
@@ -141,10 +145,14 @@ def _dispatch(args) -> int:
                            workers=args.workers, resume=args.resume, scheduler=args.scheduler,
                            controllers=ctrl, progress=not args.quiet, chunk=args.chunk,
                            **_figures(args))
+        from .montecarlo import SUCCESS_MEANING
+
         for s in res["summary"]:
             print(f"{s['controller']:8s} success {float(s['success_rate'] or 0):6.1%}  "
-                  f"median e_1 {s.get('e_1_median', '-')}  median tv_tau "
+                  f"(ok {s['ok']}, lost {s['lost']}, diverged {s['diverged']}, error "
+                  f"{s['error']})  median e_1 {s.get('e_1_median', '-')}  median tv_tau "
                   f"{s.get('tv_tau_median', '-')}")
+        print(SUCCESS_MEANING)
         print(f"wrote {args.out}/runs.csv, summary.csv, mc_errors and mc_torque figures, "
               "run.json, scenario.toml")
         return 0

@@ -119,8 +119,10 @@ class Controller:
             raise ScenarioError("a Controller needs a sampled scenario "
                                 "(simulation.control_period > 0)", scenario.source,
                                 "simulation.control_period")
-        return cls(scenario.law, scenario.gains, scenario.nominal, P, scenario.deployment,
-                   scenario.reference)
+        from .simulator import controller_deployment
+
+        return cls(scenario.law, scenario.gains, scenario.nominal, P,
+                   controller_deployment(scenario), scenario.reference)
 
     @property
     def n(self) -> int:

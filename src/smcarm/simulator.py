@@ -21,13 +21,15 @@ cannot compile run the same loop as plain Python.
 from __future__ import annotations
 
 from collections import OrderedDict
+from dataclasses import replace
 
 import numpy as np
 
 from .engine.cache import call
 from .errors import ScenarioError, SimulationDiverged
 from .integrators import TABLEAUX
-from .plant import Disturbance
+from .metrics import DEFAULT_LOST
+from .plant import clear_basis_cache
 from .result import Result
 
 #: A state beyond these magnitudes counts as diverged (rad, rad/s).
@@ -71,28 +73,6 @@ def _cached(cache: OrderedDict, obj, key: tuple, make):
     return val
 
 
-_BASIS_CACHE: OrderedDict = OrderedDict()
-
-
-def _disturbance_samples(disturbance, t_stage: np.ndarray, grid: tuple) -> np.ndarray:
-    """``τ_d`` at the stage times. For a sum of sinusoids the unit terms ``sin(ω t + φ)`` are
-    cached by frequency and phase, so Monte Carlo draws of the amplitudes or the offset cost a
-    weighted sum instead of new sines."""
-    if not isinstance(disturbance, Disturbance):
-        return disturbance(t_stage)
-    f, ph = disturbance.frequency, disturbance.phase
-    key = (f.shape, f.tobytes(), ph.tobytes()) + grid
-    basis = _BASIS_CACHE.get(key)
-    if basis is None:
-        basis = np.sin(t_stage[:, None, None] * f + ph)          # (M, K, n)
-        _BASIS_CACHE[key] = basis
-        while len(_BASIS_CACHE) > _EXO_CACHE_SIZE:
-            _BASIS_CACHE.popitem(last=False)
-    else:
-        _BASIS_CACHE.move_to_end(key)
-    return np.einsum("mkn,kn->mn", basis, disturbance.amplitude) + disturbance.offset
-
-
 def exogenous_signals(reference, disturbance, t: np.ndarray, dt: float, tab) -> tuple:
     """Reference ``(q, q̇, q̈)`` and disturbance at every stage time of every step.
 
@@ -116,7 +96,9 @@ def exogenous_signals(reference, disturbance, t: np.ndarray, dt: float, tab) -> 
         return np.stack([qr, dqr, ddqr], axis=1).reshape(len(t), tab.stages, 3, n)
 
     def make_dist():
-        d = _disturbance_samples(disturbance, stages(), grid)
+        # the plant's own evaluation path (sines, steps, offset; its sine cache behind it)
+        sample = getattr(disturbance, "sample", None)
+        d = sample(stages(), key=grid) if sample is not None else disturbance(stages())
         return np.ascontiguousarray(d.reshape(len(t), tab.stages, d.shape[-1]))
 
     ref = _cached(_REF_CACHE, reference, (id(reference),) + grid, make_ref)
@@ -128,7 +110,20 @@ def clear_signal_cache() -> None:
     """Forget the cached reference/disturbance samples (see :func:`exogenous_signals`)."""
     _REF_CACHE.clear()
     _DIST_CACHE.clear()
-    _BASIS_CACHE.clear()
+    clear_basis_cache()
+
+
+def torque_cap(scenario) -> np.ndarray:
+    """Per-joint clip of the applied torque: the model's ``torque_limit`` when
+    ``[simulation] saturate`` is on, else ``inf`` (no clip)."""
+    model = scenario.plant.model
+    n = scenario.plant.n
+    if not getattr(scenario.sim, "saturate", False):
+        return np.full(n, np.inf)
+    if model.torque_limit is None:
+        raise ScenarioError("saturate = true needs the robot's torque limits (robot.torque_limit "
+                            "or the URDF's effort limits)", scenario.source, "simulation.saturate")
+    return np.broadcast_to(np.asarray(model.torque_limit, float), (n,)).copy()
 
 
 def run_loop(law, model, *args) -> int:
@@ -136,6 +131,81 @@ def run_loop(law, model, *args) -> int:
     :mod:`smcarm.engine.template`): compiled when Numba can compile the kernels, else the
     Python-path fallback, announced once per pair."""
     return call("loop", model.mass_matrix_kernel, model.bias_kernel, law, *args)
+
+
+def controller_deployment(scenario):
+    """The ``[deployment]`` a sampled controller of ``scenario`` runs with: the scenario's, with
+    ``[simulation] saturate`` folded into its torque limit (the actuator then clips, and the
+    anti-windup sees it, in the simulator and in :class:`smcarm.Controller` alike)."""
+    dep = scenario.deployment
+    if not getattr(scenario.sim, "saturate", False):
+        return dep
+    n = scenario.plant.n
+    cap = np.minimum(torque_cap(scenario), np.broadcast_to(
+        np.asarray(dep.torque_limit, float), (n,)))
+    return replace(dep, torque_limit=cap)
+
+
+def _run(scenario) -> tuple[dict, np.ndarray, np.ndarray]:
+    """The closed loop of :func:`simulate`: its records ``T_*`` (``q``, ``dq``, ``z``, ``tau``,
+    ``qdd``, ``fric``, ``dist``), the time grid and the reference samples."""
+    sc = scenario
+    opt = sc.sim
+    tab = TABLEAUX[opt.method]
+    t = time_grid(opt.t_end, opt.dt)
+    nsteps = len(t) - 1
+    hold = 0
+    if opt.control_period > 0:
+        hold = int(round(opt.control_period / opt.dt))
+        if hold < 1 or abs(hold * opt.dt - opt.control_period) > 1e-9:
+            raise ScenarioError(f"control_period = {opt.control_period} s must be a whole "
+                                f"multiple of dt = {opt.dt} s", field="simulation.control_period")
+    n = sc.plant.n
+    dep = controller_deployment(sc) if hold else sc.deployment
+    if dep.active and hold == 0:
+        raise ScenarioError("deployment options need a sampled controller "
+                            "(simulation.control_period > 0)", field="deployment")
+    dep_i, dep_f = dep.pack(n, opt.control_period)
+    noise = dep.noise(n, nsteps // hold + 1 if hold else 1)
+    ref, dist = exogenous_signals(sc.reference, sc.plant.disturbance, t, opt.dt, tab)
+    q0 = ref[0, 0, 0] + sc.q0_offset
+    dq0 = ref[0, 0, 1] * 0.0 + sc.dq0
+    z0 = sc.law.initial_state(n)
+    rec = {k: np.full((len(t), n), np.nan) for k in ("q", "dq", "tau", "qdd", "fric", "dist")}
+    rec["z"] = np.full((len(t), len(z0)), np.nan)
+    model, nominal = sc.plant.model, sc.nominal
+    if model.mass_matrix_kernel is not nominal.mass_matrix_kernel:
+        raise ScenarioError("the nominal model must be a re-parameterisation of the plant's",
+                            field="nominal")
+    scale = _exact_scale(model, nominal, sc.nominal_scale)
+    # the plant's friction object gives the loops their coefficients (friction_kernel evaluates)
+    fric = sc.plant.friction.as_array()
+    status = run_loop(sc.law, model, q0, dq0, z0, opt.dt, nsteps, tab.A, tab.b, tab.c, ref,
+                      dist, model.params, nominal.params, scale, fric, sc.gains,
+                      sc.law.work_size(n), hold, dep_i, dep_f, noise,
+                      torque_cap(sc) if hold == 0 else np.full(n, np.inf),
+                      DIVERGENCE_BOUND[0], DIVERGENCE_BOUND[1], rec["q"], rec["dq"], rec["z"],
+                      rec["tau"], rec["qdd"], rec["fric"], rec["dist"])
+    if status >= 0:
+        k = max(status - 1, 0)
+        raise SimulationDiverged(t[k], rec["q"][k], rec["dq"][k],
+                                 label=f"{sc.name}/{sc.law.label}")
+    return rec, t, ref
+
+
+def applied_plant_terms(scenario) -> dict[str, np.ndarray]:
+    """Run ``scenario`` and return what its closed loop applied at each sample time.
+
+    Returns
+    -------
+    dict
+        ``t`` (N,) and, shape (N, n): ``q``, ``dq``, ``tau``, ``qdd``, and ``fric``, ``dist``:
+        ``F(q̇)`` and ``τ_d(t)`` as they entered the plant's equation ``M q̈ = τ − h − F − τ_d``,
+        recorded inside the loop. They equal ``plant.friction(dq)`` and ``plant.disturbance(t)``
+        (tests/test_plant.py).
+    """
+    rec, t, _ = _run(scenario)
+    return {"t": t, **rec}
 
 
 def simulate(scenario) -> Result:
@@ -151,7 +221,8 @@ def simulate(scenario) -> Result:
     Result
         Arrays sampled every ``dt`` (rows = times): ``t``, ``q``, ``dq``, ``q_ref``, ``dq_ref``,
         ``ddq_ref``, ``tau``, ``qdd``, ``z``, and task-space ``x``, ``x_ref`` when the reference
-        is a task-space one.
+        is a task-space one; ``status`` (``ok`` or ``lost``) and ``status_detail`` from
+        :func:`smcarm.metrics.run_status`.
 
     Raises
     ------
@@ -159,52 +230,20 @@ def simulate(scenario) -> Result:
         If the state stops being finite or leaves the bounds ``DIVERGENCE_BOUND``; carries the
         time and state of the last good sample.
     """
+    from .metrics import run_status
+
     sc = scenario
-    opt = sc.sim
-    tab = TABLEAUX[opt.method]
-    t = time_grid(opt.t_end, opt.dt)
-    nsteps = len(t) - 1
-    hold = 0
-    if opt.control_period > 0:
-        hold = int(round(opt.control_period / opt.dt))
-        if hold < 1 or abs(hold * opt.dt - opt.control_period) > 1e-9:
-            raise ScenarioError(f"control_period = {opt.control_period} s must be a whole "
-                                f"multiple of dt = {opt.dt} s", field="simulation.control_period")
-    n = sc.plant.n
-    dep = sc.deployment
-    if dep.active and hold == 0:
-        raise ScenarioError("deployment options need a sampled controller "
-                            "(simulation.control_period > 0)", field="deployment")
-    dep_i, dep_f = dep.pack(n, opt.control_period)
-    noise = dep.noise(n, nsteps // hold + 1 if hold else 1)
-    ref, dist = exogenous_signals(sc.reference, sc.plant.disturbance, t, opt.dt, tab)
-    q0 = ref[0, 0, 0] + sc.q0_offset
-    dq0 = ref[0, 0, 1] * 0.0 + sc.dq0
-    z0 = sc.law.initial_state(n)
-    T_q = np.full((len(t), n), np.nan)
-    T_dq, T_tau, T_qdd = T_q.copy(), T_q.copy(), T_q.copy()
-    T_z = np.full((len(t), len(z0)), np.nan)
-    model, nominal = sc.plant.model, sc.nominal
-    if model.mass_matrix_kernel is not nominal.mass_matrix_kernel:
-        raise ScenarioError("the nominal model must be a re-parameterisation of the plant's",
-                            field="nominal")
-    scale = _exact_scale(model, nominal, sc.nominal_scale)
-    fric = sc.plant.friction.as_array()
-    tau_limit = np.full(n, np.inf)
-    if getattr(opt, "saturate", False) and getattr(model, "torque_limit", None) is not None:
-        tau_limit = np.broadcast_to(np.asarray(model.torque_limit, float), (n,)).copy()
-    status = run_loop(sc.law, model, q0, dq0, z0, opt.dt, nsteps, tab.A, tab.b, tab.c, ref,
-                      dist, model.params, nominal.params, scale, fric, sc.gains,
-                      sc.law.work_size(n), hold, dep_i, dep_f, noise, tau_limit,
-                      DIVERGENCE_BOUND[0], DIVERGENCE_BOUND[1], T_q, T_dq, T_z, T_tau, T_qdd)
-    if status >= 0:
-        k = max(status - 1, 0)
-        raise SimulationDiverged(t[k], T_q[k], T_dq[k], label=f"{sc.name}/{sc.law.label}")
+    rec, t, ref = _run(sc)
+    model = sc.plant.model
     x = x_ref = None
     if hasattr(sc.reference, "task") and model.fk is not None:
-        x = model.fk(T_q, model.params)
+        x = model.fk(rec["q"], model.params)
         x_ref = sc.reference.task(t)
-    return Result(t=t, q=T_q, dq=T_dq, q_ref=ref[:, 0, 0].copy(), dq_ref=ref[:, 0, 1].copy(),
-                  ddq_ref=ref[:, 0, 2].copy(), tau=T_tau, qdd=T_qdd, z=T_z, x=x, x_ref=x_ref,
-                  controller=sc.law.label, scenario=sc.name, window=sc.window,
-                  task_labels=model.task_labels)
+    res = Result(t=t, q=rec["q"], dq=rec["dq"], q_ref=ref[:, 0, 0].copy(),
+                 dq_ref=ref[:, 0, 1].copy(), ddq_ref=ref[:, 0, 2].copy(), tau=rec["tau"],
+                 qdd=rec["qdd"], z=rec["z"], x=x, x_ref=x_ref, controller=sc.law.label,
+                 scenario=sc.name, window=sc.window, task_labels=model.task_labels,
+                 lost=getattr(sc, "lost", None) or DEFAULT_LOST,
+                 torque_limit=model.torque_limit, velocity_limit=model.velocity_limit)
+    res.status, res.status_detail = run_status(res)
+    return res

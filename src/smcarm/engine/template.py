@@ -102,16 +102,24 @@ def plant_acceleration(dqs, tau, Mt, ht, fric, dist, fr, rhs, qdd):
 
 @jit
 def saturate(tau, tau_limit):
-    """Clip ``τ`` at ``±tau_limit`` (the continuous mode's optional saturation)."""
-    for i in range(tau.shape[0]):
-        tau[i] = min(max(tau[i], -tau_limit[i]), tau_limit[i])
+    """Clip ``τ`` at ``±tau_limit`` (the continuous mode's ``[simulation] saturate``)."""
+    for i in range(tau.shape[0]):  # comparisons, not min/max: a NaN torque stays NaN
+        if tau[i] > tau_limit[i]:
+            tau[i] = tau_limit[i]
+        elif tau[i] < -tau_limit[i]:
+            tau[i] = -tau_limit[i]
 
 
 @jit
 def loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, fric, gains,
-         wsize, hold, dep_i, dep_f, noise, tau_limit, qmax, dqmax, T_q, T_dq, T_z, T_tau, T_qdd):
+         wsize, hold, dep_i, dep_f, noise, tau_limit, qmax, dqmax, T_q, T_dq, T_z, T_tau, T_qdd,
+         T_fric, T_dist):
     """Fixed-step closed loop; fills the ``T_*`` records and returns the index of the first
     non-finite or out-of-bound step (``-1`` when the run completed).
+
+    ``T_fric`` and ``T_dist`` record the friction ``F(q̇)`` and the disturbance ``τ_d`` that
+    entered the plant's equation at each sample (stage 0), so that tests can hold them to the
+    plant objects' own values.
 
     ``hold = 0``: continuous controller, evaluated in every stage, its states in the ODE state
     ``x = [q, q̇, z]``. ``hold = m``: sampled controller every ``m`` steps (zero-order hold); the
@@ -210,6 +218,8 @@ def loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, f
                     T_dq[k, i] = dqs[i]
                     T_tau[k, i] = tau[i]
                     T_qdd[k, i] = qdd[i]
+                    T_fric[k, i] = fr[i]
+                    T_dist[k, i] = dist[k, 0, i]
                 for m in range(nz):
                     T_z[k, m] = zs[m]
                 if sample and nz > 0:
