@@ -36,10 +36,10 @@ def _call_torque(law, e, de, qdd_ref, z, Mh, hh, g, t=0.3):
 # ---- registry and packing -------------------------------------------------------------------
 
 def test_registry_order_and_lookup():
-    assert list(REGISTRY) == ["ctc", "smc", "nftsmc", "biftsmc"]
+    assert list(REGISTRY)[:7] == ["ctc", "smc", "nftsmc", "biftsmc", "asmc", "abiftsmc", "pid"]
     assert get_law("BIFTSMC") is biftsmc.LAW
     with pytest.raises(ScenarioError, match="unknown controller"):
-        get_law("pid")
+        get_law("pd")
 
 
 def test_pack_scalar_list_and_defaults():

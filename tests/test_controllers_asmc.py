@@ -38,7 +38,7 @@ def _nominal(rng):
 def test_torque_formula_with_applied_gain_clipped(rng):
     """τ = M̂ (q̈_ref − c ė − (min(Ξ0 + z, Ξ_max) + ν) sgn(ė + c e)) + ĥ, per-joint gains."""
     g = asmc.LAW.pack({**GAINS, "c": [5.0, 3.0], "Xi0": [18.0, 2.0], "Xi_max": [30.0, 25.0]}, N)
-    for trial in range(20):
+    for _ in range(20):
         Mh, hh = _nominal(rng)
         e, de, ddr = rng.normal(size=(3, N))
         z = rng.uniform(0.0, 40.0, N)  # some above Ξ_max − Ξ0
