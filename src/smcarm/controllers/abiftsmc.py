@@ -100,5 +100,5 @@ def _derive(g):
 
 
 LAW = ControlLaw("abiftsmc", "ABIFTSMC", PARAMS, STATES, torque, zdot,
-                 "Eqs. (17)-(40) with Λ adapted (Remark 2), σ-modification and projection",
+                 "Eqs. (17)-(40), Λ adapted (Remark 2)",
                  derive=_derive, derived=DERIVED, work_per_joint=len(WORK))

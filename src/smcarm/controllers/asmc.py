@@ -10,8 +10,7 @@ Per joint ``i``:
   ``σ > 0`` is the σ-modification (leakage, Ioannou and Sun 1996), here towards the prior
   ``Ξ0`` rather than towards 0, as in the adaptive BIFTSMC: it keeps ``Ξ̂`` bounded when ``s``
   never reaches zero (noise, sampling), and ``Ξ̂`` never falls below ``Ξ0``. ``Ξ0 = 0`` gives
-  the classic leakage ``−σ Ξ̂`` (leaking to 0 loses accuracy on paper case 2,
-  docs/extensions.md);
+  the classic leakage ``−σ Ξ̂`` (docs/extensions.md compares the two starts);
 * projection onto ``Ξ̂ ≤ Ξ_max`` (Ioannou and Sun 1996): ``Ξ̂̇ = 0`` when
   ``Ξ̂ ≥ Ξ_max`` and the update would increase it. A fixed-step integrator can still carry the
   state one step past ``Ξ_max``; the gain the torque applies is clipped to ``Ξ_max``, so the
@@ -82,4 +81,4 @@ def zdot(t, e, de, qdd_ref, qdd, z, g, w, out):
 
 
 LAW = ControlLaw("asmc", "ASMC", PARAMS, STATES, torque, zdot,
-                 "Eq. (43) with Huang et al. (2008) adaptation, σ-modification and projection")
+                 "Eq. (43), Ξ adapted (Huang et al. 2008)")
