@@ -106,7 +106,7 @@ BAD_INPUTS = [
     ("negative gain", lambda d: _bad(d, ["controllers", "smc", "c"], -5), "controllers.smc.c"),
     ("wrong length", lambda d: _bad(d, ["controllers", "ctc", "kp"], [1, 2, 3]),
      "controllers.ctc.kp"),
-    ("unknown controller", lambda d: d["controllers"].update(pid={"kp": 1}), "controllers.pid"),
+    ("unknown controller", lambda d: d["controllers"].update(lqr={"kp": 1}), "controllers.lqr"),
     ("unreachable path", lambda d: _bad(d, ["reference", "radius"], 0.5), "reference"),
 ]
 

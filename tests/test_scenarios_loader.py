@@ -109,8 +109,8 @@ def test_unknown_gain_name(doc):
 
 
 def test_unknown_controller(doc):
-    doc["controllers"]["pid"] = {"kp": 1.0}
-    _assert_names(_error(doc), "controllers.pid", "unknown controller", "'pid'")
+    doc["controllers"]["lqr"] = {"kp": 1.0}
+    _assert_names(_error(doc), "controllers.lqr", "unknown controller", "'lqr'")
 
 
 def test_missing_reference(doc):
@@ -204,4 +204,4 @@ def test_unknown_shipped_and_paper_case():
     with pytest.raises(smcarm.ScenarioError, match="cases 1 and 2"):
         smcarm.paper_scenarios(3)
     with pytest.raises(smcarm.ScenarioError, match="unknown controller"):
-        smcarm.paper_scenario(1, "pid")
+        smcarm.paper_scenario(1, "lqr")
