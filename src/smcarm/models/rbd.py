@@ -125,32 +125,26 @@ def _transforms(q, p, E, r):
     """
     nb = q.shape[0]
     s = 4 + N_DYN * nb
-    RJ = np.empty((3, 3))
     for i in range(nb):
         o = s + N_JOINT * i
         a0, a1, a2 = p[o + 2], p[o + 3], p[o + 4]
         if p[o + 1] == REVOLUTE:
             c, sn = np.cos(q[i]), np.sin(q[i])
             t = 1.0 - c
-            RJ[0, 0] = c + t * a0 * a0
-            RJ[0, 1] = t * a0 * a1 - sn * a2
-            RJ[0, 2] = t * a0 * a2 + sn * a1
-            RJ[1, 0] = t * a0 * a1 + sn * a2
-            RJ[1, 1] = c + t * a1 * a1
-            RJ[1, 2] = t * a1 * a2 - sn * a0
-            RJ[2, 0] = t * a0 * a2 - sn * a1
-            RJ[2, 1] = t * a1 * a2 + sn * a0
-            RJ[2, 2] = c + t * a2 * a2
+            j00, j01, j02 = c + t * a0 * a0, t * a0 * a1 - sn * a2, t * a0 * a2 + sn * a1
+            j10, j11, j12 = t * a0 * a1 + sn * a2, c + t * a1 * a1, t * a1 * a2 - sn * a0
+            j20, j21, j22 = t * a0 * a2 - sn * a1, t * a1 * a2 + sn * a0, c + t * a2 * a2
             pj0 = pj1 = pj2 = 0.0
         else:
-            for u in range(3):
-                for w in range(3):
-                    RJ[u, w] = 1.0 if u == w else 0.0
+            j00, j01, j02 = 1.0, 0.0, 0.0
+            j10, j11, j12 = 0.0, 1.0, 0.0
+            j20, j21, j22 = 0.0, 0.0, 1.0
             pj0, pj1, pj2 = a0 * q[i], a1 * q[i], a2 * q[i]
         for u in range(3):
             ru0, ru1, ru2 = p[o + 5 + 3 * u], p[o + 6 + 3 * u], p[o + 7 + 3 * u]
-            for w in range(3):
-                E[i, w, u] = ru0 * RJ[0, w] + ru1 * RJ[1, w] + ru2 * RJ[2, w]  # (R_T R_J)ᵀ
+            E[i, 0, u] = ru0 * j00 + ru1 * j10 + ru2 * j20        # E = (R_T R_J)ᵀ
+            E[i, 1, u] = ru0 * j01 + ru1 * j11 + ru2 * j21
+            E[i, 2, u] = ru0 * j02 + ru1 * j12 + ru2 * j22
             r[i, u] = p[o + 14 + u] + ru0 * pj0 + ru1 * pj1 + ru2 * pj2
 
 
@@ -230,19 +224,22 @@ def _inertia_back(E, r, i, I, dst):
     I[dst, 3] += z2
     # a× b× = b aᵀ − (a·b) 1, so −r×y× − z×r× = (r·y + z·r) 1 − y rᵀ − r zᵀ
     d = r0 * y0 + r1 * y1 + r2 * y2 + z0 * r0 + z1 * r1 + z2 * r2
-    yv = (y0, y1, y2)
-    rv = (r0, r1, r2)
-    zv = (z0, z1, z2)
     for u in range(3):
+        # column u of Ī E, then (Eᵀ Ī E)[w, u] = E[:, w] · (Ī E)[:, u]
+        e0, e1, e2 = E[i, 0, u], E[i, 1, u], E[i, 2, u]
+        t0 = I[i, 4] * e0 + I[i, 5] * e1 + I[i, 6] * e2
+        t1 = I[i, 7] * e0 + I[i, 8] * e1 + I[i, 9] * e2
+        t2 = I[i, 10] * e0 + I[i, 11] * e1 + I[i, 12] * e2
+        ru = r0 if u == 0 else (r1 if u == 1 else r2)
+        zu = z0 if u == 0 else (z1 if u == 1 else z2)
         for w in range(3):
-            acc = 0.0  # (Eᵀ Ī E)[u, w]
-            for k in range(3):
-                acc += E[i, k, u] * (I[i, 4 + 3 * k] * E[i, 0, w] + I[i, 5 + 3 * k] * E[i, 1, w]
-                                     + I[i, 6 + 3 * k] * E[i, 2, w])
-            acc -= yv[u] * rv[w] + rv[u] * zv[w]
+            acc = E[i, 0, w] * t0 + E[i, 1, w] * t1 + E[i, 2, w] * t2
+            yw = y0 if w == 0 else (y1 if w == 1 else y2)
+            rw = r0 if w == 0 else (r1 if w == 1 else r2)
+            acc -= yw * ru + rw * zu
             if u == w:
                 acc += d
-            I[dst, 4 + 3 * u + w] += acc
+            I[dst, 4 + 3 * w + u] += acc
 
 
 # ---- the two kernels --------------------------------------------------------------------------
