@@ -430,7 +430,7 @@ class IKReference:
                 _predict(uniq, k, Q, dQ, ddQ, q)
             limit = self.max_iter * (10 if k == 0 else 1)
             for it in range(limit + 1):
-                J6 = pin.computeFrameJacobian(pm, pd, q, fid, LWA)
+                J6 = pin.computeFrameJacobian(pm, pd, be.configuration(q), fid, LWA)
                 res = _ik_step(J6, pd.oMf[fid].translation, X[k], rows, free, q,
                                self.damping, self.tol, it == limit, work)
                 if res <= self.tol:
@@ -442,7 +442,7 @@ class IKReference:
                         f"{np.round(X[k], 4).tolist()} m is outside the workspace or at a "
                         f"singularity", field="reference")
             _ik_velocity(J6, rows, free, dX[k], dQ[k], work)
-            pin.forwardKinematics(pm, pd, q, dQ[k], zeros)
+            pin.forwardKinematics(pm, pd, be.configuration(q), dQ[k], zeros)
             drift = pin.getFrameClassicalAcceleration(pm, pd, fid, LWA).linear
             ratio = _ik_acceleration(J6, rows, free, ddX[k], drift, ddQ[k], work)
             if not ratio >= MIN_JACOBIAN_RATIO:

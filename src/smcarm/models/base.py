@@ -47,6 +47,11 @@ class RobotModel:
         Names of the task-space coordinates (``("x", "y")`` for a planar arm).
     compiled : bool
         Whether the kernels are Numba functions usable inside the compiled loop.
+    joint_names : tuple of str
+        Joint names (URDF models).
+    torque_limit, velocity_limit : ndarray or None
+        Per-joint effort [N·m or N] and velocity [rad/s or m/s] limits (``inf``: none given);
+        ``None`` when the model has none.
     """
 
     name: str
@@ -63,6 +68,8 @@ class RobotModel:
     task_labels: tuple[str, ...] = ("x", "y")
     compiled: bool = True
     joint_names: tuple[str, ...] = field(default=())
+    torque_limit: np.ndarray | None = None
+    velocity_limit: np.ndarray | None = None
 
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
         """Joint-space inertia matrix ``M(q)`` (n × n)."""

@@ -1,22 +1,26 @@
-"""Any fixed-base serial robot from a URDF, with Pinocchio computing the rigid-body dynamics.
+"""Any fixed-base robot arm from a URDF: Pinocchio loads it, compiled kernels run its dynamics.
 
 :func:`urdf_model` turns a URDF file (or the name of a built-in robot, see :data:`BUILTIN`) into
 a :class:`~smcarm.models.base.RobotModel` like the closed-form 2R arm: the same two kernels
 (``M(q)`` and ``C(q, q̇) q̇ + G(q)``), task-space functions of an end-effector frame, and a
-parameter vector. Controllers and the simulator do not know the difference, except that the
-kernels are Python functions over Pinocchio (``compiled=False``), so the simulator runs its
-Python-path loop.
+parameter vector. The kernels are the compiled rigid-body algorithms of :mod:`smcarm.models.rbd`
+(``compiled=True``), so URDF robots run in the simulator's compiled loop. Pinocchio is the
+loader, the kinematics and IK engine (``fk``, ``jacobian``, ``jacobian_dot``, the IK reference)
+and the reference the compiled dynamics are tested against; :func:`pinocchio_dynamics` gives the
+same model with Pinocchio's own ``crba``/``nonLinearEffects`` as kernels (the Python-path loop).
+
+Joints
+    Revolute, prismatic and continuous joints (any axis). A continuous joint is stored by
+    Pinocchio as ``(cos θ, sin θ)`` (``nq = 2``, ``nv = 1``); smcarm's ``q_i`` is the angle
+    ``θ`` and :meth:`_Backend.configuration` maps ``q`` to Pinocchio's configuration.
 
 Parameter vector
-    ``params`` stacks Pinocchio's ten dynamic parameters of every moving body (one body per
-    joint, fixed links merged): ``[m, m c_x, m c_y, m c_z, I_xx, I_xy, I_yy, I_xz, I_yz, I_zz]``
-    with the inertia about the joint frame. ``M``, ``C`` and ``G`` are linear in them, so
-    ``RobotModel.scaled(s)`` multiplies the three by ``s`` (case 2's global model error) and
+    The layout of :mod:`smcarm.models.rbd`: Pinocchio's ten dynamic parameters of every moving
+    body (one body per joint, fixed links merged) ``[m, m c_x, m c_y, m c_z, I_xx, I_xy, I_yy,
+    I_xz, I_yz, I_zz]`` with the inertia about the joint frame, then gravity and the joint
+    geometry. ``M``, ``C`` and ``G`` are linear in the dynamic parameters (``inertial_index``),
+    so ``RobotModel.scaled(s)`` multiplies the three by ``s`` (case 2's global model error) and
     :func:`scale_links` scales each body separately (per-link model error).
-
-The kernels look the parameter vector up by identity in a small table of Pinocchio models
-(one per distinct parameter vector, built on first use): treat ``params`` as immutable, as
-everywhere in smcarm.
 
 Pinocchio (PyPI ``pin``) and ``example-robot-data`` are the optional ``urdf`` extra; this module
 imports them only when called, and says how to install them if they are missing. Nothing is
@@ -33,9 +37,10 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ScenarioError
+from . import rbd
 from .base import RobotModel
 
-N_DYN = 10  # dynamic parameters per body (Pinocchio's toDynamicParameters)
+N_DYN = rbd.N_DYN  # dynamic parameters per body (Pinocchio's toDynamicParameters)
 
 
 @dataclass(frozen=True)
@@ -77,6 +82,10 @@ BUILTIN: dict[str, RobotSpec] = {
         RobotSpec("panda", "erd:panda_description/urdf/panda.urdf",
                   tuple(f"panda_joint{i}" for i in range(1, 8)), "panda_hand_tcp",
                   description="Franka Emika Panda, arm joints only, fingers locked "
+                              "(example-robot-data)"),
+        RobotSpec("kinova", "erd:kinova_description/robots/kinova.urdf",
+                  tuple(f"j2s6s200_joint_{i}" for i in range(1, 7)), "j2s6s200_end_effector",
+                  description="Kinova Jaco j2s6s200, 6 joints (3 continuous), fingers fixed "
                               "(example-robot-data)"),
         RobotSpec("planar2r-urdf", "smcarm:planar2r.urdf", None, "tool", (0.0, -9.81, 0.0),
                   (0, 1), description="the paper's planar 2R arm (Table 1) as a URDF, "
@@ -142,10 +151,25 @@ class _Backend:
         self._table: dict[int, tuple] = {}
         n = model.nv
         self.lower = np.tril_indices(n, -1)
+        joints = [model.joints[j] for j in range(1, model.njoints)]
+        cont = [rbd.joint_kind(jm)[2] for jm in joints]
+        self.continuous = np.array(cont, dtype=bool)
+        self._iq = np.array([jm.idx_q for jm, c in zip(joints, cont) if not c], dtype=np.int64)
+        self._iv = np.array([jm.idx_v for jm, c in zip(joints, cont) if not c], dtype=np.int64)
+        self._cq = np.array([jm.idx_q for jm, c in zip(joints, cont) if c], dtype=np.int64)
+        self._cv = np.array([jm.idx_v for jm, c in zip(joints, cont) if c], dtype=np.int64)
 
-    def dynamic_parameters(self) -> np.ndarray:
-        return np.concatenate([self.model.inertias[j].toDynamicParameters()
-                               for j in range(1, self.model.njoints)])
+    def configuration(self, q: np.ndarray) -> np.ndarray:
+        """Pinocchio's configuration (``nq`` entries, ``(cos, sin)`` for a continuous joint) of
+        joint positions ``q`` (``nv`` entries; any leading axes)."""
+        q = np.asarray(q, dtype=float)
+        if not len(self._cq):
+            return q
+        out = np.empty(q.shape[:-1] + (self.model.nq,))
+        out[..., self._iq] = q[..., self._iv]
+        out[..., self._cq] = np.cos(q[..., self._cv])
+        out[..., self._cq + 1] = np.sin(q[..., self._cv])
+        return out
 
     def get(self, p: np.ndarray):
         hit = self._table.get(id(p))
@@ -153,9 +177,12 @@ class _Backend:
             return hit[1], hit[2]
         pin = self.pin
         m = pin.Model(self.model)
+        i0, g, _ = rbd.layout(m.njoints - 1)
         for j in range(1, m.njoints):
+            o = i0 + N_DYN * (j - 1)
             m.inertias[j] = pin.Inertia.FromDynamicParameters(
-                np.asarray(p[N_DYN * (j - 1):N_DYN * j], dtype=float))
+                np.asarray(p[o:o + N_DYN], dtype=float))
+        m.gravity = pin.Motion(np.asarray(p[g:g + 3], dtype=float), np.zeros(3))
         d = m.createData()
         if len(self._table) > 16:  # bounded: sweeps create many parameter vectors
             self._table.clear()
@@ -169,20 +196,21 @@ def _make_functions(be: _Backend, n: int):
     LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
     axes = be.axes
 
+    conf = be.configuration
+
     def mass_matrix_kernel(q, p, out):
         m, d = be.get(p)
-        M = pin.crba(m, d, q)
+        M = pin.crba(m, d, conf(q))
         out[:] = M
         out[lower] = M.T[lower]  # CRBA's upper triangle is the computed one: mirror it
 
     def bias_kernel(q, dq, p, out):
         m, d = be.get(p)
-        out[:] = pin.nonLinearEffects(m, d, q, dq)
+        out[:] = pin.nonLinearEffects(m, d, conf(q), dq)
 
     def coriolis_matrix(q, dq, p):
         m, d = be.get(p)
-        return np.array(pin.computeCoriolisMatrix(m, d, np.asarray(q, float),
-                                                  np.asarray(dq, float)))
+        return np.array(pin.computeCoriolisMatrix(m, d, conf(q), np.asarray(dq, float)))
 
     def _rows(q):
         q = np.asarray(q, dtype=float)
@@ -192,7 +220,7 @@ def _make_functions(be: _Backend, n: int):
         qq, lead = _rows(q)
         out = np.empty((len(qq), len(axes)))
         for k, qk in enumerate(qq):
-            pin.forwardKinematics(be.model, be.kin, qk)
+            pin.forwardKinematics(be.model, be.kin, conf(qk))
             out[k] = pin.updateFramePlacement(be.model, be.kin, be.fid).translation[axes]
         return out.reshape(lead + (len(axes),))
 
@@ -200,7 +228,7 @@ def _make_functions(be: _Backend, n: int):
         qq, lead = _rows(q)
         out = np.empty((len(qq), len(axes), n))
         for k, qk in enumerate(qq):
-            out[k] = pin.computeFrameJacobian(be.model, be.kin, qk, be.fid, LWA)[axes]
+            out[k] = pin.computeFrameJacobian(be.model, be.kin, conf(qk), be.fid, LWA)[axes]
         return out.reshape(lead + (len(axes), n))
 
     def jacobian_dot(q, dq, p=None):
@@ -208,7 +236,7 @@ def _make_functions(be: _Backend, n: int):
         vv = np.asarray(dq, dtype=float).reshape(-1, n)
         out = np.empty((len(qq), len(axes), n))
         for k in range(len(qq)):
-            pin.computeJointJacobiansTimeVariation(be.model, be.kin, qq[k], vv[k])
+            pin.computeJointJacobiansTimeVariation(be.model, be.kin, conf(qq[k]), vv[k])
             pin.updateFramePlacement(be.model, be.kin, be.fid)
             out[k] = pin.getFrameJacobianTimeVariation(be.model, be.kin, be.fid, LWA)[axes]
         return out.reshape(lead + (len(axes), n))
@@ -229,13 +257,27 @@ class UrdfInfo:
     backend: object
 
 
-#: URDF information of models built here, keyed by ``id(model.mass_matrix_kernel)``.
-_INFO: dict[int, UrdfInfo] = {}
+#: URDF information of models built here, keyed by ``id(model.fk)`` (one ``fk`` closure per
+#: loaded URDF; the compiled kernels are shared by every URDF model). The closure is held too,
+#: so that its id is never reused while the entry exists.
+_INFO: dict[int, tuple[object, UrdfInfo]] = {}
 
 
 def info(model: RobotModel) -> UrdfInfo | None:
     """URDF information (joint limits, backend) of a model built by :func:`urdf_model`."""
-    return _INFO.get(id(model.mass_matrix_kernel))
+    hit = _INFO.get(id(model.fk))
+    return hit[1] if hit is not None and hit[0] is model.fk else None
+
+
+def pinocchio_dynamics(model: RobotModel) -> RobotModel:
+    """The same URDF model with Pinocchio's ``crba`` and ``nonLinearEffects`` as its kernels
+    (``compiled=False``: the simulator runs its Python-path loop). The reference against which
+    the compiled kernels are tested, and the loop they are compared with."""
+    uinfo = info(model)
+    if uinfo is None:
+        raise ScenarioError(f"model {model.name!r} is not a URDF model", field="robot")
+    mk, bk = uinfo.backend.kernels
+    return replace(model, mass_matrix_kernel=mk, bias_kernel=bk, compiled=False)
 
 
 def urdf_model(urdf: str | Path | None = None, *, name: str | None = None,
@@ -250,7 +292,7 @@ def urdf_model(urdf: str | Path | None = None, *, name: str | None = None,
     urdf : str or Path, optional
         URDF file. Give either ``urdf`` or ``name``.
     name : str, optional
-        A key of :data:`BUILTIN` (``"ur5"``, ``"panda"``, ``"planar2r-urdf"``).
+        A key of :data:`BUILTIN` (``"ur5"``, ``"panda"``, ``"kinova"``, ``"planar2r-urdf"``).
     joints : sequence of str, optional
         Arm joints to keep, in order; all other joints are locked at zero. Default: the built-in
         robot's choice, or every joint of the file.
@@ -267,7 +309,7 @@ def urdf_model(urdf: str | Path | None = None, *, name: str | None = None,
     ------
     ScenarioError
         Pinocchio missing, unknown name, missing or invalid URDF, unknown joint or frame,
-        a non-revolute/prismatic arm joint.
+        an arm joint that is not revolute, continuous or prismatic (the message names it).
 
     Examples
     --------
@@ -316,9 +358,11 @@ def urdf_model(urdf: str | Path | None = None, *, name: str | None = None,
         # buildReducedModel keeps the file's order; the arm must be given in that order
         raise ScenarioError(f"joints must be listed in the file's order "
                             f"{[j for j in names if j in joints]}", field=f"{field}.joints")
-    if model.nq != model.nv or model.nv != len(joints):
-        raise ScenarioError("every arm joint must be a 1-DOF revolute or prismatic joint "
-                            f"(nq = {model.nq}, nv = {model.nv})", field=f"{field}.joints")
+    bad = [f"{model.names[j]} ({model.joints[j].shortname()})"
+           for j in range(1, model.njoints) if rbd.joint_kind(model.joints[j]) is None]
+    if bad or model.nv != len(joints):
+        raise ScenarioError("every arm joint must be a 1-DOF revolute, continuous or prismatic "
+                            f"joint; not supported: {', '.join(bad)}", field=f"{field}.joints")
     if not joints:
         raise ScenarioError("the robot has no moving joint", field=ufield)
     if end_effector is None:
@@ -341,21 +385,43 @@ def urdf_model(urdf: str | Path | None = None, *, name: str | None = None,
     be = _Backend(pin, model, fid, axes)
     n = model.nv
     mk, bk, cor, fk, jac, jacd = _make_functions(be, n)
-    params = be.dynamic_parameters()
-    if np.any(params[0::N_DYN] <= 0.0):
-        bad = int(np.flatnonzero(params[0::N_DYN] <= 0.0)[0])
+    be.kernels = (mk, bk)
+    params = rbd.pack(model)
+    masses = params[1:1 + N_DYN * n:N_DYN]
+    if np.any(masses <= 0.0):
+        bad = int(np.flatnonzero(masses <= 0.0)[0])
         raise ScenarioError(f"body of joint {joints[bad]!r} has no mass: M(q) would be "
                             f"singular", field=ufield)
+    lower, upper, vel, eff = _limits(model, be.continuous)
     rm = RobotModel(
-        name=label, n=n, params=params, mass_matrix_kernel=mk, bias_kernel=bk,
-        inertial_index=tuple(range(len(params))), fk=fk, jacobian=jac, jacobian_dot=jacd,
-        ik=None, coriolis_matrix=cor, task_labels=tuple(task_axes), compiled=False,
-        joint_names=joints,
+        name=label, n=n, params=params, mass_matrix_kernel=rbd.mass_matrix,
+        bias_kernel=rbd.bias, inertial_index=rbd.inertial_index(n), fk=fk, jacobian=jac,
+        jacobian_dot=jacd, ik=None, coriolis_matrix=cor, task_labels=tuple(task_axes),
+        compiled=True, joint_names=joints,
+        torque_limit=eff if np.any(np.isfinite(eff)) else None,
+        velocity_limit=vel if np.any(np.isfinite(vel)) else None,
     )
-    _INFO[id(mk)] = UrdfInfo(path, end_effector, np.array(model.lowerPositionLimit),
-                             np.array(model.upperPositionLimit),
-                             np.array(model.velocityLimit), np.array(model.effortLimit), be)
+    _INFO[id(fk)] = (fk, UrdfInfo(path, end_effector, lower, upper, vel, eff, be))
     return rm
+
+
+def _limits(model, continuous: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Per-joint ``(lower, upper, velocity, effort)`` limits of a Pinocchio model, in smcarm's
+    coordinates: a continuous joint has no position limits, and a velocity or effort limit the
+    URDF gives as 0 (or not at all) counts as none (``inf``)."""
+    lower, upper = np.full(model.nv, -np.inf), np.full(model.nv, np.inf)
+    for i in range(model.nv):
+        jm = model.joints[i + 1]
+        if not continuous[i]:
+            lower[i] = model.lowerPositionLimit[jm.idx_q]
+            upper[i] = model.upperPositionLimit[jm.idx_q]
+
+    def positive(v):
+        v = np.array(v, dtype=float)
+        v[~(v > 0)] = np.inf
+        return v
+
+    return lower, upper, positive(model.velocityLimit), positive(model.effortLimit)
 
 
 def scale_links(model: RobotModel, scales: np.ndarray) -> RobotModel:
@@ -371,8 +437,10 @@ def scale_links(model: RobotModel, scales: np.ndarray) -> RobotModel:
     if scales.shape != (model.n,):
         raise ScenarioError(f"expected {model.n} scales, got {scales.shape}",
                             field="nominal.link_scale")
-    p = model.params.reshape(model.n, N_DYN) * scales[:, None]
-    return replace(model, params=p.ravel())
+    p = model.params.copy()
+    i0 = rbd.layout(model.n)[0]
+    p[i0:i0 + N_DYN * model.n] *= np.repeat(scales, N_DYN)
+    return replace(model, params=p)
 
 
 def builtin_table() -> list[tuple[str, int | None, str]]:
