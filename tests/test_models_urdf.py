@@ -41,7 +41,7 @@ def test_identities(robots, rng, name, n):
     """M symmetric positive definite; Ṁ − 2C skew-symmetric with Ṁ by central differences;
     bias = C q̇ + G; Pinocchio's C agrees with the bias."""
     m = robots[name]
-    assert m.n == n and m.task_labels == ("x", "y", "z") and not m.compiled
+    assert m.n == n and m.task_labels == ("x", "y", "z") and m.compiled
     for _ in range(10):
         q, dq = _state(rng, n, 1.5)
         M = m.mass_matrix(q)

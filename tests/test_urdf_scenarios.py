@@ -17,7 +17,7 @@ pin = pytest.importorskip("pinocchio")
 def test_paper_case1_urdf_matches_closed_form(case1_results):
     """15 s: CTC to 6 significant digits, the sliding-mode laws within 1 %."""
     scs = {sc.law.key: sc for sc in load_scenarios(shipped_path("paper-case1-urdf"))}
-    assert not scs["ctc"].plant.model.compiled
+    assert scs["ctc"].plant.model.compiled
     for key, sc in scs.items():
         a, b = case1_results[key].metrics(), smcarm.simulate(sc).metrics()
         assert list(a) == list(b)

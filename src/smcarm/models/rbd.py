@@ -78,7 +78,8 @@ def joint_kind(joint) -> tuple[int, np.ndarray, bool] | None:
                  "JointModelPrismaticUnaligned": (PRISMATIC, False)}
     if short in unaligned:
         kind, cont = unaligned[short]
-        axis = np.array(joint.axis, dtype=float).ravel()
+        inner = joint.extract() if hasattr(joint, "extract") else joint  # the variant's joint
+        axis = np.array(inner.axis, dtype=float).ravel()
         return kind, axis / np.linalg.norm(axis), cont
     return None
 

@@ -1,0 +1,149 @@
+"""Compiled rigid-body dynamics (models/rbd.py) against Pinocchio's CRBA and nonLinearEffects."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pin = pytest.importorskip("pinocchio")
+from smcarm.models import rbd  # noqa: E402
+from smcarm.models.urdf import info, scale_links, urdf_model  # noqa: E402
+
+ROBOTS = ("planar2r-urdf", "ur5", "panda", "kinova")
+
+
+def _configuration(model, q):
+    """Pinocchio's configuration of joint angles/positions ``q`` (cos, sin for unbounded)."""
+    out = np.empty(model.nq)
+    for j in range(1, model.njoints):
+        jm = model.joints[j]
+        if jm.nq == 2:
+            out[jm.idx_q], out[jm.idx_q + 1] = np.cos(q[jm.idx_v]), np.sin(q[jm.idx_v])
+        else:
+            out[jm.idx_q] = q[jm.idx_v]
+    return out
+
+
+def _reference(model, data, q, dq):
+    qp = _configuration(model, q)
+    M = np.array(pin.crba(model, data, qp))
+    M = np.triu(M) + np.triu(M, 1).T  # Pinocchio fills the upper triangle
+    return M, np.array(pin.nonLinearEffects(model, data, qp, dq))
+
+
+def _compiled(p, q, dq):
+    n = len(q)
+    M, b = np.empty((n, n)), np.empty(n)
+    rbd.mass_matrix(q, p, M)
+    rbd.bias(q, dq, p, b)
+    return M, b
+
+
+def _assert_matches(model, p, rng, states=25, spread=3.0):
+    data = model.createData()
+    n = model.nv
+    for _ in range(states):
+        q, dq = rng.uniform(-spread, spread, n), rng.uniform(-spread, spread, n)
+        M, b = _compiled(p, q, dq)
+        Mr, br = _reference(model, data, q, dq)
+        assert np.abs(M - Mr).max() <= 1e-12 * np.linalg.norm(Mr)
+        assert np.abs(b - br).max() <= 1e-12 * max(np.linalg.norm(br), 1.0)
+        np.testing.assert_array_equal(M, M.T)
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_kernels_equal_pinocchio(name, rng):
+    """M and C q̇ + G equal pin.crba (symmetrised) and pin.nonLinearEffects to 1e-12 of their
+    norm at random states, on the four shipped arms (Kinova: three continuous joints)."""
+    m = urdf_model(name=name)
+    assert m.compiled and m.mass_matrix_kernel is rbd.mass_matrix
+    pm = info(m).backend.model
+    if name == "kinova":
+        assert pm.nq == 9 and pm.nv == 6  # the continuous joints are (cos, sin) in Pinocchio
+    _assert_matches(pm, m.params, rng)
+
+
+def _random_tree(rng):
+    """A branched tree with every supported joint type, random placements and inertias."""
+    model = pin.Model()
+    axis = rng.normal(size=3)
+    joints = [pin.JointModelRX(), pin.JointModelRY(), pin.JointModelRZ(),
+              pin.JointModelPX(), pin.JointModelPY(), pin.JointModelPZ(),
+              pin.JointModelRevoluteUnaligned(axis / np.linalg.norm(axis)),
+              pin.JointModelPrismaticUnaligned(np.array([0.0, 0.6, 0.8])),
+              pin.JointModelRUBX(), pin.JointModelRUBZ(),
+              pin.JointModelRUBY()]
+    # depth-first numbering (as the URDF parser makes it, and as Pinocchio's CRBA needs):
+    # branches off joints 1 and 2, and a second chain from the base
+    parents = [0, 1, 2, 3, 2, 5, 1, 7, 8, 0, 10]
+    for k, (jm, parent) in enumerate(zip(joints, parents)):
+        placement = pin.SE3(pin.exp3(rng.normal(size=3)), rng.normal(size=3) * 0.3)
+        jid = model.addJoint(parent, jm, placement, f"j{k}")
+        L = rng.normal(size=(3, 3))
+        inertia = pin.Inertia(rng.uniform(0.5, 3.0), rng.normal(size=3) * 0.2,
+                              L @ L.T + 0.1 * np.eye(3))
+        model.appendBodyToJoint(jid, inertia, pin.SE3.Identity())
+    model.gravity = pin.Motion(np.array([0.3, -0.2, -9.81]), np.zeros(3))
+    return model
+
+
+def test_branched_tree_with_every_joint_type(rng):
+    """A branched tree of revolute, prismatic, unaligned and unbounded (continuous) joints
+    equals Pinocchio."""
+    model = _random_tree(rng)
+    p = rbd.pack(model)
+    assert p[0] == model.nv == 11
+    roots = [i for i in range(11) if p[rbd.layout(11)[2] + rbd.N_JOINT * i] == -1.0]
+    assert roots == [0, 9]                        # two chains hang from the base
+    _assert_matches(model, p, rng)
+
+
+def test_unsupported_joint_refused():
+    model = pin.Model()
+    model.addJoint(0, pin.JointModelSpherical(), pin.SE3.Identity(), "ball")
+    with pytest.raises(ValueError, match="ball"):
+        rbd.pack(model)
+
+
+def test_parameter_layout_and_gravity(rng):
+    """The inertial entries are Pinocchio's dynamic parameters; gravity is in the vector."""
+    m = urdf_model(name="ur5")
+    pm = info(m).backend.model
+    i0, g, s = rbd.layout(6)
+    assert m.inertial_index == tuple(range(i0, g)) and len(m.params) == s + rbd.N_JOINT * 6
+    for j in range(6):
+        np.testing.assert_array_equal(m.params[i0 + 10 * j:i0 + 10 * (j + 1)],
+                                      pm.inertias[j + 1].toDynamicParameters())
+    np.testing.assert_array_equal(m.params[g:g + 3], [0.0, 0.0, -9.81])
+    # zero gravity leaves only C q̇: bias at rest is zero
+    p = m.params.copy()
+    p[g:g + 3] = 0.0
+    _, b = _compiled(p, rng.uniform(-2, 2, 6), np.zeros(6))
+    np.testing.assert_array_equal(b, 0.0)
+
+
+@pytest.mark.parametrize("name", ["ur5", "kinova"])
+def test_scaled_parameters_scale_exactly(name, rng):
+    m = urdf_model(name=name)
+    s = m.scaled(0.7)
+    for _ in range(5):
+        q, dq = rng.uniform(-2, 2, m.n), rng.uniform(-2, 2, m.n)
+        M, b = _compiled(m.params, q, dq)
+        Ms, bs = _compiled(s.params, q, dq)
+        np.testing.assert_allclose(Ms, 0.7 * M, rtol=1e-13, atol=1e-15 * np.abs(M).max())
+        np.testing.assert_allclose(bs, 0.7 * b, rtol=1e-13, atol=1e-14 * np.abs(b).max())
+
+
+def test_per_link_scaling_equals_pinocchio(rng):
+    """scale_links on the vector equals Pinocchio with the same bodies' inertias scaled."""
+    m = urdf_model(name="panda")
+    scales = rng.uniform(0.5, 1.5, 7)
+    scaled = scale_links(m, scales)
+    pm = pin.Model(info(m).backend.model)
+    for j in range(1, pm.njoints):
+        pm.inertias[j] = pin.Inertia.FromDynamicParameters(
+            scales[j - 1] * pm.inertias[j].toDynamicParameters())
+    _assert_matches(pm, scaled.params, rng, states=20)
+    M0, _ = _compiled(m.params, np.zeros(7), np.zeros(7))
+    M1, _ = _compiled(scaled.params, np.zeros(7), np.zeros(7))
+    assert not np.allclose(M0, M1)
