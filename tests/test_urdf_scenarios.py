@@ -92,3 +92,59 @@ def test_bad_input_exit_2(tmp_path, capsys, robot, reference, kp, field):
     assert main(["run", str(f), "--out", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and f"field '{field}'" in err and str(f) in err
+
+
+def _on_python_path(sc):
+    """The same scenario with Pinocchio's kernels for plant and nominal (Python-path loop)."""
+    import dataclasses
+
+    from smcarm.models.urdf import pinocchio_dynamics
+
+    plant = dataclasses.replace(sc.plant, model=pinocchio_dynamics(sc.plant.model))
+    return dataclasses.replace(sc, plant=plant, nominal=pinocchio_dynamics(sc.nominal))
+
+
+def _assert_same_metrics(a, b):
+    ma, mb = a.metrics(), b.metrics()
+    assert list(ma) == list(mb)
+    for col, v in ma.items():
+        assert abs(mb[col] - v) <= 1e-9 * max(abs(v), 1e-300), (col, v, mb[col])
+
+
+@pytest.mark.parametrize("name", ["paper-case1-urdf", "ur5-circle", "panda-joint-sine"])
+def test_compiled_loop_equals_python_path(name):
+    """Every shipped URDF scenario: the compiled loop (rbd kernels) gives the metrics of the
+    Python-path loop over Pinocchio to 1e-9 relative, for the four laws (0.5 s)."""
+    import dataclasses
+
+    for sc in _short(name, 0.5):
+        sc = dataclasses.replace(sc, window=(0.1, 0.5))
+        py = _on_python_path(sc)
+        assert sc.plant.model.compiled and not py.plant.model.compiled
+        _assert_same_metrics(smcarm.simulate(py), smcarm.simulate(sc))
+
+
+def test_compiled_loop_equals_python_path_under_deployment():
+    """Sampled control with noise, delay, saturation and an acceleration estimate: same."""
+    import dataclasses
+
+    for sc in _short("ur5-circle", 0.3)[1::2]:   # SMC and BIFTSMC (internal states)
+        sc = dataclasses.replace(sc, window=(0.05, 0.3)).with_sim(control_period=0.002)
+        sc = sc.with_deployment(delay_samples=1, noise_q=1e-4, noise_dq=1e-3,
+                                torque_limit=np.full(6, 100.0),
+                                acceleration="filtered_difference", seed=3)
+        _assert_same_metrics(smcarm.simulate(_on_python_path(sc)), smcarm.simulate(sc))
+
+
+def test_kinova_scenario_runs():
+    """The shipped Kinova scenario (three continuous joints) runs in the compiled loop and
+    every law tracks on a short horizon."""
+    import dataclasses
+
+    scs = _short("kinova-joint-sine", 2.0)
+    assert [sc.law.key for sc in scs] == ["ctc", "smc", "nftsmc", "biftsmc"]
+    assert scs[0].plant.model.compiled and scs[0].plant.model.n == 6
+    for sc in scs:
+        r = smcarm.simulate(dataclasses.replace(sc, window=(1.0, 2.0)))
+        m = r.metrics()
+        assert max(m[f"e_{i}"] for i in range(1, 7)) < 0.02, (sc.law.key, m)
