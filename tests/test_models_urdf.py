@@ -95,3 +95,51 @@ def test_errors(tmp_path):
         urdf_model(name="ur5", joints=["foo"])
     with pytest.raises(smcarm.ScenarioError, match="robot.end_effector"):
         urdf_model(name="ur5", end_effector="nope")
+
+
+def test_continuous_joints_map_to_pinocchio(rng):
+    """Kinova: q is the angle of its continuous joints; fk and the Jacobian agree with
+    Pinocchio at (cos q, sin q), J is fk's derivative, and the limits come from the URDF."""
+    from smcarm.models.urdf import info
+
+    m = urdf_model(name="kinova")
+    be = info(m).backend
+    assert be.model.nq == 9 and m.n == 6
+    assert list(be.continuous) == [True, False, False, True, False, True]
+    q, dq = rng.uniform(-3, 3, 6), rng.uniform(-1, 1, 6)
+    qp = be.configuration(q)
+    np.testing.assert_allclose(qp[[0, 1]], [np.cos(q[0]), np.sin(q[0])])
+    pin.forwardKinematics(be.model, be.kin, qp)
+    pos = pin.updateFramePlacement(be.model, be.kin, be.fid).translation
+    np.testing.assert_allclose(m.fk(q), pos, atol=1e-14)
+    h = 1e-6
+    np.testing.assert_allclose(m.jacobian(q) @ dq, (m.fk(q + h * dq) - m.fk(q - h * dq)) / (2 * h),
+                               atol=1e-8)
+    # q and q + 2 pi are the same configuration of a continuous joint
+    q2 = q.copy()
+    q2[3] += 2 * np.pi
+    np.testing.assert_allclose(m.mass_matrix(q2), m.mass_matrix(q), atol=1e-12)
+    np.testing.assert_array_equal(m.torque_limit, [40, 80, 40, 20, 20, 20])
+    np.testing.assert_allclose(m.velocity_limit[:3], 0.628318530718)
+    lo = info(m).lower
+    assert np.isinf(lo[[0, 3, 5]]).all() and lo[1] == pytest.approx(0.820304748437)
+
+
+def test_refused_joints_are_named(tmp_path):
+    """A planar joint is refused with its name and type."""
+    f = tmp_path / "planar.urdf"
+    f.write_text("""<robot name="p">
+  <link name="base"/>
+  <link name="a"><inertial><mass value="1"/><origin xyz="0 0 0"/>
+    <inertia ixx="1" ixy="0" ixz="0" iyy="1" iyz="0" izz="1"/></inertial></link>
+  <joint name="slider" type="planar"><parent link="base"/><child link="a"/>
+    <axis xyz="0 0 1"/></joint>
+</robot>""")
+    with pytest.raises(smcarm.errors.ScenarioError, match="slider") as err:
+        urdf_model(urdf=f)
+    assert "JointModelPlanar" in str(err.value) and err.value.field == "robot.joints"
+
+
+def test_limits_in_the_model(robots):
+    np.testing.assert_array_equal(robots["panda"].torque_limit, [87, 87, 87, 87, 12, 12, 12])
+    np.testing.assert_array_equal(robots["ur5"].velocity_limit, [3.15] * 3 + [3.2] * 3)

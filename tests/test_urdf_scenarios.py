@@ -148,3 +148,18 @@ def test_kinova_scenario_runs():
         r = smcarm.simulate(dataclasses.replace(sc, window=(1.0, 2.0)))
         m = r.metrics()
         assert max(m[f"e_{i}"] for i in range(1, 7)) < 0.02, (sc.law.key, m)
+
+
+def test_cli_robots_show(capsys, tmp_path):
+    """--show lists joints with type and limits, and the frames; an unknown robot is one line."""
+    assert main(["robots", "--show", "kinova"]) == 0
+    out = capsys.readouterr().out
+    assert "j2s6s200_joint_1             continuous" in out
+    assert "j2s6s200_joint_2             revolute      0.8203     5.463    0.6283        80" in out
+    assert "frames (26):" in out and "j2s6s200_end_effector" in out
+    urdf = str(smcarm.models.urdf.shipped_urdf("planar2r.urdf"))
+    assert main(["robots", "--show", urdf]) == 0
+    assert "revolute" in capsys.readouterr().out
+    assert main(["robots", "--show", "kuka"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "'kuka'" in err and "ur5" in err

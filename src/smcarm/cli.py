@@ -49,7 +49,9 @@ def _parser() -> argparse.ArgumentParser:
     m.add_argument("--quiet", action="store_true", help="no progress display")
     sub.add_parser("scenarios", help="list the scenario files shipped with smcarm")
     sub.add_parser("controllers", help="list the control laws and their gains")
-    sub.add_parser("robots", help="list the built-in robots and their joint counts")
+    rb = sub.add_parser("robots", help="list the built-in robots and their joint counts")
+    rb.add_argument("--show", metavar="NAME|URDF", help="list one robot's joints (type, "
+                    "limits) and frames")
     return p
 
 
@@ -146,6 +148,11 @@ def _dispatch(args) -> int:
             gains = ", ".join(p.name + ("" if p.default is None else f"={p.default:g}")
                               for p in law.params)
             print(f"{law.key:8s} {law.label:8s} {law.equations:48s} gains: {gains}")
+        return 0
+    if args.command == "robots" and args.show:
+        from .models.urdf import describe
+
+        print(describe(args.show))
         return 0
     if args.command == "robots":
         from .models.urdf import builtin_table

@@ -455,3 +455,35 @@ def builtin_table() -> list[tuple[str, int | None, str]]:
             n = None
         rows.append((spec.name, n, spec.description))
     return rows
+
+
+def describe(robot: str) -> str:
+    """Text listing a robot's joints (name, type, position, velocity and effort limits) and
+    frames: ``robot`` is a built-in name or a URDF file (``smcarm robots --show``)."""
+    if robot in BUILTIN:
+        model = urdf_model(name=robot)
+    elif Path(robot).is_file():
+        model = urdf_model(urdf=robot, field="robots --show")
+    else:
+        raise ScenarioError(f"no built-in robot or URDF file {robot!r}; built-in robots: "
+                            f"{sorted(BUILTIN)}", field="robots --show")
+    ui = info(model)
+    pm = ui.backend.model
+    lines = [f"{model.name}: {model.n} joints, end effector {ui.end_effector!r}, task axes "
+             f"{''.join(model.task_labels)} ({ui.path})",
+             f"  {'joint':28s} {'type':10s} {'lower':>9s} {'upper':>9s} {'velocity':>9s} "
+             f"{'effort':>9s}"]
+
+    def num(v: float) -> str:
+        return "-" if not np.isfinite(v) else f"{v:.4g}"
+
+    for i, jn in enumerate(model.joint_names):
+        kind, _, cont = rbd.joint_kind(pm.joints[i + 1])
+        typ = "continuous" if cont else ("revolute" if kind == rbd.REVOLUTE else "prismatic")
+        lines.append(f"  {jn:28s} {typ:10s} {num(ui.lower[i]):>9s} {num(ui.upper[i]):>9s} "
+                     f"{num(ui.velocity_limit[i]):>9s} {num(ui.effort_limit[i]):>9s}")
+    lines.append("  (limits in rad, rad/s and N m for rotary joints, m, m/s and N for prismatic; "
+                 "-: none)")
+    frames = [pm.frames[k].name for k in range(len(pm.frames))]
+    lines.append(f"frames ({len(frames)}): " + ", ".join(frames))
+    return "\n".join(lines)
