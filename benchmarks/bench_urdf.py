@@ -1,48 +1,57 @@
-"""Wall time of a 15-s UR5 run at 1 ms (DP5) per controller, against a plain NumPy/Pinocchio loop.
+"""URDF robots in the compiled loop: 15-s runs, compile and cache-load times, kernel cost.
 
-For each controller of ``ur5-circle``: ``smcarm.simulate`` with the reference already sampled
-(shared by the four controllers of a file), the time spent in the two dynamics calls (Pinocchio's
-CRBA and RNEA-based nonLinearEffects, replayed at the same number of stages) and the rest. Then a
-plain loop (the same DP5, the CTC law and the plant written in NumPy with ``np.linalg.solve``,
-Pinocchio for the dynamics), timed in the same process, and the one-off sampling of the IK
-reference. Run: ``python benchmarks/bench_urdf.py``.
+For UR5 (``ur5-circle``) and Panda (``panda-joint-sine``), 15 s at 1 ms with DP5:
+
+* ``smcarm.simulate`` per controller (compiled loop with the rbd kernels, reference already
+  sampled, law already compiled);
+* the plain loop of the same algorithm (DP5, CTC, the plant) in NumPy with Pinocchio's
+  ``crba``/``nonLinearEffects`` for the dynamics;
+* the Pinocchio-from-Python floor: only the 4 Pinocchio calls per stage (plant and nominal M and
+  bias) that any loop calling Pinocchio from Python makes, at the recorded states;
+* the first compile of a (robot, law) pair (fresh cache, new process) and the load of the cached
+  loop in another new process.
+
+Then the cost of one call: ``pin.crba`` and ``pin.nonLinearEffects`` in a tight Python loop,
+minus the per-call overhead of a binding that does almost nothing (``pin.isNormalized(model, q)``,
+same argument conversion), against the compiled kernels called from compiled code.
+Run: ``python benchmarks/bench_urdf.py``.
 """
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+import tempfile
 import time
 
 import numpy as np
+from numba import njit
 
 import smcarm
 from smcarm.integrators import DP5
+from smcarm.models import rbd
+from smcarm.models.urdf import info, pinocchio_dynamics
 from smcarm.scenarios import load_scenarios, shipped_path
-from smcarm.simulator import clear_signal_cache, exogenous_signals, time_grid
+from smcarm.simulator import exogenous_signals, time_grid
 
-TARGET = 2.0
+TARGETS = {"ur5-circle": 0.2, "panda-joint-sine": 0.3}
+COMPILE_TARGET, LOAD_TARGET = 10.0, 0.2
 
 
-def dynamics_time(model, q, dq, stages):
-    """Seconds for ``stages`` evaluations of both model kernels at recorded states."""
-    M, h = np.empty((model.n, model.n)), np.empty(model.n)
-    p = model.params
-    idx = np.arange(stages) % len(q)
-    t0 = time.perf_counter()
-    for k in idx:
-        model.mass_matrix_kernel(q[k], p, M)
-        model.bias_kernel(q[k], dq[k], p, h)
-    return time.perf_counter() - t0
+def met(value: float, target: float) -> str:
+    return "met" if value <= target else "NOT met"
 
 
 def plain_loop(sc, ref, dist):
-    """DP5 + CTC + plant in plain NumPy/Pinocchio (nominal = plant's M, h evaluated anew)."""
-    m, nom = sc.plant.model, sc.nominal
+    """DP5 + CTC + plant in plain NumPy, Pinocchio for M and the bias (4 calls per stage)."""
+    m, nom = pinocchio_dynamics(sc.plant.model), pinocchio_dynamics(sc.nominal)
     kp, kd = sc.gains
     fr = sc.plant.friction
     h = sc.sim.dt
     N = ref.shape[0] - 1
-    x = np.concatenate([ref[0, 0, 0], np.zeros(m.n)])
     n = m.n
+    x = np.concatenate([ref[0, 0, 0], np.zeros(n)])
     for k in range(N):
         K = np.empty((6, 2 * n))
         for j in range(6):
@@ -56,35 +65,136 @@ def plain_loop(sc, ref, dist):
     return x
 
 
-def main():
-    scs = load_scenarios(shipped_path("ur5-circle"))
-    sc0 = scs[0]
-    t = time_grid(sc0.sim.t_end, sc0.sim.dt)
-    clear_signal_cache()
+def pinocchio_floor(sc, q, dq, stages):
+    """Seconds for 4 raw Pinocchio calls per stage (plant and nominal CRBA and bias)."""
+    import pinocchio as pin
+
+    be = info(sc.plant.model).backend
+    pm, pd = be.get(sc.plant.model.params)
+    nm, nd = be.get(sc.nominal.params)
+    qc = be.configuration(q)
+    idx = np.arange(stages) % len(q)
     t0 = time.perf_counter()
-    ref, dist = exogenous_signals(sc0.reference, sc0.plant.disturbance, t, sc0.sim.dt, DP5)
-    t_ref = time.perf_counter() - t0
-    stages = 6 * (len(t) - 1) + 1
-    print(f"UR5 ur5-circle, 15 s at 1 ms, DP5 ({stages} stages); reference IK sampled once "
-          f"per file: {t_ref:.2f} s")
-    print(f"{'controller':10s} {'wall [s]':>9s} {'dynamics':>9s} {'rest':>7s} {'share dyn':>9s}"
-          f"  target <= {TARGET:g} s")
-    walls = {}
-    for sc in scs:
-        smcarm.simulate(sc.with_sim(t_end=0.01))  # compile the law's helper
+    for k in idx:
+        pin.crba(pm, pd, qc[k])
+        pin.nonLinearEffects(pm, pd, qc[k], dq[k])
+        pin.crba(nm, nd, qc[k])
+        pin.nonLinearEffects(nm, nd, qc[k], dq[k])
+    return time.perf_counter() - t0
+
+
+_CHILD = """
+import sys, time
+from smcarm.scenarios import load_scenarios, shipped_path
+import smcarm
+sc = [s for s in load_scenarios(shipped_path(sys.argv[1])) if s.law.key == sys.argv[2]][0]
+sc = sc.with_sim(t_end=0.01)
+t0 = time.perf_counter()
+smcarm.simulate(sc)
+print(time.perf_counter() - t0)
+"""
+
+
+def compile_and_load(name: str, law: str) -> tuple[float, float]:
+    """(first compile, cached load) of the loop for ``name``'s robot and ``law``, each in a new
+    process, the first with an empty cache folder."""
+    with tempfile.TemporaryDirectory() as d:
+        env = dict(os.environ, SMCARM_CACHE_DIR=d, NUMBA_CACHE_DIR=d)
+        out = []
+        for _ in range(2):
+            r = subprocess.run([sys.executable, "-c", _CHILD, name, law], env=env, check=True,
+                               capture_output=True, text=True)
+            out.append(float(r.stdout.split()[-1]))
+    return out[0], out[1]
+
+
+@njit
+def _loop_mass_matrix(qs, p, M, reps):
+    for _ in range(reps):
+        for k in range(qs.shape[0]):
+            rbd.mass_matrix(qs[k], p, M)
+
+
+@njit
+def _loop_bias(qs, dqs, p, b, reps):
+    for _ in range(reps):
+        for k in range(qs.shape[0]):
+            rbd.bias(qs[k], dqs[k], p, b)
+
+
+def kernel_costs(model, q, dq):
+    """ns per call: compiled M and bias; Pinocchio's from Python, raw and minus the overhead."""
+    import pinocchio as pin
+
+    be = info(model).backend
+    pm, pd = be.get(model.params)
+    qc = be.configuration(q)
+    n = model.n
+    M, b = np.empty((n, n)), np.empty(n)
+    _loop_mass_matrix(q, model.params, M, 1)     # compile
+    _loop_bias(q, dq, model.params, b, 1)
+    reps = 20
+    calls = reps * len(q)
+    t0 = time.perf_counter()
+    _loop_mass_matrix(q, model.params, M, reps)
+    m_ns = (time.perf_counter() - t0) / calls * 1e9
+    t0 = time.perf_counter()
+    _loop_bias(q, dq, model.params, b, reps)
+    b_ns = (time.perf_counter() - t0) / calls * 1e9
+    out = {"compiled M": m_ns, "compiled bias": b_ns}
+    for label, call in (("pin.crba", lambda k: pin.crba(pm, pd, qc[k])),
+                        ("pin.nonLinearEffects",
+                         lambda k: pin.nonLinearEffects(pm, pd, qc[k], dq[k])),
+                        ("empty binding", lambda k: pin.isNormalized(pm, qc[k]))):
         t0 = time.perf_counter()
-        res = smcarm.simulate(sc)
-        wall = time.perf_counter() - t0
-        calls = 2 if sc.nominal.params is sc.plant.model.params else 4  # per-link error: both
-        dyn = dynamics_time(sc.plant.model, res.q, res.dq, stages) * calls / 2
-        walls[sc.law.label] = wall
-        print(f"{sc.law.label:10s} {wall:9.3f} {dyn:9.3f} {wall - dyn:7.3f} "
-              f"{100 * dyn / wall:8.0f}%  {'met' if wall <= TARGET else 'NOT met'}")
-    t0 = time.perf_counter()
-    plain_loop(scs[0], ref, dist)
-    t_plain = time.perf_counter() - t0
-    print(f"plain NumPy/Pinocchio loop (CTC, same DP5): {t_plain:.3f} s = "
-          f"{t_plain / walls['CTC']:.1f}x smcarm's CTC run")
+        for _ in range(reps):
+            for k in range(len(q)):
+                call(k)
+        out[label] = (time.perf_counter() - t0) / calls * 1e9
+    return out
+
+
+def main():
+    for name, target in TARGETS.items():
+        scs = load_scenarios(shipped_path(name))
+        sc0 = scs[0]
+        t = time_grid(sc0.sim.t_end, sc0.sim.dt)
+        ref, dist = exogenous_signals(sc0.reference, sc0.plant.disturbance, t, sc0.sim.dt, DP5)
+        stages = 6 * (len(t) - 1) + 1
+        robot = sc0.plant.model
+        print(f"\n{robot.name} ({name}), {robot.n} joints, 15 s at 1 ms, DP5: {stages} stages; "
+              f"target <= {target:g} s per run")
+        walls = {}
+        res = None
+        for sc in scs:
+            smcarm.simulate(sc.with_sim(t_end=0.01))  # compile or load the loop first
+            t0 = time.perf_counter()
+            r = smcarm.simulate(sc)
+            walls[sc.law.label] = time.perf_counter() - t0
+            res = res or r
+            print(f"  compiled loop {sc.law.label:8s} {walls[sc.law.label]:7.3f} s  "
+                  f"{1e9 * walls[sc.law.label] / stages:6.0f} ns/stage  "
+                  f"{met(walls[sc.law.label], target)}")
+        floor = pinocchio_floor(sc0, res.q, res.dq, stages)
+        print(f"  Pinocchio-from-Python floor (4 calls/stage, nothing else): {floor:.3f} s")
+        t0 = time.perf_counter()
+        plain_loop(sc0, ref, dist)
+        t_plain = time.perf_counter() - t0
+        print(f"  plain NumPy/Pinocchio loop (CTC): {t_plain:.3f} s = "
+              f"{t_plain / walls['CTC']:.0f}x the compiled CTC run")
+        first, load = compile_and_load(name, "biftsmc")
+        print(f"  first compile (robot, BIFTSMC), new process, empty cache: {first:.2f} s  "
+              f"{met(first, COMPILE_TARGET)} (<= {COMPILE_TARGET:g} s)")
+        print(f"  cached loop load + 10-step run, new process: {load:.3f} s  "
+              f"{met(load, LOAD_TARGET)} (<= {LOAD_TARGET:g} s)")
+        costs = kernel_costs(robot, np.ascontiguousarray(res.q[::50]),
+                             np.ascontiguousarray(res.dq[::50]))
+        over = costs["empty binding"]
+        print(f"  per call [ns]: compiled M {costs['compiled M']:.0f}, compiled bias "
+              f"{costs['compiled bias']:.0f}; from Python pin.crba {costs['pin.crba']:.0f} "
+              f"(- overhead {over:.0f} = {costs['pin.crba'] - over:.0f}), "
+              f"pin.nonLinearEffects {costs['pin.nonLinearEffects']:.0f} "
+              f"(= {costs['pin.nonLinearEffects'] - over:.0f})")
 
 
 if __name__ == "__main__":

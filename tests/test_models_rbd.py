@@ -76,7 +76,7 @@ def _random_tree(rng):
     # depth-first numbering (as the URDF parser makes it, and as Pinocchio's CRBA needs):
     # branches off joints 1 and 2, and a second chain from the base
     parents = [0, 1, 2, 3, 2, 5, 1, 7, 8, 0, 10]
-    for k, (jm, parent) in enumerate(zip(joints, parents)):
+    for k, (jm, parent) in enumerate(zip(joints, parents, strict=True)):
         placement = pin.SE3(pin.exp3(rng.normal(size=3)), rng.normal(size=3) * 0.3)
         jid = model.addJoint(parent, jm, placement, f"j{k}")
         L = rng.normal(size=(3, 3))

@@ -154,10 +154,11 @@ class _Backend:
         joints = [model.joints[j] for j in range(1, model.njoints)]
         cont = [rbd.joint_kind(jm)[2] for jm in joints]
         self.continuous = np.array(cont, dtype=bool)
-        self._iq = np.array([jm.idx_q for jm, c in zip(joints, cont) if not c], dtype=np.int64)
-        self._iv = np.array([jm.idx_v for jm, c in zip(joints, cont) if not c], dtype=np.int64)
-        self._cq = np.array([jm.idx_q for jm, c in zip(joints, cont) if c], dtype=np.int64)
-        self._cv = np.array([jm.idx_v for jm, c in zip(joints, cont) if c], dtype=np.int64)
+        idx = [(jm.idx_q, jm.idx_v, c) for jm, c in zip(joints, cont, strict=True)]
+        self._iq = np.array([iq for iq, _, c in idx if not c], dtype=np.int64)
+        self._iv = np.array([iv for _, iv, c in idx if not c], dtype=np.int64)
+        self._cq = np.array([iq for iq, _, c in idx if c], dtype=np.int64)
+        self._cv = np.array([iv for _, iv, c in idx if c], dtype=np.int64)
 
     def configuration(self, q: np.ndarray) -> np.ndarray:
         """Pinocchio's configuration (``nq`` entries, ``(cos, sin)`` for a continuous joint) of
