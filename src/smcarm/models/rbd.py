@@ -110,15 +110,22 @@ def pack(model) -> np.ndarray:
 
 
 # ---- spatial algebra (the book's chapter 2, in (E, r) form) -----------------------------------
+#
+# Work rows: every kernel keeps one row of a single work array per body, W[i] =
+# [E (9, row-major) | r (3) | I = (m, h, Ī) (13: m, h, Ī row-major) | v (6) | a (6) | f (6)];
+# spatial vectors in flight are six scalars (no allocation, no memory traffic).
+_E, _R, _I, _V, _A, _F = 0, 9, 12, 25, 31, 37
+_WIDTH = 43
+
 
 @inline_kernel
 def _cross(a0, a1, a2, b0, b1, b2):
     return a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
 
 
-@kernel
-def _transforms(q, p, E, r):
-    """``X_i = X_J(q_i) X_T(i)`` of every body as ``(E[i], r[i])``.
+@inline_kernel
+def _transforms(q, p, W):
+    """``X_i = X_J(q_i) X_T(i)`` of every body as ``(E, r)`` in ``W[i]``.
 
     Pinocchio's placement of body ``i`` in its parent is ``(R_T R_J, p_T + R_T p_J)``, with
     ``R_J`` the rotation by ``q_i`` about ``a_i`` (Rodrigues) and ``p_J = a_i q_i``; the book's
@@ -143,104 +150,105 @@ def _transforms(q, p, E, r):
             pj0, pj1, pj2 = a0 * q[i], a1 * q[i], a2 * q[i]
         for u in range(3):
             ru0, ru1, ru2 = p[o + 5 + 3 * u], p[o + 6 + 3 * u], p[o + 7 + 3 * u]
-            E[i, 0, u] = ru0 * j00 + ru1 * j10 + ru2 * j20        # E = (R_T R_J)ᵀ
-            E[i, 1, u] = ru0 * j01 + ru1 * j11 + ru2 * j21
-            E[i, 2, u] = ru0 * j02 + ru1 * j12 + ru2 * j22
-            r[i, u] = p[o + 14 + u] + ru0 * pj0 + ru1 * pj1 + ru2 * pj2
+            W[i, _E + u] = ru0 * j00 + ru1 * j10 + ru2 * j20          # E = (R_T R_J)ᵀ
+            W[i, _E + 3 + u] = ru0 * j01 + ru1 * j11 + ru2 * j21
+            W[i, _E + 6 + u] = ru0 * j02 + ru1 * j12 + ru2 * j22
+            W[i, _R + u] = p[o + 14 + u] + ru0 * pj0 + ru1 * pj1 + ru2 * pj2
 
 
 @inline_kernel
-def _motion(E, r, i, m, src, dst):
-    """``m[dst] = X_i m[src]`` for motion vectors ``[ω; v]``."""
-    w0, w1, w2 = m[src, 0], m[src, 1], m[src, 2]
-    c0, c1, c2 = _cross(r[i, 0], r[i, 1], r[i, 2], w0, w1, w2)
-    v0, v1, v2 = m[src, 3] - c0, m[src, 4] - c1, m[src, 5] - c2
-    for u in range(3):
-        m[dst, u] = E[i, u, 0] * w0 + E[i, u, 1] * w1 + E[i, u, 2] * w2
-        m[dst, 3 + u] = E[i, u, 0] * v0 + E[i, u, 1] * v1 + E[i, u, 2] * v2
+def _motion(W, i, w0, w1, w2, v0, v1, v2):
+    """``X_i m`` for a motion vector ``m = [ω; v]``: ``[E ω; E (v − r × ω)]``."""
+    c0, c1, c2 = _cross(W[i, _R], W[i, _R + 1], W[i, _R + 2], w0, w1, w2)
+    v0, v1, v2 = v0 - c0, v1 - c1, v2 - c2
+    e = W[i]
+    return (e[0] * w0 + e[1] * w1 + e[2] * w2, e[3] * w0 + e[4] * w1 + e[5] * w2,
+            e[6] * w0 + e[7] * w1 + e[8] * w2, e[0] * v0 + e[1] * v1 + e[2] * v2,
+            e[3] * v0 + e[4] * v1 + e[5] * v2, e[6] * v0 + e[7] * v1 + e[8] * v2)
 
 
 @inline_kernel
-def _force_back(E, r, i, f, out):
-    """``out += X_iᵀ f`` for a force ``f = [n; f]`` (from body ``i`` to its parent)."""
-    n0 = E[i, 0, 0] * f[0] + E[i, 1, 0] * f[1] + E[i, 2, 0] * f[2]
-    n1 = E[i, 0, 1] * f[0] + E[i, 1, 1] * f[1] + E[i, 2, 1] * f[2]
-    n2 = E[i, 0, 2] * f[0] + E[i, 1, 2] * f[1] + E[i, 2, 2] * f[2]
-    g0 = E[i, 0, 0] * f[3] + E[i, 1, 0] * f[4] + E[i, 2, 0] * f[5]
-    g1 = E[i, 0, 1] * f[3] + E[i, 1, 1] * f[4] + E[i, 2, 1] * f[5]
-    g2 = E[i, 0, 2] * f[3] + E[i, 1, 2] * f[4] + E[i, 2, 2] * f[5]
-    c0, c1, c2 = _cross(r[i, 0], r[i, 1], r[i, 2], g0, g1, g2)
-    out[0] += n0 + c0
-    out[1] += n1 + c1
-    out[2] += n2 + c2
-    out[3] += g0
-    out[4] += g1
-    out[5] += g2
+def _force_back(W, i, n0, n1, n2, f0, f1, f2):
+    """``X_iᵀ f`` for a force ``f = [n; f]`` (body ``i``'s to its parent's coordinates):
+    ``[Eᵀ n + r × Eᵀ f; Eᵀ f]``."""
+    e = W[i]
+    g0 = e[0] * f0 + e[3] * f1 + e[6] * f2
+    g1 = e[1] * f0 + e[4] * f1 + e[7] * f2
+    g2 = e[2] * f0 + e[5] * f1 + e[8] * f2
+    c0, c1, c2 = _cross(e[_R], e[_R + 1], e[_R + 2], g0, g1, g2)
+    return (e[0] * n0 + e[3] * n1 + e[6] * n2 + c0, e[1] * n0 + e[4] * n1 + e[7] * n2 + c1,
+            e[2] * n0 + e[5] * n1 + e[8] * n2 + c2, g0, g1, g2)
 
 
 @inline_kernel
-def _apply_inertia(I, i, m, out):
-    """``out = I_i m`` with ``I_i = (m, h, Ī)`` packed as ``I[i] = [m, h, Ī (row-major)]``."""
-    w0, w1, w2 = m[0], m[1], m[2]
-    v0, v1, v2 = m[3], m[4], m[5]
-    hv0, hv1, hv2 = _cross(I[i, 1], I[i, 2], I[i, 3], v0, v1, v2)
-    hw0, hw1, hw2 = _cross(I[i, 1], I[i, 2], I[i, 3], w0, w1, w2)
-    out[0] = I[i, 4] * w0 + I[i, 5] * w1 + I[i, 6] * w2 + hv0
-    out[1] = I[i, 7] * w0 + I[i, 8] * w1 + I[i, 9] * w2 + hv1
-    out[2] = I[i, 10] * w0 + I[i, 11] * w1 + I[i, 12] * w2 + hv2
-    out[3] = I[i, 0] * v0 - hw0
-    out[4] = I[i, 0] * v1 - hw1
-    out[5] = I[i, 0] * v2 - hw2
+def _apply_inertia(W, i, w0, w1, w2, v0, v1, v2):
+    """``I_i m = [Ī ω + h × v; m v − h × ω]`` for ``I_i = (m, h, Ī)`` in ``W[i]``."""
+    b = W[i]
+    hv0, hv1, hv2 = _cross(b[_I + 1], b[_I + 2], b[_I + 3], v0, v1, v2)
+    hw0, hw1, hw2 = _cross(b[_I + 1], b[_I + 2], b[_I + 3], w0, w1, w2)
+    m = b[_I]
+    return (b[_I + 4] * w0 + b[_I + 5] * w1 + b[_I + 6] * w2 + hv0,
+            b[_I + 7] * w0 + b[_I + 8] * w1 + b[_I + 9] * w2 + hv1,
+            b[_I + 10] * w0 + b[_I + 11] * w1 + b[_I + 12] * w2 + hv2,
+            m * v0 - hw0, m * v1 - hw1, m * v2 - hw2)
 
 
 @inline_kernel
-def _body_inertias(p, nb, I):
-    """Each body's ``(m, h, Ī)`` from its ten dynamic parameters, into ``I[i]`` (13 entries)."""
+def _body_inertias(p, nb, W):
+    """Each body's ``(m, h, Ī)`` from its ten dynamic parameters, into ``W[i]``."""
     for i in range(nb):
         o = 1 + N_DYN * i
-        I[i, 0] = p[o]
-        I[i, 1] = p[o + 1]
-        I[i, 2] = p[o + 2]
-        I[i, 3] = p[o + 3]
+        for u in range(4):
+            W[i, _I + u] = p[o + u]
         ixx, ixy, iyy, ixz, iyz, izz = p[o + 4], p[o + 5], p[o + 6], p[o + 7], p[o + 8], p[o + 9]
-        I[i, 4], I[i, 5], I[i, 6] = ixx, ixy, ixz
-        I[i, 7], I[i, 8], I[i, 9] = ixy, iyy, iyz
-        I[i, 10], I[i, 11], I[i, 12] = ixz, iyz, izz
+        W[i, _I + 4], W[i, _I + 5], W[i, _I + 6] = ixx, ixy, ixz
+        W[i, _I + 7], W[i, _I + 8], W[i, _I + 9] = ixy, iyy, iyz
+        W[i, _I + 10], W[i, _I + 11], W[i, _I + 12] = ixz, iyz, izz
 
 
 @inline_kernel
-def _inertia_back(E, r, i, I, dst):
-    """``I[dst] += X_iᵀ I_i X_i``: body ``i``'s inertia in its parent's coordinates (Table 2.2:
+def _inertia_back(W, i, dst):
+    """``I_dst += X_iᵀ I_i X_i``: body ``i``'s inertia in its parent's coordinates (Table 2.2:
     ``m``, ``Eᵀ h + m r``, ``Eᵀ Ī E − r× (Eᵀh)× − (Eᵀh + m r)× r×``)."""
-    m = I[i, 0]
+    b = W[i]
+    m = b[_I]
     # y = Eᵀ h, z = y + m r
-    y0 = E[i, 0, 0] * I[i, 1] + E[i, 1, 0] * I[i, 2] + E[i, 2, 0] * I[i, 3]
-    y1 = E[i, 0, 1] * I[i, 1] + E[i, 1, 1] * I[i, 2] + E[i, 2, 1] * I[i, 3]
-    y2 = E[i, 0, 2] * I[i, 1] + E[i, 1, 2] * I[i, 2] + E[i, 2, 2] * I[i, 3]
-    r0, r1, r2 = r[i, 0], r[i, 1], r[i, 2]
+    y0 = b[0] * b[_I + 1] + b[3] * b[_I + 2] + b[6] * b[_I + 3]
+    y1 = b[1] * b[_I + 1] + b[4] * b[_I + 2] + b[7] * b[_I + 3]
+    y2 = b[2] * b[_I + 1] + b[5] * b[_I + 2] + b[8] * b[_I + 3]
+    r0, r1, r2 = b[_R], b[_R + 1], b[_R + 2]
     z0, z1, z2 = y0 + m * r0, y1 + m * r1, y2 + m * r2
-    I[dst, 0] += m
-    I[dst, 1] += z0
-    I[dst, 2] += z1
-    I[dst, 3] += z2
+    W[dst, _I] += m
+    W[dst, _I + 1] += z0
+    W[dst, _I + 2] += z1
+    W[dst, _I + 3] += z2
     # a× b× = b aᵀ − (a·b) 1, so −r×y× − z×r× = (r·y + z·r) 1 − y rᵀ − r zᵀ
     d = r0 * y0 + r1 * y1 + r2 * y2 + z0 * r0 + z1 * r1 + z2 * r2
     for u in range(3):
         # column u of Ī E, then (Eᵀ Ī E)[w, u] = E[:, w] · (Ī E)[:, u]
-        e0, e1, e2 = E[i, 0, u], E[i, 1, u], E[i, 2, u]
-        t0 = I[i, 4] * e0 + I[i, 5] * e1 + I[i, 6] * e2
-        t1 = I[i, 7] * e0 + I[i, 8] * e1 + I[i, 9] * e2
-        t2 = I[i, 10] * e0 + I[i, 11] * e1 + I[i, 12] * e2
+        e0, e1, e2 = b[u], b[3 + u], b[6 + u]
+        t0 = b[_I + 4] * e0 + b[_I + 5] * e1 + b[_I + 6] * e2
+        t1 = b[_I + 7] * e0 + b[_I + 8] * e1 + b[_I + 9] * e2
+        t2 = b[_I + 10] * e0 + b[_I + 11] * e1 + b[_I + 12] * e2
         ru = r0 if u == 0 else (r1 if u == 1 else r2)
         zu = z0 if u == 0 else (z1 if u == 1 else z2)
         for w in range(3):
-            acc = E[i, 0, w] * t0 + E[i, 1, w] * t1 + E[i, 2, w] * t2
+            acc = b[w] * t0 + b[3 + w] * t1 + b[6 + w] * t2
             yw = y0 if w == 0 else (y1 if w == 1 else y2)
             rw = r0 if w == 0 else (r1 if w == 1 else r2)
             acc -= yw * ru + rw * zu
             if u == w:
                 acc += d
-            I[dst, 4 + 3 * w + u] += acc
+            W[dst, _I + 4 + 3 * w + u] += acc
+
+
+@inline_kernel
+def _motion_subspace(p, o):
+    """``S_i`` (6 numbers) of the joint whose entries start at ``p[o]``."""
+    a0, a1, a2 = p[o + 2], p[o + 3], p[o + 4]
+    if p[o + 1] == REVOLUTE:
+        return a0, a1, a2, 0.0, 0.0, 0.0
+    return 0.0, 0.0, 0.0, a0, a1, a2
 
 
 # ---- the two kernels --------------------------------------------------------------------------
@@ -250,42 +258,27 @@ def mass_matrix(q, p, out):
     """Joint-space inertia ``H(q)`` by the composite-rigid-body algorithm (Table 6.2)."""
     nb = q.shape[0]
     s = 4 + N_DYN * nb
-    E = np.empty((nb, 3, 3))
-    r = np.empty((nb, 3))
-    Ic = np.empty((nb, 13))
-    F = np.empty(6)
-    G = np.empty(6)
-    _transforms(q, p, E, r)
-    _body_inertias(p, nb, Ic)                               # I_i^c = I_i
+    W = np.empty((nb, _WIDTH))
+    _transforms(q, p, W)
+    _body_inertias(p, nb, W)                                # I_i^c = I_i
     for i in range(nb - 1, -1, -1):
         lam = int(p[s + N_JOINT * i])
         if lam >= 0:
-            _inertia_back(E, r, i, Ic, lam)                 # I_λ^c += X_iᵀ I_i^c X_i
+            _inertia_back(W, i, lam)                        # I_λ^c += X_iᵀ I_i^c X_i
     for i in range(nb):
-        o = s + N_JOINT * i
-        a0, a1, a2 = p[o + 2], p[o + 3], p[o + 4]
-        for u in range(6):
-            G[u] = 0.0
-        if p[o + 1] == REVOLUTE:                            # S_i = [a; 0]
-            G[0], G[1], G[2] = a0, a1, a2
-        else:                                               # S_i = [0; a]
-            G[3], G[4], G[5] = a0, a1, a2
-        _apply_inertia(Ic, i, G, F)                         # F = I_i^c S_i
+        s0, s1, s2, s3, s4, s5 = _motion_subspace(p, s + N_JOINT * i)
+        F = _apply_inertia(W, i, s0, s1, s2, s3, s4, s5)    # F = I_i^c S_i
         j = i
         while True:
             oj = s + N_JOINT * j
-            k = 0 if p[oj + 1] == REVOLUTE else 3
-            Hij = F[k] * p[oj + 2] + F[k + 1] * p[oj + 3] + F[k + 2] * p[oj + 4]  # S_jᵀ F
-            out[i, j] = Hij
+            s0, s1, s2, s3, s4, s5 = _motion_subspace(p, oj)
+            Hij = s0 * F[0] + s1 * F[1] + s2 * F[2] + s3 * F[3] + s4 * F[4] + s5 * F[5]
+            out[i, j] = Hij                                 # H_ij = F · S_j
             out[j, i] = Hij
             lam = int(p[oj])
             if lam < 0:
                 break
-            for u in range(6):
-                G[u] = 0.0
-            _force_back(E, r, j, F, G)                      # F = X_jᵀ F
-            for u in range(6):
-                F[u] = G[u]
+            F = _force_back(W, j, F[0], F[1], F[2], F[3], F[4], F[5])   # F = X_jᵀ F
             j = lam
 
 
@@ -296,64 +289,58 @@ def bias(q, dq, p, out):
     nb = q.shape[0]
     g = 1 + N_DYN * nb
     s = g + 3
-    E = np.empty((nb, 3, 3))
-    r = np.empty((nb, 3))
-    I = np.empty((nb, 13))
-    va = np.zeros((2 * nb + 2, 6))   # rows 2i, 2i+1: v_i, a_i; the last two: the base's
-    f = np.empty((nb, 6))
-    Iv = np.empty(6)
-    _transforms(q, p, E, r)
-    _body_inertias(p, nb, I)
-    base = 2 * nb
-    va[base + 1, 3] = -p[g]          # a_0 = −a_g: gravity as a base acceleration
-    va[base + 1, 4] = -p[g + 1]
-    va[base + 1, 5] = -p[g + 2]
+    W = np.empty((nb + 1, _WIDTH))   # row nb: the base, at rest, accelerating at a_0 = −a_g
+    _transforms(q, p, W)
+    _body_inertias(p, nb, W)
+    for u in range(6):
+        W[nb, _V + u] = 0.0
+        W[nb, _A + u] = 0.0
+    W[nb, _A + 3] = -p[g]            # gravity as a fictitious base acceleration
+    W[nb, _A + 4] = -p[g + 1]
+    W[nb, _A + 5] = -p[g + 2]
     for i in range(nb):
         o = s + N_JOINT * i
         lam = int(p[o])
-        pv = base if lam < 0 else 2 * lam
-        _motion(E, r, i, va, pv, 2 * i)                     # v_i = X_i v_λ
-        _motion(E, r, i, va, pv + 1, 2 * i + 1)             # a_i = X_i a_λ
+        par = nb if lam < 0 else lam
+        b = W[par]
+        w0, w1, w2, v0, v1, v2 = _motion(W, i, b[_V], b[_V + 1], b[_V + 2], b[_V + 3],
+                                         b[_V + 4], b[_V + 5])          # v_i = X_i v_λ
+        x0, x1, x2, y0, y1, y2 = _motion(W, i, b[_A], b[_A + 1], b[_A + 2], b[_A + 3],
+                                         b[_A + 4], b[_A + 5])          # a_i = X_i a_λ
         s0, s1, s2 = p[o + 2] * dq[i], p[o + 3] * dq[i], p[o + 4] * dq[i]   # a_i q̇_i
-        v = 2 * i
-        a = 2 * i + 1
         if p[o + 1] == REVOLUTE:                            # S_i q̇_i = [a q̇; 0]
-            va[v, 0] += s0
-            va[v, 1] += s1
-            va[v, 2] += s2
-            c0, c1, c2 = _cross(va[v, 0], va[v, 1], va[v, 2], s0, s1, s2)
-            d0, d1, d2 = _cross(va[v, 3], va[v, 4], va[v, 5], s0, s1, s2)
-            va[a, 0] += c0                                  # a_i += v_i × S_i q̇_i
-            va[a, 1] += c1
-            va[a, 2] += c2
-            va[a, 3] += d0
-            va[a, 4] += d1
-            va[a, 5] += d2
+            w0, w1, w2 = w0 + s0, w1 + s1, w2 + s2          # v_i += S_i q̇_i
+            c0, c1, c2 = _cross(w0, w1, w2, s0, s1, s2)     # a_i += v_i × S_i q̇_i
+            d0, d1, d2 = _cross(v0, v1, v2, s0, s1, s2)
         else:                                               # S_i q̇_i = [0; a q̇]
-            va[v, 3] += s0
-            va[v, 4] += s1
-            va[v, 5] += s2
-            c0, c1, c2 = _cross(va[v, 0], va[v, 1], va[v, 2], s0, s1, s2)
-            va[a, 3] += c0
-            va[a, 4] += c1
-            va[a, 5] += c2
-        # f_i = I_i a_i + v_i ×* I_i v_i
-        _apply_inertia(I, i, va[a], f[i])
-        _apply_inertia(I, i, va[v], Iv)
-        w0, w1, w2 = va[v, 0], va[v, 1], va[v, 2]
-        n0, n1, n2 = _cross(w0, w1, w2, Iv[0], Iv[1], Iv[2])
-        m0, m1, m2 = _cross(va[v, 3], va[v, 4], va[v, 5], Iv[3], Iv[4], Iv[5])
-        k0, k1, k2 = _cross(w0, w1, w2, Iv[3], Iv[4], Iv[5])
-        f[i, 0] += n0 + m0
-        f[i, 1] += n1 + m1
-        f[i, 2] += n2 + m2
-        f[i, 3] += k0
-        f[i, 4] += k1
-        f[i, 5] += k2
+            v0, v1, v2 = v0 + s0, v1 + s1, v2 + s2
+            c0 = c1 = c2 = 0.0
+            d0, d1, d2 = _cross(w0, w1, w2, s0, s1, s2)
+        x0, x1, x2, y0, y1, y2 = x0 + c0, x1 + c1, x2 + c2, y0 + d0, y1 + d1, y2 + d2
+        W[i, _V], W[i, _V + 1], W[i, _V + 2] = w0, w1, w2
+        W[i, _V + 3], W[i, _V + 4], W[i, _V + 5] = v0, v1, v2
+        W[i, _A], W[i, _A + 1], W[i, _A + 2] = x0, x1, x2
+        W[i, _A + 3], W[i, _A + 4], W[i, _A + 5] = y0, y1, y2
+        # f_i = I_i a_i + v_i ×* I_i v_i, with [ω; v] ×* [n; f] = [ω × n + v × f; ω × f]
+        f = _apply_inertia(W, i, x0, x1, x2, y0, y1, y2)
+        k = _apply_inertia(W, i, w0, w1, w2, v0, v1, v2)
+        n0, n1, n2 = _cross(w0, w1, w2, k[0], k[1], k[2])
+        m0, m1, m2 = _cross(v0, v1, v2, k[3], k[4], k[5])
+        l0, l1, l2 = _cross(w0, w1, w2, k[3], k[4], k[5])
+        W[i, _F] = f[0] + n0 + m0
+        W[i, _F + 1] = f[1] + n1 + m1
+        W[i, _F + 2] = f[2] + n2 + m2
+        W[i, _F + 3] = f[3] + l0
+        W[i, _F + 4] = f[4] + l1
+        W[i, _F + 5] = f[5] + l2
     for i in range(nb - 1, -1, -1):
         o = s + N_JOINT * i
-        k = 0 if p[o + 1] == REVOLUTE else 3
-        out[i] = f[i, k] * p[o + 2] + f[i, k + 1] * p[o + 3] + f[i, k + 2] * p[o + 4]  # S_iᵀ f_i
+        s0, s1, s2, s3, s4, s5 = _motion_subspace(p, o)
+        b = W[i]
+        out[i] = (s0 * b[_F] + s1 * b[_F + 1] + s2 * b[_F + 2] + s3 * b[_F + 3]
+                  + s4 * b[_F + 4] + s5 * b[_F + 5])        # τ_i = S_iᵀ f_i
         lam = int(p[o])
-        if lam >= 0:
-            _force_back(E, r, i, f[i], f[lam])              # f_λ += X_iᵀ f_i
+        if lam >= 0:                                        # f_λ += X_iᵀ f_i
+            t = _force_back(W, i, b[_F], b[_F + 1], b[_F + 2], b[_F + 3], b[_F + 4], b[_F + 5])
+            for u in range(6):
+                W[lam, _F + u] += t[u]
