@@ -14,7 +14,8 @@ For UR5 (``ur5-circle``) and Panda (``panda-joint-sine``), 15 s at 1 ms with DP5
 Then the cost of one call: ``pin.crba`` and ``pin.nonLinearEffects`` in a tight Python loop,
 minus the per-call overhead of a binding that does almost nothing (``pin.isNormalized(model, q)``,
 same argument conversion), against the compiled kernels called from compiled code.
-Run: ``python benchmarks/bench_urdf.py``.
+Wall and CPU time are both printed: on a shared machine the wall time includes waiting for a
+core. Run: ``python benchmarks/bench_urdf.py``.
 """
 
 from __future__ import annotations
@@ -74,13 +75,13 @@ def pinocchio_floor(sc, q, dq, stages):
     nm, nd = be.get(sc.nominal.params)
     qc = be.configuration(q)
     idx = np.arange(stages) % len(q)
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     for k in idx:
         pin.crba(pm, pd, qc[k])
         pin.nonLinearEffects(pm, pd, qc[k], dq[k])
         pin.crba(nm, nd, qc[k])
         pin.nonLinearEffects(nm, nd, qc[k], dq[k])
-    return time.perf_counter() - t0
+    return time.process_time() - t0
 
 
 _CHILD = """
@@ -89,23 +90,23 @@ from smcarm.scenarios import load_scenarios, shipped_path
 import smcarm
 sc = [s for s in load_scenarios(shipped_path(sys.argv[1])) if s.law.key == sys.argv[2]][0]
 sc = sc.with_sim(t_end=0.01)
-t0 = time.perf_counter()
+t0, c0 = time.perf_counter(), time.process_time()
 smcarm.simulate(sc)
-print(time.perf_counter() - t0)
+print(time.perf_counter() - t0, time.process_time() - c0)
 """
 
 
-def compile_and_load(name: str, law: str) -> tuple[float, float]:
-    """(first compile, cached load) of the loop for ``name``'s robot and ``law``, each in a new
-    process, the first with an empty cache folder."""
+def compile_and_load(name: str, law: str) -> list[tuple[float, float]]:
+    """(wall, CPU) seconds of the first compile and of the cached load of the loop for
+    ``name``'s robot and ``law``, each in a new process, the first with an empty cache."""
     with tempfile.TemporaryDirectory() as d:
         env = dict(os.environ, SMCARM_CACHE_DIR=d, NUMBA_CACHE_DIR=d)
         out = []
         for _ in range(2):
             r = subprocess.run([sys.executable, "-c", _CHILD, name, law], env=env, check=True,
                                capture_output=True, text=True)
-            out.append(float(r.stdout.split()[-1]))
-    return out[0], out[1]
+            out.append(tuple(float(v) for v in r.stdout.split()[-2:]))
+    return out
 
 
 @njit
@@ -135,26 +136,28 @@ def kernel_costs(model, q, dq):
     _loop_bias(q, dq, model.params, b, 1)
     reps = 20
     calls = reps * len(q)
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     _loop_mass_matrix(q, model.params, M, reps)
-    m_ns = (time.perf_counter() - t0) / calls * 1e9
-    t0 = time.perf_counter()
+    m_ns = (time.process_time() - t0) / calls * 1e9
+    t0 = time.process_time()
     _loop_bias(q, dq, model.params, b, reps)
-    b_ns = (time.perf_counter() - t0) / calls * 1e9
+    b_ns = (time.process_time() - t0) / calls * 1e9
     out = {"compiled M": m_ns, "compiled bias": b_ns}
     for label, call in (("pin.crba", lambda k: pin.crba(pm, pd, qc[k])),
                         ("pin.nonLinearEffects",
                          lambda k: pin.nonLinearEffects(pm, pd, qc[k], dq[k])),
                         ("empty binding", lambda k: pin.isNormalized(pm, qc[k]))):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         for _ in range(reps):
             for k in range(len(q)):
                 call(k)
-        out[label] = (time.perf_counter() - t0) / calls * 1e9
+        out[label] = (time.process_time() - t0) / calls * 1e9
     return out
 
 
 def main():
+    print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (wall times of a "
+          f"loaded machine exceed the CPU times)")
     for name, target in TARGETS.items():
         scs = load_scenarios(shipped_path(name))
         sc0 = scs[0]
@@ -164,33 +167,35 @@ def main():
         robot = sc0.plant.model
         print(f"\n{robot.name} ({name}), {robot.n} joints, 15 s at 1 ms, DP5: {stages} stages; "
               f"target <= {target:g} s per run")
-        walls = {}
+        walls, cpus = {}, {}
         res = None
         for sc in scs:
             smcarm.simulate(sc.with_sim(t_end=0.01))  # compile or load the loop first
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             r = smcarm.simulate(sc)
             walls[sc.law.label] = time.perf_counter() - t0
+            cpu = cpus[sc.law.label] = time.process_time() - c0
             res = res or r
-            print(f"  compiled loop {sc.law.label:8s} {walls[sc.law.label]:7.3f} s  "
-                  f"{1e9 * walls[sc.law.label] / stages:6.0f} ns/stage  "
-                  f"{met(walls[sc.law.label], target)}")
+            print(f"  compiled loop {sc.law.label:8s} {walls[sc.law.label]:7.3f} s wall "
+                  f"({cpu:.3f} s CPU)  {1e9 * walls[sc.law.label] / stages:6.0f} ns/stage  "
+                  f"{met(walls[sc.law.label], target)} (wall), {met(cpu, target)} (CPU)")
         floor = pinocchio_floor(sc0, res.q, res.dq, stages)
-        print(f"  Pinocchio-from-Python floor (4 calls/stage, nothing else): {floor:.3f} s")
-        t0 = time.perf_counter()
+        print(f"  Pinocchio-from-Python floor (4 calls/stage, nothing else): {floor:.3f} s CPU")
+        t0 = time.process_time()
         plain_loop(sc0, ref, dist)
-        t_plain = time.perf_counter() - t0
-        print(f"  plain NumPy/Pinocchio loop (CTC): {t_plain:.3f} s = "
-              f"{t_plain / walls['CTC']:.0f}x the compiled CTC run")
-        first, load = compile_and_load(name, "biftsmc")
-        print(f"  first compile (robot, BIFTSMC), new process, empty cache: {first:.2f} s  "
-              f"{met(first, COMPILE_TARGET)} (<= {COMPILE_TARGET:g} s)")
-        print(f"  cached loop load + 10-step run, new process: {load:.3f} s  "
-              f"{met(load, LOAD_TARGET)} (<= {LOAD_TARGET:g} s)")
+        t_plain = time.process_time() - t0
+        print(f"  plain NumPy/Pinocchio loop (CTC): {t_plain:.3f} s CPU = "
+              f"{t_plain / cpus['CTC']:.0f}x the compiled CTC run")
+        (first, first_cpu), (load, load_cpu) = compile_and_load(name, "biftsmc")
+        print(f"  first compile (robot, BIFTSMC), new process, empty cache: {first:.2f} s wall "
+              f"({first_cpu:.2f} s CPU)  {met(first_cpu, COMPILE_TARGET)} (<= "
+              f"{COMPILE_TARGET:g} s CPU)")
+        print(f"  cached loop load + 10-step run, new process: {load:.3f} s wall "
+              f"({load_cpu:.3f} s CPU)  {met(load_cpu, LOAD_TARGET)} (<= {LOAD_TARGET:g} s CPU)")
         costs = kernel_costs(robot, np.ascontiguousarray(res.q[::50]),
                              np.ascontiguousarray(res.dq[::50]))
         over = costs["empty binding"]
-        print(f"  per call [ns]: compiled M {costs['compiled M']:.0f}, compiled bias "
+        print(f"  per call [ns CPU]: compiled M {costs['compiled M']:.0f}, compiled bias "
               f"{costs['compiled bias']:.0f}; from Python pin.crba {costs['pin.crba']:.0f} "
               f"(- overhead {over:.0f} = {costs['pin.crba'] - over:.0f}), "
               f"pin.nonLinearEffects {costs['pin.nonLinearEffects']:.0f} "
