@@ -63,7 +63,9 @@ def _parser() -> argparse.ArgumentParser:
     _figure_args(m)
     sub.add_parser("scenarios", help="list the scenario files shipped with smcarm")
     sub.add_parser("controllers", help="list the control laws and their gains")
-    sub.add_parser("robots", help="list the built-in robots and their joint counts")
+    rb = sub.add_parser("robots", help="list the built-in robots and their joint counts")
+    rb.add_argument("--show", metavar="NAME|URDF", help="list one robot's joints (type, "
+                    "limits) and frames")
     return p
 
 
@@ -188,6 +190,11 @@ def _dispatch(args) -> int:
             print(f"{law.key:8s} {law.label:8s} [{law.origin}] {law.equations:48s} gains: {gains}")
         for name, why in REGISTRY.failures.items():
             print(f"{name:8s} (failed to load) {why}")
+        return 0
+    if args.command == "robots" and args.show:
+        from .models.urdf import describe
+
+        print(describe(args.show))
         return 0
     if args.command == "robots":
         from .models.urdf import builtin_table
