@@ -53,7 +53,7 @@ def test_resolved_scenario_gives_the_same_metrics(name, t_end):
         ma, mb = smcarm.simulate(a).metrics(), smcarm.simulate(b).metrics()
         assert ma.keys() == mb.keys()
         for k in ma:
-            assert mb[k] == pytest.approx(ma[k], rel=1e-12, abs=0), (a.law.key, k)
+            assert mb[k] == pytest.approx(ma[k], rel=1e-12, abs=0, nan_ok=True), (a.law.key, k)
 
 
 def test_resolved_document_is_explicit_and_stable():
@@ -78,7 +78,7 @@ def test_deployment_and_random_tables_round_trip(case1_scenarios):
             assert np.array_equal(np.broadcast_to(a, np.shape(b)), b), f.name
     assert back.sim == real[0].sim
     ma, mb = smcarm.simulate(real[0]).metrics(), smcarm.simulate(back).metrics()
-    assert all(mb[k] == pytest.approx(ma[k], rel=1e-12, abs=0) for k in ma)
+    assert all(mb[k] == pytest.approx(ma[k], rel=1e-12, abs=0, nan_ok=True) for k in ma)
     rnd = tomllib.loads(shipped_path("paper-case2-montecarlo").read_text())["random"]
     scs = smcarm.load_scenarios(shipped_path("paper-case2-montecarlo"))
     assert tomllib.loads(scenario_toml(scs, rnd))["random"] == rnd

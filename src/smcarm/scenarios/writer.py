@@ -180,9 +180,10 @@ def _nominal(sc: Scenario) -> dict:
 
     if info(model) is None:
         raise SmcarmError(f"{sc.source}: the nominal model is not a scaled copy of the plant's")
-    p = model.params.reshape(model.n, N_DYN)
-    t = nom.params.reshape(model.n, N_DYN)
-    f = [_exact_factor(p[i], t[i], s) for i in range(model.n)]
+    inertial = list(model.inertial_index)  # the bodies' dynamic parameters, N_DYN each
+    p = model.params[inertial].reshape(-1, N_DYN)
+    t = nom.params[inertial].reshape(-1, N_DYN)
+    f = [_exact_factor(p[i], t[i], s) for i in range(p.shape[0])]
     return {"scale": s, "link_scale": f}
 
 
