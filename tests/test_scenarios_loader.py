@@ -153,7 +153,7 @@ def test_window_outside_run(doc):
 
 def test_robot_parameter_and_disturbance_fields(doc):
     doc["robot"]["params"] = {"m1": -2.0}
-    _assert_names(_error(doc), "robot.m1", "> 0")
+    _assert_names(_error(doc), "robot.params.m1", "> 0")
     bad = copy.deepcopy(doc)
     del bad["robot"]["params"]
     bad["plant"]["disturbance"]["sine"][0]["amp"] = 1.0

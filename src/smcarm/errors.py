@@ -7,6 +7,10 @@ their one-line message and exits with status 2. A closed loop that blows up rais
 
 from __future__ import annotations
 
+import difflib
+import reprlib
+from collections.abc import Iterable
+
 import numpy as np
 
 
@@ -41,6 +45,38 @@ class ScenarioError(SmcarmError, ValueError):
             where.append(f"field '{self.field}'")
         prefix = ": ".join(where)
         return f"{prefix}: {self.message}" if prefix else self.message
+
+
+class _Plain(reprlib.Repr):
+    """``reprlib`` with NumPy values shown as plain numbers and bounded depth and length."""
+
+    def __init__(self, limit: int):
+        super().__init__()
+        self.maxlevel, self.maxlist, self.maxtuple, self.maxdict = 3, 6, 6, 4
+        self.maxstring, self.maxother, self.maxlong = limit, limit, 24
+        self.limit = limit
+
+    def repr1(self, x, level):
+        if isinstance(x, np.ndarray):
+            x = x.tolist()
+        elif isinstance(x, np.generic):
+            x = x.item()
+        if isinstance(x, float):
+            return f"{x:g}"
+        return super().repr1(x, level)
+
+
+def show(value: object, limit: int = 60) -> str:
+    """``value`` for a one-line message: plain numbers (``1.5``, not ``np.float64(1.5)``), long
+    lists, deep nesting and huge integers shortened, at most about ``limit`` characters."""
+    text = _Plain(limit).repr(value)
+    return text if len(text) <= limit + 8 else text[:limit] + "..."
+
+
+def suggest(name: str, choices: Iterable[str]) -> str:
+    """``"; did you mean 'x'?"`` for the closest of ``choices`` (difflib), else ``""``."""
+    close = difflib.get_close_matches(str(name), [str(c) for c in choices], n=1, cutoff=0.6)
+    return f"; did you mean {close[0]!r}?" if close else ""
 
 
 class SimulationDiverged(SmcarmError, RuntimeError):

@@ -7,12 +7,15 @@ controller. Everything a run depends on is here, so two equal scenarios give equ
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from .controllers.base import ControlLaw
 from .deployment import Deployment
+from .errors import ScenarioError
+from .integrators import TABLEAUX
 from .models.base import RobotModel
 from .plant import Plant
 from .references import TaskSpaceReference
@@ -39,6 +42,57 @@ class SimOptions:
     dt: float = 1e-3
     method: str = "dp5"
     control_period: float = 0.0
+
+
+#: Largest run accepted [bytes of its records and exogenous samples]: 4 GiB.
+MAX_RUN_BYTES = 4 << 30
+#: Below this many steps ``t_end / dt`` is exact enough to check for a whole number of steps.
+_EXACT_STEPS = 1e15
+
+
+def check_timing(sim: SimOptions) -> tuple[float, int]:
+    """Check ``sim`` without running anything; return ``(steps, hold)``.
+
+    ``steps = t_end / dt`` (a float: it may be astronomically large, the size check refuses it)
+    and ``hold`` the number of steps per control period (0: continuous controller).
+
+    Raises
+    ------
+    ScenarioError
+        ``t_end`` or ``dt`` not finite and positive, ``dt > t_end``, ``t_end`` not a whole number
+        of steps, ``control_period`` below ``dt``, above ``t_end`` or not a multiple of ``dt``.
+    """
+    t_end, dt, cp = float(sim.t_end), float(sim.dt), float(sim.control_period)
+    if not (math.isfinite(t_end) and t_end > 0):
+        raise ScenarioError(f"expected a finite t_end > 0, got {t_end:g}", field="simulation.t_end")
+    if not (math.isfinite(dt) and dt > 0):
+        raise ScenarioError(f"expected a finite dt > 0, got {dt:g}", field="simulation.dt")
+    if sim.method not in TABLEAUX:
+        raise ScenarioError(f"expected one of {sorted(TABLEAUX)}, got {sim.method!r}",
+                            field="simulation.method")
+    if dt > t_end:
+        raise ScenarioError(f"dt = {dt:g} s is longer than t_end = {t_end:g} s",
+                            field="simulation.dt")
+    steps = t_end / dt
+    if steps < _EXACT_STEPS:
+        k = round(steps)
+        if abs(k * dt - t_end) > 1e-9 * max(1.0, t_end):
+            raise ScenarioError(f"t_end = {t_end:g} s is not a whole number of steps dt = "
+                                f"{dt:g} s ({steps:.6g} steps)", field="simulation.t_end")
+    if not (math.isfinite(cp) and cp >= 0):
+        raise ScenarioError(f"expected a finite control_period >= 0, got {cp:g}",
+                            field="simulation.control_period")
+    hold = 0
+    if cp > 0:
+        if cp > t_end:
+            raise ScenarioError(f"control_period = {cp:g} s is longer than t_end = {t_end:g} s",
+                                field="simulation.control_period")
+        hold = round(cp / dt)
+        if hold < 1 or abs(hold * dt - cp) > 1e-9:
+            what = "shorter than" if hold < 1 else "not a whole multiple of"
+            raise ScenarioError(f"control_period = {cp:g} s is {what} dt = {dt:g} s",
+                                field="simulation.control_period")
+    return steps, hold
 
 
 @dataclass(frozen=True)
@@ -103,6 +157,47 @@ class Scenario:
         """Number of joints."""
         return self.plant.n
 
+    def __repr__(self) -> str:
+        # the generated repr prints every array and Numba dispatcher (kilobytes); one line is
+        # what a notebook or a log needs
+        sim = self.sim
+        cp = f", control_period={sim.control_period:g}" if sim.control_period else ""
+        dep = ", deployment" if self.deployment.active else ""
+        return (f"Scenario({self.name!r}, {self.law.label}, robot={self.plant.model.name} "
+                f"(n={self.n}), nominal_scale={self.nominal_scale:g}, "
+                f"t_end={sim.t_end:g}, dt={sim.dt:g}, {sim.method}{cp}{dep}, "
+                f"window=[{self.window[0]:g}, {self.window[1]:g}])")
+
+    def record_bytes(self) -> float:
+        """Memory a run of this scenario needs at least [bytes]: the records
+        ``(N+1)·(4n + nz)·8`` plus the exogenous samples ``(N+1)·S·4n·8`` (reference and
+        disturbance at the ``S`` stages of every step)."""
+        n, nz = self.n, self.law.states_per_joint * self.n
+        steps = float(self.sim.t_end) / float(self.sim.dt) + 1.0
+        stages = TABLEAUX[self.sim.method].stages if self.sim.method in TABLEAUX else 1
+        return steps * (4 * n + nz) * 8.0 + steps * stages * 4 * n * 8.0
+
+    def check(self) -> None:
+        """Every check that needs no simulation: timing (:func:`check_timing`), deployment
+        options that need a sampled controller, and the memory a run would need
+        (``MAX_RUN_BYTES``).
+
+        Raises
+        ------
+        ScenarioError
+            Naming the field (``simulation.t_end``, …); the loader adds the file.
+        """
+        steps, hold = check_timing(self.sim)
+        if self.deployment.active and hold == 0:
+            raise ScenarioError("deployment options need a sampled controller: set "
+                                "simulation.control_period > 0", field="deployment")
+        need = self.record_bytes()
+        if not need <= MAX_RUN_BYTES:
+            many = f"{steps:.3g}" if math.isfinite(steps) else "more than 1e308"
+            raise ScenarioError(f"t_end / dt = {many} steps would need {_size(need)} of memory "
+                                f"for the run's records; the limit is {_size(MAX_RUN_BYTES)}: "
+                                "shorten t_end or enlarge dt", field="simulation")
+
     def with_gains(self, **gains) -> Scenario:
         """Copy with some gains changed (validated)."""
         merged = {**self.gains_input, **gains}
@@ -115,3 +210,13 @@ class Scenario:
     def with_sim(self, **options) -> Scenario:
         """Copy with some :class:`SimOptions` fields changed."""
         return replace(self, sim=replace(self.sim, **options))
+
+
+def _size(nbytes: float) -> str:
+    """``4 GiB``, ``1.2e+07 GiB``: a byte count in plain words."""
+    gib = nbytes / (1 << 30)
+    if not math.isfinite(gib):
+        return "more than 1e308 GiB"
+    if gib >= 1e4:
+        return f"{gib:.2g} GiB"
+    return f"{gib:.3g} GiB" if gib >= 0.1 else f"{nbytes / (1 << 20):.3g} MiB"

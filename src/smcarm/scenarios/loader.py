@@ -9,6 +9,8 @@ The format is documented with a worked example in docs/scenarios.md.
 from __future__ import annotations
 
 import math
+import os
+import stat
 import tomllib
 from importlib import resources
 from pathlib import Path
@@ -17,12 +19,12 @@ import numpy as np
 
 from ..controllers import get_law
 from ..deployment import ACCELERATION_MODES, ANTI_WINDUP_MODES, Deployment
-from ..errors import ScenarioError
+from ..errors import ScenarioError, show, suggest
 from ..integrators import TABLEAUX
-from ..models.planar2r import planar2r
+from ..models.planar2r import PARAM_NAMES, planar2r
 from ..plant import Disturbance, Friction, Plant
 from ..references import Circle, TaskSpaceReference
-from ..scenario import Scenario, SimOptions
+from ..scenario import Scenario, SimOptions, check_timing
 
 _NUM = (int, float)
 
@@ -63,12 +65,15 @@ class _Table:
         if v is None:
             raise self.err(key, "missing required number")
         if isinstance(v, bool) or not isinstance(v, _NUM):
-            raise self.err(key, f"expected a number, got {type(v).__name__} {v!r}")
+            raise self.err(key, f"expected a number, got {type(v).__name__} {show(v)}")
         v = float(v)
         ok = (v >= lo if lo_closed else v > lo) and (v <= hi if hi_closed else v < hi)
         if not (math.isfinite(v) and ok):
-            rng = f"{'[' if lo_closed else '('}{lo:g}, {hi:g}{']' if hi_closed else ')'}"
-            raise self.err(key, f"expected a value in {rng}, got {v:g}")
+            if hi == math.inf:
+                rng = f"{'>=' if lo_closed else '>'} {lo:g}"
+            else:
+                rng = f"in {'[' if lo_closed else '('}{lo:g}, {hi:g}{']' if hi_closed else ')'}"
+            raise self.err(key, f"expected a finite value {rng}, got {v:g}")
         return v
 
     def string(self, key: str, default: str | None = None, choices=None) -> str:
@@ -76,9 +81,10 @@ class _Table:
         if v is None:
             raise self.err(key, "missing required string")
         if not isinstance(v, str):
-            raise self.err(key, f"expected a string, got {type(v).__name__} {v!r}")
+            raise self.err(key, f"expected a string, got {type(v).__name__} {show(v)}")
         if choices is not None and v not in choices:
-            raise self.err(key, f"expected one of {sorted(choices)}, got {v!r}")
+            raise self.err(key, f"expected one of {sorted(choices)}, got {show(v)}"
+                           f"{suggest(v, choices)}")
         return v
 
     def vector(self, key: str, n: int, default=None, scalar_ok: bool = True) -> np.ndarray:
@@ -89,29 +95,99 @@ class _Table:
             return np.full(n, float(v))
         if (not isinstance(v, list | tuple) or len(v) != n
                 or not all(isinstance(x, _NUM) and not isinstance(x, bool) for x in v)):
-            raise self.err(key, f"expected a list of {n} numbers, got {v!r}")
+            raise self.err(key, f"expected a list of {n} numbers, got {show(v)}")
         arr = np.asarray(v, dtype=float)
         if not np.all(np.isfinite(arr)):
-            raise self.err(key, f"expected finite numbers, got {v!r}")
+            raise self.err(key, f"expected finite numbers, got {show(v)}")
         return arr
 
     def finish(self) -> None:
         unknown = [k for k in self.data if k not in self.seen]
         if unknown:
-            raise self.err(unknown[0], f"unknown key; expected one of {sorted(self.seen)}")
+            raise self.err(unknown[0], f"unknown key; expected one of {sorted(self.seen)}"
+                                       f"{suggest(unknown[0], self.seen)}")
 
 
-def _read_toml(path: Path, label: str) -> dict:
+#: Largest scenario file read [bytes]; real ones are a few kB.
+MAX_FILE_BYTES = 1 << 20
+#: Deepest nesting of tables and arrays accepted (the format itself needs 5).
+MAX_DEPTH = 16
+#: Largest integer accepted anywhere in a file: beyond it no field has a meaning.
+MAX_INT = 1 << 63
+
+
+def _read_bytes(path: Path, label: str) -> bytes:
+    """A regular file's bytes, at most ``MAX_FILE_BYTES`` (FIFOs and devices are refused before
+    they are opened, so nothing blocks or streams forever)."""
     try:
-        text = path.read_text(encoding="utf-8")
+        st = os.stat(path)
     except FileNotFoundError:
         raise ScenarioError("file not found", label) from None
     except OSError as err:
-        raise ScenarioError(f"cannot read file ({err.strerror})", label) from None
+        raise ScenarioError(f"cannot read file ({err.strerror or err})", label) from None
+    if stat.S_ISDIR(st.st_mode):
+        raise ScenarioError("is a directory, expected a scenario file (TOML)", label)
+    if not stat.S_ISREG(st.st_mode):
+        raise ScenarioError("not a regular file (a device, FIFO or socket); expected a scenario "
+                            "file (TOML)", label)
+    if st.st_size > MAX_FILE_BYTES:
+        raise ScenarioError(f"file is {st.st_size} bytes; scenario files are limited to "
+                            f"{MAX_FILE_BYTES} bytes (1 MiB)", label)
     try:
-        return tomllib.loads(text)
+        # O_NONBLOCK: should the path be swapped for a FIFO after the stat, open does not hang
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+        with os.fdopen(fd, "rb") as fh:
+            if not stat.S_ISREG(os.fstat(fh.fileno()).st_mode):
+                raise ScenarioError("not a regular file; expected a scenario file (TOML)", label)
+            data = fh.read(MAX_FILE_BYTES + 1)
+    except OSError as err:
+        raise ScenarioError(f"cannot read file ({err.strerror or err})", label) from None
+    if len(data) > MAX_FILE_BYTES:
+        raise ScenarioError(f"file is over {MAX_FILE_BYTES} bytes (1 MiB), the limit of "
+                            "scenario files", label)
+    return data
+
+
+def _check_tree(doc: dict, label: str) -> None:
+    """Refuse nesting deeper than ``MAX_DEPTH`` and integers beyond ``MAX_INT`` (iteratively: a
+    deep document must not exhaust the stack here or in any later step)."""
+    stack: list[tuple[object, str, int]] = [(doc, "", 0)]
+    while stack:
+        v, where, depth = stack.pop()
+        if depth > MAX_DEPTH:
+            raise ScenarioError(f"nested more than {MAX_DEPTH} levels deep", label,
+                                where or None)
+        if isinstance(v, dict):
+            stack.extend((x, f"{where}.{k}" if where else str(k), depth + 1)
+                         for k, x in v.items())
+        elif isinstance(v, list):
+            stack.extend((x, f"{where}[{i}]", depth + 1) for i, x in enumerate(v))
+        elif isinstance(v, int) and not isinstance(v, bool) and abs(v) >= MAX_INT:
+            raise ScenarioError(f"integer too large ({len(str(abs(v)))} digits)", label, where)
+
+
+def _read_toml(path: Path, label: str) -> dict:
+    """Parse a scenario file; every failure is a one-line :class:`ScenarioError` naming it."""
+    data = _read_bytes(path, label)
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise ScenarioError(f"not a UTF-8 text file (byte 0x{data[err.start]:02x} at offset "
+                            f"{err.start}); scenario files are TOML text", label) from None
+    if "\x00" in text:
+        raise ScenarioError(f"not a text file (NUL byte at offset {text.index(chr(0))}); "
+                            "scenario files are TOML text", label)
+    try:
+        doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise ScenarioError(f"TOML syntax error: {err}", label) from None
+    except RecursionError:
+        raise ScenarioError(f"nested too deeply to parse (the limit is {MAX_DEPTH} levels)",
+                            label) from None
+    except ValueError as err:  # e.g. an integer of more than 4300 digits
+        raise ScenarioError(f"TOML value cannot be read: {err}", label) from None
+    _check_tree(doc, label)
+    return doc
 
 
 def _strings(tab: _Table, key: str) -> tuple[str, ...] | None:
@@ -119,7 +195,7 @@ def _strings(tab: _Table, key: str) -> tuple[str, ...] | None:
     if v is None:
         return None
     if not isinstance(v, list) or not v or not all(isinstance(x, str) for x in v):
-        raise tab.err(key, f"expected a non-empty list of strings, got {v!r}")
+        raise tab.err(key, f"expected a non-empty list of strings, got {show(v)}")
     return tuple(v)
 
 
@@ -131,13 +207,16 @@ def _robot(tab: _Table, base: Path | None = None):
         return _urdf_robot(tab, base)
     tab.string("model", "planar2r", choices={"planar2r"})
     params = tab.table("params")
-    over = {k: params.number(k) for k in list(params.data)}
+    for k in params.data:
+        if k not in PARAM_NAMES:
+            raise params.err(k, f"unknown planar2r parameter; expected some of "
+                                f"{list(PARAM_NAMES)}{suggest(k, PARAM_NAMES)}")
+    # every parameter but gravity is a length, mass or inertia: strictly positive
+    over = {k: params.number(k, lo=-math.inf if k == "g" else 0.0, lo_closed=k == "g")
+            for k in list(params.data)}
     params.finish()
     tab.finish()
-    try:
-        return planar2r(**over)
-    except ScenarioError as err:
-        raise ScenarioError(err.message, tab.source, err.field) from None
+    return planar2r(**over)
 
 
 def _urdf_robot(tab: _Table, base: Path | None):
@@ -172,11 +251,11 @@ def _nominal(tab: _Table, model):
     if tab.has("link_scale"):
         links = tab.vector("link_scale", model.n, scalar_ok=False)
         if np.any(links <= 0):
-            raise tab.err("link_scale", f"expected positive scales, got {list(links)}")
+            raise tab.err("link_scale", f"expected positive scales, got {show(links)}")
     spread = tab.number("link_spread", 0.0, lo=0.0, hi=1.0, hi_closed=False)
     seed = tab.raw("seed", 0)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise tab.err("seed", f"expected a non-negative integer, got {seed!r}")
+        raise tab.err("seed", f"expected a non-negative integer, got {show(seed)}")
     tab.finish()
     if links is None and spread == 0.0:
         return (model.scaled(scale) if scale != 1.0 else model), scale
@@ -260,16 +339,16 @@ def _reference(tab: _Table, model):
             times = tab.raw("times")
             if (not isinstance(times, list) or len(times) < 2
                     or not all(isinstance(x, _NUM) and not isinstance(x, bool) for x in times)):
-                raise tab.err("times", f"expected a list of at least 2 numbers, got {times!r}")
+                raise tab.err("times", f"expected a list of at least 2 numbers, got {show(times)}")
             pts = tab.raw("points")
             if (not isinstance(pts, list) or len(pts) != len(times)
                     or not all(isinstance(r, list) and len(r) == n
                                and all(isinstance(x, _NUM) and not isinstance(x, bool)
                                        for x in r) for r in pts)):
                 raise tab.err("points", f"expected {len(times)} lists of {n} numbers (one per "
-                                        f"time), got {pts!r}")
+                                        f"time), got {show(pts)}")
             if not all(b > a for a, b in zip(times, times[1:], strict=False)):
-                raise tab.err("times", f"expected strictly increasing times, got {times}")
+                raise tab.err("times", f"expected strictly increasing times, got {show(times)}")
             inner = Quintic(np.array(times, float), np.array(pts, float))
         tab.finish()
         return LimitChecked(model, inner)
@@ -310,7 +389,7 @@ def _reference(tab: _Table, model):
         if (not isinstance(h, list) or not all(isinstance(i, int) and not isinstance(i, bool)
                                                and 1 <= i <= n for i in h)
                 or len(set(h)) != len(h)):
-            raise tab.err("hold", f"expected distinct joint numbers in 1..{n}, got {h!r}")
+            raise tab.err("hold", f"expected distinct joint numbers in 1..{n}, got {show(h)}")
         hold = tuple(i - 1 for i in h)
     if len(set(range(n)) - set(hold if hold is not None else range(d, n))) != d:
         raise tab.err("hold", f"{n} joints minus the held ones must equal the {d} task "
@@ -325,7 +404,7 @@ def _positive_vector(tab: _Table, key: str, n: int, default, allow_zero: bool = 
     bad = v < 0 if allow_zero else v <= 0
     if np.any(bad):
         rng = ">= 0" if allow_zero else "> 0"
-        raise tab.err(key, f"expected values {rng}, got {list(v)}")
+        raise tab.err(key, f"expected values {rng}, got {show(v)}")
     return v
 
 
@@ -333,10 +412,10 @@ def _deployment(tab: _Table, n: int, sim: SimOptions) -> Deployment:
     """The ``[deployment]`` table (issue 3, docs/deployment.md); every option off by default."""
     delay = tab.raw("delay_samples", 0)
     if isinstance(delay, bool) or delay not in (0, 1):
-        raise tab.err("delay_samples", f"expected 0 or 1, got {delay!r}")
+        raise tab.err("delay_samples", f"expected 0 or 1, got {show(delay)}")
     seed = tab.raw("seed", 0)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise tab.err("seed", f"expected a non-negative integer, got {seed!r}")
+        raise tab.err("seed", f"expected a non-negative integer, got {show(seed)}")
     dep = Deployment(
         delay_samples=int(delay),
         noise_q=_positive_vector(tab, "noise_q", n, 0.0, allow_zero=True),
@@ -359,12 +438,23 @@ def _deployment(tab: _Table, n: int, sim: SimOptions) -> Deployment:
     return dep
 
 
+def default_window(t_end: float) -> list[float]:
+    """Metric window when ``[metrics] window`` is not given: ``[min(1, t_end/15), t_end]``.
+
+    The paper scores its 15 s runs on [1, 15] s, leaving out the first second of start-up
+    transient; a run of any other length is scored to its end, leaving out the same first second
+    (or, under 15 s, the same first fifteenth of the run).
+    """
+    return [min(1.0, t_end / 15.0), float(t_end)]
+
+
 def scenarios_from_dict(data: dict, source: str = "<scenario>",
                         base: Path | None = None) -> list[Scenario]:
     """Validate a parsed scenario document and build one :class:`Scenario` per controller.
 
     ``base`` is the folder relative URDF paths are resolved against (the scenario file's).
     """
+    _check_tree(data, source)
     top = _Table(data, source, "")
     name = top.string("name", Path(source).stem if source != "<scenario>" else "scenario")
     description = top.string("description", "")
@@ -386,13 +476,20 @@ def scenarios_from_dict(data: dict, source: str = "<scenario>",
         control_period=sim_t.number("control_period", 0.0, lo=0.0),
     )
     sim_t.finish()
+    try:
+        check_timing(sim)
+    except ScenarioError as err:
+        raise ScenarioError(err.message, source, err.field) from None
     deployment = _deployment(top.table("deployment"), n, sim)
     top.raw("random")  # the Monte Carlo distributions: validated by smcarm.montecarlo
     met = top.table("metrics")
-    win = met.vector("window", 2, [1.0, 15.0], scalar_ok=False)
+    win = met.vector("window", 2, default_window(sim.t_end), scalar_ok=False)
     if not (0.0 <= win[0] < win[1] <= sim.t_end + 1e-12):
         raise met.err("window", f"expected 0 <= t0 < t1 <= t_end = {sim.t_end:g}, got "
-                                f"{list(win)}")
+                                f"{show(win)}")
+    if win[1] - win[0] < sim.dt * (1 - 1e-9):
+        raise met.err("window", f"expected a window of at least one step dt = {sim.dt:g} s "
+                                f"(two samples), got {show(win)}")
     met.finish()
     ctrl = top.table("controllers", required=True)
     if not ctrl.data:
@@ -411,6 +508,11 @@ def scenarios_from_dict(data: dict, source: str = "<scenario>",
                             window=(float(win[0]), float(win[1])), description=description,
                             source=source, deployment=deployment))
     top.finish()
+    for sc in out:  # memory a run needs (depends on the law's states): refused before any work
+        try:
+            sc.check()
+        except ScenarioError as err:
+            raise ScenarioError(err.message, source, err.field) from None
     # Fail early, with the field named, if the path leaves the workspace or meets a singularity.
     t_check = np.linspace(0.0, sim.t_end, 2001)
     try:
