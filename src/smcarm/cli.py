@@ -8,84 +8,169 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import sys
+import warnings
 
-from .errors import ScenarioError, SmcarmError
+from .errors import ScenarioError, SmcarmError, suggest
 
 EXIT_USAGE = 2
 EXIT_DIVERGED = 3
 
 
+#: Largest ``--runs`` of one campaign: a million draws already take days on a large cluster,
+#: and the task list and runs.csv grow with it.
+MAX_RUNS = 1_000_000
+#: ``--workers`` beyond this many per core only add processes (each holds the model and Numba).
+MAX_WORKERS_PER_CORE = 4
+_SCHEMES = ("tcp", "tls", "ws", "wss", "inproc", "ucx")
+
+
 def _parser() -> argparse.ArgumentParser:
+    from . import __version__
+
     p = argparse.ArgumentParser(prog="smcarm", description="Sliding-mode control of robot arms: "
                                 "reproduce the BIFTSMC paper, run scenario files.")
+    p.add_argument("--version", action="version", version=f"smcarm {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
-    r = sub.add_parser("reproduce", help="run both cases of the paper; write tables, figures, "
-                       "report")
+
+    def add(name: str, summary: str, details: str = ""):
+        return sub.add_parser(name, help=summary, description=summary[0].upper() + summary[1:]
+                              + (". " + details if details else "."))
+
+    r = add("reproduce", "run both cases of the paper; write tables, figures, report",
+            "Writes table3.csv (case 1), table5.csv (case 2), figures 3-18 and report.md.")
     r.add_argument("--out", required=True, help="output directory")
     r.add_argument("--force", action="store_true", help="write into a non-empty directory")
     r.add_argument("--quiet", action="store_true", help="no progress display")
     r.add_argument("--realistic", action="store_true", help="also run both cases under the "
                    "documented realistic deployment (1 kHz, delay, noise, encoder, estimated "
                    "acceleration, torque limits) and compare against the ideal runs")
-    s = sub.add_parser("run", help="run one scenario file (all its controllers)")
+    s = add("run", "run one scenario file (all its controllers)",
+            "Writes metrics.csv and figures into --out; the file is checked completely before "
+            "anything is run or written (format: docs/scenarios.md).")
     s.add_argument("scenario", help="scenario TOML file (or the name of a shipped one)")
     s.add_argument("--out", required=True, help="output directory")
     s.add_argument("--force", action="store_true", help="write into a non-empty directory")
     s.add_argument("--quiet", action="store_true", help="no progress display")
-    m = sub.add_parser("montecarlo", help="Monte Carlo campaign over a scenario's [random] "
-                       "quantities")
+    s.add_argument("--controllers", help="comma-separated controller keys of the file to run "
+                   "(default: all), e.g. smc,biftsmc")
+    m = add("montecarlo", "Monte Carlo campaign over a scenario's [random] quantities",
+            "Writes runs.csv (one row per run and controller), summary.csv and figures; "
+            "--resume finishes an interrupted campaign (docs/montecarlo.md).")
     m.add_argument("scenario", help="scenario TOML file with a [random] table (or the name of "
                    "a shipped one)")
-    m.add_argument("--runs", type=int, required=True, help="number of draws")
-    m.add_argument("--seed", type=int, default=0, help="campaign seed (default 0)")
+    m.add_argument("--runs", type=int, required=True,
+                   help=f"number of draws (1 to {MAX_RUNS})")
+    m.add_argument("--seed", type=int, default=0, help="campaign seed, >= 0 (default 0)")
     m.add_argument("--out", required=True, help="campaign directory")
     m.add_argument("--workers", type=int, default=os.cpu_count() or 1,
-                   help="local worker processes (default: all cores)")
+                   help=f"local worker processes (default: all cores; at most "
+                        f"{MAX_WORKERS_PER_CORE} per core)")
     m.add_argument("--resume", action="store_true", help="finish an interrupted campaign")
-    m.add_argument("--scheduler", help="address of a Dask distributed scheduler")
+    m.add_argument("--scheduler", help="address of a Dask distributed scheduler, "
+                   "[tcp://]host:port")
     m.add_argument("--controllers", help="comma-separated controller keys (default: all)")
     m.add_argument("--chunk", type=int, help="runs per task (default: automatic)")
     m.add_argument("--quiet", action="store_true", help="no progress display")
-    sub.add_parser("scenarios", help="list the scenario files shipped with smcarm")
-    sub.add_parser("controllers", help="list the control laws and their gains")
-    sub.add_parser("robots", help="list the built-in robots and their joint counts")
+    add("scenarios", "list the scenario files shipped with smcarm",
+        "Any of these names can be given to run and montecarlo instead of a file.")
+    add("controllers", "list the control laws and their gains",
+        "Every gain with its meaning, unit, allowed range and default.")
+    add("robots", "list the built-in robots and their joint counts",
+        "URDF robots need the extra: pip install 'smcarm[urdf]'.")
     return p
 
 
-def _resolve_path(arg: str):
-    """``arg`` as a path, or the shipped scenario of that name when no such file exists."""
-    from pathlib import Path
+def _keys(arg: str | None, option: str = "--controllers") -> list[str] | None:
+    """A comma-separated list of controller keys, lower-cased; ``None`` when not given."""
+    if arg is None:
+        return None
+    keys = [c.strip().lower() for c in arg.split(",") if c.strip()]
+    if not keys:
+        raise ScenarioError(f"{option}: expected comma-separated controller keys, got {arg!r}")
+    return keys
 
-    from .scenarios import shipped_names, shipped_path
 
-    if not Path(arg).exists() and arg.removesuffix(".toml") in shipped_names():
-        return shipped_path(arg)
-    return Path(arg)
+def _check_scheduler(addr: str) -> None:
+    """``[scheme://]host:port`` (what ``distributed.Client`` connects to)."""
+    rest = addr
+    if "://" in addr:
+        scheme, rest = addr.split("://", 1)
+        if scheme not in _SCHEMES:
+            raise ScenarioError(f"--scheduler: unknown protocol {scheme!r} in {addr!r}; "
+                                f"expected one of {', '.join(_SCHEMES)}")
+        if scheme == "inproc":
+            return
+    host, sep, port = rest.rpartition(":")
+    host = host.strip("[]")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536 or any(
+            c.isspace() or c in "/?#@" for c in host):
+        raise ScenarioError(f"--scheduler: expected an address [tcp://]host:port (port 1 to "
+                            f"65535), got {addr!r}")
 
 
-def _resolve_scenario(arg: str):
-    """The scenarios of a file path, or of a shipped file named without its path."""
-    from .scenarios import load_scenarios
+def _check_args(args) -> None:
+    """Every command-line check, before a file is read or a folder created."""
+    out = getattr(args, "out", None)
+    if out is not None and not out.strip():
+        raise ScenarioError("--out: expected a directory, got an empty name")
+    if args.command == "montecarlo":
+        if not 1 <= args.runs <= MAX_RUNS:
+            raise ScenarioError(f"--runs: expected 1 to {MAX_RUNS}, got {args.runs}")
+        if args.seed < 0:
+            raise ScenarioError(f"--seed: expected an integer >= 0, got {args.seed}")
+        cap = MAX_WORKERS_PER_CORE * (os.cpu_count() or 1)
+        if not 1 <= args.workers <= cap:
+            raise ScenarioError(f"--workers: expected 1 to {cap} ({MAX_WORKERS_PER_CORE} per "
+                                f"core), got {args.workers}")
+        if args.chunk is not None and not 1 <= args.chunk <= MAX_RUNS:
+            raise ScenarioError(f"--chunk: expected 1 to {MAX_RUNS}, got {args.chunk}")
+        if args.scheduler is not None:
+            _check_scheduler(args.scheduler)
 
-    return load_scenarios(_resolve_path(arg))
+
+def _select(scenarios: list, keys: list[str] | None, source: str) -> list:
+    """The scenarios whose law key is in ``keys`` (file order); an unknown key is an error."""
+    if keys is None:
+        return scenarios
+    have = [sc.law.key for sc in scenarios]
+    for k in keys:
+        if k not in have:
+            raise ScenarioError(f"--controllers: {k!r} is not in the file{suggest(k, have)} "
+                                f"(it has {', '.join(have)})", source)
+    return [sc for sc in scenarios if sc.law.key in keys]
 
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``smcarm`` command."""
     args = _parser().parse_args(argv)
-    try:
-        return _dispatch(args)
-    except SmcarmError as err:  # bad input (ScenarioError), an output dir in the way, ...
-        print(f"smcarm: error: {err}", file=sys.stderr)
-        return EXIT_USAGE
-    except OSError as err:  # e.g. an output directory that cannot be created or written
-        where = f"{err.filename}: " if err.filename else ""
-        print(f"smcarm: error: {where}{err.strerror or err}", file=sys.stderr)
-        return EXIT_USAGE
-    except KeyboardInterrupt:
-        print("smcarm: interrupted", file=sys.stderr)
-        return 130
+    # Other libraries' warnings (NumPy overflow on absurd input, ...) are held back: an error is
+    # reported by its one line alone; after a success each distinct warning gets one line.
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("default")
+        try:
+            code = _dispatch(args)
+        except SmcarmError as err:  # bad input (ScenarioError), an output dir in the way, ...
+            print(f"smcarm: error: {err}", file=sys.stderr)
+            return EXIT_USAGE
+        except OSError as err:  # e.g. an output directory that cannot be created or written
+            where = f"{err.filename}: " if err.filename else ""
+            print(f"smcarm: error: {where}{err.strerror or err}", file=sys.stderr)
+            return EXIT_USAGE
+        except RecursionError:
+            print("smcarm: error: input nested too deeply", file=sys.stderr)
+            return EXIT_USAGE
+        except KeyboardInterrupt:
+            print("smcarm: interrupted", file=sys.stderr)
+            return 130
+    seen = set()
+    for w in caught:
+        line = f"smcarm: warning: {w.category.__name__}: {str(w.message).splitlines()[0]}"
+        if line not in seen:
+            seen.add(line)
+            print(line, file=sys.stderr)
+    return code
 
 
 def _report_diverged(comps) -> int:
@@ -96,6 +181,7 @@ def _report_diverged(comps) -> int:
 
 
 def _dispatch(args) -> int:
+    _check_args(args)
     if args.command == "reproduce" and args.realistic:
         from .study import reproduce_realistic
 
@@ -105,12 +191,10 @@ def _dispatch(args) -> int:
         return _report_diverged([*comps["ideal"].values(), *comps["realistic"].values()])
     if args.command == "montecarlo":
         from .montecarlo import run_campaign
+        from .scenarios import resolve_path
 
-        if args.runs < 1 or args.workers < 1 or (args.chunk is not None and args.chunk < 1):
-            raise ScenarioError("--runs, --workers and --chunk must be >= 1")
-        ctrl = ([c.strip().lower() for c in args.controllers.split(",")]
-                if args.controllers else None)
-        res = run_campaign(_resolve_path(args.scenario), args.out, args.runs, seed=args.seed,
+        ctrl = _keys(args.controllers)
+        res = run_campaign(resolve_path(args.scenario), args.out, args.runs, seed=args.seed,
                            workers=args.workers, resume=args.resume, scheduler=args.scheduler,
                            controllers=ctrl, progress=not args.quiet, chunk=args.chunk)
         for s in res["summary"]:
@@ -126,9 +210,11 @@ def _dispatch(args) -> int:
         print(f"wrote {args.out}/table3.csv, table5.csv, report.md and 16 figures")
         return _report_diverged(comps.values())
     if args.command == "run":
+        from .scenarios import load_scenarios
         from .study import run_file
 
-        scs = _resolve_scenario(args.scenario)
+        scs = load_scenarios(args.scenario)
+        scs = _select(scs, _keys(args.controllers), scs[0].source)
         comp = run_file(scs, args.out, force=args.force, progress=not args.quiet)
         if comp.results:
             print(f"wrote {args.out}/metrics.csv and figures")
@@ -142,10 +228,15 @@ def _dispatch(args) -> int:
     if args.command == "controllers":
         from .controllers import REGISTRY
 
+        print(f"  {'gain':9s} {'unit':16s} {'range':10s} {'default':15s} meaning")
         for law in REGISTRY.values():
-            gains = ", ".join(p.name + ("" if p.default is None else f"={p.default:g}")
-                              for p in law.params)
-            print(f"{law.key:8s} {law.label:8s} {law.equations:48s} gains: {gains}")
+            print(f"{law.key} ({law.label}, {law.equations}):")
+            for p in law.params:
+                default = "required" if p.default is None else f"default {p.default:g}"
+                meaning = re.sub(r"\s*\[[^\]]*\]$", "", p.doc)  # the unit has its own column
+                print(f"  {p.name:9s} {p.unit or '-':16s} {p.describe_range():10s} "
+                      f"{default:15s} {meaning}")
+        print("Each gain is a number (all joints) or a list with one value per joint.")
         return 0
     if args.command == "robots":
         from .models.urdf import builtin_table

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .._jit import inline_kernel, kernel
-from ..errors import ScenarioError
+from ..errors import ScenarioError, show, suggest
 
 
 @dataclass(frozen=True)
@@ -43,6 +43,8 @@ class Param:
         Allowed open interval ``(lo, hi)``; ``lo_closed`` makes it ``[lo, hi)``.
     default : float, optional
         Value used when the scenario omits it; ``None`` means required.
+    unit : str
+        SI unit (``"1/s"``; ``"1"`` for a pure number), shown by ``smcarm controllers``.
     """
 
     name: str
@@ -51,6 +53,7 @@ class Param:
     hi: float = math.inf
     lo_closed: bool = False
     default: float | None = None
+    unit: str = ""
 
     def describe_range(self) -> str:
         left = "[" if self.lo_closed else "("
@@ -109,7 +112,8 @@ class ControlLaw:
         for k in gains:
             if k not in known:
                 raise ScenarioError(f"unknown gain for {self.label}; expected one of "
-                                    f"{sorted(known)}", source, f"{prefix}.{k}")
+                                    f"{sorted(known)}{suggest(k, known)}", source,
+                                    f"{prefix}.{k}")
         out = np.empty((len(self.params), n))
         for row, p in enumerate(self.params):
             field = f"{prefix}.{p.name}"
@@ -123,6 +127,15 @@ class ControlLaw:
                                         f"got {x:g}", source, field)
             out[row] = vals
         return self.derive(out) if self.derive is not None else out
+
+    def __repr__(self) -> str:
+        # the generated repr prints every Param and the Numba dispatchers
+        return f"ControlLaw({self.key!r}, {self.label}, gains: {', '.join(self.gain_names)})"
+
+    @property
+    def gain_names(self) -> tuple[str, ...]:
+        """Names of its gains, in the row order of the packed array."""
+        return tuple(p.name for p in self.params)
 
     def initial_state(self, n: int) -> np.ndarray:
         """Zero internal state (integrals start empty)."""
@@ -138,7 +151,7 @@ def _as_joint_vector(v: object, n: int, source: str | None, field: str) -> np.nd
         if len(v) != n or not all(isinstance(x, int | float) and not isinstance(x, bool)
                                   for x in v):
             raise ScenarioError(f"expected a number or a list of {n} numbers (one per joint), "
-                                f"got {list(v)!r}", source, field)
+                                f"got {show(v)}", source, field)
         return np.asarray(v, dtype=float)
     raise ScenarioError(f"expected a number or a list of {n} numbers, got {type(v).__name__}",
                         source, field)

@@ -31,18 +31,18 @@ from .._jit import inline_kernel, kernel
 from .base import ControlLaw, Param, apply_nominal_inverse_dynamics, sgn
 
 PARAMS = (
-    Param("alpha1", "α1 of Eq. (17)"),
-    Param("alpha2", "α2 of Eq. (17)"),
-    Param("beta1", "β1 of Eq. (17)"),
-    Param("beta2", "β2 of Eq. (17)"),
-    Param("kappa", "exponent 0 < κ < 1 of Eq. (17)", hi=1.0),
-    Param("Lambda", "bound Λ on the derivative of the lumped disturbance, Eq. (5)"),
-    Param("nu", "small margin ν of Eq. (40)"),
-    Param("xi1", "backstepping gain ξ1, Eq. (28)"),
-    Param("xi2", "backstepping gain ξ2, Eq. (33)"),
-    Param("xi3", "backstepping gain ξ3, Eq. (39)"),
+    Param("alpha1", "α1 of Eq. (17)", unit="1/s"),
+    Param("alpha2", "α2 of Eq. (17)", unit="rad^(1−κ)/s"),
+    Param("beta1", "β1 of Eq. (17)", unit="1/rad"),
+    Param("beta2", "β2 of Eq. (17)", unit="1/rad"),
+    Param("kappa", "exponent 0 < κ < 1 of Eq. (17)", hi=1.0, unit="1"),
+    Param("Lambda", "bound Λ on the derivative of the lumped disturbance, Eq. (5)", unit="rad/s³"),
+    Param("nu", "small margin ν of Eq. (40)", unit="rad/s³"),
+    Param("xi1", "backstepping gain ξ1, Eq. (28)", unit="1/s"),
+    Param("xi2", "backstepping gain ξ2, Eq. (33)", unit="1/s"),
+    Param("xi3", "backstepping gain ξ3, Eq. (39)", unit="1/s"),
     Param("e_floor", "safeguard: floor on |e| in the |e|^(κ−1) factor of Eq. (19) [rad]",
-          default=1e-6),
+          default=1e-6, unit="rad"),
 )
 
 

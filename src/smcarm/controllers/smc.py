@@ -8,9 +8,9 @@ from .._jit import kernel
 from .base import ControlLaw, Param, apply_nominal_inverse_dynamics, no_states, sgn
 
 PARAMS = (
-    Param("c", "sliding-surface slope c [1/s]"),
-    Param("Xi", "bound Ξ on the lumped disturbance, Eq. (4) [rad/s²]"),
-    Param("nu", "small margin ν added to the switching gain [rad/s²]"),
+    Param("c", "sliding-surface slope c [1/s]", unit="1/s"),
+    Param("Xi", "bound Ξ on the lumped disturbance, Eq. (4) [rad/s²]", unit="rad/s²"),
+    Param("nu", "small margin ν added to the switching gain [rad/s²]", unit="rad/s²"),
 )
 
 

@@ -64,6 +64,12 @@ class RobotModel:
     compiled: bool = True
     joint_names: tuple[str, ...] = field(default=())
 
+    def __repr__(self) -> str:
+        # the generated repr prints the parameter array and every kernel
+        kind = "Numba" if self.compiled else "Python"
+        return (f"RobotModel({self.name!r}, n={self.n}, task={''.join(self.task_labels)}, "
+                f"{len(self.params)} parameters, {kind} kernels)")
+
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
         """Joint-space inertia matrix ``M(q)`` (n × n)."""
         out = np.empty((self.n, self.n))

@@ -522,8 +522,26 @@ def scenarios_from_dict(data: dict, source: str = "<scenario>",
     return out
 
 
+def resolve_path(arg: str | Path) -> Path:
+    """``arg`` as a path, or the shipped scenario of that name (``"ur5-circle"``) when no such
+    file exists. A name that is neither gets the nearest shipped name in its error."""
+    p = Path(arg)
+    if p.exists():
+        return p
+    name = str(arg).removesuffix(".toml")
+    names = shipped_names()
+    if name in names:
+        return shipped_path(name)
+    if "/" not in str(arg) and os.sep not in str(arg):
+        hint = suggest(name, names)
+        raise ScenarioError(f"file not found, and no shipped scenario of that name"
+                            f"{hint or f'; shipped: {names}'}", str(arg))
+    return p
+
+
 def load_scenarios(path: str | Path) -> list[Scenario]:
-    """Load a scenario file: one :class:`Scenario` per ``[controllers.<name>]`` table.
+    """Load a scenario file, or a shipped scenario by name (``load_scenarios("ur5-circle")``):
+    one :class:`Scenario` per ``[controllers.<name>]`` table.
 
     Raises
     ------
@@ -531,7 +549,7 @@ def load_scenarios(path: str | Path) -> list[Scenario]:
         Missing file, TOML syntax error, unknown key, wrong type, out-of-range value,
         unreachable path; the message names the file and the field.
     """
-    path = Path(path)
+    path = resolve_path(path)
     label = str(path)
     data = _read_toml(path, label)
     try:
@@ -547,7 +565,9 @@ def shipped_path(name: str) -> Path:
     fname = name if name.endswith(".toml") else f"{name}.toml"
     p = Path(str(resources.files("smcarm.scenarios").joinpath(fname)))
     if not p.is_file():
-        raise ScenarioError(f"no shipped scenario {name!r}; available: {shipped_names()}")
+        names = shipped_names()
+        raise ScenarioError(f"no shipped scenario {name!r}{suggest(name, names)} (shipped: "
+                            f"{', '.join(names)})")
     return p
 
 
