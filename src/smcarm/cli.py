@@ -138,7 +138,7 @@ def _select(scenarios: list, keys: list[str] | None, source: str) -> list:
     for k in keys:
         if k not in have:
             raise ScenarioError(f"--controllers: {k!r} is not in the file{suggest(k, have)} "
-                                f"(it has {', '.join(have)})", source)
+                                f"; it has {', '.join(have)}", source)
     return [sc for sc in scenarios if sc.law.key in keys]
 
 

@@ -74,9 +74,9 @@ def show(value: object, limit: int = 60) -> str:
 
 
 def suggest(name: str, choices: Iterable[str]) -> str:
-    """``"; did you mean 'x'?"`` for the closest of ``choices`` (difflib), else ``""``."""
+    """``" (did you mean 'x'?)"`` for the closest of ``choices`` (difflib), else ``""``."""
     close = difflib.get_close_matches(str(name), [str(c) for c in choices], n=1, cutoff=0.6)
-    return f"; did you mean {close[0]!r}?" if close else ""
+    return f" (did you mean {close[0]!r}?)" if close else ""
 
 
 class SimulationDiverged(SmcarmError, RuntimeError):

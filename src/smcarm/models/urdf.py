@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import ScenarioError
+from ..errors import ScenarioError, suggest
 from .base import RobotModel
 
 N_DYN = 10  # dynamic parameters per body (Pinocchio's toDynamicParameters)
@@ -283,8 +283,9 @@ def urdf_model(urdf: str | Path | None = None, *, name: str | None = None,
     if name is not None:
         spec = BUILTIN.get(name)
         if spec is None:
-            raise ScenarioError(f"unknown robot {name!r}; built-in robots: {sorted(BUILTIN)} "
-                                f"(or give a file with 'urdf')", field=f"{field}.name")
+            raise ScenarioError(f"unknown robot {name!r}{suggest(name, BUILTIN)}; built-in "
+                                f"robots: {sorted(BUILTIN)} (or give a file with 'urdf')",
+                                field=f"{field}.name")
         path = resolve_spec_path(spec)
         joints = spec.joints if joints is None else joints
         end_effector = end_effector or spec.end_effector
@@ -297,18 +298,24 @@ def urdf_model(urdf: str | Path | None = None, *, name: str | None = None,
     ufield = f"{field}.name" if name is not None else f"{field}.urdf"
     if not path.is_file():
         raise ScenarioError(f"URDF file not found: {path}", field=ufield)
+    from .._stdio import captured_fds, first_error_line
+
     try:
-        full = pin.buildModelFromUrdf(str(path))
+        with captured_fds() as console:  # urdfdom prints to fds 1/2: keep it off the console
+            full = pin.buildModelFromUrdf(str(path))
     except Exception as err:  # Pinocchio raises ValueError/RuntimeError with long messages
         first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-        raise ScenarioError(f"invalid URDF {path.name}: {first}", field=ufield) from None
+        said = first_error_line(console[0] if console else "")
+        raise ScenarioError(f"invalid URDF {path.name}: {first}" + (f" ({said})" if said else ""),
+                            field=ufield) from None
     names = [full.names[j] for j in range(1, full.njoints)]
     if joints is None:
         joints = tuple(names)
     joints = tuple(joints)
     for jn in joints:
         if jn not in names:
-            raise ScenarioError(f"no joint {jn!r} in {path.name}; joints: {names}",
+            raise ScenarioError(f"no joint {jn!r} in {path.name}{suggest(jn, names)}; "
+                                f"joints: {', '.join(names)}",
                                 field=f"{field}.joints")
     lock = [full.getJointId(jn) for jn in names if jn not in joints]
     model = pin.buildReducedModel(full, lock, pin.neutral(full)) if lock else full
@@ -324,7 +331,9 @@ def urdf_model(urdf: str | Path | None = None, *, name: str | None = None,
     if end_effector is None:
         end_effector = model.frames[len(model.frames) - 1].name
     if not model.existFrame(end_effector):
-        raise ScenarioError(f"no frame {end_effector!r} in {path.name}",
+        frames = [f.name for f in model.frames]
+        raise ScenarioError(f"no frame {end_effector!r} in {path.name}"
+                            f"{suggest(end_effector, frames)}; frames: {', '.join(frames)}",
                             field=f"{field}.end_effector")
     fid = model.getFrameId(end_effector)
     g = np.asarray((0.0, 0.0, -9.81) if gravity is None else gravity, dtype=float)
