@@ -1,7 +1,7 @@
 """Performance measures of a run: Eq. (51) and the extras smcarm reports.
 
-All measures are taken over the evaluation window ``t ∈ [t0, t1]`` (the paper's ``[1, 15] s``),
-sampled every simulation step, except ``tau_max`` which is the peak over the whole run (it is the
+All measures are taken over the evaluation window ``t ∈ [t0, t1]`` (the scenario's; the paper's
+is ``[1, 15] s``), sampled every simulation step, except ``tau_max`` which is the peak over the whole run (it is the
 actuator requirement, start-up included).
 
 * ``e_x``, ``e_y`` (task space) and ``e_1 … e_n`` (joints): RMS tracking errors, Eq. (51).
@@ -30,8 +30,15 @@ def _rms(a: np.ndarray) -> np.ndarray:
     return np.sqrt(np.mean(np.square(a), axis=0))
 
 
-def rms_errors(result, t0: float = 1.0, t1: float = 15.0) -> dict[str, float]:
-    """RMS tracking errors of Eq. (51) over ``[t0, t1]``.
+def _window(result, t0: float | None, t1: float | None) -> tuple[float, float]:
+    """``[t0, t1]``, each bound defaulting to the run's own window (its scenario's)."""
+    w0, w1 = getattr(result, "window", (1.0, 15.0))
+    return (w0 if t0 is None else t0), (w1 if t1 is None else t1)
+
+
+def rms_errors(result, t0: float | None = None, t1: float | None = None) -> dict[str, float]:
+    """RMS tracking errors of Eq. (51) over ``[t0, t1]`` (default: ``result.window``, the
+    scenario's ``[metrics] window``).
 
     Returns
     -------
@@ -39,6 +46,7 @@ def rms_errors(result, t0: float = 1.0, t1: float = 15.0) -> dict[str, float]:
         ``e_x``, ``e_y`` (when the run has a task-space reference) then ``e_1 … e_n``, in m and
         rad.
     """
+    t0, t1 = _window(result, t0, t1)
     m = window_mask(result.t, t0, t1)
     out: dict[str, float] = {}
     if result.x is not None:
@@ -50,8 +58,10 @@ def rms_errors(result, t0: float = 1.0, t1: float = 15.0) -> dict[str, float]:
     return out
 
 
-def metrics(result, t0: float = 1.0, t1: float = 15.0) -> dict[str, float]:
-    """Every column of ``metrics.csv`` for one run (see module docstring)."""
+def metrics(result, t0: float | None = None, t1: float | None = None) -> dict[str, float]:
+    """Every column of ``metrics.csv`` for one run (see module docstring), over ``[t0, t1]``
+    (default: ``result.window``, the scenario's ``[metrics] window``)."""
+    t0, t1 = _window(result, t0, t1)
     m = window_mask(result.t, t0, t1)
     out = rms_errors(result, t0, t1)
     for i, v in enumerate(_rms(result.dq_ref[m] - result.dq[m])):

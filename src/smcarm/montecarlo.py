@@ -190,6 +190,22 @@ def load_campaign(path: str | Path, controllers: Sequence[str] | None = None) ->
     return Campaign(doc, str(path), entries, [sc.law.label for sc in base])
 
 
+def check_first_draw(camp: Campaign, seed: int) -> None:
+    """Build and check run 0's scenarios before any folder or worker exists, so that a campaign
+    that cannot run (a drawn scale <= 0, a bad seed, ...) is one line, not a table of error
+    rows."""
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise ScenarioError(f"the campaign seed must be an integer >= 0, got {seed!r}")
+    values, noise_seed = draw(camp.entries, int(seed), 0)
+    cache: dict = {}
+    for sc in _base_scenarios(camp.doc, camp.source):
+        try:
+            apply_draw(sc, values, noise_seed, cache).check()
+        except ScenarioError as err:
+            raise ScenarioError(f"run 0 (seed {seed}): {err.message}", camp.source,
+                                err.field) from None
+
+
 def draw(entries: Sequence[RandomEntry], seed: int, run: int) -> tuple[dict, int]:
     """The drawn values of run ``run`` (name → array) and its sensor-noise seed."""
     ss_draw, ss_noise = np.random.SeedSequence([seed, run]).spawn(2)
@@ -353,6 +369,7 @@ def run_campaign(scenario: str | Path, out_dir: str | Path, runs: int, seed: int
     camp = load_campaign(scenario, controllers)
     if runs < 1:
         raise ScenarioError(f"--runs must be >= 1, got {runs}")
+    check_first_draw(camp, seed)
     out = Path(out_dir)
     base = _base_scenarios(camp.doc, camp.source)
     cols = metric_columns(base[0].n, base[0].plant.model.task_labels)
