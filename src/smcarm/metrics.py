@@ -1,8 +1,8 @@
 """Performance measures of a run: Eq. (51) and the extras smcarm reports.
 
 All measures are taken over the evaluation window ``t ∈ [t0, t1]`` (the scenario's; the paper's
-is ``[1, 15] s``), sampled every simulation step, except ``tau_max`` which is the peak over the whole run (it is the
-actuator requirement, start-up included).
+is ``[1, 15] s``), sampled every simulation step, except ``tau_max`` which is the peak over the
+whole run (it is the actuator requirement, start-up included).
 
 * ``e_x``, ``e_y`` (task space) and ``e_1 … e_n`` (joints): RMS tracking errors, Eq. (51).
 * ``ev_1 … ev_n``: RMS joint-velocity errors.

@@ -317,6 +317,7 @@ def simulate(scenario) -> Result:
         time and state of the last good sample.
     """
     sc = scenario
+    sc.check()  # timing, deployment and memory, before anything is allocated
     opt = sc.sim
     tab = TABLEAUX[opt.method]
     t = time_grid(opt.t_end, opt.dt)

@@ -10,6 +10,7 @@ from ..errors import ScenarioError, suggest
 from . import biftsmc, ctc, nftsmc, smc
 from .base import ControlLaw, Param
 
+
 class LawRegistry(dict):
     """Key → :class:`ControlLaw`; a plain dict with a one-line ``repr``."""
 
