@@ -516,9 +516,19 @@ def scenarios_from_dict(data: dict, source: str = "<scenario>",
     # Fail early, with the field named, if the path leaves the workspace or meets a singularity.
     t_check = np.linspace(0.0, sim.t_end, 2001)
     try:
-        reference.sample(t_check)
+        with np.errstate(all="ignore"):  # an overflow is reported below, not as a warning
+            samples = reference.sample(t_check)
     except ScenarioError as err:
         raise ScenarioError(err.message, source, err.field or "reference") from None
+    except ArithmeticError:
+        raise ScenarioError("the reference overflows (a value is out of range: check its "
+                            "amplitudes, radius and omega)", source, "reference") from None
+    for what, a in zip(("q", "dq", "ddq"), samples, strict=False):
+        if not np.all(np.isfinite(a)):
+            k = int(np.flatnonzero(~np.all(np.isfinite(a), axis=-1))[0])
+            raise ScenarioError(f"the reference's {what} is not finite at t = {t_check[k]:g} s "
+                                "(an overflow: check its amplitudes, radius and omega)", source,
+                                "reference")
     return out
 
 
@@ -558,6 +568,9 @@ def load_scenarios(path: str | Path) -> list[Scenario]:
         if err.source is None:
             raise ScenarioError(err.message, label, err.field) from None
         raise
+    except ArithmeticError as err:  # an absurd value no field check foresaw: still one line
+        raise ScenarioError(f"a value is out of range ({type(err).__name__}: {err})",
+                            label) from None
 
 
 def shipped_path(name: str) -> Path:
