@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import stat
 import tomllib
 from importlib import resources
@@ -148,6 +149,27 @@ def _read_bytes(path: Path, label: str) -> bytes:
     return data
 
 
+# Strings and comments (skipped), the characters that end a key, and dots.
+_TOKENS = re.compile(r'"""(?:[^"\\]|\\.|"(?!""))*"""|\'\'\'.*?\'\'\'|"(?:[^"\\\n]|\\.)*"'
+                     r"|'[^'\n]*'|#[^\n]*|[=,\[\]{}\n]|\.", re.S)
+
+
+def _check_dotted_keys(text: str, label: str) -> None:
+    """Refuse a dotted key (``a.b.c = 1``, ``[a.b.c]``) of more than ``MAX_DEPTH`` parts before
+    parsing: tomllib's time grows with the square of their number (50 000 parts: minutes)."""
+    dots = 0
+    for m in _TOKENS.finditer(text):
+        tok = m.group()
+        if tok == ".":
+            dots += 1
+            if dots >= MAX_DEPTH:
+                line = text.count("\n", 0, m.start()) + 1
+                raise ScenarioError(f"a dotted key on line {line} is nested more than "
+                                    f"{MAX_DEPTH} levels deep", label)
+        elif tok[0] not in "\"'#":
+            dots = 0
+
+
 def _check_tree(doc: dict, label: str) -> None:
     """Refuse nesting deeper than ``MAX_DEPTH`` and integers beyond ``MAX_INT`` (iteratively: a
     deep document must not exhaust the stack here or in any later step)."""
@@ -177,6 +199,7 @@ def _read_toml(path: Path, label: str) -> dict:
     if "\x00" in text:
         raise ScenarioError(f"not a text file (NUL byte at offset {text.index(chr(0))}); "
                             "scenario files are TOML text", label)
+    _check_dotted_keys(text, label)
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
