@@ -182,3 +182,226 @@ def test_reproduce_writes_both_tables_figures_and_report(tmp_path):
     assert all(f"({f})" in report for f in figs)
     # a second run without --force must not overwrite
     assert main(["reproduce", "--out", str(out), "--quiet"]) == EXIT_USAGE
+
+
+# ---- checks before any work, hostile input, small things (issue 7, sections 3 and 7) ---------
+
+def _one_line(text: str) -> str:
+    lines = [ln for ln in text.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1, text
+    assert "Traceback" not in text
+    return lines[0]
+
+
+def _mc_file(tmp_path: Path, old: str = "", new: str = "", name: str = "mc.toml") -> Path:
+    text = shipped_path("paper-case2-montecarlo").read_text(encoding="utf-8")
+    text = text.replace("t_end = 15.0", "t_end = 1.0").replace("window = [1.0, 15.0]",
+                                                               "window = [0.5, 1.0]")
+    if old:
+        assert old in text, old
+        text = text.replace(old, new)
+    p = tmp_path / name
+    p.write_text(text, encoding="utf-8")
+    return p
+
+
+def test_hostile_files_from_the_console_are_one_line(tmp_path):
+    """Through the real entry point: exit 2, one line naming the file, no traceback, nothing
+    written, in bounded time."""
+    short = shipped_path("paper-case1").read_text(encoding="utf-8")
+    files = {
+        "binary.toml": b"\x7fELF\x02\x01\x01\x00\xff\xfe\x00\x00",
+        "deep.toml": ("a = " + "[" * 50_000 + "]" * 50_000).encode(),
+        "keys.toml": ("a" + ".a" * 50_000 + " = 1\n").encode(),
+        "huge.toml": short.replace("t_end = 15.0", "t_end = 1e9").encode(),
+        "tiny.toml": short.replace("dt = 0.001", "dt = 1e-300").encode(),
+        "far.toml": short.replace("t_end = 15.0", "t_end = 1e308").encode(),
+        "int.toml": short.replace("t_end = 15.0", "t_end = " + "7" * 400).encode(),
+    }
+    for name, data in files.items():
+        (tmp_path / name).write_bytes(data)
+    targets = [str(tmp_path / n) for n in files] + ["/dev/zero"]
+    for target in targets:
+        out = tmp_path / "o"
+        p = subprocess.run([sys.executable, "-m", "smcarm.cli", "run", target, "--out", str(out),
+                            "--quiet"], capture_output=True, text=True, timeout=60)
+        assert p.returncode == EXIT_USAGE, (target, p.stderr)
+        line = _one_line(p.stderr)
+        assert line.startswith(f"smcarm: error: {target}"), line
+        assert "np.float64" not in line and not out.exists() and p.stdout == "", line
+
+
+def test_urdf_parser_output_does_not_leak(tmp_path):
+    pytest.importorskip("pinocchio")
+    (tmp_path / "arm.urdf").write_text(
+        '<robot name="r"><link name="a"/><joint name="j" type="revolute"><parent link="a"/>'
+        '<child link="b"/></joint></robot>')
+    scen = tmp_path / "arm.toml"
+    scen.write_text('[robot]\nurdf = "arm.urdf"\n[reference]\ntype = "joint_sine"\n'
+                    '[[reference.sine]]\namplitude = 0.1\n[controllers.ctc]\nkp = 1\nkd = 1\n')
+    p = subprocess.run([sys.executable, "-m", "smcarm.cli", "run", str(scen), "--out",
+                        str(tmp_path / "o")], capture_output=True, text=True, timeout=120)
+    assert p.returncode == EXIT_USAGE and p.stdout == ""
+    line = _one_line(p.stderr)
+    assert "arm.toml" in line and "'robot.urdf'" in line and "does not specify limits" in line
+
+
+def test_captured_fds_restores_and_returns_the_text(capfd):
+    from smcarm._stdio import captured_fds, first_error_line
+
+    with captured_fds() as got:
+        os.write(1, b"noise on stdout\n")
+        os.write(2, b"Error:   the thing\n   at line 3\n")
+    os.write(1, b"after\n")
+    assert "noise on stdout" in got[0] and "the thing" in got[0]
+    assert first_error_line(got[0]) == "the thing"
+    assert capfd.readouterr().out == "after\n"
+    with pytest.raises(ValueError), captured_fds() as got:
+        os.write(2, b"Error: boom\n")
+        raise ValueError
+    assert first_error_line(got[0]) == "boom"
+    os.write(2, b"visible\n")
+    assert capfd.readouterr().err == "visible\n"
+
+
+def test_bad_timing_refused_before_the_output_folder(tmp_path, capsys):
+    scen = short_case1(tmp_path, lambda d: _bad(d, ["simulation", "control_period"], 0.0015),
+                       name="cp.toml")
+    out = tmp_path / "out"
+    assert main(["run", str(scen), "--out", str(out), "--quiet"]) == EXIT_USAGE
+    line = _one_line(capsys.readouterr().err)
+    assert "cp.toml" in line and "'simulation.control_period'" in line and not out.exists()
+
+
+def test_montecarlo_checks_file_and_first_draw_before_any_work(tmp_path, capsys):
+    out = tmp_path / "camp"
+    bad = [
+        (_mc_file(tmp_path, "t_end = 1.0", "t_end = 1.0005", "steps.toml"), "simulation.t_end"),
+        (_mc_file(tmp_path, "[random]", '[random]\n"nominal.scale" = { dist = "uniform", low = '
+                  '-2.0, high = -1.0 }\n', "scale.toml"), "nominal.scale"),
+    ]
+    for scen, field in bad:
+        if field == "nominal.scale":  # the file has its own entry for it: drop that one
+            text = scen.read_text()
+            first = text.index('"nominal.scale"', text.index("[random]") + 40)
+            scen.write_text(text[:first] + "#" + text[first:])
+        code = main(["montecarlo", str(scen), "--runs", "3", "--out", str(out), "--quiet",
+                     "--workers", "1"])
+        line = _one_line(capsys.readouterr().err)
+        assert code == EXIT_USAGE and scen.name in line and field in line, line
+        assert not out.exists()
+
+
+@pytest.mark.parametrize("args,words", [
+    (["--seed", "-1"], "--seed: expected an integer >= 0, got -1"),
+    (["--scheduler", "not-an-address"], "--scheduler: expected an address"),
+    (["--scheduler", "http://host:8786"], "unknown protocol 'http'"),
+    (["--scheduler", "tcp://host:99999"], "port 1 to 65535"),
+    (["--runs", "1000000000"], "--runs: expected 1 to 1000000"),
+    (["--runs", "0"], "--runs: expected 1 to"),
+    (["--workers", "100000"], "--workers: expected 1 to"),
+    (["--chunk", "0"], "--chunk: expected 1 to"),
+    (["--controllers", " , "], "--controllers: expected comma-separated"),
+])
+def test_montecarlo_arguments_checked_first(tmp_path, capsys, args, words):
+    out = tmp_path / "camp"
+    argv = ["montecarlo", str(tmp_path / "absent.toml"), "--runs", "2", "--out", str(out),
+            "--quiet", *args]
+    assert main(argv) == EXIT_USAGE
+    line = _one_line(capsys.readouterr().err)
+    assert words in line, line
+    assert not out.exists()
+
+
+def test_scheduler_addresses_accepted():
+    from smcarm.cli import _check_scheduler
+
+    for ok in ["tcp://127.0.0.1:8786", "localhost:8786", "tls://[::1]:8786", "inproc://x/1"]:
+        _check_scheduler(ok)
+
+
+@pytest.mark.parametrize("command", [["run", "paper-case1"], ["reproduce"],
+                                     ["montecarlo", "paper-case2-montecarlo", "--runs", "1"]])
+def test_empty_out_is_refused(tmp_path, capsys, monkeypatch, command):
+    monkeypatch.chdir(tmp_path)
+    assert main([*command, "--out", "", "--quiet"]) == EXIT_USAGE
+    assert "--out: expected a directory" in _one_line(capsys.readouterr().err)
+    assert not any(tmp_path.iterdir())
+
+
+def test_run_controllers_selects_rows(tmp_path, capsys):
+    out = tmp_path / "out"
+    scen = short_case1(tmp_path)
+    assert main(["run", str(scen), "--out", str(out), "--quiet", "--controllers",
+                 "biftsmc, SMC"]) == 0
+    rows = list(csv.reader((out / "metrics.csv").open()))
+    assert [r[0] for r in rows[1:]] == ["SMC", "BIFTSMC"]  # file order
+    capsys.readouterr()
+    out2 = tmp_path / "out2"
+    assert main(["run", str(scen), "--out", str(out2), "--controllers", "smk"]) == EXIT_USAGE
+    line = _one_line(capsys.readouterr().err)
+    assert "did you mean 'smc'?" in line and "short.toml" in line and not out2.exists()
+
+
+def test_run_accepts_shipped_names_and_suggests(tmp_path, capsys):
+    out = tmp_path / "o"
+    assert main(["run", "paper-cas1", "--out", str(out)]) == EXIT_USAGE
+    line = _one_line(capsys.readouterr().err)
+    assert "paper-cas1" in line and "did you mean 'paper-case1'?" in line and not out.exists()
+
+
+def test_version_and_help_texts(capsys):
+    import smcarm
+    from smcarm.cli import _parser
+
+    with pytest.raises(SystemExit) as ei:
+        main(["--version"])
+    assert ei.value.code == 0 and capsys.readouterr().out.strip() == f"smcarm {smcarm.__version__}"
+    sub = next(a for a in _parser()._actions if isinstance(a, type(_parser()._subparsers
+                                                                    ._group_actions[0])))
+    assert {"run", "reproduce", "montecarlo", "scenarios", "controllers", "robots"} <= set(
+        sub.choices)
+    for name, parser in sub.choices.items():
+        assert parser.description and len(parser.description) > 20, name
+        with pytest.raises(SystemExit):
+            main([name, "--help"])
+        assert parser.description.split(".")[0][:30] in " ".join(capsys.readouterr().out.split())
+
+
+def test_controllers_lists_meaning_unit_and_range(capsys):
+    from smcarm.controllers import REGISTRY
+
+    assert main(["controllers"]) == 0
+    out = capsys.readouterr().out
+    for law in REGISTRY.values():
+        for p in law.params:
+            assert p.unit, (law.key, p.name)
+            line = next(ln for ln in out.splitlines() if ln.split()[:1] == [p.name]
+                        and p.unit in ln and p.describe_range() in ln)
+            assert ("required" in line) == (p.default is None), line
+
+
+def test_library_warnings_do_not_join_the_error_line(capsys, monkeypatch):
+    import warnings
+
+    import smcarm.cli as cli
+    from smcarm.errors import ScenarioError
+
+    def noisy(args):
+        warnings.warn("overflow encountered in multiply", RuntimeWarning, stacklevel=1)
+        raise ScenarioError("the real problem", "x.toml", "simulation.dt")
+
+    monkeypatch.setattr(cli, "_dispatch", noisy)
+    assert main(["scenarios"]) == EXIT_USAGE
+    assert _one_line(capsys.readouterr().err) == (
+        "smcarm: error: x.toml: field 'simulation.dt': the real problem")
+
+    def noisy_ok(args):
+        for _ in range(3):
+            warnings.warn("overflow encountered in multiply", RuntimeWarning, stacklevel=1)
+        return 0
+
+    monkeypatch.setattr(cli, "_dispatch", noisy_ok)
+    assert main(["scenarios"]) == 0
+    assert _one_line(capsys.readouterr().err) == (
+        "smcarm: warning: RuntimeWarning: overflow encountered in multiply")
