@@ -103,3 +103,18 @@ def test_window_with_fewer_than_two_samples_raises(grid):
         with pytest.raises(ValueError):
             smcarm.metrics(res, t0, t1)
     assert window_mask(t, 1.0, 1.1).sum() == 2
+
+
+def test_module_functions_use_the_runs_window(grid, rng):
+    """``smcarm.metrics(result)`` and ``smcarm.rms_errors(result)`` score the run on its own
+    window (the scenario's), like ``Result.metrics()``; explicit bounds still win."""
+    import dataclasses
+
+    t, _ = grid
+    q_ref = rng.normal(size=(len(t), 2))
+    res = dataclasses.replace(_result(t, q_ref + rng.normal(size=(len(t), 2)), q_ref),
+                              window=(2.0, 18.0))
+    assert smcarm.metrics(res) == res.metrics() == smcarm.metrics(res, 2.0, 18.0)
+    assert smcarm.rms_errors(res) == smcarm.rms_errors(res, 2.0, 18.0)
+    assert smcarm.metrics(res) != smcarm.metrics(res, 1.0, 15.0)
+    assert smcarm.metrics(res, t1=10.0) == smcarm.metrics(res, 2.0, 10.0)
