@@ -405,3 +405,22 @@ def test_library_warnings_do_not_join_the_error_line(capsys, monkeypatch):
     assert main(["scenarios"]) == 0
     assert _one_line(capsys.readouterr().err) == (
         "smcarm: warning: RuntimeWarning: overflow encountered in multiply")
+
+
+def test_scheduler_is_reached_before_the_campaign_folder(tmp_path, capsys, monkeypatch):
+    pytest.importorskip("distributed")
+    import smcarm.montecarlo as mc
+    from smcarm.errors import SmcarmError
+
+    with pytest.raises(SmcarmError, match="cannot connect"):
+        mc._connect("not-an-address")  # distributed's own ValueError becomes one line
+
+    def dead(addr):
+        raise SmcarmError(f"--scheduler {addr}: cannot connect (Timed out)")
+
+    monkeypatch.setattr(mc, "_connect", dead)
+    out = tmp_path / "camp"
+    code = main(["montecarlo", str(_mc_file(tmp_path)), "--runs", "2", "--out", str(out),
+                 "--quiet", "--scheduler", "tcp://127.0.0.1:1"])
+    assert code == EXIT_USAGE and "cannot connect" in _one_line(capsys.readouterr().err)
+    assert not out.exists()

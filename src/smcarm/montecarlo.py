@@ -206,6 +206,21 @@ def check_first_draw(camp: Campaign, seed: int) -> None:
                                 err.field) from None
 
 
+def _connect(scheduler: str):
+    """A ``distributed.Client`` of ``scheduler`` (one-line errors: missing extra, bad address)."""
+    try:
+        from distributed import Client
+    except ImportError:
+        raise SmcarmError("--scheduler needs dask.distributed: pip install "
+                          "'smcarm[dist]'") from None
+    try:
+        return Client(scheduler)
+    except (OSError, ValueError, TypeError) as err:
+        raise SmcarmError(f"--scheduler {scheduler}: cannot connect "
+                          f"({str(err).splitlines()[0] if str(err) else type(err).__name__})"
+                          ) from None
+
+
 def draw(entries: Sequence[RandomEntry], seed: int, run: int) -> tuple[dict, int]:
     """The drawn values of run ``run`` (name → array) and its sensor-noise seed."""
     ss_draw, ss_noise = np.random.SeedSequence([seed, run]).spawn(2)
@@ -370,6 +385,8 @@ def run_campaign(scenario: str | Path, out_dir: str | Path, runs: int, seed: int
     if runs < 1:
         raise ScenarioError(f"--runs must be >= 1, got {runs}")
     check_first_draw(camp, seed)
+    if scheduler:  # a wrong or dead address is one line before the folder exists
+        _connect(scheduler).close()
     out = Path(out_dir)
     base = _base_scenarios(camp.doc, camp.source)
     cols = metric_columns(base[0].n, base[0].plant.model.task_labels)
