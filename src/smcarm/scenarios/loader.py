@@ -71,10 +71,10 @@ class _Table:
         ok = (v >= lo if lo_closed else v > lo) and (v <= hi if hi_closed else v < hi)
         if not (math.isfinite(v) and ok):
             if hi == math.inf:
-                rng = f"{'>=' if lo_closed else '>'} {lo:g}"
+                rng = "" if lo == -math.inf else f" {'>=' if lo_closed else '>'} {lo:g}"
             else:
-                rng = f"in {'[' if lo_closed else '('}{lo:g}, {hi:g}{']' if hi_closed else ')'}"
-            raise self.err(key, f"expected a finite value {rng}, got {v:g}")
+                rng = f" in {'[' if lo_closed else '('}{lo:g}, {hi:g}{']' if hi_closed else ')'}"
+            raise self.err(key, f"expected a finite value{rng}, got {v:g}")
         return v
 
     def string(self, key: str, default: str | None = None, choices=None) -> str:
