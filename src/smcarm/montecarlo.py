@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import ScenarioError, SimulationDiverged, SmcarmError
+from .errors import ScenarioError, SimulationDiverged, SmcarmError, show
 from .metrics import metric_columns
 from .outputs import OutputExistsError, format_number, write_text_atomic
 from .plant import Disturbance, Friction
@@ -100,7 +100,7 @@ def parse_random(table, n: int, n_sines: int, source: str) -> list[RandomEntry]:
             raise ScenarioError("expected a table {dist = ..., ...}", source, field)
         dist = spec.get("dist")
         if dist not in DISTRIBUTIONS:
-            raise ScenarioError(f"expected dist one of {sorted(DISTRIBUTIONS)}, got {dist!r}",
+            raise ScenarioError(f"expected dist one of {sorted(DISTRIBUTIONS)}, got {show(dist)}",
                                 source, f"{field}.dist")
         keys = DISTRIBUTIONS[dist]
         for k in spec:
@@ -120,7 +120,7 @@ def parse_random(table, n: int, n_sines: int, source: str) -> list[RandomEntry]:
                 arr = np.asarray(v, float)
             else:
                 want = "a number" if size == 1 else f"a number or a list of {size} numbers"
-                raise ScenarioError(f"expected {want}, got {v!r}", source, f)
+                raise ScenarioError(f"expected {want}, got {show(v)}", source, f)
             if not np.all(np.isfinite(arr)):
                 raise ScenarioError("expected finite numbers", source, f)
             vals.append(arr)

@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import ScenarioError, suggest
+from ..errors import ScenarioError, show, suggest
 from .base import RobotModel
 
 N_DYN = 10  # dynamic parameters per body (Pinocchio's toDynamicParameters)
@@ -338,7 +338,7 @@ def urdf_model(urdf: str | Path | None = None, *, name: str | None = None,
     fid = model.getFrameId(end_effector)
     g = np.asarray((0.0, 0.0, -9.81) if gravity is None else gravity, dtype=float)
     if g.shape != (3,) or not np.all(np.isfinite(g)):
-        raise ScenarioError(f"expected 3 finite numbers, got {list(np.ravel(g))}",
+        raise ScenarioError(f"expected 3 finite numbers, got {show(np.ravel(g))}",
                             field=f"{field}.gravity")
     model.gravity = pin.Motion(g, np.zeros(3))
     task_axes = task_axes or "xyz"
