@@ -167,3 +167,18 @@ def test_ctc_with_vanishing_gains_is_lost_not_ok():
     res = smcarm.simulate(sc)
     assert abs(res.q[-1, 1]) > 100
     assert res.status == "lost" and "lost_joint = 0.1 rad" in res.status_detail
+
+
+def test_module_functions_use_the_runs_window(grid, rng):
+    """``smcarm.metrics(result)`` and ``smcarm.rms_errors(result)`` score the run on its own
+    window (the scenario's), like ``Result.metrics()``; explicit bounds still win."""
+    import dataclasses
+
+    t, _ = grid
+    q_ref = rng.normal(size=(len(t), 2))
+    res = dataclasses.replace(_result(t, q_ref + rng.normal(size=(len(t), 2)), q_ref),
+                              window=(2.0, 18.0))
+    assert smcarm.metrics(res) == res.metrics() == smcarm.metrics(res, 2.0, 18.0)
+    assert smcarm.rms_errors(res) == smcarm.rms_errors(res, 2.0, 18.0)
+    assert smcarm.metrics(res) != smcarm.metrics(res, 1.0, 15.0)
+    assert smcarm.metrics(res, t1=10.0) == smcarm.metrics(res, 2.0, 10.0)

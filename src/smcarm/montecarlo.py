@@ -37,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import ScenarioError, SimulationDiverged, SmcarmError, WorkerDied
+from .errors import ScenarioError, SimulationDiverged, SmcarmError, WorkerDied, show
 from .metrics import OPTIONAL_COLUMNS, metric_columns
 from .outputs import (
     MANIFEST,
@@ -111,7 +111,7 @@ def parse_random(table, n: int, n_sines: int, source: str) -> list[RandomEntry]:
             raise ScenarioError("expected a table {dist = ..., ...}", source, field)
         dist = spec.get("dist")
         if dist not in DISTRIBUTIONS:
-            raise ScenarioError(f"expected dist one of {sorted(DISTRIBUTIONS)}, got {dist!r}",
+            raise ScenarioError(f"expected dist one of {sorted(DISTRIBUTIONS)}, got {show(dist)}",
                                 source, f"{field}.dist")
         keys = DISTRIBUTIONS[dist]
         for k in spec:
@@ -131,7 +131,7 @@ def parse_random(table, n: int, n_sines: int, source: str) -> list[RandomEntry]:
                 arr = np.asarray(v, float)
             else:
                 want = "a number" if size == 1 else f"a number or a list of {size} numbers"
-                raise ScenarioError(f"expected {want}, got {v!r}", source, f)
+                raise ScenarioError(f"expected {want}, got {show(v)}", source, f)
             if not np.all(np.isfinite(arr)):
                 raise ScenarioError("expected finite numbers", source, f)
             vals.append(arr)
@@ -199,6 +199,37 @@ def load_campaign(path: str | Path, controllers: Sequence[str] | None = None) ->
     n_sines = base[0].plant.disturbance.amplitude.shape[0]
     entries = parse_random(doc["random"], base[0].n, n_sines, str(path))
     return Campaign(doc, str(path), entries, [sc.law.label for sc in base])
+
+
+def check_first_draw(camp: Campaign, seed: int) -> None:
+    """Build and check run 0's scenarios before any folder or worker exists, so that a campaign
+    that cannot run (a drawn scale <= 0, a bad seed, ...) is one line, not a table of error
+    rows."""
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise ScenarioError(f"the campaign seed must be an integer >= 0, got {seed!r}")
+    values, noise_seed = draw(camp.entries, int(seed), 0)
+    cache: dict = {}
+    for sc in _base_scenarios(camp.doc, camp.source):
+        try:
+            apply_draw(sc, values, noise_seed, cache).check()
+        except ScenarioError as err:
+            raise ScenarioError(f"run 0 (seed {seed}): {err.message}", camp.source,
+                                err.field) from None
+
+
+def _connect(scheduler: str):
+    """A ``distributed.Client`` of ``scheduler`` (one-line errors: missing extra, bad address)."""
+    try:
+        from distributed import Client
+    except ImportError:
+        raise SmcarmError("--scheduler needs dask.distributed: pip install "
+                          "'smcarm[dist]'") from None
+    try:
+        return Client(scheduler)
+    except (OSError, ValueError, TypeError) as err:
+        raise SmcarmError(f"--scheduler {scheduler}: cannot connect "
+                          f"({str(err).splitlines()[0] if str(err) else type(err).__name__})"
+                          ) from None
 
 
 def draw(entries: Sequence[RandomEntry], seed: int, run: int) -> tuple[dict, int]:
@@ -429,6 +460,9 @@ def run_campaign(scenario: str | Path, out_dir: str | Path, runs: int, seed: int
     camp = load_campaign(scenario, controllers)
     if runs < 1:
         raise ScenarioError(f"--runs must be >= 1, got {runs}")
+    check_first_draw(camp, seed)
+    if scheduler:  # a wrong or dead address is one line before the folder exists
+        _connect(scheduler).close()
     out = Path(out_dir)
     base = _base_scenarios(camp.doc, camp.source)
     cols = metric_columns(base[0].n, base[0].plant.model.task_labels)

@@ -150,6 +150,7 @@ def _run(scenario) -> tuple[dict, np.ndarray, np.ndarray]:
     """The closed loop of :func:`simulate`: its records ``T_*`` (``q``, ``dq``, ``z``, ``tau``,
     ``qdd``, ``fric``, ``dist``), the time grid and the reference samples."""
     sc = scenario
+    sc.check()  # timing, deployment and memory, before anything is allocated
     opt = sc.sim
     tab = TABLEAUX[opt.method]
     t = time_grid(opt.t_end, opt.dt)

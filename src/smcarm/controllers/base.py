@@ -39,7 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .._jit import inline_kernel, kernel
-from ..errors import ScenarioError
+from ..errors import ScenarioError, show, suggest
 
 
 @dataclass(frozen=True)
@@ -61,6 +61,8 @@ class Param:
         tuned unless asked for.
     log : bool
         Search ``tune`` on a log scale (positive gains spanning decades).
+    unit : str
+        SI unit (``"1/s"``; ``"1"`` for a pure number), shown by ``smcarm controllers``.
     """
 
     name: str
@@ -71,6 +73,7 @@ class Param:
     default: float | None = None
     tune: tuple[float, float] | None = None
     log: bool = True
+    unit: str = ""
 
     def describe_range(self) -> str:
         left = "[" if self.lo_closed else "("
@@ -134,9 +137,6 @@ class ControlLaw:
         if self.work_per_joint < 1:
             raise ValueError(f"law {self.key!r}: work_per_joint must be >= 1")
 
-    def __repr__(self) -> str:
-        return f"<ControlLaw {self.key!r} ({self.label}, {self.equations or 'no reference'})>"
-
     @property
     def states_per_joint(self) -> int:
         """Number of internal states per joint."""
@@ -171,7 +171,8 @@ class ControlLaw:
         for k in gains:
             if k not in known:
                 raise ScenarioError(f"unknown gain for {self.label}; expected one of "
-                                    f"{sorted(known)}", source, f"{prefix}.{k}")
+                                    f"{sorted(known)}{suggest(k, known)}", source,
+                                    f"{prefix}.{k}")
         out = np.empty((len(self.params), n))
         for row, p in enumerate(self.params):
             field = f"{prefix}.{p.name}"
@@ -185,6 +186,15 @@ class ControlLaw:
                                         f"got {x:g}", source, field)
             out[row] = vals
         return self.derive(out) if self.derive is not None else out
+
+    def __repr__(self) -> str:
+        # the generated repr prints every Param and the Numba dispatchers
+        return f"ControlLaw({self.key!r}, {self.label}, gains: {', '.join(self.gain_names)})"
+
+    @property
+    def gain_names(self) -> tuple[str, ...]:
+        """Names of its gains, in the row order of the packed array."""
+        return tuple(p.name for p in self.params)
 
     def initial_state(self, n: int) -> np.ndarray:
         """Zero internal state (integrals start empty)."""
@@ -216,7 +226,7 @@ def _as_joint_vector(v: object, n: int, source: str | None, field: str) -> np.nd
         if len(v) != n or not all(isinstance(x, int | float) and not isinstance(x, bool)
                                   for x in v):
             raise ScenarioError(f"expected a number or a list of {n} numbers (one per joint), "
-                                f"got {list(v)!r}", source, field)
+                                f"got {show(v)}", source, field)
         return np.asarray(v, dtype=float)
     raise ScenarioError(f"expected a number or a list of {n} numbers, got {type(v).__name__}",
                         source, field)

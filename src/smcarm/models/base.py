@@ -73,6 +73,12 @@ class RobotModel:
     torque_limit: np.ndarray | None = None
     velocity_limit: np.ndarray | None = None
 
+    def __repr__(self) -> str:
+        # the generated repr prints the parameter array and every kernel
+        kind = "Numba" if self.compiled else "Python"
+        return (f"RobotModel({self.name!r}, n={self.n}, task={''.join(self.task_labels)}, "
+                f"{len(self.params)} parameters, {kind} kernels)")
+
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
         """Joint-space inertia matrix ``M(q)`` (n × n)."""
         out = np.empty((self.n, self.n))

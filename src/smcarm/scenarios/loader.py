@@ -9,6 +9,9 @@ The format is documented with a worked example in docs/scenarios.md.
 from __future__ import annotations
 
 import math
+import os
+import re
+import stat
 import tomllib
 from dataclasses import replace
 from importlib import resources
@@ -18,13 +21,13 @@ import numpy as np
 
 from ..controllers import get_law
 from ..deployment import ACCELERATION_MODES, ANTI_WINDUP_MODES, Deployment
-from ..errors import ScenarioError
+from ..errors import ScenarioError, show, suggest
 from ..integrators import TABLEAUX
 from ..metrics import DEFAULT_LOST
-from ..models.planar2r import planar2r
+from ..models.planar2r import PARAM_NAMES, planar2r
 from ..plant import Disturbance, Friction, Plant
 from ..references import Circle, TaskSpaceReference
-from ..scenario import Scenario, SimOptions
+from ..scenario import Scenario, SimOptions, check_timing
 
 _NUM = (int, float)
 
@@ -65,12 +68,15 @@ class _Table:
         if v is None:
             raise self.err(key, "missing required number")
         if isinstance(v, bool) or not isinstance(v, _NUM):
-            raise self.err(key, f"expected a number, got {type(v).__name__} {v!r}")
+            raise self.err(key, f"expected a number, got {type(v).__name__} {show(v)}")
         v = float(v)
         ok = (v >= lo if lo_closed else v > lo) and (v <= hi if hi_closed else v < hi)
         if not (math.isfinite(v) and ok):
-            rng = f"{'[' if lo_closed else '('}{lo:g}, {hi:g}{']' if hi_closed else ')'}"
-            raise self.err(key, f"expected a value in {rng}, got {v:g}")
+            if hi == math.inf:
+                rng = "" if lo == -math.inf else f" {'>=' if lo_closed else '>'} {lo:g}"
+            else:
+                rng = f" in {'[' if lo_closed else '('}{lo:g}, {hi:g}{']' if hi_closed else ')'}"
+            raise self.err(key, f"expected a finite value{rng}, got {v:g}")
         return v
 
     def string(self, key: str, default: str | None = None, choices=None) -> str:
@@ -78,9 +84,10 @@ class _Table:
         if v is None:
             raise self.err(key, "missing required string")
         if not isinstance(v, str):
-            raise self.err(key, f"expected a string, got {type(v).__name__} {v!r}")
+            raise self.err(key, f"expected a string, got {type(v).__name__} {show(v)}")
         if choices is not None and v not in choices:
-            raise self.err(key, f"expected one of {sorted(choices)}, got {v!r}")
+            raise self.err(key, f"expected one of {sorted(choices)}, got {show(v)}"
+                           f"{suggest(v, choices)}")
         return v
 
     def vector(self, key: str, n: int, default=None, scalar_ok: bool = True) -> np.ndarray:
@@ -91,29 +98,121 @@ class _Table:
             return np.full(n, float(v))
         if (not isinstance(v, list | tuple) or len(v) != n
                 or not all(isinstance(x, _NUM) and not isinstance(x, bool) for x in v)):
-            raise self.err(key, f"expected a list of {n} numbers, got {v!r}")
+            raise self.err(key, f"expected a list of {n} numbers, got {show(v)}")
         arr = np.asarray(v, dtype=float)
         if not np.all(np.isfinite(arr)):
-            raise self.err(key, f"expected finite numbers, got {v!r}")
+            raise self.err(key, f"expected finite numbers, got {show(v)}")
         return arr
 
     def finish(self) -> None:
         unknown = [k for k in self.data if k not in self.seen]
         if unknown:
-            raise self.err(unknown[0], f"unknown key; expected one of {sorted(self.seen)}")
+            raise self.err(unknown[0], f"unknown key; expected one of {sorted(self.seen)}"
+                                       f"{suggest(unknown[0], self.seen)}")
 
 
-def _read_toml(path: Path, label: str) -> dict:
+#: Largest scenario file read [bytes]; real ones are a few kB.
+MAX_FILE_BYTES = 1 << 20
+#: Deepest nesting of tables and arrays accepted (the format itself needs 5).
+MAX_DEPTH = 16
+#: Largest integer accepted anywhere in a file: beyond it no field has a meaning.
+MAX_INT = 1 << 63
+
+
+def _read_bytes(path: Path, label: str) -> bytes:
+    """A regular file's bytes, at most ``MAX_FILE_BYTES`` (FIFOs and devices are refused before
+    they are opened, so nothing blocks or streams forever)."""
     try:
-        text = path.read_text(encoding="utf-8")
+        st = os.stat(path)
     except FileNotFoundError:
         raise ScenarioError("file not found", label) from None
     except OSError as err:
-        raise ScenarioError(f"cannot read file ({err.strerror})", label) from None
+        raise ScenarioError(f"cannot read file ({err.strerror or err})", label) from None
+    if stat.S_ISDIR(st.st_mode):
+        raise ScenarioError("is a directory, expected a scenario file (TOML)", label)
+    if not stat.S_ISREG(st.st_mode):
+        raise ScenarioError("not a regular file (a device, FIFO or socket); expected a scenario "
+                            "file (TOML)", label)
+    if st.st_size > MAX_FILE_BYTES:
+        raise ScenarioError(f"file is {st.st_size} bytes; scenario files are limited to "
+                            f"{MAX_FILE_BYTES} bytes (1 MiB)", label)
     try:
-        return tomllib.loads(text)
+        # O_NONBLOCK: should the path be swapped for a FIFO after the stat, open does not hang
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+        with os.fdopen(fd, "rb") as fh:
+            if not stat.S_ISREG(os.fstat(fh.fileno()).st_mode):
+                raise ScenarioError("not a regular file; expected a scenario file (TOML)", label)
+            data = fh.read(MAX_FILE_BYTES + 1)
+    except OSError as err:
+        raise ScenarioError(f"cannot read file ({err.strerror or err})", label) from None
+    if len(data) > MAX_FILE_BYTES:
+        raise ScenarioError(f"file is over {MAX_FILE_BYTES} bytes (1 MiB), the limit of "
+                            "scenario files", label)
+    return data
+
+
+# Strings and comments (skipped), the characters that end a key, and dots.
+_TOKENS = re.compile(r'"""(?:[^"\\]|\\.|"(?!""))*"""|\'\'\'.*?\'\'\'|"(?:[^"\\\n]|\\.)*"'
+                     r"|'[^'\n]*'|#[^\n]*|[=,\[\]{}\n]|\.", re.S)
+
+
+def _check_dotted_keys(text: str, label: str) -> None:
+    """Refuse a dotted key (``a.b.c = 1``, ``[a.b.c]``) of more than ``MAX_DEPTH`` parts before
+    parsing: tomllib's time grows with the square of their number (50 000 parts: minutes)."""
+    dots = 0
+    for m in _TOKENS.finditer(text):
+        tok = m.group()
+        if tok == ".":
+            dots += 1
+            if dots >= MAX_DEPTH:
+                line = text.count("\n", 0, m.start()) + 1
+                raise ScenarioError(f"a dotted key on line {line} is nested more than "
+                                    f"{MAX_DEPTH} levels deep", label)
+        elif tok[0] not in "\"'#":
+            dots = 0
+
+
+def _check_tree(doc: dict, label: str) -> None:
+    """Refuse nesting deeper than ``MAX_DEPTH`` and integers beyond ``MAX_INT`` (iteratively: a
+    deep document must not exhaust the stack here or in any later step)."""
+    stack: list[tuple[object, str, int]] = [(doc, "", 0)]
+    while stack:
+        v, where, depth = stack.pop()
+        if depth > MAX_DEPTH:
+            raise ScenarioError(f"nested more than {MAX_DEPTH} levels deep", label,
+                                where or None)
+        if isinstance(v, dict):
+            stack.extend((x, f"{where}.{k}" if where else str(k), depth + 1)
+                         for k, x in v.items())
+        elif isinstance(v, list):
+            stack.extend((x, f"{where}[{i}]", depth + 1) for i, x in enumerate(v))
+        elif isinstance(v, int) and not isinstance(v, bool) and abs(v) >= MAX_INT:
+            raise ScenarioError(f"integer too large ({len(str(abs(v)))} digits)", label, where)
+
+
+def _read_toml(path: Path, label: str) -> dict:
+    """Parse a scenario file; every failure is a one-line :class:`ScenarioError` naming it."""
+    data = _read_bytes(path, label)
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise ScenarioError(f"not a UTF-8 text file (byte 0x{data[err.start]:02x} at offset "
+                            f"{err.start}); scenario files are TOML text", label) from None
+    if "\x00" in text:
+        raise ScenarioError(f"not a text file (NUL byte at offset {text.index(chr(0))}); "
+                            "scenario files are TOML text", label)
+    _check_dotted_keys(text, label)
+    try:
+        doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise ScenarioError(f"TOML syntax error: {err}", label) from None
+    except RecursionError:
+        raise ScenarioError(f"nested too deeply to parse (the limit is {MAX_DEPTH} levels)",
+                            label) from None
+    except ValueError as err:  # e.g. an integer of more than 4300 digits
+        raise ScenarioError(f"TOML value cannot be read: {err}", label) from None
+    _check_tree(doc, label)
+    return doc
 
 
 def _flag(tab: _Table, key: str, default: bool = False) -> bool:
@@ -128,7 +227,7 @@ def _strings(tab: _Table, key: str) -> tuple[str, ...] | None:
     if v is None:
         return None
     if not isinstance(v, list) or not v or not all(isinstance(x, str) for x in v):
-        raise tab.err(key, f"expected a non-empty list of strings, got {v!r}")
+        raise tab.err(key, f"expected a non-empty list of strings, got {show(v)}")
     return tuple(v)
 
 
@@ -140,13 +239,16 @@ def _robot(tab: _Table, base: Path | None = None):
         return _urdf_robot(tab, base)
     tab.string("model", "planar2r", choices={"planar2r"})
     params = tab.table("params")
-    over = {k: params.number(k) for k in list(params.data)}
+    for k in params.data:
+        if k not in PARAM_NAMES:
+            raise params.err(k, f"unknown planar2r parameter; expected some of "
+                                f"{list(PARAM_NAMES)}{suggest(k, PARAM_NAMES)}")
+    # every parameter but gravity is a length, mass or inertia: strictly positive
+    over = {k: params.number(k, lo=-math.inf if k == "g" else 0.0, lo_closed=k == "g")
+            for k in list(params.data)}
     params.finish()
     tab.finish()
-    try:
-        return planar2r(**over)
-    except ScenarioError as err:
-        raise ScenarioError(err.message, tab.source, err.field) from None
+    return planar2r(**over)
 
 
 def _urdf_robot(tab: _Table, base: Path | None):
@@ -197,11 +299,11 @@ def _nominal(tab: _Table, model):
     if tab.has("link_scale"):
         links = tab.vector("link_scale", model.n, scalar_ok=False)
         if np.any(links <= 0):
-            raise tab.err("link_scale", f"expected positive scales, got {list(links)}")
+            raise tab.err("link_scale", f"expected positive scales, got {show(links)}")
     spread = tab.number("link_spread", 0.0, lo=0.0, hi=1.0, hi_closed=False)
     seed = tab.raw("seed", 0)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise tab.err("seed", f"expected a non-negative integer, got {seed!r}")
+        raise tab.err("seed", f"expected a non-negative integer, got {show(seed)}")
     tab.finish()
     if links is None and spread == 0.0:
         return (model.scaled(scale) if scale != 1.0 else model), scale
@@ -285,16 +387,16 @@ def _reference(tab: _Table, model):
             times = tab.raw("times")
             if (not isinstance(times, list) or len(times) < 2
                     or not all(isinstance(x, _NUM) and not isinstance(x, bool) for x in times)):
-                raise tab.err("times", f"expected a list of at least 2 numbers, got {times!r}")
+                raise tab.err("times", f"expected a list of at least 2 numbers, got {show(times)}")
             pts = tab.raw("points")
             if (not isinstance(pts, list) or len(pts) != len(times)
                     or not all(isinstance(r, list) and len(r) == n
                                and all(isinstance(x, _NUM) and not isinstance(x, bool)
                                        for x in r) for r in pts)):
                 raise tab.err("points", f"expected {len(times)} lists of {n} numbers (one per "
-                                        f"time), got {pts!r}")
+                                        f"time), got {show(pts)}")
             if not all(b > a for a, b in zip(times, times[1:], strict=False)):
-                raise tab.err("times", f"expected strictly increasing times, got {times}")
+                raise tab.err("times", f"expected strictly increasing times, got {show(times)}")
             inner = Quintic(np.array(times, float), np.array(pts, float))
         tab.finish()
         return LimitChecked(model, inner)
@@ -335,7 +437,7 @@ def _reference(tab: _Table, model):
         if (not isinstance(h, list) or not all(isinstance(i, int) and not isinstance(i, bool)
                                                and 1 <= i <= n for i in h)
                 or len(set(h)) != len(h)):
-            raise tab.err("hold", f"expected distinct joint numbers in 1..{n}, got {h!r}")
+            raise tab.err("hold", f"expected distinct joint numbers in 1..{n}, got {show(h)}")
         hold = tuple(i - 1 for i in h)
     if len(set(range(n)) - set(hold if hold is not None else range(d, n))) != d:
         raise tab.err("hold", f"{n} joints minus the held ones must equal the {d} task "
@@ -350,7 +452,7 @@ def _positive_vector(tab: _Table, key: str, n: int, default, allow_zero: bool = 
     bad = v < 0 if allow_zero else v <= 0
     if np.any(bad):
         rng = ">= 0" if allow_zero else "> 0"
-        raise tab.err(key, f"expected values {rng}, got {list(v)}")
+        raise tab.err(key, f"expected values {rng}, got {show(v)}")
     return v
 
 
@@ -358,10 +460,10 @@ def _deployment(tab: _Table, n: int, sim: SimOptions) -> Deployment:
     """The ``[deployment]`` table (issue 3, docs/deployment.md); every option off by default."""
     delay = tab.raw("delay_samples", 0)
     if isinstance(delay, bool) or delay not in (0, 1):
-        raise tab.err("delay_samples", f"expected 0 or 1, got {delay!r}")
+        raise tab.err("delay_samples", f"expected 0 or 1, got {show(delay)}")
     seed = tab.raw("seed", 0)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise tab.err("seed", f"expected a non-negative integer, got {seed!r}")
+        raise tab.err("seed", f"expected a non-negative integer, got {show(seed)}")
     dep = Deployment(
         delay_samples=int(delay),
         noise_q=_positive_vector(tab, "noise_q", n, 0.0, allow_zero=True),
@@ -384,12 +486,23 @@ def _deployment(tab: _Table, n: int, sim: SimOptions) -> Deployment:
     return dep
 
 
+def default_window(t_end: float) -> list[float]:
+    """Metric window when ``[metrics] window`` is not given: ``[min(1, t_end/15), t_end]``.
+
+    The paper scores its 15 s runs on [1, 15] s, leaving out the first second of start-up
+    transient; a run of any other length is scored to its end, leaving out the same first second
+    (or, under 15 s, the same first fifteenth of the run).
+    """
+    return [min(1.0, t_end / 15.0), float(t_end)]
+
+
 def scenarios_from_dict(data: dict, source: str = "<scenario>",
                         base: Path | None = None) -> list[Scenario]:
     """Validate a parsed scenario document and build one :class:`Scenario` per controller.
 
     ``base`` is the folder relative URDF paths are resolved against (the scenario file's).
     """
+    _check_tree(data, source)
     top = _Table(data, source, "")
     name = top.string("name", Path(source).stem if source != "<scenario>" else "scenario")
     description = top.string("description", "")
@@ -418,13 +531,20 @@ def scenarios_from_dict(data: dict, source: str = "<scenario>",
         raise sim_t.err("saturate", "saturate = true needs the robot's torque limits "
                                     "(robot.torque_limit, or a URDF with effort limits)")
     sim_t.finish()
+    try:
+        check_timing(sim)
+    except ScenarioError as err:
+        raise ScenarioError(err.message, source, err.field) from None
     deployment = _deployment(top.table("deployment"), n, sim)
     top.raw("random")  # the Monte Carlo distributions: validated by smcarm.montecarlo
     met = top.table("metrics")
-    win = met.vector("window", 2, [1.0, 15.0], scalar_ok=False)
+    win = met.vector("window", 2, default_window(sim.t_end), scalar_ok=False)
     if not (0.0 <= win[0] < win[1] <= sim.t_end + 1e-12):
         raise met.err("window", f"expected 0 <= t0 < t1 <= t_end = {sim.t_end:g}, got "
-                                f"{list(win)}")
+                                f"{show(win)}")
+    if win[1] - win[0] < sim.dt * (1 - 1e-9):
+        raise met.err("window", f"expected a window of at least one step dt = {sim.dt:g} s "
+                                f"(two samples), got {show(win)}")
     lost = (met.number("lost_joint", DEFAULT_LOST[0], lo=0.0, lo_closed=False),
             met.number("lost_task", DEFAULT_LOST[1], lo=0.0, lo_closed=False))
     met.finish()
@@ -446,17 +566,50 @@ def scenarios_from_dict(data: dict, source: str = "<scenario>",
                             description=description,
                             source=source, deployment=deployment))
     top.finish()
+    for sc in out:  # memory a run needs (depends on the law's states): refused before any work
+        try:
+            sc.check()
+        except ScenarioError as err:
+            raise ScenarioError(err.message, source, err.field) from None
     # Fail early, with the field named, if the path leaves the workspace or meets a singularity.
     t_check = np.linspace(0.0, sim.t_end, 2001)
     try:
-        reference.sample(t_check)
+        with np.errstate(all="ignore"):  # an overflow is reported below, not as a warning
+            samples = reference.sample(t_check)
     except ScenarioError as err:
         raise ScenarioError(err.message, source, err.field or "reference") from None
+    except ArithmeticError:
+        raise ScenarioError("the reference overflows (a value is out of range: check its "
+                            "amplitudes, radius and omega)", source, "reference") from None
+    for what, a in zip(("q", "dq", "ddq"), samples, strict=False):
+        if not np.all(np.isfinite(a)):
+            k = int(np.flatnonzero(~np.all(np.isfinite(a), axis=-1))[0])
+            raise ScenarioError(f"the reference's {what} is not finite at t = {t_check[k]:g} s "
+                                "(an overflow: check its amplitudes, radius and omega)", source,
+                                "reference")
     return out
 
 
+def resolve_path(arg: str | Path) -> Path:
+    """``arg`` as a path, or the shipped scenario of that name (``"ur5-circle"``) when no such
+    file exists. A name that is neither gets the nearest shipped name in its error."""
+    p = Path(arg)
+    if p.exists():
+        return p
+    name = str(arg).removesuffix(".toml")
+    names = shipped_names()
+    if name in names:
+        return shipped_path(name)
+    if "/" not in str(arg) and os.sep not in str(arg):
+        hint = suggest(name, names)
+        raise ScenarioError(f"file not found, and no shipped scenario of that name"
+                            f"{hint or f'; shipped: {names}'}", str(arg))
+    return p
+
+
 def load_scenarios(path: str | Path) -> list[Scenario]:
-    """Load a scenario file: one :class:`Scenario` per ``[controllers.<name>]`` table.
+    """Load a scenario file, or a shipped scenario by name (``load_scenarios("ur5-circle")``):
+    one :class:`Scenario` per ``[controllers.<name>]`` table.
 
     Raises
     ------
@@ -464,7 +617,7 @@ def load_scenarios(path: str | Path) -> list[Scenario]:
         Missing file, TOML syntax error, unknown key, wrong type, out-of-range value,
         unreachable path; the message names the file and the field.
     """
-    path = Path(path)
+    path = resolve_path(path)
     label = str(path)
     data = _read_toml(path, label)
     try:
@@ -473,6 +626,9 @@ def load_scenarios(path: str | Path) -> list[Scenario]:
         if err.source is None:
             raise ScenarioError(err.message, label, err.field) from None
         raise
+    except ArithmeticError as err:  # an absurd value no field check foresaw: still one line
+        raise ScenarioError(f"a value is out of range ({type(err).__name__}: {err})",
+                            label) from None
 
 
 def shipped_path(name: str) -> Path:
@@ -480,7 +636,9 @@ def shipped_path(name: str) -> Path:
     fname = name if name.endswith(".toml") else f"{name}.toml"
     p = Path(str(resources.files("smcarm.scenarios").joinpath(fname)))
     if not p.is_file():
-        raise ScenarioError(f"no shipped scenario {name!r}; available: {shipped_names()}")
+        names = shipped_names()
+        raise ScenarioError(f"no shipped scenario {name!r}{suggest(name, names)} (shipped: "
+                            f"{', '.join(names)})")
     return p
 
 
