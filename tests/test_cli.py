@@ -222,7 +222,8 @@ def test_run_folder_is_self_describing_and_reruns(tmp_path):
     res = smcarm.load_result(out / "timeseries" / "biftsmc.npz")
     assert res.controller == "BIFTSMC" and res.window == (1.0, 2.0)
     rows = {r[0]: r for r in csv.reader((out / "metrics.csv").open())}
-    assert f"{float(rows['BIFTSMC'][3]):.6e}" == f"{res.metrics()['e_1']:.6e}"
+    e1 = rows["controller"].index("e_1")
+    assert f"{float(rows['BIFTSMC'][e1]):.6e}" == f"{res.metrics()['e_1']:.6e}"
     report = (out / "report.md").read_text()
     assert "| BIFTSMC |" in report and "(torque.png)" in report
     again = tmp_path / "again"
@@ -246,7 +247,9 @@ def test_force_leaves_nothing_stale_even_when_everything_diverges(tmp_path, caps
                  "--quiet", "--force"])
     assert code == EXIT_DIVERGED
     left = sorted(p.relative_to(out).as_posix() for p in out.rglob("*"))
-    assert left == ["manifest.json", "mine.txt", "report.md", "run.json", "scenario.toml"]
+    # every controller keeps a metrics.csv row with its status, even when all diverge
+    assert left == ["manifest.json", "metrics.csv", "mine.txt", "report.md", "run.json",
+                    "scenario.toml"]
     assert "diverged" in (out / "report.md").read_text()
 
 

@@ -178,7 +178,12 @@ def test_module_functions_use_the_runs_window(grid, rng):
     q_ref = rng.normal(size=(len(t), 2))
     res = dataclasses.replace(_result(t, q_ref + rng.normal(size=(len(t), 2)), q_ref),
                               window=(2.0, 18.0))
-    assert smcarm.metrics(res) == res.metrics() == smcarm.metrics(res, 2.0, 18.0)
+    def same(a, b):  # no limits here: tau_over, dq_over are NaN in both
+        return a.keys() == b.keys() and all(np.array_equal(a[k], b[k], equal_nan=True)
+                                             for k in a)
+
+    assert same(smcarm.metrics(res), res.metrics())
+    assert same(smcarm.metrics(res), smcarm.metrics(res, 2.0, 18.0))
     assert smcarm.rms_errors(res) == smcarm.rms_errors(res, 2.0, 18.0)
-    assert smcarm.metrics(res) != smcarm.metrics(res, 1.0, 15.0)
-    assert smcarm.metrics(res, t1=10.0) == smcarm.metrics(res, 2.0, 10.0)
+    assert not same(smcarm.metrics(res), smcarm.metrics(res, 1.0, 15.0))
+    assert same(smcarm.metrics(res, t1=10.0), smcarm.metrics(res, 2.0, 10.0))

@@ -223,7 +223,7 @@ def test_robot_limits_metrics_thresholds_and_saturate(doc):
 @pytest.mark.parametrize("path,value,field,words", [
     (("robot", "torque_limit"), [50, -1], "robot.torque_limit", ("> 0", "-1.0")),
     (("robot", "velocity_limit"), [1, 2, 3], "robot.velocity_limit", ("list of 2",)),
-    (("metrics", "lost_joint"), 0, "metrics.lost_joint", ("(0,",)),
+    (("metrics", "lost_joint"), 0, "metrics.lost_joint", ("> 0",)),
     (("simulation", "saturate"), "yes", "simulation.saturate", ("true or false",)),
     (("simulation", "saturate"), True, "simulation.saturate", ("torque limits",)),
 ])
@@ -456,4 +456,6 @@ def test_compact_reprs():
         assert "\n" not in r and len(r) <= 200 and "Dispatcher" not in r, r
         for w in words:
             assert w in r, r
-    assert isinstance(smcarm.CONTROLLERS, dict)
+    from collections.abc import Mapping
+
+    assert isinstance(smcarm.CONTROLLERS, Mapping)

@@ -295,6 +295,7 @@ def _dispatch(args) -> int:
         for name, why in REGISTRY.failures.items():
             print(f"{name} (failed to load): {why}")
         print("Each gain is a number (all joints) or a list with one value per joint.")
+        return 0
     if args.command == "robots" and args.show:
         from .models.urdf import describe
 

@@ -38,10 +38,12 @@ from .base import ControlLaw, Param, apply_nominal_inverse_dynamics, blocks, gai
 from .biftsmc import _surface_memo, _virtual, thetas_from
 
 ADAPTATION = (
-    Param("gamma", "adaptation rate γ of Λ̂̇ = γ|ϑ3| − σ(Λ̂ − Λ0) [1/s]", tune=(0.1, 1e4)),
+    Param("gamma", "adaptation rate γ of Λ̂̇ = γ|ϑ3| − σ(Λ̂ − Λ0) [1/s]", tune=(0.1, 1e4),
+          unit="1/s"),
     Param("sigma", "leakage σ of the σ-modification (0 = none) [1/s]", lo_closed=True,
-          default=0.0, tune=(1e-3, 10.0)),
-    Param("Lambda_max", "safeguard: upper bound Λ_max on the switching gain (projection)"),
+          default=0.0, tune=(1e-3, 10.0), unit="1/s"),
+    Param("Lambda_max", "safeguard: upper bound Λ_max on the switching gain (projection) "
+          "[rad/s³]", unit="rad/s³"),
 )
 PARAMS = ADAPTATION + tuple(
     replace(p, doc="initial and leakage-target switching gain Λ0 = Λ̂(0), Eq. (40)")

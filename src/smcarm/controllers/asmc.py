@@ -33,13 +33,17 @@ from .._jit import inline_kernel, kernel
 from .base import ControlLaw, Param, apply_nominal_inverse_dynamics, blocks, gain_rows, sgn
 
 PARAMS = (
-    Param("c", "sliding-surface slope c [1/s]", tune=(0.5, 200.0)),
-    Param("Xi0", "initial switching gain Ξ̂(0) [rad/s²]", lo_closed=True, tune=(0.1, 100.0)),
-    Param("gamma", "adaptation rate γ of Ξ̂̇ = γ|s| − σ(Ξ̂ − Ξ0) [1/s²]", tune=(0.1, 1e4)),
+    Param("c", "sliding-surface slope c [1/s]", tune=(0.5, 200.0), unit="1/s"),
+    Param("Xi0", "initial switching gain Ξ̂(0) [rad/s²]", lo_closed=True, tune=(0.1, 100.0),
+          unit="rad/s²"),
+    Param("gamma", "adaptation rate γ of Ξ̂̇ = γ|s| − σ(Ξ̂ − Ξ0) [1/s²]", tune=(0.1, 1e4),
+          unit="1/s²"),
     Param("sigma", "leakage σ of the σ-modification (0 = none) [1/s]", lo_closed=True,
-          default=0.0, tune=(1e-3, 10.0)),
-    Param("Xi_max", "safeguard: upper bound Ξ_max on the switching gain (projection) [rad/s²]"),
-    Param("nu", "small margin ν added to the switching gain [rad/s²]", tune=(0.01, 10.0)),
+          default=0.0, tune=(1e-3, 10.0), unit="1/s"),
+    Param("Xi_max", "safeguard: upper bound Ξ_max on the switching gain (projection) [rad/s²]",
+          unit="rad/s²"),
+    Param("nu", "small margin ν added to the switching gain [rad/s²]", tune=(0.01, 10.0),
+          unit="rad/s²"),
 )
 C, XI0, GAMMA, SIGMA, XI_MAX, NU = gain_rows(PARAMS)
 
@@ -81,4 +85,4 @@ def zdot(t, e, de, qdd_ref, qdd, z, g, w, out):
 
 
 LAW = ControlLaw("asmc", "ASMC", PARAMS, STATES, torque, zdot,
-                 "Eq. (43), Ξ adapted (Huang et al. 2008)")
+                 "Eq. (43), Ξ adapted (Huang et al. 2008)", switching=True)

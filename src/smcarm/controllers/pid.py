@@ -19,9 +19,10 @@ from .._jit import kernel
 from .base import ControlLaw, Param, blocks, gain_rows
 
 PARAMS = (
-    Param("kp", "proportional gain K_p [N·m/rad]", tune=(1.0, 1e5)),
-    Param("ki", "integral gain K_i [N·m/(rad·s)] (0 = PD)", lo_closed=True, tune=(0.1, 1e6)),
-    Param("kd", "derivative gain K_d [N·m·s/rad]", tune=(0.1, 1e4)),
+    Param("kp", "proportional gain K_p [N·m/rad]", tune=(1.0, 1e5), unit="N·m/rad"),
+    Param("ki", "integral gain K_i [N·m/(rad·s)] (0 = PD)", lo_closed=True, tune=(0.1, 1e6),
+          unit="N·m/(rad·s)"),
+    Param("kd", "derivative gain K_d [N·m·s/rad]", tune=(0.1, 1e4), unit="N·m·s/rad"),
 )
 KP, KI, KD = gain_rows(PARAMS)
 

@@ -82,7 +82,7 @@ class _Registry(Mapping):
 
     def __repr__(self) -> str:
         self._load_plugins()
-        return f"<law registry: {', '.join(self._laws)}>"
+        return "LawRegistry(" + ", ".join(f"{k}: {v.label}" for k, v in self._laws.items()) + ")"
 
 
 def _laws_of(obj, where: str) -> list[ControlLaw]:

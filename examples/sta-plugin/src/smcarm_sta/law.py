@@ -28,11 +28,11 @@ from smcarm.controllers.base import (
 )
 
 PARAMS = (
-    Param("c", "sliding-surface slope c [1/s]", tune=(0.5, 200.0)),
+    Param("c", "sliding-surface slope c [1/s]", tune=(0.5, 200.0), unit="1/s"),
     Param("k1", "super-twisting gain k1 on |s|^(1/2) sgn(s) [rad^(1/2)/s^(3/2)]",
-          tune=(0.1, 1000.0)),
+          tune=(0.1, 1000.0), unit="rad^(1/2)/s^(3/2)"),
     Param("k2", "super-twisting gain k2 on the integral of sgn(s) [rad/s^3]",
-          tune=(0.1, 1e5)),
+          tune=(0.1, 1e5), unit="rad/s^3"),
 )
 C, K1, K2 = gain_rows(PARAMS)
 
