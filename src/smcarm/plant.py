@@ -99,11 +99,18 @@ class Plant:
         True rigid-body dynamics.
     friction : Friction
     disturbance : Disturbance
+    engine : {"smcarm", "mujoco"}
+        Who integrates the plant: smcarm's Runge–Kutta loop, or MuJoCo from the robot's URDF
+        (:mod:`smcarm.mujoco_plant`).
+    integrator : {"RK4", "implicitfast", "Euler", "implicit"}
+        MuJoCo's integrator (``engine = "mujoco"`` only).
     """
 
     model: RobotModel
     friction: Friction = field(default=None)  # type: ignore[assignment]
     disturbance: Disturbance = field(default=None)  # type: ignore[assignment]
+    engine: str = "smcarm"
+    integrator: str = "RK4"
 
     def __post_init__(self):
         if self.friction is None:

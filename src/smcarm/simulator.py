@@ -160,6 +160,10 @@ def simulate(scenario) -> Result:
         time and state of the last good sample.
     """
     sc = scenario
+    if getattr(sc.plant, "engine", "smcarm") == "mujoco":
+        from .mujoco_plant import simulate_mujoco
+
+        return simulate_mujoco(sc)
     opt = sc.sim
     tab = TABLEAUX[opt.method]
     t = time_grid(opt.t_end, opt.dt)

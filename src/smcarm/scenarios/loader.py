@@ -210,7 +210,20 @@ def _sine_terms(tab: _Table, key: str, n: int, required: bool = True):
 
 
 def _plant(tab: _Table, model) -> Plant:
+    from ..mujoco_plant import ENGINES, INTEGRATORS
+
     n = model.n
+    engine = tab.string("engine", "smcarm", choices=set(ENGINES))
+    if tab.has("integrator") and engine != "mujoco":
+        raise tab.err("integrator", "an integrator is for engine = 'mujoco' (smcarm's own "
+                                    "is simulation.method)")
+    integrator = tab.string("integrator", "RK4", choices=set(INTEGRATORS))
+    if engine == "mujoco":
+        from ..models.urdf import info
+
+        if info(model) is None:
+            raise tab.err("engine", "engine = 'mujoco' needs a URDF robot ([robot] name or "
+                                    "urdf; the paper's arm: urdf = \"planar2r.urdf\")")
     fr = tab.table("friction")
     friction = Friction(fr.vector("viscous", n, 0.0), fr.vector("coulomb", n, 0.0),
                         fr.vector("sine", n, 0.0))
@@ -231,7 +244,7 @@ def _plant(tab: _Table, model) -> Plant:
     dist = Disturbance(amp, freq, ph, offset, np.asarray(st, dtype=float),
                        np.reshape(sa, (len(sa), n)))
     tab.finish()
-    return Plant(model, friction, dist)
+    return Plant(model, friction, dist, engine, integrator)
 
 
 _REF_TYPES = {"circle", "circle3d", "line", "joint_sine", "quintic"}
