@@ -106,6 +106,7 @@ class MujocoPlant:
             m = mujoco.MjModel.from_xml_string(mujoco_urdf(inf.path, joints))
         except (ValueError, ET.ParseError) as err:
             first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+            first = first.removeprefix("Error: ")
             raise ScenarioError(f"MuJoCo cannot load {inf.path.name}: {first}", source,
                                 "robot") from None
         if m.nv != model.n:
