@@ -27,9 +27,10 @@ def rms_error(m: dict, labels) -> float:
 
 def _scenarios(name: str, t_end: float):
     """The scenario's laws shortened to ``t_end``; Panda from panda-joint-sine.toml with the
-    MuJoCo settings of the two shipped files (1 ms control period, Levant's estimator)."""
+    MuJoCo settings of the two shipped files (1 ms control period, filtered difference)."""
     if name == "panda-joint-sine":
-        scs = [replace(s.with_sim(control_period=1e-3).with_deployment(acceleration="levant"),
+        scs = [replace(s.with_sim(control_period=1e-3)
+                       .with_deployment(acceleration="filtered_difference"),
                        plant=replace(s.plant, engine="mujoco"))
                for s in load_scenarios(shipped_path(name))]
     else:
@@ -49,8 +50,9 @@ def biftsmc_ladder(t_end: float) -> None:
         ("smcarm dp5, sampled 1 ms, plant q̈", replace(sc, plant=smc_plant)
          .with_deployment(acceleration="plant")),
         ("MuJoCo RK4, sampled 1 ms, plant q̈", sc.with_deployment(acceleration="plant")),
-        ("smcarm dp5, sampled 1 ms, Levant", replace(sc, plant=smc_plant)),
-        ("MuJoCo RK4, sampled 1 ms, Levant", sc),
+        ("smcarm dp5, sampled 1 ms, Levant", replace(sc, plant=smc_plant)
+         .with_deployment(acceleration="levant")),
+        ("MuJoCo RK4, sampled 1 ms, Levant", sc.with_deployment(acceleration="levant")),
         ("smcarm dp5, sampled 1 ms, filtered difference", replace(sc, plant=smc_plant)
          .with_deployment(acceleration="filtered_difference")),
         ("MuJoCo RK4, sampled 1 ms, filtered difference",
