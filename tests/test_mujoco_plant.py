@@ -154,6 +154,15 @@ def test_continuous_scenario_runs_at_dt():
     assert len(np.unique(r.tau[:, 0])) == len(r.t)  # a new torque every step
 
 
+def test_divergence_is_reported():
+    sc = _short("paper-case1-mujoco", "ctc")
+    d = sc.plant.disturbance
+    sc = replace(sc, plant=replace(sc.plant, disturbance=replace(d, offset=d.offset + 1e6)))
+    with pytest.raises(smcarm.errors.SimulationDiverged) as err:
+        simulate_mujoco(sc)
+    assert 0.0 < err.value.t < 0.5 and np.all(np.isfinite(err.value.q))
+
+
 def _case1_mujoco(edit=None) -> dict:
     d = tomllib.loads(shipped_path("paper-case1-mujoco").read_text())
     if edit:

@@ -20,7 +20,6 @@ The MuJoCo Python package is the optional ``mujoco`` extra (``pip install 'smcar
 
 from __future__ import annotations
 
-import math
 import xml.etree.ElementTree as ET
 
 import numpy as np
@@ -268,8 +267,6 @@ def simulate_mujoco(scenario) -> Result:
     if hasattr(sc.reference, "task") and model.fk is not None:
         x = model.fk(T_q, model.params)
         x_ref = sc.reference.task(t)
-    if not math.isfinite(float(np.sum(T_q))):
-        raise SimulationDiverged(t[-1], T_q[-1], T_dq[-1], label=f"{sc.name}/{sc.law.label}")
     return Result(t=t, q=T_q, dq=T_dq, q_ref=qr, dq_ref=dqr, ddq_ref=ddqr, tau=T_tau,
                   qdd=T_qdd, z=T_z, x=x, x_ref=x_ref, controller=sc.law.label,
                   scenario=sc.name, window=sc.window, task_labels=model.task_labels)
