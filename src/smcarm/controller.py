@@ -129,6 +129,12 @@ class Controller:
         """Number of joints."""
         return self.nominal.n
 
+    @property
+    def needs_acceleration(self) -> bool:
+        """Whether :meth:`update` needs ``qdd``: a law with states and no estimator
+        (``deployment.acceleration = "plant"``)."""
+        return self._needs_qdd
+
     def __repr__(self) -> str:
         return (f"<Controller {self.law.key} n={self.n} P={self.period:g} s "
                 f"nominal={self.nominal.name}>")

@@ -234,6 +234,10 @@ def simulate(scenario) -> Result:
     from .metrics import run_status
 
     sc = scenario
+    if getattr(sc.plant, "engine", "smcarm") == "mujoco":
+        from .mujoco_plant import simulate_mujoco
+
+        return simulate_mujoco(sc)
     rec, t, ref = _run(sc)
     model = sc.plant.model
     x = x_ref = None
