@@ -43,6 +43,11 @@ class Param:
         Allowed open interval ``(lo, hi)``; ``lo_closed`` makes it ``[lo, hi)``.
     default : float, optional
         Value used when the scenario omits it; ``None`` means required.
+    tune : (float, float), optional
+        Search range of :mod:`smcarm.tuning`; ``None`` for a derived, redundant or safeguard
+        parameter, which is tuned only when a search-space file asks for it.
+    log : bool
+        Search ``tune`` on a log scale (for a positive gain that spans decades).
     """
 
     name: str
@@ -51,6 +56,8 @@ class Param:
     hi: float = math.inf
     lo_closed: bool = False
     default: float | None = None
+    tune: tuple[float, float] | None = None
+    log: bool = True
 
     def describe_range(self) -> str:
         left = "[" if self.lo_closed else "("

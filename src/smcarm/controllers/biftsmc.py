@@ -31,16 +31,17 @@ from .._jit import inline_kernel, kernel
 from .base import ControlLaw, Param, apply_nominal_inverse_dynamics, sgn
 
 PARAMS = (
-    Param("alpha1", "α1 of Eq. (17)"),
-    Param("alpha2", "α2 of Eq. (17)"),
-    Param("beta1", "β1 of Eq. (17)"),
-    Param("beta2", "β2 of Eq. (17)"),
-    Param("kappa", "exponent 0 < κ < 1 of Eq. (17)", hi=1.0),
-    Param("Lambda", "bound Λ on the derivative of the lumped disturbance, Eq. (5)"),
+    Param("alpha1", "α1 of Eq. (17)", tune=(0.1, 1e3)),
+    Param("alpha2", "α2 of Eq. (17)", tune=(0.1, 1e3)),
+    Param("beta1", "β1 of Eq. (17)", tune=(0.01, 100.0)),
+    Param("beta2", "β2 of Eq. (17)", tune=(0.01, 100.0)),
+    Param("kappa", "exponent 0 < κ < 1 of Eq. (17)", hi=1.0, tune=(0.05, 0.95), log=False),
+    Param("Lambda", "bound Λ on the derivative of the lumped disturbance, Eq. (5)",
+          tune=(0.01, 1e3)),
     Param("nu", "small margin ν of Eq. (40)"),
-    Param("xi1", "backstepping gain ξ1, Eq. (28)"),
-    Param("xi2", "backstepping gain ξ2, Eq. (33)"),
-    Param("xi3", "backstepping gain ξ3, Eq. (39)"),
+    Param("xi1", "backstepping gain ξ1, Eq. (28)", tune=(0.1, 1e3)),
+    Param("xi2", "backstepping gain ξ2, Eq. (33)", tune=(0.1, 1e3)),
+    Param("xi3", "backstepping gain ξ3, Eq. (39)", tune=(0.1, 1e3)),
     Param("e_floor", "safeguard: floor on |e| in the |e|^(κ−1) factor of Eq. (19) [rad]",
           default=1e-6),
 )

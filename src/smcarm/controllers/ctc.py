@@ -8,8 +8,8 @@ from .._jit import kernel
 from .base import ControlLaw, Param, apply_nominal_inverse_dynamics, no_states
 
 PARAMS = (
-    Param("kp", "proportional gain K_p [1/s²]"),
-    Param("kd", "derivative gain K_d [1/s]"),
+    Param("kp", "proportional gain K_p [1/s²]", tune=(1.0, 1e5)),
+    Param("kd", "derivative gain K_d [1/s]", tune=(0.1, 1e3)),
 )
 
 

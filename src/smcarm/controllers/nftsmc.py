@@ -13,11 +13,12 @@ from .._jit import inline_kernel, kernel
 from .base import ControlLaw, Param, apply_nominal_inverse_dynamics, no_states, sgn, sig_pow
 
 PARAMS = (
-    Param("a1", "weight a1 of e^[b1] in Eq. (47)"),
-    Param("a2", "weight a2 of ė^[b2] in Eq. (47)"),
-    Param("b1", "exponent b1 > 1 of Eq. (47)", lo=1.0),
-    Param("b2", "exponent 1 < b2 < 2 of Eq. (47)", lo=1.0, hi=2.0),
-    Param("Xi", "bound Ξ on the lumped disturbance [rad/s²]"),
+    Param("a1", "weight a1 of e^[b1] in Eq. (47)", tune=(0.1, 1e3)),
+    Param("a2", "weight a2 of ė^[b2] in Eq. (47)", tune=(0.01, 100.0)),
+    Param("b1", "exponent b1 > 1 of Eq. (47)", lo=1.0, tune=(1.05, 3.0), log=False),
+    Param("b2", "exponent 1 < b2 < 2 of Eq. (47)", lo=1.0, hi=2.0, tune=(1.05, 1.95),
+          log=False),
+    Param("Xi", "bound Ξ on the lumped disturbance [rad/s²]", tune=(0.01, 1e3)),
     Param("nu", "small margin ν on the switching gain [rad/s²]"),
     Param("de_floor", "safeguard: 0 = exact finite form of φ⁻¹Γ; > 0 = literal division with "
           "|ė| floored at this value [rad/s]", lo_closed=True, default=0.0),

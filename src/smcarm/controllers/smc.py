@@ -8,8 +8,8 @@ from .._jit import kernel
 from .base import ControlLaw, Param, apply_nominal_inverse_dynamics, no_states, sgn
 
 PARAMS = (
-    Param("c", "sliding-surface slope c [1/s]"),
-    Param("Xi", "bound Ξ on the lumped disturbance, Eq. (4) [rad/s²]"),
+    Param("c", "sliding-surface slope c [1/s]", tune=(0.1, 1e3)),
+    Param("Xi", "bound Ξ on the lumped disturbance, Eq. (4) [rad/s²]", tune=(0.01, 1e3)),
     Param("nu", "small margin ν added to the switching gain [rad/s²]"),
 )
 
