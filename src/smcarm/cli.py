@@ -1,7 +1,8 @@
 """Command-line interface: argument parsing and exit codes only.
 
 Exit status: 0 success; 2 bad input (one line on stderr naming the file and field); 3 a run
-diverged (the others are written, the message gives the time and state).
+diverged (the others are written, the message gives the time and state), or no tuning trial met
+the budget (the study is kept).
 """
 
 from __future__ import annotations
@@ -47,10 +48,70 @@ def _parser() -> argparse.ArgumentParser:
     m.add_argument("--controllers", help="comma-separated controller keys (default: all)")
     m.add_argument("--chunk", type=int, help="runs per task (default: automatic)")
     m.add_argument("--quiet", action="store_true", help="no progress display")
+    _tune_parsers(sub)
     sub.add_parser("scenarios", help="list the scenario files shipped with smcarm")
     sub.add_parser("controllers", help="list the control laws and their gains")
     sub.add_parser("robots", help="list the built-in robots and their joint counts")
     return p
+
+
+def _tune_parsers(sub) -> None:
+    """``smcarm tune`` and ``smcarm compare --tuned`` (smcarm.tuning; docs/tuning.md)."""
+    for name in ("tune", "compare"):
+        helptext = ("tune one law's gains with Optuna under a torque and chattering budget"
+                    if name == "tune" else "tune every law of a scenario with the same budget "
+                    "and trial count; report scenario gains against tuned gains")
+        t = sub.add_parser(name, help=helptext)
+        t.add_argument("scenario", help="scenario TOML file (or the name of a shipped one)")
+        if name == "tune":
+            t.add_argument("--law", required=True, help="key of the law to tune")
+        else:
+            t.add_argument("--tuned", action="store_true", help="tune the laws (required)")
+        t.add_argument("--trials", type=int, required=True, help="trials per study")
+        t.add_argument("--seed", type=int, default=0, help="sampler seed (default 0)")
+        t.add_argument("--out", required=True, help="output directory")
+        t.add_argument("--workers", type=int, default=1, help="processes per study")
+        t.add_argument("--resume", action="store_true", help="continue the study in --out")
+        if name == "tune":
+            t.add_argument("--storage", help="SQLAlchemy URL, journal:PATH or memory "
+                           "(default: sqlite in --out)")
+            t.add_argument("--pareto", action="store_true", help="two objectives: error and "
+                           "tv_tau")
+        t.add_argument("--objective", default="e_joint", help="e_joint (default) or e_task")
+        t.add_argument("--budget", help="tau_max=..,tv_tau=.. [N m]")
+        t.add_argument("--robust", type=int, help="score the p95 over RUNS draws of [random]")
+        t.add_argument("--space", help="search-space TOML file overriding the declared ranges")
+        t.add_argument("--quiet", action="store_true", help="no progress display")
+
+
+def _tune_command(args) -> int:
+    from .tuning import NoFeasibleTrial, compare_tuned, tune
+
+    common = dict(seed=args.seed, out=args.out, workers=args.workers, resume=args.resume,
+                  objective=args.objective, budget=args.budget, robust=args.robust,
+                  space=args.space, progress=not args.quiet)
+    try:
+        if args.command == "tune":
+            res = tune(args.scenario, args.law, args.trials, storage=args.storage,
+                       pareto=args.pareto, **common)
+            gains = ", ".join(f"{k} = {float(v):.6g}" for k, v in res.best_gains.items())
+            print(f"{res.law.label}: best trial {res.best_trial}, {args.objective} = "
+                  f"{res.best_value:.6g}; {gains}")
+            print(f"wrote {args.out}/trials.csv, best.toml, convergence.png, importance.png")
+            return 0
+        if not args.tuned:
+            raise ScenarioError("compare needs --tuned (for the scenario's own gains: smcarm "
+                                "run)", "--tuned")
+        out = compare_tuned(args.scenario, args.trials, **common)
+    except NoFeasibleTrial as err:
+        print(f"smcarm: {err}", file=sys.stderr)
+        return EXIT_DIVERGED
+    for r in out["rows"]:
+        v = r[args.objective]
+        print(f"{r['law']:8s} {r['gains']:8s} {args.objective} {v:10.4g}  tau_max "
+              f"{r['tau_max']:8.4g}  tv_tau {r['tv_tau']:10.4g}  {r['status']}")
+    print(f"wrote {args.out}/compare.csv, report.md, best.toml")
+    return 0
 
 
 def _resolve_path(arg: str):
@@ -119,6 +180,8 @@ def _dispatch(args) -> int:
                   f"{s.get('tv_tau_median', '-')}")
         print(f"wrote {args.out}/runs.csv, summary.csv, mc_errors.png, mc_torque.png")
         return 0
+    if args.command in ("tune", "compare"):
+        return _tune_command(args)
     if args.command == "reproduce":
         from .study import reproduce
 

@@ -285,7 +285,7 @@ class Problem:
         self.text = self.path.read_text(encoding="utf-8") if self.path.is_file() else ""
         doc = _read_toml(self.path, str(self.path))
         self.doc = doc
-        self.law = get_law(law, "--law")
+        self.law = get_law(law, "--law", str(law))
         ctrl = doc.get("controllers", {})
         if self.law.key not in ctrl:
             raise ScenarioError(f"law {self.law.key!r} is not configured by {self.path}; it "
@@ -732,11 +732,11 @@ class TuneResult:
                 best.append(cur)
             ax.step(xs, best, where="post", color="tab:red", label="best feasible so far")
             ax.set_yscale("log")
+            ax.legend(fontsize=8)
         ax.set_xlabel("trial")
         unit = "m" if self.problem.objective == "e_task" else "rad"
         ax.set_ylabel(f"{self.problem.objective} [{unit}]")
         ax.set_title(f"{self.problem.base.name} / {self.law.label}: convergence")
-        ax.legend(fontsize=8)
         return _save(fig, path)
 
     def importances(self) -> dict[str, float]:
@@ -744,8 +744,10 @@ class TuneResult:
         optuna = _optuna()
         target = (lambda t: t.values[0]) if self.problem_is_pareto else None
         try:
-            return optuna.importance.get_param_importances(self.study, target=target)
-        except (RuntimeError, ValueError):  # too few completed trials
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", UserWarning)  # "too few trials": equal shares
+                return optuna.importance.get_param_importances(self.study, target=target)
+        except (RuntimeError, ValueError):  # no completed trial
             return {}
 
     @property
@@ -789,10 +791,10 @@ class TuneResult:
                 ax.plot(fr[o, 1], fr[o, 0], "o-", color="tab:red", label="Pareto front")
             ax.set_xscale("log")
             ax.set_yscale("log")
+            ax.legend(fontsize=8)
         ax.set_xlabel("tv_tau [N·m]")
         ax.set_ylabel(self.problem.objective)
         ax.set_title(f"{self.problem.base.name} / {self.law.label}: error vs chattering")
-        ax.legend(fontsize=8)
         return _save(fig, path)
 
 
