@@ -134,7 +134,8 @@ def test_evaluate_matches_plain_definition(tmp_path):
     assert ev.value == e and ev.metrics == m and ev.outcome == "ok"
     assert ev.constraints == [np.max(np.abs(res.tau)) / 100.0 - 1, m["tv_tau"] / 500.0 - 1, 0.0]
     # a budget the prefix already breaks: stopped there, and the full run agrees it is infeasible
-    pb2 = Problem(short_case(tmp_path, "b.toml"), "smc", budget={"tv_tau": 1.0})
+    # (the prefix, 0.6 s, ends before the window: only the torque peak can decide here)
+    pb2 = Problem(short_case(tmp_path, "b.toml"), "smc", budget={"tau_max": 10.0})
     ev2 = pb2.evaluate({})
     assert ev2.stopped_early and not ev2.feasible and ev2.seconds_full == 0.0
     pb2.prune = False
@@ -168,7 +169,7 @@ def test_best_toml_reproduces_best_trial(tmp_path):
     res = tune(path, "smc", 12, seed=3, out=tmp_path / "t", budget=BUDGET)
     assert res.feasible and res.best_trial is not None
     rows = list(csv.DictReader(open(tmp_path / "t" / "trials.csv")))
-    assert len(rows) == 12 and rows[0]["c"] == "5"  # trial 0: the scenario's own gains
+    assert len(rows) == 12 and float(rows[0]["c"]) == 5.0  # trial 0: the scenario's own gains
     feas = [float(r["value"]) for r in rows if r["feasible"] == "True" and r["value"]]
     assert res.best_value == min(feas)
     for f in ("best.toml", "convergence.png", "importance.png", "tune.json", "study.db"):

@@ -49,7 +49,7 @@ import numpy as np
 from .controllers import get_law
 from .controllers.base import ControlLaw
 from .errors import ScenarioError, SimulationDiverged, SmcarmError
-from .outputs import OutputExistsError, format_number, write_text_atomic
+from .outputs import OutputExistsError, write_text_atomic
 
 #: Fraction of ``t_end`` simulated first to prune trials that already break the budget.
 PREFIX = 0.2
@@ -846,7 +846,8 @@ def _csv(rows: list[dict]) -> str:
         w = csv.writer(buf, lineterminator="\n")
         w.writerow(list(rows[0]))
         for r in rows:
-            w.writerow([format_number(v) if isinstance(v, float) else v for v in r.values()])
+            # repr: the shortest exact form, so trials.csv gives back the study's values
+            w.writerow([repr(v) if isinstance(v, float) else v for v in r.values()])
     return buf.getvalue()
 
 
