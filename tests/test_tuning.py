@@ -203,6 +203,7 @@ def test_two_workers_share_one_sqlite_study(tmp_path):
     done = [t for t in res.study.trials if t.state.name in ("COMPLETE", "PRUNED")]
     assert len(done) >= 24
     assert {t.user_attrs["worker"] for t in done} == {0, 1}
+    assert len({t.user_attrs["process"] for t in done}) == 2
     # one trial-number sequence in one file
     assert sorted(t.number for t in res.study.trials) == list(range(len(res.study.trials)))
 

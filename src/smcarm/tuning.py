@@ -35,7 +35,9 @@ import hashlib
 import io
 import json
 import math
+import os
 import re
+import socket
 import sys
 import time
 import tomllib
@@ -582,6 +584,7 @@ class _Objective:
                 trial.set_constraint(name, c)
         trial.set_user_attr("outcome", ev.outcome)
         trial.set_user_attr("worker", self.worker)
+        trial.set_user_attr("process", _PROCESS)
         trial.set_user_attr("seconds_prefix", ev.seconds_prefix)
         trial.set_user_attr("seconds_full", ev.seconds_full)
         if ev.metrics:
@@ -624,6 +627,8 @@ def _build(s: _Settings, worker: int = 0):
 
 
 _COUNTED = ("COMPLETE", "PRUNED")
+#: Which machine and process ran a trial (several may share one study).
+_PROCESS = f"{socket.gethostname()}:{os.getpid()}"
 
 
 def _n_done(study) -> int:
@@ -823,6 +828,7 @@ def _rows(study, dims: Sequence[Dim]) -> list[dict]:
         m = t.user_attrs.get("metrics", {})
         row = {"number": t.number, "state": t.state.name, "outcome": t.user_attrs.get(
             "outcome", ""), "worker": t.user_attrs.get("worker", ""),
+            "process": t.user_attrs.get("process", ""),
             "value": vals[0] if vals else "",
             "feasible": bool(cons is not None and all(c <= 0 for c in cons))}
         if len(study.directions) > 1:
