@@ -33,6 +33,7 @@ from smcarm.tuning import (  # noqa: E402
     parse_budget,
     replace_controllers,
     search_space,
+    trial_info,
     tune,
 )
 
@@ -202,8 +203,8 @@ def test_two_workers_share_one_sqlite_study(tmp_path):
     res = tune(path, "ctc", 24, seed=1, out=tmp_path / "w", budget=BUDGET, workers=2)
     done = [t for t in res.study.trials if t.state.name in ("COMPLETE", "PRUNED")]
     assert len(done) >= 24
-    assert {t.user_attrs["worker"] for t in done} == {0, 1}
-    assert len({t.user_attrs["process"] for t in done}) == 2
+    assert {trial_info(t)["worker"] for t in done} == {0, 1}
+    assert len({trial_info(t)["process"] for t in done}) == 2
     # one trial-number sequence in one file
     assert sorted(t.number for t in res.study.trials) == list(range(len(res.study.trials)))
 
@@ -252,7 +253,7 @@ def test_pareto_study_and_front(tmp_path):
     assert len(res.study.directions) == 2
     assert (tmp_path / "p" / "pareto.png").is_file()
     done = [t for t in res.study.trials if t.state.name == "COMPLETE"]
-    assert all(t.values[1] == t.user_attrs["metrics"]["tv_tau"] for t in done)
+    assert all(t.values[1] == trial_info(t)["metrics"]["tv_tau"] for t in done)
 
 
 def test_no_feasible_trial_raises_and_keeps_study(tmp_path):

@@ -58,6 +58,7 @@ PREFIX = 0.2
 OBJECTIVES = ("e_joint", "e_task")
 BUDGET_KEYS = ("tau_max", "tv_tau")
 STUDY_ATTR = "smcarm"
+TRIAL_ATTR = "smcarm"
 _CONSTRAINTS = "constraints"
 
 
@@ -500,7 +501,13 @@ def _optuna():
 
 
 def _constraints_of(trial) -> list[float]:
-    return list(trial.user_attrs.get(_CONSTRAINTS, [1.0]))
+    return list(trial_info(trial).get(_CONSTRAINTS, [1.0]))
+
+
+def trial_info(trial) -> dict:
+    """What smcarm recorded with a trial: ``constraints``, ``outcome``, ``worker``, ``process``
+    (host:pid), ``seconds_prefix``, ``seconds_full`` and ``metrics`` (when it ran in full)."""
+    return trial.user_attrs.get(TRIAL_ATTR, {})
 
 
 def open_storage(url: str):
@@ -578,17 +585,14 @@ class _Objective:
         values.update(self.fixed)
         ev = self.problem.evaluate(values)
         self.seconds += ev.seconds_prefix + ev.seconds_full
-        trial.set_user_attr(_CONSTRAINTS, ev.constraints)
         if _new_constraint_api():
             for name, c in zip(("torque", "tv_tau", "status"), ev.constraints, strict=True):
                 trial.set_constraint(name, c)
-        trial.set_user_attr("outcome", ev.outcome)
-        trial.set_user_attr("worker", self.worker)
-        trial.set_user_attr("process", _PROCESS)
-        trial.set_user_attr("seconds_prefix", ev.seconds_prefix)
-        trial.set_user_attr("seconds_full", ev.seconds_full)
-        if ev.metrics:
-            trial.set_user_attr("metrics", ev.metrics)
+        # one attribute, one storage write: each write costs about as much as a short trial
+        trial.set_user_attr(TRIAL_ATTR, {
+            _CONSTRAINTS: ev.constraints, "outcome": ev.outcome, "worker": self.worker,
+            "process": _PROCESS, "seconds_prefix": ev.seconds_prefix,
+            "seconds_full": ev.seconds_full, "metrics": ev.metrics})
         if not math.isfinite(ev.value):
             raise optuna.TrialPruned(ev.outcome)
         if self.pareto:
@@ -823,12 +827,12 @@ def _save(fig, path):
 def _rows(study, dims: Sequence[Dim]) -> list[dict]:
     rows = []
     for t in study.get_trials(deepcopy=False):
-        cons = t.user_attrs.get(_CONSTRAINTS)
+        info = trial_info(t)
+        cons = info.get(_CONSTRAINTS)
         vals = t.values if t.values is not None else []
-        m = t.user_attrs.get("metrics", {})
-        row = {"number": t.number, "state": t.state.name, "outcome": t.user_attrs.get(
-            "outcome", ""), "worker": t.user_attrs.get("worker", ""),
-            "process": t.user_attrs.get("process", ""),
+        m = info.get("metrics", {})
+        row = {"number": t.number, "state": t.state.name, "outcome": info.get("outcome", ""),
+               "worker": info.get("worker", ""), "process": info.get("process", ""),
             "value": vals[0] if vals else "",
             "feasible": bool(cons is not None and all(c <= 0 for c in cons))}
         if len(study.directions) > 1:
@@ -840,8 +844,8 @@ def _rows(study, dims: Sequence[Dim]) -> list[dict]:
             row[name] = cons[k] if cons else ""
         for k in ("tau_max", "tv_tau"):
             row[k] = m.get(k, "")
-        row["seconds_prefix"] = t.user_attrs.get("seconds_prefix", 0.0)
-        row["seconds_full"] = t.user_attrs.get("seconds_full", 0.0)
+        row["seconds_prefix"] = info.get("seconds_prefix", 0.0)
+        row["seconds_full"] = info.get("seconds_full", 0.0)
         rows.append(row)
     return rows
 
@@ -1003,7 +1007,7 @@ def _run(study, obj: _Objective, s: _Settings, workers: int, progress: bool) -> 
     best = [math.inf]
 
     def cb(study_, trial):
-        cons = trial.user_attrs.get(_CONSTRAINTS)
+        cons = trial_info(trial).get(_CONSTRAINTS)
         if trial.values and cons is not None and all(c <= 0 for c in cons):
             best[0] = min(best[0], trial.values[0])
         bar.n = min(_n_done(study_) if workers > 1 else bar.n + 1, s.trials)
@@ -1040,7 +1044,7 @@ def _finish(study, problem: Problem, dims, outp: Path, seconds: float, obj) -> T
         t = study.trials[num]
         best_gains = problem.gains({**t.params, **obj.fixed})
         best_value = float(t.values[0])
-        best_metrics = dict(t.user_attrs.get("metrics", {}))
+        best_metrics = dict(trial_info(t).get("metrics", {}))
         text = problem.text or problem.path.read_text(encoding="utf-8")
         head = (f"# Tuned by smcarm tune: {problem.law.label}, trial {num} of study "
                 f"{study.study_name!r}, {problem.objective} = {best_value!r}\n")
