@@ -322,3 +322,10 @@ def test_cli_law_not_in_scenario_and_existing_study(tmp_path, capsys):
                  str(tmp_path / "o3"), "--budget", "tau_max=1", "--quiet"]) == 3
     assert "met the budget" in capsys.readouterr().err
     assert (tmp_path / "o3" / "study.db").is_file()
+
+
+def test_cli_compare_needs_tuned(tmp_path, capsys):
+    rc = main(["compare", str(short_case(tmp_path)), "--trials", "2", "--out",
+               str(tmp_path / "o"), "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "--tuned" in err and len(err.strip().splitlines()) == 1

@@ -13,7 +13,7 @@ comparison says something about the laws rather than about hand-picked gains (do
   ``robust = RUNS`` scores its 95th percentile over ``RUNS`` draws of the file's ``[random]``
   table, drawn exactly as :mod:`smcarm.montecarlo` draws campaign runs ``0 … RUNS-1`` with the
   tuning seed, so every trial sees the same draws.
-* **Constraints** (Optuna's ``constraints_func``, not penalties; a value ``≤ 0`` is met):
+* **Constraints** (Optuna constraints, not penalties; a value ``≤ 0`` is met):
   ``max_i peak|τ_i| / limit_i − 1`` (limit: ``budget["tau_max"]``, else the robot's torque
   limit), ``tv_tau / budget["tv_tau"] − 1``, and ``0``/``1`` for the run status (``ok`` or not;
   a diverged run is not ok). With ``robust`` the worst draw counts.
