@@ -31,16 +31,18 @@ from .._jit import inline_kernel, kernel
 from .base import ControlLaw, Param, apply_nominal_inverse_dynamics, blocks, gain_rows, sgn
 
 PARAMS = (
-    Param("alpha1", "α1 of Eq. (17)", unit="1/s"),
-    Param("alpha2", "α2 of Eq. (17)", unit="rad^(1−κ)/s"),
-    Param("beta1", "β1 of Eq. (17)", unit="1/rad"),
-    Param("beta2", "β2 of Eq. (17)", unit="1/rad"),
-    Param("kappa", "exponent 0 < κ < 1 of Eq. (17)", hi=1.0, unit="1"),
-    Param("Lambda", "bound Λ on the derivative of the lumped disturbance, Eq. (5)", unit="rad/s³"),
+    Param("alpha1", "α1 of Eq. (17)", unit="1/s", tune=(0.1, 1e3)),
+    Param("alpha2", "α2 of Eq. (17)", unit="rad^(1−κ)/s", tune=(0.1, 1e3)),
+    Param("beta1", "β1 of Eq. (17)", unit="1/rad", tune=(0.01, 100.0)),
+    Param("beta2", "β2 of Eq. (17)", unit="1/rad", tune=(0.01, 100.0)),
+    Param("kappa", "exponent 0 < κ < 1 of Eq. (17)", hi=1.0,
+          unit="1", tune=(0.05, 0.95), log=False),
+    Param("Lambda", "bound Λ on the derivative of the lumped disturbance, Eq. (5)",
+          unit="rad/s³", tune=(0.01, 1e3)),
     Param("nu", "small margin ν of Eq. (40)", unit="rad/s³"),
-    Param("xi1", "backstepping gain ξ1, Eq. (28)", unit="1/s"),
-    Param("xi2", "backstepping gain ξ2, Eq. (33)", unit="1/s"),
-    Param("xi3", "backstepping gain ξ3, Eq. (39)", unit="1/s"),
+    Param("xi1", "backstepping gain ξ1, Eq. (28)", unit="1/s", tune=(0.1, 1e3)),
+    Param("xi2", "backstepping gain ξ2, Eq. (33)", unit="1/s", tune=(0.1, 1e3)),
+    Param("xi3", "backstepping gain ξ3, Eq. (39)", unit="1/s", tune=(0.1, 1e3)),
     Param("e_floor", "safeguard: floor on |e| in the |e|^(κ−1) factor of Eq. (19) [rad]",
           default=1e-6, unit="rad"),
 )
