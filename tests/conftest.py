@@ -44,3 +44,9 @@ def case2_results(case2_scenarios):
 def rng():
     """A fixed-seed generator, so that random-state tests are reproducible."""
     return np.random.default_rng(20240611)
+
+
+def same_metrics(a: dict, b: dict) -> bool:
+    """Two metrics dicts hold the same keys and bit-identical values, NaN equal to NaN (the
+    limit ratios ``tau_over``, ``dq_over`` are NaN for a model without limits)."""
+    return a.keys() == b.keys() and all(np.array_equal(a[k], b[k], equal_nan=True) for k in a)

@@ -130,6 +130,8 @@ def test_monte_carlo_campaign_with_the_new_laws(tmp_path):
                                                               "ABIFTSMC", "PID"])
     assert len(rows) == 10
     for r in rows:
-        assert r["status"] == "ok", r
-        if r["controller"] != "SMC":  # fixed-gain SMC may lose a draw (scale < 0.7)
+        if r["controller"] == "SMC":  # fixed-gain SMC may lose a draw (scale < 0.7)
+            assert r["status"] in ("ok", "lost"), r
+        else:
+            assert r["status"] == "ok", r
             assert float(r["e_1"]) < 1e-2, r

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 import smcarm
+from conftest import same_metrics
 from smcarm.result import SIGNALS
 
 
@@ -31,7 +32,7 @@ def test_round_trip_bit_for_bit(tmp_path, case1_scenarios):
     p = res.save(tmp_path / "r.npz")
     back = smcarm.load_result(p)
     _assert_same(res, back)
-    assert back.metrics() == res.metrics()
+    assert same_metrics(back.metrics(), res.metrics())
 
 
 def test_file_holds_named_arrays_and_metadata(tmp_path, case1_scenarios):

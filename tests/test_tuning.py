@@ -20,6 +20,7 @@ import pytest
 optuna = pytest.importorskip("optuna")
 
 import smcarm  # noqa: E402
+from conftest import same_metrics  # noqa: E402
 from smcarm.cli import main  # noqa: E402
 from smcarm.controllers import REGISTRY  # noqa: E402
 from smcarm.errors import ScenarioError, SmcarmError  # noqa: E402
@@ -132,7 +133,7 @@ def test_evaluate_matches_plain_definition(tmp_path):
     res = smcarm.simulate(pb.base.with_gains(xi1=30.0))
     m = res.metrics()
     e = math.sqrt((m["e_1"] ** 2 + m["e_2"] ** 2) / 2)
-    assert ev.value == e and ev.metrics == m and ev.outcome == "ok"
+    assert ev.value == e and same_metrics(ev.metrics, m) and ev.outcome == "ok"
     assert ev.constraints == [np.max(np.abs(res.tau)) / 100.0 - 1, m["tv_tau"] / 500.0 - 1, 0.0]
     # a budget the prefix already breaks: stopped there, and the full run agrees it is infeasible
     # (the prefix, 0.6 s, ends before the window: only the torque peak can decide here)
@@ -178,7 +179,7 @@ def test_best_toml_reproduces_best_trial(tmp_path):
     # Python API: same numbers, to the last bit
     sc = load_scenarios(tmp_path / "t" / "best.toml")
     assert len(sc) == 1 and sc[0].law.key == "smc"
-    assert smcarm.simulate(sc[0]).metrics() == res.best_metrics
+    assert same_metrics(smcarm.simulate(sc[0]).metrics(), res.best_metrics)
     # CLI: smcarm run DIR/best.toml writes the same metrics
     assert main(["run", str(tmp_path / "t" / "best.toml"), "--out", str(tmp_path / "r"),
                  "--quiet"]) == 0

@@ -105,7 +105,11 @@ def _tune_parsers(sub) -> None:
         helptext = ("tune one law's gains with Optuna under a torque and chattering budget"
                     if name == "tune" else "tune every law of a scenario with the same budget "
                     "and trial count; report scenario gains against tuned gains")
-        t = sub.add_parser(name, help=helptext)
+        detail = (" Search ranges come from the law's declared gain ranges (--space overrides);"
+                  " the study lives in an Optuna storage (SQLite in --out by default), so it"
+                  " resumes after a kill (docs/tuning.md).")
+        t = sub.add_parser(name, help=helptext, description=helptext[0].upper() + helptext[1:]
+                           + "." + detail)
         t.add_argument("scenario", help="scenario TOML file (or the name of a shipped one)")
         if name == "tune":
             t.add_argument("--law", required=True, help="key of the law to tune")

@@ -78,11 +78,13 @@ class NoFeasibleTrial(SmcarmError):
 
 # ---- run status and torque limit ------------------------------------------------------------
 
-def run_fields(res, model) -> tuple[str, np.ndarray | None]:
-    """``(status, torque_limit)`` of a run: ``Result.status`` (``"ok"``/``"lost"``) and the
-    robot's ``RobotModel.torque_limit`` (per joint, ``inf`` where none is given, or ``None``)."""
+def run_fields(res, model) -> tuple[str | None, np.ndarray | None]:
+    """``(status, torque_limit)`` of a run: ``Result.status`` (``"ok"``/``"lost"``; ``None``
+    without a run) and the robot's ``RobotModel.torque_limit`` (per joint, ``inf`` where none
+    is given, or ``None``)."""
     lim = model.torque_limit
-    return str(res.status), (None if lim is None else np.asarray(lim, dtype=float))
+    status = None if res is None else str(res.status)
+    return status, (None if lim is None else np.asarray(lim, dtype=float))
 
 
 # ---- search space and budget -----------------------------------------------------------------

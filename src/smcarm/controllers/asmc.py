@@ -42,8 +42,7 @@ PARAMS = (
           default=0.0, tune=(1e-3, 10.0), unit="1/s"),
     Param("Xi_max", "safeguard: upper bound Ξ_max on the switching gain (projection) [rad/s²]",
           unit="rad/s²"),
-    Param("nu", "small margin ν added to the switching gain [rad/s²]", tune=(0.01, 10.0),
-          unit="rad/s²"),
+    Param("nu", "small margin ν added to the switching gain [rad/s²]", unit="rad/s²"),
 )
 C, XI0, GAMMA, SIGMA, XI_MAX, NU = gain_rows(PARAMS)
 
