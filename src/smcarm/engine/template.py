@@ -6,16 +6,18 @@ imports of that pair's four kernels (and ``jit`` with Numba's on-disk-cached com
 Numba compiles the functions below with the kernels as compile-time constants. The same text,
 executed with ``jit`` = identity, is the Python-path fallback for laws Numba cannot compile.
 
-One set of functions, called from one place each:
+The pieces, each written once:
 
-* :func:`law_torque` and :func:`plant_acceleration`: what every stage of the continuous loop does
-  (the law sees the true state; its states are part of the ODE state);
 * :func:`control_torque` and :func:`control_states`: one control instant of a sampled
   controller: the law's torque at the measured state through the actuator, then the derivative
   of its states from the acceleration (the plant's or an estimate) and the anti-windup.
   :func:`loop` calls them at every control instant; :func:`controller_update` (the real-loop
   :class:`smcarm.Controller`) calls the same two functions;
-* :func:`loop`: fixed-step explicit Runge–Kutta time stepping, continuous or sampled.
+* :func:`loop`: fixed-step explicit Runge–Kutta time stepping, continuous or sampled. What every
+  stage does (the continuous law at the true state, the plant's equation) is spelled out in
+  place, not called: a call per stage with a dozen array arguments costs their reference
+  counting, which made the 2R loop 2.5x slower (CTC 13 → 35 ms per 15-s run, measured), with
+  Numba's ``inline="always"`` as well.
 
 The plant side (Eq. (1): ``M q̈ = τ − C q̇ − G − F(q̇) − τ_d``) takes the friction table and the
 disturbance samples that :class:`smcarm.plant.Plant` provides.
@@ -33,27 +35,9 @@ M_k = bias_k = torque_k = zdot_k = None
 
 def jit(f):
     return f
+
+
 # ---- end of kernels --------------------------------------------------------------------------
-
-
-@jit
-def law_torque(t, qs, dqs, e, de, ddr, zs, p_nom, nom_scale, Mt, ht, Mh, hh, gains, w, out):
-    """The law's torque at the true state, with its nominal model (continuous mode).
-
-    ``nom_scale > 0`` says the nominal model is exactly ``nom_scale ×`` the plant's, whose
-    ``Mt``, ``ht`` at this state are already known: ``M̂``, ``ĥ`` are scaled copies instead of a
-    second evaluation.
-    """
-    n = qs.shape[0]
-    if nom_scale > 0.0:
-        for i in range(n):
-            hh[i] = nom_scale * ht[i]
-            for l in range(n):
-                Mh[i, l] = nom_scale * Mt[i, l]
-    else:
-        M_k(qs, p_nom, Mh)
-        bias_k(qs, dqs, p_nom, hh)
-    torque_k(t, e, de, ddr, zs, Mh, hh, gains, w, out)
 
 
 @jit
@@ -88,26 +72,6 @@ def control_states(first, P, t, e, de, ddr, dqm, qdd, zs, Mh, hh, gains, w, dep_
             zt[m] = zs[m] + P * dz[m]
         torque_k(t, e, de, ddr, zt, Mh, hh, gains, w, trial)
         freeze_winding(cmd, lim, trial, dz, nz)
-
-
-@jit
-def plant_acceleration(dqs, tau, Mt, ht, fric, dist, fr, rhs, qdd):
-    """Eq. (1): solve ``M q̈ = τ − C q̇ − G − F(q̇) − τ_d`` (``Mt`` is overwritten); False if
-    ``M`` is singular."""
-    friction_kernel(dqs, fric, fr)
-    for i in range(dqs.shape[0]):
-        rhs[i] = tau[i] - ht[i] - fr[i] - dist[i]
-    return lu_solve(Mt, rhs, qdd)
-
-
-@jit
-def saturate(tau, tau_limit):
-    """Clip ``τ`` at ``±tau_limit`` (the continuous mode's ``[simulation] saturate``)."""
-    for i in range(tau.shape[0]):  # comparisons, not min/max: a NaN torque stays NaN
-        if tau[i] > tau_limit[i]:
-            tau[i] = tau_limit[i]
-        elif tau[i] < -tau_limit[i]:
-            tau[i] = -tau_limit[i]
 
 
 @jit
@@ -187,10 +151,23 @@ def loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, f
                     e[i] = qs[i] - ref[k, j, 0, i]
                     de[i] = dqs[i] - ref[k, j, 1, i]
                     ddr[i] = ref[k, j, 2, i]
-                law_torque(t, qs, dqs, e, de, ddr, zs, p_nom, nom_scale, Mt, ht, Mh, hh, gains,
-                           w, tau)
-                if clip:
-                    saturate(tau, tau_limit)
+                # the law at the true state with its nominal model; nom_scale > 0: the nominal
+                # model is exactly nom_scale x the plant's, whose Mt, ht are known here
+                if nom_scale > 0.0:
+                    for i in range(n):
+                        hh[i] = nom_scale * ht[i]
+                        for l in range(n):
+                            Mh[i, l] = nom_scale * Mt[i, l]
+                else:
+                    M_k(qs, p_nom, Mh)
+                    bias_k(qs, dqs, p_nom, hh)
+                torque_k(t, e, de, ddr, zs, Mh, hh, gains, w, tau)
+                if clip:  # [simulation] saturate; comparisons, not min/max: NaN stays NaN
+                    for i in range(n):
+                        if tau[i] > tau_limit[i]:
+                            tau[i] = tau_limit[i]
+                        elif tau[i] < -tau_limit[i]:
+                            tau[i] = -tau_limit[i]
             elif j == 0 and sample:
                 # what a real controller sees: the measured state, its own model there
                 measure(qs, dqs, noise, k // hold, dep_f, qm, dqm)
@@ -200,7 +177,11 @@ def loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, f
                     ddr[i] = ref[k, j, 2, i]
                 control_torque(k == 0, t, qm, dqm, e, de, ddr, zs, p_nom, gains, w, dep_i,
                                dep_f, Mh, hh, cmd, pend, tau, lim)
-            if not plant_acceleration(dqs, tau, Mt, ht, fric, dist[k, j], fr, rhs, qdd):
+            # plant, Eq. (1): M q̈ = τ − C q̇ − G − F(q̇) − τ_d (Mt is overwritten)
+            friction_kernel(dqs, fric, fr)
+            for i in range(n):
+                rhs[i] = tau[i] - ht[i] - fr[i] - dist[k, j, i]
+            if not lu_solve(Mt, rhs, qdd):
                 return k
             for i in range(n):
                 K[j, i] = dqs[i]
