@@ -87,15 +87,7 @@ def write_bytes_atomic(path: str | Path, data: bytes) -> Path:
     The file is recorded in the active output folder's manifest (see :func:`output_folder`).
     """
     path = Path(path)
-    tmp = tmp_name(path)
-    try:
-        with open(tmp, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    _write_raw(path, data)
     _fsync_dir(path.parent)
     record(path)
     return path
@@ -234,12 +226,13 @@ class Manifest:
         return gone
 
 
-def _write_raw(path: Path, text: str) -> None:
-    """Atomic write that is not itself recorded (the manifest)."""
+def _write_raw(path: Path, data: bytes | str) -> None:
+    """Atomic write that is not itself recorded (the manifest, and under every recorded write):
+    a temporary sibling, fsync, rename."""
     tmp = tmp_name(path)
     try:
-        with open(tmp, "w", encoding="utf-8") as fh:
-            fh.write(text)
+        with open(tmp, "wb") as fh:
+            fh.write(data.encode("utf-8") if isinstance(data, str) else data)
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)

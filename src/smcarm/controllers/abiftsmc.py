@@ -34,8 +34,8 @@ import numpy as np
 from .._jit import kernel
 from . import biftsmc
 from .asmc import projected_rate
-from .base import ControlLaw, Param, apply_nominal_inverse_dynamics, blocks, gain_rows, sgn
-from .biftsmc import _surface_memo, _virtual, thetas_from
+from .base import ControlLaw, Param, blocks, gain_rows, sgn
+from .biftsmc import _surface_memo, thetas_from
 
 ADAPTATION = (
     Param("gamma", "adaptation rate γ of Λ̂̇ = γ|ϑ3| − σ(Λ̂ − Λ0) [1/s]", tune=(0.1, 1e4),
@@ -68,15 +68,9 @@ W_V = biftsmc.W_V
 
 @kernel
 def torque(t, e, de, qdd_ref, z, Mh, hh, g, w, out):
-    """BIFTSMC's torque, Eqs. (38)-(39): the adaptation enters only through ``u_sw``."""
-    n = e.shape[0]
-    gb = g[BIF:]
-    v = w[W_V * n:(W_V + 1) * n]
-    for i in range(n):
-        sdot, Z = _surface_memo(e[i], de[i], gb, w, i, n)
-        theta2, varsigma2 = _virtual(z[S * n + i], sdot, g[XI1, i], g[XI2, i])
-        v[i] = -Z + qdd_ref[i] + varsigma2 - z[INT * n + i] - z[U_SW * n + i]
-    apply_nominal_inverse_dynamics(v, Mh, hh, out)
+    """BIFTSMC's torque, Eqs. (38)-(39), on BIFTSMC's gain rows and its three states: the
+    adaptation enters only through ``u_sw``."""
+    biftsmc.torque(t, e, de, qdd_ref, z, Mh, hh, g[BIF:], w, out)
 
 
 @kernel
