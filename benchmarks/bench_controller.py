@@ -39,7 +39,7 @@ def bench(sc, n: int) -> dict:
     ctrl.update(0.0, q, dq, *ref, qdd=qdd)  # compile or load
     out = {"update": per_call(lambda: ctrl.update(0.001, q, dq, *ref, qdd=qdd), n)}
     args = (False, 0.001, q, dq, *ref, qdd, ctrl.nominal.params, ctrl.gains, ctrl._dep_i,
-            ctrl._dep_f, ctrl.period, ctrl._buf, ctrl._nz, ctrl._nw)
+            ctrl._dep_f, ctrl.period, ctrl._buf, ctrl._nz, ctrl._nw, ctrl._inp)
     out["compiled call"] = per_call(lambda: ctrl._fn(*args), n)
     return out
 

@@ -102,6 +102,7 @@ class Controller:
                       else law.pack(dict(gains), n))
         self._dep_i, self._dep_f = self.deployment.pack(n, self.period)
         self._nz, self._nw = law.states_per_joint * n, law.work_size(n)
+        self._inp = law.input_offsets(n)
         self._buf = np.zeros(template.controller_buffer_size(n, self._nz, self._nw))
         z, work, est, pend, tau = template.controller_views(self._buf, n, self._nz,
                                                             self._nw)[:5]
@@ -189,7 +190,7 @@ class Controller:
         st = self.state
         args = (st.first, float(t), q, dq, q_ref, dq_ref, qdd_ref, qdd, self.nominal.params,
                 self.gains, self._dep_i, self._dep_f, self.period, self._buf, self._nz,
-                self._nw)
+                self._nw, self._inp)
         if self._fn is not None:
             self._fn(*args)
         else:  # first call: compile (or fall back to the Python path), then keep the function

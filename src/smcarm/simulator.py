@@ -183,7 +183,7 @@ def _run(scenario) -> tuple[dict, np.ndarray, np.ndarray]:
     fric = sc.plant.friction.as_array()
     status = run_loop(sc.law, model, q0, dq0, z0, opt.dt, nsteps, tab.A, tab.b, tab.c, ref,
                       dist, model.params, nominal.params, scale, fric, sc.gains,
-                      sc.law.work_size(n), hold, dep_i, dep_f, noise,
+                      sc.law.work_size(n), sc.law.input_offsets(n), hold, dep_i, dep_f, noise,
                       torque_cap(sc) if hold == 0 else np.full(n, np.inf),
                       DIVERGENCE_BOUND[0], DIVERGENCE_BOUND[1], rec["q"], rec["dq"], rec["z"],
                       rec["tau"], rec["qdd"], rec["fric"], rec["dist"])

@@ -26,6 +26,12 @@ Work buffer ``w``
     NaN-filled when the loop starts. A law may keep values in it from ``torque`` to the ``zdot``
     call of the same stage, keyed by the inputs they depend on so that a mismatch recomputes
     (BIFTSMC does: a quarter of its run).
+More inputs
+    A law that needs more than the errors, ``M̂`` and ``ĥ`` declares them in ``inputs``: any of
+    ``"q"``, ``"dq"`` (the measured joint state) and ``"gravity"`` (the nominal ``Ĝ(q)``). The
+    engine writes them, before every ``torque`` call, into blocks of ``w`` after the law's own
+    ``work_per_joint``: ``WQ, WG = input_blocks(WORK, INPUTS)`` and ``w[WG * n + i]`` is
+    ``Ĝ_i(q)``. PD with gravity compensation (:mod:`smcarm.controllers.pdg`) is written so.
 
 No robot class, no file, no global: the same law runs in a simulation, a batch and a real loop.
 """
@@ -109,6 +115,9 @@ class ControlLaw:
         Names of the rows ``derive`` appends.
     work_per_joint : int
         Floats of scratch ``w`` the kernels use per joint.
+    inputs : tuple of str
+        Extra inputs the engine writes into ``w`` before each ``torque`` call (module
+        docstring): any of :data:`INPUTS`.
     origin : str
         Where the law comes from (``"smcarm"``, a plugin's distribution name, or the module of a
         law registered at run time); set by the registry.
@@ -129,6 +138,7 @@ class ControlLaw:
     switching: bool = False
     derived: tuple[str, ...] = ()
     work_per_joint: int = 1
+    inputs: tuple[str, ...] = ()
     origin: str = "smcarm"
 
     def __post_init__(self):
@@ -136,6 +146,10 @@ class ControlLaw:
             raise ValueError(f"law {self.key!r}: 'derive' and 'derived' go together")
         if self.work_per_joint < 1:
             raise ValueError(f"law {self.key!r}: work_per_joint must be >= 1")
+        bad = [x for x in self.inputs if x not in INPUTS]
+        if bad or len(set(self.inputs)) != len(self.inputs):
+            raise ValueError(f"law {self.key!r}: inputs must be distinct names among {INPUTS}, "
+                             f"got {self.inputs}")
 
     @property
     def states_per_joint(self) -> int:
@@ -152,8 +166,13 @@ class ControlLaw:
         return self.rows.index(name)
 
     def work_size(self, n: int) -> int:
-        """Length of the scratch buffer ``w`` for ``n`` joints."""
-        return self.work_per_joint * n
+        """Length of the scratch buffer ``w`` for ``n`` joints (its inputs' blocks included)."""
+        return (self.work_per_joint + len(self.inputs)) * n
+
+    def input_offsets(self, n: int) -> np.ndarray:
+        """Where the engine writes each of :data:`INPUTS` in ``w`` (``-1``: not an input)."""
+        return np.array([(self.work_per_joint + self.inputs.index(x)) * n
+                         if x in self.inputs else -1 for x in INPUTS], dtype=np.int64)
 
     def pack(self, gains: Mapping[str, object], n: int, source: str | None = None,
              prefix: str | None = None) -> np.ndarray:
@@ -209,6 +228,15 @@ def gain_rows(params: tuple[Param, ...], derived: tuple[str, ...] = ()) -> tuple
     number.
     """
     return tuple(range(len(params) + len(derived)))
+
+
+#: The extra inputs a law may declare, in the order of :meth:`ControlLaw.input_offsets`.
+INPUTS = ("q", "dq", "gravity")
+
+
+def input_blocks(work: tuple[str, ...], inputs: tuple[str, ...]) -> tuple[int, ...]:
+    """Blocks of ``w`` that hold a law's declared ``inputs``, after its own ``work`` blocks."""
+    return tuple(range(len(work), len(work) + len(inputs)))
 
 
 def blocks(names: tuple[str, ...]) -> tuple[int, ...]:

@@ -8,8 +8,7 @@ Exactly the textbook law (e.g. Spong, Hutchinson and Vidyasagar, "Robot Modeling
 Wiley (2006), on independent joint control): no model, no feedforward, no coupling between
 joints; the integral of the error is the law's one internal state per joint and starts at zero, and
 it is what removes the steady error gravity would leave. With ``K_i = 0`` it is PD control
-without gravity compensation. (PD with gravity compensation, ``τ = −K_p e − K_d ė + Ĝ(q)``, needs
-``Ĝ`` apart from ``ĥ = Ĉq̇ + Ĝ``, which the law interface does not provide.)
+without gravity compensation; PD with gravity compensation is :mod:`smcarm.controllers.pdg`.
 
 Under a saturating actuator the engine's anti-windup (conditional integration, ``deployment``)
 applies to the integral as to every law state.

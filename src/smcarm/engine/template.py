@@ -41,12 +41,33 @@ def jit(f):
 
 
 @jit
+def law_inputs(qs, dqs, p_nom, inp, w, gz):
+    """Write the law's declared extra inputs into its work buffer: ``q``, ``q̇`` and the nominal
+    gravity ``Ĝ(q)`` (the bias at zero velocity) at offsets ``inp`` (``-1``: not wanted);
+    ``gz`` is scratch of ``2n`` floats (zeros, then the gravity)."""
+    n = qs.shape[0]
+    for i in range(n):
+        if inp[0] >= 0:
+            w[inp[0] + i] = qs[i]
+        if inp[1] >= 0:
+            w[inp[1] + i] = dqs[i]
+    if inp[2] >= 0:
+        for i in range(n):
+            gz[i] = 0.0
+        bias_k(qs, gz[:n], p_nom, gz[n:])
+        for i in range(n):
+            w[inp[2] + i] = gz[n + i]
+
+
+@jit
 def control_torque(first, t, qm, dqm, e, de, ddr, zs, p_nom, gains, w, dep_i, dep_f, Mh, hh,
-                   cmd, pend, tau, lim):
+                   cmd, pend, tau, lim, inp, gz):
     """A sampled controller's torque: its nominal model at the measured state ``qm, q̇m``, the
     law's command ``cmd``, and the actuator (delay, saturation, rate limit) into ``tau``."""
     M_k(qm, p_nom, Mh)
     bias_k(qm, dqm, p_nom, hh)
+    if inp[0] >= 0 or inp[1] >= 0 or inp[2] >= 0:
+        law_inputs(qm, dqm, p_nom, inp, w, gz)
     torque_k(t, e, de, ddr, zs, Mh, hh, gains, w, cmd)
     actuate(cmd, pend, tau, lim, first, dep_i, dep_f)
 
@@ -76,8 +97,8 @@ def control_states(first, P, t, e, de, ddr, dqm, qdd, zs, Mh, hh, gains, w, dep_
 
 @jit
 def loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, fric, gains,
-         wsize, hold, dep_i, dep_f, noise, tau_limit, qmax, dqmax, T_q, T_dq, T_z, T_tau, T_qdd,
-         T_fric, T_dist):
+         wsize, inp, hold, dep_i, dep_f, noise, tau_limit, qmax, dqmax, T_q, T_dq, T_z, T_tau,
+         T_qdd, T_fric, T_dist):
     """Fixed-step closed loop; fills the ``T_*`` records and returns the index of the first
     non-finite or out-of-bound step (``-1`` when the run completed).
 
@@ -129,6 +150,8 @@ def loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, f
     clip = False
     for i in range(n):
         clip = clip or tau_limit[i] < np.inf
+    gz = np.zeros(2 * n)
+    extra = inp[0] >= 0 or inp[1] >= 0 or inp[2] >= 0
     for k in range(nsteps + 1):
         last = k == nsteps
         sample = hold > 0 and k % hold == 0
@@ -161,6 +184,8 @@ def loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, f
                 else:
                     M_k(qs, p_nom, Mh)
                     bias_k(qs, dqs, p_nom, hh)
+                if extra:
+                    law_inputs(qs, dqs, p_nom, inp, w, gz)
                 torque_k(t, e, de, ddr, zs, Mh, hh, gains, w, tau)
                 if clip:  # [simulation] saturate; comparisons, not min/max: NaN stays NaN
                     for i in range(n):
@@ -176,7 +201,7 @@ def loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, f
                     de[i] = dqm[i] - ref[k, j, 1, i]
                     ddr[i] = ref[k, j, 2, i]
                 control_torque(k == 0, t, qm, dqm, e, de, ddr, zs, p_nom, gains, w, dep_i,
-                               dep_f, Mh, hh, cmd, pend, tau, lim)
+                               dep_f, Mh, hh, cmd, pend, tau, lim, inp, gz)
             # plant, Eq. (1): M q̈ = τ − C q̇ − G − F(q̇) − τ_d (Mt is overwritten)
             friction_kernel(dqs, fric, fr)
             for i in range(n):
@@ -229,7 +254,7 @@ def loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, f
 
 def controller_buffer_size(n, nz, nw):
     """Floats in the one buffer that holds a real-loop controller's state and work arrays."""
-    return 3 * nz + nw + 13 * n + n * n
+    return 3 * nz + nw + 15 * n + n * n
 
 
 @jit
@@ -255,23 +280,24 @@ def controller_views(buf, n, nz, nw):
     o += n * n
     zt = buf[o:o + nz]
     dz = buf[o + nz:o + 2 * nz]
-    return zs, w, est, pend, tau, e, de, hh, cmd, lim, qdd_est, Mh, zt, dz, trial
+    gz = buf[o + 2 * nz:o + 2 * nz + 2 * n]
+    return zs, w, est, pend, tau, e, de, hh, cmd, lim, qdd_est, Mh, zt, dz, trial, gz
 
 
 @jit
 def controller_update(first, t, qm, dqm, q_ref, dq_ref, qdd_ref, qdd, p_nom, gains, dep_i,
-                      dep_f, P, buf, nz, nw):
+                      dep_f, P, buf, nz, nw, inp):
     """One period of the real-loop controller: :func:`control_torque`, then
     :func:`control_states` and the Euler step of the states, in the sampled loop's order.
     The torque to apply is left in ``tau`` (see :func:`controller_views`)."""
     n = qm.shape[0]
-    zs, w, est, pend, tau, e, de, hh, cmd, lim, qdd_est, Mh, zt, dz, trial = \
+    zs, w, est, pend, tau, e, de, hh, cmd, lim, qdd_est, Mh, zt, dz, trial, gz = \
         controller_views(buf, n, nz, nw)
     for i in range(n):
         e[i] = qm[i] - q_ref[i]
         de[i] = dqm[i] - dq_ref[i]
     control_torque(first, t, qm, dqm, e, de, qdd_ref, zs, p_nom, gains, w, dep_i, dep_f, Mh,
-                   hh, cmd, pend, tau, lim)
+                   hh, cmd, pend, tau, lim, inp, gz)
     if nz > 0:
         control_states(first, P, t, e, de, qdd_ref, dqm, qdd, zs, Mh, hh, gains, w, dep_i,
                        dep_f, cmd, lim, est, qdd_est, trial, zt, dz)
