@@ -36,7 +36,8 @@ def _call_torque(law, e, de, qdd_ref, z, Mh, hh, g, t=0.3):
 # ---- registry and packing -------------------------------------------------------------------
 
 def test_registry_order_and_lookup():
-    assert list(REGISTRY)[:7] == ["ctc", "smc", "nftsmc", "biftsmc", "asmc", "abiftsmc", "pid"]
+    assert list(REGISTRY)[:8] == ["ctc", "smc", "nftsmc", "biftsmc", "asmc", "abiftsmc", "pid",
+                                 "stsmc"]
     assert get_law("BIFTSMC") is biftsmc.LAW
     with pytest.raises(ScenarioError, match="unknown controller"):
         get_law("pd")

@@ -17,7 +17,7 @@ from smcarm.controllers.base import ControlLaw, Param, gain_rows, no_states
 from smcarm.errors import ScenarioError
 
 ROOT = Path(__file__).resolve().parents[1]
-BUILTIN_MODULES = ["ctc", "smc", "nftsmc", "biftsmc", "asmc", "abiftsmc", "pid"]
+BUILTIN_MODULES = ["ctc", "smc", "nftsmc", "biftsmc", "asmc", "abiftsmc", "pid", "stsmc"]
 
 
 @pytest.mark.parametrize("mod", BUILTIN_MODULES)

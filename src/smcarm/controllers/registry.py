@@ -23,13 +23,14 @@ from collections.abc import Iterator, Mapping
 from types import ModuleType
 
 from ..errors import ScenarioError
-from . import abiftsmc, asmc, biftsmc, ctc, nftsmc, pid, smc
+from . import abiftsmc, asmc, biftsmc, ctc, nftsmc, pid, smc, stsmc
 from .base import ControlLaw
 
 #: Entry-point group that plugin distributions declare their laws in.
 ENTRY_POINT_GROUP = "smcarm.laws"
 
-_BUILTIN = (ctc.LAW, smc.LAW, nftsmc.LAW, biftsmc.LAW, asmc.LAW, abiftsmc.LAW, pid.LAW)
+_BUILTIN = (ctc.LAW, smc.LAW, nftsmc.LAW, biftsmc.LAW, asmc.LAW, abiftsmc.LAW, pid.LAW,
+            stsmc.LAW)
 
 
 class _Registry(Mapping):
