@@ -1,4 +1,4 @@
-"""The laws beyond the paper's four (ASMC, ABIFTSMC, PID) in every setting smcarm has: the
+"""The laws beyond the paper's four (ASMC, ABIFTSMC, PID, STSMC) in every setting smcarm has: the
 registry, every shipped scenario, sampled control under the realistic deployment, the Python-path
 loop, and a Monte Carlo campaign."""
 
@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 
 import smcarm
-from smcarm.controllers import REGISTRY, get_law
+from smcarm.controllers import REGISTRY, get_law, stsmc
 from smcarm.montecarlo import run_campaign
 from smcarm.scenarios import shipped_names, shipped_path
 from smcarm.study import realistic_scenario
 
-NEW = ("asmc", "abiftsmc", "pid")
+NEW = ("asmc", "abiftsmc", "pid", "stsmc")
 
 
 def with_law(scenarios: dict, key: str):
@@ -32,6 +32,11 @@ def with_law(scenarios: dict, key: str):
         base = scenarios["biftsmc"]
         g = {**base.gains_input, "gamma": 10.0, "sigma": 0.1,
              "Lambda_max": 5.0 * float(np.max(base.gains_input["Lambda"]))}
+    elif key == "stsmc":  # SMC's c; Moreno-Osorio k1, k2 with L = the file's BIFTSMC Lambda
+        base = scenarios["smc"]
+        L = float(np.max(scenarios["biftsmc"].gains_input["Lambda"]))
+        k1, k2 = stsmc.moreno_osorio_gains(L)
+        g = {"c": base.gains_input["c"], "k1": k1, "k2": k2}
     else:  # PID at (s + w)^3 with m_i the largest M_ii along the first second of the reference
         base = scenarios["smc"]
         q = base.reference.sample(np.linspace(0.0, 1.0, 21))[0]
@@ -54,12 +59,12 @@ def _as_python(sc):
 
 
 def test_registry_holds_the_new_laws():
-    assert list(REGISTRY)[4:7] == list(NEW)
+    assert list(REGISTRY)[4:4 + len(NEW)] == list(NEW)
     for key in NEW:
         law = get_law(key)
         assert law.origin == "smcarm" and law.key == key
         assert all(p.tune is not None for p in law.params if p.name in
-                   ("c", "Xi0", "gamma", "sigma", "kp", "ki", "kd"))
+                   ("c", "Xi0", "gamma", "sigma", "kp", "ki", "kd", "k1", "k2"))
 
 
 @pytest.mark.parametrize("name", [n for n in shipped_names() if n != "paper-case2-adaptive"])
@@ -67,7 +72,9 @@ def test_registry_holds_the_new_laws():
 def test_runs_on_every_shipped_scenario(name, key):
     """Each new law, with rule-based gains, follows every shipped scenario's reference for 1 s:
     the largest error over [0.5, 1] s stays below 1e-2 rad for the adaptive laws (measured at
-    most 3.6e-3, ASMC on Panda) and 0.1 rad for PID (measured 4.5e-2, Panda)."""
+    most 3.6e-3, ASMC on Panda), 0.1 rad for PID (measured 4.5e-2, Panda) and 0.3 rad for
+    STSMC, whose integral v starts at 0 and moves towards −D at only k2 = 1.1 L per second, so
+    that it is still converging at 1 s (measured 0.253, paper case 2; 0.079 Panda)."""
     scs = _file(name)
     if name in ("panda-joint-sine", "ur5-circle"):
         pytest.importorskip("pinocchio")
@@ -75,7 +82,8 @@ def test_runs_on_every_shipped_scenario(name, key):
     res = smcarm.simulate(sc)
     assert np.all(np.isfinite(res.tau)) and np.all(np.isfinite(res.z))
     late = res.t >= 0.5
-    assert np.abs(res.e[late]).max() < (0.1 if key == "pid" else 1e-2), np.abs(res.e[late]).max()
+    bound = {"pid": 0.1, "stsmc": 0.3}.get(key, 1e-2)
+    assert np.abs(res.e[late]).max() < bound, np.abs(res.e[late]).max()
 
 
 def test_shipped_adaptive_scenario_runs_all_five():
@@ -87,14 +95,16 @@ def test_shipped_adaptive_scenario_runs_all_five():
 @pytest.mark.parametrize("key", NEW)
 def test_sampled_under_realistic_deployment(case2_scenarios, key):
     """1 kHz, delay, noise, encoder, Levant's q̈, torque and rate limits, anti-windup: finite and
-    tracking (RMS e over [0.5, 1] s below 1e-2 rad; measured at most 4e-3, ASMC)."""
+    tracking (RMS e over [0.5, 1] s below 1e-2 rad; measured at most 4e-3, ASMC; STSMC, still
+    converging at 1 s as in test_runs_on_every_shipped_scenario, below 0.3 rad, measured
+    0.19)."""
     sc = realistic_scenario(with_law(case2_scenarios, key)).with_sim(t_end=1.0)
     assert sc.deployment.active and sc.sim.control_period > 0
     res = smcarm.simulate(sc)
     assert np.all(np.isfinite(res.tau))
     assert np.abs(res.tau).max(0).max() <= 60.0 + 1e-9  # the torque limit held
     m = res.metrics(0.5, 1.0)
-    assert max(m["e_1"], m["e_2"]) < 1e-2, m
+    assert max(m["e_1"], m["e_2"]) < (0.3 if key == "stsmc" else 1e-2), m
 
 
 @pytest.mark.parametrize("key", NEW)

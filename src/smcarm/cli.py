@@ -57,6 +57,9 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--realistic", action="store_true", help="also run both cases under the "
                    "documented realistic deployment (1 kHz, delay, noise, encoder, estimated "
                    "acceleration, torque limits) and compare against the ideal runs")
+    r.add_argument("--extended", action="store_true", help="as --realistic, with ASMC, "
+                   "ABIFTSMC, STSMC and PID beside the paper's four, gains by the rule in "
+                   "docs/extensions.md")
     _figure_args(r)
     s = add("run", "run one scenario file (all its controllers)",
             "Writes metrics.csv and figures into --out; the file is checked completely before "
@@ -292,11 +295,11 @@ def _figures(args) -> dict:
 
 def _dispatch(args) -> int:
     _check_args(args)
-    if args.command == "reproduce" and args.realistic:
+    if args.command == "reproduce" and (args.realistic or args.extended):
         from .study import reproduce_realistic
 
         comps = reproduce_realistic(args.out, force=args.force, progress=not args.quiet,
-                                    **_figures(args))
+                                    extended=args.extended, **_figures(args))
         print(f"wrote {args.out}/table3.csv, table5.csv (realistic), table3_ideal.csv, "
               "table5_ideal.csv, report.md and 16 figures")
         return _report_diverged([*comps["ideal"].values(), *comps["realistic"].values()])

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 from .outputs import write_text_atomic
@@ -118,8 +119,9 @@ def ratio_table(ideal, real, cols: list[str]) -> str:
 
 
 def write_realistic_report(path: Path, comps: dict, figures: dict, sim: dict,
-                           deployment: dict) -> None:
-    """``report.md`` of ``smcarm reproduce --realistic``: ideal against realistic."""
+                           deployment: dict, notes: Sequence[str] = ()) -> None:
+    """``report.md`` of ``smcarm reproduce --realistic``: ideal against realistic; ``notes``
+    are paragraphs after the introduction (``--extended``: the gain rule of the added laws)."""
     setting = ", ".join(f"{k} = {v}" for k, v in {**sim, **deployment}.items())
     out = ["# smcarm: the paper's cases, ideal and under realistic deployment", "",
            "Ideal: the paper's setting (continuous-time controllers inside every DP5 stage, "
@@ -127,6 +129,8 @@ def write_realistic_report(path: Path, comps: dict, figures: dict, sim: dict,
            "RMS errors over t in [1, 15] s (Eq. (51)); `tv_tau` is the total variation of the "
            "applied torque over the window (chattering), `tau_max` the peak |torque|. Ratio = "
            "realistic / ideal. Units: m, rad, N m.", ""]
+    for note in notes:
+        out += [note, ""]
     for c in (1, 2):
         ideal, real = comps["ideal"][c], comps["realistic"][c]
         table = "table3" if c == 1 else "table5"

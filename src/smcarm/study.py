@@ -8,6 +8,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from .errors import ScenarioError, SimulationDiverged, SmcarmError
 from .metrics import metric_columns
 from .outputs import (
@@ -237,14 +239,72 @@ def realistic_scenario(sc: Scenario) -> Scenario:
     return sc.with_sim(**REALISTIC_SIM).with_deployment(**REALISTIC_DEPLOYMENT)
 
 
+#: The laws ``smcarm reproduce --extended`` runs beside the paper's four, in this order.
+EXTENDED_LAWS = ("asmc", "abiftsmc", "stsmc", "pid")
+
+#: The gain rule of the extended study, as stated in report.md and docs/extensions.md.
+EXTENDED_RULE = (
+    "Gains of the added laws, by rule from each case's own Table 2 / Table 4 gains (for case 2 "
+    "these are the gains of paper-case2-adaptive.toml): ASMC takes SMC's c and nu, starts at "
+    "Xi0 = SMC's Xi, gamma = 100, sigma = 0.1 1/s, Xi_max = 5 Xi; ABIFTSMC takes every BIFTSMC "
+    "gain, gamma = 10, sigma = 0.1 1/s, Lambda_max = 5 Lambda; STSMC takes SMC's c and the "
+    "Moreno-Osorio gains k1 = 1.5 sqrt(L), k2 = 1.1 L with L = BIFTSMC's Lambda (the paper's "
+    "bound on the lumped disturbance's derivative: 7 in case 1, 18 in case 2); PID is "
+    "paper-case2-adaptive.toml's, per joint the closed loop placed at (s + 20)^3 with the "
+    "largest M_ii along the reference.")
+
+
+def rule_gains(scenarios: Sequence[Scenario], key: str) -> dict:
+    """Gains of law ``key`` (one of :data:`EXTENDED_LAWS`) by the rule of
+    :data:`EXTENDED_RULE`, from a scenario file that holds SMC and BIFTSMC."""
+    from .controllers.stsmc import moreno_osorio_gains
+
+    by = {sc.law.key: sc.gains_input for sc in scenarios}
+    smc, bif = by["smc"], by["biftsmc"]
+    xi_max, lam_max = (5.0 * float(max(np.atleast_1d(v))) for v in (smc["Xi"], bif["Lambda"]))
+    if key == "asmc":
+        return {"c": smc["c"], "Xi0": smc["Xi"], "gamma": 100.0, "sigma": 0.1,
+                "Xi_max": xi_max, "nu": smc["nu"]}
+    if key == "abiftsmc":
+        return {**bif, "gamma": 10.0, "sigma": 0.1, "Lambda_max": lam_max}
+    if key == "stsmc":
+        k1, k2 = moreno_osorio_gains(float(max(np.atleast_1d(bif["Lambda"]))))
+        return {"c": smc["c"], "k1": k1, "k2": k2}
+    if key == "pid":
+        from .scenarios import load_scenarios, shipped_path
+
+        (pid,) = [sc for sc in load_scenarios(shipped_path("paper-case2-adaptive"))
+                  if sc.law.key == "pid"]
+        return dict(pid.gains_input)
+    raise ValueError(f"no gain rule for {key!r}")
+
+
+def extended_scenarios(scenarios: Sequence[Scenario],
+                       laws: Sequence[str] = EXTENDED_LAWS) -> list[Scenario]:
+    """``scenarios`` (a paper case: its four laws) followed by ``laws`` at :func:`rule_gains`,
+    each on the setting of the file's SMC scenario."""
+    import dataclasses
+
+    from .controllers import get_law
+
+    base = next(sc for sc in scenarios if sc.law.key == "smc")
+    out = list(scenarios)
+    for key in laws:
+        law, g = get_law(key), rule_gains(scenarios, key)
+        out.append(dataclasses.replace(base, law=law, gains=law.pack(g, base.n), gains_input=g))
+    return out
+
+
 def reproduce_realistic(out_dir: str | Path, force: bool = False, progress: bool = True,
                         formats: Sequence[str] | None = None, dpi: int | None = None,
-                        command: Sequence[str] | None = None) -> dict:
+                        command: Sequence[str] | None = None, extended: bool = False) -> dict:
     """Both paper cases, ideal and under the realistic deployment; tables, figures and a report.
 
     Writes ``table3.csv`` and ``table5.csv`` (realistic), ``table3_ideal.csv`` and
     ``table5_ideal.csv``, the paper's figures for the realistic runs, and ``report.md`` with the
     realistic/ideal ratio of every controller's RMS errors and chattering (``tv_tau``).
+    ``extended`` adds :data:`EXTENDED_LAWS` beside the paper's four (``smcarm reproduce
+    --extended``), gains by :data:`EXTENDED_RULE`.
 
     Returns
     -------
@@ -254,6 +314,8 @@ def reproduce_realistic(out_dir: str | Path, force: bool = False, progress: bool
     from .report import write_realistic_report
 
     cases = {c: paper_scenarios(c) for c in (1, 2)}
+    if extended:
+        cases = {c: extended_scenarios(scs) for c, scs in cases.items()}
     real = {c: [realistic_scenario(sc) for sc in scs] for c, scs in cases.items()}
     n_runs = 2 * sum(len(v) for v in cases.values())
     comps: dict = {"ideal": {}, "realistic": {}}
@@ -269,7 +331,7 @@ def reproduce_realistic(out_dir: str | Path, force: bool = False, progress: bool
         _paper_tables(comps["realistic"], out)
         _paper_tables(comps["ideal"], out, "_ideal")
         write_realistic_report(out / "report.md", comps, figures, REALISTIC_SIM,
-                               REALISTIC_DEPLOYMENT)
+                               REALISTIC_DEPLOYMENT, notes=[EXTENDED_RULE] if extended else ())
     return comps
 
 
