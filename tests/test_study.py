@@ -76,3 +76,51 @@ def test_diverging_run_exit_status(tmp_path):
 
     assert main(["run", str(short_case1(tmp_path, blow_up)), "--out", str(tmp_path / "o"),
                  "--quiet"]) == EXIT_DIVERGED
+
+
+def test_extended_scenarios_follow_the_stated_rule():
+    """The added laws: case 2's are paper-case2-adaptive's gains (ASMC, ABIFTSMC, PID) and
+    STSMC's Moreno-Osorio gains for L = Λ = 18; case 1's start from its own Ξ = Λ = 7; every
+    added scenario is the SMC scenario's setting."""
+    import math
+
+    import smcarm
+    from smcarm.scenarios import shipped_path
+    from smcarm.study import EXTENDED_LAWS, extended_scenarios
+
+    adaptive = {sc.law.key: sc for sc in load_scenarios(shipped_path("paper-case2-adaptive"))}
+    for case, lam in ((1, 7.0), (2, 18.0)):
+        scs = extended_scenarios(smcarm.paper_scenarios(case))
+        by = {sc.law.key: sc for sc in scs}
+        assert list(by) == ["ctc", "smc", "nftsmc", "biftsmc", *EXTENDED_LAWS]
+        st = by["stsmc"].gains_input
+        assert st["k1"] == 1.5 * math.sqrt(lam) and st["k2"] == 1.1 * lam and st["c"] == 5
+        assert by["asmc"].gains_input["Xi0"] == lam and by["asmc"].gains_input["Xi_max"] == 5 * lam
+        assert by["abiftsmc"].gains_input["Lambda_max"] == 5 * lam
+        for key in EXTENDED_LAWS:
+            assert by[key].plant is by["smc"].plant and by[key].nominal is by["smc"].nominal
+        if case == 2:
+            for key in ("asmc", "abiftsmc", "pid"):
+                np.testing.assert_array_equal(by[key].gains, adaptive[key].gains)
+
+
+def test_cli_reproduce_extended(tmp_path, monkeypatch):
+    """`reproduce --extended` (cases shortened to 1.5 s here): all eight laws in the four tables
+    and the report, with the gain rule stated, and the 16 figures."""
+    import dataclasses
+
+    import smcarm.study as study
+
+    full = study.paper_scenarios
+    monkeypatch.setattr(study, "paper_scenarios", lambda c: [
+        dataclasses.replace(sc.with_sim(t_end=1.5), window=(0.5, 1.5)) for sc in full(c)])
+    out = tmp_path / "ext"
+    assert main(["reproduce", "--extended", "--out", str(out), "--quiet"]) == 0
+    labels = ["CTC", "SMC", "NFTSMC", "BIFTSMC", "ASMC", "ABIFTSMC", "STSMC", "PID"]
+    for f in ("table3.csv", "table5.csv", "table3_ideal.csv", "table5_ideal.csv"):
+        rows = list(csv.DictReader((out / f).open()))
+        assert [r["controller"] for r in rows] == labels, f
+        assert all(r["status"] in ("ok", "lost") for r in rows)
+    assert len(list(out.glob("fig*.png"))) == 16
+    text = (out / "report.md").read_text()
+    assert "Moreno-Osorio" in text and text.count("| STSMC |") == 4
