@@ -140,6 +140,11 @@ def get_law(name: str, source: str | None = None, field: str | None = None) -> C
         return REGISTRY[key]
     except KeyError:
         pass
+    from .observers import base_of, with_observer
+
+    pair = base_of(key)
+    if pair is not None and pair[0] in REGISTRY:  # "biftsmc+ndob": composed on demand
+        return with_observer(REGISTRY[pair[0]], pair[1], source, field)
     import difflib
 
     known = list(REGISTRY)
