@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..controllers import get_law
+from ..controllers import OBSERVERS, get_law, with_observer
 from ..deployment import ACCELERATION_MODES, ANTI_WINDUP_MODES, Deployment
 from ..errors import ScenarioError, show, suggest
 from ..integrators import TABLEAUX
@@ -571,6 +571,13 @@ def scenarios_from_dict(data: dict, source: str = "<scenario>",
         law = get_law(key, source, f"controllers.{key}")
         if not isinstance(gains, dict):
             raise ctrl.err(key, "expected a table of gains")
+        if "observer" in gains:  # Remark 3: a disturbance observer fed forward (observers.py)
+            gains = dict(gains)
+            kind = gains.pop("observer")
+            if not isinstance(kind, str):
+                raise ctrl.err(f"{key}.observer", f"expected an observer name "
+                                                  f"({', '.join(OBSERVERS)}), got {show(kind)}")
+            law = with_observer(law, kind, source, f"controllers.{key}.observer")
         packed = law.pack(gains, n, source, f"controllers.{key}")
         out.append(Scenario(name=name, plant=plant, nominal=nominal, nominal_scale=scale,
                             reference=reference, law=law, gains=packed, gains_input=dict(gains),
