@@ -53,10 +53,12 @@ def test_ndob_estimation_error_equation():
     """Along a closed-loop run with the plant's q̈: D̂̇ = l (D − D̂), i.e.
     d/dt(D − D̂) = Ḋ − l (D − D̂), checked in integral form (trapezoid) sample by sample."""
     lg = 30.0
-    sc = _composed(smcarm.paper_scenario(2, "biftsmc").with_sim(t_end=2.0), "ndob", l=lg)
+    # CTC: a smooth base law (a switching one kinks D every step, which the trapezoid cannot
+    # integrate to this tolerance); the observer's arithmetic is the same for every law
+    sc = _composed(smcarm.paper_scenario(2, "ctc").with_sim(t_end=2.0), "ndob", l=lg)
     res = smcarm.simulate(sc)
     D = _lumped(sc, res)
-    Dh = res.z[:, 3 * N:4 * N] + lg * res.de          # D̂ = z + l ė
+    Dh = res.z[:, 0:N] + lg * res.de          # D̂ = z + l ė
     h = np.diff(res.t)[:, None]
     rhs = lg * (D - Dh)
     lhs = np.diff(Dh, axis=0)
@@ -72,10 +74,10 @@ def test_eso_estimation_error_equation():
     """ESO: x̂2' = ω0² (ė − x̂1) and x̂1' = a + x̂2 + 2ω0(ė − x̂1) with ë = a + D: the error
     ε1 = ė − x̂1 obeys ε1' = D − x̂2 − 2ω0 ε1 (integral form along the run)."""
     w0 = 40.0
-    sc = _composed(smcarm.paper_scenario(2, "biftsmc").with_sim(t_end=2.0), "eso", omega0=w0)
+    sc = _composed(smcarm.paper_scenario(2, "ctc").with_sim(t_end=2.0), "eso", omega0=w0)
     res = smcarm.simulate(sc)
     D = _lumped(sc, res)
-    x1, x2 = res.z[:, 3 * N:4 * N], res.z[:, 4 * N:5 * N]
+    x1, x2 = res.z[:, 0:N], res.z[:, N:2 * N]
     eps1 = res.de - x1
     h = np.diff(res.t)[:, None]
     r1 = D - x2 - 2 * w0 * eps1
@@ -132,11 +134,12 @@ def test_ndob_converges_on_constant_at_rate_l():
 
 
 def test_eso_converges_on_constant_at_rate_omega0():
-    """Double pole: D − x̂2 = c t e^{−ω0 t} for a step, so log|err| − log t decays at ω0."""
+    """Double pole: for a step c, D − x̂2 = c (1 + ω0 t) e^{−ω0 t}, so log|err| − log(1 + ω0 t)
+    decays at ω0."""
     w0 = 40.0
     t, D, Dh = _synthetic("eso", w0, lambda t: 2.0, 0.5)
     m = (t > 0.05) & (t < 0.4)
-    rate = -np.polyfit(t[m], np.log(np.abs(D - Dh)[m] / t[m]), 1)[0]
+    rate = -np.polyfit(t[m], np.log(np.abs(D - Dh)[m] / (1 + w0 * t[m])), 1)[0]
     assert rate == pytest.approx(w0, rel=0.01)
 
 
@@ -223,7 +226,7 @@ def test_runs_on_every_shipped_scenario(name):
 
 
 def test_sampled_realistic_deployment():
-    from smcarm.study import realistic
+    from smcarm.study import realistic_scenario as realistic
 
     sc = realistic(smcarm.paper_scenario(2, "biftsmc").with_sim(t_end=1.0))
     base = smcarm.simulate(sc)
@@ -231,7 +234,8 @@ def test_sampled_realistic_deployment():
     assert res.status == "ok"
     # the observer's states advance under the sampled controller
     assert np.abs(res.z[:, 3 * N:]).max() > 0
-    assert np.isfinite(res.metrics()["e_1"]) and res.metrics()["e_1"] != base.metrics()["e_1"]
+    m, mb = res.metrics(0.5, 1.0), base.metrics(0.5, 1.0)
+    assert np.isfinite(m["e_1"]) and m["e_1"] != mb["e_1"]
     eso = smcarm.simulate(_composed(sc, "eso", omega0=50.0))
     assert eso.status == "ok"
 
