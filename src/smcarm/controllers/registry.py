@@ -82,7 +82,11 @@ class _Registry(Mapping):
 
     def __repr__(self) -> str:
         self._load_plugins()
-        return "LawRegistry(" + ", ".join(f"{k}: {v.label}" for k, v in self._laws.items()) + ")"
+        plain = [f"{k}: {v.label}" for k, v in self._laws.items() if "+" not in k]
+        # laws with an observer are built on demand; counted, so that the repr stays one line
+        composed = sum("+" in k for k in self._laws)
+        return ("LawRegistry(" + ", ".join(plain)
+                + (f"; {composed} with an observer" if composed else "") + ")")
 
 
 def _laws_of(obj, where: str) -> list[ControlLaw]:
