@@ -260,3 +260,26 @@ def test_two_worker_monte_carlo(tmp_path):
 def test_observers_table_names_each_gain_with_unit():
     for o in OBSERVERS.values():
         assert all(p.unit and p.tune for p in o.params)
+
+
+def test_real_loop_controller_reproduces_the_sampled_simulator():
+    """smcarm.Controller.update with a composed law, under the realistic deployment, gives the
+    sampled simulator's trajectory (the observer's states advance in both the same way)."""
+    from test_controller import REALISTIC, _assert_same, _sampled
+
+    sc = _sampled(1, "biftsmc", t_end=0.3, **REALISTIC)
+    _assert_same(_composed(sc, "ndob", l=50.0))
+
+
+def test_loop_key_covers_the_observer_and_the_base_law():
+    """The compiled loop's cache key hashes every file whose code it contains: editing the
+    observer or the base law never loads stale machine code."""
+    from pathlib import Path
+
+    from smcarm.engine.cache import cache_dir, dependency_files
+
+    law = get_law("biftsmc+eso")
+    files = {p.name for p in dependency_files([law.torque, law.zdot])}
+    mod = law.torque.__module__
+    assert {"observers.py", "biftsmc.py", "linalg.py", f"{mod}.py"} <= files
+    assert Path(cache_dir(), f"{mod}.py").is_file()
