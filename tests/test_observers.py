@@ -283,3 +283,27 @@ def test_loop_key_covers_the_observer_and_the_base_law():
     mod = law.torque.__module__
     assert {"observers.py", "biftsmc.py", "linalg.py", f"{mod}.py"} <= files
     assert Path(cache_dir(), f"{mod}.py").is_file()
+
+
+def test_fresh_process_builds_the_composed_law_by_name_and_unpickles_a_controller(tmp_path):
+    import os
+    import pickle
+    import subprocess
+    import sys
+
+    sc = _composed(smcarm.paper_scenario(1, "biftsmc").with_sim(control_period=1e-3, dt=2e-4),
+                   "ndob", l=50.0)
+    ctrl = smcarm.Controller.from_scenario(sc)
+    ctrl.reset(np.zeros(N))
+    ctrl.update(0.0, np.zeros(N), np.zeros(N), qdd=np.zeros(N))
+    (tmp_path / "c.pkl").write_bytes(pickle.dumps(ctrl))
+    here = ctrl.update(1e-3, np.zeros(N), np.full(N, 0.1), qdd=np.zeros(N)).copy()
+    code = ("import pickle, sys, numpy as np\n"
+            f"c = pickle.load(open({str(tmp_path / 'c.pkl')!r}, 'rb'))\n"
+            "print(c.law.label, repr(list(c.update(1e-3, np.zeros(2), np.full(2, 0.1), "
+            "qdd=np.zeros(2)))))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)},
+                         check=True).stdout.split(maxsplit=1)
+    assert out[0] == "BIFTSMC+NDOB"
+    np.testing.assert_array_equal(np.array(eval(out[1])), here)  # noqa: S307 - our own repr
