@@ -83,7 +83,11 @@ class _Registry(Mapping):
 
     def __repr__(self) -> str:
         self._load_plugins()
-        return "LawRegistry(" + ", ".join(f"{k}: {v.label}" for k, v in self._laws.items()) + ")"
+        plain = [f"{k}: {v.label}" for k, v in self._laws.items() if "+" not in k]
+        # laws with an observer are built on demand; counted, so that the repr stays one line
+        composed = sum("+" in k for k in self._laws)
+        return ("LawRegistry(" + ", ".join(plain)
+                + (f"; {composed} with an observer" if composed else "") + ")")
 
 
 def _laws_of(obj, where: str) -> list[ControlLaw]:
@@ -141,6 +145,11 @@ def get_law(name: str, source: str | None = None, field: str | None = None) -> C
         return REGISTRY[key]
     except KeyError:
         pass
+    from .observers import base_of, with_observer
+
+    pair = base_of(key)
+    if pair is not None and pair[0] in REGISTRY:  # "biftsmc+ndob": composed on demand
+        return with_observer(REGISTRY[pair[0]], pair[1], source, field)
     import difflib
 
     known = list(REGISTRY)
