@@ -194,6 +194,13 @@ def test_reproduce_writes_both_tables_figures_and_report(tmp_path):
     from smcarm.scenarios.writer import scenario_toml
 
     assert (out / "scenario_case2.toml").read_text() == scenario_toml(smcarm.paper_scenarios(2))
+    saved = sorted(p.name for p in (out / "timeseries").iterdir())
+    assert saved == sorted(f"case{c}_{k}.npz" for c in (1, 2)
+                           for k in ("ctc", "smc", "nftsmc", "biftsmc"))
+    res = smcarm.load_result(out / "timeseries" / "case1_biftsmc.npz")
+    e1 = float(next(r for r in csv.reader((out / "table3.csv").open()) if r[0] == "BIFTSMC")[
+        HEADER.index("e_1")])
+    assert res.controller == "BIFTSMC" and f"{res.metrics()['e_1']:.6e}" == f"{e1:.6e}"
     # a second run without --force must not overwrite
     assert main(["reproduce", "--out", str(out), "--quiet"]) == EXIT_USAGE
 

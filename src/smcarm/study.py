@@ -163,6 +163,18 @@ def _paper_tables(comps: dict, out: Path, suffix: str = "") -> None:
             comp.write_csv(out / f"table{3 if c == 1 else 5}{suffix}.csv")
 
 
+def _save_timeseries(out: Path, comp: Comparison, scenarios: Sequence[Scenario],
+                     prefix: str = "") -> None:
+    """Every finished run's time series as ``timeseries/<prefix><law key>.npz``
+    (:meth:`Result.save`, docs/outputs.md)."""
+    if not comp.results:
+        return
+    (out / "timeseries").mkdir(exist_ok=True)
+    keys = {sc.law.label: sc.law.key for sc in scenarios}
+    for res in comp.results:
+        res.save(out / "timeseries" / f"{prefix}{keys.get(res.controller, res.controller)}.npz")
+
+
 def write_provenance(out: Path, settings: dict[str, Sequence[Scenario]], command=None,
                      seeds: dict | None = None, **extra) -> None:
     """``run.json`` and the resolved scenarios: ``scenario.toml`` for one setting, else
@@ -192,7 +204,8 @@ def reproduce(out_dir: str | Path, force: bool = False, progress: bool = True,
 
     Writes ``table3.csv`` (case 1), ``table5.csv`` (case 2), the figures ``fig03…fig18`` (in
     ``formats``, default png, at ``dpi``), ``report.md``, ``run.json``, ``scenario_case1.toml``,
-    ``scenario_case2.toml`` and ``manifest.json`` into ``out_dir``.
+    ``scenario_case2.toml``, the time series ``timeseries/case<c>_<law>.npz`` and
+    ``manifest.json`` into ``out_dir``.
 
     Returns
     -------
@@ -209,6 +222,7 @@ def reproduce(out_dir: str | Path, force: bool = False, progress: bool = True,
         with _progress(n_runs + 2, progress) as bar:
             for c, scs in cases.items():
                 comps[c] = compare(scs, bar)
+                _save_timeseries(out, comps[c], scs, f"case{c}_")
             figures = _paper_figures(comps, out, bar)
         _paper_tables(comps, out)
         write_reproduce_report(out / "report.md", comps, figures)
@@ -327,6 +341,8 @@ def reproduce_realistic(out_dir: str | Path, force: bool = False, progress: bool
             for c, scs in cases.items():
                 comps["ideal"][c] = compare(scs, bar)
                 comps["realistic"][c] = compare(real[c], bar)
+                _save_timeseries(out, comps["ideal"][c], scs, f"case{c}_")
+                _save_timeseries(out, comps["realistic"][c], real[c], f"case{c}_realistic_")
             figures = _paper_figures(comps["realistic"], out, bar, " (realistic deployment)")
         _paper_tables(comps["realistic"], out)
         _paper_tables(comps["ideal"], out, "_ideal")
@@ -353,11 +369,8 @@ def run_file(scenarios: Sequence[Scenario], out_dir: str | Path, force: bool = F
             comp = compare(scenarios, bar)
         figures = []
         comp.write_csv(out / "metrics.csv")  # every controller has a row, whatever its status
+        _save_timeseries(out, comp, scenarios)
         if comp.results:
-            (out / "timeseries").mkdir(exist_ok=True)
-            keys = {sc.law.label: sc.law.key for sc in scenarios}
-            for res in comp.results:
-                res.save(out / "timeseries" / f"{keys.get(res.controller, res.controller)}.npz")
             plot_comparison(comp.results, out / "overview.png", title=comp.name)
             torque_figure(comp.results, f"{comp.name}: control inputs", out / "torque.png")
             figures = ["overview", "torque"]

@@ -1019,6 +1019,13 @@ def _run(study, obj: _Objective, s: _Settings, workers: int, progress: bool) -> 
         if workers > 1:
             import multiprocessing as mp
 
+            # an enqueued trial (trial 0, the scenario's gains) is run here first: two processes
+            # on SQLite can both pop the same waiting trial (no row locks), and the second then
+            # fails to tell it ("Cannot tell a COMPLETE trial")
+            waiting = _optuna().trial.TrialState.WAITING
+            if study.get_trials(deepcopy=False, states=(waiting,)):
+                _optimize(study, obj, min(s.trials, _n_done(study) + 1), [cb])
+
             ctx = mp.get_context("spawn")
             barrier = ctx.Barrier(workers)
             procs = [ctx.Process(target=_worker_main, args=(s, k, barrier), daemon=True)
