@@ -18,6 +18,7 @@ wrong loop would show). Run: ``python benchmarks/bench_single_run.py``.
 from __future__ import annotations
 
 import math
+import os
 import time
 
 import numpy as np
@@ -153,6 +154,23 @@ def main():
     row(f"scipy solve_ivp RK45 ({sol.nfev} evals)", t_ivp, e_ivp[0], e_ivp[1])
     print(f"target: <= 0.020 s per warm run -> smcarm {1e3 * t_cached:.1f} ms "
           f"({'met' if t_cached <= 0.02 else 'NOT met'})")
+    # per stage, CPU time (robust to other jobs), against the tight-C floor quoted in issue 9
+    # (gcc -O3 -march=native, reference and disturbance precomputed): target <= 1.5x
+    stages = 15000 * 6 + 1
+    print(f"load average {os.getloadavg()[0]:.1f}; CPU time per warm 15-s run, reference cached:")
+    for key, floor_ms in (("ctc", 2.9), ("biftsmc", 10.2)):
+        sc = smcarm.paper_scenario(1, key)
+        smcarm.simulate(sc)
+        cpu = min(_cpu(lambda sc=sc: smcarm.simulate(sc)) for _ in range(7))
+        print(f"  {key:8s} {1e3 * cpu:6.1f} ms  {1e9 * cpu / stages:6.0f} ns/stage   C floor "
+              f"{floor_ms} ms -> {cpu * 1e3 / floor_ms:.1f}x (target <= 1.5x: "
+              f"{'met' if cpu * 1e3 <= 1.5 * floor_ms else 'NOT met'})")
+
+
+def _cpu(fn) -> float:
+    t0 = time.process_time()
+    fn()
+    return time.process_time() - t0
 
 
 if __name__ == "__main__":
