@@ -165,6 +165,19 @@ def main():
         print(f"  {key:8s} {1e3 * cpu:6.1f} ms  {1e9 * cpu / stages:6.0f} ns/stage   C floor "
               f"{floor_ms} ms -> {cpu * 1e3 / floor_ms:.1f}x (target <= 1.5x: "
               f"{'met' if cpu * 1e3 <= 1.5 * floor_ms else 'NOT met'})")
+    # a law Numba cannot compile runs the same engine as plain Python (docs/own-law.md)
+    import dataclasses
+
+    for key in ("ctc", "biftsmc"):
+        sc = smcarm.paper_scenario(1, key).with_sim(t_end=1.0)
+        law = dataclasses.replace(sc.law, torque=sc.law.torque.py_func, zdot=sc.law.zdot.py_func)
+        py = dataclasses.replace(sc, law=law)
+        smcarm.simulate(sc)
+        smcarm.simulate(py)  # the notice line, once
+        fast = min(_cpu(lambda sc=sc: smcarm.simulate(sc)) for _ in range(5))
+        slow = _cpu(lambda py=py: smcarm.simulate(py))
+        print(f"  {key:8s} Python-path fallback, 1-s run: {slow:.2f} s CPU against "
+              f"{1e3 * fast:.2f} ms compiled = {slow / fast:.0f}x")
 
 
 def _cpu(fn) -> float:

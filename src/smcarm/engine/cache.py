@@ -217,7 +217,7 @@ def _notice(law, why: str) -> None:
     if key not in _NOTICED:
         _NOTICED.add(key)
         print(f"smcarm: notice: law {law.key!r} runs on the Python-path loop ({why}); expect "
-              f"it to be about 60x slower than a compiled law (docs/own-law.md)", file=sys.stderr)
+              f"it to be about 100x slower than a compiled law (docs/own-law.md)", file=sys.stderr)
 
 
 def closed_loop(M_k: Callable, bias_k: Callable, law) -> types.ModuleType:
