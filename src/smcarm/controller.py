@@ -8,7 +8,7 @@ The lifecycle follows ros2_control's controllers (``on_configure``, ``on_activat
 * **activate**: :meth:`Controller.reset` ``(q0, t0)``: states, estimator and actuator memory
   cleared;
 * **update**: :meth:`Controller.update` ``(t, q, q̇, q_ref, q̇_ref, q̈_ref[, q̈])`` once per period,
-  returning the torque to send. It allocates nothing.
+  returning the torque to send. Given the reference, it allocates nothing.
 
 ``update`` calls the same engine functions as the simulator's sampled mode
 (:func:`smcarm.engine.template.control_torque` and :func:`~smcarm.engine.template.control_states`):
