@@ -165,20 +165,6 @@ def _tune_command(args) -> int:
     return 0
 
 
-def _resolve_path(arg: str):
-    """``arg`` as a path, or the shipped scenario of that name (see ``scenarios.resolve_path``)."""
-    from .scenarios import resolve_path
-
-    return resolve_path(arg)
-
-
-def _resolve_scenario(arg: str):
-    """The scenarios of a file path, or of a shipped file named without its path."""
-    from .scenarios import load_scenarios
-
-    return load_scenarios(arg)
-
-
 def _keys(arg: str | None, option: str = "--controllers") -> list[str] | None:
     """A comma-separated list of controller keys, lower-cased; ``None`` when not given."""
     if arg is None:

@@ -939,13 +939,13 @@ def tune(scenario: str | Path, law: str, trials: int, seed: int = 0, out: str | 
         No trial met the budget (the study and outputs are written first).
     """
     optuna = _optuna()
-    from .cli import _resolve_path
+    from .scenarios import resolve_path
 
     if isinstance(trials, bool) or not isinstance(trials, int) or trials < 1:
         raise ScenarioError(f"expected a number of trials >= 1, got {trials}", "--trials")
     if workers < 1:
         raise ScenarioError(f"expected a number of workers >= 1, got {workers}", "--workers")
-    path = _resolve_path(str(scenario))
+    path = resolve_path(str(scenario))
     problem = Problem(path, law, objective, budget, robust, seed, prune)
     if space is not None and not isinstance(space, Mapping):
         space = load_space(space, problem.law)
@@ -1106,10 +1106,10 @@ def compare_tuned(scenario: str | Path, trials: int, seed: int = 0, out: str | P
     NoFeasibleTrial
         No law met the budget (everything is written first).
     """
-    from .cli import _resolve_path
+    from .scenarios import resolve_path
     from .scenarios.loader import _read_toml
 
-    path = _resolve_path(str(scenario))
+    path = resolve_path(str(scenario))
     doc = _read_toml(path, str(path))
     keys = list(laws or doc.get("controllers", {}))
     bud = parse_budget(budget)

@@ -172,19 +172,26 @@ def _on_disk(key, names, kernels) -> types.ModuleType | None:
               f'delete."""\nfrom numba import njit\n\n{imports}\n\n'
               f"jit = njit(cache=True, error_model='numpy')\n")
     try:
-        d = cache_dir()
-        d.mkdir(parents=True, exist_ok=True)
-        path = d / f"{modname}.py"
-        if not path.exists():
-            tmp = d / f".{modname}.{os.getpid()}.tmp"
-            tmp.write_text(generated_source(header), encoding="utf-8")
-            os.replace(tmp, path)
-        spec = importlib.util.spec_from_file_location(modname, path)
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[modname] = module  # Numba re-imports it by name when loading its cache
-        spec.loader.exec_module(module)
+        return import_generated(modname, generated_source(header))
     except OSError:
         return None  # read-only home, full disk: compile in memory instead
+
+
+def import_generated(modname: str, source: str) -> types.ModuleType:
+    """Module ``modname`` with ``source``, written once into :func:`cache_dir` (atomically) and
+    imported under that name, as Numba's disk cache needs to re-import it. Raises ``OSError``
+    where the cache directory cannot be written."""
+    d = cache_dir()
+    d.mkdir(parents=True, exist_ok=True)
+    path = d / f"{modname}.py"
+    if not path.exists():
+        tmp = d / f".{modname}.{os.getpid()}.tmp"
+        tmp.write_text(source, encoding="utf-8")
+        os.replace(tmp, path)
+    spec = importlib.util.spec_from_file_location(modname, path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[modname] = module
+    spec.loader.exec_module(module)
     return module
 
 
