@@ -164,6 +164,22 @@ def test_observer_gain_to_zero_is_base_law(kind, name):
     np.testing.assert_allclose(comp.tau, base.tau, rtol=1e-6, atol=1e-6)
 
 
+def test_a_base_law_with_declared_inputs_keeps_them():
+    """PD+G reads the engine-written Ĝ from its work buffer: composed with an observer (gain
+    → 0) it still does, so it equals PD+G (a misplaced input block would not)."""
+    from smcarm.controllers import get_law
+
+    law = get_law("pdg")
+    g = {"kp": 400.0, "kd": 40.0}
+    sc = dataclasses.replace(smcarm.paper_scenario(2, "ctc"), law=law,
+                             gains=law.pack(g, N), gains_input=g).with_sim(t_end=1.0)
+    assert with_observer(law, "ndob").inputs == law.inputs == ("gravity",)
+    base = smcarm.simulate(sc)
+    comp = smcarm.simulate(_composed(sc, "ndob", l=1e-9))
+    np.testing.assert_allclose(comp.q, base.q, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(comp.tau, base.tau, rtol=1e-6, atol=1e-6)
+
+
 def test_compiled_equals_python_path():
     sc = _composed(smcarm.paper_scenario(2, "biftsmc").with_sim(t_end=0.03), "ndob", l=50.0)
     res = smcarm.simulate(sc)

@@ -35,8 +35,6 @@ The observer's states start at zero: the NDOB's ``D̂(0) = l ė(0)``, the ESO's 
 from __future__ import annotations
 
 import hashlib
-import importlib.util
-import os
 import sys
 from dataclasses import dataclass, replace
 
@@ -153,15 +151,17 @@ from {z_mod} import {z_name} as base_zdot
 
 NG = {ng}    # observer gain rows, before the base law's
 NZB = {nzb}  # base states per joint, before the observer's
-NWB = {nwb}  # base scratch per joint, before the observer's
+NWO = {nwo}  # observer scratch per joint, before the base law's (whose declared inputs, if
+             # any, the engine writes after all of the composed law's scratch: where the base
+             # expects them, right after its own)
 
 
 @kernel
 def torque(t, e, de, qdd_ref, z, Mh, hh, g, w, out):
     n = e.shape[0]
-    base_torque(t, e, de, qdd_ref, z[:NZB * n], Mh, hh, g[NG:], w[:NWB * n], out)
+    base_torque(t, e, de, qdd_ref, z[:NZB * n], Mh, hh, g[NG:], w[NWO * n:], out)
     zo = z[NZB * n:]
-    wo = w[NWB * n:]
+    wo = w[:NWO * n]
     for i in range(n):
         wo[{w_dhat} * n + i] = estimate(zo, de, g, i, n)
     feed_forward(t, e, de, qdd_ref, Mh, hh, wo, out)
@@ -170,9 +170,9 @@ def torque(t, e, de, qdd_ref, z, Mh, hh, g, w, out):
 @kernel
 def zdot(t, e, de, qdd_ref, qdd, z, g, w, out):
     n = e.shape[0]
-    base_zdot(t, e, de, qdd_ref, qdd, z[:NZB * n], g[NG:], w[:NWB * n], out[:NZB * n])
+    base_zdot(t, e, de, qdd_ref, qdd, z[:NZB * n], g[NG:], w[NWO * n:], out[:NZB * n])
     zo = z[NZB * n:]
-    wo = w[NWB * n:]
+    wo = w[:NWO * n]
     oo = out[NZB * n:]
     for i in range(n):
         rates(zo, de, recall_a(t, e, de, wo, i, n), g, i, n, oo)
@@ -181,7 +181,7 @@ def zdot(t, e, de, qdd_ref, qdd, z, g, w, out):
 
 def _kernel_module(base: ControlLaw, obs: Observer):
     """The generated module of the composed kernels (written once into the cache directory)."""
-    from ..engine.cache import cache_dir, importable
+    from ..engine.cache import import_generated, importable
 
     where = [importable(base.torque), importable(base.zdot)]
     if not all(where):
@@ -190,22 +190,11 @@ def _kernel_module(base: ControlLaw, obs: Observer):
     (t_mod, t_name), (z_mod, z_name) = where
     src = _SOURCE.format(base_key=base.key, obs_key=obs.key, t_mod=t_mod, t_name=t_name,
                          z_mod=z_mod, z_name=z_name, ng=len(obs.params),
-                         nzb=base.states_per_joint, nwb=base.work_per_joint, w_dhat=W_DHAT)
+                         nzb=base.states_per_joint, nwo=len(OBS_WORK), w_dhat=W_DHAT)
     modname = "smcarm_obs_" + hashlib.sha1(src.encode()).hexdigest()[:20]
     if modname in sys.modules:
         return sys.modules[modname]
-    d = cache_dir()
-    d.mkdir(parents=True, exist_ok=True)
-    path = d / f"{modname}.py"
-    if not path.exists():
-        tmp = d / f".{modname}.{os.getpid()}.tmp"
-        tmp.write_text(src, encoding="utf-8")
-        os.replace(tmp, path)
-    spec = importlib.util.spec_from_file_location(modname, path)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[modname] = module  # importable by name: the loop's disk cache needs it
-    spec.loader.exec_module(module)
-    return module
+    return import_generated(modname, src)  # importable by name: the loop's disk cache needs it
 
 
 def observer_key(law_key: str, kind: str) -> str:
@@ -270,7 +259,8 @@ def with_observer(law: ControlLaw, kind: str, source: str | None = None,
         law.states + obs.states, mod.torque, mod.zdot,
         f"{law.equations}; {obs.doc}, fed forward as τ − M̂ D̂",
         derive=derive if base_derive is not None else None, derived=law.derived,
-        switching=law.switching, work_per_joint=law.work_per_joint + len(OBS_WORK))
+        switching=law.switching, work_per_joint=law.work_per_joint + len(OBS_WORK),
+        inputs=law.inputs)
     return REGISTRY._add(replace(composed), law.origin)
 
 
