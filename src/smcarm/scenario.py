@@ -185,10 +185,10 @@ class Scenario:
         stages = TABLEAUX[self.sim.method].stages if self.sim.method in TABLEAUX else 1
         return steps * (4 * n + nz) * 8.0 + steps * stages * 4 * n * 8.0
 
-    def check(self) -> None:
+    def check(self) -> int:
         """Every check that needs no simulation: timing (:func:`check_timing`), deployment
         options that need a sampled controller, and the memory a run would need
-        (``MAX_RUN_BYTES``).
+        (``MAX_RUN_BYTES``). Returns the steps per control period (0: continuous).
 
         Raises
         ------
@@ -205,6 +205,7 @@ class Scenario:
             raise ScenarioError(f"t_end / dt = {many} steps would need {_size(need)} of memory "
                                 f"for the run's records; the limit is {_size(MAX_RUN_BYTES)}: "
                                 "shorten t_end or enlarge dt", field="simulation")
+        return hold
 
     def with_gains(self, **gains) -> Scenario:
         """Copy with some gains changed (validated)."""

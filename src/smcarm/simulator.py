@@ -150,22 +150,13 @@ def _run(scenario) -> tuple[dict, np.ndarray, np.ndarray]:
     """The closed loop of :func:`simulate`: its records ``T_*`` (``q``, ``dq``, ``z``, ``tau``,
     ``qdd``, ``fric``, ``dist``), the time grid and the reference samples."""
     sc = scenario
-    sc.check()  # timing, deployment and memory, before anything is allocated
+    hold = sc.check()  # timing, deployment and memory, before anything is allocated
     opt = sc.sim
     tab = TABLEAUX[opt.method]
     t = time_grid(opt.t_end, opt.dt)
     nsteps = len(t) - 1
-    hold = 0
-    if opt.control_period > 0:
-        hold = int(round(opt.control_period / opt.dt))
-        if hold < 1 or abs(hold * opt.dt - opt.control_period) > 1e-9:
-            raise ScenarioError(f"control_period = {opt.control_period} s must be a whole "
-                                f"multiple of dt = {opt.dt} s", field="simulation.control_period")
     n = sc.plant.n
     dep = controller_deployment(sc) if hold else sc.deployment
-    if dep.active and hold == 0:
-        raise ScenarioError("deployment options need a sampled controller "
-                            "(simulation.control_period > 0)", field="deployment")
     dep_i, dep_f = dep.pack(n, opt.control_period)
     noise = dep.noise(n, nsteps // hold + 1 if hold else 1)
     ref, dist = exogenous_signals(sc.reference, sc.plant.disturbance, t, opt.dt, tab)
