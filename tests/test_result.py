@@ -67,3 +67,96 @@ def test_not_a_result_is_one_line(tmp_path):
     np.savez(tmp_path / "other.npz", a=np.ones(2))
     with pytest.raises(smcarm.SmcarmError, match="other.npz"):
         smcarm.load_result(tmp_path / "other.npz")
+
+
+def _tiny():
+    return smcarm.Result(t=np.arange(3.0), q=np.ones((3, 2)), dq=np.zeros((3, 2)),
+                         q_ref=np.ones((3, 2)), dq_ref=np.zeros((3, 2)),
+                         ddq_ref=np.zeros((3, 2)), tau=np.full((3, 2), 0.1),
+                         qdd=np.zeros((3, 2)), z=np.zeros((3, 0)), x=None, x_ref=None,
+                         controller="SMC", scenario="s", window=(0.0, 2.0),
+                         task_labels=("x", "y"), status="lost", status_detail="why")
+
+
+def _with_meta(tmp_path, name, edit):
+    """A saved result whose metadata JSON was changed by ``edit``."""
+    p = _tiny().save(tmp_path / "ok.npz")
+    with np.load(p) as npz:
+        arrays = {k: npz[k] for k in npz.files}
+    meta = json.loads(str(arrays.pop("metadata")[()]))
+    meta = edit(meta)
+    out = tmp_path / name
+    np.savez(out, metadata=np.array(json.dumps(meta)), **arrays)
+    return out
+
+
+@pytest.mark.parametrize("edit, words", [
+    (lambda m: [m], "no smcarm metadata"),                      # a list, not an object
+    (lambda m: {k: v for k, v in m.items() if k != "window"}, "no 'window'"),
+    (lambda m: {**m, "window": "0..2"}, "'window' is str"),
+    (lambda m: {**m, "task_labels": [1, 2]}, "'task_labels' is list"),
+    (lambda m: {**m, "controller": 3}, "'controller' is int"),
+    (lambda m: {**m, "extra": [1]}, "'extra' is list"),
+    (lambda m: {**m, "extra": {"status": 5}}, "'extra.status' is int"),
+    (lambda m: {**m, "version": 99}, "format 99"),
+])
+def test_malformed_metadata_is_one_line(tmp_path, edit, words):
+    bad = _with_meta(tmp_path, "bad.npz", edit)
+    with pytest.raises(smcarm.SmcarmError) as ei:
+        smcarm.load_result(bad)
+    msg = str(ei.value)
+    assert "bad.npz" in msg and words in msg and "\n" not in msg
+    assert type(ei.value) is smcarm.SmcarmError  # not a KeyError/TypeError/AttributeError
+
+
+def test_malformed_files_are_one_line(tmp_path):
+    import os
+
+    empty = tmp_path / "empty.npz"
+    empty.write_bytes(b"")
+    fifo = tmp_path / "fifo.npz"
+    os.mkfifo(fifo)
+    np.savez(tmp_path / "short.npz", metadata=np.array("{}"), t=np.arange(3.0))
+    arrays = {k: getattr(_tiny(), k) for k in ("t", "q", "dq", "q_ref", "dq_ref", "tau")}
+    arrays["q"] = np.ones((4, 2))                                # rows disagree with t
+    p = _tiny().save(tmp_path / "ok.npz")
+    with np.load(p) as npz:
+        meta = npz["metadata"]
+    np.savez(tmp_path / "rows.npz", metadata=meta, **arrays)
+    np.savez(tmp_path / "obj.npz", metadata=meta, **{**arrays, "q": np.array(["a", "b"])})
+    for path, words in [(empty, "empty file"), (fifo, "not a regular file"),
+                        (tmp_path, "is a directory"), (tmp_path / "none.npz", "not found"),
+                        (tmp_path / "short.npz", "no smcarm metadata"),
+                        (tmp_path / "rows.npz", "array 'q' has shape (4, 2)"),
+                        (tmp_path / "obj.npz", "dtype <U1")]:
+        with pytest.raises(smcarm.SmcarmError) as ei:
+            smcarm.load_result(path)          # a FIFO is refused, not waited on
+        assert words in str(ei.value) and "\n" not in str(ei.value), (path, str(ei.value))
+
+
+def test_decompressed_size_is_capped_before_allocation(tmp_path):
+    """A small compressed file whose arrays would expand past the cap is refused from the
+    headers, before NumPy allocates what they claim."""
+    big = tmp_path / "bomb.npz"
+    np.savez_compressed(big, metadata=np.array('{"format": "smcarm.Result"}'),
+                        t=np.zeros(4_000_000))                 # 32 MB of zeros, ~31 kB on disk
+    assert big.stat().st_size < 100_000
+    with pytest.raises(smcarm.SmcarmError, match="would take 32000108 bytes in memory"):
+        smcarm.load_result(big, max_bytes=10_000_000)
+    # a .npy header that claims a huge shape over a few bytes of data
+    import io
+    import zipfile
+
+    head = io.BytesIO()
+    np.lib.format.write_array_header_1_0(
+        head, {"descr": "<f8", "fortran_order": False, "shape": (900_000_000_000,)})
+    lie = tmp_path / "lie.npz"
+    with zipfile.ZipFile(_tiny().save(tmp_path / "ok.npz")) as zin, \
+            zipfile.ZipFile(lie, "w") as zout:
+        for info in zin.infolist():
+            data = zin.read(info)
+            if info.filename == "t.npy":
+                data = head.getvalue() + b"\0" * 24
+            zout.writestr(info.filename, data)
+    with pytest.raises(smcarm.SmcarmError, match="in memory, over the limit"):
+        smcarm.load_result(lie)

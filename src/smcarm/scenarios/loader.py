@@ -21,6 +21,7 @@ import numpy as np
 
 from ..controllers import OBSERVERS, get_law, with_observer
 from ..deployment import ACCELERATION_MODES, ANTI_WINDUP_MODES, Deployment
+from .._files import read_regular
 from ..errors import ScenarioError, show, suggest
 from ..integrators import TABLEAUX
 from ..metrics import DEFAULT_LOST
@@ -121,34 +122,8 @@ MAX_INT = 1 << 63
 
 def _read_bytes(path: Path, label: str) -> bytes:
     """A regular file's bytes, at most ``MAX_FILE_BYTES`` (FIFOs and devices are refused before
-    they are opened, so nothing blocks or streams forever)."""
-    try:
-        st = os.stat(path)
-    except FileNotFoundError:
-        raise ScenarioError("file not found", label) from None
-    except OSError as err:
-        raise ScenarioError(f"cannot read file ({err.strerror or err})", label) from None
-    if stat.S_ISDIR(st.st_mode):
-        raise ScenarioError("is a directory, expected a scenario file (TOML)", label)
-    if not stat.S_ISREG(st.st_mode):
-        raise ScenarioError("not a regular file (a device, FIFO or socket); expected a scenario "
-                            "file (TOML)", label)
-    if st.st_size > MAX_FILE_BYTES:
-        raise ScenarioError(f"file is {st.st_size} bytes; scenario files are limited to "
-                            f"{MAX_FILE_BYTES} bytes (1 MiB)", label)
-    try:
-        # O_NONBLOCK: should the path be swapped for a FIFO after the stat, open does not hang
-        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
-        with os.fdopen(fd, "rb") as fh:
-            if not stat.S_ISREG(os.fstat(fh.fileno()).st_mode):
-                raise ScenarioError("not a regular file; expected a scenario file (TOML)", label)
-            data = fh.read(MAX_FILE_BYTES + 1)
-    except OSError as err:
-        raise ScenarioError(f"cannot read file ({err.strerror or err})", label) from None
-    if len(data) > MAX_FILE_BYTES:
-        raise ScenarioError(f"file is over {MAX_FILE_BYTES} bytes (1 MiB), the limit of "
-                            "scenario files", label)
-    return data
+    they are read, so nothing blocks or streams forever)."""
+    return read_regular(path, MAX_FILE_BYTES, "a scenario file (TOML)", ScenarioError, label)
 
 
 # Strings and comments (skipped), the characters that end a key, and dots.
