@@ -11,7 +11,6 @@ from __future__ import annotations
 import math
 import os
 import re
-import stat
 import tomllib
 from dataclasses import replace
 from importlib import resources
@@ -19,9 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
+from .._files import read_regular
 from ..controllers import OBSERVERS, get_law, with_observer
 from ..deployment import ACCELERATION_MODES, ANTI_WINDUP_MODES, Deployment
-from .._files import read_regular
 from ..errors import ScenarioError, show, suggest
 from ..integrators import TABLEAUX
 from ..metrics import DEFAULT_LOST
