@@ -212,8 +212,8 @@ def test_urdf_mujoco_cannot_load_is_one_line(tmp_path, capsys):
     (tmp_path / "bad.urdf").write_text(text)
     d = tomllib.loads(shipped_path("paper-case1-mujoco").read_text())
     scen = shipped_path("paper-case1-mujoco").read_text().replace(
-        'urdf = "planar2r.urdf"', f'urdf = "{tmp_path / "bad.urdf"}"')
-    assert d["robot"]["urdf"] == "planar2r.urdf"
+        'urdf = "smcarm:planar2r.urdf"', f'urdf = "{tmp_path / "bad.urdf"}"')
+    assert d["robot"]["urdf"] == "smcarm:planar2r.urdf"
     p = tmp_path / "bad.toml"
     p.write_text(scen)
     rc = main(["run", str(p), "--out", str(tmp_path / "o"), "--quiet"])

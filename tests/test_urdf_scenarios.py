@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -169,3 +170,80 @@ def test_cli_robots_show(capsys, tmp_path):
     assert main(["robots", "--show", "kuka"]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "'kuka'" in err and "ur5" in err
+
+
+def _scenario_with_urdf(tmp_path, urdf_value: str) -> Path:
+    text = shipped_path("paper-case1-urdf").read_text().replace(
+        'urdf = "smcarm:planar2r.urdf"', f'urdf = "{urdf_value}"')
+    p = tmp_path / "arm.toml"
+    p.write_text(text)
+    return p
+
+
+def test_missing_user_urdf_is_an_error_not_the_shipped_file(tmp_path, capsys):
+    """``urdf = "planar2r.urdf"`` beside a scenario that has no such file is refused (the old
+    loader silently loaded smcarm's own arm of that name); the shipped one needs its prefix."""
+    p = _scenario_with_urdf(tmp_path, "planar2r.urdf")
+    with pytest.raises(smcarm.ScenarioError) as ei:
+        load_scenarios(p)
+    msg = str(ei.value)
+    assert "arm.toml" in msg and "robot.urdf" in msg and "URDF file not found" in msg
+    assert 'urdf = "smcarm:planar2r.urdf"' in msg and "\n" not in msg
+    assert main(["run", str(p), "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    assert not (tmp_path / "o").exists()
+    with pytest.raises(smcarm.ScenarioError, match="smcarm ships no URDF 'nope.urdf'"):
+        load_scenarios(_scenario_with_urdf(tmp_path, "smcarm:nope.urdf"))
+    # the user's own file of that name, beside the scenario, is the one used
+    own = (tmp_path / "planar2r.urdf")
+    own.write_text(smcarm.models.urdf.shipped_urdf("planar2r.urdf").read_text().replace(
+        '<mass value="7.401"/>', '<mass value="9.0"/>'))
+    sc = load_scenarios(_scenario_with_urdf(tmp_path, "planar2r.urdf"))[0]
+    m2 = smcarm.models.urdf.info(sc.plant.model).backend.model.inertias[2].mass
+    assert m2 == pytest.approx(9.0)
+
+
+def test_resolved_scenario_names_the_shipped_urdf_portably(tmp_path):
+    from smcarm.scenarios.writer import scenario_toml
+
+    sc = load_scenarios(shipped_path("paper-case1-urdf"))[0]
+    assert 'urdf = "smcarm:planar2r.urdf"' in scenario_toml([sc])
+
+
+@pytest.mark.parametrize("edit, words", [
+    (('izz="0.0780917067"', 'izz="-0.25"'), "link 'link2': inertia is not positive definite"),
+    (('<mass value="7.401"/>', '<mass value="-7.401"/>'), "link 'link2': mass -7.401 kg"),
+    (('ixx="0.0780917067" ixy="0"', 'ixx="0.0780917067" ixy="0.5"'),
+     "link 'link2': inertia is not positive definite"),
+])
+def test_unphysical_inertia_is_one_line_exit_2(tmp_path, capsys, edit, words):
+    """A link with an indefinite inertia or a negative mass makes M(q) indefinite: refused
+    with one line naming the link (the old loader ran it and every law reported ok)."""
+    bad = tmp_path / "bad.urdf"
+    bad.write_text(smcarm.models.urdf.shipped_urdf("planar2r.urdf").read_text().replace(*edit))
+    p = _scenario_with_urdf(tmp_path, str(bad))
+    assert main(["run", str(p), "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and words in err[0] and "bad.urdf" in err[0], err
+    with pytest.raises(smcarm.ScenarioError, match=words):
+        smcarm.models.urdf.urdf_model(bad)
+
+
+def test_triangle_inequality_is_a_warning_with_an_independent_check(tmp_path):
+    """Principal moments that break I1 + I2 >= I3 give one warning naming the link; the
+    check agrees with a direct computation of the moments (here a diagonal tensor)."""
+    from smcarm.errors import PhysicsWarning
+
+    text = smcarm.models.urdf.shipped_urdf("planar2r.urdf").read_text().replace(
+        'ixx="0.0780917067" ixy="0" ixz="0" iyy="0.0780917067" iyz="0" izz="0.0780917067"',
+        'ixx="0.01" ixy="0" ixz="0" iyy="0.02" iyz="0" izz="0.0780917067"')
+    bad = tmp_path / "tri.urdf"
+    bad.write_text(text)
+    assert 0.01 + 0.02 < 0.0780917067  # the moments, read off the diagonal
+    with pytest.warns(PhysicsWarning, match="link 'link2'.*triangle inequality"):
+        smcarm.models.urdf.urdf_model(bad)
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")   # the shipped arm and the built-in arms are consistent
+        for name in ("planar2r-urdf", "ur5", "panda", "kinova"):
+            smcarm.models.urdf.urdf_model(name=name)

@@ -18,6 +18,11 @@ class SmcarmError(Exception):
     """Base class of every error smcarm raises on purpose."""
 
 
+class PhysicsWarning(UserWarning):
+    """A model is usable but not physically consistent (a link's principal moments break the
+    triangle inequality); the CLI prints it as one warning line."""
+
+
 class WorkerDied(SmcarmError):
     """A worker process of a Monte Carlo campaign died (killed, out of memory); the rows
     written so far are kept and ``--resume`` finishes the campaign."""

@@ -30,13 +30,15 @@ inertial data of a URDF are read (no meshes).
 
 from __future__ import annotations
 
+import math
+import warnings
 from dataclasses import dataclass, replace
 from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
-from ..errors import ScenarioError, show, suggest
+from ..errors import PhysicsWarning, ScenarioError, show, suggest
 from . import rbd
 from .base import RobotModel
 
@@ -129,9 +131,19 @@ def example_robot_data_dir(field: str = "robot.name") -> Path:
     return root
 
 
+#: How a scenario names a URDF file shipped with smcarm: ``urdf = "smcarm:planar2r.urdf"``.
+SHIPPED_PREFIX = "smcarm:"
+
+
 def shipped_urdf(fname: str) -> Path:
     """Path of a URDF shipped in :mod:`smcarm.robots`."""
     return Path(str(resources.files("smcarm.robots").joinpath(fname)))
+
+
+def shipped_urdfs() -> list[str]:
+    """Names of the URDF files shipped with smcarm."""
+    root = resources.files("smcarm.robots")
+    return sorted(p.name for p in root.iterdir() if p.name.endswith(".urdf"))
 
 
 def resolve_spec_path(spec: RobotSpec) -> Path:
@@ -281,6 +293,78 @@ def pinocchio_dynamics(model: RobotModel) -> RobotModel:
     return replace(model, mass_matrix_kernel=mk, bias_kernel=bk, compiled=False)
 
 
+#: Relative tolerance of the inertia checks (a tensor printed with 6-8 digits is exact to that).
+INERTIA_RTOL = 1e-9
+
+
+def check_inertias(path: Path, field: str) -> list[str]:
+    """Check every ``<inertial>`` of a URDF file for physical consistency.
+
+    A link's mass must be finite and ≥ 0 and its rotational inertia (about the centre of mass)
+    symmetric positive semidefinite, and positive definite when the mass is positive: an
+    indefinite link makes ``M(q)`` indefinite, and every law then tracks a non-physical arm.
+    A massless link (a frame) may have zero inertia. The triangle inequalities of the principal
+    moments (``I1 + I2 ≥ I3``, which any real mass distribution satisfies) are only reported:
+    published models break them (example-robot-data's Allegro fingertips: 2.30 + 3.49 < 7.27
+    ·1e-6 kg·m²) while their ``M(q)`` stays positive definite.
+
+    Parameters
+    ----------
+    path : Path
+        The URDF file (already parsed once by Pinocchio).
+    field : str
+        Scenario field named in errors.
+
+    Returns
+    -------
+    list of str
+        One line per link that breaks a triangle inequality (for a warning).
+
+    Raises
+    ------
+    ScenarioError
+        A negative or non-finite mass, or an indefinite inertia: the message names the link.
+    """
+    import xml.etree.ElementTree as ET
+
+    try:
+        root = ET.parse(path).getroot()
+    except (ET.ParseError, OSError) as err:
+        raise ScenarioError(f"invalid URDF {path.name}: {err}", field=field) from None
+    notes = []
+    for link in root.iter("link"):
+        inertial = link.find("inertial")
+        if inertial is None:
+            continue
+        lname = link.get("name", "?")
+        where = f"{path.name}: link {lname!r}"
+        m_el, i_el = inertial.find("mass"), inertial.find("inertia")
+        try:
+            mass = float(m_el.get("value")) if m_el is not None else 0.0
+            k = {a: float(i_el.get(a, 0.0)) if i_el is not None else 0.0
+                 for a in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")}
+        except (TypeError, ValueError):
+            raise ScenarioError(f"{where}: mass and inertia must be numbers",
+                                field=field) from None
+        if not math.isfinite(mass) or mass < 0:
+            raise ScenarioError(f"{where}: mass {mass:g} kg, expected a finite mass >= 0",
+                                field=field)
+        J = np.array([[k["ixx"], k["ixy"], k["ixz"]], [k["ixy"], k["iyy"], k["iyz"]],
+                      [k["ixz"], k["iyz"], k["izz"]]])
+        if not np.all(np.isfinite(J)):
+            raise ScenarioError(f"{where}: inertia entries must be finite", field=field)
+        ev = np.linalg.eigvalsh(J)
+        tol = INERTIA_RTOL * max(float(np.abs(ev).max()), 1e-300)
+        if ev[0] < -tol or (mass > 0 and ev[0] <= tol):
+            want = "positive definite" if mass > 0 else "positive semidefinite"
+            raise ScenarioError(f"{where}: inertia is not {want} (principal moments "
+                                f"{', '.join(f'{e:.4g}' for e in ev)} kg m^2)", field=field)
+        if mass > 0 and ev[0] + ev[1] < ev[2] - tol:
+            notes.append(f"{where}: principal moments {', '.join(f'{e:.4g}' for e in ev)} "
+                         "kg m^2 break the triangle inequality I1 + I2 >= I3")
+    return notes
+
+
 def urdf_model(urdf: str | Path | None = None, *, name: str | None = None,
                joints: list[str] | tuple[str, ...] | None = None,
                end_effector: str | None = None,
@@ -351,6 +435,8 @@ def urdf_model(urdf: str | Path | None = None, *, name: str | None = None,
         said = first_error_line(console[0] if console else "")
         raise ScenarioError(f"invalid URDF {path.name}: {first}" + (f" ({said})" if said else ""),
                             field=ufield) from None
+    for note in check_inertias(path, ufield):
+        warnings.warn(note, PhysicsWarning, stacklevel=2)
     names = [full.names[j] for j in range(1, full.njoints)]
     if joints is None:
         joints = tuple(names)

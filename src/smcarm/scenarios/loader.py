@@ -226,17 +226,28 @@ def _robot(tab: _Table, base: Path | None = None):
 
 
 def _urdf_robot(tab: _Table, base: Path | None):
-    from ..models.urdf import shipped_urdf, urdf_model
+    from ..models.urdf import SHIPPED_PREFIX, shipped_urdf, shipped_urdfs, urdf_model
 
     if tab.has("model"):
         raise tab.err("model", "give 'model' (closed form) or 'name'/'urdf', not both")
     name = tab.string("name") if tab.has("name") else None
     urdf = None
     if tab.has("urdf"):
-        u = Path(tab.string("urdf"))
-        cands = [u] if u.is_absolute() else [p for p in (base / u if base else None,
-                                                         shipped_urdf(str(u))) if p]
-        urdf = next((c for c in cands if c.is_file()), cands[0])
+        # a shipped file only when asked for by name: a missing file of the user's is an error,
+        # never silently replaced by smcarm's file of the same name
+        given = tab.string("urdf")
+        if given.startswith(SHIPPED_PREFIX):
+            urdf = shipped_urdf(given[len(SHIPPED_PREFIX):])
+            if not urdf.is_file():
+                raise tab.err("urdf", f"smcarm ships no URDF {given[len(SHIPPED_PREFIX):]!r}; "
+                                      f"shipped: {shipped_urdfs()}")
+        else:
+            u = Path(given)
+            urdf = u if u.is_absolute() or base is None else base / u
+            if not urdf.is_file():
+                hint = (f" (smcarm ships one of that name: write urdf = "
+                        f"\"{SHIPPED_PREFIX}{u.name}\")" if shipped_urdf(u.name).is_file() else "")
+                raise tab.err("urdf", f"URDF file not found: {urdf}{hint}")
     joints = _strings(tab, "joints")
     ee = tab.string("end_effector") if tab.has("end_effector") else None
     gravity = tab.vector("gravity", 3, scalar_ok=False) if tab.has("gravity") else None

@@ -134,7 +134,8 @@ def _robot(model) -> dict:
     from ..models.planar2r import PARAM_NAMES
 
     try:
-        from ..models.urdf import BUILTIN, info, resolve_spec_path
+        from ..models.urdf import (
+            BUILTIN, SHIPPED_PREFIX, info, resolve_spec_path, shipped_urdf)
     except ImportError:  # pragma: no cover - the module imports Pinocchio lazily
         info = None
     ui = info(model) if info is not None else None
@@ -147,6 +148,8 @@ def _robot(model) -> dict:
     spec = BUILTIN.get(model.name)
     if spec is not None and resolve_spec_path(spec).resolve() == ui.path.resolve():
         out["name"] = spec.name  # portable: the file is found again on another machine
+    elif ui.path.resolve() == shipped_urdf(ui.path.name).resolve():
+        out["urdf"] = SHIPPED_PREFIX + ui.path.name  # shipped: portable, found by name
     else:
         out["urdf"] = str(ui.path.resolve())
     out["joints"] = list(model.joint_names)
