@@ -134,8 +134,7 @@ def _robot(model) -> dict:
     from ..models.planar2r import PARAM_NAMES
 
     try:
-        from ..models.urdf import (
-            BUILTIN, SHIPPED_PREFIX, info, resolve_spec_path, shipped_urdf)
+        from ..models.urdf import BUILTIN, SHIPPED_PREFIX, info, resolve_spec_path, shipped_urdf
     except ImportError:  # pragma: no cover - the module imports Pinocchio lazily
         info = None
     ui = info(model) if info is not None else None
