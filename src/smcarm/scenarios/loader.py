@@ -11,7 +11,6 @@ from __future__ import annotations
 import math
 import os
 import re
-import stat
 import tomllib
 from dataclasses import replace
 from importlib import resources
@@ -19,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._files import read_regular
 from ..controllers import OBSERVERS, get_law, with_observer
 from ..deployment import ACCELERATION_MODES, ANTI_WINDUP_MODES, Deployment
 from ..errors import ScenarioError, show, suggest
@@ -121,34 +121,8 @@ MAX_INT = 1 << 63
 
 def _read_bytes(path: Path, label: str) -> bytes:
     """A regular file's bytes, at most ``MAX_FILE_BYTES`` (FIFOs and devices are refused before
-    they are opened, so nothing blocks or streams forever)."""
-    try:
-        st = os.stat(path)
-    except FileNotFoundError:
-        raise ScenarioError("file not found", label) from None
-    except OSError as err:
-        raise ScenarioError(f"cannot read file ({err.strerror or err})", label) from None
-    if stat.S_ISDIR(st.st_mode):
-        raise ScenarioError("is a directory, expected a scenario file (TOML)", label)
-    if not stat.S_ISREG(st.st_mode):
-        raise ScenarioError("not a regular file (a device, FIFO or socket); expected a scenario "
-                            "file (TOML)", label)
-    if st.st_size > MAX_FILE_BYTES:
-        raise ScenarioError(f"file is {st.st_size} bytes; scenario files are limited to "
-                            f"{MAX_FILE_BYTES} bytes (1 MiB)", label)
-    try:
-        # O_NONBLOCK: should the path be swapped for a FIFO after the stat, open does not hang
-        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
-        with os.fdopen(fd, "rb") as fh:
-            if not stat.S_ISREG(os.fstat(fh.fileno()).st_mode):
-                raise ScenarioError("not a regular file; expected a scenario file (TOML)", label)
-            data = fh.read(MAX_FILE_BYTES + 1)
-    except OSError as err:
-        raise ScenarioError(f"cannot read file ({err.strerror or err})", label) from None
-    if len(data) > MAX_FILE_BYTES:
-        raise ScenarioError(f"file is over {MAX_FILE_BYTES} bytes (1 MiB), the limit of "
-                            "scenario files", label)
-    return data
+    they are read, so nothing blocks or streams forever)."""
+    return read_regular(path, MAX_FILE_BYTES, "a scenario file (TOML)", ScenarioError, label)
 
 
 # Strings and comments (skipped), the characters that end a key, and dots.
@@ -252,17 +226,28 @@ def _robot(tab: _Table, base: Path | None = None):
 
 
 def _urdf_robot(tab: _Table, base: Path | None):
-    from ..models.urdf import shipped_urdf, urdf_model
+    from ..models.urdf import SHIPPED_PREFIX, shipped_urdf, shipped_urdfs, urdf_model
 
     if tab.has("model"):
         raise tab.err("model", "give 'model' (closed form) or 'name'/'urdf', not both")
     name = tab.string("name") if tab.has("name") else None
     urdf = None
     if tab.has("urdf"):
-        u = Path(tab.string("urdf"))
-        cands = [u] if u.is_absolute() else [p for p in (base / u if base else None,
-                                                         shipped_urdf(str(u))) if p]
-        urdf = next((c for c in cands if c.is_file()), cands[0])
+        # a shipped file only when asked for by name: a missing file of the user's is an error,
+        # never silently replaced by smcarm's file of the same name
+        given = tab.string("urdf")
+        if given.startswith(SHIPPED_PREFIX):
+            urdf = shipped_urdf(given[len(SHIPPED_PREFIX):])
+            if not urdf.is_file():
+                raise tab.err("urdf", f"smcarm ships no URDF {given[len(SHIPPED_PREFIX):]!r}; "
+                                      f"shipped: {shipped_urdfs()}")
+        else:
+            u = Path(given)
+            urdf = u if u.is_absolute() or base is None else base / u
+            if not urdf.is_file():
+                hint = (f" (smcarm ships one of that name: write urdf = "
+                        f"\"{SHIPPED_PREFIX}{u.name}\")" if shipped_urdf(u.name).is_file() else "")
+                raise tab.err("urdf", f"URDF file not found: {urdf}{hint}")
     joints = _strings(tab, "joints")
     ee = tab.string("end_effector") if tab.has("end_effector") else None
     gravity = tab.vector("gravity", 3, scalar_ok=False) if tab.has("gravity") else None
