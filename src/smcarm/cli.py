@@ -99,6 +99,10 @@ def _parser() -> argparse.ArgumentParser:
              "URDF robots need the extra: pip install 'smcarm[urdf]'.")
     rb.add_argument("--show", metavar="NAME|URDF", help="list one robot's joints (type, "
                     "limits) and frames")
+    ca = add("cache", "show the compile cache: where it is, its size and its entries",
+             "Compiled loops are kept there so that a (robot, law) pair compiles once; "
+             "--clear deletes them (they are rebuilt when next needed)")
+    ca.add_argument("--clear", action="store_true", help="delete every compiled entry")
     return p
 
 
@@ -211,6 +215,25 @@ def _check_args(args) -> None:
             raise ScenarioError(f"--chunk: expected 1 to {MAX_RUNS}, got {args.chunk}")
         if args.scheduler is not None:
             _check_scheduler(args.scheduler)
+
+
+def _cache_command(clear: bool) -> int:
+    """``smcarm cache [--clear]``."""
+    from .engine.cache import cache_dir, cache_entries, clear_cache
+
+    d = cache_dir()
+    if clear:
+        n, freed = clear_cache()
+        print(f"cleared {n} compiled modules ({freed / 1e6:.1f} MB) from {d}")
+        return 0
+    entries = cache_entries()
+    total = sum(e["bytes"] for e in entries)
+    print(f"compile cache: {d}  ({len(entries)} modules, {total / 1e6:.1f} MB; "
+          "set SMCARM_CACHE_DIR to move it; smcarm cache --clear empties it)")
+    for e in entries:
+        print(f"  {e['name']}  {e['kind']:8s} {len(e['files']):3d} files "
+              f"{e['bytes'] / 1e3:9.1f} kB")
+    return 0
 
 
 def _select(scenarios: list, keys: list[str] | None, source: str) -> list:
@@ -330,6 +353,8 @@ def _dispatch(args) -> int:
             print(f"wrote {args.out}/metrics.csv, report.md, timeseries/, figures, run.json, "
                   "scenario.toml")
         return _report_diverged([comp])
+    if args.command == "cache":
+        return _cache_command(args.clear)
     if args.command == "scenarios":
         from .scenarios import shipped_names, shipped_path
 

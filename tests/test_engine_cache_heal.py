@@ -1,0 +1,164 @@
+"""A compile cache that heals: every kind of damaged entry is detected, rebuilt and announced in
+one notice line; a cache that cannot be written falls back to compiling in memory.
+
+Each case runs in fresh processes (Numba reads its disk cache only when a process first calls a
+function), on a tiny generated module so that a rebuild costs a fraction of a second; one case
+runs the real closed loop.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+SRC = Path(__file__).resolve().parents[1] / "src"
+
+# The module a process imports through import_generated and calls through call_generated; the
+# answer is checked against plain Python arithmetic.
+PROBE = textwrap.dedent('''
+    import sys
+    from smcarm.engine import cache
+
+    SOURCE = """from numba import njit
+
+    jit = njit(cache=True)
+
+
+    @jit
+    def f(x):
+        return 3.0 * x + 1.0
+
+
+    @jit
+    def g(x):
+        return x * x
+    """
+    name = "smcarm_loop_healtest0000000000000"
+    y = cache.call_generated(lambda: cache.import_generated(name, SOURCE), "f", 2.0)
+    z = cache.call_generated(lambda: cache.import_generated(name, SOURCE), "g", 3.0)
+    assert (y, z) == (3.0 * 2.0 + 1.0, 9.0), (y, z)
+    print("ok", y, z)
+''')
+
+
+def _run(cache: Path, code: str = PROBE) -> subprocess.CompletedProcess:
+    env = {**os.environ, "SMCARM_CACHE_DIR": str(cache), "PYTHONPATH": str(SRC)}
+    env.pop("NUMBA_CACHE_DIR", None)
+    return subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                          text=True, timeout=300)
+
+
+@pytest.fixture(scope="module")
+def pristine(tmp_path_factory) -> Path:
+    """A cache holding the probe's compiled entries and their recorded checksums."""
+    d = tmp_path_factory.mktemp("pristine")
+    first = _run(d)
+    assert first.returncode == 0 and first.stdout.startswith("ok"), first.stderr
+    again = _run(d)  # loads from the disk cache, no notice
+    assert again.returncode == 0 and again.stderr == "", again.stderr
+    names = sorted(p.name for p in (d / "__pycache__").iterdir())
+    assert any(n.endswith(".nbc") for n in names) and any(n.endswith(".sums.json")
+                                                          for n in names), names
+    return d
+
+
+def _entry(cache: Path, fn: str, suffix: str) -> Path:
+    return next(p for p in (cache / "__pycache__").iterdir()
+                if f".{fn}-" in p.name and p.name.endswith(suffix))
+
+
+def _flip_keep_mtime(p: Path) -> None:
+    """A bit flip that leaves size and mtime alone (bit rot): Numba itself cannot see it."""
+    st = p.stat()
+    b = bytearray(p.read_bytes())
+    b[len(b) // 2] ^= 0x10
+    p.write_bytes(bytes(b))
+    os.utime(p, ns=(st.st_atime_ns, st.st_mtime_ns))
+
+
+DAMAGE = {
+    "garbage module": lambda d: next(d.glob("smcarm_loop_*.py")).write_text("garbage(\n"),
+    "empty module": lambda d: next(d.glob("smcarm_loop_*.py")).write_text(""),
+    "random index": lambda d: _entry(d, "f", ".nbi").write_bytes(os.urandom(300)),
+    "truncated data": lambda d: os.truncate(_entry(d, "f", ".nbc"), 100),
+    "flipped data": lambda d: _flip_keep_mtime(_entry(d, "f", ".nbc")),
+}
+
+
+@pytest.mark.parametrize("case", sorted(DAMAGE))
+def test_damaged_entry_is_rebuilt_with_one_notice(pristine, tmp_path, case):
+    d = tmp_path / "cache"
+    shutil.copytree(pristine, d)
+    DAMAGE[case](d)
+    healed = _run(d)
+    assert healed.returncode == 0 and healed.stdout.startswith("ok"), healed.stderr
+    notes = healed.stderr.strip().splitlines()
+    assert len(notes) == 1 and notes[0].startswith("smcarm: notice: rebuilt damaged "
+                                                   "compile-cache entries"), notes
+    assert str(d) in notes[0]
+    after = _run(d)  # healed for good: the next process loads quietly
+    assert after.returncode == 0 and after.stderr == "", after.stderr
+
+
+def test_unwritable_cache_compiles_in_memory(tmp_path):
+    """A full disk while Numba saves (simulated: root ignores permissions) ends in one notice
+    and a correct answer, and nothing is left half-written."""
+    code = textwrap.dedent('''
+        import errno
+        from numba.core import caching
+
+        def full(*a, **k):
+            raise OSError(errno.ENOSPC, "No space left on device")
+        caching.IndexDataCacheFile.save = full
+    ''') + PROBE
+    out = _run(tmp_path / "cache", code)
+    assert out.returncode == 0 and out.stdout.startswith("ok"), out.stderr
+    notes = out.stderr.strip().splitlines()
+    assert len(notes) == 1 and "cannot be written (No space left on device)" in notes[0]
+    assert "compiling in memory" in notes[0]
+
+
+def test_closed_loop_heals_a_truncated_entry(tmp_path):
+    """The real engine: a truncated compiled loop is rebuilt, and the run equals the run made
+    before the damage (bit for bit)."""
+    code = ("import smcarm, numpy as np\n"
+            "r = smcarm.simulate(smcarm.paper_scenario(1, 'ctc').with_sim(t_end=2.0))\n"
+            "print(repr(float(np.abs(r.tau).sum())))\n")
+    d = tmp_path / "cache"
+    first = _run(d, code)
+    assert first.returncode == 0, first.stderr
+    loop = next(p for p in (d / "__pycache__").iterdir()
+                if ".loop-" in p.name and p.name.endswith(".nbc"))
+    os.truncate(loop, 64)
+    healed = _run(d, code)
+    assert healed.returncode == 0, healed.stderr
+    assert healed.stdout == first.stdout
+    notes = healed.stderr.strip().splitlines()
+    assert len(notes) == 1 and "rebuilt damaged compile-cache entries" in notes[0], notes
+
+
+def test_cache_command_lists_and_clears_only_its_own_files(pristine, tmp_path):
+    d = tmp_path / "cache"
+    shutil.copytree(pristine, d)
+    (d / "notes.txt").write_text("mine")
+    (d / "__pycache__" / "other.cpython-311.pyc").write_bytes(b"not smcarm's")
+    code = "import sys; from smcarm.cli import main; sys.exit(main(sys.argv[1:]))"
+    env = {**os.environ, "SMCARM_CACHE_DIR": str(d), "PYTHONPATH": str(SRC)}
+    env.pop("NUMBA_CACHE_DIR", None)
+    show = subprocess.run([sys.executable, "-c", code, "cache"], env=env,
+                          capture_output=True, text=True, timeout=120)
+    assert show.returncode == 0, show.stderr
+    assert f"compile cache: {d}" in show.stdout and "1 modules" in show.stdout
+    assert "smcarm_loop_healtest" in show.stdout
+    clear = subprocess.run([sys.executable, "-c", code, "cache", "--clear"], env=env,
+                           capture_output=True, text=True, timeout=120)
+    assert clear.returncode == 0 and "cleared 1 compiled modules" in clear.stdout
+    left = sorted(p.name for p in d.rglob("*") if p.is_file())
+    assert left == ["notes.txt", "other.cpython-311.pyc"]
+    assert (d / "notes.txt").read_text() == "mine"
