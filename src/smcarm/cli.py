@@ -93,8 +93,12 @@ def _parser() -> argparse.ArgumentParser:
     _tune_parsers(sub)
     add("scenarios", "list the scenario files shipped with smcarm",
         "Any of these names can be given to run and montecarlo instead of a file.")
-    add("controllers", "list the control laws and their gains",
-        "Every gain with its meaning, unit, allowed range and default.")
+    c = add("controllers", "list the control laws and their gains",
+            "Every gain with its meaning, unit, allowed range and default. --check compiles a "
+            "law with bounds checking and runs it on random states of every shipped robot "
+            "size (out-of-bounds access, unwritten outputs, allocations per call)")
+    c.add_argument("name", nargs="?", help="one law (default: all)")
+    c.add_argument("--check", action="store_true", help="check the law's kernels (needs NAME)")
     rb = add("robots", "list the built-in robots and their joint counts",
              "URDF robots need the extra: pip install 'smcarm[urdf]'.")
     rb.add_argument("--show", metavar="NAME|URDF", help="list one robot's joints (type, "
@@ -362,17 +366,27 @@ def _dispatch(args) -> int:
             print(f"{name:24s} {shipped_path(name)}")
         return 0
     if args.command == "controllers":
-        from .controllers import REGISTRY
+        from .controllers import REGISTRY, get_law
 
+        if args.check:
+            from .controllers.check import check_law
+
+            if not args.name:
+                raise ScenarioError("controllers --check: name the law to check, e.g. "
+                                    "smcarm controllers --check mylaw")
+            report = check_law(get_law(args.name, field="controllers").key)
+            print("\n".join(report.lines()))
+            return 0 if report.ok else EXIT_DIVERGED
+        laws = [get_law(args.name, field="controllers")] if args.name else REGISTRY.values()
         print(f"  {'gain':9s} {'unit':16s} {'range':10s} {'default':15s} meaning")
-        for law in REGISTRY.values():
+        for law in laws:
             print(f"{law.key} ({law.label}, {law.equations}) [{law.origin}]:")
             for p in law.params:
                 default = "required" if p.default is None else f"default {p.default:g}"
                 meaning = re.sub(r"\s*\[[^\]]*\]$", "", p.doc)  # the unit has its own column
                 print(f"  {p.name:9s} {p.unit or '-':16s} {p.describe_range():10s} "
                       f"{default:15s} {meaning}")
-        for name, why in REGISTRY.failures.items():
+        for name, why in REGISTRY.failures.items() if not args.name else ():
             print(f"{name} (failed to load): {why}")
         print("Each gain is a number (all joints) or a list with one value per joint.")
         return 0

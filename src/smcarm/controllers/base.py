@@ -39,6 +39,7 @@ No robot class, no file, no global: the same law runs in a simulation, a batch a
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
@@ -80,6 +81,13 @@ class Param:
     tune: tuple[float, float] | None = None
     log: bool = True
     unit: str = ""
+
+    def __post_init__(self):
+        # a unit written the old way, in brackets at the end of ``doc``, is the unit
+        if not self.unit:
+            m = re.search(r"\s*\[([^\]]+)\]\s*$", self.doc)
+            if m:
+                object.__setattr__(self, "unit", m.group(1).strip())
 
     def describe_range(self) -> str:
         left = "[" if self.lo_closed else "("
