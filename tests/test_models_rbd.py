@@ -2,12 +2,21 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+import textwrap
+
 import numpy as np
 import pytest
 
 pin = pytest.importorskip("pinocchio")
 from smcarm.models import rbd  # noqa: E402
-from smcarm.models.urdf import info, scale_links, urdf_model  # noqa: E402
+from smcarm.models.urdf import (  # noqa: E402
+    example_robot_data_dir,
+    info,
+    scale_links,
+    urdf_model,
+)
 
 ROBOTS = ("planar2r-urdf", "ur5", "panda", "kinova")
 
@@ -33,7 +42,7 @@ def _reference(model, data, q, dq):
 
 def _compiled(p, q, dq):
     n = len(q)
-    M, b = np.empty((n, n)), np.empty(n)
+    M, b = np.full((n, n), np.nan), np.full(n, np.nan)  # every entry must be written
     rbd.mass_matrix(q, p, M)
     rbd.bias(q, dq, p, b)
     return M, b
@@ -46,6 +55,7 @@ def _assert_matches(model, p, rng, states=25, spread=3.0):
         q, dq = rng.uniform(-spread, spread, n), rng.uniform(-spread, spread, n)
         M, b = _compiled(p, q, dq)
         Mr, br = _reference(model, data, q, dq)
+        assert np.all(np.isfinite(M)) and np.all(np.isfinite(b))
         assert np.abs(M - Mr).max() <= 1e-12 * np.linalg.norm(Mr)
         assert np.abs(b - br).max() <= 1e-12 * max(np.linalg.norm(br), 1.0)
         np.testing.assert_array_equal(M, M.T)
@@ -147,3 +157,110 @@ def test_per_link_scaling_equals_pinocchio(rng):
     M0, _ = _compiled(m.params, np.zeros(7), np.zeros(7))
     M1, _ = _compiled(scaled.params, np.zeros(7), np.zeros(7))
     assert not np.allclose(M0, M1)
+
+
+# ---- branched trees from example-robot-data: every entry of M is written ---------------------
+
+#: Branched robots of example-robot-data (its wheel's URDF files, read offline; no meshes): the
+#: Allegro hand (four fingers on the palm) and Baxter (head and two arms on the torso, each arm
+#: ending in a two-finger gripper).
+BRANCHED = {"allegro": "allegro_hand_description/urdf/allegro_right_hand.urdf",
+            "baxter": "baxter_description/urdf/baxter.urdf"}
+
+
+def _erd(name):
+    return urdf_model(urdf=example_robot_data_dir() / BRANCHED[name])
+
+
+@pytest.mark.parametrize("name", sorted(BRANCHED))
+def test_branched_robots_equal_pinocchio(name, rng):
+    """On the Allegro hand (16 joints, 4 chains) and Baxter (19 joints, 3 chains, branching
+    again at each gripper), M written into a NaN-filled buffer has every entry, the entries
+    between bodies on different branches zero, and M and C q̇ + G equal pin.crba (upper
+    triangle mirrored) and pin.nonLinearEffects to 1e-12 at random states."""
+    m = _erd(name)
+    pm = info(m).backend.model
+    parents = [pm.parents[j] for j in range(1, pm.njoints)]
+    assert parents.count(0) >= 3                   # several chains hang from the base
+    _assert_matches(pm, m.params, rng, states=15)
+    M, _ = _compiled(m.params, rng.uniform(-1, 1, m.n), np.zeros(m.n))
+
+    def chain(j):                                  # j and its ancestors (Pinocchio numbering)
+        out = set()
+        while j > 0:
+            out.add(j)
+            j = pm.parents[j]
+        return out
+
+    apart = [(i, j) for i in range(m.n) for j in range(m.n)
+             if i + 1 not in chain(j + 1) and j + 1 not in chain(i + 1)]
+    assert len(apart) > m.n                        # many pairs on different branches
+    assert all(M[i, j] == 0.0 for i, j in apart)
+
+
+def test_kernels_overwrite_stale_buffers(rng):
+    """A buffer holding an earlier matrix (as the loop's reused buffers do) is overwritten
+    entirely: the random branched tree's M equals Pinocchio after a call into garbage."""
+    model = _random_tree(rng)
+    p = rbd.pack(model)
+    q, dq = rng.uniform(-2, 2, 11), rng.uniform(-2, 2, 11)
+    M = rng.normal(size=(11, 11)) * 1e3
+    b = rng.normal(size=11) * 1e3
+    rbd.mass_matrix(q, p, M)
+    rbd.bias(q, dq, p, b)
+    Mr, br = _reference(model, model.createData(), q, dq)
+    assert np.abs(M - Mr).max() <= 1e-12 * np.linalg.norm(Mr)
+    assert np.abs(b - br).max() <= 1e-12 * max(np.linalg.norm(br), 1.0)
+
+
+def test_ctc_closed_loop_on_the_allegro_hand():
+    """A CTC with the exact model on the Allegro hand: the error obeys ë + kd ė + kp e = 0, so
+    from e(0) = 0, ė(0) = −A ω it is e(t) = −A ω t exp(−ω0 t) (critically damped, kp = ω0²,
+    kd = 2 ω0). The simulated error equals that closed form to 1e-10 rad over 1 s (with M's
+    cross-branch entries left as the buffers held them, the run diverged at t = 0)."""
+    import smcarm
+    from smcarm.scenarios.loader import scenarios_from_dict
+
+    n, amp, w0 = 16, 0.2, 20.0
+    offset = [0.0, 0.7, 0.8, 0.7, 0.8, 0.5, 0.7, 0.8, 0.0, 0.7, 0.8, 0.7, 0.0, 0.7, 0.8, 0.7]
+    doc = {"robot": {"urdf": str(example_robot_data_dir() / BRANCHED["allegro"])},
+           "reference": {"type": "joint_sine", "offset": offset,
+                         "sine": [{"amplitude": [amp] * n, "frequency": [1.0] * n}]},
+           "simulation": {"t_end": 1.0, "dt": 1e-3},
+           "controllers": {"ctc": {"kp": w0 ** 2, "kd": 2 * w0}}}
+    (sc,) = scenarios_from_dict(doc)
+    # freed blocks of the loop's buffer sizes, full of 1e30: the loop's np.empty buffers then
+    # start with garbage (a fresh process hands out zeroed pages, which hid the fault)
+    junk = [np.full(k, 1e30) for k in range(200, 400)]
+    del junk
+    r = smcarm.simulate(sc)
+    assert r.status == "ok"
+    omega = 1.0                                    # joint_sine frequencies are in rad/s
+    closed_form = -amp * omega * r.t * np.exp(-w0 * r.t)
+    assert np.abs((r.q - r.q_ref) - closed_form[:, None]).max() < 1e-10
+
+
+def test_wrong_length_is_refused_not_walked():
+    """A 3-vector on the 6-joint UR5 raises ValueError from the compiled kernels (before, the
+    CRBA's parent walk read parents from the wrong entries and never ended). Run in a child
+    process with a timeout, so that a hang fails the test instead of stopping the suite."""
+    code = textwrap.dedent("""
+        import numpy as np
+        from smcarm.models import rbd
+        from smcarm.models.urdf import urdf_model
+        p = urdf_model(name="ur5").params
+        calls = {"mass_matrix": lambda q: rbd.mass_matrix(q, p, np.empty((len(q), len(q)))),
+                 "bias": lambda q: rbd.bias(q, q, p, np.empty(len(q)))}
+        for name, f in calls.items():
+            for k in (1, 3, 5, 7):
+                try:
+                    f(np.full(k, 0.3))
+                except ValueError as err:
+                    assert "model's n" in str(err), err
+                else:
+                    raise SystemExit(f"{name} accepted {k} entries")
+        print("refused")
+    """)
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=120)
+    assert p.returncode == 0 and p.stdout.strip() == "refused", p.stderr[-2000:]

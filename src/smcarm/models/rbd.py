@@ -253,11 +253,30 @@ def _motion_subspace(p, o):
 
 # ---- the two kernels --------------------------------------------------------------------------
 
+@inline_kernel
+def _check_sizes(nb, q, dq, out):
+    """Refuse arrays whose length is not the model's ``nb`` (``p[0]``): every offset into ``p``
+    and every parent index derives from ``nb``, so a wrong length would walk the wrong entries
+    (a parent walk that never ends, reads and writes out of bounds)."""
+    if q.shape[0] != nb or dq.shape[0] != nb or out.shape[0] != nb:
+        raise ValueError("rbd kernel: q, dq and out must have the model's n entries")
+
+
 @kernel
 def mass_matrix(q, p, out):
-    """Joint-space inertia ``H(q)`` by the composite-rigid-body algorithm (Table 6.2)."""
-    nb = q.shape[0]
+    """Joint-space inertia ``H(q)`` by the composite-rigid-body algorithm (Table 6.2).
+
+    Every entry of ``out`` is written: the CRBA reaches only the pairs of bodies on one path to
+    the base, and the others (bodies on different branches) are zero.
+    """
+    nb = int(p[0])
+    _check_sizes(nb, q, q, out)
+    if out.shape[1] != nb:
+        raise ValueError("rbd kernel: q, dq and out must have the model's n entries")
     s = 4 + N_DYN * nb
+    for i in range(nb):
+        for j in range(nb):
+            out[i, j] = 0.0
     W = np.empty((nb, _WIDTH))
     _transforms(q, p, W)
     _body_inertias(p, nb, W)                                # I_i^c = I_i
@@ -276,7 +295,7 @@ def mass_matrix(q, p, out):
             out[i, j] = Hij                                 # H_ij = F · S_j
             out[j, i] = Hij
             lam = int(p[oj])
-            if lam < 0:
+            if lam < 0 or lam >= j:     # the base; a parent is numbered below its child
                 break
             F = _force_back(W, j, F[0], F[1], F[2], F[3], F[4], F[5])   # F = X_jᵀ F
             j = lam
@@ -285,8 +304,9 @@ def mass_matrix(q, p, out):
 @kernel
 def bias(q, dq, p, out):
     """``C(q, q̇) q̇ + G(q)`` by the recursive Newton–Euler algorithm with ``q̈ = 0``
-    (Table 5.1)."""
-    nb = q.shape[0]
+    (Table 5.1). Every entry of ``out`` is written."""
+    nb = int(p[0])
+    _check_sizes(nb, q, dq, out)
     g = 1 + N_DYN * nb
     s = g + 3
     W = np.empty((nb + 1, _WIDTH))   # row nb: the base, at rest, accelerating at a_0 = −a_g
