@@ -91,6 +91,9 @@ def pack(model) -> np.ndarray:
     bad = [model.names[j] for j in range(1, model.njoints) if joint_kind(model.joints[j]) is None]
     if bad:
         raise ValueError(f"unsupported joints {bad}")
+    if any(not model.parents[j] < j for j in range(1, model.njoints)):
+        # the kernels' sweeps need every parent numbered below its child (Pinocchio's order)
+        raise ValueError("every joint's parent must be numbered below it")
     i0, g, s = layout(nb)
     p = np.zeros(s + N_JOINT * nb)
     p[0] = nb
