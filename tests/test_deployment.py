@@ -90,8 +90,105 @@ def test_actuate_saturation_rate_and_delay():
     for k, c in enumerate(([5.0, 5.0], [5.0, -5.0], [-50.0, 0.5], [0.0, 0.0])):
         actuate(np.array(c), pend, tau, lim, k == 0, dep_i, dep_f)
         applied.append(tau.copy())
-    # k=0: no previous command, applied as is (clipped); then the previous sample's command
-    np.testing.assert_allclose(applied, [[5, 1], [5, 1], [5, -1], [4, 0.5]])
+    # k=0: no previous command, so u_0 itself (clipped), from the actuator at rest: joint 1 moves
+    # 1 N m per sample towards 5 (then towards -10, the clipped -50); joint 2 is limited to 1 N m
+    # in size only, and gets the previous sample's command from k=1 on
+    np.testing.assert_allclose(applied, [[1, 1], [2, 1], [3, -1], [2, 0.5]])
+
+
+def _steps_within_rate(tau, rate_per_sample):
+    """Every change of the applied torque, the first one from the actuator at rest included."""
+    steps = np.abs(np.diff(np.vstack([np.zeros(tau.shape[1]), tau]), axis=0))
+    return bool(np.all(steps <= rate_per_sample * (1 + 1e-12)))
+
+
+def test_rate_limit_holds_from_the_first_sample(case1_scenarios):
+    """CTC on case 1 asks ~80 N m at t = 0; under a 1000 N m/s limit at 1 kHz the applied torque
+    ramps from 0 (the actuator at rest) by at most 1 N m per sample, t = 0 included, in the
+    simulator and in Controller.update alike (they share `actuate`)."""
+    sc = case1_scenarios["ctc"].with_sim(t_end=0.3, dt=1e-3, control_period=1e-3)
+    sc = sc.with_deployment(torque_rate_limit=1000.0)
+    r = smcarm.simulate(sc)
+    assert np.abs(r.tau[0]).max() <= 1.0 + 1e-12
+    assert _steps_within_rate(r.tau, 1.0)
+    assert np.abs(r.tau[100:, 0]).max() > 30.0          # it does get there
+    ctrl = smcarm.Controller.from_scenario(sc)
+    ctrl.reset(r.q[0])
+    first = ctrl.update(0.0, r.q[0], r.dq[0], r.q_ref[0], r.dq_ref[0], r.ddq_ref[0])
+    np.testing.assert_array_equal(first, r.tau[0])
+    assert np.abs(first).max() <= 1.0 + 1e-12
+
+
+# ---- velocity from the differenced position --------------------------------------------------
+
+def _differenced(qm, P, cutoff_hz):
+    """Independent reference: NumPy's difference through SciPy's first-order filter, 0 first."""
+    from scipy.signal import lfilter
+
+    raw = np.vstack([np.zeros(qm.shape[1]), np.diff(qm, axis=0) / P])
+    if cutoff_hz == 0:
+        return raw
+    a = P / (P + 1.0 / (2 * np.pi * cutoff_hz))
+    return lfilter([a], [1.0, -(1.0 - a)], raw, axis=0)
+
+
+@pytest.mark.parametrize("cutoff", [0.0, 100.0])
+def test_difference_velocity_on_a_known_signal(cutoff):
+    """q(t) = sin 3t + 0.2 t through a 17-bit encoder with noise, sampled at 1 kHz: the kernel's
+    velocity equals np.diff / P (filtered by scipy.signal.lfilter for a cut-off) to 1e-12, and
+    the sensor mode leaves q̇ + noise untouched."""
+    from smcarm.deployment import difference_velocity
+
+    P, N = 1e-3, 2001
+    t = np.arange(N) * P
+    q = np.stack([np.sin(3 * t) + 0.2 * t, -0.5 * np.sin(3 * t)], axis=1)
+    dq = np.stack([3 * np.cos(3 * t) + 0.2, -1.5 * np.cos(3 * t)], axis=1)
+    out = {}
+    for mode in ("difference", "sensor"):
+        dep = Deployment(counts_per_rev=2 ** 17, noise_q=1e-5, velocity=mode,
+                         velocity_cutoff_hz=cutoff, noise_dq=0.0 if mode == "difference" else 1e-3,
+                         seed=3)
+        dep_i, dep_f = dep.pack(2, P)
+        noise = dep.noise(2, N)
+        qm, dqm = np.empty((N, 2)), np.empty((N, 2))
+        vel = np.full((2, 2), np.nan)                     # the first sample must set it
+        for k in range(N):
+            measure(q[k], dq[k], noise, k, dep_f, qm[k], dqm[k])
+            difference_velocity(qm[k], dqm[k], vel, k == 0, P, dep_i, dep_f)
+        out[mode] = (qm, dqm, noise)
+    qm, dqm, _ = out["difference"]
+    d = 2 * np.pi / 2 ** 17
+    assert np.all(np.abs(qm - q) < d / 2 + 6e-5)          # quantum plus noise
+    ref = _differenced(qm, P, cutoff)
+    assert np.abs(dqm - ref).max() <= 1e-12 * np.abs(ref).max()
+    if cutoff == 0:                                        # 0.0479 rad/s per count at 1 kHz
+        assert np.abs(dqm - dq)[1:].max() > 0.02
+    qs, dqs, noise = out["sensor"]
+    np.testing.assert_array_equal(dqs, dq + noise[:, 1])
+
+
+@pytest.mark.parametrize("velocity", ["difference", "sensor"])
+def test_closed_loop_uses_the_configured_velocity(case1_scenarios, velocity):
+    """In the simulator's loop, CTC's recorded torque equals Eq. (42) evaluated in NumPy at the
+    measured state rebuilt from the recorded q and q̇: the encoder and noise on q, and q̇ either
+    the sensor's (q̇ + noise) or the difference of the measured position (filtered, 50 Hz)."""
+    sc = case1_scenarios["ctc"].with_sim(t_end=0.3, dt=1e-3, control_period=1e-3)
+    sc = sc.with_deployment(counts_per_rev=2 ** 17, noise_q=1e-5, velocity=velocity,
+                            noise_dq=0.0 if velocity == "difference" else 1e-3,
+                            velocity_cutoff_hz=50.0, seed=7)
+    r = smcarm.simulate(sc)
+    dep = sc.deployment
+    noise = dep.noise(2, len(r.t))
+    d = 2 * np.pi / dep.counts_per_rev
+    qm = d * np.floor(r.q / d + 0.5) + noise[:, 0]
+    dqm = _differenced(qm, 1e-3, 50.0) if velocity == "difference" else r.dq + noise[:, 1]
+    kp = np.broadcast_to(np.asarray(sc.gains_input["kp"], float), (2,))
+    kd = np.broadcast_to(np.asarray(sc.gains_input["kd"], float), (2,))
+    model = sc.nominal
+    tau = np.array([model.mass_matrix(qm[k]) @ (r.ddq_ref[k] - kp * (qm[k] - r.q_ref[k])
+                                                 - kd * (dqm[k] - r.dq_ref[k]))
+                    + model.bias(qm[k], dqm[k]) for k in range(len(r.t))])
+    assert np.abs(r.tau - tau).max() <= 1e-9 * np.abs(tau).max()
 
 
 # ---- the closed loop -------------------------------------------------------------------------
@@ -184,6 +281,10 @@ xi3 = 40
     ("torque_limit = 0", "deployment.torque_limit"),
     ("bogus = 1", "deployment.bogus"),
     ('anti_windup = "maybe"', "deployment.anti_windup"),
+    ('velocity = "encoder"', "deployment.velocity"),
+    ("velocity_cutoff_hz = -1", "deployment.velocity_cutoff_hz"),
+    ('velocity = "difference"\nnoise_dq = 1e-3', "deployment.noise_dq"),
+    ("seed = -2", "deployment.seed"),
 ])
 def test_deployment_validation(tmp_path, body, field):
     p = tmp_path / "bad.toml"
@@ -191,6 +292,31 @@ def test_deployment_validation(tmp_path, body, field):
     with pytest.raises(smcarm.ScenarioError) as ei:
         smcarm.load_scenarios(p)
     assert f"field '{field}'" in str(ei.value) and "bad.toml" in str(ei.value)
+
+
+@pytest.mark.parametrize("options,field", [
+    ({"delay_samples": 2}, "deployment.delay_samples"),
+    ({"delay_samples": True}, "deployment.delay_samples"),
+    ({"acceleration": "foo"}, "deployment.acceleration"),
+    ({"velocity": "foo"}, "deployment.velocity"),
+    ({"noise_q": float("nan")}, "deployment.noise_q"),
+    ({"torque_rate_limit": [1.0, 2.0, 3.0]}, "deployment.torque_rate_limit"),
+    ({"cutoff_hz": 0.0}, "deployment.cutoff_hz"),
+    ({"levant_L": [1.0, -1.0]}, "deployment.levant_L"),
+    ({"velocity": "difference", "noise_dq": 1e-3}, "deployment.noise_dq"),
+    ({"bogus": 1}, "deployment.bogus"),
+])
+def test_every_entry_meets_the_same_checks(case1_scenarios, options, field):
+    """Scenario.with_deployment and Deployment itself (what Controller takes) refuse a bad value
+    with one line naming the field: delay 2 no longer runs as delay 1, an unknown mode is no
+    bare KeyError."""
+    sc = case1_scenarios["biftsmc"].with_sim(**SAMPLED)
+    with pytest.raises(smcarm.ScenarioError) as ei:
+        sc.with_deployment(**options)
+    assert f"field '{field}'" in str(ei.value) and "\n" not in str(ei.value)
+    if "bogus" not in options and "torque_rate_limit" not in options:
+        with pytest.raises(smcarm.ScenarioError, match=field):
+            Deployment(**options)
 
 
 def test_deployment_needs_sampled_control(tmp_path):

@@ -5,14 +5,21 @@ and is applied by the simulator's sampled mode (``simulation.control_period > 0`
 instant ``t_k = k P`` (``P`` the control period). Every option is off by default, so a scenario
 without a ``[deployment]`` table runs exactly as before (docs/deployment.md).
 
-Sensors (:func:`measure`)
-    ``q_m = Q(q) + n_q``, ``q̇_m = q̇ + n_q̇`` with ``Q(q) = δ·round(q/δ)``, ``δ = 2π / counts`` the
-    encoder quantum, and ``n_q``, ``n_q̇`` Gaussian (std per joint), pre-generated from the
-    scenario's seed so that a run is deterministic.
+Sensors (:func:`measure`, then :func:`difference_velocity`)
+    ``q_m = Q(q) + n_q`` with ``Q(q) = δ·round(q/δ)``, ``δ = 2π / counts`` the encoder quantum,
+    and ``n_q`` Gaussian (std per joint), pre-generated from the scenario's seed so that a run is
+    deterministic. The velocity, ``velocity = "sensor"`` (default): ``q̇_m = q̇ + n_q̇``, a
+    velocity sensor of its own; ``velocity = "difference"``: the measured position differenced
+    over the control period, ``r_k = (q_m,k − q_m,k−1) / P``, optionally through a first-order
+    low-pass of cut-off ``f_v`` (``velocity_cutoff_hz``), ``q̇_m,k = y_k = y_{k−1} + a_v (r_k −
+    y_{k−1})``, ``a_v = P / (P + 1/(2π f_v))`` (the discretisation of ``filtered_difference``;
+    ``f_v = 0``: no filter, ``a_v = 1``). At the first sample there is no earlier position: the
+    arm is taken as at rest, ``q̇_m,0 = 0``.
 Actuators (:func:`actuate`)
     the command ``u_k`` (the law's torque, or the previous sample's with a one-sample computation
     delay) is clipped to ``|τ_i| ≤ τ_max,i`` and its change per sample to ``|τ_k − τ_{k−1}| ≤
-    R_i P`` (torque-rate limit ``R_i``).
+    R_i P`` (torque-rate limit ``R_i``), from the first sample on: the actuator starts at rest,
+    ``τ_{−1} = 0``, so the first sample's torque is at most ``R_i P``.
 Acceleration for BIFTSMC's ``ϑ3`` (Eq. (24)), :func:`estimate`, from the measured velocity ``f_k``:
     * ``filtered_difference``: ``y_k = y_{k−1} + a ((f_k − f_{k−1})/P − y_{k−1})`` with
       ``a = P / (P + T_f)``, ``T_f = 1 / (2π f_c)``: a backward difference through a first-order
@@ -45,16 +52,24 @@ from dataclasses import dataclass
 import numpy as np
 
 from ._jit import inline_kernel, kernel
+from .errors import ScenarioError, show, suggest
 
 #: ``acceleration`` option → code used by the compiled loop.
 ACCELERATION_MODES = {"plant": 0, "filtered_difference": 1, "levant": 2}
 ANTI_WINDUP_MODES = {"none": 0, "conditional": 1}
+#: ``velocity`` option → code: a velocity sensor, or the measured position differenced.
+VELOCITY_MODES = {"sensor": 0, "difference": 1}
 
-#: Rows of the packed float settings ``dep_f`` (shape (7, n)), read by name in every kernel.
-QUANTUM, TAU_MAX, RATE, FD_A, LEV_L, LEV_L0, LEV_L1 = range(7)
+#: Rows of the packed float settings ``dep_f`` (shape (8, n)), read by name in every kernel.
+QUANTUM, TAU_MAX, RATE, FD_A, LEV_L, LEV_L0, LEV_L1, VEL_A = range(8)
 #: Entries of the packed integer options ``dep_i``: deployment on, delay samples, acceleration
-#: mode (:data:`ACCELERATION_MODES`), anti-windup mode (:data:`ANTI_WINDUP_MODES`).
-ON, DELAY, ACCEL, AW = range(4)
+#: mode (:data:`ACCELERATION_MODES`), anti-windup mode (:data:`ANTI_WINDUP_MODES`), velocity
+#: mode (:data:`VELOCITY_MODES`).
+ON, DELAY, ACCEL, AW, VEL = range(5)
+
+#: Per-joint options (a number or one value per joint) and whether 0 is allowed.
+_PER_JOINT = {"noise_q": True, "noise_dq": True, "levant_L": False, "torque_limit": False,
+              "torque_rate_limit": False}
 
 
 @dataclass(frozen=True)
@@ -65,11 +80,17 @@ class Deployment:
     ----------
     delay_samples : int
         0, or 1 for a one-sample computation delay (torque computed at ``t_k`` applied at
-        ``t_{k+1}``).
+        ``t_{k+1}``; at ``t_0``, ``u_0``). Longer delays are refused, not modelled.
     noise_q, noise_dq : ndarray (n,)
-        Standard deviation of the Gaussian noise on ``q`` [rad] and ``q̇`` [rad/s].
+        Standard deviation of the Gaussian noise on ``q`` [rad] and ``q̇`` [rad/s] (``noise_dq``:
+        the velocity sensor's, so 0 with ``velocity = "difference"``).
     counts_per_rev : float
         Encoder counts per revolution (0 = no quantization).
+    velocity : {"sensor", "difference"}
+        Where the measured velocity comes from: a velocity sensor (``q̇ + n_q̇``) or the
+        measured position differenced over the control period.
+    velocity_cutoff_hz : float
+        Cut-off of the first-order low-pass on the differenced velocity [Hz]; 0 = none.
     acceleration : {"plant", "filtered_difference", "levant"}
         Where BIFTSMC's ``q̈`` comes from.
     cutoff_hz : float
@@ -84,6 +105,14 @@ class Deployment:
         Protection of the internal states when the actuator limits the command.
     seed : int
         Seed of the sensor noise.
+
+    Raises
+    ------
+    ScenarioError
+        On construction (so in the loader, ``Scenario.with_deployment`` and ``Controller``
+        alike), one line naming the field ``deployment.<name>``: an unknown choice, a value out
+        of range, NaN, or ``noise_dq`` with a differenced velocity. :meth:`check_size` checks
+        the per-joint lengths against a robot's ``n``.
     """
 
     delay_samples: int = 0
@@ -99,22 +128,81 @@ class Deployment:
     torque_rate_limit: np.ndarray | float = math.inf
     anti_windup: str = "conditional"
     seed: int = 0
+    velocity: str = "sensor"
+    velocity_cutoff_hz: float = 0.0
+
+    def __post_init__(self) -> None:
+        def err(name: str, msg: str) -> ScenarioError:
+            return ScenarioError(msg, field=f"deployment.{name}")
+
+        def integer(name: str, ok) -> None:
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not ok(v):
+                want = "0 or 1 (longer delays are not modelled)" if name == "delay_samples" \
+                    else "a non-negative integer"
+                raise err(name, f"expected {want}, got {show(v)}")
+
+        integer("delay_samples", lambda v: v in (0, 1))
+        integer("seed", lambda v: v >= 0)
+        for name, table in (("acceleration", ACCELERATION_MODES),
+                            ("anti_windup", ANTI_WINDUP_MODES), ("velocity", VELOCITY_MODES)):
+            v = getattr(self, name)
+            if not isinstance(v, str) or v not in table:
+                hint = suggest(v, table) if isinstance(v, str) else ""
+                raise err(name, f"expected one of {sorted(table)}, got {show(v)}{hint}")
+        for name, lo, lo_ok in (("counts_per_rev", 0.0, True), ("cutoff_hz", 0.0, False),
+                                ("velocity_cutoff_hz", 0.0, True),
+                                ("levant_lambda0", 0.0, False), ("levant_lambda1", 0.0, False)):
+            v = getattr(self, name)
+            x = float(v) if isinstance(v, (int, float, np.number)) and not isinstance(v, bool) \
+                else math.nan
+            if not (math.isfinite(x) and (x >= lo if lo_ok else x > lo)):
+                raise err(name, f"expected a finite number {'>=' if lo_ok else '>'} {lo:g}, "
+                                f"got {show(v)}")
+        for name, zero_ok in _PER_JOINT.items():
+            v = getattr(self, name)
+            try:
+                a = np.asarray(v, dtype=float)
+            except (TypeError, ValueError):
+                a = None
+            limit = name.startswith("torque")           # inf: no limit
+            if a is None or a.ndim > 1 or a.size == 0 or np.any(np.isnan(a)) \
+                    or (not limit and not np.all(np.isfinite(a))) \
+                    or np.any(a < 0 if zero_ok else a <= 0):
+                what = ">= 0" if zero_ok else "> 0"
+                none = " (inf: none)" if limit else ""
+                raise err(name, f"expected a number {what}{none} or one per joint, got {show(v)}")
+        if self.velocity == "difference" and np.any(np.asarray(self.noise_dq, float) > 0):
+            raise err("noise_dq", "is the velocity sensor's noise; with velocity = "
+                                  "\"difference\" the velocity comes from the measured position "
+                                  "(its noise is noise_q): set noise_dq = 0")
+
+    def check_size(self, n: int) -> None:
+        """Refuse a per-joint option whose length is not 1 or ``n`` (one-line
+        :class:`ScenarioError` naming the field)."""
+        for name in _PER_JOINT:
+            a = np.asarray(getattr(self, name), dtype=float)
+            if a.ndim == 1 and a.shape[0] not in (1, n):
+                raise ScenarioError(f"expected a number or {n} values (one per joint), got "
+                                    f"{a.shape[0]}", field=f"deployment.{name}")
 
     @property
     def active(self) -> bool:
         """Whether any option differs from the ideal controller."""
         return bool(self.delay_samples or np.any(np.asarray(self.noise_q) > 0)
                     or np.any(np.asarray(self.noise_dq) > 0) or self.counts_per_rev > 0
-                    or self.acceleration != "plant"
+                    or self.acceleration != "plant" or self.velocity != "sensor"
                     or np.any(np.isfinite(np.asarray(self.torque_limit, dtype=float)))
                     or np.any(np.isfinite(np.asarray(self.torque_rate_limit, dtype=float))))
 
     def pack(self, n: int, period: float) -> tuple[np.ndarray, np.ndarray]:
         """``(dep_i, dep_f)`` for the compiled loop, given ``n`` joints and the control period."""
+        self.check_size(n)
         dep_i = np.array([int(self.active), int(self.delay_samples),
                           ACCELERATION_MODES[self.acceleration],
-                          ANTI_WINDUP_MODES[self.anti_windup]], dtype=np.int64)
-        dep_f = np.zeros((7, n))
+                          ANTI_WINDUP_MODES[self.anti_windup], VELOCITY_MODES[self.velocity]],
+                         dtype=np.int64)
+        dep_f = np.zeros((8, n))
         dep_f[QUANTUM] = 2.0 * math.pi / self.counts_per_rev if self.counts_per_rev > 0 else 0.0
         dep_f[TAU_MAX] = np.broadcast_to(np.asarray(self.torque_limit, float), (n,))
         rate = np.broadcast_to(np.asarray(self.torque_rate_limit, float), (n,))
@@ -126,6 +214,8 @@ class Deployment:
         dep_f[LEV_L] = np.broadcast_to(np.asarray(self.levant_L, float), (n,))
         dep_f[LEV_L0] = self.levant_lambda0
         dep_f[LEV_L1] = self.levant_lambda1
+        fv = self.velocity_cutoff_hz
+        dep_f[VEL_A] = period / (period + 1.0 / (2.0 * math.pi * fv)) if fv > 0 else 1.0
         return dep_i, dep_f
 
     def noise(self, n: int, samples: int) -> np.ndarray:
@@ -159,10 +249,33 @@ def measure(qs, dqs, noise, s, dep_f, qm, dqm):
 
 
 @inline_kernel
+def difference_velocity(qm, dqm, vel, first, P, dep_i, dep_f):
+    """With ``velocity = "difference"``, replace ``dqm`` by the measured position ``qm``
+    differenced over the period ``P`` and low-passed (gain ``dep_f[VEL_A]``; 1: none); a
+    velocity sensor (the default) leaves ``dqm`` as :func:`measure` wrote it.
+
+    ``vel`` (2, n) is the memory: the previous ``qm`` and the filter's output. At the first
+    sample (``first``) there is no earlier position: the velocity is 0 (the arm at rest).
+    """
+    if dep_i[VEL] == 0:
+        return
+    for i in range(qm.shape[0]):
+        if first:
+            vel[1, i] = 0.0
+        else:
+            raw = (qm[i] - vel[0, i]) / P
+            vel[1, i] += dep_f[VEL_A, i] * (raw - vel[1, i])
+        vel[0, i] = qm[i]
+        dqm[i] = vel[1, i]
+
+
+@inline_kernel
 def actuate(cmd, pend, tau, lim, first, dep_i, dep_f):
     """Actuator: delay, saturation and rate limit; updates ``tau`` (the held torque) in place.
 
-    ``lim`` receives what the actuator would make of ``cmd`` now (for the anti-windup test).
+    The rate limit holds from the first sample on, against the torque ``tau`` holds before it
+    (zero after a reset: the actuator at rest). ``lim`` receives what the actuator would make
+    of ``cmd`` now (for the anti-windup test).
     """
     n = cmd.shape[0]
     for i in range(n):
@@ -179,11 +292,10 @@ def actuate(cmd, pend, tau, lim, first, dep_i, dep_f):
                 v = tmax
             elif v < -tmax:
                 v = -tmax
-            if not first:
-                if v > prev + r:
-                    v = prev + r
-                elif v < prev - r:
-                    v = prev - r
+            if v > prev + r:
+                v = prev + r
+            elif v < prev - r:
+                v = prev - r
             if pass_ == 0:
                 tau[i] = v
             else:

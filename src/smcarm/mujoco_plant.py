@@ -25,7 +25,7 @@ import xml.etree.ElementTree as ET
 import numpy as np
 
 from .controller import Controller
-from .deployment import measure
+from .deployment import difference_velocity, measure
 from .errors import ScenarioError, SimulationDiverged
 from .result import Result
 
@@ -222,7 +222,7 @@ def simulate_mujoco(scenario) -> Result:
     n = sc.n
     qr, dqr, ddqr = (np.ascontiguousarray(a, dtype=float) for a in sc.reference.sample(t))
     ctrl = Controller(sc.law, sc.gains, sc.nominal, P, sc.deployment)
-    _, dep_f = sc.deployment.pack(n, P)
+    dep_i, dep_f = sc.deployment.pack(n, P)
     noise = sc.deployment.noise(n, (len(t) - 1) // hold + 1)
     needs_qdd = ctrl.needs_acceleration
     q0 = qr[0] + sc.q0_offset
@@ -233,7 +233,7 @@ def simulate_mujoco(scenario) -> Result:
     T_q = np.full((len(t), n), np.nan)
     T_dq, T_tau, T_qdd = T_q.copy(), T_q.copy(), T_q.copy()
     T_z = np.full((len(t), nz), np.nan)
-    qm, dqm = np.empty(n), np.empty(n)
+    qm, dqm, vel = np.empty(n), np.empty(n), np.zeros((2, n))
     tau = np.zeros(n)
     qmax, dqmax = DIVERGENCE_BOUND
     for k in range(len(t)):
@@ -246,6 +246,7 @@ def simulate_mujoco(scenario) -> Result:
         ext0 = external_force(plant, t[k], dq)
         if k % hold == 0:
             measure(q, dq, noise, k // hold, dep_f, qm, dqm)
+            difference_velocity(qm, dqm, vel, k == 0, P, dep_i, dep_f)
             if needs_qdd:  # the plant's q̈ under the new torque, as the sampled simulator
                 saved = ctrl.get_state()
                 tau = ctrl.update(t[k], qm, dqm, qr[k], dqr[k], ddqr[k], np.zeros(n)).copy()

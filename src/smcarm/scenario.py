@@ -8,7 +8,7 @@ controller. Everything a run depends on is here, so two equal scenarios give equ
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
@@ -213,8 +213,15 @@ class Scenario:
         return replace(self, gains=self.law.pack(merged, self.n), gains_input=merged)
 
     def with_deployment(self, **options) -> Scenario:
-        """Copy with some :class:`~smcarm.deployment.Deployment` fields changed."""
-        return replace(self, deployment=replace(self.deployment, **options))
+        """Copy with some :class:`~smcarm.deployment.Deployment` fields changed (validated:
+        a one-line :class:`ScenarioError` naming ``deployment.<field>``)."""
+        unknown = sorted(set(options) - {f.name for f in fields(Deployment)})
+        if unknown:
+            raise ScenarioError(f"unknown deployment option {unknown[0]!r}",
+                                field=f"deployment.{unknown[0]}")
+        dep = replace(self.deployment, **options)
+        dep.check_size(self.n)
+        return replace(self, deployment=dep)
 
     def with_sim(self, **options) -> Scenario:
         """Copy with some :class:`SimOptions` fields changed."""

@@ -25,7 +25,15 @@ disturbance samples that :class:`smcarm.plant.Plant` provides.
 
 import numpy as np
 
-from smcarm.deployment import ACCEL, AW, actuate, estimate, freeze_winding, measure
+from smcarm.deployment import (
+    ACCEL,
+    AW,
+    actuate,
+    difference_velocity,
+    estimate,
+    freeze_winding,
+    measure,
+)
 from smcarm.linalg import lu_solve
 from smcarm.plant import friction_kernel
 
@@ -146,6 +154,7 @@ def loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, f
     trial = np.zeros(n)
     zt = np.empty(nz)
     est = np.zeros((4, n))
+    vel = np.zeros((2, n))  # velocity = "difference": previous measured position, filter
     qdd_est = np.zeros(n)
     clip = False
     for i in range(n):
@@ -196,6 +205,7 @@ def loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, f
             elif j == 0 and sample:
                 # what a real controller sees: the measured state, its own model there
                 measure(qs, dqs, noise, k // hold, dep_f, qm, dqm)
+                difference_velocity(qm, dqm, vel, k == 0, P, dep_i, dep_f)
                 for i in range(n):
                     e[i] = qm[i] - ref[k, j, 0, i]
                     de[i] = dqm[i] - ref[k, j, 1, i]

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from ..controllers import OBSERVERS, get_law, with_observer
-from ..deployment import ACCELERATION_MODES, ANTI_WINDUP_MODES, Deployment
+from ..deployment import ACCELERATION_MODES, ANTI_WINDUP_MODES, VELOCITY_MODES, Deployment
 from ..errors import ScenarioError, show, suggest
 from ..integrators import TABLEAUX
 from ..metrics import DEFAULT_LOST
@@ -470,28 +470,32 @@ def _positive_vector(tab: _Table, key: str, n: int, default, allow_zero: bool = 
 
 
 def _deployment(tab: _Table, n: int, sim: SimOptions) -> Deployment:
-    """The ``[deployment]`` table (issue 3, docs/deployment.md); every option off by default."""
-    delay = tab.raw("delay_samples", 0)
-    if isinstance(delay, bool) or delay not in (0, 1):
-        raise tab.err("delay_samples", f"expected 0 or 1, got {show(delay)}")
-    seed = tab.raw("seed", 0)
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise tab.err("seed", f"expected a non-negative integer, got {show(seed)}")
-    dep = Deployment(
-        delay_samples=int(delay),
-        noise_q=_positive_vector(tab, "noise_q", n, 0.0, allow_zero=True),
-        noise_dq=_positive_vector(tab, "noise_dq", n, 0.0, allow_zero=True),
-        counts_per_rev=tab.number("counts_per_rev", 0.0, lo=0.0),
-        acceleration=tab.string("acceleration", "plant", choices=set(ACCELERATION_MODES)),
-        cutoff_hz=tab.number("cutoff_hz", 50.0, lo=0.0, lo_closed=False),
-        levant_L=_positive_vector(tab, "levant_L", n, 100.0),
-        levant_lambda0=tab.number("levant_lambda0", 1.1, lo=0.0, lo_closed=False),
-        levant_lambda1=tab.number("levant_lambda1", 1.5, lo=0.0, lo_closed=False),
-        torque_limit=_positive_vector(tab, "torque_limit", n, math.inf),
-        torque_rate_limit=_positive_vector(tab, "torque_rate_limit", n, math.inf),
-        anti_windup=tab.string("anti_windup", "conditional", choices=set(ANTI_WINDUP_MODES)),
-        seed=seed,
-    )
+    """The ``[deployment]`` table (docs/deployment.md); every option off by default. The table
+    gives the types and the per-joint lengths; :class:`Deployment` itself checks every value
+    (as it does for ``Scenario.with_deployment`` and ``Controller``)."""
+    try:
+        dep = Deployment(
+            delay_samples=tab.raw("delay_samples", 0),
+            noise_q=_positive_vector(tab, "noise_q", n, 0.0, allow_zero=True),
+            noise_dq=_positive_vector(tab, "noise_dq", n, 0.0, allow_zero=True),
+            counts_per_rev=tab.number("counts_per_rev", 0.0, lo=0.0),
+            velocity=tab.string("velocity", "sensor", choices=set(VELOCITY_MODES)),
+            velocity_cutoff_hz=tab.number("velocity_cutoff_hz", 0.0, lo=0.0),
+            acceleration=tab.string("acceleration", "plant", choices=set(ACCELERATION_MODES)),
+            cutoff_hz=tab.number("cutoff_hz", 50.0, lo=0.0, lo_closed=False),
+            levant_L=_positive_vector(tab, "levant_L", n, 100.0),
+            levant_lambda0=tab.number("levant_lambda0", 1.1, lo=0.0, lo_closed=False),
+            levant_lambda1=tab.number("levant_lambda1", 1.5, lo=0.0, lo_closed=False),
+            torque_limit=_positive_vector(tab, "torque_limit", n, math.inf),
+            torque_rate_limit=_positive_vector(tab, "torque_rate_limit", n, math.inf),
+            anti_windup=tab.string("anti_windup", "conditional",
+                                   choices=set(ANTI_WINDUP_MODES)),
+            seed=tab.raw("seed", 0),
+        )
+    except ScenarioError as err:
+        if err.source:
+            raise
+        raise ScenarioError(err.message, tab.source, err.field) from None
     if dep.active and sim.control_period <= 0:
         raise tab.err(next(iter(tab.data)), "deployment options need a sampled "
                       "controller: set simulation.control_period > 0")
