@@ -2,7 +2,7 @@
 what each deployment condition contributes, attributed in both orders.
 
     python benchmarks/study_deployment.py [section ...]
-        (sections: realistic velocity attribution start; default: all)
+        (sections: realistic velocity attribution start extended; default: all)
 
 Every run is a paper scenario (15 s, metrics over [1, 15] s) under ``study.REALISTIC_SIM`` and
 some or all of ``study.REALISTIC_DEPLOYMENT``; RMS errors e_i [rad] and tv_tau [N m].
@@ -123,8 +123,25 @@ def start():
                   f"{tau[2, 0]:.3g} | {steps:.3g} | {big[0] if len(big) else '-'} |", flush=True)
 
 
+def extended():
+    print("\n## the extended laws under the realistic setting (study.extended_scenarios, gains by "
+          "study.EXTENDED_RULE); last n states at 15 s for the adaptive laws")
+    print("| case | law | e_1 | e_2 | tau_max | tv_tau | last states |")
+    print("|---|---|---|---|---|---|---|")
+    from smcarm.study import extended_scenarios
+
+    for case in (1, 2):
+        for sc in extended_scenarios(smcarm.paper_scenarios(case)):
+            r = smcarm.simulate(realistic_scenario(sc))
+            m = r.metrics()
+            last = ", ".join(f"{v:.3g}" for v in r.z[-1, -sc.n:]) if sc.law.key in (
+                "asmc", "abiftsmc") else ""
+            print(f"| {case} | {sc.law.label} | {m['e_1']:.3g} | {m['e_2']:.3g} "
+                  f"| {m['tau_max']:.3g} | {m['tv_tau']:.4g} | {last} |", flush=True)
+
+
 SECTIONS = {"realistic": realistic, "velocity": velocity, "attribution": attribution,
-            "start": start}
+            "start": start, "extended": extended}
 
 if __name__ == "__main__":
     names = sys.argv[1:] or list(SECTIONS)
