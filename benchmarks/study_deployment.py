@@ -138,6 +138,17 @@ def extended():
                 "asmc", "abiftsmc") else ""
             print(f"| {case} | {sc.law.label} | {m['e_1']:.3g} | {m['e_2']:.3g} "
                   f"| {m['tau_max']:.3g} | {m['tv_tau']:.4g} | {last} |", flush=True)
+            variants = []
+            if sc.law.key == "stsmc":                     # docs/extensions.md: L = 100
+                variants.append(("STSMC L = 100", sc.with_gains(k1=1.5 * 100 ** 0.5, k2=110.0)))
+            if sc.law.key == "abiftsmc" and case == 2:    # the grid's next gamma
+                variants.append(("ABIFTSMC gamma = 100", sc.with_gains(gamma=100.0)))
+            for label, v in variants:
+                r = smcarm.simulate(realistic_scenario(v))
+                m = r.metrics()
+                last = ", ".join(f"{x:.3g}" for x in r.z[-1, -sc.n:]) if "ABIF" in label else ""
+                print(f"| {case} | {label} | {m['e_1']:.3g} | {m['e_2']:.3g} "
+                      f"| {m['tau_max']:.3g} | {m['tv_tau']:.4g} | {last} |", flush=True)
 
 
 SECTIONS = {"realistic": realistic, "velocity": velocity, "attribution": attribution,
