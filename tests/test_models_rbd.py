@@ -264,3 +264,20 @@ def test_wrong_length_is_refused_not_walked():
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                        timeout=120)
     assert p.returncode == 0 and p.stdout.strip() == "refused", p.stderr[-2000:]
+
+
+def test_planar2r_kernels_refuse_other_lengths():
+    """The closed-form 2R kernels refuse a 1- or 3-vector (before, a 1-vector read past its end
+    and gave garbage torques)."""
+    from smcarm.models.planar2r import bias_kernel, mass_matrix_kernel, planar2r
+
+    p = planar2r().params
+    for k in (1, 3):
+        q = np.full(k, 0.2)
+        with pytest.raises(ValueError, match="2 entries"):
+            mass_matrix_kernel(q, p, np.empty((2, 2)))
+        with pytest.raises(ValueError, match="2 entries"):
+            bias_kernel(q, q, p, np.empty(2))
+    M = np.full((2, 2), np.nan)
+    mass_matrix_kernel(np.array([0.1, 0.5]), p, M)
+    assert np.all(np.isfinite(M))

@@ -30,6 +30,8 @@ _INERTIAL = (2, 3, 6, 7)  # m1, m2, I1, I2
 @kernel
 def mass_matrix_kernel(q, p, out):
     """``M(q)`` of the 2R arm into ``out`` (2 × 2)."""
+    if q.shape[0] != 2 or out.shape[0] != 2 or out.shape[1] != 2:
+        raise ValueError("planar2r kernel: q must have 2 entries and out be 2 x 2")
     l1, m2, lc1, lc2 = p[0], p[3], p[4], p[5]
     m1, I1, I2 = p[2], p[6], p[7]
     c2 = np.cos(q[1])
@@ -42,6 +44,8 @@ def mass_matrix_kernel(q, p, out):
 @kernel
 def bias_kernel(q, dq, p, out):
     """``C(q, q̇) q̇ + G(q)`` of the 2R arm into ``out``."""
+    if q.shape[0] != 2 or dq.shape[0] != 2 or out.shape[0] != 2:
+        raise ValueError("planar2r kernel: q, dq and out must have 2 entries")
     l1, m1, m2, lc1, lc2, g = p[0], p[2], p[3], p[4], p[5], p[8]
     h = m2 * l1 * lc2 * np.sin(q[1])
     c1 = np.cos(q[0])
