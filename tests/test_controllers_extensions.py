@@ -32,10 +32,10 @@ def with_law(scenarios: dict, key: str):
         base = scenarios["biftsmc"]
         g = {**base.gains_input, "gamma": 10.0, "sigma": 0.1,
              "Lambda_max": 5.0 * float(np.max(base.gains_input["Lambda"]))}
-    elif key == "stsmc":  # SMC's c; Moreno-Osorio k1, k2 with L = the file's BIFTSMC Lambda
+    elif key == "stsmc":  # SMC's c; Levant (1998) k1, k2 with L = the file's BIFTSMC Lambda
         base = scenarios["smc"]
         L = float(np.max(scenarios["biftsmc"].gains_input["Lambda"]))
-        k1, k2 = stsmc.moreno_osorio_gains(L)
+        k1, k2 = stsmc.levant_gains(L)
         g = {"c": base.gains_input["c"], "k1": k1, "k2": k2}
     else:  # PID at (s + w)^3 with m_i the largest M_ii along the first second of the reference
         base = scenarios["smc"]

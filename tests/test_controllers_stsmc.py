@@ -1,6 +1,6 @@
 """Super-twisting SMC (controllers/stsmc.py): kernels against the written-out law, the
 closed-loop identity of its surface, finite-time convergence on a constant disturbance, the
-Moreno-Osorio gain rule, and the Python-path loop against the compiled one."""
+Levant (1998) gain rule, and the Python-path loop against the compiled one."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ import smcarm
 from smcarm.controllers import stsmc
 
 N = 2
-#: c of the paper's SMC; k1, k2 by Moreno-Osorio for L = 18 (the paper's Λ).
+#: c of the paper's SMC; k1, k2 by Levant (1998) for L = 18 (the paper's Λ).
 GAINS = {"c": 5.0, "k1": 1.5 * math.sqrt(18.0), "k2": 1.1 * 18.0}
 
 
@@ -57,7 +57,7 @@ def test_zdot_formula(rng):
 
 
 def test_moreno_osorio_rule():
-    k1, k2 = stsmc.moreno_osorio_gains(18.0)
+    k1, k2 = stsmc.levant_gains(18.0)
     assert k1 == pytest.approx(6.3639610306789) and k2 == pytest.approx(19.8)
 
 
@@ -117,11 +117,11 @@ def _double_integrator(d, k1, k2, s0, h=1e-4, t_end=3.0):
 
 
 def test_finite_time_convergence_on_a_constant_disturbance():
-    """A constant D = 2 (Ḋ = 0 ≤ L = 4, k1 = 3, k2 = 4.4 by Moreno-Osorio): s goes from 1 to the
+    """A constant D = 2 (Ḋ = 0 ≤ L = 4, k1 = 3, k2 = 4.4 by Levant (1998)): s goes from 1 to the
     integration floor (below 1e-7) and stays there, and v settles on −D within one step's
     jump k2 h = 4.4e-4 of v; a linear law ṡ = −k1 s would still be at e^(−3·1.5) ≈ 1e-2 at
     1.5 s. Measured: |s| < 1e-7 from 0.96 s on, |v + D| ≤ 9.3e-5 after 2 s."""
-    k1, k2 = stsmc.moreno_osorio_gains(4.0)
+    k1, k2 = stsmc.levant_gains(4.0)
     t, s, v = _double_integrator(2.0, k1, k2, s0=1.0)
     assert abs(s[0]) == pytest.approx(1.0)
     assert np.abs(s[t < 0.3]).max() > 0.1  # it starts off the surface

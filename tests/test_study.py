@@ -80,7 +80,7 @@ def test_diverging_run_exit_status(tmp_path):
 
 def test_extended_scenarios_follow_the_stated_rule():
     """The added laws: case 2's are paper-case2-adaptive's gains (ASMC, ABIFTSMC, PID) and
-    STSMC's Moreno-Osorio gains for L = Λ = 18; case 1's start from its own Ξ = Λ = 7; every
+    STSMC's Levant (1998) gains for L = Λ = 18; case 1's start from its own Ξ = Λ = 7; every
     added scenario is the SMC scenario's setting."""
     import math
 
@@ -123,4 +123,4 @@ def test_cli_reproduce_extended(tmp_path, monkeypatch):
         assert all(r["status"] in ("ok", "lost") for r in rows)
     assert len(list(out.glob("fig*.png"))) == 16
     text = (out / "report.md").read_text()
-    assert "Moreno-Osorio" in text and text.count("| STSMC |") == 4
+    assert "Levant (1998)" in text and text.count("| STSMC |") == 4

@@ -262,7 +262,7 @@ EXTENDED_RULE = (
     "these are the gains of paper-case2-adaptive.toml): ASMC takes SMC's c and nu, starts at "
     "Xi0 = SMC's Xi, gamma = 100, sigma = 0.1 1/s, Xi_max = 5 Xi; ABIFTSMC takes every BIFTSMC "
     "gain, gamma = 10, sigma = 0.1 1/s, Lambda_max = 5 Lambda; STSMC takes SMC's c and the "
-    "Moreno-Osorio gains k1 = 1.5 sqrt(L), k2 = 1.1 L with L = BIFTSMC's Lambda (the paper's "
+    "Levant (1998) gains k1 = 1.5 sqrt(L), k2 = 1.1 L with L = BIFTSMC's Lambda (the paper's "
     "bound on the lumped disturbance's derivative: 7 in case 1, 18 in case 2); PID is "
     "paper-case2-adaptive.toml's, per joint the closed loop placed at (s + 20)^3 with the "
     "largest M_ii along the reference.")
@@ -271,7 +271,7 @@ EXTENDED_RULE = (
 def rule_gains(scenarios: Sequence[Scenario], key: str) -> dict:
     """Gains of law ``key`` (one of :data:`EXTENDED_LAWS`) by the rule of
     :data:`EXTENDED_RULE`, from a scenario file that holds SMC and BIFTSMC."""
-    from .controllers.stsmc import moreno_osorio_gains
+    from .controllers.stsmc import levant_gains
 
     by = {sc.law.key: sc.gains_input for sc in scenarios}
     smc, bif = by["smc"], by["biftsmc"]
@@ -282,7 +282,7 @@ def rule_gains(scenarios: Sequence[Scenario], key: str) -> dict:
     if key == "abiftsmc":
         return {**bif, "gamma": 10.0, "sigma": 0.1, "Lambda_max": lam_max}
     if key == "stsmc":
-        k1, k2 = moreno_osorio_gains(float(max(np.atleast_1d(bif["Lambda"]))))
+        k1, k2 = levant_gains(float(max(np.atleast_1d(bif["Lambda"]))))
         return {"c": smc["c"], "k1": k1, "k2": k2}
     if key == "pid":
         from .scenarios import load_scenarios, shipped_path

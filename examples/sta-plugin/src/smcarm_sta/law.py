@@ -7,7 +7,7 @@ Per joint, with the nominal model's inverse dynamics (as the paper's SMC, Eq. (4
 * ``τ = M̂ (q̈_ref − c ė + u) + ĥ``.
 
 With an exact model the surface obeys ``ṡ = u + D`` (``D`` the lumped disturbance), so ``s`` and
-``ṡ`` reach zero in finite time when ``|Ḋ| ≤ L`` and, after Moreno and Osorio (2012),
+``ṡ`` reach zero in finite time when ``|Ḋ| ≤ L`` and, by Levant's (1998) rule,
 ``k1 = 1.5 √L``, ``k2 = 1.1 L``. The torque is continuous: the switching acts on ``v̇``.
 
 References: A. Levant, "Sliding order and sliding accuracy in sliding mode control", Int. J.
@@ -62,4 +62,4 @@ def zdot(t, e, de, qdd_ref, qdd, z, g, w, out):
 
 
 LAW = ControlLaw("sta", "STA", PARAMS, STATES, torque, zdot,
-                 "Levant (1993); gains after Moreno and Osorio (2012)")
+                 "Levant (1993); gains after Levant (1998)")
