@@ -2,14 +2,33 @@
 
 A 15 s run costs 0.05-2 s (the first one per law includes loading Numba's compiled code), so the
 paper runs are done once per test session and shared.
+
+One compile cache serves the whole run, subprocesses included (they inherit the environment): a
+(model, law) pair is compiled once, not once per test folder. It is ``$SMCARM_CACHE_DIR`` /
+``$NUMBA_CACHE_DIR`` when either is set (point both at an empty folder to time a cold run), else
+``.pytest_cache/smcarm-cache`` of this checkout, kept between runs. Tests of the cache itself
+use their own folders.
 """
 
 from __future__ import annotations
 
-import numpy as np
-import pytest
+import os
+import subprocess
+import sys
+from pathlib import Path
 
-import smcarm
+ROOT = Path(__file__).resolve().parents[1]
+
+# Before smcarm (and so Numba, which reads NUMBA_CACHE_DIR once, at import) is imported.
+if not (os.environ.get("SMCARM_CACHE_DIR") or os.environ.get("NUMBA_CACHE_DIR")):
+    _CACHE = ROOT / ".pytest_cache" / "smcarm-cache"
+    os.environ["NUMBA_CACHE_DIR"] = str(_CACHE / "numba")
+    os.environ["SMCARM_CACHE_DIR"] = str(_CACHE / "smcarm")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+import smcarm  # noqa: E402
 
 
 def _by_key(scenarios):
@@ -38,6 +57,20 @@ def case1_results(case1_scenarios):
 def case2_results(case2_scenarios):
     """Full 15 s runs of case 2, keyed by law."""
     return {k: smcarm.simulate(sc) for k, sc in case2_scenarios.items()}
+
+
+@pytest.fixture(scope="session")
+def sta_site():
+    """examples/sta-plugin installed once per run (offline, no build isolation) into a folder of
+    its own, as pip installs a user's plugin. The folder is the same in every run, so the
+    compiled loops of the plugin's law (keyed by its source path and text) stay cached."""
+    site = ROOT / ".pytest_cache" / "sta-site"
+    p = subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--no-index",
+                        "--no-build-isolation", "--disable-pip-version-check", "--upgrade",
+                        "--target", str(site), str(ROOT / "examples" / "sta-plugin")],
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    return site
 
 
 @pytest.fixture

@@ -110,6 +110,7 @@ print(repr(float(smcarm.simulate(sc).tau[-1, 0])))
 """
 
 
+@pytest.mark.slow  # two cold compiles in subprocesses, in a cache folder of its own
 def test_an_edited_external_law_is_never_served_stale(tmp_path):
     """Edit a law outside smcarm, start a new process: the new kernel runs (issue 8)."""
     import os

@@ -65,8 +65,8 @@ def _fake_dist(site: Path, name: str, entry: str) -> None:
 
 
 def _run(args, site, tmp_path, timeout=600):
-    env = {**os.environ, "SMCARM_CACHE_DIR": str(tmp_path / "cache"),
-           "PYTHONPATH": os.pathsep.join([str(site), str(ROOT / "src")])}
+    # the session's compile cache (conftest): loops of the built-in laws are compiled once
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(site), str(ROOT / "src")])}
     return subprocess.run([sys.executable, *args], capture_output=True, text=True, env=env,
                           cwd=tmp_path, timeout=timeout)
 
@@ -81,18 +81,7 @@ def test_a_broken_plugin_is_reported_not_fatal(tmp_path):
     assert "could not be loaded" in p.stderr and "ModuleNotFoundError" in p.stderr
 
 
-@pytest.fixture(scope="module")
-def sta_site(tmp_path_factory):
-    """examples/sta-plugin installed (offline, no build isolation) into a private folder."""
-    site = tmp_path_factory.mktemp("sta-site")
-    p = subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps",
-                        "--no-build-isolation", "--target", str(site),
-                        str(ROOT / "examples" / "sta-plugin")],
-                       capture_output=True, text=True, timeout=300)
-    assert p.returncode == 0, p.stderr
-    return site
-
-
+@pytest.mark.slow  # two subprocess runs of 15 s and a campaign (the plugin: conftest.sta_site)
 def test_installed_plugin_runs_through_the_cli_and_a_two_worker_campaign(sta_site, tmp_path):
     scen = ROOT / "examples" / "sta-plugin" / "sta-case1.toml"
     p = _run(["-m", "smcarm.cli", "controllers"], sta_site, tmp_path)
