@@ -4,7 +4,11 @@ run.json, and a package that never picks the Matplotlib backend."""
 from __future__ import annotations
 
 import json
+import os
 import re
+import signal
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -13,7 +17,10 @@ from matplotlib.figure import Figure
 import smcarm
 from smcarm import outputs
 from smcarm.outputs import (
+    FolderLocked,
+    OutputExistsError,
     figure_options,
+    lock_folder,
     output_folder,
     parse_formats,
     provenance,
@@ -21,6 +28,7 @@ from smcarm.outputs import (
     remove_stale_tmp,
     save_figure,
     write_text_atomic,
+    writing,
 )
 
 SRC = Path(smcarm.__file__).parent
@@ -119,6 +127,204 @@ def test_interrupted_force_keeps_and_lists_earlier_outputs(tmp_path):
             raise KeyboardInterrupt
     assert (out / "b.png").read_text() == "old b"  # lost nothing
     assert read_manifest(out) == ["a.png", "b.png"]  # still known: the next --force cleans it
+
+
+# --- files smcarm did not write stay byte-identical (issue 15) ---------------------------------
+
+def _snapshot(root: Path) -> dict[str, bytes | str]:
+    """Every entry under ``root``: a file's bytes, a link's target (links are not followed)."""
+    snap = {}
+    for dirpath, dirs, files in os.walk(root):
+        for name in dirs + files:
+            p = Path(dirpath, name)
+            rel = p.relative_to(root).as_posix()
+            snap[rel] = ("link:" + os.readlink(p)) if p.is_symlink() else (
+                p.read_bytes() if p.is_file() else "dir")
+    return snap
+
+
+def _web_app(root: Path) -> None:
+    """A project folder with a manifest.json of its own (what the issue's user had)."""
+    (root / "src").mkdir(parents=True)
+    (root / "manifest.json").write_text(json.dumps({"name": "my-web-app",
+                                                    "files": ["src/app.py", "index.html"]}))
+    (root / "src" / "app.py").write_text("print('app')\n")
+    (root / "index.html").write_text("<html></html>\n")
+
+
+def test_a_users_manifest_is_not_smcarms(tmp_path):
+    _web_app(tmp_path)
+    before = _snapshot(tmp_path)
+    assert read_manifest(tmp_path) == []  # no format marker, no folder id
+    with pytest.raises(OutputExistsError, match="manifest.json: was not written by smcarm"):
+        with output_folder(tmp_path, force=True) as p:
+            write_text_atomic(p / "metrics.csv", "x")
+    assert _snapshot(tmp_path) == before
+
+
+@pytest.mark.parametrize("doc", [
+    {"written_by": "smcarm", "files": ["notes.txt"]},  # what smcarm wrote before: no marker
+    {"format": outputs.MANIFEST_FORMAT, "files": ["notes.txt"]},  # no folder id
+    {"format": outputs.MANIFEST_FORMAT, "folder_id": "../../etc", "files": ["notes.txt"]},
+    ["notes.txt"],
+])
+def test_a_manifest_without_marker_and_folder_id_lists_nothing(tmp_path, doc):
+    (tmp_path / "manifest.json").write_text(json.dumps(doc))
+    (tmp_path / "notes.txt").write_text("mine")
+    assert read_manifest(tmp_path) == [] and outputs.folder_kind(tmp_path) is None
+
+
+def test_manifest_has_marker_folder_id_and_kind_kept_by_a_forced_rerun(tmp_path):
+    out = tmp_path / "o"
+    with writing("run"), output_folder(out) as p:
+        write_text_atomic(p / "a.csv", "1")
+    doc = json.loads((out / "manifest.json").read_text())
+    assert doc["format"] == outputs.MANIFEST_FORMAT and doc["kind"] == "run"
+    assert re.fullmatch(r"[0-9a-f]{32}", doc["folder_id"])
+    with output_folder(out, force=True) as p:
+        write_text_atomic(p / "a.csv", "2")
+    assert json.loads((out / "manifest.json").read_text())["folder_id"] == doc["folder_id"]
+    assert outputs.folder_kind(out) == "run"
+
+
+def test_listed_names_outside_the_folder_are_never_removed(tmp_path):
+    victim = tmp_path / "victim.txt"
+    victim.write_text("mine")
+    out = tmp_path / "o"
+    with output_folder(out) as p:
+        write_text_atomic(p / "a.csv", "1")
+    doc = json.loads((out / "manifest.json").read_text())
+    doc["files"] += ["../victim.txt", str(victim)]
+    (out / "manifest.json").write_text(json.dumps(doc))
+    with output_folder(out, force=True):
+        pass
+    assert victim.read_text() == "mine"
+
+
+def test_force_never_writes_over_a_file_smcarm_did_not_write(tmp_path):
+    (tmp_path / "report.md").write_text("# my notes\n")
+    (tmp_path / "notes.txt").write_text("mine")
+    before = _snapshot(tmp_path)
+    with pytest.raises(OutputExistsError, match="report.md: exists and smcarm did not write"):
+        with output_folder(tmp_path, force=True) as p:
+            write_text_atomic(p / "metrics.csv", "x")
+            write_text_atomic(p / "report.md", "ours")
+    after = _snapshot(tmp_path)
+    assert {k: after[k] for k in before} == before
+    assert read_manifest(tmp_path) == ["metrics.csv"]  # listed before it was written
+
+
+def test_claims_are_checked_when_the_folder_opens(tmp_path):
+    (tmp_path / "best.toml").write_text("# mine\n")
+    before = _snapshot(tmp_path)
+    with pytest.raises(OutputExistsError, match="best.toml"):
+        with output_folder(tmp_path, force=True, claims=("trials.csv", "best.toml")):
+            raise AssertionError("the block must not run")
+    after = _snapshot(tmp_path)
+    assert {k: after[k] for k in before} == before
+
+
+def test_the_input_being_run_is_never_written_or_removed(tmp_path):
+    out = tmp_path / "o"
+    with output_folder(out) as p:
+        write_text_atomic(p / "scenario.toml", "resolved")
+    (out / "scenario.toml").write_text("# edited by the user\n")  # smcarm's name, user's text
+    with writing("run", protect=[out / "scenario.toml"]):
+        with pytest.raises(OutputExistsError, match="input being run"):
+            with output_folder(out, force=True) as p:
+                write_text_atomic(p / "scenario.toml", "resolved again")
+        with output_folder(out, force=True):
+            pass  # not written again, so stale: still not removed
+    assert (out / "scenario.toml").read_text() == "# edited by the user\n"
+
+
+def test_check_input_kept_refuses_an_out_over_the_input(tmp_path):
+    scen = tmp_path / "scenario.toml"
+    scen.write_text("# mine\n")
+    with pytest.raises(OutputExistsError, match="would overwrite the input scenario.toml"):
+        outputs.check_input_kept(tmp_path, [scen], ["scenario*.toml"])
+    outputs.check_input_kept(tmp_path / "sub", [scen], ["scenario*.toml"])  # elsewhere: fine
+    outputs.check_input_kept(tmp_path, [scen], ["metrics.csv"])
+
+
+def test_writes_never_follow_a_link_out_of_the_folder(tmp_path):
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    (elsewhere / "ctc.npz").write_bytes(b"user data")
+    out = tmp_path / "o"
+    with output_folder(out) as p:
+        (p / "timeseries").mkdir()
+        write_text_atomic(p / "timeseries" / "ctc.npz", "ours")
+    (out / "timeseries" / "ctc.npz").unlink()
+    (out / "timeseries").rmdir()
+    (out / "timeseries").symlink_to(elsewhere)
+    before = _snapshot(elsewhere)
+    for target in (out, tmp_path / "via-link"):  # also with --out itself reached by a link
+        if target != out:
+            target.symlink_to(out)
+        with pytest.raises(OutputExistsError, match="symbolic link leads out"):
+            with output_folder(target, force=True) as p:
+                write_text_atomic(p / "timeseries" / "ctc.npz", "new")
+        assert _snapshot(elsewhere) == before
+
+
+def test_a_link_in_place_of_an_output_is_replaced_not_followed(tmp_path):
+    target = tmp_path / "important.csv"
+    target.write_text("mine")
+    out = tmp_path / "o"
+    with output_folder(out) as p:
+        write_text_atomic(p / "metrics.csv", "ours")
+    (out / "metrics.csv").unlink()
+    (out / "metrics.csv").symlink_to(target)  # smcarm's listed name, now a link
+    with output_folder(out, force=True) as p:
+        write_text_atomic(p / "metrics.csv", "new")
+    assert target.read_text() == "mine" and not (out / "metrics.csv").is_symlink()
+
+
+_HOLD = """
+import sys, time
+from smcarm.outputs import output_folder
+with output_folder(sys.argv[1], force=True):
+    print("locked", flush=True)
+    sys.stdin.readline()
+"""
+
+
+def _holder(out: Path) -> subprocess.Popen:
+    """A second process holding ``out`` open for writing until its stdin closes."""
+    proc = subprocess.Popen([sys.executable, "-c", _HOLD, str(out)], stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, text=True,
+                            env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)})
+    assert proc.stdout.readline().strip() == "locked"
+    return proc
+
+
+def test_a_second_writer_is_refused_naming_the_holder(tmp_path):
+    out = tmp_path / "o"
+    proc = _holder(out)
+    try:
+        with pytest.raises(FolderLocked, match=rf"being written by smcarm \(pid {proc.pid}\)"):
+            with output_folder(out, force=True):
+                raise AssertionError("must not be entered")
+        assert remove_stale_tmp(out) == []  # a live writer's files are not touched
+    finally:
+        proc.stdin.close()
+        assert proc.wait(timeout=60) == 0
+    assert not (out / outputs.LOCK).exists()  # removed by the holder at its end
+    with output_folder(out, force=True):
+        assert (out / outputs.LOCK).read_text().strip() == str(os.getpid())
+
+
+def test_a_killed_writer_leaves_no_lock(tmp_path):
+    out = tmp_path / "o"
+    proc = _holder(out)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=60)
+    assert (out / outputs.LOCK).exists()  # stale file, no lock behind it
+    with output_folder(out, force=True) as p:
+        write_text_atomic(p / "a.csv", "1")
+    with lock_folder(out), lock_folder(out):  # nested in one process: allowed
+        pass
 
 
 def test_stale_temporary_files_are_ours_only(tmp_path):

@@ -123,6 +123,8 @@ def _tune_parsers(sub) -> None:
         t.add_argument("--out", required=True, help="output directory")
         t.add_argument("--workers", type=int, default=1, help="processes per study")
         t.add_argument("--resume", action="store_true", help="continue the study in --out")
+        t.add_argument("--force", action="store_true", help="start a new study in a folder "
+                       "holding smcarm's earlier tuning outputs (replaced; other files kept)")
         if name == "tune":
             t.add_argument("--storage", help="SQLAlchemy URL, journal:PATH or memory "
                            "(default: sqlite in --out)")
@@ -139,6 +141,7 @@ def _tune_command(args) -> int:
     from .tuning import NoFeasibleTrial, compare_tuned, tune
 
     common = dict(seed=args.seed, out=args.out, workers=args.workers, resume=args.resume,
+                  force=args.force,
                   objective=args.objective, budget=args.budget, robust=args.robust,
                   space=args.space, progress=not args.quiet)
     try:
@@ -279,8 +282,37 @@ def _figures(args) -> dict:
     return {"formats": parse_formats(args.format), "dpi": args.dpi, "command": args.argv}
 
 
+#: What each command writes at the top of its folder (glob patterns): an input file there of
+#: one of these names would be replaced, so such an ``--out`` is refused before anything runs.
+_WRITES = {
+    "run": ("scenario*.toml", "metrics.csv", "report.md", "run.json", "overview.*", "torque.*",
+            "path.*"),
+    "montecarlo": ("scenario.toml", "runs.csv", "summary.csv", "campaign.json", "run.json",
+                   "mc_*"),
+    "tune": ("best.toml", "trials.csv", "tune.json", "study.db", "convergence.*",
+             "importance.*", "pareto.*"),
+    "compare": ("best.toml", "compare.csv", "report.md"),
+}
+
+
 def _dispatch(args) -> int:
+    from .outputs import MANIFEST, check_input_kept, writing
+
     _check_args(args)
+    inputs = []
+    if getattr(args, "scenario", None) and getattr(args, "out", None):
+        from .scenarios import resolve_path
+
+        try:
+            inputs = [resolve_path(args.scenario)]
+        except SmcarmError:
+            inputs = []  # the command itself reports a missing file, in its own words
+        check_input_kept(args.out, inputs, (*_WRITES.get(args.command, ()), MANIFEST))
+    with writing(args.command, protect=inputs):
+        return _dispatch_command(args)
+
+
+def _dispatch_command(args) -> int:
     if args.command == "reproduce" and (args.realistic or args.extended):
         from .study import reproduce_realistic
 

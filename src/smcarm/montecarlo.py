@@ -40,6 +40,7 @@ import numpy as np
 from .errors import ScenarioError, SimulationDiverged, SmcarmError, WorkerDied, show
 from .metrics import OPTIONAL_COLUMNS, metric_columns
 from .outputs import (
+    LOCK,
     MANIFEST,
     OutputExistsError,
     figure_options,
@@ -406,7 +407,7 @@ def _read_meta(path: Path) -> dict:
 
 def _only_leftovers(out: Path) -> bool:
     """Whether ``out`` holds nothing but what a campaign killed at its start leaves."""
-    return all(p.is_file() and (is_tmp(p) or p.name == MANIFEST) for p in out.iterdir())
+    return all(p.is_file() and (is_tmp(p) or p.name in (MANIFEST, LOCK)) for p in out.iterdir())
 
 
 def _append(fh, rows: list[list[str]]) -> None:

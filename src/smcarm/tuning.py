@@ -51,7 +51,14 @@ import numpy as np
 from .controllers import get_law
 from .controllers.base import ControlLaw
 from .errors import ScenarioError, SimulationDiverged, SmcarmError
-from .outputs import OutputExistsError, write_text_atomic
+from .outputs import (
+    LOCK,
+    OutputExistsError,
+    folder_kind,
+    output_folder,
+    record,
+    write_text_atomic,
+)
 
 #: Fraction of ``t_end`` simulated first to prune trials that already break the budget.
 PREFIX = 0.2
@@ -70,6 +77,9 @@ class NoFeasibleTrial(SmcarmError):
     result : TuneResult or None
         The study's outcome (its trials), when there is one.
     """
+
+    #: The outputs are all written: a forced run's stale files are removed all the same.
+    outputs_complete = True
 
     def __init__(self, message: str, result=None):
         super().__init__(message)
@@ -886,7 +896,7 @@ def tune(scenario: str | Path, law: str, trials: int, seed: int = 0, out: str | 
          objective: str = "e_joint", budget: Mapping | str | None = None,
          robust: int | None = None, pareto: bool = False, space: Mapping | str | Path | None = None,
          prune: bool = True, progress: bool = False, study_name: str | None = None,
-         startup_trials: int | None = None) -> TuneResult:
+         startup_trials: int | None = None, force: bool = False) -> TuneResult:
     """Tune one law's gains on a scenario file under a budget; write the study's outputs.
 
     Parameters
@@ -925,6 +935,9 @@ def tune(scenario: str | Path, law: str, trials: int, seed: int = 0, out: str | 
         Default ``"<scenario name>/<law>"``.
     startup_trials : int, optional
         Random trials before TPE starts modelling (Optuna's default, 10, when ``None``).
+    force : bool
+        Start a new study in a folder that holds smcarm's earlier tuning outputs: those are
+        replaced (the earlier ``study.db`` first), files smcarm did not write are kept.
 
     Returns
     -------
@@ -934,7 +947,7 @@ def tune(scenario: str | Path, law: str, trials: int, seed: int = 0, out: str | 
     ------
     ScenarioError
         Bad input (named); a study that exists without ``resume``, or with another scenario,
-        law or seed.
+        law or seed; ``resume`` in a folder that holds no study of ``smcarm tune``.
     NoFeasibleTrial
         No trial met the budget (the study and outputs are written first).
     """
@@ -954,48 +967,78 @@ def tune(scenario: str | Path, law: str, trials: int, seed: int = 0, out: str | 
         raise ScenarioError("an in-memory study cannot be resumed or shared by workers",
                             "--storage")
     outp = Path(out)
-    if not resume and outp.exists() and (not outp.is_dir() or any(outp.iterdir())):
-        raise OutputExistsError(f"{outp}: output directory is not empty; pass --resume to "
-                                "continue the study there")
-    outp.mkdir(parents=True, exist_ok=True)
+    _check_study_folder(outp, "tune", resume, force)
     default_storage = storage is None
-    url = storage or f"sqlite:///{(outp / 'study.db').resolve()}"
-    st = open_storage(url)
-    name = study_name or f"{problem.base.name}/{problem.law.key}"
-    s = _Settings(str(path), problem.law.key, objective, problem.budget, robust, int(seed),
-                  prune, dict(space) if space else None, pareto, url, name, trials)
-    meta = s.meta(problem.digest)
-    exists = name in {x.study_name for x in optuna.get_all_study_summaries(st)}
-    directions = ["minimize", "minimize"] if pareto else ["minimize"]
-    if exists:
-        if not resume:
-            raise ScenarioError(f"study {name!r} already exists in {url}; pass --resume to "
-                                "continue it", "--resume")
-        old = optuna.load_study(study_name=name, storage=st).user_attrs.get(STUDY_ATTR, {})
-        for k, opt in (("scenario_digest", "SCENARIO"), ("law", "--law"), ("seed", "--seed"),
-                       ("objective", "--objective"), ("budget", "--budget"),
-                       ("robust", "--robust"), ("pareto", "--pareto"), ("space", "--space")):
-            if json.dumps(old.get(k), sort_keys=True) != json.dumps(meta[k], sort_keys=True):
-                raise ScenarioError(f"study {name!r} was made with another {k.replace('_', ' ')}"
-                                    f" ({old.get(k)!r}); start a new one in another directory",
-                                    opt)
-    study = optuna.create_study(study_name=name, storage=st, directions=directions,
-                                sampler=_sampler(int(seed), startup_trials), load_if_exists=True)
-    if not exists:
-        study.set_user_attr(STUDY_ATTR, meta)
-        # trial 0: the scenario's own gains (inside the ranges), so tuning starts from them
-        start = {d.name: min(max(float(problem.base.gains_input.get(d.name, d.low)), d.low),
-                             d.high) for d in dims
-                 if isinstance(problem.base.gains_input.get(d.name), int | float)}
-        if start:
-            study.enqueue_trial(start)
-    else:
-        _fail_left_running(study, url, default_storage)
-    obj = _Objective(problem, dims, fixed, pareto, 0)
-    t0 = time.perf_counter()
-    _run(study, obj, s, workers, progress)
-    seconds = time.perf_counter() - t0
-    return _finish(study, problem, dims, outp, seconds, obj)
+    with output_folder(outp, force=force, fresh=not resume, kind="tune", claims=TUNE_FILES,
+                       clear=("study.db",) if force and default_storage else ()):
+        if default_storage:
+            record(outp / "study.db")  # before Optuna creates it: listed, so --force removes it
+        url = storage or f"sqlite:///{(outp / 'study.db').resolve()}"
+        st = open_storage(url)
+        name = study_name or f"{problem.base.name}/{problem.law.key}"
+        s = _Settings(str(path), problem.law.key, objective, problem.budget, robust, int(seed),
+                      prune, dict(space) if space else None, pareto, url, name, trials)
+        meta = s.meta(problem.digest)
+        exists = name in {x.study_name for x in optuna.get_all_study_summaries(st)}
+        directions = ["minimize", "minimize"] if pareto else ["minimize"]
+        if exists:
+            if not resume:
+                raise ScenarioError(f"study {name!r} already exists in {url}; pass --resume to "
+                                    "continue it", "--resume")
+            old = optuna.load_study(study_name=name, storage=st).user_attrs.get(STUDY_ATTR, {})
+            for k, opt in (("scenario_digest", "SCENARIO"), ("law", "--law"), ("seed", "--seed"),
+                           ("objective", "--objective"), ("budget", "--budget"),
+                           ("robust", "--robust"), ("pareto", "--pareto"), ("space", "--space")):
+                if json.dumps(old.get(k), sort_keys=True) != json.dumps(meta[k], sort_keys=True):
+                    what = k.replace("_", " ")
+                    raise ScenarioError(f"study {name!r} was made with another {what} "
+                                        f"({old.get(k)!r}); start a new one in another "
+                                        "directory", opt)
+        study = optuna.create_study(study_name=name, storage=st, directions=directions,
+                                    sampler=_sampler(int(seed), startup_trials),
+                                    load_if_exists=True)
+        if not exists:
+            study.set_user_attr(STUDY_ATTR, meta)
+            # trial 0: the scenario's own gains (inside the ranges), so tuning starts from them
+            start = {d.name: min(max(float(problem.base.gains_input.get(d.name, d.low)), d.low),
+                                 d.high) for d in dims
+                     if isinstance(problem.base.gains_input.get(d.name), int | float)}
+            if start:
+                study.enqueue_trial(start)
+        else:
+            _fail_left_running(study, url, default_storage)
+        obj = _Objective(problem, dims, fixed, pareto, 0)
+        t0 = time.perf_counter()
+        _run(study, obj, s, workers, progress)
+        seconds = time.perf_counter() - t0
+        return _finish(study, problem, dims, outp, seconds, obj)
+
+
+#: What :func:`tune` writes into its folder (checked before the study starts).
+TUNE_FILES = ("study.db", "trials.csv", "best.toml", "convergence.png", "importance.png",
+              "pareto.png", "tune.json")
+
+
+def _check_study_folder(outp: Path, kind: str, resume: bool, force: bool) -> None:
+    """Refuse a folder the study must not write: a non-empty one without ``resume`` or
+    ``force``; with ``resume``, one that holds anything but a study of ``smcarm <kind>``."""
+    if resume and force:
+        raise ScenarioError("--resume continues the study, --force starts a new one: pass one",
+                            "--force")
+    if not outp.exists():
+        return
+    if not outp.is_dir():
+        raise OutputExistsError(f"{outp}: exists and is not a directory")
+    if not any(p.name != LOCK for p in outp.iterdir()):
+        return
+    if resume and folder_kind(outp) != kind:
+        raise OutputExistsError(f"{outp}: holds no study of smcarm {kind} (no manifest.json of "
+                                f"smcarm {kind}'s there); --resume continues only a study that "
+                                f"smcarm {kind} started in that folder")
+    if not resume and not force:
+        raise OutputExistsError(f"{outp}: output directory is not empty; pass --resume to "
+                                "continue the study there, or --force to start a new one")
+
 
 
 def _run(study, obj: _Objective, s: _Settings, workers: int, progress: bool) -> None:
@@ -1089,12 +1132,14 @@ def compare_tuned(scenario: str | Path, trials: int, seed: int = 0, out: str | P
                   budget: Mapping | str | None = None, objective: str = "e_joint",
                   workers: int = 1, robust: int | None = None, space: str | Path | None = None,
                   progress: bool = False, laws: Sequence[str] | None = None,
-                  resume: bool = False) -> dict:
+                  resume: bool = False, force: bool = False) -> dict:
     """Tune every law of a scenario file with the same budget and trial count; write a report.
 
     Writes ``out/<law>/`` (one :func:`tune` output each), ``out/compare.csv`` (scenario gains and
     tuned gains of each law: objective, peak torque, tv_tau, status), ``out/report.md`` and
     ``out/best.toml`` (the scenario with every law that met the budget at its tuned gains).
+    ``resume`` continues the studies of an earlier ``compare`` in ``out``; ``force`` starts them
+    again there (as :func:`tune`).
 
     Returns
     -------
@@ -1114,49 +1159,50 @@ def compare_tuned(scenario: str | Path, trials: int, seed: int = 0, out: str | P
     keys = list(laws or doc.get("controllers", {}))
     bud = parse_budget(budget)
     outp = Path(out)
-    if not resume and outp.exists() and (not outp.is_dir() or any(outp.iterdir())):
-        raise OutputExistsError(f"{outp}: output directory is not empty; pass --resume")
-    outp.mkdir(parents=True, exist_ok=True)
-    results: dict[str, TuneResult | None] = {}
-    rows = []
-    for key in keys:
-        problem = Problem(path, key, objective, bud, robust, seed)
-        paper = _full(problem)
-        try:
-            res = tune(path, key, trials, seed, outp / key, workers=workers, resume=resume,
-                       objective=objective, budget=bud, robust=robust, space=space,
-                       progress=progress)
-        except NoFeasibleTrial as err:
-            res = err.result
-            results[key] = None
-        else:
-            results[key] = res
-        for kind, ev_val, gains, m, ok in (
-                ("scenario", paper.value, problem.base.gains_input, paper.metrics,
-                 paper.feasible),
-                ("tuned", res.best_value if res and res.feasible else math.nan,
-                 res.best_gains if res and res.feasible else None,
-                 res.best_metrics if res and res.feasible else {}, bool(res and res.feasible))):
-            rows.append({"law": problem.law.label, "gains": kind,
-                         objective: ev_val, "tau_max": m.get("tau_max", math.nan),
-                         "tv_tau": m.get("tv_tau", math.nan),
-                         "status": ("meets budget" if ok else
-                                    (paper.outcome if kind == "scenario" else
-                                     "no trial met the budget")),
-                         "values": gains})
-    write_text_atomic(outp / "compare.csv", _csv([{k: v for k, v in r.items() if k != "values"}
-                                                   for r in rows]))
-    tuned = {k: r.best_gains for k, r in results.items() if r is not None}
-    if tuned:
-        text = path.read_text(encoding="utf-8")
-        write_text_atomic(outp / "best.toml",
-                          "# Tuned by smcarm compare --tuned (laws that met the budget)\n"
-                          + replace_controllers(text, tuned))
-    _report(outp / "report.md", doc.get("name", path.stem), rows, bud, trials, seed, objective,
-            robust)
-    if not tuned:
-        raise NoFeasibleTrial(f"no law met the budget on {path}; the studies are kept in {outp}")
-    return {"rows": rows, "results": results}
+    _check_study_folder(outp, "compare", resume, force)
+    with output_folder(outp, force=force, fresh=not resume, kind="compare",
+                       claims=("compare.csv", "best.toml", "report.md")):
+        results: dict[str, TuneResult | None] = {}
+        rows = []
+        for key in keys:
+            problem = Problem(path, key, objective, bud, robust, seed)
+            paper = _full(problem)
+            try:
+                res = tune(path, key, trials, seed, outp / key, workers=workers,
+                           resume=resume, force=force, objective=objective, budget=bud,
+                           robust=robust, space=space, progress=progress)
+            except NoFeasibleTrial as err:
+                res = err.result
+                results[key] = None
+            else:
+                results[key] = res
+            for kind, ev_val, gains, m, ok in (
+                    ("scenario", paper.value, problem.base.gains_input, paper.metrics,
+                     paper.feasible),
+                    ("tuned", res.best_value if res and res.feasible else math.nan,
+                     res.best_gains if res and res.feasible else None,
+                     res.best_metrics if res and res.feasible else {}, bool(res and res.feasible))):
+                rows.append({"law": problem.law.label, "gains": kind,
+                             objective: ev_val, "tau_max": m.get("tau_max", math.nan),
+                             "tv_tau": m.get("tv_tau", math.nan),
+                             "status": ("meets budget" if ok else
+                                        (paper.outcome if kind == "scenario" else
+                                         "no trial met the budget")),
+                             "values": gains})
+        write_text_atomic(outp / "compare.csv", _csv([{k: v for k, v in r.items() if k != "values"}
+                                                       for r in rows]))
+        tuned = {k: r.best_gains for k, r in results.items() if r is not None}
+        if tuned:
+            text = path.read_text(encoding="utf-8")
+            write_text_atomic(outp / "best.toml",
+                              "# Tuned by smcarm compare --tuned (laws that met the budget)\n"
+                              + replace_controllers(text, tuned))
+        _report(outp / "report.md", doc.get("name", path.stem), rows, bud, trials, seed, objective,
+                robust)
+        if not tuned:
+            raise NoFeasibleTrial(f"no law met the budget on {path}; the studies are kept in "
+                                  f"{outp}")
+        return {"rows": rows, "results": results}
 
 
 def _fmt(v) -> str:
