@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 import os
 import subprocess
 import sys
@@ -176,6 +177,7 @@ def test_console_script_has_no_traceback(tmp_path):
     assert "m.toml" in p.stderr and "'simulation.method'" in p.stderr
 
 
+@pytest.mark.slow  # both cases of the paper, 15 s runs, 16 figures
 def test_reproduce_writes_both_tables_figures_and_report(tmp_path):
     out = tmp_path / "rep"
     assert main(["reproduce", "--out", str(out), "--quiet"]) == 0
@@ -534,3 +536,173 @@ def test_scheduler_is_reached_before_the_campaign_folder(tmp_path, capsys, monke
                  "--quiet", "--scheduler", "tcp://127.0.0.1:1"])
     assert code == EXIT_USAGE and "cannot connect" in _one_line(capsys.readouterr().err)
     assert not out.exists()
+
+
+# --- folders smcarm owns: files it did not write stay byte-identical (issue 15) --------------
+
+def _tiny(folder: Path, name: str = "tiny.toml") -> Path:
+    """Paper case 1 with CTC alone, 0.5 s, a comment of the user's on top."""
+    def edit(d):
+        d["simulation"]["t_end"] = 0.5
+        d["metrics"]["window"] = [0.1, 0.5]
+        d["controllers"] = {"ctc": d["controllers"]["ctc"]}
+    p = short_case1(folder, edit, name)
+    p.write_text("# my own notes on this scenario\n" + p.read_text())
+    return p
+
+
+def _snapshot(root: Path) -> dict:
+    """Every entry under ``root``: a file's bytes, a link's target (links are not followed)."""
+    snap = {}
+    for dirpath, dirs, files in os.walk(root):
+        for name in dirs + files:
+            p = Path(dirpath, name)
+            snap[p.relative_to(root).as_posix()] = (
+                "link:" + os.readlink(p) if p.is_symlink() else
+                p.read_bytes() if p.is_file() else "dir")
+    return snap
+
+
+def test_force_leaves_a_projects_own_manifest_and_files(tmp_path, capsys, monkeypatch):
+    (tmp_path / "src").mkdir()
+    (tmp_path / "manifest.json").write_text('{"name": "my-web-app", "files": ["src/app.py", '
+                                            '"index.html"]}')
+    (tmp_path / "src" / "app.py").write_text("print('app')\n")
+    (tmp_path / "index.html").write_text("<html></html>\n")
+    _tiny(tmp_path)
+    before = _snapshot(tmp_path)
+    monkeypatch.chdir(tmp_path)
+    assert main(["run", "tiny.toml", "--out", ".", "--force", "--quiet"]) == EXIT_USAGE
+    assert "manifest.json: was not written by smcarm" in _one_line(capsys.readouterr().err)
+    assert _snapshot(tmp_path) == before
+
+
+def test_run_never_overwrites_the_scenario_being_run(tmp_path, capsys, monkeypatch):
+    _tiny(tmp_path, "scenario.toml")
+    before = _snapshot(tmp_path)
+    monkeypatch.chdir(tmp_path)
+    assert main(["run", "scenario.toml", "--out", ".", "--force", "--quiet"]) == EXIT_USAGE
+    assert "would overwrite the input scenario.toml" in _one_line(capsys.readouterr().err)
+    assert _snapshot(tmp_path) == before
+    # a file of the user's under a name smcarm writes: refused, not replaced
+    (tmp_path / "out").mkdir()
+    (tmp_path / "out" / "report.md").write_text("# mine\n")
+    mine = _snapshot(tmp_path / "out")
+    assert main(["run", "scenario.toml", "--out", "out", "--force", "--quiet"]) == EXIT_USAGE
+    assert "report.md: exists and smcarm did not write it" in _one_line(capsys.readouterr().err)
+    after = _snapshot(tmp_path / "out")
+    assert {k: after[k] for k in mine} == mine
+
+
+def test_forced_run_does_not_write_through_a_linked_subfolder(tmp_path, capsys):
+    scen, out, elsewhere = _tiny(tmp_path), tmp_path / "out", tmp_path / "elsewhere"
+    assert main(["run", str(scen), "--out", str(out), "--quiet"]) == 0
+    elsewhere.mkdir()
+    (elsewhere / "ctc.npz").write_bytes(b"the user's own file")
+    for p in (out / "timeseries").iterdir():
+        p.unlink()
+    (out / "timeseries").rmdir()
+    (out / "timeseries").symlink_to(elsewhere, target_is_directory=True)
+    before = _snapshot(elsewhere)
+    capsys.readouterr()
+    assert main(["run", str(scen), "--out", str(out), "--force", "--quiet"]) == EXIT_USAGE
+    assert "symbolic link leads out of the output folder" in _one_line(capsys.readouterr().err)
+    assert _snapshot(elsewhere) == before
+
+
+_HOLD = """
+import sys
+from smcarm.outputs import lock_folder
+with lock_folder(sys.argv[1]):
+    print("locked", flush=True)
+    sys.stdin.readline()
+"""
+
+
+def test_a_second_writer_gets_one_line_naming_the_holder(tmp_path, capsys):
+    scen, out = _tiny(tmp_path), tmp_path / "out"
+    assert main(["run", str(scen), "--out", str(out), "--quiet"]) == 0
+    before = _snapshot(out)
+    holder = subprocess.Popen([sys.executable, "-c", _HOLD, str(out)], stdin=subprocess.PIPE,
+                              stdout=subprocess.PIPE, text=True,
+                              env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)})
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        capsys.readouterr()
+        assert main(["run", str(scen), "--out", str(out), "--force", "--quiet"]) == EXIT_USAGE
+        err = _one_line(capsys.readouterr().err)
+        assert f"being written by smcarm (pid {holder.pid})" in err
+        after = _snapshot(out)
+        assert {k: after[k] for k in before if k != ".smcarm-lock"} == {
+            k: v for k, v in before.items() if k != ".smcarm-lock"}
+    finally:
+        holder.stdin.close()
+        assert holder.wait(timeout=60) == 0
+    assert main(["run", str(scen), "--out", str(out), "--force", "--quiet"]) == 0
+
+
+def _user_tuning_folder(folder: Path) -> dict:
+    folder.mkdir()
+    (folder / "best.toml").write_text("# my best gains\n[controllers.ctc]\nkp = 1\n")
+    (folder / "tune.json").write_text('{"mine": true}\n')
+    (folder / "notes.txt").write_text("notes\n")
+    return _snapshot(folder)
+
+
+@pytest.mark.parametrize("command", [["tune", "--law", "ctc"], ["compare", "--tuned"]])
+def test_resume_only_continues_a_study_of_its_own(tmp_path, capsys, command):
+    pytest.importorskip("optuna")
+    scen, out = _tiny(tmp_path), tmp_path / "it"
+    before = _user_tuning_folder(out)
+    args = [command[0], str(scen), *command[1:], "--trials", "2", "--out", str(out), "--quiet"]
+    assert main(args) == EXIT_USAGE  # not empty
+    assert "--force" in _one_line(capsys.readouterr().err)
+    assert main([*args, "--resume"]) == EXIT_USAGE
+    assert f"holds no study of smcarm {command[0]}" in _one_line(capsys.readouterr().err)
+    assert main([*args, "--force"]) == EXIT_USAGE  # best.toml is the user's
+    assert "best.toml: exists and smcarm did not write it" in _one_line(
+        capsys.readouterr().err)
+    assert _snapshot(out) == before
+
+
+def test_tune_force_starts_a_new_study_and_keeps_the_users_files(tmp_path, capsys):
+    pytest.importorskip("optuna")
+    scen, out = _tiny(tmp_path), tmp_path / "t"
+    args = ["tune", str(scen), "--law", "ctc", "--trials", "2", "--out", str(out), "--quiet"]
+    assert main(args) == 0
+    listed = json.loads((out / "manifest.json").read_text())
+    assert listed["kind"] == "tune" and {"study.db", "best.toml", "trials.csv",
+                                         "tune.json"} <= set(listed["files"])
+    (out / "notes.txt").write_text("mine\n")
+    assert main([*args, "--trials", "3", "--resume"]) == 0  # its own study: continued
+    assert len((out / "trials.csv").read_text().splitlines()) == 1 + 3
+    capsys.readouterr()
+    assert main([*args, "--force"]) == 0  # a new study of 2 trials, the earlier one removed
+    assert len((out / "trials.csv").read_text().splitlines()) == 1 + 2
+    assert (out / "notes.txt").read_text() == "mine\n"
+    assert not (out / ".smcarm-lock").exists()
+
+
+@pytest.mark.parametrize("command", [
+    ["run", "TINY", "--force"], ["reproduce", "--force"],
+    ["montecarlo", "paper-case2-montecarlo", "--runs", "1", "--resume", "--workers", "1"],
+    ["tune", "TINY", "--law", "ctc", "--trials", "1", "--resume"],
+    ["compare", "TINY", "--tuned", "--trials", "1", "--resume"]])
+def test_every_writing_command_waits_for_no_one(tmp_path, capsys, command):
+    """A folder held by another process: every command that writes folders stops before any
+    work with one line naming the holder's pid, exit 2, and writes nothing there."""
+    if command[0] in ("tune", "compare"):
+        pytest.importorskip("optuna")
+    out = tmp_path / "held"
+    command = [str(_tiny(tmp_path)) if c == "TINY" else c for c in command]
+    holder = subprocess.Popen([sys.executable, "-c", _HOLD, str(out)], stdin=subprocess.PIPE,
+                              stdout=subprocess.PIPE, text=True,
+                              env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)})
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        assert main([*command, "--out", str(out), "--quiet"]) == EXIT_USAGE
+        assert f"(pid {holder.pid})" in _one_line(capsys.readouterr().err)
+        assert [p.name for p in out.iterdir()] == [".smcarm-lock"]
+    finally:
+        holder.stdin.close()
+        assert holder.wait(timeout=60) == 0

@@ -830,7 +830,13 @@ def pareto_front(points: np.ndarray) -> np.ndarray:
 
 def _save(fig, path):
     if path is not None:
-        fig.savefig(path, dpi=110)
+        from .outputs import FIGURE_FORMATS, save_figure
+
+        fmt = Path(path).suffix.lstrip(".").lower()
+        if fmt in FIGURE_FORMATS:  # atomic, and listed in the output folder's manifest
+            save_figure(fig, path, formats=(fmt,), dpi=110)
+        else:
+            fig.savefig(path, dpi=110)
     return fig
 
 
