@@ -706,3 +706,32 @@ def test_every_writing_command_waits_for_no_one(tmp_path, capsys, command):
     finally:
         holder.stdin.close()
         assert holder.wait(timeout=60) == 0
+
+
+# --- every message is one line (issue 15, item 8) --------------------------------------------
+
+def test_a_name_with_a_newline_stays_on_one_line(tmp_path, capsys):
+    def evil(d):
+        d["name"] = "two\\nlines"  # TOML escape: the name holds a newline
+        d["plant"]["disturbance"]["sine"][0]["amplitude"] = [1e6, 1e6]
+        d["controllers"] = {"ctc": d["controllers"]["ctc"]}
+
+    scen = short_case1(tmp_path, evil, "evil.toml")
+    assert main(["run", str(scen), "--out", str(tmp_path / "o"), "--quiet"]) == EXIT_DIVERGED
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert len(err) == 1 and err[0].startswith("smcarm: two\\nlines/CTC: diverged"), err
+    # a file name with a newline in an error
+    bad = tmp_path / "a\nb.toml"
+    bad.write_text("name = [\n")
+    assert main(["run", str(bad), "--out", str(tmp_path / "p"), "--quiet"]) == EXIT_USAGE
+    assert "a\\nb.toml" in _one_line(capsys.readouterr().err)
+
+
+@pytest.mark.parametrize("args", [["run", "paper-case1", "--out"], ["run", "--out", "x"],
+                                  ["tune", "paper-case1", "--law"], ["nosuchcommand"]])
+def test_argument_errors_are_one_line_not_the_usage_block(capsys, args):
+    with pytest.raises(SystemExit) as ei:
+        main(args)
+    assert ei.value.code == EXIT_USAGE
+    line = _one_line(capsys.readouterr().err)
+    assert "error:" in line and "--help" in line and "usage:" not in line

@@ -22,6 +22,24 @@ EXIT_DIVERGED = 3
 EXIT_WORKER = 4
 
 
+_CONTROL = re.compile("[\x00-\x1f\x7f\x85\u2028\u2029]")
+
+
+def one_line(text) -> str:
+    """``text`` as one console line: control characters (a newline in a scenario name or a
+    file name, ...) are written as their escapes (``\\n``), so a message never spans lines."""
+    return _CONTROL.sub(lambda m: m.group().encode("unicode_escape").decode("ascii"), str(text))
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors: a wrong option is one line naming it (and where to find
+    help), exit status 2, not the usage block."""
+
+    def error(self, message: str):
+        self.exit(EXIT_USAGE, f"{one_line(self.prog)}: error: {one_line(message)} (see "
+                              f"{self.prog} --help)\n")
+
+
 def _figure_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--format", default="png", help="figure formats, comma-separated among png, "
                    "pdf, svg (default png)")
@@ -40,7 +58,7 @@ _SCHEMES = ("tcp", "tls", "ws", "wss", "inproc", "ucx")
 def _parser() -> argparse.ArgumentParser:
     from . import __version__
 
-    p = argparse.ArgumentParser(prog="smcarm", description="Sliding-mode control of robot arms: "
+    p = _Parser(prog="smcarm", description="Sliding-mode control of robot arms: "
                                 "reproduce the BIFTSMC paper, run scenario files.")
     p.add_argument("--version", action="version", version=f"smcarm {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
@@ -158,7 +176,7 @@ def _tune_command(args) -> int:
                                 "run)", "--tuned")
         out = compare_tuned(args.scenario, args.trials, **common)
     except NoFeasibleTrial as err:
-        print(f"smcarm: {err}", file=sys.stderr)
+        print(f"smcarm: {one_line(err)}", file=sys.stderr)
         return EXIT_DIVERGED
     for r in out["rows"]:
         v = r[args.objective]
@@ -239,14 +257,15 @@ def main(argv: list[str] | None = None) -> int:
         try:
             code = _dispatch(args)
         except WorkerDied as err:
-            print(f"smcarm: error: {err}", file=sys.stderr)
+            print(f"smcarm: error: {one_line(err)}", file=sys.stderr)
             return EXIT_WORKER
         except SmcarmError as err:  # bad input (ScenarioError), an output dir in the way, ...
-            print(f"smcarm: error: {err}", file=sys.stderr)
+            print(f"smcarm: error: {one_line(err)}", file=sys.stderr)
             return EXIT_USAGE
         except OSError as err:  # e.g. an output directory that cannot be created or written
             where = f"{err.filename}: " if err.filename else ""
-            print(f"smcarm: error: {where}{err.strerror or err}", file=sys.stderr)
+            print(f"smcarm: error: {one_line(where)}{one_line(err.strerror or err)}",
+                  file=sys.stderr)
             return EXIT_USAGE
         except RecursionError:
             print("smcarm: error: input nested too deeply", file=sys.stderr)
@@ -256,7 +275,8 @@ def main(argv: list[str] | None = None) -> int:
             return 130
     seen = set()
     for w in caught:
-        line = f"smcarm: warning: {w.category.__name__}: {str(w.message).splitlines()[0]}"
+        first = (str(w.message).splitlines() or [""])[0]  # a library's text: its first line
+        line = f"smcarm: warning: {w.category.__name__}: {one_line(first)}"
         if line not in seen:
             seen.add(line)
             print(line, file=sys.stderr)
@@ -269,7 +289,7 @@ def _report_diverged(comps) -> int:
     comps = list(comps)
     for c in comps:
         for line in c.status_lines():
-            print(f"smcarm: {line}", file=sys.stderr)
+            print(f"smcarm: {one_line(line)}", file=sys.stderr)
     return EXIT_DIVERGED if any(c.failed_runs for c in comps) else 0
 
 
