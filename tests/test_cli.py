@@ -735,3 +735,53 @@ def test_argument_errors_are_one_line_not_the_usage_block(capsys, args):
     assert ei.value.code == EXIT_USAGE
     line = _one_line(capsys.readouterr().err)
     assert "error:" in line and "--help" in line and "usage:" not in line
+
+
+# --- one exit-status table for every command (issue 15, item 6; docs/status.md) -------------
+
+def test_montecarlo_exit_status_follows_the_runs(tmp_path, capsys):
+    ok = main(["montecarlo", str(_mc_file(tmp_path)), "--runs", "2", "--workers", "1",
+               "--controllers", "biftsmc", "--out", str(tmp_path / "ok"), "--quiet"])
+    assert ok == 0
+    capsys.readouterr()
+    div = _mc_file(tmp_path, "[random]", '[random]\n"plant.disturbance.offset" = { dist = '
+                   '"uniform", low = 1e6, high = 2e6 }', "div.toml")
+    code = main(["montecarlo", str(div), "--runs", "2", "--workers", "1", "--controllers",
+                 "ctc", "--out", str(tmp_path / "div"), "--quiet"])
+    assert code == EXIT_DIVERGED  # 0 before: a campaign whose every run diverged "succeeded"
+    assert "2 run(s) diverged, 0 failed" in _one_line(capsys.readouterr().err)
+
+
+@pytest.mark.parametrize("command", [
+    ["run", "TINY"], ["reproduce"], ["montecarlo", "paper-case2-montecarlo", "--runs", "1"],
+    ["tune", "TINY", "--law", "ctc", "--trials", "1"], ["compare", "TINY", "--tuned",
+                                                         "--trials", "1"]])
+def test_interrupted_is_130_and_bad_input_is_2_for_every_command(tmp_path, capsys, monkeypatch,
+                                                                 command):
+    import smcarm.cli as cli
+    from smcarm.cli import EXIT_INTERRUPTED
+
+    if command[0] in ("tune", "compare"):
+        pytest.importorskip("optuna")
+    command = [str(_tiny(tmp_path)) if c == "TINY" else c for c in command]
+    assert main([*command, "--out", str(tmp_path / "o"), "--dpi", "0"] if command[0] in (
+        "run", "reproduce", "montecarlo") else [*command, "--out", str(tmp_path / "o"),
+                                                "--budget", "peak=1"]) == EXIT_USAGE
+    _one_line(capsys.readouterr().err)
+
+    def interrupt(args):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cli, "_dispatch_command", interrupt)
+    assert main([*command, "--out", str(tmp_path / "o2"), "--quiet"]) == EXIT_INTERRUPTED
+    assert _one_line(capsys.readouterr().err) == "smcarm: interrupted"
+
+
+def test_tune_and_compare_exit_3_when_no_trial_meets_the_budget(tmp_path, capsys):
+    pytest.importorskip("optuna")
+    scen = _tiny(tmp_path)
+    for cmd in (["tune", str(scen), "--law", "ctc"], ["compare", str(scen), "--tuned"]):
+        code = main([*cmd, "--trials", "1", "--budget", "tau_max=1e-3",
+                     "--out", str(tmp_path / cmd[0]), "--quiet"])
+        assert code == EXIT_DIVERGED, cmd
+        assert "met the budget" in capsys.readouterr().err

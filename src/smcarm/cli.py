@@ -1,9 +1,11 @@
 """Command-line interface: argument parsing and exit codes only.
 
-Exit status: 0 success; 2 bad input (one line on stderr naming the file and field); 3 a run
-diverged or failed (every row is written, the message gives the time and state), or no
-tuning trial met the budget (the study is kept); 4 a Monte Carlo worker process died (e.g.
-killed for memory): the campaign folder is kept and ``--resume`` finishes it.
+Exit status, the same for ``run``, ``reproduce``, ``montecarlo``, ``tune`` and ``compare``
+(docs/status.md): 0 every run ``ok`` or ``lost``; 2 bad input (one line on stderr naming the
+file and field), an output folder in the way or being written by another process; 3 a run
+diverged or failed (every row is written, the message gives the time and state), or no tuning
+trial met the budget (the study is kept); 4 a worker process died (e.g. killed for memory): the
+folder is kept and ``--resume`` finishes it; 130 interrupted.
 """
 
 from __future__ import annotations
@@ -20,6 +22,8 @@ EXIT_USAGE = 2
 EXIT_DIVERGED = 3
 #: A Monte Carlo worker process died (e.g. killed for memory); the folder stays resumable.
 EXIT_WORKER = 4
+#: Interrupted (Ctrl-C); what was written is kept.
+EXIT_INTERRUPTED = 130
 
 
 _CONTROL = re.compile("[\x00-\x1f\x7f\x85\u2028\u2029]")
@@ -272,7 +276,7 @@ def main(argv: list[str] | None = None) -> int:
             return EXIT_USAGE
         except KeyboardInterrupt:
             print("smcarm: interrupted", file=sys.stderr)
-            return 130
+            return EXIT_INTERRUPTED
     seen = set()
     for w in caught:
         first = (str(w.message).splitlines() or [""])[0]  # a library's text: its first line
@@ -360,6 +364,12 @@ def _dispatch_command(args) -> int:
         print(SUCCESS_MEANING)
         print(f"wrote {args.out}/runs.csv, summary.csv, mc_errors and mc_torque figures, "
               "run.json, scenario.toml")
+        bad = {k: sum(int(s.get(k) or 0) for s in res["summary"]) for k in ("diverged", "error")}
+        if any(bad.values()):  # the same rule as run and reproduce
+            print(f"smcarm: {bad['diverged']} run(s) diverged, {bad['error']} failed (error); "
+                  f"their status and message are in {one_line(args.out)}/runs.csv",
+                  file=sys.stderr)
+            return EXIT_DIVERGED
         return 0
     if args.command in ("tune", "compare"):
         return _tune_command(args)

@@ -1087,7 +1087,10 @@ def _run(study, obj: _Objective, s: _Settings, workers: int, progress: bool) -> 
             p.join()
     bad = [p.exitcode for p in procs if p.exitcode != 0]
     if bad:
-        raise SmcarmError(f"{len(bad)} tuning worker process(es) failed (exit {bad[0]})")
+        from .errors import WorkerDied  # exit status 4, as a Monte Carlo worker
+
+        raise WorkerDied(f"{len(bad)} tuning worker process(es) failed (exit {bad[0]}); the "
+                         "study is kept: --resume continues it")
 
 
 def _finish(study, problem: Problem, dims, outp: Path, seconds: float, obj) -> TuneResult:
