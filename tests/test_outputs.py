@@ -363,3 +363,24 @@ def test_package_never_selects_a_matplotlib_backend():
             if re.search(r"matplotlib\.use\(|\bmpl\.use\(|pyplot\.switch_backend",
                          p.read_text(encoding="utf-8"))]
     assert hits == []
+
+
+def test_a_torn_manifest_is_replaced_only_among_smcarms_leftovers(tmp_path):
+    """A manifest.json that is not JSON, beside nothing but smcarm's temporary files, is a kill's
+    leftover and is replaced; beside a file of the user's, it is the user's and is kept."""
+    left = tmp_path / "left"
+    left.mkdir()
+    (left / "manifest.json").write_text("{")
+    (left / ".a.csv.77.deadbeef.smcarm-tmp").write_text("")
+    with output_folder(left, fresh=False) as p:
+        write_text_atomic(p / "a.csv", "1")
+    assert read_manifest(left) == ["a.csv"]
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "manifest.json").write_text("{ my notes")
+    (mine / "notes.txt").write_text("x")
+    before = _snapshot(mine)
+    with pytest.raises(OutputExistsError, match="was not written by smcarm"):
+        with output_folder(mine, force=True):
+            pass
+    assert _snapshot(mine) == before

@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 
 import numpy as np
+import pytest
 
 from smcarm.cli import EXIT_DIVERGED, main
 from smcarm.report import markdown_table
@@ -104,6 +105,7 @@ def test_extended_scenarios_follow_the_stated_rule():
                 np.testing.assert_array_equal(by[key].gains, adaptive[key].gains)
 
 
+@pytest.mark.slow  # eight laws, both cases, ideal and realistic, 16 figures
 def test_cli_reproduce_extended(tmp_path, monkeypatch):
     """`reproduce --extended` (cases shortened to 1.5 s here): all eight laws in the four tables
     and the report, with the gain rule stated, and the 16 figures."""

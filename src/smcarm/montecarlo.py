@@ -405,6 +405,11 @@ def _read_meta(path: Path) -> dict:
     return meta
 
 
+#: What a campaign writes into its folder (glob patterns).
+_CAMPAIGN_FILES = ("campaign.json", "runs.csv", "summary.csv", "run.json", "scenario.toml",
+                   "mc_*.png", "mc_*.pdf", "mc_*.svg")
+
+
 def _only_leftovers(out: Path) -> bool:
     """Whether ``out`` holds nothing but what a campaign killed at its start leaves."""
     return all(p.is_file() and (is_tmp(p) or p.name in (MANIFEST, LOCK)) for p in out.iterdir())
@@ -489,7 +494,9 @@ def run_campaign(scenario: str | Path, out_dir: str | Path, runs: int, seed: int
             raise OutputExistsError(f"{out}: campaign directory exists and is not empty; pass "
                                     "--resume to continue it")
         out.mkdir(parents=True, exist_ok=True)
-    with output_folder(out, fresh=False), figure_options(formats, dpi):
+    # a matching campaign.json makes the folder this campaign's: its files are ours to continue
+    adopt = _CAMPAIGN_FILES if resume and meta_path.exists() else ()
+    with output_folder(out, fresh=False, adopt=adopt), figure_options(formats, dpi):
         if not meta_path.exists():
             write_text_atomic(meta_path, json.dumps(meta, indent=1) + "\n")
         if not runs_csv.exists():

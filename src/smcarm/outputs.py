@@ -326,6 +326,24 @@ def _manifest_data(folder: Path) -> dict | None:
     return data
 
 
+def _torn(folder: Path) -> bool:
+    """Whether ``folder/manifest.json`` is a torn leftover (not JSON, in a folder holding only
+    smcarm's temporary files and lock), which a new manifest may replace. A JSON document, or a
+    folder holding anything else, is a user's."""
+    p = Path(folder) / MANIFEST
+    try:
+        if p.is_symlink() or not p.is_file() or p.stat().st_size > 4096:
+            return False
+        json.loads(p.read_bytes())
+        return False  # a JSON document that is not smcarm's: someone else's
+    except ValueError:
+        pass
+    except OSError:
+        return False
+    return all(q.name in (MANIFEST, LOCK) or (q.is_file() and is_tmp(q))
+               for q in Path(folder).iterdir())
+
+
 def _plain_relative(name: str) -> bool:
     parts = Path(name).parts
     return bool(parts) and not Path(name).is_absolute() and ".." not in parts
@@ -500,7 +518,7 @@ def prepare_out_dir(path: str | Path, force: bool = False) -> Path:
 @contextlib.contextmanager
 def output_folder(path: str | Path, force: bool = False, fresh: bool = True, kind: str = "",
                   protect: Iterable[str | Path] = (), claims: Iterable[str] = (),
-                  clear: Iterable[str] = ()) -> Iterator[Path]:
+                  clear: Iterable[str] = (), adopt: Iterable[str] = ()) -> Iterator[Path]:
     """Open an output folder: every file written inside the block joins its ``manifest.json``.
 
     A non-empty folder is refused unless ``force``. With ``force``, the earlier outputs listed in
@@ -525,6 +543,10 @@ def output_folder(path: str | Path, force: bool = False, fresh: bool = True, kin
     clear : names
         Earlier outputs (listed in the manifest) removed when the folder opens, before the
         block: a ``--force`` that starts a study again removes the earlier study first.
+    adopt : glob patterns
+        Files taken as smcarm's although no manifest lists them, for a caller that has checked
+        the folder is its own (a campaign folder whose ``campaign.json`` matches, left by a kill
+        or an earlier version).
 
     Raises
     ------
@@ -536,13 +558,18 @@ def output_folder(path: str | Path, force: bool = False, fresh: bool = True, kin
     """
     p = prepare_out_dir(path, force) if fresh else Path(path)
     with lock_folder(p):
-        if os.path.lexists(p / MANIFEST) and _manifest_data(p) is None:
+        if os.path.lexists(p / MANIFEST) and _manifest_data(p) is None and not _torn(p):
             raise OutputExistsError(f"{p / MANIFEST}: was not written by smcarm (no format "
                                     "marker and folder id); smcarm keeps its list of outputs "
                                     "under that name, so it writes nothing there: choose "
                                     "another --out")
         data = _manifest_data(p) or {}
         earlier = [f for f in data.get("files", []) if (p / f).is_file()]
+        pats = tuple(adopt)
+        if pats:
+            earlier += [q.name for q in sorted(p.iterdir()) if q.is_file() and not q.is_symlink()
+                        and q.name not in earlier and q.name != MANIFEST
+                        and any(fnmatch.fnmatchcase(q.name, pat) for pat in pats)]
         remove_stale_tmp(p)
         dflt_kind, dflt_protect = _DEFAULTS.get()
         m = Manifest(p, earlier, kind or dflt_kind or str(data.get("kind") or ""),
