@@ -62,8 +62,8 @@ _SCHEMES = ("tcp", "tls", "ws", "wss", "inproc", "ucx")
 def _parser() -> argparse.ArgumentParser:
     from . import __version__
 
-    p = _Parser(prog="smcarm", description="Sliding-mode control of robot arms: "
-                                "reproduce the BIFTSMC paper, run scenario files.")
+    p = _Parser(prog="smcarm", description="Sliding-mode control of robot arms: reproduce the "
+                "BIFTSMC paper, run scenario files.")
     p.add_argument("--version", action="version", version=f"smcarm {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
 

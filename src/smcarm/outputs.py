@@ -19,7 +19,6 @@ from __future__ import annotations
 import contextlib
 import contextvars
 import csv
-import fcntl
 import fnmatch
 import io
 import json
@@ -33,6 +32,11 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 from .errors import SmcarmError
+
+try:
+    import fcntl
+except ImportError:  # not POSIX (Windows): folders are not locked
+    fcntl = None
 
 MANIFEST = "manifest.json"
 #: ``format`` of smcarm's manifests; a ``manifest.json`` without it (and a folder id) is a user's.
@@ -394,7 +398,8 @@ _HELD: dict[Path, int] = {}  # folders this process has locked: fd of the lock f
 def _held_by_other(folder: Path) -> bool:
     """Whether another process holds ``folder``'s lock now."""
     lock = Path(folder) / LOCK
-    if Path(folder).resolve() in _HELD or not lock.is_file() or lock.is_symlink():
+    if fcntl is None or Path(folder).resolve() in _HELD or not lock.is_file() \
+            or lock.is_symlink():
         return False
     try:
         fd = os.open(lock, os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0))
@@ -434,7 +439,7 @@ def lock_folder(path: str | Path) -> Iterator[Path]:
     root = Path(path)
     root.mkdir(parents=True, exist_ok=True)
     key = root.resolve()
-    if key in _HELD:
+    if key in _HELD or fcntl is None:
         yield root
         return
     lock = root / LOCK
