@@ -1,9 +1,11 @@
 """Command-line interface: argument parsing and exit codes only.
 
-Exit status: 0 success; 2 bad input (one line on stderr naming the file and field); 3 a run
-diverged or failed (every row is written, the message gives the time and state), or no
-tuning trial met the budget (the study is kept); 4 a Monte Carlo worker process died (e.g.
-killed for memory): the campaign folder is kept and ``--resume`` finishes it.
+Exit status, the same for ``run``, ``reproduce``, ``montecarlo``, ``tune`` and ``compare``
+(docs/status.md): 0 every run ``ok`` or ``lost``; 2 bad input (one line on stderr naming the
+file and field), an output folder in the way or being written by another process; 3 a run
+diverged or failed (every row is written, the message gives the time and state), or no tuning
+trial met the budget (the study is kept); 4 a worker process died (e.g. killed for memory): the
+folder is kept and ``--resume`` finishes it; 130 interrupted.
 """
 
 from __future__ import annotations
@@ -20,6 +22,26 @@ EXIT_USAGE = 2
 EXIT_DIVERGED = 3
 #: A Monte Carlo worker process died (e.g. killed for memory); the folder stays resumable.
 EXIT_WORKER = 4
+#: Interrupted (Ctrl-C); what was written is kept.
+EXIT_INTERRUPTED = 130
+
+
+_CONTROL = re.compile("[\x00-\x1f\x7f\x85\u2028\u2029]")
+
+
+def one_line(text) -> str:
+    """``text`` as one console line: control characters (a newline in a scenario name or a
+    file name, ...) are written as their escapes (``\\n``), so a message never spans lines."""
+    return _CONTROL.sub(lambda m: m.group().encode("unicode_escape").decode("ascii"), str(text))
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors: a wrong option is one line naming it (and where to find
+    help), exit status 2, not the usage block."""
+
+    def error(self, message: str):
+        self.exit(EXIT_USAGE, f"{one_line(self.prog)}: error: {one_line(message)} (see "
+                              f"{self.prog} --help)\n")
 
 
 def _figure_args(p: argparse.ArgumentParser) -> None:
@@ -40,8 +62,8 @@ _SCHEMES = ("tcp", "tls", "ws", "wss", "inproc", "ucx")
 def _parser() -> argparse.ArgumentParser:
     from . import __version__
 
-    p = argparse.ArgumentParser(prog="smcarm", description="Sliding-mode control of robot arms: "
-                                "reproduce the BIFTSMC paper, run scenario files.")
+    p = _Parser(prog="smcarm", description="Sliding-mode control of robot arms: reproduce the "
+                "BIFTSMC paper, run scenario files.")
     p.add_argument("--version", action="version", version=f"smcarm {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
 
@@ -131,6 +153,8 @@ def _tune_parsers(sub) -> None:
         t.add_argument("--out", required=True, help="output directory")
         t.add_argument("--workers", type=int, default=1, help="processes per study")
         t.add_argument("--resume", action="store_true", help="continue the study in --out")
+        t.add_argument("--force", action="store_true", help="start a new study in a folder "
+                       "holding smcarm's earlier tuning outputs (replaced; other files kept)")
         if name == "tune":
             t.add_argument("--storage", help="SQLAlchemy URL, journal:PATH or memory "
                            "(default: sqlite in --out)")
@@ -147,6 +171,7 @@ def _tune_command(args) -> int:
     from .tuning import NoFeasibleTrial, compare_tuned, tune
 
     common = dict(seed=args.seed, out=args.out, workers=args.workers, resume=args.resume,
+                  force=args.force,
                   objective=args.objective, budget=args.budget, robust=args.robust,
                   space=args.space, progress=not args.quiet)
     try:
@@ -163,7 +188,7 @@ def _tune_command(args) -> int:
                                 "run)", "--tuned")
         out = compare_tuned(args.scenario, args.trials, **common)
     except NoFeasibleTrial as err:
-        print(f"smcarm: {err}", file=sys.stderr)
+        print(f"smcarm: {one_line(err)}", file=sys.stderr)
         return EXIT_DIVERGED
     for r in out["rows"]:
         v = r[args.objective]
@@ -263,24 +288,26 @@ def main(argv: list[str] | None = None) -> int:
         try:
             code = _dispatch(args)
         except WorkerDied as err:
-            print(f"smcarm: error: {err}", file=sys.stderr)
+            print(f"smcarm: error: {one_line(err)}", file=sys.stderr)
             return EXIT_WORKER
         except SmcarmError as err:  # bad input (ScenarioError), an output dir in the way, ...
-            print(f"smcarm: error: {err}", file=sys.stderr)
+            print(f"smcarm: error: {one_line(err)}", file=sys.stderr)
             return EXIT_USAGE
         except OSError as err:  # e.g. an output directory that cannot be created or written
             where = f"{err.filename}: " if err.filename else ""
-            print(f"smcarm: error: {where}{err.strerror or err}", file=sys.stderr)
+            print(f"smcarm: error: {one_line(where)}{one_line(err.strerror or err)}",
+                  file=sys.stderr)
             return EXIT_USAGE
         except RecursionError:
             print("smcarm: error: input nested too deeply", file=sys.stderr)
             return EXIT_USAGE
         except KeyboardInterrupt:
             print("smcarm: interrupted", file=sys.stderr)
-            return 130
+            return EXIT_INTERRUPTED
     seen = set()
     for w in caught:
-        line = f"smcarm: warning: {w.category.__name__}: {str(w.message).splitlines()[0]}"
+        first = (str(w.message).splitlines() or [""])[0]  # a library's text: its first line
+        line = f"smcarm: warning: {w.category.__name__}: {one_line(first)}"
         if line not in seen:
             seen.add(line)
             print(line, file=sys.stderr)
@@ -293,7 +320,7 @@ def _report_diverged(comps) -> int:
     comps = list(comps)
     for c in comps:
         for line in c.status_lines():
-            print(f"smcarm: {line}", file=sys.stderr)
+            print(f"smcarm: {one_line(line)}", file=sys.stderr)
     return EXIT_DIVERGED if any(c.failed_runs for c in comps) else 0
 
 
@@ -306,8 +333,37 @@ def _figures(args) -> dict:
     return {"formats": parse_formats(args.format), "dpi": args.dpi, "command": args.argv}
 
 
+#: What each command writes at the top of its folder (glob patterns): an input file there of
+#: one of these names would be replaced, so such an ``--out`` is refused before anything runs.
+_WRITES = {
+    "run": ("scenario*.toml", "metrics.csv", "report.md", "run.json", "overview.*", "torque.*",
+            "path.*"),
+    "montecarlo": ("scenario.toml", "runs.csv", "summary.csv", "campaign.json", "run.json",
+                   "mc_*"),
+    "tune": ("best.toml", "trials.csv", "tune.json", "study.db", "convergence.*",
+             "importance.*", "pareto.*"),
+    "compare": ("best.toml", "compare.csv", "report.md"),
+}
+
+
 def _dispatch(args) -> int:
+    from .outputs import MANIFEST, check_input_kept, writing
+
     _check_args(args)
+    inputs = []
+    if getattr(args, "scenario", None) and getattr(args, "out", None):
+        from .scenarios import resolve_path
+
+        try:
+            inputs = [resolve_path(args.scenario)]
+        except SmcarmError:
+            inputs = []  # the command itself reports a missing file, in its own words
+        check_input_kept(args.out, inputs, (*_WRITES.get(args.command, ()), MANIFEST))
+    with writing(args.command, protect=inputs):
+        return _dispatch_command(args)
+
+
+def _dispatch_command(args) -> int:
     if args.command == "reproduce" and (args.realistic or args.extended):
         from .study import reproduce_realistic
 
@@ -335,6 +391,12 @@ def _dispatch(args) -> int:
         print(SUCCESS_MEANING)
         print(f"wrote {args.out}/runs.csv, summary.csv, mc_errors and mc_torque figures, "
               "run.json, scenario.toml")
+        bad = {k: sum(int(s.get(k) or 0) for s in res["summary"]) for k in ("diverged", "error")}
+        if any(bad.values()):  # the same rule as run and reproduce
+            print(f"smcarm: {bad['diverged']} run(s) diverged, {bad['error']} failed (error); "
+                  f"their status and message are in {one_line(args.out)}/runs.csv",
+                  file=sys.stderr)
+            return EXIT_DIVERGED
         return 0
     if args.command in ("tune", "compare"):
         return _tune_command(args)
