@@ -8,7 +8,8 @@ The lifecycle follows ros2_control's controllers (``on_configure``, ``on_activat
 * **activate**: :meth:`Controller.reset` ``(q0, t0)``: states, estimator and actuator memory
   cleared;
 * **update**: :meth:`Controller.update` ``(t, q, q̇, q_ref, q̇_ref, q̈_ref[, q̈])`` once per period,
-  returning the torque to send. Given the reference, it allocates nothing.
+  returning the torque to send. It checks its input first (a refused call changes no state)
+  and allocates nothing, given the reference or sampling its own.
 
 ``update`` calls the same engine functions as the simulator's sampled mode
 (:func:`smcarm.engine.template.control_torque` and :func:`~smcarm.engine.template.control_states`):
@@ -25,6 +26,7 @@ real loop the measurements arrive as they are.
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
@@ -36,6 +38,33 @@ from .engine import template
 from .engine.cache import call, closed_loop
 from .errors import ScenarioError
 from .models.base import RobotModel
+
+#: Default accepted deviation of the time between updates from the period (a fraction of it).
+JITTER = 0.1
+
+_F64 = np.dtype(np.float64)
+_UPDATE_ARRAYS = ("q", "dq", "q_ref", "dq_ref", "qdd_ref", "qdd")
+
+
+def _flags_ok(f) -> bool:
+    # what Numba's array type depends on besides dtype and ndim: another layout, a read-only
+    # or an unaligned array would compile a new specialization of the update
+    return f.c_contiguous and f.writeable and f.aligned
+
+
+def _describe(a) -> str:
+    """``a`` in a few words for an error message: type, dtype, shape and layout."""
+    if isinstance(a, np.ndarray):
+        what = [f"{a.dtype} array of shape {a.shape}"]
+        if not a.flags.c_contiguous:
+            what.append("not C-contiguous")
+        if not a.flags.writeable:
+            what.append("read-only")
+        if not a.flags.aligned:
+            what.append("unaligned")
+        return ", ".join(what)
+    r = repr(a)
+    return f"{type(a).__name__} {r if len(r) <= 60 else r[:57] + '...'}"
 
 
 @dataclass
@@ -84,14 +113,23 @@ class Controller:
         Actuator limits, delay, acceleration estimator and anti-windup (the sensor options are
         ignored here; see the module docstring). Default: ideal.
     reference : object with ``sample(t) -> (q, q̇, q̈)``, optional
-        Lets :meth:`update` be called without the reference.
+        Lets :meth:`update` be called without the reference. A reference that also has
+        ``sample_into(t, out)`` (the shipped joint-space ones and the planar circle) is sampled
+        into a preallocated buffer, without allocating.
+    jitter : float
+        Accepted deviation of the time between two updates from ``period``, as a fraction of
+        it (default :data:`JITTER`, 10 %).
     """
 
     def __init__(self, law: ControlLaw, gains: Mapping | np.ndarray, nominal: RobotModel,
-                 period: float, deployment: Deployment | None = None, reference=None):
+                 period: float, deployment: Deployment | None = None, reference=None,
+                 jitter: float = JITTER):
         if not (isinstance(period, int | float) and period > 0 and math.isfinite(period)):
             raise ScenarioError(f"expected a control period > 0 s, got {period!r}",
                                 field="period")
+        if not (isinstance(jitter, int | float) and 0 <= jitter < 1):
+            raise ScenarioError(f"expected a period jitter tolerance in [0, 1) (a fraction of "
+                                f"the period), got {jitter!r}", field="jitter")
         n = nominal.n
         self.law = law
         self.nominal = nominal
@@ -110,6 +148,15 @@ class Controller:
         self._no_qdd = np.zeros(n)
         self._needs_qdd = self._nz > 0 and self.deployment.acceleration == "plant"
         self._fn = None  # the engine's controller_update, resolved by the first update
+        self.jitter = float(jitter)
+        self._shape = (n,)
+        self._active = False  # set by reset (or set_state): update refuses to run before
+        self._t0 = 0.0
+        # the own reference is sampled into these rows (allocation-free where the reference
+        # has a sample_into; see smcarm.references)
+        self._ref = np.zeros((3, n))
+        self._ref_rows = (self._ref[0], self._ref[1], self._ref[2])
+        self._sample_into = getattr(reference, "sample_into", None)
 
     @classmethod
     def from_scenario(cls, scenario) -> Controller:
@@ -143,9 +190,28 @@ class Controller:
     def reset(self, q0: np.ndarray | None = None, t0: float = 0.0) -> None:
         """Activate: clear the law's states, the estimator and the actuator memory.
 
-        ``q0`` and ``t0`` are where the loop starts; the integrals start empty, as in the
-        simulator.
+        Parameters
+        ----------
+        q0 : ndarray (n,), optional
+            Where the loop starts (checked: ``n`` finite numbers); the integrals start empty,
+            as in the simulator.
+        t0 : float
+            Time of activation: the first :meth:`update` may not come before it.
+
+        Raises
+        ------
+        ValueError
+            ``q0`` of another length, or not finite; ``t0`` not a finite number. Nothing is
+            changed then.
         """
+        if q0 is not None:
+            a = np.asarray(q0)
+            if a.shape != self._shape or a.dtype.kind not in "iuf" or not np.all(
+                    np.isfinite(a)):
+                raise ValueError(f"reset(): q0: expected {self.n} finite numbers (one per "
+                                 f"joint), got {_describe(q0)}")
+        if isinstance(t0, bool) or not isinstance(t0, numbers.Real) or not math.isfinite(t0):
+            raise ValueError(f"reset(): t0: expected a finite time in s, got {t0!r}")
         st = self.state
         st.z[:] = 0.0
         st.estimator[:] = 0.0
@@ -153,7 +219,9 @@ class Controller:
         st.tau[:] = 0.0
         st.work[:] = np.nan
         st.first = True
-        st.t_last = float(t0) if q0 is None else math.nan
+        st.t_last = math.nan
+        self._t0 = float(t0)
+        self._active = True
 
     def update(self, t: float, q: np.ndarray, dq: np.ndarray, q_ref: np.ndarray | None = None,
                dq_ref: np.ndarray | None = None, qdd_ref: np.ndarray | None = None,
@@ -176,30 +244,92 @@ class Controller:
         -------
         ndarray (n,)
             The torque, in a buffer the next call overwrites (copy it to keep it).
+
+        Raises
+        ------
+        ValueError
+            Before :meth:`reset`; ``t`` not finite, before ``reset``'s ``t0``, or not one
+            period after the last update within ``jitter`` (time going backwards, a repeated
+            or a missed period); an array that is not a float64, C-contiguous, aligned,
+            writable array of shape ``(n,)``, or that holds a NaN or an infinity; ``qdd``
+            missing where the law needs it. A refused call changes no state.
         """
+        # Every check runs before anything is written, so a refused call changes no state.
+        # Wrong types, dtypes or layouts would make Numba compile a new specialization (2-3 s)
+        # or fail with a long TypingError; a wrong length reads out of bounds or, in the RNEA's
+        # parent walk, never ends. Finiteness is checked by the compiled function itself,
+        # before it writes anything (a NumPy reduction per array costs more than the update).
+        if not self._active:
+            raise ValueError("update() before reset(): call reset(q0, t0) to activate the "
+                             "controller")
+        if type(t) is not float and (isinstance(t, bool) or not isinstance(t, numbers.Real)):
+            raise ValueError(f"update(): t: expected a finite time in s, got {t!r}")
+        t = float(t)
+        if not math.isfinite(t):
+            raise ValueError(f"update(): t: expected a finite time in s, got {t!r}")
+        st = self.state
+        if st.first:
+            if not t >= self._t0 - self.jitter * self.period:  # NaN fails too
+                raise ValueError(f"update(): t = {t!r} s: expected a time not before reset's "
+                                 f"t0 = {self._t0!r} s")
+        elif not abs(t - st.t_last - self.period) <= self.jitter * self.period:
+            raise ValueError(
+                f"update(): t = {t!r} s comes {t - st.t_last!r} s after the last update: "
+                f"expected the period {self.period!r} s within {self.jitter:.0%} (a missed or "
+                f"repeated period, or time going backwards; reset() to start again)")
+        shape = self._shape
+        for name, a in (("q", q), ("dq", dq)):
+            if (type(a) is not np.ndarray or a.dtype is not _F64 or a.shape != shape
+                    or not _flags_ok(a.flags)):
+                raise ValueError(self._expected(name, a))
         if q_ref is None:
+            if dq_ref is not None or qdd_ref is not None:
+                raise ValueError("update(): pass q_ref, dq_ref and qdd_ref together, or none")
             if self.reference is None:
                 raise ValueError("update() needs q_ref, dq_ref, qdd_ref: this controller has "
                                  "no reference")
-            q_ref, dq_ref, qdd_ref = (a[0] for a in self.reference.sample(np.array([t])))
+            if self._sample_into is not None:
+                self._sample_into(t, self._ref)
+            else:  # a reference without sample_into: sample one time (allocates)
+                for row, a in zip(self._ref, self.reference.sample(np.array([t])),
+                                  strict=True):
+                    row[:] = a[0]
+            q_ref, dq_ref, qdd_ref = self._ref_rows
+        else:
+            for name, a in (("q_ref", q_ref), ("dq_ref", dq_ref), ("qdd_ref", qdd_ref)):
+                if (type(a) is not np.ndarray or a.dtype is not _F64 or a.shape != shape
+                        or not _flags_ok(a.flags)):
+                    raise ValueError(self._expected(name, a))
         if qdd is None:
             if self._needs_qdd:
                 raise ValueError(f"{self.law.label} needs the joint acceleration: pass qdd, or "
                                  "configure an estimator (deployment.acceleration)")
             qdd = self._no_qdd
-        st = self.state
-        args = (st.first, float(t), q, dq, q_ref, dq_ref, qdd_ref, qdd, self.nominal.params,
+        elif (type(qdd) is not np.ndarray or qdd.dtype is not _F64 or qdd.shape != shape
+                or not _flags_ok(qdd.flags)):
+            raise ValueError(self._expected("qdd", qdd))
+        args = (st.first, t, q, dq, q_ref, dq_ref, qdd_ref, qdd, self.nominal.params,
                 self.gains, self._dep_i, self._dep_f, self.period, self._buf, self._nz,
                 self._nw, self._inp)
         if self._fn is not None:
-            self._fn(*args)
+            bad = self._fn(*args)
         else:  # first call: compile (or fall back to the Python path), then keep the function
             M_k, bias_k = self.nominal.mass_matrix_kernel, self.nominal.bias_kernel
-            call("controller_update", M_k, bias_k, self.law, *args)
+            bad = call("controller_update", M_k, bias_k, self.law, *args)
             self._fn = closed_loop(M_k, bias_k, self.law).controller_update
+        if bad:
+            name = _UPDATE_ARRAYS[bad - 1]
+            own = " (sampled from the controller's reference)" if (
+                bad in (3, 4, 5) and q_ref is self._ref_rows[0]) else ""
+            raise ValueError(f"update(): {name}{own}: expected finite numbers, got "
+                             f"{np.array2string(args[bad + 1], precision=4)}")
         st.first = False
-        st.t_last = float(t)
+        st.t_last = t
         return st.tau
+
+    def _expected(self, name: str, a) -> str:
+        return (f"update(): {name}: expected a float64 array of shape ({self.n},), "
+                f"C-contiguous, aligned and writable, got {_describe(a)}")
 
     def get_state(self) -> dict:
         """A copy of the carried state (for checkpointing), as plain arrays and numbers."""
@@ -219,12 +349,14 @@ class Controller:
             dst[...] = src
         st.first = bool(state["first"])
         st.t_last = float(state["t_last"])
+        self._active = True  # a restored checkpoint continues a started loop
 
     def __getstate__(self) -> dict:
         d = self.__dict__.copy()
         d["law"] = self.law.key  # laws hold compiled kernels: pickle the name, look it up again
         d["_fn"] = None
         d["state"] = (self.state.first, self.state.t_last)  # its arrays are views of _buf
+        del d["_ref_rows"], d["_sample_into"]  # views and a bound method: rebuilt on load
         return d
 
     def __setstate__(self, d: dict) -> None:
@@ -236,3 +368,5 @@ class Controller:
         z, work, est, pend, tau = template.controller_views(self._buf, self.n, self._nz,
                                                             self._nw)[:5]
         self.state = ControllerState(z, est, pend, tau, first, t_last, work)
+        self._ref_rows = (self._ref[0], self._ref[1], self._ref[2])
+        self._sample_into = getattr(self.reference, "sample_into", None)

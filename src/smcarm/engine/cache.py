@@ -240,9 +240,36 @@ def closed_loop(M_k: Callable, bias_k: Callable, law) -> types.ModuleType:
     return python_module(*kernels)
 
 
+def _kernel_failure(M_k: Callable, bias_k: Callable, law) -> str | None:
+    """Compile the four kernels alone for the argument types the template gives them
+    (float64, C-contiguous): the Numba error of the first one that fails, or None when all
+    compile (an error of the enclosing call then came from its arguments, not the law)."""
+    from numba import types as nt
+
+    f, v, m = nt.float64, nt.float64[::1], nt.float64[:, ::1]
+    sigs = ((M_k, (v, v, m)), (bias_k, (v, v, v, v)),
+            (law.torque, (f, v, v, v, v, m, v, m, v, v)),
+            (law.zdot, (f, v, v, v, v, v, m, v, v)))
+    for kern, sig in sigs:
+        try:
+            kern.compile(sig)
+        except Exception as err:  # noqa: BLE001 - any Numba failure means "cannot compile"
+            if not type(err).__module__.startswith("numba.core.errors"):
+                raise
+            first = str(err).strip().splitlines()[0] if str(err).strip() else ""
+            return f"{type(err).__name__}: {first}"
+    return None
+
+
 def call(name: str, M_k: Callable, bias_k: Callable, law, *args):
     """``closed_loop(M_k, bias_k, law).<name>(*args)``; a law that Numba fails to compile
-    falls back to the Python path (with one notice line) instead of failing."""
+    falls back to the Python path (with one notice line) instead of failing.
+
+    Only a failure of the kernels themselves counts: after a Numba error, each kernel is
+    compiled alone for its canonical argument types (:func:`_kernel_failure`). When they all
+    compile, the error came from the arguments of this call (a wrong shape or dtype) and is
+    raised, and the law keeps its compiled loop for later calls.
+    """
     module = closed_loop(M_k, bias_k, law)
     try:
         return getattr(module, name)(*args)
@@ -253,6 +280,8 @@ def call(name: str, M_k: Callable, bias_k: Callable, law, *args):
         if key in _FAILED or not all(is_compiled(k) for k in (M_k, bias_k, law.torque,
                                                                  law.zdot)):
             raise
-        first = str(err).strip().splitlines()[0] if str(err).strip() else ""
-        _FAILED[key] = f"Numba could not compile it: {type(err).__name__}: {first}"[:200]
+        why = _kernel_failure(M_k, bias_k, law)
+        if why is None:
+            raise  # the kernels compile: these arguments are wrong, the law is fine
+        _FAILED[key] = f"Numba could not compile it: {why}"[:200]
         return call(name, M_k, bias_k, law, *args)

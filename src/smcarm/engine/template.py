@@ -289,8 +289,30 @@ def controller_update(first, t, qm, dqm, q_ref, dq_ref, qdd_ref, qdd, p_nom, gai
                       dep_f, P, buf, nz, nw, inp):
     """One period of the real-loop controller: :func:`control_torque`, then
     :func:`control_states` and the Euler step of the states, in the sampled loop's order.
-    The torque to apply is left in ``tau`` (see :func:`controller_views`)."""
+    The torque to apply is left in ``tau`` (see :func:`controller_views`).
+
+    Returns 0, or, before anything is written, the 1-based position among ``qm, dqm, q_ref,
+    dq_ref, qdd_ref, qdd`` of the first one holding a non-finite value (checked here, not in
+    Python, because a NumPy reduction per array would cost more than the whole update)."""
     n = qm.shape[0]
+    for i in range(n):
+        if not np.isfinite(qm[i]):
+            return 1
+    for i in range(n):
+        if not np.isfinite(dqm[i]):
+            return 2
+    for i in range(n):
+        if not np.isfinite(q_ref[i]):
+            return 3
+    for i in range(n):
+        if not np.isfinite(dq_ref[i]):
+            return 4
+    for i in range(n):
+        if not np.isfinite(qdd_ref[i]):
+            return 5
+    for i in range(n):
+        if not np.isfinite(qdd[i]):
+            return 6
     zs, w, est, pend, tau, e, de, hh, cmd, lim, qdd_est, Mh, zt, dz, trial, gz = \
         controller_views(buf, n, nz, nw)
     for i in range(n):
@@ -303,3 +325,4 @@ def controller_update(first, t, qm, dqm, q_ref, dq_ref, qdd_ref, qdd, p_nom, gai
                        dep_f, cmd, lim, est, qdd_est, trial, zt, dz)
         for m in range(nz):
             zs[m] += P * dz[m]
+    return 0
