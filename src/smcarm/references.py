@@ -4,6 +4,13 @@ Every reference answers ``sample(t) -> (q_ref, dq_ref, ddq_ref)`` for an array o
 times). A task-space reference also answers ``task(t)`` with the desired end-effector position,
 which the metrics compare against the forward kinematics of the measured joints.
 
+The real-loop :class:`smcarm.Controller` samples one time per period. For that, the joint-space
+references (:class:`JointSine`, :class:`Quintic`, :class:`LimitChecked`) and the planar circle of
+the closed-form 2R arm (:class:`TaskSpaceReference`) also answer ``sample_into(t, out)``: the
+same values as ``sample([t])``, written into the rows of a preallocated ``(3, n)`` array in
+plain Python arithmetic on floats, so that nothing is allocated per call (a NumPy expression
+per quantity, or a compiled call wrapping its arguments, would be).
+
 The paper's path is the circle of Eq. (50), ``X_d = 0.3 + 0.05 cos t``, ``Y_d = 0.15 + 0.05 sin t``.
 Joint references come from inverse kinematics (``q_ref``), then ``q̇_ref = J⁻¹ ẋ_d`` and
 ``q̈_ref = J⁻¹ (ẍ_d − J̇ q̇_ref)``.
@@ -11,6 +18,8 @@ Joint references come from inverse kinematics (``q_ref``), then ``q̇_ref = J⁻
 
 from __future__ import annotations
 
+import math
+from bisect import bisect_right
 from dataclasses import dataclass
 
 import numpy as np
@@ -80,9 +89,63 @@ class TaskSpaceReference:
     path: Circle
     branch: str = "down"
 
+    def __post_init__(self):
+        from .models.planar2r import ik as planar_ik
+
+        fast = None  # the closed form of sample_into: the paper's arm on a circle
+        if (self.model.ik is planar_ik and type(self.path) is Circle
+                and self.branch in ("down", "up")):
+            c, p = np.asarray(self.path.center, dtype=float), self.model.params
+            fast = (float(c[0]), float(c[1]), float(self.path.radius),
+                    float(self.path.omega), float(self.path.phase), float(p[0]), float(p[1]),
+                    1.0 if self.branch == "down" else -1.0)
+        object.__setattr__(self, "_fast", fast)
+
     def task(self, t: np.ndarray) -> np.ndarray:
         """Desired end-effector position at times ``t``, shape ``(len(t), 2)``."""
         return self.path.position(t)
+
+    def sample_into(self, t: float, out: np.ndarray) -> None:
+        """``sample([t])`` written into the rows ``q, q̇, q̈`` of ``out`` (shape ``(3, n)``);
+        allocation-free for the closed-form 2R arm on a :class:`Circle` (the same operations
+        as :meth:`sample`, on floats), a copy of :meth:`sample` otherwise.
+
+        Raises
+        ------
+        ScenarioError
+            As :meth:`sample`: the point is out of reach, or the Jacobian is singular.
+        """
+        if self._fast is None:
+            _copy_sample(self, t, out)
+            return
+        cx, cy, r, om, ph, l1, l2, sg = self._fast
+        a = om * t + ph
+        ca, sa = math.cos(a), math.sin(a)
+        x, y = cx + r * ca, cy + r * sa
+        rw, rw2 = r * om, -r * om ** 2
+        dx, dy, ddx, ddy = rw * -sa, rw * ca, rw2 * ca, rw2 * sa
+        c2 = (x ** 2 + y ** 2 - l1 ** 2 - l2 ** 2) / (2.0 * l1 * l2)
+        if abs(c2) > 1.0:
+            self.sample(np.array([t]))  # raises sample's message
+        s2 = sg * math.sqrt(max(1.0 - c2 ** 2, 0.0))
+        q2 = math.atan2(s2, c2)
+        q1 = math.atan2(y, x) - math.atan2(l2 * s2, l1 + l2 * c2)
+        s1, c1 = math.sin(q1), math.cos(q1)
+        s12, c12 = math.sin(q1 + q2), math.cos(q1 + q2)
+        J = (-l1 * s1 - l2 * s12, -l2 * s12, l1 * c1 + l2 * c12, l2 * c12)
+        dq1, dq2, ok = _solve2(J, dx, dy, MIN_JACOBIAN_RATIO)
+        if not ok:
+            self.sample(np.array([t]))  # raises sample's message
+        w1, w12 = dq1, dq1 + dq2
+        bx = ddx - ((-l1 * c1 * w1 - l2 * c12 * w12) * dq1 + (-l2 * c12 * w12) * dq2)
+        by = ddy - ((-l1 * s1 * w1 - l2 * s12 * w12) * dq1 + (-l2 * s12 * w12) * dq2)
+        ddq1, ddq2, _ = _solve2(J, bx, by, 0.0)
+        out[0, 0] = q1
+        out[0, 1] = q2
+        out[1, 0] = dq1
+        out[1, 1] = dq2
+        out[2, 0] = ddq1
+        out[2, 1] = ddq2
 
     def sample(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Joint reference ``(q, q̇, q̈)`` at times ``t``.
@@ -152,6 +215,33 @@ def _solve_batched(J, rhs, min_ratio, out):
     return first_bad
 
 
+def _solve2(J: tuple, r0: float, r1: float, min_ratio: float) -> tuple[float, float, bool]:
+    """:func:`_solve_batched` for one 2×2 ``J = (a, b, c, d)`` (row-major) on floats: the same
+    elimination with partial pivoting, and whether the Hadamard ratio is at least
+    ``min_ratio``."""
+    a, b, c, d = J
+    norms = 1.0 * math.sqrt(a ** 2 + c ** 2) * math.sqrt(b ** 2 + d ** 2)
+    if abs(c) > abs(a):
+        a, b, c, d, r0, r1 = c, d, a, b, r1, r0
+    if a == 0.0 or not math.isfinite(a):
+        return math.nan, math.nan, False
+    f = c / a
+    if f != 0.0:
+        d -= f * b
+        r1 -= f * r0
+    if d == 0.0 or not math.isfinite(d):
+        return math.nan, math.nan, False
+    x1 = r1 / d
+    x0 = (r0 - b * x1) / a
+    return x0, x1, abs(a) * abs(d) >= min_ratio * norms
+
+
+def _copy_sample(reference, t: float, out: np.ndarray) -> None:
+    """``reference.sample([t])`` copied into the rows of ``out`` (allocates: the fallback)."""
+    for row, a in zip(out, reference.sample(np.array([t])), strict=True):
+        row[:] = a[0]
+
+
 def _first_unreachable(model: RobotModel, x: np.ndarray) -> int:
     for k in range(len(x)):
         try:
@@ -183,6 +273,35 @@ class JointSine:
     amplitude: np.ndarray
     frequency: np.ndarray
     phase: np.ndarray
+
+    def __post_init__(self):
+        off = np.asarray(self.offset, dtype=float)
+        A, W, F = (np.broadcast_to(np.asarray(x, dtype=float), np.shape(self.amplitude))
+                   for x in (self.amplitude, self.frequency, self.phase))
+        # per joint: its offset and its terms (A, ω, φ, A ω, A ω²) as floats, for sample_into
+        rows = tuple((float(off[i]), tuple(
+            (float(A[k, i]), float(W[k, i]), float(F[k, i]), float(A[k, i] * W[k, i]),
+             float(A[k, i] * W[k, i] ** 2)) for k in range(A.shape[0])))
+            for i in range(A.shape[1]))
+        object.__setattr__(self, "_rows", rows)
+
+    def sample_into(self, t: float, out: np.ndarray) -> None:
+        """``sample([t])`` written into the rows ``q, q̇, q̈`` of ``out`` (shape ``(3, n)``),
+        allocation-free (the same operations as :meth:`sample`, on floats)."""
+        for i, (off, terms) in enumerate(self._rows):
+            q = dq = ddq = 0.0
+            for k, (a, w, f, aw, aw2) in enumerate(terms):
+                arg = t * w + f
+                s, c = math.sin(arg), math.cos(arg)
+                if k == 0:
+                    q, dq, ddq = a * s, aw * c, aw2 * s
+                else:
+                    q += a * s
+                    dq += aw * c
+                    ddq += aw2 * s
+            out[0, i] = off + q
+            out[1, i] = dq
+            out[2, i] = -ddq
 
     def sample(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(q, q̇, q̈)`` at times ``t`` (rows = times), exact derivatives."""
@@ -228,6 +347,36 @@ class Quintic:
         mid[np.sign(slope[:-1]) != np.sign(slope[1:])] = 0.0
         v[1:-1] = mid
         object.__setattr__(self, "_v", v)
+        object.__setattr__(self, "_floats", (T.tolist(), P.tolist(), v.tolist()))
+
+    def sample_into(self, t: float, out: np.ndarray) -> None:
+        """``sample([t])`` written into the rows ``q, q̇, q̈`` of ``out`` (shape ``(3, n)``),
+        allocation-free (the same operations as :meth:`sample`, on floats)."""
+        T, P, V = self._floats
+        seg = min(max(bisect_right(T, t) - 1, 0), len(T) - 2)
+        T0, T1 = T[seg], T[seg + 1]
+        D = T1 - T0
+        s = min(max((t - T0) / (T1 - T0), 0.0), 1.0)
+        h00 = 1 - 10 * s**3 + 15 * s**4 - 6 * s**5
+        h01 = 10 * s**3 - 15 * s**4 + 6 * s**5
+        h10 = s - 6 * s**3 + 8 * s**4 - 3 * s**5
+        h11 = -4 * s**3 + 7 * s**4 - 3 * s**5
+        d00 = -30 * s**2 + 60 * s**3 - 30 * s**4
+        d10 = 1 - 18 * s**2 + 32 * s**3 - 15 * s**4
+        d11 = -12 * s**2 + 28 * s**3 - 15 * s**4
+        a00 = -60 * s + 180 * s**2 - 120 * s**3
+        a10 = -36 * s + 96 * s**2 - 60 * s**3
+        a11 = -24 * s + 84 * s**2 - 60 * s**3
+        outside = t < T[0] or t > T[-1]
+        p0, p1, w0, w1 = P[seg], P[seg + 1], V[seg], V[seg + 1]
+        for i in range(len(p0)):
+            q0, q1, v0, v1 = p0[i], p1[i], w0[i] * D, w1[i] * D
+            out[0, i] = h00 * q0 + h01 * q1 + h10 * v0 + h11 * v1
+            if outside:
+                out[1, i] = out[2, i] = 0.0
+            else:
+                out[1, i] = (d00 * q0 - d00 * q1 + d10 * v0 + d11 * v1) / D
+                out[2, i] = (a00 * q0 - a00 * q1 + a10 * v0 + a11 * v1) / D**2
 
     def sample(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(q, q̇, q̈)`` at times ``t`` (rows = times)."""
@@ -479,11 +628,41 @@ class LimitChecked:
     model: RobotModel
     inner: object
 
+    def __post_init__(self):
+        from .models.urdf import info
+
+        uinfo = info(self.model)
+        bounds = None if uinfo is None else [
+            (float(lo) - 1e-12, float(hi) + 1e-12) for lo, hi in zip(uinfo.lower, uinfo.upper,
+                                                                     strict=True)]
+        object.__setattr__(self, "_bounds", bounds)
+
     def sample(self, t):
+        """``(q, q̇, q̈)`` of the inner reference at times ``t``, its ``q`` checked."""
         t = _times(t)
         q, dq, ddq = self.inner.sample(t)
         check_limits(self.model, t, q)
         return q, dq, ddq
+
+    def sample_into(self, t: float, out: np.ndarray) -> None:
+        """``sample([t])`` into the rows of ``out`` (shape ``(3, n)``): allocation-free when the
+        inner reference has a ``sample_into`` and no limit is crossed.
+
+        Raises
+        ------
+        ScenarioError
+            As :meth:`sample`, when ``q`` leaves the joint limits.
+        """
+        into = getattr(self.inner, "sample_into", None)
+        if into is None:
+            _copy_sample(self.inner, t, out)
+        else:
+            into(t, out)
+        if self._bounds is not None:
+            row = out[0]
+            for i, (lo, hi) in enumerate(self._bounds):
+                if not lo <= row[i] <= hi:
+                    check_limits(self.model, np.array([t]), out[:1].copy())  # raises
 
 
 # ---- compiled pieces of the inverse kinematics (small dense algebra, no allocation) ---------

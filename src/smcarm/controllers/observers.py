@@ -50,6 +50,16 @@ OBS_WORK = ("memo_t", "memo_e", "memo_de", "memo_a", "dhat")
 W_T, W_E, W_DE, W_A, W_DHAT = range(len(OBS_WORK))
 
 
+@dataclass(frozen=True, repr=False)
+class ObservedLaw(ControlLaw):
+    """A law composed with an observer (:func:`with_observer`): its scratch ``w`` also holds,
+    after the inputs' blocks, the :func:`scratch_size` floats of the feed-forward's solve."""
+
+    def work_size(self, n: int) -> int:
+        """Length of ``w`` for ``n`` joints: the law's blocks, then the solve's scratch."""
+        return super().work_size(n) + scratch_size(n)
+
+
 @dataclass(frozen=True)
 class Observer:
     """One disturbance observer: its gains, its states per joint and its kernels' names here."""
@@ -105,15 +115,23 @@ def eso_rates(zo, de, a, g, i, n, out):
 
 # ---- shared pieces of the composed kernels ---------------------------------------------------
 
+def scratch_size(n: int) -> int:
+    """Floats of scratch :func:`feed_forward` needs for ``n`` joints (``M̂``'s copy for the
+    solve, its right-hand side and solution); a composed law's ``w`` ends with them."""
+    return n * n + 2 * n
+
+
 @inline_kernel
-def feed_forward(t, e, de, qdd_ref, Mh, hh, wo, out):
+def feed_forward(t, e, de, qdd_ref, Mh, hh, wo, sw, out):
     """Turn the base torque ``out`` into ``out − M̂ D̂`` (``D̂`` in ``wo``) and remember
     ``a = M̂⁻¹(out_base − ĥ) − D̂ − q̈_ref`` for the ``zdot`` call of the same stage, keyed by
-    ``(t, e, ė)`` (a miss there gives NaN rates: the run stops as diverged, never silently)."""
+    ``(t, e, ė)`` (a miss there gives NaN rates: the run stops as diverged, never silently).
+    ``sw``: :func:`scratch_size` floats for the solve (views of it, so nothing is allocated
+    per call)."""
     n = e.shape[0]
-    A = np.empty((n, n))
-    r = np.empty(n)
-    v = np.empty(n)
+    A = sw[:n * n].reshape((n, n))
+    r = sw[n * n:n * n + n]
+    v = sw[n * n + n:n * n + 2 * n]
     for i in range(n):
         r[i] = out[i] - hh[i]
         for j in range(n):
@@ -153,7 +171,7 @@ NG = {ng}    # observer gain rows, before the base law's
 NZB = {nzb}  # base states per joint, before the observer's
 NWO = {nwo}  # observer scratch per joint, before the base law's (whose declared inputs, if
              # any, the engine writes after all of the composed law's scratch: where the base
-             # expects them, right after its own)
+             # expects them, right after its own); the solve's scratch ends w (scratch_size)
 
 
 @kernel
@@ -164,7 +182,7 @@ def torque(t, e, de, qdd_ref, z, Mh, hh, g, w, out):
     wo = w[:NWO * n]
     for i in range(n):
         wo[{w_dhat} * n + i] = estimate(zo, de, g, i, n)
-    feed_forward(t, e, de, qdd_ref, Mh, hh, wo, out)
+    feed_forward(t, e, de, qdd_ref, Mh, hh, wo, w[w.shape[0] - n * n - 2 * n:], out)
 
 
 @kernel
@@ -254,7 +272,7 @@ def with_observer(law: ControlLaw, kind: str, source: str | None = None,
     def derive(g, _bd=base_derive, _ng=ng):
         return np.vstack([g[:_ng], _bd(g[_ng:])])
 
-    composed = ControlLaw(
+    composed = ObservedLaw(
         key, f"{law.label}+{obs.label}", obs.params + law.params,
         law.states + obs.states, mod.torque, mod.zdot,
         f"{law.equations}; {obs.doc}, fed forward as τ − M̂ D̂",
