@@ -99,14 +99,16 @@ def test_time_must_advance_by_one_period_within_the_jitter_tolerance():
     saved = ctrl.get_state()
     tol = ctrl.jitter * P
     assert ctrl.jitter == smcarm.controller.JITTER == 0.1
-    for t in (0.0, -P, 2 * P, P + 1.01 * tol, P - 1.01 * tol, np.nan, np.inf):
-        with pytest.raises(ValueError, match="t"):
+    for t in (0.0, -P, 2 * P, P + 1.01 * tol, P - 1.01 * tol):
+        with pytest.raises(ValueError, match=r"expected the period 0.001 s within 10%"):
             _update(ctrl, t, good)
         assert _same_state(ctrl.get_state(), saved)
-    for t, bad in (("0.001", "str"), (None, "None"), (np.zeros(1), "ndarray")):
+    for t, bad in ((np.nan, "nan"), (np.inf, "inf"), ("0.001", "str"), (None, "None"),
+                   (np.zeros(1), "array")):
         with pytest.raises(ValueError, match="t: expected a finite time") as err:
             _update(ctrl, t, good)
         assert bad in str(err.value)
+        assert _same_state(ctrl.get_state(), saved)
     _update(ctrl, P + 0.9 * tol, good)  # within the jitter: accepted
     _update(ctrl, 2 * P + 0.9 * tol, good)
     with pytest.raises(smcarm.ScenarioError, match="jitter"):
@@ -222,7 +224,9 @@ def test_own_reference_update_equals_the_passed_reference():
     for k in range(20):
         t = k * P
         r = [x[0].copy() for x in ref.sample(np.array([t]))]
-        np.testing.assert_array_equal(a.update(t, q, dq), b.update(t, q, dq, *r))
+        # sample_into's math.sin and NumPy's sin may differ in the last bit
+        np.testing.assert_allclose(a.update(t, q, dq), b.update(t, q, dq, *r), rtol=1e-12,
+                                   atol=0)
 
 
 # ---- allocations counted by Numba's runtime ------------------------------------------------
@@ -242,7 +246,9 @@ _NRT_SCRIPT = textwrap.dedent("""
     out = {}
     for key in laws:
         law = get_law(key)
-        gains = {p.name: (p.tune[0] if p.tune else 1.0) for p in law.params}
+        gains = {p.name: p.default if p.default is not None else
+                 (p.tune[0] * p.tune[1]) ** 0.5 if p.tune else
+                 0.5 * (p.lo + p.hi) if p.hi < np.inf else p.lo + 1.0 for p in law.params}
         ctrl = smcarm.Controller(law, gains, sc.nominal, 1e-3,
                                  sc.deployment.__class__(acceleration="levant"), ref)
         q, dq = np.array([0.1, 0.2]), np.array([0.0, 0.1])
@@ -263,15 +269,19 @@ _NRT_SCRIPT = textwrap.dedent("""
 
 
 def test_update_allocates_only_the_wrapping_of_its_array_arguments():
-    """For every law, with and without each observer: the NRT allocations per update are the
-    12 array arguments of the compiled call (Numba wraps each one), with the reference passed
-    and with the controller's own reference (sampled in Python into its buffers)."""
+    """For every shipped law, and each observer on a law with and one without states: the NRT
+    allocations per update are the 12 array arguments of the compiled call (Numba wraps each
+    one), with the reference passed and with the controller's own reference (sampled in Python
+    into its buffers). ``SMCARM_TEST_ALL_OBSERVED=1`` adds every law with each observer (27
+    compiles of the update: minutes from a cold cache)."""
     from smcarm.controllers import REGISTRY
     from smcarm.controllers.observers import OBSERVERS
 
     base = sorted(k for k in REGISTRY if "+" not in k and REGISTRY[k].origin == "smcarm")
-    assert len(base) == 9
-    keys = base + [f"{k}+{o}" for k in base for o in OBSERVERS]
+    assert len(base) == 9 and set(OBSERVERS) == {"ndob", "eso"}
+    observed = (base if os.environ.get("SMCARM_TEST_ALL_OBSERVED") == "1"
+                else ["ctc", "biftsmc"])
+    keys = base + [f"{k}+{o}" for k in observed for o in OBSERVERS]
     env = dict(os.environ, NUMBA_NRT_STATS="1")
     run = subprocess.run([sys.executable, "-c", _NRT_SCRIPT, json.dumps(keys)], env=env,
                          capture_output=True, text=True, timeout=900)

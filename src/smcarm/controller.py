@@ -211,7 +211,7 @@ class Controller:
                 raise ValueError(f"reset(): q0: expected {self.n} finite numbers (one per "
                                  f"joint), got {_describe(q0)}")
         if isinstance(t0, bool) or not isinstance(t0, numbers.Real) or not math.isfinite(t0):
-            raise ValueError(f"reset(): t0: expected a finite time in s, got {t0!r}")
+            raise ValueError(f"reset(): t0: expected a finite time in s, got {_describe(t0)}")
         st = self.state
         st.z[:] = 0.0
         st.estimator[:] = 0.0
@@ -263,7 +263,7 @@ class Controller:
             raise ValueError("update() before reset(): call reset(q0, t0) to activate the "
                              "controller")
         if type(t) is not float and (isinstance(t, bool) or not isinstance(t, numbers.Real)):
-            raise ValueError(f"update(): t: expected a finite time in s, got {t!r}")
+            raise ValueError(f"update(): t: expected a finite time in s, got {_describe(t)}")
         t = float(t)
         if not math.isfinite(t):
             raise ValueError(f"update(): t: expected a finite time in s, got {t!r}")
