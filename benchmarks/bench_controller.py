@@ -1,16 +1,22 @@
-"""Microseconds per ``Controller.update`` called from Python, against real-loop budgets.
+"""Time per ``Controller.update`` called from Python: median and tail, against real-loop budgets.
 
 The budgets are a robot's control period: Franka FCI runs at 1 kHz (1 ms), UR RTDE at 500 Hz
-(2 ms). Targets (issue 8): ≤ 5 µs for the paper's 2R arm, ≤ 20 µs for UR5. Printed beside the
-baseline of the same run: an empty Python call and a bare call of the compiled function with the
-same arguments (the part of ``update`` that is Numba's own dispatch).
+(2 ms). Targets (issue 14): on the paper's 2R arm, a median of at most 5 µs and a 99.9th
+percentile of at most 20 µs; UR5 is printed beside. Each update is timed on its own
+(``perf_counter_ns`` around one call), so the percentiles show the tail a real loop sees;
+``update`` is timed with the reference passed and with the controller's own reference (sampled
+into its buffers). Printed beside them, in the same run: the timer alone, an empty Python call,
+and a bare call of the compiled function with the same arguments (Numba's own dispatch plus the
+law), whose difference to ``update`` is what the Python side costs (input checks, bookkeeping,
+and for the own reference the sampling).
 
-Usage: ``python benchmarks/bench_controller.py [--n 20000]``
+Usage: ``python benchmarks/bench_controller.py [--n 20000] [--repeat 3]``
 """
 
 from __future__ import annotations
 
 import argparse
+import gc
 import time
 
 import numpy as np
@@ -18,55 +24,108 @@ import numpy as np
 import smcarm
 
 
-def per_call(fn, n: int) -> float:
-    """Best of 5 means of ``n`` calls, in µs."""
-    best = np.inf
-    for _ in range(5):
-        t0 = time.perf_counter()
-        for _ in range(n):
-            fn()
-        best = min(best, (time.perf_counter() - t0) / n)
-    return best * 1e6
+def timed(fn, n: int) -> np.ndarray:
+    """Seconds of each of ``n`` calls of ``fn(k)`` (``k`` = call index), garbage collector off
+    (a real-time loop would not let it run either; its pauses are not the controller's)."""
+    out = np.empty(n)
+    clock = time.perf_counter_ns
+    gc.disable()
+    try:
+        for k in range(n):
+            t0 = clock()
+            fn(k)
+            out[k] = clock() - t0
+    finally:
+        gc.enable()
+    return out * 1e-9
 
 
-def bench(sc, n: int) -> dict:
+def stats(samples: np.ndarray) -> tuple[float, float, float]:
+    """Median, 99th and 99.9th percentile, in µs."""
+    return tuple(float(x) * 1e6 for x in np.percentile(samples, [50, 99, 99.9]))
+
+
+def best(fn, n: int, repeat: int) -> tuple[float, float, float]:
+    """:func:`stats` of the repetition with the lowest median (the least disturbed by the other
+    processes on the machine)."""
+    return min((stats(timed(fn, n)) for _ in range(repeat)), key=lambda s: s[0])
+
+
+def bench(sc, n: int, repeat: int) -> dict:
     ctrl = smcarm.Controller.from_scenario(sc)
-    m = sc.n
+    m, P = sc.n, ctrl.period
     q, dq = np.full(m, 0.1), np.zeros(m)
     ref = [np.full(m, 0.1), np.zeros(m), np.zeros(m)]
     qdd = np.zeros(m)
     ctrl.reset(q)
     ctrl.update(0.0, q, dq, *ref, qdd=qdd)  # compile or load
-    out = {"update": per_call(lambda: ctrl.update(0.001, q, dq, *ref, qdd=qdd), n)}
+    ctrl.reset(q)
+    ctrl.update(0.0, q, dq, qdd=qdd)  # and the own reference's first sample
+    out = {}
+    start = [1]
+
+    def passed(k):
+        ctrl.update((start[0] + k) * P, q, dq, *ref, qdd=qdd)
+
+    def own(k):
+        ctrl.update((start[0] + k) * P, q, dq, qdd=qdd)
+
+    for name, fn in (("passed", passed), ("own", own)):
+        results = []
+        for _ in range(repeat):
+            ctrl.reset(q)
+            ctrl.update(0.0, q, dq, *ref, qdd=qdd)
+            results.append(stats(timed(fn, n)))
+        out[name] = min(results, key=lambda s: s[0])
     args = (False, 0.001, q, dq, *ref, qdd, ctrl.nominal.params, ctrl.gains, ctrl._dep_i,
             ctrl._dep_f, ctrl.period, ctrl._buf, ctrl._nz, ctrl._nw, ctrl._inp)
-    out["compiled call"] = per_call(lambda: ctrl._fn(*args), n)
+    fn = ctrl._fn
+    out["compiled"] = best(lambda k: fn(*args), n, repeat)
     return out
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--n", type=int, default=20000, help="calls per timing")
+    ap.add_argument("--n", type=int, default=20000, help="timed calls per repetition")
+    ap.add_argument("--repeat", type=int, default=3, help="repetitions (the best is shown)")
     a = ap.parse_args()
-    empty = per_call(lambda: None, a.n)
-    print(f"empty Python call: {empty:.2f} µs")
-    cases = [("paper 2R, BIFTSMC", smcarm.paper_scenario(1, "biftsmc"), 5.0),
-             ("paper 2R, CTC", smcarm.paper_scenario(1, "ctc"), 5.0)]
+    timer = best(lambda k: None, a.n, a.repeat)
+
+    def empty(k):
+        return None
+
+    call = best(lambda k: empty(k), a.n, a.repeat)
+    print(f"timer alone:       median {timer[0]:.2f} µs, p99.9 {timer[2]:.2f} µs")
+    print(f"empty Python call: median {call[0]:.2f} µs, p99.9 {call[2]:.2f} µs")
+    cases = [("paper 2R, BIFTSMC", smcarm.paper_scenario(1, "biftsmc"), (5.0, 20.0)),
+             ("paper 2R, CTC", smcarm.paper_scenario(1, "ctc"), (5.0, 20.0))]
     try:
         from smcarm.scenarios import shipped_path
 
         ur5 = {s.law.key: s for s in smcarm.load_scenarios(shipped_path("ur5-circle"))}
-        cases += [("UR5, BIFTSMC", ur5["biftsmc"], 20.0), ("UR5, CTC", ur5["ctc"], 20.0)]
+        cases += [("UR5, BIFTSMC", ur5["biftsmc"], None), ("UR5, CTC", ur5["ctc"], None)]
     except smcarm.ScenarioError as err:  # Pinocchio not installed
         print(f"UR5 skipped: {err}")
-    print(f"{'case':22s} {'update [µs]':>12s} {'compiled call':>14s} {'target':>8s} "
-          f"{'met':>4s} {'of 1 ms (FCI)':>14s} {'of 2 ms (RTDE)':>15s}")
+    print(f"\n{'case':18s} {'call':26s} {'median':>7s} {'p99':>7s} {'p99.9':>7s}  "
+          f"{'target [µs]':>17s} {'met':>4s} {'median of 1 ms':>15s}")
     for name, sc, target in cases:
         sc = sc.with_sim(control_period=1e-3).with_deployment(acceleration="levant")
-        r = bench(sc, a.n)
-        u = r["update"]
-        print(f"{name:22s} {u:12.2f} {r['compiled call']:14.2f} {target:8.1f} "
-              f"{'yes' if u <= target else 'no':>4s} {u / 10:13.2f}% {u / 20:14.2f}%")
+        r = bench(sc, a.n, a.repeat)
+        for call_name in ("passed", "own", "compiled"):
+            med, p99, p999 = r[call_name]
+            label = {"passed": "update, reference passed", "own": "update, own reference",
+                     "compiled": "compiled call alone"}[call_name]
+            if target is not None and call_name != "compiled":
+                tgt = f"≤ {target[0]:g}, ≤ {target[1]:g}"
+                met = "yes" if med <= target[0] and p999 <= target[1] else "no"
+            else:
+                tgt, met = "", ""
+            print(f"{name:18s} {label:26s} {med:7.2f} {p99:7.2f} {p999:7.2f}  {tgt:>17s} "
+                  f"{met:>4s} {med / 10:14.2f}%")
+        checks = r["passed"][0] - r["compiled"][0]
+        sampling = r["own"][0] - r["passed"][0]
+        print(f"{name:18s} Python side of update (median): {checks:.2f} µs checks and "
+              f"bookkeeping, {sampling:+.2f} µs sampling the own reference")
 
 
 if __name__ == "__main__":

@@ -160,9 +160,14 @@ def _quintic():
 
 
 def _into(ref, t, n=2):
-    out = np.full((3, n), np.nan)
+    """sample_into at ``t`` into a NaN-filled flat buffer (as an array and as a memoryview),
+    as a (3, n) array."""
+    out = np.full(3 * n, np.nan)
     ref.sample_into(t, out)
-    return out
+    view = np.full(3 * n, np.nan)
+    ref.sample_into(t, memoryview(view))
+    np.testing.assert_array_equal(view, out)
+    return out.reshape(3, n)
 
 
 TIMES = (0.0, 0.37, 0.7, 1.0, 1.3, 2.6, 3.0, 5.1, 14.9)

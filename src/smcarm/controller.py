@@ -42,14 +42,13 @@ from .models.base import RobotModel
 #: Default accepted deviation of the time between updates from the period (a fraction of it).
 JITTER = 0.1
 
+_ND = np.ndarray
 _F64 = np.dtype(np.float64)
+# NumPy's NPY_ARRAY_C_CONTIGUOUS | ALIGNED | WRITEABLE bits of ``a.flags.num``: what Numba's
+# array type depends on besides dtype and ndim (another layout, a read-only or an unaligned
+# array would compile a new specialization of the update)
+_FLAGS = 0x001 | 0x100 | 0x400
 _UPDATE_ARRAYS = ("q", "dq", "q_ref", "dq_ref", "qdd_ref", "qdd")
-
-
-def _flags_ok(f) -> bool:
-    # what Numba's array type depends on besides dtype and ndim: another layout, a read-only
-    # or an unaligned array would compile a new specialization of the update
-    return f.c_contiguous and f.writeable and f.aligned
 
 
 def _describe(a) -> str:
@@ -114,8 +113,9 @@ class Controller:
         ignored here; see the module docstring). Default: ideal.
     reference : object with ``sample(t) -> (q, q̇, q̈)``, optional
         Lets :meth:`update` be called without the reference. A reference that also has
-        ``sample_into(t, out)`` (the shipped joint-space ones and the planar circle) is sampled
-        into a preallocated buffer, without allocating.
+        ``sample_into(t, out)`` (the shipped joint-space ones and the planar circle; ``out``: a
+        flat buffer of ``3 n`` floats, see :mod:`smcarm.references`) is sampled into a
+        preallocated buffer, without allocating.
     jitter : float
         Accepted deviation of the time between two updates from ``period``, as a fraction of
         it (default :data:`JITTER`, 10 %).
@@ -156,7 +156,9 @@ class Controller:
         # has a sample_into; see smcarm.references)
         self._ref = np.zeros((3, n))
         self._ref_rows = (self._ref[0], self._ref[1], self._ref[2])
+        self._ref_flat = memoryview(self._ref.reshape(-1))  # item writes: 3x faster than NumPy's
         self._sample_into = getattr(reference, "sample_into", None)
+        self._tail = self._compiled_tail()
 
     @classmethod
     def from_scenario(cls, scenario) -> Controller:
@@ -262,26 +264,33 @@ class Controller:
         if not self._active:
             raise ValueError("update() before reset(): call reset(q0, t0) to activate the "
                              "controller")
-        if type(t) is not float and (isinstance(t, bool) or not isinstance(t, numbers.Real)):
-            raise ValueError(f"update(): t: expected a finite time in s, got {_describe(t)}")
-        t = float(t)
+        if type(t) is not float:
+            if isinstance(t, bool) or not isinstance(t, numbers.Real):
+                raise ValueError(f"update(): t: expected a finite time in s, got "
+                                 f"{_describe(t)}")
+            t = float(t)
         if not math.isfinite(t):
             raise ValueError(f"update(): t: expected a finite time in s, got {t!r}")
         st = self.state
+        P = self.period
         if st.first:
-            if not t >= self._t0 - self.jitter * self.period:  # NaN fails too
+            if not t >= self._t0 - self.jitter * P:
                 raise ValueError(f"update(): t = {t!r} s: expected a time not before reset's "
                                  f"t0 = {self._t0!r} s")
-        elif not abs(t - st.t_last - self.period) <= self.jitter * self.period:
+        elif not abs(t - st.t_last - P) <= self.jitter * P:
             raise ValueError(
                 f"update(): t = {t!r} s comes {t - st.t_last!r} s after the last update: "
-                f"expected the period {self.period!r} s within {self.jitter:.0%} (a missed or "
+                f"expected the period {P!r} s within {self.jitter:.0%} (a missed or "
                 f"repeated period, or time going backwards; reset() to start again)")
+        # one expression per array, no helper call: this runs every period (measured by
+        # benchmarks/bench_controller.py)
         shape = self._shape
-        for name, a in (("q", q), ("dq", dq)):
-            if (type(a) is not np.ndarray or a.dtype is not _F64 or a.shape != shape
-                    or not _flags_ok(a.flags)):
-                raise ValueError(self._expected(name, a))
+        if not (type(q) is _ND and q.dtype is _F64 and q.shape == shape
+                and q.flags.num & _FLAGS == _FLAGS):
+            raise ValueError(self._expected("q", q))
+        if not (type(dq) is _ND and dq.dtype is _F64 and dq.shape == shape
+                and dq.flags.num & _FLAGS == _FLAGS):
+            raise ValueError(self._expected("dq", dq))
         if q_ref is None:
             if dq_ref is not None or qdd_ref is not None:
                 raise ValueError("update(): pass q_ref, dq_ref and qdd_ref together, or none")
@@ -289,43 +298,53 @@ class Controller:
                 raise ValueError("update() needs q_ref, dq_ref, qdd_ref: this controller has "
                                  "no reference")
             if self._sample_into is not None:
-                self._sample_into(t, self._ref)
+                self._sample_into(t, self._ref_flat)
             else:  # a reference without sample_into: sample one time (allocates)
                 for row, a in zip(self._ref, self.reference.sample(np.array([t])),
                                   strict=True):
                     row[:] = a[0]
             q_ref, dq_ref, qdd_ref = self._ref_rows
         else:
-            for name, a in (("q_ref", q_ref), ("dq_ref", dq_ref), ("qdd_ref", qdd_ref)):
-                if (type(a) is not np.ndarray or a.dtype is not _F64 or a.shape != shape
-                        or not _flags_ok(a.flags)):
-                    raise ValueError(self._expected(name, a))
+            if not (type(q_ref) is _ND and q_ref.dtype is _F64 and q_ref.shape == shape
+                    and q_ref.flags.num & _FLAGS == _FLAGS):
+                raise ValueError(self._expected("q_ref", q_ref))
+            if not (type(dq_ref) is _ND and dq_ref.dtype is _F64 and dq_ref.shape == shape
+                    and dq_ref.flags.num & _FLAGS == _FLAGS):
+                raise ValueError(self._expected("dq_ref", dq_ref))
+            if not (type(qdd_ref) is _ND and qdd_ref.dtype is _F64 and qdd_ref.shape == shape
+                    and qdd_ref.flags.num & _FLAGS == _FLAGS):
+                raise ValueError(self._expected("qdd_ref", qdd_ref))
         if qdd is None:
             if self._needs_qdd:
                 raise ValueError(f"{self.law.label} needs the joint acceleration: pass qdd, or "
                                  "configure an estimator (deployment.acceleration)")
             qdd = self._no_qdd
-        elif (type(qdd) is not np.ndarray or qdd.dtype is not _F64 or qdd.shape != shape
-                or not _flags_ok(qdd.flags)):
+        elif not (type(qdd) is _ND and qdd.dtype is _F64 and qdd.shape == shape
+                  and qdd.flags.num & _FLAGS == _FLAGS):
             raise ValueError(self._expected("qdd", qdd))
-        args = (st.first, t, q, dq, q_ref, dq_ref, qdd_ref, qdd, self.nominal.params,
-                self.gains, self._dep_i, self._dep_f, self.period, self._buf, self._nz,
-                self._nw, self._inp)
-        if self._fn is not None:
-            bad = self._fn(*args)
+        fn = self._fn
+        if fn is not None:
+            bad = fn(st.first, t, q, dq, q_ref, dq_ref, qdd_ref, qdd, *self._tail)
         else:  # first call: compile (or fall back to the Python path), then keep the function
             M_k, bias_k = self.nominal.mass_matrix_kernel, self.nominal.bias_kernel
-            bad = call("controller_update", M_k, bias_k, self.law, *args)
+            bad = call("controller_update", M_k, bias_k, self.law, st.first, t, q, dq, q_ref,
+                       dq_ref, qdd_ref, qdd, *self._tail)
             self._fn = closed_loop(M_k, bias_k, self.law).controller_update
         if bad:
             name = _UPDATE_ARRAYS[bad - 1]
+            value = (q, dq, q_ref, dq_ref, qdd_ref, qdd)[bad - 1]
             own = " (sampled from the controller's reference)" if (
                 bad in (3, 4, 5) and q_ref is self._ref_rows[0]) else ""
             raise ValueError(f"update(): {name}{own}: expected finite numbers, got "
-                             f"{np.array2string(args[bad + 1], precision=4)}")
+                             f"{np.array2string(value, precision=4)}")
         st.first = False
         st.t_last = t
         return st.tau
+
+    def _compiled_tail(self) -> tuple:
+        # the compiled update's arguments that do not change between calls, gathered once
+        return (self.nominal.params, self.gains, self._dep_i, self._dep_f, self.period,
+                self._buf, self._nz, self._nw, self._inp)
 
     def _expected(self, name: str, a) -> str:
         return (f"update(): {name}: expected a float64 array of shape ({self.n},), "
@@ -356,7 +375,8 @@ class Controller:
         d["law"] = self.law.key  # laws hold compiled kernels: pickle the name, look it up again
         d["_fn"] = None
         d["state"] = (self.state.first, self.state.t_last)  # its arrays are views of _buf
-        del d["_ref_rows"], d["_sample_into"]  # views and a bound method: rebuilt on load
+        for k in ("_ref_rows", "_ref_flat", "_sample_into", "_tail"):
+            del d[k]  # views, a memoryview, a bound method: rebuilt on load
         return d
 
     def __setstate__(self, d: dict) -> None:
@@ -369,4 +389,6 @@ class Controller:
                                                             self._nw)[:5]
         self.state = ControllerState(z, est, pend, tau, first, t_last, work)
         self._ref_rows = (self._ref[0], self._ref[1], self._ref[2])
+        self._ref_flat = memoryview(self._ref.reshape(-1))
         self._sample_into = getattr(self.reference, "sample_into", None)
+        self._tail = self._compiled_tail()

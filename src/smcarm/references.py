@@ -7,9 +7,10 @@ which the metrics compare against the forward kinematics of the measured joints.
 The real-loop :class:`smcarm.Controller` samples one time per period. For that, the joint-space
 references (:class:`JointSine`, :class:`Quintic`, :class:`LimitChecked`) and the planar circle of
 the closed-form 2R arm (:class:`TaskSpaceReference`) also answer ``sample_into(t, out)``: the
-same values as ``sample([t])``, written into the rows of a preallocated ``(3, n)`` array in
-plain Python arithmetic on floats, so that nothing is allocated per call (a NumPy expression
-per quantity, or a compiled call wrapping its arguments, would be).
+same values as ``sample([t])``, written into a preallocated flat buffer of ``3 n`` floats
+(``q``, then ``q̇``, then ``q̈``: a 1-D float64 array, or a memoryview of one, which is faster to
+write item by item) in plain Python arithmetic on floats, so that nothing is allocated per call
+(a NumPy expression per quantity, or a compiled call wrapping its arguments, would be).
 
 The paper's path is the circle of Eq. (50), ``X_d = 0.3 + 0.05 cos t``, ``Y_d = 0.15 + 0.05 sin t``.
 Joint references come from inverse kinematics (``q_ref``), then ``q̇_ref = J⁻¹ ẋ_d`` and
@@ -105,8 +106,8 @@ class TaskSpaceReference:
         """Desired end-effector position at times ``t``, shape ``(len(t), 2)``."""
         return self.path.position(t)
 
-    def sample_into(self, t: float, out: np.ndarray) -> None:
-        """``sample([t])`` written into the rows ``q, q̇, q̈`` of ``out`` (shape ``(3, n)``);
+    def sample_into(self, t: float, out) -> None:
+        """``sample([t])`` written into the flat buffer ``out`` (``q``, ``q̇``, ``q̈``: 6 floats);
         allocation-free for the closed-form 2R arm on a :class:`Circle` (the same operations
         as :meth:`sample`, on floats), a copy of :meth:`sample` otherwise.
 
@@ -140,12 +141,12 @@ class TaskSpaceReference:
         bx = ddx - ((-l1 * c1 * w1 - l2 * c12 * w12) * dq1 + (-l2 * c12 * w12) * dq2)
         by = ddy - ((-l1 * s1 * w1 - l2 * s12 * w12) * dq1 + (-l2 * s12 * w12) * dq2)
         ddq1, ddq2, _ = _solve2(J, bx, by, 0.0)
-        out[0, 0] = q1
-        out[0, 1] = q2
-        out[1, 0] = dq1
-        out[1, 1] = dq2
-        out[2, 0] = ddq1
-        out[2, 1] = ddq2
+        out[0] = q1
+        out[1] = q2
+        out[2] = dq1
+        out[3] = dq2
+        out[4] = ddq1
+        out[5] = ddq2
 
     def sample(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Joint reference ``(q, q̇, q̈)`` at times ``t``.
@@ -236,10 +237,14 @@ def _solve2(J: tuple, r0: float, r1: float, min_ratio: float) -> tuple[float, fl
     return x0, x1, abs(a) * abs(d) >= min_ratio * norms
 
 
-def _copy_sample(reference, t: float, out: np.ndarray) -> None:
-    """``reference.sample([t])`` copied into the rows of ``out`` (allocates: the fallback)."""
-    for row, a in zip(out, reference.sample(np.array([t])), strict=True):
-        row[:] = a[0]
+def _copy_sample(reference, t: float, out) -> None:
+    """``reference.sample([t])`` copied into the flat buffer ``out`` (allocates: the
+    fallback)."""
+    q, dq, ddq = reference.sample(np.array([t]))
+    n = q.shape[1]
+    for k, a in enumerate((q, dq, ddq)):
+        for i in range(n):
+            out[k * n + i] = float(a[0, i])
 
 
 def _first_unreachable(model: RobotModel, x: np.ndarray) -> int:
@@ -285,9 +290,10 @@ class JointSine:
             for i in range(A.shape[1]))
         object.__setattr__(self, "_rows", rows)
 
-    def sample_into(self, t: float, out: np.ndarray) -> None:
-        """``sample([t])`` written into the rows ``q, q̇, q̈`` of ``out`` (shape ``(3, n)``),
-        allocation-free (the same operations as :meth:`sample`, on floats)."""
+    def sample_into(self, t: float, out) -> None:
+        """``sample([t])`` written into the flat buffer ``out`` (``q``, ``q̇``, ``q̈``: ``3 n``
+        floats), allocation-free (the same operations as :meth:`sample`, on floats)."""
+        n = len(self._rows)
         for i, (off, terms) in enumerate(self._rows):
             q = dq = ddq = 0.0
             for k, (a, w, f, aw, aw2) in enumerate(terms):
@@ -299,9 +305,9 @@ class JointSine:
                     q += a * s
                     dq += aw * c
                     ddq += aw2 * s
-            out[0, i] = off + q
-            out[1, i] = dq
-            out[2, i] = -ddq
+            out[i] = off + q
+            out[n + i] = dq
+            out[2 * n + i] = -ddq
 
     def sample(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(q, q̇, q̈)`` at times ``t`` (rows = times), exact derivatives."""
@@ -349,9 +355,9 @@ class Quintic:
         object.__setattr__(self, "_v", v)
         object.__setattr__(self, "_floats", (T.tolist(), P.tolist(), v.tolist()))
 
-    def sample_into(self, t: float, out: np.ndarray) -> None:
-        """``sample([t])`` written into the rows ``q, q̇, q̈`` of ``out`` (shape ``(3, n)``),
-        allocation-free (the same operations as :meth:`sample`, on floats)."""
+    def sample_into(self, t: float, out) -> None:
+        """``sample([t])`` written into the flat buffer ``out`` (``q``, ``q̇``, ``q̈``: ``3 n``
+        floats), allocation-free (the same operations as :meth:`sample`, on floats)."""
         T, P, V = self._floats
         seg = min(max(bisect_right(T, t) - 1, 0), len(T) - 2)
         T0, T1 = T[seg], T[seg + 1]
@@ -369,14 +375,15 @@ class Quintic:
         a11 = -24 * s + 84 * s**2 - 60 * s**3
         outside = t < T[0] or t > T[-1]
         p0, p1, w0, w1 = P[seg], P[seg + 1], V[seg], V[seg + 1]
-        for i in range(len(p0)):
+        n = len(p0)
+        for i in range(n):
             q0, q1, v0, v1 = p0[i], p1[i], w0[i] * D, w1[i] * D
-            out[0, i] = h00 * q0 + h01 * q1 + h10 * v0 + h11 * v1
+            out[i] = h00 * q0 + h01 * q1 + h10 * v0 + h11 * v1
             if outside:
-                out[1, i] = out[2, i] = 0.0
+                out[n + i] = out[2 * n + i] = 0.0
             else:
-                out[1, i] = (d00 * q0 - d00 * q1 + d10 * v0 + d11 * v1) / D
-                out[2, i] = (a00 * q0 - a00 * q1 + a10 * v0 + a11 * v1) / D**2
+                out[n + i] = (d00 * q0 - d00 * q1 + d10 * v0 + d11 * v1) / D
+                out[2 * n + i] = (a00 * q0 - a00 * q1 + a10 * v0 + a11 * v1) / D**2
 
     def sample(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(q, q̇, q̈)`` at times ``t`` (rows = times)."""
@@ -644,9 +651,9 @@ class LimitChecked:
         check_limits(self.model, t, q)
         return q, dq, ddq
 
-    def sample_into(self, t: float, out: np.ndarray) -> None:
-        """``sample([t])`` into the rows of ``out`` (shape ``(3, n)``): allocation-free when the
-        inner reference has a ``sample_into`` and no limit is crossed.
+    def sample_into(self, t: float, out) -> None:
+        """``sample([t])`` into the flat buffer ``out`` (``3 n`` floats): allocation-free when
+        the inner reference has a ``sample_into`` and no limit is crossed.
 
         Raises
         ------
@@ -659,10 +666,10 @@ class LimitChecked:
         else:
             into(t, out)
         if self._bounds is not None:
-            row = out[0]
             for i, (lo, hi) in enumerate(self._bounds):
-                if not lo <= row[i] <= hi:
-                    check_limits(self.model, np.array([t]), out[:1].copy())  # raises
+                if not lo <= out[i] <= hi:
+                    q = np.array([[out[j] for j in range(len(self._bounds))]])
+                    check_limits(self.model, np.array([t]), q)  # raises
 
 
 # ---- compiled pieces of the inverse kinematics (small dense algebra, no allocation) ---------
