@@ -214,10 +214,26 @@ def test_sample_into_of_the_closed_forms():
         assert q[1] > 0  # elbow down
 
 
-def test_limit_checked_sample_into_refuses_as_sample():
-    model = smcarm.paper_scenario(1, "ctc").nominal
-    ref = LimitChecked(model, _sine())
-    np.testing.assert_array_equal(_into(ref, 0.3), _into(_sine(), 0.3))
+def test_limit_checked_sample_into_equals_sample_and_refuses_as_it():
+    pytest.importorskip("pinocchio")
+    from smcarm.scenarios import shipped_path
+
+    sc = smcarm.load_scenarios(shipped_path("panda-joint-sine"))[0]
+    ref = sc.reference
+    assert isinstance(ref, LimitChecked) and ref._bounds is not None
+    for t in (0.0, 1.7, 9.3):
+        want = np.array([a[0] for a in ref.sample(np.array([t]))])
+        np.testing.assert_allclose(_into(ref, t, 7), want, rtol=0,
+                                   atol=1e-14 * np.max(np.abs(want)))
+    n = sc.n
+    wide = LimitChecked(ref.model, JointSine(np.zeros(n), np.full((1, n), 10.0),
+                                             np.ones((1, n)), np.zeros((1, n))))
+    with pytest.raises(smcarm.ScenarioError) as by_sample:
+        wide.sample(np.array([1.0]))
+    with pytest.raises(smcarm.ScenarioError) as by_into:
+        _into(wide, 1.0, n)
+    assert str(by_into.value) == str(by_sample.value)
+    assert "leaves the limits of joint 1" in str(by_into.value)
 
 
 def test_own_reference_update_equals_the_passed_reference():
