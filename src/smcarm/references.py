@@ -97,9 +97,10 @@ class TaskSpaceReference:
         if (self.model.ik is planar_ik and type(self.path) is Circle
                 and self.branch in ("down", "up")):
             c, p = np.asarray(self.path.center, dtype=float), self.model.params
-            fast = (float(c[0]), float(c[1]), float(self.path.radius),
-                    float(self.path.omega), float(self.path.phase), float(p[0]), float(p[1]),
-                    1.0 if self.branch == "down" else -1.0)
+            r, om, l1, l2 = (float(v) for v in (self.path.radius, self.path.omega, p[0], p[1]))
+            fast = (float(c[0]), float(c[1]), r, om, float(self.path.phase), l1, l2,
+                    1.0 if self.branch == "down" else -1.0, l1 * l1, l2 * l2, 2.0 * l1 * l2,
+                    r * om, -r * om ** 2)
         object.__setattr__(self, "_fast", fast)
 
     def task(self, t: np.ndarray) -> np.ndarray:
@@ -119,28 +120,46 @@ class TaskSpaceReference:
         if self._fast is None:
             _copy_sample(self, t, out)
             return
-        cx, cy, r, om, ph, l1, l2, sg = self._fast
+        cx, cy, r, om, ph, l1, l2, sg, l1s, l2s, den, rw, rw2 = self._fast
+        # products instead of ** (a pow() call each): the same roundings as NumPy's squares
         a = om * t + ph
         ca, sa = math.cos(a), math.sin(a)
         x, y = cx + r * ca, cy + r * sa
-        rw, rw2 = r * om, -r * om ** 2
         dx, dy, ddx, ddy = rw * -sa, rw * ca, rw2 * ca, rw2 * sa
-        c2 = (x ** 2 + y ** 2 - l1 ** 2 - l2 ** 2) / (2.0 * l1 * l2)
+        c2 = (x * x + y * y - l1s - l2s) / den
         if abs(c2) > 1.0:
             self.sample(np.array([t]))  # raises sample's message
-        s2 = sg * math.sqrt(max(1.0 - c2 ** 2, 0.0))
+        s2 = sg * math.sqrt(max(1.0 - c2 * c2, 0.0))
         q2 = math.atan2(s2, c2)
         q1 = math.atan2(y, x) - math.atan2(l2 * s2, l1 + l2 * c2)
         s1, c1 = math.sin(q1), math.cos(q1)
         s12, c12 = math.sin(q1 + q2), math.cos(q1 + q2)
-        J = (-l1 * s1 - l2 * s12, -l2 * s12, l1 * c1 + l2 * c12, l2 * c12)
-        dq1, dq2, ok = _solve2(J, dx, dy, MIN_JACOBIAN_RATIO)
-        if not ok:
-            self.sample(np.array([t]))  # raises sample's message
+        # J = [[a, b], [c, d]], eliminated once with partial pivoting as _solve_batched does,
+        # for both right-hand sides
+        a, b, c, d = -l1 * s1 - l2 * s12, -l2 * s12, l1 * c1 + l2 * c12, l2 * c12
+        norms = 1.0 * math.sqrt(a * a + c * c) * math.sqrt(b * b + d * d)
+        swap = abs(c) > abs(a)
+        if swap:
+            a, b, c, d = c, d, a, b
+            dx, dy = dy, dx
+        f = c / a if a != 0.0 and math.isfinite(a) else math.nan
+        if f != 0.0:
+            d -= f * b
+            dy -= f * dx
+        if not (math.isfinite(f) and d != 0.0 and math.isfinite(d)
+                and abs(a) * abs(d) >= MIN_JACOBIAN_RATIO * norms):
+            self.sample(np.array([t]))  # raises sample's message (singular Jacobian)
+        dq2 = dy / d
+        dq1 = (dx - b * dq2) / a
         w1, w12 = dq1, dq1 + dq2
         bx = ddx - ((-l1 * c1 * w1 - l2 * c12 * w12) * dq1 + (-l2 * c12 * w12) * dq2)
         by = ddy - ((-l1 * s1 * w1 - l2 * s12 * w12) * dq1 + (-l2 * s12 * w12) * dq2)
-        ddq1, ddq2, _ = _solve2(J, bx, by, 0.0)
+        if swap:
+            bx, by = by, bx
+        if f != 0.0:
+            by -= f * bx
+        ddq2 = by / d
+        ddq1 = (bx - b * ddq2) / a
         out[0] = q1
         out[1] = q2
         out[2] = dq1
@@ -214,27 +233,6 @@ def _solve_batched(J, rhs, min_ratio, out):
         if first_bad < 0 and (not ok or not det >= min_ratio * norms):
             first_bad = k
     return first_bad
-
-
-def _solve2(J: tuple, r0: float, r1: float, min_ratio: float) -> tuple[float, float, bool]:
-    """:func:`_solve_batched` for one 2×2 ``J = (a, b, c, d)`` (row-major) on floats: the same
-    elimination with partial pivoting, and whether the Hadamard ratio is at least
-    ``min_ratio``."""
-    a, b, c, d = J
-    norms = 1.0 * math.sqrt(a ** 2 + c ** 2) * math.sqrt(b ** 2 + d ** 2)
-    if abs(c) > abs(a):
-        a, b, c, d, r0, r1 = c, d, a, b, r1, r0
-    if a == 0.0 or not math.isfinite(a):
-        return math.nan, math.nan, False
-    f = c / a
-    if f != 0.0:
-        d -= f * b
-        r1 -= f * r0
-    if d == 0.0 or not math.isfinite(d):
-        return math.nan, math.nan, False
-    x1 = r1 / d
-    x0 = (r0 - b * x1) / a
-    return x0, x1, abs(a) * abs(d) >= min_ratio * norms
 
 
 def _copy_sample(reference, t: float, out) -> None:
