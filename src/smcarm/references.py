@@ -4,6 +4,14 @@ Every reference answers ``sample(t) -> (q_ref, dq_ref, ddq_ref)`` for an array o
 times). A task-space reference also answers ``task(t)`` with the desired end-effector position,
 which the metrics compare against the forward kinematics of the measured joints.
 
+The real-loop :class:`smcarm.Controller` samples one time per period. For that, the joint-space
+references (:class:`JointSine`, :class:`Quintic`, :class:`LimitChecked`) and the planar circle of
+the closed-form 2R arm (:class:`TaskSpaceReference`) also answer ``sample_into(t, out)``: the
+same values as ``sample([t])``, written into a preallocated flat buffer of ``3 n`` floats
+(``q``, then ``q̇``, then ``q̈``: a 1-D float64 array, or a memoryview of one, which is faster to
+write item by item) in plain Python arithmetic on floats, so that nothing is allocated per call
+(a NumPy expression per quantity, or a compiled call wrapping its arguments, would be).
+
 The paper's path is the circle of Eq. (50), ``X_d = 0.3 + 0.05 cos t``, ``Y_d = 0.15 + 0.05 sin t``.
 Joint references come from inverse kinematics (``q_ref``), then ``q̇_ref = J⁻¹ ẋ_d`` and
 ``q̈_ref = J⁻¹ (ẍ_d − J̇ q̇_ref)``.
@@ -11,6 +19,8 @@ Joint references come from inverse kinematics (``q_ref``), then ``q̇_ref = J⁻
 
 from __future__ import annotations
 
+import math
+from bisect import bisect_right
 from dataclasses import dataclass
 
 import numpy as np
@@ -80,9 +90,82 @@ class TaskSpaceReference:
     path: Circle
     branch: str = "down"
 
+    def __post_init__(self):
+        from .models.planar2r import ik as planar_ik
+
+        fast = None  # the closed form of sample_into: the paper's arm on a circle
+        if (self.model.ik is planar_ik and type(self.path) is Circle
+                and self.branch in ("down", "up")):
+            c, p = np.asarray(self.path.center, dtype=float), self.model.params
+            r, om, l1, l2 = (float(v) for v in (self.path.radius, self.path.omega, p[0], p[1]))
+            fast = (float(c[0]), float(c[1]), r, om, float(self.path.phase), l1, l2,
+                    1.0 if self.branch == "down" else -1.0, l1 * l1, l2 * l2, 2.0 * l1 * l2,
+                    r * om, -r * om ** 2)
+        object.__setattr__(self, "_fast", fast)
+
     def task(self, t: np.ndarray) -> np.ndarray:
         """Desired end-effector position at times ``t``, shape ``(len(t), 2)``."""
         return self.path.position(t)
+
+    def sample_into(self, t: float, out) -> None:
+        """``sample([t])`` written into the flat buffer ``out`` (``q``, ``q̇``, ``q̈``: 6 floats);
+        allocation-free for the closed-form 2R arm on a :class:`Circle` (the same operations
+        as :meth:`sample`, on floats), a copy of :meth:`sample` otherwise.
+
+        Raises
+        ------
+        ScenarioError
+            As :meth:`sample`: the point is out of reach, or the Jacobian is singular.
+        """
+        if self._fast is None:
+            _copy_sample(self, t, out)
+            return
+        cx, cy, r, om, ph, l1, l2, sg, l1s, l2s, den, rw, rw2 = self._fast
+        # products instead of ** (a pow() call each): the same roundings as NumPy's squares
+        a = om * t + ph
+        ca, sa = math.cos(a), math.sin(a)
+        x, y = cx + r * ca, cy + r * sa
+        dx, dy, ddx, ddy = rw * -sa, rw * ca, rw2 * ca, rw2 * sa
+        c2 = (x * x + y * y - l1s - l2s) / den
+        if abs(c2) > 1.0:
+            self.sample(np.array([t]))  # raises sample's message
+        s2 = sg * math.sqrt(max(1.0 - c2 * c2, 0.0))
+        q2 = math.atan2(s2, c2)
+        q1 = math.atan2(y, x) - math.atan2(l2 * s2, l1 + l2 * c2)
+        s1, c1 = math.sin(q1), math.cos(q1)
+        s12, c12 = math.sin(q1 + q2), math.cos(q1 + q2)
+        # J = [[a, b], [c, d]], eliminated once with partial pivoting as _solve_batched does,
+        # for both right-hand sides
+        a, b, c, d = -l1 * s1 - l2 * s12, -l2 * s12, l1 * c1 + l2 * c12, l2 * c12
+        norms = 1.0 * math.sqrt(a * a + c * c) * math.sqrt(b * b + d * d)
+        swap = abs(c) > abs(a)
+        if swap:
+            a, b, c, d = c, d, a, b
+            dx, dy = dy, dx
+        f = c / a if a != 0.0 and math.isfinite(a) else math.nan
+        if f != 0.0:
+            d -= f * b
+            dy -= f * dx
+        if not (math.isfinite(f) and d != 0.0 and math.isfinite(d)
+                and abs(a) * abs(d) >= MIN_JACOBIAN_RATIO * norms):
+            self.sample(np.array([t]))  # raises sample's message (singular Jacobian)
+        dq2 = dy / d
+        dq1 = (dx - b * dq2) / a
+        w1, w12 = dq1, dq1 + dq2
+        bx = ddx - ((-l1 * c1 * w1 - l2 * c12 * w12) * dq1 + (-l2 * c12 * w12) * dq2)
+        by = ddy - ((-l1 * s1 * w1 - l2 * s12 * w12) * dq1 + (-l2 * s12 * w12) * dq2)
+        if swap:
+            bx, by = by, bx
+        if f != 0.0:
+            by -= f * bx
+        ddq2 = by / d
+        ddq1 = (bx - b * ddq2) / a
+        out[0] = q1
+        out[1] = q2
+        out[2] = dq1
+        out[3] = dq2
+        out[4] = ddq1
+        out[5] = ddq2
 
     def sample(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Joint reference ``(q, q̇, q̈)`` at times ``t``.
@@ -152,6 +235,16 @@ def _solve_batched(J, rhs, min_ratio, out):
     return first_bad
 
 
+def _copy_sample(reference, t: float, out) -> None:
+    """``reference.sample([t])`` copied into the flat buffer ``out`` (allocates: the
+    fallback)."""
+    q, dq, ddq = reference.sample(np.array([t]))
+    n = q.shape[1]
+    for k, a in enumerate((q, dq, ddq)):
+        for i in range(n):
+            out[k * n + i] = float(a[0, i])
+
+
 def _first_unreachable(model: RobotModel, x: np.ndarray) -> int:
     for k in range(len(x)):
         try:
@@ -183,6 +276,36 @@ class JointSine:
     amplitude: np.ndarray
     frequency: np.ndarray
     phase: np.ndarray
+
+    def __post_init__(self):
+        off = np.asarray(self.offset, dtype=float)
+        A, W, F = (np.broadcast_to(np.asarray(x, dtype=float), np.shape(self.amplitude))
+                   for x in (self.amplitude, self.frequency, self.phase))
+        # per joint: its offset and its terms (A, ω, φ, A ω, A ω²) as floats, for sample_into
+        rows = tuple((float(off[i]), tuple(
+            (float(A[k, i]), float(W[k, i]), float(F[k, i]), float(A[k, i] * W[k, i]),
+             float(A[k, i] * W[k, i] ** 2)) for k in range(A.shape[0])))
+            for i in range(A.shape[1]))
+        object.__setattr__(self, "_rows", rows)
+
+    def sample_into(self, t: float, out) -> None:
+        """``sample([t])`` written into the flat buffer ``out`` (``q``, ``q̇``, ``q̈``: ``3 n``
+        floats), allocation-free (the same operations as :meth:`sample`, on floats)."""
+        n = len(self._rows)
+        for i, (off, terms) in enumerate(self._rows):
+            q = dq = ddq = 0.0
+            for k, (a, w, f, aw, aw2) in enumerate(terms):
+                arg = t * w + f
+                s, c = math.sin(arg), math.cos(arg)
+                if k == 0:
+                    q, dq, ddq = a * s, aw * c, aw2 * s
+                else:
+                    q += a * s
+                    dq += aw * c
+                    ddq += aw2 * s
+            out[i] = off + q
+            out[n + i] = dq
+            out[2 * n + i] = -ddq
 
     def sample(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(q, q̇, q̈)`` at times ``t`` (rows = times), exact derivatives."""
@@ -228,6 +351,37 @@ class Quintic:
         mid[np.sign(slope[:-1]) != np.sign(slope[1:])] = 0.0
         v[1:-1] = mid
         object.__setattr__(self, "_v", v)
+        object.__setattr__(self, "_floats", (T.tolist(), P.tolist(), v.tolist()))
+
+    def sample_into(self, t: float, out) -> None:
+        """``sample([t])`` written into the flat buffer ``out`` (``q``, ``q̇``, ``q̈``: ``3 n``
+        floats), allocation-free (the same operations as :meth:`sample`, on floats)."""
+        T, P, V = self._floats
+        seg = min(max(bisect_right(T, t) - 1, 0), len(T) - 2)
+        T0, T1 = T[seg], T[seg + 1]
+        D = T1 - T0
+        s = min(max((t - T0) / (T1 - T0), 0.0), 1.0)
+        h00 = 1 - 10 * s**3 + 15 * s**4 - 6 * s**5
+        h01 = 10 * s**3 - 15 * s**4 + 6 * s**5
+        h10 = s - 6 * s**3 + 8 * s**4 - 3 * s**5
+        h11 = -4 * s**3 + 7 * s**4 - 3 * s**5
+        d00 = -30 * s**2 + 60 * s**3 - 30 * s**4
+        d10 = 1 - 18 * s**2 + 32 * s**3 - 15 * s**4
+        d11 = -12 * s**2 + 28 * s**3 - 15 * s**4
+        a00 = -60 * s + 180 * s**2 - 120 * s**3
+        a10 = -36 * s + 96 * s**2 - 60 * s**3
+        a11 = -24 * s + 84 * s**2 - 60 * s**3
+        outside = t < T[0] or t > T[-1]
+        p0, p1, w0, w1 = P[seg], P[seg + 1], V[seg], V[seg + 1]
+        n = len(p0)
+        for i in range(n):
+            q0, q1, v0, v1 = p0[i], p1[i], w0[i] * D, w1[i] * D
+            out[i] = h00 * q0 + h01 * q1 + h10 * v0 + h11 * v1
+            if outside:
+                out[n + i] = out[2 * n + i] = 0.0
+            else:
+                out[n + i] = (d00 * q0 - d00 * q1 + d10 * v0 + d11 * v1) / D
+                out[2 * n + i] = (a00 * q0 - a00 * q1 + a10 * v0 + a11 * v1) / D**2
 
     def sample(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(q, q̇, q̈)`` at times ``t`` (rows = times)."""
@@ -479,11 +633,41 @@ class LimitChecked:
     model: RobotModel
     inner: object
 
+    def __post_init__(self):
+        from .models.urdf import info
+
+        uinfo = info(self.model)
+        bounds = None if uinfo is None else [
+            (float(lo) - 1e-12, float(hi) + 1e-12) for lo, hi in zip(uinfo.lower, uinfo.upper,
+                                                                     strict=True)]
+        object.__setattr__(self, "_bounds", bounds)
+
     def sample(self, t):
+        """``(q, q̇, q̈)`` of the inner reference at times ``t``, its ``q`` checked."""
         t = _times(t)
         q, dq, ddq = self.inner.sample(t)
         check_limits(self.model, t, q)
         return q, dq, ddq
+
+    def sample_into(self, t: float, out) -> None:
+        """``sample([t])`` into the flat buffer ``out`` (``3 n`` floats): allocation-free when
+        the inner reference has a ``sample_into`` and no limit is crossed.
+
+        Raises
+        ------
+        ScenarioError
+            As :meth:`sample`, when ``q`` leaves the joint limits.
+        """
+        into = getattr(self.inner, "sample_into", None)
+        if into is None:
+            _copy_sample(self.inner, t, out)
+        else:
+            into(t, out)
+        if self._bounds is not None:
+            for i, (lo, hi) in enumerate(self._bounds):
+                if not lo <= out[i] <= hi:
+                    q = np.array([[out[j] for j in range(len(self._bounds))]])
+                    check_limits(self.model, np.array([t]), q)  # raises
 
 
 # ---- compiled pieces of the inverse kinematics (small dense algebra, no allocation) ---------
