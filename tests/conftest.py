@@ -64,12 +64,26 @@ def sta_site():
     """examples/sta-plugin installed once per run (offline, no build isolation) into a folder of
     its own, as pip installs a user's plugin. The folder is the same in every run, so the
     compiled loops of the plugin's law (keyed by its source path and text) stay cached."""
+    import fcntl
+    import hashlib
+
     site = ROOT / ".pytest_cache" / "sta-site"
-    p = subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--no-index",
-                        "--no-build-isolation", "--disable-pip-version-check", "--upgrade",
-                        "--target", str(site), str(ROOT / "examples" / "sta-plugin")],
-                       capture_output=True, text=True, timeout=300)
-    assert p.returncode == 0, p.stderr
+    plugin = ROOT / "examples" / "sta-plugin"
+    digest = hashlib.sha256(b"".join(p.read_bytes() for p in sorted(plugin.rglob("*"))
+                                     if p.is_file() and p.suffix in (".py", ".toml")))
+    stamp = site / ".smcarm-test-stamp"
+    site.parent.mkdir(parents=True, exist_ok=True)
+    # pytest-xdist workers share the folder: one builds, the others wait and reuse it
+    with open(site.parent / "sta-site.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not (stamp.is_file() and stamp.read_text() == digest.hexdigest()):
+            p = subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps",
+                                "--no-index", "--no-build-isolation",
+                                "--disable-pip-version-check", "--upgrade", "--target",
+                                str(site), str(plugin)],
+                               capture_output=True, text=True, timeout=300)
+            assert p.returncode == 0, p.stderr
+            stamp.write_text(digest.hexdigest())
     return site
 
 
