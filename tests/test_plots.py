@@ -197,7 +197,8 @@ def _mc_data(rng):
 def test_montecarlo_box_plot_draws_every_run_with_units_and_failures(tmp_path):
     data = _mc_data(np.random.default_rng(3))
     fig = montecarlo_figure(data, ["e_x", "tau_max"], tmp_path / "mc.png", title="camp",
-                            failed={"CTC": 0, "SMC": 3, "BIFTSMC": 0})
+                            counts={"CTC": {"ok": 40}, "SMC": {"ok": 30, "lost": 7, "diverged": 3},
+                                    "BIFTSMC": {"ok": 40}})
     assert (tmp_path / "mc.png").stat().st_size > 10_000
     ax_e, ax_t = fig.axes[:2]
     for ax, m in ((ax_e, "e_x"), (ax_t, "tau_max")):
@@ -213,8 +214,10 @@ def test_montecarlo_box_plot_draws_every_run_with_units_and_failures(tmp_path):
     assert "[m]" in ax_e.get_ylabel() and "[N·m]" in ax_t.get_ylabel()
     assert ax_e.get_yscale() == "log" and ax_t.get_yscale() == "linear"
     ticks = [t.get_text() for t in ax_e.get_xticklabels()]
-    assert ticks[0] == "CTC" and "3 failed" in ticks[1]
-    assert "3 failed" in fig.get_suptitle()
+    # one vocabulary (docs/status.md): the 7 lost runs are points, the 3 diverged are not
+    assert ticks[0] == "CTC" and ticks[1] == "SMC\n(7 lost, 3 diverged)"
+    assert "every ok and lost run" in fig.get_suptitle()
+    assert "not shown: 3 diverged" in fig.get_suptitle() and "failed" not in fig.get_suptitle()
 
 
 def test_metric_units():

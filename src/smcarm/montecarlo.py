@@ -608,7 +608,8 @@ def finalize(out: Path, header: list[str], camp: Campaign, cols: list[str],
             montecarlo_figure(data, names, out / f"mc_{group}.png",
                               title=f"{camp.doc.get('name', 'campaign')}: "
                                     f"{len({r[0] for r in rows})} runs per controller",
-                              failed={s["controller"]: int(s["runs"]) - int(s["ok"])
+                              counts={s["controller"]: {k: int(s[k]) for k in
+                                                        ("ok", "lost", "diverged", "error")}
                                       for s in summary})
     return {"rows": rows, "summary": summary, "columns": header}
 

@@ -429,7 +429,7 @@ def _spans_decades(vals: Sequence[np.ndarray]) -> bool:
 
 
 def montecarlo_figure(data: dict, metrics: Sequence[str], path=None, title: str | None = None,
-                      failed: Mapping[str, int] | None = None,
+                      counts: Mapping[str, Mapping[str, int]] | None = None,
                       units: Mapping[str, str] | None = None):
     """Distributions of Monte Carlo metrics: one panel per metric, one box per controller.
 
@@ -448,15 +448,23 @@ def montecarlo_figure(data: dict, metrics: Sequence[str], path=None, title: str 
         PNG to write.
     title : str, optional
         Figure title.
-    failed : mapping, optional
-        ``{controller: number of runs whose status is not ok}``; such runs are not in ``data``,
-        and a count under the controller's name says how many are missing.
+    counts : mapping, optional
+        ``{controller: {status: runs}}`` with the statuses of docs/status.md (``ok``, ``lost``,
+        ``diverged``, ``error``). ``data`` holds the runs that finished (``ok`` and ``lost``);
+        the counts under each controller's name say how many of them were ``lost``, and how
+        many ``diverged`` or ``error`` runs have no point (they have no metric values).
     units : mapping, optional
         Units by metric name, where :func:`metric_unit`'s guess is wrong.
     """
     labels = list(data)
     styles = law_styles(labels)
-    failed = dict(failed or {})
+    counts = {lab: dict(c) for lab, c in (counts or {}).items()}
+
+    def tick(lab: str) -> str:
+        c = counts.get(lab, {})
+        parts = [f"{c[s]} {s}" for s in ("lost", "diverged", "error") if c.get(s)]
+        return f"{lab}\n({', '.join(parts)})" if parts else lab
+
     units = dict(units or {})
     k = len(metrics)
     ncol = min(k, 4)
@@ -464,7 +472,7 @@ def montecarlo_figure(data: dict, metrics: Sequence[str], path=None, title: str 
     fig = _figure((3.5 * ncol + 0.6, 3.6 * nrow + 0.5))
     axes = fig.subplots(nrow, ncol, squeeze=False)
     rng = np.random.default_rng(0)  # fixed jitter: the same campaign draws the same figure
-    ticks = [lab if not failed.get(lab) else f"{lab}\n({failed[lab]} failed)" for lab in labels]
+    ticks = [tick(lab) for lab in labels]
     for ax, m in zip(axes.ravel(), metrics, strict=False):
         vals = []
         for lab in labels:
@@ -496,9 +504,10 @@ def montecarlo_figure(data: dict, metrics: Sequence[str], path=None, title: str 
         ax.grid(True, which="major", axis="y", alpha=0.4)
     for ax in axes.ravel()[k:]:
         ax.set_visible(False)
-    note = "points: every ok run; box: quartiles; black line: median; whiskers: 5-95 %"
-    n_failed = sum(failed.values())
-    if n_failed:
-        note += f"; {n_failed} failed runs not shown"
+    note = ("points: every ok and lost run; box: quartiles; black line: median; "
+            "whiskers: 5-95 %")
+    missing = {s: sum(c.get(s, 0) for c in counts.values()) for s in ("diverged", "error")}
+    if any(missing.values()):
+        note += "; not shown: " + ", ".join(f"{v} {s}" for s, v in missing.items() if v)
     fig.suptitle(f"{title}\n{note}" if title else note, fontsize=10)
     return _save(fig, path)
