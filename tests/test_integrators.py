@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import smcarm
-from smcarm.integrators import DP5, EULER, RK4, TABLEAUX, step
+from smcarm.integrators import DP5, EULER, RK4, TABLEAUX, step, step_embedded
 
 NOMINAL = {"dp5": 5, "rk4": 4, "euler": 1}
 
@@ -54,6 +54,45 @@ def test_step_observed_order(tab, hs):
     assert min(errs) > 1e-13  # well above round-off
     orders = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
     np.testing.assert_allclose(orders, NOMINAL[tab.name], atol=0.3)
+
+
+def embedded_global_error(h, T=2.0):
+    """Global error at ``T`` of DP5's embedded solution propagated on its own."""
+    y0 = np.array([1.0, 0.5, -0.3])
+    y, t = y0.copy(), 0.0
+    for _ in range(int(round(T / h))):
+        y = step_embedded(f, t, y, h, DP5)[1]
+        t += h
+    return np.abs(y - exact(T, y0)).max()
+
+
+def test_dp5_embedded_weights():
+    """Dormand–Prince 1980: b̂ sums to 1 over seven stages; b − b̂ sums to 0; the other tableaux
+    have no embedded pair."""
+    assert DP5.bhat.shape == (7,)
+    np.testing.assert_allclose(DP5.bhat.sum(), 1.0, atol=1e-14)
+    np.testing.assert_allclose(DP5.error_weights.sum(), 0.0, atol=1e-15)
+    assert RK4.error_weights is None and EULER.error_weights is None
+    with pytest.raises(ValueError, match="no embedded pair"):
+        step_embedded(f, 0.0, np.ones(3), 0.1, RK4)
+
+
+def test_dp5_embedded_is_fourth_order():
+    """The embedded solution alone converges at order 4 (dt, dt/2, dt/4 against the closed form),
+    and the step's error estimate ``y_new − y_hat`` shrinks as h^5 (the local error of a
+    fourth-order method)."""
+    hs = (0.2, 0.1, 0.05)
+    errs = np.array([embedded_global_error(h) for h in hs])
+    assert errs.min() > 1e-12
+    np.testing.assert_allclose(np.log2(errs[:-1] / errs[1:]), 4.0, atol=0.3)
+    y0 = np.array([1.0, 0.5, -0.3])
+    est = []
+    for h in hs:
+        y_new, y_hat = step_embedded(f, 0.3, y0, h, DP5)
+        np.testing.assert_array_equal(y_new, step(f, 0.3, y0, h, DP5))
+        est.append(np.abs(y_new - y_hat).max())
+    est = np.array(est)
+    np.testing.assert_allclose(np.log2(est[:-1] / est[1:]), 5.0, atol=0.3)
 
 
 @pytest.fixture(scope="module")
