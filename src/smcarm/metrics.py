@@ -13,12 +13,16 @@ whole run (it is the actuator requirement, start-up included).
 * ``tau_over``, ``dq_over``: ``max_i max_t |τ_i(t)| / τ_max,i`` and the same for ``q̇`` against
   the model's velocity limits, over the whole run (NaN when the model has no such limits). Above 1
   the run asked more of the actuators than they can give.
+* ``step_err``: the largest scaled local error estimate of the integrator over the window
+  (``Result.err``, DP5's embedded pair; docs/numerics.md). NaN without an estimate (``rk4``,
+  ``euler``, the MuJoCo plant). Above ``[metrics] step_tol`` the metrics depend on the step.
 
 Every run also gets a status (:func:`run_status`): ``ok``; ``lost`` when a window RMS tracking
 error exceeds its threshold (``[metrics] lost_joint``, default 0.1 rad, ``lost_task``, default
 0.05 m); ``diverged`` when the state stops being finite or passes the simulator's bound
 (:class:`~smcarm.errors.SimulationDiverged`, raised by ``simulate``); ``error`` for a run that
-failed otherwise (set by the callers that catch it).
+failed otherwise (set by the callers that catch it). A run whose ``step_err`` exceeds its
+``step_tol`` keeps its status and numbers, and its detail says ``step-dependent: …``.
 """
 
 from __future__ import annotations
@@ -29,6 +33,10 @@ import numpy as np
 #: [m]. 0.1 rad (5.7°) and 5 cm are 30-100x the worst errors of the shipped scenarios' controllers
 #: that track, and well below what a lost controller shows (0.4 rad and more; docs/montecarlo.md).
 DEFAULT_LOST = (0.1, 0.05)
+
+#: Default ``[metrics] step_tol``: the ``step_err`` above which a run's metrics are flagged as
+#: step-dependent. Calibrated against dt/2 re-runs of every shipped scenario (docs/numerics.md).
+DEFAULT_STEP_TOL = 1.0
 
 #: The status values a run can have.
 STATUSES = ("ok", "lost", "diverged", "error")
@@ -86,7 +94,20 @@ def metrics(result, t0: float | None = None, t1: float | None = None) -> dict[st
     out["tau_max"] = float(np.max(np.abs(result.tau)))
     out["tv_tau"] = float(np.abs(np.diff(result.tau[m], axis=0)).sum())
     out.update(limit_ratios(result))
+    out["step_err"] = step_error(result, t0, t1)
     return out
+
+
+def step_error(result, t0: float | None = None, t1: float | None = None) -> float:
+    """``step_err``: the largest scaled local error estimate ``result.err`` over ``[t0, t1]``
+    (default: the run's window); NaN when the run has no estimate."""
+    err = getattr(result, "err", None)
+    if err is None:
+        return float("nan")
+    t0, t1 = _window(result, t0, t1)
+    e = np.asarray(err)[window_mask(result.t, t0, t1)]
+    # a NaN is "no estimate" (the first sample, rk4, euler), not a failed run: ignore it
+    return float(np.max(e[~np.isnan(e)])) if not np.all(np.isnan(e)) else float("nan")
 
 
 def _over(values: np.ndarray, limit) -> tuple[float, int, int]:
@@ -164,7 +185,21 @@ def run_status(result) -> tuple[str, str]:
     over = limit_violations(result)
     if over:
         detail = f"{detail}; {over}" if detail else over
+    step = step_dependence(result, t0, t1)
+    if step:
+        detail = f"{detail}; {step}" if detail else step
     return status, detail
+
+
+def step_dependence(result, t0: float | None = None, t1: float | None = None) -> str:
+    """``"step-dependent: …"`` when the run's ``step_err`` over ``[t0, t1]`` exceeds its
+    ``step_tol`` (``result.step_tol``), else ``""`` (no estimate: ``""``)."""
+    tol = getattr(result, "step_tol", DEFAULT_STEP_TOL)
+    v = step_error(result, t0, t1)
+    if not v > tol:
+        return ""
+    return (f"step-dependent: step_err = {v:.3g} > step_tol = {tol:g}; its metrics change "
+            f"with dt (check with smcarm run --check-step)")
 
 
 def metric_columns(n: int, task_labels: tuple[str, ...] | None) -> list[str]:
@@ -172,8 +207,9 @@ def metric_columns(n: int, task_labels: tuple[str, ...] | None) -> list[str]:
     ``status_detail``) and ``runs.csv``."""
     cols = [f"e_{lab}" for lab in (task_labels or ())]
     cols += [f"e_{i + 1}" for i in range(n)] + [f"ev_{i + 1}" for i in range(n)]
-    return cols + ["tau_max", "tv_tau", "tau_over", "dq_over"]
+    return cols + ["tau_max", "tv_tau", "tau_over", "dq_over", "step_err"]
 
 
-#: Metric columns that are empty (NaN) when the model declares no limits.
-OPTIONAL_COLUMNS = ("tau_over", "dq_over")
+#: Metric columns that can be empty (NaN): when the model declares no limits, when the run has
+#: no local error estimate.
+OPTIONAL_COLUMNS = ("tau_over", "dq_over", "step_err")

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .metrics import DEFAULT_LOST
+from .metrics import DEFAULT_LOST, DEFAULT_STEP_TOL
 
 #: Format version of :meth:`Result.save` files (docs/outputs.md).
 NPZ_FORMAT = 1
@@ -25,6 +25,7 @@ SIGNALS = {
     "z": ("-", "controller internal states"),
     "x": ("m", "end-effector position"),
     "x_ref": ("m", "desired end-effector position"),
+    "err": ("-", "scaled local error estimate of the step ending at t (NaN: none)"),
 }
 
 
@@ -58,6 +59,12 @@ class Result:
         Thresholds of the ``lost`` status: window RMS joint error [rad] and task error [m].
     torque_limit, velocity_limit : ndarray (n,) or None
         The model's limits, for the ``tau_over`` / ``dq_over`` metrics.
+    err : ndarray (N,) or None
+        Scaled local error estimate of the step that ends at each sample (DP5's embedded pair;
+        NaN at ``t = 0`` and where there is none; None: not recorded). Its window maximum is the
+        ``step_err`` metric.
+    step_tol : float
+        ``step_err`` above which the run is flagged ``step-dependent`` (``[metrics] step_tol``).
     status : str
         ``"ok"`` or ``"lost"`` for a finished run (``"diverged"`` / ``"error"`` are rows of
         runs that gave no Result); see :func:`smcarm.metrics.run_status`.
@@ -83,6 +90,8 @@ class Result:
     lost: tuple[float, float] = DEFAULT_LOST
     torque_limit: np.ndarray | None = None
     velocity_limit: np.ndarray | None = None
+    err: np.ndarray | None = None
+    step_tol: float = DEFAULT_STEP_TOL
     status: str = "ok"
     status_detail: str = ""
 

@@ -16,7 +16,7 @@ from .controllers.base import ControlLaw
 from .deployment import Deployment
 from .errors import ScenarioError
 from .integrators import TABLEAUX
-from .metrics import DEFAULT_LOST
+from .metrics import DEFAULT_LOST, DEFAULT_STEP_TOL
 from .models.base import RobotModel
 from .plant import Plant
 from .references import TaskSpaceReference
@@ -131,6 +131,8 @@ class Scenario:
     lost : tuple of float
         Window RMS tracking errors above which a run counts as ``lost``: joint [rad or m] and
         task space [m] (``[metrics] lost_joint``, ``lost_task``; :mod:`smcarm.metrics`).
+    step_tol : float
+        ``step_err`` above which a run is flagged step-dependent (``[metrics] step_tol``).
     description, source : str
     deployment : Deployment
         Sensor, actuator and estimator conditions of a sampled controller (default: ideal).
@@ -152,6 +154,7 @@ class Scenario:
     description: str = ""
     source: str = "<scenario>"
     deployment: Deployment = field(default_factory=Deployment)
+    step_tol: float = DEFAULT_STEP_TOL
 
     def __post_init__(self):
         n = self.plant.n

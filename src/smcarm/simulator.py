@@ -28,12 +28,26 @@ import numpy as np
 from .engine.cache import call
 from .errors import ScenarioError, SimulationDiverged
 from .integrators import TABLEAUX
-from .metrics import DEFAULT_LOST
+from .metrics import DEFAULT_LOST, DEFAULT_STEP_TOL
 from .plant import clear_basis_cache
 from .result import Result
 
 #: A state beyond these magnitudes counts as diverged (rad, rad/s).
 DIVERGENCE_BOUND = (1e3, 1e5)
+
+#: Scaling of the local error estimate ``T_err`` (docs/numerics.md): the estimate of each plant
+#: state ``[q, q̇]`` divided by ``atol + rtol·|x|`` (rad and rad/s), its largest entry per step.
+STEP_RTOL = 1e-6
+STEP_ATOL = (1e-6, 1e-6)
+
+
+def error_weights(tab, n: int, estimate: bool = True) -> np.ndarray:
+    """The loop's ``E`` argument: ``b − b̂``, ``rtol``, then ``atol`` of ``q`` and of ``q̇``
+    (``2n``); empty (no estimate) when ``estimate`` is false or ``tab`` has no embedded pair."""
+    w = tab.error_weights
+    if not estimate or w is None:
+        return np.empty(0)
+    return np.concatenate([w, [STEP_RTOL], np.repeat(np.asarray(STEP_ATOL, float), n)])
 
 
 def _exact_scale(model, nominal, scale: float) -> float:
@@ -146,9 +160,10 @@ def controller_deployment(scenario):
     return replace(dep, torque_limit=cap)
 
 
-def _run(scenario) -> tuple[dict, np.ndarray, np.ndarray]:
+def _run(scenario, estimate: bool = True) -> tuple[dict, np.ndarray, np.ndarray]:
     """The closed loop of :func:`simulate`: its records ``T_*`` (``q``, ``dq``, ``z``, ``tau``,
-    ``qdd``, ``fric``, ``dist``), the time grid and the reference samples."""
+    ``qdd``, ``fric``, ``dist``, ``err``: the scaled local error estimate, NaN where there is
+    none), the time grid and the reference samples. ``estimate = False`` skips the estimate."""
     sc = scenario
     hold = sc.check()  # timing, deployment and memory, before anything is allocated
     opt = sc.sim
@@ -165,6 +180,7 @@ def _run(scenario) -> tuple[dict, np.ndarray, np.ndarray]:
     z0 = sc.law.initial_state(n)
     rec = {k: np.full((len(t), n), np.nan) for k in ("q", "dq", "tau", "qdd", "fric", "dist")}
     rec["z"] = np.full((len(t), len(z0)), np.nan)
+    rec["err"] = np.full(len(t), np.nan)  # stays NaN without an embedded pair (rk4, euler)
     model, nominal = sc.plant.model, sc.nominal
     if model.mass_matrix_kernel is not nominal.mass_matrix_kernel:
         raise ScenarioError("the nominal model must be a re-parameterisation of the plant's",
@@ -177,7 +193,8 @@ def _run(scenario) -> tuple[dict, np.ndarray, np.ndarray]:
                       sc.law.work_size(n), sc.law.input_offsets(n), hold, dep_i, dep_f, noise,
                       torque_cap(sc) if hold == 0 else np.full(n, np.inf),
                       DIVERGENCE_BOUND[0], DIVERGENCE_BOUND[1], rec["q"], rec["dq"], rec["z"],
-                      rec["tau"], rec["qdd"], rec["fric"], rec["dist"])
+                      rec["tau"], rec["qdd"], rec["fric"], rec["dist"],
+                      error_weights(tab, n, estimate), rec["err"])
     if status >= 0:
         k = max(status - 1, 0)
         raise SimulationDiverged(t[k], rec["q"][k], rec["dq"][k],
@@ -240,6 +257,7 @@ def simulate(scenario) -> Result:
                  qdd=rec["qdd"], z=rec["z"], x=x, x_ref=x_ref, controller=sc.law.label,
                  scenario=sc.name, window=sc.window, task_labels=model.task_labels,
                  lost=getattr(sc, "lost", None) or DEFAULT_LOST,
-                 torque_limit=model.torque_limit, velocity_limit=model.velocity_limit)
+                 torque_limit=model.torque_limit, velocity_limit=model.velocity_limit,
+                 err=rec["err"], step_tol=getattr(sc, "step_tol", DEFAULT_STEP_TOL))
     res.status, res.status_detail = run_status(res)
     return res

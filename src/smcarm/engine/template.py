@@ -98,7 +98,7 @@ def control_states(first, P, t, e, de, ddr, dqm, qdd, zs, Mh, hh, gains, w, dep_
 @jit
 def loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, fric, gains,
          wsize, inp, hold, dep_i, dep_f, noise, tau_limit, qmax, dqmax, T_q, T_dq, T_z, T_tau,
-         T_qdd, T_fric, T_dist):
+         T_qdd, T_fric, T_dist, E, T_err):
     """Fixed-step closed loop; fills the ``T_*`` records and returns the index of the first
     non-finite or out-of-bound step (``-1`` when the run completed).
 
@@ -111,6 +111,13 @@ def loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, f
     sensors (:func:`smcarm.deployment.measure`, noise sample ``k // hold``) give what it sees, and
     its states advance by one Euler step of the period. ``tau_limit`` (per joint, ``inf`` =
     none) saturates the continuous controller's torque.
+
+    ``E`` asks for the local error estimate (empty: none): the ``S + 1`` weights ``b − b̂`` of
+    the embedded pair, then ``rtol``, then ``2n`` values ``atol`` of the plant's state
+    ``[q, q̇]``. ``T_err[k]`` (k ≥ 1) is then the step ``k−1 → k``'s
+    ``max_m |h Σ_j E_j K_jm| / (atol_m + rtol·max(|x_m(k−1)|, |x_m(k)|))``, the last stage
+    being the first stage of step ``k`` (FSAL). In sampled mode that stage is taken with the
+    torque held over step ``k−1``, not the new sample's: the RHS is smooth within a period.
     """
     n = q0.shape[0]
     nz = z0.shape[0]
@@ -152,6 +159,15 @@ def loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, f
         clip = clip or tau_limit[i] < np.inf
     gz = np.zeros(2 * n)
     extra = inp[0] >= 0 or inp[1] >= 0 or inp[2] >= 0
+    # local error estimate (E non-empty): the partial sum over the step's own stages, the state
+    # before it, and at a sample instant the held torque's acceleration for the FSAL stage
+    est_on = E.shape[0] > 0
+    esum = np.zeros(2 * n)
+    xo = np.zeros(2 * n)
+    tau_o = np.zeros(n)
+    qdd_o = np.zeros(n)
+    Mc = np.empty((n, n))
+    rhs_o = np.empty(n)
     for k in range(nsteps + 1):
         last = k == nsteps
         sample = hold > 0 and k % hold == 0
@@ -194,6 +210,11 @@ def loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, f
                         elif tau[i] < -tau_limit[i]:
                             tau[i] = -tau_limit[i]
             elif j == 0 and sample:
+                if est_on and k > 0:  # the FSAL stage of step k-1 under the torque it held
+                    for i in range(n):
+                        tau_o[i] = tau[i]
+                        for l in range(n):
+                            Mc[i, l] = Mt[i, l]
                 # what a real controller sees: the measured state, its own model there
                 measure(qs, dqs, noise, k // hold, dep_f, qm, dqm)
                 for i in range(n):
@@ -211,6 +232,23 @@ def loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, f
             for i in range(n):
                 K[j, i] = dqs[i]
                 K[j, n + i] = qdd[i]
+            if est_on and j == 0 and k > 0:
+                held = hold > 0 and sample
+                if held:
+                    for i in range(n):
+                        rhs_o[i] = tau_o[i] - ht[i] - fr[i] - dist[k, 0, i]
+                    if not lu_solve(Mc, rhs_o, qdd_o):
+                        return k
+                worst = 0.0
+                for m in range(2 * n):
+                    k7 = K[0, m]
+                    if held and m >= n:
+                        k7 = qdd_o[m - n]
+                    d = abs(h * (esum[m] + E[S] * k7))
+                    sc = E[S + 2 + m] + E[S + 1] * max(abs(xo[m]), abs(x[m]))
+                    if not d <= worst * sc:  # d / sc > worst, without a division by zero
+                        worst = d / sc
+                T_err[k] = worst
             if hold == 0:
                 zdot_k(t, e, de, ddr, qdd, zs, gains, w, dz)
                 for m in range(nz):
@@ -233,6 +271,13 @@ def loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, f
                                    dep_i, dep_f, cmd, lim, est, qdd_est, trial, zt, dz)
         if last:
             break
+        if est_on:
+            for m in range(2 * n):
+                acc = 0.0
+                for j in range(S):
+                    acc += E[j] * K[j, m]
+                esum[m] = acc
+                xo[m] = x[m]
         bad = False
         for m in range(nx):
             acc = 0.0

@@ -23,7 +23,7 @@ from ..controllers import OBSERVERS, get_law, with_observer
 from ..deployment import ACCELERATION_MODES, ANTI_WINDUP_MODES, Deployment
 from ..errors import ScenarioError, show, suggest
 from ..integrators import TABLEAUX
-from ..metrics import DEFAULT_LOST
+from ..metrics import DEFAULT_LOST, DEFAULT_STEP_TOL
 from ..models.planar2r import PARAM_NAMES, planar2r
 from ..plant import Disturbance, Friction, Plant
 from ..references import Circle, TaskSpaceReference
@@ -560,6 +560,7 @@ def scenarios_from_dict(data: dict, source: str = "<scenario>",
                                 f"(two samples), got {show(win)}")
     lost = (met.number("lost_joint", DEFAULT_LOST[0], lo=0.0, lo_closed=False),
             met.number("lost_task", DEFAULT_LOST[1], lo=0.0, lo_closed=False))
+    step_tol = met.number("step_tol", DEFAULT_STEP_TOL, lo=0.0, lo_closed=False)
     met.finish()
     ctrl = top.table("controllers", required=True)
     if not ctrl.data:
@@ -582,7 +583,7 @@ def scenarios_from_dict(data: dict, source: str = "<scenario>",
         out.append(Scenario(name=name, plant=plant, nominal=nominal, nominal_scale=scale,
                             reference=reference, law=law, gains=packed, gains_input=dict(gains),
                             sim=sim, q0_offset=q0_offset, dq0=dq0,
-                            window=(float(win[0]), float(win[1])), lost=lost,
+                            window=(float(win[0]), float(win[1])), lost=lost, step_tol=step_tol,
                             description=description,
                             source=source, deployment=deployment))
     top.finish()
