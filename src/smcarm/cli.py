@@ -71,6 +71,8 @@ def _parser() -> argparse.ArgumentParser:
     _figure_args(s)
     s.add_argument("--controllers", help="comma-separated controller keys of the file to run "
                    "(default: all), e.g. smc,biftsmc")
+    s.add_argument("--check-step", action="store_true", help="also run every controller at "
+                   "dt/2 and print each metric's ratio dt/2 / dt (docs/numerics.md)")
     m = add("montecarlo", "Monte Carlo campaign over a scenario's [random] quantities",
             "Writes runs.csv (one row per run and controller), summary.csv and figures; "
             "--resume finishes an interrupted campaign (docs/montecarlo.md).")
@@ -324,12 +326,24 @@ def _dispatch(args) -> int:
 
         scs = load_scenarios(args.scenario)
         scs = _select(scs, _keys(args.controllers), scs[0].source)
+        if args.check_step:  # built (and checked) before anything runs or is written
+            from .study import half_step
+
+            halves = [half_step(sc) for sc in scs]
+            for sc in halves:
+                sc.check()
         comp = run_file(scs, args.out, force=args.force, progress=not args.quiet,
                         **_figures(args))
         if comp.results:
             print(f"wrote {args.out}/metrics.csv, report.md, timeseries/, figures, run.json, "
                   "scenario.toml")
-        return _report_diverged([comp])
+        code = _report_diverged([comp])
+        if args.check_step:
+            from .study import compare, step_check_lines
+
+            for line in step_check_lines(comp, compare(halves)):
+                print(line)
+        return code
     if args.command == "scenarios":
         from .scenarios import shipped_names, shipped_path
 

@@ -13,9 +13,11 @@ whole run (it is the actuator requirement, start-up included).
 * ``tau_over``, ``dq_over``: ``max_i max_t |τ_i(t)| / τ_max,i`` and the same for ``q̇`` against
   the model's velocity limits, over the whole run (NaN when the model has no such limits). Above 1
   the run asked more of the actuators than they can give.
-* ``step_err``: the largest scaled local error estimate of the integrator over the window
-  (``Result.err``, DP5's embedded pair; docs/numerics.md). NaN without an estimate (``rk4``,
-  ``euler``, the MuJoCo plant). Above ``[metrics] step_tol`` the metrics depend on the step.
+* ``step_err``: the integrator's mean local error estimate of the joint positions over the
+  window (``Result.err``, DP5's embedded pair), divided by the largest window RMS joint error
+  ``max_i e_i``: how large a step's error is against the error the run measures
+  (docs/numerics.md). NaN without an estimate (``rk4``, ``euler``, the MuJoCo plant). Above
+  ``[metrics] step_tol`` the metrics depend on the step.
 
 Every run also gets a status (:func:`run_status`): ``ok``; ``lost`` when a window RMS tracking
 error exceeds its threshold (``[metrics] lost_joint``, default 0.1 rad, ``lost_task``, default
@@ -35,8 +37,9 @@ import numpy as np
 DEFAULT_LOST = (0.1, 0.05)
 
 #: Default ``[metrics] step_tol``: the ``step_err`` above which a run's metrics are flagged as
-#: step-dependent. Calibrated against dt/2 re-runs of every shipped scenario (docs/numerics.md).
-DEFAULT_STEP_TOL = 1.0
+#: step-dependent. Calibrated against dt/2 re-runs of every shipped scenario and law
+#: (benchmarks/calibrate_step.py, docs/numerics.md).
+DEFAULT_STEP_TOL = 1e-6
 
 #: The status values a run can have.
 STATUSES = ("ok", "lost", "diverged", "error")
@@ -99,15 +102,26 @@ def metrics(result, t0: float | None = None, t1: float | None = None) -> dict[st
 
 
 def step_error(result, t0: float | None = None, t1: float | None = None) -> float:
-    """``step_err``: the largest scaled local error estimate ``result.err`` over ``[t0, t1]``
-    (default: the run's window); NaN when the run has no estimate."""
+    """``step_err``: the mean local error estimate ``result.err`` [rad] over ``[t0, t1]``
+    (default: the run's window) divided by the largest window RMS joint error; NaN when the run
+    has no estimate.
+
+    The mean, not the peak: a plant discontinuity (Coulomb friction at a velocity reversal)
+    makes a few steps' estimates large without moving the metrics (docs/numerics.md)."""
     err = getattr(result, "err", None)
     if err is None:
         return float("nan")
     t0, t1 = _window(result, t0, t1)
-    e = np.asarray(err)[window_mask(result.t, t0, t1)]
-    # a NaN is "no estimate" (the first sample, rk4, euler), not a failed run: ignore it
-    return float(np.max(e[~np.isnan(e)])) if not np.all(np.isnan(e)) else float("nan")
+    m = window_mask(result.t, t0, t1)
+    est = np.asarray(err)[m]
+    est = est[~np.isnan(est)]  # NaN is "no estimate" (t = 0, rk4, euler), not a failure
+    if est.size == 0:
+        return float("nan")
+    local = float(np.mean(est))
+    e = float(np.max(_rms(result.q_ref[m] - result.q[m])))
+    if e == 0.0:  # an exact run: any step error is infinitely large against it
+        return 0.0 if local == 0.0 else float("inf")
+    return local / e
 
 
 def _over(values: np.ndarray, limit) -> tuple[float, int, int]:

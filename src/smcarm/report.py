@@ -70,8 +70,49 @@ def ordering_check(comp) -> str:
             if not bad else f"ordering BIFTSMC < NFTSMC < SMC < CTC fails on {', '.join(bad)}")
 
 
-def write_reproduce_report(path: Path, comps: dict, figures: dict) -> None:
-    """``report.md`` of ``smcarm reproduce``."""
+def step_table(comp, half) -> str:
+    """Every metric of ``half`` (the same runs at dt/2) with its ratio to ``comp``'s in
+    brackets, and ``comp``'s ``step_err``: a ratio far from 1 is a number set by the step."""
+    cols = [c for c in comp.columns() if c not in ("tau_over", "dq_over", "step_err")]
+    lines = ["| controller | step_err at dt | " + " | ".join(f"{c} at dt/2 (ratio)" for c in cols)
+             + " |", "|---" * (len(cols) + 2) + "|"]
+    full, other = comp.table(), half.table()
+    for lab, m in full.items():
+        h = other.get(lab)
+        if h is None:
+            lines.append(f"| {lab} | {_fmt(m.get('step_err', float('nan')))} | "
+                         + " | ".join("-" for _ in cols) + " |")
+            continue
+        cells = [f"{_fmt(h[c])} ({h[c] / m[c]:.2f})" if m[c] else _fmt(h[c]) for c in cols]
+        lines.append(f"| {lab} | {_fmt(m.get('step_err', float('nan')))} | "
+                     + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def step_sections(comp, half=None, samp=None, period: float = 1e-3) -> list[str]:
+    """Markdown lines of :func:`write_reproduce_report` beside a case's table: the same runs at
+    dt/2, and with a sampled controller (``control_period = period``)."""
+    out = []
+    if half is not None and comp.results:
+        dt = comp.results[0].t[1] - comp.results[0].t[0]
+        out += [f"### Case at dt/2 = {dt / 2 * 1e3:g} ms (ratio to dt = {dt * 1e3:g} ms)", "",
+                "A ratio far from 1 is set by the step, not by the law; `step_err` is the "
+                "largest scaled local error estimate of the run at dt (docs/numerics.md).", "",
+                step_table(comp, half), ""]
+    if samp is not None and (samp.results or samp.failed):
+        out += [f"### Sampled controller (control_period = {period * 1e3:g} ms, zero-order "
+                "hold, ideal sensors)", "", markdown_table(samp), ""]
+        if samp.results:
+            out += ["Sampled: " + ordering_check(samp), ""]
+        out += [ln.replace("**", "**sampled ", 1) if ln else ln for ln in status_notes(samp)]
+    return out
+
+
+def write_reproduce_report(path: Path, comps: dict, figures: dict, halves: dict | None = None,
+                           samples: dict | None = None, period: float = 1e-3) -> None:
+    """``report.md`` of ``smcarm reproduce``; ``halves`` and ``samples`` (case →
+    Comparison): the same runs at dt/2 and with a sampled controller of ``period``, reported
+    beside each case's table."""
     out = ["# smcarm reproduction of the BIFTSMC paper", "",
            "Both cases of Section IV simulated with smcarm (fixed-step Dormand-Prince 5, "
            "1 ms, continuous-time controllers). RMS errors over t in [1, 15] s (Eq. (51)); "
@@ -88,6 +129,7 @@ def write_reproduce_report(path: Path, comps: dict, figures: dict) -> None:
         if comp.results:
             out += [ordering_check(comp), ""]
         out += status_notes(comp)
+        out += step_sections(comp, (halves or {}).get(c), (samples or {}).get(c), period)
         if c == 1 and comp.results:
             out += ["### Case 1 against the paper (Table 3, from the text of Section IV.A)", "",
                     paper_comparison_table(comp), ""]

@@ -25,7 +25,7 @@ SIGNALS = {
     "z": ("-", "controller internal states"),
     "x": ("m", "end-effector position"),
     "x_ref": ("m", "desired end-effector position"),
-    "err": ("-", "scaled local error estimate of the step ending at t (NaN: none)"),
+    "err": ("rad", "local error estimate of q over the step ending at t (NaN: none)"),
 }
 
 
@@ -60,9 +60,10 @@ class Result:
     torque_limit, velocity_limit : ndarray (n,) or None
         The model's limits, for the ``tau_over`` / ``dq_over`` metrics.
     err : ndarray (N,) or None
-        Scaled local error estimate of the step that ends at each sample (DP5's embedded pair;
-        NaN at ``t = 0`` and where there is none; None: not recorded). Its window maximum is the
-        ``step_err`` metric.
+        Local error estimate [rad] of the joint positions over the step that ends at each
+        sample, ``max_i |q_i − q̂_i|`` (DP5's embedded pair; NaN at ``t = 0`` and where there
+        is none; None: not recorded). Its window mean over the largest window RMS joint error is
+        the ``step_err`` metric.
     step_tol : float
         ``step_err`` above which the run is flagged ``step-dependent`` (``[metrics] step_tol``).
     status : str

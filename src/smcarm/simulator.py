@@ -35,19 +35,11 @@ from .result import Result
 #: A state beyond these magnitudes counts as diverged (rad, rad/s).
 DIVERGENCE_BOUND = (1e3, 1e5)
 
-#: Scaling of the local error estimate ``T_err`` (docs/numerics.md): the estimate of each plant
-#: state ``[q, q̇]`` divided by ``atol + rtol·|x|`` (rad and rad/s), its largest entry per step.
-STEP_RTOL = 1e-6
-STEP_ATOL = (1e-6, 1e-6)
-
-
-def error_weights(tab, n: int, estimate: bool = True) -> np.ndarray:
-    """The loop's ``E`` argument: ``b − b̂``, ``rtol``, then ``atol`` of ``q`` and of ``q̇``
-    (``2n``); empty (no estimate) when ``estimate`` is false or ``tab`` has no embedded pair."""
+def error_weights(tab, estimate: bool = True) -> np.ndarray:
+    """The loop's ``E`` argument: ``b − b̂`` of ``tab``'s embedded pair (DP5), or empty (no
+    estimate) when ``estimate`` is false or ``tab`` has none (``rk4``, ``euler``)."""
     w = tab.error_weights
-    if not estimate or w is None:
-        return np.empty(0)
-    return np.concatenate([w, [STEP_RTOL], np.repeat(np.asarray(STEP_ATOL, float), n)])
+    return np.empty(0) if not estimate or w is None else w
 
 
 def _exact_scale(model, nominal, scale: float) -> float:
@@ -162,8 +154,9 @@ def controller_deployment(scenario):
 
 def _run(scenario, estimate: bool = True) -> tuple[dict, np.ndarray, np.ndarray]:
     """The closed loop of :func:`simulate`: its records ``T_*`` (``q``, ``dq``, ``z``, ``tau``,
-    ``qdd``, ``fric``, ``dist``, ``err``: the scaled local error estimate, NaN where there is
-    none), the time grid and the reference samples. ``estimate = False`` skips the estimate."""
+    ``qdd``, ``fric``, ``dist``, ``err``: the local error estimate of the joint positions
+    [rad], NaN where there is none), the time grid and the reference samples; ``estimate =
+    False`` skips the estimate (its cost: benchmarks/bench_single_run.py)."""
     sc = scenario
     hold = sc.check()  # timing, deployment and memory, before anything is allocated
     opt = sc.sim
@@ -194,7 +187,7 @@ def _run(scenario, estimate: bool = True) -> tuple[dict, np.ndarray, np.ndarray]
                       torque_cap(sc) if hold == 0 else np.full(n, np.inf),
                       DIVERGENCE_BOUND[0], DIVERGENCE_BOUND[1], rec["q"], rec["dq"], rec["z"],
                       rec["tau"], rec["qdd"], rec["fric"], rec["dist"],
-                      error_weights(tab, n, estimate), rec["err"])
+                      error_weights(tab, estimate), rec["err"])
     if status >= 0:
         k = max(status - 1, 0)
         raise SimulationDiverged(t[k], rec["q"][k], rec["dq"][k],

@@ -43,6 +43,8 @@ class Comparison:
         ``(label, status, detail)`` of every run without a Result (``diverged``, ``error``).
     order : list of str
         Every controller label in the scenario's order (completed or not).
+    half_dt, sampled : Comparison or None
+        The same runs at dt/2 and with a sampled controller (``smcarm reproduce``; else None).
     """
 
     name: str
@@ -52,6 +54,8 @@ class Comparison:
     failed: list[tuple[str, str, str]] = field(default_factory=list)
     order: list[str] = field(default_factory=list)
     metric_names: list[str] = field(default_factory=list)
+    half_dt: Comparison | None = None
+    sampled: Comparison | None = None
 
     @property
     def labels(self) -> list[str]:
@@ -135,6 +139,56 @@ def compare(scenarios: Sequence[Scenario], progress=None) -> Comparison:
     return comp
 
 
+def half_step(sc: Scenario) -> Scenario:
+    """``sc`` at half its step ``dt`` (a sampled controller keeps its period)."""
+    return sc.with_sim(dt=sc.sim.dt / 2)
+
+
+#: Control period of the sampled-mode variant :func:`reproduce` reports beside each table [s].
+SAMPLED_PERIOD = 1e-3
+
+
+def sampled(sc: Scenario, period: float = SAMPLED_PERIOD) -> Scenario:
+    """``sc`` with its controller sampled every ``period`` (zero-order hold, ideal sensors)."""
+    return sc.with_sim(control_period=period)
+
+
+def step_ratios(comp: Comparison, half: Comparison) -> list[tuple[str, str, float, float]]:
+    """``(controller, metric, value at dt, value at dt/2)`` for every metric of every run that
+    finished at both steps, in ``comp``'s order (``step_err`` and the limit ratios excluded:
+    they are not results of the law)."""
+    other = half.table()
+    skip = {"step_err", "tau_over", "dq_over"}
+    rows = []
+    for lab, m in comp.table().items():
+        h = other.get(lab)
+        if h is None:
+            continue
+        rows += [(lab, c, m[c], h[c]) for c in comp.columns() if c not in skip and c in h]
+    return rows
+
+
+def step_check_lines(comp: Comparison, half: Comparison) -> list[str]:
+    """The lines ``smcarm run --check-step`` prints: per controller, its ``step_err`` and each
+    metric at dt, at dt/2 and the ratio dt/2 / dt (1.000: independent of the step)."""
+    lines = []
+    steps = {r.controller: r.t[1] - r.t[0] for r in comp.results}
+    errs = {lab: m.get("step_err", float("nan")) for lab, m in comp.table().items()}
+    cur = None
+    for lab, c, v, vh in step_ratios(comp, half):
+        if lab != cur:
+            cur = lab
+            dt = steps[lab]
+            lines.append(f"{comp.name}/{lab}: dt = {dt:g} s against dt/2 = {dt / 2:g} s, "
+                         f"step_err = {errs[lab]:.3g}")
+        ratio = vh / v if v else float("nan")
+        lines.append(f"  {c:10s} {v:12.5g} {vh:12.5g}  ratio {ratio:.3f}")
+    for lab, st, det, _ in half.outcomes():
+        if st not in ("ok", "lost"):
+            lines.append(f"{comp.name}/{lab}: at dt/2: {st}: {det}")
+    return lines
+
+
 def _progress(total: int, enabled: bool):
     from tqdm import tqdm
 
@@ -205,27 +259,36 @@ def reproduce(out_dir: str | Path, force: bool = False, progress: bool = True,
     Writes ``table3.csv`` (case 1), ``table5.csv`` (case 2), the figures ``fig03…fig18`` (in
     ``formats``, default png, at ``dpi``), ``report.md``, ``run.json``, ``scenario_case1.toml``,
     ``scenario_case2.toml``, the time series ``timeseries/case<c>_<law>.npz`` and
-    ``manifest.json`` into ``out_dir``.
+    ``manifest.json`` into ``out_dir``. Beside each table, the same runs at dt/2
+    (``table3_half_dt.csv``, ``table5_half_dt.csv``) and with a controller sampled every
+    :data:`SAMPLED_PERIOD` (``table3_sampled.csv``, ``table5_sampled.csv``), in the report too.
 
     Returns
     -------
     dict
-        ``{1: Comparison, 2: Comparison}``.
+        ``{1: Comparison, 2: Comparison}`` (the paper's setting); the dt/2 and sampled runs are
+        the ``half_dt`` and ``sampled`` attributes of each.
     """
     from .report import write_reproduce_report
 
     cases = {c: paper_scenarios(c) for c in (1, 2)}
-    n_runs = sum(len(v) for v in cases.values())
-    comps = {}
+    n_runs = 3 * sum(len(v) for v in cases.values())
+    comps, halves, samples = {}, {}, {}
     with output_folder(out_dir, force) as out, figure_options(formats, dpi):
         write_provenance(out, {f"case{c}": scs for c, scs in cases.items()}, command)
         with _progress(n_runs + 2, progress) as bar:
             for c, scs in cases.items():
                 comps[c] = compare(scs, bar)
                 _save_timeseries(out, comps[c], scs, f"case{c}_")
+                halves[c] = compare([half_step(sc) for sc in scs], bar)
+                samples[c] = compare([sampled(sc) for sc in scs], bar)
+                comps[c].half_dt, comps[c].sampled = halves[c], samples[c]
             figures = _paper_figures(comps, out, bar)
         _paper_tables(comps, out)
-        write_reproduce_report(out / "report.md", comps, figures)
+        _paper_tables(halves, out, "_half_dt")
+        _paper_tables(samples, out, "_sampled")
+        write_reproduce_report(out / "report.md", comps, figures, halves, samples,
+                               SAMPLED_PERIOD)
     return comps
 
 

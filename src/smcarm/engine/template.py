@@ -113,11 +113,10 @@ def loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, f
     none) saturates the continuous controller's torque.
 
     ``E`` asks for the local error estimate (empty: none): the ``S + 1`` weights ``b − b̂`` of
-    the embedded pair, then ``rtol``, then ``2n`` values ``atol`` of the plant's state
-    ``[q, q̇]``. ``T_err[k]`` (k ≥ 1) is then the step ``k−1 → k``'s
-    ``max_m |h Σ_j E_j K_jm| / (atol_m + rtol·max(|x_m(k−1)|, |x_m(k)|))``, the last stage
-    being the first stage of step ``k`` (FSAL). In sampled mode that stage is taken with the
-    torque held over step ``k−1``, not the new sample's: the RHS is smooth within a period.
+    an embedded pair. ``T_err[k]`` (k ≥ 1) is then ``max_i |h Σ_j E_j K_ji|`` over the joint
+    positions: the estimated local error [rad] of step ``k−1 → k``, its last stage being the
+    first stage of step ``k`` (FSAL). That stage's position part is the velocity, continuous
+    across a sample instant, so a sampled controller's torque update is not counted as error.
     """
     n = q0.shape[0]
     nz = z0.shape[0]
@@ -159,15 +158,10 @@ def loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, f
         clip = clip or tau_limit[i] < np.inf
     gz = np.zeros(2 * n)
     extra = inp[0] >= 0 or inp[1] >= 0 or inp[2] >= 0
-    # local error estimate (E non-empty): the partial sum over the step's own stages, the state
-    # before it, and at a sample instant the held torque's acceleration for the FSAL stage
+    # local error estimate (E non-empty): the step's own stages' part, finished by the FSAL
+    # stage, the first of the next step
     est_on = E.shape[0] > 0
-    esum = np.zeros(2 * n)
-    xo = np.zeros(2 * n)
-    tau_o = np.zeros(n)
-    qdd_o = np.zeros(n)
-    Mc = np.empty((n, n))
-    rhs_o = np.empty(n)
+    esum = np.zeros(n)
     for k in range(nsteps + 1):
         last = k == nsteps
         sample = hold > 0 and k % hold == 0
@@ -210,11 +204,6 @@ def loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, f
                         elif tau[i] < -tau_limit[i]:
                             tau[i] = -tau_limit[i]
             elif j == 0 and sample:
-                if est_on and k > 0:  # the FSAL stage of step k-1 under the torque it held
-                    for i in range(n):
-                        tau_o[i] = tau[i]
-                        for l in range(n):
-                            Mc[i, l] = Mt[i, l]
                 # what a real controller sees: the measured state, its own model there
                 measure(qs, dqs, noise, k // hold, dep_f, qm, dqm)
                 for i in range(n):
@@ -233,21 +222,11 @@ def loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, f
                 K[j, i] = dqs[i]
                 K[j, n + i] = qdd[i]
             if est_on and j == 0 and k > 0:
-                held = hold > 0 and sample
-                if held:
-                    for i in range(n):
-                        rhs_o[i] = tau_o[i] - ht[i] - fr[i] - dist[k, 0, i]
-                    if not lu_solve(Mc, rhs_o, qdd_o):
-                        return k
                 worst = 0.0
-                for m in range(2 * n):
-                    k7 = K[0, m]
-                    if held and m >= n:
-                        k7 = qdd_o[m - n]
-                    d = abs(h * (esum[m] + E[S] * k7))
-                    sc = E[S + 2 + m] + E[S + 1] * max(abs(xo[m]), abs(x[m]))
-                    if not d <= worst * sc:  # d / sc > worst, without a division by zero
-                        worst = d / sc
+                for i in range(n):
+                    d = abs(h * (esum[i] + E[S] * K[0, i]))
+                    if not d <= worst:  # NaN wins: a NaN estimate is not hidden
+                        worst = d
                 T_err[k] = worst
             if hold == 0:
                 zdot_k(t, e, de, ddr, qdd, zs, gains, w, dz)
@@ -272,12 +251,11 @@ def loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, f
         if last:
             break
         if est_on:
-            for m in range(2 * n):
+            for i in range(n):
                 acc = 0.0
                 for j in range(S):
-                    acc += E[j] * K[j, m]
-                esum[m] = acc
-                xo[m] = x[m]
+                    acc += E[j] * K[j, i]
+                esum[i] = acc
         bad = False
         for m in range(nx):
             acc = 0.0
