@@ -27,7 +27,7 @@ from scipy.integrate import solve_ivp
 import smcarm
 from smcarm.integrators import DP5
 from smcarm.models.planar2r import PAPER_2R_PARAMS as P
-from smcarm.simulator import clear_signal_cache
+from smcarm.simulator import _run, clear_signal_cache
 
 SC = smcarm.paper_scenario(1, "biftsmc")
 G = dict(alpha1=10.0, alpha2=7.0, beta1=5.0, beta2=0.3, kappa=0.8, Lam=7.0, nu=0.1,
@@ -165,6 +165,20 @@ def main():
         print(f"  {key:8s} {1e3 * cpu:6.1f} ms  {1e9 * cpu / stages:6.0f} ns/stage   C floor "
               f"{floor_ms} ms -> {cpu * 1e3 / floor_ms:.1f}x (target <= 1.5x: "
               f"{'met' if cpu * 1e3 <= 1.5 * floor_ms else 'NOT met'})")
+    # the local error estimate (T_err, docs/numerics.md): the loop with it against the loop
+    # without it, the same run otherwise (CPU time, best of 9 alternating pairs)
+    print("local error estimate (DP5's embedded pair), loop with it against without it:")
+    for key in ("ctc", "biftsmc"):
+        sc = smcarm.paper_scenario(1, key)
+        _run(sc, True)
+        _run(sc, False)
+        on, off = [], []
+        for _ in range(9):
+            on.append(_cpu(lambda sc=sc: _run(sc, True)))
+            off.append(_cpu(lambda sc=sc: _run(sc, False)))
+        a, b = min(on), min(off)
+        print(f"  {key:8s} with {1e3 * a:6.2f} ms, without {1e3 * b:6.2f} ms: "
+              f"{1e9 * (a - b) / stages:+5.1f} ns/stage ({100 * (a / b - 1):+.1f} %)")
     # a law Numba cannot compile runs the same engine as plain Python (docs/own-law.md)
     import dataclasses
 

@@ -15,7 +15,7 @@ from smcarm.cli import EXIT_DIVERGED, EXIT_USAGE, main
 from smcarm.scenarios import shipped_path
 
 HEADER = ["controller", "status", "status_detail", "e_x", "e_y", "e_1", "e_2", "ev_1", "ev_2",
-          "tau_max", "tv_tau", "tau_over", "dq_over"]
+          "tau_max", "tv_tau", "tau_over", "dq_over", "step_err"]
 
 
 def _toml_value(v) -> str:
@@ -72,9 +72,11 @@ def test_run_writes_metrics_and_figures(tmp_path, capsys):
     rows = list(csv.reader((out / "metrics.csv").open()))
     assert rows[0] == HEADER
     assert [r[0] for r in rows[1:]] == ["CTC", "SMC", "NFTSMC", "BIFTSMC"]
-    assert all(r[1] == "ok" and r[2] == "" for r in rows[1:])
-    assert all(float(x) >= 0 for r in rows[1:] for x in r[3:-2])
-    assert all(r[-2:] == ["", ""] for r in rows[1:])  # the closed-form arm declares no limits
+    assert all(r[1] == "ok" for r in rows[1:])
+    # continuous-mode switching laws at 1 ms: their numbers are set by the step (numerics.md)
+    assert [r[2].startswith("step-dependent: ") for r in rows[1:]] == [False, True, True, True]
+    assert all(float(x) >= 0 for r in rows[1:] for x in r[3:-3] + r[-1:])
+    assert all(r[-3:-1] == ["", ""] for r in rows[1:])  # the closed-form arm declares no limits
     for f in ("overview.png", "torque.png", "path.png"):
         assert (out / f).stat().st_size > 10_000
 
@@ -451,6 +453,30 @@ def test_run_controllers_selects_rows(tmp_path, capsys):
     assert main(["run", str(scen), "--out", str(out2), "--controllers", "smk"]) == EXIT_USAGE
     line = _one_line(capsys.readouterr().err)
     assert "did you mean 'smc'?" in line and "short.toml" in line and not out2.exists()
+
+
+def test_run_check_step_prints_each_metrics_ratio(tmp_path, capsys):
+    """--check-step re-runs at dt/2: SMC's errors halve (ratio 0.5), CTC's stay (1.000); one
+    warning line names SMC's step dependence."""
+    out = tmp_path / "out"
+    assert main(["run", str(short_case1(tmp_path)), "--out", str(out), "--quiet",
+                 "--controllers", "ctc,smc", "--check-step"]) == 0
+    cap = capsys.readouterr()
+    lines = cap.out.splitlines()
+    head = [ln for ln in lines if ln.startswith("paper-case1/")]
+    assert [h.split(":")[0] for h in head] == ["paper-case1/CTC", "paper-case1/SMC"]
+    assert "dt = 0.001 s against dt/2 = 0.0005 s" in head[0]
+
+    def ratio(law, metric):
+        block = lines[lines.index(next(h for h in head if h.startswith(f"paper-case1/{law}:"))):]
+        row = next(ln for ln in block[1:] if ln.split()[0] == metric)
+        return float(row.split("ratio")[1])
+
+    assert ratio("CTC", "e_1") == pytest.approx(1.0, abs=1e-3)
+    assert ratio("SMC", "e_1") == pytest.approx(0.5, abs=0.02)
+    assert ratio("SMC", "tv_tau") == pytest.approx(2.0, abs=0.05)
+    warn = [ln for ln in cap.err.splitlines() if "step-dependent" in ln]
+    assert len(warn) == 1 and warn[0].startswith("smcarm: warning: paper-case1/SMC: ok: ")
 
 
 def test_run_accepts_shipped_names_and_suggests(tmp_path, capsys):

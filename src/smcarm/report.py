@@ -96,8 +96,9 @@ def step_sections(comp, half=None, samp=None, period: float = 1e-3) -> list[str]
     if half is not None and comp.results:
         dt = comp.results[0].t[1] - comp.results[0].t[0]
         out += [f"### Case at dt/2 = {dt / 2 * 1e3:g} ms (ratio to dt = {dt * 1e3:g} ms)", "",
-                "A ratio far from 1 is set by the step, not by the law; `step_err` is the "
-                "largest scaled local error estimate of the run at dt (docs/numerics.md).", "",
+                "A ratio far from 1 is set by the step, not by the law; `step_err` is the run's "
+                "mean local error estimate at dt against its largest RMS joint error, flagged "
+                "above the scenario's step_tol (docs/numerics.md).", "",
                 step_table(comp, half), ""]
     if samp is not None and (samp.results or samp.failed):
         out += [f"### Sampled controller (control_period = {period * 1e3:g} ms, zero-order "
