@@ -10,9 +10,10 @@ whether the run is step-dependent (one of those ratios outside [0.99, 1.01]) and
 ``step_err`` flags it at ``--tol`` (default ``DEFAULT_STEP_TOL``). In sampled mode the ``ev_*``
 ratios are shown but not counted: there the velocity error's RMS depends on where the samples
 fall within a control period (at dt/2 half of them fall mid-period); on the dt grid's own
-samples the dt/2 run's ``ev_*`` equal the dt run's. Two stiff CTC rows (paper-case1, kp = kd^2/4 with kd = 6600 and 3000: the closed
-loop's double pole at -kd/2, at and well inside DP5's real stability limit at 1 ms) end the
-table. MuJoCo scenarios have no estimate (their step_err is NaN).
+samples the dt/2 run's ``ev_*`` equal the dt run's. Two stiff CTC rows end the table
+(paper-case1, kp = kd^2/4 with kd = 6600 and 3000: the closed loop's double pole at -kd/2, on
+and well inside DP5's real stability limit at 1 ms). MuJoCo scenarios have no estimate
+(their step_err is NaN).
 
 Run: ``python benchmarks/calibrate_step.py [--markdown] [--scenarios a,b] [--no-mujoco]``.
 """
