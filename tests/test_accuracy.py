@@ -175,6 +175,17 @@ def test_step_tol_is_read_and_used():
     np.testing.assert_array_equal(r2.q, r.q)
 
 
+def test_step_tol_survives_the_written_scenario():
+    """A scenario written back (scenario.toml of a run folder) keeps its step_tol."""
+    from smcarm.scenarios.writer import scenario_toml
+
+    (sc,) = scenarios_from_dict(_case1_doc(step_tol=3e-5), "<t>")
+    (back,) = scenarios_from_dict(tomllib.loads(scenario_toml([sc])), "<t>")
+    assert back.step_tol == 3e-5
+    (plain,) = scenarios_from_dict(_case1_doc(), "<t>")
+    assert "step_tol" not in scenario_toml([plain])
+
+
 @pytest.mark.parametrize("value, words", [(0.0, "> 0"), (-1.0, "> 0"), ("a", "number"),
                                           (float("inf"), "finite")])
 def test_step_tol_is_validated(value, words):

@@ -17,6 +17,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from ..errors import SmcarmError
+from ..metrics import DEFAULT_STEP_TOL
 from ..scenario import Scenario
 
 _BARE = re.compile(r"^[A-Za-z0-9_-]+$")
@@ -291,6 +292,8 @@ def scenario_document(scenarios: Sequence[Scenario], random: Mapping | None = No
                  "initial": {"q_offset": _vec(sc.q0_offset), "dq": _vec(sc.dq0)},
                  "simulation": _fields(sc.sim), "deployment": _fields(sc.deployment),
                  "metrics": {"window": [float(sc.window[0]), float(sc.window[1])]}}
+    if sc.step_tol != DEFAULT_STEP_TOL:  # the default is left out: shipped files stay as they are
+        doc["metrics"]["step_tol"] = float(sc.step_tol)
     ctrl: dict = {}
     for s in scenarios:
         gains = {}
