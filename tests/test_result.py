@@ -22,7 +22,7 @@ def _assert_same(a, b):
         va, vb = getattr(a, f.name), getattr(b, f.name)
         if isinstance(va, np.ndarray) or isinstance(vb, np.ndarray):
             assert va.dtype == vb.dtype and va.shape == vb.shape, f.name
-            assert np.array_equal(va, vb), f.name
+            assert np.array_equal(va, vb, equal_nan=True), f.name  # err is NaN at t = 0
         else:
             assert va == vb, f.name
 

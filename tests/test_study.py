@@ -22,9 +22,12 @@ def test_lost_run_is_a_lost_row_with_one_warning_line(tmp_path, capsys):
     out = tmp_path / "out"
     assert main(["run", str(short_case1(tmp_path, _vanishing_ctc)), "--out", str(out),
                  "--quiet"]) == 0
-    err = capsys.readouterr().err.strip().splitlines()
+    lines = capsys.readouterr().err.strip().splitlines()
+    err = [ln for ln in lines if "/CTC:" in ln]
     assert len(err) == 1 and "warning" in err[0] and "CTC: lost" in err[0]
     assert "lost_joint = 0.1 rad" in err[0]
+    # the others' one line each: continuous-mode switching laws at 1 ms are step-dependent
+    assert len(lines) == 4 and all("ok: step-dependent" in ln for ln in lines if ln not in err)
     rows = {r[0]: r for r in csv.reader((out / "metrics.csv").open())}
     assert rows["CTC"][1] == "lost" and "RMS e_" in rows["CTC"][2]
     assert float(rows["CTC"][rows["controller"].index("e_1")]) > 0.1  # measured, still written

@@ -25,7 +25,10 @@ def test_paper_case1_urdf_matches_closed_form(case1_results):
             if col in ("tau_over", "dq_over"):
                 continue  # the limits' ratios: a URDF declares limits, the closed form none
             rel = abs(b[col] - v) / abs(v)
-            assert rel < (5e-7 if key == "ctc" else 1e-2), (key, col, v, b[col])
+            # step_err is a difference of stage values (CTC's: 3e-15 rad near 1 rad), far more
+            # sensitive to last-bit changes of the dynamics than the metrics: held to 1 %
+            tol = 5e-7 if key == "ctc" and col != "step_err" else 1e-2
+            assert rel < tol, (key, col, v, b[col])
 
 
 def _short(name, t_end=2.5):
@@ -45,13 +48,13 @@ def test_shipped_robot_scenarios_write_metrics_and_figures(tmp_path, name, n, ta
     rows = list(csv.reader((tmp_path / "metrics.csv").open()))
     expect = (["controller", "status", "status_detail", *task]
               + [f"e_{i}" for i in range(1, n + 1)] + [f"ev_{i}" for i in range(1, n + 1)]
-              + ["tau_max", "tv_tau", "tau_over", "dq_over"])
+              + ["tau_max", "tv_tau", "tau_over", "dq_over", "step_err"])
     assert rows[0] == expect
     assert [r[0] for r in rows[1:]] == ["CTC", "SMC", "NFTSMC", "BIFTSMC"]
     assert all(r[1] == "ok" for r in rows[1:])
     # tau_over / dq_over are empty until the model carries the URDF's limits
-    assert all(np.isfinite(float(v)) for r in rows[1:] for v in r[3:-2])
-    assert all(v == "" or float(v) >= 0 for r in rows[1:] for v in r[-2:])
+    assert all(np.isfinite(float(v)) for r in rows[1:] for v in r[3:-3] + r[-1:])
+    assert all(v == "" or float(v) >= 0 for r in rows[1:] for v in r[-3:-1])
     for fig in ("overview.png", "torque.png") + (("path.png",) if task else ()):
         assert (tmp_path / fig).stat().st_size > 10_000
     # every controller tracks: joint errors well below the reference's own motion
@@ -114,7 +117,10 @@ def _assert_same_metrics(a, b):
     ma, mb = a.metrics(), b.metrics()
     assert list(ma) == list(mb)
     for col, v in ma.items():
-        assert abs(mb[col] - v) <= 1e-9 * max(abs(v), 1e-300), (col, v, mb[col])
+        # step_err is a difference of stage values: its last-bit sensitivity is ~1e3 times the
+        # metrics' (1e-9 relative observed on Panda's CTC)
+        tol = 1e-6 if col == "step_err" else 1e-9
+        assert abs(mb[col] - v) <= tol * max(abs(v), 1e-300), (col, v, mb[col])
 
 
 @pytest.mark.parametrize("name", ["paper-case1-urdf", "ur5-circle", "panda-joint-sine"])
