@@ -187,7 +187,19 @@ def test_reproduce_writes_both_tables_figures_and_report(tmp_path):
         assert [r[0] for r in rows[1:]] == ["CTC", "SMC", "NFTSMC", "BIFTSMC"]
     figs = sorted(p.name for p in out.glob("fig*.png"))
     assert len(figs) == 16 and figs[0].startswith("fig03") and figs[-1].startswith("fig18")
+    # beside each table: the same runs at dt/2 and with a 1 kHz sampled controller
+    e1 = {}
+    for tag in ("", "_half_dt", "_sampled"):
+        rows = list(csv.reader((out / f"table3{tag}.csv").open()))
+        assert rows[0] == HEADER and (out / f"table5{tag}.csv").is_file()
+        e1[tag] = {r[0]: float(r[HEADER.index("e_1")]) for r in rows[1:]}
+    assert e1["_half_dt"]["CTC"] == pytest.approx(e1[""]["CTC"], rel=1e-4)
+    assert e1["_half_dt"]["BIFTSMC"] < 0.5 * e1[""]["BIFTSMC"]  # 2.38e-8 -> 1.04e-8 rad
+    assert e1["_sampled"]["BIFTSMC"] < e1["_sampled"]["NFTSMC"] < e1["_sampled"]["SMC"] \
+        < e1["_sampled"]["CTC"]
     report = (out / "report.md").read_text()
+    assert report.count("### Case at dt/2 = 0.5 ms") == 2
+    assert report.count("Sampled: ordering BIFTSMC < NFTSMC < SMC < CTC holds") == 2
     assert "ratio" in report and "holds on every RMS column" in report
     assert all(f"({f})" in report for f in figs)
     for f in ("run.json", "scenario_case1.toml", "scenario_case2.toml", "manifest.json"):
