@@ -12,7 +12,9 @@ Eqs. (17)-(40), circle Eq. (50)):
    atol 1e-9 took 427 310 evaluations (67 s) for the first 0.05 s alone.
 
 Prints wall times, ratios against smcarm, and the RMS joint errors of each (so that a fast but
-wrong loop would show). Run: ``python benchmarks/bench_single_run.py``.
+wrong loop would show); then the CPU time per stage, and the cost of the local error estimate
+(``T_err``) in ns per stage: the loop with it against the loop without it.
+Run: ``python benchmarks/bench_single_run.py``.
 """
 
 from __future__ import annotations

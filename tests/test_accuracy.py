@@ -200,3 +200,15 @@ def test_step_error_without_estimate_is_nan(case1_results):
 
     r = dataclasses.replace(case1_results["ctc"], err=None)
     assert np.isnan(step_error(r))
+
+
+def test_mujoco_runs_have_no_estimate():
+    """The MuJoCo plant integrates itself: no estimate, step_err NaN, never flagged."""
+    import dataclasses
+
+    pytest.importorskip("pinocchio")
+    pytest.importorskip("mujoco")
+    (sc,) = [s for s in smcarm.load_scenarios("paper-case1-mujoco") if s.law.key == "ctc"]
+    r = smcarm.simulate(dataclasses.replace(sc.with_sim(t_end=0.5), window=(0.1, 0.5)))
+    assert r.err is None and np.isnan(r.metrics()["step_err"])
+    assert "step-dependent" not in r.status_detail
