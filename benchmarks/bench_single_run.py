@@ -168,14 +168,14 @@ def main():
               f"{floor_ms} ms -> {cpu * 1e3 / floor_ms:.1f}x (target <= 1.5x: "
               f"{'met' if cpu * 1e3 <= 1.5 * floor_ms else 'NOT met'})")
     # the local error estimate (T_err, docs/numerics.md): the loop with it against the loop
-    # without it, the same run otherwise (CPU time, best of 9 alternating pairs)
+    # without it, the same run otherwise (CPU time, best of 25 alternating pairs)
     print("local error estimate (DP5's embedded pair), loop with it against without it:")
     for key in ("ctc", "biftsmc"):
         sc = smcarm.paper_scenario(1, key)
         _run(sc, True)
         _run(sc, False)
         on, off = [], []
-        for _ in range(9):
+        for _ in range(25):
             on.append(_cpu(lambda sc=sc: _run(sc, True)))
             off.append(_cpu(lambda sc=sc: _run(sc, False)))
         a, b = min(on), min(off)
