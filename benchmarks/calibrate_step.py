@@ -45,7 +45,8 @@ def run(sc):
     m = r.metrics()
     w = window_mask(r.t, *r.window)
     e = max(v for k, v in m.items() if k.startswith("e_") and k[2:].isdigit())
-    m["peak"] = float(np.nanmax(r.err[w])) / e if not np.all(np.isnan(r.err[w])) else math.nan
+    est = np.full(len(r.t), np.nan) if r.err is None else r.err  # MuJoCo: no estimate
+    m["peak"] = float(np.nanmax(est[w])) / e if not np.all(np.isnan(est[w])) else math.nan
     return m, r.status
 
 
