@@ -28,12 +28,18 @@ import numpy as np
 from .engine.cache import call
 from .errors import ScenarioError, SimulationDiverged
 from .integrators import TABLEAUX
-from .metrics import DEFAULT_LOST
+from .metrics import DEFAULT_LOST, DEFAULT_STEP_TOL
 from .plant import clear_basis_cache
 from .result import Result
 
 #: A state beyond these magnitudes counts as diverged (rad, rad/s).
 DIVERGENCE_BOUND = (1e3, 1e5)
+
+def error_weights(tab, estimate: bool = True) -> np.ndarray:
+    """The loop's ``E`` argument: ``b − b̂`` of ``tab``'s embedded pair (DP5), or empty (no
+    estimate) when ``estimate`` is false or ``tab`` has none (``rk4``, ``euler``)."""
+    w = tab.error_weights
+    return np.empty(0) if not estimate or w is None else w
 
 
 def _exact_scale(model, nominal, scale: float) -> float:
@@ -146,9 +152,11 @@ def controller_deployment(scenario):
     return replace(dep, torque_limit=cap)
 
 
-def _run(scenario) -> tuple[dict, np.ndarray, np.ndarray]:
+def _run(scenario, estimate: bool = True) -> tuple[dict, np.ndarray, np.ndarray]:
     """The closed loop of :func:`simulate`: its records ``T_*`` (``q``, ``dq``, ``z``, ``tau``,
-    ``qdd``, ``fric``, ``dist``), the time grid and the reference samples."""
+    ``qdd``, ``fric``, ``dist``, ``err``: the local error estimate of the joint positions
+    [rad], NaN where there is none), the time grid and the reference samples; ``estimate =
+    False`` skips the estimate (its cost: benchmarks/bench_single_run.py)."""
     sc = scenario
     hold = sc.check()  # timing, deployment and memory, before anything is allocated
     opt = sc.sim
@@ -165,6 +173,7 @@ def _run(scenario) -> tuple[dict, np.ndarray, np.ndarray]:
     z0 = sc.law.initial_state(n)
     rec = {k: np.full((len(t), n), np.nan) for k in ("q", "dq", "tau", "qdd", "fric", "dist")}
     rec["z"] = np.full((len(t), len(z0)), np.nan)
+    rec["err"] = np.full(len(t), np.nan)  # stays NaN without an embedded pair (rk4, euler)
     model, nominal = sc.plant.model, sc.nominal
     if model.mass_matrix_kernel is not nominal.mass_matrix_kernel:
         raise ScenarioError("the nominal model must be a re-parameterisation of the plant's",
@@ -177,7 +186,8 @@ def _run(scenario) -> tuple[dict, np.ndarray, np.ndarray]:
                       sc.law.work_size(n), sc.law.input_offsets(n), hold, dep_i, dep_f, noise,
                       torque_cap(sc) if hold == 0 else np.full(n, np.inf),
                       DIVERGENCE_BOUND[0], DIVERGENCE_BOUND[1], rec["q"], rec["dq"], rec["z"],
-                      rec["tau"], rec["qdd"], rec["fric"], rec["dist"])
+                      rec["tau"], rec["qdd"], rec["fric"], rec["dist"],
+                      error_weights(tab, estimate), rec["err"])
     if status >= 0:
         k = max(status - 1, 0)
         raise SimulationDiverged(t[k], rec["q"][k], rec["dq"][k],
@@ -240,6 +250,7 @@ def simulate(scenario) -> Result:
                  qdd=rec["qdd"], z=rec["z"], x=x, x_ref=x_ref, controller=sc.law.label,
                  scenario=sc.name, window=sc.window, task_labels=model.task_labels,
                  lost=getattr(sc, "lost", None) or DEFAULT_LOST,
-                 torque_limit=model.torque_limit, velocity_limit=model.velocity_limit)
+                 torque_limit=model.torque_limit, velocity_limit=model.velocity_limit,
+                 err=rec["err"], step_tol=getattr(sc, "step_tol", DEFAULT_STEP_TOL))
     res.status, res.status_detail = run_status(res)
     return res

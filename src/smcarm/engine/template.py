@@ -106,7 +106,7 @@ def control_states(first, P, t, e, de, ddr, dqm, qdd, zs, Mh, hh, gains, w, dep_
 @jit
 def loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, fric, gains,
          wsize, inp, hold, dep_i, dep_f, noise, tau_limit, qmax, dqmax, T_q, T_dq, T_z, T_tau,
-         T_qdd, T_fric, T_dist):
+         T_qdd, T_fric, T_dist, E, T_err):
     """Fixed-step closed loop; fills the ``T_*`` records and returns the index of the first
     non-finite or out-of-bound step (``-1`` when the run completed).
 
@@ -119,6 +119,12 @@ def loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, f
     sensors (:func:`smcarm.deployment.measure`, noise sample ``k // hold``) give what it sees, and
     its states advance by one Euler step of the period. ``tau_limit`` (per joint, ``inf`` =
     none) saturates the continuous controller's torque.
+
+    ``E`` asks for the local error estimate (empty: none): the ``S + 1`` weights ``b − b̂`` of
+    an embedded pair. ``T_err[k]`` (k ≥ 1) is then ``max_i |h Σ_j E_j K_ji|`` over the joint
+    positions: the estimated local error [rad] of step ``k−1 → k``, its last stage being the
+    first stage of step ``k`` (FSAL). That stage's position part is the velocity, continuous
+    across a sample instant, so a sampled controller's torque update is not counted as error.
     """
     n = q0.shape[0]
     nz = z0.shape[0]
@@ -161,6 +167,10 @@ def loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, f
         clip = clip or tau_limit[i] < np.inf
     gz = np.zeros(2 * n)
     extra = inp[0] >= 0 or inp[1] >= 0 or inp[2] >= 0
+    # local error estimate (E non-empty): the step's own stages' part, finished by the FSAL
+    # stage, the first of the next step
+    est_on = E.shape[0] > 0
+    esum = np.zeros(n)
     for k in range(nsteps + 1):
         last = k == nsteps
         sample = hold > 0 and k % hold == 0
@@ -221,6 +231,13 @@ def loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, f
             for i in range(n):
                 K[j, i] = dqs[i]
                 K[j, n + i] = qdd[i]
+            if est_on and j == 0 and k > 0:
+                worst = 0.0
+                for i in range(n):
+                    d = abs(h * (esum[i] + E[S] * K[0, i]))
+                    if not d <= worst:  # NaN wins: a NaN estimate is not hidden
+                        worst = d
+                T_err[k] = worst
             if hold == 0:
                 zdot_k(t, e, de, ddr, qdd, zs, gains, w, dz)
                 for m in range(nz):
@@ -243,6 +260,12 @@ def loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, f
                                    dep_i, dep_f, cmd, lim, est, qdd_est, trial, zt, dz)
         if last:
             break
+        if est_on:
+            for i in range(n):
+                acc = 0.0
+                for j in range(S):
+                    acc += E[j] * K[j, i]
+                esum[i] = acc
         bad = False
         for m in range(nx):
             acc = 0.0
