@@ -72,7 +72,20 @@ def test_every_law_gets_its_own_colour_and_line_style(n):
     styles = law_styles(labels, switching)
     pairs = {(s.color, s.linestyle) for s in styles}
     assert len(pairs) == n
-    assert [s.color for s in styles[:len(PALETTE)]] == list(PALETTE[:n])
+    assert len({s.color for s in styles}) == min(n, len(PALETTE))  # every colour in use
+
+
+def test_a_law_looks_the_same_in_every_figure():
+    """BIFTSMC's colour and line style do not depend on which laws share the figure."""
+    figures = [["CTC", "SMC", "NFTSMC", "BIFTSMC"], ["BIFTSMC", "CTC", "PID"],
+               ["SMC", "BIFTSMC"], ["ASMC", "ABIFTSMC", "STSMC", "PID", "PDG", "BIFTSMC"]]
+    looks = set()
+    for labels in figures:
+        st = {s.label: s for s in law_styles(labels)}
+        looks.add((st["BIFTSMC"].color, st["BIFTSMC"].linestyle))
+    assert looks == {(PALETTE[3], "--")}
+    plain, observed = law_styles(["BIFTSMC", "BIFTSMC+NDOB"])
+    assert plain.color == observed.color and plain.linestyle != observed.linestyle
 
 
 def test_switching_laws_lie_thin_and_translucent_under_smooth_ones():

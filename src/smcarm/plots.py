@@ -98,6 +98,34 @@ def is_switching(label: str) -> bool:
     return False
 
 
+#: Line styles in the order laws take them (a law's index k takes ``_LAW_LINESTYLES[k % 4]``);
+#: the fourth law, BIFTSMC, is dashed so that a CTC curve it coincides with still shows.
+_LAW_LINESTYLES = ("-", "-.", ":", "--")
+
+
+def law_index(label: str) -> tuple[int, int]:
+    """The fixed place of a law in smcarm's style order, and its observer's.
+
+    Built-in laws take their registry order (CTC 0, SMC 1, NFTSMC 2, BIFTSMC 3, …), plugins
+    and laws registered at run time follow in key order, and a law with a disturbance
+    observer (``"BIFTSMC+NDOB"``) takes its base law's place and the observer's rank
+    (1, 2, … in ``OBSERVERS``; 0 without one). Labels that name no registered law return
+    ``(-1, 0)``.
+    """
+    from .controllers import OBSERVERS, REGISTRY
+    from .controllers.registry import _BUILTIN
+
+    base, _, obs = label.partition("+")
+    keys = [law.key for law in _BUILTIN]
+    keys += sorted(k for k in REGISTRY if k not in keys and "+" not in k)
+    for i, k in enumerate(keys):
+        law = REGISTRY[k] if k in REGISTRY else None
+        if base.lower() == k or (law is not None and base == law.label):
+            rank = list(OBSERVERS).index(obs.lower()) + 1 if obs.lower() in OBSERVERS else 0
+            return i, rank
+    return -1, 0
+
+
 def law_styles(labels: Sequence[str], switching: Sequence[bool] | None = None) -> list[LawStyle]:
     """One :class:`LawStyle` per law, in the figure's order.
 
@@ -110,24 +138,40 @@ def law_styles(labels: Sequence[str], switching: Sequence[bool] | None = None) -
 
     Notes
     -----
-    The colour follows the law's position ``k`` in the palette; the line style follows its
-    position among the laws of its kind. Laws past the first turn of the palette repeat a colour
-    with a dash pattern of their turn's own, so no two laws share a (colour, line style) pair.
+    Colour and line style follow the law, not its place in the figure: a registered law of index
+    ``k`` (:func:`law_index`) takes colour ``PALETTE[k % 7]`` and line style
+    ``_LAW_LINESTYLES[k % 4]``, so BIFTSMC looks the same in ``reproduce``, in a three-law
+    ``run`` and in a Monte Carlo figure; an observer shifts the line style by its rank. Labels
+    that name no registered law take the indices after the registered ones, in figure order.
+    No two laws of one figure share a (colour, line style) pair; a clash (28 laws apart) moves
+    the later one to a dash pattern of its own.
     """
     sw = [is_switching(lab) for lab in labels] if switching is None else list(switching)
+    from .controllers import REGISTRY
+
     seen = {True: 0, False: 0}
+    unknown = 0
+    used: set = set()
     out = []
-    for k, (lab, s) in enumerate(zip(labels, sw, strict=True)):
+    for lab, s in zip(labels, sw, strict=True):
+        k, rank = law_index(lab)
+        if k < 0:
+            k = len(REGISTRY) + unknown
+            unknown += 1
+        color = PALETTE[k % len(PALETTE)]
+        ls = _LAW_LINESTYLES[(k + rank) % len(_LAW_LINESTYLES)]
+        turn = 0
+        while (color, ls) in used:  # a clash: a dash pattern of that turn's own
+            turn += 1
+            ls = (0, (1 + 2 * turn, 1 + turn))
+        used.add((color, ls))
         j = seen[s]
         seen[s] += 1
-        turn = k // len(PALETTE)
-        # past one turn of the palette, a dash pattern of that turn's own tells colours apart
-        ls = LINESTYLES[j % len(LINESTYLES)] if turn == 0 else (0, (1 + 2 * turn, 1 + turn))
         if s:
-            out.append(LawStyle(lab, PALETTE[k % len(PALETTE)], ls, 0.6, 0.45, 1.0 + 0.1 * j, s))
+            out.append(LawStyle(lab, color, ls, 0.6, 0.45, 1.0 + 0.01 * k, s))
         else:  # each later smooth law thinner and on top, so coinciding curves both show
-            out.append(LawStyle(lab, PALETTE[k % len(PALETTE)], ls, max(2.2 - 0.5 * j, 1.0),
-                                1.0, 3.0 + 0.1 * j, s))
+            out.append(LawStyle(lab, color, ls, max(2.2 - 0.5 * j, 1.0), 1.0, 3.0 + 0.01 * k,
+                                s))
     return out
 
 
