@@ -114,16 +114,17 @@ class Controller:
     @classmethod
     def from_scenario(cls, scenario) -> Controller:
         """The controller of a sampled scenario (``simulation.control_period > 0``), with its
-        law, gains, nominal model, ``[deployment]`` and reference."""
-        P = scenario.sim.control_period
-        if not P > 0:
+        law, gains, nominal model, deployment (``[simulation] saturate`` folded in) and
+        reference, as :func:`smcarm.engine.prepare.prepare` assembles them."""
+        if not scenario.sim.control_period > 0:
             raise ScenarioError("a Controller needs a sampled scenario "
                                 "(simulation.control_period > 0)", scenario.source,
                                 "simulation.control_period")
-        from .simulator import controller_deployment
+        from .engine.prepare import prepare
 
-        return cls(scenario.law, scenario.gains, scenario.nominal, P,
-                   controller_deployment(scenario), scenario.reference)
+        p = prepare(scenario)
+        return cls(scenario.law, scenario.gains, scenario.nominal, scenario.sim.control_period,
+                   p.deployment, scenario.reference)
 
     @property
     def n(self) -> int:

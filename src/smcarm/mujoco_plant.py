@@ -26,6 +26,7 @@ import numpy as np
 
 from .controller import Controller
 from .deployment import measure
+from .engine.prepare import DIVERGENCE_BOUND
 from .errors import ScenarioError, SimulationDiverged
 from .result import Result
 
@@ -207,32 +208,39 @@ def simulate_mujoco(scenario) -> Result:
     called once for the torque, the state restored, and called again with that ``q̈``). A real
     loop has no plant acceleration; name an estimator (``"levant"``, ``"filtered_difference"``).
     """
-    from .simulator import DIVERGENCE_BOUND, time_grid
+    from .engine.prepare import finish, prepare
 
-    sc = scenario
+    p = prepare(scenario)
+    return finish(p, run_mujoco(p))
+
+
+def run_mujoco(p) -> dict[str, np.ndarray]:
+    """The MuJoCo plant's closed loop of a prepared run (:func:`smcarm.engine.prepare.prepare`):
+    its records, as :func:`smcarm.simulator.run_prepared` gives them (``fric`` and ``dist``:
+    the generalized force applied at each sample) plus the reference ``q_ref``, ``dq_ref``,
+    ``ddq_ref`` sampled at the sample times. The controller runs with the prepared run's
+    deployment (``[simulation] saturate`` folded into its torque limit), so the applied torque
+    is clipped exactly as on the smcarm plant."""
+    sc = p.scenario
     opt = sc.sim
     plant = sc.plant
     mp = MujocoPlant(plant.model, opt.dt, getattr(plant, "integrator", "RK4"), sc.source)
-    t = time_grid(opt.t_end, opt.dt)
-    P = control_period(sc)
-    hold = int(round(P / opt.dt))
-    if hold < 1 or abs(hold * opt.dt - P) > 1e-9:
-        raise ScenarioError(f"control_period = {P} s must be a whole multiple of dt = "
-                            f"{opt.dt} s", sc.source, "simulation.control_period")
+    t = p.t
+    hold = p.hold or 1  # a continuous-time scenario's controller runs at dt
+    P = hold * opt.dt if p.hold == 0 else opt.control_period
     n = sc.n
     qr, dqr, ddqr = (np.ascontiguousarray(a, dtype=float) for a in sc.reference.sample(t))
-    ctrl = Controller(sc.law, sc.gains, sc.nominal, P, sc.deployment)
-    _, dep_f = sc.deployment.pack(n, P)
-    noise = sc.deployment.noise(n, (len(t) - 1) // hold + 1)
+    dep = p.deployment
+    ctrl = Controller(sc.law, sc.gains, sc.nominal, P, dep)
+    _, dep_f = dep.pack(n, P)
+    noise = p.noise if p.hold else dep.noise(n, (len(t) - 1) // hold + 1)
     needs_qdd = ctrl.needs_acceleration
     q0 = qr[0] + sc.q0_offset
     dq0 = dqr[0] * 0.0 + sc.dq0
     mp.set_state(q0, dq0)
     ctrl.reset(q0, 0.0)
-    nz = len(ctrl.state.z)
-    T_q = np.full((len(t), n), np.nan)
-    T_dq, T_tau, T_qdd = T_q.copy(), T_q.copy(), T_q.copy()
-    T_z = np.full((len(t), nz), np.nan)
+    rec = p.records()
+    T_q, T_dq, T_tau, T_qdd, T_z = rec["q"], rec["dq"], rec["tau"], rec["qdd"], rec["z"]
     qm, dqm = np.empty(n), np.empty(n)
     tau = np.zeros(n)
     qmax, dqmax = DIVERGENCE_BOUND
@@ -241,7 +249,7 @@ def simulate_mujoco(scenario) -> Result:
         if not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq))
                 and np.max(np.abs(q)) <= qmax and np.max(np.abs(dq)) <= dqmax):
             j = max(k - 1, 0)
-            raise SimulationDiverged(t[j], T_q[j], T_dq[j], label=f"{sc.name}/{sc.law.label}")
+            raise SimulationDiverged(t[j], T_q[j], T_dq[j], label=p.label)
         T_z[k] = ctrl.state.z  # the states the torque of this instant is computed from
         ext0 = external_force(plant, t[k], dq)
         if k % hold == 0:
@@ -262,11 +270,5 @@ def simulate_mujoco(scenario) -> Result:
             # τ_d at the step's midpoint: MuJoCo holds qfrc_applied over the step
             mp.apply(tau - external_force(plant, t[k] + 0.5 * opt.dt, dq))
             mp.step()
-    x = x_ref = None
-    model = plant.model
-    if hasattr(sc.reference, "task") and model.fk is not None:
-        x = model.fk(T_q, model.params)
-        x_ref = sc.reference.task(t)
-    return Result(t=t, q=T_q, dq=T_dq, q_ref=qr, dq_ref=dqr, ddq_ref=ddqr, tau=T_tau,
-                  qdd=T_qdd, z=T_z, x=x, x_ref=x_ref, controller=sc.law.label,
-                  scenario=sc.name, window=sc.window, task_labels=model.task_labels)
+    rec.update(q_ref=qr, dq_ref=dqr, ddq_ref=ddqr)
+    return rec

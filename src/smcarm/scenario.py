@@ -195,6 +195,9 @@ class Scenario:
         ScenarioError
             Naming the field (``simulation.t_end``, …); the loader adds the file.
         """
+        done = self.__dict__.get("_checked")
+        if done is not None:
+            return done  # a frozen scenario is checked once (loader, prepare, Controller)
         steps, hold = check_timing(self.sim)
         if self.deployment.active and hold == 0:
             raise ScenarioError("deployment options need a sampled controller: set "
@@ -205,6 +208,7 @@ class Scenario:
             raise ScenarioError(f"t_end / dt = {many} steps would need {_size(need)} of memory "
                                 f"for the run's records; the limit is {_size(MAX_RUN_BYTES)}: "
                                 "shorten t_end or enlarge dt", field="simulation")
+        object.__setattr__(self, "_checked", hold)
         return hold
 
     def with_gains(self, **gains) -> Scenario:
