@@ -7,7 +7,6 @@ Prints one table per section; every run is a shipped scenario with one gain chan
 
 from __future__ import annotations
 
-import dataclasses
 import sys
 import time
 
@@ -24,7 +23,7 @@ HEAD = "| law | status | e_1 | e_2 | tau_max | tv_tau | wall |\n|---|---|---|---
 def composed(sc, kind, **gain):
     law = with_observer(sc.law, kind)
     g = {**sc.gains_input, **gain}
-    return dataclasses.replace(sc, law=law, gains=law.pack(g, sc.n), gains_input=g)
+    return sc.with_law(law, **g)
 
 
 def row(name, sc):

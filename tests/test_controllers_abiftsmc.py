@@ -4,8 +4,6 @@ bounds."""
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 import pytest
 
@@ -23,7 +21,7 @@ def as_abif(sc, **gains):
     """``sc`` (a BIFTSMC scenario) run by ABIFTSMC with its gains plus ``ADAPT`` and ``gains``."""
     g = {**sc.gains_input, **ADAPT, **gains}
     law = abiftsmc.LAW
-    return dataclasses.replace(sc, law=law, gains=law.pack(g, sc.n), gains_input=g)
+    return sc.with_law(law, **g)
 
 
 def test_gain_rows_hold_biftsmc_gains_in_its_layout(case2_scenarios):

@@ -22,7 +22,7 @@ GAINS = {"c": 5.0, "Xi0": 18.0, "gamma": 100.0, "sigma": 0.1, "Xi_max": 90.0, "n
 def as_asmc(sc, **gains):
     """``sc`` (any law) run by ASMC with ``GAINS`` updated by ``gains``."""
     g = {**GAINS, **gains}
-    return dataclasses.replace(sc, law=asmc.LAW, gains=asmc.LAW.pack(g, sc.n), gains_input=g)
+    return sc.with_law(asmc.LAW, **g)
 
 
 def at_scale(sc, s):

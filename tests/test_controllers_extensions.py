@@ -47,7 +47,7 @@ def with_law(scenarios: dict, key: str):
         g = {"kp": list(3 * m * w ** 2), "kd": list(3 * m * w), "ki": list(m * w ** 3)}
         if key == "pdg":  # PD with gravity compensation: PID's rule without the integral
             g = {"kp": g["kp"], "kd": g["kd"]}
-    return dataclasses.replace(base, law=law, gains=law.pack(g, base.n), gains_input=g)
+    return base.with_law(law, **g)
 
 
 def _file(name):

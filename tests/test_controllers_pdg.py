@@ -19,7 +19,7 @@ GAINS = {"kp": 400.0, "kd": 40.0}
 def _pdg(sc, **gains):
     law = get_law("pdg")
     g = {**GAINS, **gains}
-    return dataclasses.replace(sc, law=law, gains=law.pack(g, sc.n), gains_input=g)
+    return sc.with_law(law, **g)
 
 
 def test_torque_is_pd_plus_the_nominal_gravity_at_every_sample():
@@ -76,7 +76,7 @@ def test_set_point_regulation(law):
     else:
         pid = get_law("pid")
         g = {**GAINS, "ki": 0.0}
-        sc = dataclasses.replace(sc, law=pid, gains=pid.pack(g, n), gains_input=g)
+        sc = sc.with_law(pid, **g)
     res = smcarm.simulate(sc)
     err = np.abs(res.q[-1] - [0.4, 0.9])
     if law == "pdg":

@@ -4,7 +4,6 @@ Moreno-Osorio gain rule, and the Python-path loop against the compiled one."""
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import numpy as np
@@ -21,7 +20,7 @@ GAINS = {"c": 5.0, "k1": 1.5 * math.sqrt(18.0), "k2": 1.1 * 18.0}
 def as_stsmc(sc, **gains):
     """``sc`` (any law) run by STSMC with ``GAINS`` updated by ``gains``."""
     g = {**GAINS, **gains}
-    return dataclasses.replace(sc, law=stsmc.LAW, gains=stsmc.LAW.pack(g, sc.n), gains_input=g)
+    return sc.with_law(stsmc.LAW, **g)
 
 
 def _nominal(rng):

@@ -105,7 +105,7 @@ _RUN = """
 import dataclasses, smcarm, constlaw
 sc = smcarm.paper_scenario(1, "ctc").with_sim(t_end=0.01)
 law = smcarm.register_law(constlaw.LAW)
-sc = dataclasses.replace(sc, law=law, gains=law.pack({"k": 1.0}, 2), gains_input={"k": 1.0})
+sc = sc.with_law(law, k=1.0)
 print(repr(float(smcarm.simulate(sc).tau[-1, 0])))
 """
 

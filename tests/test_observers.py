@@ -20,7 +20,7 @@ N = 2
 def _composed(sc, kind, **gain):
     law = with_observer(sc.law, kind)
     g = {**sc.gains_input, **gain}
-    return dataclasses.replace(sc, law=law, gains=law.pack(g, sc.n), gains_input=g)
+    return sc.with_law(law, **g)
 
 
 def _lumped(sc, res):
@@ -171,8 +171,7 @@ def test_a_base_law_with_declared_inputs_keeps_them():
 
     law = get_law("pdg")
     g = {"kp": 400.0, "kd": 40.0}
-    sc = dataclasses.replace(smcarm.paper_scenario(2, "ctc"), law=law,
-                             gains=law.pack(g, N), gains_input=g).with_sim(t_end=1.0)
+    sc = smcarm.paper_scenario(2, "ctc").with_law(law, **g).with_sim(t_end=1.0)
     assert with_observer(law, "ndob").inputs == law.inputs == ("gravity",)
     base = smcarm.simulate(sc)
     comp = smcarm.simulate(_composed(sc, "ndob", l=1e-9))

@@ -8,6 +8,7 @@ The public API a notebook needs::
     smcarm.rms_errors(res, t0=1.0, t1=15.0)
 """
 
+from ._version import __version__ as __version__
 from .controller import Controller, ControllerState
 from .controllers import REGISTRY as CONTROLLERS
 from .controllers import register_law
@@ -17,8 +18,6 @@ from .result import Result, load_result
 from .scenario import Scenario, SimOptions
 from .scenarios import load_scenarios, paper_scenario, paper_scenarios, scenarios_from_dict
 from .simulator import simulate
-
-__version__ = "0.1.0"
 
 __all__ = [
     "CONTROLLERS", "Controller", "ControllerState", "Result", "Scenario", "ScenarioError",

@@ -37,6 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .engine.prepare import task_labels
 from .errors import ScenarioError, SimulationDiverged, SmcarmError, WorkerDied, show
 from .metrics import OPTIONAL_COLUMNS, metric_columns
 from .outputs import (
@@ -303,7 +304,7 @@ def run_chunk(doc: dict, source: str, seed: int, todo: Sequence[tuple[int, Seque
     base = _base_scenarios(doc, source)
     n_sines = base[0].plant.disturbance.amplitude.shape[0]
     entries = parse_random(doc["random"], base[0].n, n_sines, source)
-    cols = metric_columns(base[0].n, base[0].plant.model.task_labels)
+    cols = metric_columns(base[0].n, task_labels(base[0]))  # None: joint-space
     rows = []
     for run, labels in todo:
         values, noise_seed = draw(entries, seed, run)
@@ -465,7 +466,7 @@ def run_campaign(scenario: str | Path, out_dir: str | Path, runs: int, seed: int
         _connect(scheduler).close()
     out = Path(out_dir)
     base = _base_scenarios(camp.doc, camp.source)
-    cols = metric_columns(base[0].n, base[0].plant.model.task_labels)
+    cols = metric_columns(base[0].n, task_labels(base[0]))  # None: joint-space
     header = BASE_COLUMNS + camp.draw_columns + cols
     meta = {"scenario": camp.source, "digest": camp.digest(), "seed": int(seed)}
     runs_csv, meta_path = out / "runs.csv", out / "campaign.json"

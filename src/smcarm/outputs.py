@@ -349,7 +349,7 @@ def _version(module: str) -> str | None:
 def provenance(command: Sequence[str] | None = None, seeds: Mapping | None = None,
                **extra) -> dict:
     """What produced an output folder: versions, commit, date, command line and seeds."""
-    from . import __version__
+    from ._version import __version__
 
     info: dict = {"smcarm": __version__}
     commit = git_commit()

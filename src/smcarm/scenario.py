@@ -7,6 +7,7 @@ controller. Everything a run depends on is here, so two equal scenarios give equ
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field, replace
 
@@ -54,8 +55,35 @@ MAX_RUN_BYTES = 4 << 30
 _EXACT_STEPS = 1e15
 
 
+def default_window(t_end: float) -> list[float]:
+    """Metric window when ``[metrics] window`` is not given: ``[min(1, t_end/15), t_end]``.
+
+    The paper scores its 15 s runs on [1, 15] s, leaving out the first second of start-up
+    transient; a run of any other length is scored to its end, leaving out the same first second
+    (or, under 15 s, the same first fifteenth of the run).
+    """
+    return [min(1.0, t_end / 15.0), float(t_end)]
+
+
+def check_window(window, sim: SimOptions) -> None:
+    """Refuse a metric window that does not fit the run ``sim`` (one line naming
+    ``metrics.window``): ``0 <= t0 < t1 <= t_end`` and at least one step wide."""
+    w0, w1 = (float(w) for w in window)
+    if not (0.0 <= w0 < w1 <= sim.t_end + 1e-12):
+        raise ScenarioError(f"expected a window 0 <= t0 < t1 <= t_end = {sim.t_end:g} s, got "
+                            f"[{w0:g}, {w1:g}]; give with_sim(window=(t0, t1))",
+                            field="metrics.window")
+    if w1 - w0 < sim.dt * (1 - 1e-9):
+        raise ScenarioError(f"expected a window of at least one step dt = {sim.dt:g} s, got "
+                            f"[{w0:g}, {w1:g}]", field="metrics.window")
+
+
 def check_timing(sim: SimOptions) -> tuple[float, int]:
     """Check ``sim`` without running anything; return ``(steps, hold)``.
+
+    The one timing check: the loader, :meth:`Scenario.check` and so every entry (through
+    :func:`smcarm.engine.prepare.prepare`) call it, and it is done once per distinct
+    ``SimOptions`` (memoised; a refusal is not).
 
     ``steps = t_end / dt`` (a float: it may be astronomically large, the size check refuses it)
     and ``hold`` the number of steps per control period (0: continuous controller).
@@ -66,6 +94,14 @@ def check_timing(sim: SimOptions) -> tuple[float, int]:
         ``t_end`` or ``dt`` not finite and positive, ``dt > t_end``, ``t_end`` not a whole number
         of steps, ``control_period`` below ``dt``, above ``t_end`` or not a multiple of ``dt``.
     """
+    try:
+        return _check_timing(sim)
+    except TypeError:  # unhashable options (an array where a number belongs)
+        return _check_timing.__wrapped__(sim)
+
+
+@functools.lru_cache(maxsize=64)
+def _check_timing(sim: SimOptions) -> tuple[float, int]:
     t_end, dt, cp = float(sim.t_end), float(sim.dt), float(sim.control_period)
     if not (math.isfinite(t_end) and t_end > 0):
         raise ScenarioError(f"expected a finite t_end > 0, got {t_end:g}", field="simulation.t_end")
@@ -127,7 +163,8 @@ class Scenario:
     dq0 : ndarray
         Initial joint velocity [rad/s] (default 0: at rest).
     window : tuple of float
-        Metric evaluation window [s].
+        Metric evaluation window [s]; default :func:`default_window` of ``sim.t_end``. A window
+        equal to that default follows the duration in :meth:`with_sim`.
     lost : tuple of float
         Window RMS tracking errors above which a run counts as ``lost``: joint [rad or m] and
         task space [m] (``[metrics] lost_joint``, ``lost_task``; :mod:`smcarm.metrics`).
@@ -147,7 +184,7 @@ class Scenario:
     sim: SimOptions = field(default_factory=SimOptions)
     q0_offset: np.ndarray | None = None
     dq0: np.ndarray | None = None
-    window: tuple[float, float] = (1.0, 15.0)
+    window: tuple[float, float] | None = None
     lost: tuple[float, float] = DEFAULT_LOST
     description: str = ""
     source: str = "<scenario>"
@@ -159,6 +196,8 @@ class Scenario:
             object.__setattr__(self, "q0_offset", np.zeros(n))
         if self.dq0 is None:
             object.__setattr__(self, "dq0", np.zeros(n))
+        if self.window is None:
+            object.__setattr__(self, "window", tuple(default_window(self.sim.t_end)))
 
     @property
     def n(self) -> int:
@@ -216,13 +255,46 @@ class Scenario:
         merged = {**self.gains_input, **gains}
         return replace(self, gains=self.law.pack(merged, self.n), gains_input=merged)
 
+    def with_law(self, law: str | ControlLaw, **gains) -> Scenario:
+        """Copy with another controller: ``law`` (a registry name, ``"biftsmc+ndob"`` included,
+        or a :class:`~smcarm.controllers.ControlLaw`) at ``gains`` (by name, validated by the
+        law's ``pack``; every gain the law needs).
+
+        Raises
+        ------
+        ScenarioError
+            Unknown law, a missing or unknown gain, a gain out of range.
+        """
+        if isinstance(law, str):
+            from .controllers.registry import get_law
+
+            law = get_law(law, self.source, "law")
+        return replace(self, law=law, gains=law.pack(dict(gains), self.n), gains_input=dict(gains))
+
     def with_deployment(self, **options) -> Scenario:
         """Copy with some :class:`~smcarm.deployment.Deployment` fields changed."""
         return replace(self, deployment=replace(self.deployment, **options))
 
-    def with_sim(self, **options) -> Scenario:
-        """Copy with some :class:`SimOptions` fields changed."""
-        return replace(self, sim=replace(self.sim, **options))
+    def with_sim(self, window: tuple[float, float] | None = None, **options) -> Scenario:
+        """Copy with some :class:`SimOptions` fields changed.
+
+        The metric window follows: ``window`` when given; else a window equal to the default
+        for the old ``t_end`` (:func:`default_window`, the shipped scenarios' ``[1, 15]`` at
+        15 s) becomes the default for the new one; any other window is kept.
+
+        Raises
+        ------
+        ScenarioError
+            The window (given or kept) does not fit the new run (``metrics.window``).
+        """
+        sim = replace(self.sim, **options)
+        if window is None:
+            window = self.window
+            if tuple(window) == tuple(default_window(self.sim.t_end)):
+                window = default_window(sim.t_end)
+        window = (float(window[0]), float(window[1]))
+        check_window(window, sim)
+        return replace(self, sim=sim, window=window)
 
 
 def _size(nbytes: float) -> str:

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .engine.prepare import task_labels
 from .errors import ScenarioError, SimulationDiverged, SmcarmError
 from .metrics import metric_columns
 from .outputs import (
@@ -110,8 +111,7 @@ def compare(scenarios: Sequence[Scenario], progress=None) -> Comparison:
     """
     comp = Comparison(scenarios[0].name)
     sc0 = scenarios[0]
-    task = hasattr(sc0.reference, "task") and sc0.plant.model.fk is not None
-    comp.metric_names = metric_columns(sc0.n, sc0.plant.model.task_labels if task else None)
+    comp.metric_names = metric_columns(sc0.n, task_labels(sc0))
     for sc in scenarios:
         if progress is not None:
             progress.set_description(f"{sc.name} {sc.law.label}")
@@ -297,15 +297,13 @@ def extended_scenarios(scenarios: Sequence[Scenario],
                        laws: Sequence[str] = EXTENDED_LAWS) -> list[Scenario]:
     """``scenarios`` (a paper case: its four laws) followed by ``laws`` at :func:`rule_gains`,
     each on the setting of the file's SMC scenario."""
-    import dataclasses
-
     from .controllers import get_law
 
     base = next(sc for sc in scenarios if sc.law.key == "smc")
     out = list(scenarios)
     for key in laws:
         law, g = get_law(key), rule_gains(scenarios, key)
-        out.append(dataclasses.replace(base, law=law, gains=law.pack(g, base.n), gains_input=g))
+        out.append(base.with_law(law, **g))
     return out
 
 

@@ -365,7 +365,10 @@ class Problem:
         if t_pre >= opt.t_end:
             return None
         w0, w1 = sc.window
-        short = replace(sc.with_sim(t_end=t_pre), window=(min(w0, t_pre), min(w1, t_pre)))
+        # the full run's window cut at the prefix's end (run_status scores a prefix that misses
+        # it whole): not with_sim, whose window must fit
+        short = replace(sc, sim=replace(sc.sim, t_end=t_pre),
+                        window=(min(w0, t_pre), min(w1, t_pre)))
         try:
             res = simulate(short)
         except SimulationDiverged:

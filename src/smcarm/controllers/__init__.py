@@ -9,8 +9,8 @@ Adding a law: write one module with ``PARAMS``, ``torque``, ``zdot`` and ``LAW``
 from __future__ import annotations
 
 from .base import ControlLaw, Param
-from .observers import OBSERVERS, with_observer
-from .registry import ENTRY_POINT_GROUP, REGISTRY, get_law, register_law
+from .observers import OBSERVERS
+from .registry import ENTRY_POINT_GROUP, REGISTRY, get_law, register_law, with_observer
 
 __all__ = ["ENTRY_POINT_GROUP", "OBSERVERS", "REGISTRY", "ControlLaw", "Param", "get_law",
            "register_law", "with_observer"]

@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import hashlib
 import sys
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -202,8 +202,8 @@ def observer_key(law_key: str, kind: str) -> str:
     return f"{law_key.lower()}+{kind.lower()}"
 
 
-def with_observer(law: ControlLaw, kind: str, source: str | None = None,
-                  field: str | None = None) -> ControlLaw:
+def compose(law: ControlLaw, kind: str, source: str | None = None,
+            field: str | None = None) -> ControlLaw:
     """``law`` with the disturbance observer ``kind`` (``"ndob"`` or ``"eso"``) fed forward.
 
     Parameters
@@ -218,8 +218,9 @@ def with_observer(law: ControlLaw, kind: str, source: str | None = None,
     Returns
     -------
     ControlLaw
-        The composed law, key ``"<law>+<kind>"``, label ``"<LABEL>+<KIND>"``, registered in
-        :data:`smcarm.controllers.REGISTRY` (so :func:`~smcarm.controllers.get_law` finds it).
+        The composed law, key ``"<law>+<kind>"``, label ``"<LABEL>+<KIND>"``, not registered
+        (:func:`smcarm.controllers.with_observer` registers it, so that
+        :func:`~smcarm.controllers.get_law` finds it).
         Gains: the observer's (``l`` or ``omega0``), then the base law's; states: the base
         law's, then the observer's.
 
@@ -228,8 +229,6 @@ def with_observer(law: ControlLaw, kind: str, source: str | None = None,
     ScenarioError
         Unknown observer, a base law that already has an observer or whose gain names clash.
     """
-    from .registry import REGISTRY
-
     k = str(kind).lower()
     field = field or f"controllers.{law.key}.observer"
     if k not in OBSERVERS:
@@ -239,10 +238,6 @@ def with_observer(law: ControlLaw, kind: str, source: str | None = None,
         raise ScenarioError(f"law {law.key!r} already has an observer", source, field)
     obs = OBSERVERS[k]
     key = observer_key(law.key, k)
-    try:
-        return REGISTRY[key]
-    except KeyError:
-        pass
     clash = {p.name for p in obs.params} & {p.name for p in law.params}
     if clash:
         raise ScenarioError(f"observer {k!r}'s gain {sorted(clash)[0]!r} clashes with a gain "
@@ -261,7 +256,7 @@ def with_observer(law: ControlLaw, kind: str, source: str | None = None,
         derive=derive if base_derive is not None else None, derived=law.derived,
         switching=law.switching, work_per_joint=law.work_per_joint + len(OBS_WORK),
         inputs=law.inputs)
-    return REGISTRY._add(replace(composed), law.origin)
+    return composed
 
 
 def base_of(key: str) -> tuple[str, str] | None:

@@ -25,6 +25,7 @@ from types import ModuleType
 from ..errors import ScenarioError
 from . import abiftsmc, asmc, biftsmc, ctc, nftsmc, pdg, pid, smc, stsmc
 from .base import ControlLaw
+from .observers import OBSERVERS, base_of, compose, observer_key
 
 #: Entry-point group that plugin distributions declare their laws in.
 ENTRY_POINT_GROUP = "smcarm.laws"
@@ -145,8 +146,6 @@ def get_law(name: str, source: str | None = None, field: str | None = None) -> C
         return REGISTRY[key]
     except KeyError:
         pass
-    from .observers import base_of, with_observer
-
     pair = base_of(key)
     if pair is not None and pair[0] in REGISTRY:  # "biftsmc+ndob": composed on demand
         return with_observer(REGISTRY[pair[0]], pair[1], source, field)
@@ -160,3 +159,17 @@ def get_law(name: str, source: str | None = None, field: str | None = None) -> C
     if key in REGISTRY.failures:
         msg = f"controller {name!r} could not be loaded: {REGISTRY.failures[key]}"
     raise ScenarioError(msg, source, field or "controllers")
+
+
+def with_observer(law: ControlLaw, kind: str, source: str | None = None,
+                  field: str | None = None) -> ControlLaw:
+    """``law`` with the disturbance observer ``kind`` (``"ndob"`` or ``"eso"``) fed forward,
+    registered in :data:`REGISTRY` under ``"<law>+<kind>"`` (composed once; see
+    :func:`smcarm.controllers.observers.compose` for the composition and its errors)."""
+    k = str(kind).lower()
+    if k in OBSERVERS and "+" not in law.key:
+        try:
+            return REGISTRY[observer_key(law.key, k)]
+        except KeyError:
+            pass
+    return REGISTRY._add(compose(law, kind, source, field), law.origin)

@@ -27,7 +27,7 @@ from ..metrics import DEFAULT_LOST
 from ..models.planar2r import PARAM_NAMES, planar2r
 from ..plant import Disturbance, Friction, Plant
 from ..references import Circle, TaskSpaceReference
-from ..scenario import Scenario, SimOptions, check_timing
+from ..scenario import Scenario, SimOptions, check_timing, default_window
 
 _NUM = (int, float)
 
@@ -497,16 +497,6 @@ def _deployment(tab: _Table, n: int, sim: SimOptions) -> Deployment:
                       "controller: set simulation.control_period > 0")
     tab.finish()
     return dep
-
-
-def default_window(t_end: float) -> list[float]:
-    """Metric window when ``[metrics] window`` is not given: ``[min(1, t_end/15), t_end]``.
-
-    The paper scores its 15 s runs on [1, 15] s, leaving out the first second of start-up
-    transient; a run of any other length is scored to its end, leaving out the same first second
-    (or, under 15 s, the same first fifteenth of the run).
-    """
-    return [min(1.0, t_end / 15.0), float(t_end)]
 
 
 def scenarios_from_dict(data: dict, source: str = "<scenario>",
