@@ -127,3 +127,64 @@ def test_an_edited_external_law_is_never_served_stale(tmp_path):
         got.append(float(p.stdout.split()[-1]))
     assert got == [2.0, 5.0]
     assert len(list((tmp_path / "cache").glob("smcarm_loop_*.py"))) == 2
+
+
+_HELPER_SRC = """
+from numba import njit
+
+
+@njit
+def gain(x):
+    return 3.0 * x
+"""
+
+_KERNEL_SRC = """
+from numba import njit
+
+import cachehelper_mod
+
+
+@njit
+def torque(t, e, de, qdd_ref, z, Mh, hh, g, w, out):
+    for i in range(e.shape[0]):
+        out[i] = cachehelper_mod.gain(e[i])
+"""
+
+
+def test_the_key_follows_functions_reached_as_module_attributes(tmp_path, monkeypatch):
+    """A kernel that calls ``module.fn`` (not imported by name) has ``module``'s file in its
+    key: an edit there changes the digest."""
+    import importlib
+    import sys
+
+    (tmp_path / "cachehelper_mod.py").write_text(_HELPER_SRC)
+    (tmp_path / "cachekernel_mod.py").write_text(_KERNEL_SRC)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    for m in ("cachehelper_mod", "cachekernel_mod"):
+        monkeypatch.delitem(sys.modules, m, raising=False)
+    kern = importlib.import_module("cachekernel_mod").torque
+    files = _loopcache.dependency_files([kern])
+    assert (tmp_path / "cachehelper_mod.py").resolve() in files
+    before = _loopcache._code_digest([kern])
+    (tmp_path / "cachehelper_mod.py").write_text(_HELPER_SRC.replace("3.0", "4.0"))
+    assert _loopcache._code_digest([kern]) != before
+
+
+def test_an_edit_to_biftsmc_changes_the_abiftsmc_loop_key(monkeypatch):
+    """ABIFTSMC calls ``biftsmc.torque`` through its module: biftsmc.py's text is in the key."""
+    from pathlib import Path
+
+    from smcarm.controllers import abiftsmc, biftsmc
+
+    law = abiftsmc.LAW
+    target = Path(biftsmc.__file__).resolve()
+    assert target in _loopcache.dependency_files([law.torque, law.zdot])
+    before = _loopcache._code_digest([law.torque, law.zdot])
+    real = Path.read_bytes
+
+    def edited(self):
+        data = real(self)
+        return data + b"\n# edited\n" if self.resolve() == target else data
+
+    monkeypatch.setattr(Path, "read_bytes", edited)
+    assert _loopcache._code_digest([law.torque, law.zdot]) != before

@@ -75,7 +75,9 @@ def is_compiled(fn) -> bool:
 def dependency_files(funcs) -> list[Path]:
     """Source files of ``funcs`` and of every compiled function they reach through their
     globals (the code a Numba compile of ``funcs`` contains), sorted. Plain functions of the
-    same module are followed too (the template's, before ``jit`` makes them compiled)."""
+    same module are followed too (the template's, before ``jit`` makes them compiled), and so
+    are modules named as globals (``biftsmc.torque``): the module's file and the compiled
+    functions reached as its attributes."""
     files: set[Path] = set()
     seen: set[int] = set()
     stack = list(funcs)
@@ -90,9 +92,20 @@ def dependency_files(funcs) -> list[Path]:
         except TypeError:
             continue
         glb = py.__globals__
-        for k in _code_names(py.__code__):
+        names = _code_names(py.__code__)
+        for k in names:
             f = glb.get(k)
-            if is_compiled(f) or (inspect.isfunction(f) and f.__module__ == py.__module__):
+            if inspect.ismodule(f):
+                # ``module.fn`` (ABIFTSMC calls ``biftsmc.torque``): the module's source (its
+                # constants compile in too) and every compiled function the code names in it
+                # (numpy, math: only when the code reaches a compiled function in them)
+                reached = [a for a in (getattr(f, m, None) for m in names) if is_compiled(a)]
+                src = getattr(f, "__file__", None)
+                ours = f.__name__.partition(".")[0] == py.__module__.partition(".")[0]
+                if src and src.endswith(".py") and (reached or ours):
+                    files.add(Path(src).resolve())
+                stack.extend(reached)
+            elif is_compiled(f) or (inspect.isfunction(f) and f.__module__ == py.__module__):
                 stack.append(f)
     return sorted(files)
 
