@@ -12,7 +12,8 @@ Eqs. (17)-(40), circle Eq. (50)):
    atol 1e-9 took 427 310 evaluations (67 s) for the first 0.05 s alone.
 
 Prints wall times, ratios against smcarm, and the RMS joint errors of each (so that a fast but
-wrong loop would show). Run: ``python benchmarks/bench_single_run.py``.
+wrong loop would show). Run: ``python benchmarks/bench_single_run.py``; with ``--stages``, only
+the CPU time per stage of CTC and BIFTSMC runs (for before/after comparisons of the engine).
 """
 
 from __future__ import annotations
@@ -124,7 +125,24 @@ def best_of(fn, repeat):
     return min(ts), out
 
 
+def per_stage(laws=("ctc", "biftsmc"), repeat: int = 7) -> None:
+    """CPU time per stage of warm 15-s runs (reference cached), the loop's own cost: the
+    figure to compare before and after an engine change (``--stages``)."""
+    stages = 15000 * 6 + 1
+    print(f"load average {os.getloadavg()[0]:.1f}; CPU time per warm 15-s run, reference cached:")
+    for key in laws:
+        sc = smcarm.paper_scenario(1, key)
+        smcarm.simulate(sc)
+        cpu = min(_cpu(lambda sc=sc: smcarm.simulate(sc)) for _ in range(repeat))
+        print(f"  {key:8s} {1e3 * cpu:6.2f} ms  {1e9 * cpu / stages:6.1f} ns/stage", flush=True)
+
+
 def main():
+    import sys
+
+    if "--stages" in sys.argv[1:]:
+        per_stage(repeat=15)
+        return
     smcarm.simulate(SC)  # compile / load from cache
     print("15-s BIFTSMC run, paper case 1, DP5 fixed step 1 ms (solve_ivp: RK45 adaptive)")
     print(f"{'implementation':40s} {'wall [s]':>9s} {'ratio':>8s}   e_1 RMS     e_2 RMS",
