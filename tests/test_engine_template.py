@@ -81,3 +81,55 @@ def test_a_law_numba_cannot_compile_runs_on_the_python_path(capsys):
     smcarm.simulate(dataclasses.replace(sc, law=bad))  # the notice is said once
     assert capsys.readouterr().err == ""
     assert any("Numba could not compile" in why for why in cache._FAILED.values())
+
+
+_SHARED_CASES = [("ctc", {}), ("smc", {}), ("biftsmc", {}), ("pdg", {"kp": 400.0, "kd": 40.0}),
+                 ("ctc+ndob", {"kp": 500.0, "kd": 50.0, "l": 20.0})]
+
+
+@pytest.mark.parametrize("cap", [np.inf, 5.0])
+@pytest.mark.parametrize("key,gains", _SHARED_CASES)
+def test_continuous_and_sampled_modes_give_one_law_evaluation(key, gains, cap):
+    """The continuous loop writes the law's evaluation and the saturation in place (a call per
+    stage costs its arguments' reference counting); the sampled mode calls ``control_torque``.
+    At one state they must give the same torque, bit for bit: the continuous loop's first
+    stage (a run of zero steps) against ``control_torque`` with an ideal actuator whose torque
+    limit is the saturation cap."""
+    from smcarm.deployment import Deployment
+    from smcarm.engine.prepare import prepare
+
+    sc = smcarm.paper_scenario(1, "ctc")
+    if key != "ctc":
+        sc = sc.with_law(key, **gains) if gains else smcarm.paper_scenario(1, key)
+    sc = dataclasses.replace(sc, q0_offset=np.array([0.1, -0.2]), dq0=np.array([0.3, 0.1]))
+    if np.isfinite(cap):
+        sc = sc.with_sim(t_end=0.01, saturate=True)
+        sc = dataclasses.replace(sc, plant=dataclasses.replace(sc.plant, model=dataclasses.replace(
+            sc.plant.model, torque_limit=np.full(2, cap))))
+    else:
+        sc = sc.with_sim(t_end=0.01)
+    p = prepare(sc)
+    n = p.n
+    rec = p.records()
+    plant, ctrl, exo, dep, out = p.loop_args(rec)
+    plant = plant._replace(nsteps=0)           # the first stage only
+    ctrl = ctrl._replace(nom_scale=0.0)        # the nominal model evaluated, as when sampled
+    m = sc.plant.model
+    mod = cache.closed_loop(m.mass_matrix_kernel, m.bias_kernel, sc.law)
+    assert mod.loop(plant, ctrl, exo, dep, out) == -1
+    continuous = rec["tau"][0]
+    assert np.all(np.isfinite(continuous))
+    if np.isfinite(cap):
+        assert np.max(np.abs(continuous)) == cap  # the cap is reached: the clip is tested
+
+    dep_i, dep_f = Deployment(torque_limit=np.full(n, cap)).pack(n, sc.sim.dt)
+    e = p.q0 - p.ref[0, 0, 0]
+    de = p.dq0 - p.ref[0, 0, 1]
+    ddr = p.ref[0, 0, 2].copy()
+    nan = lambda *s: np.full(s, np.nan)  # noqa: E731
+    tau, cmd, lim = nan(n), nan(n), nan(n)
+    w = nan(sc.law.work_size(n))
+    mod.control_torque(True, 0.0, p.q0.copy(), p.dq0.copy(), e, de, ddr, p.z0.copy(),
+                       sc.nominal.params, sc.gains, w, dep_i, dep_f, nan(n, n), nan(n), cmd,
+                       np.zeros(n), tau, lim, sc.law.input_offsets(n), np.zeros(2 * n))
+    np.testing.assert_array_equal(tau, continuous)

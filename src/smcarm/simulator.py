@@ -62,17 +62,8 @@ def run_prepared(p: PreparedRun) -> dict[str, np.ndarray]:
         If the state stops being finite or leaves ``DIVERGENCE_BOUND``.
     """
     sc = p.scenario
-    opt = sc.sim
-    tab = p.tableau
-    n = p.n
-    model, nominal = sc.plant.model, sc.nominal
     rec = p.records()
-    status = run_loop(sc.law, model, p.q0, p.dq0, p.z0, opt.dt, p.nsteps, tab.A, tab.b, tab.c,
-                      p.ref, p.dist, model.params, nominal.params, p.nom_scale, p.fric,
-                      sc.gains, sc.law.work_size(n), sc.law.input_offsets(n), p.hold,
-                      p.dep_i, p.dep_f, p.noise, p.tau_cap, DIVERGENCE_BOUND[0],
-                      DIVERGENCE_BOUND[1], rec["q"], rec["dq"], rec["z"], rec["tau"],
-                      rec["qdd"], rec["fric"], rec["dist"])
+    status = run_loop(sc.law, sc.plant.model, *p.loop_args(rec))
     if status >= 0:
         k = max(status - 1, 0)
         raise SimulationDiverged(p.t[k], rec["q"][k], rec["dq"][k], label=p.label)

@@ -14,7 +14,7 @@ This module imports no entry (simulator, controller, MuJoCo plant): they all imp
 
 from __future__ import annotations
 
-from collections import OrderedDict
+from collections import OrderedDict, namedtuple
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -30,6 +30,15 @@ DIVERGENCE_BOUND = (1e3, 1e5)
 #: Record names of a run, shape ``(N+1, n)`` each, besides ``z`` ``(N+1, nz)`` and ``err``
 #: ``(N+1,)``.
 JOINT_RECORDS = ("q", "dq", "tau", "qdd", "fric", "dist")
+
+
+#: The records :func:`smcarm.engine.template.loop` takes (named tuples: Numba types them by
+#: field, and their order is the loop's unpacking order).
+PlantRecord = namedtuple("PlantRecord", "q0 dq0 h nsteps A b c p_true fric qmax dqmax")
+ControlRecord = namedtuple("ControlRecord", "z0 p_nom nom_scale gains wsize inp hold tau_limit")
+ExogenousRecord = namedtuple("ExogenousRecord", "ref dist")
+DeploymentRecord = namedtuple("DeploymentRecord", "dep_i dep_f noise")
+OutputRecord = namedtuple("OutputRecord", "q dq z tau qdd fric dist err")
 
 
 def time_grid(t_end: float, dt: float) -> np.ndarray:
@@ -211,6 +220,22 @@ class PreparedRun:
     def label(self) -> str:
         """``scenario/law``, for errors."""
         return f"{self.scenario.name}/{self.scenario.law.label}"
+
+    def loop_args(self, rec: dict[str, np.ndarray]) -> tuple:
+        """The five records :func:`smcarm.engine.template.loop` takes, writing into ``rec``
+        (from :meth:`records`)."""
+        sc = self.scenario
+        tab, n = self.tableau, self.n
+        model = sc.plant.model
+        plant = PlantRecord(self.q0, self.dq0, float(sc.sim.dt), self.nsteps, tab.A, tab.b,
+                            tab.c, model.params, self.fric, float(DIVERGENCE_BOUND[0]),
+                            float(DIVERGENCE_BOUND[1]))
+        ctrl = ControlRecord(self.z0, sc.nominal.params, float(self.nom_scale), sc.gains,
+                             int(sc.law.work_size(n)), sc.law.input_offsets(n), int(self.hold),
+                             self.tau_cap)
+        out = OutputRecord(*(rec[k] for k in OutputRecord._fields))
+        return (plant, ctrl, ExogenousRecord(self.ref, self.dist),
+                DeploymentRecord(self.dep_i, self.dep_f, self.noise), out)
 
     def records(self) -> dict[str, np.ndarray]:
         """Fresh NaN-filled records: ``q``, ``dq``, ``tau``, ``qdd``, ``fric``, ``dist``

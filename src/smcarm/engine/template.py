@@ -96,11 +96,22 @@ def control_states(first, P, t, e, de, ddr, dqm, qdd, zs, Mh, hh, gains, w, dep_
 
 
 @jit
-def loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, fric, gains,
-         wsize, inp, hold, dep_i, dep_f, noise, tau_limit, qmax, dqmax, T_q, T_dq, T_z, T_tau,
-         T_qdd, T_fric, T_dist):
-    """Fixed-step closed loop; fills the ``T_*`` records and returns the index of the first
+def loop(plant, ctrl, exo, dep, rec):
+    """Fixed-step closed loop; fills the records ``rec`` and returns the index of the first
     non-finite or out-of-bound step (``-1`` when the run completed).
+
+    The arguments are five records (tuples; :mod:`smcarm.engine.prepare` names their fields):
+
+    * ``plant`` = ``(q0, dq0, h, nsteps, A, b, c, p_true, fric, qmax, dqmax)``: initial state,
+      step, number of steps, Runge–Kutta tableau, plant parameters and friction coefficients,
+      divergence bounds;
+    * ``ctrl`` = ``(z0, p_nom, nom_scale, gains, wsize, inp, hold, tau_limit)``: the law's
+      initial states, nominal parameters (``nom_scale > 0``: exactly that multiple of the
+      plant's), packed gains, work size, input offsets, steps per control period, torque clip;
+    * ``exo`` = ``(ref, dist)``: the reference and the disturbance at every stage;
+    * ``dep`` = ``(dep_i, dep_f, noise)``: the packed deployment and the sensor noise;
+    * ``rec`` = ``(T_q, T_dq, T_z, T_tau, T_qdd, T_fric, T_dist, T_err)``: the outputs, one row
+      per sample (``T_err`` (N+1,): room for a per-step error estimate; not written here).
 
     ``T_fric`` and ``T_dist`` record the friction ``F(q̇)`` and the disturbance ``τ_d`` that
     entered the plant's equation at each sample (stage 0), so that tests can hold them to the
@@ -112,6 +123,11 @@ def loop(q0, dq0, z0, h, nsteps, A, b, c, ref, dist, p_true, p_nom, nom_scale, f
     its states advance by one Euler step of the period. ``tau_limit`` (per joint, ``inf`` =
     none) saturates the continuous controller's torque.
     """
+    q0, dq0, h, nsteps, A, b, c, p_true, fric, qmax, dqmax = plant
+    z0, p_nom, nom_scale, gains, wsize, inp, hold, tau_limit = ctrl
+    ref, dist = exo
+    dep_i, dep_f, noise = dep
+    T_q, T_dq, T_z, T_tau, T_qdd, T_fric, T_dist, T_err = rec
     n = q0.shape[0]
     nz = z0.shape[0]
     S = b.shape[0]
