@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import functools
 import math
+import weakref
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -48,6 +49,10 @@ class SimOptions:
     control_period: float = 0.0
     saturate: bool = False
 
+
+#: Scenarios already checked: id → (weak reference, hold); kept outside the instance so that
+#: ``Scenario(**sc.__dict__)`` still works.
+_CHECKED: dict[int, tuple] = {}
 
 #: Largest run accepted [bytes of its records and exogenous samples]: 4 GiB.
 MAX_RUN_BYTES = 4 << 30
@@ -234,9 +239,9 @@ class Scenario:
         ScenarioError
             Naming the field (``simulation.t_end``, …); the loader adds the file.
         """
-        done = self.__dict__.get("_checked")
-        if done is not None:
-            return done  # a frozen scenario is checked once (loader, prepare, Controller)
+        done = _CHECKED.get(id(self))
+        if done is not None and done[0]() is self:
+            return done[1]  # a frozen scenario is checked once (loader, prepare, Controller)
         steps, hold = check_timing(self.sim)
         if self.deployment.active and hold == 0:
             raise ScenarioError("deployment options need a sampled controller: set "
@@ -247,7 +252,8 @@ class Scenario:
             raise ScenarioError(f"t_end / dt = {many} steps would need {_size(need)} of memory "
                                 f"for the run's records; the limit is {_size(MAX_RUN_BYTES)}: "
                                 "shorten t_end or enlarge dt", field="simulation")
-        object.__setattr__(self, "_checked", hold)
+        _CHECKED[id(self)] = (weakref.ref(self), hold)
+        weakref.finalize(self, _CHECKED.pop, id(self), None)
         return hold
 
     def with_gains(self, **gains) -> Scenario:
