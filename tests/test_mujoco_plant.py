@@ -25,7 +25,7 @@ from smcarm.scenarios.loader import load_scenarios, scenarios_from_dict, shipped
 
 def _short(name: str, key: str, t_end: float = 1.0, **plant):
     sc = next(s for s in load_scenarios(shipped_path(name)) if s.law.key == key)
-    sc = replace(sc.with_sim(t_end=t_end), window=(0.5, t_end))
+    sc = sc.with_sim(t_end=t_end, window=(0.5, t_end) if t_end > 0.5 else None)
     return replace(sc, plant=replace(sc.plant, **plant)) if plant else sc
 
 
