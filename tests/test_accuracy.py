@@ -18,7 +18,7 @@ from smcarm.errors import ScenarioError
 from smcarm.integrators import DP5, step_embedded
 from smcarm.metrics import DEFAULT_STEP_TOL, metric_columns, step_error
 from smcarm.scenarios import scenarios_from_dict, shipped_path
-from smcarm.simulator import _run
+from smcarm.simulator import run_records as _run
 
 STIFF = {"kp": 6600.0 ** 2 / 4, "kd": 6600.0}  # CTC's double pole at -3300 1/s: DP5's edge
 
