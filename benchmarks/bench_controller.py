@@ -100,7 +100,7 @@ def main() -> None:
     cases = [("paper 2R, BIFTSMC", smcarm.paper_scenario(1, "biftsmc"), (5.0, 20.0)),
              ("paper 2R, CTC", smcarm.paper_scenario(1, "ctc"), (5.0, 20.0))]
     try:
-        from smcarm.scenarios import shipped_path
+        from smcarm.scenario import shipped_path
 
         ur5 = {s.law.key: s for s in smcarm.load_scenarios(shipped_path("ur5-circle"))}
         cases += [("UR5, BIFTSMC", ur5["biftsmc"], None), ("UR5, CTC", ur5["ctc"], None)]

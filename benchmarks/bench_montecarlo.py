@@ -1,7 +1,8 @@
 """1000-run Monte Carlo campaign of paper case 2 with BIFTSMC: wall time and per-run cost.
 
 Runs ``paper-case2-montecarlo.toml`` (model-error scale, disturbance amplitudes and initial offset
-drawn at random) with BIFTSMC only through :func:`smcarm.montecarlo.run_campaign`, and compares
+drawn at random) with BIFTSMC only through :func:`smcarm.studies.montecarlo.run_campaign`, and
+compares
 the per-run cost with one warm single run of paper case 2 measured in this process (the figure of
 ``bench_single_run.py``). Three measurements:
 
@@ -23,8 +24,8 @@ import tempfile
 import time
 
 import smcarm
-from smcarm.montecarlo import run_campaign
-from smcarm.scenarios import shipped_path
+from smcarm.scenario import shipped_path
+from smcarm.studies.montecarlo import run_campaign
 
 MC = shipped_path("paper-case2-montecarlo")
 

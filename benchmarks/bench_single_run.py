@@ -28,10 +28,10 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 import smcarm
-from smcarm.integrators import DP5
-from smcarm.models.planar2r import PAPER_2R_PARAMS as P
-from smcarm.simulator import clear_signal_cache
-from smcarm.simulator import run_records as _run
+from smcarm.engine.integrators import DP5
+from smcarm.engine.simulator import clear_signal_cache
+from smcarm.engine.simulator import run_records as _run
+from smcarm.robots.planar2r import PAPER_2R_PARAMS as P
 
 SC = smcarm.paper_scenario(1, "biftsmc")
 G = dict(alpha1=10.0, alpha2=7.0, beta1=5.0, beta2=0.3, kappa=0.8, Lam=7.0, nu=0.1,

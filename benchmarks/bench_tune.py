@@ -1,7 +1,8 @@
 """Time a 200-trial Optuna study of one law on paper case 1 and Optuna's share of it.
 
 For each storage (``memory``, the default ``sqlite`` file, Optuna's ``journal`` file) it runs
-``smcarm.tuning.tune`` with the same seed and budget and prints: wall time of the study, time
+``smcarm.studies.tuning.tune`` with the same seed and budget and prints: wall time of the study,
+time
 spent simulating (prefix and full runs, timed inside the objective), Optuna's overhead per trial
 (wall minus simulation, per trial) as a share of a trial, and a single warm ``smcarm.simulate``
 of the same scenario beside it. It also prints what prefix pruning saved, measured per stopped
@@ -19,7 +20,7 @@ import time
 from pathlib import Path
 
 import smcarm
-from smcarm.tuning import tune
+from smcarm.studies.tuning import tune
 
 BUDGET = {"tau_max": 100.0, "tv_tau": 1000.0}
 

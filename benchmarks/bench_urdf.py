@@ -30,11 +30,11 @@ import numpy as np
 from numba import njit
 
 import smcarm
-from smcarm.integrators import DP5
-from smcarm.models import rbd
-from smcarm.models.urdf import info, pinocchio_dynamics
-from smcarm.scenarios import load_scenarios, shipped_path
-from smcarm.simulator import exogenous_signals, time_grid
+from smcarm.engine.integrators import DP5
+from smcarm.engine.simulator import exogenous_signals, time_grid
+from smcarm.robots import rbd
+from smcarm.robots.urdf import info, pinocchio_dynamics
+from smcarm.scenario import load_scenarios, shipped_path
 
 TARGETS = {"ur5-circle": 0.2, "panda-joint-sine": 0.3}
 COMPILE_TARGET, LOAD_TARGET = 10.0, 0.2
@@ -86,7 +86,7 @@ def pinocchio_floor(sc, q, dq, stages):
 
 _CHILD = """
 import sys, time
-from smcarm.scenarios import load_scenarios, shipped_path
+from smcarm.scenario import load_scenarios, shipped_path
 import smcarm
 sc = [s for s in load_scenarios(shipped_path(sys.argv[1])) if s.law.key == sys.argv[2]][0]
 sc = sc.with_sim(t_end=0.01)

@@ -27,9 +27,9 @@ import time
 import numpy as np
 
 import smcarm
+from smcarm.analysis.metrics import DEFAULT_STEP_TOL, window_mask
 from smcarm.errors import SimulationDiverged
-from smcarm.metrics import DEFAULT_STEP_TOL, window_mask
-from smcarm.scenarios import load_scenarios, shipped_names
+from smcarm.scenario import load_scenarios, shipped_names
 
 #: A metric whose dt/2 / dt ratio leaves [1 - BAND, 1 + BAND] is step-dependent.
 BAND = 0.01

@@ -16,7 +16,7 @@ import time
 import numpy as np
 
 import smcarm
-from smcarm.study import REALISTIC_DEPLOYMENT, REALISTIC_SIM, realistic_scenario
+from smcarm.studies.compare import REALISTIC_DEPLOYMENT, REALISTIC_SIM, realistic_scenario
 
 LAWS = ("ctc", "smc", "nftsmc", "biftsmc")
 
@@ -128,7 +128,7 @@ def extended():
           "study.EXTENDED_RULE); last n states at 15 s for the adaptive laws")
     print("| case | law | e_1 | e_2 | tau_max | tv_tau | last states |")
     print("|---|---|---|---|---|---|---|")
-    from smcarm.study import extended_scenarios
+    from smcarm.studies.compare import extended_scenarios
 
     for case in (1, 2):
         for sc in extended_scenarios(smcarm.paper_scenarios(case)):

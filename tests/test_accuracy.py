@@ -14,11 +14,11 @@ import numpy as np
 import pytest
 
 import smcarm
+from smcarm.analysis.metrics import DEFAULT_STEP_TOL, metric_columns, step_error
+from smcarm.engine.integrators import DP5, step_embedded
+from smcarm.engine.simulator import run_records as _run
 from smcarm.errors import ScenarioError
-from smcarm.integrators import DP5, step_embedded
-from smcarm.metrics import DEFAULT_STEP_TOL, metric_columns, step_error
-from smcarm.scenarios import scenarios_from_dict, shipped_path
-from smcarm.simulator import run_records as _run
+from smcarm.scenario import scenarios_from_dict, shipped_path
 
 STIFF = {"kp": 6600.0 ** 2 / 4, "kd": 6600.0}  # CTC's double pole at -3300 1/s: DP5's edge
 
@@ -177,7 +177,7 @@ def test_step_tol_is_read_and_used():
 
 def test_step_tol_survives_the_written_scenario():
     """A scenario written back (scenario.toml of a run folder) keeps its step_tol."""
-    from smcarm.scenarios.writer import scenario_toml
+    from smcarm.scenario.writer import scenario_toml
 
     (sc,) = scenarios_from_dict(_case1_doc(step_tol=3e-5), "<t>")
     (back,) = scenarios_from_dict(tomllib.loads(scenario_toml([sc])), "<t>")

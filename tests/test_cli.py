@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from smcarm.cli import EXIT_DIVERGED, EXIT_USAGE, main
-from smcarm.scenarios import shipped_path
+from smcarm.scenario import shipped_path
 
 HEADER = ["controller", "status", "status_detail", "e_x", "e_y", "e_1", "e_2", "ev_1", "ev_2",
           "tau_max", "tv_tau", "tau_over", "dq_over", "step_err"]
@@ -206,8 +206,9 @@ def test_reproduce_writes_both_tables_figures_and_report(tmp_path):
     assert all(f"({f})" in report for f in figs)
     for f in ("run.json", "scenario_case1.toml", "scenario_case2.toml", "manifest.json"):
         assert (out / f).is_file(), f
+    from smcarm.scenario.writer import scenario_toml
+
     import smcarm
-    from smcarm.scenarios.writer import scenario_toml
 
     assert (out / "scenario_case2.toml").read_text() == scenario_toml(smcarm.paper_scenarios(2))
     saved = sorted(p.name for p in (out / "timeseries").iterdir())
@@ -293,7 +294,7 @@ def test_format_and_dpi_options(tmp_path, capsys):
 def test_unwritable_scenario_toml_warns_and_runs(tmp_path, capsys, monkeypatch):
     """A setting the TOML writer cannot express costs the scenario.toml, not the run."""
     from smcarm.errors import SmcarmError
-    from smcarm.scenarios import writer
+    from smcarm.scenario import writer
 
     def cannot(*a, **k):
         raise SmcarmError("cannot write robot 'odd' as TOML")
@@ -519,7 +520,7 @@ def test_version_and_help_texts(capsys):
 
 
 def test_controllers_lists_meaning_unit_and_range(capsys):
-    from smcarm.controllers import REGISTRY
+    from smcarm.laws import REGISTRY
 
     assert main(["controllers"]) == 0
     out = capsys.readouterr().out
@@ -559,7 +560,7 @@ def test_library_warnings_do_not_join_the_error_line(capsys, monkeypatch):
 
 def test_scheduler_is_reached_before_the_campaign_folder(tmp_path, capsys, monkeypatch):
     pytest.importorskip("distributed")
-    import smcarm.montecarlo as mc
+    import smcarm.studies.montecarlo as mc
     from smcarm.errors import SmcarmError
 
     with pytest.raises(SmcarmError, match="cannot connect"):
@@ -650,7 +651,7 @@ def test_forced_run_does_not_write_through_a_linked_subfolder(tmp_path, capsys):
 
 _HOLD = """
 import sys
-from smcarm.outputs import lock_folder
+from smcarm.outputs.folders import lock_folder
 with lock_folder(sys.argv[1]):
     print("locked", flush=True)
     sys.stdin.readline()

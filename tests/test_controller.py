@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 import smcarm
-from smcarm.deployment import measure
-from smcarm.integrators import TABLEAUX
+from smcarm.engine.deployment import measure
+from smcarm.engine.integrators import TABLEAUX
+from smcarm.engine.simulator import exogenous_signals, time_grid
 from smcarm.linalg import lu_solve
-from smcarm.plant import friction_kernel
-from smcarm.simulator import exogenous_signals, time_grid
+from smcarm.plant.terms import friction_kernel
 
 LAWS = ["ctc", "smc", "nftsmc", "biftsmc"]
 REALISTIC = dict(delay_samples=1, noise_q=1e-5, noise_dq=1e-3, counts_per_rev=2 ** 17,
@@ -94,7 +94,7 @@ def test_update_reproduces_the_sampled_simulator_realistic(key):
 @pytest.mark.parametrize("key", ["ctc", "biftsmc"])
 def test_update_reproduces_the_sampled_simulator_on_ur5(key):
     pytest.importorskip("pinocchio")
-    from smcarm.scenarios import shipped_path
+    from smcarm.scenario import shipped_path
 
     sc = [s for s in smcarm.load_scenarios(shipped_path("ur5-circle")) if s.law.key == key][0]
     sc = sc.with_sim(t_end=0.05, control_period=1e-3).with_deployment(

@@ -15,7 +15,7 @@ import pytest
 
 import smcarm
 from smcarm.engine import cache
-from smcarm.references import JointSine, LimitChecked, Quintic
+from smcarm.scenario.references import JointSine, LimitChecked, Quintic
 
 P = 1e-3
 ARRAYS = ("q", "dq", "q_ref", "dq_ref", "qdd_ref", "qdd")
@@ -118,7 +118,7 @@ def test_time_must_advance_by_one_period_within_the_jitter_tolerance():
 def test_a_short_vector_on_ur5_is_refused_instead_of_hanging():
     """The compiled RNEA's parent walk never ends on a 3-vector for a 6-joint arm."""
     pytest.importorskip("pinocchio")
-    from smcarm.scenarios import shipped_path
+    from smcarm.scenario import shipped_path
 
     sc = [s for s in smcarm.load_scenarios(shipped_path("ur5-circle")) if s.law.key == "ctc"][0]
     ctrl = smcarm.Controller.from_scenario(sc.with_sim(t_end=0.05, control_period=P))
@@ -216,7 +216,7 @@ def test_sample_into_of_the_closed_forms():
 
 def test_limit_checked_sample_into_equals_sample_and_refuses_as_it():
     pytest.importorskip("pinocchio")
-    from smcarm.scenarios import shipped_path
+    from smcarm.scenario import shipped_path
 
     sc = smcarm.load_scenarios(shipped_path("panda-joint-sine"))[0]
     ref = sc.reference
@@ -259,7 +259,7 @@ _NRT_SCRIPT = textwrap.dedent("""
     import numpy as np
     from numba.core.runtime import rtsys
     import smcarm
-    from smcarm.controllers import get_law
+    from smcarm.laws import get_law
 
     laws = json.loads(sys.argv[1])
     sc = smcarm.paper_scenario(1, "ctc").with_sim(control_period=1e-3)
@@ -295,8 +295,8 @@ def test_update_allocates_only_the_wrapping_of_its_array_arguments():
     one), with the reference passed and with the controller's own reference (sampled in Python
     into its buffers). ``SMCARM_TEST_ALL_OBSERVED=1`` adds every law with each observer (27
     compiles of the update: minutes from a cold cache)."""
-    from smcarm.controllers import REGISTRY
-    from smcarm.controllers.observers import OBSERVERS
+    from smcarm.laws import REGISTRY
+    from smcarm.laws.observers import OBSERVERS
 
     base = sorted(k for k in REGISTRY if "+" not in k and REGISTRY[k].origin == "smcarm")
     assert len(base) == 9 and set(OBSERVERS) == {"ndob", "eso"}

@@ -10,8 +10,8 @@ import pytest
 from numba import njit
 
 import smcarm
-from smcarm.controllers import ctc
 from smcarm.engine import cache as _loopcache
+from smcarm.laws import ctc
 
 
 @pytest.fixture
@@ -34,7 +34,7 @@ def test_generated_module_is_written_and_gives_the_generic_result(fresh_cache):
     res = smcarm.simulate(sc)
     files = sorted(p.name for p in fresh_cache.glob("smcarm_loop_*.py"))
     assert len(files) == 1
-    assert "from smcarm.controllers.ctc import torque as torque_k" in \
+    assert "from smcarm.laws.ctc import torque as torque_k" in \
         (fresh_cache / files[0]).read_text()
     # same kernels -> the same compiled function, no second file
     m = sc.plant.model
@@ -76,18 +76,18 @@ def test_cache_dir_that_is_a_file_falls_back(fresh_cache):
 def test_key_covers_the_code_the_loop_contains_and_nothing_else():
     """The digest reads the loop's module, the kernels' modules and the compiled helpers they
     call; code outside the loop (plots, reports, CLI) does not invalidate compiled loops."""
-    from smcarm.controllers import biftsmc
     from smcarm.engine import template
+    from smcarm.laws import biftsmc
 
     files = {p.name for p in _loopcache.dependency_files(
         [template.loop, biftsmc.torque, biftsmc.zdot])}
     assert {"template.py", "biftsmc.py", "base.py", "deployment.py", "linalg.py",
-            "plant.py"} <= files
-    assert not files & {"plots.py", "report.py", "cli.py", "study.py", "metrics.py"}
+            "terms.py"} <= files
+    assert not files & {"figures.py", "report.py", "cli.py", "compare.py", "metrics.py"}
 
 
 _LAW_SRC = """
-from smcarm.controllers.base import ControlLaw, Param, gain_rows, kernel, no_states
+from smcarm.laws.base import ControlLaw, Param, gain_rows, kernel, no_states
 PARAMS = (Param("k", "a torque [N m]"),)
 (K,) = gain_rows(PARAMS)
 
@@ -175,7 +175,7 @@ def test_an_edit_to_biftsmc_changes_the_abiftsmc_loop_key(monkeypatch):
     """ABIFTSMC calls ``biftsmc.torque`` through its module: biftsmc.py's text is in the key."""
     from pathlib import Path
 
-    from smcarm.controllers import abiftsmc, biftsmc
+    from smcarm.laws import abiftsmc, biftsmc
 
     law = abiftsmc.LAW
     target = Path(biftsmc.__file__).resolve()

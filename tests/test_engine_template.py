@@ -95,7 +95,7 @@ def test_continuous_and_sampled_modes_give_one_law_evaluation(key, gains, cap):
     At one state they must give the same torque, bit for bit: the continuous loop's first
     stage (a run of zero steps) against ``control_torque`` with an ideal actuator whose torque
     limit is the saturation cap."""
-    from smcarm.deployment import Deployment
+    from smcarm.engine.deployment import Deployment
     from smcarm.engine.prepare import prepare
 
     sc = smcarm.paper_scenario(1, "ctc")

@@ -2,8 +2,8 @@
 
 The entries: :func:`smcarm.simulate` (the smcarm plant), the MuJoCo plant, a
 :class:`smcarm.Controller` stepped by a Python loop written here, a Monte Carlo worker
-(:func:`smcarm.montecarlo.run_chunk`) and a tuning trial's objective
-(:meth:`smcarm.tuning.Problem.evaluate`). The features: saturation, lost thresholds, a
+(:func:`smcarm.studies.montecarlo.run_chunk`) and a tuning trial's objective
+(:meth:`smcarm.studies.tuning.Problem.evaluate`). The features: saturation, lost thresholds, a
 joint-space reference, a task-space reference, a disturbance observer, deployment conditions and
 model error. Each entry must agree with ``simulate`` on the status, the limit columns and the
 metrics: to 1e-12 (the Monte Carlo rows: to the ten digits they are written with), MuJoCo to the
@@ -24,10 +24,10 @@ import numpy as np
 import pytest
 
 import smcarm
-from smcarm.deployment import measure
+from smcarm.engine.deployment import measure
 from smcarm.linalg import lu_solve
-from smcarm.plant import friction_kernel
-from smcarm.scenarios import scenarios_from_dict, shipped_path
+from smcarm.plant.terms import friction_kernel
+from smcarm.scenario import scenarios_from_dict, shipped_path
 
 pytest.importorskip("pinocchio")
 
@@ -155,7 +155,8 @@ def via_controller(doc):
 
 def via_montecarlo(doc):
     """One Monte Carlo row (run 0), its drawn quantity held at the file's value."""
-    from smcarm.montecarlo import BASE_COLUMNS, draw, parse_random, run_chunk
+    from smcarm.scenario.random import draw, parse_random
+    from smcarm.studies.montecarlo import BASE_COLUMNS, run_chunk
 
     d = copy.deepcopy(doc)
     d["random"] = {"initial.q_offset": {"dist": "uniform", "low": 0.0, "high": 0.0}}
@@ -168,8 +169,8 @@ def via_montecarlo(doc):
 
 def via_tuning(doc, tmp_path):
     """A tuning trial at the file's own gains: its outcome and metrics."""
-    from smcarm.scenarios.writer import dumps
-    from smcarm.tuning import Problem
+    from smcarm.scenario.writer import dumps
+    from smcarm.studies.tuning import Problem
 
     path = tmp_path / "entry.toml"
     path.write_text(dumps(doc), encoding="utf-8")
@@ -200,8 +201,8 @@ def test_every_entry_agrees(entry, feature, tmp_path):
     want = reference(feature)
     wm = want.metrics()
     if entry == "montecarlo":
-        from smcarm.metrics import metric_columns
-        from smcarm.montecarlo import _cell
+        from smcarm.analysis.metrics import metric_columns
+        from smcarm.studies.montecarlo import _cell
 
         got = via_montecarlo(doc)
         if feature == "deployment":  # a campaign seeds each run's sensor noise
@@ -219,6 +220,12 @@ def test_every_entry_agrees(entry, feature, tmp_path):
         return
     got = {"simulate": via_simulate, "mujoco": via_mujoco, "controller": via_controller}[
         entry](doc)
+    if entry != "simulate":
+        # the step-error estimate comes from smcarm's own integrator: a plant stepped by MuJoCo
+        # or by the user's loop has none (docs/numerics.md), the rest must agree
+        gm = got.metrics()
+        assert math.isnan(gm.pop("step_err")) and not math.isnan(wm.pop("step_err"))
+        got.metrics = lambda gm=gm: gm
     assert got.status == want.status
     np.testing.assert_array_equal(got.torque_limit, want.torque_limit)
     if entry == "mujoco":

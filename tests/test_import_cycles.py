@@ -75,7 +75,7 @@ def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
 def test_the_walk_sees_imports_inside_functions():
     g = import_graph()
     # simulator imports the MuJoCo plant only inside simulate()
-    assert "smcarm.mujoco_plant" in g["smcarm.simulator"]
+    assert "smcarm.plant.mujoco" in g["smcarm.engine.simulator"]
     assert "smcarm.engine.prepare" in g["smcarm.controller"]
 
 

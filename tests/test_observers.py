@@ -7,12 +7,12 @@ import math
 
 import numpy as np
 import pytest
+from smcarm.scenario.loader import load_scenarios, shipped_names, shipped_path
 
 import smcarm
-from smcarm.controllers import OBSERVERS, get_law, with_observer
-from smcarm.controllers import observers as obs_mod
 from smcarm.errors import ScenarioError
-from smcarm.scenarios.loader import load_scenarios, shipped_names, shipped_path
+from smcarm.laws import OBSERVERS, get_law, with_observer
+from smcarm.laws import observers as obs_mod
 
 N = 2
 
@@ -167,7 +167,7 @@ def test_observer_gain_to_zero_is_base_law(kind, name):
 def test_a_base_law_with_declared_inputs_keeps_them():
     """PD+G reads the engine-written Ĝ from its work buffer: composed with an observer (gain
     → 0) it still does, so it equals PD+G (a misplaced input block would not)."""
-    from smcarm.controllers import get_law
+    from smcarm.laws import get_law
 
     law = get_law("pdg")
     g = {"kp": 400.0, "kd": 40.0}
@@ -196,7 +196,7 @@ def test_composed_kernels_live_in_a_generated_importable_module():
     mod, name = importable(law.torque)
     assert mod.startswith("smcarm_obs_") and name == "torque"
     text = (cache_dir() / f"{mod}.py").read_text()
-    assert "from smcarm.controllers.nftsmc import torque as base_torque" in text
+    assert "from smcarm.laws.nftsmc import torque as base_torque" in text
 
 
 def _with_option(tmp_path, body):
@@ -241,7 +241,7 @@ def test_runs_on_every_shipped_scenario(name):
 
 
 def test_sampled_realistic_deployment():
-    from smcarm.study import realistic_scenario as realistic
+    from smcarm.studies.compare import realistic_scenario as realistic
 
     sc = realistic(smcarm.paper_scenario(2, "biftsmc").with_sim(t_end=1.0))
     base = smcarm.simulate(sc)
@@ -256,7 +256,7 @@ def test_sampled_realistic_deployment():
 
 
 def test_two_worker_monte_carlo(tmp_path):
-    from smcarm.montecarlo import run_campaign
+    from smcarm.studies.montecarlo import run_campaign
 
     text = shipped_path("paper-case2-montecarlo").read_text().replace(
         "t_end = 15.0", "t_end = 0.5").replace("window = [1.0, 15.0]", "window = [0.1, 0.5]")

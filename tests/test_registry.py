@@ -12,9 +12,9 @@ from pathlib import Path
 import pytest
 
 import smcarm
-from smcarm.controllers import get_law, register_law, smc
-from smcarm.controllers.base import ControlLaw, Param, gain_rows, no_states
 from smcarm.errors import ScenarioError
+from smcarm.laws import get_law, register_law, smc
+from smcarm.laws.base import ControlLaw, Param, gain_rows, no_states
 
 ROOT = Path(__file__).resolve().parents[1]
 BUILTIN_MODULES = ["ctc", "smc", "nftsmc", "biftsmc", "asmc", "abiftsmc", "pid", "stsmc",
@@ -24,7 +24,7 @@ BUILTIN_MODULES = ["ctc", "smc", "nftsmc", "biftsmc", "asmc", "abiftsmc", "pid",
 @pytest.mark.parametrize("mod", BUILTIN_MODULES)
 def test_law_modules_read_gains_and_states_by_name(mod):
     """No raw row index in a law module; every named row constant is its declared row."""
-    m = importlib.import_module(f"smcarm.controllers.{mod}")
+    m = importlib.import_module(f"smcarm.laws.{mod}")
     src = Path(m.__file__).read_text(encoding="utf-8")
     assert not re.search(r"\b[gzw]\[\s*\d", src), "raw index into g, z or w"
     assert not re.search(r"\b[zw]\[\s*\d*\s*\*?\s*n\s*\+", src), "raw block offset into z or w"
@@ -40,12 +40,12 @@ def test_gain_rows_rejects_a_mismatched_unpacking():
 
 def _toy(key="toylaw"):
     params = (Param("k", "gain"),)
-    return ControlLaw(key, "TOY", params, (), smcarm.controllers.registry.ctc.torque, no_states)
+    return ControlLaw(key, "TOY", params, (), smcarm.laws.registry.ctc.torque, no_states)
 
 
 def test_register_law_makes_a_law_visible_by_name_and_keeps_builtins():
     law = register_law(_toy())
-    assert get_law("TOYLAW") is law and law.origin == "smcarm.controllers.ctc"
+    assert get_law("TOYLAW") is law and law.origin == "smcarm.laws.ctc"
     with pytest.raises(ValueError, match="clashes"):
         register_law(ControlLaw("ctc", "X", (), (), smc.torque, no_states))
     assert get_law("ctc").origin == "smcarm"
@@ -74,7 +74,7 @@ def _run(args, site, tmp_path, timeout=600):
 def test_a_broken_plugin_is_reported_not_fatal(tmp_path):
     site = tmp_path / "site"
     _fake_dist(site, "broken_plugin", "nolaw = no_such_module_xyz:LAW")
-    p = _run(["-c", "import smcarm; from smcarm.controllers import REGISTRY, get_law\n"
+    p = _run(["-c", "import smcarm; from smcarm.laws import REGISTRY, get_law\n"
               "print(sorted(REGISTRY)); print(REGISTRY.failures['nolaw'])\n"
               "get_law('nolaw')"], site, tmp_path)
     assert "'biftsmc'" in p.stdout and "broken_plugin" in p.stdout

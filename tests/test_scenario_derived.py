@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 import smcarm
-from smcarm import scenario as scenario_mod
 from smcarm.errors import ScenarioError
+from smcarm.scenario import core as scenario_mod
 
 
 def test_with_law_packs_and_validates_the_gains():

@@ -10,7 +10,7 @@ import pytest
 
 import smcarm
 from smcarm.cli import main
-from smcarm.scenarios import load_scenarios, shipped_path
+from smcarm.scenario import load_scenarios, shipped_path
 
 pin = pytest.importorskip("pinocchio")
 
@@ -41,7 +41,7 @@ def _short(name, t_end=2.5):
 def test_shipped_robot_scenarios_write_metrics_and_figures(tmp_path, name, n, task):
     import dataclasses
 
-    from smcarm.study import run_file
+    from smcarm.studies.compare import run_file
 
     scs = [dataclasses.replace(sc, window=(1.5, 2.5)) for sc in _short(name)]
     comp = run_file(scs, tmp_path, progress=False)
@@ -108,7 +108,7 @@ def _on_python_path(sc):
     """The same scenario with Pinocchio's kernels for plant and nominal (Python-path loop)."""
     import dataclasses
 
-    from smcarm.models.urdf import pinocchio_dynamics
+    from smcarm.robots.urdf import pinocchio_dynamics
 
     plant = dataclasses.replace(sc.plant, model=pinocchio_dynamics(sc.plant.model))
     return dataclasses.replace(sc, plant=plant, nominal=pinocchio_dynamics(sc.nominal))
@@ -170,7 +170,7 @@ def test_cli_robots_show(capsys, tmp_path):
     assert "j2s6s200_joint_1             continuous" in out
     assert "j2s6s200_joint_2             revolute      0.8203     5.463    0.6283        80" in out
     assert "frames (26):" in out and "j2s6s200_end_effector" in out
-    urdf = str(smcarm.models.urdf.shipped_urdf("planar2r.urdf"))
+    urdf = str(smcarm.robots.urdf.shipped_urdf("planar2r.urdf"))
     assert main(["robots", "--show", urdf]) == 0
     assert "revolute" in capsys.readouterr().out
     assert main(["robots", "--show", "kuka"]) == 2
@@ -201,37 +201,37 @@ def test_missing_user_urdf_is_an_error_not_the_shipped_file(tmp_path, capsys):
         load_scenarios(_scenario_with_urdf(tmp_path, "smcarm:nope.urdf"))
     # the user's own file of that name, beside the scenario, is the one used
     own = (tmp_path / "planar2r.urdf")
-    own.write_text(smcarm.models.urdf.shipped_urdf("planar2r.urdf").read_text().replace(
+    own.write_text(smcarm.robots.urdf.shipped_urdf("planar2r.urdf").read_text().replace(
         '<mass value="7.401"/>', '<mass value="9.0"/>'))
     sc = load_scenarios(_scenario_with_urdf(tmp_path, "planar2r.urdf"))[0]
-    m2 = smcarm.models.urdf.info(sc.plant.model).backend.model.inertias[2].mass
+    m2 = smcarm.robots.urdf.info(sc.plant.model).backend.model.inertias[2].mass
     assert m2 == pytest.approx(9.0)
 
 
 def test_resolved_scenario_names_the_shipped_urdf_portably(tmp_path):
-    from smcarm.scenarios.writer import scenario_toml
+    from smcarm.scenario.writer import scenario_toml
 
     sc = load_scenarios(shipped_path("paper-case1-urdf"))[0]
     assert 'urdf = "smcarm:planar2r.urdf"' in scenario_toml([sc])
 
 
 @pytest.mark.parametrize("edit, words", [
-    (('izz="0.0780917067"', 'izz="-0.25"'), "link 'link2': inertia is not positive definite"),
+    (('izz="0.0780917067"', 'izz="-0.25"'), "link 'link2': inertia is not positive semidefinite"),
     (('<mass value="7.401"/>', '<mass value="-7.401"/>'), "link 'link2': mass -7.401 kg"),
     (('ixx="0.0780917067" ixy="0"', 'ixx="0.0780917067" ixy="0.5"'),
-     "link 'link2': inertia is not positive definite"),
+     "link 'link2': inertia is not positive semidefinite"),
 ])
 def test_unphysical_inertia_is_one_line_exit_2(tmp_path, capsys, edit, words):
     """A link with an indefinite inertia or a negative mass makes M(q) indefinite: refused
     with one line naming the link (the old loader ran it and every law reported ok)."""
     bad = tmp_path / "bad.urdf"
-    bad.write_text(smcarm.models.urdf.shipped_urdf("planar2r.urdf").read_text().replace(*edit))
+    bad.write_text(smcarm.robots.urdf.shipped_urdf("planar2r.urdf").read_text().replace(*edit))
     p = _scenario_with_urdf(tmp_path, str(bad))
     assert main(["run", str(p), "--out", str(tmp_path / "o"), "--quiet"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and words in err[0] and "bad.urdf" in err[0], err
     with pytest.raises(smcarm.ScenarioError, match=words):
-        smcarm.models.urdf.urdf_model(bad)
+        smcarm.robots.urdf.urdf_model(bad)
 
 
 def test_triangle_inequality_is_a_warning_with_an_independent_check(tmp_path):
@@ -239,17 +239,17 @@ def test_triangle_inequality_is_a_warning_with_an_independent_check(tmp_path):
     check agrees with a direct computation of the moments (here a diagonal tensor)."""
     from smcarm.errors import PhysicsWarning
 
-    text = smcarm.models.urdf.shipped_urdf("planar2r.urdf").read_text().replace(
+    text = smcarm.robots.urdf.shipped_urdf("planar2r.urdf").read_text().replace(
         'ixx="0.0780917067" ixy="0" ixz="0" iyy="0.0780917067" iyz="0" izz="0.0780917067"',
         'ixx="0.01" ixy="0" ixz="0" iyy="0.02" iyz="0" izz="0.0780917067"')
     bad = tmp_path / "tri.urdf"
     bad.write_text(text)
     assert 0.01 + 0.02 < 0.0780917067  # the moments, read off the diagonal
     with pytest.warns(PhysicsWarning, match="link 'link2'.*triangle inequality"):
-        smcarm.models.urdf.urdf_model(bad)
+        smcarm.robots.urdf.urdf_model(bad)
     import warnings
 
     with warnings.catch_warnings():
         warnings.simplefilter("error")   # the shipped arm and the built-in arms are consistent
         for name in ("planar2r-urdf", "ur5", "panda", "kinova"):
-            smcarm.models.urdf.urdf_model(name=name)
+            smcarm.robots.urdf.urdf_model(name=name)

@@ -8,19 +8,19 @@ The public API a notebook needs::
     smcarm.rms_errors(res, t0=1.0, t1=15.0)
 """
 
-from ._version import __version__ as __version__
-from .controller import Controller, ControllerState
-from .controllers import REGISTRY as CONTROLLERS
-from .controllers import register_law
-from .errors import ScenarioError, SimulationDiverged, SmcarmError
-from .metrics import metrics, rms_errors
-from .result import Result, load_result
-from .scenario import Scenario, SimOptions
-from .scenarios import load_scenarios, paper_scenario, paper_scenarios, scenarios_from_dict
-from .simulator import simulate
+from smcarm._version import __version__ as __version__
+from smcarm.analysis.metrics import metrics, rms_errors
+from smcarm.analysis.result import Result, load_result
+from smcarm.controller import Controller, ControllerState
+from smcarm.engine.simulator import simulate
+from smcarm.errors import ScenarioError, SimulationDiverged, SmcarmError
+from smcarm.laws import REGISTRY as LAWS
+from smcarm.laws import register_law
+from smcarm.scenario import load_scenarios, paper_scenario, paper_scenarios, scenarios_from_dict
+from smcarm.scenario.core import Scenario, SimOptions
 
 __all__ = [
-    "CONTROLLERS", "Controller", "ControllerState", "Result", "Scenario", "ScenarioError",
+    "LAWS", "Controller", "ControllerState", "Result", "Scenario", "ScenarioError",
     "SimOptions", "SimulationDiverged", "SmcarmError", "load_result", "load_scenarios",
     "metrics", "paper_scenario", "paper_scenarios", "register_law", "rms_errors",
     "scenarios_from_dict", "simulate",

@@ -11,7 +11,7 @@ import os
 import stat
 from pathlib import Path
 
-from .errors import SmcarmError
+from smcarm.errors import SmcarmError
 
 
 def _size(n: int) -> str:
@@ -46,7 +46,7 @@ def read_regular(path: Path | str, max_bytes: int, what: str,
     label = str(path) if label is None else label
 
     def fail(msg: str):
-        from .errors import ScenarioError
+        from smcarm.errors import ScenarioError
 
         if issubclass(error, ScenarioError):
             return error(msg, label)

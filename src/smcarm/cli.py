@@ -16,7 +16,7 @@ import re
 import sys
 import warnings
 
-from .errors import ScenarioError, SmcarmError, WorkerDied, suggest
+from smcarm.errors import ScenarioError, SmcarmError, WorkerDied, suggest
 
 EXIT_USAGE = 2
 EXIT_DIVERGED = 3
@@ -60,7 +60,7 @@ _SCHEMES = ("tcp", "tls", "ws", "wss", "inproc", "ucx")
 
 
 def _parser() -> argparse.ArgumentParser:
-    from . import __version__
+    from smcarm import __version__
 
     p = _Parser(prog="smcarm", description="Sliding-mode control of robot arms: reproduce the "
                 "BIFTSMC paper, run scenario files.")
@@ -135,7 +135,7 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _tune_parsers(sub) -> None:
-    """``smcarm tune`` and ``smcarm compare --tuned`` (smcarm.tuning; docs/tuning.md)."""
+    """``smcarm tune`` and ``smcarm compare --tuned`` (smcarm.studies.tuning; docs/tuning.md)."""
     for name in ("tune", "compare"):
         helptext = ("tune one law's gains with Optuna under a torque and chattering budget"
                     if name == "tune" else "tune every law of a scenario with the same budget "
@@ -170,7 +170,7 @@ def _tune_parsers(sub) -> None:
 
 
 def _tune_command(args) -> int:
-    from .tuning import NoFeasibleTrial, compare_tuned, tune
+    from smcarm.studies.tuning import NoFeasibleTrial, compare_tuned, tune
 
     common = dict(seed=args.seed, out=args.out, workers=args.workers, resume=args.resume,
                   force=args.force,
@@ -250,7 +250,7 @@ def _check_args(args) -> None:
 
 def _cache_command(clear: bool) -> int:
     """``smcarm cache [--clear]``."""
-    from .engine.cache import cache_dir, cache_entries, clear_cache
+    from smcarm.engine.cache import cache_dir, cache_entries, clear_cache
 
     d = cache_dir()
     if clear:
@@ -328,7 +328,7 @@ def _report_diverged(comps) -> int:
 
 def _figures(args) -> dict:
     """``formats``, ``dpi`` and ``command`` keyword arguments of the writing functions."""
-    from .outputs import parse_formats
+    from smcarm.outputs.folders import parse_formats
 
     if not 10 <= args.dpi <= 2400:
         raise SmcarmError(f"--dpi: expected 10 to 2400, got {args.dpi}")
@@ -349,12 +349,12 @@ _WRITES = {
 
 
 def _dispatch(args) -> int:
-    from .outputs import MANIFEST, check_input_kept, writing
+    from smcarm.outputs.folders import MANIFEST, check_input_kept, writing
 
     _check_args(args)
     inputs = []
     if getattr(args, "scenario", None) and getattr(args, "out", None):
-        from .scenarios import resolve_path
+        from smcarm.scenario import resolve_path
 
         try:
             inputs = [resolve_path(args.scenario)]
@@ -367,7 +367,7 @@ def _dispatch(args) -> int:
 
 def _dispatch_command(args) -> int:
     if args.command == "reproduce" and (args.realistic or args.extended):
-        from .study import reproduce_realistic
+        from smcarm.studies.compare import reproduce_realistic
 
         comps = reproduce_realistic(args.out, force=args.force, progress=not args.quiet,
                                     extended=args.extended, **_figures(args))
@@ -375,15 +375,15 @@ def _dispatch_command(args) -> int:
               "table5_ideal.csv, report.md and 16 figures")
         return _report_diverged([*comps["ideal"].values(), *comps["realistic"].values()])
     if args.command == "montecarlo":
-        from .montecarlo import run_campaign
-        from .scenarios import resolve_path
+        from smcarm.scenario import resolve_path
+        from smcarm.studies.montecarlo import run_campaign
 
         ctrl = _keys(args.controllers)
         res = run_campaign(resolve_path(args.scenario), args.out, args.runs, seed=args.seed,
                            workers=args.workers, resume=args.resume, scheduler=args.scheduler,
                            controllers=ctrl, progress=not args.quiet, chunk=args.chunk,
                            **_figures(args))
-        from .montecarlo import SUCCESS_MEANING
+        from smcarm.studies.montecarlo import SUCCESS_MEANING
 
         for s in res["summary"]:
             print(f"{s['controller']:8s} success {float(s['success_rate'] or 0):6.1%}  "
@@ -403,20 +403,20 @@ def _dispatch_command(args) -> int:
     if args.command in ("tune", "compare"):
         return _tune_command(args)
     if args.command == "reproduce":
-        from .study import reproduce
+        from smcarm.studies.compare import reproduce
 
         comps = reproduce(args.out, force=args.force, progress=not args.quiet,
                           **_figures(args))
         print(f"wrote {args.out}/table3.csv, table5.csv, report.md and 16 figures")
         return _report_diverged(comps.values())
     if args.command == "run":
-        from .scenarios import load_scenarios
-        from .study import run_file
+        from smcarm.scenario import load_scenarios
+        from smcarm.studies.compare import run_file
 
         scs = load_scenarios(args.scenario)
         scs = _select(scs, _keys(args.controllers), scs[0].source)
         if args.check_step:  # built (and checked) before anything runs or is written
-            from .study import half_step
+            from smcarm.studies.compare import half_step
 
             halves = [half_step(sc) for sc in scs]
             for sc in halves:
@@ -428,7 +428,7 @@ def _dispatch_command(args) -> int:
                   "scenario.toml")
         code = _report_diverged([comp])
         if args.check_step:
-            from .study import compare, step_check_lines
+            from smcarm.studies.compare import compare, step_check_lines
 
             for line in step_check_lines(comp, compare(halves)):
                 print(line)
@@ -436,16 +436,16 @@ def _dispatch_command(args) -> int:
     if args.command == "cache":
         return _cache_command(args.clear)
     if args.command == "scenarios":
-        from .scenarios import shipped_names, shipped_path
+        from smcarm.scenario import shipped_names, shipped_path
 
         for name in shipped_names():
             print(f"{name:24s} {shipped_path(name)}")
         return 0
     if args.command == "controllers":
-        from .controllers import REGISTRY, get_law
+        from smcarm.laws import REGISTRY, get_law
 
         if args.check:
-            from .controllers.check import check_law
+            from smcarm.laws.check import check_law
 
             if not args.name:
                 raise ScenarioError("controllers --check: name the law to check, e.g. "
@@ -467,12 +467,12 @@ def _dispatch_command(args) -> int:
         print("Each gain is a number (all joints) or a list with one value per joint.")
         return 0
     if args.command == "robots" and args.show:
-        from .models.urdf import describe
+        from smcarm.robots.urdf import describe
 
         print(describe(args.show))
         return 0
     if args.command == "robots":
-        from .models.urdf import builtin_table
+        from smcarm.robots.urdf import builtin_table
 
         for name, n, desc in builtin_table():
             count = "?" if n is None else str(n)

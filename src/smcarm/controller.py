@@ -32,12 +32,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .controllers.base import ControlLaw
-from .deployment import Deployment
-from .engine import template
-from .engine.cache import call, closed_loop
-from .errors import ScenarioError
-from .models.base import RobotModel
+from smcarm.engine import template
+from smcarm.engine.cache import call, closed_loop
+from smcarm.engine.deployment import Deployment
+from smcarm.errors import ScenarioError
+from smcarm.laws.base import ControlLaw
+from smcarm.robots.base import RobotModel
 
 #: Default accepted deviation of the time between updates from the period (a fraction of it).
 JITTER = 0.1
@@ -114,7 +114,7 @@ class Controller:
     reference : object with ``sample(t) -> (q, q̇, q̈)``, optional
         Lets :meth:`update` be called without the reference. A reference that also has
         ``sample_into(t, out)`` (the shipped joint-space ones and the planar circle; ``out``: a
-        flat buffer of ``3 n`` floats, see :mod:`smcarm.references`) is sampled into a
+        flat buffer of ``3 n`` floats, see :mod:`smcarm.scenario.references`) is sampled into a
         preallocated buffer, without allocating.
     jitter : float
         Accepted deviation of the time between two updates from ``period``, as a fraction of
@@ -153,7 +153,7 @@ class Controller:
         self._active = False  # set by reset (or set_state): update refuses to run before
         self._t0 = 0.0
         # the own reference is sampled into these rows (allocation-free where the reference
-        # has a sample_into; see smcarm.references)
+        # has a sample_into; see smcarm.scenario.references)
         self._ref = np.zeros((3, n))
         self._ref_rows = (self._ref[0], self._ref[1], self._ref[2])
         self._ref_flat = memoryview(self._ref.reshape(-1))  # item writes: 3x faster than NumPy's
@@ -169,7 +169,7 @@ class Controller:
             raise ScenarioError("a Controller needs a sampled scenario "
                                 "(simulation.control_period > 0)", scenario.source,
                                 "simulation.control_period")
-        from .engine.prepare import prepare
+        from smcarm.engine.prepare import prepare
 
         p = prepare(scenario)
         return cls(scenario.law, scenario.gains, scenario.nominal, scenario.sim.control_period,
@@ -381,7 +381,7 @@ class Controller:
         return d
 
     def __setstate__(self, d: dict) -> None:
-        from .controllers import get_law
+        from smcarm.laws import get_law
 
         d["law"] = get_law(d["law"])
         first, t_last = d.pop("state")

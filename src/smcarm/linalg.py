@@ -3,7 +3,7 @@ call overhead on 2×2 … 7×7 systems)."""
 
 import numpy as np
 
-from ._jit import kernel
+from smcarm._jit import kernel
 
 
 @kernel

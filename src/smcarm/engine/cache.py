@@ -35,7 +35,7 @@ import types
 from collections.abc import Callable
 from pathlib import Path
 
-from . import template
+from smcarm.engine import template
 
 #: Names of the kernels the template expects, in the order :func:`loop_module` takes them.
 KERNELS = ("M_k", "bias_k", "torque_k", "zdot_k")

@@ -7,7 +7,7 @@ then builds what the loop needs: the time grid, the exogenous samples (reference
 disturbance at every stage), the plant terms (friction coefficients), the torque cap of
 ``[simulation] saturate``, the controller's deployment (saturate folded in), the initial state
 and the task space. :func:`finish` turns the loop's records into the one :class:`Result`, with
-one :func:`~smcarm.metrics.run_status` (lost thresholds, limit columns).
+one :func:`~smcarm.analysis.metrics.run_status` (lost thresholds, limit columns).
 
 This module imports no entry (simulator, controller, MuJoCo plant): they all import it.
 """
@@ -19,10 +19,10 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from ..errors import ScenarioError
-from ..integrators import TABLEAUX, Tableau
-from ..metrics import DEFAULT_LOST, DEFAULT_STEP_TOL, run_status
-from ..result import Result
+from smcarm.analysis.metrics import DEFAULT_LOST, DEFAULT_STEP_TOL, run_status
+from smcarm.analysis.result import Result
+from smcarm.engine.integrators import TABLEAUX, Tableau
+from smcarm.errors import ScenarioError
 
 #: A state beyond these magnitudes counts as diverged (rad, rad/s).
 DIVERGENCE_BOUND = (1e3, 1e5)
@@ -178,7 +178,7 @@ class PreparedRun:
     q0, dq0, z0 : ndarray
         Initial plant state and controller states.
     fric : ndarray
-        The plant's friction coefficients (:meth:`smcarm.plant.Friction.as_array`).
+        The plant's friction coefficients (:meth:`smcarm.plant.terms.Friction.as_array`).
     nom_scale : float
         ``s`` when the nominal model is exactly ``s`` x the plant's (the loop reuses the plant's
         terms), else 0.
@@ -295,7 +295,7 @@ def prepare(scenario) -> PreparedRun:
 def finish(prepared: PreparedRun, records: dict[str, np.ndarray]) -> Result:
     """The :class:`Result` of a finished run from its records (``q``, ``dq``, ``tau``, ``qdd``,
     ``z``, and ``err``, the local error estimate, where the plant gives one), with its status
-    (:func:`~smcarm.metrics.run_status`: the scenario's lost thresholds, the model's limit
+    (:func:`~smcarm.analysis.metrics.run_status`: the scenario's lost thresholds, the model's limit
     columns). The reference is the records' ``q_ref``, ``dq_ref``,
     ``ddq_ref`` where given (a plant that samples it itself), else the prepared samples."""
     p = prepared

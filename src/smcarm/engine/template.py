@@ -20,12 +20,12 @@ The pieces, each written once:
   Numba's ``inline="always"`` as well.
 
 The plant side (Eq. (1): ``M q̈ = τ − C q̇ − G − F(q̇) − τ_d``) takes the friction table and the
-disturbance samples that :class:`smcarm.plant.Plant` provides.
+disturbance samples that :class:`smcarm.plant.terms.Plant` provides.
 """
 
 import numpy as np
 
-from smcarm.deployment import (
+from smcarm.engine.deployment import (
     ACCEL,
     AW,
     actuate,
@@ -35,7 +35,7 @@ from smcarm.deployment import (
     measure,
 )
 from smcarm.linalg import lu_solve
-from smcarm.plant import friction_kernel
+from smcarm.plant.terms import friction_kernel
 
 # ---- kernels: replaced per (model, law) pair by smcarm.engine.cache --------------------------
 M_k = bias_k = torque_k = zdot_k = None
@@ -127,7 +127,8 @@ def loop(plant, ctrl, exo, dep, rec):
 
     ``hold = 0``: continuous controller, evaluated in every stage, its states in the ODE state
     ``x = [q, q̇, z]``. ``hold = m``: sampled controller every ``m`` steps (zero-order hold); the
-    sensors (:func:`smcarm.deployment.measure`, noise sample ``k // hold``) give what it sees, and
+    sensors (:func:`smcarm.engine.deployment.measure`, noise sample ``k // hold``) give what it
+    sees, and
     its states advance by one Euler step of the period. ``tau_limit`` (per joint, ``inf`` =
     none) saturates the continuous controller's torque.
 

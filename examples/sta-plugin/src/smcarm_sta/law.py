@@ -17,7 +17,7 @@ algorithm", IEEE TAC 57 (2012).
 
 import math
 
-from smcarm.controllers.base import (
+from smcarm.laws.base import (
     ControlLaw,
     Param,
     apply_nominal_inverse_dynamics,

@@ -1,0 +1,1 @@
+"""What a run means: the Result, its status, limits, accuracy and metrics."""

@@ -1,0 +1,308 @@
+"""What every control law provides, and the shared pieces of its kernels.
+
+A law is a pair of Numba kernels (no state outside their arguments) plus a declaration of its
+gains, its internal states and its scratch space:
+
+``torque(t, e, de, qdd_ref, z, Mh, hh, g, w, out)``
+    writes the joint torque into ``out`` from the tracking errors ``e = q − q_ref``,
+    ``de = q̇ − q̇_ref``, the reference acceleration, the law's internal states ``z``, the nominal
+    ``M̂(q)`` and bias ``ĥ = Ĉ(q,q̇)q̇ + Ĝ(q)``, and the gains ``g`` (shape ``(n_rows, n)``,
+    one row per declared gain then one per derived constant, one column per joint).
+``zdot(t, e, de, qdd_ref, qdd, z, g, w, out)``
+    writes the derivative of the internal states given the joint acceleration ``qdd`` (the
+    plant's, or an estimate). Laws without states write nothing (:func:`no_states`).
+
+Reading gains and states by name
+    A law module never writes a raw row number. It unpacks index constants from its declaration,
+    ``KP, KD = gain_rows(PARAMS)`` (derived constants after the declared gains:
+    ``gain_rows(PARAMS, DERIVED)``) and ``S, I = blocks(STATES)``, and reads ``g[KP, i]``
+    and ``z[S * n + i]``. Module-level integers are compile-time constants for Numba, so a named
+    read costs what ``g[0, i]`` costs.
+State layout
+    ``z`` holds the declared states in blocks of ``n``: state ``k`` of joint ``i`` is
+    ``z[k * n + i]`` (the engine's anti-windup relies on it: ``m mod n`` is the joint of ``z[m]``).
+Work buffer ``w``
+    ``work_per_joint × n`` floats of scratch, owned by one closed loop (one law, fixed gains) and
+    NaN-filled when the loop starts. A law may keep values in it from ``torque`` to the ``zdot``
+    call of the same stage, keyed by the inputs they depend on so that a mismatch recomputes
+    (BIFTSMC does: a quarter of its run).
+More inputs
+    A law that needs more than the errors, ``M̂`` and ``ĥ`` declares them in ``inputs``: any of
+    ``"q"``, ``"dq"`` (the measured joint state) and ``"gravity"`` (the nominal ``Ĝ(q)``). The
+    engine writes them, before every ``torque`` call, into blocks of ``w`` after the law's own
+    ``work_per_joint``: ``WQ, WG = input_blocks(WORK, INPUTS)`` and ``w[WG * n + i]`` is
+    ``Ĝ_i(q)``. PD with gravity compensation (:mod:`smcarm.laws.pdg`) is written so.
+
+No robot class, no file, no global: the same law runs in a simulation, a batch and a real loop.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from smcarm._jit import inline_kernel, kernel
+from smcarm.errors import ScenarioError, show, suggest
+
+
+@dataclass(frozen=True)
+class Param:
+    """One gain of a control law.
+
+    Parameters
+    ----------
+    name : str
+        Key in scenario files and in ``gains`` dicts.
+    doc : str
+        Meaning and the paper's symbol.
+    lo, hi : float
+        Allowed open interval ``(lo, hi)``; ``lo_closed`` makes it ``[lo, hi)``.
+    default : float, optional
+        Value used when the scenario omits it; ``None`` means required.
+    tune : (float, float), optional
+        Search range for tuning; ``None`` for derived or safeguard parameters, which are not
+        tuned unless asked for.
+    log : bool
+        Search ``tune`` on a log scale (positive gains spanning decades).
+    unit : str
+        SI unit (``"1/s"``; ``"1"`` for a pure number), shown by ``smcarm controllers``.
+    """
+
+    name: str
+    doc: str
+    lo: float = 0.0
+    hi: float = math.inf
+    lo_closed: bool = False
+    default: float | None = None
+    tune: tuple[float, float] | None = None
+    log: bool = True
+    unit: str = ""
+
+    def __post_init__(self):
+        # a unit written the old way, in brackets at the end of ``doc``, is the unit
+        if not self.unit:
+            m = re.search(r"\s*\[([^\]]+)\]\s*$", self.doc)
+            if m:
+                object.__setattr__(self, "unit", m.group(1).strip())
+
+    def describe_range(self) -> str:
+        left = "[" if self.lo_closed else "("
+        return f"{left}{self.lo:g}, {self.hi:g})"
+
+    def ok(self, v: float) -> bool:
+        above = v >= self.lo if self.lo_closed else v > self.lo
+        return bool(np.isfinite(v) and above and v < self.hi)
+
+
+@dataclass(frozen=True)
+class ControlLaw:
+    """A control law: its kernels and what it declares.
+
+    Attributes
+    ----------
+    key : str
+        Registry name (``"biftsmc"``).
+    label : str
+        Display name (``"BIFTSMC"``).
+    params : tuple of Param
+        Its gains, in the row order of the packed gain array.
+    states : tuple of str
+        Names of its internal states per joint (``z`` holds them in blocks of ``n``).
+    torque, zdot : callable
+        The Numba kernels (see module docstring).
+    equations : str
+        Where the law is in its paper.
+    derive : callable, optional
+        ``derive(g) -> g_full`` appends the rows named by ``derived``: constants computed once
+        from the gains (e.g. BIFTSMC's ``φ``) so the kernels need not recompute them.
+    derived : tuple of str
+        Names of the rows ``derive`` appends.
+    work_per_joint : int
+        Floats of scratch ``w`` the kernels use per joint.
+    inputs : tuple of str
+        Extra inputs the engine writes into ``w`` before each ``torque`` call (module
+        docstring): any of :data:`INPUTS`.
+    origin : str
+        Where the law comes from (``"smcarm"``, a plugin's distribution name, or the module of a
+        law registered at run time); set by the registry.
+    switching : bool
+        True when the torque jumps between values at the sampling rate (a discontinuous
+        ``sgn`` term acts on it directly, as in SMC); figures draw such torques thin and
+        translucent underneath the smooth ones.
+    """
+
+    key: str
+    label: str
+    params: tuple[Param, ...]
+    states: tuple[str, ...]
+    torque: Callable
+    zdot: Callable
+    equations: str = ""
+    derive: Callable | None = None
+    switching: bool = False
+    derived: tuple[str, ...] = ()
+    work_per_joint: int = 1
+    inputs: tuple[str, ...] = ()
+    origin: str = "smcarm"
+
+    def __post_init__(self):
+        if (self.derive is None) != (not self.derived):
+            raise ValueError(f"law {self.key!r}: 'derive' and 'derived' go together")
+        if self.work_per_joint < 1:
+            raise ValueError(f"law {self.key!r}: work_per_joint must be >= 1")
+        bad = [x for x in self.inputs if x not in INPUTS]
+        if bad or len(set(self.inputs)) != len(self.inputs):
+            raise ValueError(f"law {self.key!r}: inputs must be distinct names among {INPUTS}, "
+                             f"got {self.inputs}")
+
+    @property
+    def states_per_joint(self) -> int:
+        """Number of internal states per joint."""
+        return len(self.states)
+
+    @property
+    def rows(self) -> tuple[str, ...]:
+        """Names of the rows of the packed gain array: declared gains, then derived ones."""
+        return tuple(p.name for p in self.params) + self.derived
+
+    def row(self, name: str) -> int:
+        """Row of the gain (or derived constant) ``name`` in the packed gain array."""
+        return self.rows.index(name)
+
+    def work_size(self, n: int) -> int:
+        """Length of the scratch buffer ``w`` for ``n`` joints (its inputs' blocks included)."""
+        return (self.work_per_joint + len(self.inputs)) * n
+
+    def input_offsets(self, n: int) -> np.ndarray:
+        """Where the engine writes each of :data:`INPUTS` in ``w`` (``-1``: not an input)."""
+        return np.array([(self.work_per_joint + self.inputs.index(x)) * n
+                         if x in self.inputs else -1 for x in INPUTS], dtype=np.int64)
+
+    def pack(self, gains: Mapping[str, object], n: int, source: str | None = None,
+             prefix: str | None = None) -> np.ndarray:
+        """Validate ``gains`` and pack them into an array of shape ``(len(params), n)``.
+
+        Each gain is a number (used for every joint) or a list of ``n`` numbers.
+
+        Raises
+        ------
+        ScenarioError
+            Unknown name, missing required gain, wrong type or length, out-of-range value.
+        """
+        prefix = prefix or f"controllers.{self.key}"
+        known = {p.name for p in self.params}
+        for k in gains:
+            if k not in known:
+                raise ScenarioError(f"unknown gain for {self.label}; expected one of "
+                                    f"{sorted(known)}{suggest(k, known)}", source,
+                                    f"{prefix}.{k}")
+        out = np.empty((len(self.params), n))
+        for row, p in enumerate(self.params):
+            field = f"{prefix}.{p.name}"
+            v = gains.get(p.name, p.default)
+            if v is None:
+                raise ScenarioError(f"missing required gain ({p.doc})", source, field)
+            vals = _as_joint_vector(v, n, source, field)
+            for x in vals:
+                if not p.ok(x):
+                    raise ScenarioError(f"expected a value in {p.describe_range()} ({p.doc}), "
+                                        f"got {x:g}", source, field)
+            out[row] = vals
+        return self.derive(out) if self.derive is not None else out
+
+    def __repr__(self) -> str:
+        # the generated repr prints every Param and the Numba dispatchers
+        return f"ControlLaw({self.key!r}, {self.label}, gains: {', '.join(self.gain_names)})"
+
+    @property
+    def gain_names(self) -> tuple[str, ...]:
+        """Names of its gains, in the row order of the packed array."""
+        return tuple(p.name for p in self.params)
+
+    def initial_state(self, n: int) -> np.ndarray:
+        """Zero internal state (integrals start empty)."""
+        return np.zeros(self.states_per_joint * n)
+
+
+def gain_rows(params: tuple[Param, ...], derived: tuple[str, ...] = ()) -> tuple[int, ...]:
+    """Row indices of ``params`` followed by ``derived``, for unpacking into named constants.
+
+    ``C, XI, NU = gain_rows(PARAMS)`` in a law module gives ``g[XI, i]`` the meaning of the
+    gain ``Xi``; the unpacking fails at import if the names and the declaration disagree in
+    number.
+    """
+    return tuple(range(len(params) + len(derived)))
+
+
+#: The extra inputs a law may declare, in the order of :meth:`ControlLaw.input_offsets`.
+INPUTS = ("q", "dq", "gravity")
+
+
+def input_blocks(work: tuple[str, ...], inputs: tuple[str, ...]) -> tuple[int, ...]:
+    """Blocks of ``w`` that hold a law's declared ``inputs``, after its own ``work`` blocks."""
+    return tuple(range(len(work), len(work) + len(inputs)))
+
+
+def blocks(names: tuple[str, ...]) -> tuple[int, ...]:
+    """Block indices of per-joint quantities laid out in blocks of ``n`` (the states ``z``, the
+    scratch ``w``): quantity ``k`` of joint ``i`` is ``z[k * n + i]``."""
+    return tuple(range(len(names)))
+
+
+def _as_joint_vector(v: object, n: int, source: str | None, field: str) -> np.ndarray:
+    if isinstance(v, bool):
+        raise ScenarioError("expected a number or a list of numbers, got a boolean", source, field)
+    if isinstance(v, int | float):
+        return np.full(n, float(v))
+    if isinstance(v, list | tuple | np.ndarray):
+        if len(v) != n or not all(isinstance(x, int | float) and not isinstance(x, bool)
+                                  for x in v):
+            raise ScenarioError(f"expected a number or a list of {n} numbers (one per joint), "
+                                f"got {show(v)}", source, field)
+        return np.asarray(v, dtype=float)
+    raise ScenarioError(f"expected a number or a list of {n} numbers, got {type(v).__name__}",
+                        source, field)
+
+
+# ---- shared kernel pieces -------------------------------------------------------------------
+
+@inline_kernel
+def apply_nominal_inverse_dynamics(v, Mh, hh, out):
+    """``out = M̂ v + ĥ``.
+
+    Every law here ends as ``u = b⁻¹(…)`` with ``b = M̂⁻¹`` and ``f = −M̂⁻¹ĥ``.
+    """
+    n = v.shape[0]
+    for i in range(n):
+        acc = hh[i]
+        for j in range(n):
+            acc += Mh[i, j] * v[j]
+        out[i] = acc
+
+
+@inline_kernel
+def sgn(x):
+    """Sign with ``sgn(0) = 0``."""
+    if x > 0.0:
+        return 1.0
+    if x < 0.0:
+        return -1.0
+    return 0.0
+
+
+@inline_kernel
+def sig_pow(x, b):
+    """``x^[b] = |x|^b sgn(x)`` (notation of Eq. (47))."""
+    if x == 0.0:
+        return 0.0
+    return math.copysign(abs(x) ** b, x)
+
+
+@kernel
+def no_states(t, e, de, qdd_ref, qdd, z, g, w, out):
+    """``zdot`` of a law without internal states."""
+    return

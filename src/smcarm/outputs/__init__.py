@@ -1,0 +1,1 @@
+"""Folders smcarm owns (manifest, lock, atomic writes), figures, reports."""

@@ -1,0 +1,1 @@
+"""The true world: friction, disturbances, model error; MuJoCo as the plant."""

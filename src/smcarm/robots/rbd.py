@@ -1,0 +1,369 @@
+"""Compiled rigid-body dynamics of any fixed-base kinematic tree (serial or branched).
+
+The two kernels of :mod:`smcarm.robots.base` for a tree of revolute, prismatic and continuous
+joints, written after R. Featherstone, *Rigid Body Dynamics Algorithms*, Springer, 2008:
+
+* :func:`mass_matrix`: the composite-rigid-body algorithm (CRBA, the book's Table 6.2);
+* :func:`bias`: the recursive Newton–Euler algorithm (RNEA, Table 5.1) with ``q̈ = 0``, which gives
+  ``C(q, q̇) q̇ + G(q)``; gravity enters as a fictitious base acceleration ``a_0 = −a_g``.
+
+Notation as in the book. Bodies are numbered ``i = 0 … nb−1`` with parents ``λ(i) < i``
+(``−1``: the fixed base). Spatial vectors are Plücker coordinates with the angular part first
+(motion ``[ω; v]``, force ``[n; f]``). ``X_i = X_J(q_i) X_T(i)`` is the transform from body
+``λ(i)``'s coordinates to body ``i``'s, stored as the pair ``(E, r)`` of the book's Table 2.2
+(rotation ``E``, and ``r``, the position of body ``i``'s origin in ``λ(i)``'s coordinates), so
+that ``X m = [E ω; E (v − r × ω)]`` and ``Xᵀ f = [Eᵀ n + r × Eᵀ f; Eᵀ f]``. A body's spatial
+inertia is ``(m, h = m c, Ī)``, with ``Ī`` about the body's origin, and
+``I [ω; v] = [Ī ω + h × v; m v − h × ω]``. ``S_i`` is ``[a_i; 0]`` for a revolute joint and
+``[0; a_i]`` for a prismatic one (``a_i``: the unit axis in the joint's frame).
+
+Parameter vector (one flat ``float64`` array; :func:`pack` builds it from a Pinocchio model,
+whose joints are numbered ``i + 1``)::
+
+    p[0]                    nb, the number of bodies (= joints = n)
+    p[1 + 10 i : 11 + 10 i] body i's ten dynamic parameters, Pinocchio's toDynamicParameters
+                            order [m, m c_x, m c_y, m c_z, I_xx, I_xy, I_yy, I_xz, I_yz, I_zz]
+                            (inertia about the joint frame): the inertial entries
+    p[g : g + 3]            gravity in the base frame, g = 1 + 10 nb
+    p[s + 17 i : …]         body i's joint, s = g + 3: λ(i), type (0 revolute, 1 prismatic),
+                            axis a_i (3), then X_T(i) as Pinocchio's placement of the joint in
+                            its parent's frame: rotation R_T (9, row-major, parent ← joint) and
+                            translation p_T (3); the book's E_T = R_Tᵀ and r_T = p_T.
+
+``M``, ``C`` and ``G`` are linear in the inertial entries (:func:`inertial_index`), so scaling
+them scales the dynamics exactly. A continuous joint (Pinocchio's ``(cos, sin)``
+representation) is a revolute joint of angle ``q_i`` here.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from smcarm._jit import inline_kernel, kernel
+
+N_DYN = 10        # dynamic parameters per body
+N_JOINT = 17      # joint entries per body: parent, type, axis (3), R_T (9), p_T (3)
+REVOLUTE, PRISMATIC = 0, 1
+
+
+# ---- layout ---------------------------------------------------------------------------------
+
+def layout(nb: int) -> tuple[int, int, int]:
+    """Offsets ``(inertial, gravity, joints)`` of the three blocks of a parameter vector."""
+    g = 1 + N_DYN * nb
+    return 1, g, g + 3
+
+
+def inertial_index(nb: int) -> tuple[int, ...]:
+    """The entries of the parameter vector that are masses, first moments and inertias."""
+    return tuple(range(1, 1 + N_DYN * nb))
+
+
+def joint_kind(joint) -> tuple[int, np.ndarray, bool] | None:
+    """``(type, unit axis, continuous)`` of a Pinocchio joint model, or None if it is not a
+    1-DOF revolute, continuous or prismatic joint."""
+    short = joint.shortname()
+    table = {"JointModelRX": (REVOLUTE, 0, False), "JointModelRY": (REVOLUTE, 1, False),
+             "JointModelRZ": (REVOLUTE, 2, False), "JointModelRUBX": (REVOLUTE, 0, True),
+             "JointModelRUBY": (REVOLUTE, 1, True), "JointModelRUBZ": (REVOLUTE, 2, True),
+             "JointModelPX": (PRISMATIC, 0, False), "JointModelPY": (PRISMATIC, 1, False),
+             "JointModelPZ": (PRISMATIC, 2, False)}
+    if short in table:
+        kind, ax, cont = table[short]
+        axis = np.zeros(3)
+        axis[ax] = 1.0
+        return kind, axis, cont
+    unaligned = {"JointModelRevoluteUnaligned": (REVOLUTE, False),
+                 "JointModelRevoluteUnboundedUnaligned": (REVOLUTE, True),
+                 "JointModelPrismaticUnaligned": (PRISMATIC, False)}
+    if short in unaligned:
+        kind, cont = unaligned[short]
+        inner = joint.extract() if hasattr(joint, "extract") else joint  # the variant's joint
+        axis = np.array(inner.axis, dtype=float).ravel()
+        return kind, axis / np.linalg.norm(axis), cont
+    return None
+
+
+def pack(model) -> np.ndarray:
+    """The parameter vector of a Pinocchio model whose every joint is 1-DOF revolute,
+    continuous or prismatic (raises ``ValueError`` naming the others)."""
+    nb = model.njoints - 1
+    bad = [model.names[j] for j in range(1, model.njoints) if joint_kind(model.joints[j]) is None]
+    if bad:
+        raise ValueError(f"unsupported joints {bad}")
+    if any(not model.parents[j] < j for j in range(1, model.njoints)):
+        # the kernels' sweeps need every parent numbered below its child (Pinocchio's order)
+        raise ValueError("every joint's parent must be numbered below it")
+    i0, g, s = layout(nb)
+    p = np.zeros(s + N_JOINT * nb)
+    p[0] = nb
+    for i in range(nb):
+        j = i + 1
+        p[i0 + N_DYN * i:i0 + N_DYN * (i + 1)] = model.inertias[j].toDynamicParameters()
+        kind, axis, _ = joint_kind(model.joints[j])
+        pl = model.jointPlacements[j]
+        o = s + N_JOINT * i
+        p[o] = model.parents[j] - 1
+        p[o + 1] = kind
+        p[o + 2:o + 5] = axis
+        p[o + 5:o + 14] = np.asarray(pl.rotation).ravel()
+        p[o + 14:o + 17] = np.asarray(pl.translation)
+    p[g:g + 3] = np.asarray(model.gravity.linear)
+    return p
+
+
+# ---- spatial algebra (the book's chapter 2, in (E, r) form) -----------------------------------
+#
+# Work rows: every kernel keeps one row of a single work array per body, W[i] =
+# [E (9, row-major) | r (3) | I = (m, h, Ī) (13: m, h, Ī row-major) | v (6) | a (6) | f (6)];
+# spatial vectors in flight are six scalars (no allocation, no memory traffic).
+_E, _R, _I, _V, _A, _F = 0, 9, 12, 25, 31, 37
+_WIDTH = 43
+
+
+@inline_kernel
+def _cross(a0, a1, a2, b0, b1, b2):
+    return a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
+
+
+@inline_kernel
+def _transforms(q, p, W):
+    """``X_i = X_J(q_i) X_T(i)`` of every body as ``(E, r)`` in ``W[i]``.
+
+    Pinocchio's placement of body ``i`` in its parent is ``(R_T R_J, p_T + R_T p_J)``, with
+    ``R_J`` the rotation by ``q_i`` about ``a_i`` (Rodrigues) and ``p_J = a_i q_i``; the book's
+    ``E`` is its transpose and ``r`` its translation.
+    """
+    nb = q.shape[0]
+    s = 4 + N_DYN * nb
+    for i in range(nb):
+        o = s + N_JOINT * i
+        a0, a1, a2 = p[o + 2], p[o + 3], p[o + 4]
+        if p[o + 1] == REVOLUTE:
+            c, sn = np.cos(q[i]), np.sin(q[i])
+            t = 1.0 - c
+            j00, j01, j02 = c + t * a0 * a0, t * a0 * a1 - sn * a2, t * a0 * a2 + sn * a1
+            j10, j11, j12 = t * a0 * a1 + sn * a2, c + t * a1 * a1, t * a1 * a2 - sn * a0
+            j20, j21, j22 = t * a0 * a2 - sn * a1, t * a1 * a2 + sn * a0, c + t * a2 * a2
+            pj0 = pj1 = pj2 = 0.0
+        else:
+            j00, j01, j02 = 1.0, 0.0, 0.0
+            j10, j11, j12 = 0.0, 1.0, 0.0
+            j20, j21, j22 = 0.0, 0.0, 1.0
+            pj0, pj1, pj2 = a0 * q[i], a1 * q[i], a2 * q[i]
+        for u in range(3):
+            ru0, ru1, ru2 = p[o + 5 + 3 * u], p[o + 6 + 3 * u], p[o + 7 + 3 * u]
+            W[i, _E + u] = ru0 * j00 + ru1 * j10 + ru2 * j20          # E = (R_T R_J)ᵀ
+            W[i, _E + 3 + u] = ru0 * j01 + ru1 * j11 + ru2 * j21
+            W[i, _E + 6 + u] = ru0 * j02 + ru1 * j12 + ru2 * j22
+            W[i, _R + u] = p[o + 14 + u] + ru0 * pj0 + ru1 * pj1 + ru2 * pj2
+
+
+@inline_kernel
+def _motion(W, i, w0, w1, w2, v0, v1, v2):
+    """``X_i m`` for a motion vector ``m = [ω; v]``: ``[E ω; E (v − r × ω)]``."""
+    c0, c1, c2 = _cross(W[i, _R], W[i, _R + 1], W[i, _R + 2], w0, w1, w2)
+    v0, v1, v2 = v0 - c0, v1 - c1, v2 - c2
+    e = W[i]
+    return (e[0] * w0 + e[1] * w1 + e[2] * w2, e[3] * w0 + e[4] * w1 + e[5] * w2,
+            e[6] * w0 + e[7] * w1 + e[8] * w2, e[0] * v0 + e[1] * v1 + e[2] * v2,
+            e[3] * v0 + e[4] * v1 + e[5] * v2, e[6] * v0 + e[7] * v1 + e[8] * v2)
+
+
+@inline_kernel
+def _force_back(W, i, n0, n1, n2, f0, f1, f2):
+    """``X_iᵀ f`` for a force ``f = [n; f]`` (body ``i``'s to its parent's coordinates):
+    ``[Eᵀ n + r × Eᵀ f; Eᵀ f]``."""
+    e = W[i]
+    g0 = e[0] * f0 + e[3] * f1 + e[6] * f2
+    g1 = e[1] * f0 + e[4] * f1 + e[7] * f2
+    g2 = e[2] * f0 + e[5] * f1 + e[8] * f2
+    c0, c1, c2 = _cross(e[_R], e[_R + 1], e[_R + 2], g0, g1, g2)
+    return (e[0] * n0 + e[3] * n1 + e[6] * n2 + c0, e[1] * n0 + e[4] * n1 + e[7] * n2 + c1,
+            e[2] * n0 + e[5] * n1 + e[8] * n2 + c2, g0, g1, g2)
+
+
+@inline_kernel
+def _apply_inertia(W, i, w0, w1, w2, v0, v1, v2):
+    """``I_i m = [Ī ω + h × v; m v − h × ω]`` for ``I_i = (m, h, Ī)`` in ``W[i]``."""
+    b = W[i]
+    hv0, hv1, hv2 = _cross(b[_I + 1], b[_I + 2], b[_I + 3], v0, v1, v2)
+    hw0, hw1, hw2 = _cross(b[_I + 1], b[_I + 2], b[_I + 3], w0, w1, w2)
+    m = b[_I]
+    return (b[_I + 4] * w0 + b[_I + 5] * w1 + b[_I + 6] * w2 + hv0,
+            b[_I + 7] * w0 + b[_I + 8] * w1 + b[_I + 9] * w2 + hv1,
+            b[_I + 10] * w0 + b[_I + 11] * w1 + b[_I + 12] * w2 + hv2,
+            m * v0 - hw0, m * v1 - hw1, m * v2 - hw2)
+
+
+@inline_kernel
+def _body_inertias(p, nb, W):
+    """Each body's ``(m, h, Ī)`` from its ten dynamic parameters, into ``W[i]``."""
+    for i in range(nb):
+        o = 1 + N_DYN * i
+        for u in range(4):
+            W[i, _I + u] = p[o + u]
+        ixx, ixy, iyy, ixz, iyz, izz = p[o + 4], p[o + 5], p[o + 6], p[o + 7], p[o + 8], p[o + 9]
+        W[i, _I + 4], W[i, _I + 5], W[i, _I + 6] = ixx, ixy, ixz
+        W[i, _I + 7], W[i, _I + 8], W[i, _I + 9] = ixy, iyy, iyz
+        W[i, _I + 10], W[i, _I + 11], W[i, _I + 12] = ixz, iyz, izz
+
+
+@inline_kernel
+def _inertia_back(W, i, dst):
+    """``I_dst += X_iᵀ I_i X_i``: body ``i``'s inertia in its parent's coordinates (Table 2.2:
+    ``m``, ``Eᵀ h + m r``, ``Eᵀ Ī E − r× (Eᵀh)× − (Eᵀh + m r)× r×``)."""
+    b = W[i]
+    m = b[_I]
+    # y = Eᵀ h, z = y + m r
+    y0 = b[0] * b[_I + 1] + b[3] * b[_I + 2] + b[6] * b[_I + 3]
+    y1 = b[1] * b[_I + 1] + b[4] * b[_I + 2] + b[7] * b[_I + 3]
+    y2 = b[2] * b[_I + 1] + b[5] * b[_I + 2] + b[8] * b[_I + 3]
+    r0, r1, r2 = b[_R], b[_R + 1], b[_R + 2]
+    z0, z1, z2 = y0 + m * r0, y1 + m * r1, y2 + m * r2
+    W[dst, _I] += m
+    W[dst, _I + 1] += z0
+    W[dst, _I + 2] += z1
+    W[dst, _I + 3] += z2
+    # a× b× = b aᵀ − (a·b) 1, so −r×y× − z×r× = (r·y + z·r) 1 − y rᵀ − r zᵀ
+    d = r0 * y0 + r1 * y1 + r2 * y2 + z0 * r0 + z1 * r1 + z2 * r2
+    for u in range(3):
+        # column u of Ī E, then (Eᵀ Ī E)[w, u] = E[:, w] · (Ī E)[:, u]
+        e0, e1, e2 = b[u], b[3 + u], b[6 + u]
+        t0 = b[_I + 4] * e0 + b[_I + 5] * e1 + b[_I + 6] * e2
+        t1 = b[_I + 7] * e0 + b[_I + 8] * e1 + b[_I + 9] * e2
+        t2 = b[_I + 10] * e0 + b[_I + 11] * e1 + b[_I + 12] * e2
+        ru = r0 if u == 0 else (r1 if u == 1 else r2)
+        zu = z0 if u == 0 else (z1 if u == 1 else z2)
+        for w in range(3):
+            acc = b[w] * t0 + b[3 + w] * t1 + b[6 + w] * t2
+            yw = y0 if w == 0 else (y1 if w == 1 else y2)
+            rw = r0 if w == 0 else (r1 if w == 1 else r2)
+            acc -= yw * ru + rw * zu
+            if u == w:
+                acc += d
+            W[dst, _I + 4 + 3 * w + u] += acc
+
+
+@inline_kernel
+def _motion_subspace(p, o):
+    """``S_i`` (6 numbers) of the joint whose entries start at ``p[o]``."""
+    a0, a1, a2 = p[o + 2], p[o + 3], p[o + 4]
+    if p[o + 1] == REVOLUTE:
+        return a0, a1, a2, 0.0, 0.0, 0.0
+    return 0.0, 0.0, 0.0, a0, a1, a2
+
+
+# ---- the two kernels --------------------------------------------------------------------------
+
+@inline_kernel
+def _check_sizes(nb, q, dq, out):
+    """Refuse arrays whose length is not the model's ``nb`` (``p[0]``): every offset into ``p``
+    and every parent index derives from ``nb``, so a wrong length would walk the wrong entries
+    (a parent walk that never ends, reads and writes out of bounds)."""
+    if q.shape[0] != nb or dq.shape[0] != nb or out.shape[0] != nb:
+        raise ValueError("rbd kernel: q, dq and out must have the model's n entries")
+
+
+@kernel
+def mass_matrix(q, p, out):
+    """Joint-space inertia ``H(q)`` by the composite-rigid-body algorithm (Table 6.2).
+
+    Every entry of ``out`` is written: the CRBA reaches only the pairs of bodies on one path to
+    the base, and the others (bodies on different branches) are zero.
+    """
+    nb = int(p[0])
+    _check_sizes(nb, q, q, out)
+    if out.shape[1] != nb:
+        raise ValueError("rbd kernel: q, dq and out must have the model's n entries")
+    s = 4 + N_DYN * nb
+    for i in range(nb):
+        for j in range(nb):
+            out[i, j] = 0.0
+    W = np.empty((nb, _WIDTH))
+    _transforms(q, p, W)
+    _body_inertias(p, nb, W)                                # I_i^c = I_i
+    for i in range(nb - 1, -1, -1):
+        lam = int(p[s + N_JOINT * i])
+        if lam >= 0:
+            _inertia_back(W, i, lam)                        # I_λ^c += X_iᵀ I_i^c X_i
+    for i in range(nb):
+        s0, s1, s2, s3, s4, s5 = _motion_subspace(p, s + N_JOINT * i)
+        F = _apply_inertia(W, i, s0, s1, s2, s3, s4, s5)    # F = I_i^c S_i
+        j = i
+        while True:
+            oj = s + N_JOINT * j
+            s0, s1, s2, s3, s4, s5 = _motion_subspace(p, oj)
+            Hij = s0 * F[0] + s1 * F[1] + s2 * F[2] + s3 * F[3] + s4 * F[4] + s5 * F[5]
+            out[i, j] = Hij                                 # H_ij = F · S_j
+            out[j, i] = Hij
+            lam = int(p[oj])
+            if lam < 0 or lam >= j:     # the base; a parent is numbered below its child
+                break
+            F = _force_back(W, j, F[0], F[1], F[2], F[3], F[4], F[5])   # F = X_jᵀ F
+            j = lam
+
+
+@kernel
+def bias(q, dq, p, out):
+    """``C(q, q̇) q̇ + G(q)`` by the recursive Newton–Euler algorithm with ``q̈ = 0``
+    (Table 5.1). Every entry of ``out`` is written."""
+    nb = int(p[0])
+    _check_sizes(nb, q, dq, out)
+    g = 1 + N_DYN * nb
+    s = g + 3
+    W = np.empty((nb + 1, _WIDTH))   # row nb: the base, at rest, accelerating at a_0 = −a_g
+    _transforms(q, p, W)
+    _body_inertias(p, nb, W)
+    for u in range(6):
+        W[nb, _V + u] = 0.0
+        W[nb, _A + u] = 0.0
+    W[nb, _A + 3] = -p[g]            # gravity as a fictitious base acceleration
+    W[nb, _A + 4] = -p[g + 1]
+    W[nb, _A + 5] = -p[g + 2]
+    for i in range(nb):
+        o = s + N_JOINT * i
+        lam = int(p[o])
+        par = nb if lam < 0 else lam
+        b = W[par]
+        w0, w1, w2, v0, v1, v2 = _motion(W, i, b[_V], b[_V + 1], b[_V + 2], b[_V + 3],
+                                         b[_V + 4], b[_V + 5])          # v_i = X_i v_λ
+        x0, x1, x2, y0, y1, y2 = _motion(W, i, b[_A], b[_A + 1], b[_A + 2], b[_A + 3],
+                                         b[_A + 4], b[_A + 5])          # a_i = X_i a_λ
+        s0, s1, s2 = p[o + 2] * dq[i], p[o + 3] * dq[i], p[o + 4] * dq[i]   # a_i q̇_i
+        if p[o + 1] == REVOLUTE:                            # S_i q̇_i = [a q̇; 0]
+            w0, w1, w2 = w0 + s0, w1 + s1, w2 + s2          # v_i += S_i q̇_i
+            c0, c1, c2 = _cross(w0, w1, w2, s0, s1, s2)     # a_i += v_i × S_i q̇_i
+            d0, d1, d2 = _cross(v0, v1, v2, s0, s1, s2)
+        else:                                               # S_i q̇_i = [0; a q̇]
+            v0, v1, v2 = v0 + s0, v1 + s1, v2 + s2
+            c0 = c1 = c2 = 0.0
+            d0, d1, d2 = _cross(w0, w1, w2, s0, s1, s2)
+        x0, x1, x2, y0, y1, y2 = x0 + c0, x1 + c1, x2 + c2, y0 + d0, y1 + d1, y2 + d2
+        W[i, _V], W[i, _V + 1], W[i, _V + 2] = w0, w1, w2
+        W[i, _V + 3], W[i, _V + 4], W[i, _V + 5] = v0, v1, v2
+        W[i, _A], W[i, _A + 1], W[i, _A + 2] = x0, x1, x2
+        W[i, _A + 3], W[i, _A + 4], W[i, _A + 5] = y0, y1, y2
+        # f_i = I_i a_i + v_i ×* I_i v_i, with [ω; v] ×* [n; f] = [ω × n + v × f; ω × f]
+        f = _apply_inertia(W, i, x0, x1, x2, y0, y1, y2)
+        k = _apply_inertia(W, i, w0, w1, w2, v0, v1, v2)
+        n0, n1, n2 = _cross(w0, w1, w2, k[0], k[1], k[2])
+        m0, m1, m2 = _cross(v0, v1, v2, k[3], k[4], k[5])
+        l0, l1, l2 = _cross(w0, w1, w2, k[3], k[4], k[5])
+        W[i, _F] = f[0] + n0 + m0
+        W[i, _F + 1] = f[1] + n1 + m1
+        W[i, _F + 2] = f[2] + n2 + m2
+        W[i, _F + 3] = f[3] + l0
+        W[i, _F + 4] = f[4] + l1
+        W[i, _F + 5] = f[5] + l2
+    for i in range(nb - 1, -1, -1):
+        o = s + N_JOINT * i
+        s0, s1, s2, s3, s4, s5 = _motion_subspace(p, o)
+        b = W[i]
+        out[i] = (s0 * b[_F] + s1 * b[_F + 1] + s2 * b[_F + 2] + s3 * b[_F + 3]
+                  + s4 * b[_F + 4] + s5 * b[_F + 5])        # τ_i = S_iᵀ f_i
+        lam = int(p[o])
+        if lam >= 0:                                        # f_λ += X_iᵀ f_i
+            t = _force_back(W, i, b[_F], b[_F + 1], b[_F + 2], b[_F + 3], b[_F + 4], b[_F + 5])
+            for u in range(6):
+                W[lam, _F + u] += t[u]

@@ -1,0 +1,1 @@
+"""Studies over many runs: the paper's comparison, Monte Carlo, tuning."""

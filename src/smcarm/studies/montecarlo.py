@@ -1,0 +1,523 @@
+"""Monte Carlo robustness campaigns: many draws of a scenario's uncertain quantities.
+
+A scenario file marks quantities as random in a ``[random]`` table (docs/montecarlo.md)::
+
+    [random]
+    "nominal.scale" = { dist = "uniform", low = 0.5, high = 0.9 }
+    "plant.disturbance.sine[0].amplitude" = { dist = "uniform", low = [1.5, 0.5], high = [4, 2] }
+    "initial.q_offset" = { dist = "normal", mean = 0.0, std = 0.01 }
+
+Run ``r`` of a campaign with seed ``S`` draws its values, in the order of the table, from
+``numpy.random.default_rng(SeedSequence([S, r]).spawn(2)[0])``, and its sensor-noise seed from the
+second child. A run therefore depends on ``(S, r)`` only: results are the same whatever the number
+of workers, their order, a resume, or the scheduler. Every controller of the file runs on the same
+draw (common random numbers, so controllers are compared on equal terms).
+
+``runs.csv`` is append-only while the campaign runs (each finished chunk of runs is written with
+one ``write`` then ``flush`` + ``fsync``); a resume drops a torn last line, keeps every complete
+row and runs only the missing ``(run, controller)`` pairs. At the end the file is rewritten sorted
+by ``(run, controller)`` so that it is byte-identical across worker counts.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import io
+import json
+import math
+import os
+import sys
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from smcarm.analysis.metrics import OPTIONAL_COLUMNS, metric_columns
+from smcarm.engine.prepare import task_labels
+from smcarm.errors import ScenarioError, SimulationDiverged, SmcarmError, WorkerDied
+from smcarm.outputs.folders import (
+    LOCK,
+    MANIFEST,
+    OutputExistsError,
+    figure_options,
+    format_number,
+    is_tmp,
+    output_folder,
+    remove_stale_tmp,
+    write_run_json,
+    write_text_atomic,
+)
+from smcarm.scenario.random import RandomEntry, apply_draw, draw, parse_random
+
+BASE_COLUMNS = ["run", "controller", "status", "t_fail", "message"]
+
+
+
+
+
+
+@dataclass
+class Campaign:
+    """A parsed campaign: the scenario document, its base scenarios and the random entries."""
+
+    doc: dict
+    source: str
+    entries: list[RandomEntry]
+    controllers: list[str]  # law labels, in file order
+
+    @property
+    def draw_columns(self) -> list[str]:
+        """Columns of the drawn values, in table order."""
+        return [c for e in self.entries for c in e.columns()]
+
+    def digest(self) -> str:
+        """Hash of the scenario document (a resume must see the same one)."""
+        return hashlib.sha1(json.dumps(self.doc, sort_keys=True, default=str).encode()
+                            ).hexdigest()[:16]
+
+
+_BASE: dict[str, list] = {}
+
+
+def _base_scenarios(doc: dict, source: str):
+    """The file's scenarios, built once per process (the reference stays the same object, so its
+    samples stay cached across runs)."""
+    from smcarm.scenario import scenarios_from_dict
+
+    key = hashlib.sha1(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()
+    hit = _BASE.get(key)
+    if hit is None:
+        hit = _BASE[key] = scenarios_from_dict(doc, source)
+    return hit
+
+
+def load_campaign(path: str | Path, controllers: Sequence[str] | None = None) -> Campaign:
+    """Read a scenario file with a ``[random]`` table (raises :class:`ScenarioError`)."""
+    from smcarm.scenario.loader import _read_toml
+
+    path = Path(path)
+    doc = _read_toml(path, str(path))
+    if controllers:
+        ctrl = doc.get("controllers", {})
+        for c in controllers:
+            if c not in ctrl:
+                raise ScenarioError(f"controller {c!r} is not in the file; it has "
+                                    f"{sorted(ctrl)}", str(path), "controllers")
+        doc = {**doc, "controllers": {k: v for k, v in ctrl.items() if k in controllers}}
+    base = _base_scenarios(doc, str(path))
+    if "random" not in doc:
+        raise ScenarioError("missing required table [random] (the quantities to draw)",
+                            str(path), "random")
+    n_sines = base[0].plant.disturbance.amplitude.shape[0]
+    entries = parse_random(doc["random"], base[0].n, n_sines, str(path))
+    return Campaign(doc, str(path), entries, [sc.law.label for sc in base])
+
+
+def check_first_draw(camp: Campaign, seed: int) -> None:
+    """Build and check run 0's scenarios before any folder or worker exists, so that a campaign
+    that cannot run (a drawn scale <= 0, a bad seed, ...) is one line, not a table of error
+    rows."""
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise ScenarioError(f"the campaign seed must be an integer >= 0, got {seed!r}")
+    values, noise_seed = draw(camp.entries, int(seed), 0)
+    cache: dict = {}
+    for sc in _base_scenarios(camp.doc, camp.source):
+        try:
+            apply_draw(sc, values, noise_seed, cache).check()
+        except ScenarioError as err:
+            raise ScenarioError(f"run 0 (seed {seed}): {err.message}", camp.source,
+                                err.field) from None
+
+
+def _connect(scheduler: str):
+    """A ``distributed.Client`` of ``scheduler`` (one-line errors: missing extra, bad address)."""
+    try:
+        from distributed import Client
+    except ImportError:
+        raise SmcarmError("--scheduler needs dask.distributed: pip install "
+                          "'smcarm[dist]'") from None
+    try:
+        return Client(scheduler)
+    except (OSError, ValueError, TypeError) as err:
+        raise SmcarmError(f"--scheduler {scheduler}: cannot connect "
+                          f"({str(err).splitlines()[0] if str(err) else type(err).__name__})"
+                          ) from None
+
+
+
+
+
+
+def run_chunk(doc: dict, source: str, seed: int, todo: Sequence[tuple[int, Sequence[str]]],
+              law_modules: Sequence[str] = ()) -> list[list[str]]:
+    """Simulate ``todo`` = [(run, [controller labels])]; return formatted CSV rows.
+
+    Runs in worker processes (local pool or Dask); everything it needs travels as plain data.
+    ``law_modules`` are imported first: the modules whose laws the parent registered at run time
+    (plugin laws from entry points are found by every process on its own).
+    """
+    from smcarm.laws.registry import import_law_modules
+
+    import_law_modules(law_modules)
+    from smcarm.engine.simulator import simulate
+    from smcarm.scenario.loader import _read_toml  # noqa: F401  (warm the import in workers)
+
+    base = _base_scenarios(doc, source)
+    n_sines = base[0].plant.disturbance.amplitude.shape[0]
+    entries = parse_random(doc["random"], base[0].n, n_sines, source)
+    cols = metric_columns(base[0].n, task_labels(base[0]))  # None: joint-space
+    rows = []
+    for run, labels in todo:
+        values, noise_seed = draw(entries, seed, run)
+        drawn = [format_number(x) for e in entries for x in values[e.name]]
+        cache: dict = {}
+        for sc in base:
+            if sc.law.label not in labels:
+                continue
+            head = [str(run), sc.law.label]
+            try:
+                res = simulate(apply_draw(sc, values, noise_seed, cache))
+                m = res.metrics()
+                bad = [c for c in cols if c not in OPTIONAL_COLUMNS
+                       and not math.isfinite(m.get(c, math.nan))]
+                if bad:
+                    raise SmcarmError(f"non-finite metric {bad[0]}")
+                rows.append(head + [res.status, "", res.status_detail] + drawn
+                            + [_cell(m[c]) for c in cols])
+            except SimulationDiverged as err:
+                rows.append(head + ["diverged", format_number(err.t), str(err)] + drawn
+                            + [""] * len(cols))
+            except Exception as err:  # noqa: BLE001 - a failed run is a row, not a crash
+                msg = f"{type(err).__name__}: {err}".replace("\n", " ")
+                rows.append(head + ["error", "", msg] + drawn + [""] * len(cols))
+    return rows
+
+
+def _cell(v: float) -> str:
+    """A metric as written: empty for NaN (a limit the model does not declare)."""
+    return format_number(v) if math.isfinite(v) else ""
+
+
+def _init_worker(parent: int) -> None:
+    """Pool-worker initializer: exit when the campaign process dies (e.g. SIGKILL), instead of
+    lingering as an orphan; only the parent writes files, so nothing is lost."""
+    import threading
+    import time
+
+    def watch():
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os._exit(1)
+
+    threading.Thread(target=watch, daemon=True).start()
+
+
+def _csv_line(row: Sequence[str]) -> str:
+    buf = io.StringIO()
+    csv.writer(buf, lineterminator="\n").writerow(row)
+    return buf.getvalue()
+
+
+def _read_existing(path: Path, header: list[str], controllers: Sequence[str] | None = None
+                   ) -> list[list[str]]:
+    """Complete rows of an interrupted ``runs.csv``; the file is cut back to them.
+
+    Only the last line can be torn by a kill (rows are appended whole, then fsync'ed); any other
+    damage is reported in one line naming the file and the line.
+    """
+    raw = path.read_bytes()
+    end = raw.rfind(b"\n") + 1           # a torn last line has no newline yet
+    if end == 0 and raw and not raw.startswith(_csv_line(header).encode()[:len(raw)]):
+        raise SmcarmError(f"{path}: corrupted runs.csv (no complete line)")
+    try:
+        text = raw[:end].decode("utf-8")
+        rows = list(csv.reader(io.StringIO(text)))
+    except (UnicodeDecodeError, csv.Error) as err:
+        raise SmcarmError(f"{path}: corrupted runs.csv ({type(err).__name__})") from None
+    if not rows:  # killed while the header was being written
+        write_text_atomic(path, _csv_line(header))
+        return []
+    if rows[0] != header:
+        raise SmcarmError(f"{path}: not a runs.csv of this campaign (header differs)")
+    good = []
+    for k, r in enumerate(rows[1:], start=2):
+        if len(r) != len(header):
+            raise SmcarmError(f"{path}: corrupted runs.csv at line {k} ({len(r)} fields, "
+                              f"expected {len(header)}); move it away to start again")
+        if not r[0].isdigit() or (controllers is not None and r[1] not in controllers):
+            raise SmcarmError(f"{path}: corrupted runs.csv at line {k} (run {r[0]!r}, "
+                              f"controller {r[1]!r})")
+        good.append(r)
+    if end != len(raw) or len(good) != len(rows) - 1:
+        write_text_atomic(path, "".join(_csv_line(r) for r in [header, *good]))
+    return good
+
+
+def _read_meta(path: Path) -> dict:
+    """``campaign.json``, or a one-line diagnosis naming it."""
+    try:
+        meta = json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, ValueError) as err:
+        what = "empty" if not path.stat().st_size else type(err).__name__
+        raise SmcarmError(f"{path}: not a valid campaign file ({what}); move the folder away "
+                          "to start the campaign again") from None
+    if not isinstance(meta, dict) or "digest" not in meta or "seed" not in meta:
+        raise SmcarmError(f"{path}: not a valid campaign file (no digest and seed)")
+    return meta
+
+
+#: What a campaign writes into its folder (glob patterns).
+_CAMPAIGN_FILES = ("campaign.json", "runs.csv", "summary.csv", "run.json", "scenario.toml",
+                   "mc_*.png", "mc_*.pdf", "mc_*.svg")
+
+
+def _only_leftovers(out: Path) -> bool:
+    """Whether ``out`` holds nothing but what a campaign killed at its start leaves."""
+    return all(p.is_file() and (is_tmp(p) or p.name in (MANIFEST, LOCK)) for p in out.iterdir())
+
+
+def _append(fh, rows: list[list[str]]) -> None:
+    fh.write("".join(_csv_line(r) for r in rows))
+    fh.flush()
+    os.fsync(fh.fileno())
+
+
+def run_campaign(scenario: str | Path, out_dir: str | Path, runs: int, seed: int = 0,
+                 workers: int = 1, resume: bool = False, scheduler: str | None = None,
+                 controllers: Sequence[str] | None = None, progress: bool = True,
+                 chunk: int | None = None, figures: bool = True,
+                 formats: Sequence[str] | None = None, dpi: int | None = None,
+                 command: Sequence[str] | None = None) -> dict:
+    """Run (or finish) a campaign and write ``runs.csv``, ``summary.csv`` and figures.
+
+    Parameters
+    ----------
+    scenario : path
+        Scenario file with a ``[random]`` table.
+    out_dir : path
+        Campaign directory. Refused if it holds files, unless ``resume``.
+    runs, seed : int
+        Number of draws and campaign seed.
+    workers : int
+        Local processes (1 = in this process). Ignored with ``scheduler``.
+    resume : bool
+        Continue the campaign in ``out_dir`` (same scenario and seed), running only missing pairs.
+    scheduler : str, optional
+        Address of a Dask distributed scheduler to run the chunks on.
+    controllers : sequence of str, optional
+        Keys of the controllers to run (default: all in the file).
+    chunk : int, optional
+        Runs per task (default: enough tasks for about 4 per worker, at most 20 runs each).
+    formats, dpi : optional
+        Figure formats and resolution (:func:`smcarm.outputs.folders.save_figure`).
+    command : sequence of str, optional
+        Command line recorded in ``run.json`` (default ``sys.argv``).
+
+    Raises
+    ------
+    WorkerDied
+        A local worker process died (killed, out of memory); the rows written so far stay in
+        ``runs.csv`` and a ``resume`` finishes the campaign.
+
+    Returns
+    -------
+    dict
+        ``{"rows": sorted rows, "summary": summary rows, "columns": header}``.
+    """
+    camp = load_campaign(scenario, controllers)
+    if runs < 1:
+        raise ScenarioError(f"--runs must be >= 1, got {runs}")
+    check_first_draw(camp, seed)
+    if scheduler:  # a wrong or dead address is one line before the folder exists
+        _connect(scheduler).close()
+    out = Path(out_dir)
+    base = _base_scenarios(camp.doc, camp.source)
+    cols = metric_columns(base[0].n, task_labels(base[0]))  # None: joint-space
+    header = BASE_COLUMNS + camp.draw_columns + cols
+    meta = {"scenario": camp.source, "digest": camp.digest(), "seed": int(seed)}
+    runs_csv, meta_path = out / "runs.csv", out / "campaign.json"
+    existing: list[list[str]] = []
+    if out.is_dir():
+        remove_stale_tmp(out)  # a kill during an atomic write leaves only its temporary file
+    if resume and meta_path.exists():
+        old = _read_meta(meta_path)
+        if old.get("digest") != meta["digest"] or old.get("seed") != meta["seed"]:
+            raise SmcarmError(f"{out}: --resume with a different scenario or seed than the "
+                              f"campaign there (seed {old.get('seed')})")
+        if runs_csv.exists():
+            existing = _read_existing(runs_csv, header, camp.controllers)
+    else:
+        if resume and out.is_dir() and runs_csv.exists():
+            raise SmcarmError(f"{meta_path}: missing; {out} is not a campaign folder smcarm "
+                              "can resume")
+        if out.exists() and (not out.is_dir() or not (_only_leftovers(out) and resume)
+                             and any(out.iterdir())):
+            raise OutputExistsError(f"{out}: campaign directory exists and is not empty; pass "
+                                    "--resume to continue it")
+        out.mkdir(parents=True, exist_ok=True)
+    # a matching campaign.json makes the folder this campaign's: its files are ours to continue
+    adopt = _CAMPAIGN_FILES if resume and meta_path.exists() else ()
+    with output_folder(out, fresh=False, adopt=adopt), figure_options(formats, dpi):
+        if not meta_path.exists():
+            write_text_atomic(meta_path, json.dumps(meta, indent=1) + "\n")
+        if not runs_csv.exists():
+            write_text_atomic(runs_csv, _csv_line(header))
+        _write_provenance(out, camp, base, seed, runs, command, resumed=bool(existing))
+        _execute(out, camp, base, header, existing, runs, seed, workers, scheduler, progress,
+                 chunk)
+        return finalize(out, header, camp, cols, figures)
+
+
+def _write_provenance(out: Path, camp: Campaign, base, seed: int, runs: int, command,
+                      resumed: bool) -> None:
+    from smcarm.scenario.writer import scenario_toml
+
+    write_text_atomic(out / "scenario.toml", scenario_toml(base, random=camp.doc["random"]))
+    write_run_json(out, command, {"campaign": int(seed)}, runs=int(runs), resumed=resumed,
+                   scenario_file=camp.source)
+
+
+def _execute(out: Path, camp: Campaign, base, header, existing, runs, seed, workers, scheduler,
+             progress, chunk) -> None:
+    """Run the missing ``(run, controller)`` pairs, appending their rows to ``runs.csv``."""
+    runs_csv = out / "runs.csv"
+    done = {(int(r[0]), r[1]) for r in existing}
+    todo = []
+    for r in range(runs):
+        missing = [c for c in camp.controllers if (r, c) not in done]
+        if missing:
+            todo.append((r, missing))
+    n_pairs = runs * len(camp.controllers)
+    nw = max(1, int(workers))
+    size = chunk or max(1, min(20, math.ceil(len(todo) / (4 * nw))))
+    tasks = [todo[i:i + size] for i in range(0, len(todo), size)]
+    from tqdm import tqdm
+
+    bar = tqdm(total=n_pairs, initial=n_pairs - sum(len(m) for _, m in todo), unit="sim",
+               desc="runs x controllers",
+               disable=not progress, file=sys.stderr, smoothing=0.1, dynamic_ncols=True)
+    have = [n_pairs - sum(len(m) for _, m in todo)]  # a disabled bar does not count
+    with open(runs_csv, "a", encoding="utf-8", newline="") as fh, bar:
+        def take(rows):
+            _append(fh, rows)
+            bar.update(len(rows))
+            have[0] += len(rows)
+
+        from smcarm.laws import REGISTRY
+
+        args = (camp.doc, camp.source, int(seed))
+        mods = tuple(REGISTRY.runtime_modules)
+        if scheduler:
+            try:
+                from distributed import Client
+                from distributed import as_completed as d_completed
+            except ImportError:
+                raise SmcarmError("--scheduler needs dask.distributed: pip install "
+                                  "'smcarm[dist]'") from None
+            from distributed.scheduler import KilledWorker
+
+            with Client(scheduler) as client:
+                futs = [client.submit(run_chunk, *args, t, mods, pure=False) for t in tasks]
+                try:
+                    for f in d_completed(futs):
+                        take(f.result())
+                except KilledWorker:
+                    raise WorkerDied(f"{out}: Dask workers died running a chunk, with "
+                                     f"{have[0]} of {n_pairs} simulations done; their rows "
+                                     "are kept in runs.csv: finish with --resume") from None
+        elif nw == 1 or len(tasks) <= 1:
+            for t in tasks:
+                take(run_chunk(*args, t, mods))
+        else:
+            import multiprocessing as mp
+
+            with ProcessPoolExecutor(nw, mp_context=mp.get_context("spawn"),
+                                     initializer=_init_worker,
+                                     initargs=(os.getpid(),)) as pool:
+                futs = [pool.submit(run_chunk, *args, t, mods) for t in tasks]
+                try:
+                    for f in as_completed(futs):
+                        take(f.result())
+                except BrokenProcessPool:
+                    for f in futs:
+                        f.cancel()
+                    raise WorkerDied(f"{out}: a worker process died (killed, or out of "
+                                     f"memory) with {have[0]} of {n_pairs} simulations "
+                                     "done; their rows are kept in runs.csv: finish with "
+                                     "--resume (fewer --workers if memory ran out)") from None
+
+
+def finalize(out: Path, header: list[str], camp: Campaign, cols: list[str],
+             figures: bool = True) -> dict:
+    """Sort ``runs.csv`` by (run, controller) and write ``summary.csv`` and the figures."""
+    rows = _read_existing(out / "runs.csv", header, camp.controllers)
+    order = {c: i for i, c in enumerate(camp.controllers)}
+    rows = sorted({(r[0], r[1]): r for r in rows}.values(),
+                  key=lambda r: (int(r[0]), order.get(r[1], 99)))
+    write_text_atomic(out / "runs.csv", "".join(_csv_line(r) for r in [header, *rows]))
+    summary = summarize(rows, header, camp.controllers, cols)
+    shead = ["controller", "runs", "ok", "lost", "diverged", "error", "success_rate"]
+    shead += [f"{c}_{s}" for c in cols for s in ("median", "p95", "worst")]
+    text = _csv_line(shead) + "".join(_csv_line([s.get(k, "") for k in shead]) for s in summary)
+    write_text_atomic(out / "summary.csv", text)
+    if figures:
+        from smcarm.outputs.figures import montecarlo_figure
+
+        data = _metric_arrays(rows, header, camp.controllers, cols)
+        for group, names in (("errors", [c for c in cols if c.startswith("e_")]),
+                             ("torque", ["tau_max", "tv_tau"])):
+            montecarlo_figure(data, names, out / f"mc_{group}.png",
+                              title=f"{camp.doc.get('name', 'campaign')}: "
+                                    f"{len({r[0] for r in rows})} runs per controller",
+                              counts={s["controller"]: {k: int(s[k]) for k in
+                                                        ("ok", "lost", "diverged", "error")}
+                                      for s in summary})
+    return {"rows": rows, "summary": summary, "columns": header}
+
+
+#: Statuses whose rows hold metric values (a lost run finished: its errors are measured).
+MEASURED = ("ok", "lost")
+
+
+def _metric_arrays(rows, header, controllers, cols) -> dict:
+    """Metric values of the runs that finished (``ok`` and ``lost``), per controller."""
+    idx = {c: header.index(c) for c in cols}
+    data = {lab: {c: [] for c in cols} for lab in controllers}
+    for r in rows:
+        if r[2] in MEASURED and r[1] in data:
+            for c in cols:
+                if r[idx[c]] != "":
+                    data[r[1]][c].append(float(r[idx[c]]))
+    return {lab: {c: np.asarray(v) for c, v in d.items()} for lab, d in data.items()}
+
+
+#: What ``success_rate`` means, for the summaries.
+SUCCESS_MEANING = ("success = ok runs / all runs (ok: finished with every window RMS error "
+                   "below the lost thresholds); medians over ok and lost runs")
+
+
+def summarize(rows, header, controllers, cols) -> list[dict]:
+    """Per controller: counts per status, success rate (``ok`` runs only, see
+    ``SUCCESS_MEANING``), median / 95th percentile / worst of each metric over the runs that
+    finished (``ok`` and ``lost``)."""
+    data = _metric_arrays(rows, header, controllers, cols)
+    out = []
+    for lab in controllers:
+        mine = [r for r in rows if r[1] == lab]
+        st = [r[2] for r in mine]
+        s = {"controller": lab, "runs": str(len(mine)), "ok": str(st.count("ok")),
+             "lost": str(st.count("lost")), "diverged": str(st.count("diverged")),
+             "error": str(st.count("error")),
+             "success_rate": format_number(st.count("ok") / len(mine)) if mine else ""}
+        for c in cols:
+            v = data[lab][c]
+            if len(v):
+                s[f"{c}_median"] = format_number(float(np.median(v)))
+                s[f"{c}_p95"] = format_number(float(np.percentile(v, 95)))
+                s[f"{c}_worst"] = format_number(float(np.max(v)))
+        out.append(s)
+    return out

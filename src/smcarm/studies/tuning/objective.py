@@ -1,0 +1,239 @@
+"""One tuning trial: the scenario at trial gains, its run and its scores (objective, constraints,
+status)."""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from smcarm.errors import ScenarioError, SimulationDiverged
+from smcarm.laws import get_law
+from smcarm.studies.tuning.space import OBJECTIVES, parse_budget
+
+#: Fraction of ``t_end`` simulated first to prune trials that already break the budget.
+PREFIX = 0.2
+
+
+def run_fields(res, model) -> tuple[str | None, np.ndarray | None]:
+    """``(status, torque_limit)`` of a run: ``Result.status`` (``"ok"``/``"lost"``; ``None``
+    without a run) and the robot's ``RobotModel.torque_limit`` (per joint, ``inf`` where none
+    is given, or ``None``)."""
+    lim = model.torque_limit
+    status = None if res is None else str(res.status)
+    return status, (None if lim is None else np.asarray(lim, dtype=float))
+
+
+@dataclass
+class Evaluation:
+    """What one set of gains scored.
+
+    Attributes
+    ----------
+    outcome : str
+        ``ok`` (full run, budget met), ``over_budget``, ``lost``, ``diverged``, or one of these
+        with ``prefix:`` in front when the prefix already decided it (the run was stopped there).
+    value : float
+        The objective (``nan`` when stopped early or diverged).
+    constraints : list of float
+        ``[torque, tv_tau, status]``, each met when ``≤ 0``.
+    tv_tau : float
+    metrics : dict
+        Every ``metrics.csv`` column of the nominal (first) run, when it ran in full.
+    seconds_prefix, seconds_full : float
+        Wall time spent in the prefix and in the full runs.
+    """
+
+    outcome: str
+    value: float
+    constraints: list[float]
+    tv_tau: float = math.nan
+    metrics: dict = field(default_factory=dict)
+    seconds_prefix: float = 0.0
+    seconds_full: float = 0.0
+
+    @property
+    def feasible(self) -> bool:
+        """All constraints met."""
+        return all(c <= 0 for c in self.constraints)
+
+    @property
+    def stopped_early(self) -> bool:
+        """The prefix decided the trial."""
+        return self.outcome.startswith("prefix:")
+
+
+class Problem:
+    """One law on one scenario file, with its objective, budget and common draws.
+
+    Parameters
+    ----------
+    path : path
+        Scenario file.
+    law : str
+        Law key; the file must configure it.
+    objective : {"e_joint", "e_task"}
+    budget : mapping
+        ``tau_max`` and/or ``tv_tau`` (see :func:`parse_budget`).
+    robust : int, optional
+        Number of draws of the file's ``[random]`` table to score (their 95th percentile).
+    seed : int
+        Seed of those draws.
+    prune : bool
+        Simulate a prefix first and stop trials it proves infeasible.
+    """
+
+    def __init__(self, path: str | Path, law: str, objective: str = "e_joint",
+                 budget: Mapping | None = None, robust: int | None = None, seed: int = 0,
+                 prune: bool = True):
+        from smcarm.scenario import load_scenarios
+        from smcarm.scenario.loader import _read_toml
+
+        self.path = Path(path)
+        self.text = self.path.read_text(encoding="utf-8") if self.path.is_file() else ""
+        doc = _read_toml(self.path, str(self.path))
+        self.doc = doc
+        self.law = get_law(law, "--law", str(law))
+        ctrl = doc.get("controllers", {})
+        if self.law.key not in ctrl:
+            raise ScenarioError(f"law {self.law.key!r} is not configured by {self.path}; it "
+                                f"has {sorted(ctrl)}", "--law")
+        if objective not in OBJECTIVES:
+            raise ScenarioError(f"expected one of {list(OBJECTIVES)}, got {objective!r}",
+                                "--objective")
+        self.objective = objective
+        self.budget = parse_budget(budget)
+        self.base = next(sc for sc in load_scenarios(self.path) if sc.law.key == self.law.key)
+        if objective == "e_task" and self.base.plant.model.fk is None:
+            raise ScenarioError("this robot has no task-space position; use e_joint",
+                                "--objective")
+        self.robust = robust
+        self.seed = int(seed)
+        self.prune = prune
+        self.scenarios = [self.base]
+        if robust is not None:
+            self.scenarios = self._draws(int(robust))
+        lim = self.budget.get("tau_max")
+        if lim is None:
+            _, lim = run_fields(None, self.base.plant.model)
+        self.tau_limit = None if lim is None else np.broadcast_to(np.asarray(lim, float),
+                                                                  (self.base.n,))
+
+    def _draws(self, runs: int) -> list:
+        from smcarm.scenario.random import apply_draw, draw, parse_random
+
+        if runs < 1:
+            raise ScenarioError(f"expected a number of draws >= 1, got {runs}", "--robust")
+        if "random" not in self.doc:
+            raise ScenarioError("--robust needs a [random] table in the scenario", str(self.path),
+                                "random")
+        n_sines = self.base.plant.disturbance.amplitude.shape[0]
+        entries = parse_random(self.doc["random"], self.base.n, n_sines, str(self.path))
+        out = []
+        for r in range(runs):
+            values, noise_seed = draw(entries, self.seed, r)
+            out.append(apply_draw(self.base, values, noise_seed, {}))
+        return out
+
+    @property
+    def digest(self) -> str:
+        """Hash of the scenario text (a resumed study must tune the same file)."""
+        return hashlib.sha1(self.text.encode()).hexdigest()[:16]
+
+    def gains(self, values: Mapping[str, float]) -> dict:
+        """The scenario's gains with ``values`` substituted (what a trial runs)."""
+        return {**self.base.gains_input, **{k: float(v) for k, v in values.items()}}
+
+    def error(self, res) -> float:
+        """The objective of one run: RMS over joints (or task coordinates) of Eq. (51)."""
+        rms = res.rms_errors()
+        if self.objective == "e_task":
+            vals = [rms[f"e_{lab}"] for lab in res.task_labels]
+        else:
+            vals = [rms[f"e_{i + 1}"] for i in range(res.n)]
+        return float(np.sqrt(np.mean(np.square(vals))))
+
+    def _constraints(self, peak: np.ndarray, tv: float, status: str) -> list[float]:
+        c_tau = -1.0 if self.tau_limit is None else float(np.max(peak / self.tau_limit) - 1.0)
+        tv_b = self.budget.get("tv_tau")
+        c_tv = -1.0 if tv_b is None else float(tv / tv_b - 1.0)
+        return [c_tau, c_tv, 0.0 if status == "ok" else 1.0]
+
+    def _prefix(self, sc) -> tuple[list[float], str] | None:
+        """Constraints of the first :data:`PREFIX` of ``sc``'s run; ``None`` if it proves
+        nothing (all met so far)."""
+        from smcarm.engine.simulator import simulate
+
+        opt = sc.sim
+        steps = max(2, int(round(PREFIX * opt.t_end / opt.dt)))
+        t_pre = steps * opt.dt
+        if t_pre >= opt.t_end:
+            return None
+        w0, w1 = sc.window
+        # the full run's window cut at the prefix's end (run_status scores a prefix that misses
+        # it whole): not with_sim, whose window must fit
+        short = replace(sc, sim=replace(sc.sim, t_end=t_pre),
+                        window=(min(w0, t_pre), min(w1, t_pre)))
+        try:
+            res = simulate(short)
+        except SimulationDiverged:
+            return [0.0, 0.0, 1.0], "diverged"
+        status, _ = run_fields(res, sc.plant.model)
+        peak = np.max(np.abs(res.tau), axis=0)
+        m = (res.t >= w0 - 1e-9) & (res.t <= w1 + 1e-9)
+        tv = float(np.abs(np.diff(res.tau[m], axis=0)).sum()) if m.sum() >= 2 else 0.0
+        cons = self._constraints(peak, tv, status)
+        if all(c <= 0 for c in cons):
+            return None
+        return cons, ("lost" if status != "ok" else "over_budget")
+
+    def evaluate(self, values: Mapping[str, float]) -> Evaluation:
+        """Run the trial ``values`` (gain name → value) and score it."""
+        from smcarm.engine.simulator import simulate
+
+        gains = self.gains(values)
+        scs = [sc.with_gains(**gains) for sc in self.scenarios]
+        t_pre = 0.0
+        if self.prune:
+            t0 = time.perf_counter()
+            early = self._prefix(scs[0])
+            t_pre = time.perf_counter() - t0
+            if early is not None:
+                return Evaluation(f"prefix:{early[1]}", math.nan, early[0], seconds_prefix=t_pre)
+        t0 = time.perf_counter()
+        errs, worst, first = [], None, {}
+        tv_all = []
+        outcome = "ok"
+        for k, sc in enumerate(scs):
+            try:
+                res = simulate(sc)
+            except SimulationDiverged:
+                return Evaluation("diverged", math.nan, [0.0, 0.0, 1.0], metrics=first,
+                                  seconds_prefix=t_pre, seconds_full=time.perf_counter() - t0)
+            status, _ = run_fields(res, sc.plant.model)
+            m = res.metrics()
+            if k == 0:
+                first = m
+            peak = np.max(np.abs(res.tau), axis=0)
+            cons = self._constraints(peak, m["tv_tau"], status)
+            worst = cons if worst is None else [max(a, b) for a, b in zip(worst, cons,
+                                                                           strict=True)]
+            errs.append(self.error(res))
+            tv_all.append(m["tv_tau"])
+            if status != "ok":
+                outcome = "lost"
+            if any(c > 0 for c in cons):
+                # one draw over budget already makes the trial infeasible; skip the others
+                outcome = outcome if outcome == "lost" else "over_budget"
+                if k < len(scs) - 1:
+                    outcome = f"draw{k}:{outcome}"
+                    break
+        q = 95 if self.robust is not None else 50  # one run: the percentile is the value
+        value = float(np.percentile(errs, q))
+        tv = float(np.percentile(tv_all, q))
+        return Evaluation(outcome, value, worst, tv, first, t_pre, time.perf_counter() - t0)

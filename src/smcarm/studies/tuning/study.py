@@ -1,0 +1,452 @@
+"""A tuning study: Optuna's study of one law on one scenario, its workers, resume and outputs
+(:func:`tune`)."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import socket
+import sys
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from smcarm.errors import ScenarioError, SmcarmError
+from smcarm.outputs.folders import (
+    LOCK,
+    OutputExistsError,
+    folder_kind,
+    output_folder,
+    record,
+    write_text_atomic,
+)
+from smcarm.studies.tuning.objective import Problem
+from smcarm.studies.tuning.report import TuneResult, _best, _csv, _rows
+from smcarm.studies.tuning.space import Dim, load_space, search_space
+from smcarm.studies.tuning.storage import (
+    _CONSTRAINTS,
+    STUDY_ATTR,
+    TRIAL_ATTR,
+    _new_constraint_api,
+    _optuna,
+    _sampler,
+    open_storage,
+    trial_info,
+)
+from smcarm.studies.tuning.tuned_toml import replace_controllers
+
+
+class NoFeasibleTrial(SmcarmError):
+    """No trial of a study met the budget; the study and its outputs are kept.
+
+    Attributes
+    ----------
+    result : TuneResult or None
+        The study's outcome (its trials), when there is one.
+    """
+
+    #: The outputs are all written: a forced run's stale files are removed all the same.
+    outputs_complete = True
+
+    def __init__(self, message: str, result=None):
+        super().__init__(message)
+        self.result = result
+
+
+# ---- run status and torque limit ------------------------------------------------------------
+
+
+
+# ---- search space and budget -----------------------------------------------------------------
+
+
+
+
+
+
+
+
+
+# ---- one trial ---------------------------------------------------------------------------------
+
+
+
+
+
+# ---- TOML text of the tuned scenario -------------------------------------------------------------
+
+
+
+
+
+
+
+# ---- the study ---------------------------------------------------------------------------------
+
+
+
+
+
+
+
+
+
+
+
+
+
+
+
+class _Objective:
+    """The callable Optuna runs per trial (picklable plain settings; the problem is rebuilt)."""
+
+    def __init__(self, problem: Problem, dims: Sequence[Dim], fixed: Mapping, pareto: bool,
+                 worker: int = 0):
+        self.problem, self.dims, self.fixed = problem, list(dims), dict(fixed)
+        self.pareto, self.worker = pareto, worker
+        self.seconds = 0.0  # time spent simulating (for the overhead measure)
+
+    def __call__(self, trial):
+        optuna = _optuna()
+        values = {d.name: trial.suggest_float(d.name, d.low, d.high, log=d.log)
+                  for d in self.dims}
+        values.update(self.fixed)
+        ev = self.problem.evaluate(values)
+        self.seconds += ev.seconds_prefix + ev.seconds_full
+        if _new_constraint_api():
+            for name, c in zip(("torque", "tv_tau", "status"), ev.constraints, strict=True):
+                trial.set_constraint(name, c)
+        # one attribute, one storage write: each write costs about as much as a short trial
+        trial.set_user_attr(TRIAL_ATTR, {
+            _CONSTRAINTS: ev.constraints, "outcome": ev.outcome, "worker": self.worker,
+            "process": _PROCESS, "seconds_prefix": ev.seconds_prefix,
+            "seconds_full": ev.seconds_full, "metrics": ev.metrics})
+        if not math.isfinite(ev.value):
+            raise optuna.TrialPruned(ev.outcome)
+        if self.pareto:
+            return ev.value, ev.tv_tau
+        return ev.value
+
+
+@dataclass
+class _Settings:
+    """Everything a worker process needs to rebuild the study's objective."""
+
+    path: str
+    law: str
+    objective: str
+    budget: dict
+    robust: int | None
+    seed: int
+    prune: bool
+    space: dict | None
+    pareto: bool
+    storage: str
+    study_name: str
+    trials: int
+
+    def meta(self, digest: str) -> dict:
+        """The study's identity, stored with it and checked on resume."""
+        return {"scenario_digest": digest, "law": self.law, "seed": self.seed,
+                "objective": self.objective, "budget": self.budget, "robust": self.robust,
+                "pareto": self.pareto, "space": self.space}
+
+
+def _build(s: _Settings, worker: int = 0):
+    problem = Problem(s.path, s.law, s.objective, s.budget, s.robust, s.seed, s.prune)
+    dims, fixed = search_space(problem.law, s.space)
+    return problem, _Objective(problem, dims, fixed, s.pareto, worker)
+
+
+_COUNTED = ("COMPLETE", "PRUNED")
+#: Which machine and process ran a trial (several may share one study).
+_PROCESS = f"{socket.gethostname()}:{os.getpid()}"
+
+
+def _n_done(study) -> int:
+    optuna = _optuna()
+    states = tuple(getattr(optuna.trial.TrialState, x) for x in _COUNTED)
+    return len(study.get_trials(deepcopy=False, states=states))
+
+
+def _optimize(study, obj: _Objective, total: int, callbacks=()) -> None:
+    optuna = _optuna()
+    states = tuple(getattr(optuna.trial.TrialState, x) for x in _COUNTED)
+    remaining = total - _n_done(study)
+    if remaining <= 0:
+        return
+    stop = optuna.study.MaxTrialsCallback(total, states=states)
+    study.optimize(obj, n_trials=remaining, callbacks=[stop, *callbacks], catch=())
+
+
+def _worker_main(s: _Settings, worker: int, barrier) -> None:
+    """Body of an extra worker process (``workers > 1``)."""
+    optuna = _optuna()
+    _, obj = _build(s, worker)
+    study = optuna.load_study(study_name=s.study_name, storage=open_storage(s.storage),
+                              sampler=_sampler(s.seed + worker))
+    barrier.wait(120)
+    _optimize(study, obj, s.trials)
+
+
+
+
+
+
+
+
+
+
+
+
+
+
+def _fail_left_running(study, storage_url: str, default_storage: bool) -> None:
+    """A killed process leaves its trial RUNNING: fail it so that the trial is run again."""
+    optuna = _optuna()
+    if default_storage:  # DIR's own file: nobody else runs on it during a --resume
+        st = study._storage
+        for t in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)):
+            st.set_trial_state_values(t._trial_id, optuna.trial.TrialState.FAIL)
+    else:  # a shared server: only trials whose heartbeat stopped
+        optuna.storages.fail_stale_trials(study)
+
+
+def tune(scenario: str | Path, law: str, trials: int, seed: int = 0, out: str | Path = "tune",
+         workers: int = 1, resume: bool = False, storage: str | None = None,
+         objective: str = "e_joint", budget: Mapping | str | None = None,
+         robust: int | None = None, pareto: bool = False, space: Mapping | str | Path | None = None,
+         prune: bool = True, progress: bool = False, study_name: str | None = None,
+         startup_trials: int | None = None, force: bool = False) -> TuneResult:
+    """Tune one law's gains on a scenario file under a budget; write the study's outputs.
+
+    Parameters
+    ----------
+    scenario : path or str
+        Scenario file, or the name of a shipped one.
+    law : str
+        Key of the law to tune; the file must configure it (its gains are trial 0).
+    trials : int
+        Total number of trials of the study (completed or pruned; a resume counts those done).
+    seed : int
+        Sampler seed and seed of the robust draws.
+    out : path
+        Output directory: ``study.db`` (default storage), ``trials.csv``, ``best.toml``,
+        ``convergence.png``, ``importance.png``, ``pareto.png`` (with ``pareto``), ``tune.json``.
+    workers : int
+        Processes working on the study (this one plus ``workers - 1`` spawned).
+    resume : bool
+        Continue the study in ``out`` (or ``storage``); required when it exists.
+    storage : str, optional
+        SQLAlchemy URL (``postgresql://…``) or ``journal:PATH``; default ``sqlite:///out/study.db``.
+    objective : {"e_joint", "e_task"}
+    budget : mapping or str, optional
+        ``tau_max`` [N·m] and ``tv_tau`` [N·m] (``"tau_max=100,tv_tau=500"``).
+    robust : int, optional
+        Score the 95th percentile over this many draws of the file's ``[random]`` table.
+    pareto : bool
+        Two objectives: error and tv_tau.
+    space : mapping or path, optional
+        Search-space overrides (:func:`search_space`, :func:`load_space`).
+    prune : bool
+        Stop trials whose first :data:`PREFIX` of the run already breaks the budget.
+    progress : bool
+        A progress bar (stderr) with the best feasible value so far.
+    study_name : str, optional
+        Default ``"<scenario name>/<law>"``.
+    startup_trials : int, optional
+        Random trials before TPE starts modelling (Optuna's default, 10, when ``None``).
+    force : bool
+        Start a new study in a folder that holds smcarm's earlier tuning outputs: those are
+        replaced (the earlier ``study.db`` first), files smcarm did not write are kept.
+
+    Returns
+    -------
+    TuneResult
+
+    Raises
+    ------
+    ScenarioError
+        Bad input (named); a study that exists without ``resume``, or with another scenario,
+        law or seed; ``resume`` in a folder that holds no study of ``smcarm tune``.
+    NoFeasibleTrial
+        No trial met the budget (the study and outputs are written first).
+    """
+    optuna = _optuna()
+    from smcarm.scenario import resolve_path
+
+    if isinstance(trials, bool) or not isinstance(trials, int) or trials < 1:
+        raise ScenarioError(f"expected a number of trials >= 1, got {trials}", "--trials")
+    if workers < 1:
+        raise ScenarioError(f"expected a number of workers >= 1, got {workers}", "--workers")
+    path = resolve_path(str(scenario))
+    problem = Problem(path, law, objective, budget, robust, seed, prune)
+    if space is not None and not isinstance(space, Mapping):
+        space = load_space(space, problem.law)
+    dims, fixed = search_space(problem.law, space)
+    if storage == "memory" and (resume or workers > 1):
+        raise ScenarioError("an in-memory study cannot be resumed or shared by workers",
+                            "--storage")
+    outp = Path(out)
+    _check_study_folder(outp, "tune", resume, force)
+    default_storage = storage is None
+    with output_folder(outp, force=force, fresh=not resume, kind="tune", claims=TUNE_FILES,
+                       clear=("study.db",) if force and default_storage else ()):
+        if default_storage:
+            record(outp / "study.db")  # before Optuna creates it: listed, so --force removes it
+        url = storage or f"sqlite:///{(outp / 'study.db').resolve()}"
+        st = open_storage(url)
+        name = study_name or f"{problem.base.name}/{problem.law.key}"
+        s = _Settings(str(path), problem.law.key, objective, problem.budget, robust, int(seed),
+                      prune, dict(space) if space else None, pareto, url, name, trials)
+        meta = s.meta(problem.digest)
+        exists = name in {x.study_name for x in optuna.get_all_study_summaries(st)}
+        directions = ["minimize", "minimize"] if pareto else ["minimize"]
+        if exists:
+            if not resume:
+                raise ScenarioError(f"study {name!r} already exists in {url}; pass --resume to "
+                                    "continue it", "--resume")
+            old = optuna.load_study(study_name=name, storage=st).user_attrs.get(STUDY_ATTR, {})
+            for k, opt in (("scenario_digest", "SCENARIO"), ("law", "--law"), ("seed", "--seed"),
+                           ("objective", "--objective"), ("budget", "--budget"),
+                           ("robust", "--robust"), ("pareto", "--pareto"), ("space", "--space")):
+                if json.dumps(old.get(k), sort_keys=True) != json.dumps(meta[k], sort_keys=True):
+                    what = k.replace("_", " ")
+                    raise ScenarioError(f"study {name!r} was made with another {what} "
+                                        f"({old.get(k)!r}); start a new one in another "
+                                        "directory", opt)
+        study = optuna.create_study(study_name=name, storage=st, directions=directions,
+                                    sampler=_sampler(int(seed), startup_trials),
+                                    load_if_exists=True)
+        if not exists:
+            study.set_user_attr(STUDY_ATTR, meta)
+            # trial 0: the scenario's own gains (inside the ranges), so tuning starts from them
+            start = {d.name: min(max(float(problem.base.gains_input.get(d.name, d.low)), d.low),
+                                 d.high) for d in dims
+                     if isinstance(problem.base.gains_input.get(d.name), int | float)}
+            if start:
+                study.enqueue_trial(start)
+        else:
+            _fail_left_running(study, url, default_storage)
+        obj = _Objective(problem, dims, fixed, pareto, 0)
+        t0 = time.perf_counter()
+        _run(study, obj, s, workers, progress)
+        seconds = time.perf_counter() - t0
+        return _finish(study, problem, dims, outp, seconds, obj)
+
+
+#: What :func:`tune` writes into its folder (checked before the study starts).
+TUNE_FILES = ("study.db", "trials.csv", "best.toml", "convergence.png", "importance.png",
+              "pareto.png", "tune.json")
+
+
+def _check_study_folder(outp: Path, kind: str, resume: bool, force: bool) -> None:
+    """Refuse a folder the study must not write: a non-empty one without ``resume`` or
+    ``force``; with ``resume``, one that holds anything but a study of ``smcarm <kind>``."""
+    if resume and force:
+        raise ScenarioError("--resume continues the study, --force starts a new one: pass one",
+                            "--force")
+    if not outp.exists():
+        return
+    if not outp.is_dir():
+        raise OutputExistsError(f"{outp}: exists and is not a directory")
+    if not any(p.name != LOCK for p in outp.iterdir()):
+        return
+    if resume and folder_kind(outp) != kind:
+        raise OutputExistsError(f"{outp}: holds no study of smcarm {kind} (no manifest.json of "
+                                f"smcarm {kind}'s there); --resume continues only a study that "
+                                f"smcarm {kind} started in that folder")
+    if not resume and not force:
+        raise OutputExistsError(f"{outp}: output directory is not empty; pass --resume to "
+                                "continue the study there, or --force to start a new one")
+
+
+
+def _run(study, obj: _Objective, s: _Settings, workers: int, progress: bool) -> None:
+    from tqdm import tqdm
+
+    done0 = _n_done(study)
+    bar = tqdm(total=s.trials, initial=min(done0, s.trials), unit="trial",
+               desc=f"tune {s.law}", disable=not progress, file=sys.stderr, dynamic_ncols=True)
+    best = [math.inf]
+
+    def cb(study_, trial):
+        cons = trial_info(trial).get(_CONSTRAINTS)
+        if trial.values and cons is not None and all(c <= 0 for c in cons):
+            best[0] = min(best[0], trial.values[0])
+        bar.n = min(_n_done(study_) if workers > 1 else bar.n + 1, s.trials)
+        bar.set_postfix_str(f"best {best[0]:.4g}" if math.isfinite(best[0]) else "best -")
+        bar.refresh()
+
+    procs = []
+    with bar:
+        if workers > 1:
+            import multiprocessing as mp
+
+            # an enqueued trial (trial 0, the scenario's gains) is run here first: two processes
+            # on SQLite can both pop the same waiting trial (no row locks), and the second then
+            # fails to tell it ("Cannot tell a COMPLETE trial")
+            waiting = _optuna().trial.TrialState.WAITING
+            if study.get_trials(deepcopy=False, states=(waiting,)):
+                _optimize(study, obj, min(s.trials, _n_done(study) + 1), [cb])
+
+            ctx = mp.get_context("spawn")
+            barrier = ctx.Barrier(workers)
+            procs = [ctx.Process(target=_worker_main, args=(s, k, barrier), daemon=True)
+                     for k in range(1, workers)]
+            for p in procs:
+                p.start()
+            barrier.wait(120)  # start together, so every process takes its share
+        _optimize(study, obj, s.trials, [cb])
+        for p in procs:
+            p.join()
+    bad = [p.exitcode for p in procs if p.exitcode != 0]
+    if bad:
+        from smcarm.errors import WorkerDied  # exit status 4, as a Monte Carlo worker
+
+        raise WorkerDied(f"{len(bad)} tuning worker process(es) failed (exit {bad[0]}); the "
+                         "study is kept: --resume continues it")
+
+
+def _finish(study, problem: Problem, dims, outp: Path, seconds: float, obj) -> TuneResult:
+    rows = _rows(study, dims)
+    write_text_atomic(outp / "trials.csv", _csv(rows))
+    num = _best(study, rows)
+    best_gains = best_value = None
+    best_metrics: dict = {}
+    if num is not None:
+        t = study.trials[num]
+        best_gains = problem.gains({**t.params, **obj.fixed})
+        best_value = float(t.values[0])
+        best_metrics = dict(trial_info(t).get("metrics", {}))
+        text = problem.text or problem.path.read_text(encoding="utf-8")
+        head = (f"# Tuned by smcarm tune: {problem.law.label}, trial {num} of study "
+                f"{study.study_name!r}, {problem.objective} = {best_value!r}\n")
+        write_text_atomic(outp / "best.toml",
+                          head + replace_controllers(text, {problem.law.key: best_gains}))
+    res = TuneResult(problem.law, study, problem, best_gains, best_value, num, best_metrics,
+                     rows, seconds)
+    res.plot_convergence(outp / "convergence.png")
+    res.plot_importance(outp / "importance.png")
+    if res.problem_is_pareto:
+        res.plot_pareto(outp / "pareto.png")
+    summary = {"law": problem.law.key, "best_trial": num, "best_value": best_value,
+               "best_gains": best_gains, "best_metrics": best_metrics,
+               "pruning": res.pruning_summary(), "seconds": seconds}
+    write_text_atomic(outp / "tune.json", json.dumps(summary, indent=1, default=str) + "\n")
+    if num is None:
+        raise NoFeasibleTrial(f"no trial of study {study.study_name!r} met the budget "
+                              f"({len(rows)} trials); the study is kept in {outp}", res)
+    return res
+
+
+# ---- every law, same effort ------------------------------------------------------------------
+
+
+
+
+
+
+

@@ -1,0 +1,70 @@
+"""The tuned scenario as TOML: the file's text with its controller tables replaced by the tuned
+gains, comments and layout kept."""
+
+from __future__ import annotations
+
+import math
+import re
+import tomllib
+from collections.abc import Mapping
+
+from smcarm.errors import SmcarmError
+
+_HEADER = re.compile(r"^\s*\[\[?\s*([^\]]+?)\s*\]\]?\s*(#.*)?$")
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        if not math.isfinite(v):
+            raise SmcarmError(f"cannot write the non-finite gain {v!r}")
+        return repr(v)  # shortest round-trip form, valid TOML
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise SmcarmError(f"cannot write a gain of type {type(v).__name__}")
+
+
+def replace_controllers(text: str, controllers: Mapping[str, Mapping]) -> str:
+    """Scenario TOML ``text`` whose ``[controllers.*]`` tables are exactly ``controllers``.
+
+    The rest of the file (comments included) is kept as written; the new tables take the place of
+    the first old one. The result is parsed back and checked.
+
+    Raises
+    ------
+    SmcarmError
+        The file writes its controllers in a form this editor does not handle (e.g. inline).
+    """
+    lines = text.splitlines()
+    keep, first, inside = [], None, False
+    for line in lines:
+        m = _HEADER.match(line)
+        if m:
+            inside = m.group(1).strip() == "controllers" or m.group(1).strip().startswith(
+                "controllers.")
+            if inside and first is None:
+                first = len(keep)
+        if not inside:
+            keep.append(line)
+    block = []
+    for key, gains in controllers.items():
+        block.append(f"[controllers.{key}]")
+        block += [f"{k} = {_toml_value(v)}" for k, v in gains.items()]
+        block.append("")
+    if first is None:
+        first = len(keep)
+        block.insert(0, "")
+    out = "\n".join(keep[:first] + block + keep[first:]).rstrip("\n") + "\n"
+    try:
+        got = tomllib.loads(out).get("controllers")
+    except tomllib.TOMLDecodeError as err:
+        raise SmcarmError(f"could not rewrite the controllers of the scenario: {err}") from None
+    want = {k: {g: (list(v) if isinstance(v, tuple) else v) for g, v in d.items()}
+            for k, d in controllers.items()}
+    if got != want:
+        raise SmcarmError("could not rewrite the controllers of the scenario (they are not "
+                          "written as [controllers.<law>] tables)")
+    return out

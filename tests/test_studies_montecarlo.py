@@ -1,0 +1,392 @@
+"""Monte Carlo campaigns: validation, determinism across workers, resume after a kill, Dask."""
+
+from __future__ import annotations
+
+import csv
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import smcarm
+from smcarm.errors import ScenarioError
+from smcarm.scenario import shipped_path
+from smcarm.scenario.random import draw, parse_random
+from smcarm.studies.montecarlo import run_campaign
+
+SHIPPED = shipped_path("paper-case2-montecarlo")
+
+
+def _env():
+    return {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+
+
+def short_campaign(tmp_path: Path, t_end: float = 2.0) -> Path:
+    """The shipped campaign file with a shorter run (same [random] table)."""
+    text = SHIPPED.read_text().replace("t_end = 15.0", f"t_end = {t_end}").replace(
+        "window = [1.0, 15.0]", f"window = [0.5, {t_end}]")
+    p = tmp_path / "mc.toml"
+    p.write_text(text)
+    return p
+
+
+def read_rows(path: Path) -> list[list[str]]:
+    with open(path, newline="") as fh:
+        return list(csv.reader(fh))
+
+
+def test_shipped_campaign_file_is_case2_and_runs_nominally():
+    (sc,) = [s for s in smcarm.load_scenarios(SHIPPED) if s.law.key == "biftsmc"]
+    assert sc.nominal_scale == 0.7
+
+
+@pytest.mark.parametrize("table,field", [
+    ({"plant.mass": {"dist": "uniform", "low": 0, "high": 1}}, "random.plant.mass"),
+    ({"nominal.scale": {"dist": "beta", "low": 0, "high": 1}}, "random.nominal.scale.dist"),
+    ({"nominal.scale": {"dist": "uniform", "low": 1, "high": 0}}, "random.nominal.scale.high"),
+    ({"nominal.scale": {"dist": "uniform", "low": [1, 2], "high": 3}},
+     "random.nominal.scale.low"),
+    ({"initial.q_offset": {"dist": "normal", "mean": 0, "std": -1}},
+     "random.initial.q_offset.std"),
+    ({"initial.q_offset": {"dist": "normal", "mean": 0}}, "random.initial.q_offset.std"),
+    ({"plant.disturbance.sine[3].amplitude": {"dist": "normal", "mean": 0, "std": 1}},
+     "random.plant.disturbance.sine[3].amplitude"),
+    ({"nominal.scale": {"dist": "lognormal", "mean": 0, "sigma": 1, "x": 2}},
+     "random.nominal.scale.x"),
+])
+def test_random_table_validation(table, field):
+    with pytest.raises(ScenarioError) as ei:
+        parse_random(table, 2, 1, "f.toml")
+    assert f"field '{field}'" in str(ei.value) and "f.toml" in str(ei.value)
+
+
+def test_draws_depend_on_seed_and_run_only():
+    entries = parse_random({"nominal.scale": {"dist": "uniform", "low": 0.6, "high": 0.8},
+                            "initial.q_offset": {"dist": "normal", "mean": 0, "std": [1, 2]}},
+                           2, 1, "f")
+    a, sa = draw(entries, 7, 3)
+    b, sb = draw(entries, 7, 3)
+    c, _ = draw(entries, 7, 4)
+    assert sa == sb and all(np.array_equal(a[k], b[k]) for k in a)
+    assert not np.array_equal(a["nominal.scale"], c["nominal.scale"])
+    assert 0.6 <= a["nominal.scale"][0] <= 0.8
+
+
+def test_campaign_outputs_and_determinism_across_workers(tmp_path):
+    """Same seed: workers = 1 and workers = 2 give byte-identical runs.csv and summary.csv."""
+    scen = short_campaign(tmp_path)
+    r1 = run_campaign(scen, tmp_path / "w1", runs=6, seed=3, workers=1, progress=False)
+    run_campaign(scen, tmp_path / "w2", runs=6, seed=3, workers=2, chunk=1, progress=False)
+    for f in ("runs.csv", "summary.csv"):
+        assert (tmp_path / "w1" / f).read_bytes() == (tmp_path / "w2" / f).read_bytes(), f
+    rows = read_rows(tmp_path / "w1" / "runs.csv")
+    head = rows[0]
+    assert head[:5] == ["run", "controller", "status", "t_fail", "message"]
+    assert "nominal.scale" in head and "tv_tau" in head and "initial.q_offset[1]" in head
+    assert len(rows) == 1 + 6 * 4
+    assert [(r[0], r[1]) for r in rows[1:5]] == [("0", "CTC"), ("0", "SMC"), ("0", "NFTSMC"),
+                                                ("0", "BIFTSMC")]
+    assert all("nan" not in ",".join(r).lower() for r in rows[1:])
+    # every run finished; it is 'lost' exactly when a joint's RMS error passes 0.1 rad (SMC and
+    # NFTSMC on the draws whose model scale is too low for their Xi, docs/montecarlo.md)
+    ie = [head.index(f"e_{j}") for j in (1, 2)]
+    for r in rows[1:]:
+        assert r[2] == ("lost" if max(float(r[j]) for j in ie) > 0.1 else "ok"), r[:5]
+    assert any(r[2] == "lost" for r in rows[1:]) and any(r[2] == "ok" for r in rows[1:])
+    # every controller sees the same draw in a run
+    i = head.index("nominal.scale")
+    assert len({r[i] for r in rows[1:5]}) == 1
+    summ = read_rows(tmp_path / "w1" / "summary.csv")
+    assert summ[0][:7] == ["controller", "runs", "ok", "lost", "diverged", "error",
+                           "success_rate"]
+    assert "e_1_median" in summ[0] and "e_1_p95" in summ[0] and "e_1_worst" in summ[0]
+    assert [s["controller"] for s in r1["summary"]] == ["CTC", "SMC", "NFTSMC", "BIFTSMC"]
+    assert (tmp_path / "w1" / "mc_errors.png").stat().st_size > 10_000
+    # a different seed gives different draws
+    run_campaign(scen, tmp_path / "s4", runs=2, seed=4, workers=1, progress=False,
+                 figures=False)
+    assert read_rows(tmp_path / "s4" / "runs.csv")[1][i] != rows[1][i]
+
+
+def test_failed_draws_are_rows_with_messages(tmp_path):
+    """A draw the scenario cannot take (nominal.scale <= 0) is an error row, never NaN."""
+    text = short_campaign(tmp_path, 1.0).read_text().replace(
+        '"nominal.scale" = { dist = "uniform", low = 0.6, high = 0.8 }',
+        '"nominal.scale" = { dist = "uniform", low = -1.0, high = 0.8 }')
+    p = tmp_path / "neg.toml"
+    p.write_text(text)
+    res = run_campaign(p, tmp_path / "neg", runs=4, seed=1, workers=1, progress=False,
+                       controllers=["ctc"], figures=False)
+    st = {r[2] for r in res["rows"]}
+    assert "error" in st
+    for r in res["rows"]:
+        if r[2] == "error":
+            assert "nominal.scale" in r[4] and all(v == "" for v in r[-8:])
+    s = res["summary"][0]
+    assert 0 <= float(s["success_rate"]) < 1
+
+
+def test_existing_campaign_not_overwritten(tmp_path):
+    scen = short_campaign(tmp_path, 1.0)
+    out = tmp_path / "c"
+    run_campaign(scen, out, runs=1, seed=0, workers=1, progress=False, figures=False)
+    p = subprocess.run([sys.executable, "-m", "smcarm.cli", "montecarlo", str(scen), "--runs",
+                        "2", "--out", str(out), "--quiet"], capture_output=True, text=True,
+                       env=_env())
+    assert p.returncode == 2 and "--resume" in p.stderr and "Traceback" not in p.stderr
+    p = subprocess.run([sys.executable, "-m", "smcarm.cli", "montecarlo", str(scen), "--runs",
+                        "2", "--out", str(out), "--resume", "--seed", "9", "--quiet"],
+                       capture_output=True, text=True, env=_env())
+    assert p.returncode == 2 and "seed" in p.stderr
+
+
+def test_kill_and_resume_loses_and_repeats_nothing(tmp_path):
+    """SIGKILL the CLI mid-campaign, tear its last line, resume: the final runs.csv equals an
+    uninterrupted campaign's with the same seed."""
+    scen = short_campaign(tmp_path, 6.0)
+    ref = tmp_path / "ref"
+    run_campaign(scen, ref, runs=24, seed=5, workers=1, progress=False, figures=False)
+    out = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "smcarm.cli", "montecarlo", str(scen), "--runs", "24",
+           "--seed", "5", "--out", str(out), "--workers", "1", "--chunk", "1", "--quiet"]
+    proc = subprocess.Popen(cmd, env=_env(), stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    runs_csv = out / "runs.csv"
+    deadline = time.time() + 60
+    while time.time() < deadline:
+        if runs_csv.exists() and runs_csv.read_text().count("\n") >= 1 + 4 * 3:
+            break
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    n_before = runs_csv.read_text().count("\n") - 1
+    assert 4 * 3 <= n_before < 24 * 4, n_before
+    with open(runs_csv, "a") as fh:              # a write torn by the kill
+        fh.write("17,SMC,ok,,,0.7")
+    p = subprocess.run(cmd + ["--resume"], env=_env(), capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    assert runs_csv.read_bytes() == (ref / "runs.csv").read_bytes()
+
+
+def test_dask_local_cluster_gives_the_same_rows(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    scen = short_campaign(tmp_path, 1.0)
+    run_campaign(scen, tmp_path / "local", runs=4, seed=2, workers=1, progress=False,
+                 figures=False)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster:
+        run_campaign(scen, tmp_path / "dask", runs=4, seed=2, scheduler=cluster.scheduler_address,
+                     chunk=1, progress=False, figures=False)
+    assert ((tmp_path / "dask" / "runs.csv").read_bytes()
+            == (tmp_path / "local" / "runs.csv").read_bytes())
+
+
+def test_draws_reuse_the_reference_samples():
+    """A new disturbance (a Monte Carlo draw) keeps the cached reference array; the cached sine
+    basis gives exactly Disturbance.__call__."""
+    from smcarm.engine.integrators import DP5
+    from smcarm.engine.simulator import exogenous_signals, time_grid
+    from smcarm.plant.terms import Disturbance
+
+    sc = smcarm.paper_scenario(2, "biftsmc")
+    t = time_grid(1.0, 1e-3)
+    ref1, _ = exogenous_signals(sc.reference, sc.plant.disturbance, t, 1e-3, DP5)
+    d2 = Disturbance(np.array([[2.0, 0.7]]), np.ones((1, 2)), np.zeros((1, 2)), np.zeros(2))
+    ref2, dist2 = exogenous_signals(sc.reference, d2, t, 1e-3, DP5)
+    assert ref2 is ref1
+    ts = (t[:, None] + DP5.c * 1e-3).ravel()
+    np.testing.assert_allclose(dist2.reshape(-1, 2), d2(ts), rtol=0, atol=1e-14)
+    d3 = Disturbance(np.array([[3.0, 1.0], [0.5, 0.2]]), np.array([[1.0, 1.0], [3.0, 2.0]]),
+                     np.array([[0, 0.1], [0.2, 0]]), np.array([0.1, -0.2]))
+    np.testing.assert_allclose(d3.sample(ts, key=("x",)), d3(ts), atol=1e-14)
+
+
+def test_diverging_draws_are_rows_with_time_and_state(tmp_path):
+    """A disturbance no controller can hold makes the run diverge: status, time and state."""
+    text = short_campaign(tmp_path, 1.0).read_text() + (
+        '"plant.disturbance.offset" = { dist = "uniform", low = 1e6, high = 2e6 }\n')
+    p = tmp_path / "div.toml"
+    p.write_text(text)
+    res = run_campaign(p, tmp_path / "div", runs=2, seed=1, workers=1, progress=False,
+                       controllers=["ctc"], figures=False)
+    head = res["columns"]
+    for r in res["rows"]:
+        assert r[2] == "diverged"
+        assert 0.0 <= float(r[head.index("t_fail")]) < 1.0
+        assert "diverged at t =" in r[4] and "q = [" in r[4]
+        assert r[head.index("e_1")] == ""
+    assert res["summary"][0]["success_rate"] == "0"
+
+
+def _cli(scen, out, *extra, runs=3, seed=5):
+    return [sys.executable, "-m", "smcarm.cli", "montecarlo", str(scen), "--runs", str(runs),
+            "--seed", str(seed), "--out", str(out), "--workers", "1", "--chunk", "1",
+            "--quiet", *extra]
+
+
+def test_resume_after_a_kill_at_any_instant(tmp_path):
+    """Leftovers of a kill at each instant of a campaign's start (a 0-byte temporary file of
+    the old naming, campaign.json alone, a torn header, a stale temporary runs.csv) resume to
+    the uninterrupted campaign's runs.csv, byte for byte."""
+    scen = short_campaign(tmp_path, 1.0)
+    ref = tmp_path / "ref"
+    run_campaign(scen, ref, runs=3, seed=5, workers=1, progress=False, figures=False)
+    header = (ref / "runs.csv").read_text().splitlines(keepends=True)[0]
+    meta = (ref / "campaign.json").read_text()
+    instants = {
+        "tmp-only": {"campaign.json.tmp": ""},
+        "new-tmp-only": {".campaign.json.77.deadbeef.smcarm-tmp": "{", "manifest.json": "{"},
+        "meta-only": {"campaign.json": meta},
+        "torn-header": {"campaign.json": meta, "runs.csv": header[:7]},
+        "header-and-tmp": {"campaign.json": meta, "runs.csv": header,
+                           ".runs.csv.9.0badc0de.smcarm-tmp": header + "0,CTC"},
+    }
+    for name, files in instants.items():
+        out = tmp_path / name
+        out.mkdir()
+        for f, text in files.items():
+            (out / f).write_text(text)
+        res = run_campaign(scen, out, runs=3, seed=5, workers=1, resume=True, progress=False,
+                           figures=False)
+        assert (out / "runs.csv").read_bytes() == (ref / "runs.csv").read_bytes(), name
+        assert (out / "summary.csv").read_bytes() == (ref / "summary.csv").read_bytes(), name
+        assert len(res["rows"]) == 12
+        assert not [p.name for p in out.iterdir() if "tmp" in p.name], name
+        assert {"run.json", "scenario.toml", "manifest.json"} <= {p.name for p in out.iterdir()}
+
+
+def test_sigkill_before_any_row_then_resume(tmp_path):
+    """SIGKILL the CLI as soon as its folder exists (0 rows), resume: nothing lost."""
+    scen = short_campaign(tmp_path, 1.0)
+    ref = tmp_path / "ref"
+    run_campaign(scen, ref, runs=3, seed=5, workers=1, progress=False, figures=False)
+    out = tmp_path / "k"
+    proc = subprocess.Popen(_cli(scen, out), env=_env(), stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    deadline = time.time() + 60
+    while time.time() < deadline and not (out.is_dir() and any(out.iterdir())):
+        time.sleep(0.001)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert out.is_dir()
+    rows = (out / "runs.csv").read_text().count("\n") if (out / "runs.csv").exists() else 0
+    assert rows <= 1  # killed before any row
+    p = subprocess.run(_cli(scen, out, "--resume"), env=_env(), capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    assert (out / "runs.csv").read_bytes() == (ref / "runs.csv").read_bytes()
+
+
+def test_worker_death_is_one_line_and_resumable(tmp_path):
+    """A pool worker killed mid-campaign (as the OOM killer does): one line, exit status 4,
+    and --resume finishes to the uninterrupted result."""
+    from smcarm.cli import EXIT_WORKER
+
+    scen = short_campaign(tmp_path, 1.0)
+    ref = tmp_path / "ref"
+    run_campaign(scen, ref, runs=8, seed=2, workers=1, progress=False, figures=False)
+    out = tmp_path / "w"
+    cmd = [sys.executable, "-m", "smcarm.cli", "montecarlo", str(scen), "--runs", "8", "--seed",
+           "2", "--out", str(out), "--workers", "2", "--chunk", "1", "--quiet"]
+    proc = subprocess.Popen(cmd, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    children: list[int] = []
+    deadline = time.time() + 120
+    while time.time() < deadline and proc.poll() is None:
+        try:
+            kids = Path(f"/proc/{proc.pid}/task/{proc.pid}/children").read_text().split()
+        except OSError:
+            kids = []
+        # the spawn context starts a resource tracker first, then the workers
+        children = [int(k) for k in kids if b"spawn_main" in Path(f"/proc/{k}/cmdline")
+                    .read_bytes()] if kids else []
+        if len(children) >= 2 and (out / "runs.csv").exists() and \
+                (out / "runs.csv").read_text().count("\n") > 1:
+            break
+        time.sleep(0.05)
+    if not children:
+        pytest.skip("no pool worker seen (finished too fast or no /proc)")
+    os.kill(children[0], signal.SIGKILL)
+    _, err = proc.communicate(timeout=120)
+    if proc.returncode == 0:
+        pytest.skip("the campaign finished before the worker was killed")
+    assert proc.returncode == EXIT_WORKER, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "worker process died" in lines[0] and "--resume" in lines[0], err
+    assert "Traceback" not in err
+    p = subprocess.run(cmd + ["--resume"], env=_env(), capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    assert (out / "runs.csv").read_bytes() == (ref / "runs.csv").read_bytes()
+
+
+def test_damaged_campaign_files_get_a_one_line_diagnosis(tmp_path):
+    scen = short_campaign(tmp_path, 1.0)
+    out = tmp_path / "c"
+    run_campaign(scen, out, runs=2, seed=0, workers=1, progress=False, figures=False)
+    good = (out / "runs.csv").read_bytes()
+    lines = good.decode().splitlines(keepends=True)
+    cases = {
+        "campaign.json": [(b"", "campaign.json: not a valid campaign file (empty)"),
+                          (b"{not json", "campaign.json: not a valid campaign file"),
+                          (b"[1, 2]", "campaign.json: not a valid campaign file")],
+        "runs.csv": [(b"\xff\xfe\x00garbage\n", "runs.csv: corrupted"),
+                     ("".join([lines[0], "1,2,3\n", *lines[1:]]).encode(),
+                      "runs.csv: corrupted runs.csv at line 2"),
+                     ("".join([lines[0], lines[1].replace("0,", "x,", 1)]).encode(),
+                      "runs.csv: corrupted runs.csv at line 2"),
+                     (b"run,other\n", "runs.csv: not a runs.csv of this campaign")],
+    }
+    meta = (out / "campaign.json").read_bytes()
+    for name, variants in cases.items():
+        for data, msg in variants:
+            (out / "campaign.json").write_bytes(meta)
+            (out / "runs.csv").write_bytes(good)
+            (out / name).write_bytes(data)
+            p = subprocess.run(_cli(scen, out, "--resume", runs=2, seed=0), env=_env(),
+                               capture_output=True, text=True)
+            err = p.stderr.strip()
+            assert p.returncode == 2 and len(err.splitlines()) == 1, err
+            assert msg in err and "Traceback" not in err, (msg, err)
+
+
+def test_a_drawn_disturbance_keeps_the_files_steps():
+    """Monte Carlo replaces the drawn terms of the disturbance; its steps stay as declared."""
+    from smcarm.plant.terms import Disturbance
+    from smcarm.scenario.random import apply_draw
+
+    sc = smcarm.paper_scenario(2, "ctc")
+    d = Disturbance(np.ones((1, 2)), np.ones((1, 2)), np.zeros((1, 2)), np.zeros(2),
+                    np.array([0.5]), np.array([[2.0, -1.0]]))
+    sc = sc.__class__(**{**sc.__dict__, "plant": sc.plant.__class__(sc.plant.model,
+                                                                    sc.plant.friction, d)})
+    values = {"plant.disturbance.sine[0].amplitude": np.array([3.0, 4.0]),
+              "plant.disturbance.offset": np.array([0.1, 0.2])}
+    got = apply_draw(sc, values, 0, {}).plant.disturbance
+    np.testing.assert_array_equal(got.amplitude, [[3.0, 4.0]])
+    np.testing.assert_array_equal(got.step_time, [0.5])
+    np.testing.assert_array_equal(got.step_amplitude, [[2.0, -1.0]])
+    np.testing.assert_allclose(got(0.7), 3 * np.sin(0.7) * np.array([1, 4 / 3]) + [2.1, -0.8],
+                               atol=1e-14)
+
+
+def test_lost_runs_are_rows_with_metrics_and_not_successes(tmp_path):
+    """A run whose RMS error passes [metrics] lost_joint is 'lost': its metrics are measured and
+    written, it counts in the medians, not in the success rate."""
+    text = short_campaign(tmp_path, 1.0).read_text().replace(
+        "[metrics]\n", "[metrics]\nlost_joint = 1e-12\n")
+    assert "lost_joint" in text
+    p = tmp_path / "lost.toml"
+    p.write_text(text)
+    res = run_campaign(p, tmp_path / "lost", runs=2, seed=1, workers=1, progress=False,
+                       controllers=["ctc"], figures=False)
+    head = res["columns"]
+    for r in res["rows"]:
+        assert r[2] == "lost" and "lost_joint = 1e-12" in r[4]
+        assert float(r[head.index("e_1")]) > 1e-12
+    s = res["summary"][0]
+    assert s["lost"] == "2" and s["ok"] == "0" and s["success_rate"] == "0"
+    assert float(s["e_1_median"]) > 1e-12
