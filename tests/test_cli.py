@@ -206,9 +206,8 @@ def test_reproduce_writes_both_tables_figures_and_report(tmp_path):
     assert all(f"({f})" in report for f in figs)
     for f in ("run.json", "scenario_case1.toml", "scenario_case2.toml", "manifest.json"):
         assert (out / f).is_file(), f
-    from smcarm.scenario.writer import scenario_toml
-
     import smcarm
+    from smcarm.scenario.writer import scenario_toml
 
     assert (out / "scenario_case2.toml").read_text() == scenario_toml(smcarm.paper_scenarios(2))
     saved = sorted(p.name for p in (out / "timeseries").iterdir())

@@ -289,12 +289,10 @@ _NRT_SCRIPT = textwrap.dedent("""
 """)
 
 
-def test_update_allocates_only_the_wrapping_of_its_array_arguments():
-    """For every shipped law, and each observer on a law with and one without states: the NRT
-    allocations per update are the 12 array arguments of the compiled call (Numba wraps each
-    one), with the reference passed and with the controller's own reference (sampled in Python
-    into its buffers). ``SMCARM_TEST_ALL_OBSERVED=1`` adds every law with each observer (27
-    compiles of the update: minutes from a cold cache)."""
+def _nrt_keys(group: int) -> list[str]:
+    """Every shipped law, and each observer on a law with and one without states (all laws with
+    ``SMCARM_TEST_ALL_OBSERVED=1``: 27 compiles of the update, minutes from a cold cache), in
+    three groups that parallel test workers can share."""
     from smcarm.laws import REGISTRY
     from smcarm.laws.observers import OBSERVERS
 
@@ -303,6 +301,15 @@ def test_update_allocates_only_the_wrapping_of_its_array_arguments():
     observed = (base if os.environ.get("SMCARM_TEST_ALL_OBSERVED") == "1"
                 else ["ctc", "biftsmc"])
     keys = base + [f"{k}+{o}" for k in observed for o in OBSERVERS]
+    return keys[group::3]
+
+
+@pytest.mark.parametrize("group", [0, 1, 2])
+def test_update_allocates_only_the_wrapping_of_its_array_arguments(group):
+    """The NRT allocations per update are the 12 array arguments of the compiled call (Numba
+    wraps each one), with the reference passed and with the controller's own reference (sampled
+    in Python into its buffers), for every law of :func:`_nrt_keys`."""
+    keys = _nrt_keys(group)
     env = dict(os.environ, NUMBA_NRT_STATS="1")
     run = subprocess.run([sys.executable, "-c", _NRT_SCRIPT, json.dumps(keys)], env=env,
                          capture_output=True, text=True, timeout=900)

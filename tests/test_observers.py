@@ -7,12 +7,12 @@ import math
 
 import numpy as np
 import pytest
-from smcarm.scenario.loader import load_scenarios, shipped_names, shipped_path
 
 import smcarm
 from smcarm.errors import ScenarioError
 from smcarm.laws import OBSERVERS, get_law, with_observer
 from smcarm.laws import observers as obs_mod
+from smcarm.scenario.loader import load_scenarios, shipped_names, shipped_path
 
 N = 2
 
