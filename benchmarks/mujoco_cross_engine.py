@@ -13,10 +13,10 @@ import time
 from dataclasses import replace
 
 import numpy as np
-from smcarm.scenario.loader import load_scenarios, shipped_path
 
 import smcarm
 from smcarm.analysis.metrics import metrics
+from smcarm.scenario.loader import load_scenarios, shipped_path
 
 
 def rms_error(m: dict, labels) -> float:

@@ -11,10 +11,10 @@ import sys
 import time
 
 import numpy as np
-from smcarm.scenario.loader import load_scenarios
 
 import smcarm
 from smcarm.laws import with_observer
+from smcarm.scenario.loader import load_scenarios
 from smcarm.studies.compare import realistic_scenario
 
 HEAD = "| law | status | e_1 | e_2 | tau_max | tv_tau | wall |\n|---|---|---|---|---|---|---|"

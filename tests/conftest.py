@@ -12,6 +12,7 @@ use their own folders.
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -29,6 +30,28 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 import smcarm  # noqa: E402
+
+# The closed loops most tests share, compiled once before the test workers start (pytest-xdist
+# runs this in its controller process): two processes, each its half, so no two workers compile
+# the same loop at the same time. Each entry: (scenario, law); a 2 ms run compiles its loop.
+_WARM = [("paper-case1", k) for k in ("ctc", "smc", "nftsmc", "biftsmc", "asmc", "abiftsmc",
+                                       "pid", "stsmc", "pdg")]
+_WARM += [("paper-case1-urdf", k) for k in ("ctc", "smc", "nftsmc", "biftsmc", "asmc",
+                                             "abiftsmc", "pid", "stsmc", "pdg")]
+_WARM += [("paper-case1", "ctc+ndob"), ("paper-case1", "biftsmc+ndob"),
+          ("paper-case1", "ctc+eso"), ("paper-case1", "biftsmc+eso")]
+
+
+def pytest_sessionstart(session):
+    if hasattr(session.config, "workerinput") or not session.config.getoption("numprocesses",
+                                                                              None):
+        return  # a test worker, or a run without workers: tests compile as they go
+    code = (ROOT / "tests" / "warm_loops.py")
+    procs = [subprocess.Popen([sys.executable, str(code), json.dumps(_WARM[i::2])],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+             for i in range(2)]
+    for p in procs:
+        p.wait(timeout=900)  # a failure here shows up again, with its message, in the tests
 
 
 def _by_key(scenarios):
