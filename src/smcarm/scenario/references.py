@@ -321,6 +321,18 @@ class JointSine:
         return q, dq, ddq
 
 
+def _quintic_basis(s):
+    """The quintic Hermite basis in ``s`` (zero end accelerations) and its first and second
+    derivatives: position and slope weights ``h00, h01, h10, h11``, then ``d00, d10, d11`` and
+    ``a00, a10, a11`` (``d01 = -d00``, ``a01 = -a00``). Works on floats (one time, no
+    allocation) and on arrays alike."""
+    return (1 - 10 * s**3 + 15 * s**4 - 6 * s**5, 10 * s**3 - 15 * s**4 + 6 * s**5,
+            s - 6 * s**3 + 8 * s**4 - 3 * s**5, -4 * s**3 + 7 * s**4 - 3 * s**5,
+            -30 * s**2 + 60 * s**3 - 30 * s**4, 1 - 18 * s**2 + 32 * s**3 - 15 * s**4,
+            -12 * s**2 + 28 * s**3 - 15 * s**4, -60 * s + 180 * s**2 - 120 * s**3,
+            -36 * s + 96 * s**2 - 60 * s**3, -24 * s + 84 * s**2 - 60 * s**3)
+
+
 @dataclass(frozen=True)
 class Quintic:
     """Point-to-point joint motion through via points, one quintic polynomial per segment.
@@ -364,16 +376,7 @@ class Quintic:
         T0, T1 = T[seg], T[seg + 1]
         D = T1 - T0
         s = min(max((t - T0) / (T1 - T0), 0.0), 1.0)
-        h00 = 1 - 10 * s**3 + 15 * s**4 - 6 * s**5
-        h01 = 10 * s**3 - 15 * s**4 + 6 * s**5
-        h10 = s - 6 * s**3 + 8 * s**4 - 3 * s**5
-        h11 = -4 * s**3 + 7 * s**4 - 3 * s**5
-        d00 = -30 * s**2 + 60 * s**3 - 30 * s**4
-        d10 = 1 - 18 * s**2 + 32 * s**3 - 15 * s**4
-        d11 = -12 * s**2 + 28 * s**3 - 15 * s**4
-        a00 = -60 * s + 180 * s**2 - 120 * s**3
-        a10 = -36 * s + 96 * s**2 - 60 * s**3
-        a11 = -24 * s + 84 * s**2 - 60 * s**3
+        h00, h01, h10, h11, d00, d10, d11, a00, a10, a11 = _quintic_basis(s)
         outside = t < T[0] or t > T[-1]
         p0, p1, w0, w1 = P[seg], P[seg + 1], V[seg], V[seg + 1]
         n = len(p0)
@@ -395,17 +398,7 @@ class Quintic:
         D = (T1 - T0)[:, None]
         s = np.clip((t - T0) / (T1 - T0), 0.0, 1.0)[:, None]
         q0, q1, v0, v1 = P[seg], P[seg + 1], V[seg] * D, V[seg + 1] * D
-        # quintic in s with zero end accelerations: Hermite basis of position and slope
-        h00 = 1 - 10 * s**3 + 15 * s**4 - 6 * s**5
-        h01 = 10 * s**3 - 15 * s**4 + 6 * s**5
-        h10 = s - 6 * s**3 + 8 * s**4 - 3 * s**5
-        h11 = -4 * s**3 + 7 * s**4 - 3 * s**5
-        d00 = -30 * s**2 + 60 * s**3 - 30 * s**4
-        d10 = 1 - 18 * s**2 + 32 * s**3 - 15 * s**4
-        d11 = -12 * s**2 + 28 * s**3 - 15 * s**4
-        a00 = -60 * s + 180 * s**2 - 120 * s**3
-        a10 = -36 * s + 96 * s**2 - 60 * s**3
-        a11 = -24 * s + 84 * s**2 - 60 * s**3
+        h00, h01, h10, h11, d00, d10, d11, a00, a10, a11 = _quintic_basis(s)
         q = h00 * q0 + h01 * q1 + h10 * v0 + h11 * v1
         dq = (d00 * q0 - d00 * q1 + d10 * v0 + d11 * v1) / D
         ddq = (a00 * q0 - a00 * q1 + a10 * v0 + a11 * v1) / D**2
