@@ -811,8 +811,36 @@ def test_interrupted_is_130_and_bad_input_is_2_for_every_command(tmp_path, capsy
         raise KeyboardInterrupt
 
     monkeypatch.setattr(cli, "_dispatch_command", interrupt)
-    assert main([*command, "--out", str(tmp_path / "o2"), "--quiet"]) == EXIT_INTERRUPTED
-    assert _one_line(capsys.readouterr().err) == "smcarm: interrupted"
+    argv = [*command, "--out", str(tmp_path / "o2"), "--quiet"]
+    assert main(argv) == EXIT_INTERRUPTED
+    line = _one_line(capsys.readouterr().err)
+    assert line.startswith("smcarm: interrupted; ")
+    # the exact command that goes on from what is kept
+    import shlex
+
+    follow = "--resume" if command[0] in ("montecarlo", "tune", "compare") else "--force"
+    assert line.endswith(shlex.join(["smcarm", *argv, follow]))
+    if command[0] == "montecarlo":
+        assert "no run had finished" in line
+
+
+def test_interrupted_campaign_counts_the_runs_it_keeps(tmp_path, capsys, monkeypatch):
+    import smcarm.cli as cli
+    from smcarm.cli import EXIT_INTERRUPTED
+
+    out = tmp_path / "camp"
+
+    def interrupt(args):
+        out.mkdir()
+        (out / "runs.csv").write_text("run,controller\n0,CTC\n1,CTC\n2,CT")  # a torn last line
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cli, "_dispatch_command", interrupt)
+    argv = ["montecarlo", "paper-case2-montecarlo", "--runs", "5", "--out", str(out)]
+    assert main(argv) == EXIT_INTERRUPTED
+    line = _one_line(capsys.readouterr().err)
+    assert f"2 finished runs are kept in {out / 'runs.csv'}" in line
+    assert line.endswith("--resume")
 
 
 def test_tune_and_compare_exit_3_when_no_trial_meets_the_budget(tmp_path, capsys):

@@ -279,6 +279,32 @@ def _select(scenarios: list, keys: list[str] | None, source: str) -> list:
     return [sc for sc in scenarios if sc.law.key in keys]
 
 
+def _interrupted(args) -> str:
+    """The line for Ctrl-C: what is kept, and the exact command that goes on from there."""
+    import shlex
+
+    argv = list(args.argv)
+    out = getattr(args, "out", None)
+    if args.command in ("montecarlo", "tune", "compare"):
+        again = shlex.join(argv + ([] if "--resume" in argv else ["--resume"]))
+        if args.command == "montecarlo":
+            runs = os.path.join(out, "runs.csv")
+            try:
+                with open(runs, "rb") as fh:
+                    kept = max(sum(1 for line in fh if line.endswith(b"\n")) - 1, 0)
+                what = f"{kept} finished runs are kept in {runs}"
+            except OSError:
+                what = "no run had finished"
+        else:
+            what = "the finished trials are kept in the study"
+        return f"smcarm: interrupted; {what}; resume with: {again}"
+    if out is not None:
+        again = shlex.join(argv + ([] if "--force" in argv else ["--force"]))
+        return (f"smcarm: interrupted; files already written in {out} are whole (each is "
+                f"written atomically); run again with: {again}")
+    return "smcarm: interrupted"
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``smcarm`` command."""
     args = _parser().parse_args(argv)
@@ -304,7 +330,7 @@ def main(argv: list[str] | None = None) -> int:
             print("smcarm: error: input nested too deeply", file=sys.stderr)
             return EXIT_USAGE
         except KeyboardInterrupt:
-            print("smcarm: interrupted", file=sys.stderr)
+            print(one_line(_interrupted(args)), file=sys.stderr)
             return EXIT_INTERRUPTED
     seen = set()
     for w in caught:
