@@ -327,6 +327,17 @@ def test_cli_law_not_in_scenario_and_existing_study(tmp_path, capsys):
     assert (tmp_path / "o3" / "study.db").is_file()
 
 
+def test_cli_says_when_no_trial_beat_the_scenario_gains(tmp_path, capsys):
+    """One trial is trial 0, the scenario's own gains: the console says nothing beat them, and
+    the objective carries its unit."""
+    path = short_case(tmp_path)
+    assert main(["tune", str(path), "--law", "ctc", "--trials", "1", "--out",
+                 str(tmp_path / "o"), "--quiet"]) == 0
+    out = capsys.readouterr().out
+    assert "best trial 0, e_joint = " in out and " rad; kp = " in out
+    assert "no later trial beat trial 0, the scenario's own gains" in out
+
+
 def test_cli_compare_needs_tuned(tmp_path, capsys):
     rc = main(["compare", str(short_case(tmp_path)), "--trials", "2", "--out",
                str(tmp_path / "o"), "--quiet"])

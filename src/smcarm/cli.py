@@ -181,8 +181,12 @@ def _tune_command(args) -> int:
             res = tune(args.scenario, args.law, args.trials, storage=args.storage,
                        pareto=args.pareto, **common)
             gains = ", ".join(f"{k} = {float(v):.6g}" for k, v in res.best_gains.items())
+            unit = "m" if args.objective == "e_task" else "rad"
             print(f"{res.law.label}: best trial {res.best_trial}, {args.objective} = "
-                  f"{res.best_value:.6g}; {gains}")
+                  f"{res.best_value:.6g} {unit}; {gains}")
+            if res.best_trial == 0:
+                print("no later trial beat trial 0, the scenario's own gains (within the "
+                      "search ranges)")
             print(f"wrote {args.out}/trials.csv, best.toml, convergence.png, importance.png")
             return 0
         if not args.tuned:

@@ -56,10 +56,6 @@ from smcarm.scenario.random import RandomEntry, apply_draw, draw, parse_random
 BASE_COLUMNS = ["run", "controller", "status", "t_fail", "message"]
 
 
-
-
-
-
 @dataclass
 class Campaign:
     """A parsed campaign: the scenario document, its base scenarios and the random entries."""
@@ -146,10 +142,6 @@ def _connect(scheduler: str):
         raise SmcarmError(f"--scheduler {scheduler}: cannot connect "
                           f"({str(err).splitlines()[0] if str(err) else type(err).__name__})"
                           ) from None
-
-
-
-
 
 
 def run_chunk(doc: dict, source: str, seed: int, todo: Sequence[tuple[int, Sequence[str]]],

@@ -58,45 +58,16 @@ class NoFeasibleTrial(SmcarmError):
 # ---- run status and torque limit ------------------------------------------------------------
 
 
-
 # ---- search space and budget -----------------------------------------------------------------
-
-
-
-
-
-
-
 
 
 # ---- one trial ---------------------------------------------------------------------------------
 
 
-
-
-
 # ---- TOML text of the tuned scenario -------------------------------------------------------------
 
 
-
-
-
-
-
 # ---- the study ---------------------------------------------------------------------------------
-
-
-
-
-
-
-
-
-
-
-
-
-
 
 
 class _Objective:
@@ -189,18 +160,6 @@ def _worker_main(s: _Settings, worker: int, barrier) -> None:
                               sampler=_sampler(s.seed + worker))
     barrier.wait(120)
     _optimize(study, obj, s.trials)
-
-
-
-
-
-
-
-
-
-
-
-
 
 
 def _fail_left_running(study, storage_url: str, default_storage: bool) -> None:
@@ -363,7 +322,6 @@ def _check_study_folder(outp: Path, kind: str, resume: bool, force: bool) -> Non
                                 "continue the study there, or --force to start a new one")
 
 
-
 def _run(study, obj: _Objective, s: _Settings, workers: int, progress: bool) -> None:
     from tqdm import tqdm
 
@@ -443,10 +401,5 @@ def _finish(study, problem: Problem, dims, outp: Path, seconds: float, obj) -> T
 
 
 # ---- every law, same effort ------------------------------------------------------------------
-
-
-
-
-
 
 
