@@ -90,10 +90,9 @@ def applied_plant_terms(scenario) -> dict[str, np.ndarray]:
         recorded inside the loop. They equal ``plant.friction(dq)`` and ``plant.disturbance(t)``
         (tests/test_plant_terms.py).
     """
-    p = prepare(scenario)
-    rec = run_prepared(p)
+    rec, t, _ = run_records(scenario)
     rec.pop("err")
-    return {"t": p.t, **rec}
+    return {"t": t, **rec}
 
 
 def simulate(scenario) -> Result:
