@@ -189,8 +189,7 @@ def _on_disk(key, names, kernels) -> types.ModuleType | None:
     try:
         return import_generated(modname, generated_source(header))
     except OSError as err:  # read-only home, full disk: compile in memory instead
-        _notice_cache(f"the compile cache {cache_dir()} cannot be written "
-                      f"({err.strerror or err}); compiling in memory, not kept")
+        _notice_unwritable(err)
         return None
 
 
@@ -201,6 +200,11 @@ def _notice_cache(why: str) -> None:
 
 
 _NOTICED_CACHE: set[str] = set()
+
+
+def _notice_unwritable(err: OSError) -> None:
+    _notice_cache(f"the compile cache {cache_dir()} cannot be written "
+                  f"({err.strerror or err}); compiling in memory, not kept")
 #: Generated modules whose disk cache could not be written: compiled in memory from then on.
 _IN_MEMORY: set[str] = set()
 _SUMS_SUFFIX = ".sums.json"
@@ -350,8 +354,7 @@ def import_generated(modname: str, source: str) -> types.ModuleType:
             if not _unwritable(err):
                 raise
             _IN_MEMORY.add(modname)
-            _notice_cache(f"the compile cache {d} cannot be written ({err.strerror or err}); "
-                          "compiling in memory, not kept")
+            _notice_unwritable(err)
             return _in_memory(modname, source)
     spec = importlib.util.spec_from_file_location(modname, path)
     module = importlib.util.module_from_spec(spec)
@@ -539,8 +542,7 @@ def _heal(module: types.ModuleType, err: BaseException) -> bool:
         _HEALED.add(name)
         _IN_MEMORY.add(name)
         _forget(module)
-        _notice_cache(f"the compile cache {cache_dir()} cannot be written "
-                      f"({err.strerror or err}); compiling in memory, not kept")
+        _notice_unwritable(err)
         return True
     if _cache_damage(err):
         _HEALED.add(name)
