@@ -34,19 +34,16 @@ import smcarm  # noqa: E402
 # The closed loops most tests share, compiled once before the test workers start (pytest-xdist
 # runs this in its controller process): two processes, each its half, so no two workers compile
 # the same loop at the same time. Each entry: (scenario, law); a 2 ms run compiles its loop.
-_WARM = [("paper-case1", k) for k in ("ctc", "smc", "nftsmc", "biftsmc", "asmc", "abiftsmc",
-                                       "pid", "stsmc", "pdg")]
-_WARM += [("paper-case1-urdf", k) for k in ("ctc", "smc", "nftsmc", "biftsmc", "asmc",
-                                             "abiftsmc", "pid", "stsmc", "pdg")]
-_WARM += [("paper-case1", "ctc+ndob"), ("paper-case1", "biftsmc+ndob"),
-          ("paper-case1", "ctc+eso"), ("paper-case1", "biftsmc+eso")]
+_LAWS = ("ctc", "smc", "nftsmc", "biftsmc", "asmc", "abiftsmc", "pid", "stsmc", "pdg")
+_WARM = [(name, k) for name in ("paper-case1", "paper-case1-urdf") for k in _LAWS]
+_WARM += [("paper-case1", f"{k}+{o}") for o in ("ndob", "eso") for k in ("ctc", "biftsmc")]
 
 
 def pytest_sessionstart(session):
     if hasattr(session.config, "workerinput") or not session.config.getoption("numprocesses",
                                                                               None):
         return  # a test worker, or a run without workers: tests compile as they go
-    code = (ROOT / "tests" / "warm_loops.py")
+    code = ROOT / "tests" / "warm_loops.py"
     procs = [subprocess.Popen([sys.executable, str(code), json.dumps(_WARM[i::2])],
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
              for i in range(2)]
