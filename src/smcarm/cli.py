@@ -141,8 +141,8 @@ def _tune_parsers(sub) -> None:
                     if name == "tune" else "tune every law of a scenario with the same budget "
                     "and trial count; report scenario gains against tuned gains")
         detail = (" Search ranges come from the law's declared gain ranges (--space overrides);"
-                  " the study lives in an Optuna storage (SQLite in --out by default), so it"
-                  " resumes after a kill (docs/tuning.md).")
+                  " the study lives in an Optuna storage (a journal file in --out by default), so"
+                  " it resumes after a kill (docs/tuning.md).")
         t = sub.add_parser(name, help=helptext, description=helptext[0].upper() + helptext[1:]
                            + "." + detail)
         t.add_argument("scenario", help="scenario TOML file (or the name of a shipped one)")
@@ -159,7 +159,7 @@ def _tune_parsers(sub) -> None:
                        "holding smcarm's earlier tuning outputs (replaced; other files kept)")
         if name == "tune":
             t.add_argument("--storage", help="SQLAlchemy URL, journal:PATH or memory "
-                           "(default: sqlite in --out)")
+                           "(default: Optuna journal file in --out)")
             t.add_argument("--pareto", action="store_true", help="two objectives: error and "
                            "tv_tau")
         t.add_argument("--objective", default="e_joint", help="e_joint (default) or e_task")
@@ -372,8 +372,8 @@ _WRITES = {
             "path.*"),
     "montecarlo": ("scenario.toml", "runs.csv", "summary.csv", "campaign.json", "run.json",
                    "mc_*"),
-    "tune": ("best.toml", "trials.csv", "tune.json", "study.db", "convergence.*",
-             "importance.*", "pareto.*"),
+    "tune": ("best.toml", "trials.csv", "tune.json", "study.db", "study.journal*",
+             "convergence.*", "importance.*", "pareto.*"),
     "compare": ("best.toml", "compare.csv", "report.md"),
 }
 

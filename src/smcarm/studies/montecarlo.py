@@ -197,15 +197,9 @@ def _cell(v: float) -> str:
 def _init_worker(parent: int) -> None:
     """Pool-worker initializer: exit when the campaign process dies (e.g. SIGKILL), instead of
     lingering as an orphan; only the parent writes files, so nothing is lost."""
-    import threading
-    import time
+    from smcarm._procs import die_with_parent
 
-    def watch():
-        while os.getppid() == parent:
-            time.sleep(0.5)
-        os._exit(1)
-
-    threading.Thread(target=watch, daemon=True).start()
+    die_with_parent(parent)
 
 
 def _csv_line(row: Sequence[str]) -> str:

@@ -3,6 +3,8 @@ records."""
 
 from __future__ import annotations
 
+import os
+import stat
 import warnings
 
 from smcarm.errors import ScenarioError, SmcarmError
@@ -36,24 +38,118 @@ def trial_info(trial) -> dict:
     return trial.user_attrs.get(TRIAL_ATTR, {})
 
 
+#: Largest storage file opened (journal or SQLite): a study of 10 000 trials is about 30 MB.
+MAX_STORAGE_BYTES = 1 << 30
+
+
+class _FlockLock:
+    """Lock of a journal file: ``flock`` on ``PATH.lock``, which the kernel releases when its
+    holder dies, so a ``kill -9`` leaves no stale lock (Optuna's own file locks wait out a
+    30 s grace period). Local file systems; the :class:`BaseJournalFileLock` interface."""
+
+    def __init__(self, path: str):
+        self.path = path + ".lock"
+        self._fd: int | None = None
+
+    def acquire(self) -> bool:
+        import fcntl
+
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        self._fd = fd
+        return True
+
+    def release(self) -> None:
+        import fcntl
+
+        fd, self._fd = self._fd, None
+        if fd is not None:
+            fcntl.flock(fd, fcntl.LOCK_UN)
+            os.close(fd)
+
+
+def _check_file(path: str, url: str) -> None:
+    """An existing storage file must be a regular file under :data:`MAX_STORAGE_BYTES` (a
+    device such as ``/dev/zero`` would be read without end)."""
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        return
+    except OSError as err:
+        raise ScenarioError(f"cannot open storage {url!r}: {err.strerror or err}",
+                            "--storage") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise ScenarioError(f"cannot open storage {url!r}: {path} is not a regular file",
+                            "--storage")
+    if st.st_size > MAX_STORAGE_BYTES:
+        raise ScenarioError(f"cannot open storage {url!r}: {path} is {st.st_size} bytes, over "
+                            f"the {MAX_STORAGE_BYTES >> 20} MiB that smcarm opens", "--storage")
+
+
+def _sqlite_path(url: str) -> str | None:
+    """The file of an ``sqlite:///PATH`` URL; ``None`` for an in-memory database."""
+    rest = url.split("://", 1)[1] if "://" in url else ""
+    path = rest[1:] if rest.startswith("/") else rest
+    path = path.split("?", 1)[0]
+    return None if path in ("", ":memory:") else path
+
+
+def _check_sqlite(path: str, url: str) -> None:
+    """A damaged SQLite file (partly overwritten, truncated, not SQLite at all) is found here,
+    in one line, rather than as a traceback at the study's first commit."""
+    import sqlite3
+
+    _check_file(path, url)
+    if not os.path.exists(path) or os.path.getsize(path) == 0:
+        return
+    try:
+        con = sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=60)
+        try:
+            bad = [r[0] for r in con.execute("PRAGMA quick_check").fetchall() if r[0] != "ok"]
+        finally:
+            con.close()
+    except sqlite3.Error as err:
+        bad = [str(err)]
+    if bad:
+        raise ScenarioError(f"cannot open storage {url!r}: the SQLite file is damaged "
+                            f"({bad[0]}); restore it or start a new study elsewhere",
+                            "--storage")
+
+
 def open_storage(url: str):
     """Optuna storage for ``url``: ``memory`` (nothing kept: no resume, one worker; the fast
-    choice for short studies), ``journal:PATH`` (Optuna's journal file) or an SQLAlchemy URL.
+    choice for short studies), ``journal:PATH`` (Optuna's journal file; the default in a tuning
+    folder) or an SQLAlchemy URL (``sqlite:///PATH``, ``postgresql://…``).
 
     Raises
     ------
     ScenarioError
-        The storage cannot be opened (named as ``--storage``).
+        The storage cannot be opened (named as ``--storage``): a missing driver, a damaged file,
+        a storage file that is not a regular file or is over :data:`MAX_STORAGE_BYTES`, an
+        in-memory SQLite URL (``sqlite://``: private to one connection, so the study would
+        vanish between two of Optuna's calls).
     """
     optuna = _optuna()
     if url == "memory":
         return optuna.storages.InMemoryStorage()
+    sqlite = url.startswith("sqlite")
+    if url.startswith("journal:"):
+        path = url[len("journal:"):]
+        if not path:
+            raise ScenarioError("journal:PATH needs a file path", "--storage")
+        _check_file(path, url)
+    elif sqlite:
+        path = _sqlite_path(url)
+        if path is None:
+            raise ScenarioError(f"{url!r} is an in-memory SQLite database, private to one "
+                                "connection; use --storage memory, or sqlite:///PATH for a "
+                                "file", "--storage")
+        _check_sqlite(path, url)
     try:
         if url.startswith("journal:"):
             from optuna.storages.journal import JournalFileBackend
 
-            return optuna.storages.JournalStorage(JournalFileBackend(url[len("journal:"):]))
-        sqlite = url.startswith("sqlite")
+            return optuna.storages.JournalStorage(JournalFileBackend(path, _FlockLock(path)))
         kw = {"connect_args": {"timeout": 60}} if sqlite else {}
         st = optuna.storages.RDBStorage(url, engine_kwargs=kw, heartbeat_interval=5,
                                         grace_period=20)
@@ -63,6 +159,22 @@ def open_storage(url: str):
     except Exception as err:  # noqa: BLE001 - any driver error: one line for the user
         first = (str(err).strip().splitlines() or [type(err).__name__])[0]
         raise ScenarioError(f"cannot open storage {url!r}: {first}", "--storage") from None
+
+
+def storage_errors() -> tuple[type[BaseException], ...]:
+    """What a storage raises when its file or server goes bad mid-study (Optuna's internal
+    error, SQLAlchemy's errors, a journal line that does not parse)."""
+    import json
+
+    errs: list[type[BaseException]] = [_optuna().exceptions.StorageInternalError,
+                                       json.JSONDecodeError]
+    try:
+        from sqlalchemy.exc import SQLAlchemyError
+
+        errs.append(SQLAlchemyError)
+    except ImportError:
+        pass
+    return tuple(errs)
 
 
 def _fast_sqlite(engine) -> None:

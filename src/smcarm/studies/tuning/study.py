@@ -33,6 +33,7 @@ from smcarm.studies.tuning.storage import (
     _optuna,
     _sampler,
     open_storage,
+    storage_errors,
     trial_info,
 )
 from smcarm.studies.tuning.tuned_toml import replace_controllers
@@ -117,6 +118,7 @@ class _Settings:
     storage: str
     study_name: str
     trials: int
+    startup_trials: int | None = None
 
     def meta(self, digest: str) -> dict:
         """The study's identity, stored with it and checked on resume."""
@@ -136,30 +138,94 @@ _COUNTED = ("COMPLETE", "PRUNED")
 _PROCESS = f"{socket.gethostname()}:{os.getpid()}"
 
 
+def _counted_states():
+    optuna = _optuna()
+    return tuple(getattr(optuna.trial.TrialState, x) for x in _COUNTED)
+
+
 def _n_done(study) -> int:
-    optuna = _optuna()
-    states = tuple(getattr(optuna.trial.TrialState, x) for x in _COUNTED)
-    return len(study.get_trials(deepcopy=False, states=states))
+    return len(study.get_trials(deepcopy=False, states=_counted_states()))
 
 
-def _optimize(study, obj: _Objective, total: int, callbacks=()) -> None:
-    optuna = _optuna()
-    states = tuple(getattr(optuna.trial.TrialState, x) for x in _COUNTED)
-    remaining = total - _n_done(study)
-    if remaining <= 0:
-        return
-    stop = optuna.study.MaxTrialsCallback(total, states=states)
-    study.optimize(obj, n_trials=remaining, callbacks=[stop, *callbacks], catch=())
+class _Mirror:
+    """The study as this process's sampler sees it: an in-memory copy of the shared study.
+
+    Optuna's relational storage costs 2 to 4 ms per call on SQLite, and a trial run on it makes
+    dozens of calls (a write per parameter and per constraint, a read of the history per
+    parameter): about 130 ms a trial, more than twice the trial itself. Here the sampler works
+    on memory; the shared storage gets each finished trial in one write
+    (``create_new_trial`` with the finished trial as its template) and is read once per trial,
+    for the trials that other processes finished (Optuna's cache reads only the new ones).
+
+    A trial is written when it ends, so a killed process leaves no RUNNING trial behind.
+
+    Parameters
+    ----------
+    shared : optuna.Study
+        The study in its storage (SQLite, journal, a server).
+    sampler : optuna.samplers.BaseSampler
+        This process's sampler.
+    """
+
+    def __init__(self, shared, sampler):
+        optuna = _optuna()
+        self.shared = shared
+        self.local = optuna.create_study(storage=optuna.storages.InMemoryStorage(),
+                                         sampler=sampler, directions=shared.directions)
+        self._seen: set[int] = set()  # trial ids in the shared storage copied (or written)
+        self._states = _counted_states()
+        self.sync()
+
+    def sync(self) -> int:
+        """Copy the trials that other processes finished; return the number of counted
+        trials."""
+        for t in self.shared.get_trials(deepcopy=False, states=self._states):
+            if t._trial_id not in self._seen:
+                self._seen.add(t._trial_id)
+                self.local.add_trial(t)
+        return _n_done(self.local)
+
+    def run(self, obj):
+        """Run one trial of ``obj`` on the local copy and write it to the shared storage (a
+        failed or interrupted trial is not written: it is run again on resume); return it."""
+        ran: list = []
+        self.local.optimize(obj, n_trials=1, catch=(), callbacks=[lambda _s, t: ran.append(t)])
+        if ran and ran[0].state in self._states:
+            self._seen.add(self.shared._storage.create_new_trial(self.shared._study_id,
+                                                                 template_trial=ran[0]))
+        return ran[0] if ran else None
 
 
-def _worker_main(s: _Settings, worker: int, barrier) -> None:
+def _optimize(mirror: _Mirror, obj: _Objective, total: int, callbacks=(), slots=None) -> None:
+    """Run trials until the study holds ``total`` counted trials.
+
+    ``slots`` (a ``multiprocessing.Value`` shared by the processes of one ``smcarm tune``) holds
+    the trials still to start: each process takes one before it starts a trial, so ``--trials
+    N --workers K`` ends with exactly N (without it, two processes that both see N - 1 trials
+    both start one).
+    """
+    while mirror.sync() < total:
+        if slots is not None:
+            with slots.get_lock():
+                if slots.value <= 0:
+                    return
+                slots.value -= 1
+        trial = mirror.run(obj)
+        for cb in callbacks:
+            cb(mirror, trial)
+
+
+def _worker_main(s: _Settings, worker: int, barrier, slots, parent: int) -> None:
     """Body of an extra worker process (``workers > 1``)."""
+    from smcarm._procs import die_with_parent
+
+    die_with_parent(parent)  # a killed `smcarm tune` takes its workers with it
     optuna = _optuna()
     _, obj = _build(s, worker)
-    study = optuna.load_study(study_name=s.study_name, storage=open_storage(s.storage),
-                              sampler=_sampler(s.seed + worker))
+    study = optuna.load_study(study_name=s.study_name, storage=open_storage(s.storage))
+    mirror = _Mirror(study, _sampler(s.seed + worker, s.startup_trials))
     barrier.wait(120)
-    _optimize(study, obj, s.trials)
+    _optimize(mirror, obj, s.trials, slots=slots)
 
 
 def _fail_left_running(study, storage_url: str, default_storage: bool) -> None:
@@ -233,7 +299,7 @@ def tune(scenario: str | Path, law: str, trials: int, seed: int = 0, out: str | 
     NoFeasibleTrial
         No trial met the budget (the study and outputs are written first).
     """
-    optuna = _optuna()
+    _optuna()  # one line, before anything else, when Optuna is missing
     from smcarm.scenario import resolve_path
 
     if isinstance(trials, bool) or not isinstance(trials, int) or trials < 1:
@@ -252,52 +318,82 @@ def tune(scenario: str | Path, law: str, trials: int, seed: int = 0, out: str | 
     _check_study_folder(outp, "tune", resume, force)
     default_storage = storage is None
     with output_folder(outp, force=force, fresh=not resume, kind="tune", claims=TUNE_FILES,
-                       clear=("study.db",) if force and default_storage else ()):
-        if default_storage:
-            record(outp / "study.db")  # before Optuna creates it: listed, so --force removes it
-        url = storage or f"sqlite:///{(outp / 'study.db').resolve()}"
-        st = open_storage(url)
-        name = study_name or f"{problem.base.name}/{problem.law.key}"
-        s = _Settings(str(path), problem.law.key, objective, problem.budget, robust, int(seed),
-                      prune, dict(space) if space else None, pareto, url, name, trials)
-        meta = s.meta(problem.digest)
-        exists = name in {x.study_name for x in optuna.get_all_study_summaries(st)}
-        directions = ["minimize", "minimize"] if pareto else ["minimize"]
-        if exists:
-            if not resume:
-                raise ScenarioError(f"study {name!r} already exists in {url}; pass --resume to "
-                                    "continue it", "--resume")
-            old = optuna.load_study(study_name=name, storage=st).user_attrs.get(STUDY_ATTR, {})
-            for k, opt in (("scenario_digest", "SCENARIO"), ("law", "--law"), ("seed", "--seed"),
-                           ("objective", "--objective"), ("budget", "--budget"),
-                           ("robust", "--robust"), ("pareto", "--pareto"), ("space", "--space")):
-                if json.dumps(old.get(k), sort_keys=True) != json.dumps(meta[k], sort_keys=True):
-                    what = k.replace("_", " ")
-                    raise ScenarioError(f"study {name!r} was made with another {what} "
-                                        f"({old.get(k)!r}); start a new one in another "
-                                        "directory", opt)
-        study = optuna.create_study(study_name=name, storage=st, directions=directions,
-                                    sampler=_sampler(int(seed), startup_trials),
-                                    load_if_exists=True)
-        if not exists:
-            study.set_user_attr(STUDY_ATTR, meta)
-            # trial 0: the scenario's own gains (inside the ranges), so tuning starts from them
-            start = {d.name: min(max(float(problem.base.gains_input.get(d.name, d.low)), d.low),
-                                 d.high) for d in dims
-                     if isinstance(problem.base.gains_input.get(d.name), int | float)}
-            if start:
-                study.enqueue_trial(start)
-        else:
-            _fail_left_running(study, url, default_storage)
-        obj = _Objective(problem, dims, fixed, pareto, 0)
-        t0 = time.perf_counter()
-        _run(study, obj, s, workers, progress)
-        seconds = time.perf_counter() - t0
-        return _finish(study, problem, dims, outp, seconds, obj)
+                       clear=STUDY_FILES if force and default_storage else ()):
+        url = storage or _default_url(outp, resume)
+        if default_storage:  # listed before Optuna creates them, so --force removes them
+            for f in (("study.db",) if url.startswith("sqlite") else STUDY_FILES[:2]):
+                record(outp / f)
+        try:
+            return _tune_in(url, outp, problem, dims, fixed, s_args=(
+                str(path), problem.law.key, objective, problem.budget, robust, int(seed), prune,
+                dict(space) if space else None, pareto), trials=trials, workers=workers,
+                resume=resume, default_storage=default_storage, progress=progress,
+                study_name=study_name, startup_trials=startup_trials)
+        except storage_errors() as err:
+            first = (str(err).strip().splitlines() or [type(err).__name__])[0]
+            raise ScenarioError(f"storage {url!r} failed: {first}", "--storage") from None
+
+
+#: The default storage in a tuning folder: Optuna's journal file and its lock (``study.db``,
+#: SQLite, was the default before; a folder that holds one resumes on it).
+STUDY_FILES = ("study.journal", "study.journal.lock", "study.db")
+
+
+def _default_url(outp: Path, resume: bool) -> str:
+    if resume and (outp / "study.db").is_file() and not (outp / "study.journal").exists():
+        return f"sqlite:///{(outp / 'study.db').resolve()}"
+    return f"journal:{(outp / 'study.journal').resolve()}"
+
+
+def _tune_in(url: str, outp: Path, problem: Problem, dims, fixed, s_args: tuple, trials: int,
+             workers: int, resume: bool, default_storage: bool, progress: bool,
+             study_name: str | None, startup_trials: int | None) -> TuneResult:
+    """The study of :func:`tune` in the storage ``url``, its run and its outputs."""
+    optuna = _optuna()
+    pareto = s_args[-1]
+    seed = s_args[5]
+    st = open_storage(url)
+    name = study_name or f"{problem.base.name}/{problem.law.key}"
+    s = _Settings(*s_args, url, name, trials, startup_trials)
+    meta = s.meta(problem.digest)
+    exists = name in {x.study_name for x in optuna.get_all_study_summaries(st)}
+    directions = ["minimize", "minimize"] if pareto else ["minimize"]
+    if exists:
+        if not resume:
+            raise ScenarioError(f"study {name!r} already exists in {url}; pass --resume to "
+                                "continue it", "--resume")
+        old = optuna.load_study(study_name=name, storage=st).user_attrs.get(STUDY_ATTR, {})
+        for k, opt in (("scenario_digest", "SCENARIO"), ("law", "--law"), ("seed", "--seed"),
+                       ("objective", "--objective"), ("budget", "--budget"),
+                       ("robust", "--robust"), ("pareto", "--pareto"), ("space", "--space")):
+            if json.dumps(old.get(k), sort_keys=True) != json.dumps(meta[k], sort_keys=True):
+                what = k.replace("_", " ")
+                raise ScenarioError(f"study {name!r} was made with another {what} "
+                                    f"({old.get(k)!r}); start a new one in another "
+                                    "directory", opt)
+    study = optuna.create_study(study_name=name, storage=st, directions=directions,
+                                load_if_exists=True)
+    if not exists:
+        study.set_user_attr(STUDY_ATTR, meta)
+    else:
+        _fail_left_running(study, url, default_storage)
+    mirror = _Mirror(study, _sampler(int(seed), startup_trials))
+    if not _n_done(mirror.local):
+        # trial 0: the scenario's own gains (inside the ranges), so tuning starts from them
+        start = {d.name: min(max(float(problem.base.gains_input.get(d.name, d.low)), d.low),
+                             d.high) for d in dims
+                 if isinstance(problem.base.gains_input.get(d.name), int | float)}
+        if start:
+            mirror.local.enqueue_trial(start)
+    obj = _Objective(problem, dims, fixed, pareto, 0)
+    t0 = time.perf_counter()
+    _run(mirror, obj, s, workers, progress)
+    seconds = time.perf_counter() - t0
+    return _finish(study, problem, dims, outp, seconds, obj)
 
 
 #: What :func:`tune` writes into its folder (checked before the study starts).
-TUNE_FILES = ("study.db", "trials.csv", "best.toml", "convergence.png", "importance.png",
+TUNE_FILES = (*STUDY_FILES, "trials.csv", "best.toml", "convergence.png", "importance.png",
               "pareto.png", "tune.json")
 
 
@@ -322,42 +418,43 @@ def _check_study_folder(outp: Path, kind: str, resume: bool, force: bool) -> Non
                                 "continue the study there, or --force to start a new one")
 
 
-def _run(study, obj: _Objective, s: _Settings, workers: int, progress: bool) -> None:
+def _run(mirror: _Mirror, obj: _Objective, s: _Settings, workers: int, progress: bool) -> None:
     from tqdm import tqdm
 
-    done0 = _n_done(study)
+    done0 = _n_done(mirror.local)
     bar = tqdm(total=s.trials, initial=min(done0, s.trials), unit="trial",
                desc=f"tune {s.law}", disable=not progress, file=sys.stderr, dynamic_ncols=True)
     best = [math.inf]
 
-    def cb(study_, trial):
+    def cb(m: _Mirror, trial):
         cons = trial_info(trial).get(_CONSTRAINTS)
         if trial.values and cons is not None and all(c <= 0 for c in cons):
             best[0] = min(best[0], trial.values[0])
-        bar.n = min(_n_done(study_) if workers > 1 else bar.n + 1, s.trials)
+        bar.n = min(_n_done(m.local), s.trials)
         bar.set_postfix_str(f"best {best[0]:.4g}" if math.isfinite(best[0]) else "best -")
         bar.refresh()
 
     procs = []
     with bar:
+        slots = None
         if workers > 1:
             import multiprocessing as mp
 
-            # an enqueued trial (trial 0, the scenario's gains) is run here first: two processes
-            # on SQLite can both pop the same waiting trial (no row locks), and the second then
-            # fails to tell it ("Cannot tell a COMPLETE trial")
+            # trial 0 (the scenario's gains, enqueued here only) first, before the workers start
             waiting = _optuna().trial.TrialState.WAITING
-            if study.get_trials(deepcopy=False, states=(waiting,)):
-                _optimize(study, obj, min(s.trials, _n_done(study) + 1), [cb])
+            if mirror.local.get_trials(deepcopy=False, states=(waiting,)):
+                _optimize(mirror, obj, min(s.trials, _n_done(mirror.local) + 1), [cb])
 
             ctx = mp.get_context("spawn")
             barrier = ctx.Barrier(workers)
-            procs = [ctx.Process(target=_worker_main, args=(s, k, barrier), daemon=True)
+            slots = ctx.Value("q", max(0, s.trials - mirror.sync()))
+            procs = [ctx.Process(target=_worker_main, args=(s, k, barrier, slots, os.getpid()),
+                                 daemon=True)
                      for k in range(1, workers)]
             for p in procs:
                 p.start()
             barrier.wait(120)  # start together, so every process takes its share
-        _optimize(study, obj, s.trials, [cb])
+        _optimize(mirror, obj, s.trials, [cb], slots)
         for p in procs:
             p.join()
     bad = [p.exitcode for p in procs if p.exitcode != 0]
@@ -366,6 +463,7 @@ def _run(study, obj: _Objective, s: _Settings, workers: int, progress: bool) -> 
 
         raise WorkerDied(f"{len(bad)} tuning worker process(es) failed (exit {bad[0]}); the "
                          "study is kept: --resume continues it")
+    mirror.sync()  # the study the outputs are made from: every worker's trials
 
 
 def _finish(study, problem: Problem, dims, outp: Path, seconds: float, obj) -> TuneResult:
