@@ -709,7 +709,7 @@ def test_tune_force_starts_a_new_study_and_keeps_the_users_files(tmp_path, capsy
     args = ["tune", str(scen), "--law", "ctc", "--trials", "2", "--out", str(out), "--quiet"]
     assert main(args) == 0
     listed = json.loads((out / "manifest.json").read_text())
-    assert listed["kind"] == "tune" and {"study.db", "best.toml", "trials.csv",
+    assert listed["kind"] == "tune" and {"study.journal", "best.toml", "trials.csv",
                                          "tune.json"} <= set(listed["files"])
     (out / "notes.txt").write_text("mine\n")
     assert main([*args, "--trials", "3", "--resume"]) == 0  # its own study: continued

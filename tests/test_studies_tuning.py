@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import csv
 import math
-import sqlite3
 import subprocess
 import sys
 import time
@@ -176,7 +175,7 @@ def test_best_toml_reproduces_best_trial(tmp_path):
     assert len(rows) == 12 and float(rows[0]["c"]) == 5.0  # trial 0: the scenario's own gains
     feas = [float(r["value"]) for r in rows if r["feasible"] == "True" and r["value"]]
     assert res.best_value == min(feas)
-    for f in ("best.toml", "convergence.png", "importance.png", "tune.json", "study.db"):
+    for f in ("best.toml", "convergence.png", "importance.png", "tune.json", "study.journal"):
         assert (tmp_path / "t" / f).is_file()
     # Python API: same numbers, to the last bit
     sc = load_scenarios(tmp_path / "t" / "best.toml")
@@ -212,26 +211,33 @@ def test_two_workers_share_one_sqlite_study(tmp_path):
     assert sorted(t.number for t in res.study.trials) == list(range(len(res.study.trials)))
 
 
+def _n_counted(journal: Path) -> int:
+    """Finished (complete or pruned) trials in a journal file another process is writing."""
+    if not journal.exists():
+        return 0
+    from smcarm.studies.tuning import open_storage
+
+    st = open_storage(f"journal:{journal}")
+    studies = st.get_all_studies()
+    if not studies:
+        return 0
+    states = (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED)
+    return len(st.get_all_trials(studies[0]._study_id, deepcopy=False, states=states))
+
+
 def test_killed_study_resumes(tmp_path):
     path = short_case(tmp_path)
     out = tmp_path / "k"
     cmd = [sys.executable, "-m", "smcarm.cli", "tune", str(path), "--law", "biftsmc",
            "--trials", "400", "--out", str(out), "--budget", "tau_max=120", "--quiet"]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    db = out / "study.db"
     n, t0 = 0, time.time()
     try:
         while time.time() - t0 < 120:
             time.sleep(0.5)
-            if db.exists():
-                try:
-                    with sqlite3.connect(db, timeout=5) as con:
-                        n = con.execute("select count(*) from trials where state in "
-                                        "('COMPLETE','PRUNED')").fetchone()[0]
-                except sqlite3.Error:
-                    continue
-                if n >= 6:
-                    break
+            n = _n_counted(out / "study.journal")
+            if n >= 6:
+                break
     finally:
         proc.kill()  # SIGKILL: no chance to tidy up
         proc.wait()
@@ -263,7 +269,7 @@ def test_no_feasible_trial_raises_and_keeps_study(tmp_path):
     out = tmp_path / "n"
     with pytest.raises(NoFeasibleTrial):
         tune(short_case(tmp_path), "ctc", 4, out=out, budget={"tau_max": 1.0})
-    assert (out / "study.db").is_file() and (out / "trials.csv").is_file()
+    assert (out / "study.journal").is_file() and (out / "trials.csv").is_file()
     assert not (out / "best.toml").exists()
 
 
@@ -324,7 +330,7 @@ def test_cli_law_not_in_scenario_and_existing_study(tmp_path, capsys):
     assert main(["tune", str(path), "--law", "ctc", "--trials", "2", "--out",
                  str(tmp_path / "o3"), "--budget", "tau_max=1", "--quiet"]) == 3
     assert "met the budget" in capsys.readouterr().err
-    assert (tmp_path / "o3" / "study.db").is_file()
+    assert (tmp_path / "o3" / "study.journal").is_file()
 
 
 def test_cli_says_when_no_trial_beat_the_scenario_gains(tmp_path, capsys):

@@ -112,7 +112,8 @@ def _check_sqlite(path: str, url: str) -> None:
         bad = [str(err)]
     if bad:
         raise ScenarioError(f"cannot open storage {url!r}: the SQLite file is damaged "
-                            f"({bad[0]}); restore it or start a new study elsewhere",
+                            f"({' '.join(bad[0].split())[:160]}); restore it or start a new "
+                            "study elsewhere",
                             "--storage")
 
 
