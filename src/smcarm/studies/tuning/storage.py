@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import stat
+import time
 import warnings
 
 from smcarm.errors import ScenarioError, SmcarmError
@@ -152,8 +153,17 @@ def open_storage(url: str):
 
             return optuna.storages.JournalStorage(JournalFileBackend(path, _FlockLock(path)))
         kw = {"connect_args": {"timeout": 60}} if sqlite else {}
-        st = optuna.storages.RDBStorage(url, engine_kwargs=kw, heartbeat_interval=5,
-                                        grace_period=20)
+        for attempt in range(3):
+            try:
+                st = optuna.storages.RDBStorage(url, engine_kwargs=kw, heartbeat_interval=5,
+                                                grace_period=20)
+                break
+            except Exception as err:  # noqa: BLE001 - retried only when another won the race
+                # two processes on a fresh server both create Optuna's tables: one of them
+                # finds them made meanwhile; the next try uses them
+                if attempt == 2 or "already exists" not in str(err):
+                    raise
+                time.sleep(0.2 * (attempt + 1))
         if sqlite:
             _fast_sqlite(st.engine)
         return st

@@ -363,9 +363,11 @@ def _tune_in(url: str, outp: Path, problem: Problem, dims, fixed, s_args: tuple,
             raise ScenarioError(f"study {name!r} already exists in {url}; pass --resume to "
                                 "continue it", "--resume")
         old = optuna.load_study(study_name=name, storage=st).user_attrs.get(STUDY_ATTR, {})
-        for k, opt in (("scenario_digest", "SCENARIO"), ("law", "--law"), ("seed", "--seed"),
-                       ("objective", "--objective"), ("budget", "--budget"),
-                       ("robust", "--robust"), ("pareto", "--pareto"), ("space", "--space")):
+        # no attribute yet: another process is creating the study this instant (a server)
+        for k, opt in () if not old else (
+                ("scenario_digest", "SCENARIO"), ("law", "--law"), ("seed", "--seed"),
+                ("objective", "--objective"), ("budget", "--budget"), ("robust", "--robust"),
+                ("pareto", "--pareto"), ("space", "--space")):
             if json.dumps(old.get(k), sort_keys=True) != json.dumps(meta[k], sort_keys=True):
                 what = k.replace("_", " ")
                 raise ScenarioError(f"study {name!r} was made with another {what} "

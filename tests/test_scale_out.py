@@ -1,0 +1,83 @@
+"""Scale-out on real engines: a Monte Carlo campaign on a Dask cluster started from the command
+line (a ``dask scheduler`` and two ``dask worker`` processes), and a tuning study shared by two
+``smcarm tune`` processes on a PostgreSQL server that the test starts (``initdb`` + ``pg_ctl``).
+Each skips with its reason where the engine is missing."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from real_servers import dask_cluster, dask_missing, postgres_missing, postgres_server
+from smcarm.scenario import shipped_path
+from smcarm.studies.montecarlo import run_campaign
+
+
+def short_campaign(tmp_path: Path, t_end: float = 1.0) -> Path:
+    text = shipped_path("paper-case2-montecarlo").read_text().replace(
+        "t_end = 15.0", f"t_end = {t_end}").replace("window = [1.0, 15.0]",
+                                                     f"window = [0.5, {t_end}]")
+    p = tmp_path / "mc.toml"
+    p.write_text(text)
+    return p
+
+
+@pytest.mark.slow  # about 15 s: three Dask processes start and load the compiled loops
+@pytest.mark.skipif(dask_missing() is not None, reason=str(dask_missing()))
+def test_campaign_on_a_command_line_dask_cluster_gives_the_local_rows(tmp_path):
+    scen = short_campaign(tmp_path)
+    local = run_campaign(scen, tmp_path / "local", runs=6, seed=4, workers=1, progress=False,
+                         figures=False)
+    with dask_cluster(workers=2) as addr:
+        run_campaign(scen, tmp_path / "dask", runs=6, seed=4, scheduler=addr, chunk=1,
+                     progress=False, figures=False)
+        from distributed import Client
+
+        with Client(addr) as c:  # two worker processes, neither of them this one
+            pids = c.run(os.getpid)
+    assert len(set(pids.values())) == 2 and os.getpid() not in pids.values()
+    assert ((tmp_path / "dask" / "runs.csv").read_bytes()
+            == (tmp_path / "local" / "runs.csv").read_bytes())
+    assert len(local["rows"]) == 6 * len({r[1] for r in local["rows"]})
+
+
+def _short_tuning_case(tmp_path: Path) -> Path:
+    text = shipped_path("paper-case1").read_text()
+    text = text.replace("t_end = 15.0", "t_end = 3.0").replace("window = [1.0, 15.0]",
+                                                               "window = [1.0, 3.0]")
+    p = tmp_path / "case1-short.toml"
+    p.write_text(text)
+    return p
+
+
+@pytest.mark.slow  # about 15 s: a PostgreSQL server and two smcarm processes start
+@pytest.mark.skipif(postgres_missing() is not None, reason=str(postgres_missing()))
+def test_two_tune_processes_share_one_study_on_postgresql(tmp_path):
+    pytest.importorskip("optuna")
+    import optuna
+
+    from smcarm.studies.tuning import open_storage, trial_info
+
+    path = _short_tuning_case(tmp_path)
+    trials = 30
+    with postgres_server() as url:
+        env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}
+        procs = [subprocess.Popen(
+            [sys.executable, "-m", "smcarm.cli", "tune", str(path), "--law", "ctc", "--trials",
+             str(trials), "--seed", "0", "--budget", "tau_max=120", "--storage", url,
+             "--out", str(tmp_path / f"p{k}"), "--resume", "--quiet"],
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+            for k in range(2)]
+        outs = [p.communicate(timeout=240)[0] for p in procs]
+        assert [p.returncode for p in procs] == [0, 0], outs
+        study = optuna.load_study(study_name="paper-case1/ctc", storage=open_storage(url))
+        done = [t for t in study.trials if t.state.name in ("COMPLETE", "PRUNED")]
+        # each process stops when the study holds `trials`; two that both see trials - 1 both
+        # run one more
+        assert trials <= len(done) <= trials + 1
+        assert len({trial_info(t)["process"] for t in done}) == 2
+        assert sorted(t.number for t in study.trials) == list(range(len(study.trials)))
