@@ -8,7 +8,7 @@ import io
 import math
 import warnings
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -44,6 +44,12 @@ class TuneResult:
         One row per trial (the content of ``trials.csv``).
     seconds : float
         Wall time of the optimisation in this process.
+    timing : dict
+        Where that time went, in seconds: ``simulation_s`` (the runs), ``sampler_s`` (the
+        sampler's work, in ``suggest_float``), ``objective_other_s`` (scoring and the trial's
+        attributes), ``optuna_bookkeeping_s`` (Optuna's ask and tell on the in-memory copy),
+        ``storage_write_s`` and ``storage_read_s`` (the study's storage), ``other_s`` (the
+        rest: waiting for workers, the progress bar).
     """
 
     law: ControlLaw
@@ -55,6 +61,7 @@ class TuneResult:
     best_metrics: dict
     rows: list[dict]
     seconds: float = 0.0
+    timing: dict = field(default_factory=dict)
 
     @property
     def feasible(self) -> bool:

@@ -79,11 +79,22 @@ class _Objective:
         self.problem, self.dims, self.fixed = problem, list(dims), dict(fixed)
         self.pareto, self.worker = pareto, worker
         self.seconds = 0.0  # time spent simulating (for the overhead measure)
+        self.seconds_call = 0.0  # time spent in this objective (simulation and scoring)
+        self.seconds_suggest = 0.0  # in trial.suggest_float: the sampler's work
 
     def __call__(self, trial):
+        t0 = time.perf_counter()
+        try:
+            return self._call(trial)
+        finally:
+            self.seconds_call += time.perf_counter() - t0
+
+    def _call(self, trial):
         optuna = _optuna()
+        t0 = time.perf_counter()
         values = {d.name: trial.suggest_float(d.name, d.low, d.high, log=d.log)
                   for d in self.dims}
+        self.seconds_suggest += time.perf_counter() - t0
         values.update(self.fixed)
         ev = self.problem.evaluate(values)
         self.seconds += ev.seconds_prefix + ev.seconds_full
@@ -165,34 +176,48 @@ class _Mirror:
         The study in its storage (SQLite, journal, a server).
     sampler : optuna.samplers.BaseSampler
         This process's sampler.
+    alone : bool
+        No other process writes the study (one worker on the folder's own storage, which the
+        folder's lock keeps to this command): the storage is read once, at the start.
     """
 
-    def __init__(self, shared, sampler):
+    def __init__(self, shared, sampler, alone: bool = False):
         optuna = _optuna()
-        self.shared = shared
+        self.shared, self.alone = shared, alone
         self.local = optuna.create_study(storage=optuna.storages.InMemoryStorage(),
                                          sampler=sampler, directions=shared.directions)
         self._seen: set[int] = set()  # trial ids in the shared storage copied (or written)
         self._states = _counted_states()
+        #: Seconds spent in this process: whole trials, writes and reads of the shared storage.
+        self.timing = {"trials_s": 0.0, "storage_write_s": 0.0, "storage_read_s": 0.0}
         self.sync()
 
     def sync(self) -> int:
         """Copy the trials that other processes finished; return the number of counted
         trials."""
+        if self.alone and self._seen:
+            return _n_done(self.local)
+        t0 = time.perf_counter()
         for t in self.shared.get_trials(deepcopy=False, states=self._states):
             if t._trial_id not in self._seen:
                 self._seen.add(t._trial_id)
                 self.local.add_trial(t)
-        return _n_done(self.local)
+        n = _n_done(self.local)
+        self.timing["storage_read_s"] += time.perf_counter() - t0
+        return n
 
     def run(self, obj):
         """Run one trial of ``obj`` on the local copy and write it to the shared storage (a
         failed or interrupted trial is not written: it is run again on resume); return it."""
         ran: list = []
+        t0 = time.perf_counter()
         self.local.optimize(obj, n_trials=1, catch=(), callbacks=[lambda _s, t: ran.append(t)])
+        t1 = time.perf_counter()
         if ran and ran[0].state in self._states:
             self._seen.add(self.shared._storage.create_new_trial(self.shared._study_id,
                                                                  template_trial=ran[0]))
+        self.timing["trials_s"] += t1 - t0
+        self.timing["storage_write_s"] += time.perf_counter() - t1
         return ran[0] if ran else None
 
 
@@ -379,7 +404,8 @@ def _tune_in(url: str, outp: Path, problem: Problem, dims, fixed, s_args: tuple,
         study.set_user_attr(STUDY_ATTR, meta)
     else:
         _fail_left_running(study, url, default_storage)
-    mirror = _Mirror(study, _sampler(int(seed), startup_trials))
+    mirror = _Mirror(study, _sampler(int(seed), startup_trials),
+                     alone=default_storage and workers == 1)
     if not _n_done(mirror.local):
         # trial 0: the scenario's own gains (inside the ranges), so tuning starts from them
         start = {d.name: min(max(float(problem.base.gains_input.get(d.name, d.low)), d.low),
@@ -391,7 +417,19 @@ def _tune_in(url: str, outp: Path, problem: Problem, dims, fixed, s_args: tuple,
     t0 = time.perf_counter()
     _run(mirror, obj, s, workers, progress)
     seconds = time.perf_counter() - t0
+    obj.timing = _timing(mirror, obj, seconds)
     return _finish(study, problem, dims, outp, seconds, obj)
+
+
+def _timing(mirror: _Mirror, obj: _Objective, seconds: float) -> dict[str, float]:
+    """Where this process's optimisation time went, in seconds (:attr:`TuneResult.timing`)."""
+    m = mirror.timing
+    return {"optimisation_s": seconds, "simulation_s": obj.seconds,
+            "sampler_s": obj.seconds_suggest,
+            "objective_other_s": obj.seconds_call - obj.seconds - obj.seconds_suggest,
+            "optuna_bookkeeping_s": m["trials_s"] - obj.seconds_call,
+            "storage_write_s": m["storage_write_s"], "storage_read_s": m["storage_read_s"],
+            "other_s": seconds - m["trials_s"] - m["storage_write_s"] - m["storage_read_s"]}
 
 
 #: What :func:`tune` writes into its folder (checked before the study starts).
@@ -485,14 +523,14 @@ def _finish(study, problem: Problem, dims, outp: Path, seconds: float, obj) -> T
         write_text_atomic(outp / "best.toml",
                           head + replace_controllers(text, {problem.law.key: best_gains}))
     res = TuneResult(problem.law, study, problem, best_gains, best_value, num, best_metrics,
-                     rows, seconds)
+                     rows, seconds, dict(getattr(obj, "timing", {})))
     res.plot_convergence(outp / "convergence.png")
     res.plot_importance(outp / "importance.png")
     if res.problem_is_pareto:
         res.plot_pareto(outp / "pareto.png")
     summary = {"law": problem.law.key, "best_trial": num, "best_value": best_value,
                "best_gains": best_gains, "best_metrics": best_metrics,
-               "pruning": res.pruning_summary(), "seconds": seconds}
+               "pruning": res.pruning_summary(), "seconds": seconds, "timing": res.timing}
     write_text_atomic(outp / "tune.json", json.dumps(summary, indent=1, default=str) + "\n")
     if num is None:
         raise NoFeasibleTrial(f"no trial of study {study.study_name!r} met the budget "
