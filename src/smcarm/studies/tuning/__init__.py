@@ -22,9 +22,11 @@ comparison says something about the laws rather than about hand-picked gains (do
   the total variation over the part of the window it covers can only grow with the rest of the
   run, so a prefix that already breaks the budget (or is lost or diverged) proves the trial
   infeasible: it is stopped there (state ``PRUNED``) without the full run.
-* **Storage**: an SQLite file ``DIR/study.db`` (Optuna's RDB storage) unless ``storage`` names
-  another SQLAlchemy URL; the study is the record, so a killed study resumes and several
-  processes (``workers``, or other machines on a shared server) work on one study.
+* **Storage**: Optuna's journal file ``DIR/study.journal`` unless ``storage`` names another
+  (an SQLAlchemy URL such as ``sqlite:///PATH`` or ``postgresql+psycopg2://…``, ``journal:PATH``);
+  the study is the record, so a killed study resumes and several processes (``workers``, or
+  other machines on a shared server) work on one study. The sampler works on an in-memory copy
+  and the storage gets one write per finished trial.
 * **Determinism**: the TPE sampler is seeded, trial 0 is the scenario's own gains, and runs are
   deterministic, so the same seed with one worker gives the same trial sequence.
 """

@@ -283,14 +283,16 @@ def tune(scenario: str | Path, law: str, trials: int, seed: int = 0, out: str | 
     seed : int
         Sampler seed and seed of the robust draws.
     out : path
-        Output directory: ``study.db`` (default storage), ``trials.csv``, ``best.toml``,
+        Output directory: ``study.journal`` (default storage), ``trials.csv``, ``best.toml``,
         ``convergence.png``, ``importance.png``, ``pareto.png`` (with ``pareto``), ``tune.json``.
     workers : int
         Processes working on the study (this one plus ``workers - 1`` spawned).
     resume : bool
         Continue the study in ``out`` (or ``storage``); required when it exists.
     storage : str, optional
-        SQLAlchemy URL (``postgresql://…``) or ``journal:PATH``; default ``sqlite:///out/study.db``.
+        SQLAlchemy URL (``postgresql+psycopg2://…``, ``sqlite:///PATH``), ``journal:PATH`` or
+        ``memory``; default ``journal:out/study.journal`` (``out/study.db`` where a resumed
+        folder holds one, from an earlier version).
     objective : {"e_joint", "e_task"}
     budget : mapping or str, optional
         ``tau_max`` [N·m] and ``tv_tau`` [N·m] (``"tau_max=100,tv_tau=500"``).
@@ -310,7 +312,7 @@ def tune(scenario: str | Path, law: str, trials: int, seed: int = 0, out: str | 
         Random trials before TPE starts modelling (Optuna's default, 10, when ``None``).
     force : bool
         Start a new study in a folder that holds smcarm's earlier tuning outputs: those are
-        replaced (the earlier ``study.db`` first), files smcarm did not write are kept.
+        replaced (the earlier study file first), files smcarm did not write are kept.
 
     Returns
     -------
