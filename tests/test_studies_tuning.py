@@ -200,7 +200,7 @@ def test_same_seed_same_sequence(tmp_path):
     assert _params(a) != _params(c)
 
 
-def test_two_workers_share_one_sqlite_study(tmp_path):
+def test_two_workers_share_one_study_file(tmp_path):
     path = short_case(tmp_path)
     res = tune(path, "ctc", 24, seed=1, out=tmp_path / "w", budget=BUDGET, workers=2)
     done = [t for t in res.study.trials if t.state.name in ("COMPLETE", "PRUNED")]
