@@ -39,8 +39,9 @@ def trial_info(trial) -> dict:
     return trial.user_attrs.get(TRIAL_ATTR, {})
 
 
-#: Largest storage file opened (journal or SQLite): a study of 10 000 trials is about 30 MB.
-MAX_STORAGE_BYTES = 1 << 30
+#: Largest storage file opened (journal or SQLite): a study of 10 000 trials is about 30 MB, and
+#: a journal is replayed into memory whole.
+MAX_STORAGE_BYTES = 512 << 20
 
 
 class _FlockLock:
