@@ -364,15 +364,17 @@ def _plant(tab: _Table, model) -> Plant:
     return Plant(model, friction, dist, engine, integrator)
 
 
-_REF_TYPES = {"circle", "circle3d", "line", "joint_sine", "quintic"}
+_REF_TYPES = {"circle", "circle3d", "line", "joint_sine", "quintic", "file", "minjerk"}
+_SPACES = ("joint", "task")
 
 
-def _reference(tab: _Table, model):
+def _reference(tab: _Table, model, base: Path | None = None):
     """``[reference]``: a planar ``circle`` (closed form: analytic IK; URDF: numerical IK), a
-    3-D ``circle3d`` or ``line`` (numerical IK), or joint-space ``joint_sine`` / ``quintic``."""
+    3-D ``circle3d`` or ``line`` (numerical IK), joint-space ``joint_sine`` / ``quintic``, or a
+    ``file`` of samples / a ``minjerk`` move through via points, in joint or task space
+    (:mod:`smcarm.scenario.trajectories`)."""
     from smcarm.scenario.references import (
         Circle3D,
-        IKReference,
         JointSine,
         LimitChecked,
         Line3D,
@@ -381,26 +383,16 @@ def _reference(tab: _Table, model):
 
     n = model.n
     kind = tab.string("type", "circle", choices=_REF_TYPES)
+    if kind in ("file", "minjerk"):
+        return _trajectory_reference(tab, model, kind, base)
     if kind in ("joint_sine", "quintic"):
         if kind == "joint_sine":
             offset = tab.vector("offset", n, 0.0)
             a, f, p = _sine_terms(tab, "sine", n)
             inner = JointSine(offset, a, f, p)
         else:
-            times = tab.raw("times")
-            if (not isinstance(times, list) or len(times) < 2
-                    or not all(isinstance(x, _NUM) and not isinstance(x, bool) for x in times)):
-                raise tab.err("times", f"expected a list of at least 2 numbers, got {show(times)}")
-            pts = tab.raw("points")
-            if (not isinstance(pts, list) or len(pts) != len(times)
-                    or not all(isinstance(r, list) and len(r) == n
-                               and all(isinstance(x, _NUM) and not isinstance(x, bool)
-                                       for x in r) for r in pts)):
-                raise tab.err("points", f"expected {len(times)} lists of {n} numbers (one per "
-                                        f"time), got {show(pts)}")
-            if not all(b > a for a, b in zip(times, times[1:], strict=False)):
-                raise tab.err("times", f"expected strictly increasing times, got {show(times)}")
-            inner = Quintic(np.array(times, float), np.array(pts, float))
+            times, pts = _via_points(tab, n)
+            inner = Quintic(times, pts)
         tab.finish()
         return LimitChecked(model, inner)
     d = len(model.task_labels)
@@ -411,10 +403,6 @@ def _reference(tab: _Table, model):
         path = Circle(tab.vector("center", 2, scalar_ok=False),
                       tab.number("radius", lo=0.0, lo_closed=False),
                       tab.number("omega", 1.0), tab.number("phase", 0.0))
-        if model.ik is not None:
-            branch = tab.string("elbow", "down", choices={"down", "up"})
-            tab.finish()
-            return TaskSpaceReference(model, path, branch)
     elif d != 3:
         raise tab.err("type", f"{kind!r} is 3-D; this robot's task space is "
                               f"{''.join(model.task_labels)}")
@@ -430,7 +418,43 @@ def _reference(tab: _Table, model):
         path = Line3D(tab.vector("start", 3, scalar_ok=False),
                       tab.vector("end", 3, scalar_ok=False),
                       tab.number("omega", 1.0), tab.number("phase", 0.0))
-    if model.ik is None and not tab.has("q_init"):
+    return _task_reference(tab, model, path)
+
+
+def _via_points(tab: _Table, m: int, what: str = "numbers"):
+    """``times`` (at least 2, strictly increasing) and ``points`` (one list of ``m`` per
+    time)."""
+    times = tab.raw("times")
+    if (not isinstance(times, list) or len(times) < 2
+            or not all(isinstance(x, _NUM) and not isinstance(x, bool) for x in times)):
+        raise tab.err("times", f"expected a list of at least 2 numbers, got {show(times)}")
+    pts = tab.raw("points")
+    if (not isinstance(pts, list) or len(pts) != len(times)
+            or not all(isinstance(r, list) and len(r) == m
+                       and all(isinstance(x, _NUM) and not isinstance(x, bool) for x in r)
+                       for r in pts)):
+        raise tab.err("points", f"expected {len(times)} lists of {m} {what} (one per time), "
+                                f"got {show(pts)}")
+    T, P = np.array(times, float), np.array(pts, float)
+    if not (np.all(np.isfinite(T)) and np.all(np.isfinite(P))):
+        raise tab.err("times" if not np.all(np.isfinite(T)) else "points",
+                      "expected finite numbers")
+    if not all(b > a for a, b in zip(times, times[1:], strict=False)):
+        raise tab.err("times", f"expected strictly increasing times, got {show(times)}")
+    return T, P
+
+
+def _task_reference(tab: _Table, model, path):
+    """A task-space ``path`` turned into joint references: the closed-form arm's analytic IK
+    (``elbow``), or numerical IK for a URDF robot (``q_init``, ``hold``, ``ik_tol``)."""
+    from smcarm.scenario.references import IKReference
+
+    n, d = model.n, len(model.task_labels)
+    if model.ik is not None:
+        branch = tab.string("elbow", "down", choices={"down", "up"})
+        tab.finish()
+        return TaskSpaceReference(model, path, branch)
+    if not tab.has("q_init"):
         raise tab.err("q_init", f"missing required list of {n} numbers: the starting guess "
                                 f"(and branch) of the numerical inverse kinematics")
     q_init = tab.vector("q_init", n, scalar_ok=False)
@@ -448,6 +472,99 @@ def _reference(tab: _Table, model):
     tol = tab.number("ik_tol", 1e-12, lo=0.0, lo_closed=False, hi=1e-3)
     tab.finish()
     return IKReference(model, path, q_init, hold, tol)
+
+
+def _data_path(tab: _Table, base: Path | None):
+    """``path`` of a ``file`` reference: relative to the scenario file, or ``smcarm:NAME`` for
+    a data file shipped with smcarm. Returns ``(given, resolved, shipped)``."""
+    from smcarm.robots.urdf import SHIPPED_PREFIX
+
+    given = tab.string("path")
+    if given.startswith(SHIPPED_PREFIX):
+        name = given[len(SHIPPED_PREFIX):]
+        p = Path(str(resources.files("smcarm.scenario").joinpath(name)))
+        if "/" in name or os.sep in name or not p.is_file():
+            raise tab.err("path", f"smcarm ships no reference data file {name!r}; shipped: "
+                                  f"{shipped_data_names()}")
+        return given, p, True
+    p = Path(given).expanduser()
+    if not p.is_absolute() and base is not None:
+        p = base / p
+    ours = Path(str(resources.files("smcarm.scenario").joinpath(p.name)))
+    try:  # a shipped scenario's own data file, named relative to it
+        shipped = p.is_file() and p.resolve() == ours.resolve()
+    except OSError:
+        shipped = False
+    return given, p, shipped
+
+
+def _trajectory_reference(tab: _Table, model, kind: str, base: Path | None):
+    """``type = "file"`` (samples read from a CSV or NPZ) or ``type = "minjerk"`` (via points
+    in the scenario), in ``space = "joint"`` or ``"task"``."""
+    from smcarm.scenario.references import LimitChecked
+    from smcarm.scenario.trajectories import DataSource, Trajectory, read_samples
+
+    space = tab.string("space", "task" if kind == "minjerk" else "joint", choices=_SPACES)
+    if space == "task" and model.fk is None:
+        raise tab.err("space", "this robot has no forward kinematics: use space = 'joint'")
+    if space == "joint":
+        cols = tuple(model.joint_names) if len(model.joint_names) == model.n else tuple(
+            f"q{i + 1}" for i in range(model.n))
+        key, what = "q", "joint positions [rad]"
+    else:
+        cols, key, what = tuple(model.task_labels), "x", "task positions [m]"
+    if kind == "file":
+        fit = tab.string("ends", "free", choices={"free", "rest"})
+        given, path, shipped = _data_path(tab, base)
+        label = given if shipped else str(path)
+        t, values, digest = read_samples(path, cols, key, tab.source, tab._field("path"), label)
+        if tab.has("sha256"):
+            want = tab.string("sha256").lower()
+            if not re.fullmatch(r"[0-9a-f]{64}", want):
+                raise tab.err("sha256", f"expected 64 hexadecimal digits, got {show(want)}")
+            if want != digest:
+                raise tab.err("sha256", f"{label}: the file's SHA-256 is {digest}, the "
+                                        f"scenario expects {want} (the file changed since the "
+                                        f"scenario was written)")
+        origin = DataSource(given, path, digest, shipped)
+        field = tab._field("path")
+    else:
+        fit = {"pass": "rest", "stop": "stop"}[tab.string("via", "pass",
+                                                          choices={"pass", "stop"})]
+        t, values = _via_points(tab, len(cols), what)
+        origin, field = None, tab._field("times")
+    try:
+        traj = Trajectory(t, values, fit, origin, field)
+    except ScenarioError as err:
+        where = f"{origin.given}: " if origin is not None else ""
+        raise ScenarioError(where + err.message, tab.source, err.field) from None
+    if space == "joint":
+        tab.finish()
+        return LimitChecked(model, traj)
+    return _task_reference(tab, model, traj)
+
+
+def _check_trajectory(reference, model, t_end: float, t: np.ndarray | None,
+                      dq: np.ndarray | None, source: str) -> None:
+    """A ``file`` reference's times must cover [0, t_end]; with samples ``t``, ``dq``, a
+    ``file`` or ``minjerk`` reference must also stay within the robot's velocity limits."""
+    from smcarm.scenario.trajectories import Trajectory, check_velocity
+
+    traj = getattr(reference, "inner", None) or getattr(reference, "path", None)
+    if not isinstance(traj, Trajectory):
+        return
+    if traj.origin is not None:
+        t0, t1 = traj.span
+        if t0 > 0.0 or t1 < t_end:
+            raise ScenarioError(f"{traj.origin.given}: its times span [{t0:g}, {t1:g}] s; "
+                                f"expected them to cover the run, [0, t_end = {t_end:g}] s",
+                                source, traj.field)
+    if t is None:
+        return
+    try:
+        check_velocity(model, t, dq, traj.field)
+    except ScenarioError as err:
+        raise ScenarioError(err.message, source, err.field) from None
 
 
 def _positive_vector(tab: _Table, key: str, n: int, default, allow_zero: bool = False):
@@ -510,7 +627,7 @@ def scenarios_from_dict(data: dict, source: str = "<scenario>",
     n = model.n
     nominal, scale = _nominal(top.table("nominal"), model)
     plant = _plant(top.table("plant"), model)
-    reference = _reference(top.table("reference", required=True), model)
+    reference = _reference(top.table("reference", required=True), model, base)
     ini = top.table("initial")
     q0_offset = ini.vector("q_offset", n, 0.0)
     dq0 = ini.vector("dq", n, 0.0)
@@ -578,6 +695,7 @@ def scenarios_from_dict(data: dict, source: str = "<scenario>",
             raise ScenarioError(err.message, source, err.field) from None
     # Fail early, with the field named, if the path leaves the workspace or meets a singularity.
     t_check = np.linspace(0.0, sim.t_end, 2001)
+    _check_trajectory(reference, model, sim.t_end, None, None, source)
     try:
         with np.errstate(all="ignore"):  # an overflow is reported below, not as a warning
             samples = reference.sample(t_check)
@@ -592,6 +710,7 @@ def scenarios_from_dict(data: dict, source: str = "<scenario>",
             raise ScenarioError(f"the reference's {what} is not finite at t = {t_check[k]:g} s "
                                 "(an overflow: check its amplitudes, radius and omega)", source,
                                 "reference")
+    _check_trajectory(reference, model, sim.t_end, t_check, samples[1], source)
     return out
 
 
@@ -645,6 +764,12 @@ def shipped_path(name: str) -> Path:
         raise ScenarioError(f"no shipped scenario {name!r}{suggest(name, names)} (shipped: "
                             f"{', '.join(names)})")
     return p
+
+
+def shipped_data_names() -> list[str]:
+    """Names of the reference data files shipped with smcarm (``path = "smcarm:NAME"``)."""
+    root = resources.files("smcarm.scenario")
+    return sorted(p.name for p in root.iterdir() if p.name.endswith((".csv", ".npz")))
 
 
 def shipped_names() -> list[str]:

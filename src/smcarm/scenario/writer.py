@@ -222,9 +222,12 @@ def _reference(ref) -> dict:
         Quintic,
         TaskSpaceReference,
     )
+    from smcarm.scenario.trajectories import Trajectory
 
     if isinstance(ref, LimitChecked):
         ref = ref.inner
+    if isinstance(ref, Trajectory):
+        return _trajectory(ref, "joint")
     if isinstance(ref, JointSine):
         return {"type": "joint_sine", "offset": _vec(ref.offset),
                 "sine": [{"amplitude": _vec(a), "frequency": _vec(f), "phase": _vec(p)}
@@ -235,6 +238,8 @@ def _reference(ref) -> dict:
                 "points": np.asarray(ref.points, float).tolist()}
     if isinstance(ref, TaskSpaceReference):
         c = ref.path
+        if isinstance(c, Trajectory):
+            return {**_trajectory(c, "task"), "elbow": ref.branch}
         return {"type": "circle", "center": _vec(c.center), "radius": float(c.radius),
                 "omega": float(c.omega), "phase": float(c.phase), "elbow": ref.branch}
     if not isinstance(ref, IKReference):
@@ -248,6 +253,8 @@ def _reference(ref) -> dict:
     elif isinstance(c, Line3D):
         out = {"type": "line", "start": _vec(c.start), "end": _vec(c.end),
                "omega": float(c.omega), "phase": float(c.phase)}
+    elif isinstance(c, Trajectory):
+        out = _trajectory(c, "task")
     elif isinstance(c, Circle):
         out = {"type": "circle", "center": _vec(c.center), "radius": float(c.radius),
                "omega": float(c.omega), "phase": float(c.phase)}
@@ -258,6 +265,25 @@ def _reference(ref) -> dict:
         out["hold"] = [int(i) + 1 for i in ref.hold]  # 1-based in files
     out["ik_tol"] = float(ref.tol)
     return out
+
+
+def _trajectory(traj, space: str) -> dict:
+    """A ``file`` reference (its data file's path, absolute unless shipped, and SHA-256, so that
+    the run can be repeated and a changed file is refused) or a ``minjerk`` one (its via
+    points)."""
+    src = traj.origin
+    if src is not None:
+        from smcarm.robots.urdf import SHIPPED_PREFIX
+
+        # shipped data is found again by name on another machine; a user's file by its path
+        path = SHIPPED_PREFIX + src.path.name if src.shipped else str(src.path.resolve())
+        return {"type": "file", "space": space, "path": path, "sha256": src.sha256,
+                "ends": traj.fit}
+    if traj.fit == "free":
+        raise SmcarmError("cannot write a trajectory with free ends and no data file as TOML "
+                          "(a minjerk move has fit 'rest' or 'stop')")
+    return {"type": "minjerk", "space": space, "via": "stop" if traj.fit == "stop" else "pass",
+            "times": _vec(traj.times), "points": np.asarray(traj.points, float).tolist()}
 
 
 def _fields(obj) -> dict:

@@ -87,7 +87,7 @@ def _base_scenarios(doc: dict, source: str):
     key = hashlib.sha1(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()
     hit = _BASE.get(key)
     if hit is None:
-        hit = _BASE[key] = scenarios_from_dict(doc, source)
+        hit = _BASE[key] = scenarios_from_dict(doc, source, Path(source).parent)
     return hit
 
 
