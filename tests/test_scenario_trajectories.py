@@ -125,19 +125,26 @@ def test_pass_through_via_points_is_the_minimum_jerk_trajectory():
 
 
 @pytest.mark.parametrize("fit", ["free", "rest", "stop"])
-def test_sample_into_equals_sample(fit):
-    """The float-by-float Horner evaluation used by Controller against SciPy's evaluation,
-    inside and outside the samples, into a NaN-filled buffer."""
+def test_sample_and_sample_into_against_scipy(fit):
+    """sample (Horner's rule on the power-basis coefficients, arrays) against SciPy's own
+    evaluation of the fitted spline / Bernstein polynomials, inside and outside the samples;
+    sample_into (the same operations on floats, for Controller) gives the same bits, into a
+    NaN-filled buffer."""
     T = np.linspace(0.0, 3.0, 9)
     P = np.stack([np.sin(T), np.cos(T), T**2 / 9], -1)
     tr = Trajectory(T, P, fit)
     ts = np.random.default_rng(3).uniform(-0.5, 3.5, 300)
     q, dq, ddq = tr.sample(ts)
+    tc = ts if fit == "free" else np.clip(ts, 0.0, 3.0)
+    moving = ((ts >= 0.0) & (ts <= 3.0))[:, None] | (fit == "free")
+    for got, nu in ((q, 0), (dq, 1), (ddq, 2)):
+        want = tr._f(tc, nu) * (moving if nu else 1.0)
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
     out = np.full(9, np.nan)
     for k, t in enumerate(ts):
         out[:] = np.nan
         tr.sample_into(float(t), out)
-        np.testing.assert_allclose(out, np.r_[q[k], dq[k], ddq[k]], rtol=1e-11, atol=1e-11)
+        np.testing.assert_array_equal(out, np.r_[q[k], dq[k], ddq[k]])
     if fit == "free":  # the end polynomials continue past the samples
         assert np.abs(tr.sample([3.4])[1]).max() > 0
     else:  # at rest on the end points
@@ -474,3 +481,23 @@ def test_file_reference_runs_on_ur5(tmp_path):
     assert res.status == "ok"
     m = res.metrics()
     assert max(m[f"e_{i}"] for i in range(1, 7)) < 5e-3, m
+
+
+def test_controller_samples_a_file_reference_as_the_simulator_does(tmp_path):
+    """Controller.update without references samples the joint-space file reference through
+    sample_into: the same torques, bit for bit, as update given ``sample``'s references (the
+    simulator's), over 200 periods of 1 ms."""
+    t = np.linspace(0.0, 1.0, 21)
+    _joint_csv(tmp_path, t, np.stack([0.1 * np.sin(3 * t), 1.0 + 0.5 * t], -1))
+    text = _case1(_FILE.format(path="q.csv", space="joint", extra="")).replace(
+        "control_period = 0.0", "control_period = 0.001")
+    sc = _load(tmp_path, text)[0]
+    own, given = smcarm.Controller.from_scenario(sc), smcarm.Controller.from_scenario(sc)
+    q, dq = np.array([0.01, 1.0]), np.array([0.0, 0.1])
+    own.reset(q, 0.0)
+    given.reset(q, 0.0)
+    for k in range(200):
+        tk = k * 1e-3
+        r = [np.ascontiguousarray(a[0]) for a in sc.reference.sample(np.array([tk]))]
+        np.testing.assert_array_equal(own.update(tk, q, dq), given.update(tk, q, dq, *r))
+        q = q + 1e-3 * dq

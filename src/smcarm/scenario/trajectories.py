@@ -148,7 +148,8 @@ class Trajectory:
             breaks = np.unique(f.t[DEGREE:-DEGREE])
         object.__setattr__(self, "_f", f)
         # The power-basis form (Taylor coefficients at each segment's left end, from the right)
-        # of the same polynomials, for sample_into: one segment is a few float operations.
+        # of SciPy's polynomials: evaluated by Horner's rule, one time is a few float
+        # operations, the same in sample (arrays) and sample_into (floats).
         x0 = breaks[:-1]
         coef = np.stack([f(x0, d) / math.factorial(d) for d in range(DEGREE + 1)], axis=-1)
         object.__setattr__(self, "_breaks", breaks.tolist())
@@ -165,36 +166,43 @@ class Trajectory:
         """First and last time of the samples [s]."""
         return float(self.times[0]), float(self.times[-1])
 
-    def _eval(self, t, nu: int) -> np.ndarray:
+    def _eval(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Horner's rule on each time's segment: the operations of :meth:`sample_into`, on
+        arrays, so that both give the same bits."""
         t = np.atleast_1d(np.asarray(t, dtype=float))
-        if not self._hold:
-            return self._f(t, nu)
-        t0, t1 = self.span
-        y = self._f(np.clip(t, t0, t1), nu)
-        if nu:
-            y[(t < t0) | (t > t1)] = 0.0  # at rest outside the samples
-        return y
+        B = np.asarray(self._breaks)
+        tc = np.clip(t, B[0], B[-1]) if self._hold else t
+        seg = np.clip(np.searchsorted(B, tc, side="right") - 1, 0, len(B) - 2)
+        h = (tc - B[seg])[:, None]
+        c0, c1, c2, c3, c4, c5 = np.moveaxis(self._coef[seg], -1, 0)
+        q = c0 + h * (c1 + h * (c2 + h * (c3 + h * (c4 + h * c5))))
+        dq = c1 + h * (2 * c2 + h * (3 * c3 + h * (4 * c4 + h * 5 * c5)))
+        ddq = 2 * c2 + h * (6 * c3 + h * (12 * c4 + h * 20 * c5))
+        if self._hold:
+            rest = ((t < B[0]) | (t > B[-1]))[:, None]  # at rest outside the samples
+            dq = np.where(rest, 0.0, dq)
+            ddq = np.where(rest, 0.0, ddq)
+        return q, dq, ddq
 
     def position(self, t) -> np.ndarray:
         """Positions at times ``t``, shape ``(len(t), m)``."""
-        return self._eval(t, 0)
+        return self._eval(t)[0]
 
     def velocity(self, t) -> np.ndarray:
         """First derivative at times ``t``, shape ``(len(t), m)``."""
-        return self._eval(t, 1)
+        return self._eval(t)[1]
 
     def acceleration(self, t) -> np.ndarray:
         """Second derivative at times ``t``, shape ``(len(t), m)``."""
-        return self._eval(t, 2)
+        return self._eval(t)[2]
 
     def sample(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(q, q̇, q̈)`` at times ``t`` (rows = times): the trajectory as a joint reference."""
-        return self._eval(t, 0), self._eval(t, 1), self._eval(t, 2)
+        return self._eval(t)
 
     def sample_into(self, t: float, out) -> None:
         """``sample([t])`` written into the flat buffer ``out`` (``q``, ``q̇``, ``q̈``: ``3 m``
-        floats), by Horner's rule on the segment's power-basis coefficients (one small list
-        per call)."""
+        floats), the same operations on floats (one small list per call)."""
         B = self._breaks
         m = self.dim
         rest = self._hold and (t < B[0] or t > B[-1])
