@@ -501,3 +501,24 @@ def test_controller_samples_a_file_reference_as_the_simulator_does(tmp_path):
         r = [np.ascontiguousarray(a[0]) for a in sc.reference.sample(np.array([tk]))]
         np.testing.assert_array_equal(own.update(tk, q, dq), given.update(tk, q, dq, *r))
         q = q + 1e-3 * dq
+
+
+def test_task_file_through_numerical_ik_on_a_urdf_arm():
+    """The shipped circle file on paper-case1-urdf (numerical IK from q_init) gives the
+    closed-form arm's analytic-IK reference: q_ref within 1e-10 rad, q̇_ref within 1e-8 rad/s
+    (the same spline, two inverse kinematics)."""
+    pytest.importorskip("pinocchio")
+    text = shipped_path("paper-case1-urdf").read_text()
+    head, rest = text.split("[reference]", 1)
+    text = (head + '[reference]\ntype = "file"\npath = "smcarm:paper-circle.csv"\n'
+            'space = "task"\nq_init = [-0.5, 1.8]\n\n' + rest[rest.index("[initial]"):])
+    doc = tomllib.loads(text)
+    doc["simulation"]["t_end"] = 2.0
+    doc["metrics"]["window"] = [0.2, 2.0]
+    urdf = scenarios_from_dict(doc, "urdf-file.toml")[0].reference
+    closed = load_scenarios("paper-file-reference")[0].reference
+    t = np.linspace(0.0, 2.0, 401)
+    for a, b, tol in zip(urdf.sample(t), closed.sample(t), (1e-10, 1e-8, 1e-6), strict=True):
+        np.testing.assert_allclose(a, b, rtol=0, atol=tol)
+    assert scenario_document([scenarios_from_dict(doc, "urdf-file.toml")[0]])["reference"][
+        "q_init"] == [-0.5, 1.8]
