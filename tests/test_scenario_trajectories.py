@@ -522,3 +522,18 @@ def test_task_file_through_numerical_ik_on_a_urdf_arm():
         np.testing.assert_allclose(a, b, rtol=0, atol=tol)
     assert scenario_document([scenarios_from_dict(doc, "urdf-file.toml")[0]])["reference"][
         "q_init"] == [-0.5, 1.8]
+
+
+def test_monte_carlo_finds_the_data_file_next_to_its_scenario(tmp_path, monkeypatch):
+    """A campaign's workers build the scenario from its document: a relative data path is
+    still read next to the scenario file, not in the working folder."""
+    from smcarm.studies.montecarlo import _base_scenarios
+
+    sub = tmp_path / "campaign"
+    sub.mkdir()
+    _circle_csv(sub / "c.csv")
+    text = _case1(_FILE.format(path="c.csv", space="task", extra=""))
+    (sub / "s.toml").write_text(text)
+    monkeypatch.chdir(tmp_path)
+    scs = _base_scenarios(tomllib.loads(text), str(sub / "s.toml"))
+    assert scs[0].reference.path.origin.path == sub / "c.csv"
