@@ -160,7 +160,10 @@ def test_trajectory_refuses_bad_samples():
                     (dict(times=T[::-1], points=np.zeros((6, 1))), "strictly increasing"),
                     (dict(times=T, points=np.full((6, 1), np.nan)), "finite"),
                     (dict(times=T, points=np.zeros((5, 1))), "shape"),
-                    (dict(times=T, points=np.zeros((6, 1)), fit="cubic"), "fit")]:
+                    (dict(times=T, points=np.zeros((6, 1)), fit="cubic"), "fit"),
+                    (dict(times=np.array([0, 1e-300, 2e-300, 1, 2, 3.0]),
+                          points=np.array([[0], [1e300], [0], [1], [2], [3.0]])),
+                     "no quintic spline fits")]:
         with pytest.raises(ScenarioError, match=msg):
             Trajectory(**kw)
 

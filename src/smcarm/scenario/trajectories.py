@@ -135,23 +135,32 @@ class Trajectory:
         T.flags.writeable = P.flags.writeable = False
         object.__setattr__(self, "times", T)
         object.__setattr__(self, "points", P)
-        if self.fit == "stop":  # Hermite quintics with zero end velocity and acceleration
-            z = np.zeros(P.shape[1])
-            f = BPoly.from_derivatives(T, [[p, z, z] for p in P])
-            breaks = T
-        else:
-            bc = None
-            if self.fit == "rest":
-                z = np.zeros(P.shape[1])
-                bc = ([(1, z), (2, z)], [(1, z), (2, z)])
-            f = make_interp_spline(T, P, k=DEGREE, bc_type=bc)
-            breaks = np.unique(f.t[DEGREE:-DEGREE])
+        try:
+            with np.errstate(all="ignore"):  # an overflow is reported below
+                if self.fit == "stop":  # Hermite quintics, zero end velocity and acceleration
+                    z = np.zeros(P.shape[1])
+                    f = BPoly.from_derivatives(T, [[p, z, z] for p in P])
+                    breaks = T
+                else:
+                    bc = None
+                    if self.fit == "rest":
+                        z = np.zeros(P.shape[1])
+                        bc = ([(1, z), (2, z)], [(1, z), (2, z)])
+                    f = make_interp_spline(T, P, k=DEGREE, bc_type=bc)
+                    breaks = np.unique(f.t[DEGREE:-DEGREE])
+                # The power-basis form (Taylor coefficients at each segment's left end, from
+                # the right) of SciPy's polynomials: evaluated by Horner's rule, one time is a
+                # few float operations, the same in sample (arrays) and sample_into (floats).
+                x0 = breaks[:-1]
+                coef = np.stack([f(x0, d) / math.factorial(d) for d in range(DEGREE + 1)],
+                                axis=-1)
+        except (ValueError, np.linalg.LinAlgError) as err:
+            raise ScenarioError(f"no quintic spline fits these samples ({err})",
+                                field=self.field) from None
+        if not np.all(np.isfinite(coef)):
+            raise ScenarioError("the spline through these samples overflows (times too close "
+                                "together for their values?)", field=self.field)
         object.__setattr__(self, "_f", f)
-        # The power-basis form (Taylor coefficients at each segment's left end, from the right)
-        # of SciPy's polynomials: evaluated by Horner's rule, one time is a few float
-        # operations, the same in sample (arrays) and sample_into (floats).
-        x0 = breaks[:-1]
-        coef = np.stack([f(x0, d) / math.factorial(d) for d in range(DEGREE + 1)], axis=-1)
         object.__setattr__(self, "_breaks", breaks.tolist())
         object.__setattr__(self, "_coef", coef)  # (segments, m, DEGREE + 1), ascending powers
         object.__setattr__(self, "_hold", self.fit != "free")
