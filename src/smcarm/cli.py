@@ -115,6 +115,26 @@ def _parser() -> argparse.ArgumentParser:
     m.add_argument("--quiet", action="store_true", help="no progress display")
     _figure_args(m)
     _tune_parsers(sub)
+    b = add("bench", "tune every law on every track of a benchmark suite with the same budget "
+            "and write a leaderboard",
+            "A suite is a TOML file of scenarios under conditions (default: the shipped suite); "
+            "writes leaderboard.csv, leaderboard.md, index.html, run.json and one folder per "
+            "track with every law's best.toml (docs/bench.md)")
+    b.add_argument("suite", nargs="?", help="suite TOML file or the name of a shipped one "
+                   "(default: the shipped default suite)")
+    b.add_argument("--laws", help="comma-separated law keys (default: every registered law, "
+                   "plugins included)")
+    b.add_argument("--trials", type=int, help="trials per study (default: the suite's)")
+    b.add_argument("--draws", type=int, help="draws of the robust objective and of the "
+                   "scoring (default: the suite's)")
+    b.add_argument("--workers", type=int, default=1, help="processes per tuning study")
+    b.add_argument("--storage", help="Optuna storage of the studies: SQLAlchemy URL, "
+                   "journal:PATH or memory (default: a journal file in --out)")
+    b.add_argument("--resume", action="store_true", help="continue the bench in --out")
+    b.add_argument("--quick", action="store_true", help="the suite's reduced form (few "
+                   "trials, draws and seeds, short runs)")
+    b.add_argument("--out", required=True, help="output directory")
+    b.add_argument("--quiet", action="store_true", help="no progress lines")
     add("scenarios", "list the scenario files shipped with smcarm",
         "Any of these names can be given to run and montecarlo instead of a file.")
     c = add("controllers", "list the control laws and their gains",
@@ -201,6 +221,27 @@ def _tune_command(args) -> int:
         print(f"{r['law']:8s} {r['gains']:8s} {args.objective} {v:10.4g}  tau_max "
               f"{r['tau_max']:8.4g}  tv_tau {r['tv_tau']:10.4g}  {r['status']}")
     print(f"wrote {args.out}/compare.csv, report.md, best.toml")
+    return 0
+
+
+def _bench_command(args) -> int:
+    from smcarm.studies.bench import run_bench
+
+    res = run_bench(args.suite, args.out, laws=_keys(args.laws, "--laws"), trials=args.trials,
+                    draws=args.draws, workers=args.workers, storage=args.storage,
+                    resume=args.resume, quick=args.quick, progress=not args.quiet,
+                    command=args.argv)
+    labels = {k: res.results[res.suite.tracks[0].name][k].label for k in res.laws}
+    for r in res.ranking:
+        fail = f"  budget failures on {r['failed']} track(s)" if r["failed"] else ""
+        print(f"{r['rank']:3d}  {labels[r['law']]:10s} score {r['score']:10.4g}  "
+              f"[{r['score_lo']:.4g}, {r['score_hi']:.4g}]{fail}")
+    for t, laws in res.moved.items():
+        if laws:
+            print(f"smcarm: warning: track {t} moves at dt/2 ({', '.join(laws)}): its scores "
+                  "depend on the integration step", file=sys.stderr)
+    print(f"wrote {args.out}/leaderboard.csv, leaderboard.md, index.html, run.json and one "
+          f"folder per track ({res.seconds:.0f} s)")
     return 0
 
 
@@ -375,6 +416,8 @@ _WRITES = {
     "tune": ("best.toml", "trials.csv", "tune.json", "study.db", "convergence.*",
              "importance.*", "pareto.*"),
     "compare": ("best.toml", "compare.csv", "report.md"),
+    "bench": ("leaderboard.*", "tracks.csv", "sensitivity.csv", "index.html", "run.json",
+              "suite.toml", "studies.journal"),
 }
 
 
@@ -391,6 +434,14 @@ def _dispatch(args) -> int:
         except SmcarmError:
             inputs = []  # the command itself reports a missing file, in its own words
         check_input_kept(args.out, inputs, (*_WRITES.get(args.command, ()), MANIFEST))
+    if args.command == "bench" and args.suite:
+        from smcarm.studies.bench.suite import suite_path
+
+        try:
+            inputs = [suite_path(args.suite)]
+        except SmcarmError:
+            inputs = []
+        check_input_kept(args.out, inputs, (*_WRITES["bench"], MANIFEST))
     with writing(args.command, protect=inputs):
         return _dispatch_command(args)
 
@@ -432,6 +483,8 @@ def _dispatch_command(args) -> int:
         return 0
     if args.command in ("tune", "compare"):
         return _tune_command(args)
+    if args.command == "bench":
+        return _bench_command(args)
     if args.command == "reproduce":
         from smcarm.studies.compare import reproduce
 

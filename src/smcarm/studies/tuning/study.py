@@ -178,7 +178,8 @@ def tune(scenario: str | Path, law: str, trials: int, seed: int = 0, out: str | 
          objective: str = "e_joint", budget: Mapping | str | None = None,
          robust: int | None = None, pareto: bool = False, space: Mapping | str | Path | None = None,
          prune: bool = True, progress: bool = False, study_name: str | None = None,
-         startup_trials: int | None = None, force: bool = False) -> TuneResult:
+         startup_trials: int | None = None, force: bool = False,
+         figures: bool = True) -> TuneResult:
     """Tune one law's gains on a scenario file under a budget; write the study's outputs.
 
     Parameters
@@ -220,6 +221,9 @@ def tune(scenario: str | Path, law: str, trials: int, seed: int = 0, out: str | 
     force : bool
         Start a new study in a folder that holds smcarm's earlier tuning outputs: those are
         replaced (the earlier ``study.db`` first), files smcarm did not write are kept.
+    figures : bool
+        Write ``convergence.png``, ``importance.png`` (and ``pareto.png``); ``smcarm bench``
+        leaves them out (a second each, for hundreds of small studies).
 
     Returns
     -------
@@ -293,7 +297,7 @@ def tune(scenario: str | Path, law: str, trials: int, seed: int = 0, out: str | 
         t0 = time.perf_counter()
         _run(study, obj, s, workers, progress)
         seconds = time.perf_counter() - t0
-        return _finish(study, problem, dims, outp, seconds, obj)
+        return _finish(study, problem, dims, outp, seconds, obj, figures)
 
 
 #: What :func:`tune` writes into its folder (checked before the study starts).
@@ -368,7 +372,8 @@ def _run(study, obj: _Objective, s: _Settings, workers: int, progress: bool) -> 
                          "study is kept: --resume continues it")
 
 
-def _finish(study, problem: Problem, dims, outp: Path, seconds: float, obj) -> TuneResult:
+def _finish(study, problem: Problem, dims, outp: Path, seconds: float, obj,
+            figures: bool = True) -> TuneResult:
     rows = _rows(study, dims)
     write_text_atomic(outp / "trials.csv", _csv(rows))
     num = _best(study, rows)
@@ -386,10 +391,11 @@ def _finish(study, problem: Problem, dims, outp: Path, seconds: float, obj) -> T
                           head + replace_controllers(text, {problem.law.key: best_gains}))
     res = TuneResult(problem.law, study, problem, best_gains, best_value, num, best_metrics,
                      rows, seconds)
-    res.plot_convergence(outp / "convergence.png")
-    res.plot_importance(outp / "importance.png")
-    if res.problem_is_pareto:
-        res.plot_pareto(outp / "pareto.png")
+    if figures:
+        res.plot_convergence(outp / "convergence.png")
+        res.plot_importance(outp / "importance.png")
+        if res.problem_is_pareto:
+            res.plot_pareto(outp / "pareto.png")
     summary = {"law": problem.law.key, "best_trial": num, "best_value": best_value,
                "best_gains": best_gains, "best_metrics": best_metrics,
                "pruning": res.pruning_summary(), "seconds": seconds}

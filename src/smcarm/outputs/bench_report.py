@@ -1,0 +1,374 @@
+"""The outputs of ``smcarm bench``: leaderboard tables (CSV, Markdown), the per-track figures as
+SVG, and ``index.html``, a self-contained report (no script, font or image fetched from
+anywhere: every figure is inline SVG with its text drawn as paths).
+"""
+
+from __future__ import annotations
+
+import html
+import io
+import math
+import re
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from smcarm.outputs.figures import law_styles
+from smcarm.outputs.folders import write_text_atomic
+
+_ROB_LABEL = {"model_error": "model error", "noise": "noise", "delay": "delay",
+              "disturbance": "disturbance"}
+
+
+def _g(v, digits: int = 4) -> str:
+    if v is None:
+        return "–"
+    if isinstance(v, str):
+        return v
+    if not math.isfinite(v):
+        return "–"
+    return f"{v:.{digits}g}"
+
+
+def _pct(v) -> str:
+    return "–" if v is None or not math.isfinite(v) else f"{100 * v:.0f} %"
+
+
+def svg_text(fig: Figure) -> str:
+    """``fig`` as an inline ``<svg>`` element: no XML prolog, DOCTYPE, metadata block or
+    namespace URIs (an HTML parser needs none), text as paths (no font is loaded)."""
+    import matplotlib
+
+    buf = io.StringIO()
+    with matplotlib.rc_context({"svg.fonttype": "path", "svg.hashsalt": "smcarm-bench"}):
+        fig.savefig(buf, format="svg", metadata={"Date": None})
+    s = buf.getvalue()
+    s = s[s.index("<svg"):]
+    s = re.sub(r"<metadata>.*?</metadata>", "", s, flags=re.S)
+    s = re.sub(r'\s+xmlns(:\w+)?="[^"]*"', "", s, count=0)
+    return s.strip()
+
+
+def _fig(w: float, h: float) -> Figure:
+    fig = Figure(figsize=(w, h), layout="constrained")
+    return fig
+
+
+def error_chattering_figure(track: str, summ: Mapping[str, dict], order: Sequence[str]) -> Figure:
+    """Median error against median chattering (tv_tau) per law, with their 95 % intervals."""
+    fig = _fig(6.4, 4.2)
+    ax = fig.add_subplot()
+    keys = [k for k in order if not summ[k]["reason"] and math.isfinite(summ[k]["e_median"])]
+    styles = law_styles([summ[k]["label"] for k in keys])
+    for k, st in zip(keys, styles, strict=True):
+        s = summ[k]
+        x, y = s["tv_median"], s["e_median"]
+        xerr = [[max(x - s["tv_lo"], 0.0)], [max(s["tv_hi"] - x, 0.0)]]
+        yerr = [[max(y - s["e_lo"], 0.0)], [max(s["e_hi"] - y, 0.0)]]
+        ax.errorbar([x], [y], xerr=xerr, yerr=yerr, fmt="o", color=st.color, ms=6, capsize=3,
+                    label=s["label"], zorder=3)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("chattering tv_tau, median [N·m]")
+    ax.set_ylabel("RMS joint error e_joint, median [rad]")
+    failed = [summ[k]["label"] for k in order if summ[k]["reason"]]
+    ax.set_title(f"{track}: error against chattering" + (
+        f"\n(budget failures, not shown: {', '.join(failed)})" if failed else ""), fontsize=9)
+    ax.grid(True, which="major", alpha=0.3)
+    if keys:
+        ax.legend(fontsize=7, loc="best", ncols=2)
+    return fig
+
+
+def draws_figure(track: str, results: Mapping, order: Sequence[str]) -> Figure:
+    """Per law, every scoring run's error as a point (jittered sideways) over a box of its
+    quartiles, whiskers at 5 and 95 %."""
+    fig = _fig(6.4, 4.0)
+    ax = fig.add_subplot()
+    keys = [k for k in order if not results[k].failed]
+    styles = law_styles([results[k].label for k in keys])
+    rng = np.random.default_rng(0)
+    data = []
+    for k in keys:
+        v = results[k].values("e_joint")
+        data.append(v[np.isfinite(v) & (v > 0)])
+    pos = np.arange(1, len(keys) + 1)
+    if keys:
+        ax.boxplot([d if d.size else [np.nan] for d in data], positions=pos, whis=(5, 95),
+                   widths=0.5, showfliers=False, medianprops={"color": "black"})
+        for p, d, st in zip(pos, data, styles, strict=True):
+            ax.scatter(p + rng.uniform(-0.18, 0.18, d.size), d, s=12, color=st.color,
+                       alpha=0.8, zorder=3)
+        ax.set_xticks(pos, [results[k].label for k in keys], rotation=30, ha="right",
+                      fontsize=8)
+        ax.set_yscale("log")
+    ax.set_ylabel("RMS joint error e_joint [rad]")
+    ax.set_title(f"{track}: error over the scoring runs (tuning seeds × draws)", fontsize=9)
+    ax.grid(True, axis="y", alpha=0.3)
+    return fig
+
+
+def overall_figure(ranking: Sequence[dict], labels: Mapping[str, str]) -> Figure:
+    """The overall score (geometric mean of error ratios) with its 95 % interval, per law."""
+    ok = [r for r in ranking if r["failed"] == 0 and math.isfinite(r["score"])]
+    fig = _fig(6.4, max(1.6, 0.35 * len(ok) + 1.0))
+    ax = fig.add_subplot()
+    styles = law_styles([labels[r["law"]] for r in ok])
+    for i, (r, st) in enumerate(zip(ok, styles, strict=True)):
+        lo, hi = r["score_lo"], r["score_hi"]
+        xerr = ([[max(r["score"] - lo, 0)], [max(hi - r["score"], 0)]]
+                if math.isfinite(lo) else None)
+        ax.errorbar([r["score"]], [i], xerr=xerr, fmt="o", color=st.color, capsize=3)
+    ax.set_yticks(range(len(ok)), [labels[r["law"]] for r in ok], fontsize=8)
+    ax.invert_yaxis()
+    ax.set_xscale("log")
+    ax.set_xlabel("overall score: geometric mean of error ratios to the best law (1 = best)")
+    ax.grid(True, axis="x", alpha=0.3)
+    return fig
+
+
+def _overlap_text(ranking: Sequence[dict], labels: Mapping[str, str]) -> dict[str, str]:
+    from smcarm.studies.bench.scoring import overlaps
+
+    out = {}
+    for r in ranking:
+        if not math.isfinite(r.get("score_lo", math.nan)):
+            out[r["law"]] = ""
+            continue
+        others = [labels[o["law"]] for o in ranking if o is not r and o["failed"] == r["failed"]
+                  and math.isfinite(o.get("score_lo", math.nan))
+                  and overlaps((r["score_lo"], r["score_hi"]), (o["score_lo"], o["score_hi"]))]
+        out[r["law"]] = " ".join(others)
+    return out
+
+
+def track_order(summ: Mapping[str, dict]) -> list[str]:
+    """Laws of one track in rank order: by median error, budget failures last."""
+    return sorted(summ, key=lambda k: (bool(summ[k]["reason"]),
+                                       summ[k]["e_median"] if math.isfinite(
+                                           summ[k]["e_median"]) else math.inf, k))
+
+
+def write_report(out: Path, res, summ: Mapping[str, Mapping[str, dict]]) -> None:
+    """Write ``leaderboard.csv``, ``leaderboard.md``, ``tracks.csv``, ``sensitivity.csv``,
+    the per-track SVG figures and ``index.html`` of a finished bench (:func:`run_bench`)."""
+    from smcarm.studies.bench.runner import _csv_text
+    from smcarm.studies.bench.scoring import RULE_TEXT, RULES, SENSITIVITY_RULES, overlaps
+    from smcarm.studies.bench.suite import ROBUSTNESS
+
+    suite = res.suite
+    names = [t.name for t in suite.tracks]
+    folders = {t.name: t.folder for t in suite.tracks}
+    labels = {k: next(iter(summ.values()))[k]["label"] for k in res.laws}
+    over = _overlap_text(res.ranking, labels)
+    ident = {"suite": suite.name, "suite_version": suite.version, "rules": RULES}
+
+    rows = []
+    for r in res.ranking:
+        k = r["law"]
+        row = {"rank": r["rank"], "law": k, "label": labels[k],
+               "origin": next(iter(summ.values()))[k]["origin"], "score": r["score"],
+               "score_lo": r.get("score_lo"), "score_hi": r.get("score_hi"),
+               "overlaps": over[k], "tracks_failed": r["failed"],
+               "failed_tracks": " ".join(t for t in names if summ[t][k]["reason"])}
+        row.update({f"ratio:{t}": r["ratios"].get(t) for t in names})
+        row.update(ident)
+        rows.append(row)
+    cols = list(rows[0]) if rows else []
+    write_text_atomic(out / "leaderboard.csv", _csv_text(rows, cols))
+
+    trows = []
+    for t in names:
+        order = track_order(summ[t])
+        for i, k in enumerate(order):
+            s = dict(summ[t][k])
+            nxt = order[i + 1] if i + 1 < len(order) else None
+            s["rank_on_track"] = i + 1
+            s["overlaps_next"] = (bool(nxt) and not s["reason"] and not summ[t][nxt]["reason"]
+                                  and overlaps((s["e_lo"], s["e_hi"]),
+                                               (summ[t][nxt]["e_lo"], summ[t][nxt]["e_hi"])))
+            s["moved"] = labels[k] in res.moved.get(t, [])
+            s.update(ident)
+            trows.append(s)
+    tcols = ["track", "rank_on_track", "law", "label", "origin", "e_median", "e_lo", "e_hi",
+             "overlaps_next", "e_p95", "tv_median", "tv_lo", "tv_hi", "tau_peak",
+             "tau_peak_ratio", "success", *[f"success_{c}" for c in ROBUSTNESS], "step_err",
+             "dt_change", "moved", "seeds_ok", "seeds", "runs", "rep_seed", "reason", "seconds",
+             "suite", "suite_version", "rules"]
+    write_text_atomic(out / "tracks.csv", _csv_text(trows, tcols))
+
+    sens = res.sensitivity
+    srows = [{"law": k, "label": labels[k],
+              **{rule: sens["ranks"][rule][k] for rule, _ in SENSITIVITY_RULES},
+              "leave_one_track_out": f"{sens['loo'][k][0]}-{sens['loo'][k][1]}", **ident}
+             for k in [r["law"] for r in res.ranking]]
+    scols = ["law", "label", *[r for r, _ in SENSITIVITY_RULES], "leave_one_track_out",
+             "suite", "suite_version", "rules"]
+    write_text_atomic(out / "sensitivity.csv", _csv_text(srows, scols))
+
+    # figures: written beside each track's data, and inlined in index.html
+    figs: dict[str, list[tuple[str, str]]] = {}
+    for t in names:
+        order = track_order(summ[t])
+        pair = [("error_vs_chattering", svg_text(error_chattering_figure(t, summ[t], order))),
+                ("draws", svg_text(draws_figure(t, res.results[t], order)))]
+        for name, svg in pair:
+            write_text_atomic(out / folders[t] / f"{name}.svg", svg + "\n")
+        figs[t] = pair
+    overall_svg = svg_text(overall_figure(res.ranking, labels))
+
+    md = _markdown(res, summ, labels, over, names)
+    write_text_atomic(out / "leaderboard.md", md)
+    write_text_atomic(out / "index.html", _html(res, summ, labels, over, names, figs,
+                                                overall_svg, RULE_TEXT))
+
+
+def _budget(track) -> str:
+    b = track.budget
+    parts = [f"{k} ≤ {v:g} N·m" for k, v in b.items()]
+    if "tau_max" not in b:
+        parts.insert(0, "torque ≤ the robot's limits")
+    return ", ".join(parts)
+
+
+def _markdown(res, summ, labels, over, names) -> str:
+    from smcarm.studies.bench.scoring import RULES, SENSITIVITY_RULES
+
+    suite = res.suite
+    L = [f"# smcarm bench: {suite.name} v{suite.version}, scoring rules {RULES}", "",
+         f"{len(res.laws)} laws, {len(names)} tracks; per law and track {suite.trials} trials × "
+         f"{len(suite.seeds)} tuning seeds {list(suite.seeds)}, scored on fresh draws (seed "
+         f"{suite.score_seed}, {suite.draws} draws on stochastic tracks). "
+         f"Wall time {res.seconds:.0f} s.", "",
+         "## Overall", "",
+         "Score: geometric mean over tracks of the law's median error over the best law's "
+         "(1 = best on every track); budget failures rank last. Interval: 95 % bootstrap.", "",
+         "| rank | law | score | 95 % interval | overlaps with | failed tracks |",
+         "|---|---|---|---|---|---|"]
+    for r in res.ranking:
+        k = r["law"]
+        L.append(f"| {r['rank']} | {labels[k]} | {_g(r['score'])} | "
+                 f"[{_g(r.get('score_lo'))}, {_g(r.get('score_hi'))}] | {over[k] or '–'} | "
+                 f"{r['failed'] or '–'} |")
+    L += ["", "## Sensitivity of the ranking to the rule", "",
+          "| law | " + " | ".join(d for _, d in SENSITIVITY_RULES) + " | leave one track out |",
+          "|---|" + "---|" * (len(SENSITIVITY_RULES) + 1)]
+    sens = res.sensitivity
+    for r in res.ranking:
+        k = r["law"]
+        lo, hi = sens["loo"][k]
+        L.append(f"| {labels[k]} | " + " | ".join(str(sens["ranks"][rule][k])
+                                                  for rule, _ in SENSITIVITY_RULES)
+                 + f" | {lo}–{hi} |")
+    L.append("")
+    L.append("Kendall's tau against the rule: " + ", ".join(
+        f"{d}: {sens['tau'][rule]:.2f}" for rule, d in SENSITIVITY_RULES[1:]) + ".")
+    for t, track in zip(names, suite.tracks, strict=True):
+        L += ["", f"## {t}", "", f"Scenario `{track.file.name}`, condition {track.condition}; "
+              f"budget: {_budget(track)}; {suite.track_draws(track)} scoring draw(s) per "
+              f"tuning seed." + (f" **Moves at dt/2**: {', '.join(res.moved[t])}."
+                                 if res.moved.get(t) else " Stable at dt/2."), "",
+              "| # | law | e_joint median [rad] | 95 % interval | p95 | peak torque / limit | "
+              "tv_tau [N·m] | success | model error | noise | delay | disturbance | "
+              "step_err | dt/2 change | seeds ok |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+        for i, k in enumerate(track_order(summ[t])):
+            s = summ[t][k]
+            if s["reason"]:
+                L.append(f"| {i + 1} | {s['label']} | budget failure: {s['reason']} |" +
+                         " |" * 12)
+                continue
+            L.append(f"| {i + 1} | {s['label']} | {_g(s['e_median'])} | [{_g(s['e_lo'])}, "
+                     f"{_g(s['e_hi'])}] | {_g(s['e_p95'])} | {_g(s['tau_peak_ratio'], 3)} | "
+                     f"{_g(s['tv_median'])} | {_pct(s['success'])} | "
+                     + " | ".join(_pct(s[f"success_{c}"]) for c in _ROB_LABEL)
+                     + f" | {_g(s['step_err'], 2)} | {_pct(s['dt_change'])} | "
+                     f"{s['seeds_ok']}/{s['seeds']} |")
+    return "\n".join(L) + "\n"
+
+
+_CSS = """
+body{font-family:system-ui,-apple-system,"Segoe UI",sans-serif;margin:1.5em auto;max-width:72em;
+color:#111;background:#fff;padding:0 1em}
+table{border-collapse:collapse;margin:0.6em 0 1.2em 0;font-size:0.86em}
+th,td{border:1px solid #bbb;padding:0.25em 0.5em;text-align:right}
+th{background:#eee}td.l,th.l{text-align:left}
+tr.fail td{color:#888}
+.figs{display:flex;flex-wrap:wrap;gap:1em}
+figure{margin:0}figure svg{width:30em;height:auto;max-width:100%}
+.note{color:#444;font-size:0.9em}
+code{background:#f4f4f4;padding:0 0.2em}
+"""
+
+
+def _html(res, summ, labels, over, names, figs, overall_svg, rule_text) -> str:
+    from smcarm.studies.bench.scoring import RULES, SENSITIVITY_RULES
+
+    e = html.escape
+    suite = res.suite
+    H = ["<!DOCTYPE html>", "<html lang=\"en\"><head><meta charset=\"utf-8\">",
+         f"<title>smcarm bench: {e(suite.name)} v{suite.version}</title>",
+         f"<style>{_CSS}</style></head><body>",
+         f"<h1>smcarm bench: {e(suite.name)} v{suite.version}</h1>",
+         f"<p class=\"note\">Scoring rules {e(RULES)}. {len(res.laws)} laws, {len(names)} "
+         f"tracks; {suite.trials} trials × {len(suite.seeds)} tuning seeds per law and track, "
+         f"scored on fresh draws (seed {suite.score_seed}). Wall time {res.seconds:.0f} s.</p>",
+         "<h2 id=\"leaderboard\">Leaderboard</h2>",
+         "<table id=\"leaderboard-table\"><tr><th>rank</th><th class=\"l\">law</th><th>score"
+         "</th><th>95 % interval</th><th class=\"l\">overlaps with</th><th>failed tracks</th>"
+         "</tr>"]
+    for r in res.ranking:
+        k = r["law"]
+        cls = " class=\"fail\"" if r["failed"] else ""
+        H.append(f"<tr{cls}><td>{r['rank']}</td><td class=\"l\">{e(labels[k])}</td>"
+                 f"<td>{_g(r['score'])}</td><td>[{_g(r.get('score_lo'))}, "
+                 f"{_g(r.get('score_hi'))}]</td><td class=\"l\">{e(over[k]) or '–'}</td>"
+                 f"<td>{r['failed'] or '–'}</td></tr>")
+    H.append("</table>")
+    H.append(f"<figure class=\"fig\" id=\"fig-overall\">{overall_svg}</figure>")
+    H += ["<h2>Sensitivity of the ranking to the rule</h2>", "<table><tr><th class=\"l\">law"
+          "</th>" + "".join(f"<th>{e(d)}</th>" for _, d in SENSITIVITY_RULES)
+          + "<th>leave one track out</th></tr>"]
+    sens = res.sensitivity
+    for r in res.ranking:
+        k = r["law"]
+        lo, hi = sens["loo"][k]
+        H.append(f"<tr><td class=\"l\">{e(labels[k])}</td>" + "".join(
+            f"<td>{sens['ranks'][rule][k]}</td>" for rule, _ in SENSITIVITY_RULES)
+                 + f"<td>{lo}–{hi}</td></tr>")
+    H.append("</table>")
+    for t, track in zip(names, suite.tracks, strict=True):
+        moved = res.moved.get(t)
+        H += [f"<h2 id=\"track-{e(track.folder)}\">{e(t)}</h2>",
+              f"<p class=\"note\">Scenario <code>{e(track.file.name)}</code>, condition "
+              f"{e(track.condition)}; budget: {e(_budget(track))}; "
+              f"{suite.track_draws(track)} scoring draw(s) per tuning seed. "
+              + (f"<strong>Moves at dt/2: {e(', '.join(moved))}.</strong>" if moved
+                 else "Stable at dt/2.") + "</p>",
+              "<table><tr><th>#</th><th class=\"l\">law</th><th>e_joint median [rad]</th>"
+              "<th>95 % interval</th><th>p95</th><th>peak torque / limit</th><th>tv_tau [N·m]"
+              "</th><th>success</th>" + "".join(f"<th>{v}</th>" for v in _ROB_LABEL.values())
+              + "<th>step_err</th><th>dt/2 change</th><th>seeds ok</th></tr>"]
+        for i, k in enumerate(track_order(summ[t])):
+            s = summ[t][k]
+            if s["reason"]:
+                H.append(f"<tr class=\"fail\"><td>{i + 1}</td><td class=\"l\">{e(s['label'])}"
+                         f"</td><td class=\"l\" colspan=\"13\">budget failure: "
+                         f"{e(s['reason'])}</td></tr>")
+                continue
+            H.append(f"<tr><td>{i + 1}</td><td class=\"l\">{e(s['label'])}</td>"
+                     f"<td>{_g(s['e_median'])}</td><td>[{_g(s['e_lo'])}, {_g(s['e_hi'])}]</td>"
+                     f"<td>{_g(s['e_p95'])}</td><td>{_g(s['tau_peak_ratio'], 3)}</td>"
+                     f"<td>{_g(s['tv_median'])}</td><td>{_pct(s['success'])}</td>"
+                     + "".join(f"<td>{_pct(s[f'success_{c}'])}</td>" for c in _ROB_LABEL)
+                     + f"<td>{_g(s['step_err'], 2)}</td><td>{_pct(s['dt_change'])}</td>"
+                     f"<td>{s['seeds_ok']}/{s['seeds']}</td></tr>")
+        H.append("</table><div class=\"figs\">")
+        for name, svg in figs[t]:
+            H.append(f"<figure class=\"fig\" id=\"fig-{e(track.folder)}-{name}\">{svg}</figure>")
+        H.append("</div>")
+    H += ["<h2>Scoring rules</h2>", "<ul>"] + [f"<li>{e(x)}</li>" for x in rule_text] + [
+        "</ul>", "</body></html>"]
+    return "\n".join(H) + "\n"

@@ -1,0 +1,30 @@
+"""``smcarm bench``: a leaderboard of tuned laws on real arms, that anyone can reproduce and any
+plugin law can enter (docs/bench.md).
+
+* **Suite** (:func:`load_suite`): a versioned TOML file of scenarios, each run under conditions
+  (ideal, deployed, Monte Carlo); a scenario under one condition is a *track*. Every track runs a
+  sampled controller (control period, zero-order hold).
+* **Tuning**: every law gets the same budget on every track (trials, tuning seeds, torque and
+  chattering budget, the robust objective over the same draws), through ``smcarm tune``'s
+  machinery (:func:`smcarm.studies.tuning.tune`), its studies in one Optuna storage.
+* **Scoring** (:mod:`smcarm.studies.bench.scoring`): on fresh draws and seeds, medians with
+  bootstrap 95 % intervals, the overall rank and its sensitivity to the rule; versioned rules.
+* **Outputs**: ``leaderboard.csv``, ``leaderboard.md``, ``index.html``, ``run.json`` and one
+  folder per track with every law's ``best.toml`` (:mod:`smcarm.outputs.bench_report`).
+"""
+
+from smcarm.studies.bench.runner import (
+    BENCH_FILES,
+    BenchResult,
+    LawTrack,
+    default_laws,
+    run_bench,
+    score_run,
+    scoring_draws,
+)
+from smcarm.studies.bench.scoring import RULES, RULES_VERSION, bootstrap_median, overall_rank
+from smcarm.studies.bench.suite import CONDITIONS, ROBUSTNESS, Suite, Track, load_suite
+
+__all__ = ["BENCH_FILES", "CONDITIONS", "ROBUSTNESS", "RULES", "RULES_VERSION", "BenchResult",
+           "LawTrack", "Suite", "Track", "bootstrap_median", "default_laws", "load_suite",
+           "overall_rank", "run_bench", "score_run", "scoring_draws"]

@@ -1,0 +1,468 @@
+"""A bench suite: a versioned TOML file of scenarios, each run under a list of conditions (a
+track = one scenario under one condition), and the scenario document of one law on one track.
+
+The shipped default suite is ``suites/default.toml`` (``load_suite()``); docs/bench.md describes
+the format. Everything a score depends on is in the suite file or in the scoring rules
+(:data:`smcarm.studies.bench.scoring.RULES`), and both carry a version.
+"""
+
+from __future__ import annotations
+
+import copy
+import functools
+import hashlib
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+from smcarm.errors import ScenarioError
+
+#: The conditions a suite may name, in their order in a report.
+CONDITIONS = ("ideal", "deployed", "montecarlo")
+#: Robustness conditions (success rate per condition), in report order.
+ROBUSTNESS = ("model_error", "noise", "delay", "disturbance")
+SUITES_DIR = Path(__file__).resolve().parent / "suites"
+DEFAULT_SUITE = "default"
+
+_TOP = {"suite", "version", "description", "tuning", "scoring", "quick", "simulation",
+        "conditions", "robustness", "start", "scenario"}
+_TUNING = {"trials", "seeds", "draws", "objective"}
+_SCORING = {"seed", "draws", "robustness_draws", "dt_check_tol"}
+_QUICK = {"trials", "seeds", "tune_draws", "draws", "robustness_draws", "t_end"}
+_SCEN = {"name", "file", "conditions", "budget", "deployed", "simulation", "metrics", "quick",
+         "random"}
+_COND = {"simulation", "deployment", "random"}
+
+
+@dataclass(frozen=True)
+class Track:
+    """One scenario under one condition.
+
+    Attributes
+    ----------
+    name : str
+        ``<scenario name>/<condition>`` (also its folder, with ``/`` as ``-``).
+    scenario : str
+        The suite's name for the scenario.
+    file : Path
+        The scenario file.
+    condition : str
+        One of :data:`CONDITIONS`.
+    budget : dict
+        ``tau_max`` and/or ``tv_tau`` of every law's tuning on this track.
+    simulation, metrics, deployment : dict
+        Overrides of the scenario's tables.
+    random : dict or None
+        The ``[random]`` table (absolute values) of a Monte Carlo track.
+    """
+
+    name: str
+    scenario: str
+    file: Path
+    condition: str
+    budget: dict
+    simulation: dict
+    metrics: dict
+    deployment: dict
+    random: dict | None
+
+    @property
+    def folder(self) -> str:
+        """Folder name of the track in the output."""
+        return self.name.replace("/", "-")
+
+    @property
+    def noisy(self) -> bool:
+        """Sensor noise in the deployment: runs differ with the noise seed."""
+        return any(_positive(self.deployment.get(k, 0.0)) for k in ("noise_q", "noise_dq"))
+
+    @property
+    def stochastic(self) -> bool:
+        """Runs of this track differ from draw to draw (a ``[random]`` table or sensor noise)."""
+        return self.random is not None or self.noisy
+
+
+def _positive(v) -> bool:
+    vals = v if isinstance(v, list | tuple) else [v]
+    return any(isinstance(x, int | float) and x > 0 for x in vals)
+
+
+@dataclass(frozen=True)
+class Suite:
+    """A loaded bench suite (see docs/bench.md)."""
+
+    name: str
+    version: int
+    description: str
+    source: str
+    text: str
+    trials: int
+    seeds: tuple[int, ...]
+    tune_draws: int
+    objective: str
+    score_seed: int
+    draws: int
+    robustness_draws: int
+    dt_check_tol: float
+    robustness: dict
+    start: dict
+    tracks: tuple[Track, ...]
+    quick: bool = False
+    overrides: dict = field(default_factory=dict)
+
+    @property
+    def digest(self) -> str:
+        """Hash of the suite file's text (with the reductions and overrides applied)."""
+        extra = repr(sorted(self.overrides.items())) + repr(self.quick)
+        return hashlib.sha1((self.text + extra).encode()).hexdigest()[:16]
+
+    def track_draws(self, track: Track) -> int:
+        """Scoring draws per tuning seed on ``track``: 1 where every run is the same."""
+        return self.draws if track.stochastic else 1
+
+
+def _check_keys(tab, allowed, source: str, where: str) -> None:
+    if not isinstance(tab, Mapping):
+        raise ScenarioError("expected a table", source, where or None)
+    for k in tab:
+        if k not in allowed:
+            raise ScenarioError(f"unknown key; expected one of {sorted(allowed)}", source,
+                                f"{where}.{k}" if where else k)
+
+
+def _int(tab: Mapping, key: str, default, source: str, where: str, lo: int = 1) -> int:
+    v = tab.get(key, default)
+    if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+        raise ScenarioError(f"expected an integer >= {lo}, got {v!r}", source, f"{where}.{key}")
+    return v
+
+
+def suite_path(source: str | Path | None) -> Path:
+    """The file of a suite: a path, or the name of a shipped one (``"default"``)."""
+    if source is None:
+        return SUITES_DIR / f"{DEFAULT_SUITE}.toml"
+    p = Path(source)
+    if p.exists():
+        return p
+    shipped = SUITES_DIR / f"{str(source).removesuffix('.toml')}.toml"
+    if shipped.is_file():
+        return shipped
+    names = sorted(q.stem for q in SUITES_DIR.glob("*.toml"))
+    raise ScenarioError(f"file not found, and no shipped suite of that name; shipped: {names}",
+                        str(source))
+
+
+def load_suite(source: str | Path | None = None, quick: bool = False, trials: int | None = None,
+               draws: int | None = None) -> Suite:
+    """Read and check a suite file.
+
+    Parameters
+    ----------
+    source : path or str, optional
+        Suite file, or the name of a shipped suite; default the shipped ``default`` suite.
+    quick : bool
+        The suite's ``[quick]`` reduction: its scenarios marked ``quick = true`` (else the
+        first), with fewer trials, seeds, draws and a shorter run.
+    trials, draws : int, optional
+        Override the suite's trials per study, and its draws (tuning and scoring alike).
+
+    Raises
+    ------
+    ScenarioError
+        Anything wrong in the file, one line naming the file and the field.
+    """
+    from smcarm.scenario import resolve_path
+    from smcarm.scenario.loader import _read_toml
+    from smcarm.studies.tuning.space import OBJECTIVES, parse_budget
+
+    path = suite_path(source)
+    src = str(path)
+    doc = _read_toml(path, src)
+    _check_keys(doc, _TOP, src, "")
+    name = doc.get("suite")
+    if not isinstance(name, str) or not name.strip() or "/" in name:
+        raise ScenarioError("expected a suite name (a string without '/')", src, "suite")
+    version = doc.get("version")
+    if isinstance(version, bool) or not isinstance(version, int) or version < 1:
+        raise ScenarioError(f"expected an integer version >= 1, got {version!r}", src, "version")
+    tun = doc.get("tuning", {})
+    _check_keys(tun, _TUNING, src, "tuning")
+    sco = doc.get("scoring", {})
+    _check_keys(sco, _SCORING, src, "scoring")
+    n_trials = _int(tun, "trials", 40, src, "tuning")
+    seeds = tun.get("seeds", [0, 1, 2])
+    if (not isinstance(seeds, list) or not seeds or len(set(seeds)) != len(seeds)
+            or any(isinstance(s, bool) or not isinstance(s, int) or s < 0 for s in seeds)):
+        raise ScenarioError(f"expected a list of distinct integers >= 0, got {seeds!r}", src,
+                            "tuning.seeds")
+    tune_draws = _int(tun, "draws", 8, src, "tuning")
+    objective = tun.get("objective", "e_joint")
+    if objective not in OBJECTIVES:
+        raise ScenarioError(f"expected one of {list(OBJECTIVES)}, got {objective!r}", src,
+                            "tuning.objective")
+    score_seed = _int(sco, "seed", 1000, src, "scoring", lo=0)
+    if score_seed in seeds:
+        raise ScenarioError("the scoring seed must differ from every tuning seed (tuning and "
+                            "scoring draws stay apart)", src, "scoring.seed")
+    n_draws = _int(sco, "draws", 8, src, "scoring")
+    rob_draws = _int(sco, "robustness_draws", 4, src, "scoring")
+    tol = sco.get("dt_check_tol", 0.1)
+    if isinstance(tol, bool) or not isinstance(tol, int | float) or not (0 < tol < math.inf):
+        raise ScenarioError(f"expected a number > 0, got {tol!r}", src, "scoring.dt_check_tol")
+    qk = doc.get("quick", {})
+    _check_keys(qk, _QUICK, src, "quick")
+    sim_all = doc.get("simulation", {})
+    _check_keys(sim_all, {"control_period", "dt", "t_end", "method"}, src, "simulation")
+    conds = doc.get("conditions", {})
+    _check_keys(conds, set(CONDITIONS), src, "conditions")
+    for c, tab in conds.items():
+        _check_keys(tab, _COND, src, f"conditions.{c}")
+    rob = doc.get("robustness", {})
+    _check_keys(rob, set(ROBUSTNESS), src, "robustness")
+    for c, tab in rob.items():
+        _check_keys(tab, {"deployment", "random"}, src, f"robustness.{c}")
+        if not tab.get("random"):
+            raise ScenarioError("expected a non-empty random table (the draws of the "
+                                "condition)", src, f"robustness.{c}.random")
+    start = doc.get("start", {})
+    if not isinstance(start, Mapping) or any(not isinstance(v, Mapping) for v in start.values()):
+        raise ScenarioError("expected one table of gains per law ([start.<law>])", src, "start")
+
+    scen = doc.get("scenario")
+    if not isinstance(scen, list) or not scen:
+        raise ScenarioError("expected at least one [[scenario]] table", src, "scenario")
+    if quick:
+        marked = [s for s in scen if isinstance(s, Mapping) and s.get("quick") is True]
+        scen = marked or scen[:1]
+        n_trials = _int(qk, "trials", 4, src, "quick")
+        seeds = seeds[:_int(qk, "seeds", 2, src, "quick")]
+        tune_draws = _int(qk, "tune_draws", 2, src, "quick")
+        n_draws = _int(qk, "draws", 3, src, "quick")
+        rob_draws = _int(qk, "robustness_draws", 2, src, "quick")
+    overrides = {}
+    if trials is not None:
+        if isinstance(trials, bool) or not isinstance(trials, int) or trials < 1:
+            raise ScenarioError(f"expected a number of trials >= 1, got {trials!r}", "--trials")
+        n_trials = overrides["trials"] = trials
+    if draws is not None:
+        if isinstance(draws, bool) or not isinstance(draws, int) or draws < 1:
+            raise ScenarioError(f"expected a number of draws >= 1, got {draws!r}", "--draws")
+        n_draws = tune_draws = overrides["draws"] = draws
+
+    tracks = []
+    names = set()
+    for i, s in enumerate(scen):
+        where = f"scenario[{i}]"
+        _check_keys(s, _SCEN, src, where)
+        sname = s.get("name")
+        if not isinstance(sname, str) or not sname.strip() or "/" in sname:
+            raise ScenarioError("expected a name (a string without '/')", src, f"{where}.name")
+        if sname in names:
+            raise ScenarioError(f"scenario name {sname!r} given twice", src, f"{where}.name")
+        names.add(sname)
+        f = s.get("file")
+        if not isinstance(f, str):
+            raise ScenarioError("expected a scenario file or the name of a shipped one", src,
+                                f"{where}.file")
+        fpath = Path(f)
+        if not fpath.is_absolute() and (path.parent / fpath).exists():
+            fpath = path.parent / fpath  # relative to the suite file
+        try:
+            fpath = resolve_path(str(fpath) if fpath.exists() else f)
+        except ScenarioError as err:
+            raise ScenarioError(err.message, src, f"{where}.file") from None
+        budget = s.get("budget", {})
+        try:
+            budget = parse_budget(budget)
+        except ScenarioError as err:
+            raise ScenarioError(err.message, src, f"{where}.budget.{err.field or ''}") from None
+        cl = s.get("conditions", list(CONDITIONS))
+        if not isinstance(cl, list) or not cl or any(c not in CONDITIONS for c in cl):
+            raise ScenarioError(f"expected a list among {list(CONDITIONS)}, got {cl!r}", src,
+                                f"{where}.conditions")
+        for key in ("deployed", "simulation", "metrics", "random"):
+            if not isinstance(s.get(key, {}), Mapping):
+                raise ScenarioError("expected a table", src, f"{where}.{key}")
+        base = _base(str(fpath))
+        for c in cl:
+            ctab = conds.get(c, {})
+            sim = {**sim_all, **ctab.get("simulation", {}), **s.get("simulation", {})}
+            met = dict(s.get("metrics", {}))
+            if quick:
+                t_end = qk.get("t_end", 2.0)
+                if isinstance(t_end, bool) or not isinstance(t_end, int | float) or t_end <= 0:
+                    raise ScenarioError(f"expected a number > 0, got {t_end!r}", src,
+                                        "quick.t_end")
+                sim["t_end"] = min(float(t_end), float(sim.get("t_end", base[0]["simulation"]
+                                                                 ["t_end"])))
+                met["window"] = [min(0.5, sim["t_end"] / 4), sim["t_end"]]
+            dep = dict(ctab.get("deployment", {}))
+            if c == "deployed":
+                dep.update(s.get("deployed", {}))
+                lim = base[2]
+                if "torque_limit" not in dep and lim is not None:
+                    dep["torque_limit"] = lim  # the robot's own limits (URDF effort)
+            rnd = None
+            if c == "montecarlo":
+                table = {**ctab.get("random", {}), **s.get("random", {})}
+                if not table:
+                    raise ScenarioError("a montecarlo condition needs a random table", src,
+                                        "conditions.montecarlo.random")
+                rnd = resolve_random(table, base[0], src, "conditions.montecarlo.random")
+            tracks.append(Track(f"{sname}/{c}", sname, Path(fpath), c, dict(budget), sim, met,
+                                dep, rnd))
+    text = path.read_text(encoding="utf-8")
+    return Suite(name + ("-quick" if quick else ""), version, str(doc.get("description", "")),
+                 src, text, n_trials, tuple(seeds), tune_draws, objective, score_seed, n_draws,
+                 rob_draws, float(tol), dict(rob), {k.lower(): dict(v) for k, v in start.items()},
+                 tuple(tracks), quick, overrides)
+
+
+@functools.lru_cache(maxsize=32)
+def _base(path: str) -> tuple[dict, dict, list | None]:
+    """The resolved document of a scenario file (its first controller), every controller's
+    resolved gains, and the robot's torque limits (or None)."""
+    from smcarm.scenario import load_scenarios
+    from smcarm.scenario.writer import scenario_document
+
+    scs = load_scenarios(path)
+    doc = scenario_document(scs[:1])
+    ctrl = scenario_document(scs)["controllers"]
+    doc.pop("controllers", None)
+    lim = scs[0].plant.model.torque_limit
+    lim = None if lim is None or not all(math.isfinite(x) for x in lim) else [float(x)
+                                                                             for x in lim]
+    return doc, ctrl, lim
+
+
+def _lookup(doc: dict, name: str):
+    """The scenario document's value of a random quantity (for ``relative = true``)."""
+    import re
+
+    m = re.match(r"^plant\.disturbance\.sine\[(\d+)\]\.(amplitude|frequency|phase)$", name)
+    if m:
+        sines = doc["plant"]["disturbance"].get("sine", [])
+        k = int(m.group(1))
+        return sines[k][m.group(2)] if k < len(sines) else None
+    if name == "nominal.scale":
+        return doc["nominal"].get("scale", 1.0)
+    head, _, key = name.rpartition(".")
+    tab = doc
+    for part in head.split("."):
+        tab = tab.get(part, {}) if isinstance(tab, Mapping) else {}
+    return tab.get(key) if isinstance(tab, Mapping) else None
+
+
+def resolve_random(table: Mapping, doc: dict, source: str, where: str) -> dict:
+    """A ``[random]`` table with its ``relative = true`` entries made absolute: their
+    parameters (``low``/``high``, ``mean``/``std``) times the scenario's value (per joint)."""
+    out = {}
+    for name, spec in table.items():
+        if not isinstance(spec, Mapping):
+            raise ScenarioError("expected a table {dist = ..., ...}", source, f"{where}.{name}")
+        spec = dict(spec)
+        rel = spec.pop("relative", False)
+        if not isinstance(rel, bool):
+            raise ScenarioError("expected true or false", source, f"{where}.{name}.relative")
+        if rel:
+            if spec.get("dist") not in ("uniform", "normal"):
+                raise ScenarioError("relative = true takes a uniform or normal distribution",
+                                    source, f"{where}.{name}.dist")
+            base = _lookup(doc, name)
+            if base is None:
+                raise ScenarioError("the scenario has no value of this quantity to scale",
+                                    source, f"{where}.{name}")
+            vals = base if isinstance(base, list) else [base]
+            for k, v in list(spec.items()):
+                if k == "dist":
+                    continue
+                if isinstance(v, bool) or not isinstance(v, int | float):
+                    raise ScenarioError("expected a number", source, f"{where}.{name}.{k}")
+                spec[k] = [float(v) * float(b) for b in vals] if len(vals) > 1 else (
+                    float(v) * float(vals[0]))
+        out[name] = spec
+    return out
+
+
+def start_gains(law, suite: Suite, configured: Mapping | None) -> dict:
+    """Trial 0 of every study of ``law``: the scenario's gains when its file configures the law,
+    else the suite's ``[start.<law>]``, else each gain's default, else the middle of its declared
+    range (geometric on a log scale).
+
+    Raises
+    ------
+    ScenarioError
+        A required gain with no value from any of these (named as ``start.<law>.<gain>``).
+    """
+    conf = dict(configured or {})
+    given = suite.start.get(law.key, {})
+    base_key = law.key.partition("+")[0]
+    if "+" in law.key:  # a law with an observer: the base law's start, then the observer's
+        given = {**suite.start.get(base_key, {}), **given}
+    out = {}
+    for p in law.params:
+        if p.name in conf:
+            out[p.name] = conf[p.name]
+        elif p.name in given:
+            out[p.name] = given[p.name]
+        elif p.default is not None:
+            continue
+        elif p.tune is not None:
+            lo, hi = p.tune
+            out[p.name] = math.sqrt(lo * hi) if p.log and lo > 0 else 0.5 * (lo + hi)
+        else:
+            raise ScenarioError(f"no starting value for the required gain {p.name!r} of "
+                                f"{law.label} (it has no declared range): give it in the suite's "
+                                f"[start.{law.key}] table", suite.source,
+                                f"start.{law.key}.{p.name}")
+    for k in given:
+        if k not in {p.name for p in law.params}:
+            raise ScenarioError(f"not a gain of {law.label}", suite.source, f"start.{law.key}.{k}")
+    return out
+
+
+def track_document(track: Track, law, suite: Suite) -> dict:
+    """The scenario document of ``law`` on ``track``: the scenario file resolved (every default
+    explicit, per-link model error drawn), the suite's simulation, deployment and random tables
+    applied, and one ``[controllers.<law>]`` table at the law's start gains."""
+    doc, ctrl, _ = _base(str(track.file))
+    doc = copy.deepcopy(doc)
+    doc["name"] = f"{suite.name}/{track.name}"
+    doc["description"] = (f"smcarm bench track {track.name} of suite {suite.name} v"
+                          f"{suite.version}: {doc.get('description', '')}")
+    doc["simulation"].update(track.simulation)
+    if track.metrics:
+        doc["metrics"].update(track.metrics)
+    elif "t_end" in track.simulation:
+        w0, w1 = doc["metrics"]["window"]
+        doc["metrics"]["window"] = [min(w0, track.simulation["t_end"]),
+                                    min(w1, track.simulation["t_end"])]
+    doc["deployment"].update(track.deployment)
+    if track.random is not None:
+        doc["random"] = copy.deepcopy(track.random)
+    configured = ctrl.get(law.key) or (ctrl.get(law.key.partition("+")[0]) if "+" in law.key
+                                       else None)
+    doc["controllers"] = {law.key: start_gains(law, suite, configured)}
+    return doc
+
+
+def robustness_tables(suite: Suite, track: Track) -> dict[str, tuple[dict, dict]]:
+    """Per robustness condition: its deployment overrides and its ``[random]`` table (absolute
+    values), on ``track``'s scenario."""
+    doc = _base(str(track.file))[0]
+    out = {}
+    for name in ROBUSTNESS:
+        tab = suite.robustness.get(name)
+        if tab is None:
+            continue
+        out[name] = (dict(tab.get("deployment", {})),
+                     resolve_random(tab["random"], doc, suite.source,
+                                    f"robustness.{name}.random"))
+    return out
+
+
+def with_tracks(suite: Suite, names: Sequence[str]) -> Suite:
+    """``suite`` restricted to the tracks named (for tests and partial runs)."""
+    keep = tuple(t for t in suite.tracks if t.name in names)
+    return replace(suite, tracks=keep)
