@@ -71,6 +71,7 @@ def error_chattering_figure(track: str, summ: Mapping[str, dict], order: Sequenc
                     label=s["label"], zorder=3)
     ax.set_xscale("log")
     ax.set_yscale("log")
+    ax.margins(0.12)  # no marker on the frame
     ax.set_xlabel("chattering tv_tau, median [N·m]")
     ax.set_ylabel("RMS joint error e_joint, median [rad]")
     failed = [summ[k]["label"] for k in order if summ[k]["reason"]]

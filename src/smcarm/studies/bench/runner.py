@@ -497,8 +497,8 @@ def run_bench(suite: str | Path | Suite | None = None, out: str | Path = "bench"
         seconds = time.perf_counter() - t_start
         res = BenchResult(suite, keys, results, ranking, sens, track_seconds, moved, seconds)
         write_report(outp, res, summ)
-        import platform
         import os
+        import platform
 
         write_run_json(outp, command, seeds={"tuning": list(suite.seeds),
                                              "scoring": suite.score_seed},

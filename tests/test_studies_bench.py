@@ -1,0 +1,399 @@
+"""smcarm bench: suite loading, scoring rules, a tiny end-to-end bench (best.toml reproduces its
+rows bit for bit, resume, a plugin law), and the report as a browser and a parser see it."""
+
+from __future__ import annotations
+
+import csv
+import html.parser
+import json
+import math
+import os
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import smcarm
+from smcarm.cli import main
+from smcarm.errors import ScenarioError
+from smcarm.studies.bench import load_suite, run_bench
+from smcarm.studies.bench.scoring import (
+    BOOTSTRAP,
+    RULES,
+    bootstrap_median,
+    kendall_tau,
+    overall_rank,
+)
+
+pytest.importorskip("optuna")
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# A tiny suite: the paper's arm for 0.4 s, the three conditions, two laws of the warm list.
+TINY = """
+suite = "tiny"
+version = 3
+
+[tuning]
+trials = 3
+seeds = [0, 1]
+draws = 2
+
+[scoring]
+seed = 77
+draws = 2
+robustness_draws = 1
+
+[simulation]
+control_period = 0.001
+dt = 0.0005
+t_end = 0.4
+
+[conditions.deployed.deployment]
+delay_samples = 1
+noise_q = 1e-5
+noise_dq = 1e-3
+
+[conditions.montecarlo.random]
+"nominal.scale" = { dist = "uniform", low = 0.8, high = 1.0 }
+"plant.disturbance.sine[0].amplitude" = { dist = "uniform", low = 0.5, high = 1.5, relative = true }
+
+[robustness.model_error.random]
+"nominal.scale" = { dist = "uniform", low = 0.5, high = 0.8 }
+[robustness.delay]
+deployment = { delay_samples = 1 }
+random = { "initial.q_offset" = { dist = "normal", mean = 0.0, std = 0.001 } }
+
+[[scenario]]
+name = "arm"
+file = "paper-case1"
+budget = { tau_max = 100.0, tv_tau = 1e4 }
+metrics = { window = [0.1, 0.4] }
+deployed = { torque_limit = [60.0, 20.0] }
+"""
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    """The tiny suite benched once for the module (CLI, in process): its folder."""
+    d = tmp_path_factory.mktemp("bench")
+    suite = d / "tiny.toml"
+    suite.write_text(TINY)
+    out = d / "out"
+    code = main(["bench", str(suite), "--laws", "ctc,pdg", "--out", str(out), "--quiet"])
+    assert code == 0
+    return out
+
+
+def _rows(path: Path) -> list[dict]:
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_tiny_bench_writes_the_leaderboard_named_by_suite_and_rules(tiny):
+    lb = _rows(tiny / "leaderboard.csv")
+    assert [r["law"] for r in lb] in (["ctc", "pdg"], ["pdg", "ctc"])
+    assert {r["suite"] for r in lb} == {"tiny"} and {r["suite_version"] for r in lb} == {"3"}
+    assert {r["rules"] for r in lb} == {RULES}
+    assert [int(r["rank"]) for r in lb] == [1, 2]
+    assert float(lb[0]["score"]) == 1.0 or float(lb[0]["score"]) <= float(lb[1]["score"])
+    tracks = _rows(tiny / "tracks.csv")
+    assert {r["track"] for r in tracks} == {"arm/ideal", "arm/deployed", "arm/montecarlo"}
+    for t in ("arm-ideal", "arm-deployed", "arm-montecarlo"):
+        for law in ("ctc", "pdg"):
+            assert (tiny / t / law / "best.toml").is_file()
+        assert (tiny / t / "error_vs_chattering.svg").is_file()
+    runs = {r["track"]: int(r["runs"]) for r in tracks if r["law"] == "ctc"}
+    # 2 tuning seeds x 1 draw where nothing is random, x 2 scoring draws elsewhere
+    assert runs == {"arm/ideal": 2, "arm/deployed": 4, "arm/montecarlo": 4}
+    info = json.loads((tiny / "run.json").read_text())
+    assert info["seeds"] == {"tuning": [0, 1], "scoring": 77}
+    assert info["rules"] == RULES and info["suite"]["version"] == 3
+    md = (tiny / "leaderboard.md").read_text()
+    assert "tiny v3" in md and RULES in md and "Sensitivity" in md
+
+
+def test_overall_score_is_the_geometric_mean_of_the_track_ratios(tiny):
+    """leaderboard.csv recomputed from tracks.csv (medians) by hand."""
+    tracks = _rows(tiny / "tracks.csv")
+    med = {(r["track"], r["law"]): float(r["e_median"]) for r in tracks if not r["reason"]}
+    names = sorted({t for t, _ in med})
+    for r in _rows(tiny / "leaderboard.csv"):
+        if int(r["tracks_failed"]):
+            continue
+        ratios = [med[(t, r["law"])] / min(v for (tt, _), v in med.items() if tt == t)
+                  for t in names]
+        assert float(r["score"]) == pytest.approx(math.prod(ratios) ** (1 / len(ratios)),
+                                                  rel=1e-12)
+
+
+def _scores(tiny, track):
+    out = {}
+    for r in _rows(tiny / track / "scores.csv"):
+        out.setdefault(r["law"], []).append(r)
+    return out
+
+
+def test_best_toml_reproduces_its_rows_bit_for_bit(tiny):
+    """Each law's best.toml, run as smcarm runs it (the Monte Carlo draws as run_chunk draws
+    them), gives the rows of scores.csv for the representative seed, to the last bit."""
+    from smcarm.scenario import load_scenarios
+    from smcarm.scenario.loader import _read_toml
+    from smcarm.scenario.random import apply_draw, draw, parse_random
+    from smcarm.studies.montecarlo import run_chunk
+
+    tracks = {(r["track"], r["law"]): r for r in _rows(tiny / "tracks.csv")}
+    for folder, track in (("arm-ideal", "arm/ideal"), ("arm-deployed", "arm/deployed"),
+                          ("arm-montecarlo", "arm/montecarlo")):
+        for law, rows in _scores(tiny, folder).items():
+            rep = tracks[(track, law)]["rep_seed"]
+            mine = [r for r in rows if r["seed"] == rep]
+            path = tiny / folder / law / "best.toml"
+            sc = load_scenarios(path)[0]
+            if folder == "arm-ideal":
+                runs = [sc]
+            elif folder == "arm-deployed":
+                # draw r: the noise seed of Monte Carlo run r with the scoring seed; draw 0 is
+                # the file's own seed
+                seeds = [draw([], 77, r)[1] for r in range(2)]
+                assert seeds[0] == sc.deployment.seed
+                runs = [sc.with_deployment(seed=s) for s in seeds]
+            else:
+                doc = _read_toml(path, str(path))
+                entries = parse_random(doc["random"], sc.n, 1, str(path))
+                runs = []
+                for r in range(2):
+                    values, ns = draw(entries, 77, r)
+                    runs.append(apply_draw(sc, values, ns, {}))
+                # smcarm montecarlo's own worker function agrees to its 10 printed digits
+                got = run_chunk(doc, str(path), 77, [(0, [sc.law.label]), (1, [sc.law.label])])
+                for g, m in zip(got, mine, strict=True):
+                    assert float(g[-9]) == pytest.approx(float(m["tau_max"]), rel=1e-9)
+            assert len(runs) == len(mine)
+            for scr, row in zip(runs, mine, strict=True):
+                m = smcarm.simulate(scr).metrics()
+                for k, v in m.items():
+                    cell = row[k]
+                    assert (cell == "" and not math.isfinite(v)) or float(cell) == v, (law, k)
+
+
+def test_resume_reads_the_studies_back_and_gives_the_same_leaderboard(tiny, tmp_path):
+    before = (tiny / "leaderboard.csv").read_text()
+    trials = (tiny / "arm-ideal" / "ctc" / "tune-seed0" / "trials.csv").read_text()
+    suite = tiny.parent / "tiny.toml"
+    code = main(["bench", str(suite), "--laws", "ctc,pdg", "--out", str(tiny), "--resume",
+                 "--quiet"])
+    assert code == 0
+    assert (tiny / "leaderboard.csv").read_text() == before
+    assert (tiny / "arm-ideal" / "ctc" / "tune-seed0" / "trials.csv").read_text() == trials
+    # without --resume a bench folder is refused, one line, exit 2
+    assert main(["bench", str(suite), "--laws", "ctc", "--out", str(tiny), "--quiet"]) == 2
+
+
+class _Page(html.parser.HTMLParser):
+    def __init__(self):
+        super().__init__()
+        self.urls, self.figures, self.svg_in, self.paths, self.stack = [], {}, 0, {}, []
+        self.tables = set()
+
+    def handle_starttag(self, tag, attrs):
+        a = dict(attrs)
+        for k, v in attrs:
+            if k in ("src", "href", "xlink:href", "action", "poster", "data") and v and (
+                    "://" in v or v.startswith("//")):
+                self.urls.append(v)
+        if tag in ("script", "link", "img", "iframe", "object", "embed"):
+            self.urls.append(f"<{tag}>")
+        if tag == "table" and a.get("id"):
+            self.tables.add(a["id"])
+        if tag == "figure":
+            self.stack.append(a.get("id"))
+            self.figures[a.get("id")] = 0
+        if tag == "svg" and self.stack:
+            self.figures[self.stack[-1]] += 1
+        if tag == "path" and self.stack:
+            self.paths[self.stack[-1]] = self.paths.get(self.stack[-1], 0) + 1
+
+    def handle_endtag(self, tag):
+        if tag == "figure" and self.stack:
+            self.stack.pop()
+
+
+def test_index_html_is_self_contained_with_every_figure(tiny):
+    text = (tiny / "index.html").read_text()
+    page = _Page()
+    page.feed(text)
+    assert page.urls == []
+    assert "http://" not in text and "https://" not in text and "url(" not in text
+    want = {"fig-overall"} | {f"fig-arm-{c}-{f}" for c in ("ideal", "deployed", "montecarlo")
+                              for f in ("error_vs_chattering", "draws")}
+    assert set(page.figures) == want
+    assert all(page.figures[f] == 1 and page.paths.get(f, 0) > 20 for f in want)
+    assert "leaderboard-table" in page.tables
+
+
+def _chromium() -> str | None:
+    for name in ("chromium", "chromium-browser", "google-chrome", "chrome"):
+        p = shutil.which(name)
+        if p:
+            return p
+    return None
+
+
+@pytest.mark.skipif(_chromium() is None, reason="no browser: Debian's chromium is not "
+                    "installed (apt-get install -y chromium) and none could be found on PATH")
+def test_index_html_renders_in_a_real_browser(tiny, tmp_path):
+    """Chromium, headless, renders the page: it is not blank, the leaderboard's text is there,
+    and every row of figures shows the laws' colours in both of its figures."""
+    from matplotlib.image import imread
+
+    from smcarm.outputs.figures import law_styles
+
+    shot = tmp_path / "page.png"
+    p = subprocess.run([_chromium(), "--headless", "--no-sandbox", "--disable-gpu",
+                        "--hide-scrollbars", "--window-size=1280,3600",
+                        f"--screenshot={shot}", (tiny / "index.html").as_uri()],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0 and shot.is_file(), p.stderr[-2000:]
+    img = imread(shot)[:, :, :3]
+    gray = img.mean(axis=2)
+    assert gray.std() > 0.05 and (gray < 0.5).mean() > 0.005  # not blank: text and lines
+    assert (gray[:400] < 0.5).sum() > 2000  # the title and the leaderboard at the top
+    colours = [st.color for st in law_styles(["CTC", "PD+G"])]
+    rgb = [np.array([int(c[i:i + 2], 16) / 255 for i in (1, 3, 5)]) for c in colours]
+    coloured = np.zeros(gray.shape, bool)
+    for c in rgb:
+        if c.max() - c.min() < 0.2:
+            continue  # black (CTC) is also the text's colour
+        coloured |= np.abs(img - c).max(axis=2) < 0.08
+    rows = np.flatnonzero(coloured.sum(axis=1) > 0)
+    assert rows.size, "no law colour on the page: the figures did not render"
+    groups = np.split(rows, np.flatnonzero(np.diff(rows) > 60) + 1)
+    # three track rows of two figures (the overall figure has only CTC and PD+G points)
+    big = [g for g in groups if g[-1] - g[0] > 100]
+    assert len(big) >= 3, [(g[0], g[-1]) for g in groups]
+    for g in big[-3:]:
+        band = coloured[g[0]:g[-1] + 1]
+        cols = np.flatnonzero(band.sum(axis=0))
+        assert cols.min() < 640 < cols.max()  # both figures of the row: left and right
+
+
+def test_a_plugin_law_enters_the_leaderboard(sta_site, tmp_path):
+    """The example plugin (installed as pip installs it) enters with --laws sta, no other
+    change."""
+    suite = tmp_path / "tiny.toml"
+    suite.write_text(TINY.replace('conditions', 'conditions', 1).replace(
+        'budget = { tau_max', 'conditions = ["ideal"]\nbudget = { tau_max'))
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(sta_site), str(ROOT / "src")])}
+    p = subprocess.run([sys.executable, "-m", "smcarm.cli", "bench", str(suite), "--laws",
+                        "sta,ctc", "--out", str(tmp_path / "out"), "--quiet"],
+                       capture_output=True, text=True, env=env, cwd=tmp_path, timeout=600)
+    assert p.returncode == 0, p.stderr
+    lb = _rows(tmp_path / "out" / "leaderboard.csv")
+    sta = next(r for r in lb if r["law"] == "sta")
+    assert sta["origin"] == "smcarm-sta" and sta["label"] == "STA"
+    assert (tmp_path / "out" / "arm-ideal" / "sta" / "best.toml").is_file()
+    assert "STA" in (tmp_path / "out" / "index.html").read_text()
+
+
+# ---- suite file and options --------------------------------------------------------------
+
+
+def test_the_default_suite_has_the_issue_tracks():
+    s = load_suite()
+    assert s.name == "smcarm-default" and s.version >= 1 and len(s.seeds) == 3
+    names = {t.name for t in s.tracks}
+    for sc in ("2r-case1", "2r-case2", "ur5-circle", "panda-coulomb", "kinova"):
+        for c in ("ideal", "deployed", "montecarlo"):
+            assert f"{sc}/{c}" in names
+    assert all(t.simulation["control_period"] > 0 for t in s.tracks)  # sampled controllers
+    q = load_suite(quick=True)
+    assert q.name == "smcarm-default-quick" and {t.scenario for t in q.tracks} == {"2r-case1"}
+    assert q.trials < s.trials and len(q.seeds) == 2
+
+
+@pytest.mark.parametrize("change, field", [
+    (("version = 3", "version = 0"), "version"),
+    (("seed = 77", "seed = 1"), "scoring.seed"),  # a tuning seed
+    (("trials = 3", "trials = 3\nbogus = 1"), "tuning.bogus"),
+    (('file = "paper-case1"', 'file = "paper-case9"'), "scenario[0].file"),
+    (("[[scenario]]", "[[scenario]]\nconditions = [\"sunny\"]"), "scenario[0].conditions"),
+    (("low = 0.5, high = 1.5, relative = true", "low = 0.5, high = 1.5, relative = 1"),
+     "conditions.montecarlo.random.plant.disturbance.sine[0].amplitude.relative"),
+])
+def test_a_bad_suite_is_one_line_naming_the_field(tmp_path, capsys, change, field):
+    p = tmp_path / "bad.toml"
+    p.write_text(TINY.replace(*change))
+    with pytest.raises(ScenarioError, match=re.escape(f"field '{field}'")):
+        load_suite(p)
+    assert main(["bench", str(p), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and field in err
+    assert not (tmp_path / "o").exists()
+
+
+def test_unknown_law_and_bad_options_are_refused_before_anything_runs(tmp_path, capsys):
+    p = tmp_path / "t.toml"
+    p.write_text(TINY)
+    for args, word in ((["--laws", "ctc,nosuchlaw"], "nosuchlaw"), (["--trials", "0"], "trials"),
+                       (["--draws", "0"], "draws"), (["--workers", "0"], "workers"),
+                       (["--storage", "memory", "--resume"], "storage")):
+        assert main(["bench", str(p), "--out", str(tmp_path / "o"), *args]) == 2
+        assert word in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_law_without_start_values_is_listed_with_its_reason(tmp_path):
+    """SMC's nu has no declared range and no default: without [start.smc] and without the
+    scenario's own gains it cannot start; it is listed, not dropped."""
+    scen = tmp_path / "arm.toml"
+    text = (ROOT / "src" / "smcarm" / "scenario" / "paper-case1.toml").read_text()
+    scen.write_text(text.split("[controllers.smc]")[0])  # only CTC configured
+    p = tmp_path / "t.toml"
+    p.write_text(TINY.replace('file = "paper-case1"', f'file = "{scen}"').replace(
+        "budget = { tau_max", 'conditions = ["ideal"]\nbudget = { tau_max'))
+    res = run_bench(p, tmp_path / "o", laws=["ctc", "smc"], progress=False)
+    smc = res.results["arm/ideal"]["smc"]
+    assert smc.failed and "start.smc.nu" in smc.reason
+    assert [r["law"] for r in res.ranking] == ["ctc", "smc"] and res.ranking[1]["failed"] == 1
+
+
+# ---- scoring rules -----------------------------------------------------------------------
+
+
+def test_bootstrap_median_against_a_plain_loop():
+    """The vectorised bootstrap equals a loop over resamples drawn the same way, and its
+    interval has the width theory gives for a normal sample."""
+    rng = np.random.default_rng(5)
+    x = rng.normal(2.0, 1.0, 400)
+    med, lo, hi = bootstrap_median(x)
+    assert med == np.median(x)
+    g = np.random.default_rng(20260)
+    idx = g.integers(0, x.size, size=(BOOTSTRAP, x.size))
+    meds = [sorted(x[i])[x.size // 2 - 1: x.size // 2 + 1] for i in idx]
+    meds = [0.5 * (a + b) for a, b in meds]
+    assert (lo, hi) == tuple(np.percentile(meds, [2.5, 97.5]))
+    width = 2 * 1.96 * 1.2533 / math.sqrt(x.size)  # sd of the median of N(0, 1) samples
+    assert 0.7 * width < hi - lo < 1.3 * width
+    assert all(math.isnan(v) for v in bootstrap_median([math.nan]))
+
+
+def test_overall_rank_puts_budget_failures_last():
+    errors = {"a": {"t1": 1.0, "t2": 4.0}, "b": {"t1": 2.0, "t2": 1.0}, "c": {"t1": 0.5}}
+    rows = overall_rank(errors, {"c": ["t2"]}, ["t1", "t2"])
+    assert [r["law"] for r in rows] == ["b", "a", "c"]
+    # b: ratios 4 (t1 best is c's 0.5) and 1 -> 2; a: 2 and 4 -> sqrt(8)
+    assert rows[0]["score"] == pytest.approx(2.0) and rows[1]["score"] == pytest.approx(8 ** .5)
+    assert rows[2]["failed"] == 1
+
+
+def test_kendall_tau_against_scipy():
+    from scipy.stats import kendalltau
+
+    a = {"p": 1, "q": 2, "r": 3, "s": 4}
+    b = {"p": 2, "q": 1, "r": 3, "s": 4}
+    assert kendall_tau(a, b) == pytest.approx(kendalltau([1, 2, 3, 4], [2, 1, 3, 4])[0])
