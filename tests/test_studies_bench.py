@@ -141,6 +141,8 @@ def _scores(tiny, track):
 def test_best_toml_reproduces_its_rows_bit_for_bit(tiny):
     """Each law's best.toml, run as smcarm runs it (the Monte Carlo draws as run_chunk draws
     them), gives the rows of scores.csv for the representative seed, to the last bit."""
+    from smcarm.analysis.metrics import metric_columns
+    from smcarm.engine.prepare import task_labels
     from smcarm.scenario import load_scenarios
     from smcarm.scenario.loader import _read_toml
     from smcarm.scenario.random import apply_draw, draw, parse_random
@@ -171,8 +173,10 @@ def test_best_toml_reproduces_its_rows_bit_for_bit(tiny):
                     runs.append(apply_draw(sc, values, ns, {}))
                 # smcarm montecarlo's own worker function agrees to its 10 printed digits
                 got = run_chunk(doc, str(path), 77, [(0, [sc.law.label]), (1, [sc.law.label])])
+                col = 5 + sum(e.size for e in entries) + metric_columns(
+                    sc.n, task_labels(sc)).index("tau_max")
                 for g, m in zip(got, mine, strict=True):
-                    assert float(g[-9]) == pytest.approx(float(m["tau_max"]), rel=1e-9)
+                    assert float(g[col]) == pytest.approx(float(m["tau_max"]), rel=1e-9)
             assert len(runs) == len(mine)
             for scr, row in zip(runs, mine, strict=True):
                 m = smcarm.simulate(scr).metrics()
@@ -228,7 +232,8 @@ def test_index_html_is_self_contained_with_every_figure(tiny):
     page = _Page()
     page.feed(text)
     assert page.urls == []
-    assert "http://" not in text and "https://" not in text and "url(" not in text
+    assert "http" not in text and "@import" not in text
+    assert all(u.startswith("#") for u in re.findall(r"url\(([^)]*)\)", text))  # in-page only
     want = {"fig-overall"} | {f"fig-arm-{c}-{f}" for c in ("ideal", "deployed", "montecarlo")
                               for f in ("error_vs_chattering", "draws")}
     assert set(page.figures) == want
@@ -248,38 +253,34 @@ def _chromium() -> str | None:
                     "installed (apt-get install -y chromium) and none could be found on PATH")
 def test_index_html_renders_in_a_real_browser(tiny, tmp_path):
     """Chromium, headless, renders the page: it is not blank, the leaderboard's text is there,
-    and every row of figures shows the laws' colours in both of its figures."""
+    and every figure is drawn where the page places it (each figure outlined in a colour of
+    the test's own, found on the screenshot, and holding axes, text and data)."""
     from matplotlib.image import imread
+    from scipy import ndimage
 
-    from smcarm.outputs.figures import law_styles
-
+    page = tmp_path / "index.html"
+    text = (tiny / "index.html").read_text()
+    page.write_text(text.replace("</style>", "figure{outline:4px solid #00ff00}</style>", 1))
     shot = tmp_path / "page.png"
     p = subprocess.run([_chromium(), "--headless", "--no-sandbox", "--disable-gpu",
                         "--hide-scrollbars", "--window-size=1280,3600",
-                        f"--screenshot={shot}", (tiny / "index.html").as_uri()],
+                        f"--screenshot={shot}", page.as_uri()],
                        capture_output=True, text=True, timeout=120)
     assert p.returncode == 0 and shot.is_file(), p.stderr[-2000:]
     img = imread(shot)[:, :, :3]
     gray = img.mean(axis=2)
     assert gray.std() > 0.05 and (gray < 0.5).mean() > 0.005  # not blank: text and lines
-    assert (gray[:400] < 0.5).sum() > 2000  # the title and the leaderboard at the top
-    colours = [st.color for st in law_styles(["CTC", "PD+G"])]
-    rgb = [np.array([int(c[i:i + 2], 16) / 255 for i in (1, 3, 5)]) for c in colours]
-    coloured = np.zeros(gray.shape, bool)
-    for c in rgb:
-        if c.max() - c.min() < 0.2:
-            continue  # black (CTC) is also the text's colour
-        coloured |= np.abs(img - c).max(axis=2) < 0.08
-    rows = np.flatnonzero(coloured.sum(axis=1) > 0)
-    assert rows.size, "no law colour on the page: the figures did not render"
-    groups = np.split(rows, np.flatnonzero(np.diff(rows) > 60) + 1)
-    # three track rows of two figures (the overall figure has only CTC and PD+G points)
-    big = [g for g in groups if g[-1] - g[0] > 100]
-    assert len(big) >= 3, [(g[0], g[-1]) for g in groups]
-    for g in big[-3:]:
-        band = coloured[g[0]:g[-1] + 1]
-        cols = np.flatnonzero(band.sum(axis=0))
-        assert cols.min() < 640 < cols.max()  # both figures of the row: left and right
+    assert (gray[:300] < 0.5).sum() > 2000  # the title and the leaderboard at the top
+    green = (img[:, :, 1] > 0.9) & (img[:, :, 0] < 0.1) & (img[:, :, 2] < 0.1)
+    labels, n = ndimage.label(green)
+    boxes = [b for b in ndimage.find_objects(labels)
+             if b[0].stop - b[0].start > 100 and b[1].stop - b[1].start > 200]
+    assert len(boxes) == text.count("<figure"), boxes  # every figure on the screenshot
+    for rows, cols in boxes:
+        inner = img[rows.start + 8:rows.stop - 8, cols.start + 8:cols.stop - 8]
+        g = inner.mean(axis=2)
+        assert (g < 0.35).mean() > 0.01  # axes, tick labels, markers
+        assert (g < 0.98).mean() > 0.03  # and the figure is not an empty frame
 
 
 def test_a_plugin_law_enters_the_leaderboard(sta_site, tmp_path):

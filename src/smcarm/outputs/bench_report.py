@@ -51,14 +51,17 @@ def svg_text(fig: Figure) -> str:
     return s.strip()
 
 
-def _fig(w: float, h: float) -> Figure:
-    fig = Figure(figsize=(w, h), layout="constrained")
+def _fig(w: float, h: float, left: float = 0.13, right: float = 0.97, bottom: float = 0.13,
+         top: float = 0.88) -> Figure:
+    # fixed margins: a constrained layout costs three times the drawing (text extents)
+    fig = Figure(figsize=(w, h))
+    fig.subplots_adjust(left=left, right=right, bottom=bottom, top=top)
     return fig
 
 
 def error_chattering_figure(track: str, summ: Mapping[str, dict], order: Sequence[str]) -> Figure:
     """Median error against median chattering (tv_tau) per law, with their 95 % intervals."""
-    fig = _fig(6.4, 4.2)
+    fig = _fig(7.2, 4.2, left=0.12, right=0.74)
     ax = fig.add_subplot()
     keys = [k for k in order if not summ[k]["reason"] and math.isfinite(summ[k]["e_median"])]
     styles = law_styles([summ[k]["label"] for k in keys])
@@ -79,14 +82,14 @@ def error_chattering_figure(track: str, summ: Mapping[str, dict], order: Sequenc
         f"\n(budget failures, not shown: {', '.join(failed)})" if failed else ""), fontsize=9)
     ax.grid(True, which="major", alpha=0.3)
     if keys:
-        ax.legend(fontsize=7, loc="best", ncols=2)
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0)
     return fig
 
 
 def draws_figure(track: str, results: Mapping, order: Sequence[str]) -> Figure:
     """Per law, every scoring run's error as a point (jittered sideways) over a box of its
     quartiles, whiskers at 5 and 95 %."""
-    fig = _fig(6.4, 4.0)
+    fig = _fig(6.4, 4.0, bottom=0.2)
     ax = fig.add_subplot()
     keys = [k for k in order if not results[k].failed]
     styles = law_styles([results[k].label for k in keys])
@@ -114,7 +117,8 @@ def draws_figure(track: str, results: Mapping, order: Sequence[str]) -> Figure:
 def overall_figure(ranking: Sequence[dict], labels: Mapping[str, str]) -> Figure:
     """The overall score (geometric mean of error ratios) with its 95 % interval, per law."""
     ok = [r for r in ranking if r["failed"] == 0 and math.isfinite(r["score"])]
-    fig = _fig(6.4, max(1.6, 0.35 * len(ok) + 1.0))
+    h = max(1.8, 0.3 * len(ok) + 1.0)
+    fig = _fig(6.4, h, left=0.2, bottom=0.8 / h, top=1 - 0.2 / h)
     ax = fig.add_subplot()
     styles = law_styles([labels[r["law"]] for r in ok])
     for i, (r, st) in enumerate(zip(ok, styles, strict=True)):
@@ -298,7 +302,7 @@ th,td{border:1px solid #bbb;padding:0.25em 0.5em;text-align:right}
 th{background:#eee}td.l,th.l{text-align:left}
 tr.fail td{color:#888}
 .figs{display:flex;flex-wrap:wrap;gap:1em}
-figure{margin:0}figure svg{width:30em;height:auto;max-width:100%}
+figure{margin:0;display:inline-block}figure svg{width:30em;height:auto;max-width:100%}
 .note{color:#444;font-size:0.9em}
 code{background:#f4f4f4;padding:0 0.2em}
 """
