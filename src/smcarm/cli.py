@@ -330,7 +330,7 @@ def _interrupted(args) -> str:
 
     argv = list(args.argv)
     out = getattr(args, "out", None)
-    if args.command in ("montecarlo", "tune", "compare"):
+    if args.command in ("montecarlo", "tune", "compare", "bench"):
         again = shlex.join(argv + ([] if "--resume" in argv else ["--resume"]))
         if args.command == "montecarlo":
             runs = os.path.join(out, "runs.csv")
@@ -340,6 +340,8 @@ def _interrupted(args) -> str:
                 what = f"{kept} finished runs are kept in {runs}"
             except OSError:
                 what = "no run had finished"
+        elif args.command == "bench":
+            what = "the finished trials are kept in the studies"
         else:
             what = "the finished trials are kept in the study"
         return f"smcarm: interrupted; {what}; resume with: {again}"

@@ -242,8 +242,11 @@ def run_law_on_track(suite: Suite, track: Track, key: str, out: Path, storage: s
         lt.seeds = [_tune_one(suite, track, law, doc, s, lawdir, storage, resume, workers)
                     for s in suite.seeds]
     except SmcarmError as err:
-        if isinstance(err, OutputExistsError):
-            raise
+        from smcarm.errors import WorkerDied
+        from smcarm.outputs.folders import FolderLocked
+
+        if isinstance(err, OutputExistsError | FolderLocked | WorkerDied):
+            raise  # the folder or a worker, not the law: the bench stops (exit 2 or 4)
         lt.reason = f"cannot run this track: {err}"
         lt.seconds = time.perf_counter() - t0
         return lt
