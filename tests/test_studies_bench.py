@@ -198,6 +198,39 @@ def test_resume_reads_the_studies_back_and_gives_the_same_leaderboard(tiny, tmp_
     assert main(["bench", str(suite), "--laws", "ctc", "--out", str(tiny), "--quiet"]) == 2
 
 
+@pytest.mark.slow  # 40-70 s under load: a bench killed in a subprocess, then resumed
+def test_a_killed_bench_resumes_to_a_full_leaderboard(tmp_path):
+    import signal
+    import time
+
+    suite = tmp_path / "tiny.toml"
+    suite.write_text(TINY)
+    out = tmp_path / "out"
+    env = {**os.environ, "PYTHONPATH": str(ROOT / "src")}
+    cmd = [sys.executable, "-m", "smcarm.cli", "bench", str(suite), "--laws", "ctc,pdg",
+           "--out", str(out), "--quiet"]
+    p = subprocess.Popen(cmd, env=env, cwd=tmp_path, stdout=subprocess.DEVNULL,
+                         stderr=subprocess.DEVNULL)
+    t0 = time.time()
+    # kill it once the deployed track's first study has started: earlier studies are done
+    while not (out / "arm-deployed" / "ctc" / "tune-seed0").exists() and time.time() - t0 < 240:
+        time.sleep(0.05)
+    os.kill(p.pid, signal.SIGKILL)
+    p.wait()
+    assert not (out / "leaderboard.csv").exists()
+    q = subprocess.run(cmd + ["--resume"], env=env, cwd=tmp_path, capture_output=True,
+                       text=True, timeout=600)
+    assert q.returncode == 0, q.stderr
+    lb = _rows(out / "leaderboard.csv")
+    assert {r["law"] for r in lb} == {"ctc", "pdg"}
+    for t in ("arm-ideal", "arm-deployed", "arm-montecarlo"):
+        for law in ("ctc", "pdg"):
+            for s in (0, 1):
+                rows = _rows(out / t / law / f"tune-seed{s}" / "trials.csv")
+                done = [r for r in rows if r["state"] in ("COMPLETE", "PRUNED")]
+                assert len(done) >= 3, (t, law, s)
+
+
 class _Page(html.parser.HTMLParser):
     def __init__(self):
         super().__init__()
@@ -283,6 +316,7 @@ def test_index_html_renders_in_a_real_browser(tiny, tmp_path):
         assert (g < 0.98).mean() > 0.03  # and the figure is not an empty frame
 
 
+@pytest.mark.slow  # a subprocess bench with the plugin's law (45 s with its first compile)
 def test_a_plugin_law_enters_the_leaderboard(sta_site, tmp_path):
     """The example plugin (installed as pip installs it) enters with --laws sta, no other
     change."""

@@ -22,6 +22,7 @@ from smcarm.outputs.folders import (
     OutputExistsError,
     folder_kind,
     output_folder,
+    remove_stale_tmp,
     write_run_json,
     write_text_atomic,
 )
@@ -187,8 +188,13 @@ def _tune_one(suite: Suite, track: Track, law, doc: dict, seed: int, lawdir: Pat
                                          f"tuning seed {seed} (trial 0 = these gains)"))
     robust = suite.tune_draws if track.random is not None else None
     name = f"{suite.name}/{track.name}/{law.key}/seed{seed}"
+    tdir = lawdir / f"tune-seed{seed}"
+    if resume and tdir.is_dir() and folder_kind(tdir) is None:
+        # killed before tune wrote its manifest (so before its study existed): only smcarm's
+        # temporary files can be there
+        remove_stale_tmp(tdir)
     try:
-        res = tune(tfile, law.key, suite.trials, seed, lawdir / f"tune-seed{seed}",
+        res = tune(tfile, law.key, suite.trials, seed, tdir,
                    workers=workers, resume=resume, storage=storage, objective=suite.objective,
                    budget=track.budget, robust=robust, study_name=name, figures=False)
     except NoFeasibleTrial as err:
@@ -374,6 +380,8 @@ def _check_folder(out: Path, resume: bool) -> None:
         return
     if not out.is_dir():
         raise OutputExistsError(f"{out}: exists and is not a directory")
+    if resume and folder_kind(out) is None:
+        remove_stale_tmp(out)  # a kill before the first manifest: temporary files only
     if not any(p.name != LOCK for p in out.iterdir()):
         return
     if resume and folder_kind(out) != "bench":
