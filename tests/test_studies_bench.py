@@ -411,10 +411,21 @@ def test_bootstrap_median_against_a_plain_loop():
     idx = g.integers(0, x.size, size=(BOOTSTRAP, x.size))
     meds = [sorted(x[i])[x.size // 2 - 1: x.size // 2 + 1] for i in idx]
     meds = [0.5 * (a + b) for a, b in meds]
-    assert (lo, hi) == tuple(np.percentile(meds, [2.5, 97.5]))
+    srt = sorted(meds)  # the 2.5 % and 97.5 % points of the resampled medians, no interpolation
+    assert (lo, hi) == (srt[math.ceil(0.025 * BOOTSTRAP) - 1],
+                        srt[math.ceil(0.975 * BOOTSTRAP) - 1])
     width = 2 * 1.96 * 1.2533 / math.sqrt(x.size)  # sd of the median of N(0, 1) samples
     assert 0.7 * width < hi - lo < 1.3 * width
     assert all(math.isnan(v) for v in bootstrap_median([math.nan]))
+    # a run that did not finish is the worst error: three of five push the median to inf
+    assert bootstrap_median([1.0, 2.0, math.inf])[0] == 2.0
+    assert bootstrap_median([1.0, 2.0, math.inf, math.inf, math.inf])[0] == math.inf
+
+
+def test_a_track_where_most_runs_did_not_finish_scores_infinite():
+    rows = overall_rank({"a": {"t1": 1.0, "t2": math.inf}, "b": {"t1": 2.0, "t2": 3.0}}, {},
+                        ["t1", "t2"])
+    assert [r["law"] for r in rows] == ["b", "a"] and rows[1]["score"] == math.inf
 
 
 def test_overall_rank_puts_budget_failures_last():

@@ -27,6 +27,8 @@ def _g(v, digits: int = 4) -> str:
         return "–"
     if isinstance(v, str):
         return v
+    if v == math.inf:
+        return "∞"  # runs that did not finish
     if not math.isfinite(v):
         return "–"
     return f"{v:.{digits}g}"
@@ -200,8 +202,8 @@ def write_report(out: Path, res, summ: Mapping[str, Mapping[str, dict]]) -> None
     tcols = ["track", "rank_on_track", "law", "label", "origin", "e_median", "e_lo", "e_hi",
              "overlaps_next", "e_p95", "tv_median", "tv_lo", "tv_hi", "tau_peak",
              "tau_peak_ratio", "success", *[f"success_{c}" for c in ROBUSTNESS], "step_err",
-             "dt_change", "moved", "seeds_ok", "seeds", "runs", "rep_seed", "reason", "seconds",
-             "suite", "suite_version", "rules"]
+             "dt_change", "moved", "seeds_ok", "seeds", "runs", "finished", "rep_seed", "reason",
+             "seconds", "suite", "suite_version", "rules"]
     write_text_atomic(out / "tracks.csv", _csv_text(trows, tcols))
 
     sens = res.sensitivity

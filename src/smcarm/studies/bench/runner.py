@@ -91,9 +91,12 @@ class LawTrack:
                "seeds_ok": sum(s["feasible"] for s in self.seeds),
                "seeds": len(self.seeds), "runs": len(self.rows), "rep_seed": self.rep_seed}
         e = self.values("e_joint")
-        fin = e[np.isfinite(e)]
+        done = np.array([r["status"] in ("ok", "lost") for r in self.rows], dtype=bool)
+        e = np.where(done, e, math.inf)  # a run that did not finish: the worst error
         out["e_median"], out["e_lo"], out["e_hi"] = bootstrap_median(e)
-        out["e_p95"] = float(np.percentile(fin, 95)) if fin.size else math.nan
+        out["e_p95"] = (float(np.percentile(e, 95, method="inverted_cdf")) if e.size
+                        else math.nan)
+        out["finished"] = int(done.sum())
         tv = self.values("tv_tau")
         out["tv_median"], out["tv_lo"], out["tv_hi"] = bootstrap_median(tv)
         tr = self.values("tau_ratio")
@@ -148,6 +151,9 @@ def score_run(sc, track: Track) -> dict:
     except SimulationDiverged as err:
         return {"status": "diverged", "e_joint": math.nan, "tau_ratio": math.nan,
                 "success": False, "detail": str(err).replace("\n", " ")}
+    except Exception as err:  # noqa: BLE001 - a failed run is a row (as in montecarlo)
+        return {"status": "error", "e_joint": math.nan, "tau_ratio": math.nan,
+                "success": False, "detail": f"{type(err).__name__}: {err}".replace("\n", " ")}
     m = res.metrics()
     lim = _limit(track, sc)
     peak = np.max(np.abs(res.tau), axis=0)
@@ -254,6 +260,11 @@ def run_law_on_track(suite: Suite, track: Track, key: str, out: Path, storage: s
         if isinstance(err, OutputExistsError | FolderLocked | WorkerDied):
             raise  # the folder or a worker, not the law: the bench stops (exit 2 or 4)
         lt.reason = f"cannot run this track: {err}"
+        lt.seconds = time.perf_counter() - t0
+        return lt
+    except Exception as err:  # noqa: BLE001 - a law that breaks (a plugin's compile error, ...)
+        # is listed with its reason; the other laws go on
+        lt.reason = f"cannot run this track: {type(err).__name__}: {err}".replace("\n", " ")
         lt.seconds = time.perf_counter() - t0
         return lt
     ok = [s for s in lt.seeds if s["feasible"]]

@@ -23,8 +23,10 @@ RULE_TEXT = (
     "error: e_joint = sqrt(mean_i e_i^2), the RMS over joints of the window RMS joint errors "
     "[rad], of every scoring run (each tuning seed's gains on each fresh scoring draw)",
     "median and 95 % interval: the median over tuning seeds x draws, with a percentile "
-    f"bootstrap interval ({BOOTSTRAP} resamples of the runs, seed {BOOTSTRAP_SEED})",
-    "p95: the 95th percentile of the error over the same runs (linear interpolation)",
+    f"bootstrap interval ({BOOTSTRAP} resamples of the runs, seed {BOOTSTRAP_SEED}); a "
+    "scoring run that diverged or failed counts as an infinite error",
+    "p95: the 95th percentile of the error over the same runs (a run's own value: no "
+    "interpolation)",
     "peak torque: the largest max_i peak|tau_i| / limit_i over the runs (1 = at the limit)",
     "chattering: tv_tau, the total variation of the torque over the window [N m], median",
     "success: a run is a success when its status is ok (every window RMS error below the "
@@ -39,7 +41,7 @@ RULE_TEXT = (
     "these ratios over tracks (1 = best everywhere). Laws with a budget failure on any track "
     "rank after every law without one, by number of failed tracks, then by the geometric "
     "mean over the tracks they passed. The 95 % interval of the overall score resamples every "
-    "track's runs together",
+    "track's runs together (500 resamples)",
 )
 
 
@@ -50,7 +52,7 @@ def bootstrap_median(values: Sequence[float], rng: np.random.Generator | None = 
     Parameters
     ----------
     values : sequence of float
-        Finite values (NaN are ignored).
+        Values; NaN are ignored, ``inf`` (a run that did not finish) counts as the largest.
     rng : Generator, optional
         Default: a generator seeded with :data:`BOOTSTRAP_SEED`.
 
@@ -59,13 +61,15 @@ def bootstrap_median(values: Sequence[float], rng: np.random.Generator | None = 
     (median, low, high) : floats, NaN when there is no finite value.
     """
     v = np.asarray(values, dtype=float)
-    v = v[np.isfinite(v)]
+    v = v[~np.isnan(v)]
     if v.size == 0:
         return math.nan, math.nan, math.nan
     rng = rng or np.random.default_rng(BOOTSTRAP_SEED)
     idx = rng.integers(0, v.size, size=(BOOTSTRAP, v.size))
     meds = np.median(v[idx], axis=1)
-    lo, hi = np.percentile(meds, [2.5, 97.5])
+    # percentiles of the resampled medians themselves (no interpolation: a run that did not
+    # finish counts as an infinite error, and inf - inf has no value)
+    lo, hi = np.percentile(meds, [2.5, 97.5], method="inverted_cdf")
     return float(np.median(v)), float(lo), float(hi)
 
 
@@ -75,7 +79,10 @@ def overlaps(a: tuple[float, float], b: tuple[float, float]) -> bool:
 
 
 def _geo(x: Sequence[float]) -> float:
-    x = [v for v in x if math.isfinite(v) and v > 0]
+    """Geometric mean of the values given (NaN = no value); ``inf`` if one is infinite."""
+    x = [v for v in x if not math.isnan(v) and v > 0]
+    if any(v == math.inf for v in x):
+        return math.inf
     return float(np.exp(np.mean(np.log(x)))) if x else math.nan
 
 
@@ -145,9 +152,9 @@ def bootstrap_overall(samples: Mapping[str, Mapping[str, np.ndarray]], tracks: S
     out = {}
     for k in laws:
         s = np.asarray(scores[k], float)
-        s = s[np.isfinite(s)]
-        out[k] = ((float(np.percentile(s, 2.5)), float(np.percentile(s, 97.5))) if s.size
-                  else (math.nan, math.nan))
+        s = s[~np.isnan(s)]
+        out[k] = (tuple(float(x) for x in np.percentile(s, [2.5, 97.5], method="inverted_cdf"))
+                  if s.size else (math.nan, math.nan))
     return out
 
 
