@@ -53,6 +53,20 @@ def svg_text(fig: Figure) -> str:
     return s.strip()
 
 
+#: Marker shapes: past the palette's seven colours a law's marker tells it apart in a scatter.
+MARKERS = ("o", "s", "^", "D", "v", "P", "X")
+
+
+def law_marker(label: str, fallback: int = 0) -> str:
+    """The marker of a law (its key), fixed by its place in smcarm's style order, as its
+    colour is."""
+    from smcarm.outputs.figures import PALETTE, law_index
+
+    k = law_index(label)[0]
+    k = fallback if k < 0 else k
+    return MARKERS[(k // len(PALETTE)) % len(MARKERS)]
+
+
 def _fig(w: float, h: float, left: float = 0.13, right: float = 0.97, bottom: float = 0.13,
          top: float = 0.88) -> Figure:
     # fixed margins: a constrained layout costs three times the drawing (text extents)
@@ -66,14 +80,15 @@ def error_chattering_figure(track: str, summ: Mapping[str, dict], order: Sequenc
     fig = _fig(7.2, 4.2, left=0.12, right=0.74)
     ax = fig.add_subplot()
     keys = [k for k in order if not summ[k]["reason"] and math.isfinite(summ[k]["e_median"])]
-    styles = law_styles([summ[k]["label"] for k in keys])
+    # by key: a label may hold a "+" (PD+G) that law_index reads as an observer
+    styles = law_styles(keys)
     for k, st in zip(keys, styles, strict=True):
         s = summ[k]
         x, y = s["tv_median"], s["e_median"]
         xerr = [[max(x - s["tv_lo"], 0.0)], [max(s["tv_hi"] - x, 0.0)]]
         yerr = [[max(y - s["e_lo"], 0.0)], [max(s["e_hi"] - y, 0.0)]]
-        ax.errorbar([x], [y], xerr=xerr, yerr=yerr, fmt="o", color=st.color, ms=6, capsize=3,
-                    label=s["label"], zorder=3)
+        ax.errorbar([x], [y], xerr=xerr, yerr=yerr, fmt=law_marker(k), color=st.color,
+                    ms=6, capsize=3, label=s["label"], zorder=3)
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.margins(0.12)  # no marker on the frame
@@ -94,7 +109,7 @@ def draws_figure(track: str, results: Mapping, order: Sequence[str]) -> Figure:
     fig = _fig(6.4, 4.0, bottom=0.2)
     ax = fig.add_subplot()
     keys = [k for k in order if not results[k].failed]
-    styles = law_styles([results[k].label for k in keys])
+    styles = law_styles(keys)
     rng = np.random.default_rng(0)
     data = []
     for k in keys:
@@ -106,7 +121,7 @@ def draws_figure(track: str, results: Mapping, order: Sequence[str]) -> Figure:
                    widths=0.5, showfliers=False, medianprops={"color": "black"})
         for p, d, st in zip(pos, data, styles, strict=True):
             ax.scatter(p + rng.uniform(-0.18, 0.18, d.size), d, s=12, color=st.color,
-                       alpha=0.8, zorder=3)
+                       marker=law_marker(st.label), alpha=0.8, zorder=3)  # st.label: key
         ax.set_xticks(pos, [results[k].label for k in keys], rotation=30, ha="right",
                       fontsize=8)
         ax.set_yscale("log")
@@ -122,12 +137,13 @@ def overall_figure(ranking: Sequence[dict], labels: Mapping[str, str]) -> Figure
     h = max(1.8, 0.3 * len(ok) + 1.0)
     fig = _fig(6.4, h, left=0.2, bottom=0.8 / h, top=1 - 0.2 / h)
     ax = fig.add_subplot()
-    styles = law_styles([labels[r["law"]] for r in ok])
+    styles = law_styles([r["law"] for r in ok])
     for i, (r, st) in enumerate(zip(ok, styles, strict=True)):
         lo, hi = r["score_lo"], r["score_hi"]
         xerr = ([[max(r["score"] - lo, 0)], [max(hi - r["score"], 0)]]
                 if math.isfinite(lo) else None)
-        ax.errorbar([r["score"]], [i], xerr=xerr, fmt="o", color=st.color, capsize=3)
+        ax.errorbar([r["score"]], [i], xerr=xerr, fmt=law_marker(st.label), color=st.color,
+                    capsize=3)
     ax.set_yticks(range(len(ok)), [labels[r["law"]] for r in ok], fontsize=8)
     ax.invert_yaxis()
     ax.set_xscale("log")
