@@ -321,8 +321,8 @@ def test_a_plugin_law_enters_the_leaderboard(sta_site, tmp_path):
     """The example plugin (installed as pip installs it) enters with --laws sta, no other
     change."""
     suite = tmp_path / "tiny.toml"
-    suite.write_text(TINY.replace('conditions', 'conditions', 1).replace(
-        'budget = { tau_max', 'conditions = ["ideal"]\nbudget = { tau_max'))
+    suite.write_text(TINY.replace('budget = { tau_max',
+                                  'conditions = ["ideal"]\nbudget = { tau_max'))
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(sta_site), str(ROOT / "src")])}
     p = subprocess.run([sys.executable, "-m", "smcarm.cli", "bench", str(suite), "--laws",
                         "sta,ctc", "--out", str(tmp_path / "out"), "--quiet"],
@@ -435,6 +435,17 @@ def test_overall_rank_puts_budget_failures_last():
     # b: ratios 4 (t1 best is c's 0.5) and 1 -> 2; a: 2 and 4 -> sqrt(8)
     assert rows[0]["score"] == pytest.approx(2.0) and rows[1]["score"] == pytest.approx(8 ** .5)
     assert rows[2]["failed"] == 1
+
+
+def test_bootstrap_rate_against_the_binomial():
+    from smcarm.studies.bench.scoring import bootstrap_rate
+
+    flags = [True] * 60 + [False] * 40
+    rate, lo, hi = bootstrap_rate(flags)
+    se = math.sqrt(0.6 * 0.4 / 100)
+    assert rate == 0.6
+    assert 0.6 - 2.3 * se < lo < 0.6 - 1.6 * se and 0.6 + 1.6 * se < hi < 0.6 + 2.3 * se
+    assert bootstrap_rate([True, True]) == (1.0, 1.0, 1.0)
 
 
 def test_kendall_tau_against_scipy():

@@ -217,7 +217,8 @@ def write_report(out: Path, res, summ: Mapping[str, Mapping[str, dict]]) -> None
             trows.append(s)
     tcols = ["track", "rank_on_track", "law", "label", "origin", "e_median", "e_lo", "e_hi",
              "overlaps_next", "e_p95", "tv_median", "tv_lo", "tv_hi", "tau_peak",
-             "tau_peak_ratio", "success", *[f"success_{c}" for c in ROBUSTNESS], "step_err",
+             "tau_peak_ratio", "success", "success_lo", "success_hi",
+             *[f"success_{c}" for c in ROBUSTNESS], "step_err",
              "dt_change", "moved", "seeds_ok", "seeds", "runs", "finished", "rep_seed", "reason",
              "seconds", "suite", "suite_version", "rules"]
     write_text_atomic(out / "tracks.csv", _csv_text(trows, tcols))

@@ -26,7 +26,7 @@ from smcarm.outputs.folders import (
     write_run_json,
     write_text_atomic,
 )
-from smcarm.studies.bench.scoring import RULES, bootstrap_median
+from smcarm.studies.bench.scoring import RULES, bootstrap_median, bootstrap_rate
 from smcarm.studies.bench.suite import ROBUSTNESS, Suite, Track, load_suite, robustness_tables
 from smcarm.studies.bench.suite import track_document as _track_document
 
@@ -106,7 +106,7 @@ class LawTrack:
         se = self.values("step_err")
         out["step_err"] = float(np.nanmedian(se)) if np.isfinite(se).any() else math.nan
         succ = [bool(r.get("success")) for r in self.rows]
-        out["success"] = float(np.mean(succ)) if succ else math.nan
+        out["success"], out["success_lo"], out["success_hi"] = bootstrap_rate(succ)
         for c in ROBUSTNESS:
             k, n = self.robustness.get(c, (0, 0))
             out[f"success_{c}"] = k / n if n else math.nan

@@ -73,6 +73,18 @@ def bootstrap_median(values: Sequence[float], rng: np.random.Generator | None = 
     return float(np.median(v)), float(lo), float(hi)
 
 
+def bootstrap_rate(flags: Sequence[bool]) -> tuple[float, float, float]:
+    """A success rate with its percentile-bootstrap 95 % interval (the runs resampled as for
+    :func:`bootstrap_median`); NaN without runs."""
+    v = np.asarray(flags, dtype=float)
+    if v.size == 0:
+        return math.nan, math.nan, math.nan
+    rng = np.random.default_rng(BOOTSTRAP_SEED)
+    means = v[rng.integers(0, v.size, size=(BOOTSTRAP, v.size))].mean(axis=1)
+    lo, hi = np.percentile(means, [2.5, 97.5], method="inverted_cdf")
+    return float(v.mean()), float(lo), float(hi)
+
+
 def overlaps(a: tuple[float, float], b: tuple[float, float]) -> bool:
     """Whether two intervals ``(low, high)`` share a point."""
     return bool(a[0] <= b[1] and b[0] <= a[1])
