@@ -376,7 +376,8 @@ def test_unknown_law_and_bad_options_are_refused_before_anything_runs(tmp_path, 
     p.write_text(TINY)
     for args, word in ((["--laws", "ctc,nosuchlaw"], "nosuchlaw"), (["--trials", "0"], "trials"),
                        (["--draws", "0"], "draws"), (["--workers", "0"], "workers"),
-                       (["--storage", "memory", "--resume"], "storage")):
+                       (["--storage", "memory", "--resume"], "storage"),
+                       (["--laws", "ctc+ndob"], "observer")):
         assert main(["bench", str(p), "--out", str(tmp_path / "o"), *args]) == 2
         assert word in capsys.readouterr().err
     assert not (tmp_path / "o").exists()

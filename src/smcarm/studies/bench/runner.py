@@ -460,6 +460,13 @@ def run_bench(suite: str | Path | Suite | None = None, out: str | Path = "bench"
     keys = list(laws) if laws is not None else default_laws()
     if not keys:
         raise ScenarioError("expected at least one law", "--laws")
+    composed = [k for k in keys if "+" in str(k)]
+    if composed:
+        # smcarm tune reads a law from [controllers.<key>]; an observer is an option of the base
+        # law's table there (observer = "ndob"), not a key of its own
+        raise ScenarioError(f"a law with an observer ({composed[0]}) cannot be benched: "
+                            "smcarm tune tunes the laws of [controllers.<law>] tables",
+                            "--laws")
     keys = [get_law(k, "--laws").key for k in keys]  # unknown names fail here, before any run
     if len(set(keys)) != len(keys):
         raise ScenarioError(f"a law is named twice in {keys}", "--laws")
