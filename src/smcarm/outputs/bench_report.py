@@ -5,6 +5,7 @@ anywhere: every figure is inline SVG with its text drawn as paths).
 
 from __future__ import annotations
 
+import csv
 import html
 import io
 import math
@@ -65,6 +66,29 @@ def law_marker(label: str, fallback: int = 0) -> str:
     k = law_index(label)[0]
     k = fallback if k < 0 else k
     return MARKERS[(k // len(PALETTE)) % len(MARKERS)]
+
+
+def csv_text(rows: Sequence[dict], columns: Sequence[str]) -> str:
+    """CSV text of ``rows`` (dicts) in ``columns``, every float exact (:func:`_exact`)."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(columns)
+    for r in rows:
+        w.writerow([_exact(r.get(c)) for c in columns])
+    return buf.getvalue()
+
+
+def _exact(v) -> str:
+    """A CSV cell written exactly: floats as ``repr`` (they read back as the same double)."""
+    if v is None:
+        return ""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        return "" if math.isnan(v) else repr(v)
+    if isinstance(v, tuple):
+        return "/".join(str(x) for x in v)
+    return str(v)
 
 
 def _fig(w: float, h: float, left: float = 0.13, right: float = 0.97, bottom: float = 0.13,
@@ -177,7 +201,6 @@ def track_order(summ: Mapping[str, dict]) -> list[str]:
 def write_report(out: Path, res, summ: Mapping[str, Mapping[str, dict]]) -> None:
     """Write ``leaderboard.csv``, ``leaderboard.md``, ``tracks.csv``, ``sensitivity.csv``,
     the per-track SVG figures and ``index.html`` of a finished bench (:func:`run_bench`)."""
-    from smcarm.studies.bench.runner import _csv_text
     from smcarm.studies.bench.scoring import RULE_TEXT, RULES, SENSITIVITY_RULES, overlaps
     from smcarm.studies.bench.suite import ROBUSTNESS
 
@@ -200,7 +223,7 @@ def write_report(out: Path, res, summ: Mapping[str, Mapping[str, dict]]) -> None
         row.update(ident)
         rows.append(row)
     cols = list(rows[0]) if rows else []
-    write_text_atomic(out / "leaderboard.csv", _csv_text(rows, cols))
+    write_text_atomic(out / "leaderboard.csv", csv_text(rows, cols))
 
     trows = []
     for t in names:
@@ -221,7 +244,7 @@ def write_report(out: Path, res, summ: Mapping[str, Mapping[str, dict]]) -> None
              *[f"success_{c}" for c in ROBUSTNESS], "step_err",
              "dt_change", "moved", "seeds_ok", "seeds", "runs", "finished", "rep_seed", "reason",
              "seconds", "suite", "suite_version", "rules"]
-    write_text_atomic(out / "tracks.csv", _csv_text(trows, tcols))
+    write_text_atomic(out / "tracks.csv", csv_text(trows, tcols))
 
     sens = res.sensitivity
     srows = [{"law": k, "label": labels[k],
@@ -230,7 +253,7 @@ def write_report(out: Path, res, summ: Mapping[str, Mapping[str, dict]]) -> None
              for k in [r["law"] for r in res.ranking]]
     scols = ["law", "label", *[r for r, _ in SENSITIVITY_RULES], "leave_one_track_out",
              "suite", "suite_version", "rules"]
-    write_text_atomic(out / "sensitivity.csv", _csv_text(srows, scols))
+    write_text_atomic(out / "sensitivity.csv", csv_text(srows, scols))
 
     # figures: written beside each track's data, and inlined in index.html
     figs: dict[str, list[tuple[str, str]]] = {}

@@ -4,8 +4,6 @@ draws, checked at half the step, and tried under the robustness conditions (:fun
 
 from __future__ import annotations
 
-import csv
-import io
 import json
 import math
 import sys
@@ -326,35 +324,15 @@ def _budget_text(track: Track) -> str:
     return ", ".join(parts) + ", status ok"
 
 
-def _csv_text(rows: Sequence[dict], columns: Sequence[str]) -> str:
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(columns)
-    for r in rows:
-        w.writerow([_exact(r.get(c)) for c in columns])
-    return buf.getvalue()
-
-
-def _exact(v) -> str:
-    """A CSV cell written exactly: floats as ``repr`` (they read back as the same double)."""
-    if v is None:
-        return ""
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, float):
-        return "" if math.isnan(v) else repr(v)
-    if isinstance(v, tuple):
-        return "/".join(str(x) for x in v)
-    return str(v)
-
-
 def _write_track(out: Path, track: Track, results: Sequence[LawTrack]) -> None:
+    from smcarm.outputs.bench_report import csv_text
+
     cols = ["law", "seed", "draw", "status", "e_joint", "tau_ratio", "success"]
     for lt in results:
         for r in lt.rows:
             cols += [k for k in r if k not in cols and k != "detail"]
     rows = [{"law": lt.law, **r} for lt in results for r in lt.rows]
-    write_text_atomic(out / track.folder / "scores.csv", _csv_text(rows, cols + ["detail"]))
+    write_text_atomic(out / track.folder / "scores.csv", csv_text(rows, cols + ["detail"]))
 
 
 @dataclass
