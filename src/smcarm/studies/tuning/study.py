@@ -269,7 +269,8 @@ def tune(scenario: str | Path, law: str, trials: int, seed: int = 0, out: str | 
          objective: str = "e_joint", budget: Mapping | str | None = None,
          robust: int | None = None, pareto: bool = False, space: Mapping | str | Path | None = None,
          prune: bool = True, progress: bool = False, study_name: str | None = None,
-         startup_trials: int | None = None, force: bool = False) -> TuneResult:
+         startup_trials: int | None = None, force: bool = False,
+         figures: bool = True) -> TuneResult:
     """Tune one law's gains on a scenario file under a budget; write the study's outputs.
 
     Parameters
@@ -313,6 +314,9 @@ def tune(scenario: str | Path, law: str, trials: int, seed: int = 0, out: str | 
     force : bool
         Start a new study in a folder that holds smcarm's earlier tuning outputs: those are
         replaced (the earlier study file first), files smcarm did not write are kept.
+    figures : bool
+        Write ``convergence.png``, ``importance.png`` (and ``pareto.png``); ``smcarm bench``
+        leaves them out (a second each, for hundreds of small studies).
 
     Returns
     -------
@@ -355,7 +359,7 @@ def tune(scenario: str | Path, law: str, trials: int, seed: int = 0, out: str | 
                 str(path), problem.law.key, objective, problem.budget, robust, int(seed), prune,
                 dict(space) if space else None, pareto), trials=trials, workers=workers,
                 resume=resume, default_storage=default_storage, progress=progress,
-                study_name=study_name, startup_trials=startup_trials)
+                study_name=study_name, startup_trials=startup_trials, figures=figures)
         except storage_errors() as err:
             first = (str(err).strip().splitlines() or [type(err).__name__])[0]
             raise ScenarioError(f"storage {url!r} failed: {first}", "--storage") from None
@@ -374,7 +378,8 @@ def _default_url(outp: Path, resume: bool) -> str:
 
 def _tune_in(url: str, outp: Path, problem: Problem, dims, fixed, s_args: tuple, trials: int,
              workers: int, resume: bool, default_storage: bool, progress: bool,
-             study_name: str | None, startup_trials: int | None) -> TuneResult:
+             study_name: str | None, startup_trials: int | None,
+             figures: bool = True) -> TuneResult:
     """The study of :func:`tune` in the storage ``url``, its run and its outputs."""
     optuna = _optuna()
     pareto = s_args[-1]
@@ -420,7 +425,7 @@ def _tune_in(url: str, outp: Path, problem: Problem, dims, fixed, s_args: tuple,
     _run(mirror, obj, s, workers, progress)
     seconds = time.perf_counter() - t0
     obj.timing = _timing(mirror, obj, seconds)
-    return _finish(study, problem, dims, outp, seconds, obj)
+    return _finish(study, problem, dims, outp, seconds, obj, figures)
 
 
 def _timing(mirror: _Mirror, obj: _Objective, seconds: float) -> dict[str, float]:
@@ -508,7 +513,8 @@ def _run(mirror: _Mirror, obj: _Objective, s: _Settings, workers: int, progress:
     mirror.sync()  # the study the outputs are made from: every worker's trials
 
 
-def _finish(study, problem: Problem, dims, outp: Path, seconds: float, obj) -> TuneResult:
+def _finish(study, problem: Problem, dims, outp: Path, seconds: float, obj,
+            figures: bool = True) -> TuneResult:
     rows = _rows(study, dims)
     write_text_atomic(outp / "trials.csv", _csv(rows))
     num = _best(study, rows)
@@ -526,10 +532,11 @@ def _finish(study, problem: Problem, dims, outp: Path, seconds: float, obj) -> T
                           head + replace_controllers(text, {problem.law.key: best_gains}))
     res = TuneResult(problem.law, study, problem, best_gains, best_value, num, best_metrics,
                      rows, seconds, dict(getattr(obj, "timing", {})))
-    res.plot_convergence(outp / "convergence.png")
-    res.plot_importance(outp / "importance.png")
-    if res.problem_is_pareto:
-        res.plot_pareto(outp / "pareto.png")
+    if figures:
+        res.plot_convergence(outp / "convergence.png")
+        res.plot_importance(outp / "importance.png")
+        if res.problem_is_pareto:
+            res.plot_pareto(outp / "pareto.png")
     summary = {"law": problem.law.key, "best_trial": num, "best_value": best_value,
                "best_gains": best_gains, "best_metrics": best_metrics,
                "pruning": res.pruning_summary(), "seconds": seconds, "timing": res.timing}
