@@ -50,9 +50,16 @@ def jit(f):
 
 @jit
 def law_inputs(qs, dqs, p_nom, inp, w, gz):
-    """Write the law's declared extra inputs into its work buffer: ``q``, ``q̇`` and the nominal
-    gravity ``Ĝ(q)`` (the bias at zero velocity) at offsets ``inp`` (``-1``: not wanted);
-    ``gz`` is scratch of ``2n`` floats (zeros, then the gravity)."""
+    """Write the law's declared extra inputs into its work buffer: ``q``, ``q̇``, the nominal
+    gravity ``Ĝ(q)`` (the bias at zero velocity) and the nominal ``Ĉ(q, q̇)`` at offsets
+    ``inp`` (``-1``: not wanted); ``gz`` is scratch of ``2n`` floats.
+
+    ``Ĉ`` comes from the model's own bias kernel, so every model kind has it compiled: with
+    ``c(v) = ĥ(q, v) − Ĝ(q)`` quadratic in ``v``, ``c(v) = Σ_jk Γ_ijk v_j v_k`` with the
+    Christoffel symbols ``Γ_ijk`` (symmetric in ``j, k``), and the Christoffel form of ``Ĉ``
+    has the columns ``Ĉ e_j = Σ_k Γ_ijk q̇_k = (c(q̇ + e_j) − c(q̇ − e_j)) / 4`` (polarization;
+    ``Ĝ`` cancels in the difference). That is ``2n`` bias evaluations, stored by columns:
+    ``Ĉ_ij`` at ``inp[3] + j n + i``."""
     n = qs.shape[0]
     for i in range(n):
         if inp[0] >= 0:
@@ -65,6 +72,17 @@ def law_inputs(qs, dqs, p_nom, inp, w, gz):
         bias_k(qs, gz[:n], p_nom, gz[n:])
         for i in range(n):
             w[inp[2] + i] = gz[n + i]
+    if inp[3] >= 0:
+        for j in range(n):
+            col = w[inp[3] + j * n:inp[3] + (j + 1) * n]
+            for i in range(n):
+                gz[i] = dqs[i]
+            gz[j] += 1.0
+            bias_k(qs, gz[:n], p_nom, col)
+            gz[j] -= 2.0
+            bias_k(qs, gz[:n], p_nom, gz[n:])
+            for i in range(n):
+                col[i] = 0.25 * (col[i] - gz[n + i])
 
 
 @jit
@@ -74,7 +92,7 @@ def control_torque(first, t, qm, dqm, e, de, ddr, zs, p_nom, gains, w, dep_i, de
     law's command ``cmd``, and the actuator (delay, saturation, rate limit) into ``tau``."""
     M_k(qm, p_nom, Mh)
     bias_k(qm, dqm, p_nom, hh)
-    if inp[0] >= 0 or inp[1] >= 0 or inp[2] >= 0:
+    if inp[0] >= 0 or inp[1] >= 0 or inp[2] >= 0 or inp[3] >= 0:
         law_inputs(qm, dqm, p_nom, inp, w, gz)
     torque_k(t, e, de, ddr, zs, Mh, hh, gains, w, cmd)
     actuate(cmd, pend, tau, lim, first, dep_i, dep_f)
@@ -183,7 +201,7 @@ def loop(plant, ctrl, exo, dep, rec):
     for i in range(n):
         clip = clip or tau_limit[i] < np.inf
     gz = np.zeros(2 * n)
-    extra = inp[0] >= 0 or inp[1] >= 0 or inp[2] >= 0
+    extra = inp[0] >= 0 or inp[1] >= 0 or inp[2] >= 0 or inp[3] >= 0
     # local error estimate (E non-empty): the step's own stages' part, finished by the FSAL
     # stage, the first of the next step
     est_on = E.shape[0] > 0

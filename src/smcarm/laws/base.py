@@ -28,10 +28,15 @@ Work buffer ``w``
     (BIFTSMC does: a quarter of its run).
 More inputs
     A law that needs more than the errors, ``M̂`` and ``ĥ`` declares them in ``inputs``: any of
-    ``"q"``, ``"dq"`` (the measured joint state) and ``"gravity"`` (the nominal ``Ĝ(q)``). The
-    engine writes them, before every ``torque`` call, into blocks of ``w`` after the law's own
-    ``work_per_joint``: ``WQ, WG = input_blocks(WORK, INPUTS)`` and ``w[WG * n + i]`` is
-    ``Ĝ_i(q)``. PD with gravity compensation (:mod:`smcarm.laws.pdg`) is written so.
+    ``"q"``, ``"dq"`` (the measured joint state), ``"gravity"`` (the nominal ``Ĝ(q)``) and
+    ``"coriolis"`` (the nominal ``Ĉ(q, q̇)`` as an n × n matrix, the Christoffel form, so that
+    ``Ṁ − 2C`` is skew-symmetric). The engine writes them, before every ``torque`` call, into
+    blocks of ``w`` after the law's own ``work_per_joint``: ``WQ, WG = input_blocks(WORK,
+    INPUTS)`` and ``w[WG * n + i]`` is ``Ĝ_i(q)``. PD with gravity compensation
+    (:mod:`smcarm.laws.pdg`) is written so. ``"coriolis"`` takes ``n`` blocks and must come last
+    in ``inputs`` (so that every block index stays a constant); it is stored by columns:
+    ``Ĉ_ij = w[WC * n + j * n + i]``. The Slotine–Li law (:mod:`smcarm.laws.slotine_li`) reads
+    it.
 
 No robot class, no file, no global: the same law runs in a simulation, a batch and a real loop.
 """
@@ -158,6 +163,9 @@ class ControlLaw:
         if bad or len(set(self.inputs)) != len(self.inputs):
             raise ValueError(f"law {self.key!r}: inputs must be distinct names among {INPUTS}, "
                              f"got {self.inputs}")
+        if "coriolis" in self.inputs[:-1]:
+            raise ValueError(f"law {self.key!r}: 'coriolis' (n blocks) must be the last of its "
+                             f"inputs, got {self.inputs}")
 
     @property
     def states_per_joint(self) -> int:
@@ -175,7 +183,7 @@ class ControlLaw:
 
     def work_size(self, n: int) -> int:
         """Length of the scratch buffer ``w`` for ``n`` joints (its inputs' blocks included)."""
-        return (self.work_per_joint + len(self.inputs)) * n
+        return self.work_per_joint * n + sum(input_size(x, n) for x in self.inputs)
 
     def input_offsets(self, n: int) -> np.ndarray:
         """Where the engine writes each of :data:`INPUTS` in ``w`` (``-1``: not an input)."""
@@ -239,7 +247,13 @@ def gain_rows(params: tuple[Param, ...], derived: tuple[str, ...] = ()) -> tuple
 
 
 #: The extra inputs a law may declare, in the order of :meth:`ControlLaw.input_offsets`.
-INPUTS = ("q", "dq", "gravity")
+INPUTS = ("q", "dq", "gravity", "coriolis")
+
+
+def input_size(name: str, n: int) -> int:
+    """Floats the input ``name`` takes in ``w`` for ``n`` joints (``n × n`` for
+    ``"coriolis"``, ``n`` for the others)."""
+    return n * n if name == "coriolis" else n
 
 
 def input_blocks(work: tuple[str, ...], inputs: tuple[str, ...]) -> tuple[int, ...]:

@@ -98,6 +98,7 @@ def _probe(key: str, sizes: list[int], samples: int, seed: int) -> dict:
     from numba.core.runtime import rtsys
 
     from smcarm.laws import get_law
+    from smcarm.laws.base import INPUTS, input_size
 
     njit(lambda: 0)()  # the runtime (and its counters) starts with the first compile
     law = get_law(key)
@@ -140,9 +141,10 @@ def _probe(key: str, sizes: list[int], samples: int, seed: int) -> dict:
             Mh = A @ A.T + n * np.eye(n)
             hh = rng.normal(0, 5.0, n)
             w = np.full(nw, np.nan)
-            for off in inp:
+            for name, off in zip(INPUTS, inp, strict=True):
                 if off >= 0:
-                    w[off:off + n] = rng.normal(0, 1.0, n)
+                    size = input_size(name, n)
+                    w[off:off + size] = rng.normal(0, 1.0, size)
             tau = np.full(n, np.nan)
             t = 0.01 * k
             if not run(law.torque, "torque", (t, e, de, ddr, z, Mh, hh, g, w, tau), tau, n,

@@ -23,7 +23,21 @@ from collections.abc import Iterator, Mapping
 from types import ModuleType
 
 from smcarm.errors import ScenarioError
-from smcarm.laws import abiftsmc, asmc, biftsmc, ctc, nftsmc, pdg, pid, smc, stsmc
+from smcarm.laws import (
+    abiftsmc,
+    asmc,
+    biftsmc,
+    blsmc,
+    ctc,
+    itsmc,
+    nftsmc,
+    pdg,
+    pid,
+    slotine_li,
+    smc,
+    stsmc,
+    tdc,
+)
 from smcarm.laws.base import ControlLaw
 from smcarm.laws.observers import OBSERVERS, base_of, compose, observer_key
 
@@ -31,7 +45,7 @@ from smcarm.laws.observers import OBSERVERS, base_of, compose, observer_key
 ENTRY_POINT_GROUP = "smcarm.laws"
 
 _BUILTIN = (ctc.LAW, smc.LAW, nftsmc.LAW, biftsmc.LAW, asmc.LAW, abiftsmc.LAW, pid.LAW,
-            stsmc.LAW, pdg.LAW)
+            stsmc.LAW, pdg.LAW, blsmc.LAW, tdc.LAW, itsmc.LAW, slotine_li.LAW)
 
 
 class _Registry(Mapping):
