@@ -73,7 +73,7 @@ def test_urdf_equals_pinocchio(name, rng):
 def test_mdot_minus_2c_is_skew_symmetric(name, rng):
     """``N = Ṁ − 2C`` with ``Ṁ = (M(q + ε q̇) − M(q − ε q̇)) / 2ε``: ``N + Nᵀ`` vanishes to the
     difference's accuracy, while ``N`` itself does not; another factorisation with the same
-    ``C q̇`` (``C + u vᵀ``, ``v ⊥ q̇``) fails it, so the test tells the Christoffel form apart."""
+    ``C q̇`` (``C + a v vᵀ``, ``v ⊥ q̇``) fails it, so the test tells the Christoffel form apart."""
     model = planar2r() if name == "planar2r" else _urdf(name)
     eps = 1e-6
     for _ in range(5):
@@ -84,9 +84,10 @@ def test_mdot_minus_2c_is_skew_symmetric(name, rng):
         scale = np.abs(Md).max()
         assert np.abs(N).max() > 1e-3 * scale
         np.testing.assert_allclose(N + N.T, 0.0, atol=1e-7 * scale)
-        u, v = rng.normal(size=(2, model.n))
+        v = rng.normal(size=model.n)
         v -= (v @ dq) / (dq @ dq) * dq
-        C2 = C + 0.1 * scale * np.outer(u, v)
+        v /= np.linalg.norm(v)
+        C2 = C + 0.1 * scale * np.outer(v, v)  # N2 + N2ᵀ = −0.4 scale v vᵀ
         np.testing.assert_allclose(C2 @ dq, C @ dq, atol=1e-12 * scale)
         N2 = Md - 2.0 * C2
         assert np.abs(N2 + N2.T).max() > 1e-2 * scale
