@@ -264,7 +264,7 @@ def test_itsmc_reaches_zero_in_finite_time():
     """On the surface (``s(0) = 0``), ``ë = −k1 e^[α1] − k2 ė^[α2]`` with ``k1 = k2 = 4`` and
     ``e(0) = 1``: with ``α = 0.6`` the error is at the rounding floor (below 1e-12) at 3 s; the
     linear surface (``α → 1``, the double pole at −2) is still at ``(1 + 2t) e^(−2t) ≈ 1.7e-2``
-    there. Measured: 9e-15 (α = 0.6), 1.7e-2 (α = 0.999)."""
+    there. Measured: 2e-13 (α = 0.6), 1.7e-2 (α = 0.999), steps of 0.5 ms."""
     t, e = _double_integrator_itsmc(0.6)
     assert abs(e[-1]) < 1e-12 and np.abs(e[t <= 1.0]).max() > 0.4
     _, e1 = _double_integrator_itsmc(0.999)
@@ -322,19 +322,22 @@ def test_slotine_li_closed_loop_is_passive():
 
 def test_slotine_li_closed_loop_on_a_urdf_arm():
     """The same identity on the 2R arm loaded from URDF (the compiled RNEA's ``Ĉ`` in the
-    loop), with ``C`` from ``pin.computeCoriolisMatrix``."""
+    loop), with ``M``, ``C`` and the plant's acceleration from Pinocchio (``crba``,
+    ``computeCoriolisMatrix``, ``nonLinearEffects``)."""
     pytest.importorskip("pinocchio")
+    from smcarm.robots.urdf import pinocchio_dynamics
+
     base = _clean(_file("paper-case1-urdf")["smc"], q0_offset=[0.2, -0.2])
-    sc = rule("slotine_li", {"smc": base}).with_sim(t_end=0.3)
-    gi = sc.gains_input
-    lam, kd = gi["lam"], np.asarray(gi["kd"])
+    kd = np.array([2.0, 0.5])
+    sc = base.with_law("slotine_li", lam=20.0, kd=list(kd)).with_sim(t_end=0.3)
     res = smcarm.simulate(sc)
-    model = sc.plant.model
-    s = res.de + lam * res.e
+    pm = pinocchio_dynamics(sc.plant.model)
+    s = res.de + 20.0 * res.e
     r = []
     for k in range(len(res.t)):
         q, dq = res.q[k], res.dq[k]
-        sd = sc.plant.acceleration(res.t[k], q, dq, res.tau[k]) - res.ddq_ref[k] + lam * res.de[k]
-        r.append(model.mass_matrix(q) @ sd + model.coriolis_matrix(q, dq, model.params) @ s[k]
-                 + kd * s[k])
+        M = pm.mass_matrix(q)
+        sd = np.linalg.solve(M, res.tau[k] - pm.bias(q, dq)) - res.ddq_ref[k] + 20.0 * res.de[k]
+        r.append(M @ sd + pm.coriolis_matrix(q, dq, pm.params) @ s[k] + kd * s[k])
+    assert np.abs(s[0]).max() > 1.0
     np.testing.assert_allclose(np.array(r), 0.0, atol=1e-10 * np.abs(kd * s).max())
