@@ -291,13 +291,13 @@ _NRT_SCRIPT = textwrap.dedent("""
 
 def _nrt_keys(group: int) -> list[str]:
     """Every shipped law, and each observer on a law with and one without states (all laws with
-    ``SMCARM_TEST_ALL_OBSERVED=1``: 27 compiles of the update, minutes from a cold cache), in
+    ``SMCARM_TEST_ALL_OBSERVED=1``: 39 compiles of the update, minutes from a cold cache), in
     three groups that parallel test workers can share."""
     from smcarm.laws import REGISTRY
     from smcarm.laws.observers import OBSERVERS
 
     base = sorted(k for k in REGISTRY if "+" not in k and REGISTRY[k].origin == "smcarm")
-    assert len(base) == 9 and set(OBSERVERS) == {"ndob", "eso"}
+    assert len(base) == 13 and set(OBSERVERS) == {"ndob", "eso"}
     observed = (base if os.environ.get("SMCARM_TEST_ALL_OBSERVED") == "1"
                 else ["ctc", "biftsmc"])
     keys = base + [f"{k}+{o}" for k in observed for o in OBSERVERS]

@@ -15,7 +15,7 @@ import smcarm
 from smcarm.laws import blsmc, get_law, itsmc, slotine_li, tdc
 from smcarm.plant.terms import Disturbance, Friction
 from smcarm.scenario import shipped_path
-from smcarm.studies.compare import realistic_scenario
+from smcarm.studies.compare import REALISTIC_DEPLOYMENT, REALISTIC_SIM, realistic_scenario
 from smcarm.studies.montecarlo import run_campaign
 
 NEW = ("blsmc", "tdc", "itsmc", "slotine_li")
@@ -34,24 +34,34 @@ def _file(name):
 def rule(key: str, scs: dict):
     """A scenario of the file ``scs`` (keyed by law) run by law ``key`` at gains by rule: the
     file's own SMC ``c``, ``Ξ``, ``ν`` for BL-SMC and ITSMC's switching; a closed loop at
-    ``w = 20`` rad/s on the 2R arm, 10 rad/s on the URDF arms; TDC's ``M̄`` by
-    :func:`smcarm.laws.tdc.safe_mbar` along the first second, ``L`` the control period (or
-    the step); Slotine–Li's ``K_D = 2 w M_ii`` (largest ``M_ii`` along the first second)."""
+    ``w = 20`` rad/s on the 2R arm, 10 rad/s on the URDF arms (TDC: 20 rad/s on all); TDC's
+    ``M̄`` by :func:`smcarm.laws.tdc.safe_mbar` along the first second, ``L`` the control period
+    (continuous: half the step); Slotine–Li's ``K_D = 2 w M_ii`` (largest ``M_ii`` along the
+    first second)."""
     base = scs["smc"]
     src = base.gains_input
     q = base.reference.sample(np.linspace(0.0, 1.0, 21))[0]
+    mass = _dynamics(base.plant.model).mass_matrix
     w = 20.0 if base.n == 2 else 10.0
     if key == "blsmc":
         g = {"c": src["c"], "Xi": src["Xi"], "nu": src["nu"], "phi": 0.05}
     elif key == "itsmc":
         g = {"k1": w * w, "k2": 2 * w, "alpha": 0.8, "Xi": src["Xi"], "nu": src["nu"]}
-    elif key == "tdc":
-        g = {"mbar": list(tdc.safe_mbar(base.plant.model.mass_matrix, q)), "kp": w * w,
-             "kd": 2 * w, "L": base.sim.control_period or base.sim.dt}
+    elif key == "tdc":  # continuous: L = h/2 keeps h λ_max(M̄ M⁻¹) / L ≤ 2 (DP5: about 3.3)
+        g = {"mbar": list(tdc.safe_mbar(mass, q)), "kp": 400.0, "kd": 40.0,
+             "L": base.sim.control_period or 0.5 * base.sim.dt}
     else:
-        m = np.max([np.diag(base.plant.model.mass_matrix(qk)) for qk in q], axis=0)
+        m = np.max([np.diag(mass(qk)) for qk in q], axis=0)
         g = {"lam": w, "kd": list(2 * w * m)}
     return base.with_law(key, **g)
+
+
+def _dynamics(model):
+    """``model``, with Pinocchio's kernels for a URDF arm (its compiled ones would compile on
+    first use from Python, seconds per process)."""
+    from smcarm.robots.urdf import info, pinocchio_dynamics
+
+    return pinocchio_dynamics(model) if info(model) is not None else model
 
 
 def _clean(sc, q0_offset=None):
@@ -341,3 +351,81 @@ def test_slotine_li_closed_loop_on_a_urdf_arm():
         r.append(M @ sd + pm.coriolis_matrix(q, dq, pm.params) @ s[k] + kd * s[k])
     assert np.abs(s[0]).max() > 1.0
     np.testing.assert_allclose(np.array(r), 0.0, atol=1e-10 * np.abs(kd * s).max())
+
+
+# ---- every robot, both modes, observers, Python path, Monte Carlo ------------------------------
+
+#: (scenario file, how it is run). Continuous on every shipped robot (the 2R arm in closed form
+#: and from URDF, Panda, UR5, Kinova); sampled at 1 kHz under the realistic deployment (delay,
+#: noise, encoder, Levant's q̈, torque and rate limits, anti-windup) on the 2R arm and UR5; with
+#: an observer; the Python-path loop.
+PATHS = [("paper-case1", "continuous"), ("paper-case1-urdf", "continuous"),
+         ("panda-joint-sine", "continuous"), ("ur5-circle", "continuous"),
+         ("kinova-joint-sine", "continuous"), ("paper-case2", "sampled"),
+         ("ur5-circle", "sampled"), ("paper-case2", "observer"), ("paper-case1", "python")]
+T_SMOKE = 0.2
+
+
+def _observed(sc, i):
+    """``sc``'s law with the NDOB (BL-SMC, ITSMC) or the ESO (TDC, Slotine–Li) fed forward."""
+    kind, gain = (("ndob", {"l": 50.0}), ("eso", {"omega0": 50.0}))[i % 2 == 1]
+    return sc.with_law(f"{sc.law.key}+{kind}", **gain, **sc.gains_input)
+
+
+@pytest.mark.parametrize("name,how", PATHS)
+@pytest.mark.parametrize("key", NEW)
+def test_runs_everywhere(key, name, how):
+    """0.2 s of each new law on each path: finite, status ok, and following the reference
+    (largest error over [0.1, 0.2] s below 0.05 rad; TDC 0.1 rad: on Panda, whose coupled
+    inertia holds the diagonal ``M̄`` to 1/30 of its smallest ``M_ii`` (``safe_mbar``), it
+    measured 0.050, joint 5)."""
+    if name != "paper-case1" and name != "paper-case2":
+        pytest.importorskip("pinocchio")
+    sc = rule(key, _file(name))
+    if how == "sampled":
+        if sc.n == 2:
+            sc = realistic_scenario(sc)
+        else:  # the 2R arm's torque limits: the robot's own instead
+            sc = sc.with_sim(**REALISTIC_SIM).with_deployment(**{
+                **REALISTIC_DEPLOYMENT, "torque_limit": list(sc.plant.model.torque_limit),
+                "torque_rate_limit": 1e4})
+        sc = rule(key, {"smc": sc})  # TDC's L: the control period
+        assert sc.deployment.active and sc.sim.control_period > 0
+    elif how == "observer":
+        sc = _observed(sc, NEW.index(key))
+    elif how == "python":
+        law = dataclasses.replace(sc.law, torque=sc.law.torque.py_func,
+                                  zdot=getattr(sc.law.zdot, "py_func", sc.law.zdot))
+        sc = dataclasses.replace(sc, law=law)
+    res = smcarm.simulate(sc.with_sim(t_end=T_SMOKE))
+    assert res.status == "ok", res.status_detail
+    assert np.all(np.isfinite(res.tau)) and np.all(np.isfinite(res.z))
+    late = res.t >= 0.1
+    assert np.abs(res.e[late]).max() < (0.1 if key == "tdc" else 0.05), np.abs(res.e[late]).max()
+
+
+def test_monte_carlo_campaign(tmp_path):
+    """paper-case2-montecarlo with the four new laws in place of the paper's, 0.2 s, two draws:
+    one row per law and draw, every status ok."""
+    scs = _file("paper-case2-montecarlo")
+    text = shipped_path("paper-case2-montecarlo").read_text()
+    head, rest = text.split("[controllers.ctc]")
+    random = rest[rest.index("[random]"):]
+    body = ""
+    for key in NEW:
+        g = rule(key, scs).gains_input
+        body += f"[controllers.{key}]\n" + "".join(
+            f"{k} = {list(map(float, v)) if isinstance(v, list | tuple | np.ndarray) else v}\n"
+            for k, v in g.items()) + "\n"
+    text = (head + body + random).replace("t_end = 15.0", f"t_end = {T_SMOKE}").replace(
+        "window = [1.0, 15.0]", f"window = [0.1, {T_SMOKE}]")
+    f = tmp_path / "mc.toml"
+    f.write_text(text)
+    run_campaign(f, tmp_path / "out", runs=2, seed=1, progress=False, figures=False)
+    with open(tmp_path / "out" / "runs.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert sorted(r["controller"] for r in rows) == sorted(
+        [get_law(k).label for k in NEW] * 2)
+    for r in rows:
+        assert r["status"] == "ok", r
+        assert float(r["e_1"]) < 0.05, r

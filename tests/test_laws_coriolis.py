@@ -75,10 +75,15 @@ def test_mdot_minus_2c_is_skew_symmetric(name, rng):
     difference's accuracy, while ``N`` itself does not; another factorisation with the same
     ``C q̇`` (``C + a v vᵀ``, ``v ⊥ q̇``) fails it, so the test tells the Christoffel form apart."""
     model = planar2r() if name == "planar2r" else _urdf(name)
+    mass = model.mass_matrix
+    if name != "planar2r":  # Pinocchio's CRBA: independent, and no compile from Python
+        from smcarm.robots.urdf import pinocchio_dynamics
+
+        mass = pinocchio_dynamics(model).mass_matrix
     eps = 1e-6
     for _ in range(5):
         q, dq = rng.uniform(-2, 2, model.n), rng.normal(size=model.n) * 2.0
-        Md = (model.mass_matrix(q + eps * dq) - model.mass_matrix(q - eps * dq)) / (2 * eps)
+        Md = (mass(q + eps * dq) - mass(q - eps * dq)) / (2 * eps)
         C = _written_coriolis(model, q, dq)
         N = Md - 2.0 * C
         scale = np.abs(Md).max()
