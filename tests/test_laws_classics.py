@@ -306,6 +306,18 @@ def test_tdc_is_the_previous_sample_law(case2_scenarios):
     assert np.abs(res.e[res.t > 0.25]).max() < 1e-3  # and it tracks, model-free
 
 
+def test_tdc_uses_no_model(case1_scenarios, case2_scenarios):
+    """Case 1 and case 2 differ only in the controller's model (exact, 0.7 ×): TDC, which reads
+    neither ``M̂`` nor ``ĥ``, gives the same run bit for bit, where CTC does not."""
+    runs = [smcarm.simulate(rule("tdc", scs).with_sim(t_end=0.2))
+            for scs in (case1_scenarios, case2_scenarios)]
+    np.testing.assert_array_equal(runs[0].q, runs[1].q)
+    np.testing.assert_array_equal(runs[0].tau, runs[1].tau)
+    ctc = [smcarm.simulate(scs["ctc"].with_sim(t_end=0.2))
+           for scs in (case1_scenarios, case2_scenarios)]
+    assert np.abs(ctc[0].tau - ctc[1].tau).max() > 1.0
+
+
 def test_slotine_li_closed_loop_is_passive():
     """Exact model, no friction or disturbance, started 0.2 rad off: ``M ṡ + C s + K_D s = 0``
     at every sample, with ``M`` and ``C`` from the 2R arm's closed form (``model.
