@@ -138,7 +138,8 @@ def test_tdc_kernels(rng):
 def test_itsmc_kernels_and_exponents(rng):
     """α1 = α/(2−α); τ = M̂ (q̈_ref − k1 e^[α1] − k2 ė^[α2] − (Ξ+ν) sgn(ė + z)) + ĥ;
     ż = k1 e^[α1] + k2 ė^[α2]."""
-    g = itsmc.LAW.pack({"k1": [100.0, 50.0], "k2": 20.0, "alpha": [0.8, 0.6], "Xi": 7.0}, N)
+    g = itsmc.LAW.pack({"k1": [100.0, 50.0], "k2": 20.0, "alpha": [0.8, 0.6], "Xi": 7.0,
+                           "nu": 0.1}, N)
     a2 = np.array([0.8, 0.6])
     a1 = a2 / (2 - a2)
     np.testing.assert_allclose(g[itsmc.ALPHA1], a1)
@@ -162,7 +163,7 @@ def test_itsmc_has_no_singularity():
     """The safeguard: no negative exponent, no division. At ``e = ė = 0`` and at denormal
     errors the torque is finite, and it tends to its value at 0 as the errors shrink (with
     ``s`` held on one side), at the rate ``|e|^α1``; the exponent ``α`` must be in (0, 1)."""
-    g = itsmc.LAW.pack({"k1": 100.0, "k2": 20.0, "alpha": 0.7, "Xi": 7.0}, N)
+    g = itsmc.LAW.pack({"k1": 100.0, "k2": 20.0, "alpha": 0.7, "Xi": 7.0, "nu": 0.1}, N)
     Mh, hh = np.eye(N), np.zeros(N)
     z = np.full(N, 1.0)  # s = ė + 1 > 0 for every error below
 
@@ -180,7 +181,7 @@ def test_itsmc_has_no_singularity():
         assert np.abs(t - t0).max() <= 2 * 120.0 * x ** (0.7 / 1.3)
     for bad in (0.0, 1.0, 1.5):
         with pytest.raises(smcarm.ScenarioError, match="alpha"):
-            itsmc.LAW.pack({"k1": 1.0, "k2": 1.0, "alpha": bad, "Xi": 1.0}, N)
+            itsmc.LAW.pack({"k1": 1.0, "k2": 1.0, "alpha": bad, "Xi": 1.0, "nu": 0.1}, N)
 
 
 def test_slotine_li_torque(rng):

@@ -33,8 +33,7 @@ PARAMS = (
     Param("c", "sliding-surface slope c [1/s]", unit="1/s", tune=(0.1, 1e3)),
     Param("Xi", "bound Ξ on the lumped disturbance, Eq. (4) [rad/s²]",
           unit="rad/s²", tune=(0.01, 1e3)),
-    Param("nu", "small margin ν added to the switching gain [rad/s²]", unit="rad/s²",
-          default=0.1),
+    Param("nu", "small margin ν added to the switching gain [rad/s²]", unit="rad/s²"),
     Param("phi", "boundary-layer thickness φ: sat(s/φ) replaces sgn(s) [rad/s]", unit="rad/s",
           tune=(1e-4, 1.0)),
 )

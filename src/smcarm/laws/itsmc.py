@@ -50,7 +50,7 @@ PARAMS = (
     Param("alpha", "exponent α = α2 in (0, 1); α1 = α/(2 − α)", lo=0.0, hi=1.0, unit="1",
           tune=(0.5, 0.95), log=False),
     Param("Xi", "bound Ξ on the lumped disturbance [rad/s²]", unit="rad/s²", tune=(0.01, 1e3)),
-    Param("nu", "small margin ν on the switching gain [rad/s²]", unit="rad/s²", default=0.1),
+    Param("nu", "small margin ν on the switching gain [rad/s²]", unit="rad/s²"),
 )
 DERIVED = ("alpha1",)
 K1, K2, ALPHA, XI, NU, ALPHA1 = gain_rows(PARAMS, DERIVED)
