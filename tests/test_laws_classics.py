@@ -371,11 +371,12 @@ def test_slotine_li_closed_loop_on_a_urdf_arm():
 #: (scenario file, how it is run). Continuous on every shipped robot (the 2R arm in closed form
 #: and from URDF, Panda, UR5, Kinova); sampled at 1 kHz under the realistic deployment (delay,
 #: noise, encoder, Levant's q̈, torque and rate limits, anti-windup) on the 2R arm and UR5; with
-#: an observer; the Python-path loop.
+#: an observer; the Python-path loop; MuJoCo as the plant with smcarm.Controller in the loop.
 PATHS = [("paper-case1", "continuous"), ("paper-case1-urdf", "continuous"),
          ("panda-joint-sine", "continuous"), ("ur5-circle", "continuous"),
          ("kinova-joint-sine", "continuous"), ("paper-case2", "sampled"),
-         ("ur5-circle", "sampled"), ("paper-case2", "observer"), ("paper-case1", "python")]
+         ("ur5-circle", "sampled"), ("paper-case2", "observer"), ("paper-case1", "python"),
+         ("paper-case1-mujoco", "mujoco")]
 T_SMOKE = 0.2
 
 
@@ -394,6 +395,8 @@ def test_runs_everywhere(key, name, how):
     measured 0.050, joint 5)."""
     if name != "paper-case1" and name != "paper-case2":
         pytest.importorskip("pinocchio")
+    if how == "mujoco":
+        pytest.importorskip("mujoco")
     sc = rule(key, _file(name))
     if how == "sampled":
         if sc.n == 2:
