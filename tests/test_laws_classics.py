@@ -445,3 +445,21 @@ def test_monte_carlo_campaign(tmp_path):
     for r in rows:
         assert r["status"] == "ok", r
         assert float(r["e_1"]) < 0.05, r
+
+
+def test_bench_default_suite_starts_every_new_law():
+    """``smcarm bench`` enters every registered law: on each scenario of its default suite, each
+    new law has a valid start (trial 0: defaults, mid-range values and the suite's
+    ``[start.<law>]`` for the untuned ``nu``)."""
+    pytest.importorskip("pinocchio")
+    from smcarm.scenario import scenarios_from_dict
+    from smcarm.studies.bench.suite import load_suite, track_document
+
+    suite = load_suite()
+    ideal = [t for t in suite.tracks if t.name.endswith("/ideal")]
+    assert len(ideal) == 5
+    for key in NEW:
+        law = get_law(key)
+        for track in ideal:
+            (sc,) = scenarios_from_dict(track_document(track, law, suite))
+            assert sc.law.key == key and sc.gains.shape[1] == sc.n
