@@ -115,5 +115,5 @@ def rng():
 
 def same_metrics(a: dict, b: dict) -> bool:
     """Two metrics dicts hold the same keys and bit-identical values, NaN equal to NaN (the
-    limit ratios ``tau_over``, ``dq_over`` are NaN for a model without limits)."""
+    limit ratios ``tau_peak_ratio``, ``dq_peak_ratio`` are NaN for a model without limits)."""
     return a.keys() == b.keys() and all(np.array_equal(a[k], b[k], equal_nan=True) for k in a)

@@ -147,16 +147,16 @@ def test_limit_ratios_and_violations(grid):
     dq[50, 1] = 1.5
     res = _result(t, z, z, tau=tau, dq=dq)
     m = res.metrics()
-    assert np.isnan(m["tau_over"]) and np.isnan(m["dq_over"])  # no limits declared
+    assert np.isnan(m["tau_peak_ratio"]) and np.isnan(m["dq_peak_ratio"])  # no limits declared
     lim = replace(res, torque_limit=np.array([20.0, 10.0]), velocity_limit=np.array([2.0, 1.0]))
     m = lim.metrics()
-    assert m["tau_over"] == 1.5 and m["dq_over"] == 1.5
+    assert m["tau_peak_ratio"] == 1.5 and m["dq_peak_ratio"] == 1.5
     st, det = run_status(lim)
     assert st == "ok"
     assert "torque 1.5x its limit (joint 1, t = 0.3 s)" in det
     assert "velocity 1.5x its limit (joint 2, t = 5 s)" in det
     within = replace(res, torque_limit=np.array([40.0, 10.0]), velocity_limit=np.array([2.0, 2.0]))
-    assert within.metrics()["tau_over"] == 0.75 and run_status(within) == ("ok", "")
+    assert within.metrics()["tau_peak_ratio"] == 0.75 and run_status(within) == ("ok", "")
 
 
 def test_ctc_with_vanishing_gains_is_lost_not_ok():
@@ -178,7 +178,7 @@ def test_module_functions_use_the_runs_window(grid, rng):
     q_ref = rng.normal(size=(len(t), 2))
     res = dataclasses.replace(_result(t, q_ref + rng.normal(size=(len(t), 2)), q_ref),
                               window=(2.0, 18.0))
-    def same(a, b):  # no limits here: tau_over, dq_over are NaN in both
+    def same(a, b):  # no limits here: tau_peak_ratio, dq_peak_ratio are NaN in both
         return a.keys() == b.keys() and all(np.array_equal(a[k], b[k], equal_nan=True)
                                              for k in a)
 

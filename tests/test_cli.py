@@ -16,7 +16,7 @@ from smcarm.cli import EXIT_DIVERGED, EXIT_USAGE, main
 from smcarm.scenario import shipped_path
 
 HEADER = ["controller", "status", "status_detail", "e_x", "e_y", "e_1", "e_2", "ev_1", "ev_2",
-          "tau_max", "tv_tau", "tau_over", "dq_over", "step_err"]
+          "tau_max", "tv_tau", "tau_peak_ratio", "dq_peak_ratio", "step_err"]
 
 
 def _toml_value(v) -> str:

@@ -232,11 +232,11 @@ def test_saturate_clips_the_torque_in_both_loops(case1_scenarios, key, period):
     free = smcarm.simulate(_limited(base, limit, False))
     from smcarm.analysis.metrics import limit_ratios
 
-    assert limit_ratios(free)["tau_over"] > 1 and "torque" in free.status_detail
+    assert limit_ratios(free)["tau_peak_ratio"] > 1 and "torque" in free.status_detail
     sat = smcarm.simulate(_limited(base, limit, True))
     assert np.all(np.abs(sat.tau) <= np.asarray(limit))
     assert np.any(np.abs(sat.tau) == np.asarray(limit))  # the clip was active
-    assert limit_ratios(sat)["tau_over"] <= 1.0 and "torque" not in sat.status_detail
+    assert limit_ratios(sat)["tau_peak_ratio"] <= 1.0 and "torque" not in sat.status_detail
     assert not np.allclose(sat.q, free.q)
     # the Python-path loop clips the same way
     sc = _limited(base, limit, True)

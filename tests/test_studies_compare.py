@@ -46,10 +46,10 @@ def test_limit_violation_says_so_in_row_report_and_console(tmp_path, capsys):
     assert len(err) == 1 and "SMC: ok: torque" in err[0] and "x its limit" in err[0]
     rows = list(csv.reader((out / "metrics.csv").open()))
     r = dict(zip(rows[0], rows[1], strict=True))
-    assert float(r["tau_over"]) > 1 and "torque" in r["status_detail"]
+    assert float(r["tau_peak_ratio"]) > 1 and "torque" in r["status_detail"]
     comp = compare(load_scenarios(short_case1(tmp_path, limited)))
     table = markdown_table(comp)
-    assert "| SMC | ok |" in table and "tau_over" in table
+    assert "| SMC | ok |" in table and "tau_peak_ratio" in table
 
 
 def test_compare_keeps_every_controller_in_order_with_its_status(tmp_path):

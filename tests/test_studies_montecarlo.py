@@ -390,3 +390,109 @@ def test_lost_runs_are_rows_with_metrics_and_not_successes(tmp_path):
     s = res["summary"][0]
     assert s["lost"] == "2" and s["ok"] == "0" and s["success_rate"] == "0"
     assert float(s["e_1_median"]) > 1e-12
+
+
+# --- readers that refuse cleanly (issue 15, item 3) ------------------------------------------
+
+def _fifo(p: Path) -> None:
+    p.unlink(missing_ok=True)
+    os.mkfifo(p)
+
+
+def _sparse(p: Path, size: int) -> None:
+    p.unlink(missing_ok=True)
+    with open(p, "wb") as fh:
+        fh.truncate(size)
+
+
+def _dir(p: Path) -> None:
+    p.unlink(missing_ok=True)
+    p.mkdir()
+
+
+def _bytes(data: bytes):
+    return lambda p: p.write_bytes(data)
+
+
+def _runs_row(edit):
+    """runs.csv with its first data row edited by ``edit(row, header) -> row``."""
+    def apply(p: Path):
+        rows = read_rows(p)
+        rows[1] = edit(list(rows[1]), rows[0])
+        with open(p, "w", newline="") as fh:
+            csv.writer(fh, lineterminator="\n").writerows(rows)
+    return apply
+
+
+def _set(col, value):
+    return lambda r, h: r[:h.index(col)] + [value] + r[h.index(col) + 1:]
+
+
+HOSTILE = {
+    "campaign.json": [
+        ("fifo", _fifo, "not a regular file"),
+        ("directory", _dir, "is a directory"),
+        ("huge", lambda p: _sparse(p, 2 << 20), "limited to 1048576 bytes"),
+        ("digest not text", _bytes(b'{"digest": 5, "seed": 0}'), "digest must be text"),
+        ("seed not integer", _bytes(b'{"digest": "x", "seed": "0"}'), "seed an integer"),
+        ("seed a boolean", _bytes(b'{"digest": "x", "seed": true}'), "seed an integer"),
+        ("nested too deep", _bytes(b"[" * 200_000 + b"]" * 200_000),
+         "not a valid campaign file"),
+        ("binary", _bytes(b"\x00\xff\xfe" * 100), "not a valid campaign file"),
+    ],
+    "runs.csv": [
+        ("fifo", _fifo, "not a regular file"),
+        ("directory", _dir, "is a directory"),
+        ("huge", lambda p: _sparse(p, 8 << 20), "a campaign's runs.csv is limited to"),
+        ("missing column", _runs_row(lambda r, h: r[:-1]), "fields, expected"),
+        ("unknown status", _runs_row(_set("status", "great")), "status 'great'"),
+        ("metric not a number", _runs_row(_set("e_1", "abc")), "e_1 'abc' is not a number"),
+        ("t_fail not a number", _runs_row(_set("t_fail", "soon")), "t_fail 'soon'"),
+        ("drawn value not a number", _runs_row(_set("nominal.scale", "[1]")),
+         "nominal.scale '[1]' is not a number"),
+        ("run not a plain number", _runs_row(_set("run", "\u00b2")),
+         "corrupted runs.csv at line 2"),
+        ("header of another campaign", lambda p: p.write_text(
+            p.read_text().replace("e_1", "e_9", 1)), "not a runs.csv of this campaign"),
+    ],
+}
+_CASES = [(name, *c) for name, cases in HOSTILE.items() for c in cases]
+
+
+@pytest.mark.parametrize("name,what,damage,needle", _CASES,
+                         ids=[f"{c[0]}-{c[1]}" for c in _CASES])
+def test_hostile_campaign_files_are_one_line_exit_2(tmp_path, capsys, name, what, damage,
+                                                   needle):
+    """Every damaged or hostile campaign.json / runs.csv: one line naming the file, exit 2,
+    without blocking on a FIFO or reading a huge file, and before any run starts."""
+    from smcarm.cli import EXIT_USAGE, main
+
+    scen, out = short_campaign(tmp_path, 1.0), tmp_path / "c"
+    run_campaign(scen, out, runs=2, seed=0, workers=1, progress=False, figures=False,
+                 controllers=["ctc"])
+    damage(out / name)
+    argv = ["montecarlo", str(scen), "--runs", "3", "--seed", "0", "--workers", "1",
+            "--controllers", "ctc", "--out", str(out), "--resume", "--quiet"]
+    t0 = time.perf_counter()
+    assert main(argv) == EXIT_USAGE
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and err.startswith("smcarm: error: "), err
+    assert name in err and needle in err, err
+    assert time.perf_counter() - t0 < 20  # never waits on a FIFO
+
+
+def test_a_campaign_written_with_the_old_limit_column_names_resumes(tmp_path):
+    """runs.csv of a version that called the limit ratios tau_over / dq_over: --resume reads
+    it under today's names and finishes to the same file as an uninterrupted campaign."""
+    scen = short_campaign(tmp_path, 1.0)
+    ref, out = tmp_path / "ref", tmp_path / "old"
+    kw = dict(seed=0, workers=1, progress=False, figures=False, controllers=["ctc"])
+    run_campaign(scen, ref, runs=3, **kw)
+    run_campaign(scen, out, runs=2, **kw)
+    text = (out / "runs.csv").read_text()
+    assert "tau_peak_ratio,dq_peak_ratio" in text.splitlines()[0]
+    (out / "runs.csv").write_text(text.replace("tau_peak_ratio,dq_peak_ratio",
+                                               "tau_over,dq_over", 1))
+    res = run_campaign(scen, out, runs=3, resume=True, **kw)
+    assert "tau_peak_ratio" in res["columns"] and len(res["rows"]) == 3
+    assert (out / "runs.csv").read_bytes() == (ref / "runs.csv").read_bytes()

@@ -23,7 +23,7 @@ def test_paper_case1_urdf_matches_closed_form(case1_results):
         a, b = case1_results[key].metrics(), smcarm.simulate(sc).metrics()
         assert list(a) == list(b)
         for col, v in a.items():
-            if col in ("tau_over", "dq_over"):
+            if col in ("tau_peak_ratio", "dq_peak_ratio"):
                 continue  # the limits' ratios: a URDF declares limits, the closed form none
             rel = abs(b[col] - v) / abs(v)
             # step_err is a difference of stage values (CTC's: 3e-15 rad near 1 rad), far more
@@ -49,11 +49,11 @@ def test_shipped_robot_scenarios_write_metrics_and_figures(tmp_path, name, n, ta
     rows = list(csv.reader((tmp_path / "metrics.csv").open()))
     expect = (["controller", "status", "status_detail", *task]
               + [f"e_{i}" for i in range(1, n + 1)] + [f"ev_{i}" for i in range(1, n + 1)]
-              + ["tau_max", "tv_tau", "tau_over", "dq_over", "step_err"])
+              + ["tau_max", "tv_tau", "tau_peak_ratio", "dq_peak_ratio", "step_err"])
     assert rows[0] == expect
     assert [r[0] for r in rows[1:]] == ["CTC", "SMC", "NFTSMC", "BIFTSMC"]
     assert all(r[1] == "ok" for r in rows[1:])
-    # tau_over / dq_over are empty until the model carries the URDF's limits
+    # tau_peak_ratio / dq_peak_ratio are empty until the model carries the URDF's limits
     assert all(np.isfinite(float(v)) for r in rows[1:] for v in r[3:-3] + r[-1:])
     assert all(v == "" or float(v) >= 0 for r in rows[1:] for v in r[-3:-1])
     for fig in ("overview.png", "torque.png") + (("path.png",) if task else ()):

@@ -293,8 +293,13 @@ def _interrupted(args) -> str:
         again = shlex.join(argv + ([] if "--resume" in argv else ["--resume"]))
         if args.command == "montecarlo":
             runs = os.path.join(out, "runs.csv")
-            try:
-                with open(runs, "rb") as fh:
+            try:  # a regular file only: a FIFO in its place must not hang the exit
+                import stat
+
+                if not stat.S_ISREG(os.stat(runs).st_mode):
+                    raise OSError(runs)
+                fd = os.open(runs, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+                with os.fdopen(fd, "rb") as fh:
                     kept = max(sum(1 for line in fh if line.endswith(b"\n")) - 1, 0)
                 what = f"{kept} finished runs are kept in {runs}"
             except OSError:

@@ -10,9 +10,11 @@ whole run (it is the actuator requirement, start-up included).
 * ``tv_tau``: chattering measure, the total variation ``Σ_i Σ_k |τ_i(t_{k+1}) − τ_i(t_k)|`` of
   the torque over the window, summed over joints [N·m]. A smooth torque has a total variation of
   the order of its swing; a switching one adds twice its jump at every switch.
-* ``tau_over``, ``dq_over``: ``max_i max_t |τ_i(t)| / τ_max,i`` and the same for ``q̇`` against
-  the model's velocity limits, over the whole run (NaN when the model has no such limits). Above 1
-  the run asked more of the actuators than they can give.
+* ``tau_peak_ratio``, ``dq_peak_ratio``: the peak-to-limit ratios ``max_i max_t |τ_i(t)| /
+  τ_max,i`` and the same for ``q̇`` against the model's velocity limits, over the whole run (NaN
+  when the model has no such limits). Above 1 the run asked more of the actuators than they can
+  give. Earlier versions named them ``tau_over`` and ``dq_over`` (:data:`RENAMED_COLUMNS`); a
+  resumed campaign's ``runs.csv`` with those names is read under the new ones.
 * ``step_err``: the integrator's mean local error estimate of the joint positions over the
   window (``Result.err``, DP5's embedded pair), divided by the largest window RMS joint error
   ``max_i e_i``: how large a step's error is against the error the run measures
@@ -124,7 +126,7 @@ def step_error(result, t0: float | None = None, t1: float | None = None) -> floa
     return local / e
 
 
-def _over(values: np.ndarray, limit) -> tuple[float, int, int]:
+def _peak_ratio(values: np.ndarray, limit) -> tuple[float, int, int]:
     """``max |values| / limit`` with the (time index, joint) where it is reached; NaN without a
     limit."""
     if limit is None:
@@ -138,9 +140,9 @@ def _over(values: np.ndarray, limit) -> tuple[float, int, int]:
 
 
 def limit_ratios(result) -> dict[str, float]:
-    """``tau_over`` and ``dq_over`` (see the module docstring)."""
-    return {"tau_over": _over(result.tau, getattr(result, "torque_limit", None))[0],
-            "dq_over": _over(result.dq, getattr(result, "velocity_limit", None))[0]}
+    """``tau_peak_ratio`` and ``dq_peak_ratio`` (see the module docstring)."""
+    return {"tau_peak_ratio": _peak_ratio(result.tau, getattr(result, "torque_limit", None))[0],
+            "dq_peak_ratio": _peak_ratio(result.dq, getattr(result, "velocity_limit", None))[0]}
 
 
 def limit_violations(result) -> str:
@@ -150,7 +152,7 @@ def limit_violations(result) -> str:
     for what, values, limit in (("torque", result.tau, getattr(result, "torque_limit", None)),
                                 ("velocity", result.dq,
                                  getattr(result, "velocity_limit", None))):
-        r, k, i = _over(values, limit)
+        r, k, i = _peak_ratio(values, limit)
         if r > 1.0:
             parts.append(f"{what} {r:.3g}x its limit (joint {i + 1}, t = {result.t[k]:.4g} s)")
     return "; ".join(parts)
@@ -221,9 +223,12 @@ def metric_columns(n: int, task_labels: tuple[str, ...] | None) -> list[str]:
     ``status_detail``) and ``runs.csv``."""
     cols = [f"e_{lab}" for lab in (task_labels or ())]
     cols += [f"e_{i + 1}" for i in range(n)] + [f"ev_{i + 1}" for i in range(n)]
-    return cols + ["tau_max", "tv_tau", "tau_over", "dq_over", "step_err"]
+    return cols + ["tau_max", "tv_tau", "tau_peak_ratio", "dq_peak_ratio", "step_err"]
 
+
+#: Metric columns that earlier smcarm versions wrote under another name: old name -> new name.
+RENAMED_COLUMNS = {"tau_over": "tau_peak_ratio", "dq_over": "dq_peak_ratio"}
 
 #: Metric columns that can be empty (NaN): when the model declares no limits, when the run has
 #: no local error estimate.
-OPTIONAL_COLUMNS = ("tau_over", "dq_over", "step_err")
+OPTIONAL_COLUMNS = ("tau_peak_ratio", "dq_peak_ratio", "step_err")

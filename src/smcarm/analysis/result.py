@@ -58,7 +58,7 @@ class Result:
     lost : tuple of float
         Thresholds of the ``lost`` status: window RMS joint error [rad] and task error [m].
     torque_limit, velocity_limit : ndarray (n,) or None
-        The model's limits, for the ``tau_over`` / ``dq_over`` metrics.
+        The model's limits, for the ``tau_peak_ratio`` / ``dq_peak_ratio`` metrics.
     err : ndarray (N,) or None
         Local error estimate [rad] of the joint positions over the step that ends at each
         sample, ``max_i |q_i − q̂_i|`` (DP5's embedded pair; NaN at ``t = 0`` and where there

@@ -73,7 +73,8 @@ def ordering_check(comp) -> str:
 def step_table(comp, half) -> str:
     """Every metric of ``half`` (the same runs at dt/2) with its ratio to ``comp``'s in
     brackets, and ``comp``'s ``step_err``: a ratio far from 1 is a number set by the step."""
-    cols = [c for c in comp.columns() if c not in ("tau_over", "dq_over", "step_err")]
+    cols = [c for c in comp.columns()
+            if c not in ("tau_peak_ratio", "dq_peak_ratio", "step_err")]
     lines = ["| controller | step_err at dt | " + " | ".join(f"{c} at dt/2 (ratio)" for c in cols)
              + " |", "|---" * (len(cols) + 2) + "|"]
     full, other = comp.table(), half.table()
@@ -120,8 +121,8 @@ def write_reproduce_report(path: Path, comps: dict, figures: dict, halves: dict 
            "`tau_max` is the peak |torque| over the run, `tv_tau` the total variation of the "
            "torque over the window (chattering). Units: m, rad, rad/s, N m. `status`: ok, "
            "lost (a window RMS error above the scenario's lost_joint / lost_task), diverged or "
-           "error; `tau_over` / `dq_over` are the peaks over the robot's limits ('-': none "
-           "declared).", ""]
+           "error; `tau_peak_ratio` / `dq_peak_ratio` are the peaks over the robot's limits, "
+           "as ratios ('-': none declared).", ""]
     for c, comp in comps.items():
         table = "table3.csv" if c == 1 else "table5.csv"
         out += [f"## Case {c} ({table})", ""]

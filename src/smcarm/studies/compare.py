@@ -158,7 +158,7 @@ def step_ratios(comp: Comparison, half: Comparison) -> list[tuple[str, str, floa
     finished at both steps, in ``comp``'s order (``step_err`` and the limit ratios excluded:
     they are not results of the law)."""
     other = half.table()
-    skip = {"step_err", "tau_over", "dq_over"}
+    skip = {"step_err", "tau_peak_ratio", "dq_peak_ratio"}
     rows = []
     for lab, m in comp.table().items():
         h = other.get(lab)

@@ -27,6 +27,7 @@ import io
 import json
 import math
 import os
+import re
 import sys
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -36,7 +37,12 @@ from pathlib import Path
 
 import numpy as np
 
-from smcarm.analysis.metrics import OPTIONAL_COLUMNS, metric_columns
+from smcarm.analysis.metrics import (
+    OPTIONAL_COLUMNS,
+    RENAMED_COLUMNS,
+    STATUSES,
+    metric_columns,
+)
 from smcarm.engine.prepare import task_labels
 from smcarm.errors import ScenarioError, SimulationDiverged, SmcarmError, WorkerDied
 from smcarm.outputs.folders import (
@@ -214,14 +220,46 @@ def _csv_line(row: Sequence[str]) -> str:
     return buf.getvalue()
 
 
-def _read_existing(path: Path, header: list[str], controllers: Sequence[str] | None = None
-                   ) -> list[list[str]]:
+#: Largest ``campaign.json`` read back (it holds a scenario path, a digest and a seed).
+MAX_META_BYTES = 1 << 20
+#: Bytes of ``runs.csv`` allowed per (run, controller) pair on top of :data:`_RUNS_CSV_BASE`
+#: (a row is a few hundred bytes; its message, a diverged state or an exception text, may be
+#: long), so a file far larger than its campaign can produce is refused before it is read.
+MAX_ROW_BYTES = 64 << 10
+_RUNS_CSV_BASE = 1 << 20
+#: Cap of a ``runs.csv`` read without a campaign size.
+MAX_RUNS_CSV_BYTES = 1 << 30
+_RUN_NUMBER = re.compile(r"[0-9]{1,9}")
+
+
+def _runs_csv_cap(pairs: int) -> int:
+    """Largest ``runs.csv`` a campaign of ``pairs`` (run, controller) pairs reads back."""
+    return _RUNS_CSV_BASE + max(int(pairs), 0) * MAX_ROW_BYTES
+
+
+def _is_number(cell: str) -> bool:
+    try:
+        float(cell)
+    except ValueError:
+        return False
+    return True
+
+
+def _read_existing(path: Path, header: list[str], controllers: Sequence[str] | None = None,
+                   max_bytes: int | None = None) -> list[list[str]]:
     """Complete rows of an interrupted ``runs.csv``; the file is cut back to them.
 
     Only the last line can be torn by a kill (rows are appended whole, then fsync'ed); any other
-    damage is reported in one line naming the file and the line.
+    damage is reported in one line naming the file and the line (a row of the wrong length, an
+    unknown status or controller, a number that is not one). A header of an earlier version,
+    whose limit columns were named ``tau_over`` / ``dq_over``, is read under today's names and
+    the file rewritten with them. The file must be a regular file of at most ``max_bytes``
+    (default :data:`MAX_RUNS_CSV_BYTES`; a campaign passes :func:`_runs_csv_cap` of its size).
     """
-    raw = path.read_bytes()
+    from smcarm._files import read_regular
+
+    raw = read_regular(path, MAX_RUNS_CSV_BYTES if max_bytes is None else max_bytes,
+                       "a campaign's runs.csv", SmcarmError)
     end = raw.rfind(b"\n") + 1           # a torn last line has no newline yet
     if end == 0 and raw and not raw.startswith(_csv_line(header).encode()[:len(raw)]):
         raise SmcarmError(f"{path}: corrupted runs.csv (no complete line)")
@@ -233,32 +271,50 @@ def _read_existing(path: Path, header: list[str], controllers: Sequence[str] | N
     if not rows:  # killed while the header was being written
         write_text_atomic(path, _csv_line(header))
         return []
-    if rows[0] != header:
+    renamed = [RENAMED_COLUMNS.get(c, c) for c in rows[0]]
+    if renamed != header:
         raise SmcarmError(f"{path}: not a runs.csv of this campaign (header differs)")
+    statuses = set(STATUSES)
+    numeric = range(len(BASE_COLUMNS), len(header))
     good = []
     for k, r in enumerate(rows[1:], start=2):
         if len(r) != len(header):
             raise SmcarmError(f"{path}: corrupted runs.csv at line {k} ({len(r)} fields, "
                               f"expected {len(header)}); move it away to start again")
-        if not r[0].isdigit() or (controllers is not None and r[1] not in controllers):
-            raise SmcarmError(f"{path}: corrupted runs.csv at line {k} (run {r[0]!r}, "
-                              f"controller {r[1]!r})")
+        if not _RUN_NUMBER.fullmatch(r[0]) or (controllers is not None
+                                               and r[1] not in controllers):
+            raise SmcarmError(f"{path}: corrupted runs.csv at line {k} (run {r[0][:40]!r}, "
+                              f"controller {r[1][:40]!r})")
+        if r[2] not in statuses:
+            raise SmcarmError(f"{path}: corrupted runs.csv at line {k} (status {r[2][:40]!r}; "
+                              f"expected one of {', '.join(STATUSES)})")
+        bad = next((i for i in (3, *numeric) if r[i] != "" and not _is_number(r[i])), None)
+        if bad is not None:
+            raise SmcarmError(f"{path}: corrupted runs.csv at line {k} ({header[bad]} "
+                              f"{r[bad][:40]!r} is not a number)")
         good.append(r)
-    if end != len(raw) or len(good) != len(rows) - 1:
+    if end != len(raw) or len(good) != len(rows) - 1 or rows[0] != header:
         write_text_atomic(path, "".join(_csv_line(r) for r in [header, *good]))
     return good
 
 
 def _read_meta(path: Path) -> dict:
     """``campaign.json``, or a one-line diagnosis naming it."""
+    from smcarm._files import read_regular
+
+    raw = read_regular(path, MAX_META_BYTES, "a campaign file (campaign.json)", SmcarmError)
     try:
-        meta = json.loads(path.read_text(encoding="utf-8"))
-    except (UnicodeDecodeError, ValueError) as err:
-        what = "empty" if not path.stat().st_size else type(err).__name__
+        meta = json.loads(raw.decode("utf-8"))
+    except (UnicodeDecodeError, ValueError, RecursionError) as err:
+        what = "empty" if not raw else type(err).__name__
         raise SmcarmError(f"{path}: not a valid campaign file ({what}); move the folder away "
                           "to start the campaign again") from None
     if not isinstance(meta, dict) or "digest" not in meta or "seed" not in meta:
         raise SmcarmError(f"{path}: not a valid campaign file (no digest and seed)")
+    if not isinstance(meta["digest"], str) or isinstance(meta["seed"], bool) \
+            or not isinstance(meta["seed"], int):
+        raise SmcarmError(f"{path}: not a valid campaign file (digest must be text, seed an "
+                          "integer)")
     return meta
 
 
@@ -332,6 +388,7 @@ def run_campaign(scenario: str | Path, out_dir: str | Path, runs: int, seed: int
     header = BASE_COLUMNS + camp.draw_columns + cols
     meta = {"scenario": camp.source, "digest": camp.digest(), "seed": int(seed)}
     runs_csv, meta_path = out / "runs.csv", out / "campaign.json"
+    cap = _runs_csv_cap(runs * len(camp.controllers))
     existing: list[list[str]] = []
     if out.is_dir():
         remove_stale_tmp(out)  # a kill during an atomic write leaves only its temporary file
@@ -341,7 +398,7 @@ def run_campaign(scenario: str | Path, out_dir: str | Path, runs: int, seed: int
             raise SmcarmError(f"{out}: --resume with a different scenario or seed than the "
                               f"campaign there (seed {old.get('seed')})")
         if runs_csv.exists():
-            existing = _read_existing(runs_csv, header, camp.controllers)
+            existing = _read_existing(runs_csv, header, camp.controllers, cap)
     else:
         if resume and out.is_dir() and runs_csv.exists():
             raise SmcarmError(f"{meta_path}: missing; {out} is not a campaign folder smcarm "
@@ -361,7 +418,7 @@ def run_campaign(scenario: str | Path, out_dir: str | Path, runs: int, seed: int
         _write_provenance(out, camp, base, seed, runs, command, resumed=bool(existing))
         _execute(out, camp, base, header, existing, runs, seed, workers, scheduler, progress,
                  chunk)
-        return finalize(out, header, camp, cols, figures)
+        return finalize(out, header, camp, cols, figures, max_bytes=cap)
 
 
 def _write_provenance(out: Path, camp: Campaign, base, seed: int, runs: int, command,
@@ -444,9 +501,9 @@ def _execute(out: Path, camp: Campaign, base, header, existing, runs, seed, work
 
 
 def finalize(out: Path, header: list[str], camp: Campaign, cols: list[str],
-             figures: bool = True) -> dict:
+             figures: bool = True, max_bytes: int | None = None) -> dict:
     """Sort ``runs.csv`` by (run, controller) and write ``summary.csv`` and the figures."""
-    rows = _read_existing(out / "runs.csv", header, camp.controllers)
+    rows = _read_existing(out / "runs.csv", header, camp.controllers, max_bytes)
     order = {c: i for i, c in enumerate(camp.controllers)}
     rows = sorted({(r[0], r[1]): r for r in rows}.values(),
                   key=lambda r: (int(r[0]), order.get(r[1], 99)))
