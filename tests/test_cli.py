@@ -851,3 +851,37 @@ def test_tune_and_compare_exit_3_when_no_trial_meets_the_budget(tmp_path, capsys
                      "--out", str(tmp_path / cmd[0]), "--quiet"])
         assert code == EXIT_DIVERGED, cmd
         assert "met the budget" in capsys.readouterr().err
+
+
+# --- a user's file under an output name stops run and reproduce before any run --------------
+
+@pytest.mark.parametrize("command,mine", [
+    (["run", "TINY"], "report.md"),
+    (["run", "TINY"], "timeseries/ctc.npz"),
+    (["run", "TINY", "--format", "png,pdf"], "torque.pdf"),
+    (["reproduce"], "table5_sampled.csv"),
+    (["reproduce"], "timeseries/case2_biftsmc.npz"),
+    (["reproduce", "--format", "svg"], "fig18_case2_torque.svg"),
+    (["reproduce", "--realistic"], "table3_ideal.csv"),
+    (["reproduce", "--realistic"], "scenario_case1_realistic.toml"),
+])
+def test_a_users_file_under_an_output_name_is_refused_before_anything_runs(
+        tmp_path, capsys, monkeypatch, command, mine):
+    """Found when the folder opens, not at the write after every run: exit 2, one line naming
+    the file, the file byte-identical and no simulation started."""
+    import smcarm.studies.compare as cmp
+
+    def no_run(*a, **k):
+        raise AssertionError("a simulation started")
+
+    monkeypatch.setattr(cmp, "compare", no_run)
+    monkeypatch.setattr(cmp, "simulate", no_run)
+    out = tmp_path / "out"
+    (out / mine).parent.mkdir(parents=True, exist_ok=True)
+    (out / mine).write_bytes(b"the user's own \x00 bytes\n")
+    command = [str(_tiny(tmp_path)) if c == "TINY" else c for c in command]
+    before = _snapshot(out)
+    assert main([*command, "--out", str(out), "--force", "--quiet"]) == EXIT_USAGE
+    line = _one_line(capsys.readouterr().err)
+    assert f"{mine}: exists and smcarm did not write it" in line, line
+    assert _snapshot(out) == before  # nothing written there either (no manifest, no lock)

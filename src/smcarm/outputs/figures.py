@@ -379,13 +379,24 @@ def torque_figure(results: Sequence, title: str = "Control torques", path=None):
     return _save(fig, path)
 
 
+#: The eight figures of a paper case, in the paper's order (file ``figNN_case<c>_<name>``).
+PAPER_FIGURES = ("path", "error_x", "error_y", "error_q1", "error_q2", "error_dq1", "error_dq2",
+                 "torque")
+
+
+def paper_figure_stems(case: int) -> list[str]:
+    """File names, without suffix, of :func:`paper_figures` for ``case`` (1: fig03…, 2:
+    fig11…)."""
+    first = 3 if case == 1 else 11
+    return [f"fig{first + k:02d}_case{case}_{name}" for k, name in enumerate(PAPER_FIGURES)]
+
+
 def paper_figures(results: Sequence, case: int, out_dir: Path, tag: str = "") -> list[Path]:
     """The eight figures of one case, numbered as in the paper (3–10 or 11–18).
 
     ``tag`` is appended to the case in every title (e.g. ``" (realistic)"``).
     """
     out_dir = Path(out_dir)
-    first = 3 if case == 1 else 11
     c = f"case {case}{tag}"
     def err(kind, j):
         ref, act = {"x": ("x_ref", "x"), "q": ("q_ref", "q"), "dq": ("dq_ref", "dq")}[kind]
@@ -403,8 +414,8 @@ def paper_figures(results: Sequence, case: int, out_dir: Path, tag: str = "") ->
               for name, sig, title, unit in errors]
     specs.append(("torque", lambda p: torque_figure(results, f"{c}: control inputs", p)))
     paths = []
-    for k, (name, make) in enumerate(specs):
-        p = out_dir / f"fig{first + k:02d}_case{case}_{name}.png"
+    for stem, (_, make) in zip(paper_figure_stems(case), specs, strict=True):
+        p = out_dir / f"{stem}.png"
         make(p)
         paths.append(p)
     return paths

@@ -175,6 +175,17 @@ def figure_options(formats: Sequence[str] | None = None, dpi: int | None = None)
         _FIG_OPTIONS.reset(tok)
 
 
+def figure_formats() -> tuple[str, ...]:
+    """The formats :func:`save_figure` writes by default (those of :func:`figure_options`)."""
+    return _FIG_OPTIONS.get()[0]
+
+
+def figure_files(stems: Iterable[str]) -> list[str]:
+    """Every file :func:`save_figure` writes for each of ``stems`` (names without suffix), in
+    the current formats: what a command claims before it runs."""
+    return [f"{stem}.{fmt}" for stem in stems for fmt in figure_formats()]
+
+
 def figure_suffix() -> str:
     """Suffix of the first format :func:`save_figure` writes by default (for links to it)."""
     return "." + _FIG_OPTIONS.get()[0][0]

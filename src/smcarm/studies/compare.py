@@ -16,6 +16,7 @@ from smcarm.engine.prepare import task_labels
 from smcarm.engine.simulator import simulate
 from smcarm.errors import ScenarioError, SimulationDiverged, SmcarmError
 from smcarm.outputs.folders import (
+    figure_files,
     figure_options,
     figure_suffix,
     output_folder,
@@ -251,6 +252,22 @@ def write_provenance(out: Path, settings: dict[str, Sequence[Scenario]], command
     write_run_json(out, command, {**dep_seeds, **(seeds or {})}, scenarios=files, **extra)
 
 
+def _series(settings: dict[str, Sequence[Scenario]], prefix: str = "{key}_") -> list[str]:
+    """``timeseries/`` names of every run of ``settings`` (as :func:`_save_timeseries`)."""
+    return [f"timeseries/{prefix.format(key=key)}{sc.law.key}.npz"
+            for key, scs in settings.items() for sc in scs]
+
+
+def _paper_claims(settings: dict[str, Sequence[Scenario]], tables: Sequence[str],
+                  series: dict[str, Sequence[Scenario]]) -> list[str]:
+    """What ``reproduce`` writes: checked when the folder opens, so that a file of the user's
+    under one of these names stops the command before any run (not at the write, after it)."""
+    from smcarm.outputs.figures import paper_figure_stems
+
+    return [*tables, "report.md", "run.json", *(f"scenario_{k}.toml" for k in settings),
+            *_series(series), *figure_files(s for c in (1, 2) for s in paper_figure_stems(c))]
+
+
 def reproduce(out_dir: str | Path, force: bool = False, progress: bool = True,
               formats: Sequence[str] | None = None, dpi: int | None = None,
               command: Sequence[str] | None = None) -> dict:
@@ -274,8 +291,11 @@ def reproduce(out_dir: str | Path, force: bool = False, progress: bool = True,
     cases = {c: paper_scenarios(c) for c in (1, 2)}
     n_runs = 3 * sum(len(v) for v in cases.values())
     comps, halves, samples = {}, {}, {}
-    with output_folder(out_dir, force) as out, figure_options(formats, dpi):
-        write_provenance(out, {f"case{c}": scs for c, scs in cases.items()}, command)
+    settings = {f"case{c}": scs for c, scs in cases.items()}
+    tables = [f"table{t}{s}.csv" for t in (3, 5) for s in ("", "_half_dt", "_sampled")]
+    with figure_options(formats, dpi), output_folder(
+            out_dir, force, claims=_paper_claims(settings, tables, settings)) as out:
+        write_provenance(out, settings, command)
         with _progress(n_runs + 2, progress) as bar:
             for c, scs in cases.items():
                 comps[c] = compare(scs, bar)
@@ -396,7 +416,9 @@ def reproduce_realistic(out_dir: str | Path, force: bool = False, progress: bool
     comps: dict = {"ideal": {}, "realistic": {}}
     settings = {**{f"case{c}": scs for c, scs in cases.items()},
                 **{f"case{c}_realistic": scs for c, scs in real.items()}}
-    with output_folder(out_dir, force) as out, figure_options(formats, dpi):
+    tables = [f"table{t}{s}.csv" for t in (3, 5) for s in ("", "_ideal")]
+    with figure_options(formats, dpi), output_folder(
+            out_dir, force, claims=_paper_claims(settings, tables, settings)) as out:
         write_provenance(out, settings, command)
         with _progress(n_runs + 2, progress) as bar:
             for c, scs in cases.items():
@@ -424,7 +446,13 @@ def run_file(scenarios: Sequence[Scenario], out_dir: str | Path, force: bool = F
     from smcarm.outputs.figures import path_figure, plot_comparison, torque_figure
     from smcarm.outputs.report import write_run_report
 
-    with output_folder(out_dir, force) as out, figure_options(formats, dpi):
+    def claims():  # in the formats of figure_options
+        return ["metrics.csv", "report.md", "run.json", "scenario.toml",
+                *(f"timeseries/{sc.law.key}.npz" for sc in scenarios),
+                *figure_files(["overview", "torque"]
+                              + (["path"] if task_labels(scenarios[0]) else []))]
+
+    with figure_options(formats, dpi), output_folder(out_dir, force, claims=claims()) as out:
         write_provenance(out, {"run": scenarios}, command)
         with _progress(len(scenarios), progress) as bar:
             comp = compare(scenarios, bar)
