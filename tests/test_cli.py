@@ -885,3 +885,95 @@ def test_a_users_file_under_an_output_name_is_refused_before_anything_runs(
     line = _one_line(capsys.readouterr().err)
     assert f"{mine}: exists and smcarm did not write it" in line, line
     assert _snapshot(out) == before  # nothing written there either (no manifest, no lock)
+
+
+# --- the shared options, one table across commands (issue 15, item 10) ----------------------
+
+SHARED = ("--force", "--format", "--dpi", "--storage", "--pareto")
+#: Which command takes which shared option: every command that writes a folder takes --force,
+#: every one that writes figures --format and --dpi, every one that runs tuning studies
+#: --storage and --pareto.
+TAKES = {
+    "run": {"--force", "--format", "--dpi"},
+    "reproduce": {"--force", "--format", "--dpi"},
+    "montecarlo": {"--force", "--format", "--dpi"},
+    "tune": set(SHARED),
+    "compare": set(SHARED),
+}
+
+
+def _subparsers() -> dict:
+    import argparse
+
+    from smcarm.cli import _parser
+
+    (sub,) = [a for a in _parser()._actions if isinstance(a, argparse._SubParsersAction)]
+    return sub.choices
+
+
+def test_shared_options_are_on_every_command_where_they_make_sense():
+    subs = _subparsers()
+    helps: dict[str, set] = {}
+    for command, wanted in TAKES.items():
+        actions = {o: a for a in subs[command]._actions for o in a.option_strings}
+        assert {o for o in SHARED if o in actions} == wanted, command
+        for o in wanted:
+            # one helper adds each: the same default and, but for --force's noun, the same help
+            text = actions[o].help if o != "--force" else actions[o].help.split(" in ", 1)[1]
+            helps.setdefault(o, set()).add((text, actions[o].default))
+    assert all(len(v) == 1 for v in helps.values()), helps
+    # the commands that write nothing take none of them
+    for command in set(subs) - set(TAKES):
+        assert not {o for a in subs[command]._actions for o in a.option_strings} & set(SHARED)
+
+
+def test_montecarlo_force_starts_a_new_campaign_and_keeps_the_users_files(tmp_path, capsys):
+    scen, out = _mc_file(tmp_path), tmp_path / "camp"
+    args = ["montecarlo", str(scen), "--runs", "2", "--workers", "1", "--controllers", "ctc",
+            "--out", str(out), "--quiet"]
+    assert main([*args, "--seed", "1"]) == 0
+    first = (out / "runs.csv").read_bytes()
+    (out / "notes.txt").write_text("mine\n")
+    mine = _snapshot(out)["notes.txt"]
+    assert main([*args, "--seed", "2"]) == EXIT_USAGE  # not empty: --resume or --force
+    assert "--force to start a new one" in _one_line(capsys.readouterr().err)
+    assert main([*args, "--seed", "2", "--force", "--resume"]) == EXIT_USAGE
+    _one_line(capsys.readouterr().err)
+    assert main([*args, "--seed", "2", "--force", "--format", "svg"]) == 0
+    capsys.readouterr()
+    assert (out / "runs.csv").read_bytes() != first
+    assert json.loads((out / "campaign.json").read_text())["seed"] == 2
+    assert len((out / "runs.csv").read_text().splitlines()) == 1 + 2
+    assert (out / "mc_errors.svg").is_file() and not (out / "mc_errors.png").exists()
+    assert _snapshot(out)["notes.txt"] == mine
+    # a file of the user's under a name the campaign writes: refused before any run
+    (out / "mc_torque.pdf").write_bytes(b"my own figure")
+    before = _snapshot(out)
+    assert main([*args, "--seed", "3", "--force", "--format", "pdf"]) == EXIT_USAGE
+    assert "mc_torque.pdf: exists and smcarm did not write it" in _one_line(
+        capsys.readouterr().err)
+    assert _snapshot(out) == before
+
+
+def test_tune_and_compare_take_format_dpi_storage_and_pareto(tmp_path, capsys):
+    pytest.importorskip("optuna")
+    scen = _tiny(tmp_path)
+    out = tmp_path / "t"
+    assert main(["tune", str(scen), "--law", "ctc", "--trials", "2", "--out", str(out),
+                 "--format", "svg,pdf", "--dpi", "50", "--quiet"]) == 0
+    assert "convergence.svg, convergence.pdf" in capsys.readouterr().out
+    names = {p.name for p in out.iterdir()}
+    assert {"convergence.svg", "convergence.pdf", "importance.svg", "importance.pdf"} <= names
+    assert not {n for n in names if n.endswith(".png")}
+    listed = json.loads((out / "manifest.json").read_text())["files"]
+    assert "convergence.pdf" in listed
+    assert main(["tune", str(scen), "--law", "ctc", "--trials", "1", "--out",
+                 str(tmp_path / "bad"), "--dpi", "0", "--quiet"]) == EXIT_USAGE
+    assert "--dpi" in _one_line(capsys.readouterr().err)
+    cmp_out, journal = tmp_path / "c", tmp_path / "studies.journal"
+    assert main(["compare", str(scen), "--tuned", "--trials", "2", "--out", str(cmp_out),
+                 "--storage", f"journal:{journal}", "--pareto", "--format", "svg",
+                 "--quiet"]) == 0
+    assert journal.stat().st_size > 0 and not (cmp_out / "ctc" / "study.db").exists()
+    assert (cmp_out / "ctc" / "pareto.svg").is_file()
+    assert (cmp_out / "ctc" / "convergence.svg").is_file()

@@ -44,11 +44,30 @@ class _Parser(argparse.ArgumentParser):
                               f"{self.prog} --help)\n")
 
 
+# Options shared by several commands, each added by one helper so that it reads and behaves
+# the same everywhere (tests/test_cli.py holds the table of which command takes which).
+
 def _figure_args(p: argparse.ArgumentParser) -> None:
+    """``--format`` and ``--dpi``: every command that writes figures."""
     p.add_argument("--format", default="png", help="figure formats, comma-separated among png, "
                    "pdf, svg (default png)")
     p.add_argument("--dpi", type=int, default=110, help="resolution of raster figures "
                    "(default 110)")
+
+
+def _force_arg(p: argparse.ArgumentParser, what: str = "run") -> None:
+    """``--force``: every command that writes a folder; it replaces only smcarm's own earlier
+    outputs there (docs/outputs.md)."""
+    p.add_argument("--force", action="store_true", help=f"start a new {what} in a folder "
+                   f"holding smcarm's earlier outputs (those are replaced; files smcarm did "
+                   f"not write are kept)")
+
+
+def _study_args(p: argparse.ArgumentParser) -> None:
+    """``--storage`` and ``--pareto``: every command that runs tuning studies."""
+    p.add_argument("--storage", help="SQLAlchemy URL, journal:PATH or memory "
+                   "(default: sqlite in --out)")
+    p.add_argument("--pareto", action="store_true", help="two objectives: error and tv_tau")
 
 
 #: Largest ``--runs`` of one campaign: a million draws already take days on a large cluster,
@@ -74,7 +93,7 @@ def _parser() -> argparse.ArgumentParser:
     r = add("reproduce", "run both cases of the paper; write tables, figures, report",
             "Writes table3.csv (case 1), table5.csv (case 2), figures 3-18 and report.md.")
     r.add_argument("--out", required=True, help="output directory")
-    r.add_argument("--force", action="store_true", help="write into a non-empty directory")
+    _force_arg(r)
     r.add_argument("--quiet", action="store_true", help="no progress display")
     r.add_argument("--realistic", action="store_true", help="also run both cases under the "
                    "documented realistic deployment (1 kHz, delay, noise, encoder, estimated "
@@ -88,7 +107,7 @@ def _parser() -> argparse.ArgumentParser:
             "anything is run or written (format: docs/scenarios.md).")
     s.add_argument("scenario", help="scenario TOML file (or the name of a shipped one)")
     s.add_argument("--out", required=True, help="output directory")
-    s.add_argument("--force", action="store_true", help="write into a non-empty directory")
+    _force_arg(s)
     s.add_argument("--quiet", action="store_true", help="no progress display")
     _figure_args(s)
     s.add_argument("--controllers", help="comma-separated controller keys of the file to run "
@@ -108,6 +127,7 @@ def _parser() -> argparse.ArgumentParser:
                    help=f"local worker processes (default: all cores; at most "
                         f"{MAX_WORKERS_PER_CORE} per core)")
     m.add_argument("--resume", action="store_true", help="finish an interrupted campaign")
+    _force_arg(m, "campaign")
     m.add_argument("--scheduler", help="address of a Dask distributed scheduler, "
                    "[tcp://]host:port")
     m.add_argument("--controllers", help="comma-separated controller keys (default: all)")
@@ -155,13 +175,9 @@ def _tune_parsers(sub) -> None:
         t.add_argument("--out", required=True, help="output directory")
         t.add_argument("--workers", type=int, default=1, help="processes per study")
         t.add_argument("--resume", action="store_true", help="continue the study in --out")
-        t.add_argument("--force", action="store_true", help="start a new study in a folder "
-                       "holding smcarm's earlier tuning outputs (replaced; other files kept)")
-        if name == "tune":
-            t.add_argument("--storage", help="SQLAlchemy URL, journal:PATH or memory "
-                           "(default: sqlite in --out)")
-            t.add_argument("--pareto", action="store_true", help="two objectives: error and "
-                           "tv_tau")
+        _force_arg(t, "study")
+        _study_args(t)
+        _figure_args(t)
         t.add_argument("--objective", default="e_joint", help="e_joint (default) or e_task")
         t.add_argument("--budget", help="tau_max=..,tv_tau=.. [N m]")
         t.add_argument("--robust", type=int, help="score the p95 over RUNS draws of [random]")
@@ -173,13 +189,14 @@ def _tune_command(args) -> int:
     from smcarm.studies.tuning import NoFeasibleTrial, compare_tuned, tune
 
     common = dict(seed=args.seed, out=args.out, workers=args.workers, resume=args.resume,
-                  force=args.force,
+                  force=args.force, storage=args.storage, pareto=args.pareto,
                   objective=args.objective, budget=args.budget, robust=args.robust,
                   space=args.space, progress=not args.quiet)
+    fig = _figures(args)
+    common.update(formats=fig["formats"], dpi=fig["dpi"])
     try:
         if args.command == "tune":
-            res = tune(args.scenario, args.law, args.trials, storage=args.storage,
-                       pareto=args.pareto, **common)
+            res = tune(args.scenario, args.law, args.trials, **common)
             gains = ", ".join(f"{k} = {float(v):.6g}" for k, v in res.best_gains.items())
             unit = "m" if args.objective == "e_task" else "rad"
             print(f"{res.law.label}: best trial {res.best_trial}, {args.objective} = "
@@ -187,7 +204,9 @@ def _tune_command(args) -> int:
             if res.best_trial == 0:
                 print("no later trial beat trial 0, the scenario's own gains (within the "
                       "search ranges)")
-            print(f"wrote {args.out}/trials.csv, best.toml, convergence.png, importance.png")
+            figs = ", ".join(f"{f}.{fmt}" for f in ("convergence", "importance")
+                             for fmt in fig["formats"])
+            print(f"wrote {args.out}/trials.csv, best.toml, {figs}")
             return 0
         if not args.tuned:
             raise ScenarioError("compare needs --tuned (for the scenario's own gains: smcarm "
@@ -290,7 +309,9 @@ def _interrupted(args) -> str:
     argv = list(args.argv)
     out = getattr(args, "out", None)
     if args.command in ("montecarlo", "tune", "compare"):
-        again = shlex.join(argv + ([] if "--resume" in argv else ["--resume"]))
+        # --force started it anew; what goes on from the kept part is --resume alone
+        again = shlex.join([a for a in argv if a != "--force"]
+                           + ([] if "--resume" in argv else ["--resume"]))
         if args.command == "montecarlo":
             runs = os.path.join(out, "runs.csv")
             try:  # a regular file only: a FIFO in its place must not hang the exit
@@ -415,7 +436,8 @@ def _dispatch_command(args) -> int:
 
         ctrl = _keys(args.controllers)
         res = run_campaign(resolve_path(args.scenario), args.out, args.runs, seed=args.seed,
-                           workers=args.workers, resume=args.resume, scheduler=args.scheduler,
+                           workers=args.workers, resume=args.resume, force=args.force,
+                           scheduler=args.scheduler,
                            controllers=ctrl, progress=not args.quiet, chunk=args.chunk,
                            **_figures(args))
         from smcarm.studies.montecarlo import SUCCESS_MEANING

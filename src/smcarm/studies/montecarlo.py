@@ -49,6 +49,7 @@ from smcarm.outputs.folders import (
     LOCK,
     MANIFEST,
     OutputExistsError,
+    figure_files,
     figure_options,
     format_number,
     is_tmp,
@@ -323,6 +324,13 @@ _CAMPAIGN_FILES = ("campaign.json", "runs.csv", "summary.csv", "run.json", "scen
                    "mc_*.png", "mc_*.pdf", "mc_*.svg")
 
 
+def _campaign_claims(figures: bool, formats: Sequence[str] | None) -> list[str]:
+    """The names a campaign writes at the top of its folder."""
+    names = ["campaign.json", "runs.csv", "summary.csv", "run.json", "scenario.toml"]
+    with figure_options(formats):
+        return names + (figure_files(["mc_errors", "mc_torque"]) if figures else [])
+
+
 def _only_leftovers(out: Path) -> bool:
     """Whether ``out`` holds nothing but what a campaign killed at its start leaves."""
     return all(p.is_file() and (is_tmp(p) or p.name in (MANIFEST, LOCK)) for p in out.iterdir())
@@ -339,7 +347,7 @@ def run_campaign(scenario: str | Path, out_dir: str | Path, runs: int, seed: int
                  controllers: Sequence[str] | None = None, progress: bool = True,
                  chunk: int | None = None, figures: bool = True,
                  formats: Sequence[str] | None = None, dpi: int | None = None,
-                 command: Sequence[str] | None = None) -> dict:
+                 command: Sequence[str] | None = None, force: bool = False) -> dict:
     """Run (or finish) a campaign and write ``runs.csv``, ``summary.csv`` and figures.
 
     Parameters
@@ -364,6 +372,10 @@ def run_campaign(scenario: str | Path, out_dir: str | Path, runs: int, seed: int
         Figure formats and resolution (:func:`smcarm.outputs.folders.save_figure`).
     command : sequence of str, optional
         Command line recorded in ``run.json`` (default ``sys.argv``).
+    force : bool
+        Start a new campaign in a folder holding smcarm's earlier outputs: the earlier
+        campaign's files (listed in its ``manifest.json``) are removed first, files smcarm did
+        not write are kept (one of them under a name the campaign writes is refused).
 
     Raises
     ------
@@ -379,6 +391,9 @@ def run_campaign(scenario: str | Path, out_dir: str | Path, runs: int, seed: int
     camp = load_campaign(scenario, controllers)
     if runs < 1:
         raise ScenarioError(f"--runs must be >= 1, got {runs}")
+    if resume and force:
+        raise ScenarioError("--resume finishes the campaign, --force starts a new one: pass "
+                            "one", "--force")
     check_first_draw(camp, seed)
     if scheduler:  # a wrong or dead address is one line before the folder exists
         _connect(scheduler).close()
@@ -392,7 +407,7 @@ def run_campaign(scenario: str | Path, out_dir: str | Path, runs: int, seed: int
     existing: list[list[str]] = []
     if out.is_dir():
         remove_stale_tmp(out)  # a kill during an atomic write leaves only its temporary file
-    if resume and meta_path.exists():
+    if resume and os.path.lexists(meta_path):
         old = _read_meta(meta_path)
         if old.get("digest") != meta["digest"] or old.get("seed") != meta["seed"]:
             raise SmcarmError(f"{out}: --resume with a different scenario or seed than the "
@@ -404,13 +419,19 @@ def run_campaign(scenario: str | Path, out_dir: str | Path, runs: int, seed: int
             raise SmcarmError(f"{meta_path}: missing; {out} is not a campaign folder smcarm "
                               "can resume")
         if out.exists() and (not out.is_dir() or not (_only_leftovers(out) and resume)
-                             and any(out.iterdir())):
+                             and not force and any(out.iterdir())):
             raise OutputExistsError(f"{out}: campaign directory exists and is not empty; pass "
-                                    "--resume to continue it")
+                                    "--resume to continue it, or --force to start a new one")
         out.mkdir(parents=True, exist_ok=True)
     # a matching campaign.json makes the folder this campaign's: its files are ours to continue
     adopt = _CAMPAIGN_FILES if resume and meta_path.exists() else ()
-    with output_folder(out, fresh=False, adopt=adopt), figure_options(formats, dpi):
+    # --force: the earlier campaign's runs.csv and campaign.json go first (runs.csv is appended
+    # to), the rest of its outputs when the new one is written; a user's file is refused first
+    opts: dict = {"fresh": False}
+    if force:
+        opts = {"fresh": True, "force": True, "claims": _campaign_claims(figures, formats),
+                "clear": ("campaign.json", "runs.csv", "summary.csv")}
+    with output_folder(out, adopt=adopt, **opts), figure_options(formats, dpi):
         if not meta_path.exists():
             write_text_atomic(meta_path, json.dumps(meta, indent=1) + "\n")
         if not runs_csv.exists():

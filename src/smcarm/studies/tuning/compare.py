@@ -32,14 +32,17 @@ def compare_tuned(scenario: str | Path, trials: int, seed: int = 0, out: str | P
                   budget: Mapping | str | None = None, objective: str = "e_joint",
                   workers: int = 1, robust: int | None = None, space: str | Path | None = None,
                   progress: bool = False, laws: Sequence[str] | None = None,
-                  resume: bool = False, force: bool = False) -> dict:
+                  resume: bool = False, force: bool = False, storage: str | None = None,
+                  pareto: bool = False, formats: Sequence[str] | None = None,
+                  dpi: int | None = None) -> dict:
     """Tune every law of a scenario file with the same budget and trial count; write a report.
 
     Writes ``out/<law>/`` (one :func:`tune` output each), ``out/compare.csv`` (scenario gains and
     tuned gains of each law: objective, peak torque, tv_tau, status), ``out/report.md`` and
     ``out/best.toml`` (the scenario with every law that met the budget at its tuned gains).
     ``resume`` continues the studies of an earlier ``compare`` in ``out``; ``force`` starts them
-    again there (as :func:`tune`).
+    again there; ``storage``, ``pareto``, ``formats`` and ``dpi`` are passed to each study (as
+    :func:`tune`; one storage holds every law's study, each under its own name).
 
     Returns
     -------
@@ -70,7 +73,8 @@ def compare_tuned(scenario: str | Path, trials: int, seed: int = 0, out: str | P
             try:
                 res = tune(path, key, trials, seed, outp / key, workers=workers,
                            resume=resume, force=force, objective=objective, budget=bud,
-                           robust=robust, space=space, progress=progress)
+                           robust=robust, space=space, progress=progress, storage=storage,
+                           pareto=pareto, formats=formats, dpi=dpi)
             except NoFeasibleTrial as err:
                 res = err.result
                 results[key] = None

@@ -80,8 +80,9 @@ class TuneResult:
 
     # -- figures (Matplotlib's object API: no global state) --
 
-    def plot_convergence(self, path=None):
-        """Objective of every trial and the best feasible value so far."""
+    def plot_convergence(self, path=None, formats=None):
+        """Objective of every trial and the best feasible value so far (written to ``path``,
+        in its suffix's format or in each of ``formats``)."""
         from matplotlib.figure import Figure
 
         fig = Figure(figsize=(7, 4), layout="constrained")
@@ -108,7 +109,7 @@ class TuneResult:
         unit = "m" if self.problem.objective == "e_task" else "rad"
         ax.set_ylabel(f"{self.problem.objective} [{unit}]")
         ax.set_title(f"{self.problem.base.name} / {self.law.label}: convergence")
-        return _save(fig, path)
+        return _save(fig, path, formats)
 
     def importances(self) -> dict[str, float]:
         """Optuna's parameter importances (its default evaluator) on completed trials."""
@@ -126,8 +127,9 @@ class TuneResult:
         """The study has two objectives (error, tv_tau)."""
         return len(self.study.directions) > 1
 
-    def plot_importance(self, path=None):
-        """Bar chart of :meth:`importances`."""
+    def plot_importance(self, path=None, formats=None):
+        """Bar chart of :meth:`importances` (``path``, ``formats`` as
+        :meth:`plot_convergence`)."""
         from matplotlib.figure import Figure
 
         imp = self.importances()
@@ -139,10 +141,11 @@ class TuneResult:
             ax.text(0.5, 0.5, "too few completed trials", ha="center", transform=ax.transAxes)
         ax.set_xlabel("importance (Optuna, normalised)")
         ax.set_title(f"{self.problem.base.name} / {self.law.label}: parameter importance")
-        return _save(fig, path)
+        return _save(fig, path, formats)
 
-    def plot_pareto(self, path=None):
-        """Error against tv_tau of every completed trial, the Pareto front of feasible ones."""
+    def plot_pareto(self, path=None, formats=None):
+        """Error against tv_tau of every completed trial, the Pareto front of feasible ones
+        (``path``, ``formats`` as :meth:`plot_convergence`)."""
         from matplotlib.figure import Figure
 
         fig = Figure(figsize=(6, 4.5), layout="constrained")
@@ -166,7 +169,7 @@ class TuneResult:
         ax.set_xlabel("tv_tau [N·m]")
         ax.set_ylabel(self.problem.objective)
         ax.set_title(f"{self.problem.base.name} / {self.law.label}: error vs chattering")
-        return _save(fig, path)
+        return _save(fig, path, formats)
 
 
 def pareto_front(points: np.ndarray) -> np.ndarray:
@@ -180,13 +183,15 @@ def pareto_front(points: np.ndarray) -> np.ndarray:
     return np.array(keep, dtype=int)
 
 
-def _save(fig, path):
+def _save(fig, path, formats=None):
+    """Write ``fig`` to ``path`` in its suffix's format, or in each of ``formats``; the
+    resolution is that of :func:`~smcarm.outputs.folders.figure_options` (default 110 dpi)."""
     if path is not None:
         from smcarm.outputs.folders import FIGURE_FORMATS, save_figure
 
         fmt = Path(path).suffix.lstrip(".").lower()
-        if fmt in FIGURE_FORMATS:  # atomic, and listed in the output folder's manifest
-            save_figure(fig, path, formats=(fmt,), dpi=110)
+        if formats or fmt in FIGURE_FORMATS:  # atomic, listed in the folder's manifest
+            save_figure(fig, path, formats=tuple(formats or (fmt,)))
         else:
             fig.savefig(path, dpi=110)
     return fig

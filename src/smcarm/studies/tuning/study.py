@@ -17,6 +17,9 @@ from smcarm.errors import ScenarioError, SmcarmError
 from smcarm.outputs.folders import (
     LOCK,
     OutputExistsError,
+    figure_files,
+    figure_formats,
+    figure_options,
     folder_kind,
     output_folder,
     record,
@@ -178,7 +181,8 @@ def tune(scenario: str | Path, law: str, trials: int, seed: int = 0, out: str | 
          objective: str = "e_joint", budget: Mapping | str | None = None,
          robust: int | None = None, pareto: bool = False, space: Mapping | str | Path | None = None,
          prune: bool = True, progress: bool = False, study_name: str | None = None,
-         startup_trials: int | None = None, force: bool = False) -> TuneResult:
+         startup_trials: int | None = None, force: bool = False,
+         formats: Sequence[str] | None = None, dpi: int | None = None) -> TuneResult:
     """Tune one law's gains on a scenario file under a budget; write the study's outputs.
 
     Parameters
@@ -193,7 +197,8 @@ def tune(scenario: str | Path, law: str, trials: int, seed: int = 0, out: str | 
         Sampler seed and seed of the robust draws.
     out : path
         Output directory: ``study.db`` (default storage), ``trials.csv``, ``best.toml``,
-        ``convergence.png``, ``importance.png``, ``pareto.png`` (with ``pareto``), ``tune.json``.
+        ``convergence.png``, ``importance.png``, ``pareto.png`` (with ``pareto``; figures in
+        each of ``formats``), ``tune.json``.
     workers : int
         Processes working on the study (this one plus ``workers - 1`` spawned).
     resume : bool
@@ -220,6 +225,9 @@ def tune(scenario: str | Path, law: str, trials: int, seed: int = 0, out: str | 
     force : bool
         Start a new study in a folder that holds smcarm's earlier tuning outputs: those are
         replaced (the earlier ``study.db`` first), files smcarm did not write are kept.
+    formats, dpi : optional
+        Figure formats and resolution (:func:`smcarm.outputs.folders.save_figure`; default png
+        at 110 dpi).
 
     Returns
     -------
@@ -251,8 +259,9 @@ def tune(scenario: str | Path, law: str, trials: int, seed: int = 0, out: str | 
     outp = Path(out)
     _check_study_folder(outp, "tune", resume, force)
     default_storage = storage is None
-    with output_folder(outp, force=force, fresh=not resume, kind="tune", claims=TUNE_FILES,
-                       clear=("study.db",) if force and default_storage else ()):
+    with figure_options(formats, dpi), output_folder(
+            outp, force=force, fresh=not resume, kind="tune", claims=_tune_files(),
+            clear=("study.db",) if force and default_storage else ()):
         if default_storage:
             record(outp / "study.db")  # before Optuna creates it: listed, so --force removes it
         url = storage or f"sqlite:///{(outp / 'study.db').resolve()}"
@@ -296,9 +305,15 @@ def tune(scenario: str | Path, law: str, trials: int, seed: int = 0, out: str | 
         return _finish(study, problem, dims, outp, seconds, obj)
 
 
-#: What :func:`tune` writes into its folder (checked before the study starts).
-TUNE_FILES = ("study.db", "trials.csv", "best.toml", "convergence.png", "importance.png",
-              "pareto.png", "tune.json")
+#: What :func:`tune` writes into its folder (checked before the study starts), figures aside.
+TUNE_FILES = ("study.db", "trials.csv", "best.toml", "tune.json")
+#: The figures of a study (in each format of :func:`~smcarm.outputs.folders.figure_options`).
+TUNE_FIGURES = ("convergence", "importance", "pareto")
+
+
+def _tune_files() -> list[str]:
+    """Every name :func:`tune` may write, its figures in the current formats."""
+    return [*TUNE_FILES, *figure_files(TUNE_FIGURES)]
 
 
 def _check_study_folder(outp: Path, kind: str, resume: bool, force: bool) -> None:
@@ -386,10 +401,11 @@ def _finish(study, problem: Problem, dims, outp: Path, seconds: float, obj) -> T
                           head + replace_controllers(text, {problem.law.key: best_gains}))
     res = TuneResult(problem.law, study, problem, best_gains, best_value, num, best_metrics,
                      rows, seconds)
-    res.plot_convergence(outp / "convergence.png")
-    res.plot_importance(outp / "importance.png")
+    fmts = figure_formats()  # those of tune's --format
+    res.plot_convergence(outp / "convergence.png", formats=fmts)
+    res.plot_importance(outp / "importance.png", formats=fmts)
     if res.problem_is_pareto:
-        res.plot_pareto(outp / "pareto.png")
+        res.plot_pareto(outp / "pareto.png", formats=fmts)
     summary = {"law": problem.law.key, "best_trial": num, "best_value": best_value,
                "best_gains": best_gains, "best_metrics": best_metrics,
                "pruning": res.pruning_summary(), "seconds": seconds}
