@@ -977,3 +977,95 @@ def test_tune_and_compare_take_format_dpi_storage_and_pareto(tmp_path, capsys):
     assert journal.stat().st_size > 0 and not (cmp_out / "ctc" / "study.db").exists()
     assert (cmp_out / "ctc" / "pareto.svg").is_file()
     assert (cmp_out / "ctc" / "convergence.svg").is_file()
+
+
+# --- the exit-status table, per command (docs/status.md; issue 15, item 6) -------------------
+# 2 (bad input) and 130 (interrupted) for every command:
+# test_interrupted_is_130_and_bad_input_is_2_for_every_command. Below: 0, 3 and 4 (0 for
+# reproduce: test_reproduce_writes_both_tables_figures_and_report, its 16 figures cost 30 s).
+# `run` and `reproduce` start no worker process, so 4 does not apply to them.
+
+def _killed_worker(*args):
+    """Stands in for a tuning worker process: it joins the start barrier, then dies as the OOM
+    killer would kill it (SIGKILL)."""
+    import signal
+
+    for a in args:
+        if hasattr(a, "wait"):
+            a.wait(120)
+    os.kill(os.getpid(), signal.SIGKILL)
+
+
+def _diverging(d):
+    d["plant"]["disturbance"]["sine"][0]["amplitude"] = [1e6, 1e6]
+
+
+def _short_paper(tmp_path, edit=None):
+    """``paper_scenarios`` stand-in for reproduce: each case as 0.3 s of CTC alone (``edit``
+    applied to both)."""
+    from smcarm.scenario import load_scenarios
+
+    def cases(c):
+        def short(d):
+            d["simulation"]["t_end"] = 0.3
+            d["metrics"]["window"] = [0.1, 0.3]
+            d["controllers"] = {"ctc": d["controllers"]["ctc"]}
+            if edit:
+                edit(d)
+        return load_scenarios(short_case1(tmp_path, short, f"case{c}.toml"))
+    return cases
+
+
+EXIT_TABLE = [
+    ("run", 0, None), ("run", 3, "diverges"),
+    ("reproduce", 3, "diverges"),
+    ("montecarlo", 0, None), ("montecarlo", 3, "diverges"),
+    ("tune", 0, None), ("tune", 3, "no trial meets the budget"), ("tune", 4, "worker killed"),
+    ("compare", 0, None), ("compare", 3, "no trial meets the budget"),
+    ("compare", 4, "worker killed"),
+]
+
+
+@pytest.mark.parametrize("command,status,trigger", EXIT_TABLE,
+                         ids=[f"{c}-{s}" for c, s, _ in EXIT_TABLE])
+def test_exit_status_table(tmp_path, capsys, monkeypatch, command, status, trigger):
+    from smcarm.cli import EXIT_WORKER
+
+    out = ["--out", str(tmp_path / "o"), "--quiet"]
+    if command == "run":
+        argv = ["run", str(short_case1(tmp_path, lambda d: (
+            d["simulation"].update(t_end=0.3), d["metrics"].update(window=[0.1, 0.3]),
+            d.update(controllers={"ctc": d["controllers"]["ctc"]}),
+            _diverging(d) if status == 3 else None)))]
+    elif command == "reproduce":  # the paper's cases, cut short (one real run of each)
+        import smcarm.studies.compare as cmp
+
+        monkeypatch.setattr(cmp, "paper_scenarios",
+                            _short_paper(tmp_path, _diverging if status == 3 else None))
+        argv = ["reproduce", "--format", "svg"]
+    elif command == "montecarlo":
+        scen = _mc_file(tmp_path, "[random]", '[random]\n"plant.disturbance.offset" = { dist '
+                        '= "uniform", low = 1e6, high = 2e6 }') if status == 3 else \
+            _mc_file(tmp_path)
+        argv = ["montecarlo", str(scen), "--runs", "1", "--workers", "1", "--controllers",
+                "ctc"]
+    else:
+        pytest.importorskip("optuna")
+        argv = [command, str(_tiny(tmp_path)), *(["--law", "ctc"] if command == "tune"
+                                                 else ["--tuned"]), "--trials", "2"]
+        if status == 3:
+            argv += ["--budget", "tau_max=1e-3"]
+        if status == 4:
+            import smcarm.studies.tuning.study as study
+
+            monkeypatch.setattr(study, "_worker_main", _killed_worker)
+            argv += ["--workers", "2"]
+    code = main([*argv, *out])
+    err = capsys.readouterr().err
+    assert code == status, (trigger, err)
+    if status:
+        assert "Traceback" not in err
+        lines = [ln for ln in err.splitlines() if ln.strip()]
+        assert lines and all(ln.startswith("smcarm: ") for ln in lines), err
+    if status == EXIT_WORKER:
+        assert "worker" in err and "--resume" in err, err
