@@ -977,6 +977,10 @@ def test_tune_and_compare_take_format_dpi_storage_and_pareto(tmp_path, capsys):
     assert journal.stat().st_size > 0 and not (cmp_out / "ctc" / "study.db").exists()
     assert (cmp_out / "ctc" / "pareto.svg").is_file()
     assert (cmp_out / "ctc" / "convergence.svg").is_file()
+    # the objective carries its unit on the console and in the report
+    row = next(ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("CTC "))
+    assert " rad  tau_max " in row and " N m  tv_tau " in row, row
+    assert "| e_joint [rad] |" in (cmp_out / "report.md").read_text()
 
 
 # --- the exit-status table, per command (docs/status.md; issue 15, item 6) -------------------
@@ -1019,7 +1023,7 @@ def _short_paper(tmp_path, edit=None):
 EXIT_TABLE = [
     ("run", 0, None), ("run", 3, "diverges"),
     ("reproduce", 3, "diverges"),
-    ("montecarlo", 0, None), ("montecarlo", 3, "diverges"),
+    ("montecarlo", 0, None), ("montecarlo", 3, "diverges"), ("montecarlo", 3, "error rows"),
     ("tune", 0, None), ("tune", 3, "no trial meets the budget"), ("tune", 4, "worker killed"),
     ("compare", 0, None), ("compare", 3, "no trial meets the budget"),
     ("compare", 4, "worker killed"),
@@ -1027,7 +1031,7 @@ EXIT_TABLE = [
 
 
 @pytest.mark.parametrize("command,status,trigger", EXIT_TABLE,
-                         ids=[f"{c}-{s}" for c, s, _ in EXIT_TABLE])
+                         ids=[f"{c}-{s}-{t}" for c, s, t in EXIT_TABLE])
 def test_exit_status_table(tmp_path, capsys, monkeypatch, command, status, trigger):
     from smcarm.cli import EXIT_WORKER
 
@@ -1044,11 +1048,14 @@ def test_exit_status_table(tmp_path, capsys, monkeypatch, command, status, trigg
                             _short_paper(tmp_path, _diverging if status == 3 else None))
         argv = ["reproduce", "--format", "svg"]
     elif command == "montecarlo":
-        scen = _mc_file(tmp_path, "[random]", '[random]\n"plant.disturbance.offset" = { dist '
-                        '= "uniform", low = 1e6, high = 2e6 }') if status == 3 else \
-            _mc_file(tmp_path)
-        argv = ["montecarlo", str(scen), "--runs", "1", "--workers", "1", "--controllers",
-                "ctc"]
+        scen, runs = _mc_file(tmp_path), "1"
+        if trigger == "diverges":
+            scen = _mc_file(tmp_path, "[random]", '[random]\n"plant.disturbance.offset" = { '
+                            'dist = "uniform", low = 1e6, high = 2e6 }')
+        elif trigger == "error rows":  # a model scale <= 0 drawn after run 0 (seed 1)
+            scen, runs = _mc_file(tmp_path, 'low = 0.6, high = 0.8', 'low = -1.0, high = 0.8'), "4"
+        argv = ["montecarlo", str(scen), "--runs", runs, "--seed", "1", "--workers", "1",
+                "--controllers", "ctc"]
     else:
         pytest.importorskip("optuna")
         argv = [command, str(_tiny(tmp_path)), *(["--law", "ctc"] if command == "tune"
@@ -1067,5 +1074,7 @@ def test_exit_status_table(tmp_path, capsys, monkeypatch, command, status, trigg
         assert "Traceback" not in err
         lines = [ln for ln in err.splitlines() if ln.strip()]
         assert lines and all(ln.startswith("smcarm: ") for ln in lines), err
+    if trigger == "error rows":
+        assert "0 run(s) diverged" in err and "failed (error)" in err, err
     if status == EXIT_WORKER:
         assert "worker" in err and "--resume" in err, err

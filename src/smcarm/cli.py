@@ -187,6 +187,7 @@ def _tune_parsers(sub) -> None:
 
 def _tune_command(args) -> int:
     from smcarm.studies.tuning import NoFeasibleTrial, compare_tuned, tune
+    from smcarm.studies.tuning.report import objective_unit
 
     common = dict(seed=args.seed, out=args.out, workers=args.workers, resume=args.resume,
                   force=args.force, storage=args.storage, pareto=args.pareto,
@@ -198,7 +199,7 @@ def _tune_command(args) -> int:
         if args.command == "tune":
             res = tune(args.scenario, args.law, args.trials, **common)
             gains = ", ".join(f"{k} = {float(v):.6g}" for k, v in res.best_gains.items())
-            unit = "m" if args.objective == "e_task" else "rad"
+            unit = objective_unit(args.objective)
             print(f"{res.law.label}: best trial {res.best_trial}, {args.objective} = "
                   f"{res.best_value:.6g} {unit}; {gains}")
             if res.best_trial == 0:
@@ -215,10 +216,11 @@ def _tune_command(args) -> int:
     except NoFeasibleTrial as err:
         print(f"smcarm: {one_line(err)}", file=sys.stderr)
         return EXIT_DIVERGED
+    unit = objective_unit(args.objective)
     for r in out["rows"]:
         v = r[args.objective]
-        print(f"{r['law']:8s} {r['gains']:8s} {args.objective} {v:10.4g}  tau_max "
-              f"{r['tau_max']:8.4g}  tv_tau {r['tv_tau']:10.4g}  {r['status']}")
+        print(f"{r['law']:8s} {r['gains']:8s} {args.objective} {v:10.4g} {unit}  tau_max "
+              f"{r['tau_max']:8.4g} N m  tv_tau {r['tv_tau']:10.4g} N m  {r['status']}")
     print(f"wrote {args.out}/compare.csv, report.md, best.toml")
     return 0
 

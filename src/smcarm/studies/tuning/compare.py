@@ -12,7 +12,7 @@ from smcarm.outputs.folders import (
     write_text_atomic,
 )
 from smcarm.studies.tuning.objective import Evaluation, Problem
-from smcarm.studies.tuning.report import TuneResult, _csv
+from smcarm.studies.tuning.report import TuneResult, _csv, objective_unit
 from smcarm.studies.tuning.space import parse_budget
 from smcarm.studies.tuning.study import NoFeasibleTrial, _check_study_folder, tune
 from smcarm.studies.tuning.tuned_toml import replace_controllers
@@ -122,7 +122,8 @@ def _report(path: Path, name: str, rows: list[dict], budget: dict, trials: int, 
              f"Budget: {bud}. Trials per law: {trials} (Optuna TPE, seed {seed}; trial 0 = the "
              f"scenario's gains). Objective: {objective}"
              + (f", 95th percentile over {robust} draws" if robust else "") + ".", "",
-             f"| law | gains | {objective} | tau_max [N·m] | tv_tau [N·m] | status |",
+             f"| law | gains | {objective} [{objective_unit(objective)}] | tau_max [N·m] | "
+             "tv_tau [N·m] | status |",
              "|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['law']} | {r['gains']} | {_fmt(r[objective])} | "

@@ -106,8 +106,7 @@ class TuneResult:
             ax.set_yscale("log")
             ax.legend(fontsize=8)
         ax.set_xlabel("trial")
-        unit = "m" if self.problem.objective == "e_task" else "rad"
-        ax.set_ylabel(f"{self.problem.objective} [{unit}]")
+        ax.set_ylabel(f"{self.problem.objective} [{objective_unit(self.problem.objective)}]")
         ax.set_title(f"{self.problem.base.name} / {self.law.label}: convergence")
         return _save(fig, path, formats)
 
@@ -170,6 +169,12 @@ class TuneResult:
         ax.set_ylabel(self.problem.objective)
         ax.set_title(f"{self.problem.base.name} / {self.law.label}: error vs chattering")
         return _save(fig, path, formats)
+
+
+def objective_unit(objective: str) -> str:
+    """Unit of a study's objective: ``m`` for ``e_task``, ``rad`` for ``e_joint`` (the RMS
+    joint error; m for a prismatic joint)."""
+    return "m" if objective == "e_task" else "rad"
 
 
 def pareto_front(points: np.ndarray) -> np.ndarray:
