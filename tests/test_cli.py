@@ -1078,3 +1078,28 @@ def test_exit_status_table(tmp_path, capsys, monkeypatch, command, status, trigg
         assert "0 run(s) diverged" in err and "failed (error)" in err, err
     if status == EXIT_WORKER:
         assert "worker" in err and "--resume" in err, err
+
+
+def test_interrupted_study_counts_the_trials_it_keeps(tmp_path, capsys, monkeypatch):
+    """Ctrl-C during tune: the line gives the finished trials kept in the study (read from its
+    file) and the command that resumes them; an in-memory study keeps none and says so."""
+    pytest.importorskip("optuna")
+    import smcarm.cli as cli
+    from smcarm.cli import EXIT_INTERRUPTED
+
+    scen, out = _tiny(tmp_path), tmp_path / "t"
+    argv = ["tune", str(scen), "--law", "ctc", "--trials", "2", "--out", str(out), "--quiet"]
+    assert main(argv) == 0
+    capsys.readouterr()
+
+    def interrupt(args):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cli, "_dispatch_command", interrupt)
+    assert main([*argv, "--trials", "5", "--resume"]) == EXIT_INTERRUPTED
+    line = _one_line(capsys.readouterr().err)
+    assert "; 2 finished trials are kept in the study; resume with: " in line, line
+    assert main([*argv[:-3], "--out", str(tmp_path / "m"), "--storage", "memory"]) \
+        == EXIT_INTERRUPTED
+    line = _one_line(capsys.readouterr().err)
+    assert "keeps no trial; run again with: " in line and "--resume" not in line, line

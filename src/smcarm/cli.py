@@ -304,6 +304,33 @@ def _select(scenarios: list, keys: list[str] | None, source: str) -> list:
     return [sc for sc in scenarios if sc.law.key in keys]
 
 
+def _trials_kept(args) -> int | None:
+    """Finished (complete or pruned) trials in the default study files of a ``tune`` or
+    ``compare`` folder, read without Optuna; None when they cannot be counted (another
+    storage, no file yet, a schema this does not know)."""
+    import sqlite3
+    from pathlib import Path
+
+    if getattr(args, "storage", None) is not None:
+        return None
+    out = Path(args.out)
+    files = [out / "study.db"] if args.command == "tune" else sorted(out.glob("*/study.db"))
+    total = 0
+    for f in files:
+        try:
+            if not f.is_file():
+                continue
+            con = sqlite3.connect(f"{f.resolve().as_uri()}?mode=ro", uri=True, timeout=1)
+            try:
+                total += con.execute("SELECT COUNT(*) FROM trials WHERE state IN "
+                                     "('COMPLETE', 'PRUNED')").fetchone()[0]
+            finally:
+                con.close()
+        except (OSError, sqlite3.Error):
+            return None
+    return total
+
+
 def _interrupted(args) -> str:
     """The line for Ctrl-C: what is kept, and the exact command that goes on from there."""
     import shlex
@@ -327,8 +354,13 @@ def _interrupted(args) -> str:
                 what = f"{kept} finished runs are kept in {runs}"
             except OSError:
                 what = "no run had finished"
+        elif getattr(args, "storage", None) == "memory":
+            return ("smcarm: interrupted; an in-memory study (--storage memory) keeps no "
+                    f"trial; run again with: {shlex.join(argv)}")
         else:
-            what = "the finished trials are kept in the study"
+            kept = _trials_kept(args)
+            what = ("the finished trials are kept in the study" if kept is None else
+                    f"{kept} finished trials are kept in the study")
         return f"smcarm: interrupted; {what}; resume with: {again}"
     if out is not None:
         again = shlex.join(argv + ([] if "--force" in argv else ["--force"]))
