@@ -359,8 +359,9 @@ def _interrupted(args) -> str:
                     f"trial; run again with: {shlex.join(argv)}")
         else:
             kept = _trials_kept(args)
-            what = ("the finished trials are kept in the study" if kept is None else
-                    f"{kept} finished trials are kept in the study")
+            where = "the study" if args.command == "tune" else "the studies of every law"
+            what = (f"the finished trials are kept in {where}" if kept is None else
+                    f"{kept} finished trials are kept in {where}")
         return f"smcarm: interrupted; {what}; resume with: {again}"
     if out is not None:
         again = shlex.join(argv + ([] if "--force" in argv else ["--force"]))
