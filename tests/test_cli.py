@@ -923,7 +923,7 @@ def test_shared_options_are_on_every_command_where_they_make_sense():
             helps.setdefault(o, set()).add((text, actions[o].default))
     assert all(len(v) == 1 for v in helps.values()), helps
     # the commands that write nothing take none of them
-    for command in set(subs) - set(TAKES):
+    for command in ("scenarios", "controllers", "robots", "cache"):
         assert not {o for a in subs[command]._actions for o in a.option_strings} & set(SHARED)
 
 
@@ -967,6 +967,16 @@ def test_tune_and_compare_take_format_dpi_storage_and_pareto(tmp_path, capsys):
     assert not {n for n in names if n.endswith(".png")}
     listed = json.loads((out / "manifest.json").read_text())["files"]
     assert "convergence.pdf" in listed
+    # a figure of the user's in a format the study will write: refused before the study
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "importance.svg").write_bytes(b"<svg>mine</svg>")
+    before = _snapshot(mine)
+    assert main(["tune", str(scen), "--law", "ctc", "--trials", "1", "--out", str(mine),
+                 "--format", "svg", "--force", "--quiet"]) == EXIT_USAGE
+    assert "importance.svg: exists and smcarm did not write it" in _one_line(
+        capsys.readouterr().err)
+    assert _snapshot(mine) == before
     assert main(["tune", str(scen), "--law", "ctc", "--trials", "1", "--out",
                  str(tmp_path / "bad"), "--dpi", "0", "--quiet"]) == EXIT_USAGE
     assert "--dpi" in _one_line(capsys.readouterr().err)

@@ -186,6 +186,7 @@ def _tune_parsers(sub) -> None:
 
 
 def _tune_command(args) -> int:
+    from smcarm.outputs.folders import figure_options
     from smcarm.studies.tuning import NoFeasibleTrial, compare_tuned, tune
     from smcarm.studies.tuning.report import objective_unit
 
@@ -194,10 +195,10 @@ def _tune_command(args) -> int:
                   objective=args.objective, budget=args.budget, robust=args.robust,
                   space=args.space, progress=not args.quiet)
     fig = _figures(args)
-    common.update(formats=fig["formats"], dpi=fig["dpi"])
     try:
         if args.command == "tune":
-            res = tune(args.scenario, args.law, args.trials, **common)
+            with figure_options(fig["formats"], fig["dpi"]):
+                res = tune(args.scenario, args.law, args.trials, **common)
             gains = ", ".join(f"{k} = {float(v):.6g}" for k, v in res.best_gains.items())
             unit = objective_unit(args.objective)
             print(f"{res.law.label}: best trial {res.best_trial}, {args.objective} = "
@@ -212,7 +213,8 @@ def _tune_command(args) -> int:
         if not args.tuned:
             raise ScenarioError("compare needs --tuned (for the scenario's own gains: smcarm "
                                 "run)", "--tuned")
-        out = compare_tuned(args.scenario, args.trials, **common)
+        out = compare_tuned(args.scenario, args.trials, formats=fig["formats"],
+                            dpi=fig["dpi"], **common)
     except NoFeasibleTrial as err:
         print(f"smcarm: {one_line(err)}", file=sys.stderr)
         return EXIT_DIVERGED
@@ -306,41 +308,73 @@ def _select(scenarios: list, keys: list[str] | None, source: str) -> list:
 
 def _trials_kept(args) -> int | None:
     """Finished (complete or pruned) trials in the default study files of a ``tune`` or
-    ``compare`` folder, read without Optuna; None when they cannot be counted (another
-    storage, no file yet, a schema this does not know)."""
-    import sqlite3
+    ``compare`` folder (an Optuna journal ``study.journal`` or SQLite ``study.db``); None when
+    they cannot be counted (another storage, a file this cannot read)."""
     from pathlib import Path
 
     if getattr(args, "storage", None) is not None:
         return None
     out = Path(args.out)
-    files = [out / "study.db"] if args.command == "tune" else sorted(out.glob("*/study.db"))
+    folders = [out] if args.command == "tune" else sorted(p for p in out.glob("*")
+                                                          if p.is_dir())
     total = 0
-    for f in files:
-        try:
-            if not f.is_file():
-                continue
-            con = sqlite3.connect(f"{f.resolve().as_uri()}?mode=ro", uri=True, timeout=1)
-            try:
-                total += con.execute("SELECT COUNT(*) FROM trials WHERE state IN "
-                                     "('COMPLETE', 'PRUNED')").fetchone()[0]
-            finally:
-                con.close()
-        except (OSError, sqlite3.Error):
-            return None
+    try:
+        for d in folders:
+            if (d / "study.journal").is_file():
+                total += _journal_trials(d / "study.journal")
+            elif (d / "study.db").is_file():
+                total += _sqlite_trials(d / "study.db")
+    except Exception:  # noqa: BLE001 - a count is a courtesy: without it the line says less
+        return None
     return total
+
+
+def _sqlite_trials(path) -> int:
+    import sqlite3
+
+    con = sqlite3.connect(f"{path.resolve().as_uri()}?mode=ro", uri=True, timeout=1)
+    try:
+        return con.execute("SELECT COUNT(*) FROM trials WHERE state IN ('COMPLETE', "
+                           "'PRUNED')").fetchone()[0]
+    finally:
+        con.close()
+
+
+def _journal_trials(path) -> int:
+    import optuna
+    from optuna.storages.journal import JournalFileBackend
+
+    st = optuna.storages.JournalStorage(JournalFileBackend(str(path)))
+    done = (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED)
+    return sum(len(st.get_all_trials(s._study_id, deepcopy=False, states=done))
+               for s in st.get_all_studies())
+
+
+def _kept_line(args, what: str, again: str) -> str:
+    """The Ctrl-C line of a command that resumes: ``what`` is kept (for a study, counted when
+    its file can be read), and ``again`` goes on; an in-memory study keeps nothing."""
+    import shlex
+
+    if args.command in ("tune", "compare"):
+        if getattr(args, "storage", None) == "memory":
+            return ("smcarm: interrupted; an in-memory study (--storage memory) keeps no "
+                    f"trial; run again with: {shlex.join(args.argv)}")
+        kept = _trials_kept(args)
+        if kept is not None:
+            where = "the study" if args.command == "tune" else "the studies of every law"
+            what = f"{kept} finished trials are kept in {where}"
+    return f"smcarm: interrupted; {what}; resume with: {again}"
 
 
 def _interrupted(args) -> str:
     """The line for Ctrl-C: what is kept, and the exact command that goes on from there."""
     import shlex
 
-    argv = list(args.argv)
+    # what goes on from a kept campaign or study is --resume alone (--force started it anew)
+    argv = [a for a in args.argv if a != "--force" or args.command in ("run", "reproduce")]
     out = getattr(args, "out", None)
     if args.command in ("montecarlo", "tune", "compare"):
-        # --force started it anew; what goes on from the kept part is --resume alone
-        again = shlex.join([a for a in argv if a != "--force"]
-                           + ([] if "--resume" in argv else ["--resume"]))
+        again = shlex.join(argv + ([] if "--resume" in argv else ["--resume"]))
         if args.command == "montecarlo":
             runs = os.path.join(out, "runs.csv")
             try:  # a regular file only: a FIFO in its place must not hang the exit
@@ -354,15 +388,9 @@ def _interrupted(args) -> str:
                 what = f"{kept} finished runs are kept in {runs}"
             except OSError:
                 what = "no run had finished"
-        elif getattr(args, "storage", None) == "memory":
-            return ("smcarm: interrupted; an in-memory study (--storage memory) keeps no "
-                    f"trial; run again with: {shlex.join(argv)}")
         else:
-            kept = _trials_kept(args)
-            where = "the study" if args.command == "tune" else "the studies of every law"
-            what = (f"the finished trials are kept in {where}" if kept is None else
-                    f"{kept} finished trials are kept in {where}")
-        return f"smcarm: interrupted; {what}; resume with: {again}"
+            what = "the finished trials are kept in the study"
+        return _kept_line(args, what, again)
     if out is not None:
         again = shlex.join(argv + ([] if "--force" in argv else ["--force"]))
         return (f"smcarm: interrupted; files already written in {out} are whole (each is "

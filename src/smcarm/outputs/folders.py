@@ -555,7 +555,9 @@ def output_folder(path: str | Path, force: bool = False, fresh: bool = True, kin
         Files never written or removed (the input being run).
     claims : names
         Files the block will write, checked when the folder opens (not only at the write):
-        one that exists and is not smcarm's is refused before any work.
+        one that exists and is not smcarm's is refused before any work. A figure's name
+        (``convergence.png``) stands for the figure in each format of :func:`figure_options`
+        too (``convergence.pdf``, ...).
     clear : names
         Earlier outputs (listed in the manifest) removed when the folder opens, before the
         block: a ``--force`` that starts a study again removes the earlier study first.
@@ -592,6 +594,10 @@ def output_folder(path: str | Path, force: bool = False, fresh: bool = True, kin
                      data.get("folder_id"), (*protect, *dflt_protect))
         for name in claims:
             m.claim(p / name)
+            stem, dot, ext = name.rpartition(".")
+            if dot and ext in FIGURE_FORMATS:  # the same figure in the formats being written
+                for other in figure_files([stem]):
+                    m.claim(p / other)
         if clear:
             gone = _remove(p, [f for f in clear if f in m.files], m.protect)
             m.files = [f for f in m.files if (m.root / f) not in gone]

@@ -8,6 +8,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 from smcarm.outputs.folders import (
+    figure_options,
     output_folder,
     write_text_atomic,
 )
@@ -41,8 +42,9 @@ def compare_tuned(scenario: str | Path, trials: int, seed: int = 0, out: str | P
     tuned gains of each law: objective, peak torque, tv_tau, status), ``out/report.md`` and
     ``out/best.toml`` (the scenario with every law that met the budget at its tuned gains).
     ``resume`` continues the studies of an earlier ``compare`` in ``out``; ``force`` starts them
-    again there; ``storage``, ``pareto``, ``formats`` and ``dpi`` are passed to each study (as
-    :func:`tune`; one storage holds every law's study, each under its own name).
+    again there; ``storage`` and ``pareto`` are passed to each study (as :func:`tune`; one
+    storage holds every law's study, each under its own name), and every study's figures are
+    written in ``formats`` at ``dpi`` (default png at 110 dpi).
 
     Returns
     -------
@@ -63,8 +65,9 @@ def compare_tuned(scenario: str | Path, trials: int, seed: int = 0, out: str | P
     bud = parse_budget(budget)
     outp = Path(out)
     _check_study_folder(outp, "compare", resume, force)
-    with output_folder(outp, force=force, fresh=not resume, kind="compare",
-                       claims=("compare.csv", "best.toml", "report.md")):
+    with figure_options(formats, dpi), output_folder(
+            outp, force=force, fresh=not resume, kind="compare",
+            claims=("compare.csv", "best.toml", "report.md")):
         results: dict[str, TuneResult | None] = {}
         rows = []
         for key in keys:
@@ -74,7 +77,7 @@ def compare_tuned(scenario: str | Path, trials: int, seed: int = 0, out: str | P
                 res = tune(path, key, trials, seed, outp / key, workers=workers,
                            resume=resume, force=force, objective=objective, budget=bud,
                            robust=robust, space=space, progress=progress, storage=storage,
-                           pareto=pareto, formats=formats, dpi=dpi)
+                           pareto=pareto)
             except NoFeasibleTrial as err:
                 res = err.result
                 results[key] = None

@@ -17,9 +17,7 @@ from smcarm.errors import ScenarioError, SmcarmError
 from smcarm.outputs.folders import (
     LOCK,
     OutputExistsError,
-    figure_files,
     figure_formats,
-    figure_options,
     folder_kind,
     output_folder,
     record,
@@ -181,8 +179,7 @@ def tune(scenario: str | Path, law: str, trials: int, seed: int = 0, out: str | 
          objective: str = "e_joint", budget: Mapping | str | None = None,
          robust: int | None = None, pareto: bool = False, space: Mapping | str | Path | None = None,
          prune: bool = True, progress: bool = False, study_name: str | None = None,
-         startup_trials: int | None = None, force: bool = False,
-         formats: Sequence[str] | None = None, dpi: int | None = None) -> TuneResult:
+         startup_trials: int | None = None, force: bool = False) -> TuneResult:
     """Tune one law's gains on a scenario file under a budget; write the study's outputs.
 
     Parameters
@@ -197,8 +194,7 @@ def tune(scenario: str | Path, law: str, trials: int, seed: int = 0, out: str | 
         Sampler seed and seed of the robust draws.
     out : path
         Output directory: ``study.db`` (default storage), ``trials.csv``, ``best.toml``,
-        ``convergence.png``, ``importance.png``, ``pareto.png`` (with ``pareto``; figures in
-        each of ``formats``), ``tune.json``.
+        ``convergence.png``, ``importance.png``, ``pareto.png`` (with ``pareto``), ``tune.json``.
     workers : int
         Processes working on the study (this one plus ``workers - 1`` spawned).
     resume : bool
@@ -225,9 +221,6 @@ def tune(scenario: str | Path, law: str, trials: int, seed: int = 0, out: str | 
     force : bool
         Start a new study in a folder that holds smcarm's earlier tuning outputs: those are
         replaced (the earlier ``study.db`` first), files smcarm did not write are kept.
-    formats, dpi : optional
-        Figure formats and resolution (:func:`smcarm.outputs.folders.save_figure`; default png
-        at 110 dpi).
 
     Returns
     -------
@@ -240,6 +233,12 @@ def tune(scenario: str | Path, law: str, trials: int, seed: int = 0, out: str | 
         law or seed; ``resume`` in a folder that holds no study of ``smcarm tune``.
     NoFeasibleTrial
         No trial met the budget (the study and outputs are written first).
+
+    Notes
+    -----
+    The figures are written in the formats and at the resolution of the enclosing
+    :func:`smcarm.outputs.folders.figure_options` block (png at 110 dpi without one), as
+    ``smcarm tune --format/--dpi`` sets them.
     """
     optuna = _optuna()
     from smcarm.scenario import resolve_path
@@ -259,9 +258,8 @@ def tune(scenario: str | Path, law: str, trials: int, seed: int = 0, out: str | 
     outp = Path(out)
     _check_study_folder(outp, "tune", resume, force)
     default_storage = storage is None
-    with figure_options(formats, dpi), output_folder(
-            outp, force=force, fresh=not resume, kind="tune", claims=_tune_files(),
-            clear=("study.db",) if force and default_storage else ()):
+    with output_folder(outp, force=force, fresh=not resume, kind="tune", claims=TUNE_FILES,
+                       clear=("study.db",) if force and default_storage else ()):
         if default_storage:
             record(outp / "study.db")  # before Optuna creates it: listed, so --force removes it
         url = storage or f"sqlite:///{(outp / 'study.db').resolve()}"
@@ -305,15 +303,9 @@ def tune(scenario: str | Path, law: str, trials: int, seed: int = 0, out: str | 
         return _finish(study, problem, dims, outp, seconds, obj)
 
 
-#: What :func:`tune` writes into its folder (checked before the study starts), figures aside.
-TUNE_FILES = ("study.db", "trials.csv", "best.toml", "tune.json")
-#: The figures of a study (in each format of :func:`~smcarm.outputs.folders.figure_options`).
-TUNE_FIGURES = ("convergence", "importance", "pareto")
-
-
-def _tune_files() -> list[str]:
-    """Every name :func:`tune` may write, its figures in the current formats."""
-    return [*TUNE_FILES, *figure_files(TUNE_FIGURES)]
+#: What :func:`tune` writes into its folder (checked before the study starts).
+TUNE_FILES = ("study.db", "trials.csv", "best.toml", "convergence.png", "importance.png",
+              "pareto.png", "tune.json")
 
 
 def _check_study_folder(outp: Path, kind: str, resume: bool, force: bool) -> None:
@@ -401,7 +393,7 @@ def _finish(study, problem: Problem, dims, outp: Path, seconds: float, obj) -> T
                           head + replace_controllers(text, {problem.law.key: best_gains}))
     res = TuneResult(problem.law, study, problem, best_gains, best_value, num, best_metrics,
                      rows, seconds)
-    fmts = figure_formats()  # those of tune's --format
+    fmts = figure_formats()  # of figure_options (smcarm tune --format), png by default
     res.plot_convergence(outp / "convergence.png", formats=fmts)
     res.plot_importance(outp / "importance.png", formats=fmts)
     if res.problem_is_pareto:
