@@ -151,6 +151,9 @@ def write_metrics_csv(path: Path, rows: Iterable[Mapping[str, float]], columns: 
 
 _FIG_OPTIONS: contextvars.ContextVar[tuple[tuple[str, ...], int]] = contextvars.ContextVar(
     "smcarm_figure_options", default=(("png",), DEFAULT_DPI))
+#: The formats a :func:`figure_options` block chose (None outside one that names formats).
+_FIG_CHOSEN: contextvars.ContextVar[tuple[str, ...] | None] = contextvars.ContextVar(
+    "smcarm_figure_formats_chosen", default=None)
 
 
 def parse_formats(text: str) -> tuple[str, ...]:
@@ -169,15 +172,18 @@ def figure_options(formats: Sequence[str] | None = None, dpi: int | None = None)
     """Default formats and resolution of every :func:`save_figure` call inside the block."""
     cur_f, cur_d = _FIG_OPTIONS.get()
     tok = _FIG_OPTIONS.set((tuple(formats) if formats else cur_f, int(dpi) if dpi else cur_d))
+    chosen = _FIG_CHOSEN.set(tuple(formats) if formats else _FIG_CHOSEN.get())
     try:
         yield
     finally:
+        _FIG_CHOSEN.reset(chosen)
         _FIG_OPTIONS.reset(tok)
 
 
-def figure_formats() -> tuple[str, ...]:
-    """The formats :func:`save_figure` writes by default (those of :func:`figure_options`)."""
-    return _FIG_OPTIONS.get()[0]
+def figure_formats(chosen: bool = False) -> tuple[str, ...] | None:
+    """The formats :func:`save_figure` writes by default (those of :func:`figure_options`);
+    with ``chosen``, only those an enclosing :func:`figure_options` block named (else None)."""
+    return _FIG_CHOSEN.get() if chosen else _FIG_OPTIONS.get()[0]
 
 
 def figure_files(stems: Iterable[str]) -> list[str]:

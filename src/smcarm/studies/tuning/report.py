@@ -82,7 +82,8 @@ class TuneResult:
 
     def plot_convergence(self, path=None, formats=None):
         """Objective of every trial and the best feasible value so far (written to ``path``,
-        in its suffix's format or in each of ``formats``)."""
+        in each of ``formats``, else those of an enclosing
+        :func:`~smcarm.outputs.folders.figure_options` block, else its suffix's)."""
         from matplotlib.figure import Figure
 
         fig = Figure(figsize=(7, 4), layout="constrained")
@@ -189,14 +190,17 @@ def pareto_front(points: np.ndarray) -> np.ndarray:
 
 
 def _save(fig, path, formats=None):
-    """Write ``fig`` to ``path`` in its suffix's format, or in each of ``formats``; the
-    resolution is that of :func:`~smcarm.outputs.folders.figure_options` (default 110 dpi)."""
+    """Write ``fig`` to ``path``: in each of ``formats``, else in those an enclosing
+    :func:`~smcarm.outputs.folders.figure_options` block chose (``smcarm tune --format``), else
+    in its suffix's format; at that block's resolution (default 110 dpi)."""
     if path is not None:
-        from smcarm.outputs.folders import FIGURE_FORMATS, save_figure
+        from smcarm.outputs.folders import FIGURE_FORMATS, figure_formats, save_figure
 
         fmt = Path(path).suffix.lstrip(".").lower()
-        if formats or fmt in FIGURE_FORMATS:  # atomic, listed in the folder's manifest
-            save_figure(fig, path, formats=tuple(formats or (fmt,)))
+        formats = formats or figure_formats(chosen=True) or (
+            (fmt,) if fmt in FIGURE_FORMATS else None)
+        if formats:  # atomic, and listed in the output folder's manifest
+            save_figure(fig, path, formats=tuple(formats))
         else:
             fig.savefig(path, dpi=110)
     return fig

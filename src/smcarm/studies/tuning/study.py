@@ -17,7 +17,6 @@ from smcarm.errors import ScenarioError, SmcarmError
 from smcarm.outputs.folders import (
     LOCK,
     OutputExistsError,
-    figure_formats,
     folder_kind,
     output_folder,
     record,
@@ -393,11 +392,10 @@ def _finish(study, problem: Problem, dims, outp: Path, seconds: float, obj) -> T
                           head + replace_controllers(text, {problem.law.key: best_gains}))
     res = TuneResult(problem.law, study, problem, best_gains, best_value, num, best_metrics,
                      rows, seconds)
-    fmts = figure_formats()  # of figure_options (smcarm tune --format), png by default
-    res.plot_convergence(outp / "convergence.png", formats=fmts)
-    res.plot_importance(outp / "importance.png", formats=fmts)
+    res.plot_convergence(outp / "convergence.png")
+    res.plot_importance(outp / "importance.png")
     if res.problem_is_pareto:
-        res.plot_pareto(outp / "pareto.png", formats=fmts)
+        res.plot_pareto(outp / "pareto.png")
     summary = {"law": problem.law.key, "best_trial": num, "best_value": best_value,
                "best_gains": best_gains, "best_metrics": best_metrics,
                "pruning": res.pruning_summary(), "seconds": seconds}
