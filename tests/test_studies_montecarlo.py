@@ -496,3 +496,16 @@ def test_a_campaign_written_with_the_old_limit_column_names_resumes(tmp_path):
     res = run_campaign(scen, out, runs=3, resume=True, **kw)
     assert "tau_peak_ratio" in res["columns"] and len(res["rows"]) == 3
     assert (out / "runs.csv").read_bytes() == (ref / "runs.csv").read_bytes()
+
+
+def test_a_cap_far_above_the_file_allocates_nothing(tmp_path):
+    """runs.csv's default cap (what a million-run campaign can fill) is tens of GB: reading a
+    small file under it must read the file, not allocate the cap."""
+    from smcarm._files import read_regular
+    from smcarm.errors import SmcarmError
+
+    p = tmp_path / "small.csv"
+    p.write_bytes(b"run,controller\n" * 1000)
+    assert read_regular(p, 1 << 40, "a file") == p.read_bytes()
+    with pytest.raises(SmcarmError, match="limited to 100 bytes"):
+        read_regular(p, 100, "a file")

@@ -69,7 +69,18 @@ def read_regular(path: Path | str, max_bytes: int, what: str,
         with os.fdopen(fd, "rb") as fh:
             if not stat.S_ISREG(os.fstat(fh.fileno()).st_mode):
                 raise fail(f"not a regular file; expected {what}")
-            data = fh.read(max_bytes + 1)
+            # read what the file holds (a cap far above its size allocates nothing), then on
+            # in steps should it have grown since the stat, until EOF or past the cap
+            parts, n = [], 0
+            step = min(max_bytes, st.st_size) + 1
+            while n <= max_bytes:
+                chunk = fh.read(min(step, max_bytes + 1 - n))
+                if not chunk:
+                    break
+                parts.append(chunk)
+                n += len(chunk)
+                step = 1 << 20
+            data = b"".join(parts)
     except OSError as err:
         raise fail(f"cannot read file ({err.strerror or err})") from None
     if len(data) > max_bytes:

@@ -228,8 +228,9 @@ MAX_META_BYTES = 1 << 20
 #: long), so a file far larger than its campaign can produce is refused before it is read.
 MAX_ROW_BYTES = 64 << 10
 _RUNS_CSV_BASE = 1 << 20
-#: Cap of a ``runs.csv`` read without a campaign size.
-MAX_RUNS_CSV_BYTES = 1 << 30
+#: Most runs of a campaign whose ``runs.csv`` is read back (``smcarm.cli.MAX_RUNS``, the most
+#: ``--runs`` takes).
+MAX_RUNS_READ = 1_000_000
 _RUN_NUMBER = re.compile(r"[0-9]{1,9}")
 
 
@@ -255,12 +256,14 @@ def _read_existing(path: Path, header: list[str], controllers: Sequence[str] | N
     unknown status or controller, a number that is not one). A header of an earlier version,
     whose limit columns were named ``tau_over`` / ``dq_over``, is read under today's names and
     the file rewritten with them. The file must be a regular file of at most ``max_bytes``
-    (default :data:`MAX_RUNS_CSV_BYTES`; a campaign passes :func:`_runs_csv_cap` of its size).
+    (a resume passes :func:`_runs_csv_cap` of its campaign; the default is what the largest
+    campaign of ``controllers``, :data:`MAX_RUNS_READ` runs, can fill).
     """
     from smcarm._files import read_regular
 
-    raw = read_regular(path, MAX_RUNS_CSV_BYTES if max_bytes is None else max_bytes,
-                       "a campaign's runs.csv", SmcarmError)
+    if max_bytes is None:
+        max_bytes = _runs_csv_cap(MAX_RUNS_READ * max(len(controllers or ()), 1))
+    raw = read_regular(path, max_bytes, "a campaign's runs.csv", SmcarmError)
     end = raw.rfind(b"\n") + 1           # a torn last line has no newline yet
     if end == 0 and raw and not raw.startswith(_csv_line(header).encode()[:len(raw)]):
         raise SmcarmError(f"{path}: corrupted runs.csv (no complete line)")
@@ -368,14 +371,14 @@ def run_campaign(scenario: str | Path, out_dir: str | Path, runs: int, seed: int
         Keys of the controllers to run (default: all in the file).
     chunk : int, optional
         Runs per task (default: enough tasks for about 4 per worker, at most 20 runs each).
-    formats, dpi : optional
-        Figure formats and resolution (:func:`smcarm.outputs.folders.save_figure`).
-    command : sequence of str, optional
-        Command line recorded in ``run.json`` (default ``sys.argv``).
     force : bool
         Start a new campaign in a folder holding smcarm's earlier outputs: the earlier
         campaign's files (listed in its ``manifest.json``) are removed first, files smcarm did
         not write are kept (one of them under a name the campaign writes is refused).
+    formats, dpi : optional
+        Figure formats and resolution (:func:`smcarm.outputs.folders.save_figure`).
+    command : sequence of str, optional
+        Command line recorded in ``run.json`` (default ``sys.argv``).
 
     Raises
     ------
@@ -439,7 +442,7 @@ def run_campaign(scenario: str | Path, out_dir: str | Path, runs: int, seed: int
         _write_provenance(out, camp, base, seed, runs, command, resumed=bool(existing))
         _execute(out, camp, base, header, existing, runs, seed, workers, scheduler, progress,
                  chunk)
-        return finalize(out, header, camp, cols, figures, max_bytes=cap)
+        return finalize(out, header, camp, cols, figures)
 
 
 def _write_provenance(out: Path, camp: Campaign, base, seed: int, runs: int, command,
@@ -522,9 +525,9 @@ def _execute(out: Path, camp: Campaign, base, header, existing, runs, seed, work
 
 
 def finalize(out: Path, header: list[str], camp: Campaign, cols: list[str],
-             figures: bool = True, max_bytes: int | None = None) -> dict:
+             figures: bool = True) -> dict:
     """Sort ``runs.csv`` by (run, controller) and write ``summary.csv`` and the figures."""
-    rows = _read_existing(out / "runs.csv", header, camp.controllers, max_bytes)
+    rows = _read_existing(out / "runs.csv", header, camp.controllers)
     order = {c: i for i, c in enumerate(camp.controllers)}
     rows = sorted({(r[0], r[1]): r for r in rows}.values(),
                   key=lambda r: (int(r[0]), order.get(r[1], 99)))
