@@ -151,6 +151,9 @@ def write_metrics_csv(path: Path, rows: Iterable[Mapping[str, float]], columns: 
 
 _FIG_OPTIONS: contextvars.ContextVar[tuple[tuple[str, ...], int]] = contextvars.ContextVar(
     "smcarm_figure_options", default=(("png",), DEFAULT_DPI))
+#: The formats a :func:`figure_options` block chose (None outside one that names formats).
+_FIG_CHOSEN: contextvars.ContextVar[tuple[str, ...] | None] = contextvars.ContextVar(
+    "smcarm_figure_formats_chosen", default=None)
 
 
 def parse_formats(text: str) -> tuple[str, ...]:
@@ -169,10 +172,24 @@ def figure_options(formats: Sequence[str] | None = None, dpi: int | None = None)
     """Default formats and resolution of every :func:`save_figure` call inside the block."""
     cur_f, cur_d = _FIG_OPTIONS.get()
     tok = _FIG_OPTIONS.set((tuple(formats) if formats else cur_f, int(dpi) if dpi else cur_d))
+    chosen = _FIG_CHOSEN.set(tuple(formats) if formats else _FIG_CHOSEN.get())
     try:
         yield
     finally:
+        _FIG_CHOSEN.reset(chosen)
         _FIG_OPTIONS.reset(tok)
+
+
+def figure_formats(chosen: bool = False) -> tuple[str, ...] | None:
+    """The formats :func:`save_figure` writes by default (those of :func:`figure_options`);
+    with ``chosen``, only those an enclosing :func:`figure_options` block named (else None)."""
+    return _FIG_CHOSEN.get() if chosen else _FIG_OPTIONS.get()[0]
+
+
+def figure_files(stems: Iterable[str]) -> list[str]:
+    """Every file :func:`save_figure` writes for each of ``stems`` (names without suffix), in
+    the current formats: what a command claims before it runs."""
+    return [f"{stem}.{fmt}" for stem in stems for fmt in figure_formats()]
 
 
 def figure_suffix() -> str:
@@ -544,7 +561,9 @@ def output_folder(path: str | Path, force: bool = False, fresh: bool = True, kin
         Files never written or removed (the input being run).
     claims : names
         Files the block will write, checked when the folder opens (not only at the write):
-        one that exists and is not smcarm's is refused before any work.
+        one that exists and is not smcarm's is refused before any work. A figure's name
+        (``convergence.png``) stands for the figure in each format of :func:`figure_options`
+        too (``convergence.pdf``, ...).
     clear : names
         Earlier outputs (listed in the manifest) removed when the folder opens, before the
         block: a ``--force`` that starts a study again removes the earlier study first.
@@ -581,6 +600,10 @@ def output_folder(path: str | Path, force: bool = False, fresh: bool = True, kin
                      data.get("folder_id"), (*protect, *dflt_protect))
         for name in claims:
             m.claim(p / name)
+            stem, dot, ext = name.rpartition(".")
+            if dot and ext in FIGURE_FORMATS:  # the same figure in the formats being written
+                for other in figure_files([stem]):
+                    m.claim(p / other)
         if clear:
             gone = _remove(p, [f for f in clear if f in m.files], m.protect)
             m.files = [f for f in m.files if (m.root / f) not in gone]

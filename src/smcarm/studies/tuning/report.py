@@ -87,8 +87,10 @@ class TuneResult:
 
     # -- figures (Matplotlib's object API: no global state) --
 
-    def plot_convergence(self, path=None):
-        """Objective of every trial and the best feasible value so far."""
+    def plot_convergence(self, path=None, formats=None):
+        """Objective of every trial and the best feasible value so far (written to ``path``,
+        in each of ``formats``, else those of an enclosing
+        :func:`~smcarm.outputs.folders.figure_options` block, else its suffix's)."""
         from matplotlib.figure import Figure
 
         fig = Figure(figsize=(7, 4), layout="constrained")
@@ -112,10 +114,9 @@ class TuneResult:
             ax.set_yscale("log")
             ax.legend(fontsize=8)
         ax.set_xlabel("trial")
-        unit = "m" if self.problem.objective == "e_task" else "rad"
-        ax.set_ylabel(f"{self.problem.objective} [{unit}]")
+        ax.set_ylabel(f"{self.problem.objective} [{objective_unit(self.problem.objective)}]")
         ax.set_title(f"{self.problem.base.name} / {self.law.label}: convergence")
-        return _save(fig, path)
+        return _save(fig, path, formats)
 
     def importances(self) -> dict[str, float]:
         """Optuna's parameter importances (its default evaluator) on completed trials."""
@@ -133,8 +134,9 @@ class TuneResult:
         """The study has two objectives (error, tv_tau)."""
         return len(self.study.directions) > 1
 
-    def plot_importance(self, path=None):
-        """Bar chart of :meth:`importances`."""
+    def plot_importance(self, path=None, formats=None):
+        """Bar chart of :meth:`importances` (``path``, ``formats`` as
+        :meth:`plot_convergence`)."""
         from matplotlib.figure import Figure
 
         imp = self.importances()
@@ -146,10 +148,11 @@ class TuneResult:
             ax.text(0.5, 0.5, "too few completed trials", ha="center", transform=ax.transAxes)
         ax.set_xlabel("importance (Optuna, normalised)")
         ax.set_title(f"{self.problem.base.name} / {self.law.label}: parameter importance")
-        return _save(fig, path)
+        return _save(fig, path, formats)
 
-    def plot_pareto(self, path=None):
-        """Error against tv_tau of every completed trial, the Pareto front of feasible ones."""
+    def plot_pareto(self, path=None, formats=None):
+        """Error against tv_tau of every completed trial, the Pareto front of feasible ones
+        (``path``, ``formats`` as :meth:`plot_convergence`)."""
         from matplotlib.figure import Figure
 
         fig = Figure(figsize=(6, 4.5), layout="constrained")
@@ -173,7 +176,13 @@ class TuneResult:
         ax.set_xlabel("tv_tau [N·m]")
         ax.set_ylabel(self.problem.objective)
         ax.set_title(f"{self.problem.base.name} / {self.law.label}: error vs chattering")
-        return _save(fig, path)
+        return _save(fig, path, formats)
+
+
+def objective_unit(objective: str) -> str:
+    """Unit of a study's objective: ``m`` for ``e_task``, ``rad`` for ``e_joint`` (the RMS
+    joint error; m for a prismatic joint)."""
+    return "m" if objective == "e_task" else "rad"
 
 
 def pareto_front(points: np.ndarray) -> np.ndarray:
@@ -187,13 +196,18 @@ def pareto_front(points: np.ndarray) -> np.ndarray:
     return np.array(keep, dtype=int)
 
 
-def _save(fig, path):
+def _save(fig, path, formats=None):
+    """Write ``fig`` to ``path``: in each of ``formats``, else in those an enclosing
+    :func:`~smcarm.outputs.folders.figure_options` block chose (``smcarm tune --format``), else
+    in its suffix's format; at that block's resolution (default 110 dpi)."""
     if path is not None:
-        from smcarm.outputs.folders import FIGURE_FORMATS, save_figure
+        from smcarm.outputs.folders import FIGURE_FORMATS, figure_formats, save_figure
 
         fmt = Path(path).suffix.lstrip(".").lower()
-        if fmt in FIGURE_FORMATS:  # atomic, and listed in the output folder's manifest
-            save_figure(fig, path, formats=(fmt,), dpi=110)
+        formats = formats or figure_formats(chosen=True) or (
+            (fmt,) if fmt in FIGURE_FORMATS else None)
+        if formats:  # atomic, and listed in the output folder's manifest
+            save_figure(fig, path, formats=tuple(formats))
         else:
             fig.savefig(path, dpi=110)
     return fig
