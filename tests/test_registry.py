@@ -38,6 +38,18 @@ def test_gain_rows_rejects_a_mismatched_unpacking():
         a, b = gain_rows((Param("a", "a"),))  # noqa: F841
 
 
+@pytest.fixture(autouse=True)
+def _registry_restored():
+    """Laws a test registers stay in this module: other tests list the registry's laws."""
+    smcarm.laws.registry.REGISTRY._load_plugins()  # plugins in the snapshot, loaded once
+    saved = dict(smcarm.laws.registry.REGISTRY._laws)
+    modules = list(smcarm.laws.registry.REGISTRY.runtime_modules)
+    yield
+    smcarm.laws.registry.REGISTRY._laws.clear()
+    smcarm.laws.registry.REGISTRY._laws.update(saved)
+    smcarm.laws.registry.REGISTRY.runtime_modules[:] = modules
+
+
 def _toy(key="toylaw"):
     params = (Param("k", "gain"),)
     return ControlLaw(key, "TOY", params, (), smcarm.laws.registry.ctc.torque, no_states)
