@@ -25,12 +25,14 @@ import os
 import time
 
 import numpy as np
+from numba import njit
 from scipy.integrate import solve_ivp
 
 import smcarm
 from smcarm.engine.integrators import DP5
 from smcarm.engine.simulator import clear_signal_cache
 from smcarm.engine.simulator import run_records as _run
+from smcarm.linalg import lu_solve
 from smcarm.robots.planar2r import PAPER_2R_PARAMS as P
 
 SC = smcarm.paper_scenario(1, "biftsmc")
@@ -136,8 +138,185 @@ def per_stage(laws=("ctc", "biftsmc"), repeat: int = 7) -> None:
     for key in laws:
         sc = smcarm.paper_scenario(1, key)
         smcarm.simulate(sc)
-        cpu = min(_cpu(lambda sc=sc: smcarm.simulate(sc)) for _ in range(repeat))
-        print(f"  {key:8s} {1e3 * cpu:6.2f} ms  {1e9 * cpu / stages:6.1f} ns/stage", flush=True)
+        cpu = _median([_cpu(lambda sc=sc: smcarm.simulate(sc)) for _ in range(repeat)])
+        loop = loop_only(sc, repeat)
+        print(f"  {key:8s} simulate {1e3 * cpu:6.2f} ms  {1e9 * cpu / stages:6.1f} ns/stage; "
+              f"the loop alone {1e3 * loop:6.2f} ms  {1e9 * loop / stages:6.1f} ns/stage",
+              flush=True)
+
+
+def _median(xs):
+    return float(np.median(xs))
+
+
+def loop_only(sc, repeat: int = 15) -> float:
+    """Median CPU seconds of the compiled loop alone (prepared once, records reused)."""
+    from smcarm.engine.cache import closed_loop
+    from smcarm.engine.prepare import prepare
+
+    p = prepare(sc)
+    rec = p.records()
+    args = p.loop_args(rec)
+    mod = closed_loop(sc.plant.model.mass_matrix_kernel, sc.plant.model.bias_kernel, sc.law)
+    mod.loop(*args)
+    return _median([_cpu(lambda: mod.loop(*args)) for _ in range(repeat)])
+
+
+def _drivers(M_k, bias_k, torque_k, zdot_k):
+    """Compiled loops over recorded samples calling one part of the stage each, the kernels
+    bound as constants (direct calls, as in the engine's loop)."""
+    from smcarm.plant.terms import friction_kernel
+
+    @njit
+    def plant(qs, dqs, taus, dist, p, fr, solve, reps):
+        n = qs.shape[1]
+        M, b, f = np.empty((n, n)), np.empty(n), np.empty(n)
+        rhs, qdd = np.empty(n), np.empty(n)
+        acc = 0.0
+        for _ in range(reps):
+            for k in range(qs.shape[0]):
+                M_k(qs[k], p, M)
+                bias_k(qs[k], dqs[k], p, b)
+                if solve:
+                    friction_kernel(dqs[k], fr, f)
+                    for i in range(n):
+                        rhs[i] = taus[k, i] - b[i] - f[i] - dist[k, i]
+                    lu_solve(M, rhs, qdd)
+                    acc += qdd[0]
+                acc += M[0, 0] + b[0]
+        return acc
+
+    @njit
+    def law(es, des, ddrs, zs, qdds, Ms, hs, g, w, nz, with_zdot, reps):
+        n = es.shape[1]
+        out = np.empty(n)
+        dz = np.empty(max(nz, 1))
+        acc = 0.0
+        for _ in range(reps):
+            for k in range(es.shape[0]):
+                torque_k(0.0, es[k], des[k], ddrs[k], zs[k], Ms[k], hs[k], g, w, out)
+                acc += out[0]
+                if with_zdot:
+                    zdot_k(0.0, es[k], des[k], ddrs[k], qdds[k], zs[k], g, w, dz)
+                    acc += dz[0]
+        return acc
+
+    return plant, law
+
+
+def breakdown(key: str, repeat: int = 9) -> dict[str, float]:
+    """ns per stage of each part of the 2R loop, each part run alone in a compiled loop over
+    the run's own sampled states (so with the same branches and the same libm arguments), and
+    the rest of the loop (stage sums, records, checks) as the difference to the loop alone."""
+
+    sc = smcarm.paper_scenario(1, key)
+    rec, t, ref = _run(sc, False)
+    stages = 15000 * 6 + 1
+    model = sc.plant.model
+    q, dq = np.ascontiguousarray(rec["q"]), np.ascontiguousarray(rec["dq"])
+    tau, dist = np.ascontiguousarray(rec["tau"]), np.ascontiguousarray(rec["dist"])
+    e = np.ascontiguousarray(q - ref[:, 0, 0])
+    de = np.ascontiguousarray(dq - ref[:, 0, 1])
+    ddr = np.ascontiguousarray(ref[:, 0, 2])
+    z = np.ascontiguousarray(rec["z"]) if rec["z"].shape[1] else np.zeros((len(t), 1))
+    qdd = np.ascontiguousarray(rec["qdd"])
+    n = model.n
+    Ms = np.empty((len(t), n, n))
+    hs = np.empty((len(t), n))
+    for k in range(len(t)):
+        Ms[k] = model.mass_matrix(q[k])
+        hs[k] = model.bias(q[k], dq[k])
+    fr = sc.plant.friction.as_array()
+    w = np.full(sc.law.work_size(n), np.nan)
+    nz = rec["z"].shape[1]
+    reps = 6  # 6 calls per sample: one per stage, as the loop makes them
+
+    def timed(fn):
+        fn()
+        return 1e9 * _median([_cpu(fn) for _ in range(repeat)]) / (reps * len(t))
+
+    plant, law = _drivers(model.mass_matrix_kernel, model.bias_kernel, sc.law.torque,
+                          sc.law.zdot)
+    parts = {}
+    args = (q, dq, tau, dist, model.params, fr)
+    parts["plant M, bias"] = timed(lambda: plant(*args, False, reps))
+    parts["friction + LU solve"] = timed(lambda: plant(*args, True, reps)) \
+        - parts["plant M, bias"]
+    # consecutive calls get other samples' errors: the torque's memo misses, as in the loop,
+    # and zdot, called after the torque of its own sample, hits it, as in the loop
+    largs = (e, de, ddr, z, qdd, Ms, hs, sc.gains, w, nz)
+    parts["law torque"] = timed(lambda: law(*largs, False, reps))
+    parts["law zdot"] = timed(lambda: law(*largs, True, reps)) - parts["law torque"] \
+        if nz else 0.0
+    loop = 1e9 * loop_only(sc, repeat) / stages
+    parts["rest (stage sums, records, checks)"] = loop - sum(parts.values())
+    parts["loop"] = loop
+    return parts
+
+
+def c_floor(key: str, repeat: int = 9) -> tuple[float, np.ndarray] | None:
+    """CPU seconds of benchmarks/c_floor.c (cc -O2) on paper case 1's 15-s run of ``key``, and
+    its final ``q, q̇, τ``; None (with a message) where no C compiler is found."""
+    import shutil
+    import subprocess
+    import tempfile
+    from pathlib import Path
+
+    cc = shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
+    if cc is None:
+        print("  (no C compiler found: the C floor is skipped)")
+        return None
+    sc = smcarm.paper_scenario(1, key)
+    from smcarm.engine.prepare import prepare
+
+    p = prepare(sc)
+    fr = p.fric
+    g = np.zeros((16, 2))
+    g[:sc.gains.shape[0]] = sc.gains
+    law = {"ctc": 0, "biftsmc": 1}[key]
+    head = np.array([law, p.nsteps, sc.sim.dt], float)
+    data = np.concatenate([head, p.tableau.A.ravel(), p.tableau.b, sc.plant.model.params,
+                           fr[0], fr[1], fr[2], g.ravel(), p.q0, p.dq0,
+                           p.ref[:, :, :, :].transpose(0, 1, 2, 3).ravel(), p.dist.ravel()])
+    with tempfile.TemporaryDirectory() as d:
+        exe, inp = Path(d) / "c_floor", Path(d) / "input.bin"
+        src = Path(__file__).with_name("c_floor.c")
+        r = subprocess.run([cc, "-O2", "-o", str(exe), str(src), "-lm"], capture_output=True,
+                           text=True)
+        if r.returncode:
+            print(f"  (the C floor did not compile: {r.stderr.strip()[:200]})")
+            return None
+        data.astype("<f8").tofile(inp)
+        out = subprocess.run([str(exe), str(inp), str(repeat)], capture_output=True,
+                             text=True, check=True).stdout.split()
+    return float(out[0]), np.array([float(v) for v in out[1:]])
+
+
+def print_breakdown(laws=("ctc", "biftsmc")) -> None:
+    """The per-stage breakdown of the 2R loop beside the C floor (ns per stage, CPU time)."""
+    stages = 15000 * 6 + 1
+    print(f"load average {os.getloadavg()[0]:.1f}; the 2R loop per stage, paper case 1, 15 s "
+          f"(CPU ns, median), parts timed alone:")
+    for key in laws:
+        parts = breakdown(key)
+        floor = c_floor(key)
+        sc = smcarm.paper_scenario(1, key)
+        res = smcarm.simulate(sc)
+        sim = _median([_cpu(lambda sc=sc: smcarm.simulate(sc)) for _ in range(9)])
+        print(f"  {key}:")
+        for name, ns in parts.items():
+            print(f"    {name:38s} {ns:7.1f}")
+        over = 1e9 * sim / stages - parts["loop"]
+        print(f"    {'smcarm.simulate around the loop':38s} {over:7.1f}  "
+              f"({100 * over / parts['loop']:.0f} % of the loop; target <= 10 %)")
+        if floor is not None:
+            cns = 1e9 * floor[0] / stages
+            last = np.concatenate([res.q[-1], res.dq[-1], res.tau[-1]])
+            agree = np.abs(floor[1] - last).max() / np.abs(last).max()
+            ratio = parts["loop"] / cns
+            print(f"    {'C floor (c_floor.c, cc -O2)':38s} {cns:7.1f}  loop / C = {ratio:.2f}x "
+                  f"(target <= 1.5x: {'met' if ratio <= 1.5 else 'NOT met'}); final state "
+                  f"agrees to {agree:.0e}")
 
 
 def main():
@@ -145,6 +324,9 @@ def main():
 
     if "--stages" in sys.argv[1:]:
         per_stage(repeat=15)
+        return
+    if "--breakdown" in sys.argv[1:]:
+        print_breakdown()
         return
     smcarm.simulate(SC)  # compile / load from cache
     print("15-s BIFTSMC run, paper case 1, DP5 fixed step 1 ms (solve_ivp: RK45 adaptive)")
