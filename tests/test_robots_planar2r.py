@@ -134,3 +134,24 @@ def test_planar2r_overrides_and_validation():
         planar2r(m1=-1.0)
     with pytest.raises(ScenarioError, match="unknown planar2r parameter"):
         planar2r(mass=1.0)
+
+
+def test_forward_dynamics_is_the_pivoted_lu_solve(arm, rng):
+    """The closed-form forward dynamics of the 2R arm is ``lu_solve(M, τ − h)`` to the last bit
+    (the same operations), and ``M⁻¹ (τ − h)`` by NumPy to 1e-13, on both pivot branches."""
+    from smcarm.linalg import lu_solve
+    from smcarm.robots.planar2r import forward_dynamics_kernel, planar2r
+
+    light = planar2r(m1=0.01, I1=1e-4, lc1=0.01, l1=0.1, lc2=0.3)  # pivots on row 2 near q2 = pi
+    for model in (arm, light):
+        for _ in range(20):
+            q, dq, tau = (rng.uniform(-3, 3, 2) for _ in range(3))
+            M, h = model.mass_matrix(q), model.bias(q, dq)
+            ref = np.full(2, np.nan)
+            assert lu_solve(M.copy(), tau - h, ref)
+            out = np.full(2, np.nan)
+            forward_dynamics_kernel(q, dq, tau, model.params, out)
+            np.testing.assert_array_equal(out, ref)
+            np.testing.assert_allclose(out, np.linalg.solve(M, tau - h), rtol=1e-13, atol=1e-13)
+    M = light.mass_matrix(np.array([0.0, 3.0]))
+    assert abs(M[1, 0]) > abs(M[0, 0])                 # the swap branch is reached (q2 near pi)

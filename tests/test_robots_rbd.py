@@ -1,4 +1,5 @@
-"""Compiled rigid-body dynamics (models/rbd.py) against Pinocchio's CRBA and nonLinearEffects."""
+"""Compiled rigid-body dynamics (models/rbd.py) against Pinocchio's CRBA, nonLinearEffects and
+ABA."""
 
 from __future__ import annotations
 
@@ -48,7 +49,13 @@ def _compiled(p, q, dq):
     return M, b
 
 
+def name_of(model) -> str:
+    return f"{model.name} ({model.nv} joints)"
+
+
 def _assert_matches(model, p, rng, states=25, spread=3.0):
+    """M, the bias and the forward dynamics of the packed ``p`` against Pinocchio's CRBA,
+    nonLinearEffects and ABA at random states."""
     data = model.createData()
     n = model.nv
     for _ in range(states):
@@ -59,6 +66,12 @@ def _assert_matches(model, p, rng, states=25, spread=3.0):
         assert np.abs(M - Mr).max() <= 1e-12 * np.linalg.norm(Mr)
         assert np.abs(b - br).max() <= 1e-12 * max(np.linalg.norm(br), 1.0)
         np.testing.assert_array_equal(M, M.T)
+        # forward dynamics (the articulated-body algorithm) against pin.aba, into NaN
+        tau = rng.uniform(-spread, spread, n) * max(np.abs(br).max(), 1.0)
+        qdd = np.full(n, np.nan)
+        rbd.forward_dynamics(q, dq, tau, p, qdd)
+        ref = np.array(pin.aba(model, data, _configuration(model, q), dq, tau))
+        assert np.abs(qdd - ref).max() <= 1e-12 * max(np.linalg.norm(ref), 1.0), name_of(model)
 
 
 @pytest.mark.parametrize("name", ROBOTS)
@@ -281,3 +294,24 @@ def test_planar2r_kernels_refuse_other_lengths():
     M = np.full((2, 2), np.nan)
     mass_matrix_kernel(np.array([0.1, 0.5]), p, M)
     assert np.all(np.isfinite(M))
+
+
+def test_forward_dynamics_refuses_other_lengths():
+    """The ABA kernel refuses a torque whose length is not the model's n."""
+    p = urdf_model(name="ur5").params
+    q = np.zeros(6)
+    with pytest.raises(ValueError, match="model's n"):
+        rbd.forward_dynamics(q, q, np.zeros(5), p, np.empty(6))
+
+
+def test_robot_model_forward_dynamics_solves_the_plant_equation(rng):
+    """``RobotModel.forward_dynamics`` (the registered kernel: ABA on a URDF arm, the closed
+    form on the 2R arm) equals ``M⁻¹ (τ − h)`` by NumPy's solve."""
+    from smcarm.robots.planar2r import planar2r
+
+    for m in (urdf_model(name="panda"), planar2r()):
+        for _ in range(5):
+            q, dq, tau = (rng.uniform(-2, 2, m.n) for _ in range(3))
+            ref = np.linalg.solve(m.mass_matrix(q), tau - m.bias(q, dq))
+            got = m.forward_dynamics(q, dq, tau)
+            assert np.abs(got - ref).max() <= 1e-12 * max(np.linalg.norm(ref), 1.0)

@@ -39,6 +39,9 @@ from smcarm.engine import template
 
 #: Names of the kernels the template expects, in the order :func:`loop_module` takes them.
 KERNELS = ("M_k", "bias_k", "torque_k", "zdot_k")
+#: The model kind's forward dynamics (:func:`smcarm.robots.base.forward_dynamics_kernel`),
+#: found from its mass-matrix kernel; without one the template's ``fd_lu`` serves.
+FD = "fd_k"
 _BEGIN = "# ---- kernels:"
 _END = "# ---- end of kernels"
 
@@ -152,6 +155,17 @@ def _exec(name: str, source: str, path: str, bound: dict) -> types.ModuleType:
     return module
 
 
+def _with_fd(kernels: dict) -> dict:
+    """``kernels`` with the model kind's forward-dynamics kernel under :data:`FD`, where it
+    has one (compiled as the other kernels are, or all plain Python)."""
+    from smcarm.robots.base import forward_dynamics_kernel
+
+    fd = forward_dynamics_kernel(kernels["M_k"])
+    if fd is not None and is_compiled(fd) == is_compiled(kernels["M_k"]):
+        kernels[FD] = fd
+    return kernels
+
+
 def loop_module(M_k: Callable, bias_k: Callable, torque_k: Callable,
                 zdot_k: Callable) -> types.ModuleType:
     """The compiled template for these four Numba kernels.
@@ -159,7 +173,7 @@ def loop_module(M_k: Callable, bias_k: Callable, torque_k: Callable,
     Cached on disk when every kernel is importable by name, compiled in memory otherwise (see
     the module docstring). Use :func:`python_module` for kernels Numba cannot compile.
     """
-    kernels = dict(zip(KERNELS, (M_k, bias_k, torque_k, zdot_k), strict=True))
+    kernels = _with_fd(dict(zip(KERNELS, (M_k, bias_k, torque_k, zdot_k), strict=True)))
     names = {k: importable(f) for k, f in kernels.items()}
     key = tuple((k, names[k] or id(f)) for k, f in kernels.items())
     hit = _LOADED.get(key)
@@ -408,8 +422,8 @@ def python_module(M_k: Callable, bias_k: Callable, torque_k: Callable,
     whole loop runs in one interpreter (a compiled call per stage would not be faster than the
     interpreted arithmetic around it).
     """
-    kernels = {k: getattr(f, "py_func", f)
-               for k, f in zip(KERNELS, (M_k, bias_k, torque_k, zdot_k), strict=True)}
+    kernels = {k: getattr(f, "py_func", f) for k, f in _with_fd(
+        dict(zip(KERNELS, (M_k, bias_k, torque_k, zdot_k), strict=True))).items()}
     key = ("python",) + tuple(id(f) for f in kernels.values())
     hit = _LOADED.get(key)
     if hit is None:

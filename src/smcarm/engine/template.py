@@ -1,10 +1,13 @@
 """The closed loop's stage logic, written once.
 
 This module is the template of every compiled loop. :mod:`smcarm.engine.cache` turns it into
-one module per (model, law) pair by replacing the block between the ``kernels`` markers with
-imports of that pair's four kernels (and ``jit`` with Numba's on-disk-cached compiler), so that
-Numba compiles the functions below with the kernels as compile-time constants. The same text,
-executed with ``jit`` = identity, is the Python-path fallback for laws Numba cannot compile.
+one module per (model kind, law) pair by replacing the block between the ``kernels`` markers
+with imports of that pair's kernels (the model's ``M``, bias and, where it has one, forward
+dynamics; the law's torque and state derivative) and ``jit`` with Numba's on-disk-cached
+compiler, so that Numba compiles the functions below with the kernels as compile-time
+constants. The robot itself is data (its parameter vector), so one loop serves every robot of a
+kind (every URDF arm). The same text, executed with ``jit`` = identity, is the Python-path
+fallback for laws Numba cannot compile.
 
 The pieces, each written once:
 
@@ -20,7 +23,11 @@ The pieces, each written once:
   Numba's ``inline="always"`` as well.
 
 The plant side (Eq. (1): ``M q̈ = τ − C q̇ − G − F(q̇) − τ_d``) takes the friction table and the
-disturbance samples that :class:`smcarm.plant.terms.Plant` provides.
+disturbance samples that :class:`smcarm.plant.terms.Plant` provides. It is the model's forward
+dynamics ``fd_k`` (the articulated-body algorithm for trees, a closed-form solve for the 2R arm;
+:func:`fd_lu`, ``M`` and an LU solve, for a model without one), except in continuous mode with
+a nominal model that is exactly a multiple of the plant's: there the plant's ``M`` and bias are
+computed anyway for the law, and an LU solve with them is cheaper than a second pass.
 """
 
 import numpy as np
@@ -38,7 +45,7 @@ from smcarm.linalg import lu_solve
 from smcarm.plant.terms import friction_kernel
 
 # ---- kernels: replaced per (model, law) pair by smcarm.engine.cache --------------------------
-M_k = bias_k = torque_k = zdot_k = None
+M_k = bias_k = fd_k = torque_k = zdot_k = None
 
 
 def jit(f):
@@ -46,6 +53,27 @@ def jit(f):
 
 
 # ---- end of kernels --------------------------------------------------------------------------
+
+
+@jit
+def fd_lu(q, dq, u, p, out):
+    """Forward dynamics ``M(q) q̈ = u − C q̇ − G`` by ``M``, the bias and an LU solve: the
+    plant of a model kind that registers no forward-dynamics kernel (non-finite ``out`` where
+    ``M`` is singular)."""
+    n = q.shape[0]
+    M = np.empty((n, n))
+    r = np.empty(n)
+    M_k(q, p, M)
+    bias_k(q, dq, p, r)
+    for i in range(n):
+        r[i] = u[i] - r[i]
+    if not lu_solve(M, r, out):
+        for i in range(n):
+            out[i] = np.nan
+
+
+if fd_k is None:  # no forward-dynamics kernel given (the kernels block may set one)
+    fd_k = fd_lu
 
 
 @jit
@@ -184,6 +212,8 @@ def loop(plant, ctrl, exo, dep, rec):
         clip = clip or tau_limit[i] < np.inf
     gz = np.zeros(2 * n)
     extra = inp[0] >= 0 or inp[1] >= 0 or inp[2] >= 0
+    # continuous mode with M̂ = s M exactly: the law's nominal terms are the plant's, scaled
+    scaled = hold == 0 and nom_scale > 0.0
     # local error estimate (E non-empty): the step's own stages' part, finished by the FSAL
     # stage, the first of the next step
     est_on = E.shape[0] > 0
@@ -203,8 +233,9 @@ def loop(plant, ctrl, exo, dep, rec):
                 else:
                     zs[m - 2 * n] = acc
             t = (k + c[j]) * h
-            M_k(qs, p_true, Mt)
-            bias_k(qs, dqs, p_true, ht)
+            if scaled:  # the plant's M and bias serve the law (x nom_scale) and the plant
+                M_k(qs, p_true, Mt)
+                bias_k(qs, dqs, p_true, ht)
             if hold == 0:
                 for i in range(n):
                     e[i] = qs[i] - ref[k, j, 0, i]
@@ -212,7 +243,7 @@ def loop(plant, ctrl, exo, dep, rec):
                     ddr[i] = ref[k, j, 2, i]
                 # the law at the true state with its nominal model; nom_scale > 0: the nominal
                 # model is exactly nom_scale x the plant's, whose Mt, ht are known here
-                if nom_scale > 0.0:
+                if scaled:
                     for i in range(n):
                         hh[i] = nom_scale * ht[i]
                         for l in range(n):
@@ -239,12 +270,17 @@ def loop(plant, ctrl, exo, dep, rec):
                     ddr[i] = ref[k, j, 2, i]
                 control_torque(k == 0, t, qm, dqm, e, de, ddr, zs, p_nom, gains, w, dep_i,
                                dep_f, Mh, hh, cmd, pend, tau, lim, inp, gz)
-            # plant, Eq. (1): M q̈ = τ − C q̇ − G − F(q̇) − τ_d (Mt is overwritten)
+            # plant, Eq. (1): M q̈ = τ − C q̇ − G − F(q̇) − τ_d
             friction_kernel(dqs, fric, fr)
-            for i in range(n):
-                rhs[i] = tau[i] - ht[i] - fr[i] - dist[k, j, i]
-            if not lu_solve(Mt, rhs, qdd):
-                return k
+            if scaled:  # with the plant's M at hand (Mt is overwritten)
+                for i in range(n):
+                    rhs[i] = tau[i] - ht[i] - fr[i] - dist[k, j, i]
+                if not lu_solve(Mt, rhs, qdd):
+                    return k
+            else:       # forward dynamics of τ − F(q̇) − τ_d, O(n) for trees
+                for i in range(n):
+                    rhs[i] = tau[i] - fr[i] - dist[k, j, i]
+                fd_k(qs, dqs, rhs, p_true, qdd)
             for i in range(n):
                 K[j, i] = dqs[i]
                 K[j, n + i] = qdd[i]

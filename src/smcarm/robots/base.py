@@ -9,6 +9,11 @@ compiled simulator can take any model:
 ``bias(q, dq, p, out)``
     writes ``C(q, q̇) q̇ + G(q)`` (n) into ``out``.
 
+A model kind may also give its forward dynamics, ``forward_dynamics(q, dq, tau, p, out)``:
+``q̈ = M(q)⁻¹ (τ − C(q, q̇) q̇ − G(q))`` into ``out``, registered for its mass-matrix kernel
+(:func:`register_forward_dynamics`); the simulated plant then calls it instead of ``M`` and an
+LU solve (the tree models: the articulated-body algorithm, O(n)).
+
 Kernels that Numba compiled (``compiled=True``) run inside the compiled loop; other kernels (for
 instance Pinocchio bindings) run through the same laws from a Python loop.
 """
@@ -107,3 +112,29 @@ class RobotModel:
         p = self.params.copy()
         p[list(self.inertial_index)] *= scale
         return replace(self, params=p)
+
+    def forward_dynamics(self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        """``q̈ = M(q)⁻¹ (τ − C(q, q̇) q̇ − G(q))`` (n): the model kind's forward-dynamics kernel
+        where it registered one, else an LU solve of ``M`` and the bias."""
+        q, dq, tau = (np.asarray(a, dtype=float) for a in (q, dq, tau))
+        fd = forward_dynamics_kernel(self.mass_matrix_kernel)
+        if fd is None:
+            return np.linalg.solve(self.mass_matrix(q), tau - self.bias(q, dq))
+        out = np.empty(self.n)
+        fd(q, dq, tau, self.params, out)
+        return out
+
+
+_FORWARD_DYNAMICS: dict[int, tuple[Callable, Callable]] = {}
+
+
+def register_forward_dynamics(mass_matrix_kernel: Callable, kernel: Callable) -> None:
+    """Declare ``kernel(q, dq, tau, p, out)`` the forward dynamics of the models whose
+    mass-matrix kernel is ``mass_matrix_kernel`` (see the module docstring)."""
+    _FORWARD_DYNAMICS[id(mass_matrix_kernel)] = (mass_matrix_kernel, kernel)
+
+
+def forward_dynamics_kernel(mass_matrix_kernel: Callable) -> Callable | None:
+    """The forward-dynamics kernel registered for ``mass_matrix_kernel``, or None."""
+    hit = _FORWARD_DYNAMICS.get(id(mass_matrix_kernel))
+    return hit[1] if hit is not None and hit[0] is mass_matrix_kernel else None

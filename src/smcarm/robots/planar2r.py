@@ -13,7 +13,7 @@ import numpy as np
 
 from smcarm._jit import kernel
 from smcarm.errors import ScenarioError
-from smcarm.robots.base import RobotModel
+from smcarm.robots.base import RobotModel, register_forward_dynamics
 
 PARAM_NAMES = ("l1", "l2", "m1", "m2", "lc1", "lc2", "I1", "I2", "g")
 #: Table 1 of the paper, SI units, g = 9.81 m/s².
@@ -53,6 +53,38 @@ def bias_kernel(q, dq, p, out):
     out[0] = -h * (2.0 * dq[0] * dq[1] + dq[1] * dq[1]) + (m1 * lc1 + m2 * l1) * g * c1 \
         + m2 * lc2 * g * c12
     out[1] = h * dq[0] * dq[0] + m2 * lc2 * g * c12
+
+
+@kernel
+def forward_dynamics_kernel(q, dq, tau, p, out):
+    """``q̈ = M(q)⁻¹ (τ − C(q, q̇) q̇ − G(q))`` of the 2R arm into ``out``, in closed form: ``M``
+    and the bias as :func:`mass_matrix_kernel` and :func:`bias_kernel` write them, then the
+    2 × 2 solve that :func:`smcarm.linalg.lu_solve` makes (partial pivoting, the same
+    operations, so the same rounding). A singular ``M`` gives non-finite entries."""
+    if q.shape[0] != 2 or dq.shape[0] != 2 or tau.shape[0] != 2 or out.shape[0] != 2:
+        raise ValueError("planar2r kernel: q, dq, tau and out must have 2 entries")
+    l1, m1, m2, lc1, lc2, g = p[0], p[2], p[3], p[4], p[5], p[8]
+    I1, I2 = p[6], p[7]
+    c2 = np.cos(q[1])
+    a00 = I1 + I2 + m1 * lc1 * lc1 + m2 * (l1 * l1 + lc2 * lc2 + 2.0 * l1 * lc2 * c2)
+    a01 = I2 + m2 * (lc2 * lc2 + l1 * lc2 * c2)
+    a10 = a01
+    a11 = I2 + m2 * lc2 * lc2
+    h = m2 * l1 * lc2 * np.sin(q[1])
+    c1 = np.cos(q[0])
+    c12 = np.cos(q[0] + q[1])
+    r0 = tau[0] - (-h * (2.0 * dq[0] * dq[1] + dq[1] * dq[1]) + (m1 * lc1 + m2 * l1) * g * c1
+                   + m2 * lc2 * g * c12)
+    r1 = tau[1] - (h * dq[0] * dq[0] + m2 * lc2 * g * c12)
+    if abs(a10) > abs(a00):                 # partial pivoting: swap the rows
+        a00, a01, a10, a11 = a10, a11, a00, a01
+        r0, r1 = r1, r0
+    f = a10 / a00
+    if f != 0.0:
+        a11 -= f * a01
+        r1 -= f * r0
+    out[1] = r1 / a11
+    out[0] = (r0 - a01 * out[1]) / a00
 
 
 def coriolis_matrix(q, dq, p):
@@ -161,3 +193,6 @@ def planar2r(**overrides: float) -> RobotModel:
         coriolis_matrix=coriolis_matrix, task_labels=("x", "y"), compiled=True,
         joint_names=("joint1", "joint2"),
     )
+
+
+register_forward_dynamics(mass_matrix_kernel, forward_dynamics_kernel)

@@ -5,7 +5,9 @@ joints, written after R. Featherstone, *Rigid Body Dynamics Algorithms*, Springe
 
 * :func:`mass_matrix`: the composite-rigid-body algorithm (CRBA, the book's Table 6.2);
 * :func:`bias`: the recursive Newton–Euler algorithm (RNEA, Table 5.1) with ``q̈ = 0``, which gives
-  ``C(q, q̇) q̇ + G(q)``; gravity enters as a fictitious base acceleration ``a_0 = −a_g``.
+  ``C(q, q̇) q̇ + G(q)``; gravity enters as a fictitious base acceleration ``a_0 = −a_g``;
+* :func:`forward_dynamics`: the articulated-body algorithm (ABA, Table 7.1), ``q̈`` from
+  ``(q, q̇, τ)`` in O(n), the simulated plant's equation without forming ``M``.
 
 Notation as in the book. Bodies are numbered ``i = 0 … nb−1`` with parents ``λ(i) < i``
 (``−1``: the fixed base). Spatial vectors are Plücker coordinates with the angular part first
@@ -40,6 +42,7 @@ from __future__ import annotations
 import numpy as np
 
 from smcarm._jit import inline_kernel, kernel
+from smcarm.robots.base import register_forward_dynamics
 
 N_DYN = 10        # dynamic parameters per body
 N_JOINT = 17      # joint entries per body: parent, type, axis (3), R_T (9), p_T (3)
@@ -367,3 +370,173 @@ def bias(q, dq, p, out):
             t = _force_back(W, i, b[_F], b[_F + 1], b[_F + 2], b[_F + 3], b[_F + 4], b[_F + 5])
             for u in range(6):
                 W[lam, _F + u] += t[u]
+
+
+# ---- forward dynamics: the articulated-body algorithm ----------------------------------------
+#
+# Work rows of :func:`forward_dynamics`: E, r and I as above, then v (6), c (6; after the third
+# pass, the acceleration a), p^A (6), U (6), D, u, and I^A (36, row-major 6 × 6).
+_AV, _AC, _AP, _AU, _AD, _AUU, _AIA = 25, 31, 37, 43, 49, 50, 51
+_AWIDTH = 87
+
+
+@inline_kernel
+def _articulated_back(W, i, dst, T):
+    """``I^A_dst += X_iᵀ I^a_i X_i`` for the articulated inertia ``I^a_i`` (a symmetric 6 × 6,
+    blocks ``[[A, B], [Bᵀ, C]]``) in ``W[i]``; ``T`` is scratch of 36 floats.
+
+    With ``X = diag(E) [[1, 0], [−r×, 1]]``: rotate, ``A' = Eᵀ A E`` (and ``B'``, ``C'``), then
+    shift: ``[[A' + r× B'ᵀ − TR r×, TR], [TRᵀ, C']]`` with ``TR = B' + r× C'``.
+    """
+    b = W[i]
+    r0, r1, r2 = b[_R], b[_R + 1], b[_R + 2]
+    for blk in range(3):                     # A' at T[0:9], B' at T[9:18], C' at T[18:27]
+        ro = 0 if blk < 2 else 3
+        co = 0 if blk == 0 else 3
+        o = 9 * blk
+        for k in range(3):                   # (X E)[k, j] = Σ_l X[k, l] E[l, j]
+            x0 = b[_AIA + 6 * (ro + k) + co]
+            x1 = b[_AIA + 6 * (ro + k) + co + 1]
+            x2 = b[_AIA + 6 * (ro + k) + co + 2]
+            for j in range(3):
+                T[27 + 3 * k + j] = x0 * b[j] + x1 * b[3 + j] + x2 * b[6 + j]
+        for m in range(3):                   # (Eᵀ X E)[m, j] = Σ_k E[k, m] (X E)[k, j]
+            for j in range(3):
+                T[o + 3 * m + j] = (b[m] * T[27 + j] + b[3 + m] * T[30 + j]
+                                    + b[6 + m] * T[33 + j])
+    for j in range(3):                       # TR = B' + r× C' at T[27:36] (column j)
+        c0, c1, c2 = _cross(r0, r1, r2, T[18 + j], T[21 + j], T[24 + j])
+        T[27 + j] = T[9 + j] + c0
+        T[30 + j] = T[12 + j] + c1
+        T[33 + j] = T[15 + j] + c2
+    d = W[dst]
+    for m in range(3):
+        cb0, cb1, cb2 = _cross(r0, r1, r2, T[9 + 3 * m], T[10 + 3 * m], T[11 + 3 * m])
+        ct0, ct1, ct2 = _cross(r0, r1, r2, T[27 + 3 * m], T[28 + 3 * m], T[29 + 3 * m])
+        for u in range(3):
+            cb = cb0 if u == 0 else (cb1 if u == 1 else cb2)
+            ct = ct0 if u == 0 else (ct1 if u == 1 else ct2)
+            tr = T[27 + 3 * m + u]
+            d[_AIA + 6 * u + m] += cb                              # r× B'ᵀ, column m
+            d[_AIA + 6 * m + u] += ct + T[3 * m + u]               # − TR r×, row m; A'
+            d[_AIA + 6 * m + 3 + u] += tr                          # TR
+            d[_AIA + 6 * (3 + u) + m] += tr                        # TRᵀ
+            d[_AIA + 6 * (3 + m) + 3 + u] += T[18 + 3 * m + u]     # C'
+
+
+@kernel
+def forward_dynamics(q, dq, tau, p, out):
+    """``q̈ = H(q)⁻¹ (τ − C(q, q̇) q̇ − G(q))`` by the articulated-body algorithm (the book's
+    Table 7.1), O(n): velocities and bias accelerations outwards, articulated inertias and bias
+    forces inwards, accelerations outwards. Every entry of ``out`` is written; a singular
+    articulated inertia (``D_i = 0``) gives non-finite entries, not an exception."""
+    nb = int(p[0])
+    _check_sizes(nb, q, dq, out)
+    if tau.shape[0] != nb:
+        raise ValueError("rbd kernel: q, dq and out must have the model's n entries")
+    g = 1 + N_DYN * nb
+    s = g + 3
+    W = np.empty((nb, _AWIDTH))
+    T = np.empty(36)
+    _transforms(q, p, W)
+    _body_inertias(p, nb, W)
+    for i in range(nb):                                     # pass 1, outwards
+        o = s + N_JOINT * i
+        lam = int(p[o])
+        if lam >= 0:
+            b = W[lam]
+            w0, w1, w2, v0, v1, v2 = _motion(W, i, b[_AV], b[_AV + 1], b[_AV + 2],
+                                             b[_AV + 3], b[_AV + 4], b[_AV + 5])
+        else:
+            w0 = w1 = w2 = v0 = v1 = v2 = 0.0
+        s0, s1, s2 = p[o + 2] * dq[i], p[o + 3] * dq[i], p[o + 4] * dq[i]   # a_i q̇_i
+        if p[o + 1] == REVOLUTE:
+            w0, w1, w2 = w0 + s0, w1 + s1, w2 + s2          # v_i = X_i v_λ + S_i q̇_i
+            c0, c1, c2 = _cross(w0, w1, w2, s0, s1, s2)     # c_i = v_i × S_i q̇_i
+            d0, d1, d2 = _cross(v0, v1, v2, s0, s1, s2)
+        else:
+            v0, v1, v2 = v0 + s0, v1 + s1, v2 + s2
+            c0 = c1 = c2 = 0.0
+            d0, d1, d2 = _cross(w0, w1, w2, s0, s1, s2)
+        row = W[i]
+        row[_AV], row[_AV + 1], row[_AV + 2] = w0, w1, w2
+        row[_AV + 3], row[_AV + 4], row[_AV + 5] = v0, v1, v2
+        row[_AC], row[_AC + 1], row[_AC + 2] = c0, c1, c2
+        row[_AC + 3], row[_AC + 4], row[_AC + 5] = d0, d1, d2
+        k = _apply_inertia(W, i, w0, w1, w2, v0, v1, v2)   # p^A_i = v_i ×* I_i v_i
+        n0, n1, n2 = _cross(w0, w1, w2, k[0], k[1], k[2])
+        m0, m1, m2 = _cross(v0, v1, v2, k[3], k[4], k[5])
+        l0, l1, l2 = _cross(w0, w1, w2, k[3], k[4], k[5])
+        row[_AP], row[_AP + 1], row[_AP + 2] = n0 + m0, n1 + m1, n2 + m2
+        row[_AP + 3], row[_AP + 4], row[_AP + 5] = l0, l1, l2
+        # I^A_i = I_i = [[Ī, h×], [−h×, m 1]]
+        m = row[_I]
+        h0, h1, h2 = row[_I + 1], row[_I + 2], row[_I + 3]
+        for a in range(3):
+            for c in range(3):
+                row[_AIA + 6 * a + c] = row[_I + 4 + 3 * a + c]
+                row[_AIA + 6 * (3 + a) + 3 + c] = m if a == c else 0.0
+        row[_AIA + 3], row[_AIA + 4], row[_AIA + 5] = 0.0, -h2, h1
+        row[_AIA + 9], row[_AIA + 10], row[_AIA + 11] = h2, 0.0, -h0
+        row[_AIA + 15], row[_AIA + 16], row[_AIA + 17] = -h1, h0, 0.0
+        row[_AIA + 18], row[_AIA + 19], row[_AIA + 20] = 0.0, h2, -h1
+        row[_AIA + 24], row[_AIA + 25], row[_AIA + 26] = -h2, 0.0, h0
+        row[_AIA + 30], row[_AIA + 31], row[_AIA + 32] = h1, -h0, 0.0
+    for i in range(nb - 1, -1, -1):                          # pass 2, inwards
+        o = s + N_JOINT * i
+        a0, a1, a2 = p[o + 2], p[o + 3], p[o + 4]
+        sc = 0 if p[o + 1] == REVOLUTE else 3                # S_i's nonzero block
+        row = W[i]
+        D = 0.0
+        u = tau[i]
+        for r in range(6):                                   # U_i = I^A_i S_i
+            U = (row[_AIA + 6 * r + sc] * a0 + row[_AIA + 6 * r + sc + 1] * a1
+                 + row[_AIA + 6 * r + sc + 2] * a2)
+            row[_AU + r] = U
+        D = row[_AU + sc] * a0 + row[_AU + sc + 1] * a1 + row[_AU + sc + 2] * a2
+        u -= row[_AP + sc] * a0 + row[_AP + sc + 1] * a1 + row[_AP + sc + 2] * a2
+        row[_AD] = D
+        row[_AUU] = u
+        lam = int(p[o])
+        if lam < 0:
+            continue
+        ud = u / D
+        for r in range(6):                                   # I^a = I^A − U Uᵀ / D
+            Ur = row[_AU + r] / D
+            for c in range(6):
+                row[_AIA + 6 * r + c] -= Ur * row[_AU + c]
+        for r in range(6):                                   # p^a = p^A + I^a c + U u / D
+            acc = row[_AP + r] + row[_AU + r] * ud
+            for c in range(6):
+                acc += row[_AIA + 6 * r + c] * row[_AC + c]
+            T[r] = acc
+        f = _force_back(W, i, T[0], T[1], T[2], T[3], T[4], T[5])
+        for r in range(6):
+            W[lam, _AP + r] += f[r]                          # p^A_λ += X_iᵀ p^a
+        _articulated_back(W, i, lam, T)                      # I^A_λ += X_iᵀ I^a X_i
+    for i in range(nb):                                      # pass 3, outwards
+        o = s + N_JOINT * i
+        lam = int(p[o])
+        if lam >= 0:
+            b = W[lam]
+            x = _motion(W, i, b[_AC], b[_AC + 1], b[_AC + 2], b[_AC + 3], b[_AC + 4],
+                        b[_AC + 5])                          # X_i a_λ
+        else:                                                # a_0 = −a_g
+            x = _motion(W, i, 0.0, 0.0, 0.0, -p[g], -p[g + 1], -p[g + 2])
+        row = W[i]
+        a = (x[0] + row[_AC], x[1] + row[_AC + 1], x[2] + row[_AC + 2],
+             x[3] + row[_AC + 3], x[4] + row[_AC + 4], x[5] + row[_AC + 5])   # a' = X a_λ + c
+        Ua = 0.0
+        for r in range(6):
+            Ua += row[_AU + r] * a[r]
+        qdd = (row[_AUU] - Ua) / row[_AD]
+        out[i] = qdd
+        sc = 0 if p[o + 1] == REVOLUTE else 3
+        for r in range(6):
+            row[_AC + r] = a[r]                              # a_i = a' + S_i q̈_i
+        row[_AC + sc] += p[o + 2] * qdd
+        row[_AC + sc + 1] += p[o + 3] * qdd
+        row[_AC + sc + 2] += p[o + 4] * qdd
+
+
+register_forward_dynamics(mass_matrix, forward_dynamics)
