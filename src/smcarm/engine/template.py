@@ -176,10 +176,14 @@ def loop(plant, ctrl, exo, dep, rec):
     S = b.shape[0]
     nx = 2 * n + nz
     P = hold * h
+    # element loops, not slice assignments: a slice assignment compiles Numba's broadcast
+    # check with its error-message formatting, 2.6 s of a first compile (measured)
     x = np.empty(nx)
-    x[:n] = q0
-    x[n:2 * n] = dq0
-    x[2 * n:] = z0
+    for i in range(n):
+        x[i] = q0[i]
+        x[n + i] = dq0[i]
+    for m in range(nz):
+        x[2 * n + m] = z0[m]
     K = np.zeros((S, nx))
     qs = np.empty(n)
     dqs = np.empty(n)
@@ -195,7 +199,9 @@ def loop(plant, ctrl, exo, dep, rec):
     rhs = np.empty(n)
     tau = np.zeros(n)
     qdd = np.zeros(n)
-    w = np.full(wsize, np.nan)  # the law's declared scratch; NaN: no memo hit yet
+    w = np.empty(wsize)  # the law's declared scratch; NaN: no memo hit yet
+    for m in range(wsize):
+        w[m] = np.nan
     dz = np.zeros(nz)
     qm = np.empty(n)
     dqm = np.empty(n)
