@@ -11,9 +11,12 @@ For UR5 (``ur5-circle``) and Panda (``panda-joint-sine``), 15 s at 1 ms with DP5
 * the first compile of a (robot, law) pair (fresh cache, new process) and the load of the cached
   loop in another new process.
 
-Then the cost of one call: ``pin.crba`` and ``pin.nonLinearEffects`` in a tight Python loop,
-minus the per-call overhead of a binding that does almost nothing (``pin.isNormalized(model, q)``,
-same argument conversion), against the compiled kernels called from compiled code.
+Then the cost of one call: ``pin.crba``, ``pin.nonLinearEffects`` and ``pin.aba`` in a tight
+Python loop, minus the per-call overhead of a binding that does almost nothing
+(``pin.isNormalized(model, q)``, same argument conversion), against the compiled kernels
+(CRBA, RNEA, ABA) called from compiled code; and Pinocchio's own C++ time for the algorithms
+one stage of the loop runs, times the stages: in continuous mode the plant's ABA and the
+nominal CRBA and RNEA, in sampled mode (1 kHz) the plant's ABA alone.
 Wall and CPU time are both printed: on a shared machine the wall time includes waiting for a
 core. Run: ``python benchmarks/bench_urdf.py``.
 """
@@ -36,8 +39,8 @@ from smcarm.robots import rbd
 from smcarm.robots.urdf import info, pinocchio_dynamics
 from smcarm.scenario import load_scenarios, shipped_path
 
-TARGETS = {"ur5-circle": 0.2, "panda-joint-sine": 0.3}
-COMPILE_TARGET, LOAD_TARGET = 10.0, 0.2
+TARGETS = {"ur5-circle": 0.15, "panda-joint-sine": 0.15}
+COMPILE_TARGET, LOAD_TARGET = 4.0, 0.2
 
 
 def met(value: float, target: float) -> str:
@@ -128,6 +131,13 @@ def _loop_bias(qs, dqs, p, b, reps):
             rbd.bias(qs[k], dqs[k], p, b)
 
 
+@njit
+def _loop_aba(qs, dqs, tau, p, b, reps):
+    for _ in range(reps):
+        for k in range(qs.shape[0]):
+            rbd.forward_dynamics(qs[k], dqs[k], tau[k], p, b)
+
+
 def kernel_costs(model, q, dq):
     """ns per call: compiled M and bias; Pinocchio's from Python, raw and minus the overhead."""
     import pinocchio as pin
@@ -137,26 +147,34 @@ def kernel_costs(model, q, dq):
     qc = be.configuration(q)
     n = model.n
     M, b = np.empty((n, n)), np.empty(n)
+    tau = np.ascontiguousarray(np.random.default_rng(0).uniform(-5, 5, q.shape))
     _loop_mass_matrix(q, model.params, M, 1)     # compile
     _loop_bias(q, dq, model.params, b, 1)
+    _loop_aba(q, dq, tau, model.params, b, 1)
     reps = 20
     calls = reps * len(q)
-    t0 = time.process_time()
-    _loop_mass_matrix(q, model.params, M, reps)
-    m_ns = (time.process_time() - t0) / calls * 1e9
-    t0 = time.process_time()
-    _loop_bias(q, dq, model.params, b, reps)
-    b_ns = (time.process_time() - t0) / calls * 1e9
-    out = {"compiled M": m_ns, "compiled bias": b_ns}
+
+    def med(fn):
+        ts = []
+        for _ in range(5):
+            t0 = time.process_time()
+            fn()
+            ts.append(time.process_time() - t0)
+        return float(np.median(ts)) / calls * 1e9
+
+    out = {"compiled M": med(lambda: _loop_mass_matrix(q, model.params, M, reps)),
+           "compiled bias": med(lambda: _loop_bias(q, dq, model.params, b, reps)),
+           "compiled ABA": med(lambda: _loop_aba(q, dq, tau, model.params, b, reps))}
     for label, call in (("pin.crba", lambda k: pin.crba(pm, pd, qc[k])),
                         ("pin.nonLinearEffects",
                          lambda k: pin.nonLinearEffects(pm, pd, qc[k], dq[k])),
+                        ("pin.aba", lambda k: pin.aba(pm, pd, qc[k], dq[k], tau[k])),
                         ("empty binding", lambda k: pin.isNormalized(pm, qc[k]))):
-        t0 = time.process_time()
-        for _ in range(reps):
-            for k in range(len(q)):
-                call(k)
-        out[label] = (time.process_time() - t0) / calls * 1e9
+        def loop(call=call):
+            for _ in range(reps):
+                for k in range(len(q)):
+                    call(k)
+        out[label] = med(loop)
     return out
 
 
@@ -184,6 +202,13 @@ def main():
             print(f"  compiled loop {sc.law.label:8s} {walls[sc.law.label]:7.3f} s wall "
                   f"({cpu:.3f} s CPU)  {1e9 * walls[sc.law.label] / stages:6.0f} ns/stage  "
                   f"{met(walls[sc.law.label], target)} (wall), {met(cpu, target)} (CPU)")
+        sampled = []
+        for sc in scs[:1]:
+            s1 = sc.with_sim(control_period=sc.sim.dt)
+            smcarm.simulate(s1.with_sim(t_end=0.01))
+            c0 = time.process_time()
+            smcarm.simulate(s1)
+            sampled.append(time.process_time() - c0)
         floor = pinocchio_floor(sc0, res.q, res.dq, stages)
         print(f"  Pinocchio-from-Python floor (4 calls/stage, nothing else): {floor:.3f} s CPU")
         t0 = time.process_time()
@@ -201,11 +226,18 @@ def main():
         costs = kernel_costs(robot, np.ascontiguousarray(res.q[::50]),
                              np.ascontiguousarray(res.dq[::50]))
         over = costs["empty binding"]
-        print(f"  per call [ns CPU]: compiled M {costs['compiled M']:.0f}, compiled bias "
-              f"{costs['compiled bias']:.0f}; from Python pin.crba {costs['pin.crba']:.0f} "
-              f"(- overhead {over:.0f} = {costs['pin.crba'] - over:.0f}), "
-              f"pin.nonLinearEffects {costs['pin.nonLinearEffects']:.0f} "
-              f"(= {costs['pin.nonLinearEffects'] - over:.0f})")
+        cxx = {k: costs[k] - over for k in ("pin.crba", "pin.nonLinearEffects", "pin.aba")}
+        print(f"  per call [ns CPU]: compiled CRBA {costs['compiled M']:.0f}, RNEA "
+              f"{costs['compiled bias']:.0f}, ABA {costs['compiled ABA']:.0f}; Pinocchio "
+              f"from Python minus the binding's overhead ({over:.0f}): crba "
+              f"{cxx['pin.crba']:.0f}, nonLinearEffects {cxx['pin.nonLinearEffects']:.0f}, "
+              f"aba {cxx['pin.aba']:.0f}")
+        cont = stages * (cxx["pin.aba"] + cxx["pin.crba"] + cxx["pin.nonLinearEffects"]) * 1e-9
+        print(f"  Pinocchio's C++ for the same algorithms x {stages} stages: continuous "
+              f"(plant ABA + nominal CRBA and RNEA) {cont:.3f} s, sampled (plant ABA) "
+              f"{stages * cxx['pin.aba'] * 1e-9:.3f} s; smcarm's compiled CTC run "
+              f"{cpus['CTC']:.3f} s CPU, sampled at 1 kHz {sampled[0]:.3f} s CPU "
+              f"({met(sampled[0], target)})")
 
 
 if __name__ == "__main__":

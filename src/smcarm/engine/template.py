@@ -298,7 +298,8 @@ def loop(plant, ctrl, exo, dep, rec):
                         worst = d
                 T_err[k] = worst
             if hold == 0:
-                zdot_k(t, e, de, ddr, qdd, zs, gains, w, dz)
+                if nz > 0:  # a call per stage less for a law without states
+                    zdot_k(t, e, de, ddr, qdd, zs, gains, w, dz)
                 for m in range(nz):
                     K[j, 2 * n + m] = dz[m]
             else:

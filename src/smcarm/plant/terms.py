@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from smcarm._jit import kernel
+from smcarm._jit import inline_kernel
 from smcarm.robots.base import RobotModel
 
 
@@ -175,7 +175,7 @@ class Plant:
         return np.linalg.solve(self.model.mass_matrix(q), rhs)
 
 
-@kernel
+@inline_kernel
 def friction_kernel(dq, fr, out):
     """``out = F(q̇)`` with coefficients ``fr`` stacked as ``(3, n)``."""
     for i in range(dq.shape[0]):

@@ -9,6 +9,10 @@ joints, written after R. Featherstone, *Rigid Body Dynamics Algorithms*, Springe
 * :func:`forward_dynamics`: the articulated-body algorithm (ABA, Table 7.1), ``q̈`` from
   ``(q, q̇, τ)`` in O(n), the simulated plant's equation without forming ``M``.
 
+The three kernels are cached on disk on their own (all the code they contain is in this file,
+so Numba's per-file check keeps them fresh): compiled once per machine, they are loaded, not
+compiled again, into the closed loop of every law.
+
 Notation as in the book. Bodies are numbered ``i = 0 … nb−1`` with parents ``λ(i) < i``
 (``−1``: the fixed base). Spatial vectors are Plücker coordinates with the angular part first
 (motion ``[ω; v]``, force ``[n; f]``). ``X_i = X_J(q_i) X_T(i)`` is the transform from body
@@ -41,7 +45,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from smcarm._jit import inline_kernel, kernel
+from smcarm._jit import cached_kernel, inline_kernel
 from smcarm.robots.base import register_forward_dynamics
 
 N_DYN = 10        # dynamic parameters per body
@@ -268,7 +272,7 @@ def _check_sizes(nb, q, dq, out):
         raise ValueError("rbd kernel: q, dq and out must have the model's n entries")
 
 
-@kernel
+@cached_kernel
 def mass_matrix(q, p, out):
     """Joint-space inertia ``H(q)`` by the composite-rigid-body algorithm (Table 6.2).
 
@@ -307,7 +311,7 @@ def mass_matrix(q, p, out):
             j = lam
 
 
-@kernel
+@cached_kernel
 def bias(q, dq, p, out):
     """``C(q, q̇) q̇ + G(q)`` by the recursive Newton–Euler algorithm with ``q̈ = 0``
     (Table 5.1). Every entry of ``out`` is written."""
@@ -424,7 +428,7 @@ def _articulated_back(W, i, dst, T):
             d[_AIA + 6 * (3 + m) + 3 + u] += T[18 + 3 * m + u]     # C'
 
 
-@kernel
+@cached_kernel
 def forward_dynamics(q, dq, tau, p, out):
     """``q̈ = H(q)⁻¹ (τ − C(q, q̇) q̇ − G(q))`` by the articulated-body algorithm (the book's
     Table 7.1), O(n): velocities and bias accelerations outwards, articulated inertias and bias
