@@ -4,16 +4,16 @@ Joint angles are absolute for link 1 (from the +x axis) and relative for link 2.
 along −y. Centre-of-mass distances ``lc1``, ``lc2`` are measured from each link's joint;
 ``I1``, ``I2`` are inertias about each link's centre of mass (docs/paper-notes.md, "Robot").
 
-Parameter vector ``p = [l1, l2, m1, m2, lc1, lc2, I1, I2, g]``. The three kernels are cached
-on disk on their own (they call nothing outside this file): compiled once per machine, they are
-loaded into the closed loop of every law.
+Parameter vector ``p = [l1, l2, m1, m2, lc1, lc2, I1, I2, g]``. The kernels are compiled into
+each closed loop (not cached on their own as the tree kernels are): a fraction of a second each,
+and inlined into the loop, where a call per stage would cost more than their arithmetic.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from smcarm._jit import cached_kernel
+from smcarm._jit import kernel
 from smcarm.errors import ScenarioError
 from smcarm.robots.base import RobotModel, register_forward_dynamics
 
@@ -29,7 +29,7 @@ PAPER_2R_PARAMS = {
 _INERTIAL = (2, 3, 6, 7)  # m1, m2, I1, I2
 
 
-@cached_kernel
+@kernel
 def mass_matrix_kernel(q, p, out):
     """``M(q)`` of the 2R arm into ``out`` (2 × 2)."""
     if q.shape[0] != 2 or out.shape[0] != 2 or out.shape[1] != 2:
@@ -43,7 +43,7 @@ def mass_matrix_kernel(q, p, out):
     out[1, 1] = I2 + m2 * lc2 * lc2
 
 
-@cached_kernel
+@kernel
 def bias_kernel(q, dq, p, out):
     """``C(q, q̇) q̇ + G(q)`` of the 2R arm into ``out``."""
     if q.shape[0] != 2 or dq.shape[0] != 2 or out.shape[0] != 2:
@@ -57,7 +57,7 @@ def bias_kernel(q, dq, p, out):
     out[1] = h * dq[0] * dq[0] + m2 * lc2 * g * c12
 
 
-@cached_kernel
+@kernel
 def forward_dynamics_kernel(q, dq, tau, p, out):
     """``q̈ = M(q)⁻¹ (τ − C(q, q̇) q̇ − G(q))`` of the 2R arm into ``out``, in closed form: ``M``
     and the bias as :func:`mass_matrix_kernel` and :func:`bias_kernel` write them, then the
