@@ -690,8 +690,9 @@ def cache_entries() -> list[dict]:
 
 
 def clear_cache() -> tuple[int, int]:
-    """Delete every file of :func:`cache_entries` (only files smcarm generated or Numba
-    compiled from them; anything else in the folder stays). Returns (modules, bytes)."""
+    """Delete every file of :func:`cache_entries` and the compile-time estimate (only files
+    smcarm generated or Numba compiled from them; anything else in the folder stays). Returns
+    (modules, bytes)."""
     entries = cache_entries()
     freed = 0
     for e in entries:
@@ -701,5 +702,11 @@ def clear_cache() -> tuple[int, int]:
                 p.unlink()
             except OSError:
                 pass
+    own = cache_dir() / _COMPILE_FILE  # the compile-time estimate is smcarm's file too
+    try:
+        freed += own.stat().st_size
+        own.unlink()
+    except OSError:
+        pass
     _LOADED.clear()
     return len(entries), freed
