@@ -15,7 +15,9 @@ Prints wall times, ratios against smcarm, and the RMS joint errors of each (so t
 wrong loop would show); then the CPU time per stage, and the cost of the local error estimate
 (``T_err``) in ns per stage: the loop with it against the loop without it.
 Run: ``python benchmarks/bench_single_run.py``; with ``--stages``, only the CPU time per stage of
-CTC and BIFTSMC runs (for before/after comparisons of the engine).
+CTC and BIFTSMC runs (for before/after comparisons of the engine); with ``--breakdown``, the
+loop's parts per stage beside the C floor (``benchmarks/c_floor.c``, the same algorithm as one
+tight C loop, compiled with ``cc -O2`` in the run; skipped with a message without a compiler).
 """
 
 from __future__ import annotations
@@ -249,6 +251,8 @@ def breakdown(key: str, repeat: int = 9) -> dict[str, float]:
     parts["law zdot"] = timed(lambda: law(*largs, True, reps)) - parts["law torque"] \
         if nz else 0.0
     loop = 1e9 * loop_only(sc, repeat) / stages
+    # negative when the parts alone cost more than in the loop: each is timed with its own call
+    # and argument passing, which the loop pays for the law's kernels too but overlaps
     parts["rest (stage sums, records, checks)"] = loop - sum(parts.values())
     parts["loop"] = loop
     return parts
@@ -296,7 +300,8 @@ def print_breakdown(laws=("ctc", "biftsmc")) -> None:
     """The per-stage breakdown of the 2R loop beside the C floor (ns per stage, CPU time)."""
     stages = 15000 * 6 + 1
     print(f"load average {os.getloadavg()[0]:.1f}; the 2R loop per stage, paper case 1, 15 s "
-          f"(CPU ns, median), parts timed alone:")
+          f"(CPU ns, median), parts timed alone, each in its own compiled loop with its call "
+          f"(the rest: the loop minus the parts):")
     for key in laws:
         parts = breakdown(key)
         floor = c_floor(key)
