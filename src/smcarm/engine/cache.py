@@ -522,6 +522,7 @@ def call_generated(resolve: Callable[[], types.ModuleType], name: str, *args,
     compiling = _will_compile(module, fn)
     if compiling:
         _notice_compile(module, label)
+    loaded = len(getattr(fn, "overloads", ()))
     c0 = time.process_time()
     try:
         out = fn(*args)
@@ -531,7 +532,8 @@ def call_generated(resolve: Callable[[], types.ModuleType], name: str, *args,
         raise
     if compiling:
         _remember_compile(time.process_time() - c0)
-    _record_all()
+    if compiling or len(getattr(fn, "overloads", ())) != loaded:
+        _record_all()  # new machine code (compiled or loaded): a folder listing, not per call
     return out
 
 
