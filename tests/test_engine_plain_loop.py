@@ -128,3 +128,25 @@ def test_compile_notice_once_on_a_terminal(tmp_path):
     again = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
                            text=True, timeout=600)
     assert again.returncode == 0 and again.stderr == "", again.stderr
+
+
+def test_unrolled_2x2_solve_is_lu_solve_to_the_bit(rng):
+    """The loop's unrolled 2 × 2 solve gives lu_solve's bits (both pivot orders) and refuses a
+    singular or non-finite matrix as it does."""
+    from numba import njit
+
+    from smcarm.linalg import lu_solve, solve2
+
+    @njit
+    def call(A, b, out):  # solve2 is inlined into compiled callers only
+        return solve2(A, b, out)
+
+    for _ in range(200):
+        A, b = rng.normal(size=(2, 2)), rng.normal(size=2)
+        ref, out = np.full(2, np.nan), np.full(2, np.nan)
+        assert lu_solve(A.copy(), b.copy(), ref) and call(A, b, out)
+        np.testing.assert_array_equal(out, ref)
+    for bad in (np.zeros((2, 2)), np.array([[1.0, 2.0], [2.0, 4.0]]),
+                np.array([[np.nan, 1.0], [0.0, 1.0]])):
+        assert not lu_solve(bad.copy(), np.ones(2), np.empty(2))
+        assert not call(bad, np.ones(2), np.empty(2))

@@ -41,7 +41,7 @@ from smcarm.engine.deployment import (
     freeze_winding,
     measure,
 )
-from smcarm.linalg import lu_solve
+from smcarm.linalg import lu_solve, solve2
 from smcarm.plant.terms import friction_kernel
 
 # ---- kernels: replaced per (model, law) pair by smcarm.engine.cache --------------------------
@@ -281,7 +281,10 @@ def loop(plant, ctrl, exo, dep, rec):
             if scaled:  # with the plant's M at hand (Mt is overwritten)
                 for i in range(n):
                     rhs[i] = tau[i] - ht[i] - fr[i] - dist[k, j, i]
-                if not lu_solve(Mt, rhs, qdd):
+                if n == 2:  # lu_solve's operations unrolled (no call per stage): same bits
+                    if not solve2(Mt, rhs, qdd):
+                        return k
+                elif not lu_solve(Mt, rhs, qdd):
                     return k
             else:       # forward dynamics of τ − F(q̇) − τ_d, O(n) for trees
                 for i in range(n):
