@@ -34,6 +34,13 @@ from smcarm.engine.deployment import (
     freeze_winding,
     measure,
 )
+from smcarm.engine.prepare import (
+    ControlRecord,
+    DeploymentRecord,
+    ExogenousRecord,
+    OutputRecord,
+    PlantRecord,
+)
 from smcarm.linalg import lu_solve
 from smcarm.plant.terms import friction_kernel
 
@@ -376,3 +383,34 @@ def controller_update(first, t, qm, dqm, q_ref, dq_ref, qdd_ref, qdd, p_nom, gai
         for m in range(nz):
             zs[m] += P * dz[m]
     return 0
+
+
+@jit
+def loop_batch(plant, ctrl, exo, dep, draws, out, status):
+    """:func:`loop` over a batch of ``B`` draws of one (model, law) pair, in one call.
+
+    ``plant``, ``ctrl``, ``exo`` and ``dep`` are one draw's records (the fields every draw
+    shares are read from them: step, tableau, bounds, work size, inputs, hold, reference,
+    packed deployment flags). ``draws`` = ``(q0, dq0, z0, p_true, fric, p_nom, nom_scale,
+    gains, tau_limit, dist, dep_f, noise)`` stacks what may differ per draw along a first axis
+    of length ``B``; ``out`` = ``(q, dq, z, tau, qdd, fric, dist, err)`` are the records
+    stacked the same way (NaN-filled by the caller); ``status[r]`` receives :func:`loop`'s
+    return value for draw ``r``. Each draw runs :func:`loop` itself, with records of the same
+    types as a single run's (named tuples, same array layouts), so its numbers are a single
+    run's, bit for bit.
+    """
+    q0, dq0, h, nsteps, A, b, c, E, p_true, fric, qmax, dqmax = plant
+    z0, p_nom, nom_scale, gains, wsize, inp, hold, tau_limit = ctrl
+    ref, dist = exo
+    dep_i, dep_f, noise = dep
+    Q0, DQ0, Z0, P_TRUE, FRIC, P_NOM, NOM_SCALE, GAINS, TAU_LIMIT, DIST, DEP_F, NOISE = draws
+    O_q, O_dq, O_z, O_tau, O_qdd, O_fric, O_dist, O_err = out
+    for r in range(Q0.shape[0]):
+        status[r] = loop(
+            PlantRecord(Q0[r], DQ0[r], h, nsteps, A, b, c, E, P_TRUE[r], FRIC[r], qmax, dqmax),
+            ControlRecord(Z0[r], P_NOM[r], NOM_SCALE[r], GAINS[r], wsize, inp, hold,
+                          TAU_LIMIT[r]),
+            ExogenousRecord(ref, DIST[r]),
+            DeploymentRecord(dep_i, DEP_F[r], NOISE[r]),
+            OutputRecord(O_q[r], O_dq[r], O_z[r], O_tau[r], O_qdd[r], O_fric[r], O_dist[r],
+                         O_err[r]))

@@ -145,48 +145,119 @@ def _connect(scheduler: str):
 
 
 def run_chunk(doc: dict, source: str, seed: int, todo: Sequence[tuple[int, Sequence[str]]],
-              law_modules: Sequence[str] = ()) -> list[list[str]]:
+              law_modules: Sequence[str] = (), batch: bool = True) -> list[list[str]]:
     """Simulate ``todo`` = [(run, [controller labels])]; return formatted CSV rows.
 
     Runs in worker processes (local pool or Dask); everything it needs travels as plain data.
     ``law_modules`` are imported first: the modules whose laws the parent registered at run time
     (plugin laws from entry points are found by every process on its own).
+
+    ``batch`` (default): each controller's draws run in one compiled call
+    (:func:`smcarm.engine.batch.run_batch`) and are scored in one pass
+    (:func:`~smcarm.engine.batch.finish_batch`). ``batch = False`` runs every draw through
+    :func:`smcarm.simulate` and ``Result.metrics``, the plain definition the batched rows equal
+    bit for bit (tests/test_studies_montecarlo.py). A MuJoCo plant always runs that way.
     """
     from smcarm.laws.registry import import_law_modules
 
     import_law_modules(law_modules)
-    from smcarm.engine.simulator import simulate
     from smcarm.scenario.loader import _read_toml  # noqa: F401  (warm the import in workers)
 
     base = _base_scenarios(doc, source)
     n_sines = base[0].plant.disturbance.amplitude.shape[0]
     entries = parse_random(doc["random"], base[0].n, n_sines, source)
     cols = metric_columns(base[0].n, task_labels(base[0]))  # None: joint-space
-    rows = []
-    for run, labels in todo:
+    draws = {}
+    for run, _ in todo:
         values, noise_seed = draw(entries, seed, run)
-        drawn = [format_number(x) for e in entries for x in values[e.name]]
-        cache: dict = {}
-        for sc in base:
-            if sc.law.label not in labels:
-                continue
-            head = [str(run), sc.law.label]
+        draws[run] = (values, noise_seed, [format_number(x) for e in entries
+                                           for x in values[e.name]], {})
+    out: dict[tuple[int, str], list[str]] = {}
+    for sc in base:
+        runs = [run for run, labels in todo if sc.law.label in labels]
+        if not batch or getattr(sc.plant, "engine", "smcarm") != "smcarm":
+            for run in runs:
+                out[run, sc.law.label] = _simulate_row(sc, run, draws[run], cols)
+        else:
+            out.update(_batch_rows(sc, runs, draws, cols))
+    return [out[run, sc.law.label] for run, labels in todo for sc in base
+            if sc.law.label in labels]
+
+
+def _simulate_row(sc, run: int, drawn, cols: list[str]) -> list[str]:
+    """One run's row by :func:`smcarm.simulate` and ``Result.metrics`` (the plain path)."""
+    from smcarm.engine.simulator import simulate
+
+    values, noise_seed, cells, cache = drawn
+    head = [str(run), sc.law.label]
+    try:
+        res = simulate(apply_draw(sc, values, noise_seed, cache))
+        m = res.metrics()
+        bad = [c for c in cols if c not in OPTIONAL_COLUMNS
+               and not math.isfinite(m.get(c, math.nan))]
+        if bad:
+            raise SmcarmError(f"non-finite metric {bad[0]}")
+        return head + [res.status, "", res.status_detail] + cells + [_cell(m[c]) for c in cols]
+    except SimulationDiverged as err:
+        return head + ["diverged", format_number(err.t), str(err)] + cells + [""] * len(cols)
+    except Exception as err:  # noqa: BLE001 - a failed run is a row, not a crash
+        return _error_row(head, err, cells, cols)
+
+
+def _error_row(head: list[str], err: BaseException, cells: list[str], cols) -> list[str]:
+    msg = f"{type(err).__name__}: {err}".replace("\n", " ")
+    return head + ["error", "", msg] + cells + [""] * len(cols)
+
+
+def _batch_rows(sc, runs: Sequence[int], draws: dict, cols: list[str]
+                ) -> dict[tuple[int, str], list[str]]:
+    """The rows of ``runs`` for controller ``sc``, their loops in compiled batches."""
+    from smcarm.engine.batch import BATCH_BYTES, finish_batch, per_draw_bytes, run_batch
+    from smcarm.engine.prepare import prepare
+
+    lab = sc.law.label
+    out: dict[tuple[int, str], list[str]] = {}
+    todo = list(runs)
+    cap = None
+    while todo:
+        prepared, members = [], []
+        while todo and (cap is None or len(prepared) < cap):
+            run = todo.pop(0)
+            values, noise_seed, cells, cache = draws[run]
             try:
-                res = simulate(apply_draw(sc, values, noise_seed, cache))
-                m = res.metrics()
-                bad = [c for c in cols if c not in OPTIONAL_COLUMNS
-                       and not math.isfinite(m.get(c, math.nan))]
-                if bad:
-                    raise SmcarmError(f"non-finite metric {bad[0]}")
-                rows.append(head + [res.status, "", res.status_detail] + drawn
-                            + [_cell(m[c]) for c in cols])
-            except SimulationDiverged as err:
-                rows.append(head + ["diverged", format_number(err.t), str(err)] + drawn
-                            + [""] * len(cols))
-            except Exception as err:  # noqa: BLE001 - a failed run is a row, not a crash
-                msg = f"{type(err).__name__}: {err}".replace("\n", " ")
-                rows.append(head + ["error", "", msg] + drawn + [""] * len(cols))
-    return rows
+                prepared.append(prepare(apply_draw(sc, values, noise_seed, cache)))
+                members.append(run)
+            except Exception as err:  # noqa: BLE001 - as the plain path records it
+                out[run, lab] = _error_row([str(run), lab], err, cells, cols)
+            if prepared and cap is None:  # memory per call: bounded whatever the chunk size
+                cap = max(1, BATCH_BYTES // per_draw_bytes(prepared[0]))
+        if not prepared:
+            continue
+        try:
+            outcomes = finish_batch(prepared, run_batch(prepared))
+        except Exception:  # noqa: BLE001 - e.g. a law that fails to compile: the plain path
+            for run in members:  # gives each run its own row, as it always has
+                out[run, lab] = _simulate_row(sc, run, draws[run], cols)
+            continue
+        for run, o in zip(members, outcomes, strict=True):
+            cells = draws[run][2]
+            head = [str(run), lab]
+            if o.diverged is not None:
+                out[run, lab] = (head + ["diverged", format_number(o.diverged.t), o.detail]
+                                 + cells + [""] * len(cols))
+                continue
+            if o.error is not None:
+                out[run, lab] = _error_row(head, o.error, cells, cols)
+                continue
+            m = o.metrics
+            bad = [c for c in cols if c not in OPTIONAL_COLUMNS
+                   and not math.isfinite(m.get(c, math.nan))]
+            if bad:
+                out[run, lab] = _error_row(head, SmcarmError(f"non-finite metric {bad[0]}"),
+                                           cells, cols)
+                continue
+            out[run, lab] = head + [o.status, "", o.detail] + cells + [_cell(m[c]) for c in cols]
+    return out
 
 
 def _cell(v: float) -> str:
@@ -283,7 +354,7 @@ def run_campaign(scenario: str | Path, out_dir: str | Path, runs: int, seed: int
                  controllers: Sequence[str] | None = None, progress: bool = True,
                  chunk: int | None = None, figures: bool = True,
                  formats: Sequence[str] | None = None, dpi: int | None = None,
-                 command: Sequence[str] | None = None) -> dict:
+                 command: Sequence[str] | None = None, batch: bool = True) -> dict:
     """Run (or finish) a campaign and write ``runs.csv``, ``summary.csv`` and figures.
 
     Parameters
@@ -308,6 +379,10 @@ def run_campaign(scenario: str | Path, out_dir: str | Path, runs: int, seed: int
         Figure formats and resolution (:func:`smcarm.outputs.folders.save_figure`).
     command : sequence of str, optional
         Command line recorded in ``run.json`` (default ``sys.argv``).
+    batch : bool
+        Run each chunk's draws of a controller in one compiled call (default). ``False`` runs
+        every draw through :func:`smcarm.simulate`, the plain definition; the rows are the
+        same, bit for bit (:func:`run_chunk`).
 
     Raises
     ------
@@ -360,7 +435,7 @@ def run_campaign(scenario: str | Path, out_dir: str | Path, runs: int, seed: int
             write_text_atomic(runs_csv, _csv_line(header))
         _write_provenance(out, camp, base, seed, runs, command, resumed=bool(existing))
         _execute(out, camp, base, header, existing, runs, seed, workers, scheduler, progress,
-                 chunk)
+                 chunk, batch)
         return finalize(out, header, camp, cols, figures)
 
 
@@ -374,7 +449,7 @@ def _write_provenance(out: Path, camp: Campaign, base, seed: int, runs: int, com
 
 
 def _execute(out: Path, camp: Campaign, base, header, existing, runs, seed, workers, scheduler,
-             progress, chunk) -> None:
+             progress, chunk, batch: bool = True) -> None:
     """Run the missing ``(run, controller)`` pairs, appending their rows to ``runs.csv``."""
     runs_csv = out / "runs.csv"
     done = {(int(r[0]), r[1]) for r in existing}
@@ -413,7 +488,8 @@ def _execute(out: Path, camp: Campaign, base, header, existing, runs, seed, work
             from distributed.scheduler import KilledWorker
 
             with Client(scheduler) as client:
-                futs = [client.submit(run_chunk, *args, t, mods, pure=False) for t in tasks]
+                futs = [client.submit(run_chunk, *args, t, mods, batch, pure=False)
+                        for t in tasks]
                 try:
                     for f in d_completed(futs):
                         take(f.result())
@@ -423,14 +499,14 @@ def _execute(out: Path, camp: Campaign, base, header, existing, runs, seed, work
                                      "are kept in runs.csv: finish with --resume") from None
         elif nw == 1 or len(tasks) <= 1:
             for t in tasks:
-                take(run_chunk(*args, t, mods))
+                take(run_chunk(*args, t, mods, batch))
         else:
             import multiprocessing as mp
 
             with ProcessPoolExecutor(nw, mp_context=mp.get_context("spawn"),
                                      initializer=_init_worker,
                                      initargs=(os.getpid(),)) as pool:
-                futs = [pool.submit(run_chunk, *args, t, mods) for t in tasks]
+                futs = [pool.submit(run_chunk, *args, t, mods, batch) for t in tasks]
                 try:
                     for f in as_completed(futs):
                         take(f.result())
