@@ -162,6 +162,27 @@ def test_robust_uses_the_campaign_draws(tmp_path):
     assert pb.evaluate({}).value == float(np.percentile(errs, 95))
 
 
+
+@pytest.mark.parametrize("law,budget", [("ctc", None), ("smc", None),
+                                        ("ctc", {"tv_tau": 9.0})])
+def test_robust_batch_evaluates_as_the_runs_one_by_one(tmp_path, law, budget):
+    """A robust trial's draws run in one compiled batch; its evaluation (outcome, value,
+    constraints, tv_tau, the first draw's metrics) equals the draws run one by one through
+    simulate, bit for bit: all draws feasible (CTC), lost draws (SMC below its model scale),
+    and a budget that a draw breaks, which stops the one-by-one trial early."""
+    path = short_case(tmp_path, "mc.toml", "paper-case2-montecarlo")
+    kw = dict(robust=4, seed=2, budget=budget, prune=False)
+    batched, plain = Problem(path, law, **kw), Problem(path, law, batch=False, **kw)
+    assert batched.batch and not plain.batch
+    for gains in ({}, {"kp": 400.0} if law == "ctc" else {"Xi": 12.0}):
+        a, b = batched.evaluate(gains), plain.evaluate(gains)
+        assert (a.outcome, a.constraints) == (b.outcome, b.constraints)
+        assert same_metrics(a.metrics, b.metrics)
+        assert a.value == b.value or (math.isnan(a.value) and math.isnan(b.value))
+        assert a.tv_tau == b.tv_tau or (math.isnan(a.tv_tau) and math.isnan(b.tv_tau))
+    if budget:
+        assert not a.feasible and a.outcome.startswith("draw")
+
 # ---- studies ---------------------------------------------------------------------------------
 
 def _params(res):

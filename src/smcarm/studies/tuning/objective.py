@@ -86,11 +86,15 @@ class Problem:
         Seed of those draws.
     prune : bool
         Simulate a prefix first and stop trials it proves infeasible.
+    batch : bool
+        Run a trial's draws in one compiled call (:func:`smcarm.engine.batch.run_batch`;
+        default). ``False`` runs them one by one through :func:`smcarm.simulate`; the
+        evaluation is the same, bit for bit (tests/test_studies_tuning.py).
     """
 
     def __init__(self, path: str | Path, law: str, objective: str = "e_joint",
                  budget: Mapping | None = None, robust: int | None = None, seed: int = 0,
-                 prune: bool = True):
+                 prune: bool = True, batch: bool = True):
         from smcarm.scenario import load_scenarios
         from smcarm.scenario.loader import _read_toml
 
@@ -115,6 +119,7 @@ class Problem:
         self.robust = robust
         self.seed = int(seed)
         self.prune = prune
+        self.batch = batch
         self.scenarios = [self.base]
         if robust is not None:
             self.scenarios = self._draws(int(robust))
@@ -151,11 +156,14 @@ class Problem:
 
     def error(self, res) -> float:
         """The objective of one run: RMS over joints (or task coordinates) of Eq. (51)."""
-        rms = res.rms_errors()
+        return self._error(res.rms_errors(), res.task_labels, res.n)
+
+    def _error(self, rms: Mapping[str, float], task_labels, n: int) -> float:
+        """:meth:`error` from the run's window RMS errors (``e_<label>``, ``e_<joint>``)."""
         if self.objective == "e_task":
-            vals = [rms[f"e_{lab}"] for lab in res.task_labels]
+            vals = [rms[f"e_{lab}"] for lab in task_labels]
         else:
-            vals = [rms[f"e_{i + 1}"] for i in range(res.n)]
+            vals = [rms[f"e_{i + 1}"] for i in range(n)]
         return float(np.sqrt(np.mean(np.square(vals))))
 
     def _constraints(self, peak: np.ndarray, tv: float, status: str) -> list[float]:
@@ -194,7 +202,6 @@ class Problem:
 
     def evaluate(self, values: Mapping[str, float]) -> Evaluation:
         """Run the trial ``values`` (gain name → value) and score it."""
-        from smcarm.engine.simulator import simulate
 
         gains = self.gains(values)
         scs = [sc.with_gains(**gains) for sc in self.scenarios]
@@ -209,21 +216,17 @@ class Problem:
         errs, worst, first = [], None, {}
         tv_all = []
         outcome = "ok"
-        for k, sc in enumerate(scs):
-            try:
-                res = simulate(sc)
-            except SimulationDiverged:
+        for k, run in enumerate(self._runs(scs)):
+            if run is None:  # diverged
                 return Evaluation("diverged", math.nan, [0.0, 0.0, 1.0], metrics=first,
                                   seconds_prefix=t_pre, seconds_full=time.perf_counter() - t0)
-            status, _ = run_fields(res, sc.plant.model)
-            m = res.metrics()
+            status, m, peak, err = run
             if k == 0:
                 first = m
-            peak = np.max(np.abs(res.tau), axis=0)
             cons = self._constraints(peak, m["tv_tau"], status)
             worst = cons if worst is None else [max(a, b) for a, b in zip(worst, cons,
                                                                            strict=True)]
-            errs.append(self.error(res))
+            errs.append(err)
             tv_all.append(m["tv_tau"])
             if status != "ok":
                 outcome = "lost"
@@ -237,3 +240,36 @@ class Problem:
         value = float(np.percentile(errs, q))
         tv = float(np.percentile(tv_all, q))
         return Evaluation(outcome, value, worst, tv, first, t_pre, time.perf_counter() - t0)
+
+    def _runs(self, scs):
+        """Per draw, in order: ``(status, metrics, per-joint torque peak, objective)``, or
+        None for a diverged run (after which nothing more is needed). The draws run in one
+        compiled batch when there are several on the smcarm plant, else one by one."""
+        from smcarm.engine.simulator import simulate
+
+        model = scs[0].plant.model
+        if self.batch and len(scs) > 1 and all(
+                getattr(sc.plant, "engine", "smcarm") == "smcarm" for sc in scs):
+            from smcarm.engine.batch import finish_batch, run_batch
+            from smcarm.engine.prepare import prepare
+
+            prepared = [prepare(sc) for sc in scs]
+            batch = run_batch(prepared)
+            tau = batch.rec["tau"]
+            for k, o in enumerate(finish_batch(prepared, batch)):
+                if o.diverged is not None:
+                    yield None
+                    return
+                if o.error is not None:
+                    raise o.error
+                yield (o.status, o.metrics, np.max(np.abs(tau[k]), axis=0),
+                       self._error(o.metrics, model.task_labels, prepared[k].n))
+            return
+        for sc in scs:
+            try:
+                res = simulate(sc)
+            except SimulationDiverged:
+                yield None
+                return
+            status, _ = run_fields(res, sc.plant.model)
+            yield (status, res.metrics(), np.max(np.abs(res.tau), axis=0), self.error(res))
