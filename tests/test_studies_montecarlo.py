@@ -113,6 +113,53 @@ def test_campaign_outputs_and_determinism_across_workers(tmp_path):
     assert read_rows(tmp_path / "s4" / "runs.csv")[1][i] != rows[1][i]
 
 
+
+def _rows_both_ways(p: Path, out: Path, runs: int, plans, **kw) -> list[list[str]]:
+    """``runs.csv`` of the per-run path (``batch=False``, one worker) and of the batched path
+    for each (workers, chunk) of ``plans``: all byte-identical; returns the rows."""
+    run_campaign(p, out / "plain", runs=runs, progress=False, figures=False, batch=False,
+                 workers=1, **kw)
+    want = (out / "plain" / "runs.csv").read_bytes()
+    for workers, chunk in plans:
+        d = out / f"w{workers}c{chunk}"
+        run_campaign(p, d, runs=runs, progress=False, figures=False, workers=workers,
+                     chunk=chunk, **kw)
+        assert (d / "runs.csv").read_bytes() == want, (workers, chunk)
+    return read_rows(out / "plain" / "runs.csv")
+
+
+def test_batched_rows_equal_the_per_run_rows(tmp_path):
+    """A chunk's draws run in one compiled call per controller; the rows equal those of
+    simulate run by run, bit for bit, whatever the chunk size and worker count (all four laws,
+    lost and ok runs; ~15 s, most of it two worker pools' start-up)."""
+    rows = _rows_both_ways(short_campaign(tmp_path, 1.0), tmp_path, 5,
+                           [(1, None), (1, 2), (2, 1), (2, 3)], seed=3)
+    assert len(rows) == 1 + 5 * 4 and {r[2] for r in rows[1:]} == {"ok", "lost"}
+
+
+def test_batched_rows_equal_the_per_run_rows_joint_space_and_failures(tmp_path):
+    """The same on a joint-space reference (no task-space columns), and with draws that fail:
+    a drawn model scale <= 0 (error rows) and a disturbance that makes some runs diverge."""
+    text = short_campaign(tmp_path, 1.0).read_text()
+    ref = text[text.index("[reference]"):text.index("[initial]")]
+    joint = text.replace(ref, '[reference]\ntype = "joint_sine"\noffset = [-0.5, 1.8]\n'
+                         '[[reference.sine]]\namplitude = [0.2, 0.1]\nfrequency = [1.0, 1.5]'
+                         '\n\n')
+    p = tmp_path / "joint.toml"
+    p.write_text(joint)
+    rows = _rows_both_ways(p, tmp_path / "joint", 3, [(1, None), (1, 2)],
+                           controllers=["ctc", "biftsmc"])
+    assert "e_x" not in rows[0] and {r[2] for r in rows[1:]} == {"ok"}
+    bad = text.replace('"nominal.scale" = { dist = "uniform", low = 0.6, high = 0.8 }',
+                       '"nominal.scale" = { dist = "uniform", low = -0.4, high = 0.8 }')
+    # 0 to 1e6 N m on joint 1: below about 3e5 the run finishes (lost), above it diverges
+    bad += '"plant.disturbance.offset" = { dist = "uniform", low = [0, 0], high = [1e6, 0] }\n'
+    p = tmp_path / "bad.toml"
+    p.write_text(bad)
+    rows = _rows_both_ways(p, tmp_path / "bad", 8, [(1, None), (1, 3)], seed=4,
+                           controllers=["ctc"])
+    assert {"error", "diverged", "lost"} <= {r[2] for r in rows[1:]}, [r[2] for r in rows]
+
 def test_failed_draws_are_rows_with_messages(tmp_path):
     """A draw the scenario cannot take (nominal.scale <= 0) is an error row, never NaN."""
     text = short_campaign(tmp_path, 1.0).read_text().replace(

@@ -1,0 +1,139 @@
+"""Batched closed loops (smcarm.engine.batch): every draw of a batch equals its own run.
+
+The reference is the per-run path, run independently: ``run_prepared`` for the records (the
+compiled ``loop`` called from Python on one draw) and ``finish`` + ``Result.metrics`` for the
+status and the metrics. Runs are 0.3-0.6 s of paper case 2 (CTC and BIFTSMC, whose loops the
+conftest warm list compiles; ``loop_batch`` adds about 2 s of compile per law, once).
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from conftest import same_metrics
+from smcarm.engine.batch import finish_batch, run_batch
+from smcarm.engine.prepare import finish, prepare
+from smcarm.engine.simulator import run_prepared
+from smcarm.errors import SimulationDiverged, SmcarmError
+from smcarm.scenario import scenarios_from_dict, shipped_path
+from smcarm.scenario.loader import _read_toml
+from smcarm.scenario.random import apply_draw, draw, parse_random
+
+RANDOM = {
+    "nominal.scale": {"dist": "uniform", "low": 0.6, "high": 0.8},
+    "plant.disturbance.sine[0].amplitude": {"dist": "uniform", "low": [1.5, 0.5],
+                                            "high": [4.5, 1.5]},
+    "plant.friction.viscous": {"dist": "uniform", "low": -0.6, "high": -0.4},
+    "initial.q_offset": {"dist": "normal", "mean": 0.0, "std": 0.002},
+    "initial.dq": {"dist": "normal", "mean": 0.0, "std": 0.01},
+}
+
+
+def _doc(t_end=0.3, window=(0.1, 0.3), **edit) -> dict:
+    d = _read_toml(shipped_path("paper-case2-montecarlo"), "mc")
+    d["simulation"]["t_end"] = t_end
+    d["metrics"]["window"] = list(window)
+    d["random"] = dict(RANDOM)
+    for k, v in edit.items():
+        d.setdefault(k, {}).update(v)
+    return d
+
+
+def _draws(doc: dict, law: str, runs: int, seed: int = 1) -> list:
+    """The prepared runs of ``runs`` draws of ``doc`` for ``law`` (as a campaign draws)."""
+    (sc,) = [s for s in scenarios_from_dict(doc, "mc") if s.law.key == law]
+    entries = parse_random(doc["random"], sc.n, sc.plant.disturbance.amplitude.shape[0], "mc")
+    out = []
+    for r in range(runs):
+        values, noise_seed = draw(entries, seed, r)
+        out.append(prepare(apply_draw(sc, values, noise_seed, {})))
+    return out
+
+
+def _check_against_single_runs(prepared) -> list:
+    batch = run_batch(prepared)
+    outcomes = finish_batch(prepared, batch)
+    for r, p in enumerate(prepared):
+        try:
+            rec = run_prepared(p)
+        except SimulationDiverged as err:
+            assert batch.status[r] >= 0
+            assert outcomes[r].status == "diverged" and outcomes[r].detail == str(err)
+            assert outcomes[r].diverged.t == err.t
+            continue
+        assert batch.status[r] == -1
+        for k, v in rec.items():  # NaN-filled where the loop writes nothing, as one run's
+            np.testing.assert_array_equal(batch.rec[k][r], v, err_msg=f"draw {r}: {k}")
+        res = finish(p, rec)
+        o = outcomes[r]
+        assert (o.status, o.detail) == (res.status, res.status_detail), r
+        assert same_metrics(o.metrics, res.metrics()), r
+    return outcomes
+
+
+@pytest.mark.parametrize("law", ["ctc", "biftsmc"])
+def test_batch_equals_single_runs_task_space(law):
+    """Drawn model scale, disturbance, friction, initial position and velocity: the stacked
+    records, status and metrics are each draw's own, bit for bit."""
+    prepared = _draws(_doc(), law, 5)
+    assert len({float(p.nom_scale) for p in prepared}) == 5  # the draws differ
+    outcomes = _check_against_single_runs(prepared)
+    assert {o.status for o in outcomes} == {"ok"}
+
+
+def test_batch_equals_single_runs_joint_space_lost_and_limits():
+    """A joint-space reference (no task-space metrics), a lost threshold every draw passes,
+    and torque limits some draws exceed (their detail names it)."""
+    doc = _doc(metrics={"lost_joint": 1e-12})
+    doc["reference"] = {"type": "joint_sine", "offset": [-0.5, 1.8],
+                        "sine": [{"amplitude": [0.2, 0.1], "frequency": [1.0, 1.5]}]}
+    doc["robot"]["torque_limit"] = [50.0, 8.0]
+    prepared = _draws(doc, "ctc", 4)
+    assert prepared[0].task is None
+    outcomes = _check_against_single_runs(prepared)
+    assert {o.status for o in outcomes} == {"lost"}
+    assert all("e_x" not in o.metrics for o in outcomes)
+    over = ["torque" in o.detail and "its limit" in o.detail for o in outcomes]
+    assert any(over) and not all(over)
+
+
+def test_batch_with_diverging_draws_and_a_sampled_noisy_controller():
+    """Draws that diverge (a huge drawn offset) beside draws that finish, on a sampled
+    controller with drawn sensor noise (per-draw deployment and noise arrays)."""
+    doc = _doc(simulation={"control_period": 0.002}, deployment={"seed": 3})
+    doc["random"]["deployment.noise_q"] = {"dist": "uniform", "low": 1e-5, "high": 1e-4}
+    doc["random"]["plant.disturbance.offset"] = {"dist": "uniform", "low": [1e6, 0.0],
+                                                 "high": [2e6, 0.0]}
+    prepared = _draws(doc, "ctc", 6)
+    # keep the offset on half of the draws only: the others finish
+    for r in (0, 2, 4):
+        sc = prepared[r].scenario
+        dist = sc.plant.disturbance
+        plant = replace(sc.plant, disturbance=replace(dist, offset=np.zeros(2)))
+        prepared[r] = prepare(replace(sc, plant=plant))
+    assert len({p.noise.tobytes() for p in prepared}) == 6
+    outcomes = _check_against_single_runs(prepared)
+    st = [o.status for o in outcomes]
+    assert "diverged" in st and "ok" in st
+
+
+def test_batch_splits_draws_that_share_less():
+    """Draws on two time grids run in two calls; each is still its own run."""
+    a = _draws(_doc(), "ctc", 2)
+    b = _draws(_doc(t_end=0.4, window=(0.1, 0.4)), "ctc", 2)
+    with pytest.raises(SmcarmError, match="one grid"):
+        run_batch(a + b)
+    c = _draws(_doc(metrics={"lost_joint": 1e-12}), "ctc", 2)
+    outcomes = _check_against_single_runs(a + c)  # other lost thresholds: the per-run path
+    assert [o.status for o in outcomes] == ["ok", "ok", "lost", "lost"]
+
+
+def test_batch_refuses_what_it_cannot_run():
+    with pytest.raises(SmcarmError, match="at least one"):
+        run_batch([])
+    ctc, bif = _draws(_doc(), "ctc", 1), _draws(_doc(), "biftsmc", 1)
+    with pytest.raises(SmcarmError, match="one law"):
+        run_batch(ctc + bif)
