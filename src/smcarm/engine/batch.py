@@ -21,7 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from smcarm.engine.cache import call
-from smcarm.engine.prepare import OutputRecord, PreparedRun
+from smcarm.engine.prepare import PreparedRun
+from smcarm.engine.records import OutputRecord
 from smcarm.errors import SimulationDiverged, SmcarmError
 
 #: Per-draw fields of the loop's records, in the order ``loop_batch`` unpacks ``draws``:

@@ -14,7 +14,7 @@ This module imports no entry (simulator, controller, MuJoCo plant): they all imp
 
 from __future__ import annotations
 
-from collections import OrderedDict, namedtuple
+from collections import OrderedDict
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -22,6 +22,13 @@ import numpy as np
 from smcarm.analysis.metrics import DEFAULT_LOST, DEFAULT_STEP_TOL, run_status
 from smcarm.analysis.result import Result
 from smcarm.engine.integrators import TABLEAUX, Tableau
+from smcarm.engine.records import (  # noqa: F401  (the loop's records, named here too)
+    ControlRecord,
+    DeploymentRecord,
+    ExogenousRecord,
+    OutputRecord,
+    PlantRecord,
+)
 from smcarm.errors import ScenarioError
 
 #: A state beyond these magnitudes counts as diverged (rad, rad/s).
@@ -30,15 +37,6 @@ DIVERGENCE_BOUND = (1e3, 1e5)
 #: Record names of a run, shape ``(N+1, n)`` each, besides ``z`` ``(N+1, nz)`` and ``err``
 #: ``(N+1,)``.
 JOINT_RECORDS = ("q", "dq", "tau", "qdd", "fric", "dist")
-
-
-#: The records :func:`smcarm.engine.template.loop` takes (named tuples: Numba types them by
-#: field, and their order is the loop's unpacking order).
-PlantRecord = namedtuple("PlantRecord", "q0 dq0 h nsteps A b c E p_true fric qmax dqmax")
-ControlRecord = namedtuple("ControlRecord", "z0 p_nom nom_scale gains wsize inp hold tau_limit")
-ExogenousRecord = namedtuple("ExogenousRecord", "ref dist")
-DeploymentRecord = namedtuple("DeploymentRecord", "dep_i dep_f noise")
-OutputRecord = namedtuple("OutputRecord", "q dq z tau qdd fric dist err")
 
 
 def time_grid(t_end: float, dt: float) -> np.ndarray:

@@ -34,7 +34,7 @@ from smcarm.engine.deployment import (
     freeze_winding,
     measure,
 )
-from smcarm.engine.prepare import (
+from smcarm.engine.records import (
     ControlRecord,
     DeploymentRecord,
     ExogenousRecord,
