@@ -173,13 +173,16 @@ def run_chunk(doc: dict, source: str, seed: int, todo: Sequence[tuple[int, Seque
         draws[run] = (values, noise_seed, [format_number(x) for e in entries
                                            for x in values[e.name]], {})
     out: dict[tuple[int, str], list[str]] = {}
+    batched = []
     for sc in base:
-        runs = [run for run, labels in todo if sc.law.label in labels]
         if not batch or getattr(sc.plant, "engine", "smcarm") != "smcarm":
-            for run in runs:
-                out[run, sc.law.label] = _simulate_row(sc, run, draws[run], cols)
+            for run, labels in todo:
+                if sc.law.label in labels:
+                    out[run, sc.law.label] = _simulate_row(sc, run, draws[run], cols)
         else:
-            out.update(_batch_rows(sc, runs, draws, cols))
+            batched.append(sc)
+    if batched:
+        out.update(_batch_rows(batched, todo, draws, cols))
     return [out[run, sc.law.label] for run, labels in todo for sc in base
             if sc.law.label in labels]
 
@@ -209,54 +212,80 @@ def _error_row(head: list[str], err: BaseException, cells: list[str], cols) -> l
     return head + ["error", "", msg] + cells + [""] * len(cols)
 
 
-def _batch_rows(sc, runs: Sequence[int], draws: dict, cols: list[str]
-                ) -> dict[tuple[int, str], list[str]]:
-    """The rows of ``runs`` for controller ``sc``, their loops in compiled batches."""
-    from smcarm.engine.batch import BATCH_BYTES, finish_batch, per_draw_bytes, run_batch
+def _batch_rows(controllers, todo: Sequence[tuple[int, Sequence[str]]], draws: dict,
+                cols: list[str]) -> dict[tuple[int, str], list[str]]:
+    """The rows of ``todo`` for the ``controllers`` (scenarios), each controller's loops in
+    compiled batches.
+
+    The runs are assembled run by run, every controller of a run after the other, so that
+    they share the run's drawn plant and its disturbance samples (sampled once per run, as
+    the plain path does); a batch holds what :data:`~smcarm.engine.batch.BATCH_BYTES` allows.
+    """
+    from smcarm.engine.batch import BATCH_BYTES, per_draw_bytes
     from smcarm.engine.prepare import prepare
+
+    out: dict[tuple[int, str], list[str]] = {}
+    todo = list(todo)
+    cap = None
+    while todo:
+        prepared: dict[int, list] = {id(sc): [] for sc in controllers}
+        members: dict[int, list[int]] = {id(sc): [] for sc in controllers}
+        size = 0
+        while todo and (cap is None or size < cap):
+            run, labels = todo.pop(0)
+            values, noise_seed, cells, cache = draws[run]
+            for sc in controllers:
+                if sc.law.label not in labels:
+                    continue
+                try:
+                    p = prepare(apply_draw(sc, values, noise_seed, cache))
+                except Exception as err:  # noqa: BLE001 - as the plain path records it
+                    out[run, sc.law.label] = _error_row([str(run), sc.law.label], err, cells,
+                                                        cols)
+                    continue
+                prepared[id(sc)].append(p)
+                members[id(sc)].append(run)
+                if cap is None:  # memory per call: bounded whatever the chunk size
+                    cap = max(1, BATCH_BYTES // per_draw_bytes(p))
+            size = max(len(m) for m in members.values())
+        for sc in controllers:
+            if members[id(sc)]:
+                out.update(_run_batch_rows(sc, prepared[id(sc)], members[id(sc)], draws,
+                                           cols))
+    return out
+
+
+def _run_batch_rows(sc, prepared: list, runs: list[int], draws: dict, cols: list[str]
+                    ) -> dict[tuple[int, str], list[str]]:
+    """The rows of one controller's prepared runs, their loops in one batch."""
+    from smcarm.engine.batch import finish_batch, run_batch
 
     lab = sc.law.label
     out: dict[tuple[int, str], list[str]] = {}
-    todo = list(runs)
-    cap = None
-    while todo:
-        prepared, members = [], []
-        while todo and (cap is None or len(prepared) < cap):
-            run = todo.pop(0)
-            values, noise_seed, cells, cache = draws[run]
-            try:
-                prepared.append(prepare(apply_draw(sc, values, noise_seed, cache)))
-                members.append(run)
-            except Exception as err:  # noqa: BLE001 - as the plain path records it
-                out[run, lab] = _error_row([str(run), lab], err, cells, cols)
-            if prepared and cap is None:  # memory per call: bounded whatever the chunk size
-                cap = max(1, BATCH_BYTES // per_draw_bytes(prepared[0]))
-        if not prepared:
+    try:
+        outcomes = finish_batch(prepared, run_batch(prepared))
+    except Exception:  # noqa: BLE001 - e.g. a law that fails to compile: the plain path
+        for run in runs:  # gives each run its own row, as it always has
+            out[run, lab] = _simulate_row(sc, run, draws[run], cols)
+        return out
+    for run, o in zip(runs, outcomes, strict=True):
+        cells = draws[run][2]
+        head = [str(run), lab]
+        if o.diverged is not None:
+            out[run, lab] = (head + ["diverged", format_number(o.diverged.t), o.detail]
+                             + cells + [""] * len(cols))
             continue
-        try:
-            outcomes = finish_batch(prepared, run_batch(prepared))
-        except Exception:  # noqa: BLE001 - e.g. a law that fails to compile: the plain path
-            for run in members:  # gives each run its own row, as it always has
-                out[run, lab] = _simulate_row(sc, run, draws[run], cols)
+        if o.error is not None:
+            out[run, lab] = _error_row(head, o.error, cells, cols)
             continue
-        for run, o in zip(members, outcomes, strict=True):
-            cells = draws[run][2]
-            head = [str(run), lab]
-            if o.diverged is not None:
-                out[run, lab] = (head + ["diverged", format_number(o.diverged.t), o.detail]
-                                 + cells + [""] * len(cols))
-                continue
-            if o.error is not None:
-                out[run, lab] = _error_row(head, o.error, cells, cols)
-                continue
-            m = o.metrics
-            bad = [c for c in cols if c not in OPTIONAL_COLUMNS
-                   and not math.isfinite(m.get(c, math.nan))]
-            if bad:
-                out[run, lab] = _error_row(head, SmcarmError(f"non-finite metric {bad[0]}"),
-                                           cells, cols)
-                continue
-            out[run, lab] = head + [o.status, "", o.detail] + cells + [_cell(m[c]) for c in cols]
+        m = o.metrics
+        bad = [c for c in cols if c not in OPTIONAL_COLUMNS
+               and not math.isfinite(m.get(c, math.nan))]
+        if bad:
+            out[run, lab] = _error_row(head, SmcarmError(f"non-finite metric {bad[0]}"),
+                                       cells, cols)
+            continue
+        out[run, lab] = head + [o.status, "", o.detail] + cells + [_cell(m[c]) for c in cols]
     return out
 
 
