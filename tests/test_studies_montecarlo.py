@@ -128,7 +128,7 @@ def _rows_both_ways(p: Path, out: Path, runs: int, plans, **kw) -> list[list[str
     return read_rows(out / "plain" / "runs.csv")
 
 
-@pytest.mark.slow  # five campaigns of the four laws, two of them on worker pools (~15 s)
+@pytest.mark.slow  # five campaigns of four laws, two on worker pools: 6 s warm, 22 s compiling
 def test_batched_rows_equal_the_per_run_rows(tmp_path):
     """A chunk's draws run in one compiled call per controller; the rows equal those of
     simulate run by run, bit for bit, whatever the chunk size and worker count (all four laws,
