@@ -87,7 +87,7 @@ def _base_scenarios(doc: dict, source: str):
     key = hashlib.sha1(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()
     hit = _BASE.get(key)
     if hit is None:
-        hit = _BASE[key] = scenarios_from_dict(doc, source)
+        hit = _BASE[key] = scenarios_from_dict(doc, source, Path(source).parent)
     return hit
 
 
@@ -297,15 +297,9 @@ def _cell(v: float) -> str:
 def _init_worker(parent: int) -> None:
     """Pool-worker initializer: exit when the campaign process dies (e.g. SIGKILL), instead of
     lingering as an orphan; only the parent writes files, so nothing is lost."""
-    import threading
-    import time
+    from smcarm._procs import die_with_parent
 
-    def watch():
-        while os.getppid() == parent:
-            time.sleep(0.5)
-        os._exit(1)
-
-    threading.Thread(target=watch, daemon=True).start()
+    die_with_parent(parent)
 
 
 def _csv_line(row: Sequence[str]) -> str:
