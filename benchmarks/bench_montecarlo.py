@@ -27,6 +27,7 @@ Run: ``python benchmarks/bench_montecarlo.py [RUNS] [WORKERS] [UR5_RUNS] [CPU_RU
 from __future__ import annotations
 
 import os
+import resource
 import sys
 import tempfile
 import time
@@ -60,12 +61,19 @@ def load() -> str:
     return f"load {os.getloadavg()[0]:.2f}"
 
 
+def _children_cpu() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)  # worker processes that have ended
+    return r.ru_utime + r.ru_stime
+
+
 def campaign(path, out, runs, workers, batch):
-    """Wall and CPU time (this process's) of one campaign, and its result."""
-    t0, c0 = time.perf_counter(), time.process_time()
+    """Wall time, CPU time (this process's plus its ended workers') of one campaign, and its
+    result."""
+    t0, c0, k0 = time.perf_counter(), time.process_time(), _children_cpu()
     res = run_campaign(path, out, runs, seed=0, workers=workers, controllers=["biftsmc"],
                        progress=False, figures=False, batch=batch)
-    return time.perf_counter() - t0, time.process_time() - c0, res
+    cpu = time.process_time() - c0 + _children_cpu() - k0
+    return time.perf_counter() - t0, cpu, res
 
 
 def compare(name, path, tmp: Path, runs, workers, target_s, cpu_runs):
@@ -84,10 +92,12 @@ def compare(name, path, tmp: Path, runs, workers, target_s, cpu_runs):
           f"1000 runs on {workers} idle cores at that CPU cost: {cpu[True] * 1000 / workers:.1f}"
           f" s batched, {cpu[False] * 1000 / workers:.1f} s run by run")
     print(f"{name}: {runs} runs on {workers} worker(s), {load()} before")
-    wb, _, rb = campaign(path, tmp / f"{name}-batched", runs, workers, True)
-    print(f"  batched    : {wb:7.1f} s wall, {1e3 * wb / runs:6.1f} ms per run ({load()})")
-    wu, _, _ = campaign(path, tmp / f"{name}-plain", runs, workers, False)
-    print(f"  run by run : {wu:7.1f} s wall, {1e3 * wu / runs:6.1f} ms per run ({load()})")
+    wb, cb, rb = campaign(path, tmp / f"{name}-batched", runs, workers, True)
+    print(f"  batched    : {wb:7.1f} s wall, {1e3 * wb / runs:6.1f} ms per run, "
+          f"{cb:6.1f} s CPU in all processes ({load()})")
+    wu, cu, _ = campaign(path, tmp / f"{name}-plain", runs, workers, False)
+    print(f"  run by run : {wu:7.1f} s wall, {1e3 * wu / runs:6.1f} ms per run, "
+          f"{cu:6.1f} s CPU in all processes ({load()})")
     same = ((tmp / f"{name}-batched" / "runs.csv").read_bytes()
             == (tmp / f"{name}-plain" / "runs.csv").read_bytes())
     ok = sum(r[2] == "ok" for r in rb["rows"])
