@@ -450,7 +450,7 @@ def test_compact_reprs():
     sc = smcarm.paper_scenario(2, "biftsmc")
     for obj, words in [(sc, ["paper-case2", "BIFTSMC", "nominal_scale=0.7", "window=[1, 15]"]),
                        (sc.plant.model, ["planar2r", "n=2"]),
-                       (smcarm.LAWS, ["ctc: CTC", "biftsmc: BIFTSMC"]),
+                       (smcarm.LAWS, ["laws: ctc,", "biftsmc"]),
                        (sc.law, ["biftsmc", "kappa"])]:
         r = repr(obj)
         assert "\n" not in r and len(r) <= 200 and "Dispatcher" not in r, r

@@ -79,7 +79,7 @@ def fd_lu(q, dq, u, p, out):
             out[i] = np.nan
 
 
-if fd_k is None:  # no forward-dynamics kernel given (the kernels block may set one)
+if globals().get("fd_k") is None:  # no forward-dynamics kernel bound in the kernels block
     fd_k = fd_lu
 
 

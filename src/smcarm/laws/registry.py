@@ -98,10 +98,10 @@ class _Registry(Mapping):
 
     def __repr__(self) -> str:
         self._load_plugins()
-        plain = [f"{k}: {v.label}" for k, v in self._laws.items() if "+" not in k]
-        # laws with an observer are built on demand; counted, so that the repr stays one line
-        composed = sum("+" in k for k in self._laws)
-        return ("LawRegistry(" + ", ".join(plain)
+        # keys only, and laws with an observer (built on demand) counted: one short line
+        plain = [k for k in self._laws if "+" not in k]
+        composed = len(self._laws) - len(plain)
+        return (f"LawRegistry({len(plain)} laws: " + ", ".join(plain)
                 + (f"; {composed} with an observer" if composed else "") + ")")
 
 
