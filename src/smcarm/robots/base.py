@@ -54,6 +54,10 @@ class RobotModel:
         ``effort`` / ``velocity``, or ``[robot] torque_limit`` / ``velocity_limit``); ``None``
         when unknown. Metrics report the peaks over them; ``[simulation] saturate`` clips the
         torque at ``torque_limit``.
+    kinematics : ndarray, optional
+        The end effector's kinematic tree (:func:`smcarm.robots.rbd.kinematic_tree`), for the
+        compiled task-space kinematics :func:`smcarm.robots.rbd.task_kinematics` (the law
+        input ``"task"``); ``None``: the model has none.
     """
 
     name: str
@@ -72,6 +76,7 @@ class RobotModel:
     joint_names: tuple[str, ...] = field(default=())
     torque_limit: np.ndarray | None = None
     velocity_limit: np.ndarray | None = None
+    kinematics: np.ndarray | None = None
 
     def __repr__(self) -> str:
         # the generated repr prints the parameter array and every kernel

@@ -159,5 +159,21 @@ def planar2r(**overrides: float) -> RobotModel:
         mass_matrix_kernel=mass_matrix_kernel, bias_kernel=bias_kernel,
         inertial_index=_INERTIAL, fk=fk, jacobian=jacobian, jacobian_dot=jacobian_dot, ik=ik,
         coriolis_matrix=coriolis_matrix, task_labels=("x", "y"), compiled=True,
-        joint_names=("joint1", "joint2"),
+        joint_names=("joint1", "joint2"), kinematics=kinematic_tree(p),
     )
+
+
+def kinematic_tree(p: np.ndarray) -> np.ndarray:
+    """The arm as a kinematic tree (:func:`smcarm.robots.rbd.kinematic_tree`'s layout) for the
+    compiled task-space kinematics: two revolute joints about the plane's normal ``z``, the
+    second at ``(l1, 0, 0)`` in link 1, the end effector at ``(l2, 0, 0)`` in link 2, and the
+    task along ``x, y``: :func:`fk`, :func:`jacobian` and :func:`jacobian_dot` compiled."""
+    from smcarm.robots import rbd
+
+    eye = np.eye(3).ravel()
+    blocks = []
+    for parent, offset in ((-1, 0.0), (0, float(p[0]))):
+        blocks.append(np.concatenate([[parent, rbd.REVOLUTE, 0.0, 0.0, 1.0], eye,
+                                      [offset, 0.0, 0.0]]))
+    tree = np.concatenate([[2.0], np.zeros(rbd.layout(2)[2] - 1), *blocks])  # pack()-shaped
+    return rbd.kinematic_tree(tree, 1, np.eye(3), np.array([float(p[1]), 0.0, 0.0]), (0, 1))

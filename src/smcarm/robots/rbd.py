@@ -367,3 +367,156 @@ def bias(q, dq, p, out):
             t = _force_back(W, i, b[_F], b[_F + 1], b[_F + 2], b[_F + 3], b[_F + 4], b[_F + 5])
             for u in range(6):
                 W[lam, _F + u] += t[u]
+
+
+# ---- task-space kinematics (law input "task") ------------------------------------------------
+#
+# A kinematic tree: the joint blocks of the parameter vector above, plus the end-effector frame
+# and the task axes, in one flat array that any model kind can build (the closed-form 2R arm
+# builds its own: smcarm.robots.planar2r.kinematic_tree)::
+#
+#     k[0]          nb, the number of bodies
+#     k[1]          m, the number of task axes (1 to 3)
+#     k[2:5]        the world axes of the task (0 x, 1 y, 2 z; unused entries −1)
+#     k[5]          the body the end-effector frame is fixed to (its parent joint − 1)
+#     k[6:15]       the frame's rotation in that body (row-major; kept for completeness)
+#     k[15:18]      the frame's origin in that body's coordinates
+#     k[18 + 17 i]  body i's joint block, as in the parameter vector (parent, type, axis,
+#                   R_T, p_T)
+
+KIN_HEADER = 18
+
+
+def kinematic_tree(params: np.ndarray, parent_body: int, rotation: np.ndarray,
+                   translation: np.ndarray, axes: tuple[int, ...]) -> np.ndarray:
+    """The kinematic-tree array of a tree whose parameter vector (:func:`pack`) is ``params``,
+    with the end-effector frame at ``(rotation, translation)`` in body ``parent_body``'s
+    coordinates and the task along the world ``axes`` (indices among x, y, z)."""
+    nb = int(params[0])
+    s = layout(nb)[2]
+    if not 1 <= len(axes) <= 3 or not 0 <= parent_body < nb:
+        raise ValueError("kinematic_tree: 1 to 3 task axes and a body of the tree")
+    k = np.full(KIN_HEADER + N_JOINT * nb, -1.0)
+    k[0], k[1] = nb, len(axes)
+    k[2:2 + len(axes)] = axes
+    k[5] = parent_body
+    k[6:15] = np.asarray(rotation, dtype=float).ravel()
+    k[15:18] = np.asarray(translation, dtype=float)
+    k[KIN_HEADER:] = params[s:s + N_JOINT * nb]
+    return k
+
+
+@kernel
+def task_kinematics(q, dq, k, x, J, jdq):
+    """End-effector position ``x`` (m), Jacobian ``J`` (m × n, row-major, flat: ``J[r n + j]``)
+    and ``J̇ q̇`` (m) of the kinematic tree ``k`` at ``(q, q̇)``, in the world frame.
+
+    One sweep from the base: body ``i``'s rotation ``R_i = R_λ R_T R_J(q_i)`` and origin
+    ``o_i = o_λ + R_λ (p_T + R_T p_J)``; its angular velocity ``ω_i = ω_λ + z_i q̇_i``
+    (revolute; ``z_i = R_λ R_T a_i`` the joint's world axis) and origin velocity
+    ``ȯ_i = ȯ_λ + ω_λ × (o_i − o_λ) + z_i q̇_i`` (prismatic); the accelerations at ``q̈ = 0``
+    differentiate these once more (``ż_i = ω_λ × z_i``). The frame's classical acceleration
+    at ``q̈ = 0`` is ``J̇ q̇`` (Pinocchio's ``getFrameClassicalAcceleration``; Siciliano et
+    al., *Robotics*, 2009, Eq. (3.30) for the columns of ``J``)."""
+    nb = int(k[0])
+    m = int(k[1])
+    if q.shape[0] != nb or dq.shape[0] != nb or x.shape[0] < m or J.shape[0] < m * nb \
+            or jdq.shape[0] < m:
+        raise ValueError("task_kinematics: q, dq need the tree's n entries, x, J, jdq room")
+    # per body: R (9), o (3), z (3), ω (3), ȯ (3), ω̇ (3), ö (3)
+    B = np.empty((nb, 27))
+    for i in range(nb):
+        o = KIN_HEADER + N_JOINT * i
+        lam = int(k[o])
+        a0, a1, a2 = k[o + 2], k[o + 3], k[o + 4]
+        rev = k[o + 1] == REVOLUTE
+        if rev:
+            c, sn = np.cos(q[i]), np.sin(q[i])
+            t = 1.0 - c
+            RJ = ((c + t * a0 * a0, t * a0 * a1 - sn * a2, t * a0 * a2 + sn * a1),
+                  (t * a0 * a1 + sn * a2, c + t * a1 * a1, t * a1 * a2 - sn * a0),
+                  (t * a0 * a2 - sn * a1, t * a1 * a2 + sn * a0, c + t * a2 * a2))
+            pj0 = pj1 = pj2 = 0.0
+        else:
+            RJ = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+            pj0, pj1, pj2 = a0 * q[i], a1 * q[i], a2 * q[i]
+        # local placement in the parent: (R_T R_J, p_T + R_T p_J), and the local axis R_T a
+        RT = k[o + 5:o + 14]
+        dl = np.empty(3)
+        al = np.empty(3)
+        RL = np.empty(9)
+        for u in range(3):
+            dl[u] = k[o + 14 + u] + RT[3 * u] * pj0 + RT[3 * u + 1] * pj1 + RT[3 * u + 2] * pj2
+            al[u] = RT[3 * u] * a0 + RT[3 * u + 1] * a1 + RT[3 * u + 2] * a2
+            for v in range(3):
+                RL[3 * u + v] = (RT[3 * u] * RJ[0][v] + RT[3 * u + 1] * RJ[1][v]
+                                 + RT[3 * u + 2] * RJ[2][v])
+        b = B[i]
+        if lam < 0:
+            for u in range(9):
+                b[u] = RL[u]
+            for u in range(3):
+                b[9 + u] = dl[u]
+                b[12 + u] = al[u]
+            for u in range(15, 27):
+                b[u] = 0.0
+            w0 = w1 = w2 = 0.0
+        else:
+            P = B[lam]
+            for u in range(3):
+                for v in range(3):
+                    b[3 * u + v] = (P[3 * u] * RL[v] + P[3 * u + 1] * RL[3 + v]
+                                    + P[3 * u + 2] * RL[6 + v])
+                b[9 + u] = P[9 + u] + P[3 * u] * dl[0] + P[3 * u + 1] * dl[1] \
+                    + P[3 * u + 2] * dl[2]
+                b[12 + u] = P[3 * u] * al[0] + P[3 * u + 1] * al[1] + P[3 * u + 2] * al[2]
+            w0, w1, w2 = P[15], P[16], P[17]
+            # r = o_i − o_λ; ȯ_i = ȯ_λ + ω_λ × r; ö_i = ö_λ + ω̇_λ × r + ω_λ × (ω_λ × r)
+            r0, r1, r2 = b[9] - P[9], b[10] - P[10], b[11] - P[11]
+            c0, c1, c2 = _cross(w0, w1, w2, r0, r1, r2)
+            e0, e1, e2 = _cross(P[21], P[22], P[23], r0, r1, r2)
+            f0, f1, f2 = _cross(w0, w1, w2, c0, c1, c2)
+            b[15], b[16], b[17] = w0, w1, w2
+            b[18], b[19], b[20] = P[18] + c0, P[19] + c1, P[20] + c2
+            b[21], b[22], b[23] = P[21], P[22], P[23]
+            b[24], b[25], b[26] = P[24] + e0 + f0, P[25] + e1 + f1, P[26] + e2 + f2
+        z0, z1, z2 = b[12] * dq[i], b[13] * dq[i], b[14] * dq[i]       # z_i q̇_i
+        d0, d1, d2 = _cross(w0, w1, w2, z0, z1, z2)                    # ż_i q̇_i = ω_λ × z_i q̇_i
+        if rev:
+            b[15], b[16], b[17] = b[15] + z0, b[16] + z1, b[17] + z2
+            b[21], b[22], b[23] = b[21] + d0, b[22] + d1, b[23] + d2
+        else:
+            # ȯ_i += z_i q̇_i; ö_i += 2 ω_λ × z_i q̇_i (the moving point on a turning axis)
+            b[18], b[19], b[20] = b[18] + z0, b[19] + z1, b[20] + z2
+            b[24], b[25], b[26] = b[24] + 2.0 * d0, b[25] + 2.0 * d1, b[26] + 2.0 * d2
+    # the end-effector point p_e = o_k + R_k p_EE
+    kb = int(k[5])
+    b = B[kb]
+    pe = np.empty(3)
+    for u in range(3):
+        pe[u] = b[9 + u] + b[3 * u] * k[15] + b[3 * u + 1] * k[16] + b[3 * u + 2] * k[17]
+    r0, r1, r2 = pe[0] - b[9], pe[1] - b[10], pe[2] - b[11]
+    c0, c1, c2 = _cross(b[15], b[16], b[17], r0, r1, r2)
+    e0, e1, e2 = _cross(b[21], b[22], b[23], r0, r1, r2)
+    f0, f1, f2 = _cross(b[15], b[16], b[17], c0, c1, c2)
+    acc = (b[24] + e0 + f0, b[25] + e1 + f1, b[26] + e2 + f2)
+    col = np.zeros((nb, 3))
+    j = kb
+    while j >= 0:
+        bj = B[j]
+        oj = KIN_HEADER + N_JOINT * j
+        if k[oj + 1] == REVOLUTE:
+            col[j, 0], col[j, 1], col[j, 2] = _cross(bj[12], bj[13], bj[14], pe[0] - bj[9],
+                                                     pe[1] - bj[10], pe[2] - bj[11])
+        else:
+            col[j, 0], col[j, 1], col[j, 2] = bj[12], bj[13], bj[14]
+        lam = int(k[oj])
+        if lam >= j:     # a parent is numbered below its child
+            break
+        j = lam
+    for r in range(m):
+        ax = int(k[2 + r])
+        x[r] = pe[ax]
+        jdq[r] = acc[ax]
+        for i in range(nb):
+            J[r * nb + i] = col[i, ax]

@@ -495,9 +495,25 @@ def urdf_model(urdf: str | Path | None = None, *, name: str | None = None,
         compiled=True, joint_names=joints,
         torque_limit=eff if np.any(np.isfinite(eff)) else None,
         velocity_limit=vel if np.any(np.isfinite(vel)) else None,
+        kinematics=_kinematics(model, fid, params, axes),
     )
     _INFO[id(fk)] = (fk, UrdfInfo(path, end_effector, lower, upper, vel, eff, be))
     return rm
+
+
+def _kinematics(model, fid: int, params: np.ndarray,
+                axes: tuple[int, ...]) -> np.ndarray | None:
+    """The end-effector frame's kinematic tree: the frame's placement in its parent joint
+    joins the joint blocks of ``params``; ``None`` for a frame fixed to the base (it does
+    not move)."""
+    frame = model.frames[fid]
+    parent = getattr(frame, "parentJoint", None)
+    parent = frame.parent if parent is None else parent
+    pl = frame.placement
+    if parent < 1:
+        return None
+    return rbd.kinematic_tree(params, parent - 1, np.asarray(pl.rotation),
+                              np.asarray(pl.translation), axes)
 
 
 def _limits(model, continuous: np.ndarray) -> tuple[np.ndarray, ...]:
