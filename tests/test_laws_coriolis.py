@@ -23,7 +23,8 @@ def _written_coriolis(model, q, dq):
     mod = closed_loop(model.mass_matrix_kernel, model.bias_kernel, LAW)
     inp = LAW.input_offsets(n)
     w = np.full(LAW.work_size(n), np.nan)
-    mod.law_inputs(np.asarray(q, float), np.asarray(dq, float), model.params, inp, w,
+    z = np.zeros(n)
+    mod.law_inputs(np.asarray(q, float), np.asarray(dq, float), z, z, z, model.params, inp, w,
                    np.zeros(2 * n))
     off = inp[INPUTS.index("coriolis")]
     assert np.isnan(w[:off]).all()  # nothing else written
@@ -40,7 +41,7 @@ def _urdf(name):
 def test_layout_and_sizes():
     assert LAW.inputs == ("coriolis",) and input_size("coriolis", 3) == 9
     assert LAW.work_size(3) == 3 + 9
-    assert list(LAW.input_offsets(3)) == [-1, -1, -1, 3]
+    assert list(LAW.input_offsets(3)) == [-1, -1, -1, 3, -1]
     with pytest.raises(ValueError, match="last"):
         ControlLaw("x", "X", (), (), LAW.torque, no_states, inputs=("coriolis", "q"))
 

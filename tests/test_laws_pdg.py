@@ -89,7 +89,7 @@ def test_set_point_regulation(law):
 
 def test_declared_inputs_are_checked_and_sized():
     law = get_law("pdg")
-    assert law.work_size(3) == 6 and list(law.input_offsets(3)) == [-1, -1, 3, -1]
+    assert law.work_size(3) == 6 and list(law.input_offsets(3)) == [-1, -1, 3, -1, -1]
     with pytest.raises(ValueError, match="inputs"):
         ControlLaw("x", "X", (), (), law.torque, no_states, inputs=("tau",))
 

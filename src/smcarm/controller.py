@@ -344,7 +344,10 @@ class Controller:
 
     def _compiled_tail(self) -> tuple:
         # the compiled update's arguments that do not change between calls, gathered once
-        return (self.nominal.params, self.gains, self._dep_i, self._dep_f, self.period,
+        from smcarm.engine.prepare import law_parameters
+
+        return (law_parameters(self.law, self.nominal), self.gains, self._dep_i, self._dep_f,
+                self.period,
                 self._buf, self._nz, self._nw, self._inp)
 
     def _expected(self, name: str, a) -> str:

@@ -238,7 +238,8 @@ class PreparedRun:
         plant = PlantRecord(self.q0, self.dq0, float(sc.sim.dt), self.nsteps, tab.A, tab.b,
                             tab.c, error_weights(tab, estimate), model.params, self.fric,
                             float(DIVERGENCE_BOUND[0]), float(DIVERGENCE_BOUND[1]))
-        ctrl = ControlRecord(self.z0, sc.nominal.params, float(self.nom_scale), sc.gains,
+        ctrl = ControlRecord(self.z0, law_parameters(sc.law, sc.nominal),
+                             float(self.nom_scale), sc.gains,
                              int(sc.law.work_size(n)), sc.law.input_offsets(n), int(self.hold),
                              self.tau_cap)
         out = OutputRecord(*(rec[k] for k in OutputRecord._fields))
@@ -254,6 +255,27 @@ class PreparedRun:
         rec["z"] = np.full((m, len(self.z0)), np.nan)
         rec["err"] = np.full(m, np.nan)
         return rec
+
+
+def law_parameters(law, nominal) -> np.ndarray:
+    """The nominal parameter vector the loop gives ``law``: the model's, and for a law with
+    the ``"task"`` input its kinematic tree appended, then the tree's length (the model
+    kernels read only their own leading entries; :func:`smcarm.engine.template.task_inputs`
+    reads the tail).
+
+    Raises
+    ------
+    ScenarioError
+        A law with the ``"task"`` input on a model without a kinematic tree.
+    """
+    if "task" not in law.inputs:
+        return nominal.params
+    kin = getattr(nominal, "kinematics", None)
+    if kin is None:
+        raise ScenarioError(f"{law.label} tracks the end effector in task space, and model "
+                            f"{nominal.name!r} has no end-effector kinematics",
+                            field="controllers")
+    return np.concatenate([nominal.params, kin, [float(len(kin))]])
 
 
 def prepare(scenario) -> PreparedRun:
@@ -281,6 +303,7 @@ def prepare(scenario) -> PreparedRun:
     noise = dep.noise(n, steps // hold + 1 if hold else 1)
     ref, dist = exogenous_signals(sc.reference, sc.plant.disturbance, t, opt.dt, tab)
     cap = torque_cap(sc)
+    law_parameters(sc.law, nominal)  # a task-space law needs the model's kinematics
     return PreparedRun(
         scenario=sc, t=t, hold=hold, tableau=tab, ref=ref, dist=dist,
         q0=ref[0, 0, 0] + sc.q0_offset, dq0=ref[0, 0, 1] * 0.0 + sc.dq0,

@@ -34,8 +34,10 @@ from smcarm.engine.deployment import (
     freeze_winding,
     measure,
 )
+from smcarm.laws.base import T_AD, T_J, T_JDQ, T_M, T_VD, T_X, T_XD
 from smcarm.linalg import lu_solve
 from smcarm.plant.terms import friction_kernel
+from smcarm.robots.rbd import task_kinematics
 
 # ---- kernels: replaced per (model, law) pair by smcarm.engine.cache --------------------------
 M_k = bias_k = torque_k = zdot_k = None
@@ -49,7 +51,7 @@ def jit(f):
 
 
 @jit
-def law_inputs(qs, dqs, p_nom, inp, w, gz):
+def law_inputs(qs, dqs, e, de, ddr, p_nom, inp, w, gz):
     """Write the law's declared extra inputs into its work buffer: ``q``, ``q̇``, the nominal
     gravity ``Ĝ(q)`` (the bias at zero velocity) and the nominal ``Ĉ(q, q̇)`` at offsets
     ``inp`` (``-1``: not wanted); ``gz`` is scratch of ``2n`` floats.
@@ -59,7 +61,8 @@ def law_inputs(qs, dqs, p_nom, inp, w, gz):
     Christoffel symbols ``Γ_ijk`` (symmetric in ``j, k``), and the Christoffel form of ``Ĉ``
     has the columns ``Ĉ e_j = Σ_k Γ_ijk q̇_k = (c(q̇ + e_j) − c(q̇ − e_j)) / 4`` (polarization;
     ``Ĝ`` cancels in the difference). That is ``2n`` bias evaluations, stored by columns:
-    ``Ĉ_ij`` at ``inp[3] + j n + i``."""
+    ``Ĉ_ij`` at ``inp[3] + j n + i``. The task input (``inp[4]``) needs the errors ``e, ė``
+    and the reference acceleration ``ddr`` too (:func:`task_inputs`)."""
     n = qs.shape[0]
     for i in range(n):
         if inp[0] >= 0:
@@ -83,6 +86,37 @@ def law_inputs(qs, dqs, p_nom, inp, w, gz):
             bias_k(qs, gz[:n], p_nom, gz[n:])
             for i in range(n):
                 col[i] = 0.25 * (col[i] - gz[n + i])
+    if inp[4] >= 0:
+        task_inputs(qs, dqs, e, de, ddr, p_nom, inp[4], w, gz)
+
+
+@jit
+def task_inputs(qs, dqs, e, de, ddr, p_nom, T, w, gz):
+    """The law input ``"task"`` (:mod:`smcarm.laws.base`) at ``w[T:]``: the end effector's
+    ``x``, ``J`` and ``J̇q̇`` at ``(q, q̇)``, and the task reference at the joint reference
+    ``q_ref = q − e``, ``q̇_ref = q̇ − ė`` (``x_d``, ``ẋ_d = J q̇_ref``, ``ẍ_d = J q̈_ref +
+    J̇ q̇_ref``). The kinematic tree rides at the end of ``p_nom`` with its length last
+    (:func:`smcarm.engine.prepare.law_parameters`); the model kernels do not read past their
+    own entries."""
+    n = qs.shape[0]
+    L = int(p_nom[p_nom.shape[0] - 1])
+    kin = p_nom[p_nom.shape[0] - 1 - L:p_nom.shape[0] - 1]
+    m = int(kin[1])
+    for i in range(n):
+        gz[i] = qs[i] - e[i]
+        gz[n + i] = dqs[i] - de[i]
+    J = w[T + T_J:T + T_J + 3 * n]
+    task_kinematics(gz[:n], gz[n:], kin, w[T + T_XD:T + T_XD + 3], J, w[T + T_AD:T + T_AD + 3])
+    for r in range(m):
+        vd = 0.0
+        ad = 0.0
+        for j in range(n):
+            vd += J[r * n + j] * gz[n + j]
+            ad += J[r * n + j] * ddr[j]
+        w[T + T_VD + r] = vd
+        w[T + T_AD + r] += ad
+    task_kinematics(qs, dqs, kin, w[T + T_X:T + T_X + 3], J, w[T + T_JDQ:T + T_JDQ + 3])
+    w[T + T_M] = m
 
 
 @jit
@@ -92,8 +126,8 @@ def control_torque(first, t, qm, dqm, e, de, ddr, zs, p_nom, gains, w, dep_i, de
     law's command ``cmd``, and the actuator (delay, saturation, rate limit) into ``tau``."""
     M_k(qm, p_nom, Mh)
     bias_k(qm, dqm, p_nom, hh)
-    if inp[0] >= 0 or inp[1] >= 0 or inp[2] >= 0 or inp[3] >= 0:
-        law_inputs(qm, dqm, p_nom, inp, w, gz)
+    if inp[0] >= 0 or inp[1] >= 0 or inp[2] >= 0 or inp[3] >= 0 or inp[4] >= 0:
+        law_inputs(qm, dqm, e, de, ddr, p_nom, inp, w, gz)
     torque_k(t, e, de, ddr, zs, Mh, hh, gains, w, cmd)
     actuate(cmd, pend, tau, lim, first, dep_i, dep_f)
 
@@ -201,7 +235,7 @@ def loop(plant, ctrl, exo, dep, rec):
     for i in range(n):
         clip = clip or tau_limit[i] < np.inf
     gz = np.zeros(2 * n)
-    extra = inp[0] >= 0 or inp[1] >= 0 or inp[2] >= 0 or inp[3] >= 0
+    extra = inp[0] >= 0 or inp[1] >= 0 or inp[2] >= 0 or inp[3] >= 0 or inp[4] >= 0
     # local error estimate (E non-empty): the step's own stages' part, finished by the FSAL
     # stage, the first of the next step
     est_on = E.shape[0] > 0
@@ -239,7 +273,7 @@ def loop(plant, ctrl, exo, dep, rec):
                     M_k(qs, p_nom, Mh)
                     bias_k(qs, dqs, p_nom, hh)
                 if extra:
-                    law_inputs(qs, dqs, p_nom, inp, w, gz)
+                    law_inputs(qs, dqs, e, de, ddr, p_nom, inp, w, gz)
                 torque_k(t, e, de, ddr, zs, Mh, hh, gains, w, tau)
                 if clip:  # [simulation] saturate; comparisons, not min/max: NaN stays NaN
                     for i in range(n):

@@ -37,6 +37,16 @@ More inputs
     in ``inputs`` (so that every block index stays a constant); it is stored by columns:
     ``Ĉ_ij = w[WC * n + j * n + i]``. The Slotine–Li law (:mod:`smcarm.laws.slotine_li`) reads
     it.
+    ``"task"`` is the end effector in task space (``m ≤ 3`` world axes, the model's
+    ``task_labels``), :func:`task_size` ``(n)`` floats from the block's start ``T``, at the
+    offsets the ``T_*`` constants name: ``w[T + T_M]`` holds ``m``; ``T_X``, ``T_JDQ``: the
+    position ``x(q)`` and ``J̇(q, q̇) q̇`` at the measured state; ``T_XD``, ``T_VD``, ``T_AD``:
+    the task reference ``x_d``, ``ẋ_d``, ``ẍ_d``; ``T_J``: the Jacobian ``J(q)`` (``m × n``, by
+    rows: ``J_rj = w[T + T_J + r n + j]``). The reference is the joint reference's image,
+    ``x_d = x(q_ref)``, ``ẋ_d = J(q_ref) q̇_ref``, ``ẍ_d = J(q_ref) q̈_ref + J̇ q̇_ref``: the
+    path whose inverse kinematics the scenario made. Like ``"coriolis"`` it must come last,
+    and a law takes at most one of the two. The task-space computed torque
+    (:mod:`smcarm.laws.tsctc`) reads it.
 
 No robot class, no file, no global: the same law runs in a simulation, a batch and a real loop.
 """
@@ -163,9 +173,10 @@ class ControlLaw:
         if bad or len(set(self.inputs)) != len(self.inputs):
             raise ValueError(f"law {self.key!r}: inputs must be distinct names among {INPUTS}, "
                              f"got {self.inputs}")
-        if "coriolis" in self.inputs[:-1]:
-            raise ValueError(f"law {self.key!r}: 'coriolis' (n blocks) must be the last of its "
-                             f"inputs, got {self.inputs}")
+        for big in VARIABLE_INPUTS:
+            if big in self.inputs[:-1]:
+                raise ValueError(f"law {self.key!r}: {big!r} (not one block of n) must be the "
+                                 f"last of its inputs, got {self.inputs}")
 
     @property
     def states_per_joint(self) -> int:
@@ -247,13 +258,29 @@ def gain_rows(params: tuple[Param, ...], derived: tuple[str, ...] = ()) -> tuple
 
 
 #: The extra inputs a law may declare, in the order of :meth:`ControlLaw.input_offsets`.
-INPUTS = ("q", "dq", "gravity", "coriolis")
+INPUTS = ("q", "dq", "gravity", "coriolis", "task")
+#: Inputs that are not one block of ``n`` floats: each must come last in a law's ``inputs``.
+VARIABLE_INPUTS = ("coriolis", "task")
+
+#: Offsets in the ``"task"`` input's block (module docstring): the task dimension ``m``, the
+#: measured ``x`` and ``J̇ q̇``, the reference ``x_d``, ``ẋ_d``, ``ẍ_d`` (3 floats each, ``m``
+#: used), then ``J`` (``3 n`` floats, ``m n`` used, by rows).
+T_M, T_X, T_JDQ, T_XD, T_VD, T_AD, T_J = 0, 1, 4, 7, 10, 13, 16
 
 
 def input_size(name: str, n: int) -> int:
     """Floats the input ``name`` takes in ``w`` for ``n`` joints (``n × n`` for
-    ``"coriolis"``, ``n`` for the others)."""
-    return n * n if name == "coriolis" else n
+    ``"coriolis"``, :func:`task_size` for ``"task"``, ``n`` for the others)."""
+    if name == "coriolis":
+        return n * n
+    if name == "task":
+        return task_size(n)
+    return n
+
+
+def task_size(n: int) -> int:
+    """Floats of the ``"task"`` input for ``n`` joints (up to 3 task axes)."""
+    return T_J + 3 * n
 
 
 def input_blocks(work: tuple[str, ...], inputs: tuple[str, ...]) -> tuple[int, ...]:

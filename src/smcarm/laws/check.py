@@ -145,6 +145,8 @@ def _probe(key: str, sizes: list[int], samples: int, seed: int) -> dict:
                 if off >= 0:
                     size = input_size(name, n)
                     w[off:off + size] = rng.normal(0, 1.0, size)
+                    if name == "task":  # its first entry is the task dimension (1 to 3)
+                        w[off] = min(3, n)
             tau = np.full(n, np.nan)
             t = 0.01 * k
             if not run(law.torque, "torque", (t, e, de, ddr, z, Mh, hh, g, w, tau), tau, n,

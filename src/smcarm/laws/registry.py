@@ -37,6 +37,7 @@ from smcarm.laws import (
     smc,
     stsmc,
     tdc,
+    tsctc,
 )
 from smcarm.laws.base import ControlLaw
 from smcarm.laws.observers import OBSERVERS, base_of, compose, observer_key
@@ -45,7 +46,8 @@ from smcarm.laws.observers import OBSERVERS, base_of, compose, observer_key
 ENTRY_POINT_GROUP = "smcarm.laws"
 
 _BUILTIN = (ctc.LAW, smc.LAW, nftsmc.LAW, biftsmc.LAW, asmc.LAW, abiftsmc.LAW, pid.LAW,
-            stsmc.LAW, pdg.LAW, blsmc.LAW, tdc.LAW, itsmc.LAW, slotine_li.LAW)
+            stsmc.LAW, pdg.LAW, blsmc.LAW, tdc.LAW, itsmc.LAW, slotine_li.LAW,
+            tsctc.LAW)
 
 
 class _Registry(Mapping):

@@ -417,7 +417,7 @@ def task_kinematics(q, dq, k, x, J, jdq):
     ``ȯ_i = ȯ_λ + ω_λ × (o_i − o_λ) + z_i q̇_i`` (prismatic); the accelerations at ``q̈ = 0``
     differentiate these once more (``ż_i = ω_λ × z_i``). The frame's classical acceleration
     at ``q̈ = 0`` is ``J̇ q̇`` (Pinocchio's ``getFrameClassicalAcceleration``; Siciliano et
-    al., *Robotics*, 2009, Eq. (3.30) for the columns of ``J``)."""
+    al., *Robotics*, 2009, Sec. 3.1 for the columns of ``J``)."""
     nb = int(k[0])
     m = int(k[1])
     if q.shape[0] != nb or dq.shape[0] != nb or x.shape[0] < m or J.shape[0] < m * nb \
