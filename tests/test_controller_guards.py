@@ -297,7 +297,7 @@ def _nrt_keys(group: int) -> list[str]:
     from smcarm.laws.observers import OBSERVERS
 
     base = sorted(k for k in REGISTRY if "+" not in k and REGISTRY[k].origin == "smcarm")
-    assert len(base) == 13 and set(OBSERVERS) == {"ndob", "eso"}
+    assert len(base) == 14 and set(OBSERVERS) == {"ndob", "eso"}
     observed = (base if os.environ.get("SMCARM_TEST_ALL_OBSERVED") == "1"
                 else ["ctc", "biftsmc"])
     keys = base + [f"{k}+{o}" for k in observed for o in OBSERVERS]

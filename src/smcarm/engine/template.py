@@ -106,7 +106,9 @@ def task_inputs(qs, dqs, e, de, ddr, p_nom, T, w, gz):
         gz[i] = qs[i] - e[i]
         gz[n + i] = dqs[i] - de[i]
     J = w[T + T_J:T + T_J + 3 * n]
-    task_kinematics(gz[:n], gz[n:], kin, w[T + T_XD:T + T_XD + 3], J, w[T + T_AD:T + T_AD + 3])
+    S = w[T + T_J + 3 * n:T + T_J + 33 * n]
+    task_kinematics(gz[:n], gz[n:], kin, w[T + T_XD:T + T_XD + 3], J, w[T + T_AD:T + T_AD + 3],
+                    S)
     for r in range(m):
         vd = 0.0
         ad = 0.0
@@ -115,7 +117,7 @@ def task_inputs(qs, dqs, e, de, ddr, p_nom, T, w, gz):
             ad += J[r * n + j] * ddr[j]
         w[T + T_VD + r] = vd
         w[T + T_AD + r] += ad
-    task_kinematics(qs, dqs, kin, w[T + T_X:T + T_X + 3], J, w[T + T_JDQ:T + T_JDQ + 3])
+    task_kinematics(qs, dqs, kin, w[T + T_X:T + T_X + 3], J, w[T + T_JDQ:T + T_JDQ + 3], S)
     w[T + T_M] = m
 
 

@@ -42,11 +42,11 @@ More inputs
     offsets the ``T_*`` constants name: ``w[T + T_M]`` holds ``m``; ``T_X``, ``T_JDQ``: the
     position ``x(q)`` and ``J̇(q, q̇) q̇`` at the measured state; ``T_XD``, ``T_VD``, ``T_AD``:
     the task reference ``x_d``, ``ẋ_d``, ``ẍ_d``; ``T_J``: the Jacobian ``J(q)`` (``m × n``, by
-    rows: ``J_rj = w[T + T_J + r n + j]``). The reference is the joint reference's image,
-    ``x_d = x(q_ref)``, ``ẋ_d = J(q_ref) q̇_ref``, ``ẍ_d = J(q_ref) q̈_ref + J̇ q̇_ref``: the
-    path whose inverse kinematics the scenario made. Like ``"coriolis"`` it must come last,
-    and a law takes at most one of the two. The task-space computed torque
-    (:mod:`smcarm.laws.tsctc`) reads it.
+    rows: ``J_rj = w[T + T_J + r n + j]``; the engine's scratch follows). The reference is
+    the joint reference's image, ``x_d = x(q_ref)``, ``ẋ_d = J(q_ref) q̇_ref``,
+    ``ẍ_d = J(q_ref) q̈_ref + J̇ q̇_ref``: the path whose inverse kinematics the scenario made.
+    Like ``"coriolis"`` it must come last, and a law takes at most one of the two. The
+    task-space computed torque (:mod:`smcarm.laws.tsctc`) reads it.
 
 No robot class, no file, no global: the same law runs in a simulation, a batch and a real loop.
 """
@@ -279,8 +279,9 @@ def input_size(name: str, n: int) -> int:
 
 
 def task_size(n: int) -> int:
-    """Floats of the ``"task"`` input for ``n`` joints (up to 3 task axes)."""
-    return T_J + 3 * n
+    """Floats of the ``"task"`` input for ``n`` joints (up to 3 task axes): the values, then
+    the engine's scratch for the kinematics (30 floats per joint, from ``T_J + 3 n``)."""
+    return T_J + 33 * n
 
 
 def input_blocks(work: tuple[str, ...], inputs: tuple[str, ...]) -> tuple[int, ...]:

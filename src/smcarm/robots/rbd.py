@@ -406,70 +406,71 @@ def kinematic_tree(params: np.ndarray, parent_body: int, rotation: np.ndarray,
     return k
 
 
+#: Scratch floats per body that :func:`task_kinematics` needs.
+KIN_SCRATCH = 30
+
+
 @kernel
-def task_kinematics(q, dq, k, x, J, jdq):
+def task_kinematics(q, dq, k, x, J, jdq, S):
     """End-effector position ``x`` (m), Jacobian ``J`` (m × n, row-major, flat: ``J[r n + j]``)
-    and ``J̇ q̇`` (m) of the kinematic tree ``k`` at ``(q, q̇)``, in the world frame.
+    and ``J̇ q̇`` (m) of the kinematic tree ``k`` at ``(q, q̇)``, in the world frame; ``S``:
+    scratch of :data:`KIN_SCRATCH` ``× n`` floats (nothing is allocated: the law input runs
+    in a real-time loop).
 
     One sweep from the base: body ``i``'s rotation ``R_i = R_λ R_T R_J(q_i)`` and origin
     ``o_i = o_λ + R_λ (p_T + R_T p_J)``; its angular velocity ``ω_i = ω_λ + z_i q̇_i``
     (revolute; ``z_i = R_λ R_T a_i`` the joint's world axis) and origin velocity
     ``ȯ_i = ȯ_λ + ω_λ × (o_i − o_λ) + z_i q̇_i`` (prismatic); the accelerations at ``q̈ = 0``
     differentiate these once more (``ż_i = ω_λ × z_i``). The frame's classical acceleration
-    at ``q̈ = 0`` is ``J̇ q̇`` (Pinocchio's ``getFrameClassicalAcceleration``; Siciliano et
-    al., *Robotics*, 2009, Sec. 3.1 for the columns of ``J``)."""
+    at ``q̈ = 0`` is ``J̇ q̇`` (Pinocchio's ``getFrameClassicalAcceleration``); the columns of
+    ``J`` are ``z_j × (p_e − o_j)`` (revolute) and ``z_j`` (prismatic) for the joints on the
+    path to the base (Siciliano et al., *Robotics*, 2009, Sec. 3.1)."""
     nb = int(k[0])
     m = int(k[1])
     if q.shape[0] != nb or dq.shape[0] != nb or x.shape[0] < m or J.shape[0] < m * nb \
-            or jdq.shape[0] < m:
-        raise ValueError("task_kinematics: q, dq need the tree's n entries, x, J, jdq room")
-    # per body: R (9), o (3), z (3), ω (3), ȯ (3), ω̇ (3), ö (3)
-    B = np.empty((nb, 27))
+            or jdq.shape[0] < m or S.shape[0] < KIN_SCRATCH * nb:
+        raise ValueError("task_kinematics: q, dq need the tree's n entries, x, J, jdq, S room")
+    # per body in S: R (9), o (3), z (3), ω (3), ȯ (3), ω̇ (3), ö (3), J's column (3)
     for i in range(nb):
         o = KIN_HEADER + N_JOINT * i
         lam = int(k[o])
         a0, a1, a2 = k[o + 2], k[o + 3], k[o + 4]
         rev = k[o + 1] == REVOLUTE
+        b = S[KIN_SCRATCH * i:KIN_SCRATCH * (i + 1)]
+        P = S[KIN_SCRATCH * lam:KIN_SCRATCH * (lam + 1)] if lam >= 0 else S[0:KIN_SCRATCH]
+        # R_λ R_T into b[0:9], o_i = o_λ + R_λ p_T (the joint's own p_J added below)
+        for u in range(3):
+            pt = 0.0
+            for v in range(3):
+                if lam >= 0:
+                    acc = (P[3 * u] * k[o + 5 + v] + P[3 * u + 1] * k[o + 8 + v]
+                           + P[3 * u + 2] * k[o + 11 + v])
+                    pt += P[3 * u + v] * k[o + 14 + v]
+                else:
+                    acc = k[o + 5 + 3 * u + v]
+                b[3 * u + v] = acc
+            b[9 + u] = (P[9 + u] + pt) if lam >= 0 else k[o + 14 + u]
+        for u in range(3):
+            b[12 + u] = b[3 * u] * a0 + b[3 * u + 1] * a1 + b[3 * u + 2] * a2   # z_i
         if rev:
             c, sn = np.cos(q[i]), np.sin(q[i])
             t = 1.0 - c
-            RJ = ((c + t * a0 * a0, t * a0 * a1 - sn * a2, t * a0 * a2 + sn * a1),
-                  (t * a0 * a1 + sn * a2, c + t * a1 * a1, t * a1 * a2 - sn * a0),
-                  (t * a0 * a2 - sn * a1, t * a1 * a2 + sn * a0, c + t * a2 * a2))
-            pj0 = pj1 = pj2 = 0.0
+            j00, j01, j02 = c + t * a0 * a0, t * a0 * a1 - sn * a2, t * a0 * a2 + sn * a1
+            j10, j11, j12 = t * a0 * a1 + sn * a2, c + t * a1 * a1, t * a1 * a2 - sn * a0
+            j20, j21, j22 = t * a0 * a2 - sn * a1, t * a1 * a2 + sn * a0, c + t * a2 * a2
+            for u in range(3):   # R_i = (R_λ R_T) R_J, row by row in place
+                r0, r1, r2 = b[3 * u], b[3 * u + 1], b[3 * u + 2]
+                b[3 * u] = r0 * j00 + r1 * j10 + r2 * j20
+                b[3 * u + 1] = r0 * j01 + r1 * j11 + r2 * j21
+                b[3 * u + 2] = r0 * j02 + r1 * j12 + r2 * j22
         else:
-            RJ = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
-            pj0, pj1, pj2 = a0 * q[i], a1 * q[i], a2 * q[i]
-        # local placement in the parent: (R_T R_J, p_T + R_T p_J), and the local axis R_T a
-        RT = k[o + 5:o + 14]
-        dl = np.empty(3)
-        al = np.empty(3)
-        RL = np.empty(9)
-        for u in range(3):
-            dl[u] = k[o + 14 + u] + RT[3 * u] * pj0 + RT[3 * u + 1] * pj1 + RT[3 * u + 2] * pj2
-            al[u] = RT[3 * u] * a0 + RT[3 * u + 1] * a1 + RT[3 * u + 2] * a2
-            for v in range(3):
-                RL[3 * u + v] = (RT[3 * u] * RJ[0][v] + RT[3 * u + 1] * RJ[1][v]
-                                 + RT[3 * u + 2] * RJ[2][v])
-        b = B[i]
+            for u in range(3):   # o_i += (R_λ R_T) a q_i = z_i q_i
+                b[9 + u] += b[12 + u] * q[i]
         if lam < 0:
-            for u in range(9):
-                b[u] = RL[u]
-            for u in range(3):
-                b[9 + u] = dl[u]
-                b[12 + u] = al[u]
             for u in range(15, 27):
                 b[u] = 0.0
             w0 = w1 = w2 = 0.0
         else:
-            P = B[lam]
-            for u in range(3):
-                for v in range(3):
-                    b[3 * u + v] = (P[3 * u] * RL[v] + P[3 * u + 1] * RL[3 + v]
-                                    + P[3 * u + 2] * RL[6 + v])
-                b[9 + u] = P[9 + u] + P[3 * u] * dl[0] + P[3 * u + 1] * dl[1] \
-                    + P[3 * u + 2] * dl[2]
-                b[12 + u] = P[3 * u] * al[0] + P[3 * u + 1] * al[1] + P[3 * u + 2] * al[2]
             w0, w1, w2 = P[15], P[16], P[17]
             # r = o_i − o_λ; ȯ_i = ȯ_λ + ω_λ × r; ö_i = ö_λ + ω̇_λ × r + ω_λ × (ω_λ × r)
             r0, r1, r2 = b[9] - P[9], b[10] - P[10], b[11] - P[11]
@@ -489,34 +490,34 @@ def task_kinematics(q, dq, k, x, J, jdq):
             # ȯ_i += z_i q̇_i; ö_i += 2 ω_λ × z_i q̇_i (the moving point on a turning axis)
             b[18], b[19], b[20] = b[18] + z0, b[19] + z1, b[20] + z2
             b[24], b[25], b[26] = b[24] + 2.0 * d0, b[25] + 2.0 * d1, b[26] + 2.0 * d2
+        b[27] = b[28] = b[29] = 0.0
     # the end-effector point p_e = o_k + R_k p_EE
     kb = int(k[5])
-    b = B[kb]
-    pe = np.empty(3)
-    for u in range(3):
-        pe[u] = b[9 + u] + b[3 * u] * k[15] + b[3 * u + 1] * k[16] + b[3 * u + 2] * k[17]
-    r0, r1, r2 = pe[0] - b[9], pe[1] - b[10], pe[2] - b[11]
+    b = S[KIN_SCRATCH * kb:KIN_SCRATCH * (kb + 1)]
+    p0 = b[9] + b[0] * k[15] + b[1] * k[16] + b[2] * k[17]
+    p1 = b[10] + b[3] * k[15] + b[4] * k[16] + b[5] * k[17]
+    p2 = b[11] + b[6] * k[15] + b[7] * k[16] + b[8] * k[17]
+    r0, r1, r2 = p0 - b[9], p1 - b[10], p2 - b[11]
     c0, c1, c2 = _cross(b[15], b[16], b[17], r0, r1, r2)
     e0, e1, e2 = _cross(b[21], b[22], b[23], r0, r1, r2)
     f0, f1, f2 = _cross(b[15], b[16], b[17], c0, c1, c2)
-    acc = (b[24] + e0 + f0, b[25] + e1 + f1, b[26] + e2 + f2)
-    col = np.zeros((nb, 3))
+    ac0, ac1, ac2 = b[24] + e0 + f0, b[25] + e1 + f1, b[26] + e2 + f2
     j = kb
     while j >= 0:
-        bj = B[j]
+        bj = S[KIN_SCRATCH * j:KIN_SCRATCH * (j + 1)]
         oj = KIN_HEADER + N_JOINT * j
         if k[oj + 1] == REVOLUTE:
-            col[j, 0], col[j, 1], col[j, 2] = _cross(bj[12], bj[13], bj[14], pe[0] - bj[9],
-                                                     pe[1] - bj[10], pe[2] - bj[11])
+            bj[27], bj[28], bj[29] = _cross(bj[12], bj[13], bj[14], p0 - bj[9], p1 - bj[10],
+                                            p2 - bj[11])
         else:
-            col[j, 0], col[j, 1], col[j, 2] = bj[12], bj[13], bj[14]
+            bj[27], bj[28], bj[29] = bj[12], bj[13], bj[14]
         lam = int(k[oj])
         if lam >= j:     # a parent is numbered below its child
             break
         j = lam
     for r in range(m):
         ax = int(k[2 + r])
-        x[r] = pe[ax]
-        jdq[r] = acc[ax]
+        x[r] = p0 if ax == 0 else (p1 if ax == 1 else p2)
+        jdq[r] = ac0 if ax == 0 else (ac1 if ax == 1 else ac2)
         for i in range(nb):
-            J[r * nb + i] = col[i, ax]
+            J[r * nb + i] = S[KIN_SCRATCH * i + 27 + ax]
