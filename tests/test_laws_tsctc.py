@@ -132,27 +132,38 @@ def test_kernel_is_the_damped_least_squares_law(rng, n, m, lam):
             np.testing.assert_allclose(J @ a, r, atol=1e-10 * max(1.0, np.abs(r).max()))
 
 
-def test_damped_inverse_bounds_the_torque_at_a_singularity():
-    """2R arm stretched out (``q2 = 0``, ``J`` of rank 1), asked to accelerate along the arm:
-    with ``λ = 0.01`` m the torque is finite and ``‖a‖ ≤ ‖r‖/(2λ) + ‖k_n ė‖`` (the documented
-    bound, ``a`` read back with ``M̂ = I``, ``ĥ = 0``); with ``λ = 0`` it is not finite."""
+def _accel(q, ad, de, lam):
+    """The law's ``a`` (``M̂ = I``, ``ĥ = 0``) on the 2R arm at rest at ``q``, on the path."""
     arm = smcarm.robots.planar2r()
-    q, dq, de = np.array([0.3, 0.0]), np.zeros(2), np.array([0.2, -0.1])
+    dq = np.zeros(2)
     x, J, jdq = _kin(arm, q, dq)
-    assert np.linalg.matrix_rank(J, tol=1e-12) == 1
-    along = x / np.linalg.norm(x)
-    xd, vd, ad = x, np.zeros(2), 50.0 * along    # r = ẍ_d: all of it along the arm
-    for lam, finite in ((0.01, True), (0.0, False)):
-        g = LAW.pack({"kp": 100.0, "kd": 20.0, "kn": 5.0, "lam": lam}, 2)
-        w = _work(2, 2, x, J, jdq, xd, vd, ad, dq)
-        a = np.full(2, np.nan)
-        LAW.torque(0.0, np.zeros(2), de, np.zeros(2), np.empty(0), np.eye(2), np.zeros(2), g, w,
-                   a)
-        assert np.all(np.isfinite(a)) == finite
-        if finite:
+    g = LAW.pack({"kp": 100.0, "kd": 20.0, "kn": 5.0, "lam": lam}, 2)
+    w = _work(2, 2, x, J, jdq, x, np.zeros(2), ad, dq)
+    a = np.full(2, np.nan)
+    LAW.torque(0.0, np.zeros(2), de, np.zeros(2), np.empty(0), np.eye(2), np.zeros(2), g, w, a)
+    return a, x, J
+
+
+def test_damped_inverse_bounds_the_torque_at_a_singularity():
+    """2R arm stretched out (``q2 = 0``, ``J`` of rank 1) and nearly so (``q2 = 10⁻³``), asked
+    to accelerate along the arm (``r = ẍ_d``, 50 m/s²) and across it: with ``λ = 0.01`` m the
+    acceleration is finite and within the documented ``‖a‖ ≤ ‖r‖/(2λ) + ‖k_n ė‖``; with
+    ``λ = 0`` next to the singularity it is more than ten times that bound."""
+    de = np.array([0.2, -0.1])
+    lam = 0.01
+    for q2 in (0.0, 1e-3):
+        q = np.array([0.3, q2])
+        _, x, J = _accel(q, np.zeros(2), de, lam)
+        along = x / np.linalg.norm(x)
+        for ad in (50.0 * along, 50.0 * np.array([-along[1], along[0]]) + 30.0 * along):
+            a, _, _ = _accel(q, ad, de, lam)
             bound = np.linalg.norm(ad) / (2 * lam) + np.linalg.norm(5.0 * de)
-            assert np.linalg.norm(a) <= bound
-            assert np.linalg.norm(a) > 1.0  # it does act (on the damping term at least)
+            assert np.all(np.isfinite(a)) and np.linalg.norm(a) <= bound
+            if q2 > 0.0:
+                a0, _, _ = _accel(q, ad, de, 0.0)
+                assert np.linalg.norm(a0) > 10 * bound   # the plain inverse: about ‖r‖/σ_min
+    assert np.linalg.matrix_rank(_accel(np.array([0.3, 0.0]), np.zeros(2), de, lam)[2],
+                                 tol=1e-12) == 1
 
 
 def _task_of(p, q, dq, qdd):
@@ -186,7 +197,7 @@ def test_runs_on_the_2r_arm(period):
     end effector follows the circle to well under its 5 cm radius."""
     sc = smcarm.paper_scenario(2, "smc").with_law("tsctc", kp=400.0, kd=40.0)
     res = smcarm.simulate(sc.with_sim(t_end=1.0, control_period=period))
-    assert res.ok
+    assert res.status == "ok"
     p = sc.plant.model.params
     ex = P2R.fk(res.q, p) - P2R.fk(res.q_ref, p)
     assert np.abs(ex[res.t > 0.5]).max() < 5e-3
@@ -202,7 +213,7 @@ def test_runs_on_urdf_arms(name):
     sc = base.with_law("tsctc", kp=400.0, kd=40.0, kn=10.0)
     for period in (0.0, 2e-3):
         res = smcarm.simulate(sc.with_sim(t_end=0.1, control_period=period))
-        assert res.ok and np.all(np.isfinite(res.tau))
+        assert res.status == "ok" and np.all(np.isfinite(res.tau))
         kin = [np.array([_kin(sc.plant.model, q, np.zeros(sc.n))[0] for q in qs])
                for qs in (res.q, res.q_ref)]
         assert np.abs(kin[0] - kin[1]).max() < 0.01  # within 1 cm of the path
