@@ -227,3 +227,18 @@ def test_model_without_kinematics_is_refused():
     bare = dataclasses.replace(sc.nominal, kinematics=None)
     with pytest.raises(smcarm.ScenarioError, match="no end-effector kinematics"):
         smcarm.simulate(dataclasses.replace(sc, nominal=bare).with_sim(t_end=0.01))
+
+
+def test_bench_default_suite_starts_it():
+    """On each scenario of ``smcarm bench``'s default suite, TS-CTC's start is the suite's
+    ``[start.tsctc]`` (critically damped at 20 rad/s) and its model has kinematics."""
+    pytest.importorskip("pinocchio")
+    from smcarm.engine.prepare import law_parameters
+    from smcarm.scenario import scenarios_from_dict
+    from smcarm.studies.bench.suite import load_suite, track_document
+
+    suite = load_suite()
+    for track in [t for t in suite.tracks if t.name.endswith("/ideal")]:
+        (sc,) = scenarios_from_dict(track_document(track, LAW, suite))
+        assert sc.law.key == "tsctc" and sc.gains_input["kp"] == 400.0
+        assert law_parameters(sc.law, sc.nominal).shape[0] > sc.nominal.params.shape[0]
