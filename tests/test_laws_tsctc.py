@@ -242,3 +242,27 @@ def test_bench_default_suite_starts_it():
         (sc,) = scenarios_from_dict(track_document(track, LAW, suite))
         assert sc.law.key == "tsctc" and sc.gains_input["kp"] == 400.0
         assert law_parameters(sc.law, sc.nominal).shape[0] > sc.nominal.params.shape[0]
+
+
+@pytest.mark.slow  # 10 s warm, 15 s cold: the Python-path loop and the controller's compile
+def test_python_path_and_real_loop_controller_agree_with_the_compiled_loop():
+    """The URDF 2R arm with Pinocchio's kernels (the Python-path loop) gives the compiled loop's
+    torques; ``smcarm.Controller`` gives the sampled loop's first torque."""
+    pytest.importorskip("pinocchio")
+    from smcarm.controller import Controller
+    from smcarm.robots.urdf import pinocchio_dynamics
+
+    sc = next(iter(smcarm.load_scenarios(shipped_path("paper-case1-urdf"))))
+    sc = sc.with_law("tsctc", kp=400.0, kd=40.0).with_sim(t_end=0.02)
+    res = smcarm.simulate(sc)
+    slow = dataclasses.replace(
+        sc, plant=dataclasses.replace(sc.plant, model=pinocchio_dynamics(sc.plant.model)),
+        nominal=pinocchio_dynamics(sc.nominal))
+    np.testing.assert_allclose(smcarm.simulate(slow).tau, res.tau, rtol=0,
+                               atol=1e-12 * np.abs(res.tau).max())
+    sampled = smcarm.simulate(sc.with_sim(control_period=1e-3))
+    ctl = Controller(sc.law, sc.gains, sc.nominal, 1e-3)
+    ctl.reset(sampled.q[0], 0.0)
+    q, dq, ddq = sc.reference.sample(sampled.t[:1])
+    tau = ctl.update(0.0, sampled.q[0], sampled.dq[0], q[0], dq[0], ddq[0])
+    np.testing.assert_allclose(tau, sampled.tau[0], rtol=1e-12)
