@@ -176,7 +176,8 @@ def _task_of(p, q, dq, qdd):
 def test_closed_loop_task_error_identity_2r():
     """Exact model, no friction or disturbance, λ = 0, started off the path: at every sample
     ``ë_x + K_d ė_x + K_p e_x = 0``, with ``x, ẋ, ẍ`` of the plant's recorded state and of the
-    reference from the 2R arm's NumPy kinematics (the plant's ``q̈``)."""
+    reference from the 2R arm's NumPy kinematics (the plant's ``q̈``); sampled, at every
+    control instant."""
     kp, kd = 400.0, 40.0
     base = _clean(smcarm.paper_scenario(1, "smc"), [0.05, -0.05])
     sc = base.with_law("tsctc", kp=kp, kd=kd, lam=0.0).with_sim(t_end=0.5)
@@ -189,6 +190,13 @@ def test_closed_loop_task_error_identity_2r():
     assert np.abs(ex).max() > 5e-3 and np.abs(ddex).max() > 1.0
     np.testing.assert_allclose(resid, 0.0, atol=1e-10 * np.abs(ddex).max())
     assert np.abs(ex[-1]).max() < 1e-3 * np.abs(ex).max()
+    # sampled every 2 ms, no sensor noise: the identity holds at every control instant
+    res = smcarm.simulate(sc.with_sim(control_period=2e-3))
+    ks = np.arange(0, len(res.t), 2)
+    x, dx, ddx = _task_of(p, res.q[ks], res.dq[ks], res.qdd[ks])
+    xr, dxr, ddxr = _task_of(p, res.q_ref[ks], res.dq_ref[ks], res.ddq_ref[ks])
+    resid = (ddx - ddxr) + kd * (dx - dxr) + kp * (x - xr)
+    np.testing.assert_allclose(resid, 0.0, atol=1e-10 * np.abs(ddx - ddxr).max())
 
 
 @pytest.mark.parametrize("period", [0.0, 2e-3])
