@@ -274,3 +274,16 @@ def test_python_path_and_real_loop_controller_agree_with_the_compiled_loop():
     q, dq, ddq = sc.reference.sample(sampled.t[:1])
     tau = ctl.update(0.0, sampled.q[0], sampled.dq[0], q[0], dq[0], ddq[0])
     np.testing.assert_allclose(tau, sampled.tau[0], rtol=1e-12)
+
+
+def test_task_input_declaration_and_check():
+    """``"task"`` must be the last input (not with ``"coriolis"``), and ``smcarm controllers
+    --check tsctc`` passes (n = 2, 6, 7, bounds checking, no allocation)."""
+    from smcarm.laws.base import ControlLaw, no_states
+    from smcarm.laws.check import check_law
+
+    for bad in (("task", "q"), ("coriolis", "task"), ("task", "coriolis")):
+        with pytest.raises(ValueError, match="must be the last"):
+            ControlLaw("x", "X", (), (), LAW.torque, no_states, inputs=bad)
+    report = check_law("tsctc", samples=3)
+    assert report.ok, report.problems
