@@ -287,3 +287,53 @@ def test_task_input_declaration_and_check():
             ControlLaw("x", "X", (), (), LAW.torque, no_states, inputs=bad)
     report = check_law("tsctc", samples=3)
     assert report.ok, report.problems
+
+
+_PRISMATIC_URDF = """<?xml version="1.0"?>
+<robot name="rpr">
+  <link name="base"/>
+  <link name="l1"><inertial><mass value="1.0"/><origin xyz="0.1 0 0"/>
+    <inertia ixx="0.01" ixy="0" ixz="0" iyy="0.01" iyz="0" izz="0.01"/></inertial></link>
+  <link name="l2"><inertial><mass value="0.8"/><origin xyz="0 0.05 0"/>
+    <inertia ixx="0.01" ixy="0" ixz="0" iyy="0.01" iyz="0" izz="0.01"/></inertial></link>
+  <link name="l3"><inertial><mass value="0.5"/><origin xyz="0 0 0.1"/>
+    <inertia ixx="0.01" ixy="0" ixz="0" iyy="0.01" iyz="0" izz="0.01"/></inertial></link>
+  <link name="tool"/>
+  <joint name="j1" type="revolute"><parent link="base"/><child link="l1"/>
+    <origin xyz="0 0 0.2" rpy="0 0 0"/><axis xyz="0 0 1"/>
+    <limit lower="-3" upper="3" effort="10" velocity="5"/></joint>
+  <joint name="j2" type="prismatic"><parent link="l1"/><child link="l2"/>
+    <origin xyz="0.3 0 0" rpy="0.3 -0.2 0.5"/><axis xyz="1 0 0"/>
+    <limit lower="-1" upper="1" effort="10" velocity="5"/></joint>
+  <joint name="j3" type="revolute"><parent link="l2"/><child link="l3"/>
+    <origin xyz="0 0.1 0.05" rpy="0 0.4 0"/><axis xyz="0 1 0"/>
+    <limit lower="-3" upper="3" effort="10" velocity="5"/></joint>
+  <joint name="jt" type="fixed"><parent link="l3"/><child link="tool"/>
+    <origin xyz="0.05 0.02 0.2" rpy="0.1 0.2 0.3"/></joint>
+</robot>
+"""
+
+
+def test_prismatic_joint_kinematics_against_pinocchio(tmp_path, rng):
+    """A revolute–prismatic–revolute arm with tilted joint frames and a fixed tool frame: the
+    prismatic joint's terms (``ȯ += z q̇``, ``ö += 2 ω × z q̇``) against Pinocchio."""
+    pin = pytest.importorskip("pinocchio")
+    from smcarm.robots.urdf import info, urdf_model
+
+    path = tmp_path / "rpr.urdf"
+    path.write_text(_PRISMATIC_URDF)
+    model = urdf_model(urdf=path, end_effector="tool", gravity=[0.0, 0.0, -9.81])
+    be = info(model).backend
+    pm, d = be.model, be.model.createData()
+    LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+    for _ in range(5):
+        q, dq = rng.uniform(-1, 1, 3), rng.normal(0, 2, 3)
+        x, J, jdq = _kin(model, q, dq)
+        pin.framesForwardKinematics(pm, d, q)
+        np.testing.assert_allclose(x, d.oMf[be.fid].translation, atol=1e-12)
+        np.testing.assert_allclose(J, pin.computeFrameJacobian(pm, d, q, be.fid, LWA)[:3],
+                                   atol=1e-12)
+        pin.forwardKinematics(pm, d, q, dq, np.zeros(3))
+        acc = pin.getFrameClassicalAcceleration(pm, d, be.fid, LWA).linear
+        np.testing.assert_allclose(jdq, acc, atol=1e-11 * max(1.0, np.abs(acc).max()))
+        assert np.abs(jdq).max() > 0.1
