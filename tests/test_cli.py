@@ -16,7 +16,7 @@ from smcarm.cli import EXIT_DIVERGED, EXIT_USAGE, main
 from smcarm.scenario import shipped_path
 
 HEADER = ["controller", "status", "status_detail", "e_x", "e_y", "e_1", "e_2", "ev_1", "ev_2",
-          "tau_max", "tv_tau", "tau_over", "dq_over", "step_err"]
+          "tau_max", "tv_tau", "tau_peak_ratio", "dq_peak_ratio", "step_err"]
 
 
 def _toml_value(v) -> str:
@@ -851,3 +851,265 @@ def test_tune_and_compare_exit_3_when_no_trial_meets_the_budget(tmp_path, capsys
                      "--out", str(tmp_path / cmd[0]), "--quiet"])
         assert code == EXIT_DIVERGED, cmd
         assert "met the budget" in capsys.readouterr().err
+
+
+# --- a user's file under an output name stops run and reproduce before any run --------------
+
+@pytest.mark.parametrize("command,mine", [
+    (["run", "TINY"], "report.md"),
+    (["run", "TINY"], "timeseries/ctc.npz"),
+    (["run", "TINY", "--format", "png,pdf"], "torque.pdf"),
+    (["reproduce"], "table5_sampled.csv"),
+    (["reproduce"], "timeseries/case2_biftsmc.npz"),
+    (["reproduce", "--format", "svg"], "fig18_case2_torque.svg"),
+    (["reproduce", "--realistic"], "table3_ideal.csv"),
+    (["reproduce", "--realistic"], "scenario_case1_realistic.toml"),
+])
+def test_a_users_file_under_an_output_name_is_refused_before_anything_runs(
+        tmp_path, capsys, monkeypatch, command, mine):
+    """Found when the folder opens, not at the write after every run: exit 2, one line naming
+    the file, the file byte-identical and no simulation started."""
+    import smcarm.studies.compare as cmp
+
+    def no_run(*a, **k):
+        raise AssertionError("a simulation started")
+
+    monkeypatch.setattr(cmp, "compare", no_run)
+    monkeypatch.setattr(cmp, "simulate", no_run)
+    out = tmp_path / "out"
+    (out / mine).parent.mkdir(parents=True, exist_ok=True)
+    (out / mine).write_bytes(b"the user's own \x00 bytes\n")
+    command = [str(_tiny(tmp_path)) if c == "TINY" else c for c in command]
+    before = _snapshot(out)
+    assert main([*command, "--out", str(out), "--force", "--quiet"]) == EXIT_USAGE
+    line = _one_line(capsys.readouterr().err)
+    assert f"{mine}: exists and smcarm did not write it" in line, line
+    assert _snapshot(out) == before  # nothing written there either (no manifest, no lock)
+
+
+# --- the shared options, one table across commands (issue 15, item 10) ----------------------
+
+SHARED = ("--force", "--format", "--dpi", "--storage", "--pareto")
+#: Which command takes which shared option: every command that writes a folder takes --force,
+#: every one that writes figures --format and --dpi, every one that runs tuning studies
+#: --storage and --pareto.
+TAKES = {
+    "run": {"--force", "--format", "--dpi"},
+    "reproduce": {"--force", "--format", "--dpi"},
+    "montecarlo": {"--force", "--format", "--dpi"},
+    "tune": set(SHARED),
+    "compare": set(SHARED),
+}
+
+
+def _subparsers() -> dict:
+    import argparse
+
+    from smcarm.cli import _parser
+
+    (sub,) = [a for a in _parser()._actions if isinstance(a, argparse._SubParsersAction)]
+    return sub.choices
+
+
+def test_shared_options_are_on_every_command_where_they_make_sense():
+    subs = _subparsers()
+    helps: dict[str, set] = {}
+    for command, wanted in TAKES.items():
+        actions = {o: a for a in subs[command]._actions for o in a.option_strings}
+        assert {o for o in SHARED if o in actions} == wanted, command
+        for o in wanted:
+            # one helper adds each: the same default and, but for --force's noun, the same help
+            text = actions[o].help if o != "--force" else actions[o].help.split(" in ", 1)[1]
+            helps.setdefault(o, set()).add((text, actions[o].default))
+    assert all(len(v) == 1 for v in helps.values()), helps
+    # the commands that write nothing take none of them
+    for command in ("scenarios", "controllers", "robots", "cache"):
+        assert not {o for a in subs[command]._actions for o in a.option_strings} & set(SHARED)
+
+
+def test_montecarlo_force_starts_a_new_campaign_and_keeps_the_users_files(tmp_path, capsys):
+    scen, out = _mc_file(tmp_path), tmp_path / "camp"
+    args = ["montecarlo", str(scen), "--runs", "2", "--workers", "1", "--controllers", "ctc",
+            "--out", str(out), "--quiet"]
+    assert main([*args, "--seed", "1"]) == 0
+    first = (out / "runs.csv").read_bytes()
+    (out / "notes.txt").write_text("mine\n")
+    mine = _snapshot(out)["notes.txt"]
+    assert main([*args, "--seed", "2"]) == EXIT_USAGE  # not empty: --resume or --force
+    assert "--force to start a new one" in _one_line(capsys.readouterr().err)
+    assert main([*args, "--seed", "2", "--force", "--resume"]) == EXIT_USAGE
+    _one_line(capsys.readouterr().err)
+    assert main([*args, "--seed", "2", "--force", "--format", "svg"]) == 0
+    capsys.readouterr()
+    assert (out / "runs.csv").read_bytes() != first
+    assert json.loads((out / "campaign.json").read_text())["seed"] == 2
+    assert len((out / "runs.csv").read_text().splitlines()) == 1 + 2
+    assert (out / "mc_errors.svg").is_file() and not (out / "mc_errors.png").exists()
+    assert _snapshot(out)["notes.txt"] == mine
+    # a file of the user's under a name the campaign writes: refused before any run
+    (out / "mc_torque.pdf").write_bytes(b"my own figure")
+    before = _snapshot(out)
+    assert main([*args, "--seed", "3", "--force", "--format", "pdf"]) == EXIT_USAGE
+    assert "mc_torque.pdf: exists and smcarm did not write it" in _one_line(
+        capsys.readouterr().err)
+    assert _snapshot(out) == before
+
+
+def test_tune_and_compare_take_format_dpi_storage_and_pareto(tmp_path, capsys):
+    pytest.importorskip("optuna")
+    scen = _tiny(tmp_path)
+    out = tmp_path / "t"
+    assert main(["tune", str(scen), "--law", "ctc", "--trials", "2", "--out", str(out),
+                 "--format", "svg,pdf", "--dpi", "50", "--quiet"]) == 0
+    assert "convergence.svg, convergence.pdf" in capsys.readouterr().out
+    names = {p.name for p in out.iterdir()}
+    assert {"convergence.svg", "convergence.pdf", "importance.svg", "importance.pdf"} <= names
+    assert not {n for n in names if n.endswith(".png")}
+    listed = json.loads((out / "manifest.json").read_text())["files"]
+    assert "convergence.pdf" in listed
+    # a figure of the user's in a format the study will write: refused before the study
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "importance.svg").write_bytes(b"<svg>mine</svg>")
+    before = _snapshot(mine)
+    assert main(["tune", str(scen), "--law", "ctc", "--trials", "1", "--out", str(mine),
+                 "--format", "svg", "--force", "--quiet"]) == EXIT_USAGE
+    assert "importance.svg: exists and smcarm did not write it" in _one_line(
+        capsys.readouterr().err)
+    assert _snapshot(mine) == before
+    assert main(["tune", str(scen), "--law", "ctc", "--trials", "1", "--out",
+                 str(tmp_path / "bad"), "--dpi", "0", "--quiet"]) == EXIT_USAGE
+    assert "--dpi" in _one_line(capsys.readouterr().err)
+    cmp_out, journal = tmp_path / "c", tmp_path / "studies.journal"
+    assert main(["compare", str(scen), "--tuned", "--trials", "2", "--out", str(cmp_out),
+                 "--storage", f"journal:{journal}", "--pareto", "--format", "svg",
+                 "--quiet"]) == 0
+    assert journal.stat().st_size > 0 and not (cmp_out / "ctc" / "study.db").exists()
+    assert (cmp_out / "ctc" / "pareto.svg").is_file()
+    assert (cmp_out / "ctc" / "convergence.svg").is_file()
+    # the objective carries its unit on the console and in the report
+    row = next(ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("CTC "))
+    assert " rad  tau_max " in row and " N m  tv_tau " in row, row
+    assert "| e_joint [rad] |" in (cmp_out / "report.md").read_text()
+
+
+# --- the exit-status table, per command (docs/status.md; issue 15, item 6) -------------------
+# 2 (bad input) and 130 (interrupted) for every command:
+# test_interrupted_is_130_and_bad_input_is_2_for_every_command. Below: 0, 3 and 4 (0 for
+# reproduce: test_reproduce_writes_both_tables_figures_and_report, its 16 figures cost 30 s).
+# `run` and `reproduce` start no worker process, so 4 does not apply to them.
+
+def _killed_worker(*args):
+    """Stands in for a tuning worker process: it joins the start barrier, then dies as the OOM
+    killer would kill it (SIGKILL)."""
+    import signal
+
+    for a in args:
+        if hasattr(a, "wait"):
+            a.wait(120)
+    os.kill(os.getpid(), signal.SIGKILL)
+
+
+def _diverging(d):
+    d["plant"]["disturbance"]["sine"][0]["amplitude"] = [1e6, 1e6]
+
+
+def _short_paper(tmp_path, edit=None):
+    """``paper_scenarios`` stand-in for reproduce: each case as 0.3 s of CTC alone (``edit``
+    applied to both)."""
+    from smcarm.scenario import load_scenarios
+
+    def cases(c):
+        def short(d):
+            d["simulation"]["t_end"] = 0.3
+            d["metrics"]["window"] = [0.1, 0.3]
+            d["controllers"] = {"ctc": d["controllers"]["ctc"]}
+            if edit:
+                edit(d)
+        return load_scenarios(short_case1(tmp_path, short, f"case{c}.toml"))
+    return cases
+
+
+EXIT_TABLE = [
+    ("run", 0, None), ("run", 3, "diverges"),
+    ("reproduce", 3, "diverges"),
+    ("montecarlo", 0, None), ("montecarlo", 3, "diverges"), ("montecarlo", 3, "error rows"),
+    ("tune", 0, None), ("tune", 3, "no trial meets the budget"), ("tune", 4, "worker killed"),
+    ("compare", 0, None), ("compare", 3, "no trial meets the budget"),
+    ("compare", 4, "worker killed"),
+]
+
+
+@pytest.mark.parametrize("command,status,trigger", EXIT_TABLE,
+                         ids=[f"{c}-{s}-{t}" for c, s, t in EXIT_TABLE])
+def test_exit_status_table(tmp_path, capsys, monkeypatch, command, status, trigger):
+    from smcarm.cli import EXIT_WORKER
+
+    out = ["--out", str(tmp_path / "o"), "--quiet"]
+    if command == "run":
+        argv = ["run", str(short_case1(tmp_path, lambda d: (
+            d["simulation"].update(t_end=0.3), d["metrics"].update(window=[0.1, 0.3]),
+            d.update(controllers={"ctc": d["controllers"]["ctc"]}),
+            _diverging(d) if status == 3 else None)))]
+    elif command == "reproduce":  # the paper's cases, cut short (one real run of each)
+        import smcarm.studies.compare as cmp
+
+        monkeypatch.setattr(cmp, "paper_scenarios",
+                            _short_paper(tmp_path, _diverging if status == 3 else None))
+        argv = ["reproduce", "--format", "svg"]
+    elif command == "montecarlo":
+        scen, runs = _mc_file(tmp_path), "1"
+        if trigger == "diverges":
+            scen = _mc_file(tmp_path, "[random]", '[random]\n"plant.disturbance.offset" = { '
+                            'dist = "uniform", low = 1e6, high = 2e6 }')
+        elif trigger == "error rows":  # a model scale <= 0 drawn after run 0 (seed 1)
+            scen, runs = _mc_file(tmp_path, 'low = 0.6, high = 0.8', 'low = -1.0, high = 0.8'), "4"
+        argv = ["montecarlo", str(scen), "--runs", runs, "--seed", "1", "--workers", "1",
+                "--controllers", "ctc"]
+    else:
+        pytest.importorskip("optuna")
+        argv = [command, str(_tiny(tmp_path)), *(["--law", "ctc"] if command == "tune"
+                                                 else ["--tuned"]), "--trials", "2"]
+        if status == 3:
+            argv += ["--budget", "tau_max=1e-3"]
+        if status == 4:
+            import smcarm.studies.tuning.study as study
+
+            monkeypatch.setattr(study, "_worker_main", _killed_worker)
+            argv += ["--workers", "2"]
+    code = main([*argv, *out])
+    err = capsys.readouterr().err
+    assert code == status, (trigger, err)
+    if status:
+        assert "Traceback" not in err
+        lines = [ln for ln in err.splitlines() if ln.strip()]
+        assert lines and all(ln.startswith("smcarm: ") for ln in lines), err
+    if trigger == "error rows":
+        assert "0 run(s) diverged" in err and "failed (error)" in err, err
+    if status == EXIT_WORKER:
+        assert "worker" in err and "--resume" in err, err
+
+
+def test_interrupted_study_counts_the_trials_it_keeps(tmp_path, capsys, monkeypatch):
+    """Ctrl-C during tune: the line gives the finished trials kept in the study (read from its
+    file) and the command that resumes them; an in-memory study keeps none and says so."""
+    pytest.importorskip("optuna")
+    import smcarm.cli as cli
+    from smcarm.cli import EXIT_INTERRUPTED
+
+    scen, out = _tiny(tmp_path), tmp_path / "t"
+    argv = ["tune", str(scen), "--law", "ctc", "--trials", "2", "--out", str(out), "--quiet"]
+    assert main(argv) == 0
+    capsys.readouterr()
+
+    def interrupt(args):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cli, "_dispatch_command", interrupt)
+    assert main([*argv, "--trials", "5", "--resume"]) == EXIT_INTERRUPTED
+    line = _one_line(capsys.readouterr().err)
+    assert "; 2 finished trials are kept in the study; resume with: " in line, line
+    assert main([*argv[:-3], "--out", str(tmp_path / "m"), "--storage", "memory"]) \
+        == EXIT_INTERRUPTED
+    line = _one_line(capsys.readouterr().err)
+    assert "keeps no trial; run again with: " in line and "--resume" not in line, line

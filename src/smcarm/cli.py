@@ -44,11 +44,30 @@ class _Parser(argparse.ArgumentParser):
                               f"{self.prog} --help)\n")
 
 
+# Options shared by several commands, each added by one helper so that it reads and behaves
+# the same everywhere (tests/test_cli.py holds the table of which command takes which).
+
 def _figure_args(p: argparse.ArgumentParser) -> None:
+    """``--format`` and ``--dpi``: every command that writes figures."""
     p.add_argument("--format", default="png", help="figure formats, comma-separated among png, "
                    "pdf, svg (default png)")
     p.add_argument("--dpi", type=int, default=110, help="resolution of raster figures "
                    "(default 110)")
+
+
+def _force_arg(p: argparse.ArgumentParser, what: str = "run") -> None:
+    """``--force``: every command that writes a folder; it replaces only smcarm's own earlier
+    outputs there (docs/outputs.md)."""
+    p.add_argument("--force", action="store_true", help=f"start a new {what} in a folder "
+                   f"holding smcarm's earlier outputs (those are replaced; files smcarm did "
+                   f"not write are kept)")
+
+
+def _study_args(p: argparse.ArgumentParser) -> None:
+    """``--storage`` and ``--pareto``: every command that runs tuning studies."""
+    p.add_argument("--storage", help="SQLAlchemy URL, journal:PATH or memory "
+                   "(default: Optuna journal file in --out)")
+    p.add_argument("--pareto", action="store_true", help="two objectives: error and tv_tau")
 
 
 #: Largest ``--runs`` of one campaign: a million draws already take days on a large cluster,
@@ -74,7 +93,7 @@ def _parser() -> argparse.ArgumentParser:
     r = add("reproduce", "run both cases of the paper; write tables, figures, report",
             "Writes table3.csv (case 1), table5.csv (case 2), figures 3-18 and report.md.")
     r.add_argument("--out", required=True, help="output directory")
-    r.add_argument("--force", action="store_true", help="write into a non-empty directory")
+    _force_arg(r)
     r.add_argument("--quiet", action="store_true", help="no progress display")
     r.add_argument("--realistic", action="store_true", help="also run both cases under the "
                    "documented realistic deployment (1 kHz, delay, noise, encoder, estimated "
@@ -88,7 +107,7 @@ def _parser() -> argparse.ArgumentParser:
             "anything is run or written (format: docs/scenarios.md).")
     s.add_argument("scenario", help="scenario TOML file (or the name of a shipped one)")
     s.add_argument("--out", required=True, help="output directory")
-    s.add_argument("--force", action="store_true", help="write into a non-empty directory")
+    _force_arg(s)
     s.add_argument("--quiet", action="store_true", help="no progress display")
     _figure_args(s)
     s.add_argument("--controllers", help="comma-separated controller keys of the file to run "
@@ -108,6 +127,7 @@ def _parser() -> argparse.ArgumentParser:
                    help=f"local worker processes (default: all cores; at most "
                         f"{MAX_WORKERS_PER_CORE} per core)")
     m.add_argument("--resume", action="store_true", help="finish an interrupted campaign")
+    _force_arg(m, "campaign")
     m.add_argument("--scheduler", help="address of a Dask distributed scheduler, "
                    "[tcp://]host:port")
     m.add_argument("--controllers", help="comma-separated controller keys (default: all)")
@@ -175,13 +195,9 @@ def _tune_parsers(sub) -> None:
         t.add_argument("--out", required=True, help="output directory")
         t.add_argument("--workers", type=int, default=1, help="processes per study")
         t.add_argument("--resume", action="store_true", help="continue the study in --out")
-        t.add_argument("--force", action="store_true", help="start a new study in a folder "
-                       "holding smcarm's earlier tuning outputs (replaced; other files kept)")
-        if name == "tune":
-            t.add_argument("--storage", help="SQLAlchemy URL, journal:PATH or memory "
-                           "(default: Optuna journal file in --out)")
-            t.add_argument("--pareto", action="store_true", help="two objectives: error and "
-                           "tv_tau")
+        _force_arg(t, "study")
+        _study_args(t)
+        _figure_args(t)
         t.add_argument("--objective", default="e_joint", help="e_joint (default) or e_task")
         t.add_argument("--budget", help="tau_max=..,tv_tau=.. [N m]")
         t.add_argument("--robust", type=int, help="score the p95 over RUNS draws of [random]")
@@ -190,36 +206,43 @@ def _tune_parsers(sub) -> None:
 
 
 def _tune_command(args) -> int:
+    from smcarm.outputs.folders import figure_options
     from smcarm.studies.tuning import NoFeasibleTrial, compare_tuned, tune
+    from smcarm.studies.tuning.report import objective_unit
 
     common = dict(seed=args.seed, out=args.out, workers=args.workers, resume=args.resume,
-                  force=args.force,
+                  force=args.force, storage=args.storage, pareto=args.pareto,
                   objective=args.objective, budget=args.budget, robust=args.robust,
                   space=args.space, progress=not args.quiet)
+    fig = _figures(args)
     try:
         if args.command == "tune":
-            res = tune(args.scenario, args.law, args.trials, storage=args.storage,
-                       pareto=args.pareto, **common)
+            with figure_options(fig["formats"], fig["dpi"]):
+                res = tune(args.scenario, args.law, args.trials, **common)
             gains = ", ".join(f"{k} = {float(v):.6g}" for k, v in res.best_gains.items())
-            unit = "m" if args.objective == "e_task" else "rad"
+            unit = objective_unit(args.objective)
             print(f"{res.law.label}: best trial {res.best_trial}, {args.objective} = "
                   f"{res.best_value:.6g} {unit}; {gains}")
             if res.best_trial == 0:
                 print("no later trial beat trial 0, the scenario's own gains (within the "
                       "search ranges)")
-            print(f"wrote {args.out}/trials.csv, best.toml, convergence.png, importance.png")
+            figs = ", ".join(f"{f}.{fmt}" for f in ("convergence", "importance")
+                             for fmt in fig["formats"])
+            print(f"wrote {args.out}/trials.csv, best.toml, {figs}")
             return 0
         if not args.tuned:
             raise ScenarioError("compare needs --tuned (for the scenario's own gains: smcarm "
                                 "run)", "--tuned")
-        out = compare_tuned(args.scenario, args.trials, **common)
+        out = compare_tuned(args.scenario, args.trials, formats=fig["formats"],
+                            dpi=fig["dpi"], **common)
     except NoFeasibleTrial as err:
         print(f"smcarm: {one_line(err)}", file=sys.stderr)
         return EXIT_DIVERGED
+    unit = objective_unit(args.objective)
     for r in out["rows"]:
         v = r[args.objective]
-        print(f"{r['law']:8s} {r['gains']:8s} {args.objective} {v:10.4g}  tau_max "
-              f"{r['tau_max']:8.4g}  tv_tau {r['tv_tau']:10.4g}  {r['status']}")
+        print(f"{r['law']:8s} {r['gains']:8s} {args.objective} {v:10.4g} {unit}  tau_max "
+              f"{r['tau_max']:8.4g} N m  tv_tau {r['tv_tau']:10.4g} N m  {r['status']}")
     print(f"wrote {args.out}/compare.csv, report.md, best.toml")
     return 0
 
@@ -324,18 +347,84 @@ def _select(scenarios: list, keys: list[str] | None, source: str) -> list:
     return [sc for sc in scenarios if sc.law.key in keys]
 
 
+def _trials_kept(args) -> int | None:
+    """Finished (complete or pruned) trials in the default study files of a ``tune`` or
+    ``compare`` folder (an Optuna journal ``study.journal`` or SQLite ``study.db``); None when
+    they cannot be counted (another storage, a file this cannot read)."""
+    from pathlib import Path
+
+    if getattr(args, "storage", None) is not None:
+        return None
+    out = Path(args.out)
+    folders = [out] if args.command == "tune" else sorted(p for p in out.glob("*")
+                                                          if p.is_dir())
+    total = 0
+    try:
+        for d in folders:
+            if (d / "study.journal").is_file():
+                total += _journal_trials(d / "study.journal")
+            elif (d / "study.db").is_file():
+                total += _sqlite_trials(d / "study.db")
+    except Exception:  # noqa: BLE001 - a count is a courtesy: without it the line says less
+        return None
+    return total
+
+
+def _sqlite_trials(path) -> int:
+    import sqlite3
+
+    con = sqlite3.connect(f"{path.resolve().as_uri()}?mode=ro", uri=True, timeout=1)
+    try:
+        return con.execute("SELECT COUNT(*) FROM trials WHERE state IN ('COMPLETE', "
+                           "'PRUNED')").fetchone()[0]
+    finally:
+        con.close()
+
+
+def _journal_trials(path) -> int:
+    import optuna
+    from optuna.storages.journal import JournalFileBackend
+
+    st = optuna.storages.JournalStorage(JournalFileBackend(str(path)))
+    done = (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED)
+    return sum(len(st.get_all_trials(s._study_id, deepcopy=False, states=done))
+               for s in st.get_all_studies())
+
+
+def _kept_line(args, what: str, again: str) -> str:
+    """The Ctrl-C line of a command that resumes: ``what`` is kept (for a study, counted when
+    its file can be read), and ``again`` goes on; an in-memory study keeps nothing."""
+    import shlex
+
+    if args.command in ("tune", "compare"):
+        if getattr(args, "storage", None) == "memory":
+            return ("smcarm: interrupted; an in-memory study (--storage memory) keeps no "
+                    f"trial; run again with: {shlex.join(args.argv)}")
+        kept = _trials_kept(args)
+        if kept is not None:
+            where = "the study" if args.command == "tune" else "the studies of every law"
+            what = f"{kept} finished trials are kept in {where}"
+    return f"smcarm: interrupted; {what}; resume with: {again}"
+
+
 def _interrupted(args) -> str:
     """The line for Ctrl-C: what is kept, and the exact command that goes on from there."""
     import shlex
 
-    argv = list(args.argv)
+    # what goes on from a kept campaign or study is --resume alone (--force started it anew)
+    argv = [a for a in args.argv if a != "--force" or args.command in ("run", "reproduce")]
     out = getattr(args, "out", None)
     if args.command in ("montecarlo", "tune", "compare", "bench"):
         again = shlex.join(argv + ([] if "--resume" in argv else ["--resume"]))
         if args.command == "montecarlo":
             runs = os.path.join(out, "runs.csv")
-            try:
-                with open(runs, "rb") as fh:
+            try:  # a regular file only: a FIFO in its place must not hang the exit
+                import stat
+
+                if not stat.S_ISREG(os.stat(runs).st_mode):
+                    raise OSError(runs)
+                fd = os.open(runs, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+                with os.fdopen(fd, "rb") as fh:
                     kept = max(sum(1 for line in fh if line.endswith(b"\n")) - 1, 0)
                 what = f"{kept} finished runs are kept in {runs}"
             except OSError:
@@ -344,7 +433,7 @@ def _interrupted(args) -> str:
             what = "the finished trials are kept in the studies"
         else:
             what = "the finished trials are kept in the study"
-        return f"smcarm: interrupted; {what}; resume with: {again}"
+        return _kept_line(args, what, again)
     if out is not None:
         again = shlex.join(argv + ([] if "--force" in argv else ["--force"]))
         return (f"smcarm: interrupted; files already written in {out} are whole (each is "
@@ -463,7 +552,8 @@ def _dispatch_command(args) -> int:
 
         ctrl = _keys(args.controllers)
         res = run_campaign(resolve_path(args.scenario), args.out, args.runs, seed=args.seed,
-                           workers=args.workers, resume=args.resume, scheduler=args.scheduler,
+                           workers=args.workers, resume=args.resume, force=args.force,
+                           scheduler=args.scheduler,
                            controllers=ctrl, progress=not args.quiet, chunk=args.chunk,
                            **_figures(args))
         from smcarm.studies.montecarlo import SUCCESS_MEANING

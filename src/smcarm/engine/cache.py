@@ -31,6 +31,7 @@ import importlib.util
 import inspect
 import os
 import sys
+import time
 import types
 from collections.abc import Callable
 from pathlib import Path
@@ -39,6 +40,9 @@ from smcarm.engine import template
 
 #: Names of the kernels the template expects, in the order :func:`loop_module` takes them.
 KERNELS = ("M_k", "bias_k", "torque_k", "zdot_k")
+#: The model kind's forward dynamics (:func:`smcarm.robots.base.forward_dynamics_kernel`),
+#: found from its mass-matrix kernel; without one the template's ``fd_lu`` serves.
+FD = "fd_k"
 _BEGIN = "# ---- kernels:"
 _END = "# ---- end of kernels"
 
@@ -152,6 +156,17 @@ def _exec(name: str, source: str, path: str, bound: dict) -> types.ModuleType:
     return module
 
 
+def _with_fd(kernels: dict) -> dict:
+    """``kernels`` with the model kind's forward-dynamics kernel under :data:`FD`, where it
+    has one (compiled as the other kernels are, or all plain Python)."""
+    from smcarm.robots.base import forward_dynamics_kernel
+
+    fd = forward_dynamics_kernel(kernels["M_k"])
+    if fd is not None and is_compiled(fd) == is_compiled(kernels["M_k"]):
+        kernels[FD] = fd
+    return kernels
+
+
 def loop_module(M_k: Callable, bias_k: Callable, torque_k: Callable,
                 zdot_k: Callable) -> types.ModuleType:
     """The compiled template for these four Numba kernels.
@@ -159,7 +174,7 @@ def loop_module(M_k: Callable, bias_k: Callable, torque_k: Callable,
     Cached on disk when every kernel is importable by name, compiled in memory otherwise (see
     the module docstring). Use :func:`python_module` for kernels Numba cannot compile.
     """
-    kernels = dict(zip(KERNELS, (M_k, bias_k, torque_k, zdot_k), strict=True))
+    kernels = _with_fd(dict(zip(KERNELS, (M_k, bias_k, torque_k, zdot_k), strict=True)))
     names = {k: importable(f) for k, f in kernels.items()}
     key = tuple((k, names[k] or id(f)) for k, f in kernels.items())
     hit = _LOADED.get(key)
@@ -170,6 +185,7 @@ def loop_module(M_k: Callable, bias_k: Callable, torque_k: Callable,
         module = _on_disk(key, names, kernels)
     if module is None:
         header = ("from numba import njit\n\n"
+                  "fd_k = globals().get('fd_k')\n"
                   "jit = njit(error_model='numpy')\n")
         module = _exec(f"smcarm_loop_mem_{abs(hash(key))}", generated_source(header),
                        template.__file__, kernels)
@@ -408,12 +424,13 @@ def python_module(M_k: Callable, bias_k: Callable, torque_k: Callable,
     whole loop runs in one interpreter (a compiled call per stage would not be faster than the
     interpreted arithmetic around it).
     """
-    kernels = {k: getattr(f, "py_func", f)
-               for k, f in zip(KERNELS, (M_k, bias_k, torque_k, zdot_k), strict=True)}
+    kernels = {k: getattr(f, "py_func", f) for k, f in _with_fd(
+        dict(zip(KERNELS, (M_k, bias_k, torque_k, zdot_k), strict=True))).items()}
     key = ("python",) + tuple(id(f) for f in kernels.values())
     hit = _LOADED.get(key)
     if hit is None:
-        header = "def jit(f):\n    return f\n"
+        # fd_k: the model's, bound before the text runs, else None (the template's fd_lu)
+        header = 'fd_k = globals().get("fd_k")\n\n\ndef jit(f):\n    return f\n'
         hit = _exec(f"smcarm_loop_py_{abs(hash(key))}", generated_source(header),
                     template.__file__, kernels)
         _LOADED[key] = hit
@@ -476,7 +493,8 @@ def call(name: str, M_k: Callable, bias_k: Callable, law, *args):
     raised, and the law keeps its compiled loop for later calls.
     """
     try:
-        return call_generated(lambda: closed_loop(M_k, bias_k, law), name, *args)
+        return call_generated(lambda: closed_loop(M_k, bias_k, law), name, *args,
+                              label=f"law {law.label}")
     except Exception as err:
         if not type(err).__module__.startswith("numba.core.errors"):
             raise  # not a compile failure
@@ -491,19 +509,101 @@ def call(name: str, M_k: Callable, bias_k: Callable, law, *args):
         return call(name, M_k, bias_k, law, *args)
 
 
-def call_generated(resolve: Callable[[], types.ModuleType], name: str, *args):
+def call_generated(resolve: Callable[[], types.ModuleType], name: str, *args,
+                   label: str | None = None):
     """``resolve().<name>(*args)`` for a generated module, healing its disk cache: after a
     failure that :func:`_heal` can repair, the module is resolved again and the call retried
-    once; after a success, the checksums of new cache files are recorded."""
+    once; after a success, the checksums of new cache files are recorded.
+
+    When the call has to compile (nothing of ``name`` in this process nor in the disk cache),
+    one line on stderr says so first (on a terminal, or with ``SMCARM_COMPILE_NOTICE=1``): a
+    one-time cost, and how long the last compile on this machine took
+    (:func:`compile_estimate`); ``label`` names what is compiled."""
     module = resolve()
+    fn = getattr(module, name)
+    compiling = _will_compile(module, fn)
+    if compiling:
+        _notice_compile(module, label)
+    loaded = len(getattr(fn, "overloads", ()))
+    c0 = time.process_time()
     try:
-        out = getattr(module, name)(*args)
+        out = fn(*args)
     except Exception as err:
         if _heal(module, err):
-            return call_generated(resolve, name, *args)
+            return call_generated(resolve, name, *args, label=label)
         raise
-    _record_all()
+    if compiling:
+        _remember_compile(time.process_time() - c0)
+    if compiling or len(getattr(fn, "overloads", ())) != loaded:
+        _record_all()  # new machine code (compiled or loaded): a folder listing, not per call
     return out
+
+
+#: CPU seconds a first compile of a closed loop takes here before one was measured (a 2-core
+#: machine: benchmarks/bench_compile.py).
+COMPILE_SECONDS = 8.0
+_COMPILE_FILE = "compile-seconds.json"
+_NOTICED_COMPILE: set[str] = set()
+
+
+def _will_compile(module: types.ModuleType, fn) -> bool:
+    """Whether calling ``fn`` of ``module`` compiles: no machine code of it in this process and,
+    for a disk-cached module, no index of it in Numba's cache."""
+    if not is_compiled(fn) or fn.overloads:
+        return False
+    if module.__name__ not in _GENERATED:
+        return True                       # compiled in memory: every new process compiles
+    path = numba_cache_path(module)
+    if path is None:
+        return True
+    stem = f"{module.__name__}.{fn.py_func.__name__}-"
+    return not any(p.name.startswith(stem) and p.suffix == ".nbi"
+                   for p in _entries(path, module.__name__))
+
+
+def compile_estimate() -> float:
+    """CPU seconds of the last first compile of a closed loop measured on this machine (kept
+    in :func:`cache_dir`), else :data:`COMPILE_SECONDS`."""
+    import json
+
+    try:
+        v = float(json.loads((cache_dir() / _COMPILE_FILE).read_text())["seconds"])
+        return v if 0.0 < v < 1e4 else COMPILE_SECONDS
+    except (OSError, ValueError, KeyError, TypeError):
+        return COMPILE_SECONDS
+
+
+def _remember_compile(seconds: float) -> None:
+    import json
+
+    try:
+        _write_atomic(cache_dir() / _COMPILE_FILE, json.dumps({"seconds": round(seconds, 2)})
+                      .encode())
+    except OSError:
+        pass  # an unwritable cache keeps the default estimate
+
+
+def _compile_notices() -> bool:
+    """Whether to announce compiles: on a terminal (``SMCARM_COMPILE_NOTICE`` = 1 / 0 forces it
+    on / off), so that logs and pipes that parse stderr see only warnings and errors."""
+    env = os.environ.get("SMCARM_COMPILE_NOTICE")
+    if env in ("0", "1"):
+        return env == "1"
+    try:
+        return sys.stderr.isatty()
+    except (AttributeError, ValueError):
+        return False
+
+
+def _notice_compile(module: types.ModuleType, label: str | None) -> None:
+    if module.__name__ in _NOTICED_COMPILE or not _compile_notices():
+        return
+    _NOTICED_COMPILE.add(module.__name__)
+    what = f" ({label})" if label else ""
+    kept = (f"kept in {cache_dir()} for later runs" if module.__name__ in _GENERATED
+            else "not kept: the cache cannot be written")
+    print(f"smcarm: compiling a closed loop{what}: a one-time cost of about "
+          f"{compile_estimate():.0f} s of CPU, {kept}", file=sys.stderr, flush=True)
 
 
 _HEALED: set[str] = set()
@@ -594,8 +694,9 @@ def cache_entries() -> list[dict]:
 
 
 def clear_cache() -> tuple[int, int]:
-    """Delete every file of :func:`cache_entries` (only files smcarm generated or Numba
-    compiled from them; anything else in the folder stays). Returns (modules, bytes)."""
+    """Delete every file of :func:`cache_entries` and the compile-time estimate (only files
+    smcarm generated or Numba compiled from them; anything else in the folder stays). Returns
+    (modules, bytes)."""
     entries = cache_entries()
     freed = 0
     for e in entries:
@@ -605,5 +706,11 @@ def clear_cache() -> tuple[int, int]:
                 p.unlink()
             except OSError:
                 pass
+    own = cache_dir() / _COMPILE_FILE  # the compile-time estimate is smcarm's file too
+    try:
+        freed += own.stat().st_size
+        own.unlink()
+    except OSError:
+        pass
     _LOADED.clear()
     return len(entries), freed

@@ -8,11 +8,12 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 from smcarm.outputs.folders import (
+    figure_options,
     output_folder,
     write_text_atomic,
 )
 from smcarm.studies.tuning.objective import Evaluation, Problem
-from smcarm.studies.tuning.report import TuneResult, _csv
+from smcarm.studies.tuning.report import TuneResult, _csv, objective_unit
 from smcarm.studies.tuning.space import parse_budget
 from smcarm.studies.tuning.study import NoFeasibleTrial, _check_study_folder, tune
 from smcarm.studies.tuning.tuned_toml import replace_controllers
@@ -32,14 +33,18 @@ def compare_tuned(scenario: str | Path, trials: int, seed: int = 0, out: str | P
                   budget: Mapping | str | None = None, objective: str = "e_joint",
                   workers: int = 1, robust: int | None = None, space: str | Path | None = None,
                   progress: bool = False, laws: Sequence[str] | None = None,
-                  resume: bool = False, force: bool = False) -> dict:
+                  resume: bool = False, force: bool = False, storage: str | None = None,
+                  pareto: bool = False, formats: Sequence[str] | None = None,
+                  dpi: int | None = None) -> dict:
     """Tune every law of a scenario file with the same budget and trial count; write a report.
 
     Writes ``out/<law>/`` (one :func:`tune` output each), ``out/compare.csv`` (scenario gains and
     tuned gains of each law: objective, peak torque, tv_tau, status), ``out/report.md`` and
     ``out/best.toml`` (the scenario with every law that met the budget at its tuned gains).
     ``resume`` continues the studies of an earlier ``compare`` in ``out``; ``force`` starts them
-    again there (as :func:`tune`).
+    again there; ``storage`` and ``pareto`` are passed to each study (as :func:`tune`; one
+    storage holds every law's study, each under its own name), and every study's figures are
+    written in ``formats`` at ``dpi`` (default png at 110 dpi).
 
     Returns
     -------
@@ -60,8 +65,9 @@ def compare_tuned(scenario: str | Path, trials: int, seed: int = 0, out: str | P
     bud = parse_budget(budget)
     outp = Path(out)
     _check_study_folder(outp, "compare", resume, force)
-    with output_folder(outp, force=force, fresh=not resume, kind="compare",
-                       claims=("compare.csv", "best.toml", "report.md")):
+    with figure_options(formats, dpi), output_folder(
+            outp, force=force, fresh=not resume, kind="compare",
+            claims=("compare.csv", "best.toml", "report.md")):
         results: dict[str, TuneResult | None] = {}
         rows = []
         for key in keys:
@@ -70,7 +76,8 @@ def compare_tuned(scenario: str | Path, trials: int, seed: int = 0, out: str | P
             try:
                 res = tune(path, key, trials, seed, outp / key, workers=workers,
                            resume=resume, force=force, objective=objective, budget=bud,
-                           robust=robust, space=space, progress=progress)
+                           robust=robust, space=space, progress=progress, storage=storage,
+                           pareto=pareto)
             except NoFeasibleTrial as err:
                 res = err.result
                 results[key] = None
@@ -118,7 +125,8 @@ def _report(path: Path, name: str, rows: list[dict], budget: dict, trials: int, 
              f"Budget: {bud}. Trials per law: {trials} (Optuna TPE, seed {seed}; trial 0 = the "
              f"scenario's gains). Objective: {objective}"
              + (f", 95th percentile over {robust} draws" if robust else "") + ".", "",
-             f"| law | gains | {objective} | tau_max [N·m] | tv_tau [N·m] | status |",
+             f"| law | gains | {objective} [{objective_unit(objective)}] | tau_max [N·m] | "
+             "tv_tau [N·m] | status |",
              "|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['law']} | {r['gains']} | {_fmt(r[objective])} | "

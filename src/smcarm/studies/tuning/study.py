@@ -329,6 +329,12 @@ def tune(scenario: str | Path, law: str, trials: int, seed: int = 0, out: str | 
         law or seed; ``resume`` in a folder that holds no study of ``smcarm tune``.
     NoFeasibleTrial
         No trial met the budget (the study and outputs are written first).
+
+    Notes
+    -----
+    The figures are written in the formats and at the resolution of the enclosing
+    :func:`smcarm.outputs.folders.figure_options` block (png at 110 dpi without one), as
+    ``smcarm tune --format/--dpi`` sets them.
     """
     _optuna()  # one line, before anything else, when Optuna is missing
     from smcarm.scenario import resolve_path
