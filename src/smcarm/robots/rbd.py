@@ -45,7 +45,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from smcarm._jit import cached_kernel, inline_kernel
+from smcarm._jit import cached_kernel, inline_kernel, kernel
 from smcarm.robots.base import register_forward_dynamics
 
 N_DYN = 10        # dynamic parameters per body
@@ -544,3 +544,157 @@ def forward_dynamics(q, dq, tau, p, out):
 
 
 register_forward_dynamics(mass_matrix, forward_dynamics)
+
+
+# ---- task-space kinematics (law input "task") ------------------------------------------------
+#
+# A kinematic tree: the joint blocks of the parameter vector above, plus the end-effector frame
+# and the task axes, in one flat array that any model kind can build (the closed-form 2R arm
+# builds its own: smcarm.robots.planar2r.kinematic_tree)::
+#
+#     k[0]          nb, the number of bodies
+#     k[1]          m, the number of task axes (1 to 3)
+#     k[2:5]        the world axes of the task (0 x, 1 y, 2 z; unused entries −1)
+#     k[5]          the body the end-effector frame is fixed to (its parent joint − 1)
+#     k[6:15]       the frame's rotation in that body (row-major; kept for completeness)
+#     k[15:18]      the frame's origin in that body's coordinates
+#     k[18 + 17 i]  body i's joint block, as in the parameter vector (parent, type, axis,
+#                   R_T, p_T)
+
+KIN_HEADER = 18
+
+
+def kinematic_tree(params: np.ndarray, parent_body: int, rotation: np.ndarray,
+                   translation: np.ndarray, axes: tuple[int, ...]) -> np.ndarray:
+    """The kinematic-tree array of a tree whose parameter vector (:func:`pack`) is ``params``,
+    with the end-effector frame at ``(rotation, translation)`` in body ``parent_body``'s
+    coordinates and the task along the world ``axes`` (indices among x, y, z)."""
+    nb = int(params[0])
+    s = layout(nb)[2]
+    if not 1 <= len(axes) <= 3 or not 0 <= parent_body < nb:
+        raise ValueError("kinematic_tree: 1 to 3 task axes and a body of the tree")
+    k = np.full(KIN_HEADER + N_JOINT * nb, -1.0)
+    k[0], k[1] = nb, len(axes)
+    k[2:2 + len(axes)] = axes
+    k[5] = parent_body
+    k[6:15] = np.asarray(rotation, dtype=float).ravel()
+    k[15:18] = np.asarray(translation, dtype=float)
+    k[KIN_HEADER:] = params[s:s + N_JOINT * nb]
+    return k
+
+
+#: Scratch floats per body that :func:`task_kinematics` needs.
+KIN_SCRATCH = 30
+
+
+@kernel
+def task_kinematics(q, dq, k, x, J, jdq, S):
+    """End-effector position ``x`` (m), Jacobian ``J`` (m × n, row-major, flat: ``J[r n + j]``)
+    and ``J̇ q̇`` (m) of the kinematic tree ``k`` at ``(q, q̇)``, in the world frame; ``S``:
+    scratch of :data:`KIN_SCRATCH` ``× n`` floats (nothing is allocated: the law input runs
+    in a real-time loop).
+
+    One sweep from the base: body ``i``'s rotation ``R_i = R_λ R_T R_J(q_i)`` and origin
+    ``o_i = o_λ + R_λ (p_T + R_T p_J)``; its angular velocity ``ω_i = ω_λ + z_i q̇_i``
+    (revolute; ``z_i = R_λ R_T a_i`` the joint's world axis) and origin velocity
+    ``ȯ_i = ȯ_λ + ω_λ × (o_i − o_λ) + z_i q̇_i`` (prismatic); the accelerations at ``q̈ = 0``
+    differentiate these once more (``ż_i = ω_λ × z_i``). The frame's classical acceleration
+    at ``q̈ = 0`` is ``J̇ q̇`` (Pinocchio's ``getFrameClassicalAcceleration``); the columns of
+    ``J`` are ``z_j × (p_e − o_j)`` (revolute) and ``z_j`` (prismatic) for the joints on the
+    path to the base (Siciliano et al., *Robotics*, 2009, Sec. 3.1)."""
+    nb = int(k[0])
+    m = int(k[1])
+    if q.shape[0] != nb or dq.shape[0] != nb or x.shape[0] < m or J.shape[0] < m * nb \
+            or jdq.shape[0] < m or S.shape[0] < KIN_SCRATCH * nb:
+        raise ValueError("task_kinematics: q, dq need the tree's n entries, x, J, jdq, S room")
+    # per body in S: R (9), o (3), z (3), ω (3), ȯ (3), ω̇ (3), ö (3), J's column (3)
+    for i in range(nb):
+        o = KIN_HEADER + N_JOINT * i
+        lam = int(k[o])
+        a0, a1, a2 = k[o + 2], k[o + 3], k[o + 4]
+        rev = k[o + 1] == REVOLUTE
+        b = S[KIN_SCRATCH * i:KIN_SCRATCH * (i + 1)]
+        P = S[KIN_SCRATCH * lam:KIN_SCRATCH * (lam + 1)] if lam >= 0 else S[0:KIN_SCRATCH]
+        # R_λ R_T into b[0:9], o_i = o_λ + R_λ p_T (the joint's own p_J added below)
+        for u in range(3):
+            pt = 0.0
+            for v in range(3):
+                if lam >= 0:
+                    acc = (P[3 * u] * k[o + 5 + v] + P[3 * u + 1] * k[o + 8 + v]
+                           + P[3 * u + 2] * k[o + 11 + v])
+                    pt += P[3 * u + v] * k[o + 14 + v]
+                else:
+                    acc = k[o + 5 + 3 * u + v]
+                b[3 * u + v] = acc
+            b[9 + u] = (P[9 + u] + pt) if lam >= 0 else k[o + 14 + u]
+        for u in range(3):
+            b[12 + u] = b[3 * u] * a0 + b[3 * u + 1] * a1 + b[3 * u + 2] * a2   # z_i
+        if rev:
+            c, sn = np.cos(q[i]), np.sin(q[i])
+            t = 1.0 - c
+            j00, j01, j02 = c + t * a0 * a0, t * a0 * a1 - sn * a2, t * a0 * a2 + sn * a1
+            j10, j11, j12 = t * a0 * a1 + sn * a2, c + t * a1 * a1, t * a1 * a2 - sn * a0
+            j20, j21, j22 = t * a0 * a2 - sn * a1, t * a1 * a2 + sn * a0, c + t * a2 * a2
+            for u in range(3):   # R_i = (R_λ R_T) R_J, row by row in place
+                r0, r1, r2 = b[3 * u], b[3 * u + 1], b[3 * u + 2]
+                b[3 * u] = r0 * j00 + r1 * j10 + r2 * j20
+                b[3 * u + 1] = r0 * j01 + r1 * j11 + r2 * j21
+                b[3 * u + 2] = r0 * j02 + r1 * j12 + r2 * j22
+        else:
+            for u in range(3):   # o_i += (R_λ R_T) a q_i = z_i q_i
+                b[9 + u] += b[12 + u] * q[i]
+        if lam < 0:
+            for u in range(15, 27):
+                b[u] = 0.0
+            w0 = w1 = w2 = 0.0
+        else:
+            w0, w1, w2 = P[15], P[16], P[17]
+            # r = o_i − o_λ; ȯ_i = ȯ_λ + ω_λ × r; ö_i = ö_λ + ω̇_λ × r + ω_λ × (ω_λ × r)
+            r0, r1, r2 = b[9] - P[9], b[10] - P[10], b[11] - P[11]
+            c0, c1, c2 = _cross(w0, w1, w2, r0, r1, r2)
+            e0, e1, e2 = _cross(P[21], P[22], P[23], r0, r1, r2)
+            f0, f1, f2 = _cross(w0, w1, w2, c0, c1, c2)
+            b[15], b[16], b[17] = w0, w1, w2
+            b[18], b[19], b[20] = P[18] + c0, P[19] + c1, P[20] + c2
+            b[21], b[22], b[23] = P[21], P[22], P[23]
+            b[24], b[25], b[26] = P[24] + e0 + f0, P[25] + e1 + f1, P[26] + e2 + f2
+        z0, z1, z2 = b[12] * dq[i], b[13] * dq[i], b[14] * dq[i]       # z_i q̇_i
+        d0, d1, d2 = _cross(w0, w1, w2, z0, z1, z2)                    # ż_i q̇_i = ω_λ × z_i q̇_i
+        if rev:
+            b[15], b[16], b[17] = b[15] + z0, b[16] + z1, b[17] + z2
+            b[21], b[22], b[23] = b[21] + d0, b[22] + d1, b[23] + d2
+        else:
+            # ȯ_i += z_i q̇_i; ö_i += 2 ω_λ × z_i q̇_i (the moving point on a turning axis)
+            b[18], b[19], b[20] = b[18] + z0, b[19] + z1, b[20] + z2
+            b[24], b[25], b[26] = b[24] + 2.0 * d0, b[25] + 2.0 * d1, b[26] + 2.0 * d2
+        b[27] = b[28] = b[29] = 0.0
+    # the end-effector point p_e = o_k + R_k p_EE
+    kb = int(k[5])
+    b = S[KIN_SCRATCH * kb:KIN_SCRATCH * (kb + 1)]
+    p0 = b[9] + b[0] * k[15] + b[1] * k[16] + b[2] * k[17]
+    p1 = b[10] + b[3] * k[15] + b[4] * k[16] + b[5] * k[17]
+    p2 = b[11] + b[6] * k[15] + b[7] * k[16] + b[8] * k[17]
+    r0, r1, r2 = p0 - b[9], p1 - b[10], p2 - b[11]
+    c0, c1, c2 = _cross(b[15], b[16], b[17], r0, r1, r2)
+    e0, e1, e2 = _cross(b[21], b[22], b[23], r0, r1, r2)
+    f0, f1, f2 = _cross(b[15], b[16], b[17], c0, c1, c2)
+    ac0, ac1, ac2 = b[24] + e0 + f0, b[25] + e1 + f1, b[26] + e2 + f2
+    j = kb
+    while j >= 0:
+        bj = S[KIN_SCRATCH * j:KIN_SCRATCH * (j + 1)]
+        oj = KIN_HEADER + N_JOINT * j
+        if k[oj + 1] == REVOLUTE:
+            bj[27], bj[28], bj[29] = _cross(bj[12], bj[13], bj[14], p0 - bj[9], p1 - bj[10],
+                                            p2 - bj[11])
+        else:
+            bj[27], bj[28], bj[29] = bj[12], bj[13], bj[14]
+        lam = int(k[oj])
+        if lam >= j:     # a parent is numbered below its child
+            break
+        j = lam
+    for r in range(m):
+        ax = int(k[2 + r])
+        x[r] = p0 if ax == 0 else (p1 if ax == 1 else p2)
+        jdq[r] = ac0 if ax == 0 else (ac1 if ax == 1 else ac2)
+        for i in range(nb):
+            J[r * nb + i] = S[KIN_SCRATCH * i + 27 + ax]
