@@ -185,7 +185,6 @@ def loop_module(M_k: Callable, bias_k: Callable, torque_k: Callable,
         module = _on_disk(key, names, kernels)
     if module is None:
         header = ("from numba import njit\n\n"
-                  "fd_k = globals().get('fd_k')\n"
                   "jit = njit(error_model='numpy')\n")
         module = _exec(f"smcarm_loop_mem_{abs(hash(key))}", generated_source(header),
                        template.__file__, kernels)
@@ -429,8 +428,7 @@ def python_module(M_k: Callable, bias_k: Callable, torque_k: Callable,
     key = ("python",) + tuple(id(f) for f in kernels.values())
     hit = _LOADED.get(key)
     if hit is None:
-        # fd_k: the model's, bound before the text runs, else None (the template's fd_lu)
-        header = 'fd_k = globals().get("fd_k")\n\n\ndef jit(f):\n    return f\n'
+        header = "def jit(f):\n    return f\n"
         hit = _exec(f"smcarm_loop_py_{abs(hash(key))}", generated_source(header),
                     template.__file__, kernels)
         _LOADED[key] = hit
