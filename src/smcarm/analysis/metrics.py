@@ -158,6 +158,24 @@ def limit_violations(result) -> str:
     return "; ".join(parts)
 
 
+def lost_status(err: dict[str, float], lost_joint: float, lost_task: float, t0: float,
+                t1: float) -> tuple[str, str]:
+    """``("lost", why)`` when an RMS error of ``err`` (joint ``e_i`` [rad], task ``e_x``… [m])
+    exceeds its threshold over ``[t0, t1]``, else ``("ok", "")``; joint errors are checked
+    first. NaN counts as over."""
+    joint = {k: v for k, v in err.items() if k[2:].isdigit()}
+    task = {k: v for k, v in err.items() if k not in joint}
+    for group, limit, unit, key in ((joint, lost_joint, "rad", "lost_joint"),
+                                    (task, lost_task, "m", "lost_task")):
+        if not group:
+            continue
+        worst = max(group, key=group.get)
+        if not group[worst] <= limit:
+            return "lost", (f"RMS {worst} = {group[worst]:.3g} {unit} > {key} = {limit:g} "
+                            f"{unit} over [{t0:g}, {t1:g}] s")
+    return "ok", ""
+
+
 def run_status(result) -> tuple[str, str]:
     """Status of a finished run and a one-line detail.
 
@@ -185,19 +203,7 @@ def run_status(result) -> tuple[str, str]:
         t0, t1 = float(result.t[0]), float(result.t[-1])  # ... that misses it: the whole run
     lost_joint, lost_task = result.lost
     err = rms_errors(result, t0, t1)
-    status, detail = "ok", ""
-    joint = {k: v for k, v in err.items() if k[2:].isdigit()}
-    task = {k: v for k, v in err.items() if k not in joint}
-    for group, limit, unit, key in ((joint, lost_joint, "rad", "lost_joint"),
-                                    (task, lost_task, "m", "lost_task")):
-        if not group:
-            continue
-        worst = max(group, key=group.get)
-        if not group[worst] <= limit:
-            status = "lost"
-            detail = (f"RMS {worst} = {group[worst]:.3g} {unit} > {key} = {limit:g} {unit} "
-                      f"over [{t0:g}, {t1:g}] s")
-            break
+    status, detail = lost_status(err, lost_joint, lost_task, t0, t1)
     over = limit_violations(result)
     if over:
         detail = f"{detail}; {over}" if detail else over

@@ -316,7 +316,7 @@ def _vector_finish(p0: PreparedRun, rec: dict, idx: np.ndarray, lost, step_tol
     run over all draws at once. Every sum runs per draw on a fresh array of a single run's
     shape, as the per-run path does: NumPy's pairwise summation groups a sum over a view of a
     larger array differently, which changes last bits."""
-    from smcarm.analysis.metrics import _rms, window_mask
+    from smcarm.analysis.metrics import _rms, lost_status, window_mask
 
     sc = p0.scenario
     model = sc.plant.model
@@ -387,19 +387,8 @@ def _vector_finish(p0: PreparedRun, rec: dict, idx: np.ndarray, lost, step_tol
         else:
             s_names, s_vals, ej_s = errors(j, ms)
             step_s = step_error(j, ms, ej_s)
-        status, detail = "ok", ""
-        joint = {k: v for k, v in zip(s_names, s_vals, strict=True) if k[2:].isdigit()}
-        task = {k: v for k, v in zip(s_names, s_vals, strict=True) if k not in joint}
-        for group, limit, unit, key in ((joint, lost_joint, "rad", "lost_joint"),
-                                        (task, lost_task, "m", "lost_task")):
-            if not group:
-                continue
-            worst = max(group, key=group.get)
-            if not group[worst] <= limit:
-                status = "lost"
-                detail = (f"RMS {worst} = {group[worst]:.3g} {unit} > {key} = {limit:g} {unit} "
-                          f"over [{t0:g}, {t1:g}] s")
-                break
+        status, detail = lost_status(dict(zip(s_names, s_vals, strict=True)), lost_joint,
+                                     lost_task, t0, t1)
         parts = []
         for what, rr, kk, ii in (("torque", tau_ratio, kt, it), ("velocity", dq_ratio, kv, iv)):
             if rr[j] > 1.0:
