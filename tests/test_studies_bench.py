@@ -113,6 +113,8 @@ def test_tiny_bench_writes_the_leaderboard_named_by_suite_and_rules(tiny):
     info = json.loads((tiny / "run.json").read_text())
     assert info["seeds"] == {"tuning": [0, 1], "scoring": 77}
     assert info["rules"] == RULES and info["suite"]["version"] == 3
+    pre = info["precompile"]  # one scenario file, two laws: two loops, compiled before tuning
+    assert pre["failed"] == 0 and pre["pairs"] == (2 if pre["processes"] else 0)
     md = (tiny / "leaderboard.md").read_text()
     assert "tiny v3" in md and RULES in md and "Sensitivity" in md
 

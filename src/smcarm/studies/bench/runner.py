@@ -227,6 +227,77 @@ def _score_file(suite: Suite, track: Track, law, doc: dict, gains: dict, seed: i
     return replace_controllers(text, {law.key: gains})
 
 
+def _compile_files(parent: int, files: list[str]) -> list[str]:
+    """A precompile process: a 2 ms run of each scenario file compiles (or loads) its loop into
+    the shared cache. Returns the files that failed; the bench itself then reports why."""
+    import warnings
+
+    import smcarm
+    from smcarm._procs import die_with_parent
+    from smcarm.scenario import load_scenarios
+
+    die_with_parent(parent)
+    warnings.simplefilter("ignore")
+    failed = []
+    for f in files:
+        try:
+            sc = load_scenarios(f)[0]
+            smcarm.simulate(sc.with_sim(t_end=0.002, window=(0.0, 0.002)))
+        except Exception:  # noqa: BLE001 - the bench runs this pair again and names the error
+            failed.append(f)
+    return failed
+
+
+def precompile(suite: Suite, keys: Sequence[str], processes: int) -> dict:
+    """Compile the closed loop of every (track, law) pair the bench runs, over ``processes``
+    spawned processes, before any study starts.
+
+    From an empty cache, compiling is most of a bench's time (about 8 s of CPU per law and
+    model kind) and one process compiles one loop at a time; the studies then load the loops
+    from the shared cache. A pair that fails here is left to the bench, which lists it with
+    its reason.
+
+    Returns
+    -------
+    dict
+        ``{"processes", "pairs", "failed", "seconds"}`` (recorded in ``run.json``).
+    """
+    import multiprocessing as mp
+    import os
+    import tempfile
+
+    from smcarm.laws import get_law
+
+    t0 = time.perf_counter()
+    if processes < 2:  # one core: the bench compiles as it goes, at the same speed
+        return {"processes": 0, "pairs": 0, "failed": 0, "seconds": 0.0}
+    with tempfile.TemporaryDirectory(prefix="smcarm-bench-") as tmp:
+        files = []
+        seen = set()
+        for track in suite.tracks:
+            for k in keys:
+                if (str(track.file), k) in seen:
+                    continue
+                seen.add((str(track.file), k))
+                law = get_law(k, "--laws")
+                try:
+                    doc = _track_document(track, law, suite)
+                except SmcarmError:
+                    continue  # run_law_on_track reports it
+                f = Path(tmp) / f"{len(files)}.toml"
+                f.write_text(_dump(doc, "smcarm bench: precompile"), encoding="utf-8")
+                files.append(str(f))
+        n = max(1, min(processes, len(files)))
+        failed: list[str] = []
+        if files:
+            with mp.get_context("spawn").Pool(n) as pool:
+                for part in pool.starmap(_compile_files,
+                                         [(os.getpid(), files[i::n]) for i in range(n)]):
+                    failed += part
+    return {"processes": n, "pairs": len(files), "failed": len(failed),
+            "seconds": time.perf_counter() - t0}
+
+
 def run_law_on_track(suite: Suite, track: Track, key: str, out: Path, storage: str,
                      resume: bool = False, workers: int = 1) -> LawTrack:
     """Tune ``key`` on ``track`` with every tuning seed of the suite, score the tuned gains on
@@ -464,6 +535,9 @@ def run_bench(suite: str | Path | Suite | None = None, out: str | Path = "bench"
         from smcarm.studies.tuning import open_storage
 
         open_storage(url)  # an unreachable storage fails here, before any study
+        import os
+
+        compiled = precompile(suite, keys, os.cpu_count() or 1)
         results: dict[str, dict[str, LawTrack]] = {}
         track_seconds = {}
         for track in suite.tracks:
@@ -504,7 +578,6 @@ def run_bench(suite: str | Path | Suite | None = None, out: str | Path = "bench"
         seconds = time.perf_counter() - t_start
         res = BenchResult(suite, keys, results, ranking, sens, track_seconds, moved, seconds)
         write_report(outp, res, summ)
-        import os
         import platform
 
         write_run_json(outp, command, seeds={"tuning": list(suite.seeds),
@@ -516,7 +589,7 @@ def run_bench(suite: str | Path | Suite | None = None, out: str | Path = "bench"
                               "draws": suite.draws,
                               "robustness_draws": suite.robustness_draws},
                        rules=RULES, laws={k: get_law(k).origin for k in keys},
-                       storage=url, workers=workers, seconds=seconds,
+                       storage=url, workers=workers, seconds=seconds, precompile=compiled,
                        track_seconds=track_seconds,
                        machine={"cpus": os.cpu_count(), "platform": platform.platform(),
                                 "load_average": list(os.getloadavg())
