@@ -457,3 +457,23 @@ def test_kendall_tau_against_scipy():
     a = {"p": 1, "q": 2, "r": 3, "s": 4}
     b = {"p": 2, "q": 1, "r": 3, "s": 4}
     assert kendall_tau(a, b) == pytest.approx(kendalltau([1, 2, 3, 4], [2, 1, 3, 4])[0])
+
+
+@pytest.mark.slow  # about 20 s: a command-line Dask cluster starts and loads the loops
+def test_a_bench_on_a_command_line_dask_cluster_gives_the_local_rows(tiny, tmp_path):
+    from real_servers import dask_cluster, dask_missing
+
+    if dask_missing() is not None:
+        pytest.skip(str(dask_missing()))
+    out = tmp_path / "dask"
+    with dask_cluster(workers=2) as addr:
+        code = main(["bench", str(tiny.parent / "tiny.toml"), "--laws", "ctc,pdg", "--out",
+                     str(out), "--quiet", "--scheduler", addr])
+    assert code == 0
+    assert json.loads((out / "run.json").read_text())["scheduler"] == addr
+    assert (out / "leaderboard.csv").read_bytes() == (tiny / "leaderboard.csv").read_bytes()
+    for t in ("arm-ideal", "arm-deployed", "arm-montecarlo"):
+        assert (out / t / "scores.csv").read_bytes() == (tiny / t / "scores.csv").read_bytes()
+        for law in ("ctc", "pdg"):
+            assert ((out / t / law / "best.toml").read_bytes()
+                    == (tiny / t / law / "best.toml").read_bytes())

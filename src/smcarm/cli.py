@@ -151,6 +151,8 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--storage", help="Optuna storage of the studies: SQLAlchemy URL, "
                    "journal:PATH or memory (default: a journal file in --out)")
     b.add_argument("--resume", action="store_true", help="continue the bench in --out")
+    b.add_argument("--scheduler", help="Dask scheduler address: every (track, law) pair runs "
+                   "as a task on its workers (they need --out and the storage)")
     b.add_argument("--quick", action="store_true", help="the suite's reduced form (few "
                    "trials, draws and seeds, short runs)")
     b.add_argument("--out", required=True, help="output directory")
@@ -253,7 +255,7 @@ def _bench_command(args) -> int:
     res = run_bench(args.suite, args.out, laws=_keys(args.laws, "--laws"), trials=args.trials,
                     draws=args.draws, workers=args.workers, storage=args.storage,
                     resume=args.resume, quick=args.quick, progress=not args.quiet,
-                    command=args.argv)
+                    command=args.argv, scheduler=args.scheduler)
     labels = {k: res.results[res.suite.tracks[0].name][k].label for k in res.laws}
     for r in res.ranking:
         fail = f"  budget failures on {r['failed']} track(s)" if r["failed"] else ""

@@ -460,11 +460,26 @@ def default_laws() -> list[str]:
     return [k for k in REGISTRY if "+" not in k]
 
 
+def _task_result(future, scheduler: str) -> LawTrack:
+    """A Dask task's :class:`LawTrack`; a lost worker or a failed task is one line (exit 4:
+    the studies written so far are kept, and ``--resume`` goes on)."""
+    from smcarm.errors import WorkerDied
+
+    try:
+        return future.result()
+    except SmcarmError:
+        raise
+    except Exception as err:  # noqa: BLE001 - KilledWorker, a lost connection, ...
+        raise WorkerDied(f"--scheduler {scheduler}: a task ended with {type(err).__name__}: "
+                         f"{err}; rerun with --resume".replace("\n", " ")) from None
+
+
 def run_bench(suite: str | Path | Suite | None = None, out: str | Path = "bench",
               laws: Sequence[str] | None = None, trials: int | None = None,
               draws: int | None = None, workers: int = 1, storage: str | None = None,
               resume: bool = False, quick: bool = False, progress: bool = True,
-              command: Sequence[str] | None = None) -> BenchResult:
+              command: Sequence[str] | None = None,
+              scheduler: str | None = None) -> BenchResult:
     """Run a bench suite and write its leaderboard (docs/bench.md).
 
     Parameters
@@ -492,6 +507,10 @@ def run_bench(suite: str | Path | Suite | None = None, out: str | Path = "bench"
         One line per law and track on stderr.
     command : sequence of str, optional
         The command line recorded in ``run.json``.
+    scheduler : str, optional
+        Address of a Dask distributed scheduler: every (track, law) pair runs as one task on
+        its workers, which must reach ``out`` (a shared file system) and the storage (a
+        PostgreSQL URL across machines). The rows are those of a local bench.
 
     Raises
     ------
@@ -519,7 +538,7 @@ def run_bench(suite: str | Path | Suite | None = None, out: str | Path = "bench"
     keys = [get_law(k, "--laws").key for k in keys]  # unknown names fail here, before any run
     if len(set(keys)) != len(keys):
         raise ScenarioError(f"a law is named twice in {keys}", "--laws")
-    if storage == "memory" and (resume or workers > 1):
+    if storage == "memory" and (resume or workers > 1 or scheduler):
         raise ScenarioError("an in-memory study cannot be resumed or shared by workers",
                             "--storage")
     outp = Path(out)
@@ -537,14 +556,28 @@ def run_bench(suite: str | Path | Suite | None = None, out: str | Path = "bench"
         open_storage(url)  # an unreachable storage fails here, before any study
         import os
 
-        compiled = precompile(suite, keys, os.cpu_count() or 1)
+        pending = {}
+        if scheduler:  # the workers compile their own loops
+            from smcarm.studies.montecarlo import _connect
+
+            client = _connect(scheduler)
+            compiled = {"processes": 0, "pairs": 0, "failed": 0, "seconds": 0.0}
+            where = outp.resolve()
+            pending = {(t.name, k): client.submit(run_law_on_track, suite, t, k, where, url,
+                                                  resume, workers, pure=False)
+                       for t in suite.tracks for k in keys}
+        else:
+            compiled = precompile(suite, keys, os.cpu_count() or 1)
         results: dict[str, dict[str, LawTrack]] = {}
         track_seconds = {}
         for track in suite.tracks:
             t0 = time.perf_counter()
             results[track.name] = {}
             for k in keys:
-                lt = run_law_on_track(suite, track, k, outp, url, resume, workers)
+                if pending:
+                    lt = _task_result(pending[(track.name, k)], scheduler)
+                else:
+                    lt = run_law_on_track(suite, track, k, outp, url, resume, workers)
                 results[track.name][k] = lt
                 if progress:
                     s = lt.summary()
@@ -555,6 +588,8 @@ def run_bench(suite: str | Path | Suite | None = None, out: str | Path = "bench"
                           file=sys.stderr, flush=True)
             _write_track(outp, track, list(results[track.name].values()))
             track_seconds[track.name] = time.perf_counter() - t0
+        if pending:
+            client.close()
         names = [t.name for t in suite.tracks]
         summ = {t: {k: results[t][k].summary() for k in keys} for t in names}
         errors = {k: {t: summ[t][k]["e_median"] for t in names if not results[t][k].failed}
@@ -589,7 +624,8 @@ def run_bench(suite: str | Path | Suite | None = None, out: str | Path = "bench"
                               "draws": suite.draws,
                               "robustness_draws": suite.robustness_draws},
                        rules=RULES, laws={k: get_law(k).origin for k in keys},
-                       storage=url, workers=workers, seconds=seconds, precompile=compiled,
+                       storage=url, workers=workers, scheduler=scheduler, seconds=seconds,
+                       precompile=compiled,
                        track_seconds=track_seconds,
                        machine={"cpus": os.cpu_count(), "platform": platform.platform(),
                                 "load_average": list(os.getloadavg())
