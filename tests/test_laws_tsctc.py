@@ -212,6 +212,41 @@ def test_runs_on_the_2r_arm(period):
     assert np.abs(ex[res.t > 0.5]).max() < 2e-2
 
 
+@pytest.mark.parametrize("obs, gain", [("ndob", {"l": 50.0}), ("eso", {"omega0": 50.0})])
+def test_runs_with_each_observer(obs, gain):
+    """TS-CTC composed with each observer on case 2 (model 0.7 ×, friction, disturbance): the
+    observer's estimate of the lumped disturbance takes the task error below the plain law's
+    (measured at 0.5 s: e_x 1.0e-4 m with the NDOB, 2.4e-4 m with the ESO)."""
+    base = smcarm.paper_scenario(2, "smc").with_law("tsctc", kp=400.0, kd=40.0)
+    plain = smcarm.simulate(base.with_sim(t_end=0.5, window=(0.1, 0.5))).metrics()
+    sc = base.with_law(f"tsctc+{obs}", **base.gains_input, **gain)
+    res = smcarm.simulate(sc.with_sim(t_end=0.5, window=(0.1, 0.5)))
+    assert res.status == "ok"
+    m = res.metrics()
+    assert m["e_x"] < 0.5 * plain["e_x"] and m["e_y"] < 0.5 * plain["e_y"]
+
+
+def test_monte_carlo_campaign(tmp_path):
+    """A two-draw campaign of paper-case2-montecarlo with TS-CTC in place of the paper's laws:
+    one row per draw, each ok."""
+    import csv
+
+    from smcarm.studies.montecarlo import run_campaign
+
+    text = shipped_path("paper-case2-montecarlo").read_text()
+    head, rest = text.split("[controllers.ctc]")
+    text = (head + "[controllers.tsctc]\nkp = 400.0\nkd = 40.0\n\n" + rest[rest.index("[random]"):])
+    text = text.replace("t_end = 15.0", "t_end = 0.3").replace("window = [1.0, 15.0]",
+                                                              "window = [0.1, 0.3]")
+    f = tmp_path / "mc.toml"
+    f.write_text(text)
+    run_campaign(f, tmp_path / "out", runs=2, seed=1, progress=False, figures=False)
+    with open(tmp_path / "out" / "runs.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [r["controller"] for r in rows] == ["TS-CTC", "TS-CTC"]
+    assert all(r["status"] == "ok" and float(r["e_x"]) < 0.02 for r in rows), rows
+
+
 @pytest.mark.parametrize("name", ["ur5-circle", "panda-joint-sine"])
 def test_runs_on_urdf_arms(name):
     """UR5 on its circle (task-space reference) and the redundant Panda on a joint-space
