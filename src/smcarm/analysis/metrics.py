@@ -126,17 +126,32 @@ def step_error(result, t0: float | None = None, t1: float | None = None) -> floa
     return local / e
 
 
-def _peak_ratio(values: np.ndarray, limit) -> tuple[float, int, int]:
-    """``max |values| / limit`` with the (time index, joint) where it is reached; NaN without a
-    limit."""
+def peak_ratios(values: np.ndarray, limit) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``max |values| / limit`` over the last two axes (time, joint) of ``values``, with the
+    time index and the joint where it is reached, for each leading index (one run, or a batch
+    of runs); NaN and ``-1`` without a limit."""
+    lead = values.shape[:-2]
     if limit is None:
-        return float("nan"), -1, -1
-    lim = np.broadcast_to(np.asarray(limit, float), values.shape[1:])
+        return np.full(lead, np.nan), np.full(lead, -1), np.full(lead, -1)
+    lim = np.broadcast_to(np.asarray(limit, float), values.shape[-1:])
     with np.errstate(divide="ignore", invalid="ignore"):
         r = np.abs(values) / lim
     r = np.where(np.isfinite(lim), r, 0.0)  # an infinite limit is no limit
-    k, i = np.unravel_index(int(np.argmax(r)), r.shape)
-    return float(r[k, i]), int(k), int(i)
+    flat = r.reshape(*lead, -1)
+    at = np.argmax(flat, axis=-1)
+    k, i = np.unravel_index(at, r.shape[-2:])
+    return np.take_along_axis(flat, np.asarray(at)[..., None], -1)[..., 0], k, i
+
+
+def _peak_ratio(values: np.ndarray, limit) -> tuple[float, int, int]:
+    """:func:`peak_ratios` of one run."""
+    r, k, i = peak_ratios(values, limit)
+    return float(r), int(k), int(i)
+
+
+def limit_phrase(what: str, ratio: float, joint: int, t: float) -> str:
+    """``torque 3.59x its limit (joint 2, t = 0.012 s)`` (``joint`` counted from 0)."""
+    return f"{what} {ratio:.3g}x its limit (joint {joint + 1}, t = {t:.4g} s)"
 
 
 def limit_ratios(result) -> dict[str, float]:
@@ -154,7 +169,7 @@ def limit_violations(result) -> str:
                                  getattr(result, "velocity_limit", None))):
         r, k, i = _peak_ratio(values, limit)
         if r > 1.0:
-            parts.append(f"{what} {r:.3g}x its limit (joint {i + 1}, t = {result.t[k]:.4g} s)")
+            parts.append(limit_phrase(what, r, i, result.t[k]))
     return "; ".join(parts)
 
 

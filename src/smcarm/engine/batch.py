@@ -290,21 +290,6 @@ def finish_batch(prepared: Sequence[PreparedRun], batch: BatchRecords) -> list[O
     return out  # type: ignore[return-value]
 
 
-def _over(values: np.ndarray, limit) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`smcarm.analysis.metrics._over` of each draw: ratio, time index, joint."""
-    B = values.shape[0]
-    if limit is None:
-        return np.full(B, np.nan), np.full(B, -1), np.full(B, -1)
-    lim = np.broadcast_to(np.asarray(limit, float), values.shape[2:])
-    with np.errstate(divide="ignore", invalid="ignore"):
-        r = np.abs(values) / lim
-    r = np.where(np.isfinite(lim), r, 0.0)
-    flat = r.reshape(B, -1)
-    at = np.argmax(flat, axis=1)
-    k, i = np.unravel_index(at, r.shape[1:])
-    return flat[np.arange(B), at], k, i
-
-
 def _vector_finish(p0: PreparedRun, rec: dict, idx: np.ndarray, lost, step_tol
                    ) -> dict[int, Outcome]:
     """Status and metrics of the draws ``idx`` (finished, finite, sharing ``p0``'s inputs):
@@ -316,7 +301,13 @@ def _vector_finish(p0: PreparedRun, rec: dict, idx: np.ndarray, lost, step_tol
     run over all draws at once. Every sum runs per draw on a fresh array of a single run's
     shape, as the per-run path does: NumPy's pairwise summation groups a sum over a view of a
     larger array differently, which changes last bits."""
-    from smcarm.analysis.metrics import _rms, lost_status, window_mask
+    from smcarm.analysis.metrics import (
+        _rms,
+        limit_phrase,
+        lost_status,
+        peak_ratios,
+        window_mask,
+    )
 
     sc = p0.scenario
     model = sc.plant.model
@@ -367,8 +358,8 @@ def _vector_finish(p0: PreparedRun, rec: dict, idx: np.ndarray, lost, step_tol
         return local / e
 
     tau_max = np.max(np.abs(TAU), axis=(1, 2))
-    tau_ratio, kt, it = _over(TAU, model.torque_limit)
-    dq_ratio, kv, iv = _over(DQ, model.velocity_limit)
+    tau_ratio, kt, it = peak_ratios(TAU, model.torque_limit)
+    dq_ratio, kv, iv = peak_ratios(DQ, model.velocity_limit)
     lost_joint, lost_task = lost
     out = {}
     for j, r in enumerate(idx.tolist()):
@@ -392,8 +383,7 @@ def _vector_finish(p0: PreparedRun, rec: dict, idx: np.ndarray, lost, step_tol
         parts = []
         for what, rr, kk, ii in (("torque", tau_ratio, kt, it), ("velocity", dq_ratio, kv, iv)):
             if rr[j] > 1.0:
-                parts.append(f"{what} {float(rr[j]):.3g}x its limit (joint {int(ii[j]) + 1}, "
-                             f"t = {t[int(kk[j])]:.4g} s)")
+                parts.append(limit_phrase(what, float(rr[j]), int(ii[j]), t[int(kk[j])]))
         over = "; ".join(parts)
         if over:
             detail = f"{detail}; {over}" if detail else over

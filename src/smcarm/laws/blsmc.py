@@ -21,6 +21,7 @@ No internal states; the torque is continuous (``switching=False``).
 """
 
 from smcarm._jit import inline_kernel, kernel
+from smcarm.laws import smc
 from smcarm.laws.base import (
     ControlLaw,
     Param,
@@ -29,11 +30,7 @@ from smcarm.laws.base import (
     no_states,
 )
 
-PARAMS = (
-    Param("c", "sliding-surface slope c [1/s]", unit="1/s", tune=(0.1, 1e3)),
-    Param("Xi", "bound Ξ on the lumped disturbance, Eq. (4) [rad/s²]",
-          unit="rad/s²", tune=(0.01, 1e3)),
-    Param("nu", "small margin ν added to the switching gain [rad/s²]", unit="rad/s²"),
+PARAMS = smc.PARAMS + (  # SMC's gains, and the layer that replaces its sgn
     Param("phi", "boundary-layer thickness φ: sat(s/φ) replaces sgn(s) [rad/s]", unit="rad/s",
           tune=(1e-4, 1.0)),
 )
