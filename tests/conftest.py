@@ -31,12 +31,15 @@ import pytest  # noqa: E402
 
 import smcarm  # noqa: E402
 
-# The closed loops most tests share, compiled once before the test workers start (pytest-xdist
-# runs this in its controller process): two processes, each its half, so no two workers compile
-# the same loop at the same time. Each entry: (scenario, law); a 2 ms run compiles its loop.
+# The compiled code most tests share, built once before the test workers start (pytest-xdist
+# runs this in its controller process) by two processes, so that no two workers compile the same
+# code at the same time: one the 2R arm's loop, the other the URDF trees' loop, each with half
+# of the laws' kernels (a law's kernels serve every model kind). Each entry: (scenario, law); a
+# 2 ms run compiles what it needs.
 _LAWS = ("ctc", "smc", "nftsmc", "biftsmc", "asmc", "abiftsmc", "pid", "stsmc", "pdg")
-_WARM = [(name, k) for name in ("paper-case1", "paper-case1-urdf") for k in _LAWS]
-_WARM += [("paper-case1", f"{k}+{o}") for o in ("ndob", "eso") for k in ("ctc", "biftsmc")]
+_HALVES = ([("paper-case1", k) for k in _LAWS[0::2]]
+           + [("paper-case1", f"{k}+{o}") for o in ("ndob", "eso") for k in ("ctc", "biftsmc")],
+           [("paper-case1-urdf", k) for k in _LAWS[1::2]])
 
 
 def pytest_sessionstart(session):
@@ -44,9 +47,9 @@ def pytest_sessionstart(session):
                                                                               None):
         return  # a test worker, or a run without workers: tests compile as they go
     code = ROOT / "tests" / "warm_loops.py"
-    procs = [subprocess.Popen([sys.executable, str(code), json.dumps(_WARM[i::2])],
+    procs = [subprocess.Popen([sys.executable, str(code), json.dumps(half)],
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-             for i in range(2)]
+             for half in _HALVES]
     for p in procs:
         p.wait(timeout=900)  # a failure here shows up again, with its message, in the tests
 

@@ -144,8 +144,8 @@ def test_a_typing_error_from_bad_arguments_keeps_the_law_compiled():
     key = tuple(id(k) for k in (m.mass_matrix_kernel, m.bias_kernel, ctrl.law.torque,
                                 ctrl.law.zdot))
     assert key not in cache._FAILED
-    mod = cache.closed_loop(m.mass_matrix_kernel, m.bias_kernel, ctrl.law)
-    assert cache.is_compiled(mod.controller_update)
+    cl = cache.closed_loop(m.mass_matrix_kernel, m.bias_kernel, ctrl.law)
+    assert cl.compiled and cache.is_compiled(cl.module.controller_update)
 
 
 # ---- the controller's own reference -------------------------------------------------------

@@ -18,11 +18,20 @@ from smcarm.laws import ctc
 def fresh_cache(tmp_path, monkeypatch):
     """An empty cache directory and an empty in-process memo (restored afterwards)."""
     monkeypatch.setenv("SMCARM_CACHE_DIR", str(tmp_path / "cache"))
-    saved = dict(_loopcache._LOADED)
-    _loopcache._LOADED.clear()
+    import sys
+
+    generated = {k: v for k, v in sys.modules.items() if k.startswith(_loopcache._PREFIXES)}
+    memos = (_loopcache._LOADED, _loopcache._LAW_CODE, _loopcache._GENERATED)
+    saved = [dict(m) for m in memos]
+    for memo in memos:
+        memo.clear()
+    for k in generated:
+        del sys.modules[k]
     yield tmp_path / "cache"
-    _loopcache._LOADED.clear()
-    _loopcache._LOADED.update(saved)
+    for memo, kept in zip(memos, saved, strict=True):
+        memo.clear()
+        memo.update(kept)
+    sys.modules.update(generated)
 
 
 def _short(key="ctc"):
@@ -32,30 +41,50 @@ def _short(key="ctc"):
 def test_generated_module_is_written_and_gives_the_generic_result(fresh_cache):
     sc = _short()
     res = smcarm.simulate(sc)
-    files = sorted(p.name for p in fresh_cache.glob("smcarm_loop_*.py"))
-    assert len(files) == 1
-    assert "from smcarm.laws.ctc import torque as torque_k" in \
-        (fresh_cache / files[0]).read_text()
+    loops = sorted(p.name for p in fresh_cache.glob("smcarm_loop_*.py"))
+    laws = sorted(p.name for p in fresh_cache.glob("smcarm_law_*.py"))
+    assert len(loops) == 1 and len(laws) == 1
+    # the loop is the model kind's (no law in it); the law's kernels have a module of their own
+    loop_text = (fresh_cache / loops[0]).read_text()
+    assert "from smcarm.robots.planar2r import mass_matrix_kernel as M_k" in loop_text
+    assert "import torque as" not in loop_text and "smcarm.laws.ctc" not in loop_text
+    assert "from smcarm.laws.ctc import torque as law_torque" in \
+        (fresh_cache / laws[0]).read_text()
     # same kernels -> the same compiled function, no second file
     m = sc.plant.model
-    assert _loopcache.loop_module(m.mass_matrix_kernel, m.bias_kernel, sc.law.torque,
-                                  sc.law.zdot) is _loopcache.loop_module(
-        m.mass_matrix_kernel, m.bias_kernel, sc.law.torque, sc.law.zdot)
+    assert _loopcache.loop_module(m.mass_matrix_kernel, m.bias_kernel) is \
+        _loopcache.loop_module(m.mass_matrix_kernel, m.bias_kernel)
     assert len(list(fresh_cache.glob("smcarm_loop_*.py"))) == 1
-    # the generic (kernels-as-arguments) compile gives the same numbers
-    local_torque = njit(ctc.torque.py_func)  # not importable by name -> generic path
-    generic = smcarm.simulate(dataclasses.replace(sc, law=dataclasses.replace(
-        sc.law, torque=local_torque)))
+    # a law whose kernel cannot be named is compiled in memory and gives the same numbers
+    local_torque = njit(ctc.torque.py_func)
+    law = dataclasses.replace(sc.law, torque=local_torque)
+    assert _loopcache.law_module(law).__name__.startswith("smcarm_law_mem_")
+    generic = smcarm.simulate(dataclasses.replace(sc, law=law))
     np.testing.assert_array_equal(generic.q, res.q)
     np.testing.assert_array_equal(generic.tau, res.tau)
+    assert len(list(fresh_cache.glob("smcarm_law_*.py"))) == 1
+
+
+def test_a_second_law_reuses_the_model_kinds_loop(fresh_cache):
+    """One loop per model kind: a second law adds no loop module; both laws run in the one
+    compiled loop, with their own kernels' addresses."""
+    smcarm.simulate(_short("ctc"))
+    loops = sorted(fresh_cache.glob("smcarm_loop_*.py"))
+    res = smcarm.simulate(_short("biftsmc"))
+    assert sorted(fresh_cache.glob("smcarm_loop_*.py")) == loops
+    m = _short().plant.model
+    a, b = (_loopcache.closed_loop(m.mass_matrix_kernel, m.bias_kernel, smcarm.LAWS[k])
+            for k in ("ctc", "biftsmc"))
+    assert a.module is b.module and a.law != b.law
+    assert np.isfinite(res.q).all() and res.status == "ok"
 
 
 def test_kernels_that_cannot_be_named_fall_back(fresh_cache):
+    """Model kernels that cannot be imported by name: the loop compiles in memory."""
     sc = _short()
-    local = njit(lambda t, e, de, qdd_ref, z, Mh, hh, g, w, out: ctc.torque(
-        t, e, de, qdd_ref, z, Mh, hh, g, w, out))
     m = sc.plant.model
-    mod = _loopcache.loop_module(m.mass_matrix_kernel, m.bias_kernel, local, sc.law.zdot)
+    local = njit(lambda q, p, out: m.mass_matrix_kernel(q, p, out))
+    mod = _loopcache.loop_module(local, m.bias_kernel)
     assert mod.__name__.startswith("smcarm_loop_mem_")
     assert not fresh_cache.exists() or not list(fresh_cache.glob("smcarm_loop_*.py"))
 
@@ -66,8 +95,7 @@ def test_cache_dir_that_is_a_file_falls_back(fresh_cache):
     fresh_cache.write_text("not a directory")
     sc = _short()
     m = sc.plant.model
-    mod = _loopcache.loop_module(m.mass_matrix_kernel, m.bias_kernel, sc.law.torque,
-                                 sc.law.zdot)
+    mod = _loopcache.loop_module(m.mass_matrix_kernel, m.bias_kernel)
     assert mod.__name__.startswith("smcarm_loop_mem_")
     res = smcarm.simulate(sc)
     assert np.isfinite(res.q).all()
@@ -127,7 +155,9 @@ def test_an_edited_external_law_is_never_served_stale(tmp_path):
         assert p.returncode == 0, p.stderr
         got.append(float(p.stdout.split()[-1]))
     assert got == [2.0, 5.0]
-    assert len(list((tmp_path / "cache").glob("smcarm_loop_*.py"))) == 2
+    # the edit gave the law a new kernel module; the model kind's loop stayed the one
+    assert len(list((tmp_path / "cache").glob("smcarm_law_*.py"))) == 2
+    assert len(list((tmp_path / "cache").glob("smcarm_loop_*.py"))) == 1
 
 
 _HELPER_SRC = """
@@ -180,7 +210,7 @@ def test_an_edit_to_biftsmc_changes_the_abiftsmc_loop_key(monkeypatch):
     law = abiftsmc.LAW
     target = Path(biftsmc.__file__).resolve()
     assert target in _loopcache.dependency_files([law.torque, law.zdot])
-    before = _loopcache._code_digest([law.torque, law.zdot])
+    before = _loopcache.law_digest(law)
     real = Path.read_bytes
 
     def edited(self):
@@ -188,4 +218,4 @@ def test_an_edit_to_biftsmc_changes_the_abiftsmc_loop_key(monkeypatch):
         return data + b"\n# edited\n" if self.resolve() == target else data
 
     monkeypatch.setattr(Path, "read_bytes", edited)
-    assert _loopcache._code_digest([law.torque, law.zdot]) != before
+    assert _loopcache.law_digest(law) != before

@@ -123,7 +123,7 @@ def test_compile_notice_once_on_a_terminal(tmp_path):
                            text=True, timeout=600)
     assert first.returncode == 0, first.stderr
     lines = first.stderr.strip().splitlines()
-    assert len(lines) == 1 and "one-time cost of about" in lines[0] and "CTC" in lines[0]
+    assert len(lines) == 1 and "one-time cost of about" in lines[0] and "planar2r" in lines[0]
     assert (tmp_path / "compile-seconds.json").is_file()
     again = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
                            text=True, timeout=600)

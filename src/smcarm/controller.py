@@ -330,7 +330,9 @@ class Controller:
             M_k, bias_k = self.nominal.mass_matrix_kernel, self.nominal.bias_kernel
             bad = call("controller_update", M_k, bias_k, self.law, st.first, t, q, dq, q_ref,
                        dq_ref, qdd_ref, qdd, *self._tail)
-            self._fn = closed_loop(M_k, bias_k, self.law).controller_update
+            cl = closed_loop(M_k, bias_k, self.law)
+            self._fn = cl.module.controller_update
+            self._tail = self._tail + (cl.law,)  # the law's kernels: the update's last argument
         if bad:
             name = _UPDATE_ARRAYS[bad - 1]
             value = (q, dq, q_ref, dq_ref, qdd_ref, qdd)[bad - 1]

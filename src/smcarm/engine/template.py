@@ -54,11 +54,18 @@ from smcarm.plant.terms import friction_kernel
 from smcarm.robots.rbd import task_kinematics
 
 # ---- kernels: replaced per (model, law) pair by smcarm.engine.cache --------------------------
-M_k = bias_k = fd_k = torque_k = zdot_k = None
+M_k = bias_k = fd_k = None
 
 
 def jit(f):
     return f
+
+
+def torque_at(f):  # compiled: smcarm.engine.firstclass (an address becomes the kernel)
+    return f
+
+
+zdot_at = torque_at
 
 
 # ---- end of kernels --------------------------------------------------------------------------
@@ -158,9 +165,10 @@ def task_inputs(qs, dqs, e, de, ddr, p_nom, T, w, gz):
 
 @jit
 def control_torque(first, t, qm, dqm, e, de, ddr, zs, p_nom, gains, w, dep_i, dep_f, Mh, hh,
-                   cmd, pend, tau, lim, inp, gz):
+                   cmd, pend, tau, lim, inp, gz, law):
     """A sampled controller's torque: its nominal model at the measured state ``qm, q̇m``, the
     law's command ``cmd``, and the actuator (delay, saturation, rate limit) into ``tau``."""
+    torque_k = torque_at(law[0])
     M_k(qm, p_nom, Mh)
     bias_k(qm, dqm, p_nom, hh)
     if inp[0] >= 0 or inp[1] >= 0 or inp[2] >= 0 or inp[3] >= 0 or inp[4] >= 0:
@@ -171,13 +179,15 @@ def control_torque(first, t, qm, dqm, e, de, ddr, zs, p_nom, gains, w, dep_i, de
 
 @jit
 def control_states(first, P, t, e, de, ddr, dqm, qdd, zs, Mh, hh, gains, w, dep_i, dep_f, cmd,
-                   lim, est, qdd_est, trial, zt, dz):
+                   lim, est, qdd_est, trial, zt, dz, law):
     """The derivative ``dz`` of a sampled controller's states over the coming period ``P``.
 
     The acceleration is the given ``qdd`` (``acceleration = "plant"``) or the estimate from the
     measured velocity; the anti-windup zeroes the derivative of joints whose trial update would
     wind the command further past what the actuator delivers.
     """
+    torque_k = torque_at(law[0])
+    zdot_k = zdot_at(law[1])
     nz = zs.shape[0]
     if dep_i[ACCEL] > 0:
         estimate(dqm, est, first, P, dep_i, dep_f, qdd_est)
@@ -193,7 +203,7 @@ def control_states(first, P, t, e, de, ddr, dqm, qdd, zs, Mh, hh, gains, w, dep_
 
 
 @jit
-def loop(plant, ctrl, exo, dep, rec):
+def loop(plant, ctrl, exo, dep, rec, law):
     """Fixed-step closed loop; fills the records ``rec`` and returns the index of the first
     non-finite or out-of-bound step (``-1`` when the run completed).
 
@@ -232,6 +242,8 @@ def loop(plant, ctrl, exo, dep, rec):
     ref, dist = exo
     dep_i, dep_f, noise = dep
     T_q, T_dq, T_z, T_tau, T_qdd, T_fric, T_dist, T_err = rec
+    torque_k = torque_at(law[0])
+    zdot_k = zdot_at(law[1])
     n = q0.shape[0]
     nz = z0.shape[0]
     S = b.shape[0]
@@ -336,7 +348,7 @@ def loop(plant, ctrl, exo, dep, rec):
                     de[i] = dqm[i] - ref[k, j, 1, i]
                     ddr[i] = ref[k, j, 2, i]
                 control_torque(k == 0, t, qm, dqm, e, de, ddr, zs, p_nom, gains, w, dep_i,
-                               dep_f, Mh, hh, cmd, pend, tau, lim, inp, gz)
+                               dep_f, Mh, hh, cmd, pend, tau, lim, inp, gz, law)
             # plant, Eq. (1): M q̈ = τ − C q̇ − G − F(q̇) − τ_d
             friction_kernel(dqs, fric, fr)
             if scaled:  # with the plant's M at hand (Mt is overwritten)
@@ -381,7 +393,7 @@ def loop(plant, ctrl, exo, dep, rec):
                     T_z[k, m] = zs[m]
                 if sample and nz > 0:
                     control_states(k == 0, P, t, e, de, ddr, dqm, qdd, zs, Mh, hh, gains, w,
-                                   dep_i, dep_f, cmd, lim, est, qdd_est, trial, zt, dz)
+                                   dep_i, dep_f, cmd, lim, est, qdd_est, trial, zt, dz, law)
         if last:
             break
         if est_on:
@@ -443,7 +455,7 @@ def controller_views(buf, n, nz, nw):
 
 @jit
 def controller_update(first, t, qm, dqm, q_ref, dq_ref, qdd_ref, qdd, p_nom, gains, dep_i,
-                      dep_f, P, buf, nz, nw, inp):
+                      dep_f, P, buf, nz, nw, inp, law):
     """One period of the real-loop controller: :func:`control_torque`, then
     :func:`control_states` and the Euler step of the states, in the sampled loop's order.
     The torque to apply is left in ``tau`` (see :func:`controller_views`).
@@ -476,17 +488,17 @@ def controller_update(first, t, qm, dqm, q_ref, dq_ref, qdd_ref, qdd, p_nom, gai
         e[i] = qm[i] - q_ref[i]
         de[i] = dqm[i] - dq_ref[i]
     control_torque(first, t, qm, dqm, e, de, qdd_ref, zs, p_nom, gains, w, dep_i, dep_f, Mh,
-                   hh, cmd, pend, tau, lim, inp, gz)
+                   hh, cmd, pend, tau, lim, inp, gz, law)
     if nz > 0:
         control_states(first, P, t, e, de, qdd_ref, dqm, qdd, zs, Mh, hh, gains, w, dep_i,
-                       dep_f, cmd, lim, est, qdd_est, trial, zt, dz)
+                       dep_f, cmd, lim, est, qdd_est, trial, zt, dz, law)
         for m in range(nz):
             zs[m] += P * dz[m]
     return 0
 
 
 @jit
-def loop_batch(plant, ctrl, exo, dep, draws, out, status):
+def loop_batch(plant, ctrl, exo, dep, draws, out, status, law):
     """:func:`loop` over a batch of ``B`` draws of one (model, law) pair, in one call.
 
     ``plant``, ``ctrl``, ``exo`` and ``dep`` are one draw's records (the fields every draw
@@ -513,4 +525,4 @@ def loop_batch(plant, ctrl, exo, dep, draws, out, status):
             ExogenousRecord(ref, DIST[r]),
             DeploymentRecord(dep_i, DEP_F[r], NOISE[r]),
             OutputRecord(O_q[r], O_dq[r], O_z[r], O_tau[r], O_qdd[r], O_fric[r], O_dist[r],
-                         O_err[r]))
+                         O_err[r]), law)
