@@ -549,7 +549,8 @@ def python_module(M_k: Callable, bias_k: Callable) -> types.ModuleType:
     key = ("python",) + tuple(id(f) for f in kernels.values())
     hit = _LOADED.get(key)
     if hit is None:
-        header = "def jit(f):\n    return f\n\n\ndef torque_at(f):\n    return f\n\n\nzdot_at = torque_at\n"
+        header = ("def jit(f):\n    return f\n\n\n"
+                  "def torque_at(f):\n    return f\n\n\nzdot_at = torque_at\n")
         hit = _exec(f"smcarm_loop_py_{abs(hash(key))}", generated_source(header),
                     template.__file__, kernels)
         _LOADED[key] = hit
@@ -842,8 +843,8 @@ def _numba_dir_of(py_file: Path) -> Path:
 
 def cache_entries() -> list[dict]:
     """The compiled modules in :func:`cache_dir`: one dict per generated module with its
-    ``name``, ``kind`` (``loop``, ``law`` or ``observer``), ``files`` (the module and Numba's entries)
-    and ``bytes``."""
+    ``name``, ``kind`` (``loop``, ``law`` or ``observer``), ``files`` (the module and Numba's
+    entries) and ``bytes``."""
     d = cache_dir()
     out = []
     if not d.is_dir():
