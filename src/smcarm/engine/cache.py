@@ -306,7 +306,7 @@ def law_addresses(law) -> tuple[int, int]:
             try:
                 cres.append(_compile(getattr(module, f), args))
             except Exception as err:  # noqa: BLE001 - a kernel that needs reference counting
-                if _numba_failure(err) is None:
+                if isinstance(err, KernelContractError) or _numba_failure(err) is None:
                     raise
                 cres.append(_compile(getattr(module, f + "_counted"), args))
         except Exception as err:
@@ -319,13 +319,19 @@ def law_addresses(law) -> tuple[int, int]:
     return addr
 
 
+class KernelContractError(TypeError):
+    """A law kernel that compiles but breaks the kernel contract (it returns a value)."""
+
+
 def _compile(dispatcher, args):
     from numba.core import types as nt
 
     dispatcher.compile(args)
     cres = dispatcher.overloads[args]
     if cres.signature.return_type != nt.none:  # the loop's call assumes no return value
-        raise TypeError(f"{dispatcher.py_func.__name__} returns {cres.signature.return_type}")
+        name = dispatcher.py_func.__name__.removesuffix("_counted")
+        raise KernelContractError(f"{name} returns {cres.signature.return_type}; a law kernel "
+                                  "writes into out and returns nothing")
     return cres
 
 
@@ -613,7 +619,8 @@ def closed_loop(M_k: Callable, bias_k: Callable, law) -> ClosedLoop:
             why = _numba_failure(err)
             if why is None:
                 raise
-            _FAILED[key] = f"Numba could not compile it: {why}"[:200]
+            _FAILED[key] = (str(err) if isinstance(err, KernelContractError)
+                            else f"Numba could not compile it: {why}")[:200]
     _notice(law, _FAILED.get(key, "its kernels are not Numba functions"))
     return ClosedLoop(python_module(M_k, bias_k), (getattr(law.torque, "py_func", law.torque),
                                                    getattr(law.zdot, "py_func", law.zdot)),
@@ -623,8 +630,8 @@ def closed_loop(M_k: Callable, bias_k: Callable, law) -> ClosedLoop:
 def _numba_failure(err: BaseException) -> str | None:
     """One line for a Numba compile error (or a law kernel that returns a value), None for
     any other exception."""
-    if not (type(err).__module__.startswith("numba.core.errors") or isinstance(err, TypeError)
-            and str(err).startswith(("torque returns", "zdot returns"))):
+    if not (type(err).__module__.startswith("numba.core.errors")
+            or isinstance(err, KernelContractError)):
         return None
     first = str(err).strip().splitlines()[0] if str(err).strip() else ""
     return f"{type(err).__name__}: {first}"
