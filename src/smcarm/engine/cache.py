@@ -46,7 +46,7 @@ KERNELS = ("M_k", "bias_k")
 FD = "fd_k"
 _BEGIN = "# ---- kernels:"
 _END = "# ---- end of kernels"
-_FIRST_CLASS = "from smcarm.engine.firstclass import torque_at, zdot_at\n"
+_FIRST_CLASS = "from smcarm.engine.firstclass import inputs_at, torque_at, zdot_at\n"
 
 _LOADED: dict[tuple, types.ModuleType] = {}
 
@@ -556,7 +556,7 @@ def python_module(M_k: Callable, bias_k: Callable) -> types.ModuleType:
     hit = _LOADED.get(key)
     if hit is None:
         header = ("def jit(f):\n    return f\n\n\n"
-                  "def torque_at(f):\n    return f\n\n\nzdot_at = torque_at\n")
+                  "def torque_at(f):\n    return f\n\n\nzdot_at = inputs_at = torque_at\n")
         hit = _exec(f"smcarm_loop_py_{abs(hash(key))}", generated_source(header),
                     template.__file__, kernels)
         _LOADED[key] = hit
@@ -586,7 +586,8 @@ class ClosedLoop:
         The generated module of the model kind (compiled, or the Python-path fallback).
     law : tuple
         Its last argument: the addresses of the law's compiled kernels
-        (:func:`law_addresses`), or, on the Python path, the kernels' Python functions.
+        (:func:`law_addresses`) and of the module's ``law_inputs`` (0 for a law without
+        inputs), or, on the Python path, those functions themselves.
     compiled : bool
         Whether the module is compiled.
     """
@@ -614,7 +615,9 @@ def closed_loop(M_k: Callable, bias_k: Callable, law) -> ClosedLoop:
     key = _failure_key(M_k, bias_k, law)
     if key not in _FAILED and all(is_compiled(k) for k in kernels):
         try:
-            return ClosedLoop(loop_module(M_k, bias_k), law_addresses(law), True)
+            module = loop_module(M_k, bias_k)
+            return ClosedLoop(module, law_addresses(law) + (_inputs_address(module, law),),
+                              True)
         except Exception as err:  # noqa: BLE001 - a Numba failure means "cannot compile"
             why = _numba_failure(err)
             if why is None:
@@ -622,9 +625,30 @@ def closed_loop(M_k: Callable, bias_k: Callable, law) -> ClosedLoop:
             _FAILED[key] = (str(err) if isinstance(err, KernelContractError)
                             else f"Numba could not compile it: {why}")[:200]
     _notice(law, _FAILED.get(key, "its kernels are not Numba functions"))
-    return ClosedLoop(python_module(M_k, bias_k), (getattr(law.torque, "py_func", law.torque),
-                                                   getattr(law.zdot, "py_func", law.zdot)),
-                      False)
+    module = python_module(M_k, bias_k)
+    return ClosedLoop(module, (getattr(law.torque, "py_func", law.torque),
+                               getattr(law.zdot, "py_func", law.zdot), module.law_inputs), False)
+
+
+_INPUTS: dict[str, tuple] = {}  # loop module name -> (address of law_inputs, its code)
+
+
+def _inputs_address(module: types.ModuleType, law) -> int:
+    """Address of the module's compiled ``law_inputs`` for a law that declares inputs (0, never
+    called, for one that does not: the loop calls it only where an input offset is set)."""
+    from smcarm.engine.firstclass import INPUTS_ARGS
+
+    if not law.inputs:
+        return 0
+    hit = _INPUTS.get(module.__name__)
+    if hit is None:
+        fn = module.law_inputs
+        fn.compile(INPUTS_ARGS)
+        cres = fn.overloads[INPUTS_ARGS]
+        hit = (cres.library.get_pointer_to_function(cres.fndesc.llvm_func_name), cres)
+        _INPUTS[module.__name__] = hit
+        _record_all()
+    return hit[0]
 
 
 def _numba_failure(err: BaseException) -> str | None:

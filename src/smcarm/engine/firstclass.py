@@ -1,7 +1,9 @@
 """A law's kernels as first-class functions of the compiled loop.
 
 The closed loop is compiled once per model kind (:mod:`smcarm.engine.cache`), and the law's
-two kernels enter it as data: the addresses of their compiled code, two integers. Inside the
+two kernels enter it as data: the addresses of their compiled code, two integers. A third
+address is the model kind's ``law_inputs`` (the template's), compiled only for a law that
+declares extra inputs, so that the loop's own compile leaves that code out. Inside the
 loop, :func:`torque_at` and :func:`zdot_at` turn an address back into a callable of the kernel's
 fixed signature (the argument types the template calls it with, :data:`TORQUE_ARGS` and
 :data:`ZDOT_ARGS`), and the call goes through Numba's own calling convention, as a call between
@@ -32,8 +34,13 @@ TORQUE_ARGS = (_F, _V, _V, _V, _V, _M, _V, _M, _V, _V)
 #: ``zdot(t, e, de, qdd_ref, qdd, z, g, w, out)`` as the template calls it.
 ZDOT_ARGS = (_F, _V, _V, _V, _V, _V, _M, _V, _V)
 
+#: ``law_inputs(q, dq, e, de, qdd_ref, p_nom, inp, w, gz)`` of the template (the model kind's
+#: own, compiled only for a law that declares inputs).
+INPUTS_ARGS = (_V, _V, _V, _V, _V, _V, types.int64[::1], _V, _V)
+
 TORQUE_TYPE = types.FunctionType(types.none(*TORQUE_ARGS))
 ZDOT_TYPE = types.FunctionType(types.none(*ZDOT_ARGS))
+INPUTS_TYPE = types.FunctionType(types.none(*INPUTS_ARGS))
 
 
 def _at(ftype):
@@ -66,3 +73,9 @@ def torque_at(typingctx, addr):
 def zdot_at(typingctx, addr):
     """The law state-derivative kernel whose compiled code is at ``addr`` (an integer)."""
     return _at(ZDOT_TYPE)(typingctx, addr)
+
+
+@intrinsic
+def inputs_at(typingctx, addr):
+    """The model kind's ``law_inputs`` whose compiled code is at ``addr`` (an integer)."""
+    return _at(INPUTS_TYPE)(typingctx, addr)

@@ -65,7 +65,7 @@ def torque_at(f):  # compiled: smcarm.engine.firstclass (an address becomes the 
     return f
 
 
-zdot_at = torque_at
+zdot_at = inputs_at = torque_at
 
 
 # ---- end of kernels --------------------------------------------------------------------------
@@ -172,7 +172,7 @@ def control_torque(first, t, qm, dqm, e, de, ddr, zs, p_nom, gains, w, dep_i, de
     M_k(qm, p_nom, Mh)
     bias_k(qm, dqm, p_nom, hh)
     if inp[0] >= 0 or inp[1] >= 0 or inp[2] >= 0 or inp[3] >= 0 or inp[4] >= 0:
-        law_inputs(qm, dqm, e, de, ddr, p_nom, inp, w, gz)
+        inputs_at(law[2])(qm, dqm, e, de, ddr, p_nom, inp, w, gz)
     torque_k(t, e, de, ddr, zs, Mh, hh, gains, w, cmd)
     actuate(cmd, pend, tau, lim, first, dep_i, dep_f)
 
@@ -331,7 +331,7 @@ def loop(plant, ctrl, exo, dep, rec, law):
                     M_k(qs, p_nom, Mh)
                     bias_k(qs, dqs, p_nom, hh)
                 if extra:
-                    law_inputs(qs, dqs, e, de, ddr, p_nom, inp, w, gz)
+                    inputs_at(law[2])(qs, dqs, e, de, ddr, p_nom, inp, w, gz)
                 torque_k(t, e, de, ddr, zs, Mh, hh, gains, w, tau)
                 if clip:  # [simulation] saturate; comparisons, not min/max: NaN stays NaN
                     for i in range(n):
