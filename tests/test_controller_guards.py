@@ -140,7 +140,9 @@ def test_a_typing_error_from_bad_arguments_keeps_the_law_compiled():
             ctrl._nz, ctrl._nw, ctrl._inp)
     with pytest.raises(Exception) as err:
         cache.call("controller_update", m.mass_matrix_kernel, m.bias_kernel, ctrl.law, *args)
-    assert type(err.value).__module__.startswith("numba.core.errors")
+    # Numba's typing error, or the first-class call's own check of its argument types
+    assert (type(err.value).__module__.startswith("numba.core.errors")
+            or "mismatch of argument types" in str(err.value))
     key = tuple(id(k) for k in (m.mass_matrix_kernel, m.bias_kernel, ctrl.law.torque,
                                 ctrl.law.zdot))
     assert key not in cache._FAILED

@@ -1,2 +1,3 @@
 """The closed-loop engine: the stage logic once (:mod:`~smcarm.engine.template`), compiled per
-(model, law) pair and cached on disk (:mod:`~smcarm.engine.cache`)."""
+model kind, with each law's kernels compiled on their own, all cached on disk
+(:mod:`~smcarm.engine.cache`)."""

@@ -1,4 +1,4 @@
-"""Many prepared runs of one (model, law) pair in one compiled call.
+"""Many prepared runs of one model kind and law in one compiled call.
 
 A Monte Carlo chunk or a robust tuning trial runs the same closed loop on ``B`` draws that
 differ only in a few arrays (initial state, true and nominal parameters, friction, the

@@ -1,15 +1,24 @@
-"""One compiled closed loop per (model, law) pair, generated from :mod:`smcarm.engine.template`
+"""One compiled closed loop per model kind and one compiled kernel module per law, generated
 and kept on disk.
 
 Why generated modules: Numba can compile a loop that takes kernels as arguments, but a cache
 entry keyed by a dispatcher-typed argument never matches in a new process (the dispatcher is
-rebuilt as a new object), so such a loop would be recompiled in every process. Instead, for each
-pair, :func:`loop_module` writes the template's text with the block between its ``kernels``
-markers replaced by imports of the pair's four kernels and by ``jit = njit(cache=True, …)``. The
-functions' signatures then hold only arrays and numbers, and Numba's on-disk cache works.
+rebuilt as a new object), so such a loop would be recompiled in every process. Instead:
 
-The file name hashes the kernels' qualified names and the source of every module whose compiled
-code the loop contains: the template, the kernels' modules (a plugin law's included) and,
+* for each model kind, :func:`loop_module` writes the template's text with the block between
+  its ``kernels`` markers replaced by imports of the model's kernels and by
+  ``jit = njit(cache=True, …)``: the model's kernels are compile-time constants of the loop;
+* for each law, :func:`law_module` writes a module that compiles the law's two kernels (for
+  the argument types the loop calls them with, without reference counting where they allow
+  it), and :func:`law_addresses` hands the loop their addresses, two integers
+  (:mod:`smcarm.engine.firstclass`).
+
+Every compiled signature then holds only arrays and numbers, and Numba's on-disk cache works;
+a model kind's loop (5–13 s of CPU) is compiled once for all laws and robots of that kind, and
+a new law costs its kernels' compile alone (under a second; ``benchmarks/bench_compile.py``).
+
+Each file name hashes the kernels' qualified names and the source of every module whose compiled
+code it contains: the template, the kernels' modules (a plugin law's included) and,
 transitively, the modules of every compiled function they call (:func:`dependency_files`).
 Editing a law, a model or the engine therefore never loads stale machine code, while editing
 code the loop does not contain (plots, reports, the CLI) keeps every compiled loop.
@@ -17,8 +26,8 @@ code the loop does not contain (plots, reports, the CLI) keeps every compiled lo
 Two fallbacks run the same template text:
 
 * kernels that are compiled but cannot be imported by name (defined in ``__main__`` or a
-  closure): the module is executed in memory with the kernels as globals and compiled without
-  the disk cache;
+  closure): their module (the loop's, or the law's) is executed in memory with the kernels as
+  globals and compiled without the disk cache;
 * kernels that Numba cannot compile (a law in plain NumPy, a model over Python bindings): the
   module is executed with ``jit`` = identity and the kernels' Python functions, i.e. the loop
   runs as plain Python (slow; for prototyping; :func:`python_module`).

@@ -14,8 +14,8 @@ Runge–Kutta method (``dp5`` by default, Simulink's ODE5). Two modes:
 
 Exogenous signals (the reference and the disturbance) depend on time only, so they are evaluated
 once, vectorised, at every stage time before the loop. The loop is the engine's
-(:mod:`smcarm.engine.template`), compiled per (model, law) pair and kept on disk; kernels Numba
-cannot compile run the same loop as plain Python.
+(:mod:`smcarm.engine.template`), compiled once per model kind and kept on disk, with the law's
+kernels compiled on their own; kernels Numba cannot compile run the same loop as plain Python.
 """
 
 from __future__ import annotations
@@ -47,7 +47,7 @@ def clear_signal_cache() -> None:
 
 
 def run_loop(law, model, *args) -> int:
-    """``loop(*args)`` of the engine for this (model, law) pair (see
+    """``loop(*args)`` of the engine for this model and law (see
     :mod:`smcarm.engine.template`): compiled when Numba can compile the kernels, else the
     Python-path fallback, announced once per pair."""
     return call("loop", model.mass_matrix_kernel, model.bias_kernel, law, *args)

@@ -1,13 +1,18 @@
 """The closed loop's stage logic, written once.
 
 This module is the template of every compiled loop. :mod:`smcarm.engine.cache` turns it into
-one module per (model kind, law) pair by replacing the block between the ``kernels`` markers
-with imports of that pair's kernels (the model's ``M``, bias and, where it has one, forward
-dynamics; the law's torque and state derivative) and ``jit`` with Numba's on-disk-cached
-compiler, so that Numba compiles the functions below with the kernels as compile-time
-constants. The robot itself is data (its parameter vector), so one loop serves every robot of a
-kind (every URDF arm). The same text, executed with ``jit`` = identity, is the Python-path
-fallback for laws Numba cannot compile.
+one module per model kind by replacing the block between the ``kernels`` markers with imports
+of that kind's kernels (``M``, bias and, where it has one, forward dynamics) and ``jit`` with
+Numba's on-disk-cached compiler, so that Numba compiles the functions below with the model's
+kernels as compile-time constants. The robot itself is data (its parameter vector), so one
+loop serves every robot of a kind (every URDF arm).
+
+The law is data too: every function that calls a law kernel takes ``law`` last, the addresses
+of the law's compiled ``torque`` and ``zdot`` and of this module's :func:`law_inputs`
+(:mod:`smcarm.engine.firstclass` turns an address back into a callable), so one compile of a
+model kind's loop serves every law, and a new law costs only its own kernels' compile. The
+same text, executed with ``jit`` = identity and ``law`` holding the Python functions, is the
+Python-path fallback for laws Numba cannot compile.
 
 The pieces, each written once:
 
@@ -18,9 +23,10 @@ The pieces, each written once:
   :class:`smcarm.Controller`) calls the same two functions;
 * :func:`loop`: fixed-step explicit Runge–Kutta time stepping, continuous or sampled. What every
   stage does (the continuous law at the true state, the plant's equation) is spelled out in
-  place, not called: a call per stage with a dozen array arguments costs their reference
-  counting, which made the 2R loop 2.5x slower (CTC 13 → 35 ms per 15-s run, measured), with
-  Numba's ``inline="always"`` as well.
+  place; the law's kernels are the only calls per stage. A call with a dozen array arguments
+  costs their reference counting unless the callee is compiled without it, which is why
+  :func:`smcarm.engine.cache.law_addresses` compiles law kernels without reference counting
+  (counting made the 2R loop 2x slower, measured).
 
 The plant side (Eq. (1): ``M q̈ = τ − C q̇ − G − F(q̇) − τ_d``) takes the friction table and the
 disturbance samples that :class:`smcarm.plant.terms.Plant` provides. It is the model's forward
@@ -53,7 +59,7 @@ from smcarm.linalg import lu_solve, solve2
 from smcarm.plant.terms import friction_kernel
 from smcarm.robots.rbd import task_kinematics
 
-# ---- kernels: replaced per (model, law) pair by smcarm.engine.cache --------------------------
+# ---- kernels: replaced per model kind by smcarm.engine.cache -----------------------------
 M_k = bias_k = fd_k = None
 
 
@@ -499,7 +505,7 @@ def controller_update(first, t, qm, dqm, q_ref, dq_ref, qdd_ref, qdd, p_nom, gai
 
 @jit
 def loop_batch(plant, ctrl, exo, dep, draws, out, status, law):
-    """:func:`loop` over a batch of ``B`` draws of one (model, law) pair, in one call.
+    """:func:`loop` over a batch of ``B`` draws of one (model kind, law) pair, in one call.
 
     ``plant``, ``ctrl``, ``exo`` and ``dep`` are one draw's records (the fields every draw
     shares are read from them: step, tableau, bounds, work size, inputs, hold, reference,

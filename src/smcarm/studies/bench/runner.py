@@ -252,10 +252,10 @@ def precompile(suite: Suite, keys: Sequence[str], processes: int) -> dict:
     """Compile the closed loop of every (track, law) pair the bench runs, over ``processes``
     spawned processes, before any study starts.
 
-    From an empty cache, compiling is most of a bench's time (about 8 s of CPU per law and
-    model kind) and one process compiles one loop at a time; the studies then load the loops
-    from the shared cache. A pair that fails here is left to the bench, which lists it with
-    its reason.
+    From an empty cache, compiling is much of a bench's time (a model kind's loop once, 5–13 s
+    of CPU, then under a second per law) and one process compiles one thing at a time; the
+    studies then load the code from the shared cache. A pair that fails here is left to the
+    bench, which lists it with its reason.
 
     Returns
     -------
