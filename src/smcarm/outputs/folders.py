@@ -180,6 +180,31 @@ def figure_options(formats: Sequence[str] | None = None, dpi: int | None = None)
         _FIG_OPTIONS.reset(tok)
 
 
+#: Where :func:`save_figure` puts rendered files instead of writing them (see
+#: :func:`rendered_figures`); None: write them.
+_FIG_SINK: contextvars.ContextVar[list | None] = contextvars.ContextVar("smcarm_figure_sink",
+                                                                       default=None)
+
+
+@contextlib.contextmanager
+def rendered_figures() -> Iterator[list[tuple[Path, bytes]]]:
+    """Inside the block, :func:`save_figure` renders but does not write: it appends
+    ``(path, bytes)`` to the list this yields, for another process (the one that owns the
+    output folder) to write with :func:`write_bytes_atomic`."""
+    sink: list[tuple[Path, bytes]] = []
+    tok = _FIG_SINK.set(sink)
+    try:
+        yield sink
+    finally:
+        _FIG_SINK.reset(tok)
+
+
+def figure_settings() -> tuple[tuple[str, ...], int]:
+    """The formats and dpi :func:`save_figure` uses here (those of the enclosing
+    :func:`figure_options`), to hand to another process."""
+    return _FIG_OPTIONS.get()
+
+
 def figure_formats(chosen: bool = False) -> tuple[str, ...] | None:
     """The formats :func:`save_figure` writes by default (those of :func:`figure_options`);
     with ``chosen``, only those an enclosing :func:`figure_options` block named (else None)."""
@@ -224,7 +249,12 @@ def save_figure(fig, path: str | Path, formats: Sequence[str] | None = None,
         with matplotlib.rc_context({"path.simplify": False, "svg.hashsalt": "smcarm"}):
             fig.savefig(buf, format=fmt, dpi=dpi or dflt_d,
                         metadata={"Date": None} if fmt in ("pdf", "svg") else None)
-        written.append(write_bytes_atomic(target, buf.getvalue()))
+        sink = _FIG_SINK.get()
+        if sink is None:
+            written.append(write_bytes_atomic(target, buf.getvalue()))
+        else:  # rendered for another process to write (rendered_figures)
+            sink.append((target, buf.getvalue()))
+            written.append(target)
     return written
 
 

@@ -15,6 +15,7 @@ from smcarm.analysis.result import Result
 from smcarm.engine.prepare import task_labels
 from smcarm.engine.simulator import simulate
 from smcarm.errors import ScenarioError, SimulationDiverged, SmcarmError
+from smcarm.outputs.background import FigureWorker
 from smcarm.outputs.folders import (
     figure_files,
     figure_options,
@@ -197,16 +198,22 @@ def _progress(total: int, enabled: bool):
                 bar_format="{desc:<24} {bar} {n_fmt}/{total_fmt} [{elapsed}<{remaining}]")
 
 
-def _paper_figures(comps: dict, out: Path, bar, tag: str = "") -> dict:
-    """Figures 3–10 / 11–18 of each case that has results; ``{case: [paths]}``."""
+def _draw_case(figs, comp: Comparison, case: int, out: Path, tag: str = ""):
+    """Start drawing figures 3–10 / 11–18 of a case that has results, in the background where
+    ``figs`` (a :class:`~smcarm.outputs.background.FigureWorker`) can; None without results."""
     from smcarm.outputs.figures import paper_figures
 
+    return figs.draw(paper_figures, comp.results, case, out, tag) if comp.results else None
+
+
+def _paper_figures(drawings: dict, figs, bar) -> dict:
+    """Write the figures :func:`_draw_case` started; ``{case: [paths]}`` (the report links the
+    first of the --format files)."""
     figures = {}
-    for c, comp in comps.items():
+    for c, drawing in drawings.items():
         bar.set_description(f"figures case {c}")
-        if comp.results:  # the report links the first of the --format files
-            figures[c] = [p.with_suffix(figure_suffix())
-                          for p in paper_figures(comp.results, c, out, tag)]
+        if drawing is not None:
+            figures[c] = [p.with_suffix(figure_suffix()) for p in figs.write(drawing)]
         bar.update(1)
     return figures
 
@@ -293,17 +300,19 @@ def reproduce(out_dir: str | Path, force: bool = False, progress: bool = True,
     comps, halves, samples = {}, {}, {}
     settings = {f"case{c}": scs for c, scs in cases.items()}
     tables = [f"table{t}{s}.csv" for t in (3, 5) for s in ("", "_half_dt", "_sampled")]
-    with figure_options(formats, dpi), output_folder(
+    drawings = {}
+    with FigureWorker() as figs, figure_options(formats, dpi), output_folder(
             out_dir, force, claims=_paper_claims(settings, tables, settings)) as out:
         write_provenance(out, settings, command)
         with _progress(n_runs + 2, progress) as bar:
             for c, scs in cases.items():
                 comps[c] = compare(scs, bar)
+                drawings[c] = _draw_case(figs, comps[c], c, out)  # while the next runs go on
                 _save_timeseries(out, comps[c], scs, f"case{c}_")
                 halves[c] = compare([half_step(sc) for sc in scs], bar)
                 samples[c] = compare([sampled(sc) for sc in scs], bar)
                 comps[c].half_dt, comps[c].sampled = halves[c], samples[c]
-            figures = _paper_figures(comps, out, bar)
+            figures = _paper_figures(drawings, figs, bar)
         _paper_tables(comps, out)
         _paper_tables(halves, out, "_half_dt")
         _paper_tables(samples, out, "_sampled")
@@ -417,16 +426,19 @@ def reproduce_realistic(out_dir: str | Path, force: bool = False, progress: bool
     settings = {**{f"case{c}": scs for c, scs in cases.items()},
                 **{f"case{c}_realistic": scs for c, scs in real.items()}}
     tables = [f"table{t}{s}.csv" for t in (3, 5) for s in ("", "_ideal")]
-    with figure_options(formats, dpi), output_folder(
+    drawings = {}
+    with FigureWorker() as figs, figure_options(formats, dpi), output_folder(
             out_dir, force, claims=_paper_claims(settings, tables, settings)) as out:
         write_provenance(out, settings, command)
         with _progress(n_runs + 2, progress) as bar:
             for c, scs in cases.items():
                 comps["ideal"][c] = compare(scs, bar)
                 comps["realistic"][c] = compare(real[c], bar)
+                drawings[c] = _draw_case(figs, comps["realistic"][c], c, out,
+                                         " (realistic deployment)")
                 _save_timeseries(out, comps["ideal"][c], scs, f"case{c}_")
                 _save_timeseries(out, comps["realistic"][c], real[c], f"case{c}_realistic_")
-            figures = _paper_figures(comps["realistic"], out, bar, " (realistic deployment)")
+            figures = _paper_figures(drawings, figs, bar)
         _paper_tables(comps["realistic"], out)
         _paper_tables(comps["ideal"], out, "_ideal")
         write_realistic_report(out / "report.md", comps, figures, REALISTIC_SIM,
