@@ -2,7 +2,9 @@
 
 Runs the command twice in subprocesses with ``NUMBA_CACHE_DIR`` pointing at a fresh temporary
 directory: the first run compiles every kernel, the second loads them from that cache.
-Run: ``python benchmarks/bench_reproduce.py``. Target: cold <= 30 s on a 2-core machine.
+Run: ``python benchmarks/bench_reproduce.py``. Target: cold <= 15 s wall on a 2-core machine
+(install excluded). The load average is printed beside: other jobs on the machine lengthen
+both runs.
 """
 
 import os
@@ -25,8 +27,8 @@ def main():
         cold = run(os.path.join(tmp, "out1"), env)
         warm = run(os.path.join(tmp, "out2"), env)
     print(f"smcarm reproduce: cold start {cold:.1f} s, warm cache {warm:.1f} s "
-          f"(compile share {100 * (cold - warm) / cold:.0f} %); target cold <= 30 s: "
-          f"{'met' if cold <= 30 else 'NOT met'}")
+          f"(compile share {100 * (cold - warm) / cold:.0f} %); target cold <= 15 s: "
+          f"{'met' if cold <= 15 else 'NOT met'} (load average {os.getloadavg()[0]:.1f})")
 
 
 if __name__ == "__main__":
