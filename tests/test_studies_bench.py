@@ -477,3 +477,18 @@ def test_a_bench_on_a_command_line_dask_cluster_gives_the_local_rows(tiny, tmp_p
         for law in ("ctc", "pdg"):
             assert ((out / t / law / "best.toml").read_bytes()
                     == (tiny / t / law / "best.toml").read_bytes())
+
+
+def test_precompile_gives_each_model_kind_its_own_process():
+    """Every file once; a kind's files in one process where kinds suffice (its loop compiles
+    once); the second process walks from the end (it meets the shared law kernels late)."""
+    from smcarm.studies.bench.runner import _spread
+
+    kinds = {"planar2r": ["a1", "a2", "a3"], "urdf": ["b1", "b2", "b3", "b4"]}
+    parts = _spread(kinds, 2)
+    assert parts == [["a1", "a2", "a3"], ["b4", "b3", "b2", "b1"]]
+    one = _spread({"planar2r": ["a1", "a2", "a3"]}, 2)
+    assert sorted(sum(one, [])) == ["a1", "a2", "a3"] and len(one) == 2
+    assert one[1] == ["a2"] and one[0] == ["a1", "a3"]
+    three = _spread(kinds, 1)
+    assert three == [["a1", "a2", "a3", "b1", "b2", "b3", "b4"]]

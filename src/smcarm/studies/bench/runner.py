@@ -248,6 +248,20 @@ def _compile_files(parent: int, files: list[str]) -> list[str]:
     return failed
 
 
+def _spread(kinds: dict[str, list[str]], n: int) -> list[list[str]]:
+    """The precompile files over ``n`` processes: each model kind's files in one process where
+    there are enough kinds (its loop compiles once), every other process walking its files
+    from the end, so that two processes reach a law's kernels (shared by every kind) at
+    different times and the later one loads them."""
+    groups = list(kinds.values())
+    if len(groups) < n:  # fewer kinds than processes: split the largest kinds' files
+        groups = [f[i::n] for f in groups for i in range(n) if f[i::n]]
+    parts: list[list[str]] = [[] for _ in range(n)]
+    for i, g in enumerate(groups):
+        parts[i % n] += g
+    return [p[::-1] if i % 2 else p for i, p in enumerate(parts) if p]
+
+
 def precompile(suite: Suite, keys: Sequence[str], processes: int) -> dict:
     """Compile the closed loop of every (track, law) pair the bench runs, over ``processes``
     spawned processes, before any study starts.
@@ -273,6 +287,7 @@ def precompile(suite: Suite, keys: Sequence[str], processes: int) -> dict:
         return {"processes": 0, "pairs": 0, "failed": 0, "seconds": 0.0}
     with tempfile.TemporaryDirectory(prefix="smcarm-bench-") as tmp:
         files = []
+        kinds: dict[str, list[str]] = {}  # model kind -> its files: one compiled loop each
         seen = set()
         for track in suite.tracks:
             for k in keys:
@@ -287,12 +302,14 @@ def precompile(suite: Suite, keys: Sequence[str], processes: int) -> dict:
                 f = Path(tmp) / f"{len(files)}.toml"
                 f.write_text(_dump(doc, "smcarm bench: precompile"), encoding="utf-8")
                 files.append(str(f))
+                kind = str(doc.get("robot", {}).get("model", "urdf"))
+                kinds.setdefault(kind, []).append(str(f))
         n = max(1, min(processes, len(files)))
         failed: list[str] = []
         if files:
             with mp.get_context("spawn").Pool(n) as pool:
                 for part in pool.starmap(_compile_files,
-                                         [(os.getpid(), files[i::n]) for i in range(n)]):
+                                         [(os.getpid(), p) for p in _spread(kinds, n)]):
                     failed += part
     return {"processes": n, "pairs": len(files), "failed": len(failed),
             "seconds": time.perf_counter() - t0}
