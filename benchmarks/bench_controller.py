@@ -77,8 +77,7 @@ def bench(sc, n: int, repeat: int) -> dict:
             ctrl.update(0.0, q, dq, *ref, qdd=qdd)
             results.append(stats(timed(fn, n)))
         out[name] = min(results, key=lambda s: s[0])
-    args = (False, 0.001, q, dq, *ref, qdd, ctrl.nominal.params, ctrl.gains, ctrl._dep_i,
-            ctrl._dep_f, ctrl.period, ctrl._buf, ctrl._nz, ctrl._nw, ctrl._inp)
+    args = (False, 0.001, q, dq, *ref, qdd, *ctrl._tail)  # what update passes, the law last
     fn = ctrl._fn
     out["compiled"] = best(lambda k: fn(*args), n, repeat)
     return out
