@@ -237,8 +237,12 @@ def breakdown(key: str, repeat: int = 9) -> dict[str, float]:
         fn()
         return 1e9 * _median([_cpu(fn) for _ in range(repeat)]) / (reps * len(t))
 
-    plant, law = _drivers(model.mass_matrix_kernel, model.bias_kernel, sc.law.torque,
-                          sc.law.zdot)
+    # the law's kernels as the loop calls them: compiled without reference counting
+    from smcarm.engine.cache import law_addresses, law_module
+
+    law_addresses(sc.law)
+    lean = law_module(sc.law)
+    plant, law = _drivers(model.mass_matrix_kernel, model.bias_kernel, lean.torque, lean.zdot)
     parts = {}
     args = (q, dq, tau, dist, model.params, fr)
     parts["plant M, bias"] = timed(lambda: plant(*args, False, reps))
@@ -258,9 +262,16 @@ def breakdown(key: str, repeat: int = 9) -> dict[str, float]:
     return parts
 
 
-def c_floor(key: str, repeat: int = 9) -> tuple[float, np.ndarray] | None:
-    """CPU seconds of benchmarks/c_floor.c (cc -O2) on paper case 1's 15-s run of ``key``, and
-    its final ``q, q̇, τ``; None (with a message) where no C compiler is found."""
+#: C compiler flags of the floors: the plain build, and the fastest this machine's compiler
+#: makes, with and without contracting a * b + c into one rounding (FMA), which changes the
+#: numbers (Numba, like NumPy, does not contract).
+C_FLAGS = (("-O2",), ("-O3", "-march=native"), ("-O3", "-march=native", "-ffp-contract=off"))
+
+
+def c_floor(key: str, repeat: int = 9, flags: tuple[str, ...] = ("-O2",)
+            ) -> tuple[float, np.ndarray] | None:
+    """CPU seconds of benchmarks/c_floor.c (cc ``flags``) on paper case 1's 15-s run of
+    ``key``, and its final ``q, q̇, τ``; None (with a message) where no C compiler is found."""
     import shutil
     import subprocess
     import tempfile
@@ -285,7 +296,7 @@ def c_floor(key: str, repeat: int = 9) -> tuple[float, np.ndarray] | None:
     with tempfile.TemporaryDirectory() as d:
         exe, inp = Path(d) / "c_floor", Path(d) / "input.bin"
         src = Path(__file__).with_name("c_floor.c")
-        r = subprocess.run([cc, "-O2", "-o", str(exe), str(src), "-lm"], capture_output=True,
+        r = subprocess.run([cc, *flags, "-o", str(exe), str(src), "-lm"], capture_output=True,
                            text=True)
         if r.returncode:
             print(f"  (the C floor did not compile: {r.stderr.strip()[:200]})")
@@ -304,7 +315,6 @@ def print_breakdown(laws=("ctc", "biftsmc")) -> None:
           f"(the rest: the loop minus the parts):")
     for key in laws:
         parts = breakdown(key)
-        floor = c_floor(key)
         sc = smcarm.paper_scenario(1, key)
         res = smcarm.simulate(sc)
         sim = _median([_cpu(lambda sc=sc: smcarm.simulate(sc)) for _ in range(9)])
@@ -314,12 +324,16 @@ def print_breakdown(laws=("ctc", "biftsmc")) -> None:
         over = 1e9 * sim / stages - parts["loop"]
         print(f"    {'smcarm.simulate around the loop':38s} {over:7.1f}  "
               f"({100 * over / parts['loop']:.0f} % of the loop; target <= 10 %)")
-        if floor is not None:
+        for flags in C_FLAGS:
+            floor = c_floor(key, flags=flags)
+            if floor is None:
+                break
             cns = 1e9 * floor[0] / stages
             last = np.concatenate([res.q[-1], res.dq[-1], res.tau[-1]])
             agree = np.abs(floor[1] - last).max() / np.abs(last).max()
             ratio = parts["loop"] / cns
-            print(f"    {'C floor (c_floor.c, cc -O2)':38s} {cns:7.1f}  loop / C = {ratio:.2f}x "
+            name = f"C floor (cc {' '.join(flags)})"
+            print(f"    {name:38s} {cns:7.1f}  loop / C = {ratio:.2f}x "
                   f"(target <= 1.5x: {'met' if ratio <= 1.5 else 'NOT met'}); final state "
                   f"agrees to {agree:.0e}")
 
