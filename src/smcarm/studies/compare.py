@@ -206,6 +206,17 @@ def _draw_case(figs, comp: Comparison, case: int, out: Path, tag: str = ""):
     return figs.draw(paper_figures, comp.results, case, out, tag) if comp.results else None
 
 
+def _warm_laws(figs, cases: dict) -> None:
+    """Have the figure worker, idle until the first results, compile the laws' kernels while
+    this process compiles the closed loop: in reverse order, as this process takes them in
+    order, so that each is compiled once (the later of the two loads it from the cache)."""
+    from smcarm.engine.cache import compile_laws
+
+    keys = list(dict.fromkeys(sc.law.key for scs in cases.values() for sc in scs))
+    if len(keys) > 1:
+        figs.draw(compile_laws, keys[:0:-1])  # its answer is never waited for
+
+
 def _paper_figures(drawings: dict, figs, bar) -> dict:
     """Write the figures :func:`_draw_case` started; ``{case: [paths]}`` (the report links the
     first of the --format files)."""
@@ -303,6 +314,7 @@ def reproduce(out_dir: str | Path, force: bool = False, progress: bool = True,
     drawings = {}
     with FigureWorker() as figs, figure_options(formats, dpi), output_folder(
             out_dir, force, claims=_paper_claims(settings, tables, settings)) as out:
+        _warm_laws(figs, cases)
         write_provenance(out, settings, command)
         with _progress(n_runs + 2, progress) as bar:
             for c, scs in cases.items():
