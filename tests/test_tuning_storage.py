@@ -207,3 +207,99 @@ def test_two_workers_end_with_exactly_the_trials_asked_for(tmp_path):
     assert all(t.state.name in ("COMPLETE", "PRUNED") for t in res.study.trials)
     assert sorted(t.number for t in res.study.trials) == list(range(40))
     assert {trial_info(t)["worker"] for t in res.study.trials} == {0, 1}
+
+
+# ---- the one-transaction trial write on a relational storage -----------------------------------
+
+
+def _finished_trials() -> list:
+    """Finished trials of every kind a study stores: log, linear, int and categorical
+    parameters, one and two objectives, an infinite value, intermediate values, user and system
+    attributes, a pruned trial without a value."""
+    study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=1))
+
+    def objective(trial):
+        x = trial.suggest_float("x", 1e-3, 10.0, log=True)
+        trial.suggest_float("y", -1.0, 1.0)
+        trial.suggest_int("n", 1, 9)
+        trial.suggest_categorical("c", ["a", "b"])
+        trial.set_user_attr("smcarm", {"constraints": [x - 1.0, -1.0], "metrics": {"e": x}})
+        trial.set_constraint("torque", x - 1.0)
+        trial.report(x, 0)
+        trial.report(float("nan"), 1)
+        if trial.number == 2:
+            raise optuna.TrialPruned()
+        return float("inf") if trial.number == 3 else x
+
+    study.enqueue_trial({"x": 1.0, "y": 0.0, "n": 3, "c": "a"})
+    study.optimize(objective, n_trials=6)
+    pareto = optuna.create_study(directions=["minimize", "minimize"])
+    pareto.optimize(lambda t: (t.suggest_float("x", 0.0, 1.0), 2.0), n_trials=1)
+    return [*study.trials, *pareto.trials]
+
+
+def _stored(t) -> list[str]:
+    # repr: a NaN intermediate value compares equal to itself; sorted: a storage keeps no order
+    return [repr(sorted(x.items()) if isinstance(x, dict) else x)
+            for x in (t.number, t.state, t.values, t.params, t.distributions, t.user_attrs,
+                      t.system_attrs, t.intermediate_values, t.datetime_start,
+                      t.datetime_complete)]
+
+
+def test_one_transaction_write_stores_what_optunas_create_new_trial_stores(tmp_path):
+    from smcarm.studies.tuning.storage import rdb_backend, write_finished_trial
+
+    trials = _finished_trials()
+    assert {t.state.name for t in trials} == {"COMPLETE", "PRUNED"}
+    got = {}
+    for way in ("optuna", "smcarm"):
+        url = f"sqlite:///{tmp_path / way}.db"
+        for directions in (["minimize"], ["minimize", "minimize"]):
+            study = optuna.create_study(storage=open_storage(url), directions=directions,
+                                        study_name=str(len(directions)))
+            for t in trials:
+                if len(t.values or [0]) != len(directions):
+                    continue
+                if way == "optuna":
+                    study._storage.create_new_trial(study._study_id, template_trial=t)
+                else:
+                    tid, number = write_finished_trial(rdb_backend(study), study._study_id, t)
+                    assert study._storage.get_trial_number_from_id(tid) == number
+        got[way] = [[_stored(t) for t in optuna.load_study(study_name=n, storage=url).trials]
+                    for n in ("1", "2")]
+    assert len(got["optuna"][0]) == 6 and len(got["optuna"][1]) == 1
+    assert got["smcarm"] == got["optuna"]
+    # and the trials read back are the ones written (Optuna's write is not the only reference)
+    assert [s[2:8] for s in got["smcarm"][0]] == [_stored(t)[2:8] for t in trials[:6]]
+
+
+def test_sqlite_study_sees_trials_another_process_wrote(tmp_path):
+    """The one-query check between trials finds a trial written by someone else (here Optuna
+    itself, as another process would) and reads it before the next trial."""
+    from smcarm.studies.tuning.storage import _sampler
+    from smcarm.studies.tuning.study import _Mirror
+
+    url = f"sqlite:///{tmp_path / 's.db'}"
+    shared = optuna.create_study(storage=open_storage(url), study_name="s")
+
+    def objective(trial):
+        return trial.suggest_float("x", 0.0, 1.0)
+
+    mirror = _Mirror(shared, _sampler(0))
+    assert mirror.sync() == 0
+    mirror.run(objective)
+    mirror.run(objective)
+    assert mirror.sync() == 2
+    other = optuna.load_study(study_name="s", storage=open_storage(url))
+    other.optimize(objective, n_trials=2)
+    assert mirror.sync() == 4
+    running = other.ask()  # a trial still running elsewhere: read again until it ends
+    running.suggest_float("x", 0.0, 1.0)
+    mirror.run(objective)
+    assert mirror.sync() == 5
+    other.tell(running, 0.5)
+    assert mirror.sync() == 6
+    stored = optuna.load_study(study_name="s", storage=url).trials
+    assert sorted(t.number for t in stored) == list(range(6))
+    assert sorted(t.params["x"] for t in mirror.local.trials) == sorted(t.params["x"]
+                                                                        for t in stored)

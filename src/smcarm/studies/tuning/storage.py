@@ -205,6 +205,89 @@ def _fast_sqlite(engine) -> None:
     engine.dispose()  # connections opened while Optuna created its tables lack the pragmas
 
 
+def rdb_backend(study):
+    """The :class:`optuna.storages.RDBStorage` under ``study`` (Optuna wraps one in a cache),
+    or ``None`` for a journal or in-memory study."""
+    optuna = _optuna()
+    st = study._storage
+    st = getattr(st, "_backend", st)
+    return st if isinstance(st, optuna.storages.RDBStorage) else None
+
+
+def write_finished_trial(rdb, study_id: int, trial) -> tuple[int, int]:
+    """Write a finished trial into a study of a relational storage in one transaction; return
+    its ``(trial_id, number)``.
+
+    What ``RDBStorage.create_new_trial(study_id, template_trial=trial)`` stores, row for row,
+    in one statement per table: Optuna's own call looks up the trial and the study's earlier
+    use of each parameter before each row, about 40 statements (10 to 15 ms a trial on SQLite,
+    more than the sampler). As Optuna's, it locks the study's row first, which serialises the
+    trial numbers on a server, and inserts the trial as ``RUNNING`` before setting its state,
+    so the study never holds a finished trial without its parameters. The parameters'
+    distributions are not checked against the study's: the caller's in-memory copy of the
+    study checked them when the trial suggested them (tests/test_tuning_storage.py compares
+    the rows with Optuna's).
+
+    Raises
+    ------
+    optuna.exceptions.StorageInternalError
+        The database refused the transaction (rolled back: nothing of the trial is stored).
+    """
+    import json
+
+    from optuna.distributions import distribution_to_json
+    from optuna.storages._rdb import models
+    from sqlalchemy.exc import SQLAlchemyError
+
+    optuna = _optuna()
+    session = rdb.scoped_session()
+    try:
+        models.StudyModel.find_or_raise_by_id(study_id, session, for_update=True)
+        row = models.TrialModel(study_id=study_id, number=None,
+                                state=optuna.trial.TrialState.RUNNING,
+                                datetime_start=trial.datetime_start,
+                                datetime_complete=trial.datetime_complete)
+        session.add(row)
+        session.flush()  # the trial's id
+        tid = row.trial_id
+        dists = trial.distributions
+        rows = {
+            models.TrialParamModel: [
+                {"trial_id": tid, "param_name": k, "param_value": dists[k].to_internal_repr(v),
+                 "distribution_json": distribution_to_json(dists[k])}
+                for k, v in trial.params.items()],
+            models.TrialValueModel: [
+                dict(zip(("value", "value_type"), models.TrialValueModel.value_to_stored_repr(v),
+                         strict=True), trial_id=tid, objective=k)
+                for k, v in enumerate(trial.values or ())],
+            models.TrialUserAttributeModel: [
+                {"trial_id": tid, "key": k, "value_json": json.dumps(v)}
+                for k, v in trial.user_attrs.items()],
+            models.TrialSystemAttributeModel: [
+                {"trial_id": tid, "key": k, "value_json": json.dumps(v)}
+                for k, v in trial.system_attrs.items()],
+            models.TrialIntermediateValueModel: [
+                dict(zip(("intermediate_value", "intermediate_value_type"),
+                         models.TrialIntermediateValueModel.intermediate_value_to_stored_repr(v),
+                         strict=True), trial_id=tid, step=step)
+                for step, v in trial.intermediate_values.items()]}
+        for model, values in rows.items():
+            if values:  # one executemany per table, past the ORM's unit of work
+                session.execute(model.__table__.insert(), values)
+        row.number = row.count_past_trials(session)
+        row.state = trial.state
+        out = (row.trial_id, row.number)
+        session.commit()
+        return out
+    except SQLAlchemyError as err:
+        session.rollback()
+        raise optuna.exceptions.StorageInternalError(
+            f"writing trial {trial.number} failed: {err}") from err
+    except BaseException:
+        session.rollback()
+        raise
+
+
 def _new_constraint_api() -> bool:
     """Optuna >= 5 takes constraints from ``Trial.set_constraint``; older ones from the
     sampler's ``constraints_func``."""

@@ -33,8 +33,10 @@ from smcarm.studies.tuning.storage import (
     _optuna,
     _sampler,
     open_storage,
+    rdb_backend,
     storage_errors,
     trial_info,
+    write_finished_trial,
 )
 from smcarm.studies.tuning.tuned_toml import replace_controllers
 
@@ -164,9 +166,12 @@ class _Mirror:
     Optuna's relational storage costs 2 to 4 ms per call on SQLite, and a trial run on it makes
     dozens of calls (a write per parameter and per constraint, a read of the history per
     parameter): about 130 ms a trial, more than twice the trial itself. Here the sampler works
-    on memory; the shared storage gets each finished trial in one write
-    (``create_new_trial`` with the finished trial as its template) and is read once per trial,
-    for the trials that other processes finished (Optuna's cache reads only the new ones).
+    on memory; the shared storage gets each finished trial in one write (on a relational
+    storage one transaction of one statement per table, :func:`write_finished_trial`;
+    elsewhere ``create_new_trial`` with the finished trial as its template) and is read once
+    per trial, for the trials that other processes finished (Optuna's cache reads only the new
+    ones). On a relational storage that read is one query (does the trial after the last one
+    known exist?) unless it finds a new trial or another process's trial is still running.
 
     A trial is written when it ends, so a killed process leaves no RUNNING trial behind.
 
@@ -188,9 +193,25 @@ class _Mirror:
                                          sampler=sampler, directions=shared.directions)
         self._seen: set[int] = set()  # trial ids in the shared storage copied (or written)
         self._states = _counted_states()
+        self._rdb = rdb_backend(shared)
+        #: Highest trial number up to which the shared study is known whole (relational storage).
+        self._known = -1
+        self._read_all = True  # the next sync reads the shared study, not just checks it
         #: Seconds spent in this process: whole trials, writes and reads of the shared storage.
         self.timing = {"trials_s": 0.0, "storage_write_s": 0.0, "storage_read_s": 0.0}
         self.sync()
+
+    def _changed(self) -> bool:
+        """Whether the shared study may hold trials this copy lacks (one query on a relational
+        storage; always on the others, whose reads are cheap)."""
+        if self._rdb is None or self._read_all:
+            return True
+        try:
+            self._rdb.get_trial_id_from_study_id_trial_number(self.shared._study_id,
+                                                              self._known + 1)
+        except KeyError:
+            return False
+        return True
 
     def sync(self) -> int:
         """Copy the trials that other processes finished; return the number of counted
@@ -198,10 +219,17 @@ class _Mirror:
         if self.alone and self._seen:
             return _n_done(self.local)
         t0 = time.perf_counter()
-        for t in self.shared.get_trials(deepcopy=False, states=self._states):
-            if t._trial_id not in self._seen:
-                self._seen.add(t._trial_id)
-                self.local.add_trial(t)
+        if self._changed():
+            trials = self.shared.get_trials(deepcopy=False)
+            for t in trials:
+                if t.state in self._states and t._trial_id not in self._seen:
+                    self._seen.add(t._trial_id)
+                    self.local.add_trial(t)
+            numbers = [t.number for t in trials]
+            # a trial another process is running will change: read again until it is finished
+            self._read_all = (any(not t.state.is_finished() for t in trials)
+                              or numbers != list(range(len(numbers))))
+            self._known = len(numbers) - 1
         n = _n_done(self.local)
         self.timing["storage_read_s"] += time.perf_counter() - t0
         return n
@@ -214,8 +242,16 @@ class _Mirror:
         self.local.optimize(obj, n_trials=1, catch=(), callbacks=[lambda _s, t: ran.append(t)])
         t1 = time.perf_counter()
         if ran and ran[0].state in self._states:
-            self._seen.add(self.shared._storage.create_new_trial(self.shared._study_id,
-                                                                 template_trial=ran[0]))
+            if self._rdb is not None:
+                tid, number = write_finished_trial(self._rdb, self.shared._study_id, ran[0])
+                if number == self._known + 1:
+                    self._known = number
+                else:  # others wrote trials meanwhile: read them at the next sync
+                    self._read_all = True
+            else:
+                tid = self.shared._storage.create_new_trial(self.shared._study_id,
+                                                            template_trial=ran[0])
+            self._seen.add(tid)
         self.timing["trials_s"] += t1 - t0
         self.timing["storage_write_s"] += time.perf_counter() - t1
         return ran[0] if ran else None
