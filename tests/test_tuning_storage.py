@@ -303,3 +303,62 @@ def test_sqlite_study_sees_trials_another_process_wrote(tmp_path):
     assert sorted(t.number for t in stored) == list(range(6))
     assert sorted(t.params["x"] for t in mirror.local.trials) == sorted(t.params["x"]
                                                                         for t in stored)
+
+
+def test_sqlite_study_runs_the_same_trials_as_in_memory(tmp_path):
+    path = short_case(tmp_path)
+    kw = {"seed": 4, "budget": BUDGET, "startup_trials": 4, "figures": False}
+    mem = tune(path, "ctc", 12, out=tmp_path / "m", storage="memory", **kw)
+    sql = tune(path, "ctc", 12, out=tmp_path / "s", storage=f"sqlite:///{tmp_path / 's.db'}",
+               **kw)
+    assert len(sql.study.trials) == 12
+    assert [t.params for t in sql.study.trials] == [t.params for t in mem.study.trials]
+    assert [t.values for t in sql.study.trials] == [t.values for t in mem.study.trials]
+    scored = [[trial_info(t)[k] for k in ("constraints", "outcome")] for t in mem.study.trials]
+    assert [[trial_info(t)[k] for k in ("constraints", "outcome")]
+            for t in sql.study.trials] == scored
+    assert sql.best_trial == mem.best_trial
+
+
+def test_killed_sqlite_study_resumes_whole(tmp_path):
+    """``kill -9`` of ``smcarm tune`` on SQLite leaves no part of a trial: every stored trial
+    has all its parameters and values, the file passes SQLite's check, and a resume ends the
+    study."""
+    path = short_case(tmp_path)
+    db = tmp_path / "k.db"
+    url = f"sqlite:///{db}"
+    cmd = [sys.executable, "-m", "smcarm.cli", "tune", str(path), "--law", "ctc", "--trials",
+           "2000", "--out", str(tmp_path / "k"), "--storage", url, "--budget", "tau_max=120",
+           "--quiet"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    n, t0 = 0, time.time()
+    try:
+        while time.time() - t0 < 120:
+            time.sleep(0.3)
+            if db.exists():
+                try:
+                    con = sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=5)
+                    n = con.execute("SELECT count(*) FROM trials").fetchone()[0]
+                    con.close()
+                except sqlite3.OperationalError:  # tables not made yet
+                    n = 0
+            if n >= 60:
+                break
+    finally:
+        proc.kill()  # SIGKILL, most likely between or in the middle of trial writes
+        proc.wait()
+    assert n >= 60, "the study did not start in time"
+    con = sqlite3.connect(db)
+    assert con.execute("PRAGMA quick_check").fetchone()[0] == "ok"
+    con.close()
+    study = optuna.load_study(study_name="paper-case1/ctc", storage=open_storage(url))
+    kept = study.trials
+    assert {t.state.name for t in kept} <= {"COMPLETE", "PRUNED"}
+    n_params = len(kept[0].params)
+    assert all(len(t.params) == n_params and "smcarm" in t.user_attrs for t in kept)
+    assert all(t.values is not None for t in kept if t.state.name == "COMPLETE")
+    res = tune(path, "ctc", len(kept) + 3, out=tmp_path / "k", storage=url, budget=BUDGET,
+               resume=True, figures=False)
+    assert [t.params for t in res.study.trials[:len(kept)]] == [t.params for t in kept]
+    assert len(res.study.trials) == len(kept) + 3
+    assert sorted(t.number for t in res.study.trials) == list(range(len(kept) + 3))
