@@ -219,11 +219,12 @@ def write_finished_trial(rdb, study_id: int, trial) -> tuple[int, int]:
     its ``(trial_id, number)``.
 
     What ``RDBStorage.create_new_trial(study_id, template_trial=trial)`` stores, row for row,
-    in one statement per table: Optuna's own call looks up the trial and the study's earlier
-    use of each parameter before each row, about 40 statements (10 to 15 ms a trial on SQLite,
-    more than the sampler). As Optuna's, it locks the study's row first, which serialises the
-    trial numbers on a server, and inserts the trial as ``RUNNING`` before setting its state,
-    so the study never holds a finished trial without its parameters. The parameters'
+    with one statement per table through Optuna's own table definitions: Optuna's call goes
+    through SQLAlchemy's ORM and looks up the trial and the study's earlier use of each
+    parameter before each row, about 40 statements (10 to 15 ms a trial on SQLite, more than
+    the sampler; this is about 1.5 ms). As Optuna's, it locks the study's row first, which
+    serialises the trial numbers on a server, and inserts the trial as ``RUNNING`` before
+    setting its state in the same transaction. The parameters'
     distributions are not checked against the study's: the caller's in-memory copy of the
     study checked them when the trial suggested them (tests/test_tuning_storage.py compares
     the rows with Optuna's).
@@ -235,57 +236,58 @@ def write_finished_trial(rdb, study_id: int, trial) -> tuple[int, int]:
     """
     import json
 
+    import sqlalchemy as sa
     from optuna.distributions import distribution_to_json
     from optuna.storages._rdb import models
-    from sqlalchemy.exc import SQLAlchemyError
 
     optuna = _optuna()
-    session = rdb.scoped_session()
+    trials = models.TrialModel.__table__
+    studies = models.StudyModel.__table__
+    utc = models.TrialModel()  # not stored: Optuna's own conversion to the naive UTC it stores
+    utc.datetime_start, utc.datetime_complete = trial.datetime_start, trial.datetime_complete
     try:
-        models.StudyModel.find_or_raise_by_id(study_id, session, for_update=True)
-        row = models.TrialModel(study_id=study_id, number=None,
-                                state=optuna.trial.TrialState.RUNNING,
-                                datetime_start=trial.datetime_start,
-                                datetime_complete=trial.datetime_complete)
-        session.add(row)
-        session.flush()  # the trial's id
-        tid = row.trial_id
-        dists = trial.distributions
-        rows = {
-            models.TrialParamModel: [
-                {"trial_id": tid, "param_name": k, "param_value": dists[k].to_internal_repr(v),
-                 "distribution_json": distribution_to_json(dists[k])}
-                for k, v in trial.params.items()],
-            models.TrialValueModel: [
-                dict(zip(("value", "value_type"), models.TrialValueModel.value_to_stored_repr(v),
-                         strict=True), trial_id=tid, objective=k)
-                for k, v in enumerate(trial.values or ())],
-            models.TrialUserAttributeModel: [
-                {"trial_id": tid, "key": k, "value_json": json.dumps(v)}
-                for k, v in trial.user_attrs.items()],
-            models.TrialSystemAttributeModel: [
-                {"trial_id": tid, "key": k, "value_json": json.dumps(v)}
-                for k, v in trial.system_attrs.items()],
-            models.TrialIntermediateValueModel: [
-                dict(zip(("intermediate_value", "intermediate_value_type"),
-                         models.TrialIntermediateValueModel.intermediate_value_to_stored_repr(v),
-                         strict=True), trial_id=tid, step=step)
-                for step, v in trial.intermediate_values.items()]}
-        for model, values in rows.items():
-            if values:  # one executemany per table, past the ORM's unit of work
-                session.execute(model.__table__.insert(), values)
-        row.number = row.count_past_trials(session)
-        row.state = trial.state
-        out = (row.trial_id, row.number)
-        session.commit()
-        return out
-    except SQLAlchemyError as err:
-        session.rollback()
+        with rdb.engine.begin() as conn:
+            conn.execute(sa.select(studies.c.study_id).where(studies.c.study_id == study_id)
+                         .with_for_update()).one()
+            tid = conn.execute(trials.insert().values(
+                study_id=study_id, number=None, state=optuna.trial.TrialState.RUNNING,
+                datetime_start=utc._datetime_start_utc,
+                datetime_complete=utc._datetime_complete_utc)).inserted_primary_key[0]
+            dists = trial.distributions
+            value_repr = models.TrialValueModel.value_to_stored_repr
+            inter_repr = models.TrialIntermediateValueModel.intermediate_value_to_stored_repr
+            rows = {
+                models.TrialParamModel: [
+                    {"trial_id": tid, "param_name": k,
+                     "param_value": dists[k].to_internal_repr(v),
+                     "distribution_json": distribution_to_json(dists[k])}
+                    for k, v in trial.params.items()],
+                models.TrialValueModel: [
+                    dict(zip(("value", "value_type"), value_repr(v), strict=True),
+                         trial_id=tid, objective=k)
+                    for k, v in enumerate(trial.values or ())],
+                models.TrialUserAttributeModel: [
+                    {"trial_id": tid, "key": k, "value_json": json.dumps(v)}
+                    for k, v in trial.user_attrs.items()],
+                models.TrialSystemAttributeModel: [
+                    {"trial_id": tid, "key": k, "value_json": json.dumps(v)}
+                    for k, v in trial.system_attrs.items()],
+                models.TrialIntermediateValueModel: [
+                    dict(zip(("intermediate_value", "intermediate_value_type"), inter_repr(v),
+                             strict=True), trial_id=tid, step=step)
+                    for step, v in trial.intermediate_values.items()]}
+            for model, values in rows.items():
+                if values:
+                    conn.execute(model.__table__.insert(), values)
+            # the trial's number as Optuna counts it: the study's trials created before it
+            number = conn.execute(sa.select(sa.func.count(trials.c.trial_id)).where(
+                trials.c.study_id == study_id, trials.c.trial_id < tid)).scalar_one()
+            conn.execute(trials.update().where(trials.c.trial_id == tid)
+                         .values(number=number, state=trial.state))
+        return int(tid), int(number)
+    except sa.exc.SQLAlchemyError as err:  # rolled back by engine.begin()
         raise optuna.exceptions.StorageInternalError(
             f"writing trial {trial.number} failed: {err}") from err
-    except BaseException:
-        session.rollback()
-        raise
 
 
 def _new_constraint_api() -> bool:
