@@ -34,6 +34,7 @@ from smcarm.studies.tuning.storage import (
     _sampler,
     open_storage,
     rdb_backend,
+    rdb_has_trial,
     storage_errors,
     trial_info,
     write_finished_trial,
@@ -206,12 +207,7 @@ class _Mirror:
         storage; always on the others, whose reads are cheap)."""
         if self._rdb is None or self._read_all:
             return True
-        try:
-            self._rdb.get_trial_id_from_study_id_trial_number(self.shared._study_id,
-                                                              self._known + 1)
-        except KeyError:
-            return False
-        return True
+        return rdb_has_trial(self._rdb, self.shared._study_id, self._known + 1)
 
     def sync(self) -> int:
         """Copy the trials that other processes finished; return the number of counted
