@@ -103,6 +103,8 @@ def main() -> None:
                   f"bookkeeping {tm['optuna_bookkeeping_s'] / n * 1e3:.1f}, storage writes "
                   f"{tm['storage_write_s'] / n * 1e3:.1f}, storage reads "
                   f"{tm['storage_read_s'] / n * 1e3:.1f}, other {tm['other_s'] / n * 1e3:.1f}")
+            print("  sampler per trial in each quarter of the study: " + ", ".join(
+                f"{x * 1e3:.1f}" for x in tm["sampler_s_quarters"]) + " ms")
             print(f"  overhead (all but simulation) {over / n * 1e3:.1f} ms = "
                   f"{over / res.seconds:.0%} of a trial (target <= 15 %); best "
                   f"{res.best_value!r} at trial {res.best_trial}")

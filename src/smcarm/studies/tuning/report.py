@@ -49,7 +49,9 @@ class TuneResult:
         sampler's work, in ``suggest_float``), ``objective_other_s`` (scoring and the trial's
         attributes), ``optuna_bookkeeping_s`` (Optuna's ask and tell on the in-memory copy),
         ``storage_write_s`` and ``storage_read_s`` (the study's storage), ``other_s`` (the
-        rest: waiting for workers, the progress bar).
+        rest: waiting for workers, the progress bar); and ``sampler_s_quarters``, the sampler's
+        mean seconds per trial in each quarter of this process's trials (TPE's work grows
+        with the study).
     """
 
     law: ControlLaw

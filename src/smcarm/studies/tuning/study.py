@@ -84,6 +84,7 @@ class _Objective:
         self.seconds = 0.0  # time spent simulating (for the overhead measure)
         self.seconds_call = 0.0  # time spent in this objective (simulation and scoring)
         self.seconds_suggest = 0.0  # in trial.suggest_float: the sampler's work
+        self.suggest_each: list[float] = []  # the same, per trial (it grows with the study)
 
     def __call__(self, trial):
         t0 = time.perf_counter()
@@ -97,7 +98,8 @@ class _Objective:
         t0 = time.perf_counter()
         values = {d.name: trial.suggest_float(d.name, d.low, d.high, log=d.log)
                   for d in self.dims}
-        self.seconds_suggest += time.perf_counter() - t0
+        self.suggest_each.append(time.perf_counter() - t0)
+        self.seconds_suggest += self.suggest_each[-1]
         values.update(self.fixed)
         ev = self.problem.evaluate(values)
         self.seconds += ev.seconds_prefix + ev.seconds_full
@@ -466,7 +468,7 @@ def _tune_in(url: str, outp: Path, problem: Problem, dims, fixed, s_args: tuple,
     return _finish(study, problem, dims, outp, seconds, obj, figures)
 
 
-def _timing(mirror: _Mirror, obj: _Objective, seconds: float) -> dict[str, float]:
+def _timing(mirror: _Mirror, obj: _Objective, seconds: float) -> dict:
     """Where this process's optimisation time went, in seconds (:attr:`TuneResult.timing`)."""
     m = mirror.timing
     return {"optimisation_s": seconds, "simulation_s": obj.seconds,
@@ -474,7 +476,15 @@ def _timing(mirror: _Mirror, obj: _Objective, seconds: float) -> dict[str, float
             "objective_other_s": obj.seconds_call - obj.seconds - obj.seconds_suggest,
             "optuna_bookkeeping_s": m["trials_s"] - obj.seconds_call,
             "storage_write_s": m["storage_write_s"], "storage_read_s": m["storage_read_s"],
-            "other_s": seconds - m["trials_s"] - m["storage_write_s"] - m["storage_read_s"]}
+            "other_s": seconds - m["trials_s"] - m["storage_write_s"] - m["storage_read_s"],
+            "sampler_s_quarters": _quarter_means(obj.suggest_each)}
+
+
+def _quarter_means(xs: Sequence[float]) -> list[float]:
+    """Means of the four quarters of ``xs`` in order (empty quarters left out)."""
+    n = len(xs)
+    parts = [xs[k * n // 4:(k + 1) * n // 4] for k in range(4)]
+    return [sum(p) / len(p) for p in parts if p]
 
 
 #: What :func:`tune` writes into its folder (checked before the study starts).
