@@ -63,7 +63,9 @@ def test_two_tune_processes_share_one_study_on_postgresql(tmp_path):
     from smcarm.studies.tuning import open_storage, trial_info
 
     path = _short_tuning_case(tmp_path)
-    trials = 30
+    # enough trials (about a second of work) that the process that starts second still finds
+    # some left: with one write per trial, 30 took a quarter of a second
+    trials = 150
     with postgres_server() as url:
         env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}
         procs = [subprocess.Popen(

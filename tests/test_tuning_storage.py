@@ -362,3 +362,16 @@ def test_killed_sqlite_study_resumes_whole(tmp_path):
     assert [t.params for t in res.study.trials[:len(kept)]] == [t.params for t in kept]
     assert len(res.study.trials) == len(kept) + 3
     assert sorted(t.number for t in res.study.trials) == list(range(len(kept) + 3))
+
+
+def test_two_workers_share_one_sqlite_study(tmp_path):
+    """Two processes writing one SQLite file: exactly the trials asked for, one number
+    sequence, every trial whole."""
+    url = f"sqlite:///{tmp_path / 'w.db'}"
+    res = tune(short_case(tmp_path), "ctc", 40, seed=3, out=tmp_path / "w", budget=BUDGET,
+               workers=2, startup_trials=4, storage=url, figures=False)
+    trials = optuna.load_study(study_name="paper-case1/ctc", storage=url).trials
+    assert len(trials) == len(res.study.trials) == 40
+    assert sorted(t.number for t in trials) == list(range(40))
+    assert {trial_info(t)["worker"] for t in trials} == {0, 1}
+    assert all(len(t.params) == len(trials[0].params) for t in trials)

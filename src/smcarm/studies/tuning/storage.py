@@ -4,6 +4,7 @@ records."""
 from __future__ import annotations
 
 import os
+import random
 import stat
 import time
 import warnings
@@ -222,22 +223,19 @@ def write_finished_trial(rdb, study_id: int, trial) -> tuple[int, int]:
     with one statement per table through Optuna's own table definitions: Optuna's call goes
     through SQLAlchemy's ORM and looks up the trial and the study's earlier use of each
     parameter before each row, about 40 statements (10 to 15 ms a trial on SQLite, more than
-    the sampler; this is about 1.5 ms). As Optuna's, it locks the study's row first, which
-    serialises the trial numbers on a server, and inserts the trial as ``RUNNING`` before
-    setting its state in the same transaction. The parameters'
-    distributions are not checked against the study's: the caller's in-memory copy of the
-    study checked them when the trial suggested them (tests/test_tuning_storage.py compares
-    the rows with Optuna's).
+    the sampler; this is 1 to 2 ms). As Optuna's, it locks the study's row first on a server
+    (SQLite locks the file at the first insert), which keeps the trial numbers one sequence,
+    inserts the trial as ``RUNNING`` and sets its state in the same transaction, and tries
+    again after a lock timeout or a deadlock (five tries). The parameters' distributions are
+    not checked against the study's: the caller's in-memory copy of the study checked them when
+    the trial suggested them (tests/test_tuning_storage.py compares the rows with Optuna's).
 
     Raises
     ------
     optuna.exceptions.StorageInternalError
         The database refused the transaction (rolled back: nothing of the trial is stored).
     """
-    import json
-
     import sqlalchemy as sa
-    from optuna.distributions import distribution_to_json
     from optuna.storages._rdb import models
 
     optuna = _optuna()
@@ -245,49 +243,70 @@ def write_finished_trial(rdb, study_id: int, trial) -> tuple[int, int]:
     studies = models.StudyModel.__table__
     utc = models.TrialModel()  # not stored: Optuna's own conversion to the naive UTC it stores
     utc.datetime_start, utc.datetime_complete = trial.datetime_start, trial.datetime_complete
-    try:
-        with rdb.engine.begin() as conn:
-            conn.execute(sa.select(studies.c.study_id).where(studies.c.study_id == study_id)
-                         .with_for_update()).one()
-            tid = conn.execute(trials.insert().values(
-                study_id=study_id, number=None, state=optuna.trial.TrialState.RUNNING,
-                datetime_start=utc._datetime_start_utc,
-                datetime_complete=utc._datetime_complete_utc)).inserted_primary_key[0]
-            dists = trial.distributions
-            value_repr = models.TrialValueModel.value_to_stored_repr
-            inter_repr = models.TrialIntermediateValueModel.intermediate_value_to_stored_repr
-            rows = {
-                models.TrialParamModel: [
-                    {"trial_id": tid, "param_name": k,
-                     "param_value": dists[k].to_internal_repr(v),
-                     "distribution_json": distribution_to_json(dists[k])}
-                    for k, v in trial.params.items()],
-                models.TrialValueModel: [
-                    dict(zip(("value", "value_type"), value_repr(v), strict=True),
-                         trial_id=tid, objective=k)
-                    for k, v in enumerate(trial.values or ())],
-                models.TrialUserAttributeModel: [
-                    {"trial_id": tid, "key": k, "value_json": json.dumps(v)}
-                    for k, v in trial.user_attrs.items()],
-                models.TrialSystemAttributeModel: [
-                    {"trial_id": tid, "key": k, "value_json": json.dumps(v)}
-                    for k, v in trial.system_attrs.items()],
-                models.TrialIntermediateValueModel: [
-                    dict(zip(("intermediate_value", "intermediate_value_type"), inter_repr(v),
-                             strict=True), trial_id=tid, step=step)
-                    for step, v in trial.intermediate_values.items()]}
-            for model, values in rows.items():
-                if values:
-                    conn.execute(model.__table__.insert(), values)
-            # the trial's number as Optuna counts it: the study's trials created before it
-            number = conn.execute(sa.select(sa.func.count(trials.c.trial_id)).where(
-                trials.c.study_id == study_id, trials.c.trial_id < tid)).scalar_one()
-            conn.execute(trials.update().where(trials.c.trial_id == tid)
-                         .values(number=number, state=trial.state))
-        return int(tid), int(number)
-    except sa.exc.SQLAlchemyError as err:  # rolled back by engine.begin()
-        raise optuna.exceptions.StorageInternalError(
-            f"writing trial {trial.number} failed: {err}") from err
+    sqlite = rdb.engine.dialect.name == "sqlite"
+    for attempt in range(_WRITE_TRIES):
+        try:
+            with rdb.engine.begin() as conn:
+                if not sqlite:  # SQLite locks the whole file at the first insert instead
+                    conn.execute(sa.select(studies.c.study_id)
+                                 .where(studies.c.study_id == study_id).with_for_update()).one()
+                tid = conn.execute(trials.insert().values(
+                    study_id=study_id, number=None, state=optuna.trial.TrialState.RUNNING,
+                    datetime_start=utc._datetime_start_utc,
+                    datetime_complete=utc._datetime_complete_utc)).inserted_primary_key[0]
+                for model, values in _child_rows(models, tid, trial).items():
+                    if values:
+                        conn.execute(model.__table__.insert(), values)
+                # the trial's number as Optuna counts it: the study's trials created before it
+                number = conn.execute(sa.select(sa.func.count(trials.c.trial_id)).where(
+                    trials.c.study_id == study_id, trials.c.trial_id < tid)).scalar_one()
+                conn.execute(trials.update().where(trials.c.trial_id == tid)
+                             .values(number=number, state=trial.state))
+            return int(tid), int(number)
+        except sa.exc.OperationalError as err:  # rolled back; a lock or deadlock: try again
+            if attempt == _WRITE_TRIES - 1:
+                raise optuna.exceptions.StorageInternalError(
+                    f"writing trial {trial.number} failed: {err}") from err
+            time.sleep(random.random())  # as Optuna's create_new_trial, after a deadlock
+        except sa.exc.SQLAlchemyError as err:
+            raise optuna.exceptions.StorageInternalError(
+                f"writing trial {trial.number} failed: {err}") from err
+    raise AssertionError("unreachable")
+
+
+#: Tries of :func:`write_finished_trial` (Optuna's ``create_new_trial`` makes five).
+_WRITE_TRIES = 5
+
+
+def _child_rows(models, tid: int, trial) -> dict:
+    """The rows of a trial's parameters, values, attributes and intermediate values, per table
+    (Optuna's stored forms: internal parameter values, JSON, non-finite values by type)."""
+    import json
+
+    from optuna.distributions import distribution_to_json
+
+    dists = trial.distributions
+    value_repr = models.TrialValueModel.value_to_stored_repr
+    inter_repr = models.TrialIntermediateValueModel.intermediate_value_to_stored_repr
+    return {
+        models.TrialParamModel: [
+            {"trial_id": tid, "param_name": k, "param_value": dists[k].to_internal_repr(v),
+             "distribution_json": distribution_to_json(dists[k])}
+            for k, v in trial.params.items()],
+        models.TrialValueModel: [
+            dict(zip(("value", "value_type"), value_repr(v), strict=True), trial_id=tid,
+                 objective=k)
+            for k, v in enumerate(trial.values or ())],
+        models.TrialUserAttributeModel: [
+            {"trial_id": tid, "key": k, "value_json": json.dumps(v)}
+            for k, v in trial.user_attrs.items()],
+        models.TrialSystemAttributeModel: [
+            {"trial_id": tid, "key": k, "value_json": json.dumps(v)}
+            for k, v in trial.system_attrs.items()],
+        models.TrialIntermediateValueModel: [
+            dict(zip(("intermediate_value", "intermediate_value_type"), inter_repr(v),
+                     strict=True), trial_id=tid, step=step)
+            for step, v in trial.intermediate_values.items()]}
 
 
 def rdb_has_trial(rdb, study_id: int, number: int) -> bool:
