@@ -4,6 +4,7 @@ records."""
 from __future__ import annotations
 
 import os
+import random
 import stat
 import time
 import warnings
@@ -203,6 +204,122 @@ def _fast_sqlite(engine) -> None:
 
     event.listen(engine, "connect", on_connect)
     engine.dispose()  # connections opened while Optuna created its tables lack the pragmas
+
+
+def rdb_backend(study):
+    """The :class:`optuna.storages.RDBStorage` under ``study`` (Optuna wraps one in a cache),
+    or ``None`` for a journal or in-memory study."""
+    optuna = _optuna()
+    st = study._storage
+    st = getattr(st, "_backend", st)
+    return st if isinstance(st, optuna.storages.RDBStorage) else None
+
+
+def write_finished_trial(rdb, study_id: int, trial) -> tuple[int, int]:
+    """Write a finished trial into a study of a relational storage in one transaction; return
+    its ``(trial_id, number)``.
+
+    What ``RDBStorage.create_new_trial(study_id, template_trial=trial)`` stores, row for row,
+    with one statement per table through Optuna's own table definitions: Optuna's call goes
+    through SQLAlchemy's ORM and looks up the trial and the study's earlier use of each
+    parameter before each row, about 40 statements (10 to 15 ms a trial on SQLite, more than
+    the sampler; this is 1 to 2 ms). As Optuna's, it locks the study's row first on a server
+    (SQLite locks the file at the first insert), which keeps the trial numbers one sequence,
+    inserts the trial as ``RUNNING`` and sets its state in the same transaction, and tries
+    again after a lock timeout or a deadlock (five tries). The parameters' distributions are
+    not checked against the study's: the caller's in-memory copy of the study checked them when
+    the trial suggested them (tests/test_tuning_storage.py compares the rows with Optuna's).
+
+    Raises
+    ------
+    optuna.exceptions.StorageInternalError
+        The database refused the transaction (rolled back: nothing of the trial is stored).
+    """
+    import sqlalchemy as sa
+    from optuna.storages._rdb import models
+
+    optuna = _optuna()
+    trials = models.TrialModel.__table__
+    studies = models.StudyModel.__table__
+    utc = models.TrialModel()  # not stored: Optuna's own conversion to the naive UTC it stores
+    utc.datetime_start, utc.datetime_complete = trial.datetime_start, trial.datetime_complete
+    sqlite = rdb.engine.dialect.name == "sqlite"
+    for attempt in range(_WRITE_TRIES):
+        try:
+            with rdb.engine.begin() as conn:
+                if not sqlite:  # SQLite locks the whole file at the first insert instead
+                    conn.execute(sa.select(studies.c.study_id)
+                                 .where(studies.c.study_id == study_id).with_for_update()).one()
+                tid = conn.execute(trials.insert().values(
+                    study_id=study_id, number=None, state=optuna.trial.TrialState.RUNNING,
+                    datetime_start=utc._datetime_start_utc,
+                    datetime_complete=utc._datetime_complete_utc)).inserted_primary_key[0]
+                for model, values in _child_rows(models, tid, trial).items():
+                    if values:
+                        conn.execute(model.__table__.insert(), values)
+                # the trial's number as Optuna counts it: the study's trials created before it
+                number = conn.execute(sa.select(sa.func.count(trials.c.trial_id)).where(
+                    trials.c.study_id == study_id, trials.c.trial_id < tid)).scalar_one()
+                conn.execute(trials.update().where(trials.c.trial_id == tid)
+                             .values(number=number, state=trial.state))
+            return int(tid), int(number)
+        except sa.exc.OperationalError as err:  # rolled back; a lock or deadlock: try again
+            if attempt == _WRITE_TRIES - 1:
+                raise optuna.exceptions.StorageInternalError(
+                    f"writing trial {trial.number} failed: {err}") from err
+            time.sleep(random.random())  # as Optuna's create_new_trial, after a deadlock
+        except sa.exc.SQLAlchemyError as err:
+            raise optuna.exceptions.StorageInternalError(
+                f"writing trial {trial.number} failed: {err}") from err
+    raise AssertionError("unreachable")
+
+
+#: Tries of :func:`write_finished_trial` (Optuna's ``create_new_trial`` makes five).
+_WRITE_TRIES = 5
+
+
+def _child_rows(models, tid: int, trial) -> dict:
+    """The rows of a trial's parameters, values, attributes and intermediate values, per table
+    (Optuna's stored forms: internal parameter values, JSON, non-finite values by type)."""
+    import json
+
+    from optuna.distributions import distribution_to_json
+
+    dists = trial.distributions
+    value_repr = models.TrialValueModel.value_to_stored_repr
+    inter_repr = models.TrialIntermediateValueModel.intermediate_value_to_stored_repr
+    return {
+        models.TrialParamModel: [
+            {"trial_id": tid, "param_name": k, "param_value": dists[k].to_internal_repr(v),
+             "distribution_json": distribution_to_json(dists[k])}
+            for k, v in trial.params.items()],
+        models.TrialValueModel: [
+            dict(zip(("value", "value_type"), value_repr(v), strict=True), trial_id=tid,
+                 objective=k)
+            for k, v in enumerate(trial.values or ())],
+        models.TrialUserAttributeModel: [
+            {"trial_id": tid, "key": k, "value_json": json.dumps(v)}
+            for k, v in trial.user_attrs.items()],
+        models.TrialSystemAttributeModel: [
+            {"trial_id": tid, "key": k, "value_json": json.dumps(v)}
+            for k, v in trial.system_attrs.items()],
+        models.TrialIntermediateValueModel: [
+            dict(zip(("intermediate_value", "intermediate_value_type"), inter_repr(v),
+                     strict=True), trial_id=tid, step=step)
+            for step, v in trial.intermediate_values.items()]}
+
+
+def rdb_has_trial(rdb, study_id: int, number: int) -> bool:
+    """Whether the study holds a trial numbered ``number``: one query (Optuna's
+    ``get_trial_id_from_study_id_trial_number`` asks the same through its ORM, about 0.4 ms on
+    SQLite against 0.06 ms)."""
+    import sqlalchemy as sa
+    from optuna.storages._rdb import models
+
+    trials = models.TrialModel.__table__
+    with rdb.engine.connect() as conn:
+        return conn.execute(sa.select(trials.c.trial_id).where(
+            trials.c.study_id == study_id, trials.c.number == number).limit(1)).first() is not None
 
 
 def _new_constraint_api() -> bool:
