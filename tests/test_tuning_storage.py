@@ -375,3 +375,16 @@ def test_two_workers_share_one_sqlite_study(tmp_path):
     assert sorted(t.number for t in trials) == list(range(40))
     assert {trial_info(t)["worker"] for t in trials} == {0, 1}
     assert all(len(t.params) == len(trials[0].params) for t in trials)
+
+
+def test_an_unchecked_schema_keeps_optunas_own_writes(tmp_path, monkeypatch):
+    """The one-transaction write is used only on a schema it was checked against."""
+    import optuna
+
+    from smcarm.studies.tuning import storage
+
+    st = optuna.storages.RDBStorage(f"sqlite:///{tmp_path / 'a.db'}")
+    study = optuna.create_study(storage=st)
+    assert storage.rdb_backend(study) is st
+    monkeypatch.setattr(storage, "CHECKED_SCHEMAS", frozenset({"v0.0.0"}))
+    assert storage.rdb_backend(study) is None

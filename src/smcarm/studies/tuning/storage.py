@@ -206,13 +206,26 @@ def _fast_sqlite(engine) -> None:
     engine.dispose()  # connections opened while Optuna created its tables lack the pragmas
 
 
+#: Optuna database schemas whose tables :func:`write_finished_trial` was checked against, row
+#: for row (tests/test_tuning_storage.py); any other falls back to Optuna's own writes.
+CHECKED_SCHEMAS = frozenset({"v3.2.0.a"})
+
+
 def rdb_backend(study):
     """The :class:`optuna.storages.RDBStorage` under ``study`` (Optuna wraps one in a cache),
-    or ``None`` for a journal or in-memory study."""
+    for the one-transaction write; ``None`` for a journal or in-memory study, and for a
+    database whose schema is not one of :data:`CHECKED_SCHEMAS` (the write uses Optuna's
+    private table definitions: another schema keeps Optuna's public, slower path)."""
     optuna = _optuna()
     st = study._storage
     st = getattr(st, "_backend", st)
-    return st if isinstance(st, optuna.storages.RDBStorage) else None
+    if not isinstance(st, optuna.storages.RDBStorage):
+        return None
+    try:
+        from optuna.storages._rdb import models  # noqa: F401 - private: may move
+        return st if st.get_current_version() in CHECKED_SCHEMAS else None
+    except (ImportError, AttributeError):
+        return None
 
 
 def write_finished_trial(rdb, study_id: int, trial) -> tuple[int, int]:
