@@ -128,13 +128,15 @@ class FigureWorker:
             proc.wait()
             proc.stdout.close()
 
-    def draw(self, fn: Callable, *args) -> Drawing:
+    def draw(self, fn: Callable, *args, here: bool = False) -> Drawing:
         """Start ``fn(*args)`` (a module-level function that saves figures with
         :func:`~smcarm.outputs.folders.save_figure` and returns their paths) in the worker,
-        with the current :func:`~smcarm.outputs.folders.figure_options`."""
+        with the current :func:`~smcarm.outputs.folders.figure_options`; ``here``: draw it in
+        this process instead, at :meth:`write` (the last figures of a command, which would
+        otherwise wait for the worker to finish the earlier ones)."""
         settings = figure_settings()
         ticket = None
-        if self._proc is not None:
+        if self._proc is not None and not here:
             data = pickle.dumps((fn, settings, args), protocol=pickle.HIGHEST_PROTOCOL)
             self._tasks.put(_HEAD.pack(len(data)) + data)
             ticket, self._sent = self._sent, self._sent + 1

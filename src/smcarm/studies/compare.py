@@ -200,10 +200,13 @@ def _progress(total: int, enabled: bool):
 
 def _draw_case(figs, comp: Comparison, case: int, out: Path, tag: str = ""):
     """Start drawing figures 3–10 / 11–18 of a case that has results, in the background where
-    ``figs`` (a :class:`~smcarm.outputs.background.FigureWorker`) can; None without results."""
+    ``figs`` (a :class:`~smcarm.outputs.background.FigureWorker`) can, except the last case's,
+    which this process draws while the worker finishes the first; None without results."""
     from smcarm.outputs.figures import paper_figures
 
-    return figs.draw(paper_figures, comp.results, case, out, tag) if comp.results else None
+    if not comp.results:
+        return None
+    return figs.draw(paper_figures, comp.results, case, out, tag, here=case == 2)
 
 
 def _warm_laws(figs, cases: dict) -> None:
@@ -221,12 +224,14 @@ def _paper_figures(drawings: dict, figs, bar) -> dict:
     """Write the figures :func:`_draw_case` started; ``{case: [paths]}`` (the report links the
     first of the --format files)."""
     figures = {}
-    for c, drawing in drawings.items():
+    # those drawn here first: the worker's go on meanwhile
+    for c, drawing in sorted(drawings.items(), key=lambda cd: cd[1] is None
+                             or cd[1].ticket is not None):
         bar.set_description(f"figures case {c}")
         if drawing is not None:
             figures[c] = [p.with_suffix(figure_suffix()) for p in figs.write(drawing)]
         bar.update(1)
-    return figures
+    return dict(sorted(figures.items()))
 
 
 def _paper_tables(comps: dict, out: Path, suffix: str = "") -> None:
