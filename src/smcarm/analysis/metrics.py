@@ -33,6 +33,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from smcarm._jit import cached_kernel
+
 #: Default thresholds of the ``lost`` status: window RMS joint error [rad] and task-space error
 #: [m]. 0.1 rad (5.7°) and 5 cm are 30-100x the worst errors of the shipped scenarios' controllers
 #: that track, and well below what a lost controller shows (0.4 rad and more; docs/montecarlo.md).
@@ -60,6 +62,52 @@ def _rms(a: np.ndarray) -> np.ndarray:
     return np.sqrt(np.mean(np.square(a), axis=0))
 
 
+def window_rows(t: np.ndarray, t0: float, t1: float) -> slice | np.ndarray:
+    """The samples of :func:`window_mask` as a slice when they are one run of rows (any
+    increasing grid), else the mask itself: ``a[window_rows(...)]`` holds the values of
+    ``a[window_mask(...)]`` without the copy of a boolean index."""
+    m = window_mask(t, t0, t1)
+    idx = np.flatnonzero(m)
+    lo, hi = int(idx[0]), int(idx[-1]) + 1
+    return slice(lo, hi) if hi - lo == len(idx) else m
+
+
+@cached_kernel
+def _rms_diff_kernel(a, b, lo, hi, out):
+    """``out[j] = sqrt(mean((a[lo:hi, j] - b[lo:hi, j])**2))``, the squares summed row after
+    row from the first: the order NumPy's ``mean(axis=0)`` sums a C-ordered ``(k, n)`` array
+    in for ``n >= 2`` (an inner loop over the ``n`` columns), so the values are
+    :func:`_rms`'s bit for bit (tests/test_analysis_metrics.py)."""
+    n = a.shape[1]
+    for j in range(n):
+        out[j] = 0.0
+    for i in range(lo, hi):
+        for j in range(n):
+            d = a[i, j] - b[i, j]
+            out[j] += d * d
+    c = hi - lo
+    for j in range(n):
+        out[j] = np.sqrt(out[j] / c)
+
+
+def rms_diff(a: np.ndarray, b: np.ndarray, rows: slice | np.ndarray) -> np.ndarray:
+    """``sqrt(mean((a[rows] - b[rows])**2, axis=0))`` per column, the RMS of Eq. (51).
+
+    Equal, bit for bit, to the plain NumPy expression; for float64 arrays of two or more
+    columns and a window of one run of rows (:func:`window_rows`) it is one compiled pass
+    without the temporary arrays (NumPy reduces a two-column array one row at a time, which
+    is most of the plain expression's cost). Other cases (one column: NumPy then sums
+    pairwise) take the plain expression."""
+    if (isinstance(rows, slice) and a.ndim == 2 and a.shape == b.shape and a.shape[1] >= 2
+            and a.dtype == np.float64 and b.dtype == np.float64):
+        lo, hi, _ = rows.indices(a.shape[0])
+        if hi - lo >= 1:
+            out = np.empty(a.shape[1])
+            _rms_diff_kernel(a, b, lo, hi, out)
+            return out
+    return _rms(np.ascontiguousarray(a[rows]) - np.ascontiguousarray(b[rows]))
+
+
 def _window(result, t0: float | None, t1: float | None) -> tuple[float, float]:
     """``[t0, t1]``, each bound defaulting to the run's own window (its scenario's)."""
     w0, w1 = getattr(result, "window", (1.0, 15.0))
@@ -77,30 +125,41 @@ def rms_errors(result, t0: float | None = None, t1: float | None = None) -> dict
         rad.
     """
     t0, t1 = _window(result, t0, t1)
-    m = window_mask(result.t, t0, t1)
+    return _rms_errors(result, window_rows(result.t, t0, t1))[0]
+
+
+def _rms_errors(result, rows) -> tuple[dict[str, float], np.ndarray]:
+    """:func:`rms_errors` over ``rows`` (:func:`window_rows`), and the joint RMS array."""
     out: dict[str, float] = {}
     if result.x is not None:
-        ex = _rms(result.x_ref[m] - result.x[m])
+        ex = rms_diff(result.x_ref, result.x, rows)
         for lab, v in zip(result.task_labels, ex, strict=True):
             out[f"e_{lab}"] = float(v)
-    for i, v in enumerate(_rms(result.q_ref[m] - result.q[m])):
+    ej = rms_diff(result.q_ref, result.q, rows)
+    for i, v in enumerate(ej):
         out[f"e_{i + 1}"] = float(v)
-    return out
+    return out, ej
 
 
 def metrics(result, t0: float | None = None, t1: float | None = None) -> dict[str, float]:
     """Every column of ``metrics.csv`` for one run (see module docstring), over ``[t0, t1]``
     (default: ``result.window``, the scenario's ``[metrics] window``)."""
     t0, t1 = _window(result, t0, t1)
-    m = window_mask(result.t, t0, t1)
-    out = rms_errors(result, t0, t1)
-    for i, v in enumerate(_rms(result.dq_ref[m] - result.dq[m])):
+    rows = window_rows(result.t, t0, t1)
+    out, ej = _rms_errors(result, rows)
+    for i, v in enumerate(rms_diff(result.dq_ref, result.dq, rows)):
         out[f"ev_{i + 1}"] = float(v)
     out["tau_max"] = float(np.max(np.abs(result.tau)))
-    out["tv_tau"] = float(np.abs(np.diff(result.tau[m], axis=0)).sum())
+    out["tv_tau"] = total_variation(result.tau, rows)
     out.update(limit_ratios(result))
-    out["step_err"] = step_error(result, t0, t1)
+    out["step_err"] = _step_error(getattr(result, "err", None), rows, ej)
     return out
+
+
+def total_variation(tau: np.ndarray, rows) -> float:
+    """``tv_tau`` over ``rows``: the plain ``|diff(tau[mask])|.sum()`` (the window's rows as
+    one C-ordered array, as a boolean index gives them, so the sum groups alike)."""
+    return float(np.abs(np.diff(np.ascontiguousarray(tau[rows]), axis=0)).sum())
 
 
 def step_error(result, t0: float | None = None, t1: float | None = None) -> float:
@@ -114,13 +173,21 @@ def step_error(result, t0: float | None = None, t1: float | None = None) -> floa
     if err is None:
         return float("nan")
     t0, t1 = _window(result, t0, t1)
-    m = window_mask(result.t, t0, t1)
-    est = np.asarray(err)[m]
+    rows = window_rows(result.t, t0, t1)
+    return _step_error(err, rows, lambda: rms_diff(result.q_ref, result.q, rows))
+
+
+def _step_error(err, rows, ej) -> float:
+    """:func:`step_error` over ``rows`` given the window RMS joint errors ``ej`` (an array,
+    or a function computing it: only needed when there is an estimate)."""
+    if err is None:
+        return float("nan")
+    est = np.ascontiguousarray(np.asarray(err)[rows])
     est = est[~np.isnan(est)]  # NaN is "no estimate" (t = 0, rk4, euler), not a failure
     if est.size == 0:
         return float("nan")
     local = float(np.mean(est))
-    e = float(np.max(_rms(result.q_ref[m] - result.q[m])))
+    e = float(np.max(ej() if callable(ej) else ej))
     if e == 0.0:  # an exact run: any step error is infinitely large against it
         return 0.0 if local == 0.0 else float("inf")
     return local / e
@@ -208,21 +275,24 @@ def run_status(result) -> tuple[str, str]:
     """
     for name in ("q", "dq", "tau"):
         a = getattr(result, name)
+        if np.isfinite(a).all():  # the common case, without a per-row reduction
+            continue
         bad = ~np.all(np.isfinite(a), axis=1)
-        if bad.any():
-            k = int(np.argmax(bad))
-            return "diverged", f"non-finite {name} at t = {result.t[k]:.4g} s"
+        k = int(np.argmax(bad))
+        return "diverged", f"non-finite {name} at t = {result.t[k]:.4g} s"
     t0, t1 = result.window
     t1 = min(t1, float(result.t[-1]))  # a run shorter than its window (a quick test run) ...
     if not t1 - t0 >= 2 * (result.t[1] - result.t[0]):
         t0, t1 = float(result.t[0]), float(result.t[-1])  # ... that misses it: the whole run
     lost_joint, lost_task = result.lost
-    err = rms_errors(result, t0, t1)
+    rows = window_rows(result.t, t0, t1)
+    err, ej = _rms_errors(result, rows)
     status, detail = lost_status(err, lost_joint, lost_task, t0, t1)
     over = limit_violations(result)
     if over:
         detail = f"{detail}; {over}" if detail else over
-    step = step_dependence(result, t0, t1)
+    step = step_phrase(_step_error(getattr(result, "err", None), rows, ej),
+                       getattr(result, "step_tol", DEFAULT_STEP_TOL))
     if step:
         detail = f"{detail}; {step}" if detail else step
     return status, detail
@@ -231,12 +301,16 @@ def run_status(result) -> tuple[str, str]:
 def step_dependence(result, t0: float | None = None, t1: float | None = None) -> str:
     """``"step-dependent: …"`` when the run's ``step_err`` over ``[t0, t1]`` exceeds its
     ``step_tol`` (``result.step_tol``), else ``""`` (no estimate: ``""``)."""
-    tol = getattr(result, "step_tol", DEFAULT_STEP_TOL)
-    v = step_error(result, t0, t1)
-    if not v > tol:
+    return step_phrase(step_error(result, t0, t1), getattr(result, "step_tol", DEFAULT_STEP_TOL))
+
+
+def step_phrase(step_err: float, tol: float) -> str:
+    """The ``step-dependent: …`` detail of a run whose ``step_err`` exceeds ``tol``, else
+    ``""``."""
+    if not step_err > tol:
         return ""
-    return (f"step-dependent: step_err = {v:.3g} > step_tol = {tol:g}; its metrics change "
-            f"with dt (check with smcarm run --check-step)")
+    return (f"step-dependent: step_err = {step_err:.3g} > step_tol = {tol:g}; its metrics "
+            f"change with dt (check with smcarm run --check-step)")
 
 
 def metric_columns(n: int, task_labels: tuple[str, ...] | None) -> list[str]:

@@ -296,18 +296,23 @@ def _vector_finish(p0: PreparedRun, rec: dict, idx: np.ndarray, lost, step_tol
     the operations of :func:`~smcarm.analysis.metrics.run_status` and
     :func:`~smcarm.analysis.metrics.metrics` without a :class:`Result` per draw.
 
-    What is shared is computed once (window masks, the reference in the window, the
-    task-space reference); elementwise work (forward kinematics, limit ratios) and the maxima
-    run over all draws at once. Every sum runs per draw on a fresh array of a single run's
-    shape, as the per-run path does: NumPy's pairwise summation groups a sum over a view of a
-    larger array differently, which changes last bits."""
+    What is shared is computed once (window rows, the task-space reference); elementwise
+    work (forward kinematics, limit ratios) and the maxima run over all draws at once. Every
+    sum is the per-run path's own function on a draw's rows of a single run's shape
+    (:func:`~smcarm.analysis.metrics.rms_diff`, ``total_variation``): NumPy's pairwise
+    summation groups a sum over a view of a larger array differently, which changes last
+    bits."""
     from smcarm.analysis.metrics import (
-        _rms,
+        _step_error,
         limit_phrase,
         lost_status,
         peak_ratios,
-        window_mask,
+        rms_diff,
+        step_phrase,
+        total_variation,
+        window_rows,
     )
+    from smcarm.engine.prepare import reference_rows, task_reference
 
     sc = p0.scenario
     model = sc.plant.model
@@ -316,46 +321,33 @@ def _vector_finish(p0: PreparedRun, rec: dict, idx: np.ndarray, lost, step_tol
     take = (lambda a: a[idx[0]:idx[-1] + 1]) if np.all(np.diff(idx) == 1) else \
         (lambda a: a[idx])
     Q, DQ, TAU, ERR = (take(rec[k]) for k in ("q", "dq", "tau", "err"))
-    q_ref, dq_ref = p0.ref[:, 0, 0], p0.ref[:, 0, 1]
+    q_ref, dq_ref = reference_rows(p0.ref)[:2]
     X = x_ref = None
     if p0.task is not None:
         X = model.fk(Q, model.params)  # row by row: the same values as one run's fk
-        x_ref = sc.reference.task(t)
+        x_ref = task_reference(sc.reference, t, sc.sim.dt)
     labels = model.task_labels
     w0, w1 = sc.window
-    m = window_mask(t, w0, w1)
+    m = window_rows(t, w0, w1)
     # run_status(): the window cut at the run's end (the whole run if nothing is left)
     t0, t1 = w0, min(w1, float(t[-1]))
     if not t1 - t0 >= 2 * (t[1] - t[0]):
         t0, t1 = float(t[0]), float(t[-1])
-    ms = window_mask(t, t0, t1)
-    same = np.array_equal(ms, m)
-    masks = (m,) if same else (m, ms)
-    shared = {id(k): (q_ref[k], dq_ref[k], None if x_ref is None else x_ref[k]) for k in masks}
+    ms = window_rows(t, t0, t1)
+    same = m == ms if isinstance(m, slice) and isinstance(ms, slice) else \
+        np.array_equal(np.arange(len(t))[m], np.arange(len(t))[ms])
 
-    def errors(j, mask):
+    def errors(j, rows):
         """``rms_errors`` of draw ``j``: names and values in its order, and the joint part."""
-        qr, _, xr = shared[id(mask)]
         names, vals = [], []
         if X is not None:
-            ex = _rms(xr - X[j][mask])
+            ex = rms_diff(x_ref, X[j], rows)
             names += [f"e_{lab}" for lab in labels]
             vals += [float(v) for v in ex]
-        ej = _rms(qr - Q[j][mask])
+        ej = rms_diff(q_ref, Q[j], rows)
         names += [f"e_{i + 1}" for i in range(n)]
         vals += [float(v) for v in ej]
         return names, vals, ej
-
-    def step_error(j, mask, ej):
-        est = ERR[j][mask]
-        est = est[~np.isnan(est)]
-        if est.size == 0:
-            return float("nan")
-        local = float(np.mean(est))
-        e = float(np.max(ej))
-        if e == 0.0:
-            return 0.0 if local == 0.0 else float("inf")
-        return local / e
 
     tau_max = np.max(np.abs(TAU), axis=(1, 2))
     tau_ratio, kt, it = peak_ratios(TAU, model.torque_limit)
@@ -364,12 +356,12 @@ def _vector_finish(p0: PreparedRun, rec: dict, idx: np.ndarray, lost, step_tol
     out = {}
     for j, r in enumerate(idx.tolist()):
         names, vals, ej = errors(j, m)
-        ev = _rms(shared[id(m)][1] - DQ[j][m])
-        step_m = step_error(j, m, ej)
+        ev = rms_diff(dq_ref, DQ[j], m)
+        step_m = _step_error(ERR[j], m, ej)
         metrics = dict(zip(names, vals, strict=True))
         metrics.update({f"ev_{i + 1}": float(v) for i, v in enumerate(ev)})
         metrics["tau_max"] = float(tau_max[j])
-        metrics["tv_tau"] = float(np.abs(np.diff(TAU[j][m], axis=0)).sum())
+        metrics["tv_tau"] = total_variation(TAU[j], m)
         metrics["tau_peak_ratio"] = float(tau_ratio[j])
         metrics["dq_peak_ratio"] = float(dq_ratio[j])
         metrics["step_err"] = step_m
@@ -377,7 +369,7 @@ def _vector_finish(p0: PreparedRun, rec: dict, idx: np.ndarray, lost, step_tol
             s_names, s_vals, step_s = names, vals, step_m
         else:
             s_names, s_vals, ej_s = errors(j, ms)
-            step_s = step_error(j, ms, ej_s)
+            step_s = _step_error(ERR[j], ms, ej_s)
         status, detail = lost_status(dict(zip(s_names, s_vals, strict=True)), lost_joint,
                                      lost_task, t0, t1)
         parts = []
@@ -387,9 +379,8 @@ def _vector_finish(p0: PreparedRun, rec: dict, idx: np.ndarray, lost, step_tol
         over = "; ".join(parts)
         if over:
             detail = f"{detail}; {over}" if detail else over
-        if step_s > step_tol:
-            step = (f"step-dependent: step_err = {step_s:.3g} > step_tol = {step_tol:g}; its "
-                    f"metrics change with dt (check with smcarm run --check-step)")
+        step = step_phrase(step_s, step_tol)
+        if step:
             detail = f"{detail}; {step}" if detail else step
         out[r] = Outcome(status, detail, metrics)
     return out

@@ -100,10 +100,30 @@ def exogenous_signals(reference, disturbance, t: np.ndarray, dt: float, tab) -> 
     return ref, dist
 
 
+_ROWS_CACHE: OrderedDict = OrderedDict()
+_TASK_CACHE: OrderedDict = OrderedDict()
+
+
+def reference_rows(ref: np.ndarray) -> np.ndarray:
+    """``q_ref``, ``q̇_ref``, ``q̈_ref`` at the sample times of the reference samples ``ref``
+    ``(N+1, S, 3, n)`` (:func:`exogenous_signals`): ``ref[:, 0, k]`` for ``k = 0, 1, 2`` as one
+    C-ordered read-only ``(3, N+1, n)`` array, kept per samples array (gathering the strided
+    rows costs more than copying contiguous ones)."""
+    return _cached(_ROWS_CACHE, ref, (id(ref),),
+                   lambda: np.ascontiguousarray(np.moveaxis(ref[:, 0], 1, 0)))
+
+
+def task_reference(reference, t: np.ndarray, dt: float) -> np.ndarray:
+    """``reference.task(t)`` on the grid ``t = arange(N+1)·dt`` of a prepared run, kept per
+    reference and grid like the samples of :func:`exogenous_signals` (read-only)."""
+    return _cached(_TASK_CACHE, reference, (id(reference), len(t), float(dt)),
+                   lambda: np.asarray(reference.task(t), dtype=float))
+
+
 def clear_exogenous_cache() -> None:
     """Forget the cached reference/disturbance samples (see :func:`exogenous_signals`)."""
-    _REF_CACHE.clear()
-    _DIST_CACHE.clear()
+    for cache in (_REF_CACHE, _DIST_CACHE, _ROWS_CACHE, _TASK_CACHE):
+        cache.clear()
 
 
 def torque_cap(scenario) -> np.ndarray:
@@ -326,11 +346,12 @@ def finish(prepared: PreparedRun, records: dict[str, np.ndarray]) -> Result:
     x = x_ref = None
     if p.task is not None:
         x = model.fk(records["q"], model.params)
-        x_ref = sc.reference.task(p.t)
+        x_ref = task_reference(sc.reference, p.t, sc.sim.dt).copy()
+    rows = reference_rows(p.ref)  # a Result's arrays are its own: copies of the cached rows
     res = Result(t=p.t, q=records["q"], dq=records["dq"],
-                 q_ref=p.ref[:, 0, 0].copy() if q_ref is None else q_ref,
-                 dq_ref=p.ref[:, 0, 1].copy() if dq_ref is None else dq_ref,
-                 ddq_ref=p.ref[:, 0, 2].copy() if ddq_ref is None else ddq_ref,
+                 q_ref=rows[0].copy() if q_ref is None else q_ref,
+                 dq_ref=rows[1].copy() if dq_ref is None else dq_ref,
+                 ddq_ref=rows[2].copy() if ddq_ref is None else ddq_ref,
                  tau=records["tau"], qdd=records["qdd"], z=records["z"], x=x, x_ref=x_ref,
                  controller=sc.law.label, scenario=sc.name, window=sc.window,
                  task_labels=model.task_labels, lost=getattr(sc, "lost", None) or DEFAULT_LOST,
