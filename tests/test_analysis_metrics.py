@@ -187,3 +187,107 @@ def test_module_functions_use_the_runs_window(grid, rng):
     assert smcarm.rms_errors(res) == smcarm.rms_errors(res, 2.0, 18.0)
     assert not same(smcarm.metrics(res), smcarm.metrics(res, 1.0, 15.0))
     assert same(smcarm.metrics(res, t1=10.0), smcarm.metrics(res, 2.0, 10.0))
+
+
+# The fast paths of metrics.py against the plain NumPy definitions, bit for bit.
+
+def _plain_rms(a, b, mask):
+    return np.sqrt(np.mean(np.square(a[mask] - b[mask]), axis=0))
+
+
+def _bits(x):
+    return np.asarray(x, dtype=float).tobytes()
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 6, 7])
+def test_rms_diff_equals_the_plain_expression_bit_for_bit(n, rng):
+    """The compiled RMS sums in NumPy's order (row after row for n >= 2); one column falls
+    back to NumPy (which then sums pairwise). Wide magnitudes make any other order show."""
+    from smcarm.analysis.metrics import rms_diff, window_rows
+
+    for M in (3, 9, 17, 130, 1001, 14001):
+        t = np.arange(M) * 1e-3
+        a = rng.normal(size=(M, n)) * np.exp(rng.uniform(-25, 25, (M, n)))
+        b = rng.normal(size=(M, n)) * np.exp(rng.uniform(-25, 25, (M, n)))
+        for t0, t1 in ((0.0, t[-1]), (t[1], t[-1]), (t[M // 3], t[M // 3 + 1])):
+            rows = window_rows(t, t0, t1)
+            assert isinstance(rows, slice)
+            mask = window_mask(t, t0, t1)
+            assert _bits(rms_diff(a, b, rows)) == _bits(_plain_rms(a, b, mask))
+            assert _bits(rms_diff(a, b, mask)) == _bits(_plain_rms(a, b, mask))
+    a[5, 0], b[7, -1] = np.nan, np.inf  # non-finite values propagate as in NumPy
+    rows = window_rows(t, 0.0, t[-1])
+    assert _bits(rms_diff(a, b, rows)) == _bits(_plain_rms(a, b, window_mask(t, 0.0, t[-1])))
+
+
+def test_window_rows_are_the_masks_samples():
+    from smcarm.analysis.metrics import window_rows
+
+    t = np.arange(2001) * 0.005
+    for t0, t1 in ((0.0, 10.0), (1.0, 3.0), (0.0049999, 0.0100001), (-1.0, 100.0)):
+        rows = window_rows(t, t0, t1)
+        assert isinstance(rows, slice)
+        np.testing.assert_array_equal(t[rows], t[window_mask(t, t0, t1)])
+    u = t.copy()
+    u[[10, 500]] = u[[500, 10]]  # not increasing: the window is not one run of rows
+    rows = window_rows(u, 0.0, 1.0)
+    assert not isinstance(rows, slice)
+    np.testing.assert_array_equal(rows, window_mask(u, 0.0, 1.0))
+
+
+def _plain_metrics(r, t0, t1):
+    """metrics() as boolean masks and NumPy reductions (its original form)."""
+    from smcarm.analysis.metrics import limit_ratios
+
+    m = window_mask(r.t, t0, t1)
+    out = {}
+    if r.x is not None:
+        for lab, v in zip(r.task_labels, _plain_rms(r.x_ref, r.x, m), strict=True):
+            out[f"e_{lab}"] = float(v)
+    ej = _plain_rms(r.q_ref, r.q, m)
+    out.update({f"e_{i + 1}": float(v) for i, v in enumerate(ej)})
+    out.update({f"ev_{i + 1}": float(v) for i, v in enumerate(_plain_rms(r.dq_ref, r.dq, m))})
+    out["tau_max"] = float(np.max(np.abs(r.tau)))
+    out["tv_tau"] = float(np.abs(np.diff(r.tau[m], axis=0)).sum())
+    out.update(limit_ratios(r))
+    est = np.asarray(r.err)[m]
+    est = est[~np.isnan(est)]
+    local, e = float(np.mean(est)), float(np.max(ej))
+    out["step_err"] = local / e
+    return out
+
+
+@pytest.mark.parametrize("law", ["biftsmc", "smc"])
+def test_metrics_and_status_of_simulated_runs_equal_the_plain_definitions(law):
+    """A run's metrics (task and joint space) and its status detail, with a step_tol low
+    enough to flag it, equal the masks-and-NumPy computation bit for bit."""
+    sc = smcarm.paper_scenario(1, law).with_sim(t_end=0.6)
+    sc = dataclasses.replace(sc, window=(0.1, 0.6), step_tol=1e-30)
+    r = smcarm.simulate(sc)
+    for t0, t1 in ((0.1, 0.6), (0.0, 0.6), (0.2, 0.35)):
+        got, want = r.metrics(t0, t1), _plain_metrics(r, t0, t1)
+        assert list(got) == list(want)
+        assert all(_bits(got[k]) == _bits(want[k]) for k in got), (got, want)
+    want = _plain_metrics(r, 0.1, 0.6)
+    assert r.status == "ok"
+    assert r.status_detail == (f"step-dependent: step_err = {want['step_err']:.3g} > step_tol "
+                               f"= 1e-30; its metrics change with dt (check with smcarm run "
+                               f"--check-step)")
+
+
+def test_a_results_reference_arrays_are_fresh_copies_of_the_samples():
+    """finish() gives each Result its own writable q_ref, dq_ref, ddq_ref and x_ref, equal to
+    the prepared samples and to the reference's task path."""
+    from smcarm.engine.prepare import prepare
+
+    sc = smcarm.paper_scenario(1, "ctc").with_sim(t_end=0.05)
+    a, b = smcarm.simulate(sc), smcarm.simulate(sc)
+    p = prepare(sc)
+    for k, name in enumerate(("q_ref", "dq_ref", "ddq_ref")):
+        np.testing.assert_array_equal(getattr(a, name), p.ref[:, 0, k])
+        assert getattr(a, name).flags.writeable and getattr(a, name).flags.c_contiguous
+        assert not np.shares_memory(getattr(a, name), getattr(b, name))
+    np.testing.assert_array_equal(a.x_ref, sc.reference.task(p.t))
+    assert a.x_ref.flags.writeable and not np.shares_memory(a.x_ref, b.x_ref)
+    a.q_ref[:] = 0.0  # a Result's arrays are its own
+    assert smcarm.simulate(sc).q_ref.tobytes() == b.q_ref.tobytes()
