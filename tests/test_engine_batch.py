@@ -137,3 +137,23 @@ def test_batch_refuses_what_it_cannot_run():
     ctc, bif = _draws(_doc(), "ctc", 1), _draws(_doc(), "biftsmc", 1)
     with pytest.raises(SmcarmError, match="one law"):
         run_batch(ctc + bif)
+
+
+def test_consecutive_rows_are_the_stack_without_a_copy():
+    """Values that are consecutive rows of one C-ordered array stack as a view of them (equal
+    to np.stack); anything else (a gap, another order, another base, a copy) gives None."""
+    from smcarm.engine.batch import consecutive_rows
+
+    base = np.arange(5 * 4 * 3, dtype=float).reshape(5, 4, 3).copy()  # owns its data
+    rows = [base[1], base[2], base[3]]
+    got = consecutive_rows(rows)
+    assert got is not None and np.shares_memory(got, base)
+    np.testing.assert_array_equal(got, np.stack(rows))
+    ro = [r[...] for r in rows]
+    for r in ro:
+        r.flags.writeable = False  # read-only views of the rows (as the samples cache keeps)
+    assert consecutive_rows(ro) is not None
+    for bad in ([base[1], base[3]], [base[2], base[1]], [base[1], base[2].copy()],
+                [base[1], np.arange(12.0).reshape(4, 3)], [base[0, 0], base[0, 1]],
+                [base[:, 0][0], base[:, 0][1]]):
+        assert consecutive_rows(bad) is None

@@ -140,3 +140,63 @@ def test_ur5_circle_step_push_is_applied_and_moves_the_metrics():
     without = smcarm.simulate(sc0).metrics()
     assert abs(with_push["e_1"] - without["e_1"]) > 1e-3 * without["e_1"]
     assert with_push["e_1"] != without["e_1"] and with_push["e_x"] != without["e_x"]
+
+
+def _plain_samples(d, ts):
+    """Disturbance.sample's definition as one NumPy expression (its original form)."""
+    out = np.einsum("mkn,kn->mn", np.sin(ts[:, None, None] * d.frequency + d.phase),
+                    d.amplitude) + d.offset
+    if d.step_time is not None and len(d.step_time):
+        out = out + (ts[:, None] >= d.step_time).astype(float) @ d.step_amplitude
+    return out
+
+
+@pytest.mark.parametrize("K", [0, 1, 2, 3])
+def test_sample_in_place_equals_the_plain_expression_bit_for_bit(K):
+    """Joint by joint and in place (one sine: the product itself) the samples are the plain
+    einsum-plus-offset bits, zero products and a -0 offset included, with and without
+    ``out`` (NaN-filled) and with steps."""
+    from smcarm.plant.terms import clear_basis_cache
+
+    rng = np.random.default_rng(K)
+    t = time_grid(0.5, 1e-3)
+    ts = (t[:, None] + DP5.c * 1e-3).ravel()
+    amp = rng.normal(size=(K, 3)) * [1.0, 0.0, -2.0]  # a zero amplitude: zero products
+    ph = np.where(rng.random((K, 3)) < 0.5, 0.0, rng.normal(size=(K, 3)))  # sin(0) = 0
+    for offset in (np.zeros(3), np.array([-0.0, 0.0, 1.5]), rng.normal(size=3)):
+        for steps in ((None, None), (np.array([0.25]), rng.normal(size=(1, 3)))):
+            d = Disturbance(amp, rng.uniform(0.5, 4, (K, 3)), ph, offset, *steps)
+            want = _plain_samples(d, ts).tobytes()
+            clear_basis_cache()
+            assert d.sample(ts).tobytes() == want
+            assert d.sample(ts).tobytes() == want  # the cached sines
+            out = np.full((len(ts), 3), np.nan)
+            assert d.sample(ts, out=out) is out and out.tobytes() == want
+    with pytest.raises(ValueError, match="C-ordered float64"):
+        d.sample(ts, out=np.empty((len(ts), 2)))
+
+
+def test_exogenous_signals_sample_into_dist_out_and_keep_cached_samples():
+    """A disturbance not cached yet is sampled into ``dist_out`` (and returned as a read-only
+    view of it, dist_out itself staying writable); a cached one is returned as it is."""
+    from smcarm.engine.prepare import clear_exogenous_cache
+
+    sc = smcarm.paper_scenario(1, "ctc")
+    t = time_grid(0.2, 1e-3)
+    d = Disturbance(np.array([[2.0, 0.5]]), np.ones((1, 2)), np.zeros((1, 2)), np.zeros(2))
+    clear_exogenous_cache()
+    _, plain = exogenous_signals(sc.reference, d, t, 1e-3, DP5)
+    clear_exogenous_cache()
+    buf = np.full((3, len(t), DP5.stages, 2), np.nan)
+    _, dist = exogenous_signals(sc.reference, d, t, 1e-3, DP5, dist_out=buf[1])
+    assert dist.tobytes() == plain.tobytes() and np.shares_memory(dist, buf[1])
+    assert not dist.flags.writeable and buf.flags.writeable
+    assert np.isnan(buf[0]).all() and np.isnan(buf[2]).all()
+    _, again = exogenous_signals(sc.reference, d, t, 1e-3, DP5, dist_out=buf[2])
+    assert again is dist and np.isnan(buf[2]).all()
+    # prepare ignores a dist_out of another shape
+    from smcarm.engine.prepare import prepare
+
+    clear_exogenous_cache()
+    p = prepare(sc.with_sim(t_end=0.01), dist_out=buf[0])
+    assert not np.shares_memory(p.dist, buf) and np.isnan(buf[0]).all()

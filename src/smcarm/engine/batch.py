@@ -98,10 +98,39 @@ def _same_shared(a: tuple, b: tuple) -> bool:
 
 
 def _stack(values: list[np.ndarray | float], like) -> np.ndarray:
-    out = np.ascontiguousarray(np.stack([np.asarray(v) for v in values]))
+    out = consecutive_rows(values)
+    if out is None:
+        out = np.ascontiguousarray(np.stack([np.asarray(v) for v in values]))
     if isinstance(like, np.ndarray) and not like.flags.writeable:
         out.flags.writeable = False  # the loop's type for this argument is read-only
     return out
+
+
+def _address(a: np.ndarray) -> int:
+    return a.__array_interface__["data"][0]
+
+
+def consecutive_rows(values: Sequence) -> np.ndarray | None:
+    """``np.stack(values)`` as a view, without a copy, when the values are consecutive rows
+    ``base[lo], base[lo + 1], …`` of one C-ordered array (the disturbance samples a Monte
+    Carlo batch writes straight into its stacked input: :func:`smcarm.engine.prepare.prepare`'s
+    ``dist_out``); else None."""
+    v0 = values[0]
+    base = getattr(v0, "base", None)
+    if not (isinstance(v0, np.ndarray) and isinstance(base, np.ndarray) and v0.nbytes
+            and base.flags.c_contiguous and base.ndim == v0.ndim + 1
+            and base.shape[1:] == v0.shape and base.dtype == v0.dtype):
+        return None
+    start, step = _address(v0), v0.nbytes
+    lo, rem = divmod(start - _address(base), step)
+    if rem or lo < 0 or lo + len(values) > base.shape[0]:
+        return None
+    for k, v in enumerate(values):
+        if not (isinstance(v, np.ndarray) and v.base is base and v.shape == v0.shape
+                and v.dtype == v0.dtype and v.flags.c_contiguous
+                and _address(v) == start + k * step):
+            return None
+    return base[lo:lo + len(values)]
 
 
 def per_draw_bytes(p: PreparedRun) -> int:

@@ -67,37 +67,55 @@ def _cached(cache: OrderedDict, obj, key: tuple, make):
     return val
 
 
-def exogenous_signals(reference, disturbance, t: np.ndarray, dt: float, tab) -> tuple:
+_STAGE_CACHE: OrderedDict = OrderedDict()
+
+
+def exogenous_signals(reference, disturbance, t: np.ndarray, dt: float, tab,
+                      dist_out: np.ndarray | None = None) -> tuple:
     """Reference ``(q, q̇, q̈)`` and disturbance at every stage time of every step.
 
     Returns ``ref`` of shape ``(N+1, S, 3, n)`` and ``dist`` of shape ``(N+1, S, n)``. They
     depend on time only, so they are computed once per grid and kept in small caches (read-only
     arrays). The reference and the disturbance are cached separately: Monte Carlo draws that
     change the disturbance keep the reference (whose inverse kinematics is the costly part).
+
+    ``dist_out`` (a C-ordered float64 array of ``dist``'s shape, e.g. a row of a batch's
+    stacked input): where a disturbance not cached yet is sampled; ``dist`` is then a read-only
+    view of it. A cached disturbance is returned as it is (``dist_out`` is left untouched).
     """
     grid = (len(t), float(dt), tab.name)
     t_stage = None
 
     def stages():
         nonlocal t_stage
-        if t_stage is None:
-            t_stage = (t[:, None] + tab.c[None, :] * dt).ravel()       # (N+1)·S stage times
+        if t_stage is None:  # (N+1)·S stage times, the same for every run on this grid
+            t_stage = _cached(_STAGE_CACHE, tab, grid,
+                              lambda: (t[:, None] + tab.c[None, :] * dt).ravel())
         return t_stage
 
-    def make_ref():
-        qr, dqr, ddqr = reference.sample(stages())
+    def make_ref():  # a reference of the user's own may write into its times: a copy
+        qr, dqr, ddqr = reference.sample(stages().copy())
         n = qr.shape[1]
         return np.stack([qr, dqr, ddqr], axis=1).reshape(len(t), tab.stages, 3, n)
 
     def make_dist():
         # the plant's own evaluation path (sines, steps, offset; its sine cache behind it)
         sample = getattr(disturbance, "sample", None)
-        d = sample(stages(), key=grid) if sample is not None else disturbance(stages())
+        if sample is not None and dist_out is not None:
+            sample(stages(), key=grid, out=dist_out.reshape(-1, dist_out.shape[-1]))
+            return dist_out[...]  # a view: its read-only flag leaves dist_out writable
+        d = sample(stages(), key=grid) if sample is not None else disturbance(stages().copy())
         return np.ascontiguousarray(d.reshape(len(t), tab.stages, d.shape[-1]))
 
     ref = _cached(_REF_CACHE, reference, (id(reference),) + grid, make_ref)
     dist = _cached(_DIST_CACHE, disturbance, (id(disturbance),) + grid, make_dist)
     return ref, dist
+
+
+def exogenous_shape(scenario) -> tuple[int, int, int]:
+    """Shape ``(N+1, S, n)`` of the disturbance samples :func:`prepare` gives ``scenario``."""
+    opt = scenario.sim
+    return (int(round(opt.t_end / opt.dt)) + 1, TABLEAUX[opt.method].stages, scenario.plant.n)
 
 
 _ROWS_CACHE: OrderedDict = OrderedDict()
@@ -122,7 +140,7 @@ def task_reference(reference, t: np.ndarray, dt: float) -> np.ndarray:
 
 def clear_exogenous_cache() -> None:
     """Forget the cached reference/disturbance samples (see :func:`exogenous_signals`)."""
-    for cache in (_REF_CACHE, _DIST_CACHE, _ROWS_CACHE, _TASK_CACHE):
+    for cache in (_REF_CACHE, _DIST_CACHE, _ROWS_CACHE, _TASK_CACHE, _STAGE_CACHE):
         cache.clear()
 
 
@@ -296,8 +314,12 @@ def law_parameters(law, nominal) -> np.ndarray:
     return np.concatenate([nominal.params, kin, [float(len(kin))]])
 
 
-def prepare(scenario) -> PreparedRun:
+def prepare(scenario, dist_out: np.ndarray | None = None) -> PreparedRun:
     """Check ``scenario`` and assemble its run (see the module docstring).
+
+    ``dist_out``: where to sample a disturbance that is not cached yet
+    (:func:`exogenous_signals`; a batch passes rows of its stacked input, shape
+    :func:`exogenous_shape`); ignored when its shape or layout differs.
 
     Raises
     ------
@@ -319,7 +341,13 @@ def prepare(scenario) -> PreparedRun:
     dep = controller_deployment(sc) if hold else sc.deployment
     dep_i, dep_f = dep.pack(n, opt.control_period)
     noise = dep.noise(n, steps // hold + 1 if hold else 1)
-    ref, dist = exogenous_signals(sc.reference, sc.plant.disturbance, t, opt.dt, tab)
+    if dist_out is not None and not (dist_out.shape == (steps + 1, tab.stages, n)
+                                     and dist_out.dtype == np.float64
+                                     and dist_out.flags.c_contiguous
+                                     and dist_out.flags.writeable):
+        dist_out = None
+    ref, dist = exogenous_signals(sc.reference, sc.plant.disturbance, t, opt.dt, tab,
+                                  dist_out)
     cap = torque_cap(sc)
     law_parameters(sc.law, nominal)  # a task-space law needs the model's kinematics
     return PreparedRun(

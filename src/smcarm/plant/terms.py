@@ -94,7 +94,8 @@ class Disturbance:
             out = out + on @ self.step_amplitude
         return out
 
-    def sample(self, t: np.ndarray, key: tuple | None = None) -> np.ndarray:
+    def sample(self, t: np.ndarray, key: tuple | None = None,
+               out: np.ndarray | None = None) -> np.ndarray:
         """``τ_d`` at the times ``t`` (1-D), shape ``(len(t), n)``: what the closed loop applies.
 
         Equal to :meth:`__call__` (sines, steps and offset); the unit sines
@@ -108,6 +109,9 @@ class Disturbance:
         key : tuple, optional
             Hashable name of the grid ``t`` (the simulator passes its step count, step and
             tableau); by default the grid is identified by its bytes.
+        out : ndarray, shape (M, n), optional
+            C-ordered float64 array the samples are written into (and returned): a batch
+            writes each draw's straight into its stacked input. The values do not depend on it.
         """
         t = np.ascontiguousarray(t, dtype=float)
         f, ph = self.frequency, self.phase
@@ -122,10 +126,28 @@ class Disturbance:
                 _BASIS_CACHE.popitem(last=False)
         else:
             _BASIS_CACHE.move_to_end(ck)
-        out = np.einsum("mkn,kn->mn", basis, self.amplitude) + self.offset
+        n = f.shape[-1]
+        if out is None:
+            out = np.empty((len(t), n))
+        elif out.shape != (len(t), n) or out.dtype != np.float64 or not out.flags.c_contiguous:
+            raise ValueError(f"out must be a C-ordered float64 array of shape {(len(t), n)}")
+        # in place, joint by joint (broadcasting an (n,) row over (M, n) runs an inner loop of
+        # n elements): the values of einsum("mkn,kn->mn", basis, amplitude) + offset
+        amp = self.amplitude
+        offset = np.broadcast_to(np.asarray(self.offset), (n,))
+        if amp.shape[0] == 1 and not np.any((offset == 0) & np.signbit(offset)):
+            # one sine: einsum's sum is 0 + a·b, which is a·b but for the sign of a zero
+            # product; adding an offset other than -0 gives both the same bits
+            for i in range(n):
+                np.multiply(basis[:, 0, i], amp[0, i], out=out[:, i])
+                out[:, i] += offset[i]
+        else:
+            np.einsum("mkn,kn->mn", basis, amp, out=out)
+            for i in range(n):
+                out[:, i] += offset[i]
         if self.step_time is not None and len(self.step_time):
             on = (t[:, None] >= self.step_time).astype(float)
-            out = out + on @ self.step_amplitude
+            out += on @ self.step_amplitude
         return out
 
     def derivative(self, t: np.ndarray | float) -> np.ndarray:

@@ -229,23 +229,34 @@ def _batch_rows(controllers, todo: Sequence[tuple[int, Sequence[str]]], draws: d
     the plain path does); a batch holds what :data:`~smcarm.engine.batch.BATCH_BYTES` allows.
     """
     from smcarm.engine.batch import BATCH_BYTES, per_draw_bytes
-    from smcarm.engine.prepare import prepare
+    from smcarm.engine.prepare import exogenous_shape, prepare
 
     out: dict[tuple[int, str], list[str]] = {}
     todo = list(todo)
     cap = None
+    shape = exogenous_shape(controllers[0])
+    # drawn disturbances are sampled straight into the batch's stacked input, one row per
+    # run (every controller of a run shares its row): no per-draw array, no stacking copy
+    drawn = any(name.startswith("plant.disturbance") for run, _ in todo[:1]
+                for name in draws[run][0])
     while todo:
         prepared: dict[int, list] = {id(sc): [] for sc in controllers}
         members: dict[int, list[int]] = {id(sc): [] for sc in controllers}
         size = 0
+        rows = min(len(todo), cap or max(1, BATCH_BYTES // (8 * math.prod(shape)))) \
+            if drawn else 0
+        dist_rows = np.full((rows, *shape), np.nan)  # NaN until sampled, as every input
+        k = 0
         while todo and (cap is None or size < cap):
             run, labels = todo.pop(0)
             values, noise_seed, cells, cache = draws[run]
+            row = dist_rows[k] if k < rows else None
+            k += 1
             for sc in controllers:
                 if sc.law.label not in labels:
                     continue
                 try:
-                    p = prepare(apply_draw(sc, values, noise_seed, cache))
+                    p = prepare(apply_draw(sc, values, noise_seed, cache), dist_out=row)
                 except Exception as err:  # noqa: BLE001 - as the plain path records it
                     out[run, sc.law.label] = _error_row([str(run), sc.law.label], err, cells,
                                                         cols)
