@@ -32,8 +32,12 @@ PER_DRAW = ((0, "q0"), (0, "dq0"), (1, "z0"), (0, "p_true"), (0, "fric"), (1, "p
             (3, "noise"))
 
 #: Bytes of stacked arrays (records and per-draw inputs) one call may hold; a longer batch is
-#: run in several calls (memory stays bounded whatever the chunk size).
-BATCH_BYTES = 256 * 2**20
+#: run in several calls (memory stays bounded whatever the chunk size). Small on purpose: a
+#: Monte Carlo chunk is prepared, run and scored a few draws at a time (four 15-s draws of the
+#: 2R arm), so each group's arrays reuse the memory the previous group freed (no new pages
+#: to fault in, measured at 2-5 ms per draw for 20-draw groups on a busy 2-core machine) and
+#: stay in the processor's cache between the NaN fill, the loop and the scoring.
+BATCH_BYTES = 16 * 2**20
 
 
 @dataclass
