@@ -306,12 +306,8 @@ def finish_batch(prepared: Sequence[PreparedRun], batch: BatchRecords) -> list[O
     p0 = prepared[done[0]]
     sc = p0.scenario
     fast = [r for r in done if _same_finish(prepared[r], p0)]
-    if fast:
-        idx = np.array(fast)
-        finite = np.ones(len(fast), bool)
-        for k in ("q", "dq", "tau"):
-            finite &= np.isfinite(rec[k][idx]).all(axis=(1, 2))
-        fast = [r for r, f in zip(fast, finite, strict=True) if f]
+    # draw by draw on its own rows (a fancy index would copy every draw's records first)
+    fast = [r for r in fast if all(np.isfinite(rec[k][r]).all() for k in ("q", "dq", "tau"))]
     try:
         vec = _vector_finish(p0, rec, np.array(fast, dtype=np.int64),
                              getattr(sc, "lost", None) or DEFAULT_LOST,

@@ -245,7 +245,9 @@ def _batch_rows(controllers, todo: Sequence[tuple[int, Sequence[str]]], draws: d
         size = 0
         rows = min(len(todo), cap or max(1, BATCH_BYTES // (8 * math.prod(shape)))) \
             if drawn else 0
-        dist_rows = np.full((rows, *shape), np.nan)  # NaN until sampled, as every input
+        # no NaN fill: a row enters a loop only as a draw's samples, which Disturbance.sample
+        # writes whole (every element) before the draw's PreparedRun exists
+        dist_rows = np.empty((rows, *shape))
         k = 0
         while todo and (cap is None or size < cap):
             run, labels = todo.pop(0)
