@@ -557,3 +557,27 @@ def test_a_cap_far_above_the_file_allocates_nothing(tmp_path):
     assert read_regular(p, 1 << 40, "a file") == p.read_bytes()
     with pytest.raises(SmcarmError, match="limited to 100 bytes"):
         read_regular(p, 100, "a file")
+
+
+def test_batched_draws_sample_their_disturbances_into_one_stacked_input(tmp_path, monkeypatch):
+    """With drawn disturbance amplitudes, each batch's draws (two controllers sharing each
+    run's samples) enter the loop with their samples as rows of one array, no stacking copy,
+    each draw's own (no draw gets another's), and the rows equal the per-run path's."""
+    from smcarm.engine import batch
+
+    seen = []
+    real = batch.consecutive_rows
+
+    def spy(values):
+        got = real(values)
+        if len(values) > 1 and np.shape(values[0])[:1] == (601,):  # disturbance samples
+            seen.append((got is not None, [v.copy() for v in values]))
+        return got
+
+    monkeypatch.setattr(batch, "consecutive_rows", spy)
+    rows = _rows_both_ways(short_campaign(tmp_path, 0.6), tmp_path, 3, [(1, 3)],
+                           controllers=["ctc", "biftsmc"])
+    assert len(rows) == 1 + 3 * 2
+    assert seen and all(ok for ok, _ in seen)
+    for _, values in seen:  # three draws of the amplitudes: three different sample sets
+        assert len({v.tobytes() for v in values}) == len(values)
