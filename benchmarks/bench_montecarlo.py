@@ -18,7 +18,8 @@ measured together means something.
 Before the campaigns on ``WORKERS`` processes, both paths run ``CPU_RUNS`` runs (UR5: a tenth
 of them) in this process, and their CPU time per run is printed with the wall time 1000 runs
 would take at that cost on idle cores: the figure that other jobs on a shared machine disturb
-least.
+least. It is split into the compiled loop's CPU time and the work around it (drawing,
+assembly, disturbance samples, status, metrics, rows).
 
 Run: ``python benchmarks/bench_montecarlo.py [RUNS] [WORKERS] [UR5_RUNS] [CPU_RUNS]``
 (defaults 1000, the number of cores, 100, 200; ``UR5_RUNS = 0`` skips the UR5 campaign).
@@ -66,6 +67,28 @@ def _children_cpu() -> float:
     return r.ru_utime + r.ru_stime
 
 
+_LOOP_CPU = [0.0]
+
+
+def _count_loop_cpu() -> None:
+    """Add the CPU time of every compiled closed loop this process runs (one batch call or one
+    run) to ``_LOOP_CPU``: what the campaign spends around the loop is the rest."""
+    import smcarm.engine.batch as batch
+    import smcarm.engine.simulator as simulator
+
+    def timed(fn):
+        def wrapper(*args, **kw):
+            c0 = time.process_time()
+            try:
+                return fn(*args, **kw)
+            finally:
+                _LOOP_CPU[0] += time.process_time() - c0
+        return wrapper
+
+    batch.call = timed(batch.call)
+    simulator.run_loop = timed(simulator.run_loop)
+
+
 def campaign(path, out, runs, workers, batch):
     """Wall time, CPU time (this process's plus its ended workers') of one campaign, and its
     result."""
@@ -83,14 +106,19 @@ def compare(name, path, tmp: Path, runs, workers, target_s, cpu_runs):
     # in this process (workers = 1): CPU time per run, which other jobs on the machine
     # disturb far less than wall time
     n1 = min(runs, cpu_runs)
-    cpu = {}
+    cpu, loop = {}, {}
     for batch in (True, False):
+        _LOOP_CPU[0] = 0.0
         _, c, _ = campaign(path, tmp / f"{name}-cpu-{batch}", n1, 1, batch)
-        cpu[batch] = c / n1
+        cpu[batch], loop[batch] = c / n1, _LOOP_CPU[0] / n1
     print(f"{name}: {n1} runs in this process, CPU per run: batched {1e3 * cpu[True]:.1f} ms, "
           f"run by run {1e3 * cpu[False]:.1f} ms ({cpu[False] / cpu[True]:.2f}x; {load()}); "
           f"1000 runs on {workers} idle cores at that CPU cost: {cpu[True] * 1000 / workers:.1f}"
           f" s batched, {cpu[False] * 1000 / workers:.1f} s run by run")
+    for batch, what in ((True, "batched"), (False, "run by run")):
+        around = cpu[batch] - loop[batch]
+        print(f"  {what}: the compiled loop {1e3 * loop[batch]:.1f} ms per run, the work around "
+              f"it {1e3 * around:.1f} ms ({100 * around / loop[batch]:.0f} % of the loop)")
     print(f"{name}: {runs} runs on {workers} worker(s), {load()} before")
     wb, cb, rb = campaign(path, tmp / f"{name}-batched", runs, workers, True)
     print(f"  batched    : {wb:7.1f} s wall, {1e3 * wb / runs:6.1f} ms per run, "
@@ -116,6 +144,7 @@ def main():
     ur5_runs = int(sys.argv[3]) if len(sys.argv) > 3 else 100
     cpu_runs = int(sys.argv[4]) if len(sys.argv) > 4 else 200
     print(f"{os.cpu_count()} cores, {load()}")
+    _count_loop_cpu()
     sc = smcarm.paper_scenario(2, "biftsmc")
     smcarm.simulate(sc)                                   # compile / load from cache
     best = 1e9
