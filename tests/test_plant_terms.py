@@ -194,6 +194,9 @@ def test_exogenous_signals_sample_into_dist_out_and_keep_cached_samples():
     assert np.isnan(buf[0]).all() and np.isnan(buf[2]).all()
     _, again = exogenous_signals(sc.reference, d, t, 1e-3, DP5, dist_out=buf[2])
     assert again is dist and np.isnan(buf[2]).all()
+    with pytest.raises(ValueError, match="C-ordered float64"):  # a reshape would copy it
+        exogenous_signals(sc.reference, dataclasses.replace(d, offset=np.ones(2)), t, 1e-3,
+                          DP5, dist_out=np.zeros((len(t), DP5.stages, 4))[:, :, ::2])
     # prepare ignores a dist_out of another shape
     from smcarm.engine.prepare import prepare
 

@@ -84,6 +84,14 @@ def exogenous_signals(reference, disturbance, t: np.ndarray, dt: float, tab,
     view of it. A cached disturbance is returned as it is (``dist_out`` is left untouched).
     """
     grid = (len(t), float(dt), tab.name)
+    if dist_out is not None and not (dist_out.ndim == 3
+                                     and dist_out.shape[:2] == (len(t), tab.stages)
+                                     and dist_out.dtype == np.float64
+                                     and dist_out.flags.c_contiguous
+                                     and dist_out.flags.writeable):
+        # a reshape of anything else would be a copy, and the samples would be lost in it
+        raise ValueError(f"dist_out must be a writable C-ordered float64 array of shape "
+                         f"({len(t)}, {tab.stages}, n)")
     t_stage = None
 
     def stages():
