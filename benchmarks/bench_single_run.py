@@ -136,23 +136,29 @@ def per_stage(laws=("ctc", "biftsmc"), repeat: int = 7) -> None:
     """CPU time per stage of warm 15-s runs (reference cached), the loop's own cost: the
     figure to compare before and after an engine change (``--stages``)."""
     stages = 15000 * 6 + 1
-    print(f"load average {os.getloadavg()[0]:.1f}; CPU time per warm 15-s run, reference cached:")
+    print(f"load average {os.getloadavg()[0]:.1f}; CPU time per warm 15-s run, reference cached "
+          f"(simulate and the loop alone timed in turn, medians of {repeat}):")
     for key in laws:
         sc = smcarm.paper_scenario(1, key)
         smcarm.simulate(sc)
-        cpu = _median([_cpu(lambda sc=sc: smcarm.simulate(sc)) for _ in range(repeat)])
-        loop = loop_only(sc, repeat)
+        loop_fn = _loop_call(sc)
+        sims, loops = [], []
+        for _ in range(repeat):  # in turn: a burst of other jobs hits both alike
+            sims.append(_cpu(lambda sc=sc: smcarm.simulate(sc)))
+            loops.append(_cpu(loop_fn))
+        cpu, loop = _median(sims), _median(loops)
         print(f"  {key:8s} simulate {1e3 * cpu:6.2f} ms  {1e9 * cpu / stages:6.1f} ns/stage; "
-              f"the loop alone {1e3 * loop:6.2f} ms  {1e9 * loop / stages:6.1f} ns/stage",
-              flush=True)
+              f"the loop alone {1e3 * loop:6.2f} ms  {1e9 * loop / stages:6.1f} ns/stage; "
+              f"around the loop {1e3 * (cpu - loop):5.2f} ms ({100 * (cpu - loop) / loop:.0f} % "
+              f"of the loop; target <= 10 %)", flush=True)
 
 
 def _median(xs):
     return float(np.median(xs))
 
 
-def loop_only(sc, repeat: int = 15) -> float:
-    """Median CPU seconds of the compiled loop alone (prepared once, records reused)."""
+def _loop_call(sc):
+    """The compiled loop of ``sc`` alone, as a call (prepared once, records reused), warm."""
     from smcarm.engine.cache import closed_loop
     from smcarm.engine.prepare import prepare
 
@@ -161,7 +167,13 @@ def loop_only(sc, repeat: int = 15) -> float:
     args = p.loop_args(rec)
     mod = closed_loop(sc.plant.model.mass_matrix_kernel, sc.plant.model.bias_kernel, sc.law)
     mod.loop(*args)
-    return _median([_cpu(lambda: mod.loop(*args)) for _ in range(repeat)])
+    return lambda: mod.loop(*args)
+
+
+def loop_only(sc, repeat: int = 15) -> float:
+    """Median CPU seconds of the compiled loop alone (prepared once, records reused)."""
+    fn = _loop_call(sc)
+    return _median([_cpu(fn) for _ in range(repeat)])
 
 
 def _drivers(M_k, bias_k, torque_k, zdot_k):
@@ -328,7 +340,7 @@ def main():
     import sys
 
     if "--stages" in sys.argv[1:]:
-        per_stage(repeat=15)
+        per_stage(repeat=31)
         return
     if "--breakdown" in sys.argv[1:]:
         print_breakdown()

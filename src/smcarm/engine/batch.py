@@ -34,9 +34,10 @@ PER_DRAW = ((0, "q0"), (0, "dq0"), (1, "z0"), (0, "p_true"), (0, "fric"), (1, "p
 #: Bytes of stacked arrays (records and per-draw inputs) one call may hold; a longer batch is
 #: run in several calls (memory stays bounded whatever the chunk size). Small on purpose: a
 #: Monte Carlo chunk is prepared, run and scored a few draws at a time (four 15-s draws of the
-#: 2R arm), so each group's arrays reuse the memory the previous group freed (no new pages
-#: to fault in, measured at 2-5 ms per draw for 20-draw groups on a busy 2-core machine) and
-#: stay in the processor's cache between the NaN fill, the loop and the scoring.
+#: 2R arm), so each group's arrays reuse the memory the previous group freed: with 20-draw
+#: calls a fresh process faulted in about 370 pages per draw, up to 8 ms of system time per
+#: draw on this project's virtual machine (benchmarks/bench_montecarlo.py), with 4-draw
+#: calls none.
 BATCH_BYTES = 16 * 2**20
 
 
