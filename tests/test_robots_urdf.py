@@ -143,3 +143,19 @@ def test_refused_joints_are_named(tmp_path):
 def test_limits_in_the_model(robots):
     np.testing.assert_array_equal(robots["panda"].torque_limit, [87, 87, 87, 87, 12, 12, 12])
     np.testing.assert_array_equal(robots["ur5"].velocity_limit, [3.15] * 3 + [3.2] * 3)
+
+
+@pytest.mark.parametrize("name", ["ur5", "kinova"])
+def test_fk_of_many_rows_is_pinocchio_row_by_row_bit_for_bit(robots, rng, name):
+    """fk over rows (a run's records) equals Pinocchio called on each row's configuration
+    (without a continuous joint the configuration is the row itself, taken without a call)."""
+    from smcarm.robots.urdf import info
+
+    m = robots.get(name) or urdf_model(name=name)
+    be = info(m).backend
+    q = rng.uniform(-3, 3, (2, 40, m.n))
+    want = np.empty((2, 40, 3))
+    for k in np.ndindex(2, 40):
+        pin.forwardKinematics(be.model, be.kin, be.configuration(q[k]))
+        want[k] = pin.updateFramePlacement(be.model, be.kin, be.fid).translation
+    assert m.fk(q).tobytes() == want.tobytes()
