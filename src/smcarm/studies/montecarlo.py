@@ -239,12 +239,15 @@ def _batch_rows(controllers, todo: Sequence[tuple[int, Sequence[str]]], draws: d
     # run (every controller of a run shares its row): no per-draw array, no stacking copy
     drawn = any(name.startswith("plant.disturbance") for run, _ in todo[:1]
                 for name in draws[run][0])
+    # draws per call before the first is assembled: per_draw_bytes without the small noise
+    # (an upper bound), so that no more rows are allocated than a call takes
+    nz = max(len(sc.law.initial_state(sc.plant.n)) for sc in controllers)
+    first = max(1, BATCH_BYTES // (8 * (shape[0] * (6 * shape[2] + nz + 1) + math.prod(shape))))
     while todo:
         prepared: dict[int, list] = {id(sc): [] for sc in controllers}
         members: dict[int, list[int]] = {id(sc): [] for sc in controllers}
         size = 0
-        rows = min(len(todo), cap or max(1, BATCH_BYTES // (8 * math.prod(shape)))) \
-            if drawn else 0
+        rows = min(len(todo), cap or first) if drawn else 0
         # no NaN fill: a row enters a loop only as a draw's samples, which Disturbance.sample
         # writes whole (every element) before the draw's PreparedRun exists
         dist_rows = np.empty((rows, *shape))
