@@ -67,32 +67,52 @@ def _cached(cache: OrderedDict, obj, key: tuple, make):
     return val
 
 
-def exogenous_signals(reference, disturbance, t: np.ndarray, dt: float, tab) -> tuple:
+_STAGE_CACHE: OrderedDict = OrderedDict()
+
+
+def exogenous_signals(reference, disturbance, t: np.ndarray, dt: float, tab,
+                      dist_out: np.ndarray | None = None) -> tuple:
     """Reference ``(q, q̇, q̈)`` and disturbance at every stage time of every step.
 
     Returns ``ref`` of shape ``(N+1, S, 3, n)`` and ``dist`` of shape ``(N+1, S, n)``. They
     depend on time only, so they are computed once per grid and kept in small caches (read-only
     arrays). The reference and the disturbance are cached separately: Monte Carlo draws that
     change the disturbance keep the reference (whose inverse kinematics is the costly part).
+
+    ``dist_out`` (a C-ordered float64 array of ``dist``'s shape, e.g. a row of a batch's
+    stacked input): where a disturbance not cached yet is sampled; ``dist`` is then a read-only
+    view of it. A cached disturbance is returned as it is (``dist_out`` is left untouched).
     """
     grid = (len(t), float(dt), tab.name)
+    if dist_out is not None and not (dist_out.ndim == 3
+                                     and dist_out.shape[:2] == (len(t), tab.stages)
+                                     and dist_out.dtype == np.float64
+                                     and dist_out.flags.c_contiguous
+                                     and dist_out.flags.writeable):
+        # a reshape of anything else would be a copy, and the samples would be lost in it
+        raise ValueError(f"dist_out must be a writable C-ordered float64 array of shape "
+                         f"({len(t)}, {tab.stages}, n)")
     t_stage = None
 
     def stages():
         nonlocal t_stage
-        if t_stage is None:
-            t_stage = (t[:, None] + tab.c[None, :] * dt).ravel()       # (N+1)·S stage times
+        if t_stage is None:  # (N+1)·S stage times, the same for every run on this grid
+            t_stage = _cached(_STAGE_CACHE, tab, grid,
+                              lambda: (t[:, None] + tab.c[None, :] * dt).ravel())
         return t_stage
 
-    def make_ref():
-        qr, dqr, ddqr = reference.sample(stages())
+    def make_ref():  # a reference of the user's own may write into its times: a copy
+        qr, dqr, ddqr = reference.sample(stages().copy())
         n = qr.shape[1]
         return np.stack([qr, dqr, ddqr], axis=1).reshape(len(t), tab.stages, 3, n)
 
     def make_dist():
         # the plant's own evaluation path (sines, steps, offset; its sine cache behind it)
         sample = getattr(disturbance, "sample", None)
-        d = sample(stages(), key=grid) if sample is not None else disturbance(stages())
+        if sample is not None and dist_out is not None:
+            sample(stages(), key=grid, out=dist_out.reshape(-1, dist_out.shape[-1]))
+            return dist_out[...]  # a view: its read-only flag leaves dist_out writable
+        d = sample(stages(), key=grid) if sample is not None else disturbance(stages().copy())
         return np.ascontiguousarray(d.reshape(len(t), tab.stages, d.shape[-1]))
 
     ref = _cached(_REF_CACHE, reference, (id(reference),) + grid, make_ref)
@@ -100,10 +120,36 @@ def exogenous_signals(reference, disturbance, t: np.ndarray, dt: float, tab) -> 
     return ref, dist
 
 
+def exogenous_shape(scenario) -> tuple[int, int, int]:
+    """Shape ``(N+1, S, n)`` of the disturbance samples :func:`prepare` gives ``scenario``."""
+    opt = scenario.sim
+    return (int(round(opt.t_end / opt.dt)) + 1, TABLEAUX[opt.method].stages, scenario.plant.n)
+
+
+_ROWS_CACHE: OrderedDict = OrderedDict()
+_TASK_CACHE: OrderedDict = OrderedDict()
+
+
+def reference_rows(ref: np.ndarray) -> np.ndarray:
+    """``q_ref``, ``q̇_ref``, ``q̈_ref`` at the sample times of the reference samples ``ref``
+    ``(N+1, S, 3, n)`` (:func:`exogenous_signals`): ``ref[:, 0, k]`` for ``k = 0, 1, 2`` as one
+    C-ordered read-only ``(3, N+1, n)`` array, kept per samples array (gathering the strided
+    rows costs more than copying contiguous ones)."""
+    return _cached(_ROWS_CACHE, ref, (id(ref),),
+                   lambda: np.ascontiguousarray(np.moveaxis(ref[:, 0], 1, 0)))
+
+
+def task_reference(reference, t: np.ndarray, dt: float) -> np.ndarray:
+    """``reference.task(t)`` on the grid ``t = arange(N+1)·dt`` of a prepared run, kept per
+    reference and grid like the samples of :func:`exogenous_signals` (read-only)."""
+    return _cached(_TASK_CACHE, reference, (id(reference), len(t), float(dt)),
+                   lambda: np.asarray(reference.task(t), dtype=float))
+
+
 def clear_exogenous_cache() -> None:
     """Forget the cached reference/disturbance samples (see :func:`exogenous_signals`)."""
-    _REF_CACHE.clear()
-    _DIST_CACHE.clear()
+    for cache in (_REF_CACHE, _DIST_CACHE, _ROWS_CACHE, _TASK_CACHE, _STAGE_CACHE):
+        cache.clear()
 
 
 def torque_cap(scenario) -> np.ndarray:
@@ -276,8 +322,12 @@ def law_parameters(law, nominal) -> np.ndarray:
     return np.concatenate([nominal.params, kin, [float(len(kin))]])
 
 
-def prepare(scenario) -> PreparedRun:
+def prepare(scenario, dist_out: np.ndarray | None = None) -> PreparedRun:
     """Check ``scenario`` and assemble its run (see the module docstring).
+
+    ``dist_out``: where to sample a disturbance that is not cached yet
+    (:func:`exogenous_signals`; a batch passes rows of its stacked input, shape
+    :func:`exogenous_shape`); ignored when its shape or layout differs.
 
     Raises
     ------
@@ -299,7 +349,13 @@ def prepare(scenario) -> PreparedRun:
     dep = controller_deployment(sc) if hold else sc.deployment
     dep_i, dep_f = dep.pack(n, opt.control_period)
     noise = dep.noise(n, steps // hold + 1 if hold else 1)
-    ref, dist = exogenous_signals(sc.reference, sc.plant.disturbance, t, opt.dt, tab)
+    if dist_out is not None and not (dist_out.shape == (steps + 1, tab.stages, n)
+                                     and dist_out.dtype == np.float64
+                                     and dist_out.flags.c_contiguous
+                                     and dist_out.flags.writeable):
+        dist_out = None
+    ref, dist = exogenous_signals(sc.reference, sc.plant.disturbance, t, opt.dt, tab,
+                                  dist_out)
     cap = torque_cap(sc)
     law_parameters(sc.law, nominal)  # a task-space law needs the model's kinematics
     return PreparedRun(
@@ -326,11 +382,12 @@ def finish(prepared: PreparedRun, records: dict[str, np.ndarray]) -> Result:
     x = x_ref = None
     if p.task is not None:
         x = model.fk(records["q"], model.params)
-        x_ref = sc.reference.task(p.t)
+        x_ref = task_reference(sc.reference, p.t, sc.sim.dt).copy()
+    rows = reference_rows(p.ref)  # a Result's arrays are its own: copies of the cached rows
     res = Result(t=p.t, q=records["q"], dq=records["dq"],
-                 q_ref=p.ref[:, 0, 0].copy() if q_ref is None else q_ref,
-                 dq_ref=p.ref[:, 0, 1].copy() if dq_ref is None else dq_ref,
-                 ddq_ref=p.ref[:, 0, 2].copy() if ddq_ref is None else ddq_ref,
+                 q_ref=rows[0].copy() if q_ref is None else q_ref,
+                 dq_ref=rows[1].copy() if dq_ref is None else dq_ref,
+                 ddq_ref=rows[2].copy() if ddq_ref is None else ddq_ref,
                  tau=records["tau"], qdd=records["qdd"], z=records["z"], x=x, x_ref=x_ref,
                  controller=sc.law.label, scenario=sc.name, window=sc.window,
                  task_labels=model.task_labels, lost=getattr(sc, "lost", None) or DEFAULT_LOST,
