@@ -332,21 +332,6 @@ class KernelContractError(TypeError):
     """A law kernel that compiles but breaks the kernel contract (it returns a value)."""
 
 
-def compile_laws(keys) -> list:
-    """Compile (or load) the kernels of the registered laws ``keys`` into the disk cache, for
-    a helper process to run while its caller compiles a loop; returns ``[]`` (no figures: it
-    runs on :class:`smcarm.outputs.background.FigureWorker`). A law that fails is left to the
-    caller, which meets the same failure and reports it."""
-    from smcarm.laws import get_law
-
-    for k in keys:
-        try:
-            law_addresses(get_law(k))
-        except Exception:  # noqa: BLE001 - the caller compiles it again and says why
-            pass
-    return []
-
-
 def _compile(dispatcher, args):
     from numba.core import types as nt
 

@@ -213,11 +213,24 @@ def _warm_laws(figs, cases: dict) -> None:
     """Have the figure worker, idle until the first results, compile the laws' kernels while
     this process compiles the closed loop: in reverse order, as this process takes them in
     order, so that each is compiled once (the later of the two loads it from the cache)."""
-    from smcarm.engine.cache import compile_laws
-
     keys = list(dict.fromkeys(sc.law.key for scs in cases.values() for sc in scs))
     if len(keys) > 1:
-        figs.draw(compile_laws, keys[:0:-1])  # its answer is never waited for
+        figs.draw(_compile_laws, keys[:0:-1])  # its answer is never waited for
+
+
+def _compile_laws(keys: Sequence[str]) -> list:
+    """Compile (or load) the kernels of the registered laws ``keys`` into the disk cache (in
+    the figure worker); returns no figures. A law that fails is left to the caller, which
+    meets the same failure and reports it."""
+    from smcarm.engine.cache import law_addresses
+    from smcarm.laws import get_law
+
+    for k in keys:
+        try:
+            law_addresses(get_law(k))
+        except Exception:  # noqa: BLE001 - the caller compiles it again and says why
+            pass
+    return []
 
 
 def _paper_figures(drawings: dict, figs, bar) -> dict:
