@@ -224,8 +224,12 @@ def breakdown(key: str, repeat: int = 9) -> dict[str, float]:
     the rest of the loop (stage sums, records, checks) as the difference to the loop alone."""
 
     sc = smcarm.paper_scenario(1, key)
-    rec, t, ref = _run(sc, False)
     stages = 15000 * 6 + 1
+    # the loop first: after the parts' drivers ran, the same loop measured up to 1.5x slower
+    # in this process (BIFTSMC 206 -> 309 ns per stage; not seen in a process that runs loops
+    # only, bench_single_run.py --stages, bench_montecarlo.py)
+    loop = 1e9 * loop_only(sc, repeat) / stages
+    rec, t, ref = _run(sc, False)
     model = sc.plant.model
     q, dq = np.ascontiguousarray(rec["q"]), np.ascontiguousarray(rec["dq"])
     tau, dist = np.ascontiguousarray(rec["tau"]), np.ascontiguousarray(rec["dist"])
@@ -266,7 +270,6 @@ def breakdown(key: str, repeat: int = 9) -> dict[str, float]:
     parts["law torque"] = timed(lambda: law(*largs, False, reps))
     parts["law zdot"] = timed(lambda: law(*largs, True, reps)) - parts["law torque"] \
         if nz else 0.0
-    loop = 1e9 * loop_only(sc, repeat) / stages
     # negative when the parts alone cost more than in the loop: each is timed with its own call
     # and argument passing, which the loop pays for the law's kernels too but overlaps
     parts["rest (stage sums, records, checks)"] = loop - sum(parts.values())
@@ -326,10 +329,10 @@ def print_breakdown(laws=("ctc", "biftsmc")) -> None:
           f"(CPU ns, median), parts timed alone, each in its own compiled loop with its call "
           f"(the rest: the loop minus the parts):")
     for key in laws:
-        parts = breakdown(key)
         sc = smcarm.paper_scenario(1, key)
         res = smcarm.simulate(sc)
         sim = _median([_cpu(lambda sc=sc: smcarm.simulate(sc)) for _ in range(9)])
+        parts = breakdown(key)  # after simulate's timing: see breakdown
         print(f"  {key}:")
         for name, ns in parts.items():
             print(f"    {name:38s} {ns:7.1f}")
