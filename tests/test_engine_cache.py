@@ -50,6 +50,9 @@ def test_generated_module_is_written_and_gives_the_generic_result(fresh_cache):
     assert "import torque as" not in loop_text and "smcarm.laws.ctc" not in loop_text
     assert "from smcarm.laws.ctc import torque as law_torque" in \
         (fresh_cache / laws[0]).read_text()
+    # smcarm cache says what each compiles
+    assert sorted((e["kind"], e["what"]) for e in _loopcache.cache_entries()) == [
+        ("law", "CTC"), ("loop", "planar2r")]
     # same kernels -> the same compiled function, no second file
     m = sc.plant.model
     assert _loopcache.loop_module(m.mass_matrix_kernel, m.bias_kernel) is \

@@ -331,8 +331,8 @@ def _cache_command(clear: bool) -> int:
     total = sum(e["bytes"] for e in entries)
     print(f"compile cache: {d}  ({len(entries)} modules, {total / 1e6:.1f} MB; "
           "set SMCARM_CACHE_DIR to move it; smcarm cache --clear empties it)")
-    for e in entries:
-        print(f"  {e['name']}  {e['kind']:8s} {len(e['files']):3d} files "
+    for e in sorted(entries, key=lambda e: (e["kind"] != "loop", e["kind"], e["what"])):
+        print(f"  {e['name']}  {e['kind']:8s} {e['what']:16s} {len(e['files']):3d} files "
               f"{e['bytes'] / 1e3:9.1f} kB")
     return 0
 

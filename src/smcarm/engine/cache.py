@@ -39,6 +39,7 @@ import hashlib
 import importlib.util
 import inspect
 import os
+import re
 import sys
 import time
 import types
@@ -881,10 +882,29 @@ def _numba_dir_of(py_file: Path) -> Path:
     return py_file.parent / "__pycache__"
 
 
+_WHAT = {"loop": re.compile(r"^from (\S+) import \S+ as M_k$", re.M),
+         "law": re.compile(r"the kernels of law (\S+),"),
+         "observer": re.compile(r"smcarm\.laws\.observers: (\S+ \+ \S+);")}
+
+
+def _what(py: Path, kind: str) -> str:
+    """What a generated module compiles, from its text: the model kind's module of a loop
+    (``planar2r``, ``rbd``), the label of a law, the law + observer pair; ``?`` if unreadable."""
+    try:
+        head = py.read_text(encoding="utf-8", errors="replace")[:4000]
+    except OSError:
+        return "?"
+    m = _WHAT[kind].search(head)
+    if m is None:
+        return "?"
+    return m.group(1).rpartition(".")[2] if kind == "loop" else m.group(1)
+
+
 def cache_entries() -> list[dict]:
     """The compiled modules in :func:`cache_dir`: one dict per generated module with its
-    ``name``, ``kind`` (``loop``, ``law`` or ``observer``), ``files`` (the module and Numba's
-    entries) and ``bytes``."""
+    ``name``, ``kind`` (``loop``, ``law`` or ``observer``), ``what`` (the model kind of a loop,
+    the law of a law module, the law + observer of an observer module), ``files`` (the module
+    and Numba's entries) and ``bytes``."""
     d = cache_dir()
     out = []
     if not d.is_dir():
@@ -898,7 +918,7 @@ def cache_entries() -> list[dict]:
                                              if p.is_file()]
         kind = ("loop" if name.startswith(_PREFIXES[0]) else
                 "law" if name.startswith(_PREFIXES[2]) else "observer")
-        out.append({"name": name, "kind": kind, "files": files,
+        out.append({"name": name, "kind": kind, "what": _what(py, kind), "files": files,
                     "bytes": sum(p.stat().st_size for p in files if p.is_file())})
     return out
 
