@@ -133,3 +133,14 @@ def test_continuous_and_sampled_modes_give_one_law_evaluation(key, gains, cap):
                        sc.nominal.params, sc.gains, w, dep_i, dep_f, nan(n, n), nan(n), cmd,
                        np.zeros(n), tau, lim, sc.law.input_offsets(n), np.zeros(2 * n))
     np.testing.assert_array_equal(tau, continuous)
+
+
+@pytest.mark.parametrize("key,gains", [("slotine_li", dict(lam=20.0, kd=[50.0, 20.0])),
+                                       ("tsctc", dict(kp=400.0, kd=40.0))])
+def test_python_path_equals_compiled_for_laws_with_inputs(key, gains):
+    """Laws that declare extra inputs (Ĉ; q̇ and the task kinematics): the loop's law_inputs,
+    entered by address when compiled, is the Python function on the Python path."""
+    sc = smcarm.paper_scenario(1, "ctc").with_law(key, **gains).with_sim(t_end=0.2)
+    assert sc.law.inputs
+    a = _compare(sc)
+    assert np.ptp(a.tau) > 1.0
