@@ -582,7 +582,7 @@ def _notice(law, why: str) -> None:
     if key not in _NOTICED:
         _NOTICED.add(key)
         print(f"smcarm: notice: law {law.key!r} runs on the Python-path loop ({why}); expect "
-              f"it to be about 100x slower than a compiled law (docs/own-law.md)", file=sys.stderr)
+              f"it to be 100-150x slower than a compiled law (docs/own-law.md)", file=sys.stderr)
 
 
 class ClosedLoop:
