@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 
 from real_servers import dask_cluster, dask_missing, postgres_missing, postgres_server
+from short_cases import short_case
 from smcarm.scenario import shipped_path
 from smcarm.studies.montecarlo import run_campaign
 
@@ -45,15 +46,6 @@ def test_campaign_on_a_command_line_dask_cluster_gives_the_local_rows(tmp_path):
     assert len(local["rows"]) == 6 * len({r[1] for r in local["rows"]})
 
 
-def _short_tuning_case(tmp_path: Path) -> Path:
-    text = shipped_path("paper-case1").read_text()
-    text = text.replace("t_end = 15.0", "t_end = 3.0").replace("window = [1.0, 15.0]",
-                                                               "window = [1.0, 3.0]")
-    p = tmp_path / "case1-short.toml"
-    p.write_text(text)
-    return p
-
-
 @pytest.mark.slow  # about 15 s: a PostgreSQL server and two smcarm processes start
 @pytest.mark.skipif(postgres_missing() is not None, reason=str(postgres_missing()))
 def test_two_tune_processes_share_one_study_on_postgresql(tmp_path):
@@ -62,7 +54,7 @@ def test_two_tune_processes_share_one_study_on_postgresql(tmp_path):
 
     from smcarm.studies.tuning import open_storage, trial_info
 
-    path = _short_tuning_case(tmp_path)
+    path = short_case(tmp_path)
     # enough trials (about a second of work) that the process that starts second still finds
     # some left: with one write per trial, 30 took a quarter of a second
     trials = 150

@@ -21,6 +21,7 @@ optuna = pytest.importorskip("optuna")
 
 import smcarm  # noqa: E402
 from conftest import same_metrics  # noqa: E402
+from short_cases import short_case  # noqa: E402
 from smcarm.cli import main  # noqa: E402
 from smcarm.errors import ScenarioError, SmcarmError  # noqa: E402
 from smcarm.laws import REGISTRY  # noqa: E402
@@ -39,16 +40,6 @@ from smcarm.studies.tuning import (  # noqa: E402
 )
 
 BUDGET = {"tau_max": 120.0}
-
-
-def short_case(tmp_path: Path, name: str = "case1-short.toml", src: str = "paper-case1") -> Path:
-    """Paper case 1 with t_end = 3 s and the window [1, 3] s, written as a file."""
-    text = shipped_path(src).read_text()
-    text = text.replace("t_end = 15.0", "t_end = 3.0").replace("window = [1.0, 15.0]",
-                                                               "window = [1.0, 3.0]")
-    p = tmp_path / name
-    p.write_text(text)
-    return p
 
 
 # ---- search space and budget -------------------------------------------------------------------

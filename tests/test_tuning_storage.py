@@ -18,20 +18,11 @@ import pytest
 
 optuna = pytest.importorskip("optuna")
 
+from short_cases import short_case  # noqa: E402
 from smcarm.cli import main  # noqa: E402
-from smcarm.scenario import shipped_path  # noqa: E402
 from smcarm.studies.tuning import open_storage, trial_info, tune  # noqa: E402
 
 BUDGET = {"tau_max": 120.0}
-
-
-def short_case(tmp_path: Path) -> Path:
-    text = shipped_path("paper-case1").read_text()
-    text = text.replace("t_end = 15.0", "t_end = 3.0").replace("window = [1.0, 15.0]",
-                                                               "window = [1.0, 3.0]")
-    p = tmp_path / "case1-short.toml"
-    p.write_text(text)
-    return p
 
 
 def _one_line_error(capsys) -> str:
