@@ -271,10 +271,11 @@ _LAW_CODE: dict[tuple, tuple] = {}
 
 
 def law_module(law) -> types.ModuleType:
-    """The law's two kernels behind wrappers that return nothing, written once into
-    :func:`cache_dir` and cached on disk by Numba (in memory for kernels that cannot be imported
-    by name). The file name hashes the kernels' names and the source of every module their
-    compiled code contains (:func:`dependency_files`), as a loop module's does."""
+    """The module that compiles the law's two kernels for the loop (each without reference
+    counting, and with it as ``*_counted``), written once into :func:`cache_dir` and cached
+    on disk by Numba (in memory for kernels that cannot be imported by name). The file name
+    hashes the kernels' names and the source of every module their compiled code contains
+    (:func:`dependency_files`), as a loop module's does."""
     kern = {"law_torque": law.torque, "law_zdot": law.zdot}
     names = {k: importable(f) for k, f in kern.items()}
     if all(names.values()):
@@ -310,23 +311,34 @@ def law_addresses(law) -> tuple[int, int]:
     if hit is not None:
         return hit[0]
     module = law_module(law)
-    cres = []
-    for f, args in (("torque", TORQUE_ARGS), ("zdot", ZDOT_ARGS)):
-        try:
-            try:
-                cres.append(_compile(getattr(module, f), args))
-            except Exception as err:  # noqa: BLE001 - a kernel that needs reference counting
-                if isinstance(err, KernelContractError) or _numba_failure(err) is None:
-                    raise
-                cres.append(_compile(getattr(module, f + "_counted"), args))
-        except Exception as err:
-            if _heal(module, err):
-                return law_addresses(law)
-            raise
+    try:
+        cres = [_compile_lean(module, f, args)
+                for f, args in (("torque", TORQUE_ARGS), ("zdot", ZDOT_ARGS))]
+    except Exception as err:
+        if _heal(module, err):
+            return law_addresses(law)
+        raise
     _record_all()
-    addr = tuple(c.library.get_pointer_to_function(c.fndesc.llvm_func_name) for c in cres)
+    addr = tuple(_jit_address(c) for c in cres)
     _LAW_CODE[key] = (addr, cres, law.torque, law.zdot)  # the kernels too: their ids stay
     return addr
+
+
+def _compile_lean(module: types.ModuleType, name: str, args: tuple):
+    """Kernel ``name`` of a law module compiled for ``args`` without reference counting, or,
+    for a kernel that needs it (one that allocates), with it."""
+    try:
+        return _compile(getattr(module, name), args)
+    except Exception as err:  # noqa: BLE001 - a Numba failure: try the counted variant
+        if isinstance(err, KernelContractError) or _numba_failure(err) is None:
+            raise
+        return _compile(getattr(module, name + "_counted"), args)
+
+
+def _jit_address(cres) -> int:
+    """Address of a compile result's function in Numba's own calling convention (what
+    :mod:`smcarm.engine.firstclass` calls)."""
+    return cres.library.get_pointer_to_function(cres.fndesc.llvm_func_name)
 
 
 class KernelContractError(TypeError):
@@ -564,11 +576,10 @@ def python_module(M_k: Callable, bias_k: Callable) -> types.ModuleType:
         dict(zip(KERNELS, (M_k, bias_k), strict=True))).items()}
     key = ("python",) + tuple(id(f) for f in kernels.values())
     hit = _LOADED.get(key)
-    if hit is None:
-        header = ("def jit(f):\n    return f\n\n\n"
-                  "def torque_at(f):\n    return f\n\n\nzdot_at = inputs_at = torque_at\n")
-        hit = _exec(f"smcarm_loop_py_{abs(hash(key))}", generated_source(header),
-                    template.__file__, kernels)
+    if hit is None:  # the template as it stands: its kernels block is the Python path's
+        hit = _exec(f"smcarm_loop_py_{abs(hash(key))}",
+                    Path(template.__file__).read_text(encoding="utf-8"), template.__file__,
+                    kernels)
         _LOADED[key] = hit
     return hit
 
@@ -652,10 +663,8 @@ def _inputs_address(module: types.ModuleType, law) -> int:
         return 0
     hit = _INPUTS.get(module.__name__)
     if hit is None:
-        fn = module.law_inputs
-        fn.compile(INPUTS_ARGS)
-        cres = fn.overloads[INPUTS_ARGS]
-        hit = (cres.library.get_pointer_to_function(cres.fndesc.llvm_func_name), cres)
+        cres = _compile(module.law_inputs, INPUTS_ARGS)
+        hit = (_jit_address(cres), cres)
         _INPUTS[module.__name__] = hit
         _record_all()
     return hit[0]
