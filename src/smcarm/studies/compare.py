@@ -198,15 +198,21 @@ def _progress(total: int, enabled: bool):
                 bar_format="{desc:<24} {bar} {n_fmt}/{total_fmt} [{elapsed}<{remaining}]")
 
 
+#: The paper's two cases, in the order reproduce runs them.
+PAPER_CASES = (1, 2)
+
+
 def _draw_case(figs, comp: Comparison, case: int, out: Path, tag: str = ""):
     """Start drawing figures 3–10 / 11–18 of a case that has results, in the background where
-    ``figs`` (a :class:`~smcarm.outputs.background.FigureWorker`) can, except the last case's,
-    which this process draws while the worker finishes the first; None without results."""
+    ``figs`` (a :class:`~smcarm.outputs.background.FigureWorker`) can, except the last case's
+    (:data:`PAPER_CASES`), which this process draws while the worker finishes the earlier one;
+    None without results."""
     from smcarm.outputs.figures import paper_figures
 
     if not comp.results:
         return None
-    return figs.draw(paper_figures, comp.results, case, out, tag, here=case == 2)
+    return figs.draw(paper_figures, comp.results, case, out, tag,
+                     here=case == PAPER_CASES[-1])
 
 
 def _warm_laws(figs, cases: dict) -> None:
@@ -301,7 +307,7 @@ def _paper_claims(settings: dict[str, Sequence[Scenario]], tables: Sequence[str]
     from smcarm.outputs.figures import paper_figure_stems
 
     return [*tables, "report.md", "run.json", *(f"scenario_{k}.toml" for k in settings),
-            *_series(series), *figure_files(s for c in (1, 2) for s in paper_figure_stems(c))]
+            *_series(series), *figure_files(s for c in PAPER_CASES for s in paper_figure_stems(c))]
 
 
 def reproduce(out_dir: str | Path, force: bool = False, progress: bool = True,
@@ -324,7 +330,7 @@ def reproduce(out_dir: str | Path, force: bool = False, progress: bool = True,
     """
     from smcarm.outputs.report import write_reproduce_report
 
-    cases = {c: paper_scenarios(c) for c in (1, 2)}
+    cases = {c: paper_scenarios(c) for c in PAPER_CASES}
     n_runs = 3 * sum(len(v) for v in cases.values())
     comps, halves, samples = {}, {}, {}
     settings = {f"case{c}": scs for c, scs in cases.items()}
@@ -447,7 +453,7 @@ def reproduce_realistic(out_dir: str | Path, force: bool = False, progress: bool
     """
     from smcarm.outputs.report import write_realistic_report
 
-    cases = {c: paper_scenarios(c) for c in (1, 2)}
+    cases = {c: paper_scenarios(c) for c in PAPER_CASES}
     if extended:
         cases = {c: extended_scenarios(scs) for c, scs in cases.items()}
     real = {c: [realistic_scenario(sc) for sc in scs] for c, scs in cases.items()}
