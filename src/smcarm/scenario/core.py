@@ -10,6 +10,7 @@ from __future__ import annotations
 import functools
 import math
 import weakref
+from collections.abc import Mapping
 from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
@@ -159,9 +160,11 @@ class Scenario:
     law : ControlLaw
         The controller.
     gains : ndarray
-        Packed, validated gains ``(len(law.params), n)``.
-    gains_input : dict
-        The gains as written (for reports).
+        The packed, validated gains ``(len(law.rows), n)``: the one record of the gains. Give
+        either a mapping (name → a number or ``n`` numbers; packed by ``law.pack``, defaults
+        filled in) or an array packed for ``law``; :attr:`gains_input` is derived from it. An
+        array packed for another law (``replace(sc, law=other)`` keeping the old gains), of the
+        wrong shape, or out of range is refused (:class:`ScenarioError`).
     sim : SimOptions
     q0_offset : ndarray
         Initial position minus ``q_ref(0)`` [rad] (default 0: start on the reference).
@@ -187,7 +190,6 @@ class Scenario:
     reference: TaskSpaceReference
     law: ControlLaw
     gains: np.ndarray
-    gains_input: dict = field(default_factory=dict)
     sim: SimOptions = field(default_factory=SimOptions)
     q0_offset: np.ndarray | None = None
     dq0: np.ndarray | None = None
@@ -200,6 +202,7 @@ class Scenario:
 
     def __post_init__(self):
         n = self.plant.n
+        object.__setattr__(self, "gains", _settle_gains(self.law, self.gains, n, self.source))
         if self.q0_offset is None:
             object.__setattr__(self, "q0_offset", np.zeros(n))
         if self.dq0 is None:
@@ -207,10 +210,23 @@ class Scenario:
         if self.window is None:
             object.__setattr__(self, "window", tuple(default_window(self.sim.t_end)))
 
+    def __setstate__(self, state):
+        # an unpickled scenario (a worker's) keeps its gains' tag: replacing its law is refused
+        # as in the parent process
+        self.__dict__.update(state)
+        _tag(self.gains, self.law)
+
     @property
     def n(self) -> int:
         """Number of joints."""
         return self.plant.n
+
+    @property
+    def gains_input(self) -> dict:
+        """The gains by name, derived from :attr:`gains`: every gain the law declares
+        (defaults included), a float where all joints share it, else a list of ``n`` floats.
+        What ``scenario.toml`` writes and :meth:`with_gains` starts from."""
+        return unpack_gains(self.law, self.gains)
 
     def __repr__(self) -> str:
         # the generated repr prints every array and Numba dispatcher (kilobytes); one line is
@@ -260,9 +276,8 @@ class Scenario:
         return hold
 
     def with_gains(self, **gains) -> Scenario:
-        """Copy with some gains changed (validated)."""
-        merged = {**self.gains_input, **gains}
-        return replace(self, gains=self.law.pack(merged, self.n), gains_input=merged)
+        """Copy with some gains changed (validated); the others keep their values."""
+        return replace(self, gains={**self.gains_input, **gains})
 
     def with_law(self, law: str | ControlLaw, **gains) -> Scenario:
         """Copy with another controller: ``law`` (a registry name, ``"biftsmc+ndob"`` included,
@@ -278,7 +293,7 @@ class Scenario:
             from smcarm.laws.registry import get_law
 
             law = get_law(law, self.source, "law")
-        return replace(self, law=law, gains=law.pack(dict(gains), self.n), gains_input=dict(gains))
+        return replace(self, law=law, gains=dict(gains))
 
     def with_deployment(self, **options) -> Scenario:
         """Copy with some :class:`~smcarm.engine.deployment.Deployment` fields changed (validated:
@@ -311,6 +326,59 @@ class Scenario:
         window = (float(window[0]), float(window[1]))
         check_window(window, sim)
         return replace(self, sim=sim, window=window)
+
+
+#: Gain arrays a scenario holds: id → (weak reference, the law and its rows the array was packed
+#: for), kept outside the array so that ``replace(sc, law=other)`` keeping the old array is caught.
+_PACKED: dict[int, tuple] = {}
+
+
+def _tag(arr: np.ndarray, law: ControlLaw) -> None:
+    _PACKED[id(arr)] = (weakref.ref(arr), law, law.rows)
+    weakref.finalize(arr, _PACKED.pop, id(arr), None)
+
+
+def unpack_gains(law: ControlLaw, gains: np.ndarray) -> dict:
+    """The named gains of an array packed by ``law.pack``: name → a float (all joints equal) or
+    a list of floats per joint; derived rows are left out (``pack`` computes them again)."""
+    out = {}
+    for row, p in enumerate(law.params):
+        vals = [float(x) for x in gains[row]]
+        out[p.name] = vals[0] if all(v == vals[0] for v in vals) else vals
+    return out
+
+
+def _settle_gains(law: ControlLaw, gains, n: int, source: str) -> np.ndarray:
+    """The scenario's packed gains from a mapping or an array (see :class:`Scenario`)."""
+    prefix = f"controllers.{law.key}"
+    if isinstance(gains, Mapping):
+        packed = law.pack(dict(gains), n, source, prefix)
+        _tag(packed, law)
+        return packed
+    if not isinstance(gains, np.ndarray):
+        raise ScenarioError(f"expected the gains as a mapping (name -> value) or an array packed "
+                            f"by law.pack, got {type(gains).__name__}", source, prefix)
+    known = _PACKED.get(id(gains))
+    if known is not None and known[0]() is gains:
+        if known[1] is law:
+            return gains  # packed for this law already (with_sim, with_deployment, …)
+        if known[2] != law.rows:  # the rows would mean other gains
+            raise ScenarioError(f"the gains were packed for law {known[1].key!r} (gains "
+                                f"{', '.join(known[1].gain_names)}), not for {law.key!r}: give "
+                                f"the new law's gains, e.g. sc.with_law({law.key!r}, "
+                                f"{', '.join(f'{k}=...' for k in law.gain_names)})", source, prefix)
+        # same gains by name (a variant of the law): checked against its ranges below
+    shape = (len(law.rows), n)
+    if gains.shape != shape or not np.issubdtype(gains.dtype, np.number):
+        raise ScenarioError(f"expected packed gains of shape {shape} (rows {', '.join(law.rows)}) "
+                            f"for {law.label}, got {gains.dtype} {gains.shape}; pass a mapping "
+                            "or law.pack(...)", source, prefix)
+    packed = law.pack(unpack_gains(law, gains), n, source, prefix)
+    if not np.array_equal(packed, gains):  # derived rows computed from other gains
+        raise ScenarioError(f"the gains' derived rows ({', '.join(law.derived)}) do not follow "
+                            f"from its gains; pass a mapping or law.pack(...)", source, prefix)
+    _tag(packed, law)
+    return packed
 
 
 def _size(nbytes: float) -> str:

@@ -682,7 +682,7 @@ def scenarios_from_dict(data: dict, source: str = "<scenario>",
             law = with_observer(law, kind, source, f"controllers.{key}.observer")
         packed = law.pack(gains, n, source, f"controllers.{key}")
         out.append(Scenario(name=name, plant=plant, nominal=nominal, nominal_scale=scale,
-                            reference=reference, law=law, gains=packed, gains_input=dict(gains),
+                            reference=reference, law=law, gains=packed,
                             sim=sim, q0_offset=q0_offset, dq0=dq0,
                             window=(float(win[0]), float(win[1])), lost=lost, step_tol=step_tol,
                             description=description,

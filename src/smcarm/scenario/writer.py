@@ -330,12 +330,8 @@ def scenario_document(scenarios: Sequence[Scenario], random: Mapping | None = No
         doc["metrics"]["step_tol"] = float(sc.step_tol)
     ctrl: dict = {}
     for s in scenarios:
-        gains = {}
-        for p in s.law.params:
-            v = s.gains_input.get(p.name, p.default)
-            if v is not None:
-                gains[p.name] = _plain(v)
-        ctrl[s.law.key] = gains
+        # every gain the run used, defaults included, from its one record (Scenario.gains)
+        ctrl[s.law.key] = {k: _plain(v) for k, v in s.gains_input.items()}
     doc["controllers"] = ctrl
     if random:
         doc["random"] = dict(random)
