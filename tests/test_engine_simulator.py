@@ -190,10 +190,17 @@ def test_control_period_not_multiple_of_dt(case1_scenarios):
 
 # ---- divergence -----------------------------------------------------------------------------
 
+def _unchecked_gains(sc, gains):
+    """A copy of ``sc`` running ``gains`` that no scenario accepts (a Scenario refuses them):
+    set on the copy behind the validation, as a corrupted array would reach the engine."""
+    sc = dataclasses.replace(sc)
+    object.__setattr__(sc, "gains", np.array(gains, float))
+    return sc
+
+
 def test_divergence_raises_with_last_good_state(case1_scenarios):
-    """CTC with Kd = -200 (packed by hand, bypassing validation) is unstable."""
-    sc = dataclasses.replace(case1_scenarios["ctc"],
-                             gains=np.array([[500.0, 500.0], [-200.0, -200.0]]))
+    """CTC with Kd = -200 (set behind the validation) is unstable."""
+    sc = _unchecked_gains(case1_scenarios["ctc"], [[500.0, 500.0], [-200.0, -200.0]])
     with pytest.raises(smcarm.SimulationDiverged) as ei:
         smcarm.simulate(sc)
     err = ei.value
@@ -207,8 +214,7 @@ def test_divergence_raises_with_last_good_state(case1_scenarios):
 
 def test_divergence_on_non_finite_torque(case1_scenarios):
     """A NaN gain makes the first step non-finite: diverged at t = 0 with the initial state."""
-    sc = dataclasses.replace(case1_scenarios["ctc"],
-                             gains=np.array([[np.nan, 500.0], [50.0, 50.0]]))
+    sc = _unchecked_gains(case1_scenarios["ctc"], [[np.nan, 500.0], [50.0, 50.0]])
     with pytest.raises(smcarm.SimulationDiverged, match="diverged at t = 0.0000") as ei:
         smcarm.simulate(sc)
     np.testing.assert_array_equal(ei.value.q, sc.reference.sample([0.0])[0][0])

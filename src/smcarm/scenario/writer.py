@@ -11,8 +11,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import re
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 
 import numpy as np
 
@@ -131,7 +133,30 @@ def _plain(v):
     return v
 
 
-def _robot(model) -> dict:
+def file_text(path: Path, folder: Path | None) -> str:
+    """How a written scenario names a user's file ``path``: relative to ``folder``, the folder
+    of the file written (the loader resolves it from there, so the run repeats from any working
+    folder and a folder moved with its data still runs), or absolute when ``folder`` is None."""
+    p = Path(path).resolve()
+    if folder is None:
+        return str(p)
+    return Path(os.path.relpath(p, Path(folder).resolve())).as_posix()
+
+
+def relocate(doc: dict, folder: Path | None) -> dict:
+    """``doc`` (a :func:`scenario_document`, paths absolute) with the user's files named
+    relative to ``folder`` (:func:`file_text`), for writing the document there."""
+    from smcarm.robots.urdf import SHIPPED_PREFIX
+
+    out = dict(doc)
+    for table, key in (("robot", "urdf"), ("reference", "path")):
+        v = out.get(table, {}).get(key)
+        if isinstance(v, str) and not v.startswith(SHIPPED_PREFIX) and Path(v).is_absolute():
+            out[table] = {**out[table], key: file_text(Path(v), folder)}
+    return out
+
+
+def _robot(model, folder: Path | None = None) -> dict:
     from smcarm.robots.planar2r import PARAM_NAMES
 
     try:
@@ -157,7 +182,7 @@ def _robot(model) -> dict:
     elif ui.path.resolve() == shipped_urdf(ui.path.name).resolve():
         out["urdf"] = SHIPPED_PREFIX + ui.path.name  # shipped: portable, found by name
     else:
-        out["urdf"] = str(ui.path.resolve())
+        out["urdf"] = file_text(ui.path, folder)
     out["joints"] = list(model.joint_names)
     out["end_effector"] = ui.end_effector
     out["gravity"] = _vec(ui.backend.model.gravity.linear)
@@ -211,7 +236,7 @@ def _plant(sc: Scenario) -> dict:
     return out
 
 
-def _reference(ref) -> dict:
+def _reference(ref, folder: Path | None = None) -> dict:
     from smcarm.scenario.references import (
         Circle,
         Circle3D,
@@ -227,7 +252,7 @@ def _reference(ref) -> dict:
     if isinstance(ref, LimitChecked):
         ref = ref.inner
     if isinstance(ref, Trajectory):
-        return _trajectory(ref, "joint")
+        return _trajectory(ref, "joint", folder)
     if isinstance(ref, JointSine):
         return {"type": "joint_sine", "offset": _vec(ref.offset),
                 "sine": [{"amplitude": _vec(a), "frequency": _vec(f), "phase": _vec(p)}
@@ -239,7 +264,7 @@ def _reference(ref) -> dict:
     if isinstance(ref, TaskSpaceReference):
         c = ref.path
         if isinstance(c, Trajectory):
-            return {**_trajectory(c, "task"), "elbow": ref.branch}
+            return {**_trajectory(c, "task", folder), "elbow": ref.branch}
         return {"type": "circle", "center": _vec(c.center), "radius": float(c.radius),
                 "omega": float(c.omega), "phase": float(c.phase), "elbow": ref.branch}
     if not isinstance(ref, IKReference):
@@ -254,7 +279,7 @@ def _reference(ref) -> dict:
         out = {"type": "line", "start": _vec(c.start), "end": _vec(c.end),
                "omega": float(c.omega), "phase": float(c.phase)}
     elif isinstance(c, Trajectory):
-        out = _trajectory(c, "task")
+        out = _trajectory(c, "task", folder)
     elif isinstance(c, Circle):
         out = {"type": "circle", "center": _vec(c.center), "radius": float(c.radius),
                "omega": float(c.omega), "phase": float(c.phase)}
@@ -267,16 +292,16 @@ def _reference(ref) -> dict:
     return out
 
 
-def _trajectory(traj, space: str) -> dict:
-    """A ``file`` reference (its data file's path, absolute unless shipped, and SHA-256, so that
-    the run can be repeated and a changed file is refused) or a ``minjerk`` one (its via
-    points)."""
+def _trajectory(traj, space: str, folder: Path | None = None) -> dict:
+    """A ``file`` reference (its data file's path, :func:`file_text` unless shipped, and
+    SHA-256, so that the run can be repeated and a changed file is refused) or a ``minjerk`` one
+    (its via points)."""
     src = traj.origin
     if src is not None:
         from smcarm.robots.urdf import SHIPPED_PREFIX
 
         # shipped data is found again by name on another machine; a user's file by its path
-        path = SHIPPED_PREFIX + src.path.name if src.shipped else str(src.path.resolve())
+        path = SHIPPED_PREFIX + src.path.name if src.shipped else file_text(src.path, folder)
         return {"type": "file", "space": space, "path": path, "sha256": src.sha256,
                 "ends": traj.fit}
     if traj.fit == "free":
@@ -307,7 +332,8 @@ def _fields(obj) -> dict:
     return out
 
 
-def scenario_document(scenarios: Sequence[Scenario], random: Mapping | None = None) -> dict:
+def scenario_document(scenarios: Sequence[Scenario], random: Mapping | None = None,
+                      folder: Path | None = None) -> dict:
     """The scenario document of one setting with one ``[controllers.<key>]`` per scenario.
 
     Parameters
@@ -316,13 +342,16 @@ def scenario_document(scenarios: Sequence[Scenario], random: Mapping | None = No
         Scenarios that differ only in their controller (as :func:`load_scenarios` returns).
     random : mapping, optional
         A Monte Carlo ``[random]`` table to include as it is.
+    folder : Path, optional
+        The folder the document is written to: a user's URDF or reference data file is named
+        relative to it (:func:`file_text`); absolute when not given.
     """
     if not scenarios:
         raise SmcarmError("no scenario to write")
     sc = scenarios[0]
     doc: dict = {"name": sc.name, "description": sc.description,
-                 "robot": _robot(sc.plant.model), "nominal": _nominal(sc),
-                 "plant": _plant(sc), "reference": _reference(sc.reference),
+                 "robot": _robot(sc.plant.model, folder), "nominal": _nominal(sc),
+                 "plant": _plant(sc), "reference": _reference(sc.reference, folder),
                  "initial": {"q_offset": _vec(sc.q0_offset), "dq": _vec(sc.dq0)},
                  "simulation": _fields(sc.sim), "deployment": _fields(sc.deployment),
                  "metrics": {"window": [float(sc.window[0]), float(sc.window[1])]}}
@@ -338,9 +367,11 @@ def scenario_document(scenarios: Sequence[Scenario], random: Mapping | None = No
     return doc
 
 
-def scenario_toml(scenarios: Sequence[Scenario], random: Mapping | None = None) -> str:
-    """:func:`scenario_document` as TOML text, with a header saying where it came from."""
+def scenario_toml(scenarios: Sequence[Scenario], random: Mapping | None = None,
+                  folder: Path | None = None) -> str:
+    """:func:`scenario_document` as TOML text, with a header saying where it came from; give
+    ``folder``, where the text is written, so that it names the user's files relative to it."""
     src = scenarios[0].source if scenarios else ""
     head = (f"Resolved by smcarm from {src}: every default explicit, random model error drawn.\n"
             "Run it again with: smcarm run scenario.toml --out DIR")
-    return dumps(scenario_document(scenarios, random), head)
+    return dumps(scenario_document(scenarios, random, folder), head)

@@ -283,7 +283,7 @@ def write_provenance(out: Path, settings: dict[str, Sequence[Scenario]], command
     for key, scs in settings.items():
         name = "scenario.toml" if len(settings) == 1 else f"scenario_{key}.toml"
         try:
-            text = scenario_toml(scs)
+            text = scenario_toml(scs, folder=out)
         except SmcarmError as err:  # a model or reference the writer cannot express: say so,
             print(f"smcarm: warning: {name} not written: {err}", file=sys.stderr)  # run anyway
             continue

@@ -564,7 +564,8 @@ def _write_provenance(out: Path, camp: Campaign, base, seed: int, runs: int, com
                       resumed: bool) -> None:
     from smcarm.scenario.writer import scenario_toml
 
-    write_text_atomic(out / "scenario.toml", scenario_toml(base, random=camp.doc["random"]))
+    write_text_atomic(out / "scenario.toml",
+                      scenario_toml(base, random=camp.doc["random"], folder=out))
     write_run_json(out, command, {"campaign": int(seed)}, runs=int(runs), resumed=resumed,
                    scenario_file=camp.source)
 

@@ -183,9 +183,10 @@ def scoring_draws(sc, track: Track, seed: int, draws: int, random: dict | None =
 
 def _tune_one(suite: Suite, track: Track, law, doc: dict, seed: int, lawdir: Path, storage: str,
               resume: bool, workers: int) -> dict:
+    from smcarm.scenario.writer import relocate
     from smcarm.studies.tuning import NoFeasibleTrial, tune
 
-    tdoc = json.loads(json.dumps(doc))
+    tdoc = relocate(json.loads(json.dumps(doc)), lawdir)  # the user's files named from lawdir
     tdoc["deployment"]["seed"] = _noise_seed(seed, 0)  # tuning noise: never a scoring seed's
     tfile = lawdir / f"tune-seed{seed}.toml"
     write_text_atomic(tfile, _dump(tdoc, f"smcarm bench: {law.label} on track {track.name}, "
@@ -210,10 +211,13 @@ def _tune_one(suite: Suite, track: Track, law, doc: dict, seed: int, lawdir: Pat
             "trials": len(res.rows)}
 
 
-def _score_file(suite: Suite, track: Track, law, doc: dict, gains: dict, seed: int) -> str:
+def _score_file(suite: Suite, track: Track, law, doc: dict, gains: dict, seed: int,
+                lawdir: Path) -> str:
+    from smcarm.scenario.writer import relocate
     from smcarm.studies.tuning.tuned_toml import replace_controllers
 
-    sdoc = json.loads(json.dumps(doc))
+    # written into lawdir (seed<k>.toml, best.toml): the user's files named from there
+    sdoc = relocate(json.loads(json.dumps(doc)), lawdir)
     sdoc["deployment"]["seed"] = _noise_seed(suite.score_seed, 0)  # scoring draw 0's noise
     draws = suite.track_draws(track)
     how = (f"smcarm montecarlo THIS.toml --runs {draws} --seed {suite.score_seed} "
@@ -363,7 +367,7 @@ def run_law_on_track(suite: Suite, track: Track, key: str, out: Path, storage: s
     meds = {}
     files = {}
     for s in ok:
-        text = _score_file(suite, track, law, doc, s["gains"], s["seed"])
+        text = _score_file(suite, track, law, doc, s["gains"], s["seed"], lawdir)
         path = lawdir / f"seed{s['seed']}.toml"
         write_text_atomic(path, text)
         s["file"] = path.name

@@ -16,7 +16,7 @@ from smcarm.studies.tuning.objective import Evaluation, Problem
 from smcarm.studies.tuning.report import TuneResult, _csv, objective_unit
 from smcarm.studies.tuning.space import parse_budget
 from smcarm.studies.tuning.study import NoFeasibleTrial, _check_study_folder, tune
-from smcarm.studies.tuning.tuned_toml import replace_controllers
+from smcarm.studies.tuning.tuned_toml import relocate_text, replace_controllers
 
 
 def _full(problem: Problem) -> Evaluation:
@@ -100,7 +100,7 @@ def compare_tuned(scenario: str | Path, trials: int, seed: int = 0, out: str | P
                                                        for r in rows]))
         tuned = {k: r.best_gains for k, r in results.items() if r is not None}
         if tuned:
-            text = path.read_text(encoding="utf-8")
+            text = relocate_text(path.read_text(encoding="utf-8"), path.parent, outp)
             write_text_atomic(outp / "best.toml",
                               "# Tuned by smcarm compare --tuned (laws that met the budget)\n"
                               + replace_controllers(text, tuned))

@@ -39,7 +39,7 @@ from smcarm.studies.tuning.storage import (
     trial_info,
     write_finished_trial,
 )
-from smcarm.studies.tuning.tuned_toml import replace_controllers
+from smcarm.studies.tuning.tuned_toml import relocate_text, replace_controllers
 
 
 class NoFeasibleTrial(SmcarmError):
@@ -576,6 +576,8 @@ def _finish(study, problem: Problem, dims, outp: Path, seconds: float, obj,
         text = problem.text or problem.path.read_text(encoding="utf-8")
         head = (f"# Tuned by smcarm tune: {problem.law.label}, trial {num} of study "
                 f"{study.study_name!r}, {problem.objective} = {best_value!r}\n")
+        # the scenario's own text moved into outp: its relative paths renamed from there
+        text = relocate_text(text, problem.path.parent, outp)
         write_text_atomic(outp / "best.toml",
                           head + replace_controllers(text, {problem.law.key: best_gains}))
     res = TuneResult(problem.law, study, problem, best_gains, best_value, num, best_metrics,

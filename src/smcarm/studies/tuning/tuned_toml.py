@@ -7,8 +7,12 @@ import math
 import re
 import tomllib
 from collections.abc import Mapping
+from pathlib import Path
 
 from smcarm.errors import SmcarmError
+
+#: The fields of a scenario file that name a file of the user's: (table, key).
+PATH_FIELDS = (("robot", "urdf"), ("reference", "path"))
 
 _HEADER = re.compile(r"^\s*\[\[?\s*([^\]]+?)\s*\]\]?\s*(#.*)?$")
 
@@ -67,4 +71,49 @@ def replace_controllers(text: str, controllers: Mapping[str, Mapping]) -> str:
     if got != want:
         raise SmcarmError("could not rewrite the controllers of the scenario (they are not "
                           "written as [controllers.<law>] tables)")
+    return out
+
+
+def relocate_text(text: str, src: Path, dst: Path) -> str:
+    """Scenario TOML ``text`` read from the folder ``src``, to be written into ``dst``: each
+    relative path of :data:`PATH_FIELDS` (resolved from ``src`` by the loader) rewritten relative
+    to ``dst``, so the written file names the same files from its own folder. Shipped names
+    (``smcarm:…``) and absolute paths are kept; the rest of the text is kept as written.
+
+    Raises
+    ------
+    SmcarmError
+        A path field written in a form this editor does not handle (e.g. an inline table).
+    """
+    from smcarm.robots.urdf import SHIPPED_PREFIX
+    from smcarm.scenario.writer import _string, file_text
+
+    doc = tomllib.loads(text)
+    todo = {}
+    for table, key in PATH_FIELDS:
+        v = doc.get(table, {}).get(key) if isinstance(doc.get(table), dict) else None
+        if isinstance(v, str) and not v.startswith(SHIPPED_PREFIX) and not Path(v).is_absolute():
+            new = file_text(Path(src) / Path(v).expanduser(), dst)
+            if new != v:
+                todo[table] = (key, new)
+    if not todo:
+        return text
+    lines, table = text.splitlines(keepends=True), None
+    for i, line in enumerate(lines):
+        m = _HEADER.match(line)
+        if m:
+            table = m.group(1).strip()
+            continue
+        if table in todo:
+            key, new = todo[table]
+            hit = re.match(rf"^(\s*{key}\s*=\s*)(\"(?:[^\"\\]|\\.)*\"|'[^']*')(.*)$", line,
+                           re.DOTALL)
+            if hit:
+                lines[i] = hit.group(1) + _string(new) + hit.group(3)
+    out = "".join(lines)
+    got = tomllib.loads(out)
+    for table, (key, new) in todo.items():
+        if got.get(table, {}).get(key) != new:
+            raise SmcarmError(f"could not rewrite {table}.{key} of the scenario for its new folder "
+                              f"(write it as {key} = \"...\" in a [{table}] table)")
     return out
