@@ -92,7 +92,7 @@ import sys, time
 from smcarm.scenario import load_scenarios, shipped_path
 import smcarm
 sc = [s for s in load_scenarios(shipped_path(sys.argv[1])) if s.law.key == sys.argv[2]][0]
-sc = sc.with_sim(t_end=0.01)
+sc = sc.with_sim(t_end=0.01, control_period=0.0)  # the continuous loop, whatever the file's
 from numba import njit
 c0 = time.process_time()
 njit(lambda x: x + 1)(1)  # Numba's own start-up in a process (any first compiled call pays it)
@@ -182,7 +182,8 @@ def main():
     print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (wall times of a "
           f"loaded machine exceed the CPU times)")
     for name, target in TARGETS.items():
-        scs = load_scenarios(shipped_path(name))
+        # continuous, as measured (the files sample at 1 kHz; sampled is timed below)
+        scs = [s.with_sim(control_period=0.0) for s in load_scenarios(shipped_path(name))]
         sc0 = scs[0]
         t = time_grid(sc0.sim.t_end, sc0.sim.dt)
         ref, dist = exogenous_signals(sc0.reference, sc0.plant.disturbance, t, sc0.sim.dt, DP5)

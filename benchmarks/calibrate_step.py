@@ -82,9 +82,8 @@ def rows(names, tol, modes):
     for name in names:
         for sc in load_scenarios(name):
             for mode in modes:
-                s = sc if mode == "continuous" else sc.with_sim(control_period=sc.sim.dt)
-                if mode == "continuous" and sc.sim.control_period > 0:
-                    mode = "sampled (file)"
+                # each mode asked for, whatever the file's own (the URDF files sample at 1 kHz)
+                s = sc.with_sim(control_period=0.0 if mode == "continuous" else sc.sim.dt)
                 yield row(name, sc.law.label, mode, s, tol)
     ctc = [sc for sc in load_scenarios("paper-case1") if sc.law.key == "ctc"][0]
     for kd in (6600.0, 3000.0):
