@@ -77,6 +77,7 @@ def metric_errors(res):
 def panda():
     print("\n## panda-joint-sine (Coulomb friction): max |e_i| over [1, 15] s, rad")
     (sc,) = [s for s in load_scenarios("panda-joint-sine") if s.law.key == "biftsmc"]
+    sc = sc.with_sim(control_period=0.0)  # the ideal continuous loop (the file samples at 1 kHz)
     for name, s in (("BIFTSMC", sc), ("BIFTSMC+NDOB l=50", composed(sc, "ndob", l=50.0)),
                     ("BIFTSMC+NDOB l=200", composed(sc, "ndob", l=200.0))):
         t0 = time.perf_counter()
