@@ -21,13 +21,7 @@ import smcarm
 from smcarm.cli import main
 from smcarm.errors import ScenarioError
 from smcarm.studies.bench import load_suite, run_bench
-from smcarm.studies.bench.scoring import (
-    BOOTSTRAP,
-    RULES,
-    bootstrap_median,
-    kendall_tau,
-    overall_rank,
-)
+from smcarm.studies.bench.scoring import RULES, SENSITIVITY_RULES, overall_rank
 
 pytest.importorskip("optuna")
 
@@ -117,20 +111,60 @@ def test_tiny_bench_writes_the_leaderboard_named_by_suite_and_rules(tiny):
     assert pre["failed"] == 0 and pre["pairs"] == (2 if pre["processes"] else 0)
     md = (tiny / "leaderboard.md").read_text()
     assert "tiny v3" in md and RULES in md and "Sensitivity" in md
+    # the statistics' tables: every ordered pair once, a profile per track and over tracks
+    poi = _rows(tiny / "probability_of_improvement.csv")
+    assert [(r["law_x"], r["law_y"]) for r in poi] == [(lb[0]["law"], lb[1]["law"])]
+    assert float(poi[0]["p_lo"]) <= float(poi[0]["p_improvement"]) <= float(poi[0]["p_hi"])
+    prof = _rows(tiny / "profiles.csv")
+    assert {r["track"] for r in prof} == {"arm/ideal", "arm/deployed", "arm/montecarlo", "all"}
+    assert {int(r["runs"]) for r in prof if r["track"] == "arm/deployed"} == {4}
 
 
-def test_overall_score_is_the_geometric_mean_of_the_track_ratios(tiny):
-    """leaderboard.csv recomputed from tracks.csv (medians) by hand."""
-    tracks = _rows(tiny / "tracks.csv")
-    med = {(r["track"], r["law"]): float(r["e_median"]) for r in tracks if not r["reason"]}
-    names = sorted({t for t, _ in med})
+def _matrix(rows, seeds, draws):
+    """Seeds x draws errors of one law on one track from scores.csv, by the rules' words:
+    floored at 1e-6 rad, inf for a run that did not finish and for a seed with no rows."""
+    m = [[math.inf] * draws for _ in seeds]
+    for r in rows:
+        if r["status"] in ("ok", "lost"):
+            m[seeds.index(int(r["seed"]))][int(r["draw"])] = max(float(r["e_joint"]), 1e-6)
+    return m
+
+
+def test_overall_score_is_the_iqm_of_the_seed_replicates(tiny):
+    """leaderboard.csv's score and tracks.csv's track scores recomputed from scores.csv by
+    hand: each seed's median over its draws, the 25 % trimmed mean of their logs."""
+    from scipy.stats import trim_mean
+
+    draws = {"arm-ideal": 1, "arm-deployed": 2, "arm-montecarlo": 2}
+    reps = {}
+    tracks = {(r["track"], r["law"]): r for r in _rows(tiny / "tracks.csv")}
+    for folder, d in draws.items():
+        for law, rows in _scores(tiny, folder).items():
+            meds = [float(np.median(row)) for row in _matrix(rows, [0, 1], d)]
+            reps.setdefault(law, []).extend(meds)
+            t = tracks[(folder.replace("-", "/"), law)]
+            assert float(t["e_iqm"]) == pytest.approx(math.exp(trim_mean(np.log(meds), 0.25)),
+                                                      rel=1e-12)
+            assert (int(t["n_seeds"]), int(t["n_draws"])) == (2, d)
     for r in _rows(tiny / "leaderboard.csv"):
-        if int(r["tracks_failed"]):
-            continue
-        ratios = [med[(t, r["law"])] / min(v for (tt, _), v in med.items() if tt == t)
-                  for t in names]
-        assert float(r["score"]) == pytest.approx(math.prod(ratios) ** (1 / len(ratios)),
-                                                  rel=1e-12)
+        want = math.exp(trim_mean(np.log(reps[r["law"]]), 0.25))
+        assert float(r["score"]) == pytest.approx(want, rel=1e-12)
+        assert int(r["n"]) == 6  # 2 seeds x 3 tracks
+        assert float(r["score_lo"]) <= float(r["score"]) <= float(r["score_hi"])
+
+
+def test_sensitivity_csv_holds_kendalls_tau_of_every_rule(tiny):
+    from scipy.stats import kendalltau
+
+    rows = _rows(tiny / "sensitivity.csv")
+    assert rows[-1]["law"] == "kendall_tau"
+    ranks = rows[:-1]
+    main = [int(r["iqm"]) for r in ranks]
+    assert main == [int(r["rank"]) for r in _rows(tiny / "leaderboard.csv")]
+    for rule, _ in SENSITIVITY_RULES:
+        want = kendalltau(main, [int(r[rule]) for r in ranks]).statistic
+        assert float(rows[-1][rule]) == pytest.approx(want)
+    assert "Kendall" in (tiny / "index.html").read_text()
 
 
 def _scores(tiny, track):
@@ -403,60 +437,28 @@ def test_a_law_without_start_values_is_listed_with_its_reason(tmp_path):
 # ---- scoring rules -----------------------------------------------------------------------
 
 
-def test_bootstrap_median_against_a_plain_loop():
-    """The vectorised bootstrap equals a loop over resamples drawn the same way, and its
-    interval has the width theory gives for a normal sample."""
-    rng = np.random.default_rng(5)
-    x = rng.normal(2.0, 1.0, 400)
-    med, lo, hi = bootstrap_median(x)
-    assert med == np.median(x)
-    g = np.random.default_rng(20260)
-    idx = g.integers(0, x.size, size=(BOOTSTRAP, x.size))
-    meds = [sorted(x[i])[x.size // 2 - 1: x.size // 2 + 1] for i in idx]
-    meds = [0.5 * (a + b) for a, b in meds]
-    srt = sorted(meds)  # the 2.5 % and 97.5 % points of the resampled medians, no interpolation
-    assert (lo, hi) == (srt[math.ceil(0.025 * BOOTSTRAP) - 1],
-                        srt[math.ceil(0.975 * BOOTSTRAP) - 1])
-    width = 2 * 1.96 * 1.2533 / math.sqrt(x.size)  # sd of the median of N(0, 1) samples
-    assert 0.7 * width < hi - lo < 1.3 * width
-    assert all(math.isnan(v) for v in bootstrap_median([math.nan]))
-    # a run that did not finish is the worst error: three of five push the median to inf
-    assert bootstrap_median([1.0, 2.0, math.inf])[0] == 2.0
-    assert bootstrap_median([1.0, 2.0, math.inf, math.inf, math.inf])[0] == math.inf
+def _m(*seeds):
+    return np.array([[v] for v in seeds], dtype=float)
 
 
 def test_a_track_where_most_runs_did_not_finish_scores_infinite():
-    rows = overall_rank({"a": {"t1": 1.0, "t2": math.inf}, "b": {"t1": 2.0, "t2": 3.0}}, {},
-                        ["t1", "t2"])
+    rows = overall_rank({"a": {"t1": _m(1e-5, 1e-5), "t2": _m(math.inf, math.inf)},
+                         "b": {"t1": _m(2e-5, 2e-5), "t2": _m(3e-5, 3e-5)}}, {}, ["t1", "t2"])
     assert [r["law"] for r in rows] == ["b", "a"] and rows[1]["score"] == math.inf
+    assert rows[1]["score_hi"] == math.inf
 
 
 def test_overall_rank_puts_budget_failures_last():
-    errors = {"a": {"t1": 1.0, "t2": 4.0}, "b": {"t1": 2.0, "t2": 1.0}, "c": {"t1": 0.5}}
-    rows = overall_rank(errors, {"c": ["t2"]}, ["t1", "t2"])
+    inf = math.inf
+    mats = {"a": {"t1": _m(1e-5), "t2": _m(4e-5)}, "b": {"t1": _m(2e-5), "t2": _m(1e-5)},
+            "c": {"t1": _m(5e-6), "t2": _m(inf)}}
+    rows = overall_rank(mats, {"c": ["t2"]}, ["t1", "t2"])
     assert [r["law"] for r in rows] == ["b", "a", "c"]
-    # b: ratios 4 (t1 best is c's 0.5) and 1 -> 2; a: 2 and 4 -> sqrt(8)
-    assert rows[0]["score"] == pytest.approx(2.0) and rows[1]["score"] == pytest.approx(8 ** .5)
-    assert rows[2]["failed"] == 1
-
-
-def test_bootstrap_rate_against_the_binomial():
-    from smcarm.studies.bench.scoring import bootstrap_rate
-
-    flags = [True] * 60 + [False] * 40
-    rate, lo, hi = bootstrap_rate(flags)
-    se = math.sqrt(0.6 * 0.4 / 100)
-    assert rate == 0.6
-    assert 0.6 - 2.3 * se < lo < 0.6 - 1.6 * se and 0.6 + 1.6 * se < hi < 0.6 + 2.3 * se
-    assert bootstrap_rate([True, True]) == (1.0, 1.0, 1.0)
-
-
-def test_kendall_tau_against_scipy():
-    from scipy.stats import kendalltau
-
-    a = {"p": 1, "q": 2, "r": 3, "s": 4}
-    b = {"p": 2, "q": 1, "r": 3, "s": 4}
-    assert kendall_tau(a, b) == pytest.approx(kendalltau([1, 2, 3, 4], [2, 1, 3, 4])[0])
+    # two replicates, nothing trimmed: b sqrt(2e-5 * 1e-5), a sqrt(1e-5 * 4e-5)
+    assert rows[0]["score"] == pytest.approx(2 ** .5 * 1e-5)
+    assert rows[1]["score"] == pytest.approx(2e-5)
+    assert rows[2]["failed"] == 1 and rows[2]["band"] == (3, 3)
+    assert rows[0]["ratios"] == pytest.approx({"t1": 4.0, "t2": 1.0})  # c's 5e-6 is best on t1
 
 
 @pytest.mark.slow  # about 20 s: a command-line Dask cluster starts and loads the loops

@@ -100,15 +100,16 @@ def _fig(w: float, h: float, left: float = 0.13, right: float = 0.97, bottom: fl
 
 
 def error_chattering_figure(track: str, summ: Mapping[str, dict], order: Sequence[str]) -> Figure:
-    """Median error against median chattering (tv_tau) per law, with their 95 % intervals."""
+    """Track score (IQM error) against median chattering (tv_tau) per law, with their 95 %
+    intervals."""
     fig = _fig(7.2, 4.2, left=0.12, right=0.74)
     ax = fig.add_subplot()
-    keys = [k for k in order if not summ[k]["reason"] and math.isfinite(summ[k]["e_median"])]
+    keys = [k for k in order if not summ[k]["reason"] and math.isfinite(summ[k]["e_iqm"])]
     # by key: a label may hold a "+" (PD+G) that law_index reads as an observer
     styles = law_styles(keys)
     for k, st in zip(keys, styles, strict=True):
         s = summ[k]
-        x, y = s["tv_median"], s["e_median"]
+        x, y = s["tv_median"], s["e_iqm"]
         xerr = [[max(x - s["tv_lo"], 0.0)], [max(s["tv_hi"] - x, 0.0)]]
         yerr = [[max(y - s["e_lo"], 0.0)], [max(s["e_hi"] - y, 0.0)]]
         ax.errorbar([x], [y], xerr=xerr, yerr=yerr, fmt=law_marker(k), color=st.color,
@@ -117,7 +118,7 @@ def error_chattering_figure(track: str, summ: Mapping[str, dict], order: Sequenc
     ax.set_yscale("log")
     ax.margins(0.12)  # no marker on the frame
     ax.set_xlabel("chattering tv_tau, median [N·m]")
-    ax.set_ylabel("RMS joint error e_joint, median [rad]")
+    ax.set_ylabel("RMS joint error e_joint, IQM over seeds [rad]")
     failed = [summ[k]["label"] for k in order if summ[k]["reason"]]
     ax.set_title(f"{track}: error against chattering" + (
         f"\n(budget failures, not shown: {', '.join(failed)})" if failed else ""), fontsize=9)
@@ -156,7 +157,8 @@ def draws_figure(track: str, results: Mapping, order: Sequence[str]) -> Figure:
 
 
 def overall_figure(ranking: Sequence[dict], labels: Mapping[str, str]) -> Figure:
-    """The overall score (geometric mean of error ratios) with its 95 % interval, per law."""
+    """The overall score (IQM of the log replicates, as an error) with its 95 % interval, per
+    law."""
     ok = [r for r in ranking if r["failed"] == 0 and math.isfinite(r["score"])]
     h = max(1.8, 0.3 * len(ok) + 1.0)
     fig = _fig(6.4, h, left=0.2, bottom=0.8 / h, top=1 - 0.2 / h)
@@ -171,7 +173,7 @@ def overall_figure(ranking: Sequence[dict], labels: Mapping[str, str]) -> Figure
     ax.set_yticks(range(len(ok)), [labels[r["law"]] for r in ok], fontsize=8)
     ax.invert_yaxis()
     ax.set_xscale("log")
-    ax.set_xlabel("overall score: geometric mean of error ratios to the best law (1 = best)")
+    ax.set_xlabel("overall score: IQM of the seeds' errors over tracks, log scale [rad]")
     ax.grid(True, axis="x", alpha=0.3)
     return fig
 
@@ -192,16 +194,32 @@ def _overlap_text(ranking: Sequence[dict], labels: Mapping[str, str]) -> dict[st
 
 
 def track_order(summ: Mapping[str, dict]) -> list[str]:
-    """Laws of one track in rank order: by median error, budget failures last."""
+    """Laws of one track in rank order: by track score, budget failures last."""
     return sorted(summ, key=lambda k: (bool(summ[k]["reason"]),
-                                       summ[k]["e_median"] if math.isfinite(
-                                           summ[k]["e_median"]) else math.inf, k))
+                                       summ[k]["e_iqm"] if not math.isnan(
+                                           summ[k]["e_iqm"]) else math.inf, k))
+
+
+def track_bands(summ: Mapping[str, dict], order: Sequence[str]) -> dict[str, tuple[int, int]]:
+    """Rank bands on one track (:func:`smcarm.studies.bench.stats.rank_bands`), budget
+    failures after the others."""
+    from smcarm.studies.bench.stats import rank_bands
+
+    return rank_bands(order, {k: summ[k]["e_lo"] for k in order},
+                      {k: summ[k]["e_hi"] for k in order},
+                      {k: int(bool(summ[k]["reason"])) for k in order},
+                      {k: i + 1 for i, k in enumerate(order)})
+
+
+def _n_track(s: Mapping) -> str:
+    return f"n = {s['n_seeds']}×{s['n_draws']}"
 
 
 def write_report(out: Path, res, summ: Mapping[str, Mapping[str, dict]]) -> None:
     """Write ``leaderboard.csv``, ``leaderboard.md``, ``tracks.csv``, ``sensitivity.csv``,
     the per-track SVG figures and ``index.html`` of a finished bench (:func:`run_bench`)."""
-    from smcarm.studies.bench.scoring import RULE_TEXT, RULES, SENSITIVITY_RULES, overlaps
+    from smcarm.studies.bench.scoring import RULE_TEXT, RULES, SENSITIVITY_RULES
+    from smcarm.studies.bench.stats import band_text
     from smcarm.studies.bench.suite import ROBUSTNESS
 
     suite = res.suite
@@ -214,9 +232,9 @@ def write_report(out: Path, res, summ: Mapping[str, Mapping[str, dict]]) -> None
     rows = []
     for r in res.ranking:
         k = r["law"]
-        row = {"rank": r["rank"], "law": k, "label": labels[k],
+        row = {"rank": r["rank"], "band": band_text(r["band"]), "law": k, "label": labels[k],
                "origin": next(iter(summ.values()))[k]["origin"], "score": r["score"],
-               "score_lo": r.get("score_lo"), "score_hi": r.get("score_hi"),
+               "score_lo": r.get("score_lo"), "score_hi": r.get("score_hi"), "n": r["n"],
                "overlaps": over[k], "tracks_failed": r["failed"],
                "failed_tracks": " ".join(t for t in names if summ[t][k]["reason"])}
         row.update({f"ratio:{t}": r["ratios"].get(t) for t in names})
@@ -228,19 +246,17 @@ def write_report(out: Path, res, summ: Mapping[str, Mapping[str, dict]]) -> None
     trows = []
     for t in names:
         order = track_order(summ[t])
+        bands = track_bands(summ[t], order)
         for i, k in enumerate(order):
             s = dict(summ[t][k])
-            nxt = order[i + 1] if i + 1 < len(order) else None
             s["rank_on_track"] = i + 1
-            s["overlaps_next"] = (bool(nxt) and not s["reason"] and not summ[t][nxt]["reason"]
-                                  and overlaps((s["e_lo"], s["e_hi"]),
-                                               (summ[t][nxt]["e_lo"], summ[t][nxt]["e_hi"])))
+            s["band_on_track"] = band_text(bands[k])
             s["moved"] = labels[k] in res.moved.get(t, [])
             s.update(ident)
             trows.append(s)
-    tcols = ["track", "rank_on_track", "law", "label", "origin", "e_median", "e_lo", "e_hi",
-             "overlaps_next", "e_p95", "tv_median", "tv_lo", "tv_hi", "tau_peak",
-             "tau_peak_ratio", "success", "success_lo", "success_hi",
+    tcols = ["track", "rank_on_track", "band_on_track", "law", "label", "origin", "e_iqm",
+             "e_lo", "e_hi", "n_seeds", "n_draws", "e_p95", "tv_median", "tv_lo", "tv_hi",
+             "tau_peak", "tau_peak_ratio", "success", "success_lo", "success_hi",
              *[f"success_{c}" for c in ROBUSTNESS], "step_err",
              "dt_change", "moved", "seeds_ok", "seeds", "runs", "finished", "rep_seed", "reason",
              "seconds", "suite", "suite_version", "rules"]
@@ -251,9 +267,18 @@ def write_report(out: Path, res, summ: Mapping[str, Mapping[str, dict]]) -> None
               **{rule: sens["ranks"][rule][k] for rule, _ in SENSITIVITY_RULES},
               "leave_one_track_out": f"{sens['loo'][k][0]}-{sens['loo'][k][1]}", **ident}
              for k in [r["law"] for r in res.ranking]]
+    # the last row: each rule's ranking against the main rule's (scipy.stats.kendalltau)
+    srows.append({"law": "kendall_tau", "label": "Kendall's tau against the main rule",
+                  **{rule: sens["tau"][rule] for rule, _ in SENSITIVITY_RULES}, **ident})
     scols = ["law", "label", *[r for r, _ in SENSITIVITY_RULES], "leave_one_track_out",
              "suite", "suite_version", "rules"]
     write_text_atomic(out / "sensitivity.csv", csv_text(srows, scols))
+    write_text_atomic(out / "probability_of_improvement.csv", csv_text(
+        [{**r, **ident} for r in res.improvements],
+        ["law_x", "law_y", "p_improvement", "p_lo", "p_hi", "tracks", "n_x", "n_y", *ident]))
+    write_text_atomic(out / "profiles.csv", csv_text(
+        [{**r, **ident} for r in res.profiles],
+        ["track", "law", "tau", "fraction", "runs", *ident]))
 
     # figures: written beside each track's data, and inlined in index.html
     figs: dict[str, list[tuple[str, str]]] = {}
@@ -280,8 +305,28 @@ def _budget(track) -> str:
     return ", ".join(parts)
 
 
+def _next_p(res) -> dict[str, str]:
+    """Per law, the probability of improvement over the next law in rank, with its 95 %
+    interval (empty for the last)."""
+    p = {(r["law_x"], r["law_y"]): r for r in res.improvements}
+    out = {}
+    order = [r["law"] for r in res.ranking]
+    for a, b in zip(order, order[1:] + [None], strict=True):
+        r = p.get((a, b))
+        out[a] = (f"{_g(r['p_improvement'], 2)} [{_g(r['p_lo'], 2)}, {_g(r['p_hi'], 2)}]"
+                  if r else "–")
+    return out
+
+
+def _band(r: Mapping) -> str:
+    from smcarm.studies.bench.stats import band_text
+
+    return band_text(r["band"]).replace("-", "–")
+
+
 def _markdown(res, summ, labels, over, names) -> str:
     from smcarm.studies.bench.scoring import RULES, SENSITIVITY_RULES
+    from smcarm.studies.bench.stats import ERROR_FLOOR
 
     suite = res.suite
     L = [f"# smcarm bench: {suite.name} v{suite.version}, scoring rules {RULES}", "",
@@ -290,15 +335,20 @@ def _markdown(res, summ, labels, over, names) -> str:
          f"{suite.score_seed}, {suite.draws} draws on stochastic tracks). "
          f"Wall time {res.seconds:.0f} s.", "",
          "## Overall", "",
-         "Score: geometric mean over tracks of the law's median error over the best law's "
-         "(1 = best on every track); budget failures rank last. Interval: 95 % bootstrap.", "",
-         "| rank | law | score | 95 % interval | overlaps with | failed tracks |",
-         "|---|---|---|---|---|---|"]
+         "Score: the interquartile mean of the log errors of every (track, tuning seed) "
+         f"replicate, as an error [rad]; errors below {ERROR_FLOOR:g} rad are ties; a failed "
+         "run or seed counts as ∞. Interval: 95 % stratified bootstrap; n = replicates. Band: "
+         "the ranks compatible with the intervals. P: the probability of improvement over the "
+         "next law. Budget failures rank last.", "",
+         "| rank | band | law | score [rad] | 95 % interval | n | P(better than next) | "
+         "overlaps with | failed tracks |",
+         "|---|---|---|---|---|---|---|---|---|"]
+    nxt = _next_p(res)
     for r in res.ranking:
         k = r["law"]
-        L.append(f"| {r['rank']} | {labels[k]} | {_g(r['score'])} | "
-                 f"[{_g(r.get('score_lo'))}, {_g(r.get('score_hi'))}] | {over[k] or '–'} | "
-                 f"{r['failed'] or '–'} |")
+        L.append(f"| {r['rank']} | {_band(r)} | {labels[k]} | {_g(r['score'])} | "
+                 f"[{_g(r.get('score_lo'))}, {_g(r.get('score_hi'))}] | {r['n']} | {nxt[k]} | "
+                 f"{over[k] or '–'} | {r['failed'] or '–'} |")
     L += ["", "## Sensitivity of the ranking to the rule", "",
           "| law | " + " | ".join(d for _, d in SENSITIVITY_RULES) + " | leave one track out |",
           "|---|" + "---|" * (len(SENSITIVITY_RULES) + 1)]
@@ -311,24 +361,27 @@ def _markdown(res, summ, labels, over, names) -> str:
                  + f" | {lo}–{hi} |")
     L.append("")
     L.append("Kendall's tau against the rule: " + ", ".join(
-        f"{d}: {sens['tau'][rule]:.2f}" for rule, d in SENSITIVITY_RULES[1:]) + ".")
+        f"{d}: {_g(sens['tau'][rule], 2)}" for rule, d in SENSITIVITY_RULES[1:]) + ".")
     for t, track in zip(names, suite.tracks, strict=True):
         L += ["", f"## {t}", "", f"Scenario `{track.file.name}`, condition {track.condition}; "
               f"budget: {_budget(track)}; {suite.track_draws(track)} scoring draw(s) per "
               f"tuning seed." + (f" **Moves at dt/2**: {', '.join(res.moved[t])}."
                                  if res.moved.get(t) else " Stable at dt/2."), "",
-              "| # | law | e_joint median [rad] | 95 % interval | p95 | peak torque / limit | "
-              "tv_tau [N·m] | success | model error | noise | delay | disturbance | "
-              "step_err | dt/2 change | seeds ok |",
-              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
-        for i, k in enumerate(track_order(summ[t])):
+              "| # | band | law | e_joint IQM [rad] | 95 % interval (seeds × draws) | p95 | "
+              "peak torque / limit | tv_tau [N·m] | success | model error | noise | delay | "
+              "disturbance | step_err | dt/2 change | seeds ok |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+        order = track_order(summ[t])
+        bands = track_bands(summ[t], order)
+        for i, k in enumerate(order):
             s = summ[t][k]
             if s["reason"]:
-                L.append(f"| {i + 1} | {s['label']} | budget failure: {s['reason']} |" +
-                         " |" * 12)
+                L.append(f"| {i + 1} | {_band({'band': bands[k]})} | {s['label']} | budget "
+                         f"failure: {s['reason']} |" + " |" * 12)
                 continue
-            L.append(f"| {i + 1} | {s['label']} | {_g(s['e_median'])} | [{_g(s['e_lo'])}, "
-                     f"{_g(s['e_hi'])}] | {_g(s['e_p95'])} | {_g(s['tau_peak_ratio'], 3)} | "
+            L.append(f"| {i + 1} | {_band({'band': bands[k]})} | {s['label']} | "
+                     f"{_g(s['e_iqm'])} | [{_g(s['e_lo'])}, {_g(s['e_hi'])}] {_n_track(s)} | "
+                     f"{_g(s['e_p95'])} | {_g(s['tau_peak_ratio'], 3)} | "
                      f"{_g(s['tv_median'])} | {_pct(s['success'])} | "
                      + " | ".join(_pct(s[f"success_{c}"]) for c in _ROB_LABEL)
                      + f" | {_g(s['step_err'], 2)} | {_pct(s['dt_change'])} | "
@@ -363,17 +416,25 @@ def _html(res, summ, labels, over, names, figs, overall_svg, rule_text) -> str:
          f"tracks; {suite.trials} trials × {len(suite.seeds)} tuning seeds per law and track, "
          f"scored on fresh draws (seed {suite.score_seed}). Wall time {res.seconds:.0f} s.</p>",
          "<h2 id=\"leaderboard\">Leaderboard</h2>",
-         "<table id=\"leaderboard-table\"><tr><th>rank</th><th class=\"l\">law</th><th>score"
-         "</th><th>95 % interval</th><th class=\"l\">overlaps with</th><th>failed tracks</th>"
-         "</tr>"]
+         "<table id=\"leaderboard-table\"><tr><th>rank</th><th>band</th><th class=\"l\">law"
+         "</th><th>score [rad]</th><th>95 % interval</th><th>n</th><th>P(better than next)"
+         "</th><th class=\"l\">overlaps with</th><th>failed tracks</th></tr>"]
+    nxt = _next_p(res)
     for r in res.ranking:
         k = r["law"]
         cls = " class=\"fail\"" if r["failed"] else ""
-        H.append(f"<tr{cls}><td>{r['rank']}</td><td class=\"l\">{e(labels[k])}</td>"
+        H.append(f"<tr{cls}><td>{r['rank']}</td><td>{_band(r)}</td>"
+                 f"<td class=\"l\">{e(labels[k])}</td>"
                  f"<td>{_g(r['score'])}</td><td>[{_g(r.get('score_lo'))}, "
-                 f"{_g(r.get('score_hi'))}]</td><td class=\"l\">{e(over[k]) or '–'}</td>"
+                 f"{_g(r.get('score_hi'))}]</td><td>{r['n']}</td><td>{nxt[k]}</td>"
+                 f"<td class=\"l\">{e(over[k]) or '–'}</td>"
                  f"<td>{r['failed'] or '–'}</td></tr>")
     H.append("</table>")
+    H.append("<p class=\"note\">Score: the interquartile mean of the log errors of every "
+             "(track, tuning seed) replicate, as an error; n = replicates; band = the ranks "
+             "compatible with the intervals; P = the probability of improvement over the next "
+             "law (every pair: probability_of_improvement.csv; performance profiles: "
+             "profiles.csv).</p>")
     H.append(f"<figure class=\"fig\" id=\"fig-overall\">{overall_svg}</figure>")
     H += ["<h2>Sensitivity of the ranking to the rule</h2>", "<table><tr><th class=\"l\">law"
           "</th>" + "".join(f"<th>{e(d)}</th>" for _, d in SENSITIVITY_RULES)
@@ -385,6 +446,9 @@ def _html(res, summ, labels, over, names, figs, overall_svg, rule_text) -> str:
         H.append(f"<tr><td class=\"l\">{e(labels[k])}</td>" + "".join(
             f"<td>{sens['ranks'][rule][k]}</td>" for rule, _ in SENSITIVITY_RULES)
                  + f"<td>{lo}–{hi}</td></tr>")
+    H.append("<tr><td class=\"l\">Kendall's tau against the rule</td>" + "".join(
+        f"<td>{_g(sens['tau'][rule], 2)}</td>" for rule, _ in SENSITIVITY_RULES) + "<td></td>"
+             "</tr>")
     H.append("</table>")
     for t, track in zip(names, suite.tracks, strict=True):
         moved = res.moved.get(t)
@@ -394,19 +458,25 @@ def _html(res, summ, labels, over, names, figs, overall_svg, rule_text) -> str:
               f"{suite.track_draws(track)} scoring draw(s) per tuning seed. "
               + (f"<strong>Moves at dt/2: {e(', '.join(moved))}.</strong>" if moved
                  else "Stable at dt/2.") + "</p>",
-              "<table><tr><th>#</th><th class=\"l\">law</th><th>e_joint median [rad]</th>"
-              "<th>95 % interval</th><th>p95</th><th>peak torque / limit</th><th>tv_tau [N·m]"
-              "</th><th>success</th>" + "".join(f"<th>{v}</th>" for v in _ROB_LABEL.values())
+              "<table><tr><th>#</th><th>band</th><th class=\"l\">law</th><th>e_joint IQM "
+              "[rad]</th><th>95 % interval (seeds × draws)</th><th>p95</th>"
+              "<th>peak torque / limit</th><th>tv_tau [N·m]</th><th>success</th>"
+              + "".join(f"<th>{v}</th>" for v in _ROB_LABEL.values())
               + "<th>step_err</th><th>dt/2 change</th><th>seeds ok</th></tr>"]
-        for i, k in enumerate(track_order(summ[t])):
+        order = track_order(summ[t])
+        bands = track_bands(summ[t], order)
+        for i, k in enumerate(order):
             s = summ[t][k]
+            b = _band({"band": bands[k]})
             if s["reason"]:
-                H.append(f"<tr class=\"fail\"><td>{i + 1}</td><td class=\"l\">{e(s['label'])}"
+                H.append(f"<tr class=\"fail\"><td>{i + 1}</td><td>{b}</td>"
+                         f"<td class=\"l\">{e(s['label'])}"
                          f"</td><td class=\"l\" colspan=\"13\">budget failure: "
                          f"{e(s['reason'])}</td></tr>")
                 continue
-            H.append(f"<tr><td>{i + 1}</td><td class=\"l\">{e(s['label'])}</td>"
-                     f"<td>{_g(s['e_median'])}</td><td>[{_g(s['e_lo'])}, {_g(s['e_hi'])}]</td>"
+            H.append(f"<tr><td>{i + 1}</td><td>{b}</td><td class=\"l\">{e(s['label'])}</td>"
+                     f"<td>{_g(s['e_iqm'])}</td><td>[{_g(s['e_lo'])}, {_g(s['e_hi'])}] "
+                     f"{_n_track(s)}</td>"
                      f"<td>{_g(s['e_p95'])}</td><td>{_g(s['tau_peak_ratio'], 3)}</td>"
                      f"<td>{_g(s['tv_median'])}</td><td>{_pct(s['success'])}</td>"
                      + "".join(f"<td>{_pct(s[f'success_{c}'])}</td>" for c in _ROB_LABEL)

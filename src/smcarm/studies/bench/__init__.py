@@ -7,8 +7,10 @@ plugin law can enter (docs/bench.md).
 * **Tuning**: every law gets the same budget on every track (trials, tuning seeds, torque and
   chattering budget, the robust objective over the same draws), through ``smcarm tune``'s
   machinery (:func:`smcarm.studies.tuning.tune`), its studies in one Optuna storage.
-* **Scoring** (:mod:`smcarm.studies.bench.scoring`): on fresh draws and seeds, medians with
-  bootstrap 95 % intervals, the overall rank and its sensitivity to the rule; versioned rules.
+* **Scoring** (:mod:`smcarm.studies.bench.scoring`, statistics in
+  :mod:`smcarm.studies.bench.stats`): on fresh draws, the tuning seeds as replicates, IQM
+  scores with stratified-bootstrap 95 % intervals, rank bands, the probability of improvement,
+  performance profiles and the rank's sensitivity to the rule; versioned rules.
 * **Outputs**: ``leaderboard.csv``, ``leaderboard.md``, ``index.html``, ``run.json`` and one
   folder per track with every law's ``best.toml`` (:mod:`smcarm.outputs.bench_report`).
 """
@@ -22,9 +24,9 @@ from smcarm.studies.bench.runner import (
     score_run,
     scoring_draws,
 )
-from smcarm.studies.bench.scoring import RULES, RULES_VERSION, bootstrap_median, overall_rank
+from smcarm.studies.bench.scoring import RULES, RULES_VERSION, overall_rank, track_stats
 from smcarm.studies.bench.suite import CONDITIONS, ROBUSTNESS, Suite, Track, load_suite
 
 __all__ = ["BENCH_FILES", "CONDITIONS", "ROBUSTNESS", "RULES", "RULES_VERSION", "BenchResult",
-           "LawTrack", "Suite", "Track", "bootstrap_median", "default_laws", "load_suite",
-           "overall_rank", "run_bench", "score_run", "scoring_draws"]
+           "LawTrack", "Suite", "Track", "default_laws", "load_suite", "overall_rank",
+           "run_bench", "score_run", "scoring_draws", "track_stats"]

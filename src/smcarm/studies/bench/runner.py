@@ -24,13 +24,15 @@ from smcarm.outputs.folders import (
     write_run_json,
     write_text_atomic,
 )
-from smcarm.studies.bench.scoring import RULES, bootstrap_median, bootstrap_rate
+from smcarm.studies.bench.scoring import RULES, track_stats
+from smcarm.studies.bench.stats import floored
 from smcarm.studies.bench.suite import ROBUSTNESS, Suite, Track, load_suite, robustness_tables
 from smcarm.studies.bench.suite import track_document as _track_document
 
 #: The files ``smcarm bench`` writes at the top of its folder.
 BENCH_FILES = ("leaderboard.csv", "leaderboard.md", "tracks.csv", "sensitivity.csv",
-               "index.html", "run.json", "suite.toml")
+               "probability_of_improvement.csv", "profiles.csv", "index.html", "run.json",
+               "suite.toml")
 #: Seed offset of the robustness conditions' draws (after the scoring seed's own).
 _ROBUST_SEED = 1
 
@@ -58,6 +60,10 @@ class LawTrack:
     dt_change : float
         Relative change of the error on draw 0 at ``dt/2`` (NaN when not run).
     seconds : float
+    tuning_seeds : tuple of int
+        The suite's tuning seeds: the replicates, each one whether it found gains or not.
+    draws : int
+        Scoring draws per tuning seed on the track.
     """
 
     law: str
@@ -71,6 +77,8 @@ class LawTrack:
     robustness: dict = field(default_factory=dict)
     dt_change: float = math.nan
     seconds: float = 0.0
+    tuning_seeds: tuple = ()
+    draws: int = 1
 
     @property
     def failed(self) -> bool:
@@ -81,30 +89,42 @@ class LawTrack:
         """``key`` over the scoring runs (NaN where a run did not finish)."""
         return np.array([float(r.get(key, math.nan)) for r in self.rows], dtype=float)
 
+    def matrix(self, key: str, fill: float = math.nan) -> np.ndarray:
+        """``key`` over the scoring runs as a (tuning seeds x draws) array, ``fill`` for
+        every run of a seed that found no gains meeting the budget (it has no runs)."""
+        m = np.full((len(self.tuning_seeds), self.draws), fill, dtype=float)
+        row = {s: i for i, s in enumerate(self.tuning_seeds)}
+        for r in self.rows:
+            m[row[r["seed"]], r["draw"]] = float(r.get(key, math.nan))
+        return m
+
+    def error_matrix(self) -> np.ndarray:
+        """The errors of the statistics (docs/bench.md): seeds x draws, floored at
+        :data:`~smcarm.studies.bench.stats.ERROR_FLOOR`, ``inf`` for a run that did not
+        finish and for every run of a seed without gains."""
+        done = np.zeros((len(self.tuning_seeds), self.draws), dtype=bool)
+        row = {s: i for i, s in enumerate(self.tuning_seeds)}
+        for r in self.rows:
+            done[row[r["seed"]], r["draw"]] = r["status"] in ("ok", "lost")
+        return floored(self.matrix("e_joint", math.inf), done)
+
     def summary(self) -> dict:
-        """The scores of docs/bench.md: medians with bootstrap 95 % intervals, percentiles,
-        rates."""
+        """The scores of docs/bench.md: track scores with bootstrap 95 % intervals,
+        percentiles, rates."""
         out = {"law": self.law, "label": self.label, "origin": self.origin, "track": self.track,
                "reason": self.reason,
                "seeds_ok": sum(s["feasible"] for s in self.seeds),
-               "seeds": len(self.seeds), "runs": len(self.rows), "rep_seed": self.rep_seed}
-        e = self.values("e_joint")
-        done = np.array([r["status"] in ("ok", "lost") for r in self.rows], dtype=bool)
-        e = np.where(done, e, math.inf)  # a run that did not finish: the worst error
-        out["e_median"], out["e_lo"], out["e_hi"] = bootstrap_median(e)
-        out["e_p95"] = (float(np.percentile(e, 95, method="inverted_cdf")) if e.size
-                        else math.nan)
-        out["finished"] = int(done.sum())
-        tv = self.values("tv_tau")
-        out["tv_median"], out["tv_lo"], out["tv_hi"] = bootstrap_median(tv)
+               "seeds": len(self.tuning_seeds), "runs": len(self.tuning_seeds) * self.draws,
+               "rep_seed": self.rep_seed}
+        out.update(track_stats(self.law, self.track, self.error_matrix(), self.matrix("tv_tau"),
+                               self.matrix("success", 0.0) > 0))
+        out["finished"] = sum(r["status"] in ("ok", "lost") for r in self.rows)
         tr = self.values("tau_ratio")
         out["tau_peak_ratio"] = float(np.nanmax(tr)) if np.isfinite(tr).any() else math.nan
         tm = self.values("tau_max")
         out["tau_peak"] = float(np.nanmax(tm)) if np.isfinite(tm).any() else math.nan
         se = self.values("step_err")
         out["step_err"] = float(np.nanmedian(se)) if np.isfinite(se).any() else math.nan
-        succ = [bool(r.get("success")) for r in self.rows]
-        out["success"], out["success_lo"], out["success_hi"] = bootstrap_rate(succ)
         for c in ROBUSTNESS:
             k, n = self.robustness.get(c, (0, 0))
             out[f"success_{c}"] = k / n if n else math.nan
@@ -332,7 +352,8 @@ def run_law_on_track(suite: Suite, track: Track, key: str, out: Path, storage: s
         law = get_law(key, "--laws")
     except ScenarioError:
         raise
-    lt = LawTrack(law.key, law.label, law.origin, track.name)
+    lt = LawTrack(law.key, law.label, law.origin, track.name,
+                  tuning_seeds=tuple(suite.seeds), draws=suite.track_draws(track))
     lawdir = out / track.folder / law.key
     try:
         doc = _track_document(track, law, suite)
@@ -440,6 +461,11 @@ class BenchResult:
     moved : dict
         Per track: the laws whose error moved at ``dt/2`` beyond the suite's tolerance.
     seconds : float
+    improvements : list of dict
+        The probability of improvement of each law over each law ranked after it
+        (:func:`smcarm.studies.bench.scoring.improvement_table`).
+    profiles : list of dict
+        The performance profiles (:func:`smcarm.studies.bench.scoring.profile_table`).
     """
 
     suite: Suite
@@ -450,6 +476,8 @@ class BenchResult:
     track_seconds: dict
     moved: dict
     seconds: float
+    improvements: list = field(default_factory=list)
+    profiles: list = field(default_factory=list)
 
 
 def _check_folder(out: Path, resume: bool) -> None:
@@ -536,7 +564,13 @@ def run_bench(suite: str | Path | Suite | None = None, out: str | Path = "bench"
     """
     from smcarm.laws import get_law
     from smcarm.outputs.bench_report import write_report
-    from smcarm.studies.bench.scoring import bootstrap_overall, overall_rank, sensitivity
+    from smcarm.studies.bench.scoring import (
+        bootstrap_replicates,
+        improvement_table,
+        overall_rank,
+        profile_table,
+        sensitivity,
+    )
 
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ScenarioError(f"expected a number of workers >= 1, got {workers!r}", "--workers")
@@ -599,8 +633,9 @@ def run_bench(suite: str | Path | Suite | None = None, out: str | Path = "bench"
                 if progress:
                     s = lt.summary()
                     what = (lt.reason if lt.failed else
-                            f"e_joint {s['e_median']:.3g} [{s['e_lo']:.3g}, {s['e_hi']:.3g}] "
-                            f"rad, {s['seeds_ok']}/{s['seeds']} seeds met the budget")
+                            f"e_joint {s['e_iqm']:.3g} [{s['e_lo']:.3g}, {s['e_hi']:.3g}] "
+                            f"rad (n = {s['n_seeds']} seeds x {s['n_draws']} draws), "
+                            f"{s['seeds_ok']}/{s['seeds']} seeds met the budget")
                     print(f"bench: {track.name} {lt.label}: {what} ({lt.seconds:.1f} s)",
                           file=sys.stderr, flush=True)
             _write_track(outp, track, list(results[track.name].values()))
@@ -609,26 +644,25 @@ def run_bench(suite: str | Path | Suite | None = None, out: str | Path = "bench"
             client.close()
         names = [t.name for t in suite.tracks]
         summ = {t: {k: results[t][k].summary() for k in keys} for t in names}
-        errors = {k: {t: summ[t][k]["e_median"] for t in names if not results[t][k].failed}
-                  for k in keys}
         p95 = {k: {t: summ[t][k]["e_p95"] for t in names if not results[t][k].failed}
                for k in keys}
         tv = {k: {t: summ[t][k]["tv_median"] for t in names if not results[t][k].failed}
               for k in keys}
         failed = {k: [t for t in names if results[t][k].failed] for k in keys}
-        ranking = overall_rank(errors, failed, names)
-        samples = {k: {t: results[t][k].values("e_joint")[
-            np.isfinite(results[t][k].values("e_joint"))] for t in names
-            if not results[t][k].failed} for k in keys}
-        ci = bootstrap_overall(samples, names)
-        for r in ranking:
-            r["score_lo"], r["score_hi"] = ci[r["law"]]
-        sens = sensitivity(errors, p95, tv, failed, names)
+        # every run of every seed, a failed one as inf (docs/bench.md, "Statistics")
+        mats = {k: {t: results[t][k].error_matrix() for t in names} for k in keys}
+        boot = bootstrap_replicates(mats)
+        ranking = overall_rank(mats, failed, names, boot)
+        order = [r["law"] for r in ranking]
+        improvements = improvement_table(mats, order, names, boot)
+        profiles = profile_table(mats, order, names)
+        sens = sensitivity(mats, p95, tv, failed, names)
         moved = {t: [results[t][k].label for k in keys
                      if math.isfinite(results[t][k].dt_change)
                      and results[t][k].dt_change > suite.dt_check_tol] for t in names}
         seconds = time.perf_counter() - t_start
-        res = BenchResult(suite, keys, results, ranking, sens, track_seconds, moved, seconds)
+        res = BenchResult(suite, keys, results, ranking, sens, track_seconds, moved, seconds,
+                          improvements, profiles)
         write_report(outp, res, summ)
         import platform
 
