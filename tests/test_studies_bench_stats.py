@@ -242,3 +242,18 @@ def test_sensitivity_gives_kendalls_tau_of_every_rule_as_scipy_does():
         want = kendalltau([main[k] for k in laws], [sens["ranks"][rule][k] for k in laws])
         assert sens["tau"][rule] == pytest.approx(want.statistic)
     assert sens["tau"]["iqm"] == 1.0
+
+
+def test_an_infinite_track_score_stays_infinite_under_every_alternative_rule():
+    """Rules 1 dropped a track whose median was infinite from the alternatives' ratios, so
+    a law that diverged there ranked better under them than under the main rule."""
+    tracks = ["t1", "t2"]
+    mats = {"good": {"t1": np.array([[2e-5], [2e-5]]), "t2": np.array([[2e-5], [2e-5]])},
+            "wild": {"t1": np.array([[1e-5], [1e-5]]), "t2": np.array([[INF], [INF]])}}
+    p95 = {k: {t: float(mats[k][t].max()) for t in tracks} for k in mats}
+    tv = {k: {t: 1.0 for t in tracks} for k in mats}
+    sens = sensitivity(mats, p95, tv, {}, tracks)
+    for rule, _ in SENSITIVITY_RULES:
+        if rule != "mean_rank":  # a rank per track: 1.5 each, the tie broken by name
+            assert sens["ranks"][rule] == {"good": 1, "wild": 2}, rule
+    assert sens["values"]["worst_ratio"]["wild"] == INF

@@ -259,8 +259,10 @@ def _bench_command(args) -> int:
     labels = {k: res.results[res.suite.tracks[0].name][k].label for k in res.laws}
     for r in res.ranking:
         fail = f"  budget failures on {r['failed']} track(s)" if r["failed"] else ""
+        band = f"{r['band'][0]}-{r['band'][1]}"
         print(f"{r['rank']:3d}  {labels[r['law']]:10s} score {r['score']:10.4g}  "
-              f"[{r['score_lo']:.4g}, {r['score_hi']:.4g}]{fail}")
+              f"[{r['score_lo']:.4g}, {r['score_hi']:.4g}] n = {r['n']}, rank band "
+              f"{band}{fail}")
     for t, laws in res.moved.items():
         if laws:
             print(f"smcarm: warning: track {t} moves at dt/2 ({', '.join(laws)}): its scores "

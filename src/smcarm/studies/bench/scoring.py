@@ -309,7 +309,10 @@ def sensitivity(mats: Mapping[str, Mapping[str, np.ndarray]],
     laws = list(mats)
     nf = {k: len(failed.get(k, ())) for k in laws}
     main = overall_rank(mats, failed, tracks, intervals=False)
-    errors = {r["law"]: r["track_score"] for r in main}
+    # the alternatives, as in rules 1, score a law with a budget failure over the tracks it
+    # passed (it ranks after the others anyway); an infinite error elsewhere stays infinite
+    errors = {r["law"]: {t: v for t, v in r["track_score"].items()
+                         if t not in failed.get(r["law"], ())} for r in main}
 
     def ratios(table):
         out = {k: {} for k in laws}
@@ -319,7 +322,7 @@ def sensitivity(mats: Mapping[str, Mapping[str, np.ndarray]],
             b = min(vals) if vals else math.nan
             for k in laws:
                 v = table[k].get(t, math.nan)
-                if math.isfinite(v) and b > 0:
+                if not math.isnan(v) and b > 0:
                     out[k][t] = v / b
         return out
 
@@ -327,7 +330,7 @@ def sensitivity(mats: Mapping[str, Mapping[str, np.ndarray]],
     per_track_rank = {k: [] for k in laws}
     for t in tracks:
         have = sorted((errors[k][t], k) for k in laws
-                      if math.isfinite(errors[k].get(t, math.nan)))
+                      if not math.isnan(errors[k].get(t, math.nan)))
         for i, (_, k) in enumerate(have):
             per_track_rank[k].append(i + 1)
     value = {
