@@ -251,6 +251,7 @@ def _tune_command(args) -> int:
 
 def _bench_command(args) -> int:
     from smcarm.studies.bench import run_bench
+    from smcarm.studies.bench.stats import band_text
 
     res = run_bench(args.suite, args.out, laws=_keys(args.laws, "--laws"), trials=args.trials,
                     draws=args.draws, workers=args.workers, storage=args.storage,
@@ -259,7 +260,7 @@ def _bench_command(args) -> int:
     labels = {k: res.results[res.suite.tracks[0].name][k].label for k in res.laws}
     for r in res.ranking:
         fail = f"  budget failures on {r['failed']} track(s)" if r["failed"] else ""
-        band = f"{r['band'][0]}-{r['band'][1]}"
+        band = band_text(r["band"])
         print(f"{r['rank']:3d}  {labels[r['law']]:10s} score {r['score']:10.4g}  "
               f"[{r['score_lo']:.4g}, {r['score_hi']:.4g}] n = {r['n']}, rank band "
               f"{band}{fail}")

@@ -107,11 +107,15 @@ def error_chattering_figure(track: str, summ: Mapping[str, dict], order: Sequenc
     keys = [k for k in order if not summ[k]["reason"] and math.isfinite(summ[k]["e_iqm"])]
     # by key: a label may hold a "+" (PD+G) that law_index reads as an observer
     styles = law_styles(keys)
+    # an interval that reaches inf (failed seeds past the trimmed quarter) ends at the top
+    edge = 3.0 * max([summ[k][c] for k in keys for c in ("e_iqm", "e_hi")
+                      if math.isfinite(summ[k][c])], default=1.0)
     for k, st in zip(keys, styles, strict=True):
         s = summ[k]
         x, y = s["tv_median"], s["e_iqm"]
         xerr = [[max(x - s["tv_lo"], 0.0)], [max(s["tv_hi"] - x, 0.0)]]
-        yerr = [[max(y - s["e_lo"], 0.0)], [max(s["e_hi"] - y, 0.0)]]
+        top = s["e_hi"] if math.isfinite(s["e_hi"]) else edge
+        yerr = [[max(y - s["e_lo"], 0.0)], [max(top - y, 0.0)]]
         ax.errorbar([x], [y], xerr=xerr, yerr=yerr, fmt=law_marker(k), color=st.color,
                     ms=6, capsize=3, label=s["label"], zorder=3)
     ax.set_xscale("log")
@@ -158,22 +162,32 @@ def draws_figure(track: str, results: Mapping, order: Sequence[str]) -> Figure:
 
 def overall_figure(ranking: Sequence[dict], labels: Mapping[str, str]) -> Figure:
     """The overall score (IQM of the log replicates, as an error) with its 95 % interval, per
-    law."""
+    law. An interval that ends at infinity (failed seeds or runs) runs to the right edge and
+    ends in an arrow; laws scoring infinity are named in the title."""
     ok = [r for r in ranking if r["failed"] == 0 and math.isfinite(r["score"])]
     h = max(1.8, 0.3 * len(ok) + 1.0)
-    fig = _fig(6.4, h, left=0.2, bottom=0.8 / h, top=1 - 0.2 / h)
+    fig = _fig(6.4, h, left=0.2, bottom=0.8 / h, top=1 - 0.35 / h)
     ax = fig.add_subplot()
     styles = law_styles([r["law"] for r in ok])
+    finite = [v for r in ok for v in (r["score"], r["score_lo"], r["score_hi"])
+              if math.isfinite(v)]
+    edge = 3.0 * max(finite) if finite else 1.0  # where an infinite interval is drawn to end
     for i, (r, st) in enumerate(zip(ok, styles, strict=True)):
         lo, hi = r["score_lo"], r["score_hi"]
-        xerr = ([[max(r["score"] - lo, 0)], [max(hi - r["score"], 0)]]
+        top = hi if math.isfinite(hi) else edge
+        xerr = ([[max(r["score"] - lo, 0)], [max(top - r["score"], 0)]]
                 if math.isfinite(lo) else None)
         ax.errorbar([r["score"]], [i], xerr=xerr, fmt=law_marker(st.label), color=st.color,
-                    capsize=3)
+                    capsize=3 if math.isfinite(hi) else 0)
+        if math.isfinite(lo) and not math.isfinite(hi):
+            ax.plot([edge], [i], marker=">", color=st.color, ms=5)
     ax.set_yticks(range(len(ok)), [labels[r["law"]] for r in ok], fontsize=8)
     ax.invert_yaxis()
     ax.set_xscale("log")
     ax.set_xlabel("overall score: IQM of the seeds' errors over tracks, log scale [rad]")
+    inf = [labels[r["law"]] for r in ranking if r["failed"] == 0 and r["score"] == math.inf]
+    ax.set_title("95 % intervals; an arrow: the interval reaches ∞" + (
+        f"; score ∞, not shown: {', '.join(inf)}" if inf else ""), fontsize=8)
     ax.grid(True, axis="x", alpha=0.3)
     return fig
 
