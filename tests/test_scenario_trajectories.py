@@ -4,7 +4,10 @@
 from __future__ import annotations
 
 import hashlib
+import io
+import struct
 import tomllib
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -284,6 +287,105 @@ def test_npz_files_and_their_refusals(tmp_path):
         err = _error(tmp_path, _case1(_FILE.format(path=name, space="joint", extra="")))
         assert "field 'reference.path'" in str(err) and name in str(err), str(err)
         assert msg in str(err), str(err)
+
+
+# ---- damaged NPZ archives: each crafted by bytes surgery on numpy.savez's output -----------
+
+def _zip_entry(data: bytearray, sig: bytes, name_at: int, len_at: int, name: str) -> int:
+    """Offset of the zip header (local ``PK\\3\\4`` or central ``PK\\1\\2``) of member
+    ``name``."""
+    i = data.find(sig)
+    while i >= 0:
+        n = struct.unpack_from("<H", data, i + len_at)[0]
+        if data[i + name_at:i + name_at + n] == name.encode():
+            return i
+        i = data.find(sig, i + 4)
+    raise KeyError(name)
+
+
+def _patched(data: bytes, name: str, local: tuple | None, central: tuple | None) -> bytes:
+    """``data`` with one field of member ``name``'s local and central headers overwritten
+    (each ``(offset, struct format, value)``)."""
+    data = bytearray(data)
+    for sig, name_at, len_at, edit in ((b"PK\x03\x04", 30, 26, local),
+                                       (b"PK\x01\x02", 46, 28, central)):
+        if edit is not None:
+            off, fmt, value = edit
+            struct.pack_into(fmt, data, _zip_entry(data, sig, name_at, len_at, name) + off,
+                             value)
+    return bytes(data)
+
+
+def _npz_bytes(compressed: bool = False, **arrays) -> bytes:
+    buf = io.BytesIO()
+    (np.savez_compressed if compressed else np.savez)(buf, **arrays)
+    return buf.getvalue()
+
+
+def _damaged_npz(t, q) -> dict[str, tuple[bytes, str]]:
+    """Damaged archives and what their one line says."""
+    good, packed = _npz_bytes(t=t, q=q), _npz_bytes(True, t=t, q=q)
+    npy = io.BytesIO()
+    np.lib.format.write_array_header_1_0(npy, {"descr": "<f8", "fortran_order": False,
+                                               "shape": (10**12, 2)})
+    huge = io.BytesIO()
+    with zipfile.ZipFile(huge, "w") as zf:
+        zf.writestr("t.npy", _npz_member_bytes(t))
+        zf.writestr("q.npy", npy.getvalue() + bytes(16))
+    whole = len(_npz_member_bytes(q))
+    return {
+        # local header offsets: 6 flags, 8 method, 14 CRC, 22 size; central: +2 each
+        "understated.npz": (_patched(good, "q.npy", (22, "<I", 100), (24, "<I", 100)),
+                            "member 'q.npy'"),
+        "understated-z.npz": (_patched(packed, "q.npy", (22, "<I", 100), (24, "<I", 100)),
+                              "member 'q.npy'"),
+        "overstated.npz": (_patched(good, "q.npy", None, (24, "<I", whole + 8)),
+                           "member 'q.npy': the zip directory gives"),
+        "crc.npz": (_patched(good, "q.npy", (14, "<I", 12345), (16, "<I", 12345)),
+                    "member 'q.npy': cannot be read (BadZipFile: Bad CRC-32"),
+        "crc-z.npz": (_patched(packed, "t.npy", (14, "<I", 12345), (16, "<I", 12345)),
+                      "member 't.npy': cannot be read"),
+        "method.npz": (_patched(good, "q.npy", (8, "<H", 99), (10, "<H", 99)),
+                       "member 'q.npy': uses zip compression method 99"),
+        "encrypted.npz": (_patched(good, "q.npy", (6, "<H", 1), (8, "<H", 1)),
+                          "member 'q.npy': is encrypted"),
+        "huge.npz": (huge.getvalue(), "member 'q.npy': its header declares shape "
+                                      "(1000000000000, 2) of float64, 16000000000000 bytes"),
+        "cut.npz": (good[:len(good) // 2], "not a readable NPZ file"),
+    }
+
+
+def _npz_member_bytes(a: np.ndarray) -> bytes:
+    buf = io.BytesIO()
+    np.lib.format.write_array(buf, a)
+    return buf.getvalue()
+
+
+def test_damaged_npz_archives_are_one_line_naming_the_member(tmp_path, capsys):
+    """Each damaged archive is one ScenarioError line through the loader and exit 2 with the
+    same one line through ``smcarm run``; nothing is allocated from a header's claim."""
+    from smcarm.cli import EXIT_USAGE, main
+
+    t = np.linspace(0.0, 1.0, 21)
+    q = np.stack([0.1 * np.sin(t), 1.0 + 0.1 * t], -1)
+    for name, (data, msg) in _damaged_npz(t, q).items():
+        (tmp_path / name).write_bytes(data)
+        scen = _case1(_FILE.format(path=name, space="joint", extra=""))
+        err = str(_error(tmp_path, scen))
+        assert "\n" not in err and name in err and "field 'reference.path'" in err, err
+        assert msg in err, (name, err)
+        out = tmp_path / "out"
+        assert main(["run", str(tmp_path / "s.toml"), "--out", str(out), "--quiet"]) \
+            == EXIT_USAGE
+        lines = capsys.readouterr().err.strip().splitlines()
+        assert len(lines) == 1 and msg in lines[0] and "Traceback" not in lines[0], lines
+        assert not out.exists()
+    # the checks leave good archives of every layout alone
+    for i, data in enumerate((_npz_bytes(t=t, q=q), _npz_bytes(True, t=t, q=q),
+                              _npz_bytes(t=t.astype(np.float32), q=np.asfortranarray(q)))):
+        (tmp_path / f"ok{i}.npz").write_bytes(data)
+        ref = _load(tmp_path, _case1(_FILE.format(path=f"ok{i}.npz", space="joint", extra="")))
+        np.testing.assert_allclose(ref[0].reference.sample(t)[0], q, atol=1e-15)
 
 
 def test_limits_of_the_robot_are_checked(tmp_path):

@@ -40,8 +40,10 @@ import hashlib
 import io
 import math
 import zipfile
+import zlib
 from bisect import bisect_right
 from dataclasses import dataclass
+from lzma import LZMAError
 from pathlib import Path
 
 import numpy as np
@@ -362,34 +364,34 @@ def _is_float(c: str) -> bool:
     return True
 
 
+#: Compression methods of an NPZ member that are read: ``numpy.savez`` stores,
+#: ``numpy.savez_compressed`` deflates; Python's zipfile also reads bzip2 and LZMA.
+_ZIP_METHODS = {zipfile.ZIP_STORED: "stored", zipfile.ZIP_DEFLATED: "deflate",
+                zipfile.ZIP_BZIP2: "bzip2", zipfile.ZIP_LZMA: "lzma"}
+#: Errors that a damaged member raises while it is read (bad CRC, a broken deflate stream,
+#: a member shorter than its header, a method whose module is missing).
+_MEMBER_ERRORS = (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError,
+                  NotImplementedError, RuntimeError, LZMAError)
+
+
 def _read_npz(data: bytes, columns, key, label, source, field):
     m = len(columns)
     try:
-        with zipfile.ZipFile(io.BytesIO(data)) as zf:
-            # the arrays' sizes once decompressed, before anything is decompressed
-            total = sum(i.file_size for i in zf.infolist())
-            if total > 4 * MAX_DATA_BYTES:
-                raise _fail(f"its arrays hold {total} bytes once decompressed; at most "
-                            f"{4 * MAX_DATA_BYTES} are read", label, source, field)
-        npz = np.load(io.BytesIO(data), allow_pickle=False)
+        zf = zipfile.ZipFile(io.BytesIO(data))
     except (zipfile.BadZipFile, OSError, ValueError, EOFError) as err:
         raise _fail(f"not a readable NPZ file ({type(err).__name__}: {err})", label, source,
                     field) from None
-    with npz:
-        have = sorted(npz.files)
+    with zf:
+        # numpy's names: a member "t.npy" is the array "t"
+        members = {i.filename.removesuffix(".npy"): i for i in zf.infolist()}
+        have = sorted(members)
         for k in ("t", key):
             if k not in have:
                 raise _fail(f"expected arrays 't' and {key!r}, found {have}", label, source,
                             field)
-        try:
-            t, v = npz["t"], npz[key]
-        except (ValueError, OSError, EOFError) as err:  # object arrays, a truncated member
-            raise _fail(f"cannot read its arrays ({type(err).__name__}: {err})", label, source,
-                        field) from None
-    for name, a in (("t", t), (key, v)):
-        if a.dtype.kind not in "fiu":
-            raise _fail(f"array {name!r}: expected real numbers, got dtype {a.dtype}", label,
-                        source, field)
+        budget = 4 * MAX_DATA_BYTES  # both arrays together, as decompressed
+        t = _npz_member(zf, members["t"], "t", budget, label, source, field)
+        v = _npz_member(zf, members[key], key, budget - t.nbytes, label, source, field)
     if v.ndim == 1 and m == 1:
         v = v[:, None]
     if t.ndim != 1 or v.ndim != 2 or v.shape != (t.shape[0], m):
@@ -404,6 +406,62 @@ def _read_npz(data: bytes, columns, key, label, source, field):
             raise _fail(f"array {name!r}: expected finite numbers, got {a[tuple(k)]} at index "
                         f"{tuple(int(i) for i in k)}", label, source, field)
     return t, v
+
+
+def _npz_member(zf: zipfile.ZipFile, info: zipfile.ZipInfo, name: str, budget: int, label,
+                source, field) -> np.ndarray:
+    """One array of an NPZ file, its ``.npy`` header checked before anything is allocated.
+
+    The zip directory's sizes and the ``.npy`` header's shape are claims: the header's shape
+    times the item size must be the member's size in the directory and within ``budget``
+    bytes, and the bytes read must be that many with a matching CRC (checked by zipfile).
+    """
+    where = f"member {info.filename!r}"
+
+    def fail(msg: str) -> ScenarioError:
+        return _fail(f"{where}: {msg}", label, source, field)
+
+    if info.flag_bits & 0x1:
+        raise fail("is encrypted; expected an unencrypted NPZ file (numpy.savez)")
+    if info.compress_type not in _ZIP_METHODS:
+        raise fail(f"uses zip compression method {info.compress_type}; expected one of "
+                   f"{', '.join(_ZIP_METHODS.values())} (numpy.savez or savez_compressed)")
+    fmt = np.lib.format
+    try:
+        with zf.open(info) as f:
+            version = fmt.read_magic(f)
+            if version == (1, 0):
+                shape, fortran, dtype = fmt.read_array_header_1_0(f)
+            elif version == (2, 0):
+                shape, fortran, dtype = fmt.read_array_header_2_0(f)
+            else:
+                raise fail(f"is .npy format version {version[0]}.{version[1]}; expected 1.0 or "
+                           "2.0")
+            if dtype.hasobject:
+                raise fail(f"cannot read its arrays: {name!r} holds Python objects (dtype "
+                           f"{dtype}); expected real numbers")
+            if dtype.kind not in "fiu":
+                raise fail(f"array {name!r}: expected real numbers, got dtype {dtype}")
+            nbytes = math.prod(shape) * dtype.itemsize  # Python ints: no overflow
+            if nbytes > budget:
+                raise fail(f"its header declares shape {shape} of {dtype}, {nbytes} bytes; "
+                           f"at most {budget} are read")
+            head = f.tell()
+            if info.file_size != head + nbytes:
+                raise fail(f"the zip directory gives {info.file_size} bytes, its .npy header "
+                           f"declares {head + nbytes} (shape {shape} of {dtype}); the archive "
+                           "is damaged")
+            body = f.read(nbytes)
+            if len(body) != nbytes or f.read(1):
+                raise fail(f"holds {len(body)} bytes of data, its header declares {nbytes}; "
+                           "the archive is damaged")
+    except ScenarioError:
+        raise
+    except _MEMBER_ERRORS as err:
+        first = (str(err).strip().splitlines() or [""])[0][:160]
+        raise fail(f"cannot be read ({type(err).__name__}: {first}); the archive is damaged"
+                   ) from None
+    return np.frombuffer(body, dtype=dtype).reshape(shape, order="F" if fortran else "C")
 
 
 def check_velocity(model, t: np.ndarray, dq: np.ndarray, field: str = "reference") -> None:
