@@ -89,6 +89,64 @@ def test_damaged_journal_is_one_line(tmp_path, capsys):
     assert "--storage" in _one_line_error(capsys)
 
 
+_SUITE = """
+suite = "one"
+version = 3
+[tuning]
+trials = 2
+seeds = [0]
+draws = 1
+[simulation]
+control_period = 0.001
+dt = 0.0005
+t_end = 0.2
+[conditions.montecarlo.random]
+"nominal.scale" = { dist = "uniform", low = 0.8, high = 1.0 }
+[[scenario]]
+name = "arm"
+file = "paper-case1"
+budget = { tau_max = 100.0 }
+metrics = { window = [0.1, 0.2] }
+"""
+
+
+@pytest.mark.parametrize("command", ["tune", "bench"])
+def test_a_users_text_file_is_not_taken_for_a_journal(tmp_path, capsys, command):
+    """``--storage journal:NOTES`` on a file that is not Optuna's: exit 2, one line, the file's
+    bytes and its folder's listing as they were (no record appended, no ``.lock`` made)."""
+    notes = tmp_path / "notes" / "a.txt"
+    notes.parent.mkdir()
+    text = b"shopping list\n- milk\n- tuning ideas: kp = 40?\n"
+    notes.write_bytes(text)
+    if command == "tune":
+        args = _tune_args(short_case(tmp_path), tmp_path / "out")
+    else:
+        (tmp_path / "one.toml").write_text(_SUITE)
+        args = ["bench", str(tmp_path / "one.toml"), "--laws", "ctc", "--out",
+                str(tmp_path / "out"), "--quiet"]
+    assert main([*args, "--storage", f"journal:{notes}"]) == 2
+    line = _one_line_error(capsys)
+    assert "--storage" in line and "is not an Optuna journal" in line, line
+    assert "'shopping list'" in line, line
+    assert notes.read_bytes() == text and os.listdir(notes.parent) == ["a.txt"]
+
+
+def test_empty_and_real_journals_are_opened(tmp_path):
+    """An empty file is a new journal; a journal Optuna wrote opens again with its study."""
+    empty = tmp_path / "empty.journal"
+    empty.touch()
+    optuna.create_study(study_name="s", storage=open_storage(f"journal:{empty}"))
+    assert empty.read_bytes().startswith(b"{") and b'"op_code"' in empty.read_bytes()
+    names = [s.study_name for s in optuna.get_all_study_summaries(open_storage(f"journal:{empty}"))]
+    assert names == ["s"]
+    for bad in (b"{}\n", b'{"op_code": "0"}\n', b"[1, 2]\n", b"\xff\xfe\n", b"x" * 10):
+        p = tmp_path / "bad.journal"
+        p.write_bytes(bad)
+        with pytest.raises(Exception, match="is not an Optuna journal"):
+            open_storage(f"journal:{p}")
+        assert p.read_bytes() == bad and not (tmp_path / "bad.journal.lock").exists()
+
+
 def test_storage_file_over_the_cap_is_refused(tmp_path, monkeypatch):
     from smcarm.errors import ScenarioError
     from smcarm.studies.tuning import storage

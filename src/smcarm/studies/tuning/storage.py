@@ -89,6 +89,49 @@ def _check_file(path: str, url: str) -> None:
                             f"the {MAX_STORAGE_BYTES >> 20} MiB that smcarm opens", "--storage")
 
 
+#: Bytes of an existing journal read to check that it is one: its first record (Optuna's
+#: records are a few hundred bytes; a study's creation record with a long name fits).
+_JOURNAL_HEAD = 1 << 16
+
+
+def _check_journal(path: str, url: str) -> None:
+    """An existing non-empty journal file must start with Optuna journal records: JSON objects
+    with an integer ``op_code``, one a line. Checked before Optuna opens it, so that a user's
+    file named by mistake is left as it was (Optuna appends to any file and makes
+    ``PATH.lock`` beside it)."""
+    _check_file(path, url)
+    try:
+        with open(path, "rb") as f:
+            head = f.read(_JOURNAL_HEAD)
+    except FileNotFoundError:
+        return
+    except OSError as err:
+        raise ScenarioError(f"cannot open storage {url!r}: {err.strerror or err}",
+                            "--storage") from None
+    if not head:
+        return  # an empty file: a new journal
+    lines = head.split(b"\n")
+    # the complete lines read, or the whole head when it is the whole file without a newline
+    whole = lines[:-1] or ([lines[0]] if len(head) < _JOURNAL_HEAD else [])
+    first = whole[0] if whole else head[:80]
+    why = "its first line is not an Optuna journal record (a JSON object with an 'op_code')"
+    if whole:
+        import json
+
+        try:
+            rec = json.loads(first)
+        except (ValueError, UnicodeDecodeError):
+            rec = None
+        if isinstance(rec, dict) and isinstance(rec.get("op_code"), int):
+            return
+    else:
+        why = f"its first {_JOURNAL_HEAD} bytes hold no line; Optuna journal records are lines"
+    shown = first[:40].decode("utf-8", "replace")
+    raise ScenarioError(f"cannot open storage {url!r}: {path} is not an Optuna journal ({why}; "
+                        f"it starts {shown!r}); it is left untouched: name a new file or an "
+                        "existing journal", "--storage")
+
+
 def _sqlite_path(url: str) -> str | None:
     """The file of an ``sqlite:///PATH`` URL; ``None`` for an in-memory database."""
     rest = url.split("://", 1)[1] if "://" in url else ""
@@ -130,6 +173,7 @@ def open_storage(url: str):
     ScenarioError
         The storage cannot be opened (named as ``--storage``): a missing driver, a damaged file,
         a storage file that is not a regular file or is over :data:`MAX_STORAGE_BYTES`, an
+        existing journal file whose first line is not an Optuna journal record, an
         in-memory SQLite URL (``sqlite://``: private to one connection, so the study would
         vanish between two of Optuna's calls).
     """
@@ -141,7 +185,7 @@ def open_storage(url: str):
         path = url[len("journal:"):]
         if not path:
             raise ScenarioError("journal:PATH needs a file path", "--storage")
-        _check_file(path, url)
+        _check_journal(path, url)
     elif sqlite:
         path = _sqlite_path(url)
         if path is None:
