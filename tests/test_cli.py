@@ -927,6 +927,21 @@ def test_shared_options_are_on_every_command_where_they_make_sense():
         assert not {o for a in subs[command]._actions for o in a.option_strings} & set(SHARED)
 
 
+#: The commands that look laws up by key, and so take --plugin (docs/own-law.md).
+TAKES_PLUGIN = {"run", "montecarlo", "tune", "compare", "bench", "controllers"}
+
+
+def test_plugin_is_on_every_command_that_resolves_laws():
+    subs = _subparsers()
+    have = {c for c, p in subs.items() for a in p._actions if "--plugin" in a.option_strings}
+    assert have == TAKES_PLUGIN
+    import argparse
+
+    acts = [a for c in have for a in subs[c]._actions if "--plugin" in a.option_strings]
+    assert all(isinstance(a, argparse._AppendAction) and a.default == [] for a in acts)
+    assert len({a.help for a in acts}) == 1  # one helper adds it everywhere
+
+
 def test_montecarlo_force_starts_a_new_campaign_and_keeps_the_users_files(tmp_path, capsys):
     scen, out = _mc_file(tmp_path), tmp_path / "camp"
     args = ["montecarlo", str(scen), "--runs", "2", "--workers", "1", "--controllers", "ctc",

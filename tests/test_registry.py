@@ -111,3 +111,109 @@ def test_installed_plugin_runs_through_the_cli_and_a_two_worker_campaign(sta_sit
     assert p.returncode == 0, p.stderr
     runs = (tmp_path / "mc" / "runs.csv").read_text().splitlines()
     assert len(runs) == 5 and all(",STA,ok," in r for r in runs[1:])
+
+
+# ---- plugin modules: --plugin and SMCARM_PLUGINS -----------------------------------------------
+
+_PLUGIN = '''"""A law registered from Python at import: CTC's kernels under the key {key!r}."""
+import dataclasses
+
+import smcarm
+from smcarm.laws import ctc
+
+smcarm.register_law(dataclasses.replace(ctc.LAW, key={key!r}, label={label!r}))
+'''
+
+
+def _plugin(folder: Path, name: str, key: str) -> Path:
+    folder.mkdir(exist_ok=True)
+    p = folder / f"{name}.py"
+    p.write_text(_PLUGIN.format(key=key, label=key.upper()))
+    return p
+
+
+def _with_law(text: str, key: str, t_end: float = 1.0) -> str:
+    """A shipped scenario shortened to ``t_end`` with ``key`` (CTC's gains) for its CTC."""
+    return (text.replace("[controllers.ctc]", f"[controllers.{key}]")
+            .replace("t_end = 15.0", f"t_end = {t_end}")
+            .replace("window = [1.0, 15.0]", f"window = [0.5, {t_end}]"))
+
+
+def test_a_plugin_file_makes_its_law_visible_to_every_command(tmp_path, capsys, monkeypatch):
+    """``--plugin FILE.py`` on controllers, run and tune (in process); the law is unknown
+    without it, and the caller's environment is left as it was."""
+    from smcarm.cli import main
+    from smcarm.scenario import shipped_path
+
+    monkeypatch.delenv("SMCARM_PLUGINS", raising=False)
+    plug = _plugin(tmp_path, "pdsat_plugin_file", "pdsat1")
+    assert main(["controllers", "pdsat1"]) == 2
+    assert "unknown controller 'pdsat1'" in capsys.readouterr().err
+    assert main(["controllers", "pdsat1", "--plugin", str(plug)]) == 0
+    assert re.search(r"^pdsat1 \(PDSAT1,", capsys.readouterr().out, re.M)
+    assert "SMCARM_PLUGINS" not in os.environ
+    scen = tmp_path / "s.toml"
+    scen.write_text(_with_law(shipped_path("paper-case1").read_text(), "pdsat1"))
+    assert main(["run", str(scen), "--out", str(tmp_path / "run"), "--quiet", "--controllers",
+                 "pdsat1", "--plugin", str(plug)]) == 0
+    rows = (tmp_path / "run" / "metrics.csv").read_text().splitlines()
+    assert len(rows) == 2 and rows[1].startswith("PDSAT1,ok,"), rows
+    pytest.importorskip("optuna")
+    assert main(["tune", str(scen), "--law", "pdsat1", "--trials", "2", "--out",
+                 str(tmp_path / "tune"), "--quiet", "--plugin", str(plug)]) == 0
+    assert "PDSAT1: best trial" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("how", ["--plugin", "SMCARM_PLUGINS"])
+def test_a_bad_plugin_is_one_line_naming_it(tmp_path, capsys, monkeypatch, how):
+    from smcarm.cli import main
+
+    (tmp_path / "syntax_plug.py").write_text("def (:\n")
+    (tmp_path / "raises_plug.py").write_text("raise RuntimeError('no robot here\\nsecond')\n")
+    empty = f"empty_plug_{how.strip('-').lower()}"  # a name of its own: modules stay imported
+    (tmp_path / f"{empty}.py").write_text("x = 1\n")
+    (tmp_path / "bad-name.py").write_text("x = 1\n")
+    (tmp_path / "json.py").write_text("x = 1\n")
+    cases = {"no_such_module_xyz": "cannot import it (ModuleNotFoundError",
+             str(tmp_path / "missing.py"): "file not found",
+             str(tmp_path / "syntax_plug.py"): "cannot import it (SyntaxError",
+             str(tmp_path / "raises_plug.py"): "cannot import it (RuntimeError: no robot here)",
+             str(tmp_path / f"{empty}.py"): "registered no law",
+             str(tmp_path / "bad-name.py"): "the file's name 'bad-name' is not a Python module",
+             str(tmp_path / "json.py"): "its name 'json' is already the module",
+             "a b": "expected a module name"}
+    for spec, msg in cases.items():
+        if how == "--plugin":
+            args = ["controllers", "--plugin", spec]
+        else:
+            monkeypatch.setenv("SMCARM_PLUGINS", spec)
+            args = ["controllers"]
+        assert main(args) == 2, spec
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and "Traceback" not in err, err
+        assert f"field '{how}': plugin {spec!r}: {msg}" in err, err
+
+
+@pytest.mark.slow  # a two-worker campaign and the checking process: three fresh processes
+def test_plugins_reach_spawned_workers_and_the_checking_process(tmp_path):
+    """By module name in ``SMCARM_PLUGINS`` a two-worker campaign (spawned processes) runs the
+    law; ``--plugin FILE.py`` reaches ``controllers --check``'s fresh process."""
+    from smcarm.scenario import shipped_path
+
+    plug = _plugin(tmp_path / "mods", "pdsat_plugin_env", "pdsat2")
+    mc = tmp_path / "mc.toml"
+    mc.write_text(_with_law(shipped_path("paper-case2-montecarlo").read_text(), "pdsat2"))
+    env = {**os.environ, "SMCARM_PLUGINS": "pdsat_plugin_env",
+           "PYTHONPATH": os.pathsep.join([str(plug.parent), str(ROOT / "src")])}
+    p = subprocess.run([sys.executable, "-m", "smcarm.cli", "montecarlo", str(mc), "--runs", "2",
+                        "--workers", "2", "--chunk", "1", "--controllers", "pdsat2", "--out",
+                        str(tmp_path / "mc"), "--quiet"], capture_output=True, text=True,
+                       env=env, cwd=tmp_path, timeout=600)
+    assert p.returncode == 0, p.stderr
+    runs = (tmp_path / "mc" / "runs.csv").read_text().splitlines()
+    assert len(runs) == 3 and all(",PDSAT2,ok," in r for r in runs[1:]), runs
+    env.pop("SMCARM_PLUGINS")
+    p = subprocess.run([sys.executable, "-m", "smcarm.cli", "controllers", "--check", "pdsat2",
+                        "--plugin", os.path.relpath(plug, tmp_path)], capture_output=True,
+                       text=True, env=env, cwd=tmp_path, timeout=600)
+    assert p.returncode == 0 and p.stdout.strip().endswith("ok"), (p.stdout, p.stderr)

@@ -63,6 +63,15 @@ def _force_arg(p: argparse.ArgumentParser, what: str = "run") -> None:
                    f"not write are kept)")
 
 
+def _plugin_arg(p: argparse.ArgumentParser) -> None:
+    """``--plugin``: every command that resolves control laws (docs/own-law.md)."""
+    p.add_argument("--plugin", action="append", default=[], metavar="MODULE|FILE.py",
+                   help="import this module (a name importable from sys.path, or the path of "
+                   "a .py file) before laws are looked up, so that the laws it registers with "
+                   "smcarm.register_law are known; repeatable; also read from $SMCARM_PLUGINS "
+                   "and passed on to worker processes")
+
+
 def _study_args(p: argparse.ArgumentParser) -> None:
     """``--storage`` and ``--pareto``: every command that runs tuning studies."""
     p.add_argument("--storage", help="SQLAlchemy URL, journal:PATH or memory "
@@ -114,6 +123,7 @@ def _parser() -> argparse.ArgumentParser:
                    "(default: all), e.g. smc,biftsmc")
     s.add_argument("--check-step", action="store_true", help="also run every controller at "
                    "dt/2 and print each metric's ratio dt/2 / dt (docs/numerics.md)")
+    _plugin_arg(s)
     m = add("montecarlo", "Monte Carlo campaign over a scenario's [random] quantities",
             "Writes runs.csv (one row per run and controller), summary.csv and figures; "
             "--resume finishes an interrupted campaign (docs/montecarlo.md).")
@@ -134,6 +144,7 @@ def _parser() -> argparse.ArgumentParser:
     m.add_argument("--chunk", type=int, help="runs per task (default: automatic)")
     m.add_argument("--quiet", action="store_true", help="no progress display")
     _figure_args(m)
+    _plugin_arg(m)
     _tune_parsers(sub)
     b = add("bench", "tune every law on every track of a benchmark suite with the same budget "
             "and write a leaderboard",
@@ -157,6 +168,7 @@ def _parser() -> argparse.ArgumentParser:
                    "trials, draws and seeds, short runs)")
     b.add_argument("--out", required=True, help="output directory")
     b.add_argument("--quiet", action="store_true", help="no progress lines")
+    _plugin_arg(b)
     add("scenarios", "list the scenario files shipped with smcarm",
         "Any of these names can be given to run and montecarlo instead of a file.")
     c = add("controllers", "list the control laws and their gains",
@@ -165,6 +177,7 @@ def _parser() -> argparse.ArgumentParser:
             "size (out-of-bounds access, unwritten outputs, allocations per call)")
     c.add_argument("name", nargs="?", help="one law (default: all)")
     c.add_argument("--check", action="store_true", help="check the law's kernels (needs NAME)")
+    _plugin_arg(c)
     rb = add("robots", "list the built-in robots and their joint counts",
              "URDF robots need the extra: pip install 'smcarm[urdf]'.")
     rb.add_argument("--show", metavar="NAME|URDF", help="list one robot's joints (type, "
@@ -205,6 +218,7 @@ def _tune_parsers(sub) -> None:
         t.add_argument("--robust", type=int, help="score the p95 over RUNS draws of [random]")
         t.add_argument("--space", help="search-space TOML file overriding the declared ranges")
         t.add_argument("--quiet", action="store_true", help="no progress display")
+        _plugin_arg(t)
 
 
 def _tune_command(args) -> int:
@@ -452,7 +466,7 @@ def main(argv: list[str] | None = None) -> int:
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("default")
         try:
-            code = _dispatch(args)
+            code = _with_plugins(args)
         except WorkerDied as err:
             print(f"smcarm: error: {one_line(err)}", file=sys.stderr)
             return EXIT_WORKER
@@ -512,6 +526,39 @@ _WRITES = {
     "bench": ("leaderboard.*", "tracks.csv", "sensitivity.csv", "index.html", "run.json",
               "suite.toml", "studies.journal"),
 }
+
+
+def _plugins(args) -> dict[str, str]:
+    """Import the plugin modules of ``$SMCARM_PLUGINS`` and ``--plugin`` (one line for a bad
+    one); return the environment change that passes ``--plugin`` on to child processes
+    (spawned workers, ``controllers --check``), which import them on their own."""
+    from smcarm.laws.registry import PLUGIN_ENV, REGISTRY, load_plugins, split_plugins
+
+    REGISTRY._load_plugins()  # entry points first, as everywhere
+    env = os.environ.get(PLUGIN_ENV)
+    load_plugins(split_plugins(env or ""), PLUGIN_ENV)  # set after the registry's first use
+    load_plugins(args.plugin, "--plugin")
+    if not args.plugin:
+        return {}
+    # files by their absolute path: a child may run in another folder
+    given = [os.path.abspath(x) if x.endswith(".py") else x for x in args.plugin]
+    return {PLUGIN_ENV: os.pathsep.join([*split_plugins(env or ""), *given])}
+
+
+def _with_plugins(args) -> int:
+    """:func:`_dispatch` with the plugins imported and ``--plugin`` in the environment of the
+    processes it starts."""
+    env = _plugins(args) if hasattr(args, "plugin") else {}
+    old = {k: os.environ.get(k) for k in env}
+    os.environ.update(env)
+    try:
+        return _dispatch(args)
+    finally:  # main() may run in a caller's process (tests): leave its environment as it was
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 def _dispatch(args) -> int:

@@ -11,6 +11,11 @@ Three sources, looked up in this order of precedence (a later one cannot shadow 
    the registering process only; Monte Carlo passes the modules of these laws to its workers,
    which import them (so the module must be importable there, not ``__main__``).
 
+Plugin modules (:data:`PLUGIN_ENV`, the CLI's ``--plugin``) carry such user code to every
+process: each is imported when the registry is first used, after the entry points, and a module
+that calls :func:`register_law` at import (or defines ``LAW``) makes its laws visible there.
+Worker and checking processes inherit the environment variable, so they import the same modules.
+
 A plugin that fails to load does not break smcarm: the failure is kept and shown by
 ``smcarm controllers``, and asking for one of its laws names the failure.
 """
@@ -19,6 +24,9 @@ from __future__ import annotations
 
 import importlib
 import importlib.metadata as md
+import os
+import re
+import sys
 from collections.abc import Iterator, Mapping
 from types import ModuleType
 
@@ -44,6 +52,10 @@ from smcarm.laws.observers import OBSERVERS, base_of, compose, observer_key
 
 #: Entry-point group that plugin distributions declare their laws in.
 ENTRY_POINT_GROUP = "smcarm.laws"
+#: Environment variable naming plugin modules to import in every process: module names
+#: importable from ``sys.path`` or paths of ``.py`` files, separated by ``os.pathsep`` or commas.
+PLUGIN_ENV = "SMCARM_PLUGINS"
+_MODULE_NAME = re.compile(r"[A-Za-z_]\w*(\.[A-Za-z_]\w*)*")
 
 _BUILTIN = (ctc.LAW, smc.LAW, nftsmc.LAW, biftsmc.LAW, asmc.LAW, abiftsmc.LAW, pid.LAW,
             stsmc.LAW, pdg.LAW, blsmc.LAW, tdc.LAW, itsmc.LAW, slotine_li.LAW,
@@ -59,6 +71,7 @@ class _Registry(Mapping):
         self._plugins_loaded = False
         self.failures: dict[str, str] = {}    # entry-point name → one-line reason
         self.runtime_modules: list[str] = []  # modules of laws given to register_law
+        self.plugin_modules: list[str] = []   # plugin modules imported (PLUGIN_ENV, --plugin)
 
     def _load_plugins(self) -> None:
         if self._plugins_loaded:
@@ -72,6 +85,9 @@ class _Registry(Mapping):
             except Exception as err:  # noqa: BLE001 - a broken plugin must not break smcarm
                 self.failures[ep.name] = (f"{origin} ({ep.value}): "
                                           f"{type(err).__name__}: {err}".replace("\n", " "))
+        # after the entry points, which take precedence; a bad module named there is an error
+        # (it was asked for by name), raised at this first use
+        load_plugins(split_plugins(os.environ.get(PLUGIN_ENV, "")), PLUGIN_ENV)
 
     def _add(self, law: ControlLaw, origin: str) -> ControlLaw:
         key = law.key.lower()
@@ -149,8 +165,98 @@ def register_law(law: ControlLaw) -> ControlLaw:
     return registered
 
 
+def split_plugins(value: str) -> list[str]:
+    """The plugin specs of a :data:`PLUGIN_ENV` value: separated by ``os.pathsep`` or commas,
+    blanks dropped."""
+    return [x.strip() for x in re.split(f"[,{re.escape(os.pathsep)}]", value) if x.strip()]
+
+
+def load_plugins(specs, where: str = "--plugin") -> list[str]:
+    """Import plugin modules so that the laws they register are known by name.
+
+    Parameters
+    ----------
+    specs : iterable of str
+        Module names importable from ``sys.path`` (``mylaws.sat``), or paths of ``.py`` files
+        (``laws/pdsat.py``): the file's folder is put at the end of ``sys.path`` and the file
+        imported by its stem, so that worker processes and pickled kernels find it by the same
+        name.
+    where : str
+        Named in errors (``--plugin`` or :data:`PLUGIN_ENV`).
+
+    Returns
+    -------
+    list of str
+        The module names, in order. A module imported before is not imported again.
+
+    Raises
+    ------
+    ScenarioError
+        One line naming the spec: not a module name or ``.py`` path, a missing file, a module
+        whose import fails (with the exception's first line), a path whose stem names another
+        importable module, a module that neither registers a law nor defines ``LAW``.
+    """
+    names = []
+    for spec in specs:
+        name = _import_plugin(spec, where)
+        if name not in REGISTRY.plugin_modules:
+            REGISTRY.plugin_modules.append(name)
+        names.append(name)
+    return names
+
+
+def _import_plugin(spec: str, where: str) -> str:
+    def fail(msg: str) -> ScenarioError:
+        return ScenarioError(f"plugin {spec!r}: {msg}", field=where)
+
+    path = None
+    if spec.endswith(".py"):
+        path = os.path.abspath(spec)
+        if not os.path.isfile(path):
+            raise fail("file not found; expected a module name or the path of a .py file")
+        folder, name = os.path.split(path[:-3])
+        if not _MODULE_NAME.fullmatch(name) or "." in name:
+            raise fail(f"the file's name {name!r} is not a Python module name (letters, "
+                       "digits, _)")
+    elif _MODULE_NAME.fullmatch(spec):
+        name = spec
+    else:
+        raise fail("expected a module name importable from sys.path (a.b.c) or the path of "
+                   "a .py file")
+    old = sys.modules.get(name)
+    if old is not None:
+        if path is not None and os.path.abspath(getattr(old, "__file__", "") or "") != path:
+            raise fail(f"its name {name!r} is already the module {old.__file__ or name}; "
+                       "rename the file")
+        return name
+    if path is not None and folder not in sys.path:
+        sys.path.append(folder)  # last: the folder's other files shadow no installed module
+    before = set(REGISTRY._laws)
+    try:
+        mod = importlib.import_module(name)
+    except Exception as err:  # noqa: BLE001 - any import failure of user code: one line
+        first = (str(err).strip().splitlines() or [""])[0][:200]
+        raise fail(f"cannot import it ({type(err).__name__}: {first})") from None
+    if path is not None and os.path.abspath(getattr(mod, "__file__", "") or "") != path:
+        raise fail(f"its name {name!r} is already the module {mod.__file__}; rename the file")
+    if getattr(mod, "LAW", None) is not None:
+        try:
+            for law in _laws_of(mod, name):
+                register_law(law)
+        except (TypeError, ValueError) as err:
+            raise fail(str(err)) from None
+    elif set(REGISTRY._laws) == before:
+        del sys.modules[name]  # imported for nothing: a corrected file is imported anew
+        raise fail("registered no law; call smcarm.register_law(...) in it at import, or "
+                   "define LAW")
+    return name
+
+
 def import_law_modules(modules) -> None:
-    """Import the modules that registered laws at run time in a parent process (workers)."""
+    """Import the modules that registered laws at run time in a parent process (workers);
+    the plugins of :data:`PLUGIN_ENV` first, which put a ``.py`` plugin's folder on
+    ``sys.path``."""
+    REGISTRY._load_plugins()
     for m in modules:
         importlib.import_module(m)
 
