@@ -565,7 +565,7 @@ def test_scheduler_is_reached_before_the_campaign_folder(tmp_path, capsys, monke
     with pytest.raises(SmcarmError, match="cannot connect"):
         mc._connect("not-an-address")  # distributed's own ValueError becomes one line
 
-    def dead(addr):
+    def dead(addr, timeout=None):
         raise SmcarmError(f"--scheduler {addr}: cannot connect (Timed out)")
 
     monkeypatch.setattr(mc, "_connect", dead)
@@ -574,6 +574,26 @@ def test_scheduler_is_reached_before_the_campaign_folder(tmp_path, capsys, monke
                  "--quiet", "--scheduler", "tcp://127.0.0.1:1"])
     assert code == EXIT_USAGE and "cannot connect" in _one_line(capsys.readouterr().err)
     assert not out.exists()
+
+
+def test_a_suites_bad_scenario_file_names_the_suite_and_the_field(tmp_path, capsys):
+    """docs/bench.md's promise: ``suite.toml: field 'scenario[0].file': ...``, then the
+    scenario file's own words; exit 2, one line, nothing written."""
+    (tmp_path / "bad.toml").write_text('name = "x"\n[simulation]\ndt = "fast"\n')
+    (tmp_path / "dir.toml").mkdir()
+    cases = {"nope/missing.toml": "nope/missing.toml: file not found",
+             "paper-case9": "paper-case9: file not found, and no shipped scenario of that name "
+                            "(did you mean 'paper-case2'?)",
+             "bad.toml": f"{tmp_path / 'bad.toml'}: field 'reference': missing required table",
+             "dir.toml": f"{tmp_path / 'dir.toml'}: is a directory"}
+    suite = tmp_path / "suite.toml"
+    for file, msg in cases.items():
+        suite.write_text(f'suite = "one"\nversion = 3\n[[scenario]]\nname = "arm"\n'
+                         f'file = "{file}"\n')
+        assert main(["bench", str(suite), "--out", str(tmp_path / "o")]) == EXIT_USAGE
+        line = _one_line(capsys.readouterr().err)
+        assert line.startswith(f"smcarm: error: {suite}: field 'scenario[0].file': {msg}"), line
+        assert not (tmp_path / "o").exists()
 
 
 # --- folders smcarm owns: files it did not write stay byte-identical (issue 15) --------------

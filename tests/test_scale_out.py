@@ -75,3 +75,47 @@ def test_two_tune_processes_share_one_study_on_postgresql(tmp_path):
         assert trials <= len(done) <= trials + 1
         assert len({trial_info(t)["process"] for t in done}) == 2
         assert sorted(t.number for t in study.trials) == list(range(len(study.trials)))
+
+
+# ---- an unreachable --scheduler: one line, in bounded time -----------------------------------
+
+def _unused_port() -> int:
+    import socket
+
+    with socket.socket() as s:  # bound then closed: nothing listens there
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.skipif(dask_missing() is not None, reason=str(dask_missing()))
+def test_an_unreachable_scheduler_gives_up_within_its_timeout(tmp_path, capsys):
+    """Dask alone retries for 30 s; the default gives up after SCHEDULER_TIMEOUT (5 s), and
+    ``--scheduler-timeout`` sets it, for montecarlo and bench alike."""
+    import time
+
+    from smcarm.cli import main
+    from smcarm.errors import SmcarmError
+    from smcarm.studies import montecarlo as mc
+
+    addr = f"tcp://127.0.0.1:{_unused_port()}"
+    t0 = time.perf_counter()
+    with pytest.raises(SmcarmError, match=f"cannot connect within {mc.SCHEDULER_TIMEOUT:g} s"):
+        mc._connect(addr)
+    assert time.perf_counter() - t0 < mc.SCHEDULER_TIMEOUT + 2
+    suite = tmp_path / "one.toml"
+    suite.write_text('suite = "one"\nversion = 3\n[[scenario]]\nname = "arm"\n'
+                     'file = "paper-case1"\nconditions = ["ideal"]\n')
+    for args in (["montecarlo", str(short_campaign(tmp_path)), "--runs", "2"],
+                 ["bench", str(suite), "--laws", "ctc", "--storage", f"sqlite:///{tmp_path}/s.db"]):
+        out = tmp_path / f"out-{args[0]}"
+        t0 = time.perf_counter()
+        code = main([*args, "--out", str(out), "--quiet", "--scheduler", addr,
+                     "--scheduler-timeout", "1"])
+        took = time.perf_counter() - t0
+        lines = capsys.readouterr().err.strip().splitlines()
+        assert code == 2 and len(lines) == 1, lines
+        assert f"--scheduler {addr}: cannot connect within 1 s" in lines[0], lines
+        assert took < 30, took  # Dask's own 30 s are not waited for
+    assert main(["montecarlo", "x.toml", "--runs", "1", "--out", str(tmp_path / "o"),
+                 "--scheduler-timeout", "0"]) == 2
+    assert "--scheduler-timeout: expected seconds in (0, 3600], got 0" in capsys.readouterr().err

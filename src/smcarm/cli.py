@@ -72,6 +72,15 @@ def _plugin_arg(p: argparse.ArgumentParser) -> None:
                    "and passed on to worker processes")
 
 
+def _scheduler_timeout_arg(p: argparse.ArgumentParser) -> None:
+    """``--scheduler-timeout``: every command that takes ``--scheduler``."""
+    from smcarm.studies.montecarlo import SCHEDULER_TIMEOUT
+
+    p.add_argument("--scheduler-timeout", type=float, metavar="SECONDS",
+                   help=f"how long the --scheduler is given to answer before the command "
+                   f"gives up (default {SCHEDULER_TIMEOUT:g} s)")
+
+
 def _study_args(p: argparse.ArgumentParser) -> None:
     """``--storage`` and ``--pareto``: every command that runs tuning studies."""
     p.add_argument("--storage", help="SQLAlchemy URL, journal:PATH or memory "
@@ -140,6 +149,7 @@ def _parser() -> argparse.ArgumentParser:
     _force_arg(m, "campaign")
     m.add_argument("--scheduler", help="address of a Dask distributed scheduler, "
                    "[tcp://]host:port")
+    _scheduler_timeout_arg(m)
     m.add_argument("--controllers", help="comma-separated controller keys (default: all)")
     m.add_argument("--chunk", type=int, help="runs per task (default: automatic)")
     m.add_argument("--quiet", action="store_true", help="no progress display")
@@ -164,6 +174,7 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--resume", action="store_true", help="continue the bench in --out")
     b.add_argument("--scheduler", help="Dask scheduler address: every (track, law) pair runs "
                    "as a task on its workers (they need --out and the storage)")
+    _scheduler_timeout_arg(b)
     b.add_argument("--quick", action="store_true", help="the suite's reduced form (few "
                    "trials, draws and seeds, short runs)")
     b.add_argument("--out", required=True, help="output directory")
@@ -269,7 +280,8 @@ def _bench_command(args) -> int:
     res = run_bench(args.suite, args.out, laws=_keys(args.laws, "--laws"), trials=args.trials,
                     draws=args.draws, workers=args.workers, storage=args.storage,
                     resume=args.resume, quick=args.quick, progress=not args.quiet,
-                    command=args.argv, scheduler=args.scheduler)
+                    command=args.argv, scheduler=args.scheduler,
+                    scheduler_timeout=args.scheduler_timeout)
     labels = {k: res.results[res.suite.tracks[0].name][k].label for k in res.laws}
     for r in res.ranking:
         fail = f"  budget failures on {r['failed']} track(s)" if r["failed"] else ""
@@ -330,6 +342,9 @@ def _check_args(args) -> None:
             raise ScenarioError(f"--chunk: expected 1 to {MAX_RUNS}, got {args.chunk}")
         if args.scheduler is not None:
             _check_scheduler(args.scheduler)
+    timeout = getattr(args, "scheduler_timeout", None)
+    if timeout is not None and not 0 < timeout <= 3600:  # NaN fails too
+        raise ScenarioError(f"--scheduler-timeout: expected seconds in (0, 3600], got {timeout:g}")
 
 
 def _cache_command(clear: bool) -> int:
@@ -602,7 +617,7 @@ def _dispatch_command(args) -> int:
         ctrl = _keys(args.controllers)
         res = run_campaign(resolve_path(args.scenario), args.out, args.runs, seed=args.seed,
                            workers=args.workers, resume=args.resume, force=args.force,
-                           scheduler=args.scheduler,
+                           scheduler=args.scheduler, scheduler_timeout=args.scheduler_timeout,
                            controllers=ctrl, progress=not args.quiet, chunk=args.chunk,
                            **_figures(args))
         from smcarm.studies.montecarlo import SUCCESS_MEANING

@@ -136,19 +136,27 @@ def check_first_draw(camp: Campaign, seed: int) -> None:
                                 err.field) from None
 
 
-def _connect(scheduler: str):
-    """A ``distributed.Client`` of ``scheduler`` (one-line errors: missing extra, bad address)."""
+#: Seconds a ``--scheduler`` is given to answer (``--scheduler-timeout``). Dask's own default
+#: is 30 s of retries, too long to learn that an address is wrong; a scheduler that is up
+#: answers within milliseconds on a local network.
+SCHEDULER_TIMEOUT = 5.0
+
+
+def _connect(scheduler: str, timeout: float | None = None):
+    """A ``distributed.Client`` of ``scheduler``, given ``timeout`` seconds to connect (default
+    :data:`SCHEDULER_TIMEOUT`; one-line errors: missing extra, bad address, no answer)."""
+    timeout = SCHEDULER_TIMEOUT if timeout is None else float(timeout)
     try:
         from distributed import Client
     except ImportError:
         raise SmcarmError("--scheduler needs dask.distributed: pip install "
                           "'smcarm[dist]'") from None
     try:
-        return Client(scheduler)
+        return Client(scheduler, timeout=timeout)
     except (OSError, ValueError, TypeError) as err:
-        raise SmcarmError(f"--scheduler {scheduler}: cannot connect "
-                          f"({str(err).splitlines()[0] if str(err) else type(err).__name__})"
-                          ) from None
+        raise SmcarmError(f"--scheduler {scheduler}: cannot connect within {timeout:g} s "
+                          f"({str(err).splitlines()[0] if str(err) else type(err).__name__}; "
+                          "--scheduler-timeout gives it longer)") from None
 
 
 def run_chunk(doc: dict, source: str, seed: int, todo: Sequence[tuple[int, Sequence[str]]],
@@ -461,7 +469,7 @@ def run_campaign(scenario: str | Path, out_dir: str | Path, runs: int, seed: int
                  chunk: int | None = None, figures: bool = True,
                  formats: Sequence[str] | None = None, dpi: int | None = None,
                  command: Sequence[str] | None = None, force: bool = False,
-                 batch: bool = True) -> dict:
+                 batch: bool = True, scheduler_timeout: float | None = None) -> dict:
     """Run (or finish) a campaign and write ``runs.csv``, ``summary.csv`` and figures.
 
     Parameters
@@ -478,6 +486,9 @@ def run_campaign(scenario: str | Path, out_dir: str | Path, runs: int, seed: int
         Continue the campaign in ``out_dir`` (same scenario and seed), running only missing pairs.
     scheduler : str, optional
         Address of a Dask distributed scheduler to run the chunks on.
+    scheduler_timeout : float, optional
+        Seconds the scheduler is given to answer each connection (default
+        :data:`SCHEDULER_TIMEOUT`).
     controllers : sequence of str, optional
         Keys of the controllers to run (default: all in the file).
     chunk : int, optional
@@ -514,7 +525,7 @@ def run_campaign(scenario: str | Path, out_dir: str | Path, runs: int, seed: int
                             "one", "--force")
     check_first_draw(camp, seed)
     if scheduler:  # a wrong or dead address is one line before the folder exists
-        _connect(scheduler).close()
+        _connect(scheduler, scheduler_timeout).close()
     out = Path(out_dir)
     base = _base_scenarios(camp.doc, camp.source)
     cols = metric_columns(base[0].n, task_labels(base[0]))  # None: joint-space
@@ -556,7 +567,7 @@ def run_campaign(scenario: str | Path, out_dir: str | Path, runs: int, seed: int
             write_text_atomic(runs_csv, _csv_line(header))
         _write_provenance(out, camp, base, seed, runs, command, resumed=bool(existing))
         _execute(out, camp, base, header, existing, runs, seed, workers, scheduler, progress,
-                 chunk, batch)
+                 chunk, batch, scheduler_timeout)
         return finalize(out, header, camp, cols, figures)
 
 
@@ -570,7 +581,8 @@ def _write_provenance(out: Path, camp: Campaign, base, seed: int, runs: int, com
 
 
 def _execute(out: Path, camp: Campaign, base, header, existing, runs, seed, workers, scheduler,
-             progress, chunk, batch: bool = True) -> None:
+             progress, chunk, batch: bool = True,
+             scheduler_timeout: float | None = None) -> None:
     """Run the missing ``(run, controller)`` pairs, appending their rows to ``runs.csv``."""
     runs_csv = out / "runs.csv"
     done = {(int(r[0]), r[1]) for r in existing}
@@ -600,15 +612,11 @@ def _execute(out: Path, camp: Campaign, base, header, existing, runs, seed, work
         args = (camp.doc, camp.source, int(seed))
         mods = tuple(REGISTRY.runtime_modules)
         if scheduler:
-            try:
-                from distributed import Client
-                from distributed import as_completed as d_completed
-            except ImportError:
-                raise SmcarmError("--scheduler needs dask.distributed: pip install "
-                                  "'smcarm[dist]'") from None
+            client = _connect(scheduler, scheduler_timeout)  # first: the missing-extra line
+            from distributed import as_completed as d_completed
             from distributed.scheduler import KilledWorker
 
-            with Client(scheduler) as client:
+            with client:
                 futs = [client.submit(run_chunk, *args, t, mods, batch, pure=False)
                         for t in tasks]
                 try:

@@ -496,7 +496,8 @@ def run_bench(suite: str | Path | Suite | None = None, out: str | Path = "bench"
               draws: int | None = None, workers: int = 1, storage: str | None = None,
               resume: bool = False, quick: bool = False, progress: bool = True,
               command: Sequence[str] | None = None,
-              scheduler: str | None = None) -> BenchResult:
+              scheduler: str | None = None,
+              scheduler_timeout: float | None = None) -> BenchResult:
     """Run a bench suite and write its leaderboard (docs/bench.md).
 
     Parameters
@@ -528,6 +529,9 @@ def run_bench(suite: str | Path | Suite | None = None, out: str | Path = "bench"
         Address of a Dask distributed scheduler: every (track, law) pair runs as one task on
         its workers, which must reach ``out`` (a shared file system) and the storage (a
         PostgreSQL URL across machines). The rows are those of a local bench.
+    scheduler_timeout : float, optional
+        Seconds the scheduler is given to answer (``--scheduler-timeout``; default
+        :data:`smcarm.studies.montecarlo.SCHEDULER_TIMEOUT`).
 
     Raises
     ------
@@ -577,7 +581,7 @@ def run_bench(suite: str | Path | Suite | None = None, out: str | Path = "bench"
         if scheduler:  # the workers compile their own loops
             from smcarm.studies.montecarlo import _connect
 
-            client = _connect(scheduler)
+            client = _connect(scheduler, scheduler_timeout)
             compiled = {"processes": 0, "pairs": 0, "failed": 0, "seconds": 0.0}
             where = outp.resolve()
             pending = {(t.name, k): client.submit(run_law_on_track, suite, t, k, where, url,

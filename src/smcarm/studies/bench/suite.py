@@ -270,8 +270,11 @@ def load_suite(source: str | Path | None = None, quick: bool = False, trials: in
             fpath = path.parent / fpath  # relative to the suite file
         try:
             fpath = resolve_path(str(fpath) if fpath.exists() else f)
-        except ScenarioError as err:
-            raise ScenarioError(err.message, src, f"{where}.file") from None
+        except ScenarioError as err:  # a name that is no shipped scenario: the file named
+            raise ScenarioError(f"{f}: {err.message}", src, f"{where}.file") from None
+        if not fpath.exists():
+            raise ScenarioError(f"{f}: file not found (a path is relative to the suite file's "
+                                "folder)", src, f"{where}.file")
         budget = s.get("budget", {})
         try:
             budget = parse_budget(budget)
@@ -284,7 +287,10 @@ def load_suite(source: str | Path | None = None, quick: bool = False, trials: in
         for key in ("deployed", "simulation", "metrics", "random"):
             if not isinstance(s.get(key, {}), Mapping):
                 raise ScenarioError("expected a table", src, f"{where}.{key}")
-        base = _base(str(fpath))
+        try:
+            base = _base(str(fpath))
+        except ScenarioError as err:  # the scenario file's own line, after the suite's field
+            raise ScenarioError(str(err), src, f"{where}.file") from None
         for c in cl:
             ctab = conds.get(c, {})
             sim = {**sim_all, **ctab.get("simulation", {}), **s.get("simulation", {})}
