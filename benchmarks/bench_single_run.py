@@ -12,8 +12,10 @@ Eqs. (17)-(40), circle Eq. (50)):
    atol 1e-9 took 427 310 evaluations (67 s) for the first 0.05 s alone.
 
 Prints wall times, ratios against smcarm, and the RMS joint errors of each (so that a fast but
-wrong loop would show); then the CPU time per stage, and the cost of the local error estimate
-(``T_err``) in ns per stage: the loop with it against the loop without it.
+wrong loop would show); then the CPU time per stage against the C floor (``benchmarks/c_floor.c``
+compiled with ``cc -O3 -march=native`` and timed in the same run; "unavailable" without a C
+compiler), and the cost of the local error estimate (``T_err``) in ns per stage: the loop with it
+against the loop without it.
 Run: ``python benchmarks/bench_single_run.py``; with ``--stages``, only the CPU time per stage of
 CTC and BIFTSMC runs (for before/after comparisons of the engine); with ``--breakdown``, the
 loop's parts per stage beside the C floor (``benchmarks/c_floor.c``, the same algorithm as one
@@ -284,9 +286,10 @@ C_FLAGS = (("-O2",), ("-O3", "-march=native"), ("-O3", "-march=native", "-ffp-co
 
 
 def c_floor(key: str, repeat: int = 9, flags: tuple[str, ...] = ("-O2",)
-            ) -> tuple[float, np.ndarray] | None:
-    """CPU seconds of benchmarks/c_floor.c (cc ``flags``) on paper case 1's 15-s run of
-    ``key``, and its final ``q, q̇, τ``; None (with a message) where no C compiler is found."""
+            ) -> tuple[float, np.ndarray] | str:
+    """CPU seconds of benchmarks/c_floor.c (cc ``flags``, compiled in this run) on paper case
+    1's 15-s run of ``key``, and its final ``q, q̇, τ``; or why there is no floor (no C
+    compiler, a failed compile): every ratio to C is measured in the run that prints it."""
     import shutil
     import subprocess
     import tempfile
@@ -294,8 +297,7 @@ def c_floor(key: str, repeat: int = 9, flags: tuple[str, ...] = ("-O2",)
 
     cc = shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
     if cc is None:
-        print("  (no C compiler found: the C floor is skipped)")
-        return None
+        return "no C compiler found (cc, gcc or $CC)"
     sc = smcarm.paper_scenario(1, key)
     from smcarm.engine.prepare import prepare
 
@@ -314,8 +316,7 @@ def c_floor(key: str, repeat: int = 9, flags: tuple[str, ...] = ("-O2",)
         r = subprocess.run([cc, *flags, "-o", str(exe), str(src), "-lm"], capture_output=True,
                            text=True)
         if r.returncode:
-            print(f"  (the C floor did not compile: {r.stderr.strip()[:200]})")
-            return None
+            return f"benchmarks/c_floor.c did not compile: {r.stderr.strip()[:200]}"
         data.astype("<f8").tofile(inp)
         out = subprocess.run([str(exe), str(inp), str(repeat)], capture_output=True,
                              text=True, check=True).stdout.split()
@@ -341,7 +342,8 @@ def print_breakdown(laws=("ctc", "biftsmc")) -> None:
               f"({100 * over / parts['loop']:.0f} % of the loop; target <= 10 %)")
         for flags in C_FLAGS:
             floor = c_floor(key, flags=flags)
-            if floor is None:
+            if isinstance(floor, str):
+                print(f"    C floor unavailable ({floor}): no loop / C ratio")
                 break
             cns = 1e9 * floor[0] / stages
             last = np.concatenate([res.q[-1], res.dq[-1], res.tau[-1]])
@@ -391,17 +393,24 @@ def main():
     row(f"scipy solve_ivp RK45 ({sol.nfev} evals)", t_ivp, e_ivp[0], e_ivp[1])
     print(f"target: <= 0.020 s per warm run -> smcarm {1e3 * t_cached:.1f} ms "
           f"({'met' if t_cached <= 0.02 else 'NOT met'})")
-    # per stage, CPU time (robust to other jobs), against the tight-C floor quoted in issue 9
-    # (gcc -O3 -march=native, reference and disturbance precomputed): target <= 1.5x
+    # per stage, CPU time (robust to other jobs), against the tight-C floor compiled and timed
+    # here, in this run (the build issue 9 quoted, reference and disturbance precomputed):
+    # target <= 1.5x
     stages = 15000 * 6 + 1
-    print(f"load average {os.getloadavg()[0]:.1f}; CPU time per warm 15-s run, reference cached:")
-    for key, floor_ms in (("ctc", 2.9), ("biftsmc", 10.2)):
+    flags = C_FLAGS[1]
+    print(f"load average {os.getloadavg()[0]:.1f}; CPU time per warm 15-s run, reference cached; "
+          f"C floor: benchmarks/c_floor.c, cc {' '.join(flags)}, compiled and run now:")
+    for key in ("ctc", "biftsmc"):
         sc = smcarm.paper_scenario(1, key)
         smcarm.simulate(sc)
         cpu = min(_cpu(lambda sc=sc: smcarm.simulate(sc)) for _ in range(7))
-        print(f"  {key:8s} {1e3 * cpu:6.1f} ms  {1e9 * cpu / stages:6.0f} ns/stage   C floor "
-              f"{floor_ms} ms -> {cpu * 1e3 / floor_ms:.1f}x (target <= 1.5x: "
-              f"{'met' if cpu * 1e3 <= 1.5 * floor_ms else 'NOT met'})")
+        floor = c_floor(key, flags=flags)
+        if isinstance(floor, str):
+            vs = f"C floor unavailable ({floor}): no ratio"
+        else:
+            vs = (f"C floor {1e3 * floor[0]:.1f} ms -> {cpu / floor[0]:.1f}x (target <= 1.5x: "
+                  f"{'met' if cpu <= 1.5 * floor[0] else 'NOT met'})")
+        print(f"  {key:8s} {1e3 * cpu:6.1f} ms  {1e9 * cpu / stages:6.0f} ns/stage   {vs}")
     # the local error estimate (T_err, docs/numerics.md): the loop with it against the loop
     # without it, the same run otherwise (CPU time, best of 25 alternating pairs)
     print("local error estimate (DP5's embedded pair), loop with it against without it:")
