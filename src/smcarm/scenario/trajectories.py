@@ -286,7 +286,10 @@ def read_samples(path: Path, columns: tuple[str, ...], key: str, source: str | N
     ------
     ScenarioError
         Not a regular file, over :data:`MAX_DATA_BYTES`, an unknown suffix, a row or array of
-        the wrong width, a value that is not a finite number, times not strictly increasing.
+        the wrong width, a value that is not a finite number, times not strictly increasing;
+        for an NPZ, a damaged archive (bad CRC, sizes that disagree with a member's ``.npy``
+        header, an encrypted member, an unknown compression method) or arrays whose headers
+        declare more than 64 MiB, named by member and checked before anything is allocated.
         Whether the times cover the run is checked by the loader, which knows ``t_end``.
     """
     label = str(path) if label is None else label
