@@ -57,6 +57,9 @@ DEGREE = 5
 FITS = ("free", "rest", "stop")
 #: Largest data file read [bytes] (about 500 000 rows of a 6-joint CSV).
 MAX_DATA_BYTES = 16 << 20
+#: Largest decompressed size of an NPZ's two arrays together [bytes] (a compressed NPZ of
+#: smooth samples shrinks about 4 times).
+MAX_NPZ_ARRAY_BYTES = 4 * MAX_DATA_BYTES
 #: Fewest samples of each fit: not-a-knot needs ``DEGREE + 1``, a clamped one two.
 MIN_SAMPLES = {"free": DEGREE + 1, "rest": 2, "stop": 2}
 
@@ -289,7 +292,8 @@ def read_samples(path: Path, columns: tuple[str, ...], key: str, source: str | N
         the wrong width, a value that is not a finite number, times not strictly increasing;
         for an NPZ, a damaged archive (bad CRC, sizes that disagree with a member's ``.npy``
         header, an encrypted member, an unknown compression method) or arrays whose headers
-        declare more than 64 MiB, named by member and checked before anything is allocated.
+        declare more than :data:`MAX_NPZ_ARRAY_BYTES`, named by member and checked before
+        anything is allocated.
         Whether the times cover the run is checked by the loader, which knows ``t_end``.
     """
     label = str(path) if label is None else label
@@ -392,7 +396,7 @@ def _read_npz(data: bytes, columns, key, label, source, field):
             if k not in have:
                 raise _fail(f"expected arrays 't' and {key!r}, found {have}", label, source,
                             field)
-        budget = 4 * MAX_DATA_BYTES  # both arrays together, as decompressed
+        budget = MAX_NPZ_ARRAY_BYTES
         t = _npz_member(zf, members["t"], "t", budget, label, source, field)
         v = _npz_member(zf, members[key], key, budget - t.nbytes, label, source, field)
     if v.ndim == 1 and m == 1:
