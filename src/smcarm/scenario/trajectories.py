@@ -57,8 +57,8 @@ DEGREE = 5
 FITS = ("free", "rest", "stop")
 #: Largest data file read [bytes] (about 500 000 rows of a 6-joint CSV).
 MAX_DATA_BYTES = 16 << 20
-#: Largest decompressed size of an NPZ's two arrays together [bytes] (a compressed NPZ of
-#: smooth samples shrinks about 4 times).
+#: Largest decompressed size of an NPZ's two arrays together [bytes]: four times the file cap,
+#: as a compressed NPZ holds more than its file's bytes.
 MAX_NPZ_ARRAY_BYTES = 4 * MAX_DATA_BYTES
 #: Fewest samples of each fit: not-a-knot needs ``DEGREE + 1``, a clamped one two.
 MIN_SAMPLES = {"free": DEGREE + 1, "rest": 2, "stop": 2}
