@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 import smcarm
+from smcarm.cli import main
 from smcarm.errors import ScenarioError
 from smcarm.scenario import shipped_path
 from smcarm.scenario.random import draw, parse_random
@@ -581,3 +582,64 @@ def test_batched_draws_sample_their_disturbances_into_one_stacked_input(tmp_path
     assert seen and all(ok for ok, _ in seen)
     for _, values in seen:  # three draws of the amplitudes: three different sample sets
         assert len({v.tobytes() for v in values}) == len(values)
+
+
+def _ur5_with_random(tmp_path: Path, table: str, t_end: float = 0.3) -> Path:
+    """The shipped UR5 scenario (per-link model error: scale 0.9, link_spread 0.1), CTC only,
+    shortened, with a [random] table."""
+    text = shipped_path("ur5-circle").read_text()
+    text = text.replace("t_end = 15.0", f"t_end = {t_end}").replace(
+        "window = [1.0, 15.0]", f"window = [0.1, {t_end}]")
+    head, _, rest = text.partition("[controllers.ctc]")
+    ctc = "[controllers.ctc]" + rest.split("\n\n")[0]
+    p = tmp_path / "ur5-mc.toml"
+    p.write_text(head + ctc + "\n\n[random]\n" + table + "\n")
+    return p
+
+
+def test_a_drawn_nominal_scale_keeps_the_per_link_model_error(tmp_path):
+    """A drawn ``nominal.scale`` multiplies the file's per-link model error (UR5: scale 0.9 ×
+    (1 + U(−0.1, 0.1)) per link): the drawn model is ``scale_links(true, s × f)`` with the file's
+    own factors ``f``, and the resolved scenario written for it reloads to that model exactly."""
+    pytest.importorskip("pinocchio")
+    from smcarm.robots.urdf import link_factors, scale_links
+    from smcarm.scenario.random import apply_draw
+    from smcarm.scenario.writer import scenario_toml
+
+    p = _ur5_with_random(tmp_path, '"nominal.scale" = { dist = "uniform", low = 0.7, '
+                                   'high = 0.8 }')
+    (sc,) = smcarm.load_scenarios(p)
+    model = sc.plant.model
+    f = np.asarray(link_factors(model, sc.nominal, 0.9))
+    assert np.ptp(f) > 0.05  # the file's spread is really per link
+    got = apply_draw(sc, {"nominal.scale": np.array([0.75])}, 0, {})
+    np.testing.assert_array_equal(got.nominal.params, scale_links(model, 0.75 * f).params)
+    assert not np.array_equal(got.nominal.params, model.scaled(0.75).params)
+    assert got.nominal_scale == 0.75
+    # the record is what ran: written, reloaded, the same nominal model bit for bit
+    q = tmp_path / "drawn.toml"
+    q.write_text(scenario_toml([got]))
+    (again,) = smcarm.load_scenarios(q)
+    np.testing.assert_array_equal(again.nominal.params, got.nominal.params)
+    # the file's own scale drawn: the file's own model
+    same = apply_draw(sc, {"nominal.scale": np.array([0.9])}, 0, {})
+    assert same.nominal is sc.nominal
+
+
+def test_a_ur5_campaign_at_the_files_own_scale_equals_smcarm_run(tmp_path):
+    """UR5 with its per-link model error, ``nominal.scale`` drawn at the file's own 0.9: the
+    campaign's row equals ``smcarm run``'s metrics to the last written digit."""
+    pytest.importorskip("pinocchio")
+    p = _ur5_with_random(tmp_path, '"nominal.scale" = { dist = "uniform", low = 0.9, '
+                                   'high = 0.9 }')
+    run_campaign(p, tmp_path / "mc", runs=1, seed=3, progress=False, figures=False)
+    assert main(["run", str(p), "--out", str(tmp_path / "run"), "--quiet"]) == 0
+    (row,) = [dict(zip(r[0], r[1], strict=True)) for r in
+              [read_rows(tmp_path / "mc" / "runs.csv")]]
+    (ref,) = [dict(zip(r[0], r[1], strict=True)) for r in
+              [read_rows(tmp_path / "run" / "metrics.csv")]]
+    assert row["status"] == "ok", row
+    common = [c for c in ref if c in row and c not in ("controller", "status", "scenario")]
+    assert len(common) >= 5, common
+    for c in common:
+        assert row[c] == ref[c], (c, row[c], ref[c])

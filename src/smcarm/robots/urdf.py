@@ -559,6 +559,36 @@ def scale_links(model: RobotModel, scales: np.ndarray) -> RobotModel:
     return replace(model, params=p)
 
 
+def link_factors(model: RobotModel, nominal: RobotModel, scale: float) -> list[float] | None:
+    """Per-link factors ``f`` with ``nominal == scale_links(model, scale × f)`` to the last bit,
+    or ``None`` when ``nominal`` is no per-link scaling of ``model``.
+
+    The inverse of :func:`scale_links`: the writer records a per-link model error through it,
+    and a drawn global scale (:func:`smcarm.scenario.random.rescaled_nominal`) keeps it.
+    """
+    inertial = list(model.inertial_index)  # the bodies' dynamic parameters, N_DYN each
+    p = model.params[inertial].reshape(-1, N_DYN)
+    t = nominal.params[inertial].reshape(-1, N_DYN)
+    f = [_exact_factor(p[i], t[i], float(scale)) for i in range(p.shape[0])]
+    if not np.array_equal(scale_links(model, float(scale) * np.asarray(f)).params,
+                          nominal.params):
+        return None
+    return f
+
+
+def _exact_factor(p: np.ndarray, target: np.ndarray, s: float) -> float:
+    """A factor ``f`` with ``p * (s * f) == target`` elementwise, to the last bit if possible."""
+    k = int(np.flatnonzero(p != 0)[0]) if np.any(p != 0) else 0
+    f = float(target[k] / p[k]) / s if p[k] != 0 else 1.0
+    best = f
+    for _ in range(2):
+        for cand in (best, np.nextafter(best, math.inf), np.nextafter(best, -math.inf)):
+            if np.array_equal(p * (s * float(cand)), target):
+                return float(cand)
+        best = float(target[k] / p[k] / s)
+    return f
+
+
 def builtin_table() -> list[tuple[str, int | None, str]]:
     """``(name, joint count, description)`` of every built-in robot (count ``None`` if its URDF
     cannot be loaded here), with the closed-form ``planar2r`` first."""

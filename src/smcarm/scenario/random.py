@@ -118,6 +118,32 @@ def draw(entries: Sequence[RandomEntry], seed: int, run: int) -> tuple[dict, int
     return values, int(ss_noise.generate_state(1, np.uint64)[0] >> np.uint64(1))
 
 
+def rescaled_nominal(sc, s: float):
+    """The scenario's nominal model with its global scale ``sc.nominal_scale`` replaced by ``s``.
+
+    A drawn ``nominal.scale`` multiplies the file's own model error: a URDF scenario's per-link
+    factors (``[nominal] link_scale`` / ``link_spread``) stay, so the nominal model is
+    ``scale_links(true, s × f)``, as the loader builds it, and the written ``scenario.toml``
+    (global ``scale`` plus ``link_scale``) is exactly what ran. With ``s`` equal to the file's
+    scale the model is the file's own, to the last bit.
+    """
+    model, nominal, s0 = sc.plant.model, sc.nominal, float(sc.nominal_scale)
+    if s == s0:
+        return nominal
+    if nominal is model or np.array_equal(nominal.params, model.params):
+        return model.scaled(s)
+    if s0 != 1.0 and np.array_equal(nominal.params, model.scaled(s0).params):
+        return model.scaled(s)
+    from smcarm.robots.urdf import info, link_factors, scale_links
+
+    if info(model) is not None:
+        f = link_factors(model, nominal, s0)
+        if f is not None:
+            return scale_links(model, s * np.asarray(f))
+    # any other nominal model: its inertial parameters scale by the ratio (M, C, G are linear)
+    return nominal.scaled(s / s0)
+
+
 def apply_draw(sc, values: dict, noise_seed: int, cache: dict):
     """Scenario ``sc`` with the drawn values substituted (objects not drawn are kept as they are,
     so their cached samples are reused). ``cache`` shares the drawn plant between controllers."""
@@ -150,7 +176,7 @@ def apply_draw(sc, values: dict, noise_seed: int, cache: dict):
         s = float(values["nominal.scale"][0])
         if not s > 0:
             raise ScenarioError(f"drawn nominal.scale = {s:g} is not > 0", field="nominal.scale")
-        kw["nominal"] = plant.model.scaled(s) if s != 1.0 else plant.model
+        kw["nominal"] = rescaled_nominal(sc, s)
         kw["nominal_scale"] = s
     if "initial.q_offset" in values:
         kw["q0_offset"] = np.asarray(values["initial.q_offset"], float)

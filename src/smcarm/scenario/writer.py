@@ -165,19 +165,6 @@ def _robot(model) -> dict:
     return out
 
 
-def _exact_factor(p: np.ndarray, target: np.ndarray, s: float) -> float:
-    """A factor ``f`` with ``p * (s * f) == target`` elementwise, to the last bit if possible."""
-    k = int(np.flatnonzero(p != 0)[0]) if np.any(p != 0) else 0
-    f = float(target[k] / p[k]) / s if p[k] != 0 else 1.0
-    best = f
-    for _ in range(2):
-        for cand in (best, np.nextafter(best, math.inf), np.nextafter(best, -math.inf)):
-            if np.array_equal(p * (s * float(cand)), target):
-                return float(cand)
-        best = float(target[k] / p[k] / s)
-    return f
-
-
 def _nominal(sc: Scenario) -> dict:
     model, nom, s = sc.plant.model, sc.nominal, float(sc.nominal_scale)
     same = nom is model or np.array_equal(nom.params, model.params)
@@ -185,14 +172,12 @@ def _nominal(sc: Scenario) -> dict:
         return {"scale": 1.0}
     if s != 1.0 and np.array_equal(nom.params, model.scaled(s).params):
         return {"scale": s}
-    from smcarm.robots.urdf import N_DYN, info
+    from smcarm.robots.urdf import info, link_factors
 
-    if info(model) is None:
-        raise SmcarmError(f"{sc.source}: the nominal model is not a scaled copy of the plant's")
-    inertial = list(model.inertial_index)  # the bodies' dynamic parameters, N_DYN each
-    p = model.params[inertial].reshape(-1, N_DYN)
-    t = nom.params[inertial].reshape(-1, N_DYN)
-    f = [_exact_factor(p[i], t[i], s) for i in range(p.shape[0])]
+    f = link_factors(model, nom, s) if info(model) is not None else None
+    if f is None:
+        raise SmcarmError(f"{sc.source}: the nominal model is not a (per-link) scaled copy of "
+                          "the plant's, so no [nominal] table can record it")
     return {"scale": s, "link_scale": f}
 
 
