@@ -25,14 +25,23 @@ from smcarm.outputs.folders import (
     write_text_atomic,
 )
 from smcarm.studies.bench.scoring import RULES, bootstrap_median, bootstrap_rate
-from smcarm.studies.bench.suite import ROBUSTNESS, Suite, Track, load_suite, robustness_tables
+from smcarm.studies.bench.suite import (
+    DEPLOYED,
+    ROBUSTNESS,
+    Suite,
+    Track,
+    check_suite,
+    load_suite,
+    startup_trials,
+)
 from smcarm.studies.bench.suite import track_document as _track_document
 
 #: The files ``smcarm bench`` writes at the top of its folder.
 BENCH_FILES = ("leaderboard.csv", "leaderboard.md", "tracks.csv", "sensitivity.csv",
-               "index.html", "run.json", "suite.toml")
-#: Seed offset of the robustness conditions' draws (after the scoring seed's own).
-_ROBUST_SEED = 1
+               "index.html", "run.json", "suite.toml", "suite.json")
+#: Fractions of the trial budget whose best gains are scored too (the budget-sensitivity
+#: table: is the ranking still moving at the full budget?).
+BUDGET_FRACTIONS = (0.25, 0.5)
 
 
 @dataclass
@@ -54,7 +63,17 @@ class LawTrack:
     rep_seed : int or None
         The tuning seed whose gains ``best.toml`` holds (the median of the seeds' medians).
     robustness : dict
-        Per robustness condition: ``(successes, runs)``.
+        Per robustness condition: ``(successes, runs)`` over all its levels.
+    levels : dict
+        Per robustness condition: ``[(level, successes, runs), ...]``.
+    start_rows : list of dict
+        The scoring runs at the law's start gains (trial 0 of every study): what tuning bought.
+    fraction_rows : dict
+        Per fraction of the trial budget (:data:`BUDGET_FRACTIONS`): the scoring runs of each
+        seed's best gains within that many trials.
+    curves : dict
+        Per tuning seed: the best feasible objective after each trial (NaN before the first
+        feasible one), the anytime curve.
     dt_change : float
         Relative change of the error on draw 0 at ``dt/2`` (NaN when not run).
     seconds : float
@@ -69,6 +88,10 @@ class LawTrack:
     rows: list = field(default_factory=list)
     rep_seed: int | None = None
     robustness: dict = field(default_factory=dict)
+    levels: dict = field(default_factory=dict)
+    start_rows: list = field(default_factory=list)
+    fraction_rows: dict = field(default_factory=dict)
+    curves: dict = field(default_factory=dict)
     dt_change: float = math.nan
     seconds: float = 0.0
 
@@ -133,52 +156,105 @@ def _error(res) -> float:
 
 
 def _limit(track: Track, sc) -> np.ndarray | None:
-    lim = track.budget.get("tau_max")
+    """The torque a scoring run is held to [N·m per joint]: the actuator limit that applies on
+    the track where there is one, else the suite's ``tau_max``, else the robot's own."""
+    lim = track.torque_limit
+    if lim is None:
+        lim = track.budget.get("tau_max")
     if lim is None:
         lim = sc.plant.model.torque_limit
     return None if lim is None else np.broadcast_to(np.asarray(lim, float), (sc.n,))
 
 
+#: The statuses of a scoring run: the run's own (``ok``, ``lost``, ``diverged``, ``error``)
+#: and ``over_budget``: it finished but broke the torque or the chattering budget (rules 2 check
+#: both budgets on every scoring run and count such a run as a failure).
+OVER_BUDGET = "over_budget"
+
+
 def score_run(sc, track: Track) -> dict:
     """Simulate ``sc`` and score it: status, ``e_joint``, ``tau_ratio`` (peak torque over the
-    track's limit), ``success`` and every metric (NaN metrics for a diverged run)."""
+    track's limit), ``tv_rate`` (chattering per second of the window [N·m/s]), ``success`` and
+    every metric (NaN metrics for a diverged run). A finished run over either budget has the
+    status :data:`OVER_BUDGET` (its run status in ``run_status``)."""
     from smcarm.engine.simulator import simulate
 
+    nan = math.nan
     try:
         res = simulate(sc)
     except SimulationDiverged as err:
-        return {"status": "diverged", "e_joint": math.nan, "tau_ratio": math.nan,
-                "success": False, "detail": str(err).replace("\n", " ")}
+        return {"status": "diverged", "e_joint": nan, "tau_ratio": nan, "tv_rate": nan,
+                "success": False, "run_status": "diverged",
+                "detail": str(err).replace("\n", " ")}
     except Exception as err:  # noqa: BLE001 - a failed run is a row (as in montecarlo)
-        return {"status": "error", "e_joint": math.nan, "tau_ratio": math.nan,
-                "success": False, "detail": f"{type(err).__name__}: {err}".replace("\n", " ")}
+        return {"status": "error", "e_joint": nan, "tau_ratio": nan, "tv_rate": nan,
+                "success": False, "run_status": "error",
+                "detail": f"{type(err).__name__}: {err}".replace("\n", " ")}
     m = res.metrics()
     lim = _limit(track, sc)
     peak = np.max(np.abs(res.tau), axis=0)
-    ratio = float(np.max(peak / lim)) if lim is not None else math.nan
-    ok = res.status == "ok" and (lim is None or ratio <= 1.0)
-    return {"status": str(res.status), "e_joint": _error(res), "tau_ratio": ratio,
-            "success": bool(ok), **{k: float(v) for k, v in m.items()}}
+    ratio = float(np.max(peak / lim)) if lim is not None else nan
+    w0, w1 = sc.window
+    rate = float(m["tv_tau"]) / (float(w1) - float(w0))
+    over = [what for what, bad in (
+        ("torque", lim is not None and ratio > 1.0),
+        ("chattering", track.tv_rate is not None and rate > track.tv_rate)) if bad]
+    status = str(res.status)
+    row = {"status": OVER_BUDGET if over and status in ("ok", "lost") else status,
+           "e_joint": _error(res), "tau_ratio": ratio, "tv_rate": rate,
+           "success": bool(status == "ok" and not over), "run_status": status,
+           **{k: float(v) for k, v in m.items()}}
+    if over and status in ("ok", "lost"):
+        row["detail"] = f"over the {' and the '.join(over)} budget"
+    return row
 
 
-def scoring_draws(sc, track: Track, seed: int, draws: int, random: dict | None = None,
-                  source: str = "") -> list:
+def scoring_table(track: Track, heldout: float) -> dict:
+    """The ``[random]`` table of a track's scoring runs: the track's own (a Monte Carlo track)
+    plus a held-out initial offset ~ N(0, ``heldout``²) per joint where the track does not draw
+    one, so that no track is scored on its tuning run."""
+    table = dict(track.random or {})
+    table.setdefault("initial.q_offset", {"dist": "normal", "mean": 0.0, "std": float(heldout)})
+    return table
+
+
+def scoring_draws(sc, seed: int, draws: int, random: dict, source: str = "") -> list:
     """The scenarios of scoring draws ``0 … draws-1`` with seed ``seed``: the ``[random]``
-    table's draws exactly as ``smcarm montecarlo --seed seed`` draws them, or (no table, sensor
-    noise) the campaign's noise seeds; one run where nothing is random."""
+    table's draws (and their sensor-noise seeds) exactly as ``smcarm montecarlo --seed seed``
+    draws them."""
     from smcarm.scenario.random import apply_draw, draw, parse_random
 
-    if random:
-        n_sines = sc.plant.disturbance.amplitude.shape[0]
-        entries = parse_random(random, sc.n, n_sines, source)
-        out = []
-        for r in range(draws):
-            values, ns = draw(entries, seed, r)
-            out.append(apply_draw(sc, values, ns, {}))
-        return out
-    if track.noisy:
-        return [apply_draw(sc, {}, _noise_seed(seed, r), {}) for r in range(draws)]
-    return [sc]
+    n_sines = sc.plant.disturbance.amplitude.shape[0]
+    entries = parse_random(random, sc.n, n_sines, source)
+    out = []
+    for r in range(draws):
+        values, ns = draw(entries, seed, r)
+        out.append(apply_draw(sc, values, ns, {}))
+    return out
+
+
+def at_level(sc, condition: str, level: float):
+    """``sc`` under one graded level of a robustness condition (docs/bench.md):
+    ``model_error``: the nominal scale × ``level`` (per-link error kept); ``noise``: the rules'
+    deployed sensor noise × ``level``; ``delay``: ``level`` samples; ``disturbance``: every
+    disturbance sine's amplitude × ``level``."""
+    from dataclasses import replace
+
+    from smcarm.scenario.random import rescaled_nominal
+
+    if condition == "model_error":
+        s = float(level) * float(sc.nominal_scale)
+        return replace(sc, nominal=rescaled_nominal(sc, s), nominal_scale=s)
+    if condition == "noise":
+        return sc.with_deployment(noise_q=np.full(sc.n, level * DEPLOYED["noise_q"]),
+                                  noise_dq=np.full(sc.n, level * DEPLOYED["noise_dq"]))
+    if condition == "delay":
+        return sc.with_deployment(delay_samples=int(level))
+    if condition == "disturbance":
+        d = sc.plant.disturbance
+        return replace(sc, plant=replace(sc.plant, disturbance=replace(
+            d, amplitude=d.amplitude * float(level))))
+    raise ValueError(condition)
 
 
 def _tune_one(suite: Suite, track: Track, law, doc: dict, seed: int, lawdir: Path, storage: str,
@@ -190,8 +266,13 @@ def _tune_one(suite: Suite, track: Track, law, doc: dict, seed: int, lawdir: Pat
     tfile = lawdir / f"tune-seed{seed}.toml"
     write_text_atomic(tfile, _dump(tdoc, f"smcarm bench: {law.label} on track {track.name}, "
                                          f"tuning seed {seed} (trial 0 = these gains)"))
-    robust = suite.tune_draws if track.random is not None else None
+    # every candidate on several draws where the track is stochastic: the [random] table's,
+    # or (sensor noise) the noise seeds'
+    robust = suite.tune_draws if track.stochastic else None
     name = f"{suite.name}/{track.name}/{law.key}/seed{seed}"
+    from smcarm.studies.tuning.space import search_space
+
+    dims = len(search_space(law)[0])
     tdir = lawdir / f"tune-seed{seed}"
     if resume and tdir.is_dir() and folder_kind(tdir) is None:
         # killed before tune wrote its manifest (so before its study existed): only smcarm's
@@ -200,26 +281,63 @@ def _tune_one(suite: Suite, track: Track, law, doc: dict, seed: int, lawdir: Pat
     try:
         res = tune(tfile, law.key, suite.trials, seed, tdir,
                    workers=workers, resume=resume, storage=storage, objective=suite.objective,
-                   budget=track.budget, robust=robust, study_name=name, figures=False)
+                   budget=track.budget, robust=robust, study_name=name, figures=False,
+                   startup_trials=startup_trials(dims))
     except NoFeasibleTrial as err:
         res = err.result
+        rows = res.rows if res is not None else []
         return {"seed": seed, "feasible": False, "best_trial": None, "value": math.nan,
-                "gains": None, "trials": len(res.rows) if res is not None else 0}
+                "gains": None, "trials": len(rows), "curve": _curve(rows, suite.trials),
+                "at": {f: None for f in BUDGET_FRACTIONS}}
     return {"seed": seed, "feasible": True, "best_trial": res.best_trial,
             "value": float(res.best_value), "gains": dict(res.best_gains),
-            "trials": len(res.rows)}
+            "trials": len(res.rows), "curve": _curve(res.rows, suite.trials),
+            "at": {f: _best_within(res, math.ceil(f * suite.trials)) for f in BUDGET_FRACTIONS}}
+
+
+def _feasible_values(rows: Sequence[dict], trials: int) -> list[float]:
+    """Each trial's objective where it completed within the budget, else NaN (by number)."""
+    vals = [math.nan] * trials
+    for r in rows:
+        k = int(r["number"])
+        if k < trials and r["state"] == "COMPLETE" and r["feasible"] and r["value"] != "":
+            vals[k] = float(r["value"])
+    return vals
+
+
+def _curve(rows: Sequence[dict], trials: int) -> list[float]:
+    """The anytime curve: the best feasible objective after each trial (NaN before any)."""
+    best, out = math.inf, []
+    for v in _feasible_values(rows, trials):
+        if v < best:
+            best = v
+        out.append(best if math.isfinite(best) else math.nan)
+    return out
+
+
+def _best_within(res, n: int) -> dict | None:
+    """The gains of the best feasible trial among the study's first ``n`` (lowest number on a
+    tie, as the full study's best), or ``None``."""
+    vals = _feasible_values(res.rows, n)
+    ok = [k for k, v in enumerate(vals) if math.isfinite(v)]
+    if not ok:
+        return None
+    k = min(ok, key=lambda j: (vals[j], j))
+    trial = next(t for t in res.study.get_trials(deepcopy=False) if t.number == k)
+    return {**res.best_gains, **{name: float(v) for name, v in trial.params.items()}}
 
 
 def _score_file(suite: Suite, track: Track, law, doc: dict, gains: dict, seed: int) -> str:
     from smcarm.studies.tuning.tuned_toml import replace_controllers
 
     sdoc = json.loads(json.dumps(doc))
-    sdoc["deployment"]["seed"] = _noise_seed(suite.score_seed, 0)  # scoring draw 0's noise
+    sdoc["deployment"]["seed"] = _noise_seed(suite.score_seed, 0)
+    # the scoring runs: this table's draws with the scoring seed (held out: never the tuning
+    # run's start, never a tuning seed's draws)
+    sdoc["random"] = scoring_table(track, suite.heldout_offset)
     draws = suite.track_draws(track)
     how = (f"smcarm montecarlo THIS.toml --runs {draws} --seed {suite.score_seed} "
-           f"--controllers {law.key}" if track.random is not None else
-           "smcarm run THIS.toml (scoring draw 0; draw r uses the noise seed of Monte Carlo run "
-           f"r with seed {suite.score_seed})" if track.noisy else "smcarm run THIS.toml")
+           f"--controllers {law.key}")
     head = (f"smcarm bench {suite.name} v{suite.version} ({RULES}): {law.label} on track "
             f"{track.name}, gains tuned with seed {seed}.\nReproduces its rows of scores.csv: "
             f"{how}")
@@ -326,6 +444,7 @@ def run_law_on_track(suite: Suite, track: Track, key: str, out: Path, storage: s
     """
     from smcarm.laws import get_law
     from smcarm.scenario import load_scenarios
+    from smcarm.studies.bench.suite import start_gains as lt_start_gains
 
     t0 = time.perf_counter()
     try:
@@ -360,6 +479,23 @@ def run_law_on_track(suite: Suite, track: Track, key: str, out: Path, storage: s
         lt.seconds = time.perf_counter() - t0
         return lt
     draws = suite.track_draws(track)
+    table = scoring_table(track, suite.heldout_offset)
+
+    def score(gains: dict, seed: int, tag: str) -> list[dict]:
+        text = _score_file(suite, track, law, doc, gains, seed)
+        import tomllib
+
+        from smcarm.scenario.loader import scenarios_from_dict
+
+        (sc,) = scenarios_from_dict(tomllib.loads(text), str(lawdir / f"{tag}.toml"), lawdir)
+        return [{"seed": seed, "draw": r, **score_run(x, track)} for r, x in
+                enumerate(scoring_draws(sc, suite.score_seed, draws, table, str(lawdir)))]
+
+    # what tuning bought: the start gains (every study's trial 0) on the same scoring draws
+    start = {**lt_start_gains(law, suite)}
+    lt.start_rows = score(start, -1, "start")
+    for s in lt.seeds:
+        lt.curves[s["seed"]] = s.get("curve", [])
     meds = {}
     files = {}
     for s in ok:
@@ -370,13 +506,16 @@ def run_law_on_track(suite: Suite, track: Track, key: str, out: Path, storage: s
         files[s["seed"]] = (path, text)
         sc = load_scenarios(path)[0]  # scored from the file: best.toml reproduces it exactly
         es = []
-        for r, scr in enumerate(scoring_draws(sc, track, suite.score_seed, draws, track.random,
-                                              str(path))):
+        for r, scr in enumerate(scoring_draws(sc, suite.score_seed, draws, table, str(path))):
             row = {"seed": s["seed"], "draw": r, **score_run(scr, track)}
             lt.rows.append(row)
-            es.append(row["e_joint"])
+            es.append(row["e_joint"] if row["status"] in ("ok", "lost") else math.inf)
         es = np.asarray(es, float)
         meds[s["seed"]] = float(np.median(es)) if np.isfinite(es).all() else math.inf
+    # the budget-sensitivity table: each seed's best gains within a fraction of the trials
+    for f in BUDGET_FRACTIONS:
+        lt.fraction_rows[f] = [row for s in lt.seeds if s.get("at", {}).get(f) is not None
+                               for row in score(s["at"][f], s["seed"], f"at{f:g}")]
     # the representative seed: the median of the seeds' median errors (the lower of the two
     # middle ones for an even count)
     order = sorted(meds, key=lambda k: (meds[k], k))
@@ -387,19 +526,29 @@ def run_law_on_track(suite: Suite, track: Track, key: str, out: Path, storage: s
     # dt/2 on draw 0: does the score depend on the integration step?
     from smcarm.studies.compare import half_step
 
-    d0 = scoring_draws(rep, track, suite.score_seed, 1, track.random, str(path))[0]
+    d0 = scoring_draws(rep, suite.score_seed, 1, table, str(path))[0]
     e0 = next(r["e_joint"] for r in lt.rows if r["seed"] == lt.rep_seed and r["draw"] == 0)
     try:
         eh = score_run(half_step(d0), track)["e_joint"]
         lt.dt_change = abs(eh / e0 - 1.0) if e0 > 0 and math.isfinite(eh) else math.nan
     except SmcarmError:
         lt.dt_change = math.nan
-    for i, (cond, (dep, rnd)) in enumerate(robustness_tables(suite, track).items()):
-        sc = rep.with_deployment(**dep) if dep else rep
-        runs = scoring_draws(sc, track, suite.score_seed + _ROBUST_SEED + i,
-                             suite.robustness_draws, rnd, f"{suite.source}: robustness.{cond}")
-        succ = [score_run(x, track)["success"] for x in runs]
-        lt.robustness[cond] = (int(sum(succ)), len(succ))
+    # robustness: every graded level of every condition, on draws of the condition's own seed
+    # (common to its levels and to every law)
+    for cond, levels in suite.robustness.items():
+        runs = scoring_draws(rep, suite.robustness_seeds[cond], suite.robustness_draws, table,
+                             f"{suite.source}: robustness.{cond}")
+        per = []
+        for level in levels:
+            succ = []
+            for x in runs:
+                try:
+                    succ.append(score_run(at_level(x, cond, level), track)["success"])
+                except SmcarmError:
+                    succ.append(False)  # a level the run cannot take (e.g. a delay past t_end)
+            per.append((level, int(sum(succ)), len(succ)))
+        lt.levels[cond] = per
+        lt.robustness[cond] = (sum(k for _, k, _ in per), sum(n for _, _, n in per))
     lt.seconds = time.perf_counter() - t0
     return lt
 
@@ -414,6 +563,13 @@ def _budget_text(track: Track) -> str:
 
 def _write_track(out: Path, track: Track, results: Sequence[LawTrack]) -> None:
     from smcarm.outputs.bench_report import csv_text
+
+    # the anytime curves: each law's best feasible objective after each trial, per seed
+    arows = [{"law": lt.law, "seed": seed, "trial": k + 1, "best": v}
+             for lt in results for seed, curve in lt.curves.items()
+             for k, v in enumerate(curve)]
+    write_text_atomic(out / track.folder / "anytime.csv",
+                      csv_text(arows, ["law", "seed", "trial", "best"]))
 
     cols = ["law", "seed", "draw", "status", "e_joint", "tau_ratio", "success"]
     for lt in results:
@@ -468,6 +624,29 @@ def _check_folder(out: Path, resume: bool) -> None:
     if not resume:
         raise OutputExistsError(f"{out}: output directory is not empty; pass --resume to "
                                 "continue the bench there")
+
+
+def _suite_identity(suite: Suite) -> dict:
+    """What a resumed bench must share with the one it continues."""
+    return {"suite": suite.name, "version": suite.version, "digest": suite.digest,
+            "rules": RULES, "quick": suite.quick, "overrides": suite.overrides}
+
+
+def _check_same_suite(outp: Path, suite: Suite) -> None:
+    """``--resume`` continues only the bench of the same suite (and rules): anything else is
+    refused in one line before a file is touched."""
+    f = outp / "suite.json"
+    try:
+        old = json.loads(f.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return  # killed before it was written: nothing ran yet
+    new = _suite_identity(suite)
+    for k in ("suite", "version", "digest", "rules", "quick", "overrides"):
+        if old.get(k) != json.loads(json.dumps(new[k])):
+            raise ScenarioError(f"{outp} holds a bench of {old.get('suite')!r} v"
+                                f"{old.get('version')} ({k} differs: {old.get(k)!r} there, "
+                                f"{new[k]!r} now); --resume continues only the same suite, "
+                                "rules and options", "--resume")
 
 
 def default_laws() -> list[str]:
@@ -558,11 +737,18 @@ def run_bench(suite: str | Path | Suite | None = None, out: str | Path = "bench"
     if storage == "memory" and (resume or workers > 1 or scheduler):
         raise ScenarioError("an in-memory study cannot be resumed or shared by workers",
                             "--storage")
+    # the whole suite checked before anything runs or is written: every track as every law
+    # will run it (one line naming the suite file and the field)
+    check_suite(suite, [get_law(k) for k in keys])
     outp = Path(out)
     _check_folder(outp, resume)
+    if resume:
+        _check_same_suite(outp, suite)
     t_start = time.perf_counter()
     with output_folder(outp, fresh=not resume, kind="bench", claims=BENCH_FILES):
         write_text_atomic(outp / "suite.toml", suite.text)
+        write_text_atomic(outp / "suite.json", json.dumps(_suite_identity(suite), indent=1)
+                          + "\n")
         url = storage or f"journal:{(outp / 'studies.journal').resolve()}"
         if storage is None:
             from smcarm.outputs.folders import record

@@ -22,13 +22,44 @@ from smcarm.errors import ScenarioError
 CONDITIONS = ("ideal", "deployed", "montecarlo")
 #: Robustness conditions (success rate per condition), in report order.
 ROBUSTNESS = ("model_error", "noise", "delay", "disturbance")
+
+# ---- the protocol of rules 2 (docs/bench.md): what every suite gets unless it overrides it --
+
+#: The deployed condition of every suite (docs/deployment.md): a one-sample delay, 17-bit
+#: encoders, sensor noise, Levant-estimated acceleration and conditional anti-windup. A suite's
+#: ``[conditions.deployed.deployment]`` overrides single keys; the report prints the result.
+DEPLOYED = {"delay_samples": 1, "counts_per_rev": 131072, "noise_q": 1e-5, "noise_dq": 1e-3,
+            "acceleration": "levant", "levant_L": 20.0, "anti_windup": "conditional"}
+#: The acceleration estimate of every track: no law reads the plant's exact q̈ (which carries
+#: the disturbance and the model error), so every law has the same information.
+ESTIMATOR = {"acceleration": "levant", "levant_L": 20.0}
+#: Held-out scoring: every scoring run starts from an initial offset ~ N(0, σ²) per joint [rad]
+#: drawn with the scoring seed, never the tuning run's own start.
+HELDOUT_OFFSET = 0.002
+#: The graded levels of each robustness condition (RealAIGym: a success rate per level).
+#: ``model_error``: the nominal scale × the level (the file's per-link error kept);
+#: ``noise``: the deployed condition's sensor noise × the level; ``delay``: that many samples of
+#: delay; ``disturbance``: every disturbance sine's amplitude × the level.
+ROBUSTNESS_LEVELS = {"model_error": (0.9, 0.8, 0.7, 0.6, 0.5),
+                     "noise": (1.0, 3.0, 10.0, 30.0, 100.0),
+                     "delay": (1, 2, 3, 4, 6),
+                     "disturbance": (1.5, 2.0, 3.0, 4.0, 6.0)}
+#: Fewest levels a robustness condition may have.
+MIN_LEVELS = 5
+
+
+def startup_trials(dims: int) -> int:
+    """Random trials before TPE models the study, for ``dims`` tuned gains: ``2 dims + 2``
+    (at least 4), so that the sampler's first split into good and bad trials sees about two
+    points per dimension."""
+    return max(4, 2 * int(dims) + 2)
 SUITES_DIR = Path(__file__).resolve().parent / "suites"
 DEFAULT_SUITE = "default"
 
 _TOP = {"suite", "version", "description", "tuning", "scoring", "quick", "simulation",
         "conditions", "robustness", "start", "scenario"}
 _TUNING = {"trials", "seeds", "draws", "objective"}
-_SCORING = {"seed", "draws", "robustness_draws", "dt_check_tol"}
+_SCORING = {"seed", "draws", "robustness_draws", "dt_check_tol", "heldout_offset"}
 _QUICK = {"trials", "seeds", "tune_draws", "draws", "robustness_draws", "t_end"}
 _SCEN = {"name", "file", "conditions", "budget", "deployed", "simulation", "metrics", "quick",
          "random"}
@@ -50,7 +81,13 @@ class Track:
     condition : str
         One of :data:`CONDITIONS`.
     budget : dict
-        ``tau_max`` and/or ``tv_tau`` of every law's tuning on this track.
+        ``tau_max`` [N·m] and/or ``tv_tau`` [N·m] of every law's tuning on this track:
+        ``tv_tau`` is the suite's per-second ``tv_rate`` × the metric window's length.
+    tv_rate : float or None
+        The chattering budget per second of the window [N·m/s].
+    torque_limit : list of float or None
+        The actuator limit that applies on the track [N·m per joint]: the deployed condition's
+        ``torque_limit``, else the robot's own (URDF effort), else ``None``.
     simulation, metrics, deployment : dict
         Overrides of the scenario's tables.
     random : dict or None
@@ -66,6 +103,15 @@ class Track:
     metrics: dict
     deployment: dict
     random: dict | None
+    tv_rate: float | None = None
+    torque_limit: list | None = None
+    index: int = 0  # of its [[scenario]] table in the suite file
+
+    @property
+    def window(self) -> float:
+        """Length of the metric window [s]."""
+        w0, w1 = self.metrics["window"]
+        return float(w1) - float(w0)
 
     @property
     def folder(self) -> str:
@@ -110,6 +156,18 @@ class Suite:
     tracks: tuple[Track, ...]
     quick: bool = False
     overrides: dict = field(default_factory=dict)
+    heldout_offset: float = HELDOUT_OFFSET
+
+    @property
+    def robustness_seeds(self) -> dict[str, int]:
+        """The draw seed of each robustness condition (every level shares it: common random
+        numbers across the levels)."""
+        return {c: self.score_seed + 1 + i for i, c in enumerate(self.robustness)}
+
+    @property
+    def reserved_seeds(self) -> set[int]:
+        """Seeds that scoring and robustness draw with: no tuning seed may be one of them."""
+        return {self.score_seed, *self.robustness_seeds.values()}
 
     @property
     def digest(self) -> str:
@@ -118,8 +176,9 @@ class Suite:
         return hashlib.sha1((self.text + extra).encode()).hexdigest()[:16]
 
     def track_draws(self, track: Track) -> int:
-        """Scoring draws per tuning seed on ``track``: 1 where every run is the same."""
-        return self.draws if track.stochastic else 1
+        """Scoring draws per tuning seed on ``track``: every track's scoring runs are held out
+        (a drawn initial offset at least), so every track has the suite's draws."""
+        return self.draws
 
 
 def _check_keys(tab, allowed, source: str, where: str) -> None:
@@ -202,14 +261,15 @@ def load_suite(source: str | Path | None = None, quick: bool = False, trials: in
         raise ScenarioError(f"expected one of {list(OBJECTIVES)}, got {objective!r}", src,
                             "tuning.objective")
     score_seed = _int(sco, "seed", 1000, src, "scoring", lo=0)
-    if score_seed in seeds:
-        raise ScenarioError("the scoring seed must differ from every tuning seed (tuning and "
-                            "scoring draws stay apart)", src, "scoring.seed")
     n_draws = _int(sco, "draws", 8, src, "scoring")
     rob_draws = _int(sco, "robustness_draws", 4, src, "scoring")
     tol = sco.get("dt_check_tol", 0.1)
     if isinstance(tol, bool) or not isinstance(tol, int | float) or not (0 < tol < math.inf):
         raise ScenarioError(f"expected a number > 0, got {tol!r}", src, "scoring.dt_check_tol")
+    held = sco.get("heldout_offset", HELDOUT_OFFSET)
+    if isinstance(held, bool) or not isinstance(held, int | float) or not (0 < held < 0.1):
+        raise ScenarioError(f"expected a standard deviation in (0, 0.1) rad, got {held!r}", src,
+                            "scoring.heldout_offset")
     qk = doc.get("quick", {})
     _check_keys(qk, _QUICK, src, "quick")
     sim_all = doc.get("simulation", {})
@@ -218,13 +278,31 @@ def load_suite(source: str | Path | None = None, quick: bool = False, trials: in
     _check_keys(conds, set(CONDITIONS), src, "conditions")
     for c, tab in conds.items():
         _check_keys(tab, _COND, src, f"conditions.{c}")
-    rob = doc.get("robustness", {})
-    _check_keys(rob, set(ROBUSTNESS), src, "robustness")
-    for c, tab in rob.items():
-        _check_keys(tab, {"deployment", "random"}, src, f"robustness.{c}")
-        if not tab.get("random"):
-            raise ScenarioError("expected a non-empty random table (the draws of the "
-                                "condition)", src, f"robustness.{c}.random")
+    rob_doc = doc.get("robustness", {})
+    _check_keys(rob_doc, set(ROBUSTNESS), src, "robustness")
+    rob = {}
+    for c in ROBUSTNESS:
+        tab = rob_doc.get(c, {})
+        if not isinstance(tab, Mapping):
+            raise ScenarioError("expected a table", src, f"robustness.{c}")
+        if "random" in tab or "deployment" in tab:
+            raise ScenarioError("rules 2 grade each robustness condition over levels: give "
+                                f"levels = [...] (at least {MIN_LEVELS}; docs/bench.md)", src,
+                                f"robustness.{c}")
+        _check_keys(tab, {"levels"}, src, f"robustness.{c}")
+        levels = tab.get("levels", list(ROBUSTNESS_LEVELS[c]))
+        integer = c == "delay"
+        if (not isinstance(levels, list) or len(levels) < MIN_LEVELS
+                or len(set(levels)) != len(levels)
+                or any(isinstance(x, bool) or not isinstance(x, int if integer else int | float)
+                       or not (0 < x < math.inf) for x in levels)
+                or (c == "model_error" and any(x >= 1.5 for x in levels))):
+            what = ("distinct whole numbers of samples >= 1" if integer else
+                    "distinct factors in (0, 1.5)" if c == "model_error" else
+                    "distinct factors > 0")
+            raise ScenarioError(f"expected at least {MIN_LEVELS} {what}, got {levels!r}", src,
+                                f"robustness.{c}.levels")
+        rob[c] = tuple(levels)
     start = doc.get("start", {})
     if not isinstance(start, Mapping) or any(not isinstance(v, Mapping) for v in start.values()):
         raise ScenarioError("expected one table of gains per law ([start.<law>])", src, "start")
@@ -250,9 +328,21 @@ def load_suite(source: str | Path | None = None, quick: bool = False, trials: in
             raise ScenarioError(f"expected a number of draws >= 1, got {draws!r}", "--draws")
         n_draws = tune_draws = overrides["draws"] = draws
 
+    reserved = {score_seed: "the scoring seed"}
+    for i, c in enumerate(rob):
+        reserved[score_seed + 1 + i] = f"the seed of robustness condition {c!r}"
+    for sd in seeds:
+        if sd in reserved:
+            raise ScenarioError(f"tuning seed {sd} is {reserved[sd]} (tuning, scoring and "
+                                "robustness draws stay apart; the robustness conditions draw "
+                                f"with seeds {score_seed + 1}..{score_seed + len(rob)})", src,
+                                "tuning.seeds")
+
     tracks = []
     names = set()
-    for i, s in enumerate(scen):
+    all_scen = doc["scenario"]
+    for s in scen:
+        i = next(k for k, x in enumerate(all_scen) if x is s)
         where = f"scenario[{i}]"
         _check_keys(s, _SCEN, src, where)
         sname = s.get("name")
@@ -273,6 +363,20 @@ def load_suite(source: str | Path | None = None, quick: bool = False, trials: in
         except ScenarioError as err:
             raise ScenarioError(err.message, src, f"{where}.file") from None
         budget = s.get("budget", {})
+        if not isinstance(budget, Mapping):
+            raise ScenarioError("expected a table {tau_max = ..., tv_rate = ...}", src,
+                                f"{where}.budget")
+        budget = dict(budget)
+        if "tv_tau" in budget:
+            raise ScenarioError("rules 2 budget chattering per second of the window: give "
+                                "tv_rate [N m/s] (tv_tau over the window / its length)", src,
+                                f"{where}.budget.tv_tau")
+        tv_rate = budget.pop("tv_rate", None)
+        if tv_rate is not None and (isinstance(tv_rate, bool)
+                                    or not isinstance(tv_rate, int | float)
+                                    or not (0 < tv_rate < math.inf)):
+            raise ScenarioError(f"expected a number > 0 [N m/s], got {tv_rate!r}", src,
+                                f"{where}.budget.tv_rate")
         try:
             budget = parse_budget(budget)
         except ScenarioError as err:
@@ -284,7 +388,12 @@ def load_suite(source: str | Path | None = None, quick: bool = False, trials: in
         for key in ("deployed", "simulation", "metrics", "random"):
             if not isinstance(s.get(key, {}), Mapping):
                 raise ScenarioError("expected a table", src, f"{where}.{key}")
-        base = _base(str(fpath))
+        try:
+            base = _base(str(fpath))
+        except ScenarioError as err:
+            raise ScenarioError(f"{err.source or fpath}: {err.message}"
+                                + (f" (field {err.field!r})" if err.field else ""), src,
+                                f"{where}.file") from None
         for c in cl:
             ctab = conds.get(c, {})
             sim = {**sim_all, **ctab.get("simulation", {}), **s.get("simulation", {})}
@@ -297,12 +406,25 @@ def load_suite(source: str | Path | None = None, quick: bool = False, trials: in
                 sim["t_end"] = min(float(t_end), float(sim.get("t_end", base[0]["simulation"]
                                                                  ["t_end"])))
                 met["window"] = [min(0.5, sim["t_end"] / 4), sim["t_end"]]
-            dep = dict(ctab.get("deployment", {}))
+            if "window" not in met:  # the file's window, clipped to a shortened run
+                t_end = float(sim.get("t_end", base[0]["simulation"]["t_end"]))
+                w0, w1 = base[0]["metrics"]["window"]
+                met["window"] = [min(float(w0), t_end), min(float(w1), t_end)]
+            # every condition estimates q̈ the same way (rules 2: the same information)
+            dep = {**ESTIMATOR, **(DEPLOYED if c == "deployed" else {}),
+                   **ctab.get("deployment", {})}
             if c == "deployed":
                 dep.update(s.get("deployed", {}))
-                lim = base[2]
-                if "torque_limit" not in dep and lim is not None:
-                    dep["torque_limit"] = lim  # the robot's own limits (URDF effort)
+            lim = dep.get("torque_limit", base[2])
+            if c == "deployed" and "torque_limit" not in dep and lim is not None:
+                dep["torque_limit"] = lim  # the robot's own limits (URDF effort)
+            if dep.get("acceleration") == "plant":
+                field_ = (f"{where}.deployed.acceleration" if "acceleration"
+                          in s.get("deployed", {}) and c == "deployed"
+                          else f"conditions.{c}.deployment.acceleration")
+                raise ScenarioError("a ranked track never gives a law the plant's exact q̈ "
+                                    "(rules 2: the same information for every law); use "
+                                    "\"levant\" or \"filtered_difference\"", src, field_)
             rnd = None
             if c == "montecarlo":
                 table = {**ctab.get("random", {}), **s.get("random", {})}
@@ -310,23 +432,35 @@ def load_suite(source: str | Path | None = None, quick: bool = False, trials: in
                     raise ScenarioError("a montecarlo condition needs a random table", src,
                                         "conditions.montecarlo.random")
                 rnd = resolve_random(table, base[0], src, "conditions.montecarlo.random")
-            tracks.append(Track(f"{sname}/{c}", sname, Path(fpath), c, dict(budget), sim, met,
-                                dep, rnd))
+            tbudget = dict(budget)
+            w = float(met["window"][1]) - float(met["window"][0])
+            if tv_rate is not None and w > 0:
+                tbudget["tv_tau"] = float(tv_rate) * w
+            tlim = None if lim is None else [float(x) for x in (
+                lim if isinstance(lim, list | tuple) else [lim] * len(base[0]["initial"]
+                                                                      ["q_offset"]))]
+            tracks.append(Track(f"{sname}/{c}", sname, Path(fpath), c, tbudget, sim, met,
+                                dep, rnd, None if tv_rate is None else float(tv_rate), tlim, i))
     text = path.read_text(encoding="utf-8")
     return Suite(name + ("-quick" if quick else ""), version, str(doc.get("description", "")),
                  src, text, n_trials, tuple(seeds), tune_draws, objective, score_seed, n_draws,
-                 rob_draws, float(tol), dict(rob), {k.lower(): dict(v) for k, v in start.items()},
-                 tuple(tracks), quick, overrides)
+                 rob_draws, float(tol), rob, {k.lower(): dict(v) for k, v in start.items()},
+                 tuple(tracks), quick, overrides, float(held))
 
 
 @functools.lru_cache(maxsize=32)
 def _base(path: str) -> tuple[dict, dict, list | None]:
     """The resolved document of a scenario file (its first controller), every controller's
     resolved gains, and the robot's torque limits (or None)."""
-    from smcarm.scenario import load_scenarios
+    from smcarm.scenario.loader import _read_toml, scenarios_from_dict
     from smcarm.scenario.writer import scenario_document
 
-    scs = load_scenarios(path)
+    raw = _read_toml(Path(path), path)
+    if not raw.get("controllers"):
+        # the file's controllers never enter the bench (rules 2): a file without any is read
+        # with a placeholder law, dropped again below
+        raw = {**raw, "controllers": {"ctc": {"kp": 1.0, "kd": 1.0}}}
+    scs = scenarios_from_dict(raw, path)
     doc = scenario_document(scs[:1])
     ctrl = scenario_document(scs)["controllers"]
     doc.pop("controllers", None)
@@ -385,26 +519,34 @@ def resolve_random(table: Mapping, doc: dict, source: str, where: str) -> dict:
     return out
 
 
-def start_gains(law, suite: Suite, configured: Mapping | None) -> dict:
-    """Trial 0 of every study of ``law``: the scenario's gains when its file configures the law,
-    else the suite's ``[start.<law>]``, else each gain's default, else the middle of its declared
-    range (geometric on a log scale).
+def start_gains(law, suite: Suite) -> dict:
+    """Trial 0 of every study of ``law`` (rules 2: one start policy for every law): each tuned
+    gain at its declared default, else the middle of its declared tuning range (geometric on a
+    log scale); a gain without a range (a safeguard such as SMC's ``ν``) at the suite's
+    ``[start.<law>]`` value or its default. The scenario file's own gains never enter.
 
     Raises
     ------
     ScenarioError
-        A required gain with no value from any of these (named as ``start.<law>.<gain>``).
+        A required gain with no value (named as ``start.<law>.<gain>``), or a ``[start.<law>]``
+        entry for a tuned gain (it would give that law another start than the rule).
     """
-    conf = dict(configured or {})
     given = suite.start.get(law.key, {})
     base_key = law.key.partition("+")[0]
     if "+" in law.key:  # a law with an observer: the base law's start, then the observer's
         given = {**suite.start.get(base_key, {}), **given}
+    names = {p.name: p for p in law.params}
+    for k in given:
+        if k not in names:
+            raise ScenarioError(f"not a gain of {law.label}", suite.source, f"start.{law.key}.{k}")
+        if names[k].tune is not None:
+            raise ScenarioError(f"{k} is tuned, so it starts by the rule (its default, else the "
+                                "middle of its range), as every law's tuned gains do; [start] "
+                                "sets only gains without a range", suite.source,
+                                f"start.{law.key}.{k}")
     out = {}
     for p in law.params:
-        if p.name in conf:
-            out[p.name] = conf[p.name]
-        elif p.name in given:
+        if p.name in given:
             out[p.name] = given[p.name]
         elif p.default is not None:
             continue
@@ -416,50 +558,71 @@ def start_gains(law, suite: Suite, configured: Mapping | None) -> dict:
                                 f"{law.label} (it has no declared range): give it in the suite's "
                                 f"[start.{law.key}] table", suite.source,
                                 f"start.{law.key}.{p.name}")
-    for k in given:
-        if k not in {p.name for p in law.params}:
-            raise ScenarioError(f"not a gain of {law.label}", suite.source, f"start.{law.key}.{k}")
     return out
 
 
 def track_document(track: Track, law, suite: Suite) -> dict:
     """The scenario document of ``law`` on ``track``: the scenario file resolved (every default
-    explicit, per-link model error drawn), the suite's simulation, deployment and random tables
-    applied, and one ``[controllers.<law>]`` table at the law's start gains."""
-    doc, ctrl, _ = _base(str(track.file))
+    explicit, per-link model error drawn), the suite's simulation, metrics, deployment and random
+    tables applied, and one ``[controllers.<law>]`` table at the law's start gains."""
+    doc, _, _ = _base(str(track.file))
     doc = copy.deepcopy(doc)
     doc["name"] = f"{suite.name}/{track.name}"
     doc["description"] = (f"smcarm bench track {track.name} of suite {suite.name} v"
                           f"{suite.version}: {doc.get('description', '')}")
     doc["simulation"].update(track.simulation)
-    if track.metrics:
-        doc["metrics"].update(track.metrics)
-    elif "t_end" in track.simulation:
-        w0, w1 = doc["metrics"]["window"]
-        doc["metrics"]["window"] = [min(w0, track.simulation["t_end"]),
-                                    min(w1, track.simulation["t_end"])]
+    doc["metrics"].update(track.metrics)
     doc["deployment"].update(track.deployment)
     if track.random is not None:
         doc["random"] = copy.deepcopy(track.random)
-    configured = ctrl.get(law.key) or (ctrl.get(law.key.partition("+")[0]) if "+" in law.key
-                                       else None)
-    doc["controllers"] = {law.key: start_gains(law, suite, configured)}
+    doc["controllers"] = {law.key: start_gains(law, suite)}
     return doc
 
 
-def robustness_tables(suite: Suite, track: Track) -> dict[str, tuple[dict, dict]]:
-    """Per robustness condition: its deployment overrides and its ``[random]`` table (absolute
-    values), on ``track``'s scenario."""
-    doc = _base(str(track.file))[0]
-    out = {}
-    for name in ROBUSTNESS:
-        tab = suite.robustness.get(name)
-        if tab is None:
-            continue
-        out[name] = (dict(tab.get("deployment", {})),
-                     resolve_random(tab["random"], doc, suite.source,
-                                    f"robustness.{name}.random"))
-    return out
+def check_suite(suite: Suite, laws: Sequence) -> None:
+    """Check the whole suite before anything runs: every track's scenario, as every law will
+    run it, must load (a continuous-time track cannot take the deployment, a torque limit must
+    fit the arm, …), and every law must have its start gains.
+
+    Raises
+    ------
+    ScenarioError
+        One line naming the suite file, the field and what is wrong.
+    """
+    from smcarm.scenario.loader import scenarios_from_dict
+
+    for track in suite.tracks:
+        for law in laws:
+            doc = track_document(track, law, suite)
+            try:
+                scenarios_from_dict(doc, f"{suite.source}: track {track.name}")
+            except ScenarioError as err:
+                raise ScenarioError(f"track {track.name}, law {law.key}: {err.message}",
+                                    suite.source, _suite_field(track, err.field)) from None
+
+
+def _suite_field(track: Track, field: str | None) -> str:
+    """The suite's field that sets a track scenario's ``field``."""
+    head = (field or "").partition(".")[0]
+    where = f"scenario[{track.index}]"
+    if head == "deployment":
+        return (f"conditions.{track.condition}.deployment.{field.partition('.')[2]}"
+                if track.condition != "deployed" or field.partition(".")[2] not in ("torque_limit",
+                                                                                   "torque_rate_limit")
+                else f"{where}.deployed.{field.partition('.')[2]}")
+    if head == "simulation":
+        return f"simulation.{field.partition('.')[2]}"
+    if head == "random":
+        return f"conditions.montecarlo.{field}"
+    if head == "controllers":
+        return f"start.{field.partition('.')[2]}"
+    return f"{where}.{field}" if field else where
+
+
+def robustness_levels(suite: Suite, track: Track) -> dict[str, tuple]:
+    """Per robustness condition of the suite: its graded levels (see :data:`ROBUSTNESS_LEVELS`
+    for what a level means)."""
+    return {c: levels for c, levels in suite.robustness.items()}
 
 
 def with_tracks(suite: Suite, names: Sequence[str]) -> Suite:

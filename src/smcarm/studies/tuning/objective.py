@@ -134,11 +134,16 @@ class Problem:
 
         if runs < 1:
             raise ScenarioError(f"expected a number of draws >= 1, got {runs}", "--robust")
-        if "random" not in self.doc:
-            raise ScenarioError("--robust needs a [random] table in the scenario", str(self.path),
-                                "random")
+        dep = self.base.deployment
+        noisy = bool(np.any(np.asarray(dep.noise_q) > 0) or np.any(np.asarray(dep.noise_dq) > 0))
+        if "random" not in self.doc and not noisy:
+            raise ScenarioError("--robust needs a [random] table or sensor noise in the "
+                                "scenario", str(self.path), "random")
         n_sines = self.base.plant.disturbance.amplitude.shape[0]
-        entries = parse_random(self.doc["random"], self.base.n, n_sines, str(self.path))
+        # sensor noise alone: the draws differ in their noise seeds only (draw r's seed is
+        # Monte Carlo run r's, as everywhere)
+        entries = (parse_random(self.doc["random"], self.base.n, n_sines, str(self.path))
+                   if "random" in self.doc else [])
         out = []
         for r in range(runs):
             values, noise_seed = draw(entries, self.seed, r)
