@@ -597,8 +597,10 @@ def check_suite(suite: Suite, laws: Sequence) -> None:
             try:
                 scenarios_from_dict(doc, f"{suite.source}: track {track.name}")
             except ScenarioError as err:
+                field = ("simulation.control_period" if "simulation.control_period"
+                         in err.message else _suite_field(track, err.field))
                 raise ScenarioError(f"track {track.name}, law {law.key}: {err.message}",
-                                    suite.source, _suite_field(track, err.field)) from None
+                                    suite.source, field) from None
 
 
 def _suite_field(track: Track, field: str | None) -> str:
