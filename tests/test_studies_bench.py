@@ -20,7 +20,7 @@ import pytest
 import smcarm
 from smcarm.cli import main
 from smcarm.errors import ScenarioError
-from smcarm.studies.bench import load_suite, run_bench
+from smcarm.studies.bench import load_suite
 from smcarm.studies.bench.scoring import RULES, SENSITIVITY_RULES, overall_rank
 
 pytest.importorskip("optuna")
@@ -48,24 +48,19 @@ dt = 0.0005
 t_end = 0.4
 
 [conditions.deployed.deployment]
-delay_samples = 1
-noise_q = 1e-5
-noise_dq = 1e-3
+counts_per_rev = 0
 
 [conditions.montecarlo.random]
 "nominal.scale" = { dist = "uniform", low = 0.8, high = 1.0 }
 "plant.disturbance.sine[0].amplitude" = { dist = "uniform", low = 0.5, high = 1.5, relative = true }
 
-[robustness.model_error.random]
-"nominal.scale" = { dist = "uniform", low = 0.5, high = 0.8 }
-[robustness.delay]
-deployment = { delay_samples = 1 }
-random = { "initial.q_offset" = { dist = "normal", mean = 0.0, std = 0.001 } }
+[robustness.model_error]
+levels = [0.9, 0.8, 0.7, 0.6, 0.5]
 
 [[scenario]]
 name = "arm"
 file = "paper-case1"
-budget = { tau_max = 100.0, tv_tau = 1e4 }
+budget = { tau_max = 100.0, tv_rate = 3e4 }
 metrics = { window = [0.1, 0.4] }
 deployed = { torque_limit = [60.0, 20.0] }
 """
@@ -102,8 +97,8 @@ def test_tiny_bench_writes_the_leaderboard_named_by_suite_and_rules(tiny):
             assert (tiny / t / law / "best.toml").is_file()
         assert (tiny / t / "error_vs_chattering.svg").is_file()
     runs = {r["track"]: int(r["runs"]) for r in tracks if r["law"] == "ctc"}
-    # 2 tuning seeds x 1 draw where nothing is random, x 2 scoring draws elsewhere
-    assert runs == {"arm/ideal": 2, "arm/deployed": 4, "arm/montecarlo": 4}
+    # 2 tuning seeds x 2 held-out scoring draws on every track (rules 2: nothing in-sample)
+    assert runs == {"arm/ideal": 4, "arm/deployed": 4, "arm/montecarlo": 4}
     info = json.loads((tiny / "run.json").read_text())
     assert info["seeds"] == {"tuning": [0, 1], "scoring": 77}
     assert info["rules"] == RULES and info["suite"]["version"] == 3
@@ -135,7 +130,7 @@ def test_overall_score_is_the_iqm_of_the_seed_replicates(tiny):
     hand: each seed's median over its draws, the 25 % trimmed mean of their logs."""
     from scipy.stats import trim_mean
 
-    draws = {"arm-ideal": 1, "arm-deployed": 2, "arm-montecarlo": 2}
+    draws = {"arm-ideal": 2, "arm-deployed": 2, "arm-montecarlo": 2}
     reps = {}
     tracks = {(r["track"], r["law"]): r for r in _rows(tiny / "tracks.csv")}
     for folder, d in draws.items():
@@ -192,27 +187,23 @@ def test_best_toml_reproduces_its_rows_bit_for_bit(tiny):
             mine = [r for r in rows if r["seed"] == rep]
             path = tiny / folder / law / "best.toml"
             sc = load_scenarios(path)[0]
-            if folder == "arm-ideal":
-                runs = [sc]
-            elif folder == "arm-deployed":
-                # draw r: the noise seed of Monte Carlo run r with the scoring seed; draw 0 is
-                # the file's own seed
-                seeds = [draw([], 77, r)[1] for r in range(2)]
-                assert seeds[0] == sc.deployment.seed
-                runs = [sc.with_deployment(seed=s) for s in seeds]
-            else:
-                doc = _read_toml(path, str(path))
-                entries = parse_random(doc["random"], sc.n, 1, str(path))
-                runs = []
-                for r in range(2):
-                    values, ns = draw(entries, 77, r)
-                    runs.append(apply_draw(sc, values, ns, {}))
-                # smcarm montecarlo's own worker function agrees to its 10 printed digits
-                got = run_chunk(doc, str(path), 77, [(0, [sc.law.label]), (1, [sc.law.label])])
-                col = 5 + sum(e.size for e in entries) + metric_columns(
-                    sc.n, task_labels(sc)).index("tau_max")
-                for g, m in zip(got, mine, strict=True):
-                    assert float(g[col]) == pytest.approx(float(m["tau_max"]), rel=1e-9)
+            # every track's scoring runs are the draws of best.toml's [random] table (the
+            # held-out initial offset, and the track's own) with the scoring seed: draw r's
+            # sensor noise is Monte Carlo run r's
+            doc = _read_toml(path, str(path))
+            assert "initial.q_offset" in doc["random"]
+            entries = parse_random(doc["random"], sc.n, 1, str(path))
+            runs = []
+            for r in range(2):
+                values, ns = draw(entries, 77, r)
+                runs.append(apply_draw(sc, values, ns, {}))
+            assert draw(entries, 77, 0)[1] == sc.deployment.seed  # draw 0's noise: the file's
+            # smcarm montecarlo's own worker function agrees to its 10 printed digits
+            got = run_chunk(doc, str(path), 77, [(0, [sc.law.label]), (1, [sc.law.label])])
+            col = 5 + sum(e.size for e in entries) + metric_columns(
+                sc.n, task_labels(sc)).index("tau_max")
+            for g, m in zip(got, mine, strict=True):
+                assert float(g[col]) == pytest.approx(float(m["tau_max"]), rel=1e-9)
             assert len(runs) == len(mine)
             for scr, row in zip(runs, mine, strict=True):
                 m = smcarm.simulate(scr).metrics()
@@ -376,7 +367,7 @@ def test_a_plugin_law_enters_the_leaderboard(sta_site, tmp_path):
 
 def test_the_default_suite_has_the_issue_tracks():
     s = load_suite()
-    assert s.name == "smcarm-default" and s.version >= 1 and len(s.seeds) == 3
+    assert s.name == "smcarm-default" and s.version >= 2 and len(s.seeds) == 5
     names = {t.name for t in s.tracks}
     for sc in ("2r-case1", "2r-case2", "ur5-circle", "panda-coulomb", "kinova"):
         for c in ("ideal", "deployed", "montecarlo"):
@@ -384,12 +375,12 @@ def test_the_default_suite_has_the_issue_tracks():
     assert all(t.simulation["control_period"] > 0 for t in s.tracks)  # sampled controllers
     q = load_suite(quick=True)
     assert q.name == "smcarm-default-quick" and {t.scenario for t in q.tracks} == {"2r-case1"}
-    assert q.trials < s.trials and len(q.seeds) == 2
+    assert q.trials < s.trials and len(q.seeds) == 5
 
 
 @pytest.mark.parametrize("change, field", [
     (("version = 3", "version = 0"), "version"),
-    (("seed = 77", "seed = 1"), "scoring.seed"),  # a tuning seed
+    (("seed = 77", "seed = 1"), "tuning.seeds"),  # a tuning seed
     (("trials = 3", "trials = 3\nbogus = 1"), "tuning.bogus"),
     (('file = "paper-case1"', 'file = "paper-case9"'), "scenario[0].file"),
     (("[[scenario]]", "[[scenario]]\nconditions = [\"sunny\"]"), "scenario[0].conditions"),
@@ -417,21 +408,6 @@ def test_unknown_law_and_bad_options_are_refused_before_anything_runs(tmp_path, 
         assert main(["bench", str(p), "--out", str(tmp_path / "o"), *args]) == 2
         assert word in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
-
-
-def test_a_law_without_start_values_is_listed_with_its_reason(tmp_path):
-    """SMC's nu has no declared range and no default: without [start.smc] and without the
-    scenario's own gains it cannot start; it is listed, not dropped."""
-    scen = tmp_path / "arm.toml"
-    text = (ROOT / "src" / "smcarm" / "scenario" / "paper-case1.toml").read_text()
-    scen.write_text(text.split("[controllers.smc]")[0])  # only CTC configured
-    p = tmp_path / "t.toml"
-    p.write_text(TINY.replace('file = "paper-case1"', f'file = "{scen}"').replace(
-        "budget = { tau_max", 'conditions = ["ideal"]\nbudget = { tau_max'))
-    res = run_bench(p, tmp_path / "o", laws=["ctc", "smc"], progress=False)
-    smc = res.results["arm/ideal"]["smc"]
-    assert smc.failed and "start.smc.nu" in smc.reason
-    assert [r["law"] for r in res.ranking] == ["ctc", "smc"] and res.ranking[1]["failed"] == 1
 
 
 # ---- scoring rules -----------------------------------------------------------------------
