@@ -273,8 +273,9 @@ def test_model_without_kinematics_is_refused():
 
 
 def test_bench_default_suite_starts_it():
-    """On each scenario of ``smcarm bench``'s default suite, TS-CTC's start is the suite's
-    ``[start.tsctc]`` (critically damped at 20 rad/s) and its model has kinematics."""
+    """On each scenario of ``smcarm bench``'s default suite, TS-CTC starts by the rule of every
+    law (rules 2: the geometric middle of each tuned gain's range) and its model has
+    kinematics."""
     pytest.importorskip("pinocchio")
     from smcarm.engine.prepare import law_parameters
     from smcarm.scenario import scenarios_from_dict
@@ -283,7 +284,8 @@ def test_bench_default_suite_starts_it():
     suite = load_suite()
     for track in [t for t in suite.tracks if t.name.endswith("/ideal")]:
         (sc,) = scenarios_from_dict(track_document(track, LAW, suite))
-        assert sc.law.key == "tsctc" and sc.gains_input["kp"] == 400.0
+        lo, hi = next(p.tune for p in LAW.params if p.name == "kp")
+        assert sc.law.key == "tsctc" and sc.gains_input["kp"] == pytest.approx((lo * hi) ** 0.5)
         assert law_parameters(sc.law, sc.nominal).shape[0] > sc.nominal.params.shape[0]
 
 
