@@ -89,7 +89,8 @@ def test_set_point_regulation(law):
 
 def test_declared_inputs_are_checked_and_sized():
     law = get_law("pdg")
-    assert law.work_size(3) == 6 and list(law.input_offsets(3)) == [-1, -1, 3, -1, -1]
+    # no scratch of its own (work=()): w is the gravity input alone
+    assert law.work_size(3) == 3 and list(law.input_offsets(3)) == [-1, -1, 0, -1, -1]
     with pytest.raises(ValueError, match="inputs"):
         ControlLaw("x", "X", (), (), law.torque, no_states, inputs=("tau",))
 

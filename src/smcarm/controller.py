@@ -35,6 +35,7 @@ import numpy as np
 from smcarm.engine import template
 from smcarm.engine.cache import call, closed_loop
 from smcarm.engine.deployment import Deployment
+from smcarm.engine.prepare import check_law
 from smcarm.errors import ScenarioError
 from smcarm.laws.base import ControlLaw
 from smcarm.robots.base import RobotModel
@@ -138,6 +139,8 @@ class Controller:
         self.reference = reference
         self.gains = (np.ascontiguousarray(gains, dtype=float) if isinstance(gains, np.ndarray)
                       else law.pack(dict(gains), n))
+        # the law's first-run check and its own checks of this loop (no q0 yet: reset's)
+        check_law(law, self.gains, self.period, nominal, None)
         self._dep_i, self._dep_f = self.deployment.pack(n, self.period)
         self._nz, self._nw = law.states_per_joint * n, law.work_size(n)
         self._inp = law.input_offsets(n)
@@ -146,7 +149,8 @@ class Controller:
                                                             self._nw)[:5]
         self.state = ControllerState(z, est, pend, tau, work=work)
         self._no_qdd = np.zeros(n)
-        self._needs_qdd = self._nz > 0 and self.deployment.acceleration == "plant"
+        # q̈ is asked for only where the law declares it reads it (ControlLaw.reads)
+        self._needs_qdd = law.reads_qdd and self.deployment.acceleration == "plant"
         self._fn = None  # the engine's controller_update, resolved by the first update
         self.jitter = float(jitter)
         self._shape = (n,)
@@ -182,7 +186,8 @@ class Controller:
 
     @property
     def needs_acceleration(self) -> bool:
-        """Whether :meth:`update` needs ``qdd``: a law with states and no estimator
+        """Whether :meth:`update` needs ``qdd``: a law that reads the joint acceleration
+        (``law.reads_qdd``, see ``law.signals``) and no estimator
         (``deployment.acceleration = "plant"``)."""
         return self._needs_qdd
 
@@ -241,7 +246,8 @@ class Controller:
             The reference; taken from the controller's reference when omitted.
         qdd : ndarray (n,), optional
             Joint acceleration for the law's states when ``deployment.acceleration`` is
-            ``"plant"`` (required then, for laws with states); ignored with an estimator.
+            ``"plant"`` (required then for a law that reads it, :attr:`needs_acceleration`);
+            ignored with an estimator.
 
         Returns
         -------

@@ -322,6 +322,23 @@ def law_parameters(law, nominal) -> np.ndarray:
     return np.concatenate([nominal.params, kin, [float(len(kin))]])
 
 
+def check_law(law, gains: np.ndarray, period: float, nominal, q0, source=None) -> None:
+    """A law's checks before its first closed loop: its kernels against its declaration
+    (:func:`smcarm.laws.boundscheck.ensure_checked`, once per law digest), then the law's own
+    ``validate`` of this run (``period``: 0 for a continuous controller; ``q0`` may be None).
+
+    Raises
+    ------
+    ScenarioError
+        One line naming the law's field (``controllers.<key>``…).
+    """
+    from smcarm.laws.boundscheck import ensure_checked
+
+    ensure_checked(law, source)
+    if law.validate is not None:
+        law.validate(law, gains, period, nominal, q0, source)
+
+
 def prepare(scenario, dist_out: np.ndarray | None = None) -> PreparedRun:
     """Check ``scenario`` and assemble its run (see the module docstring).
 
@@ -358,9 +375,11 @@ def prepare(scenario, dist_out: np.ndarray | None = None) -> PreparedRun:
                                   dist_out)
     cap = torque_cap(sc)
     law_parameters(sc.law, nominal)  # a task-space law needs the model's kinematics
+    q0 = ref[0, 0, 0] + sc.q0_offset
+    check_law(sc.law, sc.gains, opt.control_period if hold else 0.0, nominal, q0, sc.source)
     return PreparedRun(
         scenario=sc, t=t, hold=hold, tableau=tab, ref=ref, dist=dist,
-        q0=ref[0, 0, 0] + sc.q0_offset, dq0=ref[0, 0, 1] * 0.0 + sc.dq0,
+        q0=q0, dq0=ref[0, 0, 1] * 0.0 + sc.dq0,
         z0=sc.law.initial_state(n),
         # the plant's friction object gives the loops their coefficients
         fric=sc.plant.friction.as_array(),

@@ -97,4 +97,4 @@ def _derive(g):
 
 LAW = ControlLaw("abiftsmc", "ABIFTSMC", PARAMS, STATES, torque, zdot,
                  "Eqs. (17)-(40), Λ adapted (Remark 2)",
-                 derive=_derive, derived=DERIVED, work_per_joint=len(WORK))
+                 derive=_derive, derived=DERIVED, work=WORK)

@@ -66,11 +66,16 @@ def projected_rate(rate, gain, gain_max):
     return rate
 
 
+#: Scratch: one block of n floats, the acceleration handed to the nominal inverse dynamics.
+WORK = ("v",)
+(W_V,) = blocks(WORK)
+
+
 @kernel
 def torque(t, e, de, qdd_ref, z, Mh, hh, g, w, out):
     """Torque of Eq. (43) with the adapted gain (signature in :mod:`smcarm.laws.base`)."""
     n = e.shape[0]
-    v = w[:n]
+    v = w[W_V * n:(W_V + 1) * n]
     for i in range(n):
         c = g[C, i]
         s = de[i] + c * e[i]
@@ -91,4 +96,5 @@ def zdot(t, e, de, qdd_ref, qdd, z, g, w, out):
 
 
 LAW = ControlLaw("asmc", "ASMC", PARAMS, STATES, torque, zdot,
-                 "Eq. (43), Ξ adapted (Huang et al. 2008)", switching=True)
+                 "Eq. (43), Ξ adapted (Huang et al. 2008)", switching=True,
+                 work=WORK, reads=("M", "h"))

@@ -22,16 +22,28 @@ State layout
     ``z`` holds the declared states in blocks of ``n``: state ``k`` of joint ``i`` is
     ``z[k * n + i]`` (the engine's anti-windup relies on it: ``m mod n`` is the joint of ``z[m]``).
 Work buffer ``w``
-    ``work_per_joint × n`` floats of scratch, owned by one closed loop (one law, fixed gains) and
-    NaN-filled when the loop starts. A law may keep values in it from ``torque`` to the ``zdot``
-    call of the same stage, keyed by the inputs they depend on so that a mismatch recomputes
-    (BIFTSMC does: a quarter of its run).
+    The law names its scratch blocks once, ``WORK = ("v", "memo")``, passes that tuple to
+    :class:`ControlLaw` (``work=WORK``) and unpacks its indices from the same tuple,
+    ``W_V, W_MEMO = blocks(WORK)``: block ``k`` of joint ``i`` is ``w[k * n + i]``. The engine
+    sizes ``w`` from the declaration (``len(work) × n`` floats, then the inputs' blocks), so
+    nothing is kept in step by hand. ``w`` is owned by one closed loop (one law, fixed gains)
+    and NaN-filled when the loop starts. A law may keep values in it from ``torque`` to the
+    ``zdot`` call of the same stage, keyed by the inputs they depend on so that a mismatch
+    recomputes (BIFTSMC does: a quarter of its run). The first run of a law checks its
+    kernels against the declaration (:mod:`smcarm.laws.boundscheck`).
+Signals
+    What a law reads is declared too: the measured ``q``, ``q̇`` (every law: its errors),
+    the arguments named in ``reads`` (``"qdd"``: ``zdot`` reads the joint acceleration;
+    ``"M"``, ``"h"``: ``torque`` reads ``M̂`` and ``ĥ``) and the ``inputs`` below.
+    :attr:`ControlLaw.signals` lists them; the :class:`~smcarm.Controller` asks for ``qdd`` only
+    when the law reads it, and the first-run check refuses a law that reads an argument it
+    does not declare (it is given NaN there).
 More inputs
     A law that needs more than the errors, ``M̂`` and ``ĥ`` declares them in ``inputs``: any of
     ``"q"``, ``"dq"`` (the measured joint state), ``"gravity"`` (the nominal ``Ĝ(q)``) and
     ``"coriolis"`` (the nominal ``Ĉ(q, q̇)`` as an n × n matrix, the Christoffel form, so that
     ``Ṁ − 2C`` is skew-symmetric). The engine writes them, before every ``torque`` call, into
-    blocks of ``w`` after the law's own ``work_per_joint``: ``WQ, WG = input_blocks(WORK,
+    blocks of ``w`` after the law's own ``work`` blocks: ``WQ, WG = input_blocks(WORK,
     INPUTS)`` and ``w[WG * n + i]`` is ``Ĝ_i(q)``. PD with gravity compensation
     (:mod:`smcarm.laws.pdg`) is written so. ``"coriolis"`` takes ``n`` blocks and must come last
     in ``inputs`` (so that every block index stays a constant); it is stored by columns:
@@ -136,8 +148,19 @@ class ControlLaw:
         from the gains (e.g. BIFTSMC's ``φ``) so the kernels need not recompute them.
     derived : tuple of str
         Names of the rows ``derive`` appends.
-    work_per_joint : int
-        Floats of scratch ``w`` the kernels use per joint.
+    work : tuple of str
+        Names of the law's scratch blocks in ``w`` (``n`` floats each; module docstring).
+        The law module unpacks its block indices from the same tuple (:func:`blocks`).
+    reads : tuple of str
+        Which of the kernels' model and acceleration arguments the law reads, among
+        :data:`READS`: ``"qdd"`` (``zdot``'s joint acceleration), ``"M"`` and ``"h"``
+        (``torque``'s ``M̂``, ``ĥ``). Default: all three (a law that says nothing is assumed to
+        read everything it is given). :attr:`signals` lists them with the inputs.
+    validate : callable, optional
+        ``validate(law, g, period, nominal, q0, source)``: the law's own checks of a run before
+        it starts (packed gains ``g``, control period ``period``, 0 when continuous, the
+        nominal model and the initial configuration); raises :class:`ScenarioError` or warns
+        (:class:`LawWarning`). TDC checks its delay and its ``M̄`` so.
     inputs : tuple of str
         Extra inputs the engine writes into ``w`` before each ``torque`` call (module
         docstring): any of :data:`INPUTS`.
@@ -160,15 +183,22 @@ class ControlLaw:
     derive: Callable | None = None
     switching: bool = False
     derived: tuple[str, ...] = ()
-    work_per_joint: int = 1
+    work: tuple[str, ...] = ()
     inputs: tuple[str, ...] = ()
     origin: str = "smcarm"
+    reads: tuple[str, ...] = ("qdd", "M", "h")
+    validate: Callable | None = None
 
     def __post_init__(self):
         if (self.derive is None) != (not self.derived):
             raise ValueError(f"law {self.key!r}: 'derive' and 'derived' go together")
-        if self.work_per_joint < 1:
-            raise ValueError(f"law {self.key!r}: work_per_joint must be >= 1")
+        if not all(isinstance(x, str) for x in self.work) or len(set(self.work)) != len(
+                self.work):
+            raise ValueError(f"law {self.key!r}: work must be a tuple of distinct block names, "
+                             f"got {self.work!r}")
+        if any(x not in READS for x in self.reads) or len(set(self.reads)) != len(self.reads):
+            raise ValueError(f"law {self.key!r}: reads must be distinct names among {READS}, "
+                             f"got {self.reads}")
         bad = [x for x in self.inputs if x not in INPUTS]
         if bad or len(set(self.inputs)) != len(self.inputs):
             raise ValueError(f"law {self.key!r}: inputs must be distinct names among {INPUTS}, "
@@ -182,6 +212,31 @@ class ControlLaw:
     def states_per_joint(self) -> int:
         """Number of internal states per joint."""
         return len(self.states)
+
+    @property
+    def work_per_joint(self) -> int:
+        """Scratch blocks of ``n`` floats the law declares (``len(work)``; read-only)."""
+        return len(self.work)
+
+    @property
+    def reads_qdd(self) -> bool:
+        """Whether ``zdot`` reads the joint acceleration (a law without states never does)."""
+        return "qdd" in self.reads and bool(self.states)
+
+    @property
+    def signals(self) -> tuple[str, ...]:
+        """What the law reads, in the fixed order of :data:`SIGNALS`: ``q`` and ``dq`` always
+        (its errors), ``qdd`` when :attr:`reads_qdd`, ``M``, ``h`` from :attr:`reads`, and
+        ``G``, ``C``, ``task`` from :attr:`inputs`."""
+        have = {"q", "dq"} | {x for x in self.reads if x != "qdd"}
+        if self.reads_qdd:
+            have.add("qdd")
+        have |= {_INPUT_SIGNAL[x] for x in self.inputs}
+        return tuple(x for x in SIGNALS if x in have)
+
+    def describe_signals(self) -> str:
+        """:attr:`signals` in plain symbols, ``"q, q̇, q̈, M̂, ĥ"``."""
+        return ", ".join(SIGNAL_LABELS[x] for x in self.signals)
 
     @property
     def rows(self) -> tuple[str, ...]:
@@ -259,6 +314,19 @@ def gain_rows(params: tuple[Param, ...], derived: tuple[str, ...] = ()) -> tuple
 
 #: The extra inputs a law may declare, in the order of :meth:`ControlLaw.input_offsets`.
 INPUTS = ("q", "dq", "gravity", "coriolis", "task")
+#: The kernel arguments a law may declare it reads (:attr:`ControlLaw.reads`).
+READS = ("qdd", "M", "h")
+#: Every signal a law can read, in the order :attr:`ControlLaw.signals` lists them, and their
+#: symbols: the measured state and acceleration, the nominal model's terms, the task kinematics.
+SIGNALS = ("q", "dq", "qdd", "M", "h", "G", "C", "task")
+SIGNAL_LABELS = {"q": "q", "dq": "q̇", "qdd": "q̈", "M": "M̂", "h": "ĥ", "G": "Ĝ", "C": "Ĉ",
+                 "task": "x, J, J̇q̇"}
+_INPUT_SIGNAL = {"q": "q", "dq": "dq", "gravity": "G", "coriolis": "C", "task": "task"}
+
+
+class LawWarning(UserWarning):
+    """A law's own check of a run found a condition it cannot prove safe (the CLI prints it as
+    one warning line)."""
 #: Inputs that are not one block of ``n`` floats: each must come last in a law's ``inputs``.
 VARIABLE_INPUTS = ("coriolis", "task")
 

@@ -182,4 +182,4 @@ def _derive(g):
 
 LAW = ControlLaw("biftsmc", "BIFTSMC", PARAMS, STATES, torque, zdot,
                  "Eqs. (17)-(19), (22)-(24), (28), (33), (38)-(40)", derive=_derive,
-                 derived=DERIVED, work_per_joint=len(WORK))
+                 derived=DERIVED, work=WORK)

@@ -26,6 +26,7 @@ from smcarm.laws.base import (
     ControlLaw,
     Param,
     apply_nominal_inverse_dynamics,
+    blocks,
     gain_rows,
     no_states,
 )
@@ -47,11 +48,16 @@ def sat(x):
     return x
 
 
+#: Scratch: one block of n floats, the acceleration handed to the nominal inverse dynamics.
+WORK = ("v",)
+(W_V,) = blocks(WORK)
+
+
 @kernel
 def torque(t, e, de, qdd_ref, z, Mh, hh, g, w, out):
     """``τ = M̂ (q̈_ref − c ė − (Ξ+ν) sat(s/φ)) + ĥ`` (signature in :mod:`smcarm.laws.base`)."""
     n = e.shape[0]
-    v = w[:n]
+    v = w[W_V * n:(W_V + 1) * n]
     for i in range(n):
         c = g[C, i]
         s = de[i] + c * e[i]                                      # Eq. (43)'s surface
@@ -60,4 +66,5 @@ def torque(t, e, de, qdd_ref, z, Mh, hh, g, w, out):
 
 
 LAW = ControlLaw("blsmc", "BL-SMC", PARAMS, (), torque, no_states,
-                 "Eq. (43) with sat(s/φ) (Slotine 1984; Slotine and Li 1991, Sec. 7.2)")
+                 "Eq. (43) with sat(s/φ) (Slotine 1984; Slotine and Li 1991, Sec. 7.2)",
+                 work=WORK, reads=("M", "h"))

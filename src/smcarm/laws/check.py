@@ -76,7 +76,7 @@ def robot_sizes() -> list[int]:
     return sorted({2} | {len(s.joints) for s in BUILTIN.values() if s.joints})
 
 
-def _gains(law, n: int, rng) -> np.ndarray:
+def sample_gains(law, n: int) -> np.ndarray:
     """Defaults, and for gains without one the middle of their tuning range (log-middle for
     log-scale gains), else a value inside their allowed interval."""
     given = {}
@@ -92,13 +92,33 @@ def _gains(law, n: int, rng) -> np.ndarray:
     return law.pack(given, n)
 
 
+def random_arguments(law, n: int, rng) -> tuple[np.ndarray, ...]:
+    """Finite random kernel arguments for ``n`` joints: ``e, ė, q̈_ref, q̈, z, M̂, ĥ, w``, with
+    ``M̂`` symmetric positive definite and ``w`` NaN-filled (as the engine starts it) except
+    the law's declared inputs, which hold random values (the task dimension ``min(3, n)``)."""
+    from smcarm.laws.base import INPUTS, input_size
+
+    e, de, ddr, qdd = (rng.normal(0, 0.1, n) for _ in range(4))
+    z = rng.normal(0, 0.01, law.states_per_joint * n)
+    A = rng.normal(size=(n, n))
+    Mh = A @ A.T + n * np.eye(n)
+    hh = rng.normal(0, 5.0, n)
+    w = np.full(law.work_size(n), np.nan)
+    for name, off in zip(INPUTS, law.input_offsets(n), strict=True):
+        if off >= 0:
+            size = input_size(name, n)
+            w[off:off + size] = rng.normal(0, 1.0, size)
+            if name == "task":  # its first entry is the task dimension (1 to 3)
+                w[off] = min(3, n)
+    return e, de, ddr, qdd, z, Mh, hh, w
+
+
 def _probe(key: str, sizes: list[int], samples: int, seed: int) -> dict:
     """The check itself; runs inside the checking process (see :func:`check_law`)."""
     from numba import njit
     from numba.core.runtime import rtsys
 
     from smcarm.laws import get_law
-    from smcarm.laws.base import INPUTS, input_size
 
     njit(lambda: 0)()  # the runtime (and its counters) starts with the first compile
     law = get_law(key)
@@ -131,22 +151,10 @@ def _probe(key: str, sizes: list[int], samples: int, seed: int) -> dict:
         return True
 
     for n in sizes:
-        g = _gains(law, n, rng)
-        nz, nw = law.states_per_joint * n, law.work_size(n)
-        inp = law.input_offsets(n)
+        g = sample_gains(law, n)
+        nz = law.states_per_joint * n
         for k in range(samples):
-            e, de, ddr, qdd = (rng.normal(0, 0.1, n) for _ in range(4))
-            z = rng.normal(0, 0.01, nz)
-            A = rng.normal(size=(n, n))
-            Mh = A @ A.T + n * np.eye(n)
-            hh = rng.normal(0, 5.0, n)
-            w = np.full(nw, np.nan)
-            for name, off in zip(INPUTS, inp, strict=True):
-                if off >= 0:
-                    size = input_size(name, n)
-                    w[off:off + size] = rng.normal(0, 1.0, size)
-                    if name == "task":  # its first entry is the task dimension (1 to 3)
-                        w[off] = min(3, n)
+            e, de, ddr, qdd, z, Mh, hh, w = random_arguments(law, n, rng)
             tau = np.full(n, np.nan)
             t = 0.01 * k
             if not run(law.torque, "torque", (t, e, de, ddr, z, Mh, hh, g, w, tau), tau, n,

@@ -66,12 +66,17 @@ def _derive(g: np.ndarray) -> np.ndarray:
     return np.vstack([g, a / (2.0 - a)])
 
 
+#: Scratch: one block of n floats, the acceleration handed to the nominal inverse dynamics.
+WORK = ("v",)
+(W_V,) = blocks(WORK)
+
+
 @kernel
 def torque(t, e, de, qdd_ref, z, Mh, hh, g, w, out):
     """``τ = M̂ (q̈_ref − k1 e^[α1] − k2 ė^[α2] − (Ξ+ν) sgn(s)) + ĥ`` (signature in
     :mod:`smcarm.laws.base`)."""
     n = e.shape[0]
-    v = w[:n]
+    v = w[W_V * n:(W_V + 1) * n]
     for i in range(n):
         s = de[i] + z[INT * n + i]
         u = g[K1, i] * sig_pow(e[i], g[ALPHA1, i]) + g[K2, i] * sig_pow(de[i], g[ALPHA, i])
@@ -90,4 +95,5 @@ def zdot(t, e, de, qdd_ref, qdd, z, g, w, out):
 
 LAW = ControlLaw("itsmc", "ITSMC", PARAMS, STATES, torque, zdot,
                  "integral TSM of Chiu (2012), exponents of Bhat and Bernstein (2005)",
-                 derive=_derive, derived=DERIVED, switching=True)
+                 derive=_derive, derived=DERIVED, switching=True,
+                 work=WORK, reads=("M", "h"))

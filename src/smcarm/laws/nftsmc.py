@@ -14,6 +14,7 @@ from smcarm.laws.base import (
     ControlLaw,
     Param,
     apply_nominal_inverse_dynamics,
+    blocks,
     gain_rows,
     no_states,
     sgn,
@@ -43,11 +44,16 @@ def phi_inv_gamma(e, de, a1, a2, b1, b2, de_floor):
     return k * sig_pow(de, 2.0 - b2) / (a2 * b2)
 
 
+#: Scratch: one block of n floats, the acceleration handed to the nominal inverse dynamics.
+WORK = ("v",)
+(W_V,) = blocks(WORK)
+
+
 @kernel
 def torque(t, e, de, qdd_ref, z, Mh, hh, g, w, out):
     """Torque of Eqs. (44)-(49) (signature in :mod:`smcarm.laws.base`)."""
     n = e.shape[0]
-    v = w[:n]
+    v = w[W_V * n:(W_V + 1) * n]
     for i in range(n):
         a1, a2, b1, b2 = g[A1, i], g[A2, i], g[B1, i], g[B2, i]
         s = e[i] + a1 * sig_pow(e[i], b1) + a2 * sig_pow(de[i], b2)          # Eq. (47)
@@ -57,5 +63,6 @@ def torque(t, e, de, qdd_ref, z, Mh, hh, g, w, out):
 
 
 LAW = ControlLaw("nftsmc", "NFTSMC", PARAMS, (), torque, no_states, "Eqs. (44)-(49)",
-                 switching=True)
+                 switching=True,
+                 work=WORK, reads=("M", "h"))
 

@@ -21,12 +21,14 @@ Observers, per joint:
 
 Composition (:func:`with_observer`): the composed law's gains are the observer's rows first,
 then the base law's packed rows (its declared gains and derived constants, so that ``g[NG:]``
-is exactly what the base kernels expect, as in ``abiftsmc``); its states and its scratch are the
-base law's blocks followed by the observer's. The composed kernels call the base kernels on
-those slices. They live in a small module generated per (law, observer) pair in the engine's
-cache directory, importing the base kernels by name, so that the closed loop is cached on disk
-like every other law's (:mod:`smcarm.engine.cache`). ``get_law("biftsmc+ndob")`` builds the
-pair on demand, in any process (Monte Carlo workers included).
+is exactly what the base kernels expect, as in ``abiftsmc``); its states are the base law's
+followed by the observer's, its scratch the observer's blocks followed by the base law's (then
+the base law's inputs, where the base kernels expect them, and the solve's scratch). The
+composed kernels call the base kernels on those slices. They live in a small module generated
+per (law, observer) pair in the engine's cache directory, importing the base kernels by name,
+so that the closed loop is cached on disk like every other law's (:mod:`smcarm.engine.cache`).
+``get_law("biftsmc+ndob")`` builds the pair on demand, in any process (Monte Carlo workers
+included).
 
 The observer's states start at zero: the NDOB's ``D̂(0) = l ė(0)``, the ESO's ``x̂1(0) = 0``
 (a start-up transient when the arm does not start on the reference velocity).
@@ -42,7 +44,7 @@ import numpy as np
 
 from smcarm._jit import inline_kernel
 from smcarm.errors import ScenarioError, suggest
-from smcarm.laws.base import ControlLaw, Param
+from smcarm.laws.base import READS, ControlLaw, Param
 from smcarm.linalg import lu_solve
 
 #: Scratch per joint of every observer: the memo of ``a`` keyed by ``(t, e, ė)``, and ``D̂``.
@@ -267,13 +269,20 @@ def compose(law: ControlLaw, kind: str, source: str | None = None,
     def derive(g, _bd=base_derive, _ng=ng):
         return np.vstack([g[:_ng], _bd(g[_ng:])])
 
+    def validate(_law, g, period, nominal, q0, source=None, _base=law, _ng=ng):
+        # the base law's own checks, on its rows of the gains (its key names the field)
+        _base.validate(_base, g[_ng:], period, nominal, q0, source)
+
     composed = ObservedLaw(
         key, f"{law.label}+{obs.label}", obs.params + law.params,
         law.states + obs.states, mod.torque, mod.zdot,
         f"{law.equations}; {obs.doc}, fed forward as τ − M̂ D̂",
         derive=derive if base_derive is not None else None, derived=law.derived,
-        switching=law.switching, work_per_joint=law.work_per_joint + len(OBS_WORK),
-        inputs=law.inputs)
+        switching=law.switching, work=tuple(f"{k}.{x}" for x in OBS_WORK) + law.work,
+        inputs=law.inputs,
+        # the observer reads M̂ and ĥ (its commanded acceleration), the base law what it reads
+        reads=tuple(x for x in READS if x in law.reads or x in ("M", "h")),
+        validate=validate if law.validate is not None else None)
     return composed
 
 

@@ -24,7 +24,8 @@ PARAMS = (
 )
 KP, KD = gain_rows(PARAMS)
 
-WORK = ("unused",)
+#: No scratch of its own: ``w`` holds only the gravity input.
+WORK = ()
 INPUTS = ("gravity",)
 (W_G,) = input_blocks(WORK, INPUTS)
 
@@ -38,4 +39,5 @@ def torque(t, e, de, qdd_ref, z, Mh, hh, g, w, out):
 
 
 LAW = ControlLaw("pdg", "PD+G", PARAMS, (), torque, no_states,
-                 "Takegaki and Arimoto (1981)", inputs=INPUTS)
+                 "Takegaki and Arimoto (1981)", work=WORK, inputs=INPUTS,
+                 reads=())

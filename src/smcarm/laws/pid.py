@@ -47,4 +47,4 @@ def zdot(t, e, de, qdd_ref, qdd, z, g, w, out):
 
 
 LAW = ControlLaw("pid", "PID", PARAMS, STATES, torque, zdot,
-                 "independent-joint PID (textbook)")
+                 "independent-joint PID (textbook)", reads=())

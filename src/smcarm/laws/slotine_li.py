@@ -26,7 +26,7 @@ No internal states; the torque is continuous.
 """
 
 from smcarm._jit import kernel
-from smcarm.laws.base import ControlLaw, Param, gain_rows, input_blocks, no_states
+from smcarm.laws.base import ControlLaw, Param, blocks, gain_rows, input_blocks, no_states
 
 PARAMS = (
     Param("lam", "Λ of q̇_r = q̇_ref − Λ e, the rate at which e follows s [1/s]", unit="1/s",
@@ -37,6 +37,7 @@ LAM, KD = gain_rows(PARAMS)
 
 WORK = ("s",)
 INPUTS = ("coriolis",)
+(W_S,) = blocks(WORK)
 (W_C,) = input_blocks(WORK, INPUTS)
 
 
@@ -44,7 +45,7 @@ INPUTS = ("coriolis",)
 def torque(t, e, de, qdd_ref, z, Mh, hh, g, w, out):
     """``τ = M̂ q̈_r + ĥ − Ĉ s − K_D s`` (signature in :mod:`smcarm.laws.base`)."""
     n = e.shape[0]
-    s = w[:n]
+    s = w[W_S * n:(W_S + 1) * n]
     for i in range(n):
         s[i] = de[i] + g[LAM, i] * e[i]
     for i in range(n):
@@ -56,5 +57,5 @@ def torque(t, e, de, qdd_ref, z, Mh, hh, g, w, out):
 
 
 LAW = ControlLaw("slotine_li", "Slotine-Li", PARAMS, (), torque, no_states,
-                 "Slotine and Li (1987), non-adaptive form", work_per_joint=len(WORK),
-                 inputs=INPUTS)
+                 "Slotine and Li (1987), non-adaptive form", work=WORK,
+                 inputs=INPUTS, reads=("M", "h"))

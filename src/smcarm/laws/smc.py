@@ -9,6 +9,7 @@ from smcarm.laws.base import (
     ControlLaw,
     Param,
     apply_nominal_inverse_dynamics,
+    blocks,
     gain_rows,
     no_states,
     sgn,
@@ -23,11 +24,16 @@ PARAMS = (
 C, XI, NU = gain_rows(PARAMS)
 
 
+#: Scratch: one block of n floats, the acceleration handed to the nominal inverse dynamics.
+WORK = ("v",)
+(W_V,) = blocks(WORK)
+
+
 @kernel
 def torque(t, e, de, qdd_ref, z, Mh, hh, g, w, out):
     """Torque of Eq. (43) (signature in :mod:`smcarm.laws.base`)."""
     n = e.shape[0]
-    v = w[:n]
+    v = w[W_V * n:(W_V + 1) * n]
     for i in range(n):
         c = g[C, i]
         s = de[i] + c * e[i]                                    # s = x_de + c x_e
@@ -36,4 +42,5 @@ def torque(t, e, de, qdd_ref, z, Mh, hh, g, w, out):
 
 
 LAW = ControlLaw("smc", "SMC", PARAMS, (), torque, no_states, "Eq. (43)",
-                 switching=True)
+                 switching=True,
+                 work=WORK, reads=("M", "h"))

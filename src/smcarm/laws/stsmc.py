@@ -49,12 +49,17 @@ STATES = ("v",)
 (V,) = blocks(STATES)
 
 
+#: Scratch: one block of n floats, the acceleration handed to the nominal inverse dynamics.
+WORK = ("a",)
+(W_A,) = blocks(WORK)
+
+
 @kernel
 def torque(t, e, de, qdd_ref, z, Mh, hh, g, w, out):
     """``τ = M̂ (q̈_ref − c ė − k1 |s|^(1/2) sgn(s) + v) + ĥ`` (signature in
     :mod:`smcarm.laws.base`)."""
     n = e.shape[0]
-    a = w[:n]
+    a = w[W_A * n:(W_A + 1) * n]
     for i in range(n):
         c = g[C, i]
         s = de[i] + c * e[i]
@@ -78,4 +83,5 @@ def levant_gains(L: float) -> tuple[float, float]:
 
 
 LAW = ControlLaw("stsmc", "STSMC", PARAMS, STATES, torque, zdot,
-                 "super-twisting on Eq. (43)'s surface (Levant 1993)", switching=False)
+                 "super-twisting on Eq. (43)'s surface (Levant 1993)", switching=False,
+                 work=WORK, reads=("M", "h"))

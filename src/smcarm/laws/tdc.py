@@ -36,10 +36,13 @@ Both follow ``ż = (x − z) / L``:
 The states start at zero: the first torque is ``M̄ v``.
 """
 
+import warnings
+
 import numpy as np
 
 from smcarm._jit import kernel
-from smcarm.laws.base import ControlLaw, Param, blocks, gain_rows
+from smcarm.errors import ScenarioError
+from smcarm.laws.base import ControlLaw, LawWarning, Param, blocks, gain_rows
 
 PARAMS = (
     Param("mbar", "constant diagonal inertia M̄ of the estimate [kg·m²]", unit="kg·m²",
@@ -48,8 +51,9 @@ PARAMS = (
           tune=(1.0, 1e5)),
     Param("kd", "derivative gain K_d of the error dynamics [1/s]", unit="1/s",
           tune=(0.1, 1e3)),
-    Param("L", "delay L of the estimate; the control period in sampled mode (exact previous "
-          "sample), a lag time constant in continuous mode [s]", unit="s", default=1e-3),
+    Param("L", "delay L of the estimate, at least the control period in sampled mode (L = P: "
+          "the exact previous sample), a lag time constant in continuous mode [s]", unit="s",
+          default=1e-3),
 )
 MBAR, KP, KD, L = gain_rows(PARAMS)
 
@@ -80,8 +84,51 @@ def zdot(t, e, de, qdd_ref, qdd, z, g, w, out):
         out[ACC * n + i] = r * (qdd[i] - z[ACC * n + i])
 
 
+def check_run(law, g, period, nominal, q0, source=None) -> None:
+    """TDC's checks of a run before it starts (``ControlLaw.validate``).
+
+    Sampled mode (``period > 0``) only: there ``N̂`` is built from samples, so
+
+    * a delay ``L`` shorter than the control period is refused: the law's lag would ask for
+      a sample that does not exist yet, and the Euler update ``z ← z + (P/L)(x − z)``
+      overshoots (``P/L > 1``; ``P/L > 2`` diverges);
+    * the stability condition ``0 < M̄ < 2 M(q)`` (eigenvalues of ``M̄ M⁻¹`` in ``(0, 2)``) is
+      checked against the controller's nominal model at ``q0`` (skipped when ``q0`` is None).
+      A failure is a :class:`~smcarm.laws.base.LawWarning`, not an error: ``M̂`` is the
+      controller's model at one configuration, not the plant along the path.
+
+    Continuous mode has neither condition (the lag's ``N̂`` is stable for every positive
+    ``M̄``; module docstring).
+
+    Raises
+    ------
+    ScenarioError
+        ``L`` below the control period, naming ``controllers.<law>.L``.
+    """
+    if not period > 0:
+        return
+    row = law.row("L")
+    short = np.flatnonzero(g[row] < period * (1.0 - 1e-9))
+    if short.size:
+        raise ScenarioError(f"expected the delay L >= the control period {period:g} s (L = P: "
+                            f"the previous sample), got {g[row, short[0]]:g} s: a shorter "
+                            "delay asks for a sample that does not exist yet",
+                            source, f"controllers.{law.key}.L")
+    if q0 is None:
+        return
+    M = np.asarray(nominal.mass_matrix(np.asarray(q0, dtype=float)), dtype=float)
+    # M̄ M⁻¹ is similar to the symmetric M^(-1/2) M̄ M^(-1/2): real eigenvalues
+    lam = np.linalg.eigvals(g[law.row("mbar")][:, None] * np.linalg.inv(M)).real
+    if not (lam.min() > 0.0 and lam.max() < 2.0):
+        warnings.warn(f"{law.label}: M̄ breaks the TDC stability condition 0 < M̄ < 2 M̂(q0) "
+                      f"(eigenvalues of M̄ M̂⁻¹ in [{lam.min():.3g}, {lam.max():.3g}], "
+                      "expected inside (0, 2)); tdc.safe_mbar picks a M̄ that meets it",
+                      LawWarning, stacklevel=2)
+
+
 LAW = ControlLaw("tdc", "TDC", PARAMS, STATES, torque, zdot,
-                 "Youcef-Toumi and Ito (1990); Hsia and Gao (1990)")
+                 "Youcef-Toumi and Ito (1990); Hsia and Gao (1990)", reads=("qdd",),
+                 validate=check_run)
 
 
 def safe_mbar(mass_matrix, qs) -> np.ndarray:

@@ -52,6 +52,7 @@ from smcarm.laws.base import (
     T_XD,
     ControlLaw,
     Param,
+    blocks,
     gain_rows,
     input_blocks,
     no_states,
@@ -70,7 +71,7 @@ KP, KD, KN, LAM = gain_rows(PARAMS)
 
 WORK = ("a",)
 INPUTS = ("dq", "task")
-(W_A,) = range(len(WORK))
+(W_A,) = blocks(WORK)
 W_DQ, W_T = input_blocks(WORK, INPUTS)
 
 
@@ -158,4 +159,5 @@ def torque(t, e, de, qdd_ref, z, Mh, hh, g, w, out):
 
 LAW = ControlLaw("tsctc", "TS-CTC", PARAMS, (), torque, no_states,
                  "Luh, Walker and Paul (1980); Siciliano et al. (2009) Sec. 8.6.3; "
-                 "damped least-squares inverse", work_per_joint=len(WORK), inputs=INPUTS)
+                 "damped least-squares inverse", work=WORK, inputs=INPUTS,
+                 reads=("M", "h"))

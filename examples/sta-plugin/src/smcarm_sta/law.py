@@ -40,12 +40,17 @@ C, K1, K2 = gain_rows(PARAMS)
 STATES = ("v",)
 (V,) = blocks(STATES)
 
+#: Scratch, named once: one block of n floats for the commanded acceleration. The engine sizes
+#: the work buffer from this tuple (``work=WORK`` below).
+WORK = ("u",)
+(W_U,) = blocks(WORK)
+
 
 @kernel
 def torque(t, e, de, qdd_ref, z, Mh, hh, g, w, out):
     """Torque ``M̂ (q̈_ref − c ė − k1 |s|^(1/2) sgn(s) + v) + ĥ``."""
     n = e.shape[0]
-    u = w[:n]
+    u = w[W_U * n:(W_U + 1) * n]
     for i in range(n):
         s = de[i] + g[C, i] * e[i]
         sta = -g[K1, i] * math.sqrt(abs(s)) * sgn(s) + z[V * n + i]
@@ -62,4 +67,5 @@ def zdot(t, e, de, qdd_ref, qdd, z, g, w, out):
 
 
 LAW = ControlLaw("sta", "STA", PARAMS, STATES, torque, zdot,
-                 "Levant (1993); gains after Levant (1998)")
+                 "Levant (1993); gains after Levant (1998)", work=WORK,
+                 reads=("M", "h"))  # zdot reads no q̈: a Controller runs it without one
