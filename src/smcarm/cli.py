@@ -634,6 +634,7 @@ def _dispatch_command(args) -> int:
         print(f"  {'gain':9s} {'unit':16s} {'range':10s} {'default':15s} meaning")
         for law in laws:
             print(f"{law.key} ({law.label}, {law.equations}) [{law.origin}]:")
+            print(f"  reads: {law.describe_signals()}")
             for p in law.params:
                 default = "required" if p.default is None else f"default {p.default:g}"
                 meaning = re.sub(r"\s*\[[^\]]*\]$", "", p.doc)  # the unit has its own column

@@ -67,22 +67,23 @@ class _Checked(np.ndarray):
         """Where this view starts in the root array, in floats."""
         return (self.__array_interface__["data"][0] - self._root) // self.itemsize
 
-    def _refuse(self, key, action: str):
+    def _refuse(self, key, action: str, negative: bool = False):
         name, describe = self._what
-        if isinstance(key, tuple):
-            idx = ", ".join(str(k) for k in key)
-            raise _OutOfRange(f"{action} {name}[{idx}] outside its shape {self.shape}"
-                              f"{describe(None)}")
-        where = self._offset() + int(key) if self.ndim == 1 and isinstance(
-            key, int | np.integer) else None
-        raise _OutOfRange(f"{action} {name}[{where if where is not None else key}]"
-                          f"{describe(where)}")
+        keys = key if isinstance(key, tuple) else (key,)
+        where = None
+        if self.ndim == 1 and isinstance(key, int | np.integer):
+            where = int(key) if negative else self._offset() + int(key)
+        idx = ", ".join(str(k) for k in keys) if where is None else str(where)
+        if negative:
+            raise _OutOfRange(f"{action} {name}[{idx}]: a negative index (NumPy and Numba "
+                              "wrap it to the array's end, onto another entry)")
+        raise _OutOfRange(f"{action} {name}[{idx}]: {describe(where, self.shape)}")
 
     def _check(self, key, action: str):
         keys = key if isinstance(key, tuple) else (key,)
         for k in keys:
             if isinstance(k, int | np.integer) and k < 0:
-                self._refuse(key, action)
+                self._refuse(key, action, negative=True)
 
     def __getitem__(self, key):
         self._check(key, "reads")
@@ -117,33 +118,34 @@ def _work_blocks(law, n: int) -> list[tuple[str, int, int]]:
 
 
 def _describers(law, n: int) -> dict[str, tuple[str, object]]:
-    """Each argument's name in messages and how an absolute index of it is described."""
+    """Each argument's name in messages, and ``describe(m, shape)``: where its absolute index
+    ``m`` falls (``None``: a view's or a 2-D index, out of ``shape``)."""
     blocks = _work_blocks(law, n)
-    size = law.work_size(n)
-    declared = (f"work={law.work!r}" + (f", inputs={law.inputs!r}" if law.inputs else ""))
+    size, nz = law.work_size(n), law.states_per_joint * n
+    declared = f"work={law.work!r}" + (f", inputs={law.inputs!r}" if law.inputs else "")
 
-    def work(m):
-        if m is None or m < 0:
-            return f" ({size} floats for n = {n}: {declared})"
-        if m >= size:
-            return (f", past the end of the work buffer ({size} floats for n = {n}: "
-                    f"{declared}): declare every block the kernels use in ControlLaw(work=...)")
-        name = next(b for b, a, s in blocks if a <= m < a + s)
-        return f" ({name})"
+    def work(m, shape=None):
+        if m is None or m >= size:
+            return (f"past the end of the work buffer ({size} floats for n = {n}: "
+                    f"{declared}); declare every block the kernels use in ControlLaw(work=...)")
+        return f"in {next(b for b, a, s in blocks if a <= m < a + s)}"
 
-    def states(m):
-        nz = law.states_per_joint * n
-        if m is None or m < 0 or m >= nz:
-            return (f", outside the {nz} states for n = {n} (states={law.states!r}: "
-                    f"{law.states_per_joint} blocks of n)")
-        return f" (state {law.states[m // n]!r}, joint {m % n})"
+    def states(m, shape=None):
+        if m is None or m >= nz:
+            return (f"outside the {nz} states for n = {n} (states={law.states!r}, blocks of "
+                    "n): declare every state the kernels use")
+        return f"state {law.states[m // n]!r}, joint {m % n}"
 
-    def plain(m):
-        return f" (n = {n})"
+    def plain(m, shape=None):
+        if m is not None and m < n and shape is not None and len(shape) == 1 and shape[0] == n:
+            return f"joint {m}"
+        return f"outside its shape {shape} (n = {n})"
 
-    return {"w": ("w, the work buffer,", work), "z": ("z, the states,", states),
-            "dz": ("the states' derivative", states), "tau": ("the torque output", plain),
-            "g": ("g, the gains,", plain), "e": ("e", plain), "de": ("de", plain),
+    def gains(m, shape=None):
+        return f"outside its shape {shape}: rows {law.rows!r}, one column per joint (n = {n})"
+
+    return {"w": ("w", work), "z": ("z", states), "dz": ("dz", states), "tau": ("tau", plain),
+            "g": ("g", gains), "e": ("e", plain), "de": ("de", plain),
             "qdd_ref": ("qdd_ref", plain), "qdd": ("qdd", plain), "Mh": ("Mh", plain),
             "hh": ("hh", plain)}
 
@@ -233,16 +235,16 @@ def _run(kernel, name: str, args: dict, out_key: str, law, n: int,
             return f"{name} raised {type(err).__name__}: {first}"[:300], args["w"]
         bad = [k for k, b in bufs.items() if not _guards_intact(b)]
         if bad:
-            return (f"{name} writes outside {describe[bad[0]][0].rstrip(',')} (n = {n}; run "
-                    "compiled: the guard past its ends was overwritten)"), args["w"]
+            return (f"{name} writes outside {bad[0]} (n = {n}; run compiled: the guard past "
+                    "its ends was overwritten)"), args["w"]
     out = np.asarray(call[out_key])
     missing = np.flatnonzero(~np.isfinite(out))
     if missing.size:
         m = int(missing[0])
         label, desc = describe[out_key]
-        return (f"{name} leaves {label}[{m}]{desc(m)} unwritten or not finite (it was "
-                "NaN-filled; reading an argument the law does not declare, given NaN, shows "
-                f"so too: reads={law.reads!r})"), args["w"]
+        return (f"{name} leaves {label}[{m}] ({desc(m, out.shape)}) unwritten or not finite "
+                "(it was NaN-filled; reading an argument the law does not declare, given NaN, "
+                f"shows so too: reads={law.reads!r})"), args["w"]
     return None, np.array(call["w"], dtype=float)
 
 

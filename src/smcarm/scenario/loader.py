@@ -27,6 +27,7 @@ from smcarm.engine.deployment import (
     Deployment,
 )
 from smcarm.engine.integrators import TABLEAUX
+from smcarm.engine.prepare import check_law
 from smcarm.errors import ScenarioError, show, suggest
 from smcarm.laws import OBSERVERS, get_law, with_observer
 from smcarm.plant.terms import Disturbance, Friction, Plant
@@ -691,6 +692,8 @@ def scenarios_from_dict(data: dict, source: str = "<scenario>",
     for sc in out:  # memory a run needs (depends on the law's states): refused before any work
         try:
             sc.check()
+            # the law's first-run check and its own checks (TDC's delay), before any work
+            check_law(sc.law, sc.gains, sc.sim.control_period, sc.nominal, None, source)
         except ScenarioError as err:
             raise ScenarioError(err.message, source, err.field) from None
     # Fail early, with the field named, if the path leaves the workspace or meets a singularity.
