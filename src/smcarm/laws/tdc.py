@@ -27,6 +27,8 @@ Both follow ``ż = (x − z) / L``:
 * sampled mode (``control_period = P``): one Euler step per period gives
   ``z ← z + (P/L)(x − z)``, so with ``L = P`` the states are exactly the previous sample's
   torque and acceleration, the discrete law above; ``L > P`` low-pass filters the estimate;
+  ``L < P`` is refused (:func:`check_run`): the step overshoots (``P/L > 1``) and diverges
+  for ``P/L > 2``;
 * continuous mode: a first-order lag of time constant ``L`` stands for the delay (the ODE has
   no memory of ``x(t − L)``). Then ``N̂ = τ_prev − M̄ q̈_prev`` obeys
   ``dN̂/dt = −(M̄ M⁻¹ / L)(N̂ − N)``: stable for any positive ``M̄``, at rates up to
