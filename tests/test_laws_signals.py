@@ -94,3 +94,15 @@ def test_controllers_listing_shows_what_each_law_reads(capsys):
     out = capsys.readouterr().out
     assert "  reads: q, q̇, q̈\n" in out
     assert get_law("itsmc").describe_signals() in "q, q̇, M̂, ĥ"
+
+
+def test_the_engine_estimates_qdd_only_for_a_law_that_reads_it():
+    from smcarm.engine.deployment import ACCEL, ACCELERATION_MODES
+
+    levant = ACCELERATION_MODES["levant"]
+    for key, gains, reads in (("itsmc", ITSMC, False),
+                              ("tdc", {"mbar": 0.4, "kp": 400.0, "kd": 40.0}, True)):
+        sc = _sampled(key, **gains).with_deployment(acceleration="levant", levant_L=20.0)
+        want = levant if reads else 0
+        assert prepare(sc).dep_i[ACCEL] == want
+        assert smcarm.Controller.from_scenario(sc)._dep_i[ACCEL] == want

@@ -35,7 +35,7 @@ import numpy as np
 from smcarm.engine import template
 from smcarm.engine.cache import call, closed_loop
 from smcarm.engine.deployment import Deployment
-from smcarm.engine.prepare import check_law
+from smcarm.engine.prepare import acceleration_supply, check_law
 from smcarm.errors import ScenarioError
 from smcarm.laws.base import ControlLaw
 from smcarm.robots.base import RobotModel
@@ -142,6 +142,7 @@ class Controller:
         # the law's first-run check and its own checks of this loop (no q0 yet: reset's)
         check_law(law, self.gains, self.period, nominal, None)
         self._dep_i, self._dep_f = self.deployment.pack(n, self.period)
+        self._dep_i = acceleration_supply(law, self._dep_i)  # no estimate for a law without q̈
         self._nz, self._nw = law.states_per_joint * n, law.work_size(n)
         self._inp = law.input_offsets(n)
         self._buf = np.zeros(template.controller_buffer_size(n, self._nz, self._nw))

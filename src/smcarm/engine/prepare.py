@@ -322,6 +322,19 @@ def law_parameters(law, nominal) -> np.ndarray:
     return np.concatenate([nominal.params, kin, [float(len(kin))]])
 
 
+def acceleration_supply(law, dep_i: np.ndarray) -> np.ndarray:
+    """``dep_i`` with the acceleration estimator switched off for a law that reads no ``q̈``
+    (``law.reads_qdd`` false: its ``zdot`` never looks at it, so an estimate would be work for
+    nothing); the packed options unchanged otherwise."""
+    from smcarm.engine.deployment import ACCEL
+
+    if law.reads_qdd or dep_i[ACCEL] == 0:
+        return dep_i
+    out = dep_i.copy()
+    out[ACCEL] = 0
+    return out
+
+
 def check_law(law, gains: np.ndarray, period: float, nominal, q0, source=None) -> None:
     """A law's checks before its first closed loop: its kernels against its declaration
     (:func:`smcarm.laws.boundscheck.ensure_checked`, once per law digest), then the law's own
@@ -365,6 +378,7 @@ def prepare(scenario, dist_out: np.ndarray | None = None) -> PreparedRun:
                             field="nominal")
     dep = controller_deployment(sc) if hold else sc.deployment
     dep_i, dep_f = dep.pack(n, opt.control_period)
+    dep_i = acceleration_supply(sc.law, dep_i)
     noise = dep.noise(n, steps // hold + 1 if hold else 1)
     if dist_out is not None and not (dist_out.shape == (steps + 1, tab.stages, n)
                                      and dist_out.dtype == np.float64
