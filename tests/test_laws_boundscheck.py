@@ -61,6 +61,17 @@ def sqrt_over_write(t, e, de, qdd_ref, z, Mh, hh, g, w, out):
 
 
 @kernel
+def sqrt_of_negative(t, e, de, qdd_ref, z, Mh, hh, g, w, out):
+    """A correct law that takes ``sqrt`` of a negative number (a Python error, NaN compiled)
+    and does not use the NaN: passes, run compiled on fenced arrays."""
+    n = e.shape[0]
+    for i in range(n):
+        r = math.sqrt(e[i] * e[i] - 1.0)
+        w[W_A * n + i] = -g[KP, i] * e[i]
+        out[i] = w[W_A * n + i] if r > 0.0 else 0.0
+
+
+@kernel
 def unwritten(t, e, de, qdd_ref, z, Mh, hh, g, w, out):
     """Forgets joint 0."""
     for i in range(1, e.shape[0]):
@@ -160,6 +171,7 @@ def test_declared_laws_pass_and_the_check_runs_once_per_digest(monkeypatch):
     boundscheck._DONE.clear()  # a new process: the marker file vouches for the digest
     boundscheck.ensure_checked(law)
     assert calls == ["bc_good"]
+    assert real(_law("bc_sqrt", sqrt_of_negative)) is None
     # another declaration is another digest: checked again
     boundscheck.ensure_checked(dataclasses.replace(law, reads=("qdd", "M")))
     assert calls == ["bc_good", "bc_good"]

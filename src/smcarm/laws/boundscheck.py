@@ -42,8 +42,9 @@ SAMPLES = 3
 VERSION = 1
 #: Floats of guard either side of each array in the compiled fallback.
 GUARD = 8
-#: The guards' bit pattern: a NaN with a payload no arithmetic produces.
-_SENTINEL = np.array([0x7FF4_0000_DEAD_BEEF], dtype=np.uint64).view(np.float64)[0]
+#: The guards' bit pattern: a quiet NaN (copies keep its bits) with a payload no arithmetic
+#: produces.
+_SENTINEL_BITS = np.uint64(0x7FF8_0000_DEAD_BEEF)
 
 #: Modules whose attributes are never Numba functions (not proxied: speed).
 _PLAIN_MODULES = ("numpy", "math", "numba", "cmath")
@@ -198,15 +199,14 @@ def _guarded(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``a`` copied into the middle of a buffer whose ends hold :data:`GUARD` sentinels; the
     view of exactly ``a``'s shape, and the buffer."""
     flat = np.ascontiguousarray(a, dtype=float).reshape(-1)
-    buf = np.full(flat.size + 2 * GUARD, _SENTINEL)
+    buf = np.full(flat.size + 2 * GUARD, _SENTINEL_BITS, dtype=np.uint64).view(np.float64)
     buf[GUARD:GUARD + flat.size] = flat
     return buf[GUARD:GUARD + flat.size].reshape(np.shape(a)), buf
 
 
 def _guards_intact(buf: np.ndarray) -> bool:
     bits = buf.view(np.uint64)
-    s = np.float64(_SENTINEL).view(np.uint64)
-    return bool((bits[:GUARD] == s).all() and (bits[-GUARD:] == s).all())
+    return bool((bits[:GUARD] == _SENTINEL_BITS).all() and (bits[-GUARD:] == _SENTINEL_BITS).all())
 
 
 def _run(kernel, name: str, args: dict, out_key: str, law, n: int,
@@ -218,7 +218,8 @@ def _run(kernel, name: str, args: dict, out_key: str, law, n: int,
     call = {k: (_checked(v, describe[k]) if isinstance(v, np.ndarray) else v)
             for k, v in args.items()}
     try:
-        pure_python(kernel)(*(call[k] for k in order))
+        with np.errstate(all="ignore"):  # NumPy scalars give inf/NaN as Numba does: no warning
+            pure_python(kernel)(*(call[k] for k in order))
     except _OutOfRange as err:
         return f"{name} {err}", args["w"]
     except Exception:  # noqa: BLE001 - Python semantics where Numba's differ (1/0, sqrt(-1))
