@@ -224,3 +224,27 @@ def test_the_default_suite_follows_rules_2():
     dep = {t.name: t for t in s.tracks if t.condition == "deployed"}
     assert dep["2r-case1/deployed"].torque_limit == [60.0, 20.0]
     assert dep["ur5-circle/deployed"].deployment["delay_samples"] == 1  # the rules' condition
+
+
+def test_the_leaderboard_carries_start_scores_signals_budget_and_robustness_boards(tmp_path):
+    res = run_bench(_suite(tmp_path), tmp_path / "o", laws=["ctc", "pdg"], progress=False)
+    lb = _read(tmp_path / "o" / "leaderboard.csv")
+    for r in lb:
+        law = smcarm.LAWS[r["law"]]
+        assert r["signals"] == law.describe_signals() and r["signals"].startswith("q, q̇")
+        assert float(r["start_score"]) > 0 and 0.0 <= float(r["robustness"]) <= 1.0
+    assert "q̈" not in {r["law"]: r for r in lb}["pdg"]["signals"]
+    # the robustness board: the mean success over every track, condition and level
+    lt = {k: res.results["arm/ideal"][k] for k in ("ctc", "pdg")}
+    for r in lb:
+        per = [k / n for c in lt[r["law"]].levels.values() for _, k, n in c]
+        assert float(r["robustness"]) == pytest.approx(np.mean(per))
+    # budget sensitivity: the full budget's row is the ranking itself (tau = 1)
+    bud = _read(tmp_path / "o" / "budget.csv")
+    assert sorted({float(r["fraction"]) for r in bud}) == [0.25, 0.5, 1.0]
+    full = [r for r in bud if float(r["fraction"]) == 1.0]
+    assert {r["law"]: int(r["rank"]) for r in full} == {r["law"]: int(r["rank"]) for r in lb}
+    assert all(float(r["kendall_tau"]) == 1.0 for r in full)
+    assert {int(r["trials"]) for r in bud if float(r["fraction"]) == 0.25} == {2}
+    levels = _read(tmp_path / "o" / "robustness_levels.csv")
+    assert len(levels) == 2 * sum(len(v) for v in ROBUSTNESS_LEVELS.values())

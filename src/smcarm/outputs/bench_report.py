@@ -250,7 +250,9 @@ def write_report(out: Path, res, summ: Mapping[str, Mapping[str, dict]]) -> None
                "origin": next(iter(summ.values()))[k]["origin"], "score": r["score"],
                "score_lo": r.get("score_lo"), "score_hi": r.get("score_hi"), "n": r["n"],
                "overlaps": over[k], "tracks_failed": r["failed"],
-               "failed_tracks": " ".join(t for t in names if summ[t][k]["reason"])}
+               "failed_tracks": " ".join(t for t in names if summ[t][k]["reason"]),
+               "start_score": r.get("start_score"), "robustness": r.get("robustness"),
+               "robustness_rank": r.get("robustness_rank"), "signals": r.get("signals", "")}
         row.update({f"ratio:{t}": r["ratios"].get(t) for t in names})
         row.update(ident)
         rows.append(row)
@@ -271,7 +273,8 @@ def write_report(out: Path, res, summ: Mapping[str, Mapping[str, dict]]) -> None
     tcols = ["track", "rank_on_track", "band_on_track", "law", "label", "origin", "e_iqm",
              "e_lo", "e_hi", "n_seeds", "n_draws", "e_p95", "tv_median", "tv_lo", "tv_hi",
              "tau_peak", "tau_peak_ratio", "success", "success_lo", "success_hi",
-             *[f"success_{c}" for c in ROBUSTNESS], "step_err",
+             *[f"success_{c}" for c in ROBUSTNESS], "robustness", "e_start", "start_success",
+             "over_budget", "step_err",
              "dt_change", "moved", "seeds_ok", "seeds", "runs", "finished", "rep_seed", "reason",
              "seconds", "suite", "suite_version", "rules"]
     write_text_atomic(out / "tracks.csv", csv_text(trows, tcols))
@@ -290,6 +293,17 @@ def write_report(out: Path, res, summ: Mapping[str, Mapping[str, dict]]) -> None
     write_text_atomic(out / "probability_of_improvement.csv", csv_text(
         [{**r, **ident} for r in res.improvements],
         ["law_x", "law_y", "p_improvement", "p_lo", "p_hi", "tracks", "n_x", "n_y", *ident]))
+    boards = getattr(res, "boards", None) or {}
+    if boards:
+        write_text_atomic(out / "budget.csv", csv_text(
+            [{**r, **ident} for r in boards["budget"]],
+            ["fraction", "trials", "law", "rank", "score", "kendall_tau", *ident]))
+        rcols = list(boards["robustness"][0]) if boards["robustness"] else ["rank", "law"]
+        write_text_atomic(out / "robustness.csv", csv_text(
+            [{**r, **ident} for r in boards["robustness"]], [*rcols, *ident]))
+        write_text_atomic(out / "robustness_levels.csv", csv_text(
+            [{**r, **ident} for r in boards["levels"]],
+            ["track", "law", "condition", "level", "successes", "runs", *ident]))
     write_text_atomic(out / "profiles.csv", csv_text(
         [{**r, **ident} for r in res.profiles],
         ["track", "law", "tau", "fraction", "runs", *ident]))

@@ -39,7 +39,8 @@ from smcarm.studies.bench.suite import track_document as _track_document
 
 #: The files ``smcarm bench`` writes at the top of its folder.
 BENCH_FILES = ("leaderboard.csv", "leaderboard.md", "tracks.csv", "sensitivity.csv",
-               "probability_of_improvement.csv", "profiles.csv", "index.html", "run.json",
+               "probability_of_improvement.csv", "profiles.csv", "budget.csv",
+               "robustness.csv", "robustness_levels.csv", "index.html", "run.json",
                "suite.toml", "suite.json")
 #: Fractions of the trial budget whose best gains are scored too (the budget-sensitivity
 #: table: is the ranking still moving at the full budget?).
@@ -121,15 +122,30 @@ class LawTrack:
             m[row[r["seed"]], r["draw"]] = float(r.get(key, math.nan))
         return m
 
-    def error_matrix(self) -> np.ndarray:
+    def error_matrix(self, rows: Sequence[dict] | None = None,
+                     seeds: Sequence[int] | None = None) -> np.ndarray:
         """The errors of the statistics (docs/bench.md): seeds x draws, floored at
         :data:`~smcarm.studies.bench.stats.ERROR_FLOOR`, ``inf`` for a run that did not
-        finish and for every run of a seed without gains."""
-        done = np.zeros((len(self.tuning_seeds), self.draws), dtype=bool)
-        row = {s: i for i, s in enumerate(self.tuning_seeds)}
-        for r in self.rows:
-            done[row[r["seed"]], r["draw"]] = r["status"] in ("ok", "lost")
-        return floored(self.matrix("e_joint", math.inf), done)
+        finish or broke a budget and for every run of a seed without gains. ``rows`` and
+        ``seeds``: other scoring runs than the tuned ones (the start gains: seed ``-1``; a
+        fraction of the budget), default the tuned ones over the tuning seeds."""
+        rows = self.rows if rows is None else rows
+        seeds = tuple(self.tuning_seeds if seeds is None else seeds)
+        e = np.full((len(seeds), self.draws), math.inf)
+        done = np.zeros((len(seeds), self.draws), dtype=bool)
+        row = {s: i for i, s in enumerate(seeds)}
+        for r in rows:
+            i, j = row[r["seed"]], r["draw"]
+            e[i, j] = float(r.get("e_joint", math.nan))
+            done[i, j] = r["status"] in ("ok", "lost")
+        return floored(e, done)
+
+    @property
+    def robustness_score(self) -> float:
+        """The mean success rate over every graded level of every robustness condition (NaN
+        when none ran: a law that could not run the track scores 0 on the board)."""
+        rates = [k / n for per in self.levels.values() for _, k, n in per if n]
+        return float(np.mean(rates)) if rates else math.nan
 
     def summary(self) -> dict:
         """The scores of docs/bench.md: track scores with bootstrap 95 % intervals,
@@ -151,6 +167,12 @@ class LawTrack:
         for c in ROBUSTNESS:
             k, n = self.robustness.get(c, (0, 0))
             out[f"success_{c}"] = k / n if n else math.nan
+        out["robustness"] = self.robustness_score
+        out["over_budget"] = sum(r["status"] == OVER_BUDGET for r in self.rows)
+        start = self.error_matrix(self.start_rows, (-1,)) if self.start_rows else None
+        out["e_start"] = (float(np.median(start)) if start is not None else math.nan)
+        out["start_success"] = (sum(bool(r["success"]) for r in self.start_rows)
+                                / len(self.start_rows) if self.start_rows else math.nan)
         out["dt_change"] = self.dt_change
         out["seconds"] = self.seconds
         return out
@@ -622,6 +644,9 @@ class BenchResult:
         (:func:`smcarm.studies.bench.scoring.improvement_table`).
     profiles : list of dict
         The performance profiles (:func:`smcarm.studies.bench.scoring.profile_table`).
+    boards : dict
+        :func:`protocol_boards`: ``budget`` (the budget-sensitivity rows), ``robustness`` (the
+        robustness board) and ``levels`` (every graded level's success count).
     """
 
     suite: Suite
@@ -634,6 +659,59 @@ class BenchResult:
     seconds: float
     improvements: list = field(default_factory=list)
     profiles: list = field(default_factory=list)
+    boards: dict = field(default_factory=dict)
+
+
+def protocol_boards(results: dict, keys: Sequence[str], names: Sequence[str],
+                    ranking: list[dict], trials: int) -> dict:
+    """What the protocol adds to the ranking (docs/bench.md, rules 2), in place and returned.
+
+    Each ranking row gains ``start_score`` (the overall score of the law's start gains, trial 0
+    of every study, on the same scoring draws: what tuning bought), ``robustness`` (the mean
+    success rate over every track, robustness condition and graded level), ``robustness_rank``
+    and ``signals`` (what the law reads). Returns ``budget``: per fraction of the trial budget
+    (:data:`BUDGET_FRACTIONS` and 1), each law's overall score and rank from the best gains
+    within that many trials, and Kendall's tau of that ranking against the full budget's;
+    ``robustness``: the robustness board; ``levels``: every graded level's successes.
+    """
+    from smcarm.laws import get_law
+    from smcarm.studies.bench.scoring import kendall_tau, overall_rank
+
+    full = {r["law"]: r["rank"] for r in ranking}
+    failed = {k: [t for t in names if results[t][k].failed] for k in keys}
+    start = overall_rank({k: {t: results[t][k].error_matrix(results[t][k].start_rows, (-1,))
+                              if results[t][k].start_rows else np.full((1, 1), math.inf)
+                              for t in names} for k in keys}, {}, names, intervals=False)
+    start_score = {r["law"]: r["score"] for r in start}
+    budget = []
+    for f in (*BUDGET_FRACTIONS, 1.0):
+        if f == 1.0:
+            rows = ranking
+        else:
+            mats = {k: {t: results[t][k].error_matrix(results[t][k].fraction_rows.get(f, []))
+                        for t in names} for k in keys}
+            rows = overall_rank(mats, failed, names, intervals=False)
+        tau = kendall_tau({r["law"]: r["rank"] for r in rows}, full)
+        for r in rows:
+            budget.append({"fraction": f, "trials": math.ceil(f * trials), "law": r["law"],
+                           "rank": r["rank"], "score": r["score"], "kendall_tau": tau})
+    rob = {k: [results[t][k].robustness_score for t in names] for k in keys}
+    rob = {k: float(np.mean([0.0 if math.isnan(x) else x for x in v])) for k, v in rob.items()}
+    order = sorted(keys, key=lambda k: (-rob[k], full[k], k))
+    rboard = [{"rank": i + 1, "law": k, "robustness": rob[k],
+               **{f"robustness:{t}": results[t][k].robustness_score for t in names}}
+              for i, k in enumerate(order)]
+    levels = [{"track": t, "law": k, "condition": c, "level": lv, "successes": n_ok,
+               "runs": n} for t in names for k in keys
+              for c, per in results[t][k].levels.items() for lv, n_ok, n in per]
+    rrank = {r["law"]: r["rank"] for r in rboard}
+    for r in ranking:
+        k = r["law"]
+        r["start_score"] = start_score[k]
+        r["robustness"] = rob[k]
+        r["robustness_rank"] = rrank[k]
+        r["signals"] = get_law(k).describe_signals()
+    return {"budget": budget, "robustness": rboard, "levels": levels}
 
 
 def _check_folder(out: Path, resume: bool) -> None:
@@ -847,12 +925,13 @@ def run_bench(suite: str | Path | Suite | None = None, out: str | Path = "bench"
         improvements = improvement_table(mats, order, names, boot)
         profiles = profile_table(mats, order, names)
         sens = sensitivity(mats, p95, tv, failed, names)
+        boards = protocol_boards(results, keys, names, ranking, suite.trials)
         moved = {t: [results[t][k].label for k in keys
                      if math.isfinite(results[t][k].dt_change)
                      and results[t][k].dt_change > suite.dt_check_tol] for t in names}
         seconds = time.perf_counter() - t_start
         res = BenchResult(suite, keys, results, ranking, sens, track_seconds, moved, seconds,
-                          improvements, profiles)
+                          improvements, profiles, boards)
         write_report(outp, res, summ)
         import platform
 
