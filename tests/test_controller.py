@@ -172,3 +172,89 @@ def test_update_allocates_nothing():
     grown = sum(s.size_diff for s in after.compare_to(before, "filename")
                 if "smcarm" in str(s.traceback))
     assert grown <= 0
+
+
+# ---- lifecycle and checkpoints --------------------------------------------------------------
+
+def _same(a: dict, b: dict) -> bool:
+    return a.keys() == b.keys() and all(
+        a[k] == b[k] if isinstance(a[k], str) else np.array_equal(a[k], b[k], equal_nan=True)
+        for k in a)
+
+
+def test_lifecycle_configure_leaves_no_trace_and_the_first_update_loads_nothing(monkeypatch):
+    """configure → activate → update → deactivate → cleanup, as ros2_control's; configure's
+    dry instants change nothing, and after it no update reaches the engine's loader."""
+    from smcarm import controller as mod
+
+    sc = _sampled(1, "biftsmc", acceleration="levant")
+    ctrl = smcarm.Controller.from_scenario(sc)
+    q, dq = np.array([0.1, 0.2]), np.array([0.0, 0.1])
+    assert ctrl.lifecycle == "unconfigured" and ctrl._fn is None
+    with pytest.raises(ValueError, match="before reset.*unconfigured"):
+        ctrl.update(0.0, q, dq)
+    before, buf = ctrl.get_state(), ctrl._buf.copy()
+    assert ctrl.configure() is ctrl and ctrl.lifecycle == "inactive"
+    assert _same(ctrl.get_state(), {**before, "lifecycle": "inactive"})
+    np.testing.assert_array_equal(ctrl._buf, buf)
+    with pytest.raises(ValueError, match="before reset.*inactive"):
+        ctrl.update(0.0, q, dq)
+
+    def refuse(*args, **kw):
+        raise AssertionError("the update loaded or compiled after configure")
+
+    monkeypatch.setattr(mod, "call", refuse)
+    monkeypatch.setattr(mod, "closed_loop", refuse)
+    ctrl.activate(q)
+    assert ctrl.lifecycle == "active"
+    taus = [ctrl.update(k * 1e-3, q, dq).copy() for k in range(3)]
+    ctrl.deactivate()
+    assert ctrl.lifecycle == "inactive"
+    with pytest.raises(ValueError, match="before reset.*inactive"):
+        ctrl.update(3e-3, q, dq)
+    monkeypatch.undo()
+    ctrl.cleanup()
+    assert ctrl.lifecycle == "unconfigured" and ctrl._fn is None
+    ctrl.reset(q)  # activates, configuring again
+    assert ctrl.lifecycle == "active"
+    np.testing.assert_array_equal([ctrl.update(k * 1e-3, q, dq).copy() for k in range(3)], taus)
+
+
+def test_checkpoints_and_pickles_carry_the_counts_and_the_lifecycle():
+    import warnings
+
+    sc = _sampled(1, "biftsmc", acceleration="levant")
+    ctrl = smcarm.Controller.from_scenario(sc)
+    q, dq = np.array([0.1, 0.2]), np.array([0.0, 0.1])
+    ctrl.reset(q)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", smcarm.controller.MissedPeriodWarning)
+        for t in (0.0, 1e-3, 4e-3, 5e-3):  # two periods missed
+            ctrl.update(t, q, dq)
+    assert ctrl.missed_periods == 2 and ctrl.state.warned
+    saved = ctrl.get_state()
+    assert saved["missed_periods"] == 2 and saved["lifecycle"] == "active"
+    clone = pickle.loads(pickle.dumps(ctrl))
+    assert clone.lifecycle == "active" and clone._fn is not None
+    assert _same(clone.get_state(), saved)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # already said in this activation: not again
+        a = ctrl.update(8e-3, q, dq).copy()
+        np.testing.assert_array_equal(clone.update(8e-3, q, dq), a)
+    assert ctrl.missed_periods == clone.missed_periods == 4
+    fresh = smcarm.Controller.from_scenario(sc)
+    fresh.set_state(saved)  # a checkpoint of an active loop activates (and configures)
+    assert fresh.lifecycle == "active" and _same(fresh.get_state(), saved)
+    np.testing.assert_array_equal(fresh.update(8e-3, q, dq), a)
+    idle = pickle.loads(pickle.dumps(smcarm.Controller.from_scenario(sc)))
+    assert idle.lifecycle == "unconfigured" and idle._fn is None
+    # a bad checkpoint is refused whole, with one line
+    now = fresh.get_state()
+    for bad, word in (({**saved, "z": np.zeros(3)}, "z: expected shape"),
+                      ({**saved, "missed_periods": -1}, "counts >= 0"),
+                      ({**saved, "lifecycle": "running"}, "lifecycle"),
+                      ({k: v for k, v in saved.items() if k != "t0"}, "missing t0")):
+        with pytest.raises(ValueError, match=word) as err:
+            fresh.set_state(bad)
+        assert "\n" not in str(err.value)
+        assert _same(fresh.get_state(), now)

@@ -5,6 +5,7 @@ its compiled work allocates nothing beyond Numba's wrapping of the arguments."""
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -37,7 +38,11 @@ def _update(ctrl, t, a):
 
 
 def _same_state(a: dict, b: dict) -> bool:
-    return a.keys() == b.keys() and all(np.array_equal(a[k], b[k], equal_nan=True) for k in a)
+    """Equal :meth:`Controller.get_state` dicts: arrays and numbers (NaN equal to NaN), the
+    lifecycle state."""
+    return a.keys() == b.keys() and all(
+        a[k] == b[k] if isinstance(a[k], str) else np.array_equal(a[k], b[k], equal_nan=True)
+        for k in a)
 
 
 def _bad_values():
@@ -91,8 +96,14 @@ def test_update_before_reset_and_a_bad_reset_are_refused():
     assert np.all(np.isfinite(_update(ctrl, 0.5, good)))
 
 
-def test_time_must_advance_by_one_period_within_the_jitter_tolerance():
-    ctrl = _ctrl()
+def _strict(key="biftsmc"):
+    sc = smcarm.paper_scenario(1, key).with_sim(control_period=P, t_end=1.0)
+    return smcarm.Controller.from_scenario(sc.with_deployment(acceleration="levant"),
+                                           strict=True)
+
+
+def test_strict_time_must_advance_by_one_period_within_the_jitter_tolerance():
+    ctrl = _strict()
     good = _good()
     ctrl.reset(good["q"])
     _update(ctrl, 0.0, good)
@@ -111,8 +122,186 @@ def test_time_must_advance_by_one_period_within_the_jitter_tolerance():
         assert _same_state(ctrl.get_state(), saved)
     _update(ctrl, P + 0.9 * tol, good)  # within the jitter: accepted
     _update(ctrl, 2 * P + 0.9 * tol, good)
+    assert ctrl.missed_periods == 0
     with pytest.raises(smcarm.ScenarioError, match="jitter"):
         smcarm.Controller(ctrl.law, ctrl.gains, ctrl.nominal, P, jitter=1.5)
+    for gap in (1.05, 0, math.inf, True, "20"):
+        with pytest.raises(smcarm.ScenarioError, match="max_gap"):
+            smcarm.Controller(ctrl.law, ctrl.gains, ctrl.nominal, P, max_gap=gap)
+    with pytest.raises(smcarm.ScenarioError, match="strict"):
+        smcarm.Controller(ctrl.law, ctrl.gains, ctrl.nominal, P, strict="yes")
+
+
+def test_time_going_backwards_or_a_stall_is_refused_by_the_default_policy_too():
+    ctrl = _ctrl()
+    good = _good()
+    ctrl.reset(good["q"])
+    _update(ctrl, 0.0, good)
+    _update(ctrl, P, good)
+    saved = ctrl.get_state()
+    gap = ctrl.max_gap * P
+    assert ctrl.max_gap == smcarm.controller.MAX_GAP == 20
+    for t, why in ((P, "backwards or repeated"), (0.5 * P, "backwards or repeated"),
+                   (P + 1.01 * gap, "more than max_gap = 20 periods")):
+        with pytest.raises(ValueError, match=why) as err:
+            _update(ctrl, t, good)
+        assert "\n" not in str(err.value)
+        assert _same_state(ctrl.get_state(), saved)
+    with pytest.warns(smcarm.controller.MissedPeriodWarning, match="19 missed periods"):
+        _update(ctrl, P + 0.99 * gap, good)  # just within the bound: integrated over it
+    assert ctrl.missed_periods == 19 and ctrl.off_period_updates == 1
+
+
+def test_an_off_period_update_integrates_over_the_elapsed_interval():
+    """An update ``dt`` after the first one (3 periods late, or early) against a controller
+    whose period is ``dt``: the same states going into it (``dt ż`` over the interval), hence
+    the same torque, the same estimator (run over ``dt``), the same ``ż``; then the update's
+    own step is one period, ``P ż``, where the other's is ``dt ż``."""
+    good = _good()
+    for dt in (3 * P, 0.4 * P):
+        late = _ctrl()
+        wide = smcarm.Controller(late.law, late.gains, late.nominal, dt, late.deployment,
+                                 jitter=0.0)
+        for c in (late, wide):
+            c.reset(good["q"])
+            _update(c, 0.0, good)
+        z_mid = wide.state.z.copy()
+        scale = np.max(np.abs(z_mid))
+        assert scale > 0
+        with pytest.warns(smcarm.controller.MissedPeriodWarning):
+            a = _update(late, dt, good).copy()
+        np.testing.assert_allclose(a, _update(wide, dt, good), rtol=1e-12, atol=0)
+        np.testing.assert_array_equal(late.state.estimator, wide.state.estimator)
+        np.testing.assert_allclose(late.state.zdot, wide.state.zdot, rtol=1e-12,
+                                   atol=1e-12 * np.max(np.abs(wide.state.zdot)))
+        np.testing.assert_allclose(late.state.z, z_mid + P * wide.state.zdot, rtol=0,
+                                   atol=1e-12 * scale)
+        np.testing.assert_allclose(wide.state.z, z_mid + dt * wide.state.zdot, rtol=0,
+                                   atol=1e-12 * scale)
+        assert late.missed_periods == (2 if dt > P else 0) and late.off_period_updates == 1
+
+
+def _plant_loop(ctrl, sc, drop, t_end):
+    """A driver loop around the 2R plant (RK4 at dt, torque held between updates) that calls
+    ``ctrl.update`` at every control instant except those in ``drop``, at the instant's time
+    plus a seeded jitter within 2 % of the period. Returns the torques sent and the final
+    tracking error."""
+    from smcarm.linalg import lu_solve
+
+    h = sc.sim.dt
+    hold = int(round(P / h))
+    model = sc.plant.model
+    steps = int(round(t_end / h))
+    rng = np.random.default_rng(3)
+    ref = sc.reference
+    q0 = ref.sample(np.array([0.0]))[0][0] + sc.q0_offset
+    q, dq = q0.copy(), np.zeros(2)
+    ctrl.reset(q, 0.0)
+    tau, taus, qdd = np.zeros(2), [], np.empty(2)
+
+    def f(q, dq):
+        assert lu_solve(model.mass_matrix(q), tau - model.bias(q, dq), qdd)
+        return dq, qdd.copy()
+
+    for k in range(steps):
+        if k % hold == 0 and k // hold not in drop:
+            t = k * h + (0.0 if k == 0 else rng.uniform(-0.02, 0.02) * P)
+            tau = ctrl.update(t, q.copy(), dq.copy()).copy()
+            taus.append(tau)
+        k1 = f(q, dq)
+        k2 = f(q + 0.5 * h * k1[0], dq + 0.5 * h * k1[1])
+        k3 = f(q + 0.5 * h * k2[0], dq + 0.5 * h * k2[1])
+        k4 = f(q + h * k3[0], dq + h * k3[1])
+        q = q + h / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
+        dq = dq + h / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
+    e = q - ref.sample(np.array([steps * h]))[0][0]
+    return np.array(taus), e
+
+
+def test_a_loop_that_drops_periods_at_random_goes_on_and_counts_them():
+    """About one control instant in six dropped at random (seeded, up to three in a row):
+    the default policy ends with a finite torque no larger than the undisturbed loop's, the
+    tracking error of that loop, one warning, and the count of dropped instants; strict
+    raises at the first one."""
+    sc = smcarm.paper_scenario(1, "biftsmc").with_sim(control_period=P, dt=2.5e-4, t_end=1.0)
+    sc = sc.with_deployment(acceleration="levant")
+    t_end, K = 0.3, 300
+    rng = np.random.default_rng(22)
+    drop, k = set(), 5
+    while k < K - 5:  # the last run of drops is followed by an update too
+        run = int(rng.integers(1, 4))
+        drop.update(range(k, k + run))
+        k += run + int(rng.integers(3, 12))
+    base_tau, base_e = _plant_loop(smcarm.Controller.from_scenario(sc), sc, set(), t_end)
+    ctrl = smcarm.Controller.from_scenario(sc)
+    with pytest.warns(smcarm.controller.MissedPeriodWarning) as seen:
+        taus, e = _plant_loop(ctrl, sc, drop, t_end)
+    assert len(seen) == 1
+    assert ctrl.missed_periods == len(drop) and 30 < len(drop) < 80
+    assert ctrl.off_period_updates == len({k for k in drop if k + 1 not in drop})
+    assert np.all(np.isfinite(taus)) and len(taus) == K - len(drop)
+    assert np.max(np.abs(taus)) <= np.max(np.abs(base_tau))
+    assert np.max(np.abs(e)) < 2 * np.max(np.abs(base_e))  # 1.7e-6 rad against 1.2e-6
+    strict = smcarm.Controller.from_scenario(sc, strict=True)
+    with pytest.raises(ValueError, match="refused under strict=True"):
+        _plant_loop(strict, sc, drop, t_end)
+    # the last update it took was the instant before the first drop
+    assert strict.state.t_last == pytest.approx((min(drop) - 1) * P, abs=0.03 * P)
+
+
+# ---- never a non-finite torque ------------------------------------------------------------
+
+def test_an_absurd_input_whose_torque_overflows_is_refused_and_changes_nothing():
+    """q = ±1e308 passes every input check and used to give the torque [nan, nan]."""
+    ctrl, twin = _ctrl(), _ctrl()
+    good = _good()
+    for c in (ctrl, twin):
+        c.reset(good["q"])
+        _update(c, 0.0, good)
+    with pytest.warns(smcarm.controller.MissedPeriodWarning):
+        _update(ctrl, 3 * P, good)  # a count and a warned flag that must stay as they are
+        _update(twin, 3 * P, good)
+    before = ctrl.get_state()
+    buf = ctrl._buf.copy()
+    for name, value in (("q", np.array([1e308, -1e308])), ("dq", np.array([0.0, 1e300]))):
+        with pytest.raises(ValueError) as err:
+            _update(ctrl, 6 * P, {**good, name: value})  # late again: counted if it passed
+        msg = str(err.value)
+        assert "\n" not in msg and msg.startswith(f"update(): {name}: expected magnitudes up "
+                                                   f"to 1e+06") and "non-finite" in msg, msg
+        assert _same_state(ctrl.get_state(), before)
+        np.testing.assert_array_equal(ctrl._buf, buf)  # scratch and all
+    assert ctrl.missed_periods == 2
+    np.testing.assert_array_equal(_update(ctrl, 4 * P, good), _update(twin, 4 * P, good))
+
+
+def test_a_non_finite_torque_from_moderate_inputs_is_refused_and_changes_nothing():
+    """Gains near the largest float (a packed array is taken as it is) overflow the torque at
+    ordinary inputs: the error names the law, the state is the last update's."""
+    base = _ctrl("ctc")
+    ctrl = smcarm.Controller(base.law, base.gains * 2e305, base.nominal, P, base.deployment)
+    assert np.all(np.isfinite(ctrl.gains))
+    good = {**_good(), "q": np.array([3.0, -3.0]), "q_ref": np.array([-3.0, 3.0])}
+    ctrl.reset(good["q"])
+    before = ctrl.get_state()
+    with pytest.raises(ValueError, match=r"CTC gave a non-finite torque or state from finite "
+                                         r"inputs at t = 0.0 s") as err:
+        _update(ctrl, 0.0, good)
+    assert "\n" not in str(err.value)
+    assert _same_state(ctrl.get_state(), before) and ctrl.state.first
+    assert np.all(ctrl.state.tau == 0.0)
+
+
+def test_the_finiteness_check_tells_an_overflowing_sum_from_a_non_finite_number():
+    """Finite torques whose sum overflows pass: the fast check's doubt is settled exactly."""
+    law = smcarm.paper_scenario(1, "ctc").law
+    ctrl = smcarm.Controller(law, {"kp": 1.0, "kd": 1.0}, smcarm.paper_scenario(1, "ctc")
+                             .nominal, P)
+    ctrl.reset()
+    ctrl.state.tau[:] = 1.6e308
+    assert not math.isfinite(sum(ctrl._rest_mv)) and ctrl._finite()
+    ctrl.state.tau[1] = np.nan
+    assert not ctrl._finite()
 
 
 def test_a_short_vector_on_ur5_is_refused_instead_of_hanging():

@@ -1,15 +1,23 @@
 """A control law as an object for a real control loop.
 
 The lifecycle follows ros2_control's controllers (``on_configure``, ``on_activate``,
-``update(time, period)``) in Python terms:
+``update(time, period)``, ``on_deactivate``, ``on_cleanup``) in Python terms:
 
-* **configure**: :class:`Controller` ``(law, gains, nominal, period, …)`` or
-  :meth:`Controller.from_scenario`; gains are validated and packed, every buffer is allocated;
-* **activate**: :meth:`Controller.reset` ``(q0, t0)``: states, estimator and actuator memory
-  cleared;
-* **update**: :meth:`Controller.update` ``(t, q, q̇, q_ref, q̇_ref, q̈_ref[, q̈])`` once per period,
-  returning the torque to send. It checks its input first (a refused call changes no state)
-  and allocates nothing, given the reference or sampling its own.
+* **construct**: :class:`Controller` ``(law, gains, nominal, period, …)`` or
+  :meth:`Controller.from_scenario`; gains are validated and packed, every buffer is allocated
+  (lifecycle ``"unconfigured"``);
+* **configure**: :meth:`Controller.configure` compiles or loads the compiled update and runs
+  one dry control instant on scratch state, so that the first :meth:`~Controller.update`
+  costs what the others cost (``"inactive"``; :meth:`~Controller.activate` does it when it
+  was not done);
+* **activate**: :meth:`Controller.activate` ``(q0, t0)`` (alias :meth:`Controller.reset`):
+  states, estimator, actuator memory and the missed-period count cleared (``"active"``);
+* **update**: :meth:`Controller.update` ``(t, q, q̇, q_ref, q̇_ref, q̈_ref[, q̈])`` once per
+  period, returning the torque to send. It checks its input first and never returns a
+  non-finite torque: a refused call changes no state. It allocates nothing, given the
+  reference or sampling its own;
+* **deactivate** (:meth:`Controller.deactivate`, back to ``"inactive"``: ``update`` refused)
+  and **cleanup** (:meth:`Controller.cleanup`, back to ``"unconfigured"``).
 
 ``update`` calls the same engine functions as the simulator's sampled mode
 (:func:`smcarm.engine.template.control_torque` and :func:`~smcarm.engine.template.control_states`):
@@ -19,6 +27,11 @@ Levant) and the conditional-integration anti-windup, then one Euler step of the 
 the period. So "simulate with ``control_period = P``" and "call ``update`` every ``P``" are the
 same computation (tests/test_controller.py checks it to 1e-12).
 
+An update that does not come one period after the last (within ``jitter``) is, by default,
+computed over the interval that really elapsed, and counted (:attr:`Controller.missed_periods`,
+one :class:`MissedPeriodWarning` per activation); ``strict=True`` raises instead. Time going
+backwards and a gap of more than ``max_gap`` periods are errors either way.
+
 The sensor side of ``[deployment]`` (noise, encoder quantization) is the plant's business: in a
 real loop the measurements arrive as they are.
 """
@@ -27,6 +40,7 @@ from __future__ import annotations
 
 import math
 import numbers
+import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
@@ -41,6 +55,17 @@ from smcarm.robots.base import RobotModel
 
 #: Default accepted deviation of the time between updates from the period (a fraction of it).
 JITTER = 0.1
+#: Default longest interval between two updates, in periods, that the default missed-period
+#: policy integrates the law's states over; a longer one means the loop stalled (an error).
+MAX_GAP = 20.0
+#: Magnitude of an input [rad, rad/s, rad/s²] beyond which it is named as the cause when the
+#: torque comes out non-finite (no arm's joint reaches it; the law's products overflow long after)
+INPUT_BOUND = 1e6
+#: Dry updates that :meth:`Controller.configure` runs (and undoes): enough for the interpreter
+#: to specialize ``update``'s code (benchmarks/bench_controller.py measures the first update)
+DRY_INSTANTS = 10
+#: The lifecycle states, in order (``Controller.lifecycle``)
+LIFECYCLE = ("unconfigured", "inactive", "active")
 
 _ND = np.ndarray
 _F64 = np.dtype(np.float64)
@@ -49,6 +74,14 @@ _F64 = np.dtype(np.float64)
 # array would compile a new specialization of the update)
 _FLAGS = 0x001 | 0x100 | 0x400
 _UPDATE_ARRAYS = ("q", "dq", "q_ref", "dq_ref", "qdd_ref", "qdd")
+# positions in the compiled update's constant arguments (_compiled_tail) of the packed
+# deployment and the period (an off-period update passes its own), and of the buffer
+_DEP_F, _PERIOD, _BUF = 3, 4, 5
+
+
+class MissedPeriodWarning(RuntimeWarning):
+    """An update came off its period and the controller went on over the elapsed time
+    (issued once per activation; :attr:`Controller.missed_periods` counts the periods)."""
 
 
 def _describe(a) -> str:
@@ -84,6 +117,16 @@ class ControllerState:
         Whether the next update is the first after :meth:`Controller.reset`.
     t_last : float
         Time of the last update (``nan`` before the first).
+    work, zdot : ndarray
+        The law's memo, and the derivative of its states that the last update stepped them by
+        (what an update off the period catches up with).
+    missed_periods : int
+        Periods missed since activation (see :attr:`Controller.missed_periods`).
+    off_period : int
+        Updates since activation computed over an interval other than the period (late or
+        early beyond the jitter tolerance).
+    warned : bool
+        Whether the :class:`MissedPeriodWarning` of this activation was given.
     """
 
     z: np.ndarray
@@ -93,6 +136,13 @@ class ControllerState:
     first: bool = True
     t_last: float = math.nan
     work: np.ndarray = field(default=None, repr=False)  # the law's scratch (memo)
+    zdot: np.ndarray = field(default=None, repr=False)  # the last update's ż (its Euler step)
+    missed_periods: int = 0
+    off_period: int = 0
+    warned: bool = False
+
+    #: the scalar fields, as :meth:`Controller.get_state` names them
+    SCALARS = ("first", "t_last", "missed_periods", "off_period", "warned")
 
 
 class Controller:
@@ -118,18 +168,33 @@ class Controller:
         preallocated buffer, without allocating.
     jitter : float
         Accepted deviation of the time between two updates from ``period``, as a fraction of
-        it (default :data:`JITTER`, 10 %).
+        it (default :data:`JITTER`, 10 %). Within it, the update is one period.
+    strict : bool
+        Missed-period policy. ``False`` (default): an update outside the jitter tolerance is
+        computed over the interval that really elapsed, and counted (:attr:`missed_periods`,
+        one :class:`MissedPeriodWarning` per activation). ``True``: it is refused.
+    max_gap : float
+        Longest interval between two updates, in periods, that the default policy integrates
+        over (default :data:`MAX_GAP`); a longer one is refused in either mode.
     """
 
     def __init__(self, law: ControlLaw, gains: Mapping | np.ndarray, nominal: RobotModel,
                  period: float, deployment: Deployment | None = None, reference=None,
-                 jitter: float = JITTER):
+                 jitter: float = JITTER, strict: bool = False, max_gap: float = MAX_GAP):
         if not (isinstance(period, int | float) and period > 0 and math.isfinite(period)):
             raise ScenarioError(f"expected a control period > 0 s, got {period!r}",
                                 field="period")
         if not (isinstance(jitter, int | float) and 0 <= jitter < 1):
             raise ScenarioError(f"expected a period jitter tolerance in [0, 1) (a fraction of "
                                 f"the period), got {jitter!r}", field="jitter")
+        if not isinstance(strict, bool):
+            raise ScenarioError(f"expected strict = True or False, got {strict!r}",
+                                field="strict")
+        if not (isinstance(max_gap, int | float) and not isinstance(max_gap, bool)
+                and 1 + jitter < max_gap < math.inf):
+            raise ScenarioError(f"expected max_gap, the longest interval between updates in "
+                                f"periods, as a finite number > 1 + jitter = {1 + jitter:g}, "
+                                f"got {max_gap!r}", field="max_gap")
         n = nominal.n
         self.law = law
         self.nominal = nominal
@@ -142,29 +207,51 @@ class Controller:
         self._nz, self._nw = law.states_per_joint * n, law.work_size(n)
         self._inp = law.input_offsets(n)
         self._buf = np.zeros(template.controller_buffer_size(n, self._nz, self._nw))
-        z, work, est, pend, tau = template.controller_views(self._buf, n, self._nz,
-                                                            self._nw)[:5]
-        self.state = ControllerState(z, est, pend, tau, work=work)
         self._no_qdd = np.zeros(n)
         self._needs_qdd = self._nz > 0 and self.deployment.acceleration == "plant"
-        self._fn = None  # the engine's controller_update, resolved by the first update
         self.jitter = float(jitter)
+        self.strict = strict
+        self.max_gap = float(max_gap)
         self._shape = (n,)
-        self._active = False  # set by reset (or set_state): update refuses to run before
+        self._stage = 0  # index in LIFECYCLE: update runs only when active
         self._t0 = 0.0
         # the own reference is sampled into these rows (allocation-free where the reference
         # has a sample_into; see smcarm.scenario.references)
         self._ref = np.zeros((3, n))
+        self._bind(ControllerState(*(np.empty(0),) * 4))
+
+    def _bind(self, old: ControllerState) -> None:
+        """The state's views of ``_buf`` (its scalars taken from ``old``), the own reference's
+        rows, the memoryviews that save and check the carried state, the compiled call's
+        constant arguments: what a pickle cannot hold."""
+        n, nz, nw = self.n, self._nz, self._nw
+        views = template.controller_views(self._buf, n, nz, nw)
+        z, work, est, pend, tau, dz = views[:5] + views[13:14]
+        self.state = ControllerState(z, est, pend, tau, work=work, zdot=dz,
+                                     **{k: getattr(old, k) for k in ControllerState.SCALARS})
+        # what update carries is the buffer's head, z | work | estimator | pending | tau;
+        # the whole buffer is saved before each compiled call and restored when the result is
+        # not finite (the scratch too: its dz is the last update's ż, see _catch_up). The work
+        # (memo) is NaN after a reset, so the finiteness check skips it.
+        carried = z.size + work.size + est.size + pend.size + tau.size
+        assert np.shares_memory(tau, self._buf[carried - n:carried])  # the order above
+        self._buf_mv = memoryview(self._buf)
+        self._saved_mv = memoryview(np.empty(self._buf.size))
+        self._dz = dz
+        self._z_mv = memoryview(self._buf[:nz])
+        self._rest_mv = memoryview(self._buf[nz + nw:carried])
         self._ref_rows = (self._ref[0], self._ref[1], self._ref[2])
         self._ref_flat = memoryview(self._ref.reshape(-1))  # item writes: 3x faster than NumPy's
-        self._sample_into = getattr(reference, "sample_into", None)
+        self._sample_into = getattr(self.reference, "sample_into", None)
+        self._fn = None  # the engine's controller_update, resolved by configure
         self._tail = self._compiled_tail()
 
     @classmethod
-    def from_scenario(cls, scenario) -> Controller:
+    def from_scenario(cls, scenario, **options) -> Controller:
         """The controller of a sampled scenario (``simulation.control_period > 0``), with its
         law, gains, nominal model, deployment (``[simulation] saturate`` folded in) and
-        reference, as :func:`smcarm.engine.prepare.prepare` assembles them."""
+        reference, as :func:`smcarm.engine.prepare.prepare` assembles them. ``options``:
+        ``jitter``, ``strict``, ``max_gap`` (see :class:`Controller`)."""
         if not scenario.sim.control_period > 0:
             raise ScenarioError("a Controller needs a sampled scenario "
                                 "(simulation.control_period > 0)", scenario.source,
@@ -173,7 +260,7 @@ class Controller:
 
         p = prepare(scenario)
         return cls(scenario.law, scenario.gains, scenario.nominal, scenario.sim.control_period,
-                   p.deployment, scenario.reference)
+                   p.deployment, scenario.reference, **options)
 
     @property
     def n(self) -> int:
@@ -186,12 +273,86 @@ class Controller:
         (``deployment.acceleration = "plant"``)."""
         return self._needs_qdd
 
+    @property
+    def lifecycle(self) -> str:
+        """``"unconfigured"``, ``"inactive"`` (configured) or ``"active"`` (updates run)."""
+        return LIFECYCLE[self._stage]
+
+    @property
+    def missed_periods(self) -> int:
+        """Periods missed since activation: an update ``dt`` after the last one, later than the
+        jitter tolerance, counts ``max(1, round(dt / P) − 1)``."""
+        return self.state.missed_periods
+
+    @property
+    def off_period_updates(self) -> int:
+        """Updates since activation computed over an interval other than the period (late, or
+        early beyond the jitter tolerance)."""
+        return self.state.off_period
+
     def __repr__(self) -> str:
         return (f"<Controller {self.law.key} n={self.n} P={self.period:g} s "
-                f"nominal={self.nominal.name}>")
+                f"nominal={self.nominal.name} {self.lifecycle}>")
 
-    def reset(self, q0: np.ndarray | None = None, t0: float = 0.0) -> None:
-        """Activate: clear the law's states, the estimator and the actuator memory.
+    # ---- lifecycle --------------------------------------------------------------------------
+
+    def configure(self) -> Controller:
+        """Compile (or load from the disk cache) the update and run dry control instants, so
+        that the first :meth:`update` costs what the others cost.
+
+        The first instant resolves the compiled function on a scratch buffer; then
+        :data:`DRY_INSTANTS` updates run through :meth:`update` itself (its Python side warms
+        up too: the interpreter specializes a function's code over its first calls), at the
+        times ``k P``, with zeros for the measurements (and the reference, unless the
+        controller has its own, which is sampled then). Their numbers are not used, and
+        everything they wrote is put back: the state, the counts and the lifecycle are exactly
+        as before. A no-op when already configured. Returns the controller.
+        """
+        if self._stage > 0:
+            return self
+        zero = np.zeros(self.n)
+        tail = self._tail[:_BUF] + (np.zeros_like(self._buf),) + self._tail[_BUF + 1:]
+        M_k, bias_k = self.nominal.mass_matrix_kernel, self.nominal.bias_kernel
+        # zeros may be a singular point of a law (a fractional power of 0), which only the
+        # Python path could raise on
+        with np.errstate(all="ignore"):
+            try:
+                call("controller_update", M_k, bias_k, self.law, True, 0.0, *(zero,) * 6,
+                     *tail)
+            except ArithmeticError:
+                pass
+        cl = closed_loop(M_k, bias_k, self.law)
+        self._fn = cl.module.controller_update
+        self._tail = self._tail + (cl.law,)  # the law's kernels: the update's last argument
+        self._stage = 1
+        self._dry_run(zero)
+        return self
+
+    def _dry_run(self, zero: np.ndarray) -> None:
+        st = self.state
+        buf, ref, t0 = self._buf.copy(), self._ref.copy(), self._t0
+        scalars = {k: getattr(st, k) for k in ControllerState.SCALARS}
+        passed = () if self.reference is not None else (zero, zero, zero)
+        qdd = zero if self._needs_qdd else None
+        try:
+            self._stage, self._t0, st.first = 2, 0.0, True
+            with np.errstate(all="ignore"), warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                for k in range(DRY_INSTANTS):
+                    try:
+                        self.update(k * self.period, zero, zero, *passed, qdd=qdd)
+                    except (ValueError, ArithmeticError):
+                        pass  # a refusal at zeros (or of the reference): its numbers are unused
+        finally:
+            self._buf[:] = buf
+            self._ref[:] = ref
+            for k, v in scalars.items():
+                setattr(st, k, v)
+            self._t0, self._stage = t0, 1
+
+    def activate(self, q0: np.ndarray | None = None, t0: float = 0.0) -> None:
+        """Activate: clear the law's states, the estimator, the actuator memory and the
+        missed-period count (configuring first when not done).
 
         Parameters
         ----------
@@ -215,6 +376,7 @@ class Controller:
                                  f"joint), got {_describe(q0)}")
         if isinstance(t0, bool) or not isinstance(t0, numbers.Real) or not math.isfinite(t0):
             raise ValueError(f"reset(): t0: expected a finite time in s, got {_describe(t0)}")
+        self.configure()
         st = self.state
         st.z[:] = 0.0
         st.estimator[:] = 0.0
@@ -223,8 +385,29 @@ class Controller:
         st.work[:] = np.nan
         st.first = True
         st.t_last = math.nan
+        st.missed_periods = st.off_period = 0
+        st.warned = False
         self._t0 = float(t0)
-        self._active = True
+        self._stage = 2
+
+    def reset(self, q0: np.ndarray | None = None, t0: float = 0.0) -> None:
+        """:meth:`activate` (the name of the loop's restart): see there."""
+        self.activate(q0, t0)
+
+    def deactivate(self) -> None:
+        """Back to ``"inactive"``: :meth:`update` is refused until :meth:`activate`; the state
+        stays as the last update left it (to inspect). A no-op when not active."""
+        self._stage = min(self._stage, 1)
+
+    def cleanup(self) -> None:
+        """Back to ``"unconfigured"``: the compiled update is let go (deactivating first);
+        :meth:`configure` or :meth:`activate` loads it again."""
+        if self._stage > 0:
+            self._stage = 0
+            self._fn = None
+            self._tail = self._compiled_tail()
+
+    # ---- the period -------------------------------------------------------------------------
 
     def update(self, t: float, q: np.ndarray, dq: np.ndarray, q_ref: np.ndarray | None = None,
                dq_ref: np.ndarray | None = None, qdd_ref: np.ndarray | None = None,
@@ -246,25 +429,29 @@ class Controller:
         Returns
         -------
         ndarray (n,)
-            The torque, in a buffer the next call overwrites (copy it to keep it).
+            The torque, in a buffer the next call overwrites (copy it to keep it). Always
+            finite.
 
         Raises
         ------
         ValueError
-            Before :meth:`reset`; ``t`` not finite, before ``reset``'s ``t0``, or not one
-            period after the last update within ``jitter`` (time going backwards, a repeated
-            or a missed period); an array that is not a float64, C-contiguous, aligned,
-            writable array of shape ``(n,)``, or that holds a NaN or an infinity; ``qdd``
-            missing where the law needs it. A refused call changes no state.
+            When not active (before :meth:`activate`/:meth:`reset`, after :meth:`deactivate`);
+            ``t`` not finite, before ``activate``'s ``t0``, not after the last update (time
+            going backwards or repeated), more than ``max_gap`` periods after it, or (with
+            ``strict=True``) not one period after it within ``jitter``; an array that is not a
+            float64, C-contiguous, aligned, writable array of shape ``(n,)``, or that holds a
+            NaN or an infinity; ``qdd`` missing where the law needs it; a torque or a state
+            that comes out non-finite (naming an input beyond :data:`INPUT_BOUND` when there
+            is one). A refused call changes no state.
         """
         # Every check runs before anything is written, so a refused call changes no state.
         # Wrong types, dtypes or layouts would make Numba compile a new specialization (2-3 s)
         # or fail with a long TypingError; a wrong length reads out of bounds or, in the RNEA's
         # parent walk, never ends. Finiteness is checked by the compiled function itself,
         # before it writes anything (a NumPy reduction per array costs more than the update).
-        if not self._active:
-            raise ValueError("update() before reset(): call reset(q0, t0) to activate the "
-                             "controller")
+        if self._stage != 2:
+            raise ValueError(f"update() before reset(): the controller is {self.lifecycle}; "
+                             f"call reset(q0, t0) (activate) to start it")
         if type(t) is not float:
             if isinstance(t, bool) or not isinstance(t, numbers.Real):
                 raise ValueError(f"update(): t: expected a finite time in s, got "
@@ -274,15 +461,13 @@ class Controller:
             raise ValueError(f"update(): t: expected a finite time in s, got {t!r}")
         st = self.state
         P = self.period
+        tail = self._tail
         if st.first:
             if not t >= self._t0 - self.jitter * P:
                 raise ValueError(f"update(): t = {t!r} s: expected a time not before reset's "
                                  f"t0 = {self._t0!r} s")
         elif not abs(t - st.t_last - P) <= self.jitter * P:
-            raise ValueError(
-                f"update(): t = {t!r} s comes {t - st.t_last!r} s after the last update: "
-                f"expected the period {P!r} s within {self.jitter:.0%} (a missed or "
-                f"repeated period, or time going backwards; reset() to start again)")
+            tail = self._off_period(t, t - st.t_last)
         # one expression per array, no helper call: this runs every period (measured by
         # benchmarks/bench_controller.py)
         shape = self._shape
@@ -323,29 +508,105 @@ class Controller:
         elif not (type(qdd) is _ND and qdd.dtype is _F64 and qdd.shape == shape
                   and qdd.flags.num & _FLAGS == _FLAGS):
             raise ValueError(self._expected("qdd", qdd))
-        fn = self._fn
-        if fn is not None:
-            bad = fn(st.first, t, q, dq, q_ref, dq_ref, qdd_ref, qdd, *self._tail)
-        else:  # first call: compile (or fall back to the Python path), then keep the function
-            M_k, bias_k = self.nominal.mass_matrix_kernel, self.nominal.bias_kernel
-            bad = call("controller_update", M_k, bias_k, self.law, st.first, t, q, dq, q_ref,
-                       dq_ref, qdd_ref, qdd, *self._tail)
-            cl = closed_loop(M_k, bias_k, self.law)
-            self._fn = cl.module.controller_update
-            self._tail = self._tail + (cl.law,)  # the law's kernels: the update's last argument
-        if bad:
+        self._saved_mv[:] = self._buf_mv  # the whole buffer: a memoryview copy, 0.1 µs
+        off = tail is not self._tail
+        if off:
+            self._catch_up(t - st.t_last - self.period)
+        bad = self._fn(st.first, t, q, dq, q_ref, dq_ref, qdd_ref, qdd, *tail)
+        if bad:  # a non-finite input, found before the compiled call wrote anything
+            self._buf_mv[:] = self._saved_mv  # (the catch-up did)
             name = _UPDATE_ARRAYS[bad - 1]
             value = (q, dq, q_ref, dq_ref, qdd_ref, qdd)[bad - 1]
-            own = " (sampled from the controller's reference)" if (
-                bad in (3, 4, 5) and q_ref is self._ref_rows[0]) else ""
-            raise ValueError(f"update(): {name}{own}: expected finite numbers, got "
-                             f"{np.array2string(value, precision=4)}")
+            raise ValueError(f"update(): {name}{self._own(bad, q_ref)}: expected finite "
+                             f"numbers, got {np.array2string(value, precision=4)}")
+        if off:
+            self._catch_up(self.period - (t - st.t_last))
+        # a sum of the carried numbers is finite only if each one is (a NaN or an infinity
+        # propagates): a few hundred ns, where NumPy's isfinite costs microseconds. A sum that
+        # overflows from finite numbers is told apart by the exact check.
+        if not math.isfinite(sum(self._z_mv) + sum(self._rest_mv)) and not self._finite():
+            self._buf_mv[:] = self._saved_mv
+            raise ValueError(self._non_finite(t, (q, dq, q_ref, dq_ref, qdd_ref, qdd)))
+        if off:
+            self._count_off_period(t, t - st.t_last)
         st.first = False
         st.t_last = t
         return st.tau
 
+    def _catch_up(self, h: float) -> None:
+        """Add ``h ż`` to the law's states (``ż``: the buffer's ``dz``, what the last compiled
+        call stepped them by), for an update ``dt`` after the last one, ``dt ≠ P``.
+
+        Each update steps the states by ``P ż`` (forward Euler over the coming period). Before
+        the off-period update, ``h = dt − P``: the states then moved ``dt ż_last`` over the
+        interval that really elapsed. After it, ``h = P − dt``: its own step, made over ``dt``
+        (the compiled call's period then), goes back to ``P ż``, the next interval being
+        expected to be a period again.
+        """
+        if self._nz:
+            with np.errstate(all="ignore"):  # a non-finite ż: update's check refuses it next
+                self.state.z += h * self._dz
+    def _off_period(self, t: float, dt: float) -> tuple:
+        """The compiled call's constant arguments for an update ``dt`` after the last one,
+        outside the jitter tolerance: the deployment packed for ``dt`` and ``dt`` as the
+        period, so that the acceleration estimator and the rate limit span the interval that
+        elapsed (:meth:`_catch_up` does the law's states). Raises where the policy refuses
+        it."""
+        P = self.period
+        why = ("time going backwards or repeated" if not dt > 0 else
+               f"more than max_gap = {self.max_gap:g} periods: the loop stalled"
+               if dt > self.max_gap * P else
+               "a missed or early period, refused under strict=True" if self.strict else None)
+        if why is not None:
+            raise ValueError(f"update(): t = {t!r} s comes {dt!r} s after the last update: "
+                             f"expected the period {P!r} s within {self.jitter:.0%} ({why}; "
+                             f"reset() to start again)")
+        _, dep_f = self.deployment.pack(self.n, dt)
+        tail = list(self._tail)
+        tail[_DEP_F], tail[_PERIOD] = dep_f, dt
+        return tuple(tail)
+
+    def _count_off_period(self, t: float, dt: float) -> None:
+        st = self.state
+        P = self.period
+        missed = max(1, round(dt / P) - 1) if dt > P else 0
+        st.missed_periods += missed
+        st.off_period += 1
+        if not st.warned:
+            st.warned = True
+            what = (f"{missed} missed period{'s' if missed > 1 else ''}" if missed else
+                    "early")
+            warnings.warn(f"smcarm.Controller: the update at t = {t:.6g} s came {dt:.3g} s "
+                          f"after the last one (period {P:g} s, {what}); it went on over the "
+                          f"elapsed time, as it will for the next ones without saying so: "
+                          f"controller.missed_periods counts them (strict=True refuses them)",
+                          MissedPeriodWarning, stacklevel=3)
+
+    def _finite(self) -> bool:
+        st = self.state
+        return bool(np.all(np.isfinite(st.z)) and np.all(np.isfinite(st.estimator))
+                    and np.all(np.isfinite(st.pending)) and np.all(np.isfinite(st.tau)))
+
+    def _own(self, bad: int, q_ref) -> str:
+        return (" (sampled from the controller's reference)"
+                if bad in (3, 4, 5) and q_ref is self._ref_rows[0] else "")
+
+    def _non_finite(self, t: float, arrays: tuple) -> str:
+        """The one-line error of an update whose torque or state came out non-finite (after
+        restoring the state; the tried numbers are in the buffer's scratch no more)."""
+        for k, (name, a) in enumerate(zip(_UPDATE_ARRAYS, arrays, strict=True)):
+            big = float(np.max(np.abs(a)))
+            if big > INPUT_BOUND and not (name == "qdd" and a is self._no_qdd):
+                return (f"update(): {name}{self._own(k + 1, arrays[2])}: expected magnitudes "
+                        f"up to {INPUT_BOUND:g}, got {np.array2string(a, precision=4)}: "
+                        f"the torque came out non-finite at t = {t!r} s (nothing was changed)")
+        return (f"update(): {self.law.label} gave a non-finite torque or state from finite "
+                f"inputs at t = {t!r} s (q = {np.array2string(arrays[0], precision=4)}); "
+                f"nothing was changed: the controller holds the last update's state")
+
     def _compiled_tail(self) -> tuple:
         # the compiled update's arguments that do not change between calls, gathered once
+        # (their order: _DEP_F, _PERIOD, _BUF)
         from smcarm.engine.prepare import law_parameters
 
         return (law_parameters(self.law, self.nominal), self.gains, self._dep_i, self._dep_f,
@@ -356,45 +617,80 @@ class Controller:
         return (f"update(): {name}: expected a float64 array of shape ({self.n},), "
                 f"C-contiguous, aligned and writable, got {_describe(a)}")
 
+    # ---- checkpoints ------------------------------------------------------------------------
+
     def get_state(self) -> dict:
-        """A copy of the carried state (for checkpointing), as plain arrays and numbers."""
+        """A copy of the carried state (for checkpointing), as plain arrays and numbers: the
+        law's states, the estimator, the pending command, the torque, the law's memo, the
+        last step's derivative, whether the next update is the first, the last update's time,
+        the missed-period counts, the activation time and the lifecycle state."""
         st = self.state
-        return {"z": st.z.copy(), "estimator": st.estimator.copy(),
-                "pending": st.pending.copy(), "tau": st.tau.copy(), "work": st.work.copy(),
-                "first": st.first, "t_last": st.t_last}
+        out = {name: getattr(st, name).copy() for name in _STATE_ARRAYS}
+        out.update({k: getattr(st, k) for k in ControllerState.SCALARS})
+        out.update(t0=self._t0, lifecycle=self.lifecycle)
+        return out
 
     def set_state(self, state: Mapping) -> None:
-        """Restore a state from :meth:`get_state` (shapes are checked)."""
+        """Restore a state from :meth:`get_state` (everything is checked before anything is
+        written), with its lifecycle state (configuring when it is configured or active)."""
         st = self.state
-        for name in ("z", "estimator", "pending", "tau", "work"):
+        keys = _STATE_ARRAYS + ControllerState.SCALARS + ("t0", "lifecycle")
+        missing = [k for k in keys if k not in state]
+        if missing:
+            raise ValueError(f"set_state(): expected a state from get_state(), missing "
+                             f"{', '.join(missing)}")
+        arrays = {}
+        for name in _STATE_ARRAYS:
             dst = getattr(st, name)
             src = np.asarray(state[name], dtype=float)
             if src.shape != dst.shape:
-                raise ValueError(f"state {name!r}: expected shape {dst.shape}, got {src.shape}")
-            dst[...] = src
-        st.first = bool(state["first"])
-        st.t_last = float(state["t_last"])
-        self._active = True  # a restored checkpoint continues a started loop
+                raise ValueError(f"set_state(): {name}: expected shape {dst.shape}, got "
+                                 f"{src.shape}")
+            arrays[name] = src
+        counts = (state["missed_periods"], state["off_period"])
+        if not all(isinstance(c, numbers.Integral) and c >= 0 for c in counts):
+            raise ValueError(f"set_state(): missed_periods, off_period: expected counts >= 0, "
+                             f"got {counts!r}")
+        if state["lifecycle"] not in LIFECYCLE:
+            raise ValueError(f"set_state(): lifecycle: expected one of {LIFECYCLE}, got "
+                             f"{state['lifecycle']!r}")
+        stage = LIFECYCLE.index(state["lifecycle"])
+        if stage:
+            self.configure()
+        else:
+            self.cleanup()
+        for name, src in arrays.items():
+            getattr(st, name)[...] = src
+        st.first, st.t_last = bool(state["first"]), float(state["t_last"])
+        st.missed_periods, st.off_period = int(counts[0]), int(counts[1])
+        st.warned = bool(state["warned"])
+        self._t0 = float(state["t0"])
+        self._stage = stage
 
     def __getstate__(self) -> dict:
         d = self.__dict__.copy()
         d["law"] = self.law.key  # laws hold compiled kernels: pickle the name, look it up again
-        d["_fn"] = None
-        d["state"] = (self.state.first, self.state.t_last)  # its arrays are views of _buf
-        for k in ("_ref_rows", "_ref_flat", "_sample_into", "_tail"):
-            del d[k]  # views, a memoryview, a bound method: rebuilt on load
+        # the state's arrays are views of _buf; the rest is rebuilt by _bind (views,
+        # memoryviews, a bound method, the compiled function)
+        d["state"] = {k: getattr(self.state, k) for k in ControllerState.SCALARS}
+        for k in ("_buf_mv", "_saved_mv", "_dz", "_z_mv", "_rest_mv", "_ref_rows",
+                  "_ref_flat", "_sample_into", "_fn", "_tail"):
+            del d[k]
         return d
 
     def __setstate__(self, d: dict) -> None:
         from smcarm.laws import get_law
 
         d["law"] = get_law(d["law"])
-        first, t_last = d.pop("state")
+        scalars = d.pop("state")
+        stage = d.pop("_stage")
         self.__dict__.update(d)
-        z, work, est, pend, tau = template.controller_views(self._buf, self.n, self._nz,
-                                                            self._nw)[:5]
-        self.state = ControllerState(z, est, pend, tau, first, t_last, work)
-        self._ref_rows = (self._ref[0], self._ref[1], self._ref[2])
-        self._ref_flat = memoryview(self._ref.reshape(-1))
-        self._sample_into = getattr(self.reference, "sample_into", None)
-        self._tail = self._compiled_tail()
+        self._stage = 0
+        self._bind(ControllerState(*(np.empty(0),) * 4, **scalars))
+        if stage:  # a configured controller comes back configured: its first update is cheap
+            self.configure()
+        self._stage = stage
+
+
+# the carried arrays of ControllerState, as get_state names them
+_STATE_ARRAYS = ("z", "estimator", "pending", "tau", "work", "zdot")
