@@ -13,9 +13,10 @@ and for the own reference the sampling).
 Then the first update against the others (issue 22): each case in a fresh process (as a robot's
 node starts), with the compiled code in the disk cache. ``configure()`` is timed, then the first
 ``update`` after ``activate`` and the median of the next ones. Before ``configure`` existed, the
-first update did its work itself (loading the compiled update; configure adds only its dry
-instants, a few hundred µs): "before" is configure + first update, "after" the first update
-alone, both as multiples of the median update of the same process. Last, the median of updates that
+first update did its work itself (loading the compiled update; configure adds only its ten dry
+updates, a few percent of its time at most: on UR5 each one solves the IK reference, 0.35 ms):
+"before" is configure + first update, "after" the first update alone, both as multiples of the
+median update of the same process. Last, the median of updates that
 each come two periods after the last one (the missed-period policy's path).
 
 Usage: ``python benchmarks/bench_controller.py [--n 20000] [--repeat 3] [--first-only]``
