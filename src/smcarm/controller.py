@@ -383,6 +383,7 @@ class Controller:
         st.pending[:] = 0.0
         st.tau[:] = 0.0
         st.work[:] = np.nan
+        st.zdot[:] = 0.0
         st.first = True
         st.t_last = math.nan
         st.missed_periods = st.off_period = 0
