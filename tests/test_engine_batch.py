@@ -157,3 +157,54 @@ def test_consecutive_rows_are_the_stack_without_a_copy():
                 [base[1], np.arange(12.0).reshape(4, 3)], [base[0, 0], base[0, 1]],
                 [base[:, 0][0], base[:, 0][1]]):
         assert consecutive_rows(bad) is None
+
+
+def _from_definitions(p, rec) -> tuple[str, dict]:
+    """Status and metrics of one run in plain NumPy, written from their definitions
+    (smcarm.analysis.metrics' docstring), sharing no code with the engine's scoring."""
+    sc = p.scenario
+    model = sc.plant.model
+    t = p.t
+    w0, w1 = sc.window
+    eps = 1e-9 * max(1.0, w1)
+    win = (t >= w0 - eps) & (t <= w1 + eps)
+    q_ref, dq_ref = p.ref[:, 0, 0], p.ref[:, 0, 1]
+    out = {}
+    if p.task is not None:
+        x = np.stack([model.fk(q, model.params) for q in rec["q"]])
+        x_ref = np.asarray(sc.reference.task(t), float)
+        for k, lab in enumerate(model.task_labels):
+            out[f"e_{lab}"] = np.sqrt(np.mean((x_ref[win, k] - x[win, k]) ** 2))
+    for i in range(p.n):
+        out[f"e_{i + 1}"] = np.sqrt(np.mean((q_ref[win, i] - rec["q"][win, i]) ** 2))
+    for i in range(p.n):
+        out[f"ev_{i + 1}"] = np.sqrt(np.mean((dq_ref[win, i] - rec["dq"][win, i]) ** 2))
+    tau = rec["tau"]
+    out["tau_max"] = np.abs(tau).max()
+    out["tv_tau"] = sum(np.abs(tau[win][k + 1] - tau[win][k]).sum() for k in range(win.sum() - 1))
+    lim = model.torque_limit
+    out["tau_peak_ratio"] = np.nan if lim is None else (np.abs(tau) / np.asarray(lim)).max()
+    vlim = model.velocity_limit
+    out["dq_peak_ratio"] = np.nan if vlim is None else (np.abs(rec["dq"]) / np.asarray(vlim)).max()
+    est = rec["err"][win]
+    est = est[~np.isnan(est)]
+    joint = max(out[f"e_{i + 1}"] for i in range(p.n))
+    out["step_err"] = np.nan if est.size == 0 else est.mean() / joint
+    lost_joint, lost_task = sc.lost or (0.1, 0.05)
+    task = [v for k, v in out.items() if k.startswith("e_") and not k[2:].isdigit()]
+    lost = joint > lost_joint or any(v > lost_task for v in task)
+    return ("lost" if lost else "ok"), out
+
+
+@pytest.mark.parametrize("edit", [{}, {"metrics": {"lost_joint": 1e-12}}])
+def test_batch_scores_match_an_independent_computation(edit):
+    """finish_batch's status and every metric against plain NumPy from the definitions (to
+    1e-12 relative: the sums here group their terms in another order)."""
+    prepared = _draws(_doc(**edit), "ctc", 3)
+    batch = run_batch(prepared)
+    for r, o in enumerate(finish_batch(prepared, batch)):
+        status, expect = _from_definitions(prepared[r], batch.records(r))
+        assert o.status == status
+        assert o.metrics.keys() == expect.keys()
+        for k, v in expect.items():
+            np.testing.assert_allclose(o.metrics[k], v, rtol=1e-12, atol=0, err_msg=k)

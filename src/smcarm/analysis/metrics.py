@@ -31,6 +31,9 @@ failed otherwise (set by the callers that catch it). A run whose ``step_err`` ex
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from typing import NamedTuple
+
 import numpy as np
 
 from smcarm._jit import cached_kernel
@@ -143,17 +146,9 @@ def _rms_errors(result, rows) -> tuple[dict[str, float], np.ndarray]:
 
 def metrics(result, t0: float | None = None, t1: float | None = None) -> dict[str, float]:
     """Every column of ``metrics.csv`` for one run (see module docstring), over ``[t0, t1]``
-    (default: ``result.window``, the scenario's ``[metrics] window``)."""
-    t0, t1 = _window(result, t0, t1)
-    rows = window_rows(result.t, t0, t1)
-    out, ej = _rms_errors(result, rows)
-    for i, v in enumerate(rms_diff(result.dq_ref, result.dq, rows)):
-        out[f"ev_{i + 1}"] = float(v)
-    out["tau_max"] = float(np.max(np.abs(result.tau)))
-    out["tv_tau"] = total_variation(result.tau, rows)
-    out.update(limit_ratios(result))
-    out["step_err"] = _step_error(getattr(result, "err", None), rows, ej)
-    return out
+    (default: ``result.window``, the scenario's ``[metrics] window``): :func:`score` of the
+    run as a batch of one."""
+    return score(Runs.of(result), _window(result, t0, t1), status=False)[0].metrics
 
 
 def total_variation(tau: np.ndarray, rows) -> float:
@@ -259,7 +254,8 @@ def lost_status(err: dict[str, float], lost_joint: float, lost_task: float, t0: 
 
 
 def run_status(result) -> tuple[str, str]:
-    """Status of a finished run and a one-line detail.
+    """Status of a finished run and a one-line detail: :func:`score` of the run as a batch of
+    one.
 
     ``diverged`` if ``q``, ``q̇`` or ``τ`` holds a non-finite value; ``lost`` if a window RMS
     error exceeds ``result.lost`` (joint space, then task space); else ``ok``. The window is
@@ -273,28 +269,203 @@ def run_status(result) -> tuple[str, str]:
     detail : str
         One line (empty for an ``ok`` run within its limits).
     """
+    s = score(Runs.of(result), metrics=False)[0]
+    return s.status, s.detail
+
+
+@dataclass(frozen=True)
+class Runs:
+    """The records of ``B`` runs on one time grid that share their reference, window,
+    thresholds and limits: what :func:`score` takes. One run is the batch of one
+    (:meth:`of`); a batch of draws stacks its records (:func:`smcarm.engine.batch.finish_batch`).
+
+    Attributes
+    ----------
+    t : ndarray (N+1,)
+        Sample times.
+    q, dq, tau : ndarray (B, N+1, n)
+        Each run's records.
+    err : ndarray (B, N+1) or None
+        The local error estimate (NaN where none), or None without one.
+    q_ref, dq_ref : ndarray (N+1, n)
+        The reference, shared.
+    x : ndarray (B, N+1, k) or None
+        Each run's task-space position (None: a joint-space run).
+    x_ref : ndarray (N+1, k) or None
+        The task-space reference, shared.
+    task_labels : tuple of str
+        Names of the task-space coordinates (``e_<label>`` columns).
+    window : (float, float)
+        The scenario's ``[metrics] window``.
+    lost : (float, float)
+        The ``lost`` thresholds (joint [rad], task [m]).
+    step_tol : float
+        ``[metrics] step_tol``.
+    torque_limit, velocity_limit : array_like or None
+        The model's limits (None: no limit).
+    """
+
+    t: np.ndarray
+    q: np.ndarray
+    dq: np.ndarray
+    tau: np.ndarray
+    err: np.ndarray | None
+    q_ref: np.ndarray
+    dq_ref: np.ndarray
+    x: np.ndarray | None = None
+    x_ref: np.ndarray | None = None
+    task_labels: tuple = ()
+    window: tuple[float, float] = (1.0, 15.0)
+    lost: tuple[float, float] = DEFAULT_LOST
+    step_tol: float = DEFAULT_STEP_TOL
+    torque_limit: object = None
+    velocity_limit: object = None
+
+    @classmethod
+    def of(cls, result) -> Runs:
+        """One run (a :class:`~smcarm.analysis.result.Result`, or anything with its
+        attributes) as a batch of one: views of its arrays with a leading axis of length 1."""
+        err = getattr(result, "err", None)
+        x = getattr(result, "x", None)
+        return cls(t=result.t, q=result.q[None], dq=result.dq[None], tau=result.tau[None],
+                   err=None if err is None else np.asarray(err)[None],
+                   q_ref=result.q_ref, dq_ref=result.dq_ref,
+                   x=None if x is None else x[None], x_ref=getattr(result, "x_ref", None),
+                   task_labels=tuple(getattr(result, "task_labels", None) or ()),
+                   window=tuple(getattr(result, "window", (1.0, 15.0))),
+                   lost=tuple(getattr(result, "lost", None) or DEFAULT_LOST),
+                   step_tol=getattr(result, "step_tol", DEFAULT_STEP_TOL),
+                   torque_limit=getattr(result, "torque_limit", None),
+                   velocity_limit=getattr(result, "velocity_limit", None))
+
+
+class Score(NamedTuple):
+    """What :func:`score` gives one run: its status and detail (None when not asked for) and
+    its ``metrics.csv`` columns (None when not asked for)."""
+
+    status: str | None
+    detail: str | None
+    metrics: dict[str, float] | None
+
+
+def status_window(t: np.ndarray, window: tuple[float, float]) -> tuple[float, float]:
+    """The window a run's status is taken over: ``window`` cut at the run's end, or the whole
+    run when less than two steps of it are left (a quick test run shorter than its window)."""
+    t0, t1 = window
+    t1 = min(t1, float(t[-1]))
+    if not t1 - t0 >= 2 * (t[1] - t[0]):
+        t0, t1 = float(t[0]), float(t[-1])
+    return t0, t1
+
+
+def _same_rows(a, b, m: int) -> bool:
+    if isinstance(a, slice) and isinstance(b, slice):
+        return a == b
+    return np.array_equal(np.arange(m)[a], np.arange(m)[b])
+
+
+def score(runs: Runs, window: tuple[float, float] | None = None, *, status: bool = True,
+          metrics: bool = True) -> list[Score]:
+    """Status and metrics of every run of ``runs``: the one implementation behind
+    :func:`run_status`, :func:`metrics` and a batch's :func:`~smcarm.engine.batch.finish_batch`.
+
+    Elementwise work (limit ratios, ``tau_max``) runs over all runs at once; every sum runs on
+    one run's rows of a single run's shape (:func:`rms_diff`, :func:`total_variation`), so a run
+    scores bit for bit alike alone or in a batch (NumPy's pairwise summation would group a sum
+    over a view of a larger array differently).
+
+    Parameters
+    ----------
+    runs : Runs
+        The records, with a leading run axis.
+    window : (float, float), optional
+        The metrics window (default: ``runs.window``); the status takes
+        :func:`status_window` of ``runs.window``.
+    status, metrics : bool
+        What to compute (the other field of each :class:`Score` is None).
+
+    Raises
+    ------
+    ValueError
+        The metrics window holds fewer than two samples.
+    """
+    t = runs.t
+    m = ms = None
+    if metrics:
+        w0, w1 = runs.window if window is None else window
+        m = window_rows(t, w0, w1)
+        tau_max = np.max(np.abs(runs.tau), axis=(1, 2))
+    if status:
+        t0, t1 = status_window(t, runs.window)
+        ms = window_rows(t, t0, t1)
+    same = metrics and status and _same_rows(m, ms, len(t))
+    tau_ratio, kt, it = peak_ratios(runs.tau, runs.torque_limit)
+    dq_ratio, kv, iv = peak_ratios(runs.dq, runs.velocity_limit)
+    err = runs.err
+
+    def errors(j, rows):
+        """``rms_errors`` of run ``j`` over ``rows``, and its joint RMS array."""
+        out = {}
+        if runs.x is not None:
+            for lab, v in zip(runs.task_labels, rms_diff(runs.x_ref, runs.x[j], rows),
+                              strict=True):
+                out[f"e_{lab}"] = float(v)
+        ej = rms_diff(runs.q_ref, runs.q[j], rows)
+        for i, v in enumerate(ej):
+            out[f"e_{i + 1}"] = float(v)
+        return out, ej
+
+    scores = []
+    for j in range(runs.q.shape[0]):
+        err_j = None if err is None else err[j]
+        out = e_m = step_m = None
+        if metrics:
+            out, ej = errors(j, m)
+            for i, v in enumerate(rms_diff(runs.dq_ref, runs.dq[j], m)):
+                out[f"ev_{i + 1}"] = float(v)
+            out["tau_max"] = float(tau_max[j])
+            out["tv_tau"] = total_variation(runs.tau[j], m)
+            out["tau_peak_ratio"] = float(tau_ratio[j])
+            out["dq_peak_ratio"] = float(dq_ratio[j])
+            step_m = _step_error(err_j, m, ej)
+            out["step_err"] = step_m
+            e_m = {k: v for k, v in out.items() if k.startswith("e_")}
+        st = detail = None
+        if status:
+            st, detail = _status(runs, j, t, t0, t1, ms, errors, err_j, e_m, step_m, same,
+                                 (tau_ratio, kt, it), (dq_ratio, kv, iv))
+        scores.append(Score(st, detail, out))
+    return scores
+
+
+def _status(runs, j, t, t0, t1, rows, errors, err_j, e_m, step_m, same, tau_peak, dq_peak
+            ) -> tuple[str, str]:
+    """Status and detail of run ``j`` of :func:`score` (see :func:`run_status`); ``e_m`` and
+    ``step_m``: its metrics-window errors, reused when the two windows hold the same rows."""
     for name in ("q", "dq", "tau"):
-        a = getattr(result, name)
+        a = getattr(runs, name)[j]
         if np.isfinite(a).all():  # the common case, without a per-row reduction
             continue
         bad = ~np.all(np.isfinite(a), axis=1)
         k = int(np.argmax(bad))
-        return "diverged", f"non-finite {name} at t = {result.t[k]:.4g} s"
-    t0, t1 = result.window
-    t1 = min(t1, float(result.t[-1]))  # a run shorter than its window (a quick test run) ...
-    if not t1 - t0 >= 2 * (result.t[1] - result.t[0]):
-        t0, t1 = float(result.t[0]), float(result.t[-1])  # ... that misses it: the whole run
-    lost_joint, lost_task = result.lost
-    rows = window_rows(result.t, t0, t1)
-    err, ej = _rms_errors(result, rows)
+        return "diverged", f"non-finite {name} at t = {t[k]:.4g} s"
+    if same:
+        err, step = e_m, step_m
+    else:
+        err, ej = errors(j, rows)
+        step = _step_error(err_j, rows, ej)
+    lost_joint, lost_task = runs.lost
     status, detail = lost_status(err, lost_joint, lost_task, t0, t1)
-    over = limit_violations(result)
+    parts = []
+    for what, (r, k, i) in (("torque", tau_peak), ("velocity", dq_peak)):
+        if r[j] > 1.0:
+            parts.append(limit_phrase(what, float(r[j]), int(i[j]), t[int(k[j])]))
+    over = "; ".join(parts)
     if over:
         detail = f"{detail}; {over}" if detail else over
-    step = step_phrase(_step_error(getattr(result, "err", None), rows, ej),
-                       getattr(result, "step_tol", DEFAULT_STEP_TOL))
-    if step:
-        detail = f"{detail}; {step}" if detail else step
+    phrase = step_phrase(step, runs.step_tol)
+    if phrase:
+        detail = f"{detail}; {phrase}" if detail else phrase
     return status, detail
 
 

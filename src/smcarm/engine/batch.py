@@ -285,12 +285,14 @@ def _same_finish(p: PreparedRun, p0: PreparedRun) -> bool:
 def finish_batch(prepared: Sequence[PreparedRun], batch: BatchRecords) -> list[Outcome]:
     """Status and metrics of every draw of ``batch`` (:func:`run_batch` of ``prepared``).
 
-    Equal, bit for bit, to :func:`~smcarm.engine.prepare.finish` and ``Result.metrics`` of each
-    draw (tests/test_engine_batch.py), computed in one vectorised pass over the draws that
-    finished with finite records and share the first one's grid, window, reference and limits;
-    any other draw (a non-finite value, its own window) takes that per-run path itself.
+    One :func:`~smcarm.analysis.metrics.score` call over the stacked records of the draws that
+    finished and share the first one's grid, window, reference and limits: the function that
+    :func:`~smcarm.engine.prepare.finish` and ``Result.metrics`` run on a batch of one, so each
+    draw's status and metrics are its own run's, bit for bit (tests/test_engine_batch.py). Any
+    other draw (its own window or thresholds) takes that per-run path itself.
     """
-    from smcarm.analysis.metrics import DEFAULT_LOST, DEFAULT_STEP_TOL
+    from smcarm.analysis.metrics import DEFAULT_LOST, DEFAULT_STEP_TOL, Runs, score
+    from smcarm.engine.prepare import reference_rows, task_reference
 
     B = len(batch)
     out: list[Outcome | None] = [None] * B
@@ -306,111 +308,29 @@ def finish_batch(prepared: Sequence[PreparedRun], batch: BatchRecords) -> list[O
     rec = batch.rec
     p0 = prepared[done[0]]
     sc = p0.scenario
-    fast = [r for r in done if _same_finish(prepared[r], p0)]
-    # draw by draw on its own rows (a fancy index would copy every draw's records first)
-    fast = [r for r in fast if all(np.isfinite(rec[k][r]).all() for k in ("q", "dq", "tau"))]
-    try:
-        vec = _vector_finish(p0, rec, np.array(fast, dtype=np.int64),
-                             getattr(sc, "lost", None) or DEFAULT_LOST,
-                             getattr(sc, "step_tol", DEFAULT_STEP_TOL)) if fast else {}
-    except ValueError:  # a window of fewer than two samples: the per-run path says so
-        vec = {}
-    for r in done:
-        out[r] = vec.get(r) or _exact(prepared[r], batch.records(r))
-    return out  # type: ignore[return-value]
-
-
-def _vector_finish(p0: PreparedRun, rec: dict, idx: np.ndarray, lost, step_tol
-                   ) -> dict[int, Outcome]:
-    """Status and metrics of the draws ``idx`` (finished, finite, sharing ``p0``'s inputs):
-    the operations of :func:`~smcarm.analysis.metrics.run_status` and
-    :func:`~smcarm.analysis.metrics.metrics` without a :class:`Result` per draw.
-
-    What is shared is computed once (window rows, the task-space reference); elementwise
-    work (forward kinematics, limit ratios) and the maxima run over all draws at once. Every
-    sum is the per-run path's own function on a draw's rows of a single run's shape
-    (:func:`~smcarm.analysis.metrics.rms_diff`, ``total_variation``): NumPy's pairwise
-    summation groups a sum over a view of a larger array differently, which changes last
-    bits."""
-    from smcarm.analysis.metrics import (
-        _step_error,
-        limit_phrase,
-        lost_status,
-        peak_ratios,
-        rms_diff,
-        step_phrase,
-        total_variation,
-        window_rows,
-    )
-    from smcarm.engine.prepare import reference_rows, task_reference
-
-    sc = p0.scenario
     model = sc.plant.model
-    t = p0.t
-    n = p0.n
+    idx = np.array([r for r in done if _same_finish(prepared[r], p0)], dtype=np.int64)
+    # one run of rows: views of the records (a fancy index copies every draw's records)
     take = (lambda a: a[idx[0]:idx[-1] + 1]) if np.all(np.diff(idx) == 1) else \
         (lambda a: a[idx])
-    Q, DQ, TAU, ERR = (take(rec[k]) for k in ("q", "dq", "tau", "err"))
+    Q = take(rec["q"])
     q_ref, dq_ref = reference_rows(p0.ref)[:2]
-    X = x_ref = None
-    if p0.task is not None:
-        X = model.fk(Q, model.params)  # row by row: the same values as one run's fk
-        x_ref = task_reference(sc.reference, t, sc.sim.dt)
-    labels = model.task_labels
-    w0, w1 = sc.window
-    m = window_rows(t, w0, w1)
-    # run_status(): the window cut at the run's end (the whole run if nothing is left)
-    t0, t1 = w0, min(w1, float(t[-1]))
-    if not t1 - t0 >= 2 * (t[1] - t[0]):
-        t0, t1 = float(t[0]), float(t[-1])
-    ms = window_rows(t, t0, t1)
-    same = m == ms if isinstance(m, slice) and isinstance(ms, slice) else \
-        np.array_equal(np.arange(len(t))[m], np.arange(len(t))[ms])
-
-    def errors(j, rows):
-        """``rms_errors`` of draw ``j``: names and values in its order, and the joint part."""
-        names, vals = [], []
-        if X is not None:
-            ex = rms_diff(x_ref, X[j], rows)
-            names += [f"e_{lab}" for lab in labels]
-            vals += [float(v) for v in ex]
-        ej = rms_diff(q_ref, Q[j], rows)
-        names += [f"e_{i + 1}" for i in range(n)]
-        vals += [float(v) for v in ej]
-        return names, vals, ej
-
-    tau_max = np.max(np.abs(TAU), axis=(1, 2))
-    tau_ratio, kt, it = peak_ratios(TAU, model.torque_limit)
-    dq_ratio, kv, iv = peak_ratios(DQ, model.velocity_limit)
-    lost_joint, lost_task = lost
-    out = {}
-    for j, r in enumerate(idx.tolist()):
-        names, vals, ej = errors(j, m)
-        ev = rms_diff(dq_ref, DQ[j], m)
-        step_m = _step_error(ERR[j], m, ej)
-        metrics = dict(zip(names, vals, strict=True))
-        metrics.update({f"ev_{i + 1}": float(v) for i, v in enumerate(ev)})
-        metrics["tau_max"] = float(tau_max[j])
-        metrics["tv_tau"] = total_variation(TAU[j], m)
-        metrics["tau_peak_ratio"] = float(tau_ratio[j])
-        metrics["dq_peak_ratio"] = float(dq_ratio[j])
-        metrics["step_err"] = step_m
-        if same:
-            s_names, s_vals, step_s = names, vals, step_m
-        else:
-            s_names, s_vals, ej_s = errors(j, ms)
-            step_s = _step_error(ERR[j], ms, ej_s)
-        status, detail = lost_status(dict(zip(s_names, s_vals, strict=True)), lost_joint,
-                                     lost_task, t0, t1)
-        parts = []
-        for what, rr, kk, ii in (("torque", tau_ratio, kt, it), ("velocity", dq_ratio, kv, iv)):
-            if rr[j] > 1.0:
-                parts.append(limit_phrase(what, float(rr[j]), int(ii[j]), t[int(kk[j])]))
-        over = "; ".join(parts)
-        if over:
-            detail = f"{detail}; {over}" if detail else over
-        step = step_phrase(step_s, step_tol)
-        if step:
-            detail = f"{detail}; {step}" if detail else step
-        out[r] = Outcome(status, detail, metrics)
-    return out
+    runs = Runs(t=p0.t, q=Q, dq=take(rec["dq"]), tau=take(rec["tau"]), err=take(rec["err"]),
+                q_ref=q_ref, dq_ref=dq_ref,
+                # row by row: the same values as one run's fk
+                x=None if p0.task is None else model.fk(Q, model.params),
+                x_ref=None if p0.task is None else task_reference(sc.reference, p0.t,
+                                                                  sc.sim.dt),
+                task_labels=tuple(model.task_labels), window=sc.window,
+                lost=getattr(sc, "lost", None) or DEFAULT_LOST,
+                step_tol=getattr(sc, "step_tol", DEFAULT_STEP_TOL),
+                torque_limit=model.torque_limit, velocity_limit=model.velocity_limit)
+    try:
+        scored = dict(zip(idx.tolist(), score(runs), strict=True))
+    except ValueError:  # a window of fewer than two samples: the per-run path says so
+        scored = {}
+    for r in done:
+        s = scored.get(r)
+        out[r] = (Outcome(s.status, s.detail, s.metrics) if s is not None
+                  else _exact(prepared[r], batch.records(r)))
+    return out  # type: ignore[return-value]
