@@ -143,22 +143,87 @@ def test_closed_loop_heals_a_truncated_entry(tmp_path):
     assert len(notes) == 1 and "rebuilt damaged compile-cache entries" in notes[0], notes
 
 
+def _cli(d: Path, *args: str) -> subprocess.CompletedProcess:
+    code = "import sys; from smcarm.cli import main; sys.exit(main(sys.argv[1:]))"
+    env = {**os.environ, "SMCARM_CACHE_DIR": str(d), "PYTHONPATH": str(SRC)}
+    env.pop("NUMBA_CACHE_DIR", None)
+    return subprocess.run([sys.executable, "-c", code, *args], env=env, capture_output=True,
+                          text=True, timeout=120)
+
+
+USER_LAW = "smcarm_law_" + "f" * 20  # a user's file that only looks like a generated one
+
+
 def test_cache_command_lists_and_clears_only_its_own_files(pristine, tmp_path):
     d = tmp_path / "cache"
     shutil.copytree(pristine, d)
     (d / "notes.txt").write_text("mine")
     (d / "__pycache__" / "other.cpython-311.pyc").write_bytes(b"not smcarm's")
-    code = "import sys; from smcarm.cli import main; sys.exit(main(sys.argv[1:]))"
-    env = {**os.environ, "SMCARM_CACHE_DIR": str(d), "PYTHONPATH": str(SRC)}
-    env.pop("NUMBA_CACHE_DIR", None)
-    show = subprocess.run([sys.executable, "-c", code, "cache"], env=env,
-                          capture_output=True, text=True, timeout=120)
+    (d / f"{USER_LAW}.py").write_text("# my own law\n")
+    (d / "__pycache__" / f"{USER_LAW}.torque-3.py311.nbi").write_bytes(b"mine too")
+    show = _cli(d, "cache")
     assert show.returncode == 0, show.stderr
     assert f"compile cache: {d}" in show.stdout and "1 modules" in show.stdout
-    assert "smcarm_loop_healtest" in show.stdout
-    clear = subprocess.run([sys.executable, "-c", code, "cache", "--clear"], env=env,
-                           capture_output=True, text=True, timeout=120)
+    assert "smcarm_loop_healtest" in show.stdout and USER_LAW not in show.stdout
+    clear = _cli(d, "cache", "--clear")
     assert clear.returncode == 0 and "cleared 1 compiled modules" in clear.stdout
     left = sorted(p.name for p in d.rglob("*") if p.is_file())
-    assert left == ["notes.txt", "other.cpython-311.pyc"]
+    assert left == sorted(["notes.txt", "other.cpython-311.pyc", "smcarm-index.txt",
+                           f"{USER_LAW}.py", f"{USER_LAW}.torque-3.py311.nbi"])
     assert (d / "notes.txt").read_text() == "mine"
+    assert (d / f"{USER_LAW}.py").read_text() == "# my own law\n"
+    assert (d / "smcarm-index.txt").read_text() == ""  # the cleared module left the index
+
+
+def test_a_clear_that_fails_says_so_and_counts_true(pristine, tmp_path):
+    """Numba's data files cannot be deleted (simulated: unlink raises PermissionError, as on
+    a read-only folder, which root would not see): exit 2, one error line, 0 modules cleared,
+    every such file still there and the module still listed; a clear that can delete then
+    clears it."""
+    d = tmp_path / "cache"
+    shutil.copytree(pristine, d)
+    code = textwrap.dedent('''
+        import sys
+        from pathlib import Path
+        real = Path.unlink
+
+        def unlink(self, *a, **k):
+            if self.suffix == ".nbc":
+                raise PermissionError(13, "Permission denied")
+            return real(self, *a, **k)
+
+        Path.unlink = unlink
+        from smcarm.cli import main
+        sys.exit(main(["cache", "--clear"]))
+    ''')
+    failed = _run(d, code)
+    assert failed.returncode == 2 and failed.stdout == ""
+    lines = failed.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"smcarm: error: {d}: could not delete 2 ")
+    assert "Permission denied" in lines[0] and "cleared 0 compiled modules" in lines[0]
+    assert len(list((d / "__pycache__").glob("*.nbc"))) == 2
+    assert "smcarm_loop_healtest" in (d / "smcarm-index.txt").read_text()
+    assert "smcarm_loop_healtest" in _cli(d, "cache").stdout
+    clear = _cli(d, "cache", "--clear")
+    assert clear.returncode == 0 and "cleared 1 compiled modules" in clear.stdout
+    assert clear.stderr == "" and not list((d / "__pycache__").glob("*.nb?"))
+
+
+@pytest.mark.skipif(os.name != "posix" or os.geteuid() == 0,
+                    reason="root deletes from a read-only folder (the unlink case above "
+                           "simulates it)")
+def test_a_clear_of_a_read_only_cache_exits_2(pristine, tmp_path):
+    d = tmp_path / "cache"
+    shutil.copytree(pristine, d)
+    before = sorted(p.name for p in d.rglob("*"))
+    for f in (d / "__pycache__", d):
+        f.chmod(0o555)
+    try:
+        clear = _cli(d, "cache", "--clear")
+    finally:
+        for f in (d, d / "__pycache__"):
+            f.chmod(0o755)
+    assert clear.returncode == 2 and clear.stdout == ""
+    assert "could not delete" in clear.stderr and "cleared 0 compiled modules" in clear.stderr
+    assert "Traceback" not in clear.stderr
+    assert sorted(p.name for p in d.rglob("*")) == before

@@ -324,8 +324,14 @@ def _cache_command(clear: bool) -> int:
 
     d = cache_dir()
     if clear:
-        n, freed = clear_cache()
-        print(f"cleared {n} compiled modules ({freed / 1e6:.1f} MB) from {d}")
+        done = clear_cache()
+        if done.failed:
+            path, why = done.failed[0]
+            print(f"smcarm: error: {d}: could not delete {len(done.failed)} files of the compile "
+                  f"cache ({path.name}: {why}); cleared {done.modules} compiled modules "
+                  f"({done.bytes / 1e6:.1f} MB)", file=sys.stderr)
+            return 2
+        print(f"cleared {done.modules} compiled modules ({done.bytes / 1e6:.1f} MB) from {d}")
         return 0
     entries = cache_entries()
     total = sum(e["bytes"] for e in entries)

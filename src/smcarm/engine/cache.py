@@ -45,6 +45,7 @@ import time
 import types
 from collections.abc import Callable
 from pathlib import Path
+from typing import NamedTuple
 
 from smcarm.engine import template
 
@@ -520,6 +521,7 @@ def import_generated(modname: str, source: str) -> types.ModuleType:
             _IN_MEMORY.add(modname)
             _notice_unwritable(err)
             return _in_memory(modname, source)
+    _index_add(d, modname)  # the file holds exactly the text smcarm generates: it is ours
     spec = importlib.util.spec_from_file_location(modname, path)
     module = importlib.util.module_from_spec(spec)
     sys.modules[modname] = module
@@ -533,6 +535,39 @@ def import_generated(modname: str, source: str) -> types.ModuleType:
         _notice_cache(f"rebuilt damaged compile-cache entries of {modname} in {d} "
                       f"({', '.join(dropped[:3])}{' …' if len(dropped) > 3 else ''})")
     return module
+
+
+#: The cache's own index in :func:`cache_dir`: one generated module name a line, appended when
+#: :func:`import_generated` writes a module or finds one holding exactly the text it generates.
+#: ``smcarm cache`` lists and clears only what it names, whatever else matches a name prefix.
+INDEX_FILE = "smcarm-index.txt"
+_INDEXED: set[tuple[str, str]] = set()
+_NAME = re.compile(r"^smcarm_(loop|law|obs)_\w+$")  # a module name, never a path
+
+
+def _index_add(d: Path, modname: str) -> None:
+    """Name ``modname`` in the index of ``d`` (once; appends of a line are atomic, so processes
+    that write the cache together lose none)."""
+    key = (str(d), modname)
+    if key in _INDEXED:
+        return
+    if modname not in read_index(d):
+        try:
+            with open(d / INDEX_FILE, "a", encoding="utf-8") as fh:
+                fh.write(modname + "\n")
+        except OSError:
+            return  # an unwritable index: the module still works, it is only not listed
+    _INDEXED.add(key)
+
+
+def read_index(d: Path | None = None) -> list[str]:
+    """The generated module names the index of ``d`` (default :func:`cache_dir`) lists, in
+    the order first written; lines that are not such a name are ignored."""
+    try:
+        lines = ((d or cache_dir()) / INDEX_FILE).read_text(encoding="utf-8").splitlines()
+    except (OSError, UnicodeDecodeError):
+        return []
+    return list(dict.fromkeys(x.strip() for x in lines if _NAME.match(x.strip())))
 
 
 def _in_memory(modname: str, source: str) -> types.ModuleType:
@@ -918,13 +953,13 @@ def cache_entries() -> list[dict]:
     out = []
     if not d.is_dir():
         return out
-    for py in sorted(d.glob("smcarm_*.py")):
-        name = py.stem
-        if not name.startswith(_PREFIXES):
-            continue
+    for name in sorted(read_index(d)):  # only what the cache wrote: not what merely matches
+        py = d / f"{name}.py"
         nb = _numba_dir_of(py)
-        files = [py] + _entries(nb, name) + [p for p in (nb / f"{name}{_SUMS_SUFFIX}",)
-                                             if p.is_file()]
+        files = [p for p in (py,) if p.is_file()] + _entries(nb, name) + [
+            p for p in (nb / f"{name}{_SUMS_SUFFIX}",) if p.is_file()]
+        if not files:
+            continue  # listed, but deleted by hand
         kind = ("loop" if name.startswith(_PREFIXES[0]) else
                 "law" if name.startswith(_PREFIXES[2]) else "observer")
         out.append({"name": name, "kind": kind, "what": _what(py, kind), "files": files,
@@ -932,24 +967,53 @@ def cache_entries() -> list[dict]:
     return out
 
 
-def clear_cache() -> tuple[int, int]:
-    """Delete every file of :func:`cache_entries` and the compile-time estimate (only files
-    smcarm generated or Numba compiled from them; anything else in the folder stays). Returns
-    (modules, bytes)."""
+class Cleared(NamedTuple):
+    """What :func:`clear_cache` did: modules whose every file is gone, bytes freed, and the
+    files it could not delete (path, reason)."""
+
+    modules: int
+    bytes: int
+    failed: list[tuple[Path, str]]
+
+
+def clear_cache() -> Cleared:
+    """Delete every file of :func:`cache_entries` (the modules the cache's index lists, with
+    Numba's entries and checksums of each) and the compile-time estimate; anything else in the
+    folder stays, a file that merely matches a generated name included. Modules cleared whole
+    leave the index; the count, the bytes and the failures are the true ones."""
+    d = cache_dir()
     entries = cache_entries()
-    freed = 0
+    freed, whole, failed = 0, [], []
     for e in entries:
+        ok = True
         for p in e["files"]:
             try:
-                freed += p.stat().st_size
+                size = p.stat().st_size
                 p.unlink()
-            except OSError:
-                pass
-    own = cache_dir() / _COMPILE_FILE  # the compile-time estimate is smcarm's file too
+            except FileNotFoundError:
+                continue
+            except OSError as err:
+                ok = False
+                failed.append((p, err.strerror or str(err)))
+                continue
+            freed += size
+        if ok:
+            whole.append(e["name"])
+    own = d / _COMPILE_FILE  # the compile-time estimate is smcarm's file too
     try:
-        freed += own.stat().st_size
+        size = own.stat().st_size
         own.unlink()
-    except OSError:
+        freed += size
+    except FileNotFoundError:
         pass
+    except OSError as err:
+        failed.append((own, err.strerror or str(err)))
+    left = [n for n in read_index(d) if n not in set(whole)]
+    if whole:
+        try:
+            _write_atomic(d / INDEX_FILE, "".join(f"{n}\n" for n in left).encode())
+        except OSError as err:
+            failed.append((d / INDEX_FILE, err.strerror or str(err)))
+    _INDEXED.clear()
     _LOADED.clear()
-    return len(entries), freed
+    return Cleared(len(whole), freed, failed)
