@@ -227,3 +227,90 @@ def test_a_clear_of_a_read_only_cache_exits_2(pristine, tmp_path):
     assert "could not delete" in clear.stderr and "cleared 0 compiled modules" in clear.stderr
     assert "Traceback" not in clear.stderr
     assert sorted(p.name for p in d.rglob("*")) == before
+
+
+# Numba's own entries of the package's cache=True kernels (smcarm._jit.cached_kernel), in a
+# folder of their own (NUMBA_CACHE_DIR): two of them called, checked against plain NumPy.
+KERNELS = textwrap.dedent('''
+    import numpy as np
+    from smcarm.analysis.metrics import rms_diff
+    from smcarm.scenario.references import solve_batched
+
+    a = np.arange(20.0).reshape(10, 2)
+    b = np.cos(a)
+    got = rms_diff(a, b, slice(2, 9))
+    assert np.allclose(got, np.sqrt(np.mean((a[2:9] - b[2:9]) ** 2, axis=0)), rtol=1e-15), got
+    J = np.array([[[2.0, 1.0], [0.5, 3.0]]] * 3)
+    x, k = solve_batched(J, np.ones((3, 2)), 1e-6)
+    assert k == -1 and np.allclose(np.einsum("kij,kj->ki", J, x), 1.0, rtol=1e-14), x
+    print("ok")
+''')
+
+
+def _run_kernels(numba_dir: Path) -> subprocess.CompletedProcess:
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(numba_dir), "PYTHONPATH": str(SRC),
+           "SMCARM_CACHE_DIR": str(numba_dir / "smcarm")}
+    return subprocess.run([sys.executable, "-c", KERNELS], env=env, capture_output=True,
+                          text=True, timeout=300)
+
+
+@pytest.fixture(scope="module")
+def kernels_pristine(tmp_path_factory) -> Path:
+    d = tmp_path_factory.mktemp("kernels")
+    first = _run_kernels(d)
+    assert first.returncode == 0 and first.stdout == "ok\n", first.stderr
+    again = _run_kernels(d)
+    assert again.returncode == 0 and again.stderr == "", again.stderr
+    return d
+
+
+def _kernel_entries(d: Path, suffix: str) -> list[Path]:
+    return sorted(p for p in d.rglob(f"*{suffix}")
+                  if "_rms_diff_kernel" in p.name or "_solve_batched" in p.name)
+
+
+@pytest.mark.parametrize("damage", ["truncated index", "truncated data", "flipped data"])
+def test_numbas_own_entries_of_cached_kernels_heal(kernels_pristine, tmp_path, damage):
+    """Every entry of the two kernels damaged at once: one notice (no UnpicklingError
+    traceback), the right answers, and the next run loads quietly."""
+    d = tmp_path / "numba"
+    shutil.copytree(kernels_pristine, d)
+    suffix = ".nbi" if damage == "truncated index" else ".nbc"
+    hit = _kernel_entries(d, suffix)
+    assert len(hit) == 2, hit
+    for p in hit:
+        if damage == "flipped data":
+            _flip_keep_mtime(p)
+        else:
+            os.truncate(p, p.stat().st_size // 3)
+    healed = _run_kernels(d)
+    assert healed.returncode == 0 and healed.stdout == "ok\n", healed.stderr
+    notes = healed.stderr.strip().splitlines()
+    assert len(notes) == 1 and notes[0].startswith(
+        "smcarm: notice: rebuilt damaged compile-cache entries of smcarm's cached kernels"), notes
+    after = _run_kernels(d)
+    assert after.returncode == 0 and after.stderr == "", after.stderr
+
+
+def test_every_cached_kernel_of_the_package_heals():
+    """Each disk-cached dispatcher in smcarm's modules carries the healing cache."""
+    import importlib
+    import pkgutil
+
+    import smcarm
+    from smcarm.engine.numba_internals import HealingCache
+
+    cached = {}
+    for info in pkgutil.walk_packages(smcarm.__path__, "smcarm."):
+        try:
+            mod = importlib.import_module(info.name)
+        except ImportError:  # an optional extra (MuJoCo, Pinocchio) that is not installed
+            continue
+        for v in vars(mod).values():
+            cache = getattr(v, "_cache", None)
+            if getattr(v, "py_func", None) is not None and type(cache).__name__ != "NullCache":
+                cached[f"{v.py_func.__module__}.{v.py_func.__name__}"] = cache
+    assert {"smcarm.scenario.references._solve_batched",
+            "smcarm.analysis.metrics._rms_diff_kernel"} <= set(cached)
+    plain = sorted(k for k, c in cached.items() if not isinstance(c, HealingCache))
+    assert plain == [], plain

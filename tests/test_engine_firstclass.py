@@ -84,3 +84,57 @@ def test_an_address_must_be_an_integer():
 
     with pytest.raises(TypingError):
         bad(1.5)
+
+
+def test_the_numba_internals_the_engine_uses_are_as_tested():
+    """Every internal of engine/numba_internals.py (the FunctionType struct's slots, compile
+    results' addresses, the _nrt option, the disk cache's classes) is as on the Numba release
+    it was verified on; a release that changes one fails here by name."""
+    from smcarm.engine import numba_internals
+
+    bad = numba_internals.problems()
+    assert bad == [], "Numba's internals changed: " + "; ".join(bad)
+    assert numba_internals.problem() is None
+
+
+def test_the_guard_names_what_changed(monkeypatch):
+    import numba
+
+    from smcarm.engine import numba_internals
+
+    check = numba_internals.problem.__wrapped__  # uncached
+    monkeypatch.setattr(numba_internals, "FUNCTION_SLOTS", ("addr", "py_addr", "jit_addr"))
+    assert "FunctionModel no longer holds the void* slots addr, py_addr" in check()
+    monkeypatch.undo()
+    monkeypatch.setattr(numba, "__version__", "0.70.0")
+    assert check().startswith("Numba 0.70.0 is outside the tested range 0.59-0.68")
+    monkeypatch.setattr(numba_internals, "problem", lambda: "forced")
+    plain = numba_internals.cached_jit()(lambda x: x)  # no healing cache on another Numba
+    assert type(plain._cache).__name__ == "FunctionCache"
+
+
+def test_the_public_path_when_the_guard_fails(monkeypatch, capsys):
+    """With the guard failing (forced), a run takes the public dispatcher path with one
+    notice, and its records equal the address path's bit for bit (the same operations in the
+    same order; no fast-math, so inlining changes no rounding)."""
+    from smcarm.engine import numba_internals
+
+    sc = _short()
+    ref = smcarm.simulate(sc)
+    capsys.readouterr()
+    monkeypatch.setattr(numba_internals, "problem", lambda: "forced: FunctionModel changed")
+    monkeypatch.setattr(cache, "_NOTICED_PUBLIC", set())
+    res = smcarm.simulate(sc)
+    again = smcarm.simulate(sc)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["smcarm: notice: forced: FunctionModel changed; the closed loop runs on "
+                   "Numba's public dispatcher path instead (compiled per law in every process, "
+                   "not kept on disk)"]
+    m = sc.plant.model
+    assert cache.closed_loop(m.mass_matrix_kernel, m.bias_kernel,
+                             sc.law).module.__name__.startswith("smcarm_loop_pub_")
+    for r in (res, again):
+        for k in ("q", "dq", "tau", "z"):
+            np.testing.assert_array_equal(getattr(r, k), getattr(ref, k), err_msg=k)
+    with pytest.raises(RuntimeError, match="forced"):
+        cache.law_addresses(sc.law)

@@ -9,11 +9,15 @@ the hot loop.
 
 ``inline_kernel``: small helpers, additionally inlined into their callers at the Numba level.
 
-``cached_kernel``: stand-alone functions called from Python (batched solves), cached on disk.
+``cached_kernel``: stand-alone functions called from Python (batched solves), cached on disk;
+their entries are verified and, damaged, rebuilt with one notice
+(:func:`smcarm.engine.numba_internals.cached_jit`).
 """
 
 from numba import njit
 
+from smcarm.engine.numba_internals import cached_jit
+
 kernel = njit(error_model="numpy")
 inline_kernel = njit(error_model="numpy", inline="always")
-cached_kernel = njit(cache=True, error_model="numpy")
+cached_kernel = cached_jit(error_model="numpy")

@@ -84,9 +84,9 @@ def _code_names(code) -> set[str]:
 
 def is_compiled(fn) -> bool:
     """Whether ``fn`` is a Numba dispatcher (usable inside a compiled loop)."""
-    from numba.core.registry import CPUDispatcher
+    from numba.extending import is_jitted
 
-    return isinstance(fn, CPUDispatcher)
+    return is_jitted(fn)
 
 
 def dependency_files(funcs) -> list[Path]:
@@ -145,10 +145,11 @@ def _source_digest(funcs, extra: tuple[Path, ...] = ()) -> str:
 def _code_digest(kernels) -> str:
     """The source digest of a loop module: the template, the intrinsics its header imports
     and the model ``kernels``."""
-    from smcarm.engine import firstclass
+    from smcarm.engine import firstclass, numba_internals
 
     return _source_digest([*_template_functions(), *kernels],
-                          (Path(firstclass.__file__).resolve(),))
+                          (Path(firstclass.__file__).resolve(),
+                           Path(numba_internals.__file__).resolve()))
 
 
 def law_digest(law) -> str:
@@ -241,10 +242,11 @@ closed loop; safe to delete."""
 from numba import njit
 
 from smcarm.engine.cache import relocated
+from smcarm.engine.numba_internals import LEAN
 {imports}
 # without reference counting first: a kernel's arrays are the loop's, borrowed for the call,
 # and counting them cost 100 ns per 2R stage (measured); a kernel that allocates needs it
-lean = njit(cache={cache}, error_model="numpy", _nrt=False)
+lean = njit(cache={cache}, error_model="numpy", **LEAN)
 counted = njit(cache={cache}, error_model="numpy")
 
 torque = lean(relocated(law_torque, __file__, "torque"))
@@ -305,8 +307,12 @@ def law_addresses(law) -> tuple[int, int]:
     loop's :func:`~smcarm.engine.firstclass.torque_at` / ``zdot_at``; each kernel is compiled
     (or loaded from the disk cache) once per process for exactly the argument types the loop
     calls it with. Raises Numba's error when a kernel does not compile."""
+    from smcarm.engine import numba_internals
     from smcarm.engine.firstclass import TORQUE_ARGS, ZDOT_ARGS
 
+    why = numba_internals.problem()
+    if why is not None:
+        raise RuntimeError(f"law kernel addresses need Numba's internals: {why}")
     key = (id(law.torque), id(law.zdot))
     hit = _LAW_CODE.get(key)
     if hit is not None:
@@ -339,7 +345,9 @@ def _compile_lean(module: types.ModuleType, name: str, args: tuple):
 def _jit_address(cres) -> int:
     """Address of a compile result's function in Numba's own calling convention (what
     :mod:`smcarm.engine.firstclass` calls)."""
-    return cres.library.get_pointer_to_function(cres.fndesc.llvm_func_name)
+    from smcarm.engine.numba_internals import jit_address
+
+    return jit_address(cres)
 
 
 class KernelContractError(TypeError):
@@ -347,7 +355,7 @@ class KernelContractError(TypeError):
 
 
 def _compile(dispatcher, args):
-    from numba.core import types as nt
+    from numba import types as nt
 
     dispatcher.compile(args)
     cres = dispatcher.overloads[args]
@@ -393,11 +401,12 @@ def _write_atomic(path: Path, data: bytes) -> None:
 def numba_cache_path(module: types.ModuleType) -> Path | None:
     """The folder where Numba keeps the compiled code of a generated module (its
     ``__pycache__``, or a folder under ``$NUMBA_CACHE_DIR``), from one of its dispatchers."""
+    from smcarm.engine.numba_internals import dispatcher_cache_path
+
     for v in vars(module).values():
-        cache = getattr(v, "_cache", None)
-        path = getattr(cache, "_cache_path", None)
-        if path:
-            return Path(path)
+        path = dispatcher_cache_path(v) if is_compiled(v) else None
+        if path is not None:
+            return path
     return None
 
 
@@ -583,13 +592,9 @@ def _in_memory(modname: str, source: str) -> types.ModuleType:
 
 def _cache_damage(err: BaseException) -> bool:
     """Whether ``err`` came out of Numba's cache loading (a corrupt index or data file)."""
-    import traceback
+    from smcarm.engine.numba_internals import is_cache_load_failure
 
-    for frame in traceback.extract_tb(err.__traceback__):
-        f = frame.filename.replace(os.sep, "/")
-        if f.endswith(("numba/core/caching.py", "numba/core/serialize.py")):
-            return True
-    return False
+    return is_cache_load_failure(err)
 
 
 _DISK_FULL_ERRNOS = {28, 30, 13, 122}  # ENOSPC, EROFS, EACCES, EDQUOT
@@ -667,9 +672,14 @@ def _failure_key(M_k, bias_k, law) -> tuple:
 def closed_loop(M_k: Callable, bias_k: Callable, law) -> ClosedLoop:
     """The engine module (compiled, or the Python fallback) for a model's kernels, with the
     law's kernels bound (:class:`ClosedLoop`)."""
+    from smcarm.engine import numba_internals
+
     kernels = (M_k, bias_k, law.torque, law.zdot)
     key = _failure_key(M_k, bias_k, law)
     if key not in _FAILED and all(is_compiled(k) for k in kernels):
+        why = numba_internals.problem()
+        if why is not None:
+            return public_loop(M_k, bias_k, law, why)
         try:
             module = loop_module(M_k, bias_k)
             return ClosedLoop(module, law_addresses(law) + (_inputs_address(module, law),),
@@ -684,6 +694,47 @@ def closed_loop(M_k: Callable, bias_k: Callable, law) -> ClosedLoop:
     module = python_module(M_k, bias_k)
     return ClosedLoop(module, (getattr(law.torque, "py_func", law.torque),
                                getattr(law.zdot, "py_func", law.zdot), module.law_inputs), False)
+
+
+_PUBLIC_HEADER = """from numba import njit
+
+jit = njit(error_model="numpy")
+
+
+@njit(inline="always")
+def torque_at(f):  # the public path: the law's kernel is its own dispatcher, passed in
+    return f
+
+
+zdot_at = inputs_at = torque_at
+"""
+_NOTICED_PUBLIC: set[str] = set()
+
+
+def public_loop(M_k: Callable, bias_k: Callable, law, why: str) -> ClosedLoop:
+    """The closed loop on Numba's public API alone, for a Numba whose internals differ from
+    those the engine was tested on (:func:`smcarm.engine.numba_internals.problem` says how):
+    the template compiled in memory with the law's dispatchers passed in as its last argument
+    (Numba types each as its own dispatcher, so the loop compiles for each law, in every
+    process: 5-13 s of CPU, and nothing is kept on disk). The same operations in the same
+    order as the address path: results equal bit for bit (tests/test_engine_firstclass.py)."""
+    import warnings
+
+    if why not in _NOTICED_PUBLIC:
+        _NOTICED_PUBLIC.add(why)
+        print(f"smcarm: notice: {why}; the closed loop runs on Numba's public dispatcher "
+              "path instead (compiled per law in every process, not kept on disk)",
+              file=sys.stderr)
+        # Numba flags a dispatcher passed as a value as experimental, once per compile
+        warnings.filterwarnings("ignore", message=r".*First-class function type feature")
+    kernels = _with_fd(dict(zip(KERNELS, (M_k, bias_k), strict=True)))
+    key = ("public",) + tuple(id(f) for f in kernels.values())
+    module = _LOADED.get(key)
+    if module is None:
+        module = _exec(f"smcarm_loop_pub_{abs(hash(key))}", generated_source(_PUBLIC_HEADER),
+                       template.__file__, kernels)
+        _LOADED[key] = module
+    return ClosedLoop(module, (law.torque, law.zdot, module.law_inputs), True)
 
 
 _INPUTS: dict[str, tuple] = {}  # loop module name -> (address of law_inputs, its code)
@@ -708,8 +759,9 @@ def _inputs_address(module: types.ModuleType, law) -> int:
 def _numba_failure(err: BaseException) -> str | None:
     """One line for a Numba compile error (or a law kernel that returns a value), None for
     any other exception."""
-    if not (type(err).__module__.startswith("numba.core.errors")
-            or isinstance(err, KernelContractError)):
+    from smcarm.engine.numba_internals import is_numba_error
+
+    if not (is_numba_error(err) or isinstance(err, KernelContractError)):
         return None
     first = str(err).strip().splitlines()[0] if str(err).strip() else ""
     return f"{type(err).__name__}: {first}"
@@ -743,13 +795,15 @@ def call(name: str, M_k: Callable, bias_k: Callable, law, *args):
     this call (a wrong shape or dtype) and is raised, and the pair keeps its compiled loop.
     """
     cl = closed_loop(M_k, bias_k, law)
-    if not cl.compiled:
+    if not cl.compiled or cl.module.__name__.startswith("smcarm_loop_pub_"):
         return getattr(cl.module, name)(*args, cl.law)
     try:
         return call_generated(lambda: loop_module(M_k, bias_k), name, *args, cl.law,
                               label=f"{_kind_label(M_k)} models, which every law shares")
     except Exception as err:
-        if not type(err).__module__.startswith("numba.core.errors"):
+        from smcarm.engine.numba_internals import is_numba_error
+
+        if not is_numba_error(err):
             raise  # not a compile failure
         why = _kernel_failure(M_k, bias_k)
         if why is None:
@@ -914,16 +968,9 @@ _PREFIXES = ("smcarm_loop_", "smcarm_obs_", "smcarm_law_")
 def _numba_dir_of(py_file: Path) -> Path:
     """Where Numba keeps the compiled code of functions defined in ``py_file`` (its own
     locators, in its own order: ``$NUMBA_CACHE_DIR``, else the file's ``__pycache__``)."""
-    from numba.core import caching
+    from smcarm.engine.numba_internals import cache_dir_of
 
-    def probe():
-        pass
-
-    for cls in (caching.UserProvidedCacheLocator, caching.InTreeCacheLocator):
-        loc = cls.from_function(probe, str(py_file))
-        if loc is not None:
-            return Path(loc.get_cache_path())
-    return py_file.parent / "__pycache__"
+    return cache_dir_of(py_file)
 
 
 _WHAT = {"loop": re.compile(r"^from (\S+) import \S+ as M_k$", re.M),

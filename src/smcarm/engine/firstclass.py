@@ -15,6 +15,10 @@ A call through an address costs about 1.5 ns more than an inlined one (measured 
 torque with ten array arguments), and lets a law's compile be its own (about a second) rather
 than a new closed loop's (several seconds).
 
+The struct an address fills is Numba's, not public API: it is built in
+:mod:`smcarm.engine.numba_internals` (:func:`~smcarm.engine.numba_internals.address_intrinsic`),
+whose guard switches the engine to a public path where it differs.
+
 Safety rests on :func:`smcarm.engine.cache.law_addresses`: it compiles each kernel behind a
 wrapper for exactly these argument types, returning nothing, and keeps the compiled code alive
 for the process, so an address the loop receives always points at code of the signature it
@@ -23,9 +27,9 @@ is called with.
 
 from __future__ import annotations
 
-from llvmlite import ir
-from numba.core import cgutils, types
-from numba.extending import intrinsic
+from numba import types
+
+from smcarm.engine.numba_internals import address_intrinsic
 
 _F, _V, _M = types.float64, types.float64[::1], types.float64[:, ::1]
 
@@ -42,40 +46,9 @@ TORQUE_TYPE = types.FunctionType(types.none(*TORQUE_ARGS))
 ZDOT_TYPE = types.FunctionType(types.none(*ZDOT_ARGS))
 INPUTS_TYPE = types.FunctionType(types.none(*INPUTS_ARGS))
 
-
-def _at(ftype):
-    def at(typingctx, addr):
-        if not isinstance(addr, types.Integer):
-            return None
-
-        def codegen(context, builder, signature, args):
-            voidptr = context.get_value_type(types.voidptr)
-            fn = cgutils.create_struct_proxy(ftype)(context, builder)
-            # only the Numba-convention address: the loop calls it directly (the C-wrapper
-            # and Python-object slots stay null and are never read on that path)
-            fn.c_addr = ir.Constant(voidptr, None)
-            fn.py_addr = ir.Constant(voidptr, None)
-            fn.jit_addr = builder.inttoptr(args[0], voidptr)
-            return fn._getvalue()
-
-        return ftype(addr), codegen
-
-    return at
-
-
-@intrinsic
-def torque_at(typingctx, addr):
-    """The law torque kernel whose compiled code is at ``addr`` (an integer)."""
-    return _at(TORQUE_TYPE)(typingctx, addr)
-
-
-@intrinsic
-def zdot_at(typingctx, addr):
-    """The law state-derivative kernel whose compiled code is at ``addr`` (an integer)."""
-    return _at(ZDOT_TYPE)(typingctx, addr)
-
-
-@intrinsic
-def inputs_at(typingctx, addr):
-    """The model kind's ``law_inputs`` whose compiled code is at ``addr`` (an integer)."""
-    return _at(INPUTS_TYPE)(typingctx, addr)
+torque_at = address_intrinsic(
+    TORQUE_TYPE, "The law torque kernel whose compiled code is at ``addr`` (an integer).")
+zdot_at = address_intrinsic(
+    ZDOT_TYPE, "The law state-derivative kernel whose compiled code is at ``addr`` (an integer).")
+inputs_at = address_intrinsic(
+    INPUTS_TYPE, "The model kind's ``law_inputs`` whose compiled code is at ``addr`` (an integer).")
