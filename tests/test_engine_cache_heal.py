@@ -209,23 +209,33 @@ def test_a_clear_that_fails_says_so_and_counts_true(pristine, tmp_path):
     assert clear.stderr == "" and not list((d / "__pycache__").glob("*.nb?"))
 
 
-@pytest.mark.skipif(os.name != "posix" or os.geteuid() == 0,
-                    reason="root deletes from a read-only folder (the unlink case above "
-                           "simulates it)")
+def _read_only(folders: list[Path], on: bool) -> bool:
+    """Make ``folders`` read-only (``on``) or writable again: chmod, or for root (whom
+    permissions do not stop) the immutable attribute. False where neither can be set."""
+    if os.geteuid() != 0:
+        for f in folders:
+            f.chmod(0o555 if on else 0o755)
+        return True
+    flag = "+i" if on else "-i"
+    return all(subprocess.run(["chattr", flag, str(f)], capture_output=True).returncode == 0
+               for f in folders) if shutil.which("chattr") else False
+
+
+@pytest.mark.skipif(os.name != "posix", reason="POSIX permissions")
 def test_a_clear_of_a_read_only_cache_exits_2(pristine, tmp_path):
     d = tmp_path / "cache"
     shutil.copytree(pristine, d)
     before = sorted(p.name for p in d.rglob("*"))
-    for f in (d / "__pycache__", d):
-        f.chmod(0o555)
+    folders = [d, d / "__pycache__"]
     try:
+        if not _read_only(folders, True):
+            pytest.skip("root, and no immutable attribute here (the unlink case simulates it)")
         clear = _cli(d, "cache", "--clear")
     finally:
-        for f in (d, d / "__pycache__"):
-            f.chmod(0o755)
+        _read_only(folders, False)
     assert clear.returncode == 2 and clear.stdout == ""
     assert "could not delete" in clear.stderr and "cleared 0 compiled modules" in clear.stderr
-    assert "Traceback" not in clear.stderr
+    assert "Traceback" not in clear.stderr and len(clear.stderr.strip().splitlines()) == 1
     assert sorted(p.name for p in d.rglob("*")) == before
 
 
