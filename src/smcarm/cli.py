@@ -172,7 +172,8 @@ def _parser() -> argparse.ArgumentParser:
     ca = add("cache", "show the compile cache: where it is, its size and its entries",
              "Compiled loops are kept there so that a (robot, law) pair compiles once; "
              "--clear deletes them (they are rebuilt when next needed)")
-    ca.add_argument("--clear", action="store_true", help="delete every compiled entry")
+    ca.add_argument("--clear", action="store_true",
+                    help="delete every entry the cache's index lists (nothing else)")
     return p
 
 

@@ -23,6 +23,12 @@ transitively, the modules of every compiled function they call (:func:`dependenc
 Editing a law, a model or the engine therefore never loads stale machine code, while editing
 code the loop does not contain (plots, reports, the CLI) keeps every compiled loop.
 
+The cache folder keeps an index (:data:`INDEX_FILE`) of the modules smcarm wrote there:
+``smcarm cache`` lists and clears only those (:func:`cache_entries`, :func:`clear_cache`). Every
+use of Numba's internals (addresses of compile results, ``_nrt``, the disk cache's classes) goes
+through :mod:`smcarm.engine.numba_internals`; where its guard fails, :func:`public_loop` runs the
+template on Numba's public API.
+
 Two fallbacks run the same template text:
 
 * kernels that are compiled but cannot be imported by name (defined in ``__main__`` or a
