@@ -75,7 +75,11 @@ def _checks() -> list[tuple[str, Callable[[], object]]]:
                    for c in (caching.UserProvidedCacheLocator, caching.InTreeCacheLocator))
 
     def function_cache():
-        fc = caching.FunctionCache(_probe)
+        try:
+            fc = caching.FunctionCache(_probe)
+        except RuntimeError:  # no writable cache folder at all: nothing is cached, no change
+            return all(callable(getattr(caching.FunctionCache, m, None))
+                       for m in ("load_overload", "save_overload"))
         return (isinstance(fc._cache_path, str) and isinstance(fc._impl.filename_base, str)
                 and callable(fc.load_overload) and callable(fc.save_overload))
 
