@@ -143,22 +143,184 @@ def test_closed_loop_heals_a_truncated_entry(tmp_path):
     assert len(notes) == 1 and "rebuilt damaged compile-cache entries" in notes[0], notes
 
 
+def _cli(d: Path, *args: str) -> subprocess.CompletedProcess:
+    code = "import sys; from smcarm.cli import main; sys.exit(main(sys.argv[1:]))"
+    env = {**os.environ, "SMCARM_CACHE_DIR": str(d), "PYTHONPATH": str(SRC)}
+    env.pop("NUMBA_CACHE_DIR", None)
+    return subprocess.run([sys.executable, "-c", code, *args], env=env, capture_output=True,
+                          text=True, timeout=120)
+
+
+USER_LAW = "smcarm_law_" + "f" * 20  # a user's file that only looks like a generated one
+
+
 def test_cache_command_lists_and_clears_only_its_own_files(pristine, tmp_path):
     d = tmp_path / "cache"
     shutil.copytree(pristine, d)
     (d / "notes.txt").write_text("mine")
     (d / "__pycache__" / "other.cpython-311.pyc").write_bytes(b"not smcarm's")
-    code = "import sys; from smcarm.cli import main; sys.exit(main(sys.argv[1:]))"
-    env = {**os.environ, "SMCARM_CACHE_DIR": str(d), "PYTHONPATH": str(SRC)}
-    env.pop("NUMBA_CACHE_DIR", None)
-    show = subprocess.run([sys.executable, "-c", code, "cache"], env=env,
-                          capture_output=True, text=True, timeout=120)
+    (d / f"{USER_LAW}.py").write_text("# my own law\n")
+    (d / "__pycache__" / f"{USER_LAW}.torque-3.py311.nbi").write_bytes(b"mine too")
+    show = _cli(d, "cache")
     assert show.returncode == 0, show.stderr
     assert f"compile cache: {d}" in show.stdout and "1 modules" in show.stdout
-    assert "smcarm_loop_healtest" in show.stdout
-    clear = subprocess.run([sys.executable, "-c", code, "cache", "--clear"], env=env,
-                           capture_output=True, text=True, timeout=120)
+    assert "smcarm_loop_healtest" in show.stdout and USER_LAW not in show.stdout
+    clear = _cli(d, "cache", "--clear")
     assert clear.returncode == 0 and "cleared 1 compiled modules" in clear.stdout
     left = sorted(p.name for p in d.rglob("*") if p.is_file())
-    assert left == ["notes.txt", "other.cpython-311.pyc"]
+    assert left == sorted(["notes.txt", "other.cpython-311.pyc", "smcarm-index.txt",
+                           f"{USER_LAW}.py", f"{USER_LAW}.torque-3.py311.nbi"])
     assert (d / "notes.txt").read_text() == "mine"
+    assert (d / f"{USER_LAW}.py").read_text() == "# my own law\n"
+    assert (d / "smcarm-index.txt").read_text() == ""  # the cleared module left the index
+
+
+def test_a_clear_that_fails_says_so_and_counts_true(pristine, tmp_path):
+    """Numba's data files cannot be deleted (simulated: unlink raises PermissionError, as on
+    a read-only folder, which root would not see): exit 2, one error line, 0 modules cleared,
+    every such file still there and the module still listed; a clear that can delete then
+    clears it."""
+    d = tmp_path / "cache"
+    shutil.copytree(pristine, d)
+    code = textwrap.dedent('''
+        import sys
+        from pathlib import Path
+        real = Path.unlink
+
+        def unlink(self, *a, **k):
+            if self.suffix == ".nbc":
+                raise PermissionError(13, "Permission denied")
+            return real(self, *a, **k)
+
+        Path.unlink = unlink
+        from smcarm.cli import main
+        sys.exit(main(["cache", "--clear"]))
+    ''')
+    failed = _run(d, code)
+    assert failed.returncode == 2 and failed.stdout == ""
+    lines = failed.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"smcarm: error: {d}: could not delete 2 ")
+    assert "Permission denied" in lines[0] and "cleared 0 compiled modules" in lines[0]
+    assert len(list((d / "__pycache__").glob("*.nbc"))) == 2
+    assert "smcarm_loop_healtest" in (d / "smcarm-index.txt").read_text()
+    assert "smcarm_loop_healtest" in _cli(d, "cache").stdout
+    clear = _cli(d, "cache", "--clear")
+    assert clear.returncode == 0 and "cleared 1 compiled modules" in clear.stdout
+    assert clear.stderr == "" and not list((d / "__pycache__").glob("*.nb?"))
+
+
+def _read_only(folders: list[Path], on: bool) -> bool:
+    """Make ``folders`` read-only (``on``) or writable again: chmod, or for root (whom
+    permissions do not stop) the immutable attribute. False where neither can be set."""
+    if os.geteuid() != 0:
+        for f in folders:
+            f.chmod(0o555 if on else 0o755)
+        return True
+    flag = "+i" if on else "-i"
+    return all(subprocess.run(["chattr", flag, str(f)], capture_output=True).returncode == 0
+               for f in folders) if shutil.which("chattr") else False
+
+
+@pytest.mark.skipif(os.name != "posix", reason="POSIX permissions")
+def test_a_clear_of_a_read_only_cache_exits_2(pristine, tmp_path):
+    d = tmp_path / "cache"
+    shutil.copytree(pristine, d)
+    before = sorted(p.name for p in d.rglob("*"))
+    folders = [d, d / "__pycache__"]
+    try:
+        if not _read_only(folders, True):
+            pytest.skip("root, and no immutable attribute here (the unlink case simulates it)")
+        clear = _cli(d, "cache", "--clear")
+    finally:
+        _read_only(folders, False)
+    assert clear.returncode == 2 and clear.stdout == ""
+    assert "could not delete" in clear.stderr and "cleared 0 compiled modules" in clear.stderr
+    assert "Traceback" not in clear.stderr and len(clear.stderr.strip().splitlines()) == 1
+    assert sorted(p.name for p in d.rglob("*")) == before
+
+
+# Numba's own entries of the package's cache=True kernels (smcarm._jit.cached_kernel), in a
+# folder of their own (NUMBA_CACHE_DIR): two of them called, checked against plain NumPy.
+KERNELS = textwrap.dedent('''
+    import numpy as np
+    from smcarm.analysis.metrics import rms_diff
+    from smcarm.scenario.references import solve_batched
+
+    a = np.arange(20.0).reshape(10, 2)
+    b = np.cos(a)
+    got = rms_diff(a, b, slice(2, 9))
+    assert np.allclose(got, np.sqrt(np.mean((a[2:9] - b[2:9]) ** 2, axis=0)), rtol=1e-15), got
+    J = np.array([[[2.0, 1.0], [0.5, 3.0]]] * 3)
+    x, k = solve_batched(J, np.ones((3, 2)), 1e-6)
+    assert k == -1 and np.allclose(np.einsum("kij,kj->ki", J, x), 1.0, rtol=1e-14), x
+    print("ok")
+''')
+
+
+def _run_kernels(numba_dir: Path) -> subprocess.CompletedProcess:
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(numba_dir), "PYTHONPATH": str(SRC),
+           "SMCARM_CACHE_DIR": str(numba_dir / "smcarm")}
+    return subprocess.run([sys.executable, "-c", KERNELS], env=env, capture_output=True,
+                          text=True, timeout=300)
+
+
+@pytest.fixture(scope="module")
+def kernels_pristine(tmp_path_factory) -> Path:
+    d = tmp_path_factory.mktemp("kernels")
+    first = _run_kernels(d)
+    assert first.returncode == 0 and first.stdout == "ok\n", first.stderr
+    again = _run_kernels(d)
+    assert again.returncode == 0 and again.stderr == "", again.stderr
+    return d
+
+
+def _kernel_entries(d: Path, suffix: str) -> list[Path]:
+    return sorted(p for p in d.rglob(f"*{suffix}")
+                  if "_rms_diff_kernel" in p.name or "_solve_batched" in p.name)
+
+
+@pytest.mark.parametrize("damage", ["truncated index", "truncated data", "flipped data"])
+def test_numbas_own_entries_of_cached_kernels_heal(kernels_pristine, tmp_path, damage):
+    """Every entry of the two kernels damaged at once: one notice (no UnpicklingError
+    traceback), the right answers, and the next run loads quietly."""
+    d = tmp_path / "numba"
+    shutil.copytree(kernels_pristine, d)
+    suffix = ".nbi" if damage == "truncated index" else ".nbc"
+    hit = _kernel_entries(d, suffix)
+    assert len(hit) == 2, hit
+    for p in hit:
+        if damage == "flipped data":
+            _flip_keep_mtime(p)
+        else:
+            os.truncate(p, p.stat().st_size // 3)
+    healed = _run_kernels(d)
+    assert healed.returncode == 0 and healed.stdout == "ok\n", healed.stderr
+    notes = healed.stderr.strip().splitlines()
+    assert len(notes) == 1 and notes[0].startswith(
+        "smcarm: notice: rebuilt damaged compile-cache entries of smcarm's cached kernels"), notes
+    after = _run_kernels(d)
+    assert after.returncode == 0 and after.stderr == "", after.stderr
+
+
+def test_every_cached_kernel_of_the_package_heals():
+    """Each disk-cached dispatcher in smcarm's modules carries the healing cache."""
+    import importlib
+    import pkgutil
+
+    import smcarm
+    from smcarm.engine.numba_internals import HealingCache
+
+    cached = {}
+    for info in pkgutil.walk_packages(smcarm.__path__, "smcarm."):
+        try:
+            mod = importlib.import_module(info.name)
+        except ImportError:  # an optional extra (MuJoCo, Pinocchio) that is not installed
+            continue
+        for v in vars(mod).values():
+            cache = getattr(v, "_cache", None)
+            if getattr(v, "py_func", None) is not None and type(cache).__name__ != "NullCache":
+                cached[f"{v.py_func.__module__}.{v.py_func.__name__}"] = cache
+    assert {"smcarm.scenario.references._solve_batched",
+            "smcarm.analysis.metrics._rms_diff_kernel"} <= set(cached)
+    plain = sorted(k for k, c in cached.items() if not isinstance(c, HealingCache))
+    assert plain == [], plain

@@ -196,7 +196,8 @@ def _parser() -> argparse.ArgumentParser:
     ca = add("cache", "show the compile cache: where it is, its size and its entries",
              "Compiled loops are kept there so that a (robot, law) pair compiles once; "
              "--clear deletes them (they are rebuilt when next needed)")
-    ca.add_argument("--clear", action="store_true", help="delete every compiled entry")
+    ca.add_argument("--clear", action="store_true",
+                    help="delete every entry the cache's index lists (nothing else)")
     return p
 
 
@@ -356,8 +357,14 @@ def _cache_command(clear: bool) -> int:
 
     d = cache_dir()
     if clear:
-        n, freed = clear_cache()
-        print(f"cleared {n} compiled modules ({freed / 1e6:.1f} MB) from {d}")
+        done = clear_cache()
+        if done.failed:
+            path, why = done.failed[0]
+            print(f"smcarm: error: {d}: could not delete {len(done.failed)} files of the compile "
+                  f"cache ({path.name}: {why}); cleared {done.modules} compiled modules "
+                  f"({done.bytes / 1e6:.1f} MB)", file=sys.stderr)
+            return 2
+        print(f"cleared {done.modules} compiled modules ({done.bytes / 1e6:.1f} MB) from {d}")
         return 0
     entries = cache_entries()
     total = sum(e["bytes"] for e in entries)

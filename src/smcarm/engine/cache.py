@@ -23,6 +23,12 @@ transitively, the modules of every compiled function they call (:func:`dependenc
 Editing a law, a model or the engine therefore never loads stale machine code, while editing
 code the loop does not contain (plots, reports, the CLI) keeps every compiled loop.
 
+The cache folder keeps an index (:data:`INDEX_FILE`) of the modules smcarm wrote there:
+``smcarm cache`` lists and clears only those (:func:`cache_entries`, :func:`clear_cache`). Every
+use of Numba's internals (addresses of compile results, ``_nrt``, the disk cache's classes) goes
+through :mod:`smcarm.engine.numba_internals`; where its guard fails, :func:`public_loop` runs the
+template on Numba's public API.
+
 Two fallbacks run the same template text:
 
 * kernels that are compiled but cannot be imported by name (defined in ``__main__`` or a
@@ -45,6 +51,7 @@ import time
 import types
 from collections.abc import Callable
 from pathlib import Path
+from typing import NamedTuple
 
 from smcarm.engine import template
 
@@ -83,9 +90,9 @@ def _code_names(code) -> set[str]:
 
 def is_compiled(fn) -> bool:
     """Whether ``fn`` is a Numba dispatcher (usable inside a compiled loop)."""
-    from numba.core.registry import CPUDispatcher
+    from numba.extending import is_jitted
 
-    return isinstance(fn, CPUDispatcher)
+    return is_jitted(fn)
 
 
 def dependency_files(funcs) -> list[Path]:
@@ -144,10 +151,11 @@ def _source_digest(funcs, extra: tuple[Path, ...] = ()) -> str:
 def _code_digest(kernels) -> str:
     """The source digest of a loop module: the template, the intrinsics its header imports
     and the model ``kernels``."""
-    from smcarm.engine import firstclass
+    from smcarm.engine import firstclass, numba_internals
 
     return _source_digest([*_template_functions(), *kernels],
-                          (Path(firstclass.__file__).resolve(),))
+                          (Path(firstclass.__file__).resolve(),
+                           Path(numba_internals.__file__).resolve()))
 
 
 def law_digest(law) -> str:
@@ -240,10 +248,11 @@ closed loop; safe to delete."""
 from numba import njit
 
 from smcarm.engine.cache import relocated
+from smcarm.engine.numba_internals import LEAN
 {imports}
 # without reference counting first: a kernel's arrays are the loop's, borrowed for the call,
 # and counting them cost 100 ns per 2R stage (measured); a kernel that allocates needs it
-lean = njit(cache={cache}, error_model="numpy", _nrt=False)
+lean = njit(cache={cache}, error_model="numpy", **LEAN)
 counted = njit(cache={cache}, error_model="numpy")
 
 torque = lean(relocated(law_torque, __file__, "torque"))
@@ -304,8 +313,12 @@ def law_addresses(law) -> tuple[int, int]:
     loop's :func:`~smcarm.engine.firstclass.torque_at` / ``zdot_at``; each kernel is compiled
     (or loaded from the disk cache) once per process for exactly the argument types the loop
     calls it with. Raises Numba's error when a kernel does not compile."""
+    from smcarm.engine import numba_internals
     from smcarm.engine.firstclass import TORQUE_ARGS, ZDOT_ARGS
 
+    why = numba_internals.problem()
+    if why is not None:
+        raise RuntimeError(f"law kernel addresses need Numba's internals: {why}")
     key = (id(law.torque), id(law.zdot))
     hit = _LAW_CODE.get(key)
     if hit is not None:
@@ -338,7 +351,9 @@ def _compile_lean(module: types.ModuleType, name: str, args: tuple):
 def _jit_address(cres) -> int:
     """Address of a compile result's function in Numba's own calling convention (what
     :mod:`smcarm.engine.firstclass` calls)."""
-    return cres.library.get_pointer_to_function(cres.fndesc.llvm_func_name)
+    from smcarm.engine.numba_internals import jit_address
+
+    return jit_address(cres)
 
 
 class KernelContractError(TypeError):
@@ -346,7 +361,7 @@ class KernelContractError(TypeError):
 
 
 def _compile(dispatcher, args):
-    from numba.core import types as nt
+    from numba import types as nt
 
     dispatcher.compile(args)
     cres = dispatcher.overloads[args]
@@ -392,11 +407,12 @@ def _write_atomic(path: Path, data: bytes) -> None:
 def numba_cache_path(module: types.ModuleType) -> Path | None:
     """The folder where Numba keeps the compiled code of a generated module (its
     ``__pycache__``, or a folder under ``$NUMBA_CACHE_DIR``), from one of its dispatchers."""
+    from smcarm.engine.numba_internals import dispatcher_cache_path
+
     for v in vars(module).values():
-        cache = getattr(v, "_cache", None)
-        path = getattr(cache, "_cache_path", None)
-        if path:
-            return Path(path)
+        path = dispatcher_cache_path(v) if is_compiled(v) else None
+        if path is not None:
+            return path
     return None
 
 
@@ -520,6 +536,7 @@ def import_generated(modname: str, source: str) -> types.ModuleType:
             _IN_MEMORY.add(modname)
             _notice_unwritable(err)
             return _in_memory(modname, source)
+    _index_add(d, modname)  # the file holds exactly the text smcarm generates: it is ours
     spec = importlib.util.spec_from_file_location(modname, path)
     module = importlib.util.module_from_spec(spec)
     sys.modules[modname] = module
@@ -535,6 +552,39 @@ def import_generated(modname: str, source: str) -> types.ModuleType:
     return module
 
 
+#: The cache's own index in :func:`cache_dir`: one generated module name a line, appended when
+#: :func:`import_generated` writes a module or finds one holding exactly the text it generates.
+#: ``smcarm cache`` lists and clears only what it names, whatever else matches a name prefix.
+INDEX_FILE = "smcarm-index.txt"
+_INDEXED: set[tuple[str, str]] = set()
+_NAME = re.compile(r"^smcarm_(loop|law|obs)_\w+$")  # a module name, never a path
+
+
+def _index_add(d: Path, modname: str) -> None:
+    """Name ``modname`` in the index of ``d`` (once; appends of a line are atomic, so processes
+    that write the cache together lose none)."""
+    key = (str(d), modname)
+    if key in _INDEXED:
+        return
+    if modname not in read_index(d):
+        try:
+            with open(d / INDEX_FILE, "a", encoding="utf-8") as fh:
+                fh.write(modname + "\n")
+        except OSError:
+            return  # an unwritable index: the module still works, it is only not listed
+    _INDEXED.add(key)
+
+
+def read_index(d: Path | None = None) -> list[str]:
+    """The generated module names the index of ``d`` (default :func:`cache_dir`) lists, in
+    the order first written; lines that are not such a name are ignored."""
+    try:
+        lines = ((d or cache_dir()) / INDEX_FILE).read_text(encoding="utf-8").splitlines()
+    except (OSError, UnicodeDecodeError):
+        return []
+    return list(dict.fromkeys(x.strip() for x in lines if _NAME.match(x.strip())))
+
+
 def _in_memory(modname: str, source: str) -> types.ModuleType:
     """The generated module compiled without Numba's disk cache (registered under its name,
     so that a loop importing it by name still finds it)."""
@@ -548,13 +598,9 @@ def _in_memory(modname: str, source: str) -> types.ModuleType:
 
 def _cache_damage(err: BaseException) -> bool:
     """Whether ``err`` came out of Numba's cache loading (a corrupt index or data file)."""
-    import traceback
+    from smcarm.engine.numba_internals import is_cache_load_failure
 
-    for frame in traceback.extract_tb(err.__traceback__):
-        f = frame.filename.replace(os.sep, "/")
-        if f.endswith(("numba/core/caching.py", "numba/core/serialize.py")):
-            return True
-    return False
+    return is_cache_load_failure(err)
 
 
 _DISK_FULL_ERRNOS = {28, 30, 13, 122}  # ENOSPC, EROFS, EACCES, EDQUOT
@@ -632,9 +678,14 @@ def _failure_key(M_k, bias_k, law) -> tuple:
 def closed_loop(M_k: Callable, bias_k: Callable, law) -> ClosedLoop:
     """The engine module (compiled, or the Python fallback) for a model's kernels, with the
     law's kernels bound (:class:`ClosedLoop`)."""
+    from smcarm.engine import numba_internals
+
     kernels = (M_k, bias_k, law.torque, law.zdot)
     key = _failure_key(M_k, bias_k, law)
     if key not in _FAILED and all(is_compiled(k) for k in kernels):
+        why = numba_internals.problem()
+        if why is not None:
+            return public_loop(M_k, bias_k, law, why)
         try:
             module = loop_module(M_k, bias_k)
             return ClosedLoop(module, law_addresses(law) + (_inputs_address(module, law),),
@@ -649,6 +700,47 @@ def closed_loop(M_k: Callable, bias_k: Callable, law) -> ClosedLoop:
     module = python_module(M_k, bias_k)
     return ClosedLoop(module, (getattr(law.torque, "py_func", law.torque),
                                getattr(law.zdot, "py_func", law.zdot), module.law_inputs), False)
+
+
+_PUBLIC_HEADER = """from numba import njit
+
+jit = njit(error_model="numpy")
+
+
+@njit(inline="always")
+def torque_at(f):  # the public path: the law's kernel is its own dispatcher, passed in
+    return f
+
+
+zdot_at = inputs_at = torque_at
+"""
+_NOTICED_PUBLIC: set[str] = set()
+
+
+def public_loop(M_k: Callable, bias_k: Callable, law, why: str) -> ClosedLoop:
+    """The closed loop on Numba's public API alone, for a Numba whose internals differ from
+    those the engine was tested on (:func:`smcarm.engine.numba_internals.problem` says how):
+    the template compiled in memory with the law's dispatchers passed in as its last argument
+    (Numba types each as its own dispatcher, so the loop compiles for each law, in every
+    process: 5-13 s of CPU, and nothing is kept on disk). The same operations in the same
+    order as the address path: results equal bit for bit (tests/test_engine_firstclass.py)."""
+    import warnings
+
+    if why not in _NOTICED_PUBLIC:
+        _NOTICED_PUBLIC.add(why)
+        print(f"smcarm: notice: {why}; the closed loop runs on Numba's public dispatcher "
+              "path instead (compiled per law in every process, not kept on disk)",
+              file=sys.stderr)
+        # Numba flags a dispatcher passed as a value as experimental, once per compile
+        warnings.filterwarnings("ignore", message=r".*First-class function type feature")
+    kernels = _with_fd(dict(zip(KERNELS, (M_k, bias_k), strict=True)))
+    key = ("public",) + tuple(id(f) for f in kernels.values())
+    module = _LOADED.get(key)
+    if module is None:
+        module = _exec(f"smcarm_loop_pub_{abs(hash(key))}", generated_source(_PUBLIC_HEADER),
+                       template.__file__, kernels)
+        _LOADED[key] = module
+    return ClosedLoop(module, (law.torque, law.zdot, module.law_inputs), True)
 
 
 _INPUTS: dict[str, tuple] = {}  # loop module name -> (address of law_inputs, its code)
@@ -673,8 +765,9 @@ def _inputs_address(module: types.ModuleType, law) -> int:
 def _numba_failure(err: BaseException) -> str | None:
     """One line for a Numba compile error (or a law kernel that returns a value), None for
     any other exception."""
-    if not (type(err).__module__.startswith("numba.core.errors")
-            or isinstance(err, KernelContractError)):
+    from smcarm.engine.numba_internals import is_numba_error
+
+    if not (is_numba_error(err) or isinstance(err, KernelContractError)):
         return None
     first = str(err).strip().splitlines()[0] if str(err).strip() else ""
     return f"{type(err).__name__}: {first}"
@@ -708,13 +801,15 @@ def call(name: str, M_k: Callable, bias_k: Callable, law, *args):
     this call (a wrong shape or dtype) and is raised, and the pair keeps its compiled loop.
     """
     cl = closed_loop(M_k, bias_k, law)
-    if not cl.compiled:
+    if not cl.compiled or cl.module.__name__.startswith("smcarm_loop_pub_"):
         return getattr(cl.module, name)(*args, cl.law)
     try:
         return call_generated(lambda: loop_module(M_k, bias_k), name, *args, cl.law,
                               label=f"{_kind_label(M_k)} models, which every law shares")
     except Exception as err:
-        if not type(err).__module__.startswith("numba.core.errors"):
+        from smcarm.engine.numba_internals import is_numba_error
+
+        if not is_numba_error(err):
             raise  # not a compile failure
         why = _kernel_failure(M_k, bias_k)
         if why is None:
@@ -879,16 +974,9 @@ _PREFIXES = ("smcarm_loop_", "smcarm_obs_", "smcarm_law_")
 def _numba_dir_of(py_file: Path) -> Path:
     """Where Numba keeps the compiled code of functions defined in ``py_file`` (its own
     locators, in its own order: ``$NUMBA_CACHE_DIR``, else the file's ``__pycache__``)."""
-    from numba.core import caching
+    from smcarm.engine.numba_internals import cache_dir_of
 
-    def probe():
-        pass
-
-    for cls in (caching.UserProvidedCacheLocator, caching.InTreeCacheLocator):
-        loc = cls.from_function(probe, str(py_file))
-        if loc is not None:
-            return Path(loc.get_cache_path())
-    return py_file.parent / "__pycache__"
+    return cache_dir_of(py_file)
 
 
 _WHAT = {"loop": re.compile(r"^from (\S+) import \S+ as M_k$", re.M),
@@ -918,13 +1006,13 @@ def cache_entries() -> list[dict]:
     out = []
     if not d.is_dir():
         return out
-    for py in sorted(d.glob("smcarm_*.py")):
-        name = py.stem
-        if not name.startswith(_PREFIXES):
-            continue
+    for name in sorted(read_index(d)):  # only what the cache wrote: not what merely matches
+        py = d / f"{name}.py"
         nb = _numba_dir_of(py)
-        files = [py] + _entries(nb, name) + [p for p in (nb / f"{name}{_SUMS_SUFFIX}",)
-                                             if p.is_file()]
+        files = [p for p in (py,) if p.is_file()] + _entries(nb, name) + [
+            p for p in (nb / f"{name}{_SUMS_SUFFIX}",) if p.is_file()]
+        if not files:
+            continue  # listed, but deleted by hand
         kind = ("loop" if name.startswith(_PREFIXES[0]) else
                 "law" if name.startswith(_PREFIXES[2]) else "observer")
         out.append({"name": name, "kind": kind, "what": _what(py, kind), "files": files,
@@ -932,24 +1020,53 @@ def cache_entries() -> list[dict]:
     return out
 
 
-def clear_cache() -> tuple[int, int]:
-    """Delete every file of :func:`cache_entries` and the compile-time estimate (only files
-    smcarm generated or Numba compiled from them; anything else in the folder stays). Returns
-    (modules, bytes)."""
+class Cleared(NamedTuple):
+    """What :func:`clear_cache` did: modules whose every file is gone, bytes freed, and the
+    files it could not delete (path, reason)."""
+
+    modules: int
+    bytes: int
+    failed: list[tuple[Path, str]]
+
+
+def clear_cache() -> Cleared:
+    """Delete every file of :func:`cache_entries` (the modules the cache's index lists, with
+    Numba's entries and checksums of each) and the compile-time estimate; anything else in the
+    folder stays, a file that merely matches a generated name included. Modules cleared whole
+    leave the index; the count, the bytes and the failures are the true ones."""
+    d = cache_dir()
     entries = cache_entries()
-    freed = 0
+    freed, whole, failed = 0, [], []
     for e in entries:
+        ok = True
         for p in e["files"]:
             try:
-                freed += p.stat().st_size
+                size = p.stat().st_size
                 p.unlink()
-            except OSError:
-                pass
-    own = cache_dir() / _COMPILE_FILE  # the compile-time estimate is smcarm's file too
+            except FileNotFoundError:
+                continue
+            except OSError as err:
+                ok = False
+                failed.append((p, err.strerror or str(err)))
+                continue
+            freed += size
+        if ok:
+            whole.append(e["name"])
+    own = d / _COMPILE_FILE  # the compile-time estimate is smcarm's file too
     try:
-        freed += own.stat().st_size
+        size = own.stat().st_size
         own.unlink()
-    except OSError:
+        freed += size
+    except FileNotFoundError:
         pass
+    except OSError as err:
+        failed.append((own, err.strerror or str(err)))
+    left = [n for n in read_index(d) if n not in set(whole)]
+    if whole:
+        try:
+            _write_atomic(d / INDEX_FILE, "".join(f"{n}\n" for n in left).encode())
+        except OSError as err:
+            failed.append((d / INDEX_FILE, err.strerror or str(err)))
+    _INDEXED.clear()
     _LOADED.clear()
-    return len(entries), freed
+    return Cleared(len(whole), freed, failed)
