@@ -103,8 +103,9 @@ def test_an_unreachable_scheduler_gives_up_within_its_timeout(tmp_path, capsys):
         mc._connect(addr)
     assert time.perf_counter() - t0 < mc.SCHEDULER_TIMEOUT + 2
     suite = tmp_path / "one.toml"
-    suite.write_text('suite = "one"\nversion = 3\n[[scenario]]\nname = "arm"\n'
-                     'file = "paper-case1"\nconditions = ["ideal"]\n')
+    suite.write_text('suite = "one"\nversion = 3\n[simulation]\ncontrol_period = 0.001\n'
+                     '[[scenario]]\nname = "arm"\nfile = "paper-case1"\n'
+                     'conditions = ["ideal"]\n')
     for args in (["montecarlo", str(short_campaign(tmp_path)), "--runs", "2"],
                  ["bench", str(suite), "--laws", "ctc", "--storage", f"sqlite:///{tmp_path}/s.db"]):
         out = tmp_path / f"out-{args[0]}"
