@@ -746,6 +746,17 @@ def test_every_writing_command_waits_for_no_one(tmp_path, capsys, command):
         assert holder.wait(timeout=60) == 0
 
 
+def test_a_lock_file_that_is_a_link_stops_a_command_with_one_line(tmp_path, capsys):
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / ".smcarm-lock").symlink_to(out / ".smcarm-lock")  # a loop: ELOOP if followed
+    assert main(["run", str(_tiny(tmp_path)), "--out", str(out), "--quiet"]) == EXIT_USAGE
+    line = _one_line(capsys.readouterr().err)
+    assert "is a symbolic link, not smcarm's lock file; remove it" in line
+    assert "Too many levels" not in line
+    assert [p.name for p in out.iterdir()] == [".smcarm-lock"]
+
+
 # --- every message is one line (issue 15, item 8) --------------------------------------------
 
 def test_a_name_with_a_newline_stays_on_one_line(tmp_path, capsys):

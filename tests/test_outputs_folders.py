@@ -315,6 +315,38 @@ def test_a_second_writer_is_refused_naming_the_holder(tmp_path):
         assert (out / outputs.LOCK).read_text().strip() == str(os.getpid())
 
 
+@pytest.mark.parametrize("kind", ["link", "dangling", "folder", "fifo"])
+def test_a_lock_that_is_not_a_plain_file_is_refused_saying_what_to_remove(tmp_path, kind):
+    out, elsewhere = tmp_path / "o", tmp_path / "elsewhere"
+    out.mkdir()
+    lock = out / outputs.LOCK
+    if kind == "link":
+        elsewhere.write_text("keep\n")
+        lock.symlink_to(elsewhere)
+    elif kind == "dangling":
+        lock.symlink_to(elsewhere)
+    elif kind == "folder":
+        lock.mkdir()
+    else:
+        os.mkfifo(lock)
+    what = {"link": "a symbolic link", "dangling": "a symbolic link", "folder": "a folder",
+            "fifo": "not a regular file"}[kind]
+    how = f"rm -r '{lock}'" if kind == "folder" else f"rm '{lock}'"
+    with pytest.raises(OutputExistsError) as err:
+        with lock_folder(out):
+            raise AssertionError("must not be entered")
+    assert str(err.value) == (f"{lock}: is {what}, not smcarm's lock file; remove it ({how}) "
+                              "and run again")
+    assert "\n" not in str(err.value)
+    if kind == "link":
+        assert elsewhere.read_text() == "keep\n"  # the link's target is never touched
+    else:
+        assert not elsewhere.exists()
+    os.remove(lock) if kind != "folder" else lock.rmdir()
+    with lock_folder(out):  # removed as told: the folder locks again
+        assert lock.is_file() and not lock.is_symlink()
+
+
 def test_a_killed_writer_leaves_no_lock(tmp_path):
     out = tmp_path / "o"
     proc = _holder(out)

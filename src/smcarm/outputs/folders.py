@@ -24,6 +24,7 @@ import io
 import json
 import os
 import platform
+import stat
 import subprocess
 import sys
 import uuid
@@ -470,6 +471,22 @@ def _holder(lock: Path) -> str:
     return f"pid {text}" if text.isdigit() else "another process"
 
 
+def _check_lock_file(lock: Path) -> None:
+    """Refuse a lock path that is not a plain file (a symbolic link, a folder, a FIFO): opening
+    it would fail with the system's raw words, or follow the link out of the folder."""
+    try:
+        st = os.lstat(lock)
+    except FileNotFoundError:
+        return
+    if stat.S_ISREG(st.st_mode):
+        return
+    what = ("a symbolic link" if stat.S_ISLNK(st.st_mode) else
+            "a folder" if stat.S_ISDIR(st.st_mode) else "not a regular file")
+    how = f"rm -r '{lock}'" if stat.S_ISDIR(st.st_mode) else f"rm '{lock}'"
+    raise OutputExistsError(f"{lock}: is {what}, not smcarm's lock file; remove it ({how}) "
+                            "and run again")
+
+
 @contextlib.contextmanager
 def lock_folder(path: str | Path) -> Iterator[Path]:
     """Hold an exclusive lock on an output folder (created if missing) for the block.
@@ -482,6 +499,9 @@ def lock_folder(path: str | Path) -> Iterator[Path]:
     ------
     FolderLocked
         Another process holds the lock (one line naming its pid).
+    OutputExistsError
+        ``path/.smcarm-lock`` is a symbolic link, a folder or another non-regular file (one line
+        saying what to remove).
     """
     root = Path(path)
     root.mkdir(parents=True, exist_ok=True)
@@ -491,7 +511,12 @@ def lock_folder(path: str | Path) -> Iterator[Path]:
         return
     lock = root / LOCK
     for _ in range(10):  # a lock file unlinked by the holder between our open and flock: again
-        fd = os.open(lock, os.O_RDWR | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0), 0o644)
+        _check_lock_file(lock)
+        try:
+            fd = os.open(lock, os.O_RDWR | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0), 0o644)
+        except OSError:
+            _check_lock_file(lock)  # replaced by a link or a folder since the check
+            raise
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
