@@ -74,8 +74,8 @@ def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
 
 def test_the_walk_sees_imports_inside_functions():
     g = import_graph()
-    # simulator imports the MuJoCo plant only inside simulate()
-    assert "smcarm.plant.mujoco" in g["smcarm.engine.simulator"]
+    # the tuning objective imports the simulate entry only inside its functions
+    assert "smcarm.sim" in g["smcarm.studies.tuning.objective"]
     assert "smcarm.engine.prepare" in g["smcarm.controller"]
 
 

@@ -15,7 +15,9 @@ import pytest
 from matplotlib.figure import Figure
 
 import smcarm
+from smcarm.outputs import atomic
 from smcarm.outputs import folders as outputs
+from smcarm.outputs import provenance as provenance_mod
 from smcarm.outputs.folders import (
     FolderLocked,
     OutputExistsError,
@@ -58,7 +60,7 @@ def test_failed_write_keeps_the_old_file(tmp_path, monkeypatch):
     def boom(*a, **k):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(outputs.os, "replace", boom)
+    monkeypatch.setattr(atomic.os, "replace", boom)
     with pytest.raises(KeyboardInterrupt):
         save_figure(_fig(), p, dpi=300)
     assert p.read_bytes() == good and len(good) > 1000
@@ -384,7 +386,7 @@ def test_git_commit_absent_without_git(monkeypatch):
     def no_git(*a, **k):
         raise FileNotFoundError("git")
 
-    monkeypatch.setattr(outputs.subprocess, "run", no_git)
+    monkeypatch.setattr(provenance_mod.subprocess, "run", no_git)
     assert outputs.git_commit() is None
     assert "git_commit" not in provenance([])
 

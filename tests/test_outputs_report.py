@@ -8,6 +8,7 @@ from smcarm.analysis.result import Result
 from smcarm.outputs.figures import plot_comparison, torque_figure
 from smcarm.outputs.report import markdown_table, ordering_check, paper_comparison_table
 from smcarm.studies.compare import Comparison
+from smcarm.studies.paper import CASE1_RMS
 
 
 def _result(label: str, err: float, n: int = 2, task: bool = True) -> Result:
@@ -41,7 +42,7 @@ def test_ordering_verdict_follows_the_numbers():
 
 def test_paper_table_shows_ratio_against_published_values():
     c = _comparison({"CTC": 1e-3})
-    table = paper_comparison_table(c)
+    table = paper_comparison_table(c, CASE1_RMS)
     ours = c.metrics[0]["e_x"]
     assert f"{ours / 7.6694e-4:.2f}" in table and "7.669e-04" in table
 

@@ -18,9 +18,10 @@ import smcarm  # noqa: E402
 from smcarm.cli import EXIT_USAGE, main  # noqa: E402
 from smcarm.errors import ScenarioError  # noqa: E402
 from smcarm.plant import mujoco as mujoco_plant  # noqa: E402
-from smcarm.plant.mujoco import MujocoPlant, mujoco_urdf, simulate_mujoco  # noqa: E402
+from smcarm.plant.mujoco import MujocoPlant, mujoco_urdf  # noqa: E402
 from smcarm.robots.urdf import urdf_model  # noqa: E402
 from smcarm.scenario.loader import load_scenarios, scenarios_from_dict, shipped_path  # noqa: E402
+from smcarm.sim.mujoco import simulate_mujoco  # noqa: E402
 
 
 def _short(name: str, key: str, t_end: float = 1.0, **plant):

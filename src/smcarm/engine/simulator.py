@@ -36,7 +36,7 @@ from smcarm.engine.prepare import (  # noqa: F401  (re-exported: the simulator's
     time_grid,
     torque_cap,
 )
-from smcarm.errors import SimulationDiverged
+from smcarm.errors import ScenarioError, SimulationDiverged
 from smcarm.plant.terms import clear_basis_cache
 
 
@@ -96,30 +96,21 @@ def applied_plant_terms(scenario) -> dict[str, np.ndarray]:
 
 
 def simulate(scenario) -> Result:
-    """Run one closed loop.
-
-    Parameters
-    ----------
-    scenario : Scenario
-        Plant, nominal model, reference, one controller and simulation options.
-
-    Returns
-    -------
-    Result
-        Arrays sampled every ``dt`` (rows = times): ``t``, ``q``, ``dq``, ``q_ref``, ``dq_ref``,
-        ``ddq_ref``, ``tau``, ``qdd``, ``z``, and task-space ``x``, ``x_ref`` when the reference
-        is a task-space one; ``status`` (``ok`` or ``lost``) and ``status_detail`` from
-        :func:`smcarm.analysis.metrics.run_status`.
+    """One closed loop on smcarm's own plant: ``finish(prepare(scenario))`` of
+    :func:`run_prepared`. :func:`smcarm.simulate` (:mod:`smcarm.sim`) is the entry that also
+    runs ``[plant] engine = "mujoco"``; the engine never imports the MuJoCo loop.
 
     Raises
     ------
+    ScenarioError
+        The scenario names ``engine = "mujoco"`` (run it with :func:`smcarm.simulate`).
     SimulationDiverged
         If the state stops being finite or leaves the bounds ``DIVERGENCE_BOUND``; carries the
         time and state of the last good sample.
     """
-    p = prepare(scenario)
     if getattr(scenario.plant, "engine", "smcarm") == "mujoco":
-        from smcarm.plant.mujoco import run_mujoco
-
-        return finish(p, run_mujoco(p))
+        raise ScenarioError("engine = 'mujoco' runs through smcarm.simulate (smcarm.sim), not "
+                            "the engine's own loop", getattr(scenario, "source", None),
+                            "plant.engine")
+    p = prepare(scenario)
     return finish(p, run_prepared(p))

@@ -20,13 +20,14 @@ Observers, per joint:
   error ``(ė − x̂1, D − x̂2)`` has a double pole at ``−ω0``.
 
 Composition (:func:`with_observer`): the composed law's gains are the observer's rows first,
-then the base law's packed rows (its declared gains and derived constants, so that ``g[NG:]``
-is exactly what the base kernels expect, as in ``abiftsmc``); its states and its scratch are the
+then the base law's packed rows (its declared gains and derived constants, so that ``g[NG:]`` is
+exactly what the base kernels expect, as in ``abiftsmc``); its states and its scratch are the
 base law's blocks followed by the observer's. The composed kernels call the base kernels on
 those slices. They live in a small module generated per (law, observer) pair in the engine's
 cache directory, importing the base kernels by name, so that the closed loop is cached on disk
-like every other law's (:mod:`smcarm.engine.cache`). ``get_law("biftsmc+ndob")`` builds the
-pair on demand, in any process (Monte Carlo workers included).
+like every other law's (:mod:`smcarm.engine.cache`, which :mod:`smcarm.engine` registers here
+through :func:`use_module_writer`: a law never imports the engine). ``get_law("biftsmc+ndob")``
+builds the pair on demand, in any process (Monte Carlo workers included).
 
 The observer's states start at zero: the NDOB's ``D̂(0) = l ė(0)``, the ESO's ``x̂1(0) = 0``
 (a start-up transient when the arm does not start on the reference velocity).
@@ -197,10 +198,24 @@ def zdot(t, e, de, qdd_ref, qdd, z, g, w, out):
 '''
 
 
+#: How the composed kernels' module is written and imported, and how a kernel's import name is
+#: found: the engine's compiled-code cache, which registers itself here when it is imported
+#: (:mod:`smcarm.engine`), so that this module imports nothing above ``laws/``.
+_MODULE_WRITER: dict[str, object] = {}
+
+
+def use_module_writer(import_generated, importable) -> None:
+    """Register the engine's ``import_generated(modname, source)`` and ``importable(fn)``
+    (:mod:`smcarm.engine.cache`): what :func:`compose` writes and imports its kernels with."""
+    _MODULE_WRITER.update(import_generated=import_generated, importable=importable)
+
+
 def _kernel_module(base: ControlLaw, obs: Observer):
     """The generated module of the composed kernels (written once into the cache directory)."""
-    from smcarm.engine.cache import import_generated, importable
-
+    if not _MODULE_WRITER:  # smcarm/__init__ imports the engine, so only a broken install
+        raise RuntimeError("smcarm.engine is not imported: it writes an observer's kernels")
+    import_generated, importable = (_MODULE_WRITER["import_generated"],
+                                    _MODULE_WRITER["importable"])
     where = [importable(base.torque), importable(base.zdot)]
     if not all(where):
         raise ScenarioError(f"law {base.key!r} cannot take an observer: its kernels are not "

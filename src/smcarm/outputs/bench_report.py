@@ -10,7 +10,8 @@ import html
 import io
 import math
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +19,25 @@ from matplotlib.figure import Figure
 
 from smcarm.outputs.figures import law_styles
 from smcarm.outputs.folders import write_text_atomic
+
+
+@dataclass(frozen=True)
+class ReportRules:
+    """What a leaderboard states of its protocol. The bench owns these facts
+    (:mod:`smcarm.studies.bench.scoring`, :mod:`~smcarm.studies.bench.suite`) and passes them
+    in: a report receives its data as arguments and never imports studies/."""
+
+    #: Name of the scoring rules, written in every row (``RULES``).
+    name: str
+    #: The rules in words (``RULE_TEXT``).
+    text: str
+    #: ``(rule, description)`` of each alternative ranking (``SENSITIVITY_RULES``).
+    sensitivity: tuple[tuple[str, str], ...]
+    #: The robustness conditions, one success column each (``ROBUSTNESS``).
+    robustness: tuple[str, ...]
+    #: Whether two intervals ``(low, high)`` share a point (the rules' ``overlaps``).
+    overlaps: Callable[[tuple[float, float], tuple[float, float]], bool]
+
 
 _ROB_LABEL = {"model_error": "model error", "noise": "noise", "delay": "delay",
               "disturbance": "disturbance"}
@@ -176,9 +196,8 @@ def overall_figure(ranking: Sequence[dict], labels: Mapping[str, str]) -> Figure
     return fig
 
 
-def _overlap_text(ranking: Sequence[dict], labels: Mapping[str, str]) -> dict[str, str]:
-    from smcarm.studies.bench.scoring import overlaps
-
+def _overlap_text(ranking: Sequence[dict], labels: Mapping[str, str],
+                  overlaps: Callable) -> dict[str, str]:
     out = {}
     for r in ranking:
         if not math.isfinite(r.get("score_lo", math.nan)):
@@ -198,17 +217,18 @@ def track_order(summ: Mapping[str, dict]) -> list[str]:
                                            summ[k]["e_median"]) else math.inf, k))
 
 
-def write_report(out: Path, res, summ: Mapping[str, Mapping[str, dict]]) -> None:
+def write_report(out: Path, res, summ: Mapping[str, Mapping[str, dict]],
+                 rules: ReportRules) -> None:
     """Write ``leaderboard.csv``, ``leaderboard.md``, ``tracks.csv``, ``sensitivity.csv``,
-    the per-track SVG figures and ``index.html`` of a finished bench (:func:`run_bench`)."""
-    from smcarm.studies.bench.scoring import RULE_TEXT, RULES, SENSITIVITY_RULES, overlaps
-    from smcarm.studies.bench.suite import ROBUSTNESS
+    the per-track SVG figures and ``index.html`` of a finished bench
+    (:func:`smcarm.studies.bench.runner.run_bench`, which passes the scoring ``rules``)."""
+    RULES, SENSITIVITY_RULES, overlaps = rules.name, rules.sensitivity, rules.overlaps
 
     suite = res.suite
     names = [t.name for t in suite.tracks]
     folders = {t.name: t.folder for t in suite.tracks}
     labels = {k: next(iter(summ.values()))[k]["label"] for k in res.laws}
-    over = _overlap_text(res.ranking, labels)
+    over = _overlap_text(res.ranking, labels, overlaps)
     ident = {"suite": suite.name, "suite_version": suite.version, "rules": RULES}
 
     rows = []
@@ -241,7 +261,7 @@ def write_report(out: Path, res, summ: Mapping[str, Mapping[str, dict]]) -> None
     tcols = ["track", "rank_on_track", "law", "label", "origin", "e_median", "e_lo", "e_hi",
              "overlaps_next", "e_p95", "tv_median", "tv_lo", "tv_hi", "tau_peak",
              "tau_peak_ratio", "success", "success_lo", "success_hi",
-             *[f"success_{c}" for c in ROBUSTNESS], "step_err",
+             *[f"success_{c}" for c in rules.robustness], "step_err",
              "dt_change", "moved", "seeds_ok", "seeds", "runs", "finished", "rep_seed", "reason",
              "seconds", "suite", "suite_version", "rules"]
     write_text_atomic(out / "tracks.csv", csv_text(trows, tcols))
@@ -266,10 +286,10 @@ def write_report(out: Path, res, summ: Mapping[str, Mapping[str, dict]]) -> None
         figs[t] = pair
     overall_svg = svg_text(overall_figure(res.ranking, labels))
 
-    md = _markdown(res, summ, labels, over, names)
+    md = _markdown(res, summ, labels, over, names, rules)
     write_text_atomic(out / "leaderboard.md", md)
     write_text_atomic(out / "index.html", _html(res, summ, labels, over, names, figs,
-                                                overall_svg, RULE_TEXT))
+                                                overall_svg, rules))
 
 
 def _budget(track) -> str:
@@ -280,8 +300,8 @@ def _budget(track) -> str:
     return ", ".join(parts)
 
 
-def _markdown(res, summ, labels, over, names) -> str:
-    from smcarm.studies.bench.scoring import RULES, SENSITIVITY_RULES
+def _markdown(res, summ, labels, over, names, rules: ReportRules) -> str:
+    RULES, SENSITIVITY_RULES = rules.name, rules.sensitivity
 
     suite = res.suite
     L = [f"# smcarm bench: {suite.name} v{suite.version}, scoring rules {RULES}", "",
@@ -350,8 +370,8 @@ code{background:#f4f4f4;padding:0 0.2em}
 """
 
 
-def _html(res, summ, labels, over, names, figs, overall_svg, rule_text) -> str:
-    from smcarm.studies.bench.scoring import RULES, SENSITIVITY_RULES
+def _html(res, summ, labels, over, names, figs, overall_svg, rules: ReportRules) -> str:
+    RULES, SENSITIVITY_RULES, rule_text = rules.name, rules.sensitivity, rules.text
 
     e = html.escape
     suite = res.suite

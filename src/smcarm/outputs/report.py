@@ -6,7 +6,6 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from smcarm.outputs.folders import write_text_atomic
-from smcarm.studies.paper import CASE1_RMS
 
 
 def _fmt(v: float) -> str:
@@ -41,13 +40,14 @@ def status_notes(comp) -> list[str]:
     return out
 
 
-def paper_comparison_table(comp) -> str:
-    """Case-1 RMS errors beside the paper's, with the ratio smcarm / paper."""
+def paper_comparison_table(comp, paper: dict) -> str:
+    """Case-1 RMS errors beside the paper's (``paper``: label → column → published value,
+    :data:`smcarm.studies.paper.CASE1_RMS`), with the ratio smcarm / paper."""
     cols = ["e_x", "e_y", "e_1", "e_2"]
     head = "| controller | " + " | ".join(f"{c} smcarm | {c} paper | ratio" for c in cols) + " |"
     lines = [head, "|---" * (3 * len(cols) + 1) + "|"]
     for lab, m in comp.table().items():
-        ref = CASE1_RMS.get(lab)
+        ref = paper.get(lab)
         if ref is None:
             continue
         cells = []
@@ -111,10 +111,13 @@ def step_sections(comp, half=None, samp=None, period: float = 1e-3) -> list[str]
 
 
 def write_reproduce_report(path: Path, comps: dict, figures: dict, halves: dict | None = None,
-                           samples: dict | None = None, period: float = 1e-3) -> None:
+                           samples: dict | None = None, period: float = 1e-3,
+                           paper: dict | None = None) -> None:
     """``report.md`` of ``smcarm reproduce``; ``halves`` and ``samples`` (case →
     Comparison): the same runs at dt/2 and with a sampled controller of ``period``, reported
-    beside each case's table."""
+    beside each case's table; ``paper``: the paper's case-1 RMS errors (the study passes
+    :data:`smcarm.studies.paper.CASE1_RMS`; a report never imports studies/), shown beside
+    case 1's when given."""
     out = ["# smcarm reproduction of the BIFTSMC paper", "",
            "Both cases of Section IV simulated with smcarm (fixed-step Dormand-Prince 5, "
            "1 ms, continuous-time controllers). RMS errors over t in [1, 15] s (Eq. (51)); "
@@ -132,9 +135,9 @@ def write_reproduce_report(path: Path, comps: dict, figures: dict, halves: dict 
             out += [ordering_check(comp), ""]
         out += status_notes(comp)
         out += step_sections(comp, (halves or {}).get(c), (samples or {}).get(c), period)
-        if c == 1 and comp.results:
+        if c == 1 and comp.results and paper:
             out += ["### Case 1 against the paper (Table 3, from the text of Section IV.A)", "",
-                    paper_comparison_table(comp), ""]
+                    paper_comparison_table(comp, paper), ""]
         if c == 2:
             out += ["The paper's Table 5 did not survive the text extraction; the paper states "
                     "that CTC degrades badly, SMC and NFTSMC degrade and chatter more, and "

@@ -13,7 +13,6 @@ import numpy as np
 from smcarm.analysis.metrics import metric_columns
 from smcarm.analysis.result import Result
 from smcarm.engine.prepare import task_labels
-from smcarm.engine.simulator import simulate
 from smcarm.errors import ScenarioError, SimulationDiverged, SmcarmError
 from smcarm.outputs.background import FigureWorker
 from smcarm.outputs.folders import (
@@ -26,6 +25,7 @@ from smcarm.outputs.folders import (
 )
 from smcarm.scenario import paper_scenarios
 from smcarm.scenario.core import Scenario
+from smcarm.sim import simulate
 
 
 @dataclass
@@ -329,6 +329,7 @@ def reproduce(out_dir: str | Path, force: bool = False, progress: bool = True,
         the ``half_dt`` and ``sampled`` attributes of each.
     """
     from smcarm.outputs.report import write_reproduce_report
+    from smcarm.studies.paper import CASE1_RMS
 
     cases = {c: paper_scenarios(c) for c in PAPER_CASES}
     n_runs = 3 * sum(len(v) for v in cases.values())
@@ -353,7 +354,7 @@ def reproduce(out_dir: str | Path, force: bool = False, progress: bool = True,
         _paper_tables(halves, out, "_half_dt")
         _paper_tables(samples, out, "_sampled")
         write_reproduce_report(out / "report.md", comps, figures, halves, samples,
-                               SAMPLED_PERIOD)
+                               SAMPLED_PERIOD, paper=CASE1_RMS)
     return comps
 
 

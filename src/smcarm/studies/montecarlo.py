@@ -196,7 +196,7 @@ def run_chunk(doc: dict, source: str, seed: int, todo: Sequence[tuple[int, Seque
 
 def _simulate_row(sc, run: int, drawn, cols: list[str]) -> list[str]:
     """One run's row by :func:`smcarm.simulate` and ``Result.metrics`` (the plain path)."""
-    from smcarm.engine.simulator import simulate
+    from smcarm.sim import simulate
 
     values, noise_seed, cells, cache = drawn
     head = [str(run), sc.law.label]

@@ -142,7 +142,7 @@ def _limit(track: Track, sc) -> np.ndarray | None:
 def score_run(sc, track: Track) -> dict:
     """Simulate ``sc`` and score it: status, ``e_joint``, ``tau_ratio`` (peak torque over the
     track's limit), ``success`` and every metric (NaN metrics for a diverged run)."""
-    from smcarm.engine.simulator import simulate
+    from smcarm.sim import simulate
 
     try:
         res = simulate(sc)
@@ -535,8 +535,15 @@ def run_bench(suite: str | Path | Suite | None = None, out: str | Path = "bench"
         Bad input (named): unknown law, bad suite file, bad option.
     """
     from smcarm.laws import get_law
-    from smcarm.outputs.bench_report import write_report
-    from smcarm.studies.bench.scoring import bootstrap_overall, overall_rank, sensitivity
+    from smcarm.outputs.bench_report import ReportRules, write_report
+    from smcarm.studies.bench.scoring import (
+        RULE_TEXT,
+        SENSITIVITY_RULES,
+        bootstrap_overall,
+        overall_rank,
+        overlaps,
+        sensitivity,
+    )
 
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ScenarioError(f"expected a number of workers >= 1, got {workers!r}", "--workers")
@@ -629,7 +636,8 @@ def run_bench(suite: str | Path | Suite | None = None, out: str | Path = "bench"
                      and results[t][k].dt_change > suite.dt_check_tol] for t in names}
         seconds = time.perf_counter() - t_start
         res = BenchResult(suite, keys, results, ranking, sens, track_seconds, moved, seconds)
-        write_report(outp, res, summ)
+        write_report(outp, res, summ, ReportRules(RULES, RULE_TEXT, SENSITIVITY_RULES,
+                                                  ROBUSTNESS, overlaps))
         import platform
 
         write_run_json(outp, command, seeds={"tuning": list(suite.seeds),

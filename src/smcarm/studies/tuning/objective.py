@@ -175,7 +175,7 @@ class Problem:
     def _prefix(self, sc) -> tuple[list[float], str] | None:
         """Constraints of the first :data:`PREFIX` of ``sc``'s run; ``None`` if it proves
         nothing (all met so far)."""
-        from smcarm.engine.simulator import simulate
+        from smcarm.sim import simulate
 
         opt = sc.sim
         steps = max(2, int(round(PREFIX * opt.t_end / opt.dt)))
@@ -245,7 +245,7 @@ class Problem:
         """Per draw, in order: ``(status, metrics, per-joint torque peak, objective)``, or
         None for a diverged run (after which nothing more is needed). The draws run in one
         compiled batch when there are several on the smcarm plant, else one by one."""
-        from smcarm.engine.simulator import simulate
+        from smcarm.sim import simulate
 
         model = scs[0].plant.model
         if self.batch and len(scs) > 1 and all(
