@@ -41,7 +41,7 @@ def _short(name, t_end=2.5):
 def test_shipped_robot_scenarios_write_metrics_and_figures(tmp_path, name, n, task):
     import dataclasses
 
-    from smcarm.studies.compare import run_file
+    from smcarm.studies.run import run_file
 
     scs = [dataclasses.replace(sc, window=(1.5, 2.5)) for sc in _short(name)]
     comp = run_file(scs, tmp_path, progress=False)

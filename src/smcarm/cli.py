@@ -355,6 +355,8 @@ def _trials_kept(args) -> int | None:
     they cannot be counted (another storage, a file this cannot read)."""
     from pathlib import Path
 
+    from smcarm.studies.tuning.storage import finished_trials
+
     if getattr(args, "storage", None) is not None:
         return None
     out = Path(args.out)
@@ -363,34 +365,13 @@ def _trials_kept(args) -> int | None:
     total = 0
     try:
         for d in folders:
-            if (d / "study.journal").is_file():
-                total += _journal_trials(d / "study.journal")
-            elif (d / "study.db").is_file():
-                total += _sqlite_trials(d / "study.db")
+            for name in ("study.journal", "study.db"):  # the first one there is the study
+                if (d / name).is_file():
+                    total += finished_trials(d / name)
+                    break
     except Exception:  # noqa: BLE001 - a count is a courtesy: without it the line says less
         return None
     return total
-
-
-def _sqlite_trials(path) -> int:
-    import sqlite3
-
-    con = sqlite3.connect(f"{path.resolve().as_uri()}?mode=ro", uri=True, timeout=1)
-    try:
-        return con.execute("SELECT COUNT(*) FROM trials WHERE state IN ('COMPLETE', "
-                           "'PRUNED')").fetchone()[0]
-    finally:
-        con.close()
-
-
-def _journal_trials(path) -> int:
-    import optuna
-    from optuna.storages.journal import JournalFileBackend
-
-    st = optuna.storages.JournalStorage(JournalFileBackend(str(path)))
-    done = (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED)
-    return sum(len(st.get_all_trials(s._study_id, deepcopy=False, states=done))
-               for s in st.get_all_studies())
 
 
 def _kept_line(args, what: str, again: str) -> str:
@@ -499,19 +480,37 @@ def _figures(args) -> dict:
     return {"formats": parse_formats(args.format), "dpi": args.dpi, "command": args.argv}
 
 
-#: What each command writes at the top of its folder (glob patterns): an input file there of
-#: one of these names would be replaced, so such an ``--out`` is refused before anything runs.
-_WRITES = {
-    "run": ("scenario*.toml", "metrics.csv", "report.md", "run.json", "overview.*", "torque.*",
-            "path.*"),
-    "montecarlo": ("scenario.toml", "runs.csv", "summary.csv", "campaign.json", "run.json",
-                   "mc_*"),
-    "tune": ("best.toml", "trials.csv", "tune.json", "study.db", "study.journal*",
-             "convergence.*", "importance.*", "pareto.*"),
-    "compare": ("best.toml", "compare.csv", "report.md"),
-    "bench": ("leaderboard.*", "tracks.csv", "sensitivity.csv", "index.html", "run.json",
-              "suite.toml", "studies.journal"),
-}
+def _writes(command: str) -> tuple[str, ...]:
+    """What ``command`` writes at the top of its folder (glob patterns), read from where the
+    command defines its outputs: an input file there of one of these names would be replaced,
+    so such an ``--out`` is refused before anything runs."""
+    from smcarm.outputs.folders import FIGURE_FORMATS
+
+    def globs(names):  # a figure in any of the formats it may be written in
+        return tuple(f"{n.rpartition('.')[0]}.*" if n.rpartition(".")[2] in FIGURE_FORMATS
+                     else n for n in names)
+
+    if command == "run":
+        from smcarm.studies.run import RUN_FIGURES, RUN_FILES
+
+        return (*RUN_FILES, *(f"{s}.*" for s in RUN_FIGURES))
+    if command == "montecarlo":
+        from smcarm.studies.montecarlo import CAMPAIGN_FILES
+
+        return CAMPAIGN_FILES
+    if command == "tune":
+        from smcarm.studies.tuning.study import TUNE_FILES
+
+        return globs(TUNE_FILES)
+    if command == "compare":
+        from smcarm.studies.tuning.compare import COMPARE_FILES
+
+        return COMPARE_FILES
+    if command == "bench":
+        from smcarm.studies.bench.runner import BENCH_FILES
+
+        return BENCH_FILES
+    return ()
 
 
 def _dispatch(args) -> int:
@@ -526,7 +525,7 @@ def _dispatch(args) -> int:
             inputs = [resolve_path(args.scenario)]
         except SmcarmError:
             inputs = []  # the command itself reports a missing file, in its own words
-        check_input_kept(args.out, inputs, (*_WRITES.get(args.command, ()), MANIFEST))
+        check_input_kept(args.out, inputs, (*_writes(args.command), MANIFEST))
     if args.command == "bench" and args.suite:
         from smcarm.studies.bench.suite import suite_path
 
@@ -534,7 +533,7 @@ def _dispatch(args) -> int:
             inputs = [suite_path(args.suite)]
         except SmcarmError:
             inputs = []
-        check_input_kept(args.out, inputs, (*_WRITES["bench"], MANIFEST))
+        check_input_kept(args.out, inputs, (*_writes("bench"), MANIFEST))
     with writing(args.command, protect=inputs):
         return _dispatch_command(args)
 
@@ -588,12 +587,12 @@ def _dispatch_command(args) -> int:
         return _report_diverged(comps.values())
     if args.command == "run":
         from smcarm.scenario import load_scenarios
-        from smcarm.studies.compare import run_file
+        from smcarm.studies.run import run_file
 
         scs = load_scenarios(args.scenario)
         scs = _select(scs, _keys(args.controllers), scs[0].source)
         if args.check_step:  # built (and checked) before anything runs or is written
-            from smcarm.studies.compare import half_step
+            from smcarm.studies.comparison import half_step
 
             halves = [half_step(sc) for sc in scs]
             for sc in halves:
@@ -605,7 +604,7 @@ def _dispatch_command(args) -> int:
                   "scenario.toml")
         code = _report_diverged([comp])
         if args.check_step:
-            from smcarm.studies.compare import compare, step_check_lines
+            from smcarm.studies.comparison import compare, step_check_lines
 
             for line in step_check_lines(comp, compare(halves)):
                 print(line)

@@ -432,16 +432,18 @@ def _read_meta(path: Path) -> dict:
     return meta
 
 
+#: The files a campaign writes at the top of its folder, besides its figures.
+CAMPAIGN_NAMES = ("campaign.json", "runs.csv", "summary.csv", "run.json", "scenario.toml")
+#: Its figures' stems, in the formats being written.
+CAMPAIGN_FIGURES = ("mc_errors", "mc_torque")
 #: What a campaign writes into its folder (glob patterns).
-_CAMPAIGN_FILES = ("campaign.json", "runs.csv", "summary.csv", "run.json", "scenario.toml",
-                   "mc_*.png", "mc_*.pdf", "mc_*.svg")
+CAMPAIGN_FILES = (*CAMPAIGN_NAMES, "mc_*.png", "mc_*.pdf", "mc_*.svg")
 
 
 def _campaign_claims(figures: bool, formats: Sequence[str] | None) -> list[str]:
     """The names a campaign writes at the top of its folder."""
-    names = ["campaign.json", "runs.csv", "summary.csv", "run.json", "scenario.toml"]
     with figure_options(formats):
-        return names + (figure_files(["mc_errors", "mc_torque"]) if figures else [])
+        return [*CAMPAIGN_NAMES, *(figure_files(CAMPAIGN_FIGURES) if figures else [])]
 
 
 def _only_leftovers(out: Path) -> bool:
@@ -542,7 +544,7 @@ def run_campaign(scenario: str | Path, out_dir: str | Path, runs: int, seed: int
                                     "--resume to continue it, or --force to start a new one")
         out.mkdir(parents=True, exist_ok=True)
     # a matching campaign.json makes the folder this campaign's: its files are ours to continue
-    adopt = _CAMPAIGN_FILES if resume and meta_path.exists() else ()
+    adopt = CAMPAIGN_FILES if resume and meta_path.exists() else ()
     # --force: the earlier campaign's runs.csv and campaign.json go first (runs.csv is appended
     # to), the rest of its outputs when the new one is written; a user's file is refused first
     opts: dict = {"fresh": False}

@@ -30,7 +30,7 @@ from smcarm.studies.bench.suite import track_document as _track_document
 
 #: The files ``smcarm bench`` writes at the top of its folder.
 BENCH_FILES = ("leaderboard.csv", "leaderboard.md", "tracks.csv", "sensitivity.csv",
-               "index.html", "run.json", "suite.toml")
+               "index.html", "run.json", "suite.toml", "studies.journal")
 #: Seed offset of the robustness conditions' draws (after the scoring seed's own).
 _ROBUST_SEED = 1
 
@@ -385,7 +385,7 @@ def run_law_on_track(suite: Suite, track: Track, key: str, out: Path, storage: s
     write_text_atomic(lawdir / "best.toml", text)
     rep = load_scenarios(lawdir / "best.toml")[0]
     # dt/2 on draw 0: does the score depend on the integration step?
-    from smcarm.studies.compare import half_step
+    from smcarm.studies.comparison import half_step
 
     d0 = scoring_draws(rep, track, suite.score_seed, 1, track.random, str(path))[0]
     e0 = next(r["e_joint"] for r in lt.rows if r["seed"] == lt.rep_seed and r["draw"] == 0)

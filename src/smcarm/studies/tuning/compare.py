@@ -18,6 +18,10 @@ from smcarm.studies.tuning.space import parse_budget
 from smcarm.studies.tuning.study import NoFeasibleTrial, _check_study_folder, tune
 from smcarm.studies.tuning.tuned_toml import replace_controllers
 
+#: What :func:`compare_tuned` writes at the top of its folder (each law's study goes in its own
+#: sub-folder).
+COMPARE_FILES = ("compare.csv", "best.toml", "report.md")
+
 
 def _full(problem: Problem) -> Evaluation:
     """The scenario's own gains scored like a trial (full run, no pruning)."""
@@ -67,7 +71,7 @@ def compare_tuned(scenario: str | Path, trials: int, seed: int = 0, out: str | P
     _check_study_folder(outp, "compare", resume, force)
     with figure_options(formats, dpi), output_folder(
             outp, force=force, fresh=not resume, kind="compare",
-            claims=("compare.csv", "best.toml", "report.md")):
+            claims=COMPARE_FILES):
         results: dict[str, TuneResult | None] = {}
         rows = []
         for key in keys:

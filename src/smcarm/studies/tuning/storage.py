@@ -335,6 +335,32 @@ def rdb_has_trial(rdb, study_id: int, number: int) -> bool:
             trials.c.study_id == study_id, trials.c.number == number).limit(1)).first() is not None
 
 
+def finished_trials(path) -> int:
+    """Complete and pruned trials in a study file, read without writing to it: an Optuna
+    journal (``*.journal``) through Optuna's API, or a SQLite file (``*.db``) opened read-only
+    and counted in Optuna's ``trials`` table (opening it as an Optuna storage could upgrade its
+    schema). Raises what reading the file raises (the caller decides what a failure means)."""
+    from pathlib import Path
+
+    path = Path(path)
+    if path.suffix == ".db":
+        import sqlite3
+
+        con = sqlite3.connect(f"{path.resolve().as_uri()}?mode=ro", uri=True, timeout=1)
+        try:
+            return con.execute("SELECT COUNT(*) FROM trials WHERE state IN ('COMPLETE', "
+                               "'PRUNED')").fetchone()[0]
+        finally:
+            con.close()
+    optuna = _optuna()
+    from optuna.storages.journal import JournalFileBackend
+
+    st = optuna.storages.JournalStorage(JournalFileBackend(str(path)))
+    done = (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED)
+    return sum(len(st.get_all_trials(s._study_id, deepcopy=False, states=done))
+               for s in st.get_all_studies())
+
+
 def _new_constraint_api() -> bool:
     """Optuna >= 5 takes constraints from ``Trial.set_constraint``; older ones from the
     sampler's ``constraints_func``."""
