@@ -9,10 +9,10 @@ import fnmatch
 import json
 
 import pytest
-from test_cli import _mc_file, _tiny
 
 from smcarm import cli
 from smcarm.cli import EXIT_USAGE, main
+from test_cli import _mc_file, _tiny
 
 
 def _top_level_written(out) -> list[str]:
