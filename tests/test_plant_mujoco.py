@@ -220,3 +220,17 @@ def test_urdf_mujoco_cannot_load_is_one_line(tmp_path, capsys):
     rc = main(["run", str(p), "--out", str(tmp_path / "o"), "--quiet"])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == EXIT_USAGE and len(err) == 1 and "bad.toml" in err[0]
+
+
+def test_the_engine_refuses_a_mujoco_scenario_that_smcarm_simulate_runs():
+    """The engine never imports the MuJoCo loop: its own simulate refuses such a scenario with
+    one line, and smcarm.simulate (smcarm.sim) runs it with MuJoCo, as simulate_mujoco does."""
+    from smcarm.engine.simulator import simulate as engine_simulate
+
+    sc = _short("paper-case1-mujoco", "ctc", t_end=0.02)
+    with pytest.raises(ScenarioError, match="engine = 'mujoco' runs through smcarm.simulate") \
+            as err:
+        engine_simulate(sc)
+    assert err.value.field == "plant.engine" and "\n" not in str(err.value)
+    a, b = smcarm.simulate(sc), simulate_mujoco(sc)
+    assert np.array_equal(a.q, b.q) and np.array_equal(a.tau, b.tau)
