@@ -5,11 +5,10 @@ methods and relative ones included, reaches only rooms below its own (the order:
 from __future__ import annotations
 
 import re
-from pathlib import Path
 
 import pytest
 
-from smcarm._rooms import ROOMS, SHARED, level, room_of
+from smcarm._rooms import ROOMS, SHARED, diagram, level, room_of
 from test_import_cycles import ROOT, import_graph
 
 DOC = ROOT.parents[1] / "docs" / "architecture.md"
@@ -59,13 +58,7 @@ def test_the_architecture_doc_shows_the_order_the_test_enforces():
     text = DOC.read_text(encoding="utf-8")
     m = re.search(r"<!-- rooms -->\n```\n(.*?)```\n<!-- /rooms -->", text, re.S)
     assert m, "docs/architecture.md lost its rooms block"
-    assert m.group(1).splitlines() == list(_diagram())
-
-
-def _diagram():
-    from smcarm._rooms import diagram
-
-    return diagram().splitlines()
+    assert m.group(1) == diagram()
 
 
 @pytest.mark.parametrize("mod, room", [
@@ -76,7 +69,8 @@ def test_room_of(mod, room):
     assert room_of(mod) == room
 
 
-def test_shared_modules_exist():
-    for name in SHARED:
-        assert (ROOT / f"{name}.py").is_file() or (ROOT / name).is_dir(), name
-    assert Path(ROOT / "cli.py").is_file()
+def test_every_room_and_shared_module_exists():
+    # a room renamed or removed must leave the order too, or the order states a false room
+    rooms = {r for lv in ROOMS for r in lv} - {"api", "shared"}
+    for name in (*rooms, *SHARED):
+        assert (ROOT / f"{name}.py").is_file() or (ROOT / name / "__init__.py").is_file(), name
