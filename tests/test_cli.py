@@ -881,12 +881,15 @@ def test_a_users_file_under_an_output_name_is_refused_before_anything_runs(
     """Found when the folder opens, not at the write after every run: exit 2, one line naming
     the file, the file byte-identical and no simulation started."""
     import smcarm.studies.compare as cmp
+    import smcarm.studies.comparison as comparison
+    import smcarm.studies.run as run
 
     def no_run(*a, **k):
         raise AssertionError("a simulation started")
 
-    monkeypatch.setattr(cmp, "compare", no_run)
-    monkeypatch.setattr(cmp, "simulate", no_run)
+    for module in (cmp, run, comparison):  # where reproduce and run call compare
+        monkeypatch.setattr(module, "compare", no_run)
+    monkeypatch.setattr(comparison, "simulate", no_run)
     out = tmp_path / "out"
     (out / mine).parent.mkdir(parents=True, exist_ok=True)
     (out / mine).write_bytes(b"the user's own \x00 bytes\n")
