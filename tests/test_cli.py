@@ -565,7 +565,7 @@ def test_scheduler_is_reached_before_the_campaign_folder(tmp_path, capsys, monke
     with pytest.raises(SmcarmError, match="cannot connect"):
         mc._connect("not-an-address")  # distributed's own ValueError becomes one line
 
-    def dead(addr):
+    def dead(addr, timeout=None):
         raise SmcarmError(f"--scheduler {addr}: cannot connect (Timed out)")
 
     monkeypatch.setattr(mc, "_connect", dead)
@@ -574,6 +574,26 @@ def test_scheduler_is_reached_before_the_campaign_folder(tmp_path, capsys, monke
                  "--quiet", "--scheduler", "tcp://127.0.0.1:1"])
     assert code == EXIT_USAGE and "cannot connect" in _one_line(capsys.readouterr().err)
     assert not out.exists()
+
+
+def test_a_suites_bad_scenario_file_names_the_suite_and_the_field(tmp_path, capsys):
+    """docs/bench.md's promise: ``suite.toml: field 'scenario[0].file': ...``, then the
+    scenario file's own words; exit 2, one line, nothing written."""
+    (tmp_path / "bad.toml").write_text('name = "x"\n[simulation]\ndt = "fast"\n')
+    (tmp_path / "dir.toml").mkdir()
+    cases = {"nope/missing.toml": "nope/missing.toml: file not found",
+             "paper-case9": "paper-case9: file not found, and no shipped scenario of that name "
+                            "(did you mean 'paper-case2'?)",
+             "bad.toml": f"{tmp_path / 'bad.toml'}: field 'reference': missing required table",
+             "dir.toml": f"{tmp_path / 'dir.toml'}: is a directory"}
+    suite = tmp_path / "suite.toml"
+    for file, msg in cases.items():
+        suite.write_text(f'suite = "one"\nversion = 3\n[[scenario]]\nname = "arm"\n'
+                         f'file = "{file}"\n')
+        assert main(["bench", str(suite), "--out", str(tmp_path / "o")]) == EXIT_USAGE
+        line = _one_line(capsys.readouterr().err)
+        assert line.startswith(f"smcarm: error: {suite}: field 'scenario[0].file': {msg}"), line
+        assert not (tmp_path / "o").exists()
 
 
 # --- folders smcarm owns: files it did not write stay byte-identical (issue 15) --------------
@@ -939,6 +959,21 @@ def test_shared_options_are_on_every_command_where_they_make_sense():
     # the commands that write nothing take none of them
     for command in ("scenarios", "controllers", "robots", "cache"):
         assert not {o for a in subs[command]._actions for o in a.option_strings} & set(SHARED)
+
+
+#: The commands that look laws up by key, and so take --plugin (docs/own-law.md).
+TAKES_PLUGIN = {"run", "montecarlo", "tune", "compare", "bench", "controllers"}
+
+
+def test_plugin_is_on_every_command_that_resolves_laws():
+    subs = _subparsers()
+    have = {c for c, p in subs.items() for a in p._actions if "--plugin" in a.option_strings}
+    assert have == TAKES_PLUGIN
+    import argparse
+
+    acts = [a for c in have for a in subs[c]._actions if "--plugin" in a.option_strings]
+    assert all(isinstance(a, argparse._AppendAction) and a.default == [] for a in acts)
+    assert len({a.help for a in acts}) == 1  # one helper adds it everywhere
 
 
 def test_montecarlo_force_starts_a_new_campaign_and_keeps_the_users_files(tmp_path, capsys):

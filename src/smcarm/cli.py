@@ -63,6 +63,24 @@ def _force_arg(p: argparse.ArgumentParser, what: str = "run") -> None:
                    f"not write are kept)")
 
 
+def _plugin_arg(p: argparse.ArgumentParser) -> None:
+    """``--plugin``: every command that resolves control laws (docs/own-law.md)."""
+    p.add_argument("--plugin", action="append", default=[], metavar="MODULE|FILE.py",
+                   help="import this module (a name importable from sys.path, or the path of "
+                   "a .py file) before laws are looked up, so that the laws it registers with "
+                   "smcarm.register_law are known; repeatable; also read from $SMCARM_PLUGINS "
+                   "and passed on to worker processes")
+
+
+def _scheduler_timeout_arg(p: argparse.ArgumentParser) -> None:
+    """``--scheduler-timeout``: every command that takes ``--scheduler``."""
+    from smcarm.studies.montecarlo import SCHEDULER_TIMEOUT
+
+    p.add_argument("--scheduler-timeout", type=float, metavar="SECONDS",
+                   help=f"how long the --scheduler is given to answer before the command "
+                   f"gives up (default {SCHEDULER_TIMEOUT:g} s)")
+
+
 def _study_args(p: argparse.ArgumentParser) -> None:
     """``--storage`` and ``--pareto``: every command that runs tuning studies."""
     p.add_argument("--storage", help="SQLAlchemy URL, journal:PATH or memory "
@@ -114,6 +132,7 @@ def _parser() -> argparse.ArgumentParser:
                    "(default: all), e.g. smc,biftsmc")
     s.add_argument("--check-step", action="store_true", help="also run every controller at "
                    "dt/2 and print each metric's ratio dt/2 / dt (docs/numerics.md)")
+    _plugin_arg(s)
     m = add("montecarlo", "Monte Carlo campaign over a scenario's [random] quantities",
             "Writes runs.csv (one row per run and controller), summary.csv and figures; "
             "--resume finishes an interrupted campaign (docs/montecarlo.md).")
@@ -130,10 +149,12 @@ def _parser() -> argparse.ArgumentParser:
     _force_arg(m, "campaign")
     m.add_argument("--scheduler", help="address of a Dask distributed scheduler, "
                    "[tcp://]host:port")
+    _scheduler_timeout_arg(m)
     m.add_argument("--controllers", help="comma-separated controller keys (default: all)")
     m.add_argument("--chunk", type=int, help="runs per task (default: automatic)")
     m.add_argument("--quiet", action="store_true", help="no progress display")
     _figure_args(m)
+    _plugin_arg(m)
     _tune_parsers(sub)
     b = add("bench", "tune every law on every track of a benchmark suite with the same budget "
             "and write a leaderboard",
@@ -153,10 +174,12 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--resume", action="store_true", help="continue the bench in --out")
     b.add_argument("--scheduler", help="Dask scheduler address: every (track, law) pair runs "
                    "as a task on its workers (they need --out and the storage)")
+    _scheduler_timeout_arg(b)
     b.add_argument("--quick", action="store_true", help="the suite's reduced form (few "
                    "trials, draws and seeds, short runs)")
     b.add_argument("--out", required=True, help="output directory")
     b.add_argument("--quiet", action="store_true", help="no progress lines")
+    _plugin_arg(b)
     add("scenarios", "list the scenario files shipped with smcarm",
         "Any of these names can be given to run and montecarlo instead of a file.")
     c = add("controllers", "list the control laws and their gains",
@@ -165,6 +188,7 @@ def _parser() -> argparse.ArgumentParser:
             "size (out-of-bounds access, unwritten outputs, allocations per call)")
     c.add_argument("name", nargs="?", help="one law (default: all)")
     c.add_argument("--check", action="store_true", help="check the law's kernels (needs NAME)")
+    _plugin_arg(c)
     rb = add("robots", "list the built-in robots and their joint counts",
              "URDF robots need the extra: pip install 'smcarm[urdf]'.")
     rb.add_argument("--show", metavar="NAME|URDF", help="list one robot's joints (type, "
@@ -205,6 +229,7 @@ def _tune_parsers(sub) -> None:
         t.add_argument("--robust", type=int, help="score the p95 over RUNS draws of [random]")
         t.add_argument("--space", help="search-space TOML file overriding the declared ranges")
         t.add_argument("--quiet", action="store_true", help="no progress display")
+        _plugin_arg(t)
 
 
 def _tune_command(args) -> int:
@@ -251,16 +276,20 @@ def _tune_command(args) -> int:
 
 def _bench_command(args) -> int:
     from smcarm.studies.bench import run_bench
+    from smcarm.studies.bench.stats import band_text
 
     res = run_bench(args.suite, args.out, laws=_keys(args.laws, "--laws"), trials=args.trials,
                     draws=args.draws, workers=args.workers, storage=args.storage,
                     resume=args.resume, quick=args.quick, progress=not args.quiet,
-                    command=args.argv, scheduler=args.scheduler)
+                    command=args.argv, scheduler=args.scheduler,
+                    scheduler_timeout=args.scheduler_timeout)
     labels = {k: res.results[res.suite.tracks[0].name][k].label for k in res.laws}
     for r in res.ranking:
         fail = f"  budget failures on {r['failed']} track(s)" if r["failed"] else ""
+        band = band_text(r["band"])
         print(f"{r['rank']:3d}  {labels[r['law']]:10s} score {r['score']:10.4g}  "
-              f"[{r['score_lo']:.4g}, {r['score_hi']:.4g}]{fail}")
+              f"[{r['score_lo']:.4g}, {r['score_hi']:.4g}] n = {r['n']}, rank band "
+              f"{band}{fail}")
     for t, laws in res.moved.items():
         if laws:
             print(f"smcarm: warning: track {t} moves at dt/2 ({', '.join(laws)}): its scores "
@@ -316,6 +345,9 @@ def _check_args(args) -> None:
             raise ScenarioError(f"--chunk: expected 1 to {MAX_RUNS}, got {args.chunk}")
         if args.scheduler is not None:
             _check_scheduler(args.scheduler)
+    timeout = getattr(args, "scheduler_timeout", None)
+    if timeout is not None and not 0 < timeout <= 3600:  # NaN fails too
+        raise ScenarioError(f"--scheduler-timeout: expected seconds in (0, 3600], got {timeout:g}")
 
 
 def _cache_command(clear: bool) -> int:
@@ -433,7 +465,7 @@ def main(argv: list[str] | None = None) -> int:
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("default")
         try:
-            code = _dispatch(args)
+            code = _with_plugins(args)
         except WorkerDied as err:
             print(f"smcarm: error: {one_line(err)}", file=sys.stderr)
             return EXIT_WORKER
@@ -513,6 +545,39 @@ def _writes(command: str) -> tuple[str, ...]:
     return ()
 
 
+def _plugins(args) -> dict[str, str]:
+    """Import the plugin modules of ``$SMCARM_PLUGINS`` and ``--plugin`` (one line for a bad
+    one); return the environment change that passes ``--plugin`` on to child processes
+    (spawned workers, ``controllers --check``), which import them on their own."""
+    from smcarm.laws.registry import PLUGIN_ENV, REGISTRY, load_plugins, split_plugins
+
+    REGISTRY._load_plugins()  # entry points first, as everywhere
+    env = os.environ.get(PLUGIN_ENV)
+    load_plugins(split_plugins(env or ""), PLUGIN_ENV)  # set after the registry's first use
+    load_plugins(args.plugin, "--plugin")
+    if not args.plugin:
+        return {}
+    # files by their absolute path: a child may run in another folder
+    given = [os.path.abspath(x) if x.endswith(".py") else x for x in args.plugin]
+    return {PLUGIN_ENV: os.pathsep.join([*split_plugins(env or ""), *given])}
+
+
+def _with_plugins(args) -> int:
+    """:func:`_dispatch` with the plugins imported and ``--plugin`` in the environment of the
+    processes it starts."""
+    env = _plugins(args) if hasattr(args, "plugin") else {}
+    old = {k: os.environ.get(k) for k in env}
+    os.environ.update(env)
+    try:
+        return _dispatch(args)
+    finally:  # main() may run in a caller's process (tests): leave its environment as it was
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
 def _dispatch(args) -> int:
     from smcarm.outputs.folders import MANIFEST, check_input_kept, writing
 
@@ -554,7 +619,7 @@ def _dispatch_command(args) -> int:
         ctrl = _keys(args.controllers)
         res = run_campaign(resolve_path(args.scenario), args.out, args.runs, seed=args.seed,
                            workers=args.workers, resume=args.resume, force=args.force,
-                           scheduler=args.scheduler,
+                           scheduler=args.scheduler, scheduler_timeout=args.scheduler_timeout,
                            controllers=ctrl, progress=not args.quiet, chunk=args.chunk,
                            **_figures(args))
         from smcarm.studies.montecarlo import SUCCESS_MEANING
