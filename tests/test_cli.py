@@ -766,6 +766,17 @@ def test_every_writing_command_waits_for_no_one(tmp_path, capsys, command):
         assert holder.wait(timeout=60) == 0
 
 
+def test_a_lock_file_that_is_a_link_stops_a_command_with_one_line(tmp_path, capsys):
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / ".smcarm-lock").symlink_to(out / ".smcarm-lock")  # a loop: ELOOP if followed
+    assert main(["run", str(_tiny(tmp_path)), "--out", str(out), "--quiet"]) == EXIT_USAGE
+    line = _one_line(capsys.readouterr().err)
+    assert "is a symbolic link, not smcarm's lock file; remove it" in line
+    assert "Too many levels" not in line
+    assert [p.name for p in out.iterdir()] == [".smcarm-lock"]
+
+
 # --- every message is one line (issue 15, item 8) --------------------------------------------
 
 def test_a_name_with_a_newline_stays_on_one_line(tmp_path, capsys):
@@ -890,12 +901,15 @@ def test_a_users_file_under_an_output_name_is_refused_before_anything_runs(
     """Found when the folder opens, not at the write after every run: exit 2, one line naming
     the file, the file byte-identical and no simulation started."""
     import smcarm.studies.compare as cmp
+    import smcarm.studies.comparison as comparison
+    import smcarm.studies.run as run
 
     def no_run(*a, **k):
         raise AssertionError("a simulation started")
 
-    monkeypatch.setattr(cmp, "compare", no_run)
-    monkeypatch.setattr(cmp, "simulate", no_run)
+    for module in (cmp, run, comparison):  # where reproduce and run call compare
+        monkeypatch.setattr(module, "compare", no_run)
+    monkeypatch.setattr(comparison, "simulate", no_run)
     out = tmp_path / "out"
     (out / mine).parent.mkdir(parents=True, exist_ok=True)
     (out / mine).write_bytes(b"the user's own \x00 bytes\n")

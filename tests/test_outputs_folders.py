@@ -15,7 +15,9 @@ import pytest
 from matplotlib.figure import Figure
 
 import smcarm
+from smcarm.outputs import atomic
 from smcarm.outputs import folders as outputs
+from smcarm.outputs import provenance as provenance_mod
 from smcarm.outputs.folders import (
     FolderLocked,
     OutputExistsError,
@@ -58,7 +60,7 @@ def test_failed_write_keeps_the_old_file(tmp_path, monkeypatch):
     def boom(*a, **k):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(outputs.os, "replace", boom)
+    monkeypatch.setattr(atomic.os, "replace", boom)
     with pytest.raises(KeyboardInterrupt):
         save_figure(_fig(), p, dpi=300)
     assert p.read_bytes() == good and len(good) > 1000
@@ -315,6 +317,38 @@ def test_a_second_writer_is_refused_naming_the_holder(tmp_path):
         assert (out / outputs.LOCK).read_text().strip() == str(os.getpid())
 
 
+@pytest.mark.parametrize("kind", ["link", "dangling", "folder", "fifo"])
+def test_a_lock_that_is_not_a_plain_file_is_refused_saying_what_to_remove(tmp_path, kind):
+    out, elsewhere = tmp_path / "o", tmp_path / "elsewhere"
+    out.mkdir()
+    lock = out / outputs.LOCK
+    if kind == "link":
+        elsewhere.write_text("keep\n")
+        lock.symlink_to(elsewhere)
+    elif kind == "dangling":
+        lock.symlink_to(elsewhere)
+    elif kind == "folder":
+        lock.mkdir()
+    else:
+        os.mkfifo(lock)
+    what = {"link": "a symbolic link", "dangling": "a symbolic link", "folder": "a folder",
+            "fifo": "not a regular file"}[kind]
+    how = f"rm -r '{lock}'" if kind == "folder" else f"rm '{lock}'"
+    with pytest.raises(OutputExistsError) as err:
+        with lock_folder(out):
+            raise AssertionError("must not be entered")
+    assert str(err.value) == (f"{lock}: is {what}, not smcarm's lock file; remove it ({how}) "
+                              "and run again")
+    assert "\n" not in str(err.value)
+    if kind == "link":
+        assert elsewhere.read_text() == "keep\n"  # the link's target is never touched
+    else:
+        assert not elsewhere.exists()
+    os.remove(lock) if kind != "folder" else lock.rmdir()
+    with lock_folder(out):  # removed as told: the folder locks again
+        assert lock.is_file() and not lock.is_symlink()
+
+
 def test_a_killed_writer_leaves_no_lock(tmp_path):
     out = tmp_path / "o"
     proc = _holder(out)
@@ -352,7 +386,7 @@ def test_git_commit_absent_without_git(monkeypatch):
     def no_git(*a, **k):
         raise FileNotFoundError("git")
 
-    monkeypatch.setattr(outputs.subprocess, "run", no_git)
+    monkeypatch.setattr(provenance_mod.subprocess, "run", no_git)
     assert outputs.git_commit() is None
     assert "git_commit" not in provenance([])
 

@@ -18,9 +18,10 @@ import smcarm  # noqa: E402
 from smcarm.cli import EXIT_USAGE, main  # noqa: E402
 from smcarm.errors import ScenarioError  # noqa: E402
 from smcarm.plant import mujoco as mujoco_plant  # noqa: E402
-from smcarm.plant.mujoco import MujocoPlant, mujoco_urdf, simulate_mujoco  # noqa: E402
+from smcarm.plant.mujoco import MujocoPlant, mujoco_urdf  # noqa: E402
 from smcarm.robots.urdf import urdf_model  # noqa: E402
 from smcarm.scenario.loader import load_scenarios, scenarios_from_dict, shipped_path  # noqa: E402
+from smcarm.sim.mujoco import simulate_mujoco  # noqa: E402
 
 
 def _short(name: str, key: str, t_end: float = 1.0, **plant):
@@ -219,3 +220,17 @@ def test_urdf_mujoco_cannot_load_is_one_line(tmp_path, capsys):
     rc = main(["run", str(p), "--out", str(tmp_path / "o"), "--quiet"])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == EXIT_USAGE and len(err) == 1 and "bad.toml" in err[0]
+
+
+def test_the_engine_refuses_a_mujoco_scenario_that_smcarm_simulate_runs():
+    """The engine never imports the MuJoCo loop: its own simulate refuses such a scenario with
+    one line, and smcarm.simulate (smcarm.sim) runs it with MuJoCo, as simulate_mujoco does."""
+    from smcarm.engine.simulator import simulate as engine_simulate
+
+    sc = _short("paper-case1-mujoco", "ctc", t_end=0.02)
+    with pytest.raises(ScenarioError, match="engine = 'mujoco' runs through smcarm.simulate") \
+            as err:
+        engine_simulate(sc)
+    assert err.value.field == "plant.engine" and "\n" not in str(err.value)
+    a, b = smcarm.simulate(sc), simulate_mujoco(sc)
+    assert np.array_equal(a.q, b.q) and np.array_equal(a.tau, b.tau)

@@ -10,7 +10,8 @@ import html
 import io
 import math
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +22,30 @@ from smcarm.outputs.folders import write_text_atomic
 
 _ROB_LABEL = {"model_error": "model error", "noise": "noise", "delay": "delay",
               "disturbance": "disturbance"}
+
+
+@dataclass(frozen=True)
+class ReportRules:
+    """What a leaderboard states of its protocol, and the rules' own functions it formats with.
+    The bench owns these (:mod:`smcarm.studies.bench.scoring`, :mod:`~smcarm.studies.bench.stats`,
+    :mod:`~smcarm.studies.bench.suite`) and passes them in: a report receives its data as
+    arguments and never imports studies/."""
+
+    #: Name of the scoring rules, written in every row (``RULES``).
+    name: str
+    #: The rules in words (``RULE_TEXT``).
+    text: Sequence[str]
+    #: ``(rule, description)`` of each alternative ranking (``SENSITIVITY_RULES``).
+    sensitivity: tuple[tuple[str, str], ...]
+    #: The robustness conditions, one success column each (``ROBUSTNESS``).
+    robustness: tuple[str, ...]
+    #: Errors below it are ties [rad] (``ERROR_FLOOR``).
+    error_floor: float
+    #: Whether two intervals ``(low, high)`` share a point (``overlaps``).
+    overlaps: Callable
+    #: Rank bands from intervals (``rank_bands``) and a band as text (``band_text``).
+    rank_bands: Callable
+    band_text: Callable
 
 
 def _g(v, digits: int = 4) -> str:
@@ -192,9 +217,9 @@ def overall_figure(ranking: Sequence[dict], labels: Mapping[str, str]) -> Figure
     return fig
 
 
-def _overlap_text(ranking: Sequence[dict], labels: Mapping[str, str]) -> dict[str, str]:
-    from smcarm.studies.bench.scoring import overlaps
-
+def _overlap_text(ranking: Sequence[dict], labels: Mapping[str, str],
+                  rules: ReportRules) -> dict[str, str]:
+    overlaps = rules.overlaps
     out = {}
     for r in ranking:
         if not math.isfinite(r.get("score_lo", math.nan)):
@@ -214,12 +239,11 @@ def track_order(summ: Mapping[str, dict]) -> list[str]:
                                            summ[k]["e_iqm"]) else math.inf, k))
 
 
-def track_bands(summ: Mapping[str, dict], order: Sequence[str]) -> dict[str, tuple[int, int]]:
-    """Rank bands on one track (:func:`smcarm.studies.bench.stats.rank_bands`), budget
-    failures after the others."""
-    from smcarm.studies.bench.stats import rank_bands
-
-    return rank_bands(order, {k: summ[k]["e_lo"] for k in order},
+def track_bands(summ: Mapping[str, dict], order: Sequence[str],
+                rules: ReportRules) -> dict[str, tuple[int, int]]:
+    """Rank bands on one track (the rules' ``rank_bands``), budget failures after the
+    others."""
+    return rules.rank_bands(order, {k: summ[k]["e_lo"] for k in order},
                       {k: summ[k]["e_hi"] for k in order},
                       {k: int(bool(summ[k]["reason"])) for k in order},
                       {k: i + 1 for i, k in enumerate(order)})
@@ -229,18 +253,18 @@ def _n_track(s: Mapping) -> str:
     return f"n = {s['n_seeds']}×{s['n_draws']}"
 
 
-def write_report(out: Path, res, summ: Mapping[str, Mapping[str, dict]]) -> None:
+def write_report(out: Path, res, summ: Mapping[str, Mapping[str, dict]],
+                 rules: ReportRules) -> None:
     """Write ``leaderboard.csv``, ``leaderboard.md``, ``tracks.csv``, ``sensitivity.csv``,
-    the per-track SVG figures and ``index.html`` of a finished bench (:func:`run_bench`)."""
-    from smcarm.studies.bench.scoring import RULE_TEXT, RULES, SENSITIVITY_RULES
-    from smcarm.studies.bench.stats import band_text
-    from smcarm.studies.bench.suite import ROBUSTNESS
+    the per-track SVG figures and ``index.html`` of a finished bench
+    (:func:`smcarm.studies.bench.runner.run_bench`, which passes the scoring ``rules``)."""
+    RULES, SENSITIVITY_RULES, band_text = rules.name, rules.sensitivity, rules.band_text
 
     suite = res.suite
     names = [t.name for t in suite.tracks]
     folders = {t.name: t.folder for t in suite.tracks}
     labels = {k: next(iter(summ.values()))[k]["label"] for k in res.laws}
-    over = _overlap_text(res.ranking, labels)
+    over = _overlap_text(res.ranking, labels, rules)
     ident = {"suite": suite.name, "suite_version": suite.version, "rules": RULES}
 
     rows = []
@@ -262,7 +286,7 @@ def write_report(out: Path, res, summ: Mapping[str, Mapping[str, dict]]) -> None
     trows = []
     for t in names:
         order = track_order(summ[t])
-        bands = track_bands(summ[t], order)
+        bands = track_bands(summ[t], order, rules)
         for i, k in enumerate(order):
             s = dict(summ[t][k])
             s["rank_on_track"] = i + 1
@@ -273,8 +297,8 @@ def write_report(out: Path, res, summ: Mapping[str, Mapping[str, dict]]) -> None
     tcols = ["track", "rank_on_track", "band_on_track", "law", "label", "origin", "e_iqm",
              "e_lo", "e_hi", "n_seeds", "n_draws", "e_p95", "tv_median", "tv_lo", "tv_hi",
              "tau_peak", "tau_peak_ratio", "success", "success_lo", "success_hi",
-             *[f"success_{c}" for c in ROBUSTNESS], "robustness", "e_start", "start_success",
-             "over_budget", "step_err",
+             *[f"success_{c}" for c in rules.robustness], "robustness", "e_start",
+             "start_success", "over_budget", "step_err",
              "dt_change", "moved", "seeds_ok", "seeds", "runs", "finished", "rep_seed", "reason",
              "seconds", "suite", "suite_version", "rules"]
     write_text_atomic(out / "tracks.csv", csv_text(trows, tcols))
@@ -319,10 +343,10 @@ def write_report(out: Path, res, summ: Mapping[str, Mapping[str, dict]]) -> None
         figs[t] = pair
     overall_svg = svg_text(overall_figure(res.ranking, labels))
 
-    md = _markdown(res, summ, labels, over, names)
+    md = _markdown(res, summ, labels, over, names, rules)
     write_text_atomic(out / "leaderboard.md", md)
     write_text_atomic(out / "index.html", _html(res, summ, labels, over, names, figs,
-                                                overall_svg, RULE_TEXT))
+                                                overall_svg, rules))
 
 
 def _budget(track) -> str:
@@ -346,15 +370,12 @@ def _next_p(res) -> dict[str, str]:
     return out
 
 
-def _band(r: Mapping) -> str:
-    from smcarm.studies.bench.stats import band_text
-
-    return band_text(r["band"]).replace("-", "–")
+def _band(r: Mapping, rules: ReportRules) -> str:
+    return rules.band_text(r["band"]).replace("-", "–")
 
 
-def _markdown(res, summ, labels, over, names) -> str:
-    from smcarm.studies.bench.scoring import RULES, SENSITIVITY_RULES
-    from smcarm.studies.bench.stats import ERROR_FLOOR
+def _markdown(res, summ, labels, over, names, rules: ReportRules) -> str:
+    RULES, SENSITIVITY_RULES, ERROR_FLOOR = rules.name, rules.sensitivity, rules.error_floor
 
     suite = res.suite
     L = [f"# smcarm bench: {suite.name} v{suite.version}, scoring rules {RULES}", "",
@@ -374,7 +395,7 @@ def _markdown(res, summ, labels, over, names) -> str:
     nxt = _next_p(res)
     for r in res.ranking:
         k = r["law"]
-        L.append(f"| {r['rank']} | {_band(r)} | {labels[k]} | {_g(r['score'])} | "
+        L.append(f"| {r['rank']} | {_band(r, rules)} | {labels[k]} | {_g(r['score'])} | "
                  f"[{_g(r.get('score_lo'))}, {_g(r.get('score_hi'))}] | {r['n']} | {nxt[k]} | "
                  f"{over[k] or '–'} | {r['failed'] or '–'} |")
     L += ["", "## Sensitivity of the ranking to the rule", "",
@@ -400,14 +421,14 @@ def _markdown(res, summ, labels, over, names) -> str:
               "disturbance | step_err | dt/2 change | seeds ok |",
               "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
         order = track_order(summ[t])
-        bands = track_bands(summ[t], order)
+        bands = track_bands(summ[t], order, rules)
         for i, k in enumerate(order):
             s = summ[t][k]
             if s["reason"]:
-                L.append(f"| {i + 1} | {_band({'band': bands[k]})} | {s['label']} | budget "
+                L.append(f"| {i + 1} | {_band({'band': bands[k]}, rules)} | {s['label']} | budget "
                          f"failure: {s['reason']} |" + " |" * 12)
                 continue
-            L.append(f"| {i + 1} | {_band({'band': bands[k]})} | {s['label']} | "
+            L.append(f"| {i + 1} | {_band({'band': bands[k]}, rules)} | {s['label']} | "
                      f"{_g(s['e_iqm'])} | [{_g(s['e_lo'])}, {_g(s['e_hi'])}] {_n_track(s)} | "
                      f"{_g(s['e_p95'])} | {_g(s['tau_peak_ratio'], 3)} | "
                      f"{_g(s['tv_median'])} | {_pct(s['success'])} | "
@@ -431,8 +452,8 @@ code{background:#f4f4f4;padding:0 0.2em}
 """
 
 
-def _html(res, summ, labels, over, names, figs, overall_svg, rule_text) -> str:
-    from smcarm.studies.bench.scoring import RULES, SENSITIVITY_RULES
+def _html(res, summ, labels, over, names, figs, overall_svg, rules: ReportRules) -> str:
+    RULES, SENSITIVITY_RULES, rule_text = rules.name, rules.sensitivity, rules.text
 
     e = html.escape
     suite = res.suite
@@ -451,7 +472,7 @@ def _html(res, summ, labels, over, names, figs, overall_svg, rule_text) -> str:
     for r in res.ranking:
         k = r["law"]
         cls = " class=\"fail\"" if r["failed"] else ""
-        H.append(f"<tr{cls}><td>{r['rank']}</td><td>{_band(r)}</td>"
+        H.append(f"<tr{cls}><td>{r['rank']}</td><td>{_band(r, rules)}</td>"
                  f"<td class=\"l\">{e(labels[k])}</td>"
                  f"<td>{_g(r['score'])}</td><td>[{_g(r.get('score_lo'))}, "
                  f"{_g(r.get('score_hi'))}]</td><td>{r['n']}</td><td>{nxt[k]}</td>"
@@ -492,10 +513,10 @@ def _html(res, summ, labels, over, names, figs, overall_svg, rule_text) -> str:
               + "".join(f"<th>{v}</th>" for v in _ROB_LABEL.values())
               + "<th>step_err</th><th>dt/2 change</th><th>seeds ok</th></tr>"]
         order = track_order(summ[t])
-        bands = track_bands(summ[t], order)
+        bands = track_bands(summ[t], order, rules)
         for i, k in enumerate(order):
             s = summ[t][k]
-            b = _band({"band": bands[k]})
+            b = _band({"band": bands[k]}, rules)
             if s["reason"]:
                 H.append(f"<tr class=\"fail\"><td>{i + 1}</td><td>{b}</td>"
                          f"<td class=\"l\">{e(s['label'])}"

@@ -41,7 +41,7 @@ from smcarm.studies.bench.suite import track_document as _track_document
 BENCH_FILES = ("leaderboard.csv", "leaderboard.md", "tracks.csv", "sensitivity.csv",
                "probability_of_improvement.csv", "profiles.csv", "budget.csv",
                "robustness.csv", "robustness_levels.csv", "index.html", "run.json",
-               "suite.toml", "suite.json")
+               "suite.toml", "suite.json", "studies.journal")
 #: Fractions of the trial budget whose best gains are scored too (the budget-sensitivity
 #: table: is the ranking still moving at the full budget?).
 BUDGET_FRACTIONS = (0.25, 0.5)
@@ -219,7 +219,7 @@ def score_run(sc, track: Track) -> dict:
     track's limit), ``tv_rate`` (chattering per second of the window [N·m/s]), ``success`` and
     every metric (NaN metrics for a diverged run). A finished run over either budget has the
     status :data:`OVER_BUDGET` (its run status in ``run_status``)."""
-    from smcarm.engine.simulator import simulate
+    from smcarm.sim import simulate
 
     nan = math.nan
     try:
@@ -571,7 +571,7 @@ def run_law_on_track(suite: Suite, track: Track, key: str, out: Path, storage: s
     write_text_atomic(lawdir / "best.toml", text)
     rep = load_scenarios(lawdir / "best.toml")[0]
     # dt/2 on draw 0: does the score depend on the integration step?
-    from smcarm.studies.compare import half_step
+    from smcarm.studies.comparison import half_step
 
     d0 = scoring_draws(rep, suite.score_seed, 1, table, str(path))[0]
     e0 = next(r["e_joint"] for r in lt.rows if r["seed"] == lt.rep_seed and r["draw"] == 0)
@@ -828,14 +828,18 @@ def run_bench(suite: str | Path | Suite | None = None, out: str | Path = "bench"
         Bad input (named): unknown law, bad suite file, bad option.
     """
     from smcarm.laws import get_law
-    from smcarm.outputs.bench_report import write_report
+    from smcarm.outputs.bench_report import ReportRules, write_report
     from smcarm.studies.bench.scoring import (
+        RULE_TEXT,
+        SENSITIVITY_RULES,
         bootstrap_replicates,
         improvement_table,
         overall_rank,
+        overlaps,
         profile_table,
         sensitivity,
     )
+    from smcarm.studies.bench.stats import ERROR_FLOOR, band_text, rank_bands
 
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ScenarioError(f"expected a number of workers >= 1, got {workers!r}", "--workers")
@@ -936,7 +940,9 @@ def run_bench(suite: str | Path | Suite | None = None, out: str | Path = "bench"
         seconds = time.perf_counter() - t_start
         res = BenchResult(suite, keys, results, ranking, sens, track_seconds, moved, seconds,
                           improvements, profiles, boards)
-        write_report(outp, res, summ)
+        rules = ReportRules(RULES, RULE_TEXT, SENSITIVITY_RULES, ROBUSTNESS, ERROR_FLOOR,
+                            overlaps, rank_bands, band_text)
+        write_report(outp, res, summ, rules)
         import platform
 
         write_run_json(outp, command, seeds={"tuning": list(suite.seeds),
