@@ -308,7 +308,7 @@ def test_every_cached_kernel_of_the_package_heals():
     import pkgutil
 
     import smcarm
-    from smcarm.engine.numba_internals import HealingCache
+    from smcarm._numba import HealingCache
 
     cached = {}
     for info in pkgutil.walk_packages(smcarm.__path__, "smcarm."):

@@ -87,10 +87,10 @@ def test_an_address_must_be_an_integer():
 
 
 def test_the_numba_internals_the_engine_uses_are_as_tested():
-    """Every internal of engine/numba_internals.py (the FunctionType struct's slots, compile
+    """Every internal of _numba.py (the FunctionType struct's slots, compile
     results' addresses, the _nrt option, the disk cache's classes) is as on the Numba release
     it was verified on; a release that changes one fails here by name."""
-    from smcarm.engine import numba_internals
+    from smcarm import _numba as numba_internals
 
     bad = numba_internals.problems()
     assert bad == [], "Numba's internals changed: " + "; ".join(bad)
@@ -100,7 +100,7 @@ def test_the_numba_internals_the_engine_uses_are_as_tested():
 def test_the_guard_names_what_changed(monkeypatch):
     import numba
 
-    from smcarm.engine import numba_internals
+    from smcarm import _numba as numba_internals
 
     check = numba_internals.problem.__wrapped__  # uncached
     monkeypatch.setattr(numba_internals, "FUNCTION_SLOTS", ("addr", "py_addr", "jit_addr"))
@@ -117,7 +117,7 @@ def test_the_public_path_when_the_guard_fails(monkeypatch, capsys):
     """With the guard failing (forced), a run takes the public dispatcher path with one
     notice, and its records equal the address path's bit for bit (the same operations in the
     same order; no fast-math, so inlining changes no rounding)."""
-    from smcarm.engine import numba_internals
+    from smcarm import _numba as numba_internals
 
     sc = _short()
     ref = smcarm.simulate(sc)

@@ -11,8 +11,9 @@ import pytest
 
 import smcarm
 from smcarm._jit import kernel
+from smcarm.engine import boundscheck
 from smcarm.errors import ScenarioError
-from smcarm.laws import REGISTRY, boundscheck, get_law, pdg, register_law
+from smcarm.laws import REGISTRY, get_law, pdg, register_law
 from smcarm.laws.base import ControlLaw, Param, blocks, gain_rows, input_blocks, no_states
 
 PARAMS = (Param("kp", "proportional gain", unit="1/s^2", default=10.0),)

@@ -11,12 +11,12 @@ the hot loop.
 
 ``cached_kernel``: stand-alone functions called from Python (batched solves), cached on disk;
 their entries are verified and, damaged, rebuilt with one notice
-(:func:`smcarm.engine.numba_internals.cached_jit`).
+(:func:`smcarm._numba.cached_jit`).
 """
 
 from numba import njit
 
-from smcarm.engine.numba_internals import cached_jit
+from smcarm._numba import cached_jit
 
 kernel = njit(error_model="numpy")
 inline_kernel = njit(error_model="numpy", inline="always")

@@ -7,7 +7,8 @@ it (those inside functions included), and docs/architecture.md prints :func:`dia
 from __future__ import annotations
 
 #: The small modules every room may use; they import none of the rooms (only each other).
-SHARED = ("errors", "_files", "_jit", "linalg", "_version", "_stdio", "_procs", "_rooms")
+SHARED = ("errors", "_files", "_jit", "_numba", "linalg", "_version", "_stdio", "_procs",
+          "_rooms")
 
 #: Levels, top to bottom; rooms on one level do not import each other. ``api`` is the
 #: package's ``__init__`` (the public names); the others are subpackages or top-level modules.

@@ -26,7 +26,7 @@ code the loop does not contain (plots, reports, the CLI) keeps every compiled lo
 The cache folder keeps an index (:data:`INDEX_FILE`) of the modules smcarm wrote there:
 ``smcarm cache`` lists and clears only those (:func:`cache_entries`, :func:`clear_cache`). Every
 use of Numba's internals (addresses of compile results, ``_nrt``, the disk cache's classes) goes
-through :mod:`smcarm.engine.numba_internals`; where its guard fails, :func:`public_loop` runs the
+through :mod:`smcarm._numba`; where its guard fails, :func:`public_loop` runs the
 template on Numba's public API.
 
 Two fallbacks run the same template text:
@@ -151,7 +151,8 @@ def _source_digest(funcs, extra: tuple[Path, ...] = ()) -> str:
 def _code_digest(kernels) -> str:
     """The source digest of a loop module: the template, the intrinsics its header imports
     and the model ``kernels``."""
-    from smcarm.engine import firstclass, numba_internals
+    from smcarm import _numba as numba_internals
+    from smcarm.engine import firstclass
 
     return _source_digest([*_template_functions(), *kernels],
                           (Path(firstclass.__file__).resolve(),
@@ -248,7 +249,7 @@ closed loop; safe to delete."""
 from numba import njit
 
 from smcarm.engine.cache import relocated
-from smcarm.engine.numba_internals import LEAN
+from smcarm._numba import LEAN
 {imports}
 # without reference counting first: a kernel's arrays are the loop's, borrowed for the call,
 # and counting them cost 100 ns per 2R stage (measured); a kernel that allocates needs it
@@ -313,7 +314,7 @@ def law_addresses(law) -> tuple[int, int]:
     loop's :func:`~smcarm.engine.firstclass.torque_at` / ``zdot_at``; each kernel is compiled
     (or loaded from the disk cache) once per process for exactly the argument types the loop
     calls it with. Raises Numba's error when a kernel does not compile."""
-    from smcarm.engine import numba_internals
+    from smcarm import _numba as numba_internals
     from smcarm.engine.firstclass import TORQUE_ARGS, ZDOT_ARGS
 
     why = numba_internals.problem()
@@ -351,7 +352,7 @@ def _compile_lean(module: types.ModuleType, name: str, args: tuple):
 def _jit_address(cres) -> int:
     """Address of a compile result's function in Numba's own calling convention (what
     :mod:`smcarm.engine.firstclass` calls)."""
-    from smcarm.engine.numba_internals import jit_address
+    from smcarm._numba import jit_address
 
     return jit_address(cres)
 
@@ -407,7 +408,7 @@ def _write_atomic(path: Path, data: bytes) -> None:
 def numba_cache_path(module: types.ModuleType) -> Path | None:
     """The folder where Numba keeps the compiled code of a generated module (its
     ``__pycache__``, or a folder under ``$NUMBA_CACHE_DIR``), from one of its dispatchers."""
-    from smcarm.engine.numba_internals import dispatcher_cache_path
+    from smcarm._numba import dispatcher_cache_path
 
     for v in vars(module).values():
         path = dispatcher_cache_path(v) if is_compiled(v) else None
@@ -598,7 +599,7 @@ def _in_memory(modname: str, source: str) -> types.ModuleType:
 
 def _cache_damage(err: BaseException) -> bool:
     """Whether ``err`` came out of Numba's cache loading (a corrupt index or data file)."""
-    from smcarm.engine.numba_internals import is_cache_load_failure
+    from smcarm._numba import is_cache_load_failure
 
     return is_cache_load_failure(err)
 
@@ -678,7 +679,7 @@ def _failure_key(M_k, bias_k, law) -> tuple:
 def closed_loop(M_k: Callable, bias_k: Callable, law) -> ClosedLoop:
     """The engine module (compiled, or the Python fallback) for a model's kernels, with the
     law's kernels bound (:class:`ClosedLoop`)."""
-    from smcarm.engine import numba_internals
+    from smcarm import _numba as numba_internals
 
     kernels = (M_k, bias_k, law.torque, law.zdot)
     key = _failure_key(M_k, bias_k, law)
@@ -719,7 +720,7 @@ _NOTICED_PUBLIC: set[str] = set()
 
 def public_loop(M_k: Callable, bias_k: Callable, law, why: str) -> ClosedLoop:
     """The closed loop on Numba's public API alone, for a Numba whose internals differ from
-    those the engine was tested on (:func:`smcarm.engine.numba_internals.problem` says how):
+    those the engine was tested on (:func:`smcarm._numba.problem` says how):
     the template compiled in memory with the law's dispatchers passed in as its last argument
     (Numba types each as its own dispatcher, so the loop compiles for each law, in every
     process: 5-13 s of CPU, and nothing is kept on disk). The same operations in the same
@@ -765,7 +766,7 @@ def _inputs_address(module: types.ModuleType, law) -> int:
 def _numba_failure(err: BaseException) -> str | None:
     """One line for a Numba compile error (or a law kernel that returns a value), None for
     any other exception."""
-    from smcarm.engine.numba_internals import is_numba_error
+    from smcarm._numba import is_numba_error
 
     if not (is_numba_error(err) or isinstance(err, KernelContractError)):
         return None
@@ -807,7 +808,7 @@ def call(name: str, M_k: Callable, bias_k: Callable, law, *args):
         return call_generated(lambda: loop_module(M_k, bias_k), name, *args, cl.law,
                               label=f"{_kind_label(M_k)} models, which every law shares")
     except Exception as err:
-        from smcarm.engine.numba_internals import is_numba_error
+        from smcarm._numba import is_numba_error
 
         if not is_numba_error(err):
             raise  # not a compile failure
@@ -974,7 +975,7 @@ _PREFIXES = ("smcarm_loop_", "smcarm_obs_", "smcarm_law_")
 def _numba_dir_of(py_file: Path) -> Path:
     """Where Numba keeps the compiled code of functions defined in ``py_file`` (its own
     locators, in its own order: ``$NUMBA_CACHE_DIR``, else the file's ``__pycache__``)."""
-    from smcarm.engine.numba_internals import cache_dir_of
+    from smcarm._numba import cache_dir_of
 
     return cache_dir_of(py_file)
 

@@ -16,7 +16,7 @@ torque with ten array arguments), and lets a law's compile be its own (about a s
 than a new closed loop's (several seconds).
 
 The struct an address fills is Numba's, not public API: it is built in
-:mod:`smcarm.engine.numba_internals` (:func:`~smcarm.engine.numba_internals.address_intrinsic`),
+:mod:`smcarm._numba` (:func:`~smcarm._numba.address_intrinsic`),
 whose guard switches the engine to a public path where it differs.
 
 Safety rests on :func:`smcarm.engine.cache.law_addresses`: it compiles each kernel behind a
@@ -29,7 +29,7 @@ from __future__ import annotations
 
 from numba import types
 
-from smcarm.engine.numba_internals import address_intrinsic
+from smcarm._numba import address_intrinsic
 
 _F, _V, _M = types.float64, types.float64[::1], types.float64[:, ::1]
 

@@ -337,7 +337,7 @@ def acceleration_supply(law, dep_i: np.ndarray) -> np.ndarray:
 
 def check_law(law, gains: np.ndarray, period: float, nominal, q0, source=None) -> None:
     """A law's checks before its first closed loop: its kernels against its declaration
-    (:func:`smcarm.laws.boundscheck.ensure_checked`, once per law digest), then the law's own
+    (:func:`smcarm.engine.boundscheck.ensure_checked`, once per law digest), then the law's own
     ``validate`` of this run (``period``: 0 for a continuous controller; ``q0`` may be None).
 
     Raises
@@ -345,7 +345,7 @@ def check_law(law, gains: np.ndarray, period: float, nominal, q0, source=None) -
     ScenarioError
         One line naming the law's field (``controllers.<key>``…).
     """
-    from smcarm.laws.boundscheck import ensure_checked
+    from smcarm.engine.boundscheck import ensure_checked
 
     ensure_checked(law, source)
     if law.validate is not None:

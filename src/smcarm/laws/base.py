@@ -30,7 +30,7 @@ Work buffer ``w``
     and NaN-filled when the loop starts. A law may keep values in it from ``torque`` to the
     ``zdot`` call of the same stage, keyed by the inputs they depend on so that a mismatch
     recomputes (BIFTSMC does: a quarter of its run). The first run of a law checks its
-    kernels against the declaration (:mod:`smcarm.laws.boundscheck`).
+    kernels against the declaration (:mod:`smcarm.engine.boundscheck`).
 Signals
     What a law reads is declared too: the measured ``q``, ``q̇`` (every law: its errors),
     the arguments named in ``reads`` (``"qdd"``: ``zdot`` reads the joint acceleration;
