@@ -1,5 +1,5 @@
-"""The on-disk cache of compiled loops (engine/cache.py): generated modules, fallbacks,
-equal results, keys that follow the code."""
+"""The on-disk cache of compiled loops (engine/cache.py and the modules it re-exports):
+generated modules, fallbacks, equal results, keys that follow the code."""
 
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ from numba import njit
 
 import smcarm
 from smcarm.engine import cache as _loopcache
+from smcarm.engine import integrity, lawcompile, listing
 from smcarm.laws import ctc
 
 
@@ -20,8 +21,8 @@ def fresh_cache(tmp_path, monkeypatch):
     monkeypatch.setenv("SMCARM_CACHE_DIR", str(tmp_path / "cache"))
     import sys
 
-    generated = {k: v for k, v in sys.modules.items() if k.startswith(_loopcache._PREFIXES)}
-    memos = (_loopcache._LOADED, _loopcache._LAW_CODE, _loopcache._GENERATED)
+    generated = {k: v for k, v in sys.modules.items() if k.startswith(listing._PREFIXES)}
+    memos = (integrity._LOADED, lawcompile._LAW_CODE, integrity._GENERATED)
     saved = [dict(m) for m in memos]
     for memo in memos:
         memo.clear()
@@ -222,3 +223,34 @@ def test_an_edit_to_biftsmc_changes_the_abiftsmc_loop_key(monkeypatch):
 
     monkeypatch.setattr(Path, "read_bytes", edited)
     assert _loopcache.law_digest(law) != before
+
+
+def test_the_loop_key_covers_its_compiled_code_and_not_the_caches_own_modules(monkeypatch):
+    """The loop's key reads the template, the intrinsics its header imports (firstclass.py,
+    smcarm/_numba.py) and the model kernels: an edit to any changes it. The cache's own Python
+    modules (split by concept: keys, codegen, integrity, ...) compile into no loop: an edit to
+    one keeps every compiled loop."""
+    import sys
+    from pathlib import Path
+
+    from smcarm import _numba
+    from smcarm.engine import codegen, estimates, firstclass, keys, pythonpath, template
+
+    m = _short().plant.model
+    kernels = [m.mass_matrix_kernel, m.bias_kernel]
+    model = sys.modules[m.mass_matrix_kernel.py_func.__module__]  # robots/planar2r.py
+    before = _loopcache._code_digest(kernels)
+    real = Path.read_bytes
+    edited_file = []
+
+    def edited(self):
+        data = real(self)
+        return data + b"\n# edited\n" if self.resolve() in edited_file else data
+
+    monkeypatch.setattr(Path, "read_bytes", edited)
+    covered = (template, firstclass, _numba, model)
+    own = (_loopcache, keys, codegen, integrity, lawcompile, pythonpath, estimates, listing)
+    for mod in (*covered, *own):
+        edited_file[:] = [Path(mod.__file__).resolve()]
+        changed = _loopcache._code_digest(kernels) != before
+        assert changed == (mod in covered), mod.__name__
