@@ -108,15 +108,18 @@ def readme_section(board: str | Path, root: str | Path | None = None) -> str:
         L.append(f"| {r['rank']} | {r['band']} | {r['label']} | {_e(r['score'])} | {iv} | "
                  f"{_e(r['start_score'])} | {_pct(r['robustness'])} | {r['signals']} |")
     L.append("")
-    L.extend(_sentences(lb, budget))
+    tracks = _rows(board / "tracks.csv") if (board / "tracks.csv").is_file() else []
+    L.extend(_sentences(lb, budget, tracks))
     L.append("")
     L.append(END)
     return "\n".join(L)
 
 
-def _sentences(lb: Sequence[dict], budget: Sequence[dict]) -> list[str]:
+def _sentences(lb: Sequence[dict], budget: Sequence[dict],
+               tracks: Sequence[dict] = ()) -> list[str]:
     """What the board supports, computed: who shares the first band, how many laws the
-    intervals separate, the budget sensitivity, and the robustness board's head."""
+    intervals separate, held-out runs over a budget, the budget sensitivity, and the robustness
+    board's head."""
     out = []
     if not lb:
         return out
@@ -136,6 +139,17 @@ def _sentences(lb: Sequence[dict], budget: Sequence[dict]) -> list[str]:
     if fails:
         out.append(f"Met no trial's budget on at least one track (ranked last): "
                    f"{', '.join(fails)}.")
+    over: dict[str, list[int]] = {}
+    for r in tracks:
+        if r.get("over_budget") not in (None, ""):
+            o = over.setdefault(r["label"], [0, 0])
+            o[0] += int(r["over_budget"])
+            o[1] += int(r["runs"])
+    broke = [f"{lab} ({k} of {n})" for lab, (k, n) in over.items() if k]
+    if broke:
+        out.append("Held-out scoring runs over the torque or chattering budget, each a failure "
+                   f"(∞): {', '.join(broke)}. Tuned to the edge of a budget from the tuning "
+                   "run's start, a law can break it from the held-out starts.")
     gain = [(r["label"], _num(r["start_score"]) / _num(r["score"])) for r in lb
             if _num(r["score"]) > 0 and math.isfinite(_num(r["score"]))
             and math.isfinite(_num(r["start_score"]))]
