@@ -315,16 +315,23 @@ def test_index_html_renders_in_a_real_browser(tiny, tmp_path):
     """Chromium, headless, renders the page: it is not blank, the leaderboard's text is there,
     and every figure is drawn where the page places it (each figure outlined in a colour of
     the test's own, found on the screenshot, and holding axes, text and data)."""
+    assert_renders((tiny / "index.html").read_text(), tmp_path)
+
+
+def assert_renders(text: str, tmp_path: Path, height: int = 3600, dump: bool = False) -> str:
+    """Headless Chromium draws the page ``text`` in a window ``height`` px tall: not blank,
+    text at the top, and every figure on the screenshot with axes, text and data in it.
+    Returns the page's DOM after load where ``dump`` (the same browser run)."""
     from matplotlib.image import imread
     from scipy import ndimage
 
     page = tmp_path / "index.html"
-    text = (tiny / "index.html").read_text()
     page.write_text(text.replace("</style>", "figure{outline:4px solid #00ff00}</style>", 1))
     shot = tmp_path / "page.png"
     p = subprocess.run([_chromium(), "--headless", "--no-sandbox", "--disable-gpu",
-                        "--hide-scrollbars", "--window-size=1280,3600",
-                        f"--screenshot={shot}", page.as_uri()],
+                        "--hide-scrollbars", f"--window-size=1280,{height}",
+                        f"--screenshot={shot}", *(["--dump-dom"] if dump else []),
+                        page.as_uri()],
                        capture_output=True, text=True, timeout=120)
     assert p.returncode == 0 and shot.is_file(), p.stderr[-2000:]
     img = imread(shot)[:, :, :3]
@@ -341,6 +348,7 @@ def test_index_html_renders_in_a_real_browser(tiny, tmp_path):
         g = inner.mean(axis=2)
         assert (g < 0.35).mean() > 0.01  # axes, tick labels, markers
         assert (g < 0.98).mean() > 0.03  # and the figure is not an empty frame
+    return p.stdout
 
 
 @pytest.mark.slow  # a subprocess bench with the plugin's law (45 s with its first compile)

@@ -11,13 +11,15 @@ import io
 import math
 import re
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from fractions import Fraction
 from pathlib import Path
 
+import matplotlib
 import numpy as np
 from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
 
-from smcarm.outputs.figures import law_styles
 from smcarm.outputs.folders import write_text_atomic
 
 _ROB_LABEL = {"model_error": "model error", "noise": "noise", "delay": "delay",
@@ -46,6 +48,21 @@ class ReportRules:
     #: Rank bands from intervals (``rank_bands``) and a band as text (``band_text``).
     rank_bands: Callable
     band_text: Callable
+    #: The start policy in words (``suite.start_gains``): trial 0 of every study.
+    start: str = ""
+    #: The sampler in words; each law's random start-up trials come with its ranking row.
+    sampler: str = ""
+    #: Every track's acceleration estimate (``suite.ESTIMATOR``).
+    estimator: Mapping = field(default_factory=dict)
+
+
+#: Font size of every text of the report's figures [pt]: shown at their natural size (no CSS
+#: scaling), so 10 pt in the figure is 10 pt on the page.
+FONT_PT = 10
+_FONTS = {"font.size": FONT_PT, "axes.titlesize": FONT_PT, "axes.labelsize": FONT_PT,
+          "xtick.labelsize": FONT_PT, "ytick.labelsize": FONT_PT, "legend.fontsize": FONT_PT}
+#: Fewest points a box of quartiles is drawn from: with fewer the points stand alone.
+MIN_BOX = 5
 
 
 def _g(v, digits: int = 4) -> str:
@@ -79,18 +96,41 @@ def svg_text(fig: Figure) -> str:
     return s.strip()
 
 
-#: Marker shapes: past the palette's seven colours a law's marker tells it apart in a scatter.
-MARKERS = ("o", "s", "^", "D", "v", "P", "X")
+@dataclass(frozen=True)
+class ReportStyle:
+    """How one law is drawn in every figure of a bench report: one colour, one marker."""
+
+    color: str
+    marker: str | tuple
 
 
-def law_marker(label: str, fallback: int = 0) -> str:
-    """The marker of a law (its key), fixed by its place in smcarm's style order, as its
-    colour is."""
-    from smcarm.outputs.figures import PALETTE, law_index
+def report_styles(keys: Sequence[str]) -> dict[str, ReportStyle]:
+    """One colour and one marker per law of a bench report, distinct for up to 20 laws.
 
-    k = law_index(label)[0]
-    k = fallback if k < 0 else k
-    return MARKERS[(k // len(PALETTE)) % len(MARKERS)]
+    A law takes slot ``k % 20`` of :data:`~smcarm.outputs.figures.REPORT_PALETTE` and
+    :data:`~smcarm.outputs.figures.REPORT_MARKERS`, ``k`` its fixed style index
+    (:func:`~smcarm.outputs.figures.law_index`; a key that names no registered law follows the
+    registered ones, in the order given), so a law looks the same in every bench. A slot already
+    taken (20 laws apart) moves the later law to the next free one.
+    """
+    from smcarm.laws import REGISTRY
+    from smcarm.outputs.figures import REPORT_MARKERS, REPORT_PALETTE, law_index
+
+    n = len(REPORT_PALETTE)
+    known = len([k for k in REGISTRY if "+" not in k])
+    index = {}
+    for i, k in enumerate(keys):
+        j = law_index(k)[0]
+        index[k] = j if j >= 0 else known + i
+    used: set[int] = set()
+    out = {}
+    for k in sorted(keys, key=lambda k: (index[k], k)):  # the lower index keeps its slot
+        slot = index[k] % n
+        while slot in used and len(used) < n:
+            slot = (slot + 1) % n
+        used.add(slot)
+        out[k] = ReportStyle(REPORT_PALETTE[slot], REPORT_MARKERS[slot])
+    return out
 
 
 def csv_text(rows: Sequence[dict], columns: Sequence[str]) -> str:
@@ -124,46 +164,84 @@ def _fig(w: float, h: float, left: float = 0.13, right: float = 0.97, bottom: fl
     return fig
 
 
-def error_chattering_figure(track: str, summ: Mapping[str, dict], order: Sequence[str]) -> Figure:
-    """Track score (IQM error) against median chattering (tv_tau) per law, with their 95 %
-    intervals."""
-    fig = _fig(7.2, 4.2, left=0.12, right=0.74)
-    ax = fig.add_subplot()
+def _marker(st: ReportStyle, label: str, ms: float = 7.0) -> Line2D:
+    """A legend entry that shows the law's marker shape alone (an error bar's lines would
+    cross it)."""
+    return Line2D([], [], ls="none", marker=st.marker, color=st.color, ms=ms, mew=1.5,
+                  label=label)
+
+
+def error_chattering_figure(track: str, summ: Mapping[str, dict], order: Sequence[str],
+                            styles: Mapping[str, ReportStyle] | None = None,
+                            window: float | None = None,
+                            tv_rate: float | None = None) -> Figure:
+    """Track score (IQM error) against median chattering per law, with their 95 % intervals.
+
+    Parameters
+    ----------
+    track : str
+        The track's name (the title).
+    summ, order : mapping, sequence
+        The track's summaries by law key, and the laws in rank order.
+    styles : mapping, optional
+        :func:`report_styles` of the report's laws (default: of ``order``).
+    window : float, optional
+        The metric window's length [s]: chattering is drawn per second (N·m/s), the unit of the
+        budget; without it as ``tv_tau`` [N·m].
+    tv_rate : float, optional
+        The track's chattering budget [N·m/s], drawn as a vertical line (with ``window``).
+    """
     keys = [k for k in order if not summ[k]["reason"] and math.isfinite(summ[k]["e_iqm"])]
-    # by key: a label may hold a "+" (PD+G) that law_index reads as an observer
-    styles = law_styles(keys)
+    styles = styles or report_styles(list(order))
+    # one legend row per law (and the budget) at 10 pt: the figure grows with the laws
+    h = max(4.2, 0.24 * (len(keys) + 1) + 1.2)
+    fig = _fig(9.0, h, left=0.1, right=0.7, bottom=0.55 / h + 0.06, top=1 - 0.6 / h)
+    ax = fig.add_subplot()
+    per = 1.0 / window if window else 1.0
     # an interval that reaches inf (failed seeds past the trimmed quarter) ends at the top
     edge = 3.0 * max([summ[k][c] for k in keys for c in ("e_iqm", "e_hi")
                       if math.isfinite(summ[k][c])], default=1.0)
-    for k, st in zip(keys, styles, strict=True):
-        s = summ[k]
-        x, y = s["tv_median"], s["e_iqm"]
-        xerr = [[max(x - s["tv_lo"], 0.0)], [max(s["tv_hi"] - x, 0.0)]]
+    handles = []
+    for k in keys:
+        s, st = summ[k], styles[k]
+        x, y = s["tv_median"] * per, s["e_iqm"]
+        xerr = [[max(x - s["tv_lo"] * per, 0.0)], [max(s["tv_hi"] * per - x, 0.0)]]
         top = s["e_hi"] if math.isfinite(s["e_hi"]) else edge
         yerr = [[max(y - s["e_lo"], 0.0)], [max(top - y, 0.0)]]
-        ax.errorbar([x], [y], xerr=xerr, yerr=yerr, fmt=law_marker(k), color=st.color,
-                    ms=6, capsize=3, label=s["label"], zorder=3)
+        ax.errorbar([x], [y], xerr=xerr, yerr=yerr, fmt="none", ecolor=st.color, capsize=3,
+                    zorder=2)
+        ax.plot([x], [y], ls="none", marker=st.marker, color=st.color, ms=7, mew=1.5,
+                zorder=3, gid=k)
+        handles.append(_marker(st, s["label"]))
+    if window and tv_rate is not None:
+        handles.append(ax.axvline(tv_rate, color="0.2", ls="--", lw=1.2, zorder=1,
+                                  label=f"budget tv_rate {tv_rate:g} N·m/s"))
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.margins(0.12)  # no marker on the frame
-    ax.set_xlabel("chattering tv_tau, median [N·m]")
-    ax.set_ylabel("RMS joint error e_joint, IQM over seeds [rad]")
+    ax.set_xlabel("chattering tv_tau per second of the window, median [N·m/s]" if window
+                  else "chattering tv_tau, median [N·m]")
+    ax.set_ylabel("e_joint, IQM over seeds [rad]")
     failed = [summ[k]["label"] for k in order if summ[k]["reason"]]
     ax.set_title(f"{track}: error against chattering" + (
-        f"\n(budget failures, not shown: {', '.join(failed)})" if failed else ""), fontsize=9)
+        f"\n(budget failures, not shown: {', '.join(failed)})" if failed else ""))
     ax.grid(True, which="major", alpha=0.3)
-    if keys:
-        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0)
+    if handles:
+        ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.02, 1.0),
+                  borderaxespad=0)
     return fig
 
 
-def draws_figure(track: str, results: Mapping, order: Sequence[str]) -> Figure:
+def draws_figure(track: str, results: Mapping, order: Sequence[str],
+                 styles: Mapping[str, ReportStyle] | None = None) -> Figure:
     """Per law, every scoring run's error as a point (jittered sideways) over a box of its
-    quartiles, whiskers at 5 and 95 %."""
-    fig = _fig(6.4, 4.0, bottom=0.2)
-    ax = fig.add_subplot()
+    quartiles, whiskers at 5 and 95 %; a law with fewer than :data:`MIN_BOX` runs shows its
+    points alone (a box of four points would state quartiles it does not have)."""
     keys = [k for k in order if not results[k].failed]
-    styles = law_styles(keys)
+    styles = styles or report_styles(list(order))
+    w = max(6.4, 0.42 * len(keys) + 1.8)
+    fig = _fig(w, 4.4, left=1.0 / w, right=1 - 0.25 / w, bottom=0.28, top=0.9)
+    ax = fig.add_subplot()
     rng = np.random.default_rng(0)
     data = []
     for k in keys:
@@ -171,48 +249,57 @@ def draws_figure(track: str, results: Mapping, order: Sequence[str]) -> Figure:
         data.append(v[np.isfinite(v) & (v > 0)])
     pos = np.arange(1, len(keys) + 1)
     if keys:
-        ax.boxplot([d if d.size else [np.nan] for d in data], positions=pos, whis=(5, 95),
-                   widths=0.5, showfliers=False, medianprops={"color": "black"})
-        for p, d, st in zip(pos, data, styles, strict=True):
-            ax.scatter(p + rng.uniform(-0.18, 0.18, d.size), d, s=12, color=st.color,
-                       marker=law_marker(st.label), alpha=0.8, zorder=3)  # st.label: key
-        ax.set_xticks(pos, [results[k].label for k in keys], rotation=30, ha="right",
-                      fontsize=8)
+        boxed = [i for i, d in enumerate(data) if d.size >= MIN_BOX]
+        if boxed:
+            ax.boxplot([data[i] for i in boxed], positions=pos[boxed], whis=(5, 95),
+                       widths=0.5, showfliers=False,
+                       medianprops={"color": "black", "gid": "median"})
+        for p, d, k in zip(pos, data, keys, strict=True):
+            st = styles[k]
+            ax.plot(p + rng.uniform(-0.18, 0.18, d.size), d, ls="none", ms=5, mew=1.2,
+                    marker=st.marker, color=st.color, alpha=0.8, zorder=3)
+        ax.set_xticks(pos, [results[k].label for k in keys], rotation=30, ha="right")
+        ax.set_xlim(0.4, len(keys) + 0.6)
         ax.set_yscale("log")
-    ax.set_ylabel("RMS joint error e_joint [rad]")
-    ax.set_title(f"{track}: error over the scoring runs (tuning seeds × draws)", fontsize=9)
+    ax.set_ylabel("e_joint [rad]")
+    ax.set_title(f"{track}: error over the scoring runs (tuning seeds × draws); "
+                 f"box from ≥ {MIN_BOX} runs")
     ax.grid(True, axis="y", alpha=0.3)
     return fig
 
 
-def overall_figure(ranking: Sequence[dict], labels: Mapping[str, str]) -> Figure:
+def overall_figure(ranking: Sequence[dict], labels: Mapping[str, str],
+                   styles: Mapping[str, ReportStyle] | None = None) -> Figure:
     """The overall score (IQM of the log replicates, as an error) with its 95 % interval, per
     law. An interval that ends at infinity (failed seeds or runs) runs to the right edge and
     ends in an arrow; laws scoring infinity are named in the title."""
     ok = [r for r in ranking if r["failed"] == 0 and math.isfinite(r["score"])]
-    h = max(1.8, 0.3 * len(ok) + 1.0)
-    fig = _fig(6.4, h, left=0.2, bottom=0.8 / h, top=1 - 0.35 / h)
+    styles = styles or report_styles([r["law"] for r in ranking])
+    h = max(2.0, 0.3 * len(ok) + 1.2)
+    fig = _fig(8.0, h, left=0.2, bottom=0.75 / h, top=1 - 0.45 / h)
     ax = fig.add_subplot()
-    styles = law_styles([r["law"] for r in ok])
     finite = [v for r in ok for v in (r["score"], r["score_lo"], r["score_hi"])
               if math.isfinite(v)]
     edge = 3.0 * max(finite) if finite else 1.0  # where an infinite interval is drawn to end
-    for i, (r, st) in enumerate(zip(ok, styles, strict=True)):
+    for i, r in enumerate(ok):
+        st = styles[r["law"]]
         lo, hi = r["score_lo"], r["score_hi"]
         top = hi if math.isfinite(hi) else edge
         xerr = ([[max(r["score"] - lo, 0)], [max(top - r["score"], 0)]]
                 if math.isfinite(lo) else None)
-        ax.errorbar([r["score"]], [i], xerr=xerr, fmt=law_marker(st.label), color=st.color,
+        # the marker apart from the bar: a marker tuple (a star polygon) is no format string
+        ax.errorbar([r["score"]], [i], xerr=xerr, fmt="none", ecolor=st.color,
                     capsize=3 if math.isfinite(hi) else 0)
+        ax.plot([r["score"]], [i], ls="none", marker=st.marker, color=st.color, ms=7, mew=1.5)
         if math.isfinite(lo) and not math.isfinite(hi):
             ax.plot([edge], [i], marker=">", color=st.color, ms=5)
-    ax.set_yticks(range(len(ok)), [labels[r["law"]] for r in ok], fontsize=8)
+    ax.set_yticks(range(len(ok)), [labels[r["law"]] for r in ok])
     ax.invert_yaxis()
     ax.set_xscale("log")
     ax.set_xlabel("overall score: IQM of the seeds' errors over tracks, log scale [rad]")
     inf = [labels[r["law"]] for r in ranking if r["failed"] == 0 and r["score"] == math.inf]
     ax.set_title("95 % intervals; an arrow: the interval reaches ∞" + (
-        f"; score ∞, not shown: {', '.join(inf)}" if inf else ""), fontsize=8)
+        f"; score ∞, not shown: {', '.join(inf)}" if inf else ""))
     ax.grid(True, axis="x", alpha=0.3)
     return fig
 
@@ -276,7 +363,8 @@ def write_report(out: Path, res, summ: Mapping[str, Mapping[str, dict]],
                "overlaps": over[k], "tracks_failed": r["failed"],
                "failed_tracks": " ".join(t for t in names if summ[t][k]["reason"]),
                "start_score": r.get("start_score"), "robustness": r.get("robustness"),
-               "robustness_rank": r.get("robustness_rank"), "signals": r.get("signals", "")}
+               "robustness_rank": r.get("robustness_rank"), "signals": r.get("signals", ""),
+               "startup_trials": r.get("startup_trials")}
         row.update({f"ratio:{t}": r["ratios"].get(t) for t in names})
         row.update(ident)
         rows.append(row)
@@ -334,14 +422,18 @@ def write_report(out: Path, res, summ: Mapping[str, Mapping[str, dict]],
 
     # figures: written beside each track's data, and inlined in index.html
     figs: dict[str, list[tuple[str, str]]] = {}
-    for t in names:
-        order = track_order(summ[t])
-        pair = [("error_vs_chattering", svg_text(error_chattering_figure(t, summ[t], order))),
-                ("draws", svg_text(draws_figure(t, res.results[t], order)))]
-        for name, svg in pair:
-            write_text_atomic(out / folders[t] / f"{name}.svg", svg + "\n")
-        figs[t] = pair
-    overall_svg = svg_text(overall_figure(res.ranking, labels))
+    styles = report_styles(list(res.laws))  # one colour and marker per law, in every figure
+    with matplotlib.rc_context(_FONTS):
+        for track in suite.tracks:
+            t = track.name
+            order = track_order(summ[t])
+            pair = [("error_vs_chattering", svg_text(error_chattering_figure(
+                        t, summ[t], order, styles, track.window, track.tv_rate))),
+                    ("draws", svg_text(draws_figure(t, res.results[t], order, styles)))]
+            for name, svg in pair:
+                write_text_atomic(out / folders[t] / f"{name}.svg", svg + "\n")
+            figs[t] = pair
+        overall_svg = svg_text(overall_figure(res.ranking, labels, styles))
 
     md = _markdown(res, summ, labels, over, names, rules)
     write_text_atomic(out / "leaderboard.md", md)
@@ -355,6 +447,90 @@ def _budget(track) -> str:
     if "tau_max" not in b:
         parts.insert(0, "torque ≤ the robot's limits")
     return ", ".join(parts)
+
+
+def _torque_text(track) -> str:
+    """The torque a track's scoring runs are held to, as the runner's ``_limit`` picks it."""
+    if track.torque_limit is not None:
+        return f"the actuator limit {_nums(track.torque_limit)} N·m"
+    if "tau_max" in track.budget:
+        return f"tau_max {track.budget['tau_max']:g} N·m"
+    return "the robot's torque limits"
+
+
+def _nums(v) -> str:
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(f"{x:g}" for x in v) + "]"
+    return f"{v:g}"
+
+
+def _grouped(tracks, text: Callable) -> str:
+    """``text(track)`` of every track, tracks that share it named together."""
+    by: dict[str, list[str]] = {}
+    for t in tracks:
+        by.setdefault(text(t), []).append(t.name)
+    return "; ".join(f"{v} ({', '.join(ts)})" for v, ts in by.items())
+
+
+def protocol_sentences(res, rules: ReportRules) -> list[str]:
+    """The protocol a leaderboard was made under, in sentences, every number read from the
+    suite (``res.suite``), the ranking rows and the rules: start policy, sampler and start-up,
+    trials, seeds, draws, held-out offset, information set, budgets, error floor, robustness
+    levels and the rules' version."""
+    suite = res.suite
+    startup = {r["law"]: r.get("startup_trials") for r in res.ranking}
+    known = sorted({v for v in startup.values() if v is not None})
+    span = (f"{known[0]}" if len(known) == 1 else f"{known[0]}–{known[-1]}") if known else ""
+    est = ", ".join(f"{k} = {_nums(v) if isinstance(v, int | float) else v}"
+                    for k, v in rules.estimator.items())
+    chat = _grouped(suite.tracks, lambda t: "none" if t.tv_rate is None
+                    else f"{t.tv_rate:g} N·m/s")
+    rob = "; ".join(f"{_ROB_LABEL.get(c, c)} at {_nums(list(lv))}"
+                    for c, lv in suite.robustness.items())
+    out = [f"Protocol: scoring rules {rules.name}."]
+    if rules.start:
+        out.append(f"Start policy, the same for every law: {rules.start}.")
+    out.append(f"Tuning: {suite.trials} trials per study"
+               + (f" with {rules.sampler}" if rules.sampler else "")
+               + (f", after {span} random start-up trials (per law below)" if span else "")
+               + f"; {len(suite.seeds)} tuning seeds {list(suite.seeds)}, each its own study; "
+               f"{suite.tune_draws} draws per candidate on stochastic tracks.")
+    out.append(f"Scoring: {suite.draws} fresh draws per tuning seed (scoring seed "
+               f"{suite.score_seed}), every run from a held-out initial offset ~ N(0, "
+               f"{suite.heldout_offset:g}²) rad per joint; errors below {rules.error_floor:g} "
+               "rad are ties; a failed run counts as ∞.")
+    if est:
+        out.append(f"Information: every track's acceleration estimate is {est}; the signals "
+                   "each law reads are in the signals column.")
+    out.append("Budgets, checked on every scoring run (a run over either is a failure): "
+               f"torque: {_grouped(suite.tracks, _torque_text)}; chattering per second of "
+               f"the window (tv_rate): {chat}.")
+    out.append(f"Robustness, graded: {rob}; {suite.robustness_draws} draw(s) per level.")
+    return out
+
+
+def _frac(f: float) -> str:
+    return "all" if f == 1.0 else str(Fraction(f).limit_denominator(100))
+
+
+def _trials_head(f: float, n: int, trials: int) -> str:
+    """A budget column's head: ``1/4 (20 of 80 trials)``."""
+    return f"{_frac(f)} ({n} of {trials} trials)"
+
+
+def budget_table(res) -> tuple[list[tuple[float, int]], dict[str, dict[float, int]],
+                               dict[float, float]]:
+    """The budget-sensitivity board (``res.boards["budget"]``): the fractions of the trial
+    budget with their trials, each law's rank at each, and Kendall's tau of each against the
+    full budget's ranking."""
+    rows = (getattr(res, "boards", None) or {}).get("budget", [])
+    fr = sorted({(r["fraction"], r["trials"]) for r in rows})
+    ranks: dict[str, dict[float, int]] = {}
+    tau = {}
+    for r in rows:
+        ranks.setdefault(r["law"], {})[r["fraction"]] = r["rank"]
+        tau[r["fraction"]] = r["kendall_tau"]
+    return fr, ranks, tau
 
 
 def _next_p(res) -> dict[str, str]:
@@ -374,6 +550,30 @@ def _band(r: Mapping, rules: ReportRules) -> str:
     return rules.band_text(r["band"]).replace("-", "–")
 
 
+#: The overall table's columns, in both leaderboard.md and index.html.
+_OVERALL_COLS = ("rank", "band", "law", "score [rad]", "95 % interval", "n",
+                 "P(better than next)", "overlaps with", "failed tracks", "start score [rad]",
+                 "robustness", "robustness rank", "signals", "start-up trials")
+_EXTRA_NOTE = ("Start score: the start gains (trial 0) scored the same way, what the tuning "
+               "bought. Robustness: the mean success rate over every track, robustness "
+               "condition and level (its rank: the robustness board). Signals: what the law "
+               "reads. Start-up trials: random trials before the sampler models the study.")
+_BUDGET_NOTE = ("Each seed's best gains within a fraction of the trials, scored on the same "
+                "draws and ranked by the same rule; Kendall's tau of that ranking against the "
+                "full budget's (1: the ranking no longer moves with the budget).")
+_ROB_NOTE = ("The mean success rate over every robustness condition and graded level, per "
+             "track, and over tracks (a law that cannot run a track scores 0 there).")
+
+
+def _extra(r: Mapping) -> list[str]:
+    """The protocol's cells of an overall row: start score, robustness, its rank, signals,
+    start-up trials."""
+    st = r.get("startup_trials")
+    return [_g(r.get("start_score")), _pct(r.get("robustness")),
+            str(r.get("robustness_rank") or "–"), r.get("signals") or "–",
+            "–" if st is None else str(st)]
+
+
 def _markdown(res, summ, labels, over, names, rules: ReportRules) -> str:
     RULES, SENSITIVITY_RULES, ERROR_FLOOR = rules.name, rules.sensitivity, rules.error_floor
 
@@ -383,21 +583,20 @@ def _markdown(res, summ, labels, over, names, rules: ReportRules) -> str:
          f"{len(suite.seeds)} tuning seeds {list(suite.seeds)}, scored on fresh draws (seed "
          f"{suite.score_seed}, {suite.draws} draws on stochastic tracks). "
          f"Wall time {res.seconds:.0f} s.", "",
+         " ".join(protocol_sentences(res, rules)), "",
          "## Overall", "",
          "Score: the interquartile mean of the log errors of every (track, tuning seed) "
          f"replicate, as an error [rad]; errors below {ERROR_FLOOR:g} rad are ties; a failed "
          "run or seed counts as ∞. Interval: 95 % stratified bootstrap; n = replicates. Band: "
          "the ranks compatible with the intervals. P: the probability of improvement over the "
-         "next law. Budget failures rank last.", "",
-         "| rank | band | law | score [rad] | 95 % interval | n | P(better than next) | "
-         "overlaps with | failed tracks |",
-         "|---|---|---|---|---|---|---|---|---|"]
+         "next law. Budget failures rank last. " + _EXTRA_NOTE, "",
+         "| " + " | ".join(_OVERALL_COLS) + " |", "|---" * len(_OVERALL_COLS) + "|"]
     nxt = _next_p(res)
     for r in res.ranking:
         k = r["law"]
         L.append(f"| {r['rank']} | {_band(r, rules)} | {labels[k]} | {_g(r['score'])} | "
                  f"[{_g(r.get('score_lo'))}, {_g(r.get('score_hi'))}] | {r['n']} | {nxt[k]} | "
-                 f"{over[k] or '–'} | {r['failed'] or '–'} |")
+                 f"{over[k] or '–'} | {r['failed'] or '–'} | " + " | ".join(_extra(r)) + " |")
     L += ["", "## Sensitivity of the ranking to the rule", "",
           "| law | " + " | ".join(d for _, d in SENSITIVITY_RULES) + " | leave one track out |",
           "|---|" + "---|" * (len(SENSITIVITY_RULES) + 1)]
@@ -411,6 +610,25 @@ def _markdown(res, summ, labels, over, names, rules: ReportRules) -> str:
     L.append("")
     L.append("Kendall's tau against the rule: " + ", ".join(
         f"{d}: {_g(sens['tau'][rule], 2)}" for rule, d in SENSITIVITY_RULES[1:]) + ".")
+    fr, branks, btau = budget_table(res)
+    if fr:
+        L += ["", "## Sensitivity of the ranking to the trial budget", "", _BUDGET_NOTE, "",
+              "| law | " + " | ".join(_trials_head(f, n, suite.trials) for f, n in fr) + " |",
+              "|---" * (len(fr) + 1) + "|"]
+        for r in res.ranking:
+            k = r["law"]
+            L.append(f"| {labels[k]} | " + " | ".join(str(branks.get(k, {}).get(f, "–"))
+                                                      for f, _ in fr) + " |")
+        L.append("| Kendall's tau against all the trials | "
+                 + " | ".join(_g(btau[f], 2) for f, _ in fr) + " |")
+    rboard = (getattr(res, "boards", None) or {}).get("robustness", [])
+    if rboard:
+        L += ["", "## Robustness board", "", _ROB_NOTE, "",
+              "| rank | law | robustness | " + " | ".join(names) + " |",
+              "|---" * (len(names) + 3) + "|"]
+        for r in rboard:
+            L.append(f"| {r['rank']} | {labels[r['law']]} | {_pct(r['robustness'])} | "
+                     + " | ".join(_pct(r.get(f"robustness:{t}")) for t in names) + " |")
     for t, track in zip(names, suite.tracks, strict=True):
         L += ["", f"## {t}", "", f"Scenario `{track.file.name}`, condition {track.condition}; "
               f"budget: {_budget(track)}; {suite.track_draws(track)} scoring draw(s) per "
@@ -438,6 +656,8 @@ def _markdown(res, summ, labels, over, names, rules: ReportRules) -> str:
     return "\n".join(L) + "\n"
 
 
+_LEFT = " class=\"l\""
+# the figures at their natural size (no width, no max-width): 10 pt in a figure is 10 pt here
 _CSS = """
 body{font-family:system-ui,-apple-system,"Segoe UI",sans-serif;margin:1.5em auto;max-width:72em;
 color:#111;background:#fff;padding:0 1em}
@@ -446,7 +666,7 @@ th,td{border:1px solid #bbb;padding:0.25em 0.5em;text-align:right}
 th{background:#eee}td.l,th.l{text-align:left}
 tr.fail td{color:#888}
 .figs{display:flex;flex-wrap:wrap;gap:1em}
-figure{margin:0;display:inline-block}figure svg{width:30em;height:auto;max-width:100%}
+figure{margin:0;display:inline-block;flex:none}figure svg{display:block}
 .note{color:#444;font-size:0.9em}
 code{background:#f4f4f4;padding:0 0.2em}
 """
@@ -464,10 +684,11 @@ def _html(res, summ, labels, over, names, figs, overall_svg, rules: ReportRules)
          f"<p class=\"note\">Scoring rules {e(RULES)}. {len(res.laws)} laws, {len(names)} "
          f"tracks; {suite.trials} trials × {len(suite.seeds)} tuning seeds per law and track, "
          f"scored on fresh draws (seed {suite.score_seed}). Wall time {res.seconds:.0f} s.</p>",
+         "<p id=\"protocol\">" + e(" ".join(protocol_sentences(res, rules))) + "</p>",
          "<h2 id=\"leaderboard\">Leaderboard</h2>",
-         "<table id=\"leaderboard-table\"><tr><th>rank</th><th>band</th><th class=\"l\">law"
-         "</th><th>score [rad]</th><th>95 % interval</th><th>n</th><th>P(better than next)"
-         "</th><th class=\"l\">overlaps with</th><th>failed tracks</th></tr>"]
+         "<table id=\"leaderboard-table\"><tr>" + "".join(
+             f"<th{_LEFT if c in ('law', 'overlaps with', 'signals') else ''}>{e(c)}</th>"
+             for c in _OVERALL_COLS) + "</tr>"]
     nxt = _next_p(res)
     for r in res.ranking:
         k = r["law"]
@@ -477,13 +698,15 @@ def _html(res, summ, labels, over, names, figs, overall_svg, rules: ReportRules)
                  f"<td>{_g(r['score'])}</td><td>[{_g(r.get('score_lo'))}, "
                  f"{_g(r.get('score_hi'))}]</td><td>{r['n']}</td><td>{nxt[k]}</td>"
                  f"<td class=\"l\">{e(over[k]) or '–'}</td>"
-                 f"<td>{r['failed'] or '–'}</td></tr>")
+                 f"<td>{r['failed'] or '–'}</td>" + "".join(
+                     f"<td{_LEFT if i == 3 else ''}>{e(x)}</td>"
+                     for i, x in enumerate(_extra(r))) + "</tr>")
     H.append("</table>")
     H.append("<p class=\"note\">Score: the interquartile mean of the log errors of every "
              "(track, tuning seed) replicate, as an error; n = replicates; band = the ranks "
              "compatible with the intervals; P = the probability of improvement over the next "
              "law (every pair: probability_of_improvement.csv; performance profiles: "
-             "profiles.csv).</p>")
+             "profiles.csv). " + e(_EXTRA_NOTE) + "</p>")
     H.append(f"<figure class=\"fig\" id=\"fig-overall\">{overall_svg}</figure>")
     H += ["<h2>Sensitivity of the ranking to the rule</h2>", "<table><tr><th class=\"l\">law"
           "</th>" + "".join(f"<th>{e(d)}</th>" for _, d in SENSITIVITY_RULES)
@@ -499,6 +722,29 @@ def _html(res, summ, labels, over, names, figs, overall_svg, rules: ReportRules)
         f"<td>{_g(sens['tau'][rule], 2)}</td>" for rule, _ in SENSITIVITY_RULES) + "<td></td>"
              "</tr>")
     H.append("</table>")
+    fr, branks, btau = budget_table(res)
+    if fr:
+        H += ["<h2>Sensitivity of the ranking to the trial budget</h2>",
+              f"<p class=\"note\">{e(_BUDGET_NOTE)}</p>",
+              "<table id=\"budget-table\"><tr><th class=\"l\">law</th>" + "".join(
+                  f"<th>{_trials_head(f, n, suite.trials)}</th>" for f, n in fr) + "</tr>"]
+        for r in res.ranking:
+            k = r["law"]
+            H.append(f"<tr><td class=\"l\">{e(labels[k])}</td>" + "".join(
+                f"<td>{branks.get(k, {}).get(f, '–')}</td>" for f, _ in fr) + "</tr>")
+        H.append("<tr><td class=\"l\">Kendall's tau against all the trials</td>" + "".join(
+            f"<td>{_g(btau[f], 2)}</td>" for f, _ in fr) + "</tr></table>")
+    rboard = (getattr(res, "boards", None) or {}).get("robustness", [])
+    if rboard:
+        H += ["<h2>Robustness board</h2>", f"<p class=\"note\">{e(_ROB_NOTE)}</p>",
+              "<table id=\"robustness-table\"><tr><th>rank</th><th class=\"l\">law</th>"
+              "<th>robustness</th>" + "".join(f"<th>{e(t)}</th>" for t in names) + "</tr>"]
+        for r in rboard:
+            H.append(f"<tr><td>{r['rank']}</td><td class=\"l\">{e(labels[r['law']])}</td>"
+                     f"<td>{_pct(r['robustness'])}</td>" + "".join(
+                         f"<td>{_pct(r.get(f'robustness:{t}'))}</td>" for t in names)
+                     + "</tr>")
+        H.append("</table>")
     for t, track in zip(names, suite.tracks, strict=True):
         moved = res.moved.get(t)
         H += [f"<h2 id=\"track-{e(track.folder)}\">{e(t)}</h2>",

@@ -31,6 +31,17 @@ from smcarm.outputs.folders import save_figure
 #: Okabe & Ito's colour-blind-safe palette (yellow left out: too pale on white), ordered so that
 #: neighbours in the paper's order (CTC, SMC, NFTSMC, BIFTSMC) contrast.
 PALETTE = ("#000000", "#D55E00", "#56B4E9", "#CC79A7", "#009E73", "#E69F00", "#0072B2")
+#: The bench report's 20 law colours: matplotlib's ``tab20``, its ten strong hues first and
+#: then the ten light ones shifted by five, so that neighbours in the style order differ in hue
+#: (a bench of every law outnumbers :data:`PALETTE`; the paper's figures keep it).
+REPORT_PALETTE = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2",
+                  "#7f7f7f", "#bcbd22", "#17becf", "#c49c94", "#f7b6d2", "#c7c7c7", "#dbdb8d",
+                  "#9edae5", "#aec7e8", "#ffbb78", "#98df8a", "#ff9896", "#c5b0d5")
+#: The bench report's 20 marker shapes, one per colour of :data:`REPORT_PALETTE`: the filled
+#: shapes first, then star polygons ``(sides, 1, 0)`` and asterisks ``(arms, 2, 0)``, so that
+#: a colour-blind reader (or a grey print) still tells the laws apart by shape.
+REPORT_MARKERS = ("o", "s", "^", "D", "v", "P", "X", "<", ">", "p", "h", "*", "d",
+                  (4, 1, 0), (6, 1, 0), (8, 1, 0), "+", "x", (3, 2, 0), (5, 2, 0))
 #: Line styles, taken in turn by the laws of each kind (switching or smooth).
 LINESTYLES = ("-", "--", "-.", ":")
 #: The desired path: grey dots on top, thin enough for the zoom on the start.

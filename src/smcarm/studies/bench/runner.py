@@ -28,6 +28,7 @@ from smcarm.studies.bench.scoring import RULES, track_stats
 from smcarm.studies.bench.stats import floored
 from smcarm.studies.bench.suite import (
     DEPLOYED,
+    ESTIMATOR,
     ROBUSTNESS,
     Suite,
     Track,
@@ -672,14 +673,17 @@ def protocol_boards(results: dict, keys: Sequence[str], names: Sequence[str],
 
     Each ranking row gains ``start_score`` (the overall score of the law's start gains, trial 0
     of every study, on the same scoring draws: what tuning bought), ``robustness`` (the mean
-    success rate over every track, robustness condition and graded level), ``robustness_rank``
-    and ``signals`` (what the law reads). Returns ``budget``: per fraction of the trial budget
+    success rate over every track, robustness condition and graded level), ``robustness_rank``,
+    ``signals`` (what the law reads) and ``startup_trials`` (its studies' random start-up:
+    :func:`~smcarm.studies.bench.suite.startup_trials` of its tuned gains). Returns
+    ``budget``: per fraction of the trial budget
     (:data:`BUDGET_FRACTIONS` and 1), each law's overall score and rank from the best gains
     within that many trials, and Kendall's tau of that ranking against the full budget's;
     ``robustness``: the robustness board; ``levels``: every graded level's successes.
     """
     from smcarm.laws import get_law
     from smcarm.studies.bench.scoring import kendall_tau, overall_rank
+    from smcarm.studies.tuning.space import search_space
 
     full = {r["law"]: r["rank"] for r in ranking}
     failed = {k: [t for t in names if results[t][k].failed] for k in keys}
@@ -715,7 +719,29 @@ def protocol_boards(results: dict, keys: Sequence[str], names: Sequence[str],
         r["robustness"] = rob[k]
         r["robustness_rank"] = rrank[k]
         r["signals"] = get_law(k).describe_signals()
+        r["startup_trials"] = startup_trials(len(search_space(get_law(k))[0]))
     return {"budget": budget, "robustness": rboard, "levels": levels}
+
+
+#: The start policy of rules 2 in words (:func:`smcarm.studies.bench.suite.start_gains`).
+START_POLICY = ("trial 0 of every study puts each tuned gain at its declared default, else "
+                "the middle of its tuning range (geometric on a log scale); the suite's "
+                "[start.<law>] sets only gains without a range, and the scenario file's own "
+                "gains never enter")
+#: The sampler of every study (``smcarm tune``), in words.
+SAMPLER = "Optuna's TPE, seeded by the tuning seed"
+
+
+def report_rules():
+    """The :class:`~smcarm.outputs.bench_report.ReportRules` of the current scoring rules: what
+    the report states of its protocol, and the rules' own functions it formats with."""
+    from smcarm.outputs.bench_report import ReportRules
+    from smcarm.studies.bench.scoring import RULE_TEXT, SENSITIVITY_RULES, overlaps
+    from smcarm.studies.bench.stats import ERROR_FLOOR, band_text, rank_bands
+
+    return ReportRules(RULES, RULE_TEXT, SENSITIVITY_RULES, ROBUSTNESS, ERROR_FLOOR, overlaps,
+                       rank_bands, band_text, start=START_POLICY, sampler=SAMPLER,
+                       estimator=dict(ESTIMATOR))
 
 
 def _check_folder(out: Path, resume: bool) -> None:
@@ -828,18 +854,14 @@ def run_bench(suite: str | Path | Suite | None = None, out: str | Path = "bench"
         Bad input (named): unknown law, bad suite file, bad option.
     """
     from smcarm.laws import get_law
-    from smcarm.outputs.bench_report import ReportRules, write_report
+    from smcarm.outputs.bench_report import write_report
     from smcarm.studies.bench.scoring import (
-        RULE_TEXT,
-        SENSITIVITY_RULES,
         bootstrap_replicates,
         improvement_table,
         overall_rank,
-        overlaps,
         profile_table,
         sensitivity,
     )
-    from smcarm.studies.bench.stats import ERROR_FLOOR, band_text, rank_bands
 
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ScenarioError(f"expected a number of workers >= 1, got {workers!r}", "--workers")
@@ -940,9 +962,7 @@ def run_bench(suite: str | Path | Suite | None = None, out: str | Path = "bench"
         seconds = time.perf_counter() - t_start
         res = BenchResult(suite, keys, results, ranking, sens, track_seconds, moved, seconds,
                           improvements, profiles, boards)
-        rules = ReportRules(RULES, RULE_TEXT, SENSITIVITY_RULES, ROBUSTNESS, ERROR_FLOOR,
-                            overlaps, rank_bands, band_text)
-        write_report(outp, res, summ, rules)
+        write_report(outp, res, summ, report_rules())
         import platform
 
         write_run_json(outp, command, seeds={"tuning": list(suite.seeds),
