@@ -315,7 +315,8 @@ def test_index_html_renders_in_a_real_browser(tiny, tmp_path):
     """Chromium, headless, renders the page: it is not blank, the leaderboard's text is there,
     and every figure is drawn where the page places it (each figure outlined in a colour of
     the test's own, found on the screenshot, and holding axes, text and data)."""
-    assert_renders((tiny / "index.html").read_text(), tmp_path)
+    # figures at their natural size: the page is about 5000 px tall
+    assert_renders((tiny / "index.html").read_text(), tmp_path, height=8000)
 
 
 def assert_renders(text: str, tmp_path: Path, height: int = 3600, dump: bool = False) -> str:
