@@ -26,7 +26,7 @@ from smcarm.studies.bench.scoring import (
     sensitivity,
     track_stats,
 )
-from smcarm.studies.bench.suite import ROBUSTNESS
+from smcarm.studies.bench.suite import ROBUSTNESS, with_tracks
 from test_studies_bench import TINY, _chromium, assert_renders
 
 #: Every built-in law, and six keys of no registered law (they take the style slots after the
@@ -54,10 +54,11 @@ def _label(k):
 
 @pytest.fixture(scope="module")
 def report(tmp_path_factory):
-    """A fabricated 20-law result on the tiny suite's three tracks, and its report folder."""
+    """A fabricated 20-law result on two tracks of the tiny suite, and its report folder."""
     d = tmp_path_factory.mktemp("report")
     (d / "tiny.toml").write_text(TINY)
-    suite = load_suite(d / "tiny.toml")
+    # two of its tracks: each one more adds two 20-law figures (half a second each)
+    suite = with_tracks(load_suite(d / "tiny.toml"), ["arm/ideal", "arm/deployed"])
     names = [t.name for t in suite.tracks]
     rng = np.random.default_rng(5)
     mats, tvs, results, summ = {}, {}, {t: {} for t in names}, {t: {} for t in names}
@@ -136,8 +137,8 @@ def test_the_protocol_is_stated_from_the_suite_and_rules(report):
                  f"below {rules.error_floor:g} rad", rules.name, rules.sampler, rules.start,
                  "acceleration = levant", "levant_L = 20", "4–6 random start-up trials",
                  "the actuator limit [60, 20] N·m (arm/deployed)",
-                 "tau_max 100 N·m (arm/ideal, arm/montecarlo)",
-                 f"{suite.tracks[0].tv_rate:g} N·m/s (arm/ideal, arm/deployed, arm/montecarlo)",
+                 "tau_max 100 N·m (arm/ideal)",
+                 f"{suite.tracks[0].tv_rate:g} N·m/s (arm/ideal, arm/deployed)",
                  "model error at [0.9, 0.8, 0.7, 0.6, 0.5]", "delay at [1, 2, 3, 4, 6]"):
         assert fact in para, fact
     # read from the suite, not typed in: another held-out offset is another sentence
@@ -195,8 +196,6 @@ def test_every_law_has_its_own_colour_and_marker_in_every_figure(report):
         assert len(laws) == n, folder
         assert len({d for d, _ in laws.values()}) == n  # 20 marker shapes
         assert len({c for _, c in laws.values()}) == n  # 20 colours
-        # a marker, not a line: its path closes around the point or crosses at it
-        assert all(re.search(r"[\d.]", d) for d, _ in laws.values())
     assert legends["arm-ideal"]["Extra 0"] == legends["arm-deployed"]["Extra 0"]
     styles = br.report_styles(KEYS)
     assert len({(s.color, str(s.marker)) for s in styles.values()}) == 20
@@ -229,6 +228,11 @@ def test_budget_line_and_points_in_the_unit_of_the_axis(report):
     assert "[N·m/s]" in ax.get_xlabel()
     budget = [ln for ln in ax.lines if ln.get_label().startswith("budget")]
     assert len(budget) == 1 and list(budget[0].get_xdata()) == [track.tv_rate] * 2
+    # a legend entry is the law's marker alone (no error-bar line through it)
+    handles = ax.get_legend().legend_handles
+    laws = [h for h in handles if not h.get_label().startswith("budget")]
+    assert len(laws) == len(order) and all(h.get_linestyle() == "None" for h in laws)
+    assert len({str(h.get_marker()) for h in laws}) == len(order)
     xs = {ln.get_gid(): float(ln.get_xdata()[0]) for ln in ax.lines if ln.get_gid()}
     assert sorted(xs) == sorted(order)  # every law drawn on this track (none failed here)
     want = [summ[t][k]["tv_median"] / track.window for k in sorted(xs)]
@@ -262,8 +266,8 @@ addEventListener("load", () => {
   document.body.appendChild(p);
 });
 </script>"""
-#: The browser window's height [px]: the whole 20-law page (about 11 700 px) at once.
-_HEIGHT = 14000
+#: The browser window's height [px]: the whole 20-law page (about 8 600 px) at once.
+_HEIGHT = 10000
 
 
 @pytest.mark.skipif(_chromium() is None, reason="no browser: Debian's chromium is not "
@@ -281,7 +285,7 @@ def test_the_20_law_page_renders_at_natural_size(report, tmp_path):
     assert m, dom[-2000:]
     got = json.loads(html.unescape(m.group(1)))
     assert got["height"] <= _HEIGHT  # the screenshot held the whole page
-    assert len(got["svgs"]) == text.count("<figure") == 7
+    assert len(got["svgs"]) == text.count("<figure") == 5
     for s in got["svgs"]:
         assert s["dw"].endswith("pt") and s["dh"].endswith("pt")
         assert s["w"] == pytest.approx(float(s["dw"][:-2]) * 4 / 3, abs=1.0), s
