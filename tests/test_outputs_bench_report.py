@@ -135,15 +135,23 @@ def test_the_protocol_is_stated_from_the_suite_and_rules(report):
                  f"{list(suite.seeds)}", f"{suite.draws} fresh draws",
                  f"scoring seed {suite.score_seed}", f"N(0, {suite.heldout_offset:g}²)",
                  f"below {rules.error_floor:g} rad", rules.name, rules.sampler, rules.start,
-                 "acceleration = levant", "levant_L = 20", "4–6 random start-up trials",
+                 "acceleration = levant, levant_L = 20 (every track)",
+                 "4–6 random start-up trials",
                  "the actuator limit [60, 20] N·m (arm/deployed)",
                  "tau_max 100 N·m (arm/ideal)",
-                 f"{suite.tracks[0].tv_rate:g} N·m/s (arm/ideal, arm/deployed)",
+                 f"{suite.tracks[0].tv_rate:g} N·m/s (every track)",
                  "model error at [0.9, 0.8, 0.7, 0.6, 0.5]", "delay at [1, 2, 3, 4, 6]"):
         assert fact in para, fact
     # read from the suite, not typed in: another held-out offset is another sentence
     other = dataclasses.replace(res, suite=dataclasses.replace(suite, heldout_offset=0.005))
     assert "N(0, 0.005²)" in " ".join(br.protocol_sentences(other, rules))
+    # a track's own estimator (a suite's deployed override) is stated for that track
+    t0 = dataclasses.replace(suite.tracks[1], deployment={**suite.tracks[1].deployment,
+                                                          "levant_L": 50.0})
+    other = dataclasses.replace(res, suite=dataclasses.replace(
+        suite, tracks=(suite.tracks[0], t0)))
+    assert ("levant_L = 20 (arm/ideal); acceleration = levant, levant_L = 50 (arm/deployed)"
+            in " ".join(br.protocol_sentences(other, rules)))
 
 
 def test_both_tables_show_the_protocol_columns_and_boards(report):

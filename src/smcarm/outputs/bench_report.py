@@ -52,7 +52,8 @@ class ReportRules:
     start: str = ""
     #: The sampler in words; each law's random start-up trials come with its ranking row.
     sampler: str = ""
-    #: Every track's acceleration estimate (``suite.ESTIMATOR``).
+    #: The acceleration estimate of the rules (``suite.ESTIMATOR``): its keys are read from
+    #: each track's deployment, where a suite may override one.
     estimator: Mapping = field(default_factory=dict)
 
 
@@ -465,10 +466,13 @@ def _nums(v) -> str:
 
 
 def _grouped(tracks, text: Callable) -> str:
-    """``text(track)`` of every track, tracks that share it named together."""
+    """``text(track)`` of every track, tracks that share it named together (``every track``
+    when all do)."""
     by: dict[str, list[str]] = {}
     for t in tracks:
         by.setdefault(text(t), []).append(t.name)
+    if len(by) == 1:
+        return f"{next(iter(by))} (every track)"
     return "; ".join(f"{v} ({', '.join(ts)})" for v, ts in by.items())
 
 
@@ -481,8 +485,12 @@ def protocol_sentences(res, rules: ReportRules) -> list[str]:
     startup = {r["law"]: r.get("startup_trials") for r in res.ranking}
     known = sorted({v for v in startup.values() if v is not None})
     span = (f"{known[0]}" if len(known) == 1 else f"{known[0]}–{known[-1]}") if known else ""
-    est = ", ".join(f"{k} = {_nums(v) if isinstance(v, int | float) else v}"
-                    for k, v in rules.estimator.items())
+    def est_text(track) -> str:  # the track's own deployment: a suite may override a key
+        vals = {k: track.deployment.get(k, v) for k, v in rules.estimator.items()}
+        return ", ".join(f"{k} = {_nums(v) if isinstance(v, int | float) else v}"
+                         for k, v in vals.items())
+
+    est = _grouped(suite.tracks, est_text) if rules.estimator else ""
     chat = _grouped(suite.tracks, lambda t: "none" if t.tv_rate is None
                     else f"{t.tv_rate:g} N·m/s")
     rob = "; ".join(f"{_ROB_LABEL.get(c, c)} at {_nums(list(lv))}"
@@ -500,8 +508,8 @@ def protocol_sentences(res, rules: ReportRules) -> list[str]:
                f"{suite.heldout_offset:g}²) rad per joint; errors below {rules.error_floor:g} "
                "rad are ties; a failed run counts as ∞.")
     if est:
-        out.append(f"Information: every track's acceleration estimate is {est}; the signals "
-                   "each law reads are in the signals column.")
+        out.append(f"Information: the acceleration estimate {est}; the signals each law "
+                   "reads are in the signals column.")
     out.append("Budgets, checked on every scoring run (a run over either is a failure): "
                f"torque: {_grouped(suite.tracks, _torque_text)}; chattering per second of "
                f"the window (tv_rate): {chat}.")
