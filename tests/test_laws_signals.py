@@ -80,8 +80,13 @@ def test_tdc_warns_where_mbar_breaks_its_stability_condition():
     q0 = prepare(sc).q0
     M = sc.nominal.mass_matrix(q0)
     big = 2.5 * float(np.max(np.diag(M)))  # above 2 M in the matrix sense
+    tdc._WARNED.discard("tdc")  # said once per process: this test's own
     with pytest.warns(LawWarning, match=r"0 < M̄ < 2 M̂\(q0\)"):
         prepare(sc.with_gains(mbar=big))
+    with warnings.catch_warnings():  # once: a tuning study's trials are not flooded
+        warnings.simplefilter("error", LawWarning)
+        prepare(sc.with_gains(mbar=1.1 * big))
+    tdc._WARNED.discard("tdc")
     safe = list(tdc.safe_mbar(sc.nominal.mass_matrix, [q0]))
     with warnings.catch_warnings():
         warnings.simplefilter("error", LawWarning)

@@ -86,6 +86,10 @@ def zdot(t, e, de, qdd_ref, qdd, z, g, w, out):
         out[ACC * n + i] = r * (qdd[i] - z[ACC * n + i])
 
 
+#: Laws whose M̄ warning this process has given (it is said once, not once per trial).
+_WARNED: set[str] = set()
+
+
 def check_run(law, g, period, nominal, q0, source=None) -> None:
     """TDC's checks of a run before it starts (``ControlLaw.validate``).
 
@@ -121,10 +125,12 @@ def check_run(law, g, period, nominal, q0, source=None) -> None:
     M = np.asarray(nominal.mass_matrix(np.asarray(q0, dtype=float)), dtype=float)
     # M̄ M⁻¹ is similar to the symmetric M^(-1/2) M̄ M^(-1/2): real eigenvalues
     lam = np.linalg.eigvals(g[law.row("mbar")][:, None] * np.linalg.inv(M)).real
-    if not (lam.min() > 0.0 and lam.max() < 2.0):
+    if not (lam.min() > 0.0 and lam.max() < 2.0) and law.key not in _WARNED:
+        _WARNED.add(law.key)  # once per process: a tuning study tries many M̄
         warnings.warn(f"{law.label}: M̄ breaks the TDC stability condition 0 < M̄ < 2 M̂(q0) "
                       f"(eigenvalues of M̄ M̂⁻¹ in [{lam.min():.3g}, {lam.max():.3g}], "
-                      "expected inside (0, 2)); tdc.safe_mbar picks a M̄ that meets it",
+                      "expected inside (0, 2)); tdc.safe_mbar picks a M̄ that meets it (said once "
+                      "per process)",
                       LawWarning, stacklevel=2)
 
 
