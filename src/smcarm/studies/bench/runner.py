@@ -307,12 +307,17 @@ def _tune_one(suite: Suite, track: Track, law, doc: dict, seed: int, lawdir: Pat
 
     tdoc = relocate(json.loads(json.dumps(doc)), lawdir)  # the user's files named from lawdir
     tdoc["deployment"]["seed"] = _noise_seed(seed, 0)  # tuning noise: never a scoring seed's
+    # every candidate on draws of the scoring runs' own distribution (the held-out offset and
+    # the track's [random] table), drawn with the tuning seed: the same distribution as the
+    # scoring runs, other samples (tuned at one start, a law could break its torque budget
+    # from every other)
+    tdoc["random"] = scoring_table(track, suite.heldout_offset)
     tfile = lawdir / f"tune-seed{seed}.toml"
     write_text_atomic(tfile, _dump(tdoc, f"smcarm bench: {law.label} on track {track.name}, "
                                          f"tuning seed {seed} (trial 0 = these gains)"))
     # every candidate on several draws where the track is stochastic: the [random] table's,
     # or (sensor noise) the noise seeds'
-    robust = suite.tune_draws if track.stochastic else None
+    robust = suite.tune_draws
     name = f"{suite.name}/{track.name}/{law.key}/seed{seed}"
     from smcarm.studies.tuning.space import search_space
 
