@@ -159,7 +159,7 @@ def _case1_doc(**metrics):
     d = tomllib.loads(shipped_path("paper-case1").read_text())
     d["simulation"]["t_end"] = 2.0
     d["metrics"].update(window=[1.0, 2.0], **metrics)
-    d["controllers"] = {"smc": d["controllers"]["smc"]}
+    d["laws"] = {"smc": d["laws"]["smc"]}
     return d
 
 

@@ -107,12 +107,12 @@ def _bad(d, path, value):
 BAD_INPUTS = [
     ("unknown key", lambda d: _bad(d, ["simulation", "stepsize"], 1e-3), "simulation.stepsize"),
     ("wrong type", lambda d: _bad(d, ["simulation", "dt"], "fast"), "simulation.dt"),
-    ("out of range", lambda d: _bad(d, ["controllers", "biftsmc", "kappa"], 1.5),
-     "controllers.biftsmc.kappa"),
-    ("negative gain", lambda d: _bad(d, ["controllers", "smc", "c"], -5), "controllers.smc.c"),
-    ("wrong length", lambda d: _bad(d, ["controllers", "ctc", "kp"], [1, 2, 3]),
-     "controllers.ctc.kp"),
-    ("unknown controller", lambda d: d["controllers"].update(lqr={"kp": 1}), "controllers.lqr"),
+    ("out of range", lambda d: _bad(d, ["laws", "biftsmc", "kappa"], 1.5),
+     "laws.biftsmc.kappa"),
+    ("negative gain", lambda d: _bad(d, ["laws", "smc", "c"], -5), "laws.smc.c"),
+    ("wrong length", lambda d: _bad(d, ["laws", "ctc", "kp"], [1, 2, 3]),
+     "laws.ctc.kp"),
+    ("unknown controller", lambda d: d["laws"].update(lqr={"kp": 1}), "laws.lqr"),
     ("unreachable path", lambda d: _bad(d, ["reference", "radius"], 0.5), "reference"),
 ]
 
@@ -150,8 +150,8 @@ def test_missing_file_and_syntax_error(tmp_path, capsys):
 def test_divergence_is_reported_and_not_written(tmp_path, capsys):
     def blow_up(d):
         d["plant"]["disturbance"]["sine"][0]["amplitude"] = [1e6, 1e6]
-        d["controllers"] = {"ctc": d["controllers"]["ctc"], "biftsmc": d["controllers"]["biftsmc"]}
-        d["controllers"]["biftsmc"]["Lambda"] = 1e-3
+        d["laws"] = {"ctc": d["laws"]["ctc"], "biftsmc": d["laws"]["biftsmc"]}
+        d["laws"]["biftsmc"]["Lambda"] = 1e-3
 
     out = tmp_path / "out"
     code = main(["run", str(short_case1(tmp_path, blow_up)), "--out", str(out), "--quiet"])
@@ -259,7 +259,7 @@ def test_run_folder_is_self_describing_and_reruns(tmp_path):
 def test_force_leaves_nothing_stale_even_when_everything_diverges(tmp_path, capsys):
     def blow_up(d):
         d["plant"]["disturbance"]["sine"][0]["amplitude"] = [1e6, 1e6]
-        d["controllers"] = {"ctc": d["controllers"]["ctc"]}
+        d["laws"] = {"ctc": d["laws"]["ctc"]}
 
     out = tmp_path / "out"
     assert main(["run", str(short_case1(tmp_path)), "--out", str(out), "--quiet",
@@ -278,7 +278,7 @@ def test_force_leaves_nothing_stale_even_when_everything_diverges(tmp_path, caps
 
 def test_format_and_dpi_options(tmp_path, capsys):
     out = tmp_path / "out"
-    scen = short_case1(tmp_path, lambda d: d.update(controllers={"ctc": {"kp": 500,
+    scen = short_case1(tmp_path, lambda d: d.update(laws={"ctc": {"kp": 500,
                                                                          "kd": 50}}))
     assert main(["run", str(scen), "--out", str(out), "--quiet", "--format", "svg",
                  "--dpi", "60"]) == 0
@@ -300,7 +300,7 @@ def test_unwritable_scenario_toml_warns_and_runs(tmp_path, capsys, monkeypatch):
 
     monkeypatch.setattr(writer, "scenario_toml", cannot)
     out = tmp_path / "out"
-    scen = short_case1(tmp_path, lambda d: d.update(controllers={"ctc": {"kp": 500,
+    scen = short_case1(tmp_path, lambda d: d.update(laws={"ctc": {"kp": 500,
                                                                          "kd": 50}}))
     assert main(["run", str(scen), "--out", str(out), "--quiet"]) == 0
     err = capsys.readouterr().err.strip().splitlines()
@@ -364,7 +364,7 @@ def test_urdf_parser_output_does_not_leak(tmp_path):
         '<child link="b"/></joint></robot>')
     scen = tmp_path / "arm.toml"
     scen.write_text('[robot]\nurdf = "arm.urdf"\n[reference]\ntype = "joint_sine"\n'
-                    '[[reference.sine]]\namplitude = 0.1\n[controllers.ctc]\nkp = 1\nkd = 1\n')
+                    '[[reference.sine]]\namplitude = 0.1\n[laws.ctc]\nkp = 1\nkd = 1\n')
     p = subprocess.run([sys.executable, "-m", "smcarm.cli", "run", str(scen), "--out",
                         str(tmp_path / "o")], capture_output=True, text=True, timeout=120)
     assert p.returncode == EXIT_USAGE and p.stdout == ""
@@ -427,7 +427,7 @@ def test_montecarlo_checks_file_and_first_draw_before_any_work(tmp_path, capsys)
     (["--runs", "0"], "--runs: expected 1 to"),
     (["--workers", "100000"], "--workers: expected 1 to"),
     (["--chunk", "0"], "--chunk: expected 1 to"),
-    (["--controllers", " , "], "--controllers: expected comma-separated"),
+    (["--laws", " , "], "--laws: expected comma-separated"),
 ])
 def test_montecarlo_arguments_checked_first(tmp_path, capsys, args, words):
     out = tmp_path / "camp"
@@ -458,15 +458,75 @@ def test_empty_out_is_refused(tmp_path, capsys, monkeypatch, command):
 def test_run_controllers_selects_rows(tmp_path, capsys):
     out = tmp_path / "out"
     scen = short_case1(tmp_path)
-    assert main(["run", str(scen), "--out", str(out), "--quiet", "--controllers",
+    assert main(["run", str(scen), "--out", str(out), "--quiet", "--laws",
                  "biftsmc, SMC"]) == 0
     rows = list(csv.reader((out / "metrics.csv").open()))
     assert [r[0] for r in rows[1:]] == ["SMC", "BIFTSMC"]  # file order
     capsys.readouterr()
     out2 = tmp_path / "out2"
-    assert main(["run", str(scen), "--out", str(out2), "--controllers", "smk"]) == EXIT_USAGE
+    assert main(["run", str(scen), "--out", str(out2), "--laws", "smk"]) == EXIT_USAGE
     line = _one_line(capsys.readouterr().err)
     assert "did you mean 'smc'?" in line and "short.toml" in line and not out2.exists()
+
+
+def _old_spelling(d):
+    """The 0.2 spelling of a scenario document: ``[controllers.*]`` for ``[laws.*]``."""
+    d["controllers"] = d.pop("laws")
+
+
+def test_old_spellings_run_with_one_notice_and_name_their_fields(tmp_path, capsys):
+    """``--controllers`` and ``[controllers.*]`` (0.2) are read as before until 0.4: each prints
+    one deprecation line on stderr; errors name the option and the field as written."""
+    out = tmp_path / "out"
+    scen = short_case1(tmp_path, _old_spelling)
+    assert main(["run", str(scen), "--out", str(out), "--quiet", "--controllers",
+                 "biftsmc,smc"]) == 0
+    rows = list(csv.reader((out / "metrics.csv").open()))
+    assert [r[0] for r in rows[1:]] == ["SMC", "BIFTSMC"]
+    err = capsys.readouterr().err.splitlines()
+    notes = [ln for ln in err if "DeprecatedSpelling" in ln]
+    assert len(notes) == 2, err  # one line each (SMC also warns of its step dependence)
+    assert any("'--controllers' is the old spelling of '--laws'" in ln for ln in notes)
+    assert any("[controllers.<key>] is the old spelling of [laws.<key>]" in ln for ln in notes)
+    # the written scenario.toml is in the new spelling, and runs again
+    assert "[laws.smc]" in (out / "scenario.toml").read_text()
+    assert "[controllers." not in (out / "scenario.toml").read_text()
+    assert main(["run", str(scen), "--out", str(tmp_path / "o2"), "--controllers", "smk"]) == 2
+    line = _one_line(capsys.readouterr().err)
+    assert line.startswith("smcarm: error: --controllers: 'smk' is not in the file"), line
+    bad = short_case1(tmp_path, lambda d: (_old_spelling(d),
+                                           d["controllers"]["smc"].update(c=-5)), "bad.toml")
+    assert main(["run", str(bad), "--out", str(tmp_path / "o3")]) == 2
+    assert "field 'controllers.smc.c'" in _one_line(capsys.readouterr().err)
+    both = short_case1(tmp_path, lambda d: d.update(controllers={"ctc": d["laws"]["ctc"]}),
+                       "both.toml")
+    assert main(["run", str(both), "--out", str(tmp_path / "o4")]) == 2
+    line = _one_line(capsys.readouterr().err)
+    assert "field 'controllers'" in line and "got both" in line, line
+
+
+def test_smcarm_controllers_is_the_old_name_of_smcarm_laws(capsys):
+    assert main(["laws", "ctc"]) == 0
+    new = capsys.readouterr()
+    assert main(["controllers", "ctc"]) == 0
+    old = capsys.readouterr()
+    assert old.out == new.out and new.err == ""
+    assert _one_line(old.err) == ("smcarm: warning: DeprecatedSpelling: 'controllers' is the old "
+                                  "spelling of 'laws' (accepted until 0.4)")
+    assert main(["controllers", "--check"]) == 2
+    assert "controllers --check: name the law" in _one_line(capsys.readouterr().err)
+
+
+def test_laws_option_on_every_command_that_selects_laws():
+    """--laws picks laws on run, montecarlo, compare and bench (tune's one law: --law);
+    --controllers, its old spelling, on the three that picked a file's laws in 0.2."""
+    subs = _subparsers()
+    opts = {c: {o for a in p._actions for o in a.option_strings} for c, p in subs.items()}
+    assert {c for c, o in opts.items() if "--laws" in o} == {"run", "montecarlo", "compare",
+                                                              "bench"}
+    assert {c for c, o in opts.items() if "--controllers" in o} == {"run", "montecarlo",
+                                                                     "compare"}
+    assert "--law" in opts["tune"] and "--laws" not in opts["tune"]
 
 
 def test_run_check_step_prints_each_metrics_ratio(tmp_path, capsys):
@@ -474,7 +534,7 @@ def test_run_check_step_prints_each_metrics_ratio(tmp_path, capsys):
     warning line names SMC's step dependence."""
     out = tmp_path / "out"
     assert main(["run", str(short_case1(tmp_path)), "--out", str(out), "--quiet",
-                 "--controllers", "ctc,smc", "--check-step"]) == 0
+                 "--laws", "ctc,smc", "--check-step"]) == 0
     cap = capsys.readouterr()
     lines = cap.out.splitlines()
     head = [ln for ln in lines if ln.startswith("paper-case1/")]
@@ -509,7 +569,7 @@ def test_version_and_help_texts(capsys):
     assert ei.value.code == 0 and capsys.readouterr().out.strip() == f"smcarm {smcarm.__version__}"
     sub = next(a for a in _parser()._actions if isinstance(a, type(_parser()._subparsers
                                                                     ._group_actions[0])))
-    assert {"run", "reproduce", "montecarlo", "scenarios", "controllers", "robots"} <= set(
+    assert {"run", "reproduce", "montecarlo", "scenarios", "laws", "controllers", "robots"} <= set(
         sub.choices)
     for name, parser in sub.choices.items():
         assert parser.description and len(parser.description) > 20, name
@@ -521,7 +581,7 @@ def test_version_and_help_texts(capsys):
 def test_controllers_lists_meaning_unit_and_range(capsys):
     from smcarm.laws import REGISTRY
 
-    assert main(["controllers"]) == 0
+    assert main(["laws"]) == 0
     out = capsys.readouterr().out
     for law in REGISTRY.values():
         for p in law.params:
@@ -603,7 +663,7 @@ def _tiny(folder: Path, name: str = "tiny.toml") -> Path:
     def edit(d):
         d["simulation"]["t_end"] = 0.5
         d["metrics"]["window"] = [0.1, 0.5]
-        d["controllers"] = {"ctc": d["controllers"]["ctc"]}
+        d["laws"] = {"ctc": d["laws"]["ctc"]}
     p = short_case1(folder, edit, name)
     p.write_text("# my own notes on this scenario\n" + p.read_text())
     return p
@@ -701,7 +761,7 @@ def test_a_second_writer_gets_one_line_naming_the_holder(tmp_path, capsys):
 
 def _user_tuning_folder(folder: Path) -> dict:
     folder.mkdir()
-    (folder / "best.toml").write_text("# my best gains\n[controllers.ctc]\nkp = 1\n")
+    (folder / "best.toml").write_text("# my best gains\n[laws.ctc]\nkp = 1\n")
     (folder / "tune.json").write_text('{"mine": true}\n')
     (folder / "notes.txt").write_text("notes\n")
     return _snapshot(folder)
@@ -783,7 +843,7 @@ def test_a_name_with_a_newline_stays_on_one_line(tmp_path, capsys):
     def evil(d):
         d["name"] = "two\\nlines"  # TOML escape: the name holds a newline
         d["plant"]["disturbance"]["sine"][0]["amplitude"] = [1e6, 1e6]
-        d["controllers"] = {"ctc": d["controllers"]["ctc"]}
+        d["laws"] = {"ctc": d["laws"]["ctc"]}
 
     scen = short_case1(tmp_path, evil, "evil.toml")
     assert main(["run", str(scen), "--out", str(tmp_path / "o"), "--quiet"]) == EXIT_DIVERGED
@@ -810,12 +870,12 @@ def test_argument_errors_are_one_line_not_the_usage_block(capsys, args):
 
 def test_montecarlo_exit_status_follows_the_runs(tmp_path, capsys):
     ok = main(["montecarlo", str(_mc_file(tmp_path)), "--runs", "2", "--workers", "1",
-               "--controllers", "biftsmc", "--out", str(tmp_path / "ok"), "--quiet"])
+               "--laws", "biftsmc", "--out", str(tmp_path / "ok"), "--quiet"])
     assert ok == 0
     capsys.readouterr()
     div = _mc_file(tmp_path, "[random]", '[random]\n"plant.disturbance.offset" = { dist = '
                    '"uniform", low = 1e6, high = 2e6 }', "div.toml")
-    code = main(["montecarlo", str(div), "--runs", "2", "--workers", "1", "--controllers",
+    code = main(["montecarlo", str(div), "--runs", "2", "--workers", "1", "--laws",
                  "ctc", "--out", str(tmp_path / "div"), "--quiet"])
     assert code == EXIT_DIVERGED  # 0 before: a campaign whose every run diverged "succeeded"
     assert "2 run(s) diverged, 0 failed" in _one_line(capsys.readouterr().err)
@@ -957,12 +1017,13 @@ def test_shared_options_are_on_every_command_where_they_make_sense():
             helps.setdefault(o, set()).add((text, actions[o].default))
     assert all(len(v) == 1 for v in helps.values()), helps
     # the commands that write nothing take none of them
-    for command in ("scenarios", "controllers", "robots", "cache"):
+    for command in ("scenarios", "laws", "robots", "cache"):
         assert not {o for a in subs[command]._actions for o in a.option_strings} & set(SHARED)
 
 
 #: The commands that look laws up by key, and so take --plugin (docs/own-law.md).
-TAKES_PLUGIN = {"run", "montecarlo", "tune", "compare", "bench", "controllers"}
+#: ("controllers" is the old name of "laws": argparse lists the alias with the same parser.)
+TAKES_PLUGIN = {"run", "montecarlo", "tune", "compare", "bench", "laws", "controllers"}
 
 
 def test_plugin_is_on_every_command_that_resolves_laws():
@@ -978,7 +1039,7 @@ def test_plugin_is_on_every_command_that_resolves_laws():
 
 def test_montecarlo_force_starts_a_new_campaign_and_keeps_the_users_files(tmp_path, capsys):
     scen, out = _mc_file(tmp_path), tmp_path / "camp"
-    args = ["montecarlo", str(scen), "--runs", "2", "--workers", "1", "--controllers", "ctc",
+    args = ["montecarlo", str(scen), "--runs", "2", "--workers", "1", "--laws", "ctc",
             "--out", str(out), "--quiet"]
     assert main([*args, "--seed", "1"]) == 0
     first = (out / "runs.csv").read_bytes()
@@ -1072,7 +1133,7 @@ def _short_paper(tmp_path, edit=None):
         def short(d):
             d["simulation"]["t_end"] = 0.3
             d["metrics"]["window"] = [0.1, 0.3]
-            d["controllers"] = {"ctc": d["controllers"]["ctc"]}
+            d["laws"] = {"ctc": d["laws"]["ctc"]}
             if edit:
                 edit(d)
         return load_scenarios(short_case1(tmp_path, short, f"case{c}.toml"))
@@ -1098,7 +1159,7 @@ def test_exit_status_table(tmp_path, capsys, monkeypatch, command, status, trigg
     if command == "run":
         argv = ["run", str(short_case1(tmp_path, lambda d: (
             d["simulation"].update(t_end=0.3), d["metrics"].update(window=[0.1, 0.3]),
-            d.update(controllers={"ctc": d["controllers"]["ctc"]}),
+            d.update(laws={"ctc": d["laws"]["ctc"]}),
             _diverging(d) if status == 3 else None)))]
     elif command == "reproduce":  # the paper's cases, cut short (one real run of each)
         import smcarm.studies.compare as cmp
@@ -1114,7 +1175,7 @@ def test_exit_status_table(tmp_path, capsys, monkeypatch, command, status, trigg
         elif trigger == "error rows":  # a model scale <= 0 drawn after run 0 (seed 1)
             scen, runs = _mc_file(tmp_path, 'low = 0.6, high = 0.8', 'low = -1.0, high = 0.8'), "4"
         argv = ["montecarlo", str(scen), "--runs", runs, "--seed", "1", "--workers", "1",
-                "--controllers", "ctc"]
+                "--laws", "ctc"]
     else:
         pytest.importorskip("optuna")
         argv = [command, str(_tiny(tmp_path)), *(["--law", "ctc"] if command == "tune"

@@ -258,7 +258,7 @@ t_end = 1.0
 control_period = {cp}
 [metrics]
 window = [0.5, 1.0]
-[controllers.biftsmc]
+[laws.biftsmc]
 alpha1 = 10
 alpha2 = 7
 beta1 = 5

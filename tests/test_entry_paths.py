@@ -39,7 +39,7 @@ def _base_doc() -> dict:
     d = tomllib.loads(shipped_path("paper-case1-mujoco").read_text())
     d["simulation"]["t_end"] = T_END
     d["metrics"].pop("window")
-    d["controllers"] = {"ctc": dict(d["controllers"]["ctc"])}
+    d["laws"] = {"ctc": dict(d["laws"]["ctc"])}
     d["plant"]["engine"] = "smcarm"
     d["plant"].pop("integrator")
     return d
@@ -60,7 +60,7 @@ def _joint_space(d):
 
 
 def _observer(d):
-    d["controllers"]["ctc"].update(observer="ndob", l=20.0)
+    d["laws"]["ctc"].update(observer="ndob", l=20.0)
     d["plant"]["disturbance"]["sine"][0]["amplitude"] = [30.0, 10.0]
 
 

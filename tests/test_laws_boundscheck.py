@@ -155,7 +155,7 @@ def test_broken_plugin_law_is_refused_in_one_line_naming_law_and_block(key, torq
     with pytest.raises(ScenarioError) as err:
         smcarm.simulate(sc)  # refused before the loop runs: no result is written
     msg = str(err.value)
-    assert "\n" not in msg and f"field 'controllers.{key}'" in msg
+    assert "\n" not in msg and f"field 'laws.{key}'" in msg
     assert f"law {key!r} ({law.origin}) failed its first-run check" in msg
     assert words in msg, msg
 

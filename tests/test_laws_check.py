@@ -84,18 +84,18 @@ def test_faulty_kernel_is_named(bad_laws, key, words):
 
 
 def test_builtin_law_passes_and_cli_exit_status(bad_laws, capsys):
-    assert main(["controllers", "--check", "ctc"]) == 0
+    assert main(["laws", "--check", "ctc"]) == 0
     out = capsys.readouterr().out
     assert "checked n = 2, 6, 7 joints" in out and "torque 0" in out and out.rstrip().endswith(
         "ok")
-    assert main(["controllers", "--check", "bad_oob"]) == 3
+    assert main(["laws", "--check", "bad_oob"]) == 3
     assert "out-of-bounds" in capsys.readouterr().out
-    assert main(["controllers", "--check"]) == 2
-    assert main(["controllers", "--check", "nosuchlaw"]) == 2
+    assert main(["laws", "--check"]) == 2
+    assert main(["laws", "--check", "nosuchlaw"]) == 2
 
 
 def test_one_law_listing_and_bracketed_unit(capsys):
-    assert main(["controllers", "ctc"]) == 0
+    assert main(["laws", "ctc"]) == 0
     out = capsys.readouterr().out
     assert "ctc (CTC" in out and "smc (" not in out
     from smcarm.laws.base import Param

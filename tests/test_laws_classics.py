@@ -425,12 +425,12 @@ def test_monte_carlo_campaign(tmp_path):
     one row per law and draw, every status ok."""
     scs = _file("paper-case2-montecarlo")
     text = shipped_path("paper-case2-montecarlo").read_text()
-    head, rest = text.split("[controllers.ctc]")
+    head, rest = text.split("[laws.ctc]")
     random = rest[rest.index("[random]"):]
     body = ""
     for key in NEW:
         g = rule(key, scs).gains_input
-        body += f"[controllers.{key}]\n" + "".join(
+        body += f"[laws.{key}]\n" + "".join(
             f"{k} = {list(map(float, v)) if isinstance(v, list | tuple | np.ndarray) else v}\n"
             for k, v in g.items()) + "\n"
     text = (head + body + random).replace("t_end = 15.0", f"t_end = {T_SMOKE}").replace(

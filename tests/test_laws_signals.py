@@ -53,26 +53,26 @@ def test_tdc_refuses_a_delay_shorter_than_the_control_period(tmp_path, capsys):
     with pytest.raises(ScenarioError) as err:
         smcarm.simulate(sc)
     msg = str(err.value)
-    assert "\n" not in msg and "field 'controllers.tdc.L'" in msg
+    assert "\n" not in msg and "field 'laws.tdc.L'" in msg
     assert "expected the delay L >= the control period 0.003 s" in msg and "got 0.001 s" in msg
-    with pytest.raises(ScenarioError, match="controllers.tdc.L"):
+    with pytest.raises(ScenarioError, match="laws.tdc.L"):
         smcarm.Controller(sc.law, sc.gains, sc.nominal, 3e-3)
-    with pytest.raises(ScenarioError, match="controllers.tdc\\+eso.L|controllers.tdc.L"):
+    with pytest.raises(ScenarioError, match="laws.tdc\\+eso.L|laws.tdc.L"):
         prepare(sc.with_law("tdc+eso", omega0=50.0, mbar=0.4, kp=400.0, kd=40.0))
     prepare(sc.with_gains(L=3e-3))                       # L = P: the previous sample
     prepare(sc.with_sim(control_period=0.0))             # continuous: L is a lag, any L > 0
     # the CLI: one line, exit 2
     text = smcarm.scenario.shipped_path("paper-case1").read_text()
-    start = text.index("[controllers")
+    start = text.index("[laws")
     text = (text[:start].replace("t_end = 15.0", "t_end = 0.03")
             .replace("control_period = 0.0 ", "control_period = 0.003 ")
             .replace("window = [1.0, 15.0]", "window = [0.0, 0.03]")
-            + '[controllers.tdc]\nmbar = 0.4\nkp = 400.0\nkd = 40.0\n')
+            + '[laws.tdc]\nmbar = 0.4\nkp = 400.0\nkd = 40.0\n')
     f = tmp_path / "tdc.toml"
     f.write_text(text)
     assert main(["run", str(f), "--out", str(tmp_path / "out")]) == 2
     line = capsys.readouterr().err.strip()
-    assert "\n" not in line and "controllers.tdc.L" in line and str(f) in line
+    assert "\n" not in line and "laws.tdc.L" in line and str(f) in line
 
 
 def test_tdc_warns_where_mbar_breaks_its_stability_condition():
@@ -90,7 +90,7 @@ def test_tdc_warns_where_mbar_breaks_its_stability_condition():
 
 
 def test_controllers_listing_shows_what_each_law_reads(capsys):
-    assert main(["controllers", "tdc"]) == 0
+    assert main(["laws", "tdc"]) == 0
     out = capsys.readouterr().out
     assert "  reads: q, q̇, q̈\n" in out
     assert get_law("itsmc").describe_signals() in "q, q̇, M̂, ĥ"

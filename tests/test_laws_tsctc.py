@@ -234,8 +234,8 @@ def test_monte_carlo_campaign(tmp_path):
     from smcarm.studies.montecarlo import run_campaign
 
     text = shipped_path("paper-case2-montecarlo").read_text()
-    head, rest = text.split("[controllers.ctc]")
-    text = (head + "[controllers.tsctc]\nkp = 400.0\nkd = 40.0\n\n" + rest[rest.index("[random]"):])
+    head, rest = text.split("[laws.ctc]")
+    text = (head + "[laws.tsctc]\nkp = 400.0\nkd = 40.0\n\n" + rest[rest.index("[random]"):])
     text = text.replace("t_end = 15.0", "t_end = 0.3").replace("window = [1.0, 15.0]",
                                                               "window = [0.1, 0.3]")
     f = tmp_path / "mc.toml"

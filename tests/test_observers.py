@@ -201,7 +201,7 @@ def test_composed_kernels_live_in_a_generated_importable_module():
 
 def _with_option(tmp_path, body):
     text = shipped_path("paper-case2").read_text()
-    head = text[:text.index("[controllers.ctc]")]
+    head = text[:text.index("[laws.ctc]")]
     p = tmp_path / "obs.toml"
     p.write_text(head.replace("t_end = 15.0", "t_end = 0.5").replace(
         "window = [1.0, 15.0]", "window = [0.1, 0.5]") + body)
@@ -209,24 +209,24 @@ def _with_option(tmp_path, body):
 
 
 def test_scenario_option_and_its_errors(tmp_path):
-    p = _with_option(tmp_path, '[controllers.biftsmc]\nobserver = "ndob"\nl = 50\n'
+    p = _with_option(tmp_path, '[laws.biftsmc]\nobserver = "ndob"\nl = 50\n'
                      'alpha1 = 10\nalpha2 = 7\nbeta1 = 5\nbeta2 = 0.3\nkappa = 0.8\n'
                      'Lambda = 18\nnu = 0.1\nxi1 = 40\nxi2 = 40\nxi3 = 40\n'
-                     '[controllers."smc+eso"]\nomega0 = 80\nc = 5\nXi = 18\nnu = 0.1\n')
+                     '[laws."smc+eso"]\nomega0 = 80\nc = 5\nXi = 18\nnu = 0.1\n')
     a, b = load_scenarios(p)
     assert a.law.label == "BIFTSMC+NDOB" and a.gains[a.law.row("l")][0] == 50.0
     assert b.law.label == "SMC+ESO"
     assert smcarm.simulate(a).status == "ok"
-    bad = _with_option(tmp_path, '[controllers.smc]\nobserver = "ndbo"\nc = 5\nXi = 1\n'
+    bad = _with_option(tmp_path, '[laws.smc]\nobserver = "ndbo"\nc = 5\nXi = 1\n'
                        'nu = 0.1\n')
     with pytest.raises(ScenarioError, match="did you mean") as ei:
         load_scenarios(bad)
-    assert "controllers.smc.observer" in str(ei.value)
-    bad = _with_option(tmp_path, '[controllers.smc]\nobserver = "eso"\nc = 5\nXi = 1\nnu = 0.1\n'
+    assert "laws.smc.observer" in str(ei.value)
+    bad = _with_option(tmp_path, '[laws.smc]\nobserver = "eso"\nc = 5\nXi = 1\nnu = 0.1\n'
                        'omega0 = -1\n')
     with pytest.raises(ScenarioError) as ei:
         load_scenarios(bad)
-    assert "controllers.smc.omega0" in str(ei.value)
+    assert "laws.smc.omega0" in str(ei.value)
 
 
 @pytest.mark.parametrize("name", shipped_names())
@@ -260,7 +260,7 @@ def test_two_worker_monte_carlo(tmp_path):
 
     text = shipped_path("paper-case2-montecarlo").read_text().replace(
         "t_end = 15.0", "t_end = 0.5").replace("window = [1.0, 15.0]", "window = [0.1, 0.5]")
-    i = text.index("[controllers.biftsmc]")
+    i = text.index("[laws.biftsmc]")
     j = text.index("\n", i)
     text = text[:j + 1] + 'observer = "ndob"\nl = 50\n' + text[j + 1:]
     p = tmp_path / "mc.toml"

@@ -120,7 +120,7 @@ def _ur5_doc():
     doc = tomllib.loads(shipped_path("ur5-circle").read_text())
     doc["simulation"]["t_end"] = 7.0
     doc["metrics"]["window"] = [1.0, 7.0]
-    doc["controllers"] = {"ctc": doc["controllers"]["ctc"]}
+    doc["laws"] = {"ctc": doc["laws"]["ctc"]}
     return doc
 
 

@@ -96,7 +96,7 @@ def test_a_broken_plugin_is_reported_not_fatal(tmp_path):
 @pytest.mark.slow  # two subprocess runs of 15 s and a campaign (the plugin: conftest.sta_site)
 def test_installed_plugin_runs_through_the_cli_and_a_two_worker_campaign(sta_site, tmp_path):
     scen = ROOT / "examples" / "sta-plugin" / "sta-case1.toml"
-    p = _run(["-m", "smcarm.cli", "controllers"], sta_site, tmp_path)
+    p = _run(["-m", "smcarm.cli", "laws"], sta_site, tmp_path)
     assert p.returncode == 0 and re.search(r"^sta\b.*smcarm-sta", p.stdout, re.M), p.stdout
     p = _run(["-m", "smcarm.cli", "run", str(scen), "--out", str(tmp_path / "run"), "--quiet"],
              sta_site, tmp_path)
@@ -106,7 +106,7 @@ def test_installed_plugin_runs_through_the_cli_and_a_two_worker_campaign(sta_sit
     e1 = float(sta.split(",")[3])
     assert 0 < e1 < 1e-4  # super-twisting tracks case 1 (2.7e-6 rad measured)
     p = _run(["-m", "smcarm.cli", "montecarlo", str(scen), "--runs", "4", "--workers", "2",
-              "--controllers", "sta", "--out", str(tmp_path / "mc"), "--quiet"],
+              "--laws", "sta", "--out", str(tmp_path / "mc"), "--quiet"],
              sta_site, tmp_path)
     assert p.returncode == 0, p.stderr
     runs = (tmp_path / "mc" / "runs.csv").read_text().splitlines()
@@ -134,7 +134,7 @@ def _plugin(folder: Path, name: str, key: str) -> Path:
 
 def _with_law(text: str, key: str, t_end: float = 1.0) -> str:
     """A shipped scenario shortened to ``t_end`` with ``key`` (CTC's gains) for its CTC."""
-    return (text.replace("[controllers.ctc]", f"[controllers.{key}]")
+    return (text.replace("[laws.ctc]", f"[laws.{key}]")
             .replace("t_end = 15.0", f"t_end = {t_end}")
             .replace("window = [1.0, 15.0]", f"window = [0.5, {t_end}]"))
 
@@ -147,14 +147,14 @@ def test_a_plugin_file_makes_its_law_visible_to_every_command(tmp_path, capsys, 
 
     monkeypatch.delenv("SMCARM_PLUGINS", raising=False)
     plug = _plugin(tmp_path, "pdsat_plugin_file", "pdsat1")
-    assert main(["controllers", "pdsat1"]) == 2
+    assert main(["laws", "pdsat1"]) == 2
     assert "unknown controller 'pdsat1'" in capsys.readouterr().err
-    assert main(["controllers", "pdsat1", "--plugin", str(plug)]) == 0
+    assert main(["laws", "pdsat1", "--plugin", str(plug)]) == 0
     assert re.search(r"^pdsat1 \(PDSAT1,", capsys.readouterr().out, re.M)
     assert "SMCARM_PLUGINS" not in os.environ
     scen = tmp_path / "s.toml"
     scen.write_text(_with_law(shipped_path("paper-case1").read_text(), "pdsat1"))
-    assert main(["run", str(scen), "--out", str(tmp_path / "run"), "--quiet", "--controllers",
+    assert main(["run", str(scen), "--out", str(tmp_path / "run"), "--quiet", "--laws",
                  "pdsat1", "--plugin", str(plug)]) == 0
     rows = (tmp_path / "run" / "metrics.csv").read_text().splitlines()
     assert len(rows) == 2 and rows[1].startswith("PDSAT1,ok,"), rows
@@ -184,10 +184,10 @@ def test_a_bad_plugin_is_one_line_naming_it(tmp_path, capsys, monkeypatch, how):
              "a b": "expected a module name"}
     for spec, msg in cases.items():
         if how == "--plugin":
-            args = ["controllers", "--plugin", spec]
+            args = ["laws", "--plugin", spec]
         else:
             monkeypatch.setenv("SMCARM_PLUGINS", spec)
-            args = ["controllers"]
+            args = ["laws"]
         assert main(args) == 2, spec
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and "Traceback" not in err, err
@@ -206,14 +206,14 @@ def test_plugins_reach_spawned_workers_and_the_checking_process(tmp_path):
     env = {**os.environ, "SMCARM_PLUGINS": "pdsat_plugin_env",
            "PYTHONPATH": os.pathsep.join([str(plug.parent), str(ROOT / "src")])}
     p = subprocess.run([sys.executable, "-m", "smcarm.cli", "montecarlo", str(mc), "--runs", "2",
-                        "--workers", "2", "--chunk", "1", "--controllers", "pdsat2", "--out",
+                        "--workers", "2", "--chunk", "1", "--laws", "pdsat2", "--out",
                         str(tmp_path / "mc"), "--quiet"], capture_output=True, text=True,
                        env=env, cwd=tmp_path, timeout=600)
     assert p.returncode == 0, p.stderr
     runs = (tmp_path / "mc" / "runs.csv").read_text().splitlines()
     assert len(runs) == 3 and all(",PDSAT2,ok," in r for r in runs[1:]), runs
     env.pop("SMCARM_PLUGINS")
-    p = subprocess.run([sys.executable, "-m", "smcarm.cli", "controllers", "--check", "pdsat2",
+    p = subprocess.run([sys.executable, "-m", "smcarm.cli", "laws", "--check", "pdsat2",
                         "--plugin", os.path.relpath(plug, tmp_path)], capture_output=True,
                        text=True, env=env, cwd=tmp_path, timeout=600)
     assert p.returncode == 0 and p.stdout.strip().endswith("ok"), (p.stdout, p.stderr)

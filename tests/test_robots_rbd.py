@@ -240,7 +240,7 @@ def test_ctc_closed_loop_on_the_allegro_hand():
            "reference": {"type": "joint_sine", "offset": offset,
                          "sine": [{"amplitude": [amp] * n, "frequency": [1.0] * n}]},
            "simulation": {"t_end": 1.0, "dt": 1e-3},
-           "controllers": {"ctc": {"kp": w0 ** 2, "kd": 2 * w0}}}
+           "laws": {"ctc": {"kp": w0 ** 2, "kd": 2 * w0}}}
     (sc,) = scenarios_from_dict(doc)
     # freed blocks of the loop's buffer sizes, full of 1e30: the loop's np.empty buffers then
     # start with garbage (a fresh process hands out zeroed pages, which hid the fault)

@@ -90,19 +90,19 @@ def test_inconsistent_gains_are_refused(case1):
     smc = case1["smc"]
     with pytest.raises(ScenarioError, match="packed for law 'smc'") as ei:
         dataclasses.replace(smc, law=get_law("ctc"))  # the SMC gains kept under CTC
-    assert ei.value.field == "controllers.ctc" and "\n" not in str(ei.value)
+    assert ei.value.field == "laws.ctc" and "\n" not in str(ei.value)
     with pytest.raises(ScenarioError, match="packed for law 'smc'"):  # also in a worker
         dataclasses.replace(pickle.loads(pickle.dumps(smc)), law=get_law("ctc"))
     with pytest.raises(ScenarioError, match=r"shape \(2, 2\)"):
         dataclasses.replace(case1["ctc"], gains=np.ones((3, 2)))
-    with pytest.raises(ScenarioError, match="controllers.ctc.kd"):
+    with pytest.raises(ScenarioError, match="laws.ctc.kd"):
         dataclasses.replace(case1["ctc"], gains=np.array([[500.0, 500.0], [-1.0, 50.0]]))
     bif = case1["biftsmc"]
     bad = bif.gains.copy()
     bad[-1] += 1.0  # a derived row that does not follow from the gains
     with pytest.raises(ScenarioError, match="derived rows"):
         dataclasses.replace(bif, gains=bad)
-    with pytest.raises(ScenarioError, match="controllers.ctc.kq"):
+    with pytest.raises(ScenarioError, match="laws.ctc.kq"):
         case1["ctc"].with_gains(kq=1.0)
 
 

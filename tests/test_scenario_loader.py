@@ -85,33 +85,33 @@ def test_wrong_type_for_dt(doc):
 
 
 def test_kappa_out_of_range(doc):
-    doc["controllers"]["biftsmc"]["kappa"] = 1.2
-    _assert_names(_error(doc), "controllers.biftsmc.kappa", "(0, 1)", "1.2")
+    doc["laws"]["biftsmc"]["kappa"] = 1.2
+    _assert_names(_error(doc), "laws.biftsmc.kappa", "(0, 1)", "1.2")
 
 
 def test_negative_gain(doc):
-    doc["controllers"]["smc"]["c"] = -5
-    _assert_names(_error(doc), "controllers.smc.c", "-5")
+    doc["laws"]["smc"]["c"] = -5
+    _assert_names(_error(doc), "laws.smc.c", "-5")
 
 
 def test_nftsmc_b2_out_of_range(doc):
-    doc["controllers"]["nftsmc"]["b2"] = 2.5
-    _assert_names(_error(doc), "controllers.nftsmc.b2", "(1, 2)", "2.5")
+    doc["laws"]["nftsmc"]["b2"] = 2.5
+    _assert_names(_error(doc), "laws.nftsmc.b2", "(1, 2)", "2.5")
 
 
 def test_gain_list_wrong_length(doc):
-    doc["controllers"]["ctc"]["kp"] = [500, 500, 500]
-    _assert_names(_error(doc), "controllers.ctc.kp", "list of 2 numbers")
+    doc["laws"]["ctc"]["kp"] = [500, 500, 500]
+    _assert_names(_error(doc), "laws.ctc.kp", "list of 2 numbers")
 
 
 def test_unknown_gain_name(doc):
-    doc["controllers"]["ctc"]["ki"] = 1.0
-    _assert_names(_error(doc), "controllers.ctc.ki", "unknown gain")
+    doc["laws"]["ctc"]["ki"] = 1.0
+    _assert_names(_error(doc), "laws.ctc.ki", "unknown gain")
 
 
 def test_unknown_controller(doc):
-    doc["controllers"]["lqr"] = {"kp": 1.0}
-    _assert_names(_error(doc), "controllers.lqr", "unknown controller", "'lqr'")
+    doc["laws"]["lqr"] = {"kp": 1.0}
+    _assert_names(_error(doc), "laws.lqr", "unknown controller", "'lqr'")
 
 
 def test_missing_reference(doc):
@@ -174,7 +174,7 @@ def test_file_errors_name_the_file(tmp_path):
     p = _write(tmp_path, text.replace("kappa = 0.8", "kappa = 1.2"))
     with pytest.raises(smcarm.ScenarioError) as ei:
         smcarm.load_scenarios(p)
-    assert str(p) in str(ei.value) and "controllers.biftsmc.kappa" in str(ei.value)
+    assert str(p) in str(ei.value) and "laws.biftsmc.kappa" in str(ei.value)
     # unreachable circle: the reference's error gains the file name too
     p = _write(tmp_path, text.replace("radius = 0.05", "radius = 1.0"), "far.toml")
     with pytest.raises(smcarm.ScenarioError) as ei:
@@ -401,11 +401,11 @@ def test_messages_name_whole_fields_with_plain_numbers_and_suggestions(doc):
     bad["robot"]["params"] = {"lc3": 1.0}
     _assert_names(_error(bad), "robot.params.lc3", "unknown planar2r parameter", "did you mean")
     bad = copy.deepcopy(doc)
-    bad["controllers"]["biftsmc"]["kapa"] = 0.5
-    _assert_names(_error(bad), "controllers.biftsmc.kapa", "did you mean 'kappa'?")
+    bad["laws"]["biftsmc"]["kapa"] = 0.5
+    _assert_names(_error(bad), "laws.biftsmc.kapa", "did you mean 'kappa'?")
     bad = copy.deepcopy(doc)
-    bad["controllers"]["biftsmk"] = bad["controllers"].pop("biftsmc")
-    _assert_names(_error(bad), "controllers.biftsmk", "did you mean 'biftsmc'?")
+    bad["laws"]["biftsmk"] = bad["laws"].pop("biftsmc")
+    _assert_names(_error(bad), "laws.biftsmk", "did you mean 'biftsmc'?")
     bad = copy.deepcopy(doc)
     bad["deployment"] = {"torque_limit": [1.0, -2.5]}
     bad["simulation"]["control_period"] = 0.001
@@ -413,9 +413,9 @@ def test_messages_name_whole_fields_with_plain_numbers_and_suggestions(doc):
     _assert_names(err, "deployment.torque_limit", "got [1, -2.5]")
     assert "np." not in str(err) and "float64" not in str(err)
     bad = copy.deepcopy(doc)
-    bad["controllers"]["smc"]["c"] = [1.0, 2.0, 3.0]
+    bad["laws"]["smc"]["c"] = [1.0, 2.0, 3.0]
     err = _error(bad)
-    _assert_names(err, "controllers.smc.c", "got [1, 2, 3]")
+    _assert_names(err, "laws.smc.c", "got [1, 2, 3]")
 
 
 def test_show_and_suggest_are_plain():
@@ -459,3 +459,40 @@ def test_compact_reprs():
     from collections.abc import Mapping
 
     assert isinstance(smcarm.LAWS, Mapping)
+
+
+def test_old_spelling_controllers_tables_still_load(doc, tmp_path):
+    """``[controllers.*]``, the 0.2 spelling of ``[laws.*]``: read as before, its fields named
+    the way the file writes them, one deprecation notice per file read."""
+    text = shipped_path("paper-case1").read_text().replace("[laws.", "[controllers.")
+    p = tmp_path / "old.toml"
+    p.write_text(text)
+    with pytest.warns(smcarm.errors.DeprecatedSpelling, match=r"\[controllers.<key>\]"):
+        old = smcarm.load_scenarios(p)
+    new = smcarm.paper_scenarios(1)
+    assert [sc.law.key for sc in old] == [sc.law.key for sc in new]
+    for a, b in zip(old, new, strict=True):
+        np.testing.assert_array_equal(a.gains, b.gains)
+    doc["controllers"] = doc.pop("laws")
+    doc["controllers"]["biftsmc"]["kappa"] = 1.2
+    _assert_names(_error(doc), "controllers.biftsmc.kappa", "(0, 1)", "1.2")
+    doc["controllers"]["biftsmc"]["kappa"] = 0.5
+    doc["controllers"]["lqr"] = {"kp": 1.0}
+    _assert_names(_error(doc), "controllers.lqr", "'lqr'")
+
+
+def test_laws_and_controllers_tables_together_are_refused(doc):
+    doc["controllers"] = {"ctc": dict(doc["laws"]["ctc"])}
+    err = _error(doc)
+    _assert_names(err, "controllers", "[laws.<key>]", "both")
+    assert "\n" not in str(err)
+
+
+def test_a_later_check_names_the_field_as_the_file_spells_it(doc):
+    """The law's first-run check and TDC's delay check name ``laws.<key>``; an old-spelling
+    file reads ``controllers.<key>`` in the same message."""
+    doc["simulation"]["control_period"] = 1e-3
+    doc["laws"] = {"tdc": {"mbar": 0.4, "kp": 400.0, "kd": 40.0, "L": 1e-4}}
+    _assert_names(_error(doc), "laws.tdc.L")
+    doc["controllers"] = doc.pop("laws")
+    _assert_names(_error(doc), "controllers.tdc.L")

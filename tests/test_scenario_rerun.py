@@ -49,7 +49,7 @@ def _urdf(path: Path) -> str:
 
 
 def test_run_scenario_toml_reruns_from_another_folder(user_case, monkeypatch):
-    args = ["--controllers", "ctc", "--quiet"]
+    args = ["--laws", "ctc", "--quiet"]
     assert main(["run", "case.toml", "--out", "../r1", *args]) == 0
     written = user_case.parent / "r1" / "scenario.toml"
     assert _urdf(written) == "../user/arm2.urdf"  # relative to scenario.toml's own folder
@@ -59,7 +59,7 @@ def test_run_scenario_toml_reruns_from_another_folder(user_case, monkeypatch):
 
 
 def test_montecarlo_scenario_toml_reruns_from_another_folder(user_case, monkeypatch):
-    args = ["--runs", "2", "--seed", "4", "--workers", "1", "--controllers", "ctc", "--quiet"]
+    args = ["--runs", "2", "--seed", "4", "--workers", "1", "--laws", "ctc", "--quiet"]
     assert main(["montecarlo", "case.toml", "--out", "../m1", *args]) == 0
     assert _urdf(user_case.parent / "m1" / "scenario.toml") == "../user/arm2.urdf"
     monkeypatch.chdir(user_case.parent / "elsewhere")

@@ -183,7 +183,7 @@ def _case1(reference: str, t_end: float = 1.0, robot: str | None = None) -> str:
     text = head + "[reference]\n" + reference.strip() + "\n\n" + tail
     text = text.replace("t_end = 15.0", f"t_end = {t_end}").replace(
         "window = [1.0, 15.0]", f"window = [0.0, {t_end}]")
-    text = text[:text.index("[controllers.smc]")]
+    text = text[:text.index("[laws.smc]")]
     if robot is not None:
         text = text.replace('[robot]\nmodel = "planar2r"', "[robot]\n" + robot.strip())
     return text
@@ -528,7 +528,7 @@ def test_minjerk_runs_on_the_2r_arm(tmp_path):
             'points = [[0.35, 0.15], [0.3, 0.2], [0.25, 0.15]]')
     joint = ('type = "minjerk"\nspace = "joint"\nvia = "stop"\ntimes = [0.0, 0.5, 1.0]\n'
              'points = [[0.0, 1.0], [0.3, 0.8], [0.1, 1.2]]')
-    gains = _CASE1[_CASE1.index("[controllers.biftsmc]"):]
+    gains = _CASE1[_CASE1.index("[laws.biftsmc]"):]
     for ref, task_space in ((task, True), (joint, False)):
         text = _case1(ref) + "\n" + gains
         for sc in _load(tmp_path, text):

@@ -63,7 +63,7 @@ def test_resolved_document_is_explicit_and_stable():
     assert "link_spread" not in doc["nominal"] and len(doc["nominal"]["link_scale"]) == 6
     assert doc["simulation"]["method"] == "dp5" and "control_period" in doc["simulation"]
     assert doc["plant"]["disturbance"]["step"][0]["time"] == 5.0
-    assert doc["controllers"]["biftsmc"]["e_floor"] == 1e-6  # a default made explicit
+    assert doc["laws"]["biftsmc"]["e_floor"] == 1e-6  # a default made explicit
     assert scenario_toml(_reload(scs)).split("\n", 2)[2] == scenario_toml(scs).split("\n", 2)[2]
 
 

@@ -62,10 +62,10 @@ def _read(path: Path) -> list[dict]:
 
 
 def _bare_case1(tmp_path: Path) -> Path:
-    """Paper case 1 without any [controllers.*] table."""
+    """Paper case 1 without any [laws.*] table."""
     text = shipped_path("paper-case1").read_text()
     p = tmp_path / "bare.toml"
-    p.write_text(text.split("[controllers.")[0])
+    p.write_text(text.split("[laws.")[0])
     return p
 
 
@@ -81,8 +81,8 @@ def test_the_scenario_files_gains_do_not_enter_the_leaderboard(tmp_path):
     # trial 0 is the rule's start for every law: CTC's declared mid-range, not the paper's 500
     first = tomllib.loads((tmp_path / "a" / "arm-ideal" / "ctc" / "tune-seed0.toml").read_text())
     law = smcarm.LAWS["ctc"]
-    assert first["controllers"]["ctc"] == pytest.approx(start_gains(law, a.suite))
-    assert first["controllers"]["ctc"]["kp"] != 500
+    assert first["laws"]["ctc"] == pytest.approx(start_gains(law, a.suite))
+    assert first["laws"]["ctc"]["kp"] != 500
     # what tuning bought: the start gains scored on the same draws, beside the tuned score
     lt = a.results["arm/ideal"]["ctc"]
     assert len(lt.start_rows) == a.suite.draws

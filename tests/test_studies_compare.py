@@ -16,7 +16,7 @@ from test_cli import short_case1
 
 
 def _vanishing_ctc(d):
-    d["controllers"]["ctc"] = {"kp": 1e-9, "kd": 1e-9}
+    d["laws"]["ctc"] = {"kp": 1e-9, "kd": 1e-9}
 
 
 def test_lost_run_is_a_lost_row_with_one_warning_line(tmp_path, capsys):
@@ -38,7 +38,7 @@ def test_lost_run_is_a_lost_row_with_one_warning_line(tmp_path, capsys):
 def test_limit_violation_says_so_in_row_report_and_console(tmp_path, capsys):
     def limited(d):
         d["robot"]["torque_limit"] = [30.0, 10.0]
-        d["controllers"] = {"smc": d["controllers"]["smc"]}
+        d["laws"] = {"smc": d["laws"]["smc"]}
 
     out = tmp_path / "out"
     assert main(["run", str(short_case1(tmp_path, limited)), "--out", str(out), "--quiet"]) == 0
@@ -55,7 +55,7 @@ def test_limit_violation_says_so_in_row_report_and_console(tmp_path, capsys):
 def test_compare_keeps_every_controller_in_order_with_its_status(tmp_path):
     def one_diverges(d):
         _vanishing_ctc(d)
-        d["controllers"]["biftsmc"]["Lambda"] = 1e-3
+        d["laws"]["biftsmc"]["Lambda"] = 1e-3
         d["plant"]["disturbance"]["sine"][0]["amplitude"] = [1e6, 1e6]
 
     comp = compare(load_scenarios(short_case1(tmp_path, one_diverges)))

@@ -521,7 +521,7 @@ def test_hostile_campaign_files_are_one_line_exit_2(tmp_path, capsys, name, what
                  controllers=["ctc"])
     damage(out / name)
     argv = ["montecarlo", str(scen), "--runs", "3", "--seed", "0", "--workers", "1",
-            "--controllers", "ctc", "--out", str(out), "--resume", "--quiet"]
+            "--laws", "ctc", "--out", str(out), "--resume", "--quiet"]
     t0 = time.perf_counter()
     assert main(argv) == EXIT_USAGE
     err = capsys.readouterr().err.strip()
@@ -590,8 +590,8 @@ def _ur5_with_random(tmp_path: Path, table: str, t_end: float = 0.3) -> Path:
     text = shipped_path("ur5-circle").read_text()
     text = text.replace("t_end = 15.0", f"t_end = {t_end}").replace(
         "window = [1.0, 15.0]", f"window = [0.1, {t_end}]")
-    head, _, rest = text.partition("[controllers.ctc]")
-    ctc = "[controllers.ctc]" + rest.split("\n\n")[0]
+    head, _, rest = text.partition("[laws.ctc]")
+    ctc = "[laws.ctc]" + rest.split("\n\n")[0]
     p = tmp_path / "ur5-mc.toml"
     p.write_text(head + ctc + "\n\n[random]\n" + table + "\n")
     return p

@@ -93,10 +93,10 @@ def test_replace_controllers_round_trips(name):
     new = {"smc": {"c": 12.345678901234567, "Xi": 0.1 + 0.2, "nu": 0.1}}
     out = replace_controllers(text, new)
     doc, old = tomllib.loads(out), tomllib.loads(text)
-    assert doc["controllers"] == new  # exact floats
-    assert {k: v for k, v in doc.items() if k != "controllers"} == \
-        {k: v for k, v in old.items() if k != "controllers"}
-    assert "[reference]" in out and out.count("[controllers.") == 1
+    assert doc["laws"] == new  # exact floats
+    assert {k: v for k, v in doc.items() if k != "laws"} == \
+        {k: v for k, v in old.items() if k != "laws"}
+    assert "[reference]" in out and out.count("[laws.") == 1
     kept = [ln for ln in text.splitlines() if ln.startswith("#")]
     assert all(ln in out for ln in kept)
 
@@ -297,7 +297,7 @@ def test_compare_tuned(tmp_path):
         # trial 0 is the scenario's gains, so tuning never ends worse when they are feasible
         assert tuned["e_joint"] <= paper["e_joint"]
     doc = tomllib.loads((tmp_path / "c" / "best.toml").read_text())
-    assert set(doc["controllers"]) == {"ctc", "biftsmc"}
+    assert set(doc["laws"]) == {"ctc", "biftsmc"}
     assert "| BIFTSMC | tuned |" in (tmp_path / "c" / "report.md").read_text()
 
 
@@ -326,7 +326,7 @@ def test_cli_bad_input_one_line_exit_2(tmp_path, capsys, extra, needle):
 def test_cli_law_not_in_scenario_and_existing_study(tmp_path, capsys):
     path = short_case(tmp_path)
     text = path.read_text()
-    cut = text.index("[controllers.nftsmc]")
+    cut = text.index("[laws.nftsmc]")
     path.write_text(text[:cut])
     assert main(["tune", str(path), "--law", "nftsmc", "--trials", "2", "--out",
                  str(tmp_path / "o"), "--quiet"]) == 2

@@ -74,7 +74,7 @@ BASE = """
 {robot}
 [reference]
 {reference}
-[controllers.ctc]
+[laws.ctc]
 kp = {kp}
 kd = 40
 """
@@ -88,7 +88,7 @@ amplitude = 0.1"""
     ('urdf = "missing.urdf"', GOOD_REF, 400, "robot.urdf"),
     ('urdf = "bad.urdf"', GOOD_REF, 400, "robot.urdf"),
     ('name = "kuka"', GOOD_REF, 400, "robot.name"),
-    ('name = "ur5"', GOOD_REF, "[1, 2]", "controllers.ctc.kp"),
+    ('name = "ur5"', GOOD_REF, "[1, 2]", "laws.ctc.kp"),
     ('name = "ur5"', 'type = "circle3d"\ncenter = [3.0, 0, 0.3]\nradius = 0.1\n'
                      'q_init = [0.0, -1.2, 1.5, -1.9, -1.57, 0.0]', 400, "reference"),
     ('name = "ur5"', 'type = "circle3d"\ncenter = [0.5, 0, 0.3]\nradius = 0.1', 400,

@@ -16,7 +16,7 @@ import re
 import sys
 import warnings
 
-from smcarm.errors import ScenarioError, SmcarmError, WorkerDied, suggest
+from smcarm.errors import DeprecatedSpelling, ScenarioError, SmcarmError, WorkerDied, suggest
 
 EXIT_USAGE = 2
 EXIT_DIVERGED = 3
@@ -61,6 +61,16 @@ def _force_arg(p: argparse.ArgumentParser, what: str = "run") -> None:
     p.add_argument("--force", action="store_true", help=f"start a new {what} in a folder "
                    f"holding smcarm's earlier outputs (those are replaced; files smcarm did "
                    f"not write are kept)")
+
+
+def _laws_arg(p: argparse.ArgumentParser, helptext: str) -> None:
+    """``--laws`` (``--controllers``, its old spelling, until 0.4): every command that selects
+    laws of a file."""
+    p.add_argument("--laws", "--controllers", dest="laws", help=helptext)
+
+
+#: Old spellings accepted until 0.4, and the new ones (CHANGELOG.md).
+_OLD_SPELLINGS = {"--controllers": "--laws", "controllers": "laws"}
 
 
 def _plugin_arg(p: argparse.ArgumentParser) -> None:
@@ -120,7 +130,7 @@ def _parser() -> argparse.ArgumentParser:
                    "ABIFTSMC, STSMC and PID beside the paper's four, gains by the rule in "
                    "docs/extensions.md")
     _figure_args(r)
-    s = add("run", "run one scenario file (all its controllers)",
+    s = add("run", "run one scenario file (all its laws)",
             "Writes metrics.csv and figures into --out; the file is checked completely before "
             "anything is run or written (format: docs/scenarios.md).")
     s.add_argument("scenario", help="scenario TOML file (or the name of a shipped one)")
@@ -128,13 +138,12 @@ def _parser() -> argparse.ArgumentParser:
     _force_arg(s)
     s.add_argument("--quiet", action="store_true", help="no progress display")
     _figure_args(s)
-    s.add_argument("--controllers", help="comma-separated controller keys of the file to run "
-                   "(default: all), e.g. smc,biftsmc")
-    s.add_argument("--check-step", action="store_true", help="also run every controller at "
+    _laws_arg(s, "comma-separated law keys of the file to run (default: all), e.g. smc,biftsmc")
+    s.add_argument("--check-step", action="store_true", help="also run every law at "
                    "dt/2 and print each metric's ratio dt/2 / dt (docs/numerics.md)")
     _plugin_arg(s)
     m = add("montecarlo", "Monte Carlo campaign over a scenario's [random] quantities",
-            "Writes runs.csv (one row per run and controller), summary.csv and figures; "
+            "Writes runs.csv (one row per run and law), summary.csv and figures; "
             "--resume finishes an interrupted campaign (docs/montecarlo.md).")
     m.add_argument("scenario", help="scenario TOML file with a [random] table (or the name of "
                    "a shipped one)")
@@ -150,7 +159,7 @@ def _parser() -> argparse.ArgumentParser:
     m.add_argument("--scheduler", help="address of a Dask distributed scheduler, "
                    "[tcp://]host:port")
     _scheduler_timeout_arg(m)
-    m.add_argument("--controllers", help="comma-separated controller keys (default: all)")
+    _laws_arg(m, "comma-separated law keys of the file to run (default: all)")
     m.add_argument("--chunk", type=int, help="runs per task (default: automatic)")
     m.add_argument("--quiet", action="store_true", help="no progress display")
     _figure_args(m)
@@ -182,10 +191,12 @@ def _parser() -> argparse.ArgumentParser:
     _plugin_arg(b)
     add("scenarios", "list the scenario files shipped with smcarm",
         "Any of these names can be given to run and montecarlo instead of a file.")
-    c = add("controllers", "list the control laws and their gains",
-            "Every gain with its meaning, unit, allowed range and default. --check compiles a "
-            "law with bounds checking and runs it on random states of every shipped robot "
-            "size (out-of-bounds access, unwritten outputs, allocations per call)")
+    c = sub.add_parser("laws", aliases=["controllers"], help="list the control laws and their "
+                       "gains", description="List the control laws and their gains. Every gain "
+                       "with its meaning, unit, allowed range and default. --check compiles a "
+                       "law with bounds checking and runs it on random states of every shipped "
+                       "robot size (out-of-bounds access, unwritten outputs, allocations per "
+                       "call). 'smcarm controllers' is the old name, accepted until 0.4.")
     c.add_argument("name", nargs="?", help="one law (default: all)")
     c.add_argument("--check", action="store_true", help="check the law's kernels (needs NAME)")
     _plugin_arg(c)
@@ -217,6 +228,7 @@ def _tune_parsers(sub) -> None:
             t.add_argument("--law", required=True, help="key of the law to tune")
         else:
             t.add_argument("--tuned", action="store_true", help="tune the laws (required)")
+            _laws_arg(t, "comma-separated law keys of the file to tune (default: all)")
         t.add_argument("--trials", type=int, required=True, help="trials per study")
         t.add_argument("--seed", type=int, default=0, help="sampler seed (default 0)")
         t.add_argument("--out", required=True, help="output directory")
@@ -261,7 +273,8 @@ def _tune_command(args) -> int:
         if not args.tuned:
             raise ScenarioError("compare needs --tuned (for the scenario's own gains: smcarm "
                                 "run)", "--tuned")
-        out = compare_tuned(args.scenario, args.trials, formats=fig["formats"],
+        out = compare_tuned(args.scenario, args.trials, laws=_keys(args.laws, args.laws_option),
+                            formats=fig["formats"],
                             dpi=fig["dpi"], **common)
     except NoFeasibleTrial as err:
         print(f"smcarm: {one_line(err)}", file=sys.stderr)
@@ -300,13 +313,13 @@ def _bench_command(args) -> int:
     return 0
 
 
-def _keys(arg: str | None, option: str = "--controllers") -> list[str] | None:
-    """A comma-separated list of controller keys, lower-cased; ``None`` when not given."""
+def _keys(arg: str | None, option: str = "--laws") -> list[str] | None:
+    """A comma-separated list of law keys, lower-cased; ``None`` when not given."""
     if arg is None:
         return None
     keys = [c.strip().lower() for c in arg.split(",") if c.strip()]
     if not keys:
-        raise ScenarioError(f"{option}: expected comma-separated controller keys, got {arg!r}")
+        raise ScenarioError(f"{option}: expected comma-separated law keys, got {arg!r}")
     return keys
 
 
@@ -376,14 +389,16 @@ def _cache_command(clear: bool) -> int:
     return 0
 
 
-def _select(scenarios: list, keys: list[str] | None, source: str) -> list:
-    """The scenarios whose law key is in ``keys`` (file order); an unknown key is an error."""
+def _select(scenarios: list, keys: list[str] | None, source: str,
+            option: str = "--laws") -> list:
+    """The scenarios whose law key is in ``keys`` (file order); an unknown key is an error
+    naming ``option`` as the user wrote it."""
     if keys is None:
         return scenarios
     have = [sc.law.key for sc in scenarios]
     for k in keys:
         if k not in have:
-            raise ScenarioError(f"--controllers: {k!r} is not in the file{suggest(k, have)} "
+            raise ScenarioError(f"{option}: {k!r} is not in the file{suggest(k, have)} "
                                 f"; it has {', '.join(have)}", source)
     return [sc for sc in scenarios if sc.law.key in keys]
 
@@ -469,8 +484,17 @@ def main(argv: list[str] | None = None) -> int:
     # Other libraries' warnings (NumPy overflow on absurd input, ...) are held back: an error is
     # reported by its one line alone; after a success each distinct warning gets one line.
     args.argv = ["smcarm", *(sys.argv[1:] if argv is None else argv)]
+    # the option as typed (argparse also takes a unique prefix, "--contr"): errors name it so
+    typed = [a.partition("=")[0] for a in args.argv[1:] if a.startswith("--")]
+    args.laws_option = next((a for a in typed if len(a) > 2 and "--controllers".startswith(a)
+                             and not "--laws".startswith(a)), "--laws")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("default")
+        for old in (args.command, args.laws_option):
+            if old in _OLD_SPELLINGS:
+                warnings.warn(DeprecatedSpelling(f"{old!r} is the old spelling of "
+                                                 f"{_OLD_SPELLINGS[old]!r} (accepted until "
+                                                 "0.4)"), stacklevel=1)
         try:
             code = _with_plugins(args)
         except WorkerDied as err:
@@ -623,7 +647,7 @@ def _dispatch_command(args) -> int:
         from smcarm.scenario import resolve_path
         from smcarm.studies.montecarlo import run_campaign
 
-        ctrl = _keys(args.controllers)
+        ctrl = _keys(args.laws, args.laws_option)
         res = run_campaign(resolve_path(args.scenario), args.out, args.runs, seed=args.seed,
                            workers=args.workers, resume=args.resume, force=args.force,
                            scheduler=args.scheduler, scheduler_timeout=args.scheduler_timeout,
@@ -662,7 +686,8 @@ def _dispatch_command(args) -> int:
         from smcarm.studies.run import run_file
 
         scs = load_scenarios(args.scenario)
-        scs = _select(scs, _keys(args.controllers), scs[0].source)
+        scs = _select(scs, _keys(args.laws, args.laws_option), scs[0].source,
+                      args.laws_option)
         if args.check_step:  # built (and checked) before anything runs or is written
             from smcarm.studies.comparison import half_step
 
@@ -689,19 +714,20 @@ def _dispatch_command(args) -> int:
         for name in shipped_names():
             print(f"{name:24s} {shipped_path(name)}")
         return 0
-    if args.command == "controllers":
+    if args.command in ("laws", "controllers"):
         from smcarm.laws import REGISTRY, get_law
 
+        word = args.command  # as the user wrote it
         if args.check:
             from smcarm.laws.check import check_law
 
             if not args.name:
-                raise ScenarioError("controllers --check: name the law to check, e.g. "
-                                    "smcarm controllers --check mylaw")
-            report = check_law(get_law(args.name, field="controllers").key)
+                raise ScenarioError(f"{word} --check: name the law to check, e.g. "
+                                    f"smcarm {word} --check mylaw")
+            report = check_law(get_law(args.name, field=word).key)
             print("\n".join(report.lines()))
             return 0 if report.ok else EXIT_DIVERGED
-        laws = [get_law(args.name, field="controllers")] if args.name else REGISTRY.values()
+        laws = [get_law(args.name, field=word)] if args.name else REGISTRY.values()
         print(f"  {'gain':9s} {'unit':16s} {'range':10s} {'default':15s} meaning")
         for law in laws:
             print(f"{law.key} ({law.label}, {law.equations}) [{law.origin}]:")

@@ -23,6 +23,12 @@ class PhysicsWarning(UserWarning):
     triangle inequality); the CLI prints it as one warning line."""
 
 
+class DeprecatedSpelling(FutureWarning):
+    """An old spelling still accepted for one release (``[controllers.*]`` tables,
+    ``--controllers``, ``smcarm controllers``); the CLI prints it as one line on stderr.
+    Python shows a warning once per place and message, so a loop over one file says it once."""
+
+
 class WorkerDied(SmcarmError):
     """A worker process of a Monte Carlo campaign died (killed, out of memory); the rows
     written so far are kept and ``--resume`` finishes the campaign."""

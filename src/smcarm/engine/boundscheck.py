@@ -20,7 +20,7 @@ of the tuning range (:func:`smcarm.laws.check.sample_gains`); :data:`SAMPLES` ra
 states for each of :data:`SIZES` joints. It takes milliseconds and is done once per law
 *digest* (its kernels' source, :func:`smcarm.engine.cache.law_digest`, and its declaration): a
 marker file in the compile cache folder records a pass, so later processes skip it.
-``smcarm controllers --check`` is the slower, deeper check (compiled with Numba's bounds
+``smcarm laws --check`` is the slower, deeper check (compiled with Numba's bounds
 checking, every shipped robot size, allocation counts).
 """
 
@@ -307,7 +307,7 @@ def ensure_checked(law, source: str | None = None) -> None:
     Raises
     ------
     ScenarioError
-        One line naming the law and the block, field ``controllers.<key>``.
+        One line naming the law and the block, field ``laws.<key>``.
     """
     if _DONE.get(id(law)) is law:
         return
@@ -316,7 +316,7 @@ def ensure_checked(law, source: str | None = None) -> None:
         problem = find_problem(law)
         if problem is not None:
             raise ScenarioError(f"law {law.key!r} ({law.origin}) failed its first-run check: "
-                                f"{problem}", source, f"controllers.{law.key}")
+                                f"{problem}", source, f"laws.{law.key}")
         try:
             marker.parent.mkdir(parents=True, exist_ok=True)
             marker.write_text(f"{law.key} passed\n")

@@ -318,7 +318,7 @@ def law_parameters(law, nominal) -> np.ndarray:
     if kin is None:
         raise ScenarioError(f"{law.label} tracks the end effector in task space, and model "
                             f"{nominal.name!r} has no end-effector kinematics",
-                            field="controllers")
+                            field="laws")
     return np.concatenate([nominal.params, kin, [float(len(kin))]])
 
 
@@ -343,7 +343,7 @@ def check_law(law, gains: np.ndarray, period: float, nominal, q0, source=None) -
     Raises
     ------
     ScenarioError
-        One line naming the law's field (``controllers.<key>``…).
+        One line naming the law's field (``laws.<key>``…).
     """
     from smcarm.engine.boundscheck import ensure_checked
 

@@ -96,7 +96,7 @@ class Param:
     log : bool
         Search ``tune`` on a log scale (positive gains spanning decades).
     unit : str
-        SI unit (``"1/s"``; ``"1"`` for a pure number), shown by ``smcarm controllers``.
+        SI unit (``"1/s"``; ``"1"`` for a pure number), shown by ``smcarm laws``.
     """
 
     name: str
@@ -267,7 +267,7 @@ class ControlLaw:
         ScenarioError
             Unknown name, missing required gain, wrong type or length, out-of-range value.
         """
-        prefix = prefix or f"controllers.{self.key}"
+        prefix = prefix or f"laws.{self.key}"
         known = {p.name for p in self.params}
         for k in gains:
             if k not in known:

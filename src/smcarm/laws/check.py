@@ -1,4 +1,4 @@
-"""``smcarm controllers --check NAME``: run a law's kernels where a mistake cannot hide.
+"""``smcarm laws --check NAME``: run a law's kernels where a mistake cannot hide.
 
 A law's kernels are compiled Numba code: an index past the end of an array reads garbage or
 writes over memory (a segfault, or a wrong torque with no message), an entry the kernel forgets

@@ -265,7 +265,7 @@ def compose(law: ControlLaw, kind: str, source: str | None = None,
         Unknown observer, a base law that already has an observer or whose gain names clash.
     """
     k = str(kind).lower()
-    field = field or f"controllers.{law.key}.observer"
+    field = field or f"laws.{law.key}.observer"
     if k not in OBSERVERS:
         raise ScenarioError(f"unknown observer {kind!r}{suggest(k, OBSERVERS)}; known: "
                             f"{', '.join(OBSERVERS)}", source, field)

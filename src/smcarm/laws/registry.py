@@ -17,7 +17,7 @@ that calls :func:`register_law` at import (or defines ``LAW``) makes its laws vi
 Worker and checking processes inherit the environment variable, so they import the same modules.
 
 A plugin that fails to load does not break smcarm: the failure is kept and shown by
-``smcarm controllers``, and asking for one of its laws names the failure.
+``smcarm laws``, and asking for one of its laws names the failure.
 """
 
 from __future__ import annotations
@@ -280,7 +280,7 @@ def get_law(name: str, source: str | None = None, field: str | None = None) -> C
     msg += f"known: {', '.join(known)}"
     if key in REGISTRY.failures:
         msg = f"controller {name!r} could not be loaded: {REGISTRY.failures[key]}"
-    raise ScenarioError(msg, source, field or "controllers")
+    raise ScenarioError(msg, source, field or "laws")
 
 
 def with_observer(law: ControlLaw, kind: str, source: str | None = None,

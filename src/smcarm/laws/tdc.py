@@ -105,7 +105,7 @@ def check_run(law, g, period, nominal, q0, source=None) -> None:
     Raises
     ------
     ScenarioError
-        ``L`` below the control period, naming ``controllers.<law>.L``.
+        ``L`` below the control period, naming ``laws.<law>.L``.
     """
     if not period > 0:
         return
@@ -115,7 +115,7 @@ def check_run(law, g, period, nominal, q0, source=None) -> None:
         raise ScenarioError(f"expected the delay L >= the control period {period:g} s (L = P: "
                             f"the previous sample), got {g[row, short[0]]:g} s: a shorter "
                             "delay asks for a sample that does not exist yet",
-                            source, f"controllers.{law.key}.L")
+                            source, f"laws.{law.key}.L")
     if q0 is None:
         return
     M = np.asarray(nominal.mass_matrix(np.asarray(q0, dtype=float)), dtype=float)

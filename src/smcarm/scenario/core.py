@@ -350,7 +350,7 @@ def unpack_gains(law: ControlLaw, gains: np.ndarray) -> dict:
 
 def _settle_gains(law: ControlLaw, gains, n: int, source: str) -> np.ndarray:
     """The scenario's packed gains from a mapping or an array (see :class:`Scenario`)."""
-    prefix = f"controllers.{law.key}"
+    prefix = f"laws.{law.key}"
     if isinstance(gains, Mapping):
         packed = law.pack(dict(gains), n, source, prefix)
         _tag(packed, law)

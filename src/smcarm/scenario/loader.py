@@ -2,7 +2,7 @@
 
 Every field is checked (type, range, length, known keys only). A bad file raises
 :class:`~smcarm.errors.ScenarioError` whose message names the file and the dotted field, e.g.
-``case.toml: field 'controllers.biftsmc.kappa': expected a value in (0, 1) …``.
+``case.toml: field 'laws.biftsmc.kappa': expected a value in (0, 1) …``.
 The format is documented with a worked example in docs/scenarios.md.
 """
 
@@ -12,6 +12,8 @@ import math
 import os
 import re
 import tomllib
+import warnings
+from collections.abc import Mapping
 from dataclasses import replace
 from importlib import resources
 from pathlib import Path
@@ -28,7 +30,7 @@ from smcarm.engine.deployment import (
 )
 from smcarm.engine.integrators import TABLEAUX
 from smcarm.engine.prepare import check_law
-from smcarm.errors import ScenarioError, show, suggest
+from smcarm.errors import DeprecatedSpelling, ScenarioError, show, suggest
 from smcarm.laws import OBSERVERS, get_law, with_observer
 from smcarm.plant.terms import Disturbance, Friction, Plant
 from smcarm.robots.planar2r import PARAM_NAMES, planar2r
@@ -36,6 +38,45 @@ from smcarm.scenario.core import Scenario, SimOptions, check_timing, default_win
 from smcarm.scenario.references import Circle, TaskSpaceReference
 
 _NUM = (int, float)
+
+#: The table of a scenario file that holds its laws (``[laws.<key>]``), and the spelling of it
+#: that 0.2 wrote (``[controllers.<key>]``), read as before for one release more.
+LAWS_TABLE = "laws"
+OLD_LAWS_TABLE = "controllers"
+
+
+def laws_table(doc: Mapping, source: str = "<scenario>", notice: bool = True) -> str:
+    """The name of the table of laws ``doc`` uses: ``"laws"``, or ``"controllers"`` (the old
+    spelling, with a :class:`~smcarm.errors.DeprecatedSpelling` notice unless ``notice`` is
+    false: the reader of a file gives it, not every worker that builds its scenarios). Error
+    fields start with that name, so they name the field as the user wrote it.
+
+    Raises
+    ------
+    ScenarioError
+        The document has both tables (one line: which one to keep).
+    """
+    if OLD_LAWS_TABLE not in doc:
+        return LAWS_TABLE
+    if LAWS_TABLE in doc:
+        raise ScenarioError("expected one table of laws, [laws.<key>] or its old spelling "
+                            "[controllers.<key>], got both (move the [controllers.*] tables "
+                            "to [laws.*])", source, OLD_LAWS_TABLE)
+    if notice:
+        warnings.warn(DeprecatedSpelling(f"{source}: [controllers.<key>] is the old spelling of "
+                                         "[laws.<key>] (accepted until 0.4)"), stacklevel=2)
+    return OLD_LAWS_TABLE
+
+
+def _respell(field: str | None, table: str) -> str | None:
+    """``field`` as the file spells its table of laws (checks below the loader name
+    ``laws.<key>…``, the spelling every law's pack and check default to)."""
+    if field is None:
+        return field
+    for old in (OLD_LAWS_TABLE, LAWS_TABLE):
+        if field == old or field.startswith(old + "."):
+            return table + field[len(old):]
+    return field
 
 
 class _Table:
@@ -664,14 +705,14 @@ def scenarios_from_dict(data: dict, source: str = "<scenario>",
             met.number("lost_task", DEFAULT_LOST[1], lo=0.0, lo_closed=False))
     step_tol = met.number("step_tol", DEFAULT_STEP_TOL, lo=0.0, lo_closed=False)
     met.finish()
-    ctrl = top.table("controllers", required=True)
+    table = laws_table(data, source, notice=False)  # the file's reader gave the notice
+    ctrl = top.table(table, required=True)
     if not ctrl.data:
-        raise ScenarioError("expected at least one [controllers.<name>] table", source,
-                            "controllers")
+        raise ScenarioError(f"expected at least one [{table}.<name>] table", source, table)
     out = []
     for key, gains in ctrl.data.items():
         ctrl.seen.add(key)
-        law = get_law(key, source, f"controllers.{key}")
+        law = get_law(key, source, f"{table}.{key}")
         if not isinstance(gains, dict):
             raise ctrl.err(key, "expected a table of gains")
         if "observer" in gains:  # Remark 3: a disturbance observer fed forward (observers.py)
@@ -680,8 +721,8 @@ def scenarios_from_dict(data: dict, source: str = "<scenario>",
             if not isinstance(kind, str):
                 raise ctrl.err(f"{key}.observer", f"expected an observer name "
                                                   f"({', '.join(OBSERVERS)}), got {show(kind)}")
-            law = with_observer(law, kind, source, f"controllers.{key}.observer")
-        packed = law.pack(gains, n, source, f"controllers.{key}")
+            law = with_observer(law, kind, source, f"{table}.{key}.observer")
+        packed = law.pack(gains, n, source, f"{table}.{key}")
         out.append(Scenario(name=name, plant=plant, nominal=nominal, nominal_scale=scale,
                             reference=reference, law=law, gains=packed,
                             sim=sim, q0_offset=q0_offset, dq0=dq0,
@@ -695,7 +736,7 @@ def scenarios_from_dict(data: dict, source: str = "<scenario>",
             # the law's first-run check and its own checks (TDC's delay), before any work
             check_law(sc.law, sc.gains, sc.sim.control_period, sc.nominal, None, source)
         except ScenarioError as err:
-            raise ScenarioError(err.message, source, err.field) from None
+            raise ScenarioError(err.message, source, _respell(err.field, table)) from None
     # Fail early, with the field named, if the path leaves the workspace or meets a singularity.
     t_check = np.linspace(0.0, sim.t_end, 2001)
     _check_trajectory(reference, model, sim.t_end, None, None, source)
@@ -736,7 +777,8 @@ def resolve_path(arg: str | Path) -> Path:
 
 def load_scenarios(path: str | Path) -> list[Scenario]:
     """Load a scenario file, or a shipped scenario by name (``load_scenarios("ur5-circle")``):
-    one :class:`Scenario` per ``[controllers.<name>]`` table.
+    one :class:`Scenario` per ``[laws.<name>]`` table (or its old spelling
+    ``[controllers.<name>]``).
 
     Raises
     ------
@@ -748,6 +790,7 @@ def load_scenarios(path: str | Path) -> list[Scenario]:
     label = str(path)
     data = _read_toml(path, label)
     try:
+        laws_table(data, label)
         return scenarios_from_dict(data, label, path.parent)
     except ScenarioError as err:
         if err.source is None:

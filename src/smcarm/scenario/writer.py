@@ -319,7 +319,7 @@ def _fields(obj) -> dict:
 
 def scenario_document(scenarios: Sequence[Scenario], random: Mapping | None = None,
                       folder: Path | None = None) -> dict:
-    """The scenario document of one setting with one ``[controllers.<key>]`` per scenario.
+    """The scenario document of one setting with one ``[laws.<key>]`` per scenario.
 
     Parameters
     ----------
@@ -346,7 +346,7 @@ def scenario_document(scenarios: Sequence[Scenario], random: Mapping | None = No
     for s in scenarios:
         # every gain the run used, defaults included, from its one record (Scenario.gains)
         ctrl[s.law.key] = {k: _plain(v) for k, v in s.gains_input.items()}
-    doc["controllers"] = ctrl
+    doc["laws"] = ctrl
     if random:
         doc["random"] = dict(random)
     return doc

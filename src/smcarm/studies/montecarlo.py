@@ -100,17 +100,18 @@ def _base_scenarios(doc: dict, source: str):
 
 def load_campaign(path: str | Path, controllers: Sequence[str] | None = None) -> Campaign:
     """Read a scenario file with a ``[random]`` table (raises :class:`ScenarioError`)."""
-    from smcarm.scenario.loader import _read_toml
+    from smcarm.scenario.loader import _read_toml, laws_table
 
     path = Path(path)
     doc = _read_toml(path, str(path))
+    table = laws_table(doc, str(path))
     if controllers:
-        ctrl = doc.get("controllers", {})
+        ctrl = doc.get(table, {})
         for c in controllers:
             if c not in ctrl:
-                raise ScenarioError(f"controller {c!r} is not in the file; it has "
-                                    f"{sorted(ctrl)}", str(path), "controllers")
-        doc = {**doc, "controllers": {k: v for k, v in ctrl.items() if k in controllers}}
+                raise ScenarioError(f"law {c!r} is not in the file; it has "
+                                    f"{sorted(ctrl)}", str(path), table)
+        doc = {**doc, table: {k: v for k, v in ctrl.items() if k in controllers}}
     base = _base_scenarios(doc, str(path))
     if "random" not in doc:
         raise ScenarioError("missing required table [random] (the quantities to draw)",

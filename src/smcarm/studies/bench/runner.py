@@ -373,7 +373,7 @@ def _best_within(res, n: int) -> dict | None:
 def _score_file(suite: Suite, track: Track, law, doc: dict, gains: dict, seed: int,
                 lawdir: Path) -> str:
     from smcarm.scenario.writer import relocate
-    from smcarm.studies.tuning.tuned_toml import replace_controllers
+    from smcarm.studies.tuning.tuned_toml import replace_laws
 
     # written into lawdir (seed<k>.toml, best.toml): the user's files named from there
     sdoc = relocate(json.loads(json.dumps(doc)), lawdir)
@@ -383,12 +383,12 @@ def _score_file(suite: Suite, track: Track, law, doc: dict, gains: dict, seed: i
     sdoc["random"] = scoring_table(track, suite.heldout_offset)
     draws = suite.track_draws(track)
     how = (f"smcarm montecarlo THIS.toml --runs {draws} --seed {suite.score_seed} "
-           f"--controllers {law.key}")
+           f"--laws {law.key}")
     head = (f"smcarm bench {suite.name} v{suite.version} ({RULES}): {law.label} on track "
             f"{track.name}, gains tuned with seed {seed}.\nReproduces its rows of scores.csv: "
             f"{how}")
     text = _dump(sdoc, head)
-    return replace_controllers(text, {law.key: gains})
+    return replace_laws(text, {law.key: gains})
 
 
 def _compile_files(parent: int, files: list[str]) -> list[str]:
@@ -850,10 +850,10 @@ def run_bench(suite: str | Path | Suite | None = None, out: str | Path = "bench"
         raise ScenarioError("expected at least one law", "--laws")
     composed = [k for k in keys if "+" in str(k)]
     if composed:
-        # smcarm tune reads a law from [controllers.<key>]; an observer is an option of the base
+        # smcarm tune reads a law from [laws.<key>]; an observer is an option of the base
         # law's table there (observer = "ndob"), not a key of its own
         raise ScenarioError(f"a law with an observer ({composed[0]}) cannot be benched: "
-                            "smcarm tune tunes the laws of [controllers.<law>] tables",
+                            "smcarm tune tunes the laws of [laws.<law>] tables",
                             "--laws")
     keys = [get_law(k, "--laws").key for k in keys]  # unknown names fail here, before any run
     if len(set(keys)) != len(keys):

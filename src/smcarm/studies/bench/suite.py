@@ -453,18 +453,19 @@ def load_suite(source: str | Path | None = None, quick: bool = False, trials: in
 def _base(path: str) -> tuple[dict, dict, list | None]:
     """The resolved document of a scenario file (its first controller), every controller's
     resolved gains, and the robot's torque limits (or None)."""
-    from smcarm.scenario.loader import _read_toml, scenarios_from_dict
+    from smcarm.scenario.loader import _read_toml, laws_table, scenarios_from_dict
     from smcarm.scenario.writer import scenario_document
 
     raw = _read_toml(Path(path), path)
-    if not raw.get("controllers"):
-        # the file's controllers never enter the bench (rules 2): a file without any is read
+    table = laws_table(raw, path)
+    if not raw.get(table):
+        # the file's laws never enter the bench (rules 2): a file without any is read
         # with a placeholder law, dropped again below
-        raw = {**raw, "controllers": {"ctc": {"kp": 1.0, "kd": 1.0}}}
+        raw = {**raw, table: {"ctc": {"kp": 1.0, "kd": 1.0}}}
     scs = scenarios_from_dict(raw, path)
     doc = scenario_document(scs[:1])
-    ctrl = scenario_document(scs)["controllers"]
-    doc.pop("controllers", None)
+    ctrl = scenario_document(scs)["laws"]
+    doc.pop("laws", None)
     lim = scs[0].plant.model.torque_limit
     lim = None if lim is None or not all(math.isfinite(x) for x in lim) else [float(x)
                                                                              for x in lim]
@@ -565,7 +566,7 @@ def start_gains(law, suite: Suite) -> dict:
 def track_document(track: Track, law, suite: Suite) -> dict:
     """The scenario document of ``law`` on ``track``: the scenario file resolved (every default
     explicit, per-link model error drawn), the suite's simulation, metrics, deployment and random
-    tables applied, and one ``[controllers.<law>]`` table at the law's start gains."""
+    tables applied, and one ``[laws.<law>]`` table at the law's start gains."""
     doc, _, _ = _base(str(track.file))
     doc = copy.deepcopy(doc)
     doc["name"] = f"{suite.name}/{track.name}"
@@ -576,7 +577,7 @@ def track_document(track: Track, law, suite: Suite) -> dict:
     doc["deployment"].update(track.deployment)
     if track.random is not None:
         doc["random"] = copy.deepcopy(track.random)
-    doc["controllers"] = {law.key: start_gains(law, suite)}
+    doc["laws"] = {law.key: start_gains(law, suite)}
     return doc
 
 
@@ -617,7 +618,7 @@ def _suite_field(track: Track, field: str | None) -> str:
         return f"simulation.{field.partition('.')[2]}"
     if head == "random":
         return f"conditions.montecarlo.{field}"
-    if head == "controllers":
+    if head in ("laws", "controllers"):
         return f"start.{field.partition('.')[2]}"
     return f"{where}.{field}" if field else where
 

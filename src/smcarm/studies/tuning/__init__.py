@@ -44,9 +44,9 @@ from smcarm.studies.tuning.space import (
 )
 from smcarm.studies.tuning.storage import open_storage, trial_info
 from smcarm.studies.tuning.study import TUNE_FILES, NoFeasibleTrial, tune
-from smcarm.studies.tuning.tuned_toml import relocate_text, replace_controllers
+from smcarm.studies.tuning.tuned_toml import relocate_text, replace_controllers, replace_laws
 
 __all__ = ["BUDGET_KEYS", "OBJECTIVES", "PREFIX", "TUNE_FILES", "Dim", "Evaluation",
            "NoFeasibleTrial", "Problem", "TuneResult", "compare_tuned", "load_space",
            "open_storage", "pareto_front", "parse_budget", "relocate_text", "replace_controllers",
-           "run_fields", "search_space", "trial_info", "tune"]
+           "replace_laws",           "run_fields", "search_space", "trial_info", "tune"]

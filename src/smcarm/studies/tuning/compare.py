@@ -16,7 +16,7 @@ from smcarm.studies.tuning.objective import Evaluation, Problem
 from smcarm.studies.tuning.report import TuneResult, _csv, objective_unit
 from smcarm.studies.tuning.space import parse_budget
 from smcarm.studies.tuning.study import NoFeasibleTrial, _check_study_folder, tune
-from smcarm.studies.tuning.tuned_toml import relocate_text, replace_controllers
+from smcarm.studies.tuning.tuned_toml import relocate_text, replace_laws
 
 #: What :func:`compare_tuned` writes at the top of its folder (each law's study goes in its own
 #: sub-folder).
@@ -61,11 +61,11 @@ def compare_tuned(scenario: str | Path, trials: int, seed: int = 0, out: str | P
         No law met the budget (everything is written first).
     """
     from smcarm.scenario import resolve_path
-    from smcarm.scenario.loader import _read_toml
+    from smcarm.scenario.loader import _read_toml, laws_table
 
     path = resolve_path(str(scenario))
     doc = _read_toml(path, str(path))
-    keys = list(laws or doc.get("controllers", {}))
+    keys = list(laws or doc.get(laws_table(doc, str(path)), {}))
     bud = parse_budget(budget)
     outp = Path(out)
     _check_study_folder(outp, "compare", resume, force)
@@ -107,7 +107,7 @@ def compare_tuned(scenario: str | Path, trials: int, seed: int = 0, out: str | P
             text = relocate_text(path.read_text(encoding="utf-8"), path.parent, outp)
             write_text_atomic(outp / "best.toml",
                               "# Tuned by smcarm compare --tuned (laws that met the budget)\n"
-                              + replace_controllers(text, tuned))
+                              + replace_laws(text, tuned))
         _report(outp / "report.md", doc.get("name", path.stem), rows, bud, trials, seed, objective,
                 robust)
         if not tuned:

@@ -96,14 +96,14 @@ class Problem:
                  budget: Mapping | None = None, robust: int | None = None, seed: int = 0,
                  prune: bool = True, batch: bool = True):
         from smcarm.scenario import load_scenarios
-        from smcarm.scenario.loader import _read_toml
+        from smcarm.scenario.loader import _read_toml, laws_table
 
         self.path = Path(path)
         self.text = self.path.read_text(encoding="utf-8") if self.path.is_file() else ""
         doc = _read_toml(self.path, str(self.path))
         self.doc = doc
         self.law = get_law(law, "--law", str(law))
-        ctrl = doc.get("controllers", {})
+        ctrl = doc.get(laws_table(doc, str(self.path)), {})
         if self.law.key not in ctrl:
             raise ScenarioError(f"law {self.law.key!r} is not configured by {self.path}; it "
                                 f"has {sorted(ctrl)}", "--law")

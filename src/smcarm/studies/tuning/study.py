@@ -39,7 +39,7 @@ from smcarm.studies.tuning.storage import (
     trial_info,
     write_finished_trial,
 )
-from smcarm.studies.tuning.tuned_toml import relocate_text, replace_controllers
+from smcarm.studies.tuning.tuned_toml import relocate_text, replace_laws
 
 
 class NoFeasibleTrial(SmcarmError):
@@ -579,7 +579,7 @@ def _finish(study, problem: Problem, dims, outp: Path, seconds: float, obj,
         # the scenario's own text moved into outp: its relative paths renamed from there
         text = relocate_text(text, problem.path.parent, outp)
         write_text_atomic(outp / "best.toml",
-                          head + replace_controllers(text, {problem.law.key: best_gains}))
+                          head + replace_laws(text, {problem.law.key: best_gains}))
     res = TuneResult(problem.law, study, problem, best_gains, best_value, num, best_metrics,
                      rows, seconds, dict(getattr(obj, "timing", {})))
     if figures:

@@ -1,4 +1,4 @@
-"""The tuned scenario as TOML: the file's text with its controller tables replaced by the tuned
+"""The tuned scenario as TOML: the file's text with its tables of laws replaced by the tuned
 gains, comments and layout kept."""
 
 from __future__ import annotations
@@ -31,8 +31,9 @@ def _toml_value(v) -> str:
     raise SmcarmError(f"cannot write a gain of type {type(v).__name__}")
 
 
-def replace_controllers(text: str, controllers: Mapping[str, Mapping]) -> str:
-    """Scenario TOML ``text`` whose ``[controllers.*]`` tables are exactly ``controllers``.
+def replace_laws(text: str, laws: Mapping[str, Mapping]) -> str:
+    """Scenario TOML ``text`` whose tables of laws are exactly ``laws``, written as
+    ``[laws.<key>]`` (a file in the old spelling ``[controllers.*]`` gets the new one).
 
     The rest of the file (comments included) is kept as written; the new tables take the place of
     the first old one. The result is parsed back and checked.
@@ -40,22 +41,22 @@ def replace_controllers(text: str, controllers: Mapping[str, Mapping]) -> str:
     Raises
     ------
     SmcarmError
-        The file writes its controllers in a form this editor does not handle (e.g. inline).
+        The file writes its laws in a form this editor does not handle (e.g. inline).
     """
     lines = text.splitlines()
     keep, first, inside = [], None, False
     for line in lines:
         m = _HEADER.match(line)
         if m:
-            inside = m.group(1).strip() == "controllers" or m.group(1).strip().startswith(
-                "controllers.")
+            head = m.group(1).strip()
+            inside = any(head == t or head.startswith(t + ".") for t in ("laws", "controllers"))
             if inside and first is None:
                 first = len(keep)
         if not inside:
             keep.append(line)
     block = []
-    for key, gains in controllers.items():
-        block.append(f"[controllers.{key}]")
+    for key, gains in laws.items():
+        block.append(f"[laws.{key}]")
         block += [f"{k} = {_toml_value(v)}" for k, v in gains.items()]
         block.append("")
     if first is None:
@@ -63,15 +64,19 @@ def replace_controllers(text: str, controllers: Mapping[str, Mapping]) -> str:
         block.insert(0, "")
     out = "\n".join(keep[:first] + block + keep[first:]).rstrip("\n") + "\n"
     try:
-        got = tomllib.loads(out).get("controllers")
+        doc = tomllib.loads(out)
     except tomllib.TOMLDecodeError as err:
-        raise SmcarmError(f"could not rewrite the controllers of the scenario: {err}") from None
+        raise SmcarmError(f"could not rewrite the laws of the scenario: {err}") from None
     want = {k: {g: (list(v) if isinstance(v, tuple) else v) for g, v in d.items()}
-            for k, d in controllers.items()}
-    if got != want:
-        raise SmcarmError("could not rewrite the controllers of the scenario (they are not "
-                          "written as [controllers.<law>] tables)")
+            for k, d in laws.items()}
+    if doc.get("laws") != want or "controllers" in doc:
+        raise SmcarmError("could not rewrite the laws of the scenario (they are not "
+                          "written as [laws.<law>] or [controllers.<law>] tables)")
     return out
+
+
+#: The 0.2 name of :func:`replace_laws`, kept for one release.
+replace_controllers = replace_laws
 
 
 def relocate_text(text: str, src: Path, dst: Path) -> str:
