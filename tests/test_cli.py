@@ -493,7 +493,7 @@ def test_old_spellings_run_with_one_notice_and_name_their_fields(tmp_path, capsy
     assert "[controllers." not in (out / "scenario.toml").read_text()
     assert main(["run", str(scen), "--out", str(tmp_path / "o2"), "--controllers", "smk"]) == 2
     line = _one_line(capsys.readouterr().err)
-    assert line.startswith("smcarm: error: --controllers: 'smk' is not in the file"), line
+    assert "short.toml: --controllers: 'smk' is not in the file" in line, line
     bad = short_case1(tmp_path, lambda d: (_old_spelling(d),
                                            d["controllers"]["smc"].update(c=-5)), "bad.toml")
     assert main(["run", str(bad), "--out", str(tmp_path / "o3")]) == 2
