@@ -197,7 +197,7 @@ def test_best_toml_reproduces_best_trial(tmp_path):
     assert main(["run", str(tmp_path / "t" / "best.toml"), "--out", str(tmp_path / "r"),
                  "--quiet"]) == 0
     got = next(csv.DictReader(open(tmp_path / "r" / "metrics.csv")))
-    from smcarm.outputs.folders import _cell  # how metrics.csv writes a value (NaN: empty cell)
+    from smcarm.outputs.tables import _cell  # how metrics.csv writes a value (NaN: empty cell)
     assert {k: got[k] for k in res.best_metrics} == \
         {k: _cell(v) for k, v in res.best_metrics.items()}
 
