@@ -643,3 +643,37 @@ def test_a_ur5_campaign_at_the_files_own_scale_equals_smcarm_run(tmp_path):
     assert len(common) >= 5, common
     for c in common:
         assert row[c] == ref[c], (c, row[c], ref[c])
+
+
+def test_show_draw_prints_the_runs_values_and_noise_seed_without_running(tmp_path, capsys):
+    """``--show-draw R``: draw R's values exactly (repr) and its sensor-noise seed; its values
+    are the row of runs.csv a campaign with that seed wrote, and nothing is written."""
+    from smcarm.scenario.random import apply_draw
+    from smcarm.studies.montecarlo import load_campaign
+
+    scen = short_campaign(tmp_path, 1.0)
+    out = tmp_path / "camp"
+    assert main(["montecarlo", str(scen), "--runs", "3", "--seed", "5", "--out", str(out),
+                 "--workers", "1", "--laws", "ctc", "--quiet"]) == 0
+    capsys.readouterr()
+    before = set(tmp_path.rglob("*"))
+    assert main(["montecarlo", str(scen), "--seed", "5", "--show-draw", "2"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert set(tmp_path.rglob("*")) == before  # nothing run, nothing written
+    shown = dict(ln.split(" = ") for ln in lines[1:])
+    header, *rows = read_rows(out / "runs.csv")
+    row = dict(zip(header, next(r for r in rows if r[0] == "2"), strict=True))
+    camp = load_campaign(scen)
+    assert list(shown) == [*camp.draw_columns, "noise_seed"]
+    for col in camp.draw_columns:
+        assert f"{float(shown[col]):.10g}" == row[col], col  # runs.csv writes ten digits
+    values, noise = draw(camp.entries, 5, 2)
+    flat = [float(x) for e in camp.entries for x in np.atleast_1d(values[e.name])]
+    assert [float(shown[c]) for c in camp.draw_columns] == flat  # exact: repr round-trips
+    assert int(shown["noise_seed"]) == noise
+    sc = smcarm.load_scenarios(scen)[0]
+    assert apply_draw(sc, values, noise, {}).deployment.seed == noise
+    assert main(["montecarlo", str(scen), "--show-draw", "-1"]) == 2
+    assert "--show-draw: expected a draw number >= 0" in capsys.readouterr().err
+    assert main(["montecarlo", str(scen), "--seed", "5"]) == 2
+    assert "required: --runs" in capsys.readouterr().err

@@ -147,10 +147,13 @@ def _parser() -> argparse.ArgumentParser:
             "--resume finishes an interrupted campaign (docs/montecarlo.md).")
     m.add_argument("scenario", help="scenario TOML file with a [random] table (or the name of "
                    "a shipped one)")
-    m.add_argument("--runs", type=int, required=True,
-                   help=f"number of draws (1 to {MAX_RUNS})")
+    m.add_argument("--runs", type=int, help=f"number of draws (1 to {MAX_RUNS}; required but "
+                   "with --show-draw)")
     m.add_argument("--seed", type=int, default=0, help="campaign seed, >= 0 (default 0)")
-    m.add_argument("--out", required=True, help="campaign directory")
+    m.add_argument("--out", help="campaign directory (required but with --show-draw)")
+    m.add_argument("--show-draw", type=int, metavar="R", help="print the values draw R of the "
+                   "campaign (with --seed) draws and its sensor-noise seed, exactly, without "
+                   "running anything")
     m.add_argument("--workers", type=int, default=os.cpu_count() or 1,
                    help=f"local worker processes (default: all cores; at most "
                         f"{MAX_WORKERS_PER_CORE} per core)")
@@ -346,8 +349,15 @@ def _check_args(args) -> None:
     out = getattr(args, "out", None)
     if out is not None and not out.strip():
         raise ScenarioError("--out: expected a directory, got an empty name")
+    if args.command == "montecarlo" and args.show_draw is None:
+        for need in ("runs", "out"):  # argparse's own wording for a missing option
+            if getattr(args, need) is None:
+                raise ScenarioError(f"the following arguments are required: --{need}")
     if args.command == "montecarlo":
-        if not 1 <= args.runs <= MAX_RUNS:
+        if args.show_draw is not None and args.show_draw < 0:
+            raise ScenarioError(f"--show-draw: expected a draw number >= 0, got "
+                                f"{args.show_draw}")
+        if args.runs is not None and not 1 <= args.runs <= MAX_RUNS:
             raise ScenarioError(f"--runs: expected 1 to {MAX_RUNS}, got {args.runs}")
         if args.seed < 0:
             raise ScenarioError(f"--seed: expected an integer >= 0, got {args.seed}")
@@ -643,6 +653,13 @@ def _dispatch_command(args) -> int:
         print(f"wrote {args.out}/table3.csv, table5.csv (realistic), table3_ideal.csv, "
               "table5_ideal.csv, report.md and 16 figures")
         return _report_diverged([*comps["ideal"].values(), *comps["realistic"].values()])
+    if args.command == "montecarlo" and args.show_draw is not None:
+        from smcarm.scenario import resolve_path
+        from smcarm.studies.montecarlo import load_campaign, show_draw
+
+        camp = load_campaign(resolve_path(args.scenario))
+        print("\n".join(one_line(s) for s in show_draw(camp, args.seed, args.show_draw)))
+        return 0
     if args.command == "montecarlo":
         from smcarm.scenario import resolve_path
         from smcarm.studies.montecarlo import run_campaign

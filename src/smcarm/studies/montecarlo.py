@@ -121,6 +121,29 @@ def load_campaign(path: str | Path, controllers: Sequence[str] | None = None) ->
     return Campaign(doc, str(path), entries, [sc.law.label for sc in base])
 
 
+def show_draw(camp: Campaign, seed: int, run: int) -> list[str]:
+    """What run ``run`` of the campaign with ``seed`` draws, without running it: one line per
+    drawn value (its ``runs.csv`` column, ``repr`` of the float: the exact value) and the run's
+    sensor-noise seed (``[deployment] seed`` of the run's scenario), by the campaign's one
+    :func:`~smcarm.scenario.random.draw`.
+
+    Raises
+    ------
+    ScenarioError
+        ``seed`` or ``run`` not an integer >= 0.
+    """
+    for name, v in (("--seed", seed), ("--show-draw", run)):
+        if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < 0:
+            raise ScenarioError(f"{name}: expected an integer >= 0, got {v!r}")
+    values, noise_seed = draw(camp.entries, int(seed), int(run))
+    lines = [f"run {run} of seed {seed} ({camp.source}):"]
+    for e in camp.entries:
+        for col, x in zip(e.columns(), np.atleast_1d(values[e.name]), strict=True):
+            lines.append(f"{col} = {float(x)!r}")
+    lines.append(f"noise_seed = {noise_seed}")
+    return lines
+
+
 def check_first_draw(camp: Campaign, seed: int) -> None:
     """Build and check run 0's scenarios before any folder or worker exists, so that a campaign
     that cannot run (a drawn scale <= 0, a bad seed, ...) is one line, not a table of error
