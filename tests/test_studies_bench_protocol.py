@@ -248,3 +248,32 @@ def test_the_leaderboard_carries_start_scores_signals_budget_and_robustness_boar
     assert {int(r["trials"]) for r in bud if float(r["fraction"]) == 0.25} == {2}
     levels = _read(tmp_path / "o" / "robustness_levels.csv")
     assert len(levels) == 2 * sum(len(v) for v in ROBUSTNESS_LEVELS.values())
+
+
+def test_run_exact_prints_the_e_joint_the_bench_scored(tmp_path, capsys):
+    """``smcarm run --exact`` on best.toml's draw 0 (written out as a scenario file) prints the
+    e_joint of scores.csv's row (the representative seed, draw 0): one definition, the bench's."""
+    from smcarm.scenario.writer import scenario_toml
+    from smcarm.studies.bench.runner import scoring_draws
+
+    res = run_bench(_suite(tmp_path), tmp_path / "o", laws=["ctc"], progress=False)
+    track = res.suite.tracks[0]
+    lt = res.results[track.name]["ctc"]
+    best = tmp_path / "o" / "arm-ideal" / "ctc" / "best.toml"
+    (sc,) = smcarm.load_scenarios(best)
+    d0 = scoring_draws(sc, res.suite.score_seed, 1, tomllib.loads(best.read_text())["random"])[0]
+    p = tmp_path / "draw0.toml"
+    p.write_text(scenario_toml([d0], folder=tmp_path))
+    assert main(["run", str(p), "--out", str(tmp_path / "r"), "--quiet", "--exact"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    (e,) = [float(ln.split(" = ")[1]) for ln in lines if ln.startswith("CTC e_joint = ")]
+    row = next(r for r in _read(tmp_path / "o" / "arm-ideal" / "scores.csv")
+               if r["seed"] == str(lt.rep_seed) and r["draw"] == "0")
+    assert e == float(row["e_joint"])  # scores.csv writes repr: the same float, exactly
+    # every metric of metrics.csv, exact: ten digits of the printed value are the cell
+    exact = {ln.split(" = ")[0].split()[1]: float(ln.split(" = ")[1]) for ln in lines
+             if ln.startswith("CTC ")}
+    (cells,) = _read(tmp_path / "r" / "metrics.csv")
+    for k, v in exact.items():
+        if k != "e_joint":
+            assert (f"{v:.10g}" if v == v else "") == cells[k], k  # NaN: an empty cell

@@ -139,6 +139,10 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--quiet", action="store_true", help="no progress display")
     _figure_args(s)
     _laws_arg(s, "comma-separated law keys of the file to run (default: all), e.g. smc,biftsmc")
+    s.add_argument("--exact", action="store_true", help="also print every metric of every "
+                   "law as repr(float) (the exact value metrics.csv rounds to ten digits), "
+                   "and e_joint, the RMS over joints of the window RMS joint errors, as the "
+                   "bench scores it")
     s.add_argument("--check-step", action="store_true", help="also run every law at "
                    "dt/2 and print each metric's ratio dt/2 / dt (docs/numerics.md)")
     _plugin_arg(s)
@@ -324,6 +328,19 @@ def _keys(arg: str | None, option: str = "--laws") -> list[str] | None:
     if not keys:
         raise ScenarioError(f"{option}: expected comma-separated law keys, got {arg!r}")
     return keys
+
+
+def _exact_lines(comp) -> list[str]:
+    """``smcarm run --exact``: ``LABEL METRIC = repr(value)`` for every completed run's metrics
+    and its ``e_joint``, by the bench's one definition (``studies.bench.runner._error``)."""
+    from smcarm.studies.bench.runner import _error
+
+    lines = []
+    for res, met in zip(comp.results, comp.metrics, strict=True):
+        lines += [f"{res.controller} {k} = {float(v)!r}" for k, v in met.items()
+                  if isinstance(v, int | float) and not isinstance(v, bool)]
+        lines.append(f"{res.controller} e_joint = {_error(res)!r}")
+    return lines
 
 
 def _check_scheduler(addr: str) -> None:
@@ -717,6 +734,9 @@ def _dispatch_command(args) -> int:
             print(f"wrote {args.out}/metrics.csv, report.md, timeseries/, figures, run.json, "
                   "scenario.toml")
         code = _report_diverged([comp])
+        if args.exact:
+            for line in _exact_lines(comp):
+                print(one_line(line))
         if args.check_step:
             from smcarm.studies.comparison import compare, step_check_lines
 
