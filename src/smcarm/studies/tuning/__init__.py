@@ -49,4 +49,4 @@ from smcarm.studies.tuning.tuned_toml import relocate_text, replace_controllers,
 __all__ = ["BUDGET_KEYS", "OBJECTIVES", "PREFIX", "TUNE_FILES", "Dim", "Evaluation",
            "NoFeasibleTrial", "Problem", "TuneResult", "compare_tuned", "load_space",
            "open_storage", "pareto_front", "parse_budget", "relocate_text", "replace_controllers",
-           "replace_laws",           "run_fields", "search_space", "trial_info", "tune"]
+           "replace_laws", "run_fields", "search_space", "trial_info", "tune"]
