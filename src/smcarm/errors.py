@@ -44,7 +44,7 @@ class ScenarioError(SmcarmError, ValueError):
     source : str, optional
         File the value came from (or ``"<scenario>"`` for objects built in Python).
     field : str, optional
-        Dotted path of the offending field, e.g. ``"controllers.biftsmc.kappa"``.
+        Dotted path of the offending field, e.g. ``"laws.biftsmc.kappa"``.
     """
 
     def __init__(self, message: str, source: str | None = None, field: str | None = None):
