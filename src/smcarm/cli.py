@@ -16,7 +16,7 @@ import re
 import sys
 import warnings
 
-from smcarm.errors import ScenarioError, SmcarmError, WorkerDied, suggest
+from smcarm.errors import DeprecatedSpelling, ScenarioError, SmcarmError, WorkerDied, suggest
 
 EXIT_USAGE = 2
 EXIT_DIVERGED = 3
@@ -61,6 +61,16 @@ def _force_arg(p: argparse.ArgumentParser, what: str = "run") -> None:
     p.add_argument("--force", action="store_true", help=f"start a new {what} in a folder "
                    f"holding smcarm's earlier outputs (those are replaced; files smcarm did "
                    f"not write are kept)")
+
+
+def _laws_arg(p: argparse.ArgumentParser, helptext: str) -> None:
+    """``--laws`` (``--controllers``, its old spelling, until 0.4): every command that selects
+    laws of a file."""
+    p.add_argument("--laws", "--controllers", dest="laws", help=helptext)
+
+
+#: Old spellings accepted until 0.4, and the new ones (CHANGELOG.md).
+_OLD_SPELLINGS = {"--controllers": "--laws", "controllers": "laws"}
 
 
 def _plugin_arg(p: argparse.ArgumentParser) -> None:
@@ -120,7 +130,7 @@ def _parser() -> argparse.ArgumentParser:
                    "ABIFTSMC, STSMC and PID beside the paper's four, gains by the rule in "
                    "docs/extensions.md")
     _figure_args(r)
-    s = add("run", "run one scenario file (all its controllers)",
+    s = add("run", "run one scenario file (all its laws)",
             "Writes metrics.csv and figures into --out; the file is checked completely before "
             "anything is run or written (format: docs/scenarios.md).")
     s.add_argument("scenario", help="scenario TOML file (or the name of a shipped one)")
@@ -128,20 +138,26 @@ def _parser() -> argparse.ArgumentParser:
     _force_arg(s)
     s.add_argument("--quiet", action="store_true", help="no progress display")
     _figure_args(s)
-    s.add_argument("--controllers", help="comma-separated controller keys of the file to run "
-                   "(default: all), e.g. smc,biftsmc")
-    s.add_argument("--check-step", action="store_true", help="also run every controller at "
+    _laws_arg(s, "comma-separated law keys of the file to run (default: all), e.g. smc,biftsmc")
+    s.add_argument("--exact", action="store_true", help="also print every metric of every "
+                   "law as repr(float) (the exact value metrics.csv rounds to ten digits), "
+                   "and e_joint, the RMS over joints of the window RMS joint errors, as the "
+                   "bench scores it")
+    s.add_argument("--check-step", action="store_true", help="also run every law at "
                    "dt/2 and print each metric's ratio dt/2 / dt (docs/numerics.md)")
     _plugin_arg(s)
     m = add("montecarlo", "Monte Carlo campaign over a scenario's [random] quantities",
-            "Writes runs.csv (one row per run and controller), summary.csv and figures; "
+            "Writes runs.csv (one row per run and law), summary.csv and figures; "
             "--resume finishes an interrupted campaign (docs/montecarlo.md).")
     m.add_argument("scenario", help="scenario TOML file with a [random] table (or the name of "
                    "a shipped one)")
-    m.add_argument("--runs", type=int, required=True,
-                   help=f"number of draws (1 to {MAX_RUNS})")
+    m.add_argument("--runs", type=int, help=f"number of draws (1 to {MAX_RUNS}; required but "
+                   "with --show-draw)")
     m.add_argument("--seed", type=int, default=0, help="campaign seed, >= 0 (default 0)")
-    m.add_argument("--out", required=True, help="campaign directory")
+    m.add_argument("--out", help="campaign directory (required but with --show-draw)")
+    m.add_argument("--show-draw", type=int, metavar="R", help="print the values draw R of the "
+                   "campaign (with --seed) draws and its sensor-noise seed, exactly, without "
+                   "running anything")
     m.add_argument("--workers", type=int, default=os.cpu_count() or 1,
                    help=f"local worker processes (default: all cores; at most "
                         f"{MAX_WORKERS_PER_CORE} per core)")
@@ -150,7 +166,7 @@ def _parser() -> argparse.ArgumentParser:
     m.add_argument("--scheduler", help="address of a Dask distributed scheduler, "
                    "[tcp://]host:port")
     _scheduler_timeout_arg(m)
-    m.add_argument("--controllers", help="comma-separated controller keys (default: all)")
+    _laws_arg(m, "comma-separated law keys of the file to run (default: all)")
     m.add_argument("--chunk", type=int, help="runs per task (default: automatic)")
     m.add_argument("--quiet", action="store_true", help="no progress display")
     _figure_args(m)
@@ -182,10 +198,12 @@ def _parser() -> argparse.ArgumentParser:
     _plugin_arg(b)
     add("scenarios", "list the scenario files shipped with smcarm",
         "Any of these names can be given to run and montecarlo instead of a file.")
-    c = add("controllers", "list the control laws and their gains",
-            "Every gain with its meaning, unit, allowed range and default. --check compiles a "
-            "law with bounds checking and runs it on random states of every shipped robot "
-            "size (out-of-bounds access, unwritten outputs, allocations per call)")
+    c = sub.add_parser("laws", aliases=["controllers"], help="list the control laws and their "
+                       "gains", description="List the control laws and their gains. Every gain "
+                       "with its meaning, unit, allowed range and default. --check compiles a "
+                       "law with bounds checking and runs it on random states of every shipped "
+                       "robot size (out-of-bounds access, unwritten outputs, allocations per "
+                       "call). 'smcarm controllers' is the old name, accepted until 0.4.")
     c.add_argument("name", nargs="?", help="one law (default: all)")
     c.add_argument("--check", action="store_true", help="check the law's kernels (needs NAME)")
     _plugin_arg(c)
@@ -217,6 +235,7 @@ def _tune_parsers(sub) -> None:
             t.add_argument("--law", required=True, help="key of the law to tune")
         else:
             t.add_argument("--tuned", action="store_true", help="tune the laws (required)")
+            _laws_arg(t, "comma-separated law keys of the file to tune (default: all)")
         t.add_argument("--trials", type=int, required=True, help="trials per study")
         t.add_argument("--seed", type=int, default=0, help="sampler seed (default 0)")
         t.add_argument("--out", required=True, help="output directory")
@@ -261,7 +280,8 @@ def _tune_command(args) -> int:
         if not args.tuned:
             raise ScenarioError("compare needs --tuned (for the scenario's own gains: smcarm "
                                 "run)", "--tuned")
-        out = compare_tuned(args.scenario, args.trials, formats=fig["formats"],
+        out = compare_tuned(args.scenario, args.trials, laws=_keys(args.laws, args.laws_option),
+                            formats=fig["formats"],
                             dpi=fig["dpi"], **common)
     except NoFeasibleTrial as err:
         print(f"smcarm: {one_line(err)}", file=sys.stderr)
@@ -300,14 +320,27 @@ def _bench_command(args) -> int:
     return 0
 
 
-def _keys(arg: str | None, option: str = "--controllers") -> list[str] | None:
-    """A comma-separated list of controller keys, lower-cased; ``None`` when not given."""
+def _keys(arg: str | None, option: str = "--laws") -> list[str] | None:
+    """A comma-separated list of law keys, lower-cased; ``None`` when not given."""
     if arg is None:
         return None
     keys = [c.strip().lower() for c in arg.split(",") if c.strip()]
     if not keys:
-        raise ScenarioError(f"{option}: expected comma-separated controller keys, got {arg!r}")
+        raise ScenarioError(f"{option}: expected comma-separated law keys, got {arg!r}")
     return keys
+
+
+def _exact_lines(comp) -> list[str]:
+    """``smcarm run --exact``: ``LABEL METRIC = repr(value)`` for every completed run's metrics
+    and its ``e_joint``, by the bench's one definition (``studies.bench.runner._error``)."""
+    from smcarm.studies.bench.runner import _error
+
+    lines = []
+    for res, met in zip(comp.results, comp.metrics, strict=True):
+        lines += [f"{res.controller} {k} = {float(v)!r}" for k, v in met.items()
+                  if isinstance(v, int | float) and not isinstance(v, bool)]
+        lines.append(f"{res.controller} e_joint = {_error(res)!r}")
+    return lines
 
 
 def _check_scheduler(addr: str) -> None:
@@ -333,8 +366,15 @@ def _check_args(args) -> None:
     out = getattr(args, "out", None)
     if out is not None and not out.strip():
         raise ScenarioError("--out: expected a directory, got an empty name")
+    if args.command == "montecarlo" and args.show_draw is None:
+        for need in ("runs", "out"):  # argparse's own wording for a missing option
+            if getattr(args, need) is None:
+                raise ScenarioError(f"the following arguments are required: --{need}")
     if args.command == "montecarlo":
-        if not 1 <= args.runs <= MAX_RUNS:
+        if args.show_draw is not None and args.show_draw < 0:
+            raise ScenarioError(f"--show-draw: expected a draw number >= 0, got "
+                                f"{args.show_draw}")
+        if args.runs is not None and not 1 <= args.runs <= MAX_RUNS:
             raise ScenarioError(f"--runs: expected 1 to {MAX_RUNS}, got {args.runs}")
         if args.seed < 0:
             raise ScenarioError(f"--seed: expected an integer >= 0, got {args.seed}")
@@ -376,14 +416,16 @@ def _cache_command(clear: bool) -> int:
     return 0
 
 
-def _select(scenarios: list, keys: list[str] | None, source: str) -> list:
-    """The scenarios whose law key is in ``keys`` (file order); an unknown key is an error."""
+def _select(scenarios: list, keys: list[str] | None, source: str,
+            option: str = "--laws") -> list:
+    """The scenarios whose law key is in ``keys`` (file order); an unknown key is an error
+    naming ``option`` as the user wrote it."""
     if keys is None:
         return scenarios
     have = [sc.law.key for sc in scenarios]
     for k in keys:
         if k not in have:
-            raise ScenarioError(f"--controllers: {k!r} is not in the file{suggest(k, have)} "
+            raise ScenarioError(f"{option}: {k!r} is not in the file{suggest(k, have)} "
                                 f"; it has {', '.join(have)}", source)
     return [sc for sc in scenarios if sc.law.key in keys]
 
@@ -469,8 +511,17 @@ def main(argv: list[str] | None = None) -> int:
     # Other libraries' warnings (NumPy overflow on absurd input, ...) are held back: an error is
     # reported by its one line alone; after a success each distinct warning gets one line.
     args.argv = ["smcarm", *(sys.argv[1:] if argv is None else argv)]
+    # the option as typed (argparse also takes a unique prefix, "--contr"): errors name it so
+    typed = [a.partition("=")[0] for a in args.argv[1:] if a.startswith("--")]
+    args.laws_option = next((a for a in typed if len(a) > 2 and "--controllers".startswith(a)
+                             and not "--laws".startswith(a)), "--laws")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("default")
+        for old in (args.command, args.laws_option):
+            if old in _OLD_SPELLINGS:
+                warnings.warn(DeprecatedSpelling(f"{old!r} is the old spelling of "
+                                                 f"{_OLD_SPELLINGS[old]!r} (accepted until "
+                                                 "0.4)"), stacklevel=1)
         try:
             code = _with_plugins(args)
         except WorkerDied as err:
@@ -619,11 +670,18 @@ def _dispatch_command(args) -> int:
         print(f"wrote {args.out}/table3.csv, table5.csv (realistic), table3_ideal.csv, "
               "table5_ideal.csv, report.md and 16 figures")
         return _report_diverged([*comps["ideal"].values(), *comps["realistic"].values()])
+    if args.command == "montecarlo" and args.show_draw is not None:
+        from smcarm.scenario import resolve_path
+        from smcarm.studies.montecarlo import load_campaign, show_draw
+
+        camp = load_campaign(resolve_path(args.scenario))
+        print("\n".join(one_line(s) for s in show_draw(camp, args.seed, args.show_draw)))
+        return 0
     if args.command == "montecarlo":
         from smcarm.scenario import resolve_path
         from smcarm.studies.montecarlo import run_campaign
 
-        ctrl = _keys(args.controllers)
+        ctrl = _keys(args.laws, args.laws_option)
         res = run_campaign(resolve_path(args.scenario), args.out, args.runs, seed=args.seed,
                            workers=args.workers, resume=args.resume, force=args.force,
                            scheduler=args.scheduler, scheduler_timeout=args.scheduler_timeout,
@@ -662,7 +720,8 @@ def _dispatch_command(args) -> int:
         from smcarm.studies.run import run_file
 
         scs = load_scenarios(args.scenario)
-        scs = _select(scs, _keys(args.controllers), scs[0].source)
+        scs = _select(scs, _keys(args.laws, args.laws_option), scs[0].source,
+                      args.laws_option)
         if args.check_step:  # built (and checked) before anything runs or is written
             from smcarm.studies.comparison import half_step
 
@@ -675,6 +734,9 @@ def _dispatch_command(args) -> int:
             print(f"wrote {args.out}/metrics.csv, report.md, timeseries/, figures, run.json, "
                   "scenario.toml")
         code = _report_diverged([comp])
+        if args.exact:
+            for line in _exact_lines(comp):
+                print(one_line(line))
         if args.check_step:
             from smcarm.studies.comparison import compare, step_check_lines
 
@@ -689,19 +751,20 @@ def _dispatch_command(args) -> int:
         for name in shipped_names():
             print(f"{name:24s} {shipped_path(name)}")
         return 0
-    if args.command == "controllers":
+    if args.command in ("laws", "controllers"):
         from smcarm.laws import REGISTRY, get_law
 
+        word = args.command  # as the user wrote it
         if args.check:
             from smcarm.laws.check import check_law
 
             if not args.name:
-                raise ScenarioError("controllers --check: name the law to check, e.g. "
-                                    "smcarm controllers --check mylaw")
-            report = check_law(get_law(args.name, field="controllers").key)
+                raise ScenarioError(f"{word} --check: name the law to check, e.g. "
+                                    f"smcarm {word} --check mylaw")
+            report = check_law(get_law(args.name, field=word).key)
             print("\n".join(report.lines()))
             return 0 if report.ok else EXIT_DIVERGED
-        laws = [get_law(args.name, field="controllers")] if args.name else REGISTRY.values()
+        laws = [get_law(args.name, field=word)] if args.name else REGISTRY.values()
         print(f"  {'gain':9s} {'unit':16s} {'range':10s} {'default':15s} meaning")
         for law in laws:
             print(f"{law.key} ({law.label}, {law.equations}) [{law.origin}]:")

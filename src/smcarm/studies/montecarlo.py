@@ -100,17 +100,18 @@ def _base_scenarios(doc: dict, source: str):
 
 def load_campaign(path: str | Path, controllers: Sequence[str] | None = None) -> Campaign:
     """Read a scenario file with a ``[random]`` table (raises :class:`ScenarioError`)."""
-    from smcarm.scenario.loader import _read_toml
+    from smcarm.scenario.loader import _read_toml, laws_table
 
     path = Path(path)
     doc = _read_toml(path, str(path))
+    table = laws_table(doc, str(path))
     if controllers:
-        ctrl = doc.get("controllers", {})
+        ctrl = doc.get(table, {})
         for c in controllers:
             if c not in ctrl:
-                raise ScenarioError(f"controller {c!r} is not in the file; it has "
-                                    f"{sorted(ctrl)}", str(path), "controllers")
-        doc = {**doc, "controllers": {k: v for k, v in ctrl.items() if k in controllers}}
+                raise ScenarioError(f"law {c!r} is not in the file; it has "
+                                    f"{sorted(ctrl)}", str(path), table)
+        doc = {**doc, table: {k: v for k, v in ctrl.items() if k in controllers}}
     base = _base_scenarios(doc, str(path))
     if "random" not in doc:
         raise ScenarioError("missing required table [random] (the quantities to draw)",
@@ -118,6 +119,29 @@ def load_campaign(path: str | Path, controllers: Sequence[str] | None = None) ->
     n_sines = base[0].plant.disturbance.amplitude.shape[0]
     entries = parse_random(doc["random"], base[0].n, n_sines, str(path))
     return Campaign(doc, str(path), entries, [sc.law.label for sc in base])
+
+
+def show_draw(camp: Campaign, seed: int, run: int) -> list[str]:
+    """What run ``run`` of the campaign with ``seed`` draws, without running it: one line per
+    drawn value (its ``runs.csv`` column, ``repr`` of the float: the exact value) and the run's
+    sensor-noise seed (``[deployment] seed`` of the run's scenario), by the campaign's one
+    :func:`~smcarm.scenario.random.draw`.
+
+    Raises
+    ------
+    ScenarioError
+        ``seed`` or ``run`` not an integer >= 0.
+    """
+    for name, v in (("--seed", seed), ("--show-draw", run)):
+        if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < 0:
+            raise ScenarioError(f"{name}: expected an integer >= 0, got {v!r}")
+    values, noise_seed = draw(camp.entries, int(seed), int(run))
+    lines = [f"run {run} of seed {seed} ({camp.source}):"]
+    for e in camp.entries:
+        for col, x in zip(e.columns(), np.atleast_1d(values[e.name]), strict=True):
+            lines.append(f"{col} = {float(x)!r}")
+    lines.append(f"noise_seed = {noise_seed}")
+    return lines
 
 
 def check_first_draw(camp: Campaign, seed: int) -> None:
