@@ -13,6 +13,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import re
 import shutil
 from collections.abc import Sequence
 from pathlib import Path
@@ -123,7 +124,8 @@ def _sentences(lb: Sequence[dict], budget: Sequence[dict],
     out = []
     if not lb:
         return out
-    top = [r["label"] for r in lb if r["band"].split("–")[0] == "1"]
+    bands = {r["label"]: [int(x) for x in re.split(r"[-–]", r["band"])] for r in lb}
+    top = [r["label"] for r in lb if bands[r["label"]][0] == 1]
     first = lb[0]["label"]
     if len(top) == 1:
         out.append(f"{first} ranks first, and its band is rank 1 alone: its interval is below "
@@ -131,7 +133,7 @@ def _sentences(lb: Sequence[dict], budget: Sequence[dict],
     else:
         out.append(f"{first} has the best score, but the intervals do not separate it from "
                    f"{', '.join(t for t in top if t != first)}: they share rank 1's band.")
-    wide = [r["label"] for r in lb if r["band"] != r["rank"] and "–" in r["band"]]
+    wide = [r["label"] for r in lb if len(set(bands[r["label"]])) > 1]
     if wide:
         out.append(f"{len(wide)} of {len(lb)} laws have a band wider than one rank; their order "
                    "is not supported by the intervals.")
@@ -148,8 +150,8 @@ def _sentences(lb: Sequence[dict], budget: Sequence[dict],
     broke = [f"{lab} ({k} of {n})" for lab, (k, n) in over.items() if k]
     if broke:
         out.append("Held-out scoring runs over the torque or chattering budget, each a failure "
-                   f"(∞): {', '.join(broke)}. Tuned to the edge of a budget from the tuning "
-                   "run's start, a law can break it from the held-out starts.")
+                   f"(∞): {', '.join(broke)}. Tuned on other draws of the same distribution, "
+                   "gains at the edge of a budget can still break it on held-out draws.")
     gain = [(r["label"], _num(r["start_score"]) / _num(r["score"])) for r in lb
             if _num(r["score"]) > 0 and math.isfinite(_num(r["score"]))
             and math.isfinite(_num(r["start_score"]))]
