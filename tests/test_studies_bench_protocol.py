@@ -69,17 +69,25 @@ def _bare_case1(tmp_path: Path) -> Path:
     return p
 
 
-def test_the_scenario_files_gains_do_not_enter_the_leaderboard(tmp_path):
+@pytest.fixture(scope="module")
+def small(tmp_path_factory):
+    """The small suite benched once for the module (CTC and PD+G): its result and folder (the
+    tests only read it)."""
+    d = tmp_path_factory.mktemp("small")
+    return run_bench(_suite(d), d / "o", laws=["ctc", "pdg"], progress=False), d / "o"
+
+
+def test_the_scenario_files_gains_do_not_enter_the_leaderboard(small, tmp_path):
     """Rules 2: the same leaderboard, byte for byte, whether or not the suite's scenario file
     configures the laws (paper case 1 configures CTC at the paper's gains; PD+G it does not)."""
-    a = run_bench(_suite(tmp_path), tmp_path / "a", laws=["ctc", "pdg"], progress=False)
+    a, a_dir = small
     b = run_bench(_suite(tmp_path, scenario=_bare_case1(tmp_path), name="t.toml"),
                   tmp_path / "b", laws=["ctc", "pdg"], progress=False)
     assert [r["law"] for r in a.ranking] == [r["law"] for r in b.ranking]
     for f in ("arm-ideal/scores.csv", "arm-ideal/anytime.csv"):
-        assert (tmp_path / "a" / f).read_bytes() == (tmp_path / "b" / f).read_bytes(), f
+        assert (a_dir / f).read_bytes() == (tmp_path / "b" / f).read_bytes(), f
     # trial 0 is the rule's start for every law: CTC's declared mid-range, not the paper's 500
-    first = tomllib.loads((tmp_path / "a" / "arm-ideal" / "ctc" / "tune-seed0.toml").read_text())
+    first = tomllib.loads((a_dir / "arm-ideal" / "ctc" / "tune-seed0.toml").read_text())
     law = smcarm.LAWS["ctc"]
     assert first["laws"]["ctc"] == pytest.approx(start_gains(law, a.suite))
     assert first["laws"]["ctc"]["kp"] != 500
@@ -88,12 +96,12 @@ def test_the_scenario_files_gains_do_not_enter_the_leaderboard(tmp_path):
     assert len(lt.start_rows) == a.suite.draws
     assert {r["draw"] for r in lt.start_rows} == set(range(a.suite.draws))
     # every ranked best.toml estimates q̈; none reads the plant's
-    for best in (tmp_path / "a").rglob("best.toml"):
+    for best in a_dir.rglob("best.toml"):
         assert tomllib.loads(best.read_text())["deployment"]["acceleration"] == "levant"
 
 
-def test_a_bench_records_anytime_curves_budget_fractions_and_graded_robustness(tmp_path):
-    res = run_bench(_suite(tmp_path), tmp_path / "o", laws=["ctc"], progress=False)
+def test_a_bench_records_anytime_curves_budget_fractions_and_graded_robustness(small, tmp_path):
+    res, out = small
     lt = res.results["arm/ideal"]["ctc"]
     # the anytime curve: best feasible objective after each trial, never increasing
     for seed, curve in lt.curves.items():
@@ -101,7 +109,7 @@ def test_a_bench_records_anytime_curves_budget_fractions_and_graded_robustness(t
         c = np.asarray(curve, float)
         fin = c[np.isfinite(c)]
         assert fin.size and np.all(np.diff(fin) <= 0)
-    rows = _read(tmp_path / "o" / "arm-ideal" / "anytime.csv")
+    rows = [r for r in _read(out / "arm-ideal" / "anytime.csv") if r["law"] == "ctc"]
     assert len(rows) == res.suite.trials * len(res.suite.seeds)
     # the budget fractions: the best within ceil(f T) trials, scored on the same draws
     assert set(lt.fraction_rows) == {0.25, 0.5}
@@ -112,14 +120,14 @@ def test_a_bench_records_anytime_curves_budget_fractions_and_graded_robustness(t
         assert all(n == res.suite.robustness_draws for _, _, n in lt.levels[c])
 
 
-def test_scoring_runs_are_held_out_and_checked_against_both_budgets(tmp_path):
+def test_scoring_runs_are_held_out_and_checked_against_both_budgets(small, tmp_path):
     """Scoring draws start from drawn initial offsets (never the tuning run's own start), and a
     scoring run over the chattering budget per second is a counted failure."""
-    res = run_bench(_suite(tmp_path), tmp_path / "o", laws=["ctc"], progress=False)
-    best = tmp_path / "o" / "arm-ideal" / "ctc" / "best.toml"
+    res, out = small
+    best = out / "arm-ideal" / "ctc" / "best.toml"
     doc = tomllib.loads(best.read_text())
     assert doc["random"]["initial.q_offset"]["std"] == res.suite.heldout_offset
-    rows = _read(tmp_path / "o" / "arm-ideal" / "scores.csv")
+    rows = [r for r in _read(out / "arm-ideal" / "scores.csv") if r["law"] == "ctc"]
     e = {float(r["e_joint"]) for r in rows if r["seed"] == "0"}
     assert len(e) == res.suite.draws  # the draws differ: their offsets do
     rate = [float(r["tv_rate"]) for r in rows]
@@ -133,13 +141,13 @@ def test_scoring_runs_are_held_out_and_checked_against_both_budgets(tmp_path):
     assert row["status"] == "over_budget" and row["run_status"] == "ok" and not row["success"]
 
 
-def test_quick_tuned_gains_keep_the_per_second_budget_over_a_full_window(tmp_path):
+def test_quick_tuned_gains_keep_the_per_second_budget_over_a_full_window(small, tmp_path):
     """The chattering budget is per second of the window: gains scored on a short run keep
     their N·m/s over a window six times longer, within the spread between the scoring draws."""
-    res = run_bench(_suite(tmp_path), tmp_path / "o", laws=["ctc"], progress=False)
-    rows = _read(tmp_path / "o" / "arm-ideal" / "scores.csv")
+    res, out = small
+    rows = [r for r in _read(out / "arm-ideal" / "scores.csv") if r["law"] == "ctc"]
     rates = np.array([float(r["tv_rate"]) for r in rows])
-    (sc,) = smcarm.load_scenarios(tmp_path / "o" / "arm-ideal" / "ctc" / "best.toml")
+    (sc,) = smcarm.load_scenarios(out / "arm-ideal" / "ctc" / "best.toml")
     from smcarm.studies.bench.runner import score_run
 
     track = res.suite.tracks[0]
@@ -191,12 +199,11 @@ def test_a_law_without_start_values_is_refused_before_any_study(tmp_path, capsys
         check_suite(load_suite(p), [smcarm.LAWS["smc"]])
 
 
-def test_resume_refuses_another_suite_and_touches_nothing(tmp_path, capsys):
-    out = tmp_path / "o"
-    run_bench(_suite(tmp_path), out, laws=["ctc"], progress=False)
+def test_resume_refuses_another_suite_and_touches_nothing(small, tmp_path, capsys):
+    out = small[1]
     before = {f: f.read_bytes() for f in out.rglob("*") if f.is_file()}
     other = _suite(tmp_path, SMALL.replace("trials = 5", "trials = 6"), name="other.toml")
-    assert main(["bench", str(other), "--laws", "ctc", "--out", str(out), "--resume",
+    assert main(["bench", str(other), "--laws", "ctc,pdg", "--out", str(out), "--resume",
                  "--quiet"]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "--resume" in err and "SCENARIO" not in err, err
@@ -226,9 +233,9 @@ def test_the_default_suite_follows_rules_2():
     assert dep["ur5-circle/deployed"].deployment["delay_samples"] == 1  # the rules' condition
 
 
-def test_the_leaderboard_carries_start_scores_signals_budget_and_robustness_boards(tmp_path):
-    res = run_bench(_suite(tmp_path), tmp_path / "o", laws=["ctc", "pdg"], progress=False)
-    lb = _read(tmp_path / "o" / "leaderboard.csv")
+def test_the_leaderboard_carries_start_scores_signals_budget_and_robustness_boards(small, tmp_path):
+    res, out = small
+    lb = _read(out / "leaderboard.csv")
     for r in lb:
         law = smcarm.LAWS[r["law"]]
         assert r["signals"] == law.describe_signals() and r["signals"].startswith("q, q̇")
@@ -240,26 +247,26 @@ def test_the_leaderboard_carries_start_scores_signals_budget_and_robustness_boar
         per = [k / n for c in lt[r["law"]].levels.values() for _, k, n in c]
         assert float(r["robustness"]) == pytest.approx(np.mean(per))
     # budget sensitivity: the full budget's row is the ranking itself (tau = 1)
-    bud = _read(tmp_path / "o" / "budget.csv")
+    bud = _read(out / "budget.csv")
     assert sorted({float(r["fraction"]) for r in bud}) == [0.25, 0.5, 1.0]
     full = [r for r in bud if float(r["fraction"]) == 1.0]
     assert {r["law"]: int(r["rank"]) for r in full} == {r["law"]: int(r["rank"]) for r in lb}
     assert all(float(r["kendall_tau"]) == 1.0 for r in full)
     assert {int(r["trials"]) for r in bud if float(r["fraction"]) == 0.25} == {2}
-    levels = _read(tmp_path / "o" / "robustness_levels.csv")
+    levels = _read(out / "robustness_levels.csv")
     assert len(levels) == 2 * sum(len(v) for v in ROBUSTNESS_LEVELS.values())
 
 
-def test_run_exact_prints_the_e_joint_the_bench_scored(tmp_path, capsys):
+def test_run_exact_prints_the_e_joint_the_bench_scored(small, tmp_path, capsys):
     """``smcarm run --exact`` on best.toml's draw 0 (written out as a scenario file) prints the
     e_joint of scores.csv's row (the representative seed, draw 0): one definition, the bench's."""
     from smcarm.scenario.writer import scenario_toml
     from smcarm.studies.bench.runner import scoring_draws
 
-    res = run_bench(_suite(tmp_path), tmp_path / "o", laws=["ctc"], progress=False)
+    res, out = small
     track = res.suite.tracks[0]
     lt = res.results[track.name]["ctc"]
-    best = tmp_path / "o" / "arm-ideal" / "ctc" / "best.toml"
+    best = out / "arm-ideal" / "ctc" / "best.toml"
     (sc,) = smcarm.load_scenarios(best)
     d0 = scoring_draws(sc, res.suite.score_seed, 1, tomllib.loads(best.read_text())["random"])[0]
     p = tmp_path / "draw0.toml"
@@ -267,8 +274,8 @@ def test_run_exact_prints_the_e_joint_the_bench_scored(tmp_path, capsys):
     assert main(["run", str(p), "--out", str(tmp_path / "r"), "--quiet", "--exact"]) == 0
     lines = capsys.readouterr().out.splitlines()
     (e,) = [float(ln.split(" = ")[1]) for ln in lines if ln.startswith("CTC e_joint = ")]
-    row = next(r for r in _read(tmp_path / "o" / "arm-ideal" / "scores.csv")
-               if r["seed"] == str(lt.rep_seed) and r["draw"] == "0")
+    row = next(r for r in _read(out / "arm-ideal" / "scores.csv")
+               if r["law"] == "ctc" and r["seed"] == str(lt.rep_seed) and r["draw"] == "0")
     assert e == float(row["e_joint"])  # scores.csv writes repr: the same float, exactly
     # every metric of metrics.csv, exact: ten digits of the printed value are the cell
     exact = {ln.split(" = ")[0].split()[1]: float(ln.split(" = ")[1]) for ln in lines
