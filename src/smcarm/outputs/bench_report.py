@@ -502,7 +502,7 @@ def protocol_sentences(res, rules: ReportRules) -> list[str]:
                + (f" with {rules.sampler}" if rules.sampler else "")
                + (f", after {span} random start-up trials (per law below)" if span else "")
                + f"; {len(suite.seeds)} tuning seeds {list(suite.seeds)}, each its own study; "
-               f"{suite.tune_draws} draws per candidate on stochastic tracks.")
+               f"{suite.tune_draws} draws per candidate on every track.")
     out.append(f"Scoring: {suite.draws} fresh draws per tuning seed (scoring seed "
                f"{suite.score_seed}), every run from a held-out initial offset ~ N(0, "
                f"{suite.heldout_offset:g}²) rad per joint; errors below {rules.error_floor:g} "
@@ -589,7 +589,7 @@ def _markdown(res, summ, labels, over, names, rules: ReportRules) -> str:
     L = [f"# smcarm bench: {suite.name} v{suite.version}, scoring rules {RULES}", "",
          f"{len(res.laws)} laws, {len(names)} tracks; per law and track {suite.trials} trials × "
          f"{len(suite.seeds)} tuning seeds {list(suite.seeds)}, scored on fresh draws (seed "
-         f"{suite.score_seed}, {suite.draws} draws on stochastic tracks). "
+         f"{suite.score_seed}, {suite.draws} held-out draws on every track). "
          f"Wall time {res.seconds:.0f} s.", "",
          " ".join(protocol_sentences(res, rules)), "",
          "## Overall", "",

@@ -8,7 +8,7 @@ import json
 import math
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -114,13 +114,21 @@ class LawTrack:
         """``key`` over the scoring runs (NaN where a run did not finish)."""
         return np.array([float(r.get(key, math.nan)) for r in self.rows], dtype=float)
 
-    def matrix(self, key: str, fill: float = math.nan) -> np.ndarray:
-        """``key`` over the scoring runs as a (tuning seeds x draws) array, ``fill`` for
-        every run of a seed that found no gains meeting the budget (it has no runs)."""
-        m = np.full((len(self.tuning_seeds), self.draws), fill, dtype=float)
-        row = {s: i for i, s in enumerate(self.tuning_seeds)}
-        for r in self.rows:
-            m[row[r["seed"]], r["draw"]] = float(r.get(key, math.nan))
+    def matrix(self, key: str | Callable[[dict], float], fill: float = math.nan,
+               rows: Sequence[dict] | None = None,
+               seeds: Sequence[int] | None = None) -> np.ndarray:
+        """``key`` (a column, or a function of a row) over the scoring runs as a (tuning seeds
+        x draws) array, ``fill`` for
+        every run of a seed that found no gains meeting the budget (it has no runs). ``rows``
+        and ``seeds``: other scoring runs than the tuned ones (the start gains: seed ``-1``; a
+        fraction of the budget), default the tuned ones over the tuning seeds."""
+        rows = self.rows if rows is None else rows
+        seeds = tuple(self.tuning_seeds if seeds is None else seeds)
+        m = np.full((len(seeds), self.draws), fill, dtype=float)
+        row = {s: i for i, s in enumerate(seeds)}
+        for r in rows:
+            m[row[r["seed"]], r["draw"]] = (key(r) if callable(key)
+                                            else float(r.get(key, math.nan)))
         return m
 
     def error_matrix(self, rows: Sequence[dict] | None = None,
@@ -130,16 +138,8 @@ class LawTrack:
         finish or broke a budget and for every run of a seed without gains. ``rows`` and
         ``seeds``: other scoring runs than the tuned ones (the start gains: seed ``-1``; a
         fraction of the budget), default the tuned ones over the tuning seeds."""
-        rows = self.rows if rows is None else rows
-        seeds = tuple(self.tuning_seeds if seeds is None else seeds)
-        e = np.full((len(seeds), self.draws), math.inf)
-        done = np.zeros((len(seeds), self.draws), dtype=bool)
-        row = {s: i for i, s in enumerate(seeds)}
-        for r in rows:
-            i, j = row[r["seed"]], r["draw"]
-            e[i, j] = float(r.get("e_joint", math.nan))
-            done[i, j] = r["status"] in ("ok", "lost")
-        return floored(e, done)
+        return floored(self.matrix("e_joint", math.inf, rows, seeds),
+                       self.matrix(_finished, 0.0, rows, seeds) > 0)
 
     @property
     def robustness_score(self) -> float:
@@ -158,7 +158,7 @@ class LawTrack:
                "rep_seed": self.rep_seed}
         out.update(track_stats(self.law, self.track, self.error_matrix(), self.matrix("tv_tau"),
                                self.matrix("success", 0.0) > 0))
-        out["finished"] = sum(r["status"] in ("ok", "lost") for r in self.rows)
+        out["finished"] = int(sum(_finished(r) for r in self.rows))
         tr = self.values("tau_ratio")
         out["tau_peak_ratio"] = float(np.nanmax(tr)) if np.isfinite(tr).any() else math.nan
         tm = self.values("tau_max")
@@ -207,6 +207,11 @@ def _limit(track: Track, sc) -> np.ndarray | None:
     if lim is None:
         lim = sc.plant.model.torque_limit
     return None if lim is None else np.broadcast_to(np.asarray(lim, float), (sc.n,))
+
+
+def _finished(row: dict) -> float:
+    """1 for a scoring run that finished within both budgets (``ok`` or ``lost``), else 0."""
+    return float(row["status"] in ("ok", "lost"))
 
 
 #: The statuses of a scoring run: the run's own (``ok``, ``lost``, ``diverged``, ``error``)
@@ -315,8 +320,6 @@ def _tune_one(suite: Suite, track: Track, law, doc: dict, seed: int, lawdir: Pat
     tfile = lawdir / f"tune-seed{seed}.toml"
     write_text_atomic(tfile, _dump(tdoc, f"smcarm bench: {law.label} on track {track.name}, "
                                          f"tuning seed {seed} (trial 0 = these gains)"))
-    # every candidate on several draws where the track is stochastic: the [random] table's,
-    # or (sensor noise) the noise seeds'
     robust = suite.tune_draws
     name = f"{suite.name}/{track.name}/{law.key}/seed{seed}"
     from smcarm.studies.tuning.space import search_space
@@ -562,7 +565,7 @@ def run_law_on_track(suite: Suite, track: Track, key: str, out: Path, storage: s
         for r, scr in enumerate(scoring_draws(sc, suite.score_seed, draws, table, str(path))):
             row = {"seed": s["seed"], "draw": r, **score_run(scr, track)}
             lt.rows.append(row)
-            es.append(row["e_joint"] if row["status"] in ("ok", "lost") else math.inf)
+            es.append(row["e_joint"] if _finished(row) else math.inf)
         es = np.asarray(es, float)
         meds[s["seed"]] = float(np.median(es)) if np.isfinite(es).all() else math.inf
     # the budget-sensitivity table: each seed's best gains within a fraction of the trials

@@ -118,21 +118,6 @@ class Track:
         """Folder name of the track in the output."""
         return self.name.replace("/", "-")
 
-    @property
-    def noisy(self) -> bool:
-        """Sensor noise in the deployment: runs differ with the noise seed."""
-        return any(_positive(self.deployment.get(k, 0.0)) for k in ("noise_q", "noise_dq"))
-
-    @property
-    def stochastic(self) -> bool:
-        """Runs of this track differ from draw to draw (a ``[random]`` table or sensor noise)."""
-        return self.random is not None or self.noisy
-
-
-def _positive(v) -> bool:
-    vals = v if isinstance(v, list | tuple) else [v]
-    return any(isinstance(x, int | float) and x > 0 for x in vals)
-
 
 @dataclass(frozen=True)
 class Suite:
@@ -621,12 +606,6 @@ def _suite_field(track: Track, field: str | None) -> str:
     if head in ("laws", "controllers"):
         return f"start.{field.partition('.')[2]}"
     return f"{where}.{field}" if field else where
-
-
-def robustness_levels(suite: Suite, track: Track) -> dict[str, tuple]:
-    """Per robustness condition of the suite: its graded levels (see :data:`ROBUSTNESS_LEVELS`
-    for what a level means)."""
-    return {c: levels for c, levels in suite.robustness.items()}
 
 
 def with_tracks(suite: Suite, names: Sequence[str]) -> Suite:
