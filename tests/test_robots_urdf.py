@@ -146,9 +146,11 @@ def test_limits_in_the_model(robots):
 
 
 @pytest.mark.parametrize("name", ["ur5", "kinova"])
-def test_fk_of_many_rows_is_pinocchio_row_by_row_bit_for_bit(robots, rng, name):
-    """fk over rows (a run's records) equals Pinocchio called on each row's configuration
-    (without a continuous joint the configuration is the row itself, taken without a call)."""
+def test_fk_of_many_rows_is_pinocchio_row_by_row(robots, rng, name):
+    """fk over rows (a run's records, by the compiled kinematic tree) equals Pinocchio called
+    on each row's configuration to 1e-14 m, and its Pinocchio reference (``fk.pinocchio``)
+    equals it bit for bit (without a continuous joint the configuration is the row itself,
+    taken without a call)."""
     from smcarm.robots.urdf import info
 
     m = robots.get(name) or urdf_model(name=name)
@@ -158,4 +160,7 @@ def test_fk_of_many_rows_is_pinocchio_row_by_row_bit_for_bit(robots, rng, name):
     for k in np.ndindex(2, 40):
         pin.forwardKinematics(be.model, be.kin, be.configuration(q[k]))
         want[k] = pin.updateFramePlacement(be.model, be.kin, be.fid).translation
-    assert m.fk(q).tobytes() == want.tobytes()
+    assert m.fk.pinocchio(q).tobytes() == want.tobytes()
+    got = m.fk(q)
+    assert got.shape == want.shape
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-14)

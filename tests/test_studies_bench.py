@@ -479,3 +479,29 @@ def test_precompile_gives_each_model_kind_its_own_process():
     assert one[1] == ["a2"] and one[0] == ["a1", "a3"]
     three = _spread(kinds, 1)
     assert three == [["a1", "a2", "a3", "b1", "b2", "b3", "b4"]]
+
+
+def test_pool_and_one_process_give_the_same_board(tiny, tmp_path):
+    """The (track, law) pairs run over a pool of processes by default (one per core); a bench
+    in one process writes the same CSVs, scores and best.toml files, byte for byte, apart from
+    the wall-time column; run.json records the processes and the peak memory."""
+    suite = tiny.parent / "tiny.toml"
+    one = tmp_path / "one"
+    assert main(["bench", str(suite), "--laws", "ctc,pdg", "--out", str(one), "--quiet",
+                 "--processes", "1"]) == 0
+    files = sorted(p.relative_to(tiny) for p in tiny.rglob("*")
+                   if p.suffix in (".csv", ".toml", ".md") and "tune-seed" not in str(p))
+    assert len(files) > 10
+    for f in files:
+        a, b = (tiny / f).read_text(), (one / f).read_text()
+        if f.name == "tracks.csv":  # the seconds each pair ran
+            a, b = ([{k: v for k, v in r.items() if k != "seconds"}
+                     for r in csv.DictReader(x.splitlines())] for x in (a, b))
+        if f.name == "leaderboard.md":
+            a, b = (re.sub(r"Wall time [0-9.]+ s", "", x) for x in (a, b))
+        assert a == b, f
+    pool, alone = (json.loads((d / "run.json").read_text()) for d in (tiny, one))
+    assert alone["processes"] == 1
+    assert pool["processes"] == min(os.cpu_count() or 1, 6)
+    assert pool["memory"]["self_mib"] > 0 and pool["memory"]["bound_mib"] >= \
+        pool["memory"]["self_mib"]

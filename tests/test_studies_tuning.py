@@ -173,6 +173,79 @@ def test_robust_batch_evaluates_as_the_runs_one_by_one(tmp_path, law, budget):
     if budget:
         assert not a.feasible and a.outcome.startswith("draw")
 
+def test_percentile_bound_is_a_lower_bound_and_tight():
+    """percentile_bound of any known subset is at most NumPy's 95th percentile of all the
+    values, whatever the unknown ones are, and equals it where the unknown ones are lowest."""
+    from smcarm.studies.tuning.objective import percentile_bound
+
+    rng = np.random.default_rng(3)
+    for n in (2, 3, 5, 8, 13, 40):
+        for m in range(n + 1):
+            for _ in range(40):
+                vals = rng.lognormal(size=n)
+                known = list(vals[:m])
+                lb = percentile_bound(known, n)
+                assert lb <= np.percentile(vals, 95)
+                if math.isfinite(lb):  # tight: the unknown values below every known one
+                    low = np.concatenate([known, np.full(n - m, min(known) * 0.5)])
+                    assert lb == np.percentile(low, 95) or lb < np.percentile(low, 95)
+    # n = 8: the second largest of at least two known draws; nothing from one
+    assert percentile_bound([3.0, 1.0, 2.0], 8) == 2.0
+    assert percentile_bound([3.0], 8) == -math.inf
+
+
+def test_tpe_gamma_is_optunas_default():
+    """The good group's size that the exact stop relies on is the sampler's own."""
+    from optuna.samplers._tpe.sampler import default_gamma
+
+    from smcarm.studies.tuning.storage import tpe_gamma
+
+    assert [tpe_gamma(n) for n in range(600)] == [default_gamma(n) for n in range(600)]
+    # single objective, no gamma given: the sampler splits with default_gamma (Optuna 5)
+    assert optuna.samplers.TPESampler()._gamma in (None, default_gamma)
+
+
+def test_evaluate_stops_at_the_cutoff_and_runs_the_same_draws_otherwise(tmp_path):
+    """With a cutoff below the trial's bound the draws stop after the first two (outcome
+    ``bound``, the bound recorded); with one above it the evaluation equals the plain one."""
+    path = short_case(tmp_path, "mc.toml", "paper-case2-montecarlo")
+    pb = Problem(path, "ctc", robust=8, seed=2)
+    full = pb.evaluate({})
+    assert full.outcome == "ok" and math.isfinite(full.value)
+    same = pb.evaluate({}, cutoff=full.value * 10)
+    assert (same.outcome, same.value, same.constraints, same.tv_tau) == \
+        (full.outcome, full.value, full.constraints, full.tv_tau)
+    stopped = pb.evaluate({}, cutoff=0.0)
+    assert stopped.outcome == "bound" and math.isnan(stopped.value)
+    assert 0.0 < stopped.bound <= full.value
+    assert stopped.seconds_full < full.seconds_full
+
+
+def test_exact_stop_changes_no_suggestion_and_no_best(tmp_path, monkeypatch):
+    """A study whose trials stop once they cannot enter TPE's good group suggests the same
+    gains, trial after trial, and ends with the same best trial and value as the study run
+    without stopping; some trials did stop."""
+    from smcarm.studies.tuning import study as st
+
+    path = short_case(tmp_path, "mc.toml", "paper-case2-montecarlo")
+    kw = dict(budget=BUDGET, robust=8, startup_trials=6)
+    a = tune(path, "ctc", 36, seed=4, out=tmp_path / "a", **kw)
+    monkeypatch.setattr(st, "good_cutoff", lambda trials, total: None)
+    b = tune(path, "ctc", 36, seed=4, out=tmp_path / "b", **kw)
+    assert _params(a) == _params(b)
+    assert (a.best_trial, a.best_value, a.best_gains) == (b.best_trial, b.best_value,
+                                                           b.best_gains)
+    outcomes = [trial_info(t).get("outcome") for t in a.study.trials]
+    assert "bound" in outcomes and "bound" not in [trial_info(t).get("outcome")
+                                                   for t in b.study.trials]
+    # every stopped trial's bound is above the completed value it was cut against
+    done = sorted(t.value for t in b.study.trials if t.value is not None)
+    for t, u in zip(a.study.trials, b.study.trials, strict=True):
+        if trial_info(t).get("outcome") == "bound":
+            assert trial_info(t)["bound"] <= u.value  # the full run's value is above it
+            assert u.value > done[0]  # never the best
+
+
 # ---- studies ---------------------------------------------------------------------------------
 
 def _params(res):

@@ -185,6 +185,9 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--draws", type=int, help="draws of the robust objective and of the "
                    "scoring (default: the suite's)")
     b.add_argument("--workers", type=int, default=1, help="processes per tuning study")
+    b.add_argument("--processes", type=int, default=None,
+                   help="local processes running (track, law) pairs at once (default: one "
+                        "per core; the rows are the same with any number)")
     b.add_argument("--storage", help="Optuna storage of the studies: SQLAlchemy URL, "
                    "journal:PATH or memory (default: a journal file in --out)")
     b.add_argument("--resume", action="store_true", help="continue the bench in --out")
@@ -303,7 +306,7 @@ def _bench_command(args) -> int:
                     draws=args.draws, workers=args.workers, storage=args.storage,
                     resume=args.resume, quick=args.quick, progress=not args.quiet,
                     command=args.argv, scheduler=args.scheduler,
-                    scheduler_timeout=args.scheduler_timeout)
+                    scheduler_timeout=args.scheduler_timeout, processes=args.processes)
     labels = {k: res.results[res.suite.tracks[0].name][k].label for k in res.laws}
     for r in res.ranking:
         fail = f"  budget failures on {r['failed']} track(s)" if r["failed"] else ""
@@ -386,6 +389,11 @@ def _check_args(args) -> None:
             raise ScenarioError(f"--chunk: expected 1 to {MAX_RUNS}, got {args.chunk}")
         if args.scheduler is not None:
             _check_scheduler(args.scheduler)
+    procs = getattr(args, "processes", None)
+    cap = MAX_WORKERS_PER_CORE * (os.cpu_count() or 1)
+    if procs is not None and not 1 <= procs <= cap:
+        raise ScenarioError(f"--processes: expected 1 to {cap} ({MAX_WORKERS_PER_CORE} per "
+                            f"core), got {procs}")
     timeout = getattr(args, "scheduler_timeout", None)
     if timeout is not None and not 0 < timeout <= 3600:  # NaN fails too
         raise ScenarioError(f"--scheduler-timeout: expected seconds in (0, 3600], got {timeout:g}")

@@ -698,3 +698,23 @@ def task_kinematics(q, dq, k, x, J, jdq, S):
         jdq[r] = ac0 if ax == 0 else (ac1 if ax == 1 else ac2)
         for i in range(nb):
             J[r * nb + i] = S[KIN_SCRATCH * i + 27 + ax]
+
+
+@cached_kernel
+def positions(Q, k, out):
+    """End-effector positions of every row of ``Q`` (rows × n) into ``out`` (rows × m) for the
+    kinematic tree ``k``: :func:`task_kinematics` at ``q̇ = 0`` row by row (its Jacobian
+    outputs unused), for a run's whole record at once. Every entry of ``out`` is written."""
+    nb = int(k[0])
+    m = int(k[1])
+    if Q.shape[1] != nb or out.shape[0] != Q.shape[0] or out.shape[1] != m:
+        raise ValueError("positions: Q needs the tree's n columns, out (rows, m)")
+    dq = np.zeros(nb)
+    x = np.empty(m)
+    J = np.empty(m * nb)
+    jdq = np.empty(m)
+    S = np.empty(KIN_SCRATCH * nb)
+    for r in range(Q.shape[0]):
+        task_kinematics(Q[r], dq, k, x, J, jdq, S)
+        for c in range(m):
+            out[r, c] = x[c]

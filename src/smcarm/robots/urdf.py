@@ -493,6 +493,9 @@ def urdf_model(urdf: str | Path | None = None, *, name: str | None = None,
         raise ScenarioError(f"body of joint {joints[bad]!r} has no mass: M(q) would be "
                             f"singular", field=ufield)
     lower, upper, vel, eff = _limits(model, be.continuous)
+    kin = _kinematics(model, fid, params, axes)
+    if kin is not None:
+        fk = _compiled_fk(kin, n, fk)
     rm = RobotModel(
         name=label, n=n, params=params, mass_matrix_kernel=rbd.mass_matrix,
         bias_kernel=rbd.bias, inertial_index=rbd.inertial_index(n), fk=fk, jacobian=jac,
@@ -500,10 +503,28 @@ def urdf_model(urdf: str | Path | None = None, *, name: str | None = None,
         compiled=True, joint_names=joints,
         torque_limit=eff if np.any(np.isfinite(eff)) else None,
         velocity_limit=vel if np.any(np.isfinite(vel)) else None,
-        kinematics=_kinematics(model, fid, params, axes),
+        kinematics=kin,
     )
     _INFO[id(fk)] = (fk, UrdfInfo(path, end_effector, lower, upper, vel, eff, be))
     return rm
+
+
+def _compiled_fk(kin: np.ndarray, n: int, reference):
+    """``fk(q, p=None)`` by the compiled kinematic tree (:func:`smcarm.robots.rbd.positions`):
+    a whole run's record in one call, where Pinocchio's per-row calls took about 40 % of a
+    15-s UR5 run. ``reference`` (Pinocchio's, the test's reference) is its ``pinocchio``
+    attribute."""
+    m = int(kin[1])
+
+    def fk(q, p=None):
+        q = np.asarray(q, dtype=float)
+        qq = np.ascontiguousarray(q.reshape(-1, n))
+        out = np.full((len(qq), m), np.nan)  # every entry is written: NaN shows one that is not
+        rbd.positions(qq, kin, out)
+        return out.reshape(q.shape[:-1] + (m,))
+
+    fk.pinocchio = reference
+    return fk
 
 
 def _kinematics(model, fid: int, params: np.ndarray,

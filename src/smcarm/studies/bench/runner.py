@@ -4,6 +4,7 @@ draws, checked at half the step, and tried under the robustness conditions (:fun
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import sys
@@ -435,7 +436,7 @@ def _spread(kinds: dict[str, list[str]], n: int) -> list[list[str]]:
     return [p[::-1] if i % 2 else p for i, p in enumerate(parts) if p]
 
 
-def precompile(suite: Suite, keys: Sequence[str], processes: int) -> dict:
+def precompile(suite: Suite, keys: Sequence[str], processes: int, pool=None) -> dict:
     """Compile the closed loop of every (track, law) pair the bench runs, over ``processes``
     spawned processes, before any study starts.
 
@@ -444,12 +445,15 @@ def precompile(suite: Suite, keys: Sequence[str], processes: int) -> dict:
     studies then load the code from the shared cache. A pair that fails here is left to the
     bench, which lists it with its reason.
 
+    ``pool``: a :class:`concurrent.futures.Executor` of ``processes`` processes to compile in
+    (the bench's own, whose processes then run the pairs with the code loaded); default a pool
+    of its own.
+
     Returns
     -------
     dict
         ``{"processes", "pairs", "failed", "seconds"}`` (recorded in ``run.json``).
     """
-    import multiprocessing as mp
     import os
     import tempfile
 
@@ -480,9 +484,10 @@ def precompile(suite: Suite, keys: Sequence[str], processes: int) -> dict:
         n = max(1, min(processes, len(files)))
         failed: list[str] = []
         if files:
-            with mp.get_context("spawn").Pool(n) as pool:
-                for part in pool.starmap(_compile_files,
-                                         [(os.getpid(), p) for p in _spread(kinds, n)]):
+            parts = _spread(kinds, n)
+            with contextlib.ExitStack() as own:
+                ex = pool or own.enter_context(_local_pool(n))
+                for part in ex.map(_compile_files, [os.getpid()] * len(parts), parts):
                     failed += part
     return {"processes": n, "pairs": len(files), "failed": len(failed),
             "seconds": time.perf_counter() - t0}
@@ -800,9 +805,52 @@ def default_laws() -> list[str]:
     return [k for k in REGISTRY if "+" not in k]
 
 
-def _task_result(future, scheduler: str) -> LawTrack:
-    """A Dask task's :class:`LawTrack`; a lost worker or a failed task is one line (exit 4:
-    the studies written so far are kept, and ``--resume`` goes on)."""
+def peak_memory(children: int) -> dict:
+    """Peak resident memory [MiB] of this process and of its largest finished child process
+    (``getrusage``), and ``bound_mib``: this process plus ``children`` processes (those that
+    ran at once) at the largest child's peak, an upper bound of the whole run's peak (Linux
+    and macOS; empty elsewhere)."""
+    try:
+        import resource
+    except ImportError:  # not on Windows
+        return {}
+    scale = 1 / 1024 if sys.platform != "darwin" else 1 / 1024 ** 2  # KiB on Linux
+    own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * scale
+    child = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss * scale
+    return {"self_mib": round(own, 1), "largest_child_mib": round(child, 1),
+            "bound_mib": round(own + children * child, 1), "children_at_once": children}
+
+
+def _local_pool(n: int):
+    """``n`` spawned processes that end with this one (a killed bench leaves none running)."""
+    import multiprocessing as mp
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+
+    from smcarm._procs import die_with_parent
+
+    return ProcessPoolExecutor(n, mp_context=mp.get_context("spawn"),
+                               initializer=die_with_parent, initargs=(os.getpid(),))
+
+
+def _costliest_first(suite: Suite, keys: Sequence[str]) -> list[tuple[Track, str]]:
+    """Every (track, law) pair, the tracks of the robots with the most joints and the longest
+    runs first: a pool that ends on the cheap 2R pairs leaves no core idle for long."""
+    from smcarm.studies.bench.suite import _base
+
+    def cost(t: Track) -> float:
+        doc = _base(str(t.file))[0]
+        t_end = float(t.simulation.get("t_end", doc["simulation"]["t_end"]))
+        return len(doc["initial"]["q_offset"]) ** 2 * t_end
+
+    order = sorted(suite.tracks, key=lambda t: -cost(t))  # stable: suite order on a tie
+    return [(t, k) for t in order for k in keys]
+
+
+def _task_result(future, where: str) -> LawTrack:
+    """A Dask task's or a pool process's :class:`LawTrack`; a lost worker or a failed task is
+    one line starting with ``where`` (exit 4: the studies written so far are kept, and
+    ``--resume`` goes on)."""
     from smcarm.errors import WorkerDied
 
     try:
@@ -810,7 +858,7 @@ def _task_result(future, scheduler: str) -> LawTrack:
     except SmcarmError:
         raise
     except Exception as err:  # noqa: BLE001 - KilledWorker, a lost connection, ...
-        raise WorkerDied(f"--scheduler {scheduler}: a task ended with {type(err).__name__}: "
+        raise WorkerDied(f"{where}: a task ended with {type(err).__name__}: "
                          f"{err}; rerun with --resume".replace("\n", " ")) from None
 
 
@@ -820,7 +868,8 @@ def run_bench(suite: str | Path | Suite | None = None, out: str | Path = "bench"
               resume: bool = False, quick: bool = False, progress: bool = True,
               command: Sequence[str] | None = None,
               scheduler: str | None = None,
-              scheduler_timeout: float | None = None) -> BenchResult:
+              scheduler_timeout: float | None = None,
+              processes: int | None = None) -> BenchResult:
     """Run a bench suite and write its leaderboard (docs/bench.md).
 
     Parameters
@@ -855,6 +904,9 @@ def run_bench(suite: str | Path | Suite | None = None, out: str | Path = "bench"
     scheduler_timeout : float, optional
         Seconds the scheduler is given to answer (``--scheduler-timeout``; default
         :data:`smcarm.studies.montecarlo.SCHEDULER_TIMEOUT`).
+    processes : int, optional
+        Without a scheduler: the (track, law) pairs run over this many local processes
+        (default one per core; 1 runs them in this process). The rows are the same.
 
     Raises
     ------
@@ -899,7 +951,8 @@ def run_bench(suite: str | Path | Suite | None = None, out: str | Path = "bench"
     if resume:
         _check_same_suite(outp, suite)
     t_start = time.perf_counter()
-    with output_folder(outp, fresh=not resume, kind="bench", claims=BENCH_FILES):
+    with output_folder(outp, fresh=not resume, kind="bench", claims=BENCH_FILES), \
+            contextlib.ExitStack() as stack:
         write_text_atomic(outp / "suite.toml", suite.text)
         write_text_atomic(outp / "suite.json", json.dumps(_suite_identity(suite), indent=1)
                           + "\n")
@@ -914,6 +967,7 @@ def run_bench(suite: str | Path | Suite | None = None, out: str | Path = "bench"
         import os
 
         pending = {}
+        procs = 1  # local processes running pairs at once
         if scheduler:  # the workers compile their own loops
             from smcarm.studies.montecarlo import _connect
 
@@ -924,15 +978,22 @@ def run_bench(suite: str | Path | Suite | None = None, out: str | Path = "bench"
                                                   resume, workers, pure=False)
                        for t in suite.tracks for k in keys}
         else:
-            compiled = precompile(suite, keys, os.cpu_count() or 1)
+            n_proc = min(int(processes or os.cpu_count() or 1), len(suite.tracks) * len(keys))
+            pool = stack.enter_context(_local_pool(n_proc)) if n_proc > 1 else None
+            compiled = precompile(suite, keys, n_proc, pool)
+            if pool is not None:  # every core busy: the (track, law) pairs over the pool
+                procs = n_proc
+                pending = {(t.name, k): pool.submit(run_law_on_track, suite, t, k, outp, url,
+                                                    resume, workers)
+                           for t, k in _costliest_first(suite, keys)}
         results: dict[str, dict[str, LawTrack]] = {}
         track_seconds = {}
         for track in suite.tracks:
-            t0 = time.perf_counter()
             results[track.name] = {}
             for k in keys:
                 if pending:
-                    lt = _task_result(pending[(track.name, k)], scheduler)
+                    lt = _task_result(pending[(track.name, k)], f"--scheduler {scheduler}"
+                                      if scheduler else "a bench process")
                 else:
                     lt = run_law_on_track(suite, track, k, outp, url, resume, workers)
                 results[track.name][k] = lt
@@ -945,9 +1006,11 @@ def run_bench(suite: str | Path | Suite | None = None, out: str | Path = "bench"
                     print(f"bench: {track.name} {lt.label}: {what} ({lt.seconds:.1f} s)",
                           file=sys.stderr, flush=True)
             _write_track(outp, track, list(results[track.name].values()))
-            track_seconds[track.name] = time.perf_counter() - t0
-        if pending:
+            # the seconds its pairs ran, summed (several pairs run at once on a pool)
+            track_seconds[track.name] = sum(lt.seconds for lt in results[track.name].values())
+        if scheduler:
             client.close()
+        stack.close()  # the pool's processes end here: their peak memory is then counted
         names = [t.name for t in suite.tracks]
         summ = {t: {k: results[t][k].summary() for k in keys} for t in names}
         p95 = {k: {t: summ[t][k]["e_p95"] for t in names if not results[t][k].failed}
@@ -983,6 +1046,7 @@ def run_bench(suite: str | Path | Suite | None = None, out: str | Path = "bench"
                               "robustness_draws": suite.robustness_draws},
                        rules=RULES, laws={k: get_law(k).origin for k in keys},
                        storage=url, workers=workers, scheduler=scheduler, seconds=seconds,
+                       processes=procs, memory=peak_memory(max(procs, compiled["processes"])),
                        precompile=compiled,
                        track_seconds=track_seconds,
                        machine={"cpus": os.cpu_count(), "platform": platform.platform(),

@@ -4,6 +4,7 @@ status)."""
 from __future__ import annotations
 
 import hashlib
+import itertools
 import math
 import time
 from collections.abc import Mapping
@@ -18,6 +19,23 @@ from smcarm.studies.tuning.space import OBJECTIVES, parse_budget
 
 #: Fraction of ``t_end`` simulated first to prune trials that already break the budget.
 PREFIX = 0.2
+#: The percentile of the draws' errors that is a robust trial's objective.
+PERCENTILE = 95
+#: Draws run first (in one batch) before the others: enough for the objective's lower bound.
+FIRST_DRAWS = 2
+
+
+def percentile_bound(known, n: int, q: float = PERCENTILE) -> float:
+    """A lower bound on the ``q``-th percentile (NumPy's linear one) of ``n`` values of which
+    ``known`` are known: it is at least the value ranked ``j = floor(q / 100 (n - 1))`` from
+    the bottom, which is the ``(n - j)``-th largest, and the ``(n - j)``-th largest of all is at
+    least the ``(n - j)``-th largest of any of them. ``-inf`` with fewer known values.
+
+    With ``n = 8`` and ``q = 95``: the second largest of the draws run so far."""
+    r = n - math.floor(q / 100.0 * (n - 1))
+    if len(known) < r:
+        return -math.inf
+    return float(sorted(known)[-r])
 
 
 def run_fields(res, model) -> tuple[str | None, np.ndarray | None]:
@@ -47,6 +65,9 @@ class Evaluation:
         Every ``metrics.csv`` column of the nominal (first) run, when it ran in full.
     seconds_prefix, seconds_full : float
         Wall time spent in the prefix and in the full runs.
+    bound : float
+        When the trial was stopped because it cannot reach the sampler's good group
+        (outcome ``bound``): the lower bound of its objective that proved it (else NaN).
     """
 
     outcome: str
@@ -56,6 +77,7 @@ class Evaluation:
     metrics: dict = field(default_factory=dict)
     seconds_prefix: float = 0.0
     seconds_full: float = 0.0
+    bound: float = math.nan
 
     @property
     def feasible(self) -> bool:
@@ -205,8 +227,14 @@ class Problem:
             return None
         return cons, ("lost" if status != "ok" else "over_budget")
 
-    def evaluate(self, values: Mapping[str, float]) -> Evaluation:
-        """Run the trial ``values`` (gain name → value) and score it."""
+    def evaluate(self, values: Mapping[str, float], cutoff: float | None = None) -> Evaluation:
+        """Run the trial ``values`` (gain name → value) and score it.
+
+        ``cutoff``: stop the draws as soon as the objective's lower bound
+        (:func:`percentile_bound` of the draws run so far) exceeds it; the outcome is then
+        ``bound`` and the value NaN. With the value that a trial must beat to enter the TPE
+        sampler's good group for the rest of the study (:func:`good_cutoff`), no later
+        suggestion and no best trial changes (docs/tuning.md, "Exact early stopping")."""
 
         gains = self.gains(values)
         scs = [sc.with_gains(**gains) for sc in self.scenarios]
@@ -221,7 +249,12 @@ class Problem:
         errs, worst, first = [], None, {}
         tv_all = []
         outcome = "ok"
-        for k, run in enumerate(self._runs(scs)):
+        runs = self._runs(scs)
+        if cutoff is not None and len(scs) > FIRST_DRAWS:
+            # the first draws alone (one batch), the others (a generator: nothing runs until
+            # asked) only while the trial can still matter
+            runs = itertools.chain(self._runs(scs[:FIRST_DRAWS]), self._runs(scs[FIRST_DRAWS:]))
+        for k, run in enumerate(runs):
             if run is None:  # diverged
                 return Evaluation("diverged", math.nan, [0.0, 0.0, 1.0], metrics=first,
                                   seconds_prefix=t_pre, seconds_full=time.perf_counter() - t0)
@@ -241,7 +274,12 @@ class Problem:
                 if k < len(scs) - 1:
                     outcome = f"draw{k}:{outcome}"
                     break
-        q = 95 if self.robust is not None else 50  # one run: the percentile is the value
+            if cutoff is not None and outcome == "ok" and k < len(scs) - 1:
+                lb = percentile_bound(errs, len(scs))
+                if lb > cutoff:
+                    return Evaluation("bound", math.nan, worst, math.nan, first, t_pre,
+                                      time.perf_counter() - t0, lb)
+        q = PERCENTILE if self.robust is not None else 50  # one run: the value itself
         value = float(np.percentile(errs, q))
         tv = float(np.percentile(tv_all, q))
         return Evaluation(outcome, value, worst, tv, first, t_pre, time.perf_counter() - t0)

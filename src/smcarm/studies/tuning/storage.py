@@ -3,6 +3,7 @@ records."""
 
 from __future__ import annotations
 
+import math
 import os
 import random
 import stat
@@ -409,6 +410,14 @@ def _new_constraint_api() -> bool:
     """Optuna >= 5 takes constraints from ``Trial.set_constraint``; older ones from the
     sampler's ``constraints_func``."""
     return hasattr(_optuna().trial.Trial, "set_constraint")
+
+
+def tpe_gamma(n: int) -> int:
+    """How many of ``n`` trials form the TPE sampler's good group: ``min(ceil(n / 10), 25)``,
+    Optuna's default ``gamma`` (which Optuna no longer takes as an argument). The exact early
+    stop of :func:`~smcarm.studies.tuning.study.good_cutoff` relies on it; a test holds it
+    equal to Optuna's own."""
+    return min(math.ceil(0.1 * n), 25)
 
 
 def _sampler(seed: int, startup: int | None = None):

@@ -78,9 +78,12 @@ class _Objective:
     """The callable Optuna runs per trial (picklable plain settings; the problem is rebuilt)."""
 
     def __init__(self, problem: Problem, dims: Sequence[Dim], fixed: Mapping, pareto: bool,
-                 worker: int = 0):
+                 worker: int = 0, total: int | None = None):
         self.problem, self.dims, self.fixed = problem, list(dims), dict(fixed)
         self.pareto, self.worker = pareto, worker
+        #: The study's total trials: with it (and pruning, one objective) a trial stops as
+        #: soon as it cannot enter the sampler's good group (:func:`good_cutoff`).
+        self.total = total
         self.seconds = 0.0  # time spent simulating (for the overhead measure)
         self.seconds_call = 0.0  # time spent in this objective (simulation and scoring)
         self.seconds_suggest = 0.0  # in trial.suggest_float: the sampler's work
@@ -101,7 +104,10 @@ class _Objective:
         self.suggest_each.append(time.perf_counter() - t0)
         self.seconds_suggest += self.suggest_each[-1]
         values.update(self.fixed)
-        ev = self.problem.evaluate(values)
+        cutoff = None
+        if self.total is not None and self.problem.prune and not self.pareto:
+            cutoff = good_cutoff(trial.study.get_trials(deepcopy=False), self.total)
+        ev = self.problem.evaluate(values, cutoff)
         self.seconds += ev.seconds_prefix + ev.seconds_full
         if _new_constraint_api():
             for name, c in zip(("torque", "tv_tau", "status"), ev.constraints, strict=True):
@@ -110,7 +116,8 @@ class _Objective:
         trial.set_user_attr(TRIAL_ATTR, {
             _CONSTRAINTS: ev.constraints, "outcome": ev.outcome, "worker": self.worker,
             "process": _PROCESS, "seconds_prefix": ev.seconds_prefix,
-            "seconds_full": ev.seconds_full, "metrics": ev.metrics})
+            "seconds_full": ev.seconds_full, "metrics": ev.metrics,
+            **({"bound": ev.bound} if ev.outcome == "bound" else {})})
         if not math.isfinite(ev.value):
             raise optuna.TrialPruned(ev.outcome)
         if self.pareto:
@@ -143,10 +150,33 @@ class _Settings:
                 "pareto": self.pareto, "space": self.space}
 
 
+def good_cutoff(trials, total: int) -> float | None:
+    """The objective value a trial must beat to enter the TPE sampler's good group at any
+    later point of a study of ``total`` trials: the ``K``-th best value of the complete
+    feasible ``trials`` so far, ``K = tpe_gamma(total)``; ``None`` with fewer of them.
+
+    Why a trial whose objective is above it can stop at once without changing the study: TPE
+    splits the trials into a good group (the best ``tpe_gamma(n) <= K`` complete feasible ones)
+    and the rest, each ordered by trial number, and its next suggestion depends on the
+    trials' parameters and that split only, never on the values inside a group. The ``K``-th
+    best can only fall as trials are added, so such a trial is in the rest at every later
+    split, as a complete, an infeasible or a pruned trial alike; it is never the best trial
+    either (docs/tuning.md, "Exact early stopping"; tested against the unstopped study).
+    """
+    from smcarm.studies.tuning.storage import tpe_gamma
+
+    optuna = _optuna()
+    k = tpe_gamma(total)
+    vals = sorted(float(t.value) for t in trials
+                  if t.state == optuna.trial.TrialState.COMPLETE and t.value is not None
+                  and all(c <= 0 for c in trial_info(t).get(_CONSTRAINTS, [1.0])))
+    return vals[k - 1] if len(vals) >= k else None
+
+
 def _build(s: _Settings, worker: int = 0):
     problem = Problem(s.path, s.law, s.objective, s.budget, s.robust, s.seed, s.prune)
     dims, fixed = search_space(problem.law, s.space)
-    return problem, _Objective(problem, dims, fixed, s.pareto, worker)
+    return problem, _Objective(problem, dims, fixed, s.pareto, worker, s.trials)
 
 
 _COUNTED = ("COMPLETE", "PRUNED")
@@ -460,7 +490,7 @@ def _tune_in(url: str, outp: Path, problem: Problem, dims, fixed, s_args: tuple,
                  if isinstance(problem.base.gains_input.get(d.name), int | float)}
         if start:
             mirror.local.enqueue_trial(start)
-    obj = _Objective(problem, dims, fixed, pareto, 0)
+    obj = _Objective(problem, dims, fixed, pareto, 0, trials)
     t0 = time.perf_counter()
     _run(mirror, obj, s, workers, progress)
     seconds = time.perf_counter() - t0
