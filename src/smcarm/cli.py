@@ -193,7 +193,15 @@ def _parser() -> argparse.ArgumentParser:
     _scheduler_timeout_arg(b)
     b.add_argument("--quick", action="store_true", help="the suite's reduced form (few "
                    "trials, draws and seeds, short runs)")
-    b.add_argument("--out", required=True, help="output directory")
+    b.add_argument("--verify", metavar="BOARD", help="check a published board instead: run "
+                   "--sample of its best.toml files again and compare their rows with its "
+                   "scores.csv bit for bit (exit 1 on a difference); no --out")
+    b.add_argument("--sample", type=int, metavar="K", help="with --verify: how many best.toml "
+                   "files (default: one per track, the laws taken in turn)")
+    b.add_argument("--against", metavar="BOARD", help="rank --laws against a published board: "
+                   "bench only those laws under the board's own suite and rules, and write the "
+                   "combined leaderboard into --out (the board's laws are not run again)")
+    b.add_argument("--out", help="output directory (required unless --verify)")
     b.add_argument("--quiet", action="store_true", help="no progress lines")
     _plugin_arg(b)
     add("scenarios", "list the scenario files shipped with smcarm",
@@ -295,15 +303,41 @@ def _tune_command(args) -> int:
     return 0
 
 
+def _verify_command(args) -> int:
+    """``smcarm bench --verify BOARD``: one line per checked file; exit 1 on a difference."""
+    from smcarm.studies.bench import verify_board
+
+    def line(c) -> None:
+        what = "same rows" if c.ok else f"{len(c.mismatches)} cell(s) differ"
+        print(f"{'ok' if c.ok else 'DIFFERS'}  {c.file}: {c.law} on {c.track}, seed {c.seed}, "
+              f"{c.draws} draw(s): {what}", flush=True)
+
+    res = verify_board(args.verify, args.sample, progress=line)
+    for m in res.mismatches:
+        print(f"smcarm: {m}", file=sys.stderr)
+    bad = sum(not c.ok for c in res.checked)
+    print(f"{len(res.checked) - bad} of {len(res.checked)} best.toml file(s) give their rows of "
+          "scores.csv bit for bit")
+    return 1 if bad else 0
+
+
 def _bench_command(args) -> int:
-    from smcarm.studies.bench import run_bench
+    from smcarm.studies.bench import bench_against, run_bench
     from smcarm.studies.bench.stats import band_text
 
-    res = run_bench(args.suite, args.out, laws=_keys(args.laws, "--laws"), trials=args.trials,
-                    draws=args.draws, workers=args.workers, storage=args.storage,
-                    resume=args.resume, quick=args.quick, progress=not args.quiet,
-                    command=args.argv, scheduler=args.scheduler,
-                    scheduler_timeout=args.scheduler_timeout)
+    if args.verify is not None:
+        return _verify_command(args)
+    if args.against is not None:
+        res = bench_against(args.against, _keys(args.laws, "--laws") or [], args.out,
+                            workers=args.workers, storage=args.storage,
+                            progress=not args.quiet, command=args.argv)
+    else:
+            res = run_bench(args.suite, args.out, laws=_keys(args.laws, "--laws"),
+                        trials=args.trials, draws=args.draws, workers=args.workers,
+                        storage=args.storage, resume=args.resume, quick=args.quick,
+                        progress=not args.quiet,
+                        command=args.argv, scheduler=args.scheduler,
+                        scheduler_timeout=args.scheduler_timeout)
     labels = {k: res.results[res.suite.tracks[0].name][k].label for k in res.laws}
     for r in res.ranking:
         fail = f"  budget failures on {r['failed']} track(s)" if r["failed"] else ""
@@ -386,9 +420,41 @@ def _check_args(args) -> None:
             raise ScenarioError(f"--chunk: expected 1 to {MAX_RUNS}, got {args.chunk}")
         if args.scheduler is not None:
             _check_scheduler(args.scheduler)
+    if args.command == "bench":
+        _check_bench_args(args)
     timeout = getattr(args, "scheduler_timeout", None)
     if timeout is not None and not 0 < timeout <= 3600:  # NaN fails too
         raise ScenarioError(f"--scheduler-timeout: expected seconds in (0, 3600], got {timeout:g}")
+
+
+def _check_bench_args(args) -> None:
+    """``smcarm bench``'s modes: a bench (``--out``), ``--verify BOARD`` (nothing written) and
+    ``--against BOARD --laws ... --out`` (the board's own suite)."""
+    if args.verify is not None and args.against is not None:
+        raise ScenarioError("--verify and --against: expected one of them")
+    if args.sample is not None and args.verify is None:
+        raise ScenarioError("--sample: only with --verify BOARD")
+    if args.verify is not None:
+        given = [o for o, v in (("SUITE", args.suite), ("--out", args.out),
+                                ("--laws", args.laws), ("--resume", args.resume),
+                                ("--quick", args.quick)) if v]
+        if given:
+            raise ScenarioError(f"--verify: checks the board's own files; {given[0]} does not "
+                                "apply")
+        return
+    if args.out is None:
+        raise ScenarioError("the following arguments are required: --out")
+    if args.against is not None:
+        given = [o for o, v in (("SUITE", args.suite), ("--trials", args.trials),
+                                ("--draws", args.draws), ("--quick", args.quick),
+                                ("--resume", args.resume), ("--scheduler", args.scheduler))
+                 if v]
+        if given:
+            raise ScenarioError(f"--against: the board's own suite and options are run; "
+                                f"{given[0]} does not apply")
+        if not args.laws:
+            raise ScenarioError("--against: expected --laws, the laws to rank against the "
+                                "board")
 
 
 def _cache_command(clear: bool) -> int:

@@ -2,8 +2,10 @@
 leaderboard section generated from them.
 
 A bench folder holds everything (Optuna journals, every trial); a published board keeps what a
-reader and ``--verify`` need: the tables, every track's ``scores.csv`` and ``anytime.csv``, every
-``best.toml``, ``index.html`` and ``run.json``. The README's leaderboard section is
+reader, ``smcarm bench --verify`` and ``smcarm bench --against`` need: the tables, every track's
+``scores.csv``, ``anytime.csv`` and ``results.json`` (what the ranking and the report read beyond
+the scores), every ``best.toml``, ``index.html``, ``run.json``, ``suite.toml`` and
+``suite.json``. The README's leaderboard section is
 :func:`readme_section` of the committed ``leaderboard.csv`` and its neighbours, word for word:
 a test holds the two equal, so the sentences can only say what the artefact says.
 """
@@ -24,7 +26,7 @@ BOARD_FILES = ("leaderboard.csv", "leaderboard.md", "tracks.csv", "sensitivity.c
                "robustness.csv", "robustness_levels.csv", "index.html", "run.json",
                "suite.toml", "suite.json")
 #: Per-track files a published board keeps (and every law's ``best.toml``).
-TRACK_FILES = ("scores.csv", "anytime.csv")
+TRACK_FILES = ("scores.csv", "anytime.csv", "results.json")
 #: The markers around the README's generated section.
 BEGIN, END = "<!-- leaderboard: begin (generated from {path}; do not edit) -->", \
     "<!-- leaderboard: end -->"

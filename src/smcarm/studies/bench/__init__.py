@@ -13,8 +13,12 @@ plugin law can enter (docs/bench.md).
   performance profiles and the rank's sensitivity to the rule; versioned rules.
 * **Outputs**: ``leaderboard.csv``, ``leaderboard.md``, ``index.html``, ``run.json`` and one
   folder per track with every law's ``best.toml`` (:mod:`smcarm.outputs.bench_report`).
+* **A published board** (:mod:`smcarm.studies.bench.published`): checked against its own
+  ``best.toml`` files (:func:`verify_board`), and new laws ranked against it without running
+  its laws again (:func:`bench_against`).
 """
 
+from smcarm.studies.bench.published import VerifyResult, bench_against, load_results, verify_board
 from smcarm.studies.bench.runner import (
     BENCH_FILES,
     BenchResult,
@@ -24,9 +28,16 @@ from smcarm.studies.bench.runner import (
     score_run,
     scoring_draws,
 )
-from smcarm.studies.bench.scoring import RULES, RULES_VERSION, overall_rank, track_stats
+from smcarm.studies.bench.scoring import (
+    RULES,
+    RULES_VERSION,
+    SCORES_VERSION,
+    overall_rank,
+    track_stats,
+)
 from smcarm.studies.bench.suite import CONDITIONS, ROBUSTNESS, Suite, Track, load_suite
 
-__all__ = ["BENCH_FILES", "CONDITIONS", "ROBUSTNESS", "RULES", "RULES_VERSION", "BenchResult",
-           "LawTrack", "Suite", "Track", "default_laws", "load_suite", "overall_rank",
-           "run_bench", "score_run", "scoring_draws", "track_stats"]
+__all__ = ["BENCH_FILES", "CONDITIONS", "ROBUSTNESS", "RULES", "RULES_VERSION", "SCORES_VERSION",
+           "BenchResult", "LawTrack", "Suite", "Track", "VerifyResult", "bench_against",
+           "default_laws", "load_results", "load_suite", "overall_rank", "run_bench",
+           "score_run", "scoring_draws", "track_stats", "verify_board"]

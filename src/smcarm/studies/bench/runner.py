@@ -24,7 +24,7 @@ from smcarm.outputs.folders import (
     write_run_json,
     write_text_atomic,
 )
-from smcarm.studies.bench.scoring import RULES, track_stats
+from smcarm.studies.bench.scoring import RULES, SCORES_VERSION, track_stats
 from smcarm.studies.bench.stats import floored
 from smcarm.studies.bench.suite import (
     DEPLOYED,
@@ -773,7 +773,8 @@ def _check_folder(out: Path, resume: bool) -> None:
 def _suite_identity(suite: Suite) -> dict:
     """What a resumed bench must share with the one it continues."""
     return {"suite": suite.name, "version": suite.version, "digest": suite.digest,
-            "rules": RULES, "quick": suite.quick, "overrides": suite.overrides}
+            "rules": RULES, "scores": SCORES_VERSION, "quick": suite.quick,
+            "overrides": suite.overrides}
 
 
 def _check_same_suite(outp: Path, suite: Suite) -> None:
@@ -862,14 +863,6 @@ def run_bench(suite: str | Path | Suite | None = None, out: str | Path = "bench"
         Bad input (named): unknown law, bad suite file, bad option.
     """
     from smcarm.laws import get_law
-    from smcarm.outputs.bench_report import write_report
-    from smcarm.studies.bench.scoring import (
-        bootstrap_replicates,
-        improvement_table,
-        overall_rank,
-        profile_table,
-        sensitivity,
-    )
 
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ScenarioError(f"expected a number of workers >= 1, got {workers!r}", "--workers")
@@ -948,44 +941,79 @@ def run_bench(suite: str | Path | Suite | None = None, out: str | Path = "bench"
             track_seconds[track.name] = time.perf_counter() - t0
         if pending:
             client.close()
-        names = [t.name for t in suite.tracks]
-        summ = {t: {k: results[t][k].summary() for k in keys} for t in names}
-        p95 = {k: {t: summ[t][k]["e_p95"] for t in names if not results[t][k].failed}
-               for k in keys}
-        tv = {k: {t: summ[t][k]["tv_median"] for t in names if not results[t][k].failed}
-              for k in keys}
-        failed = {k: [t for t in names if results[t][k].failed] for k in keys}
-        # every run of every seed, a failed one as inf (docs/bench.md, "Statistics")
-        mats = {k: {t: results[t][k].error_matrix() for t in names} for k in keys}
-        boot = bootstrap_replicates(mats)
-        ranking = overall_rank(mats, failed, names, boot)
-        order = [r["law"] for r in ranking]
-        improvements = improvement_table(mats, order, names, boot)
-        profiles = profile_table(mats, order, names)
-        sens = sensitivity(mats, p95, tv, failed, names)
-        boards = protocol_boards(results, keys, names, ranking, suite.trials)
-        moved = {t: [results[t][k].label for k in keys
-                     if math.isfinite(results[t][k].dt_change)
-                     and results[t][k].dt_change > suite.dt_check_tol] for t in names}
-        seconds = time.perf_counter() - t_start
-        res = BenchResult(suite, keys, results, ranking, sens, track_seconds, moved, seconds,
-                          improvements, profiles, boards)
-        write_report(outp, res, summ, report_rules())
-        import platform
+        return finish_bench(outp, suite, keys, results, track_seconds, t_start,
+                            command=command, storage=url, workers=workers,
+                            scheduler=scheduler, precompile=compiled)
 
-        write_run_json(outp, command, seeds={"tuning": list(suite.seeds),
-                                             "scoring": suite.score_seed},
-                       suite={"name": suite.name, "version": suite.version,
-                              "file": suite.source, "digest": suite.digest,
-                              "quick": suite.quick, "overrides": suite.overrides,
-                              "trials": suite.trials, "tune_draws": suite.tune_draws,
-                              "draws": suite.draws,
-                              "robustness_draws": suite.robustness_draws},
-                       rules=RULES, laws={k: get_law(k).origin for k in keys},
-                       storage=url, workers=workers, scheduler=scheduler, seconds=seconds,
-                       precompile=compiled,
-                       track_seconds=track_seconds,
-                       machine={"cpus": os.cpu_count(), "platform": platform.platform(),
-                                "load_average": list(os.getloadavg())
-                                if hasattr(os, "getloadavg") else None})
-        return res
+
+def finish_bench(outp: Path, suite: Suite, keys: Sequence[str],
+                 results: dict[str, dict[str, LawTrack]], track_seconds: dict,
+                 t_start: float, *, command: Sequence[str] | None = None,
+                 storage: str | None = None, workers: int = 1, scheduler: str | None = None,
+                 precompile: dict | None = None, **run_extra) -> BenchResult:
+    """Everything a bench writes once every :class:`LawTrack` exists: each track's
+    ``results.json``, the ranking, the statistics, the budget and robustness boards, the report
+    and ``run.json``. :func:`run_bench` and ``smcarm bench --against``
+    (:func:`smcarm.studies.bench.published.bench_against`) both end here, so a merged board is
+    computed exactly as a full bench's.
+
+    ``results[track][law]`` holds every law in ``keys`` on every track of ``suite``; ``run_extra``
+    goes into ``run.json`` as is.
+    """
+    import os
+    import platform
+
+    from smcarm.outputs.bench_report import write_report
+    from smcarm.studies.bench.published import write_results
+    from smcarm.studies.bench.scoring import (
+        bootstrap_replicates,
+        improvement_table,
+        overall_rank,
+        profile_table,
+        sensitivity,
+    )
+
+    for track in suite.tracks:
+        write_results(outp, track, [results[track.name][k] for k in keys])
+    names = [t.name for t in suite.tracks]
+    summ = {t: {k: results[t][k].summary() for k in keys} for t in names}
+    p95 = {k: {t: summ[t][k]["e_p95"] for t in names if not results[t][k].failed}
+           for k in keys}
+    tv = {k: {t: summ[t][k]["tv_median"] for t in names if not results[t][k].failed}
+          for k in keys}
+    failed = {k: [t for t in names if results[t][k].failed] for k in keys}
+    # every run of every seed, a failed one as inf (docs/bench.md, "Statistics")
+    mats = {k: {t: results[t][k].error_matrix() for t in names} for k in keys}
+    boot = bootstrap_replicates(mats)
+    ranking = overall_rank(mats, failed, names, boot)
+    order = [r["law"] for r in ranking]
+    improvements = improvement_table(mats, order, names, boot)
+    profiles = profile_table(mats, order, names)
+    sens = sensitivity(mats, p95, tv, failed, names)
+    boards = protocol_boards(results, keys, names, ranking, suite.trials)
+    moved = {t: [results[t][k].label for k in keys
+                 if math.isfinite(results[t][k].dt_change)
+                 and results[t][k].dt_change > suite.dt_check_tol] for t in names}
+    seconds = time.perf_counter() - t_start
+    res = BenchResult(suite, list(keys), results, ranking, sens, track_seconds, moved,
+                      seconds, improvements, profiles, boards)
+    write_report(outp, res, summ, report_rules())
+
+    write_run_json(outp, command, seeds={"tuning": list(suite.seeds),
+                                         "scoring": suite.score_seed},
+                   suite={"name": suite.name, "version": suite.version,
+                          "file": suite.source, "digest": suite.digest,
+                          "quick": suite.quick, "overrides": suite.overrides,
+                          "trials": suite.trials, "tune_draws": suite.tune_draws,
+                          "draws": suite.draws,
+                          "robustness_draws": suite.robustness_draws},
+                   rules=RULES, scores_version=SCORES_VERSION,
+                   laws={k: results[names[0]][k].origin for k in keys},
+                   storage=storage, workers=workers, scheduler=scheduler, seconds=seconds,
+                   precompile=precompile or {},
+                   track_seconds=track_seconds,
+                   machine={"cpus": os.cpu_count(), "platform": platform.platform(),
+                            "load_average": list(os.getloadavg())
+                            if hasattr(os, "getloadavg") else None},
+                   **run_extra)
+    return res

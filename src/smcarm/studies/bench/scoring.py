@@ -34,6 +34,11 @@ from smcarm.studies.bench.stats import (
 RULES_VERSION = 2
 #: Name of the scoring rules, written in every leaderboard row.
 RULES = f"smcarm-bench-rules/{RULES_VERSION}"
+#: smcarm's scores version: bumped whenever a change moves any score (a simulation, a metric, a
+#: law's code, the scoring runs), whether or not the rules changed. A board records it
+#: (``suite.json``, ``run.json``); ``smcarm bench --against`` merges new laws only into a board of
+#: the same scores version, rules and suite.
+SCORES_VERSION = 1
 #: What each rule says, as index.html prints it (docs/bench.md says it at length).
 RULE_TEXT = (
     "error: e_joint = sqrt(mean_i e_i^2), the RMS over joints of the window RMS joint errors "

@@ -1,0 +1,501 @@
+"""A published board (``leaderboards/<suite>-v<N>/``, :func:`smcarm.outputs.board.publish`) read
+back: checked against its own ``best.toml`` files (:func:`verify_board`, ``smcarm bench
+--verify``) and extended by new laws without running the published ones again
+(:func:`bench_against`, ``smcarm bench --against``).
+
+Each track folder of a bench holds ``results.json`` (:func:`write_results`): what its
+:class:`~smcarm.studies.bench.runner.LawTrack` objects hold beyond ``scores.csv`` and
+``anytime.csv`` (the tuning seeds' outcomes, the start-gain and budget-fraction scorings, the
+robustness levels, the dt/2 check). :func:`load_results` rebuilds the LawTracks from the three
+files, every value the ranking, the statistics, the boards and the report read the same double
+as in the bench that wrote them (floats through ``repr``), so a merged board is computed exactly
+as a full bench of every law would compute it.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import shutil
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from smcarm.errors import ScenarioError
+from smcarm.studies.bench.runner import LawTrack
+from smcarm.studies.bench.suite import Suite, Track
+
+#: The per-track file of a bench's results beyond ``scores.csv`` and ``anytime.csv``.
+RESULTS = "results.json"
+#: The format of :data:`RESULTS`.
+RESULTS_FORMAT = "smcarm-bench-results/1"
+#: The columns of ``scores.csv`` that hold text (every other one but the integers and
+#: ``success`` holds a float, empty for NaN).
+_TEXT = ("law", "status", "run_status", "detail")
+_INT = ("seed", "draw")
+
+
+# ---- results.json ------------------------------------------------------------------------------
+
+def _same(a: float, b: float) -> bool:
+    """The same double, NaN equal to NaN."""
+    return repr(float(a)) == repr(float(b))
+
+
+def _record(lt: LawTrack) -> dict:
+    """The compact record of ``lt`` that :func:`load_results` reads with ``scores.csv`` and
+    ``anytime.csv``: the scoring rows and the anytime curves are not repeated here."""
+    start = None
+    if lt.start_rows:
+        start = {k: [r[k] for r in lt.start_rows] for k in ("status", "e_joint", "success")}
+    tuned: dict[int, list[dict]] = {}
+    for r in lt.rows:
+        tuned.setdefault(r["seed"], []).append(r)
+    fractions = {}
+    for f, rows in lt.fraction_rows.items():
+        per: dict[int, list[dict]] = {}
+        for r in rows:
+            per.setdefault(r["seed"], []).append(r)
+        out = []
+        for s, rs in per.items():
+            assert [r["draw"] for r in rs] == list(range(len(rs))), (lt.law, f, s)
+            t = tuned.get(s, [])
+            # a seed whose best within the fraction is its best of all scores the same rows:
+            # kept as a reference (the values compared here, so the reference is exact)
+            if len(t) == len(rs) and all(a["status"] == b["status"]
+                                         and _same(a["e_joint"], b["e_joint"])
+                                         for a, b in zip(t, rs, strict=True)):
+                out.append({"seed": s, "same": True})
+            else:
+                out.append({"seed": s, "status": [r["status"] for r in rs],
+                            "e_joint": [r["e_joint"] for r in rs]})
+        fractions[repr(float(f))] = out
+    seeds = [{k: v for k, v in s.items() if k not in ("curve", "at")} for s in lt.seeds]
+    return {"law": lt.law, "label": lt.label, "origin": lt.origin, "reason": lt.reason,
+            "rep_seed": lt.rep_seed, "tuning_seeds": list(lt.tuning_seeds), "draws": lt.draws,
+            "dt_change": lt.dt_change, "seconds": lt.seconds, "seeds": seeds,
+            "robustness": {c: list(v) for c, v in lt.robustness.items()},
+            "levels": {c: [list(x) for x in per] for c, per in lt.levels.items()},
+            "start": start, "fractions": fractions, "curves": list(lt.curves)}
+
+
+def _default(v):
+    import numpy as np
+
+    if isinstance(v, np.integer):
+        return int(v)
+    if isinstance(v, np.floating):
+        return float(v)
+    if isinstance(v, np.bool_):
+        return bool(v)
+    raise TypeError(f"{type(v).__name__} is not serializable")
+
+
+def write_results(out: Path, track: Track, results: Sequence[LawTrack]) -> Path:
+    """Write ``out/<track folder>/results.json``: every law's record on ``track``, in order."""
+    from smcarm.outputs.folders import write_text_atomic
+
+    def one(v) -> str:
+        return json.dumps(v, default=_default, separators=(",", ":"))
+
+    # compact, one law per line (NaN and inf as JSON's NaN and Infinity: Python reads them)
+    text = (f'{{"format": {one(RESULTS_FORMAT)}, "track": {one(track.name)}, "laws": [\n'
+            + ",\n".join(one(_record(lt)) for lt in results) + "\n]}\n")
+    return write_text_atomic(out / track.folder / RESULTS, text)
+
+
+def _csv(path: Path) -> tuple[list[str], list[dict]]:
+    with open(path, newline="", encoding="utf-8") as fh:
+        r = csv.DictReader(fh)
+        return list(r.fieldnames or []), list(r)
+
+
+def _cell(col: str, v: str):
+    """A ``scores.csv`` cell as the bench held it (:func:`smcarm.outputs.bench_report.csv_text`
+    wrote it: floats by ``repr``, NaN empty, booleans ``true``/``false``)."""
+    if col in _TEXT:
+        return v
+    if col in _INT:
+        return int(v)
+    if col == "success":
+        return v == "true"
+    return math.nan if v == "" else float(v)
+
+
+def _scores(path: Path, folder: str) -> tuple[list[str], dict[str, list[dict]]]:
+    """``scores.csv``'s rows per law, each row with every column (empty: NaN; ``detail`` only
+    where it was written), in the file's order."""
+    if not path.is_file():
+        raise ScenarioError(f"{path}: file not found (a board keeps every track's scores.csv)",
+                            folder)
+    cols, rows = _csv(path)
+    out: dict[str, list[dict]] = {}
+    for r in rows:
+        row = {c: _cell(c, r[c]) for c in cols if c != "law" and (c != "detail" or r[c])}
+        out.setdefault(r["law"], []).append(row)
+    return cols, out
+
+
+def _curves(path: Path) -> dict[str, dict[int, list[float]]]:
+    out: dict[str, dict[int, list[float]]] = {}
+    if not path.is_file():
+        return out
+    for r in _csv(path)[1]:
+        out.setdefault(r["law"], {}).setdefault(int(r["seed"]), []).append(
+            math.nan if r["best"] == "" else float(r["best"]))
+    return out
+
+
+def _lawtrack(rec: dict, track: Track, rows: list[dict],
+              curves: dict[int, list[float]]) -> LawTrack:
+    lt = LawTrack(rec["law"], rec["label"], rec["origin"], track.name, reason=rec["reason"],
+                  seeds=rec["seeds"], rows=rows, rep_seed=rec["rep_seed"],
+                  dt_change=float(rec["dt_change"]), seconds=float(rec["seconds"]),
+                  tuning_seeds=tuple(rec["tuning_seeds"]), draws=int(rec["draws"]))
+    lt.robustness = {c: tuple(v) for c, v in rec["robustness"].items()}
+    lt.levels = {c: [tuple(x) for x in per] for c, per in rec["levels"].items()}
+    if rec["start"]:
+        st = rec["start"]
+        lt.start_rows = [{"seed": -1, "draw": d, "status": a, "e_joint": float(e),
+                          "success": bool(ok)}
+                         for d, (a, e, ok) in enumerate(zip(st["status"], st["e_joint"],
+                                                            st["success"], strict=True))]
+    tuned: dict[int, list[dict]] = {}
+    for r in rows:
+        tuned.setdefault(r["seed"], []).append(r)
+    for f, per in rec["fractions"].items():
+        out = []
+        for entry in per:
+            s = entry["seed"]
+            if entry.get("same"):
+                out += [{"seed": s, "draw": r["draw"], "status": r["status"],
+                         "e_joint": r["e_joint"]} for r in tuned[s]]
+            else:
+                out += [{"seed": s, "draw": d, "status": a, "e_joint": float(e)}
+                        for d, (a, e) in enumerate(zip(entry["status"], entry["e_joint"],
+                                                       strict=True))]
+        lt.fraction_rows[float(f)] = out
+    lt.curves = {s: curves.get(s, []) for s in rec["curves"]}
+    return lt
+
+
+def load_results(folder: str | Path, suite: Suite) -> dict[str, dict[str, LawTrack]]:
+    """The :class:`~smcarm.studies.bench.runner.LawTrack` of every law on every track of the
+    bench or board ``folder`` (its ``results.json``, ``scores.csv`` and ``anytime.csv``), as
+    ``results[track name][law key]`` in the bench's order of laws.
+
+    Raises
+    ------
+    ScenarioError
+        A track folder without ``results.json`` (a board published before smcarm kept it) or
+        one that names another track.
+    """
+    folder = Path(folder)
+    out: dict[str, dict[str, LawTrack]] = {}
+    for track in suite.tracks:
+        d = folder / track.folder
+        f = d / RESULTS
+        try:
+            doc = json.loads(f.read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise ScenarioError(f"{f}: file not found: the board keeps no results of its laws "
+                                "(published before smcarm wrote results.json); publish the "
+                                "bench folder again", "--against") from None
+        except (OSError, ValueError) as err:
+            raise ScenarioError(f"{f}: cannot read it ({err})", "--against") from None
+        if doc.get("format") != RESULTS_FORMAT or doc.get("track") != track.name:
+            raise ScenarioError(f"{f}: expected the results ({RESULTS_FORMAT}) of track "
+                                f"{track.name!r}, got {doc.get('format')!r} of "
+                                f"{doc.get('track')!r}", "--against")
+        _, rows = _scores(d / "scores.csv", "--against")
+        curves = _curves(d / "anytime.csv")
+        out[track.name] = {rec["law"]: _lawtrack(rec, track, rows.get(rec["law"], []),
+                                                 curves.get(rec["law"], {}))
+                           for rec in doc["laws"]}
+    return out
+
+
+# ---- a board: its suite ------------------------------------------------------------------------
+
+def read_board(board: str | Path, option: str = "--verify") -> tuple[Path, dict, Suite]:
+    """The folder, ``suite.json`` and :class:`~smcarm.studies.bench.suite.Suite` of a published
+    board (or a bench folder). The suite is the board's own ``suite.toml`` under its recorded
+    reductions, and its digest must be the one recorded.
+
+    Raises
+    ------
+    ScenarioError
+        Not a board: missing, no ``suite.json``, ``suite.toml`` or ``leaderboard.csv``, a
+        suite whose digest differs from the one recorded.
+    """
+    from smcarm.studies.bench.suite import load_suite
+
+    p = Path(board)
+    if not p.is_dir():
+        raise ScenarioError(f"{p}: no such board folder", option)
+    for f in ("suite.json", "suite.toml", "leaderboard.csv"):
+        if not (p / f).is_file():
+            raise ScenarioError(f"{p}: not a board ({f} absent; a board is a folder that "
+                                "smcarm bench wrote or smcarm.outputs.board.publish copied)",
+                                option)
+    try:
+        info = json.loads((p / "suite.json").read_text(encoding="utf-8"))
+        if not isinstance(info, dict):
+            raise ValueError("expected an object")
+    except (OSError, ValueError) as err:
+        raise ScenarioError(f"{p / 'suite.json'}: cannot read it ({err})", option) from None
+    ov = info.get("overrides") or {}
+    suite = load_suite(p / "suite.toml", quick=bool(info.get("quick")),
+                       trials=ov.get("trials"), draws=ov.get("draws"))
+    if suite.digest != info.get("digest"):
+        raise ScenarioError(f"{p / 'suite.toml'}: its digest here is {suite.digest}, "
+                            f"suite.json records {info.get('digest')!r}: the board's suite file "
+                            "was changed", option)
+    return p, info, suite
+
+
+# ---- --verify ----------------------------------------------------------------------------------
+
+@dataclass
+class Checked:
+    """One ``best.toml`` run again by :func:`verify_board`."""
+
+    file: Path
+    track: str
+    law: str
+    seed: int
+    draws: int
+    mismatches: list[str] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return not self.mismatches
+
+
+@dataclass
+class VerifyResult:
+    """What :func:`verify_board` found: the files it ran, each with its mismatches."""
+
+    board: Path
+    checked: list[Checked]
+
+    @property
+    def ok(self) -> bool:
+        """Every checked file gave its rows of ``scores.csv`` bit for bit."""
+        return all(c.ok for c in self.checked)
+
+    @property
+    def mismatches(self) -> list[str]:
+        return [m for c in self.checked for m in c.mismatches]
+
+
+def sample_files(board: Path, suite: Suite, laws: Sequence[str],
+                 sample: int | None = None) -> list[tuple[Track, str]]:
+    """The (track, law) pairs :func:`verify_board` checks: pair ``j`` is track ``j mod T`` (the
+    suite's order) with law ``(j mod T + j div T) mod L`` of the board's laws sorted by key,
+    so that one file per track (the default, ``sample = T``) checks ``T`` different laws and
+    a later round moves every track on to the next law. Pairs without a ``best.toml`` (a law
+    that met no budget there) are passed over; at most ``T * L`` pairs exist."""
+    keys = sorted(laws)
+    tracks = list(suite.tracks)
+    n = len(tracks) if sample is None else sample
+    out: list[tuple[Track, str]] = []
+    for j in range(len(tracks) * len(keys)):
+        if len(out) >= n:
+            break
+        t = tracks[j % len(tracks)]
+        k = keys[(j % len(tracks) + j // len(tracks)) % len(keys)]
+        if (board / t.folder / k / "best.toml").is_file():
+            out.append((t, k))
+    return out
+
+
+def _check_file(board: Path, suite: Suite, track: Track, law: str, seed: int) -> Checked:
+    """Run ``best.toml`` as its header says and compare its rows with ``scores.csv``'s."""
+    import tomllib
+
+    from smcarm.outputs.bench_report import _exact
+    from smcarm.scenario import load_scenarios
+    from smcarm.studies.bench.runner import score_run, scoring_draws
+
+    path = board / track.folder / law / "best.toml"
+    draws = suite.track_draws(track)
+    ck = Checked(path, track.name, law, seed, draws)
+    f = board / track.folder / "scores.csv"
+    if not f.is_file():
+        raise ScenarioError(f"{f}: file not found (a board keeps every track's scores.csv)",
+                            "--verify")
+    # the cells exactly as written (float columns by repr: equal text = the same double)
+    cols, rows = _csv(f)
+    cells = [r for r in rows if r["law"] == law and r["seed"] == str(seed)]
+    sc = load_scenarios(path)[0]
+    table = tomllib.loads(path.read_text(encoding="utf-8")).get("random", {})
+    runs = scoring_draws(sc, suite.score_seed, draws, table, str(path))
+    if len(cells) != len(runs):
+        ck.mismatches.append(f"{path}: law {law}: scores.csv holds {len(cells)} rows of seed "
+                             f"{seed}, best.toml gives {len(runs)} draws")
+        return ck
+    for r, (x, board_row) in enumerate(zip(runs, cells, strict=True)):
+        got = {"seed": seed, "draw": r, **score_run(x, track)}
+        for c in cols:
+            if c == "law":
+                continue
+            a, b = board_row[c], _exact(got.get(c))
+            if a != b:
+                ck.mismatches.append(f"{path}: law {law}, draw {r}, column {c}: scores.csv "
+                                     f"{a!r}, best.toml gives {b!r}")
+    return ck
+
+
+def verify_board(board: str | Path, sample: int | None = None,
+                 progress=None) -> VerifyResult:
+    """Run ``sample`` of a board's ``best.toml`` files again and compare their scoring rows with
+    the board's ``scores.csv``, every column as written (docs/bench.md, "Check a board").
+
+    Parameters
+    ----------
+    board : path
+        A published board (or a bench folder).
+    sample : int, optional
+        How many files (:func:`sample_files`); default one per track.
+    progress : callable, optional
+        Called with each :class:`Checked` as it is done.
+
+    Raises
+    ------
+    ScenarioError
+        Not a board, or ``sample`` below 1.
+    """
+    if sample is not None and (isinstance(sample, bool) or not isinstance(sample, int)
+                               or sample < 1):
+        raise ScenarioError(f"expected a number of files >= 1, got {sample!r}", "--sample")
+    p, _, suite = read_board(board)
+    with open(p / "tracks.csv", newline="", encoding="utf-8") as fh:
+        reps = {(r["track"], r["law"]): r["rep_seed"] for r in csv.DictReader(fh)}
+    laws = sorted({k for _, k in reps})
+    checked = []
+    for track, law in sample_files(p, suite, laws, sample):
+        ck = _check_file(p, suite, track, law, int(reps[(track.name, law)]))
+        checked.append(ck)
+        if progress is not None:
+            progress(ck)
+    return VerifyResult(p, checked)
+
+
+# ---- --against ---------------------------------------------------------------------------------
+
+def bench_against(board: str | Path, laws: Sequence[str], out: str | Path, workers: int = 1,
+                  storage: str | None = None, progress: bool = True,
+                  command: Sequence[str] | None = None):
+    """Bench ``laws`` under a published board's own suite and rules, and write the leaderboard of
+    the board's laws and these together into ``out`` (docs/bench.md, "Rank your law against the
+    published board").
+
+    The published laws are not run again: their :class:`~smcarm.studies.bench.runner.LawTrack`
+    objects are read back (:func:`load_results`) and the ranking, statistics, boards, report and
+    ``run.json`` are :func:`~smcarm.studies.bench.runner.finish_bench`'s, as in a bench of every
+    law. ``out`` gets every file a full bench writes, except the published laws' studies (their
+    ``best.toml`` is copied).
+
+    Returns
+    -------
+    BenchResult
+
+    Raises
+    ------
+    ScenarioError
+        Not a board; a board of other rules, another scores version or a changed suite; a law
+        already on the board, unknown, or named twice.
+    """
+    from smcarm.laws import get_law
+    from smcarm.outputs.folders import output_folder, record, write_text_atomic
+    from smcarm.studies.bench.runner import (
+        BENCH_FILES,
+        _check_folder,
+        _suite_identity,
+        _write_track,
+        finish_bench,
+        precompile,
+        run_law_on_track,
+    )
+    from smcarm.studies.bench.scoring import RULES, SCORES_VERSION
+    from smcarm.studies.bench.suite import check_suite
+
+    p, info, suite = read_board(board, "--against")
+    if info.get("rules") != RULES:
+        raise ScenarioError(f"{p}: the board was scored under rules {info.get('rules')!r}, this "
+                            f"smcarm scores under {RULES!r}: rank against a board of the same "
+                            "rules", "--against")
+    if info.get("scores") != SCORES_VERSION:
+        raise ScenarioError(f"{p}: the board's scores version is {info.get('scores')!r}, this "
+                            f"smcarm's is {SCORES_VERSION!r}: its scores would not be this "
+                            "smcarm's", "--against")
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ScenarioError(f"expected a number of workers >= 1, got {workers!r}", "--workers")
+    keys = [str(k) for k in laws]
+    if not keys:
+        raise ScenarioError("expected at least one law to rank against the board", "--laws")
+    if any("+" in k for k in keys):
+        raise ScenarioError(f"a law with an observer ({next(k for k in keys if '+' in k)}) "
+                            "cannot be benched: smcarm tune tunes the laws of [laws.<law>] "
+                            "tables", "--laws")
+    keys = [get_law(k, "--laws").key for k in keys]
+    if len(set(keys)) != len(keys):
+        raise ScenarioError(f"a law is named twice in {keys}", "--laws")
+    published = load_results(p, suite)
+    have = list(next(iter(published.values())))
+    on = [k for k in keys if k in have]
+    if on:
+        raise ScenarioError(f"{on[0]} is already on the board {p} (its laws: "
+                            f"{', '.join(have)}); --laws names only laws to add", "--laws")
+    for k in have:  # the report reads each law's signals and tuned gains
+        try:
+            get_law(k)
+        except ScenarioError:
+            raise ScenarioError(f"the board's law {k!r} is not registered here: install its "
+                                "plugin (docs/own-law.md) to rank against the board",
+                                "--against") from None
+    check_suite(suite, [get_law(k) for k in keys])
+    outp = Path(out)
+    _check_folder(outp, resume=False)
+    t_start = time.perf_counter()
+    with output_folder(outp, fresh=True, kind="bench", claims=BENCH_FILES):
+        write_text_atomic(outp / "suite.toml", suite.text)
+        write_text_atomic(outp / "suite.json", json.dumps(_suite_identity(suite), indent=1)
+                          + "\n")
+        url = storage or f"journal:{(outp / 'studies.journal').resolve()}"
+        if storage is None:
+            record(outp / "studies.journal")
+        from smcarm.studies.tuning import open_storage
+
+        open_storage(url)
+        import os
+
+        compiled = precompile(suite, keys, os.cpu_count() or 1)
+        results: dict[str, dict[str, LawTrack]] = {}
+        track_seconds = {}
+        for track in suite.tracks:
+            t0 = time.perf_counter()
+            results[track.name] = dict(published[track.name])
+            for k in keys:
+                lt = run_law_on_track(suite, track, k, outp, url, False, workers)
+                results[track.name][k] = lt
+                if progress:
+                    import sys
+
+                    what = lt.reason or f"{lt.summary()['e_iqm']:.3g} rad"
+                    print(f"bench: {track.name} {lt.label}: {what} ({lt.seconds:.1f} s)",
+                          file=sys.stderr, flush=True)
+            for k in have:  # the published gains, beside the new laws' folders
+                src = p / track.folder / k / "best.toml"
+                if src.is_file():
+                    (outp / track.folder / k).mkdir(parents=True, exist_ok=True)
+                    shutil.copyfile(src, outp / track.folder / k / "best.toml")
+            _write_track(outp, track, list(results[track.name].values()))
+            track_seconds[track.name] = time.perf_counter() - t0
+        return finish_bench(outp, suite, [*have, *keys], results, track_seconds, t_start,
+                            command=command, storage=url, workers=workers,
+                            precompile=compiled,
+                            against={"board": str(p), "published": have, "added": keys})

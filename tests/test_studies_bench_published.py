@@ -1,0 +1,270 @@
+"""A published board read back (docs/bench.md, "Check a board" and "Rank your law against the
+published board"): ``smcarm bench --verify`` runs best.toml files again and compares their rows
+bit for bit; ``smcarm bench --against`` adds a law to a board without running the board's laws,
+and writes what a bench of every law writes."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from smcarm.cli import main
+from smcarm.outputs.board import publish
+from smcarm.studies.bench import SCORES_VERSION, load_results, load_suite, verify_board
+from smcarm.studies.bench.published import sample_files
+
+pytest.importorskip("optuna")
+
+ROOT = Path(__file__).resolve().parents[1]
+BOARDS = sorted(p for p in (ROOT / "leaderboards").iterdir() if (p / "suite.json").is_file())
+
+# one scenario under two conditions (the paper's arm, 1 s): a few seconds per law
+MINI = """
+suite = "mini"
+version = 1
+
+[tuning]
+trials = 6
+seeds = [0, 1]
+draws = 2
+
+[scoring]
+seed = 77
+draws = 2
+robustness_draws = 1
+
+[simulation]
+control_period = 0.001
+dt = 0.0005
+t_end = 1.0
+
+[conditions.montecarlo.random]
+"nominal.scale" = { dist = "uniform", low = 0.8, high = 1.0 }
+
+[[scenario]]
+name = "arm"
+file = "paper-case1"
+conditions = ["ideal", "montecarlo"]
+budget = { tau_max = 100.0, tv_rate = 3e4 }
+metrics = { window = [0.2, 1.0] }
+"""
+#: The wall-time fields, the only ones an --against board may differ in from a full bench's.
+WALL = {"seconds"}
+
+
+def _rows(path: Path) -> list[dict]:
+    with open(path, newline="", encoding="utf-8") as fh:
+        return list(csv.DictReader(fh))
+
+
+@pytest.fixture(scope="module")
+def mini(tmp_path_factory):
+    """The mini suite benched with CTC and PD+G and published: (suite file, bench, board)."""
+    d = tmp_path_factory.mktemp("mini")
+    suite = d / "mini.toml"
+    suite.write_text(MINI)
+    assert main(["bench", str(suite), "--laws", "ctc,pdg", "--out", str(d / "bench"),
+                 "--quiet"]) == 0
+    publish(d / "bench", d / "board")
+    return suite, d / "bench", d / "board"
+
+
+# ---- results.json ------------------------------------------------------------------------------
+
+def test_results_json_rebuilds_every_lawtrack_the_ranking_reads(mini):
+    """The LawTracks read back from a board give the same summaries, error matrices (tuned,
+    start gains, every budget fraction), robustness levels and curves, to the bit."""
+    from smcarm.studies.bench.runner import LawTrack
+
+    suite_file, bench, board = mini
+    suite = load_suite(suite_file)
+    back = load_results(board, suite)
+    again = load_results(bench, suite)  # the bench folder's own files read the same
+    assert set(back) == {t.name for t in suite.tracks}
+    for t, per in back.items():
+        assert list(per) == ["ctc", "pdg"]
+        for k, lt in per.items():
+            assert isinstance(lt, LawTrack)
+            a, b = lt.summary(), again[t][k].summary()
+            assert json.dumps(a, default=str) == json.dumps(b, default=str)
+            assert np.array_equal(lt.error_matrix(), again[t][k].error_matrix())
+            assert set(lt.fraction_rows) == {0.25, 0.5}
+            for f, rows in lt.fraction_rows.items():
+                assert len(rows) == len(again[t][k].fraction_rows[f])
+                assert np.array_equal(lt.error_matrix(rows), again[t][k].error_matrix(
+                    again[t][k].fraction_rows[f]))
+            assert len(lt.curves) == len(suite.seeds)
+            assert all(len(c) == suite.trials for c in lt.curves.values())
+            assert lt.levels and lt.levels == again[t][k].levels
+    # a few hundred bytes per law and track beyond scores.csv
+    sizes = [(board / t.folder / "results.json").stat().st_size for t in suite.tracks]
+    assert all(s < 8000 for s in sizes), sizes
+    info = json.loads((board / "suite.json").read_text())
+    assert info["scores"] == SCORES_VERSION
+    assert json.loads((board / "run.json").read_text())["scores_version"] == SCORES_VERSION
+
+
+# ---- --verify ----------------------------------------------------------------------------------
+
+def test_the_sample_rotates_over_laws_one_file_per_track(mini):
+    suite_file, _, board = mini
+    suite = load_suite(suite_file)
+    one = sample_files(board, suite, ["pdg", "ctc"])
+    assert [(t.name, k) for t, k in one] == [("arm/ideal", "ctc"), ("arm/montecarlo", "pdg")]
+    every = sample_files(board, suite, ["ctc", "pdg"], 10)
+    assert len(every) == 4 and len(set((t.name, k) for t, k in every)) == 4
+
+
+def test_verify_passes_on_a_board_and_names_a_tampered_value(mini, tmp_path, capsys):
+    _, _, board = mini
+    res = verify_board(board, sample=4)
+    assert res.ok and len(res.checked) == 4, res.mismatches
+    assert main(["bench", "--verify", str(board), "--sample", "2"]) == 0
+    out = capsys.readouterr().out.strip().splitlines()
+    assert len(out) == 3 and all(line.startswith("ok  ") for line in out[:2]), out
+    # one digit of one e_joint changed in a copy: the file, law, draw, column and both values
+    bad = tmp_path / "bad"
+    shutil.copytree(board, bad)
+    f = bad / "arm-ideal" / "scores.csv"
+    rows = f.read_text().splitlines()
+    i = next(j for j, r in enumerate(rows) if r.startswith("ctc,"))
+    rep = next(r["rep_seed"] for r in _rows(bad / "tracks.csv")
+               if r["law"] == "ctc" and r["track"] == "arm/ideal")
+    i = next(j for j, r in enumerate(rows) if r.startswith(f"ctc,{rep},1,"))
+    cells = rows[i].split(",")
+    old = cells[4]
+    m = re.search(r"(\d)(e|$)", old)
+    digit = str((int(m.group(1)) + 1) % 10)
+    new = old[:m.start(1)] + digit + old[m.end(1):]
+    cells[4] = new
+    rows[i] = ",".join(cells)
+    f.write_text("\n".join(rows) + "\n")
+    res = verify_board(bad, sample=1)
+    assert not res.ok
+    assert res.mismatches == [f"{bad / 'arm-ideal' / 'ctc' / 'best.toml'}: law ctc, draw 1, "
+                              f"column e_joint: scores.csv {new!r}, best.toml gives {old!r}"]
+    assert main(["bench", "--verify", str(bad), "--sample", "1"]) == 1
+    cap = capsys.readouterr()
+    assert cap.out.startswith("DIFFERS  ") and new in cap.err and old in cap.err
+
+
+def test_a_bad_board_is_one_line_exit_2(tmp_path, capsys, mini):
+    _, _, board = mini
+    partial = tmp_path / "partial"
+    shutil.copytree(board, partial)
+    (partial / "suite.json").unlink()
+    changed = tmp_path / "changed"
+    shutil.copytree(board, changed)
+    (changed / "suite.toml").write_text((changed / "suite.toml").read_text()
+                                        .replace("draws = 2\n", "draws = 3\n", 1))
+    for b, word in ((tmp_path / "nope", "no such board"), (tmp_path, "not a board"),
+                    (partial, "suite.json absent"), (changed, "digest")):
+        assert main(["bench", "--verify", str(b)]) == 2, b
+        err = capsys.readouterr().err.strip()
+        assert err.count("\n") == 0 and word in err and "Traceback" not in err, err
+    assert main(["bench", "--verify", str(board), "--sample", "0"]) == 2
+    assert "--sample" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("board", BOARDS, ids=[b.name for b in BOARDS])
+def test_the_committed_board_verifies(board):
+    """A CI-sized sample of the committed board's best.toml files (2 files: seconds from an
+    empty compile cache) give their rows of scores.csv."""
+    res = verify_board(board, sample=2)
+    assert len(res.checked) == 2
+    assert len({c.track for c in res.checked}) == 2 and len({c.law for c in res.checked}) == 2
+    if not res.ok:
+        # the rows were written on another machine (another CPU's vector code changes the
+        # last bits of a float, docs/bench.md "Check a board"): that is reported as expected;
+        # another status, success or a score beyond its last bits fails
+        for m in res.mismatches:
+            col, a, b = re.search(r"column (\w+): scores\.csv '(.*)', best\.toml gives "
+                                  r"'(.*)'$", m).groups()
+            assert col not in ("status", "run_status", "success", "detail", "seed", "draw"), m
+            if col == "e_joint":
+                assert math.isclose(float(a), float(b), rel_tol=1e-9), m
+        pytest.xfail(f"{len(res.mismatches)} cells differ in their last bits on this machine "
+                     f"(first: {res.mismatches[0]})")
+
+
+# ---- --against ---------------------------------------------------------------------------------
+
+def _strip_wall(path: Path) -> str:
+    """A board file with its wall-time fields taken out: the ``seconds`` column of a CSV, the
+    ``Wall time N s.`` sentence of leaderboard.md and index.html."""
+    text = path.read_text(encoding="utf-8")
+    if path.suffix == ".csv":
+        rows = list(csv.reader(text.splitlines()))
+        drop = [i for i, c in enumerate(rows[0]) if c in WALL]
+        return "\n".join(",".join(c for i, c in enumerate(r) if i not in drop) for r in rows)
+    return re.sub(r"Wall time \d+ s\.", "Wall time – s.", text)
+
+
+@pytest.mark.slow  # two subprocess benches with the plugin's law
+def test_against_adds_a_plugin_law_as_a_full_bench_would(mini, sta_site, tmp_path):
+    """The board of CTC and PD+G plus the example plugin's law by --against equals a bench of
+    all three, every CSV, leaderboard.md and index.html byte for byte, wall times aside."""
+    suite, _, board = mini
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(sta_site), str(ROOT / "src")])}
+
+    def cli(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, "-m", "smcarm.cli", "bench", *args, "--quiet"],
+                              capture_output=True, text=True, env=env, cwd=tmp_path,
+                              timeout=600)
+
+    p = cli("--against", str(board), "--laws", "sta", "--out", str(tmp_path / "ag"))
+    assert p.returncode == 0, p.stderr
+    p = cli(str(suite), "--laws", "ctc,pdg,sta", "--out", str(tmp_path / "full"))
+    assert p.returncode == 0, p.stderr
+    ag, full = tmp_path / "ag", tmp_path / "full"
+    files = sorted(f.relative_to(full) for f in full.rglob("*")
+                   if f.suffix == ".csv" and "tune-seed" not in str(f))
+    files += [Path("leaderboard.md"), Path("index.html")]
+    assert Path("arm-ideal/scores.csv") in files and Path("leaderboard.csv") in files
+    for f in files:
+        assert _strip_wall(ag / f) == _strip_wall(full / f), f
+    lb = _rows(ag / "leaderboard.csv")
+    assert {r["law"] for r in lb} == {"ctc", "pdg", "sta"}
+    assert next(r for r in lb if r["law"] == "sta")["origin"] == "smcarm-sta"
+    for t in ("arm-ideal", "arm-montecarlo"):
+        for k in ("ctc", "pdg", "sta"):
+            assert (ag / t / k / "best.toml").read_bytes() == (full / t / k / "best.toml") \
+                .read_bytes()
+        assert not (ag / t / "ctc" / "tune-seed0").exists()  # the board's laws did not run
+    run = json.loads((ag / "run.json").read_text())
+    assert run["against"]["published"] == ["ctc", "pdg"] and run["against"]["added"] == ["sta"]
+    # a law already on the board, and another scores version, are refused in one line
+    p = cli("--against", str(board), "--laws", "ctc", "--out", str(tmp_path / "again"))
+    assert p.returncode == 2 and "already on the board" in p.stderr
+    assert p.stderr.strip().count("\n") == 0
+
+
+def test_against_refuses_other_rules_or_scores_version_in_one_line(mini, tmp_path, capsys):
+    _, _, board = mini
+    for key, value, word in (("scores", SCORES_VERSION + 1, "scores version"),
+                             ("rules", "smcarm-bench-rules/1", "rules")):
+        b = tmp_path / key
+        shutil.copytree(board, b)
+        info = json.loads((b / "suite.json").read_text())
+        info[key] = value
+        (b / "suite.json").write_text(json.dumps(info))
+        assert main(["bench", "--against", str(b), "--laws", "smc", "--out",
+                     str(tmp_path / f"o-{key}")]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.count("\n") == 0 and word in err, err
+        assert not (tmp_path / f"o-{key}").exists()
+    assert main(["bench", "--against", str(board), "--laws", "pdg", "--out",
+                 str(tmp_path / "o")]) == 2
+    assert "pdg is already on the board" in capsys.readouterr().err
+    assert main(["bench", "--against", str(board), "--out", str(tmp_path / "o")]) == 2
+    assert "expected --laws" in capsys.readouterr().err
