@@ -20,7 +20,13 @@ import pytest
 
 from smcarm.cli import main
 from smcarm.outputs.board import publish
-from smcarm.studies.bench import SCORES_VERSION, load_results, load_suite, verify_board
+from smcarm.studies.bench import (
+    SCORES_VERSION,
+    load_results,
+    load_suite,
+    run_bench,
+    verify_board,
+)
 from smcarm.studies.bench.published import sample_files
 
 pytest.importorskip("optuna")
@@ -69,55 +75,62 @@ def _rows(path: Path) -> list[dict]:
 
 @pytest.fixture(scope="module")
 def mini(tmp_path_factory):
-    """The mini suite benched with CTC and PD+G and published: (suite file, bench, board)."""
+    """The mini suite benched with CTC and PD+G and published: (suite file, bench, board,
+    the bench's result)."""
     d = tmp_path_factory.mktemp("mini")
     suite = d / "mini.toml"
     suite.write_text(MINI)
-    assert main(["bench", str(suite), "--laws", "ctc,pdg", "--out", str(d / "bench"),
-                 "--quiet"]) == 0
+    res = run_bench(suite, d / "bench", laws=["ctc", "pdg"], progress=False)
     publish(d / "bench", d / "board")
-    return suite, d / "bench", d / "board"
+    return suite, d / "bench", d / "board", res
 
 
 # ---- results.json ------------------------------------------------------------------------------
 
 def test_results_json_rebuilds_every_lawtrack_the_ranking_reads(mini):
-    """The LawTracks read back from a board give the same summaries, error matrices (tuned,
-    start gains, every budget fraction), robustness levels and curves, to the bit."""
-    from smcarm.studies.bench.runner import LawTrack
-
-    suite_file, bench, board = mini
+    """The LawTracks read back from a published board hold what the bench held, to the bit:
+    the summaries, every matrix of the scoring runs, the start-gain and budget-fraction
+    scorings, the anytime curves, the robustness levels and the tuning seeds' outcomes."""
+    suite_file, bench, board, res = mini
     suite = load_suite(suite_file)
     back = load_results(board, suite)
-    again = load_results(bench, suite)  # the bench folder's own files read the same
-    assert set(back) == {t.name for t in suite.tracks}
+    assert list(back) == [t.name for t in suite.tracks]
     for t, per in back.items():
         assert list(per) == ["ctc", "pdg"]
         for k, lt in per.items():
-            assert isinstance(lt, LawTrack)
-            a, b = lt.summary(), again[t][k].summary()
-            assert json.dumps(a, default=str) == json.dumps(b, default=str)
-            assert np.array_equal(lt.error_matrix(), again[t][k].error_matrix())
-            assert set(lt.fraction_rows) == {0.25, 0.5}
+            was = res.results[t][k]
+            assert json.dumps(lt.summary(), default=repr) == json.dumps(was.summary(),
+                                                                        default=repr)
+            for key in ("e_joint", "tv_tau", "tau_ratio", "tau_max", "step_err", "success"):
+                assert np.array_equal(lt.matrix(key), was.matrix(key), equal_nan=True), key
+            assert np.array_equal(lt.error_matrix(), was.error_matrix())
+            assert lt.rep_seed == was.rep_seed and lt.dt_change == was.dt_change
+            assert lt.robustness == was.robustness and lt.levels == was.levels
+            assert lt.tuning_seeds == was.tuning_seeds and lt.draws == was.draws
+            assert json.dumps(lt.seeds) == json.dumps(  # NaN (a seed without gains) too
+                [{a: v for a, v in s.items() if a not in ("curve", "at")} for s in was.seeds],
+                default=float)
+            keep = ("seed", "draw", "status", "e_joint", "success")
+            assert lt.start_rows == [{a: r[a] for a in keep} for r in was.start_rows]
+            assert set(lt.fraction_rows) == set(was.fraction_rows) == {0.25, 0.5}
             for f, rows in lt.fraction_rows.items():
-                assert len(rows) == len(again[t][k].fraction_rows[f])
-                assert np.array_equal(lt.error_matrix(rows), again[t][k].error_matrix(
-                    again[t][k].fraction_rows[f]))
-            assert len(lt.curves) == len(suite.seeds)
-            assert all(len(c) == suite.trials for c in lt.curves.values())
-            assert lt.levels and lt.levels == again[t][k].levels
-    # a few hundred bytes per law and track beyond scores.csv
+                assert [{a: r[a] for a in keep[:4]} for r in rows] == \
+                    [{a: r[a] for a in keep[:4]} for r in was.fraction_rows[f]]
+            assert list(lt.curves) == list(was.curves)
+            for seed, c in lt.curves.items():
+                assert np.array_equal(c, was.curves[seed], equal_nan=True)
+    # beyond scores.csv and anytime.csv: about a kilobyte per law and track
     sizes = [(board / t.folder / "results.json").stat().st_size for t in suite.tracks]
-    assert all(s < 8000 for s in sizes), sizes
-    info = json.loads((board / "suite.json").read_text())
-    assert info["scores"] == SCORES_VERSION
+    assert all(s < 2 * 1500 for s in sizes), sizes
+    assert (board / "suite.json").read_text() == (bench / "suite.json").read_text()
+    assert json.loads((board / "suite.json").read_text())["scores"] == SCORES_VERSION
     assert json.loads((board / "run.json").read_text())["scores_version"] == SCORES_VERSION
 
 
 # ---- --verify ----------------------------------------------------------------------------------
 
 def test_the_sample_rotates_over_laws_one_file_per_track(mini):
-    suite_file, _, board = mini
+    suite_file, _, board, _ = mini
     suite = load_suite(suite_file)
     one = sample_files(board, suite, ["pdg", "ctc"])
     assert [(t.name, k) for t, k in one] == [("arm/ideal", "ctc"), ("arm/montecarlo", "pdg")]
@@ -126,7 +139,7 @@ def test_the_sample_rotates_over_laws_one_file_per_track(mini):
 
 
 def test_verify_passes_on_a_board_and_names_a_tampered_value(mini, tmp_path, capsys):
-    _, _, board = mini
+    _, _, board, _ = mini
     res = verify_board(board, sample=4)
     assert res.ok and len(res.checked) == 4, res.mismatches
     assert main(["bench", "--verify", str(board), "--sample", "2"]) == 0
@@ -159,7 +172,7 @@ def test_verify_passes_on_a_board_and_names_a_tampered_value(mini, tmp_path, cap
 
 
 def test_a_bad_board_is_one_line_exit_2(tmp_path, capsys, mini):
-    _, _, board = mini
+    _, _, board, _ = mini
     partial = tmp_path / "partial"
     shutil.copytree(board, partial)
     (partial / "suite.json").unlink()
@@ -214,7 +227,7 @@ def _strip_wall(path: Path) -> str:
 def test_against_adds_a_plugin_law_as_a_full_bench_would(mini, sta_site, tmp_path):
     """The board of CTC and PD+G plus the example plugin's law by --against equals a bench of
     all three, every CSV, leaderboard.md and index.html byte for byte, wall times aside."""
-    suite, _, board = mini
+    suite, _, board, _ = mini
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(sta_site), str(ROOT / "src")])}
 
     def cli(*args: str) -> subprocess.CompletedProcess:
@@ -250,7 +263,7 @@ def test_against_adds_a_plugin_law_as_a_full_bench_would(mini, sta_site, tmp_pat
 
 
 def test_against_refuses_other_rules_or_scores_version_in_one_line(mini, tmp_path, capsys):
-    _, _, board = mini
+    _, _, board, _ = mini
     for key, value, word in (("scores", SCORES_VERSION + 1, "scores version"),
                              ("rules", "smcarm-bench-rules/1", "rules")):
         b = tmp_path / key

@@ -44,12 +44,23 @@ def _same(a: float, b: float) -> bool:
     return repr(float(a)) == repr(float(b))
 
 
+def _statuses(rows: Sequence[dict]) -> str | list[str]:
+    """The rows' statuses: ``"ok"`` when every one is (most rows), else the list."""
+    st = [r["status"] for r in rows]
+    return "ok" if all(x == "ok" for x in st) else st
+
+
+def _unstatuses(st: str | list[str], n: int) -> list[str]:
+    return [st] * n if isinstance(st, str) else list(st)
+
+
 def _record(lt: LawTrack) -> dict:
     """The compact record of ``lt`` that :func:`load_results` reads with ``scores.csv`` and
     ``anytime.csv``: the scoring rows and the anytime curves are not repeated here."""
     start = None
     if lt.start_rows:
-        start = {k: [r[k] for r in lt.start_rows] for k in ("status", "e_joint", "success")}
+        start = {"status": _statuses(lt.start_rows),
+                 **{k: [r[k] for r in lt.start_rows] for k in ("e_joint", "success")}}
     tuned: dict[int, list[dict]] = {}
     for r in lt.rows:
         tuned.setdefault(r["seed"], []).append(r)
@@ -69,7 +80,7 @@ def _record(lt: LawTrack) -> dict:
                                          for a, b in zip(t, rs, strict=True)):
                 out.append({"seed": s, "same": True})
             else:
-                out.append({"seed": s, "status": [r["status"] for r in rs],
+                out.append({"seed": s, "status": _statuses(rs),
                             "e_joint": [r["e_joint"] for r in rs]})
         fractions[repr(float(f))] = out
     seeds = [{k: v for k, v in s.items() if k not in ("curve", "at")} for s in lt.seeds]
@@ -160,8 +171,9 @@ def _lawtrack(rec: dict, track: Track, rows: list[dict],
         st = rec["start"]
         lt.start_rows = [{"seed": -1, "draw": d, "status": a, "e_joint": float(e),
                           "success": bool(ok)}
-                         for d, (a, e, ok) in enumerate(zip(st["status"], st["e_joint"],
-                                                            st["success"], strict=True))]
+                         for d, (a, e, ok) in enumerate(zip(
+                             _unstatuses(st["status"], len(st["e_joint"])), st["e_joint"],
+                             st["success"], strict=True))]
     tuned: dict[int, list[dict]] = {}
     for r in rows:
         tuned.setdefault(r["seed"], []).append(r)
@@ -174,8 +186,9 @@ def _lawtrack(rec: dict, track: Track, rows: list[dict],
                          "e_joint": r["e_joint"]} for r in tuned[s]]
             else:
                 out += [{"seed": s, "draw": d, "status": a, "e_joint": float(e)}
-                        for d, (a, e) in enumerate(zip(entry["status"], entry["e_joint"],
-                                                       strict=True))]
+                        for d, (a, e) in enumerate(zip(
+                            _unstatuses(entry["status"], len(entry["e_joint"])),
+                            entry["e_joint"], strict=True))]
         lt.fraction_rows[float(f)] = out
     lt.curves = {s: curves.get(s, []) for s in rec["curves"]}
     return lt
@@ -428,6 +441,11 @@ def bench_against(board: str | Path, laws: Sequence[str], out: str | Path, worke
         raise ScenarioError(f"{p}: the board was scored under rules {info.get('rules')!r}, this "
                             f"smcarm scores under {RULES!r}: rank against a board of the same "
                             "rules", "--against")
+    if "scores" not in info:
+        raise ScenarioError(f"{p}: the board records no scores version (published before smcarm "
+                            f"recorded one; this smcarm's is {SCORES_VERSION}): its scores "
+                            "cannot be shown to be this smcarm's; publish a new bench",
+                            "--against")
     if info.get("scores") != SCORES_VERSION:
         raise ScenarioError(f"{p}: the board's scores version is {info.get('scores')!r}, this "
                             f"smcarm's is {SCORES_VERSION!r}: its scores would not be this "
