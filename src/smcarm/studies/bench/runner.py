@@ -957,8 +957,27 @@ def finish_bench(outp: Path, suite: Suite, keys: Sequence[str],
     (:func:`smcarm.studies.bench.published.bench_against`) both end here, so a merged board is
     computed exactly as a full bench's.
 
-    ``results[track][law]`` holds every law in ``keys`` on every track of ``suite``; ``run_extra``
-    goes into ``run.json`` as is.
+    Parameters
+    ----------
+    outp : Path
+        The bench folder (open: :func:`~smcarm.outputs.folders.output_folder`).
+    suite : Suite
+    keys : sequence of str
+        The laws in the bench's order (the order of every table's rows among equals).
+    results : dict
+        ``results[track name][law key]`` for every law in ``keys`` on every track.
+    track_seconds : dict
+        Wall time per track (``run.json``).
+    t_start : float
+        ``time.perf_counter()`` at the start: the bench's wall time.
+    command, storage, workers, scheduler, precompile
+        Recorded in ``run.json``.
+    **run_extra
+        Further ``run.json`` fields, as they are (``--against`` records its board).
+
+    Returns
+    -------
+    BenchResult
     """
     import os
     import platform
