@@ -25,7 +25,7 @@ from smcarm.outputs.folders import (
     write_run_json,
     write_text_atomic,
 )
-from smcarm.studies.bench.scoring import RULES, track_stats
+from smcarm.studies.bench.scoring import RULES, SCORES_VERSION, track_stats
 from smcarm.studies.bench.stats import floored
 from smcarm.studies.bench.suite import (
     DEPLOYED,
@@ -778,7 +778,8 @@ def _check_folder(out: Path, resume: bool) -> None:
 def _suite_identity(suite: Suite) -> dict:
     """What a resumed bench must share with the one it continues."""
     return {"suite": suite.name, "version": suite.version, "digest": suite.digest,
-            "rules": RULES, "quick": suite.quick, "overrides": suite.overrides}
+            "rules": RULES, "scores": SCORES_VERSION, "quick": suite.quick,
+            "overrides": suite.overrides}
 
 
 def _check_same_suite(outp: Path, suite: Suite) -> None:
@@ -862,6 +863,74 @@ def _task_result(future, where: str) -> LawTrack:
                          f"{err}; rerun with --resume".replace("\n", " ")) from None
 
 
+def run_pairs(suite: Suite, keys: Sequence[str], outp: Path, url: str,
+              stack: contextlib.ExitStack, *, resume: bool = False, workers: int = 1,
+              processes: int | None = None, progress: bool = True,
+              scheduler: str | None = None, scheduler_timeout: float | None = None,
+              published: dict | None = None) -> tuple[dict, dict, dict, int]:
+    """Run every (track, law) pair of ``keys`` on the suite's tracks: on a Dask
+    ``scheduler``, over a local pool of ``processes`` processes (default one per core; the
+    pool enters ``stack``), or in this process; write each track's tables as its pairs end.
+
+    ``published``: per track, the :class:`LawTrack` objects of laws already scored (a
+    published board's, ``--against``), placed before the new laws in each track.
+
+    Returns
+    -------
+    tuple
+        ``(results, track_seconds, precompile, processes)``: ``results[track][law]``, per track
+        the seconds its pairs ran (summed), :func:`precompile`'s record and the local
+        processes that ran pairs at once.
+    """
+    import os
+
+    pending = {}
+    procs = 1  # local processes running pairs at once
+    if scheduler:  # the workers compile their own loops
+        from smcarm.studies.montecarlo import _connect
+
+        client = _connect(scheduler, scheduler_timeout)
+        compiled = {"processes": 0, "pairs": 0, "failed": 0, "seconds": 0.0}
+        where = outp.resolve()
+        pending = {(t.name, k): client.submit(run_law_on_track, suite, t, k, where, url,
+                                              resume, workers, pure=False)
+                   for t in suite.tracks for k in keys}
+    else:
+        n_proc = min(int(processes or os.cpu_count() or 1), len(suite.tracks) * len(keys))
+        pool = stack.enter_context(_local_pool(n_proc)) if n_proc > 1 else None
+        compiled = precompile(suite, keys, n_proc, pool)
+        if pool is not None:  # every core busy: the (track, law) pairs over the pool
+            procs = n_proc
+            pending = {(t.name, k): pool.submit(run_law_on_track, suite, t, k, outp, url,
+                                                resume, workers)
+                       for t, k in _costliest_first(suite, keys)}
+    results: dict[str, dict[str, LawTrack]] = {}
+    track_seconds = {}
+    for track in suite.tracks:
+        results[track.name] = dict((published or {}).get(track.name, {}))
+        for k in keys:
+            if pending:
+                lt = _task_result(pending[(track.name, k)], f"--scheduler {scheduler}"
+                                  if scheduler else "a bench process")
+            else:
+                lt = run_law_on_track(suite, track, k, outp, url, resume, workers)
+            results[track.name][k] = lt
+            if progress:
+                s = lt.summary()
+                what = (lt.reason if lt.failed else
+                        f"e_joint {s['e_iqm']:.3g} [{s['e_lo']:.3g}, {s['e_hi']:.3g}] "
+                        f"rad (n = {s['n_seeds']} seeds x {s['n_draws']} draws), "
+                        f"{s['seeds_ok']}/{s['seeds']} seeds met the budget")
+                print(f"bench: {track.name} {lt.label}: {what} ({lt.seconds:.1f} s)",
+                      file=sys.stderr, flush=True)
+        _write_track(outp, track, list(results[track.name].values()))
+        # the seconds its pairs ran, summed (several pairs run at once on a pool)
+        track_seconds[track.name] = sum(lt.seconds for lt in results[track.name].values())
+    if scheduler:
+        client.close()
+    return results, track_seconds, compiled, procs
+
+
 def run_bench(suite: str | Path | Suite | None = None, out: str | Path = "bench",
               laws: Sequence[str] | None = None, trials: int | None = None,
               draws: int | None = None, workers: int = 1, storage: str | None = None,
@@ -914,14 +983,6 @@ def run_bench(suite: str | Path | Suite | None = None, out: str | Path = "bench"
         Bad input (named): unknown law, bad suite file, bad option.
     """
     from smcarm.laws import get_law
-    from smcarm.outputs.bench_report import write_report
-    from smcarm.studies.bench.scoring import (
-        bootstrap_replicates,
-        improvement_table,
-        overall_rank,
-        profile_table,
-        sensitivity,
-    )
 
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ScenarioError(f"expected a number of workers >= 1, got {workers!r}", "--workers")
@@ -964,92 +1025,105 @@ def run_bench(suite: str | Path | Suite | None = None, out: str | Path = "bench"
         from smcarm.studies.tuning import open_storage
 
         open_storage(url)  # an unreachable storage fails here, before any study
-        import os
 
-        pending = {}
-        procs = 1  # local processes running pairs at once
-        if scheduler:  # the workers compile their own loops
-            from smcarm.studies.montecarlo import _connect
-
-            client = _connect(scheduler, scheduler_timeout)
-            compiled = {"processes": 0, "pairs": 0, "failed": 0, "seconds": 0.0}
-            where = outp.resolve()
-            pending = {(t.name, k): client.submit(run_law_on_track, suite, t, k, where, url,
-                                                  resume, workers, pure=False)
-                       for t in suite.tracks for k in keys}
-        else:
-            n_proc = min(int(processes or os.cpu_count() or 1), len(suite.tracks) * len(keys))
-            pool = stack.enter_context(_local_pool(n_proc)) if n_proc > 1 else None
-            compiled = precompile(suite, keys, n_proc, pool)
-            if pool is not None:  # every core busy: the (track, law) pairs over the pool
-                procs = n_proc
-                pending = {(t.name, k): pool.submit(run_law_on_track, suite, t, k, outp, url,
-                                                    resume, workers)
-                           for t, k in _costliest_first(suite, keys)}
-        results: dict[str, dict[str, LawTrack]] = {}
-        track_seconds = {}
-        for track in suite.tracks:
-            results[track.name] = {}
-            for k in keys:
-                if pending:
-                    lt = _task_result(pending[(track.name, k)], f"--scheduler {scheduler}"
-                                      if scheduler else "a bench process")
-                else:
-                    lt = run_law_on_track(suite, track, k, outp, url, resume, workers)
-                results[track.name][k] = lt
-                if progress:
-                    s = lt.summary()
-                    what = (lt.reason if lt.failed else
-                            f"e_joint {s['e_iqm']:.3g} [{s['e_lo']:.3g}, {s['e_hi']:.3g}] "
-                            f"rad (n = {s['n_seeds']} seeds x {s['n_draws']} draws), "
-                            f"{s['seeds_ok']}/{s['seeds']} seeds met the budget")
-                    print(f"bench: {track.name} {lt.label}: {what} ({lt.seconds:.1f} s)",
-                          file=sys.stderr, flush=True)
-            _write_track(outp, track, list(results[track.name].values()))
-            # the seconds its pairs ran, summed (several pairs run at once on a pool)
-            track_seconds[track.name] = sum(lt.seconds for lt in results[track.name].values())
-        if scheduler:
-            client.close()
+        results, track_seconds, compiled, procs = run_pairs(
+            suite, keys, outp, url, stack, resume=resume, workers=workers,
+            processes=processes, progress=progress, scheduler=scheduler,
+            scheduler_timeout=scheduler_timeout)
         stack.close()  # the pool's processes end here: their peak memory is then counted
-        names = [t.name for t in suite.tracks]
-        summ = {t: {k: results[t][k].summary() for k in keys} for t in names}
-        p95 = {k: {t: summ[t][k]["e_p95"] for t in names if not results[t][k].failed}
-               for k in keys}
-        tv = {k: {t: summ[t][k]["tv_median"] for t in names if not results[t][k].failed}
-              for k in keys}
-        failed = {k: [t for t in names if results[t][k].failed] for k in keys}
-        # every run of every seed, a failed one as inf (docs/bench.md, "Statistics")
-        mats = {k: {t: results[t][k].error_matrix() for t in names} for k in keys}
-        boot = bootstrap_replicates(mats)
-        ranking = overall_rank(mats, failed, names, boot)
-        order = [r["law"] for r in ranking]
-        improvements = improvement_table(mats, order, names, boot)
-        profiles = profile_table(mats, order, names)
-        sens = sensitivity(mats, p95, tv, failed, names)
-        boards = protocol_boards(results, keys, names, ranking, suite.trials)
-        moved = {t: [results[t][k].label for k in keys
-                     if math.isfinite(results[t][k].dt_change)
-                     and results[t][k].dt_change > suite.dt_check_tol] for t in names}
-        seconds = time.perf_counter() - t_start
-        res = BenchResult(suite, keys, results, ranking, sens, track_seconds, moved, seconds,
-                          improvements, profiles, boards)
-        write_report(outp, res, summ, report_rules())
-        import platform
+        return finish_bench(outp, suite, keys, results, track_seconds, t_start,
+                            command=command, storage=url, workers=workers,
+                            scheduler=scheduler, precompile=compiled, processes=procs,
+                            memory=peak_memory(max(procs, compiled["processes"])))
 
-        write_run_json(outp, command, seeds={"tuning": list(suite.seeds),
-                                             "scoring": suite.score_seed},
-                       suite={"name": suite.name, "version": suite.version,
-                              "file": suite.source, "digest": suite.digest,
-                              "quick": suite.quick, "overrides": suite.overrides,
-                              "trials": suite.trials, "tune_draws": suite.tune_draws,
-                              "draws": suite.draws,
-                              "robustness_draws": suite.robustness_draws},
-                       rules=RULES, laws={k: get_law(k).origin for k in keys},
-                       storage=url, workers=workers, scheduler=scheduler, seconds=seconds,
-                       processes=procs, memory=peak_memory(max(procs, compiled["processes"])),
-                       precompile=compiled,
-                       track_seconds=track_seconds,
-                       machine={"cpus": os.cpu_count(), "platform": platform.platform(),
-                                "load_average": list(os.getloadavg())
-                                if hasattr(os, "getloadavg") else None})
-        return res
+
+def finish_bench(outp: Path, suite: Suite, keys: Sequence[str],
+                 results: dict[str, dict[str, LawTrack]], track_seconds: dict,
+                 t_start: float, *, command: Sequence[str] | None = None,
+                 storage: str | None = None, workers: int = 1, scheduler: str | None = None,
+                 precompile: dict | None = None, **run_extra) -> BenchResult:
+    """Everything a bench writes once every :class:`LawTrack` exists: each track's
+    ``results.json``, the ranking, the statistics, the budget and robustness boards, the report
+    and ``run.json``. :func:`run_bench` and ``smcarm bench --against``
+    (:func:`smcarm.studies.bench.published.bench_against`) both end here, so a merged board is
+    computed exactly as a full bench's.
+
+    Parameters
+    ----------
+    outp : Path
+        The bench folder (open: :func:`~smcarm.outputs.folders.output_folder`).
+    suite : Suite
+    keys : sequence of str
+        The laws in the bench's order (the order of every table's rows among equals).
+    results : dict
+        ``results[track name][law key]`` for every law in ``keys`` on every track.
+    track_seconds : dict
+        Per track, the seconds its pairs ran, summed (``run.json``).
+    t_start : float
+        ``time.perf_counter()`` at the start: the bench's wall time.
+    command, storage, workers, scheduler, precompile
+        Recorded in ``run.json``.
+    **run_extra
+        Further ``run.json`` fields, as they are (``--against`` records its board).
+
+    Returns
+    -------
+    BenchResult
+    """
+    import os
+    import platform
+
+    from smcarm.outputs.bench_report import write_report
+    from smcarm.studies.bench.published import write_results
+    from smcarm.studies.bench.scoring import (
+        bootstrap_replicates,
+        improvement_table,
+        overall_rank,
+        profile_table,
+        sensitivity,
+    )
+
+    for track in suite.tracks:
+        write_results(outp, track, [results[track.name][k] for k in keys])
+    names = [t.name for t in suite.tracks]
+    summ = {t: {k: results[t][k].summary() for k in keys} for t in names}
+    p95 = {k: {t: summ[t][k]["e_p95"] for t in names if not results[t][k].failed}
+           for k in keys}
+    tv = {k: {t: summ[t][k]["tv_median"] for t in names if not results[t][k].failed}
+          for k in keys}
+    failed = {k: [t for t in names if results[t][k].failed] for k in keys}
+    # every run of every seed, a failed one as inf (docs/bench.md, "Statistics")
+    mats = {k: {t: results[t][k].error_matrix() for t in names} for k in keys}
+    boot = bootstrap_replicates(mats)
+    ranking = overall_rank(mats, failed, names, boot)
+    order = [r["law"] for r in ranking]
+    improvements = improvement_table(mats, order, names, boot)
+    profiles = profile_table(mats, order, names)
+    sens = sensitivity(mats, p95, tv, failed, names)
+    boards = protocol_boards(results, keys, names, ranking, suite.trials)
+    moved = {t: [results[t][k].label for k in keys
+                 if math.isfinite(results[t][k].dt_change)
+                 and results[t][k].dt_change > suite.dt_check_tol] for t in names}
+    seconds = time.perf_counter() - t_start
+    res = BenchResult(suite, list(keys), results, ranking, sens, track_seconds, moved,
+                      seconds, improvements, profiles, boards)
+    write_report(outp, res, summ, report_rules())
+
+    write_run_json(outp, command, seeds={"tuning": list(suite.seeds),
+                                         "scoring": suite.score_seed},
+                   suite={"name": suite.name, "version": suite.version,
+                          "file": suite.source, "digest": suite.digest,
+                          "quick": suite.quick, "overrides": suite.overrides,
+                          "trials": suite.trials, "tune_draws": suite.tune_draws,
+                          "draws": suite.draws,
+                          "robustness_draws": suite.robustness_draws},
+                   rules=RULES, scores_version=SCORES_VERSION,
+                   laws={k: results[names[0]][k].origin for k in keys},
+                   storage=storage, workers=workers, scheduler=scheduler, seconds=seconds,
+                   precompile=precompile or {},
+                   track_seconds=track_seconds,
+                   machine={"cpus": os.cpu_count(), "platform": platform.platform(),
+                            "load_average": list(os.getloadavg())
+                            if hasattr(os, "getloadavg") else None},
+                   **run_extra)
+    return res
