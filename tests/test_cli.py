@@ -15,7 +15,7 @@ import pytest
 from smcarm.cli import EXIT_DIVERGED, EXIT_USAGE, main
 from smcarm.scenario import shipped_path
 
-HEADER = ["controller", "status", "status_detail", "e_x", "e_y", "e_1", "e_2", "ev_1", "ev_2",
+HEADER = ["law", "label", "status", "status_detail", "e_x", "e_y", "e_1", "e_2", "ev_1", "ev_2",
           "tau_max", "tv_tau", "tau_peak_ratio", "dq_peak_ratio", "step_err"]
 
 
@@ -72,11 +72,12 @@ def test_run_writes_metrics_and_figures(tmp_path, capsys):
     assert main(["run", str(short_case1(tmp_path)), "--out", str(out), "--quiet"]) == 0
     rows = list(csv.reader((out / "metrics.csv").open()))
     assert rows[0] == HEADER
-    assert [r[0] for r in rows[1:]] == ["CTC", "SMC", "NFTSMC", "BIFTSMC"]
-    assert all(r[1] == "ok" for r in rows[1:])
+    assert [r[0] for r in rows[1:]] == ["ctc", "smc", "nftsmc", "biftsmc"]  # registry keys
+    assert [r[1] for r in rows[1:]] == ["CTC", "SMC", "NFTSMC", "BIFTSMC"]  # their labels
+    assert all(r[2] == "ok" for r in rows[1:])
     # continuous-mode switching laws at 1 ms: their numbers are set by the step (numerics.md)
-    assert [r[2].startswith("step-dependent: ") for r in rows[1:]] == [False, True, True, True]
-    assert all(float(x) >= 0 for r in rows[1:] for x in r[3:-3] + r[-1:])
+    assert [r[3].startswith("step-dependent: ") for r in rows[1:]] == [False, True, True, True]
+    assert all(float(x) >= 0 for r in rows[1:] for x in r[4:-3] + r[-1:])
     assert all(r[-3:-1] == ["", ""] for r in rows[1:])  # the closed-form arm declares no limits
     for f in ("overview.png", "torque.png", "path.png"):
         assert (out / f).stat().st_size > 10_000
@@ -161,11 +162,11 @@ def test_divergence_is_reported_and_not_written(tmp_path, capsys):
     text = (out / "metrics.csv").read_text().lower()
     assert "nan" not in text and "inf" not in text
     rows = list(csv.reader((out / "metrics.csv").open()))
-    assert [r[0] for r in rows[1:]] == ["CTC", "BIFTSMC"]
-    assert rows[1][1] == "diverged" and "diverged at t =" in rows[1][2]
+    assert [r[0] for r in rows[1:]] == ["ctc", "biftsmc"]
+    assert rows[1][2] == "diverged" and "diverged at t =" in rows[1][3]
     for r in rows[1:]:  # no run is an ok row; a diverged one has no metric values
-        assert r[1] in ("diverged", "lost")
-        assert (set(r[3:]) == {""}) == (r[1] == "diverged")
+        assert r[2] in ("diverged", "lost")
+        assert (set(r[4:]) == {""}) == (r[2] == "diverged")
 
 
 def test_console_script_has_no_traceback(tmp_path):
@@ -186,7 +187,7 @@ def test_reproduce_writes_both_tables_figures_and_report(tmp_path):
     for table in ("table3.csv", "table5.csv"):
         rows = list(csv.reader((out / table).open()))
         assert rows[0] == HEADER
-        assert [r[0] for r in rows[1:]] == ["CTC", "SMC", "NFTSMC", "BIFTSMC"]
+        assert [r[0] for r in rows[1:]] == ["ctc", "smc", "nftsmc", "biftsmc"]
     figs = sorted(p.name for p in out.glob("fig*.png"))
     assert len(figs) == 16 and figs[0].startswith("fig03") and figs[-1].startswith("fig18")
     # beside each table: the same runs at dt/2 and with a 1 kHz sampled controller
@@ -194,7 +195,7 @@ def test_reproduce_writes_both_tables_figures_and_report(tmp_path):
     for tag in ("", "_half_dt", "_sampled"):
         rows = list(csv.reader((out / f"table3{tag}.csv").open()))
         assert rows[0] == HEADER and (out / f"table5{tag}.csv").is_file()
-        e1[tag] = {r[0]: float(r[HEADER.index("e_1")]) for r in rows[1:]}
+        e1[tag] = {r[1]: float(r[HEADER.index("e_1")]) for r in rows[1:]}
     assert e1["_half_dt"]["CTC"] == pytest.approx(e1[""]["CTC"], rel=1e-4)
     assert e1["_half_dt"]["BIFTSMC"] < 0.5 * e1[""]["BIFTSMC"]  # 2.38e-8 -> 1.04e-8 rad
     assert e1["_sampled"]["BIFTSMC"] < e1["_sampled"]["NFTSMC"] < e1["_sampled"]["SMC"] \
@@ -214,7 +215,7 @@ def test_reproduce_writes_both_tables_figures_and_report(tmp_path):
     assert saved == sorted(f"case{c}_{k}.npz" for c in (1, 2)
                            for k in ("ctc", "smc", "nftsmc", "biftsmc"))
     res = smcarm.load_result(out / "timeseries" / "case1_biftsmc.npz")
-    e1 = float(next(r for r in csv.reader((out / "table3.csv").open()) if r[0] == "BIFTSMC")[
+    e1 = float(next(r for r in csv.reader((out / "table3.csv").open()) if r[0] == "biftsmc")[
         HEADER.index("e_1")])
     assert res.controller == "BIFTSMC" and f"{res.metrics()['e_1']:.6e}" == f"{e1:.6e}"
     # a second run without --force must not overwrite
@@ -245,8 +246,8 @@ def test_run_folder_is_self_describing_and_reruns(tmp_path):
     res = smcarm.load_result(out / "timeseries" / "biftsmc.npz")
     assert res.controller == "BIFTSMC" and res.window == (1.0, 2.0)
     rows = {r[0]: r for r in csv.reader((out / "metrics.csv").open())}
-    e1 = rows["controller"].index("e_1")
-    assert f"{float(rows['BIFTSMC'][e1]):.6e}" == f"{res.metrics()['e_1']:.6e}"
+    e1 = rows["law"].index("e_1")
+    assert f"{float(rows['biftsmc'][e1]):.6e}" == f"{res.metrics()['e_1']:.6e}"
     report = (out / "report.md").read_text()
     assert "| BIFTSMC |" in report and "(torque.png)" in report
     again = tmp_path / "again"
@@ -461,7 +462,7 @@ def test_run_controllers_selects_rows(tmp_path, capsys):
     assert main(["run", str(scen), "--out", str(out), "--quiet", "--laws",
                  "biftsmc, SMC"]) == 0
     rows = list(csv.reader((out / "metrics.csv").open()))
-    assert [r[0] for r in rows[1:]] == ["SMC", "BIFTSMC"]  # file order
+    assert [r[0] for r in rows[1:]] == ["smc", "biftsmc"]  # file order
     capsys.readouterr()
     out2 = tmp_path / "out2"
     assert main(["run", str(scen), "--out", str(out2), "--laws", "smk"]) == EXIT_USAGE
@@ -482,7 +483,7 @@ def test_old_spellings_run_with_one_notice_and_name_their_fields(tmp_path, capsy
     assert main(["run", str(scen), "--out", str(out), "--quiet", "--controllers",
                  "biftsmc,smc"]) == 0
     rows = list(csv.reader((out / "metrics.csv").open()))
-    assert [r[0] for r in rows[1:]] == ["SMC", "BIFTSMC"]
+    assert [r[0] for r in rows[1:]] == ["smc", "biftsmc"]
     err = capsys.readouterr().err.splitlines()
     notes = [ln for ln in err if "DeprecatedSpelling" in ln]
     assert len(notes) == 2, err  # one line each (SMC also warns of its step dependence)
@@ -923,7 +924,8 @@ def test_interrupted_campaign_counts_the_runs_it_keeps(tmp_path, capsys, monkeyp
 
     def interrupt(args):
         out.mkdir()
-        (out / "runs.csv").write_text("run,controller\n0,CTC\n1,CTC\n2,CT")  # a torn last line
+        # a torn last line
+        (out / "runs.csv").write_text("run,law,label\n0,ctc,CTC\n1,ctc,CTC\n2,ct")
         raise KeyboardInterrupt
 
     monkeypatch.setattr(cli, "_dispatch_command", interrupt)

@@ -378,7 +378,7 @@ def test_cli_reproduce_realistic(tmp_path):
     assert text.count("| BIFTSMC |") == 4 and "ordering" in text
     import csv
 
-    real = {r["controller"]: r for r in csv.DictReader(open(out / "table5.csv"))}
-    ideal = {r["controller"]: r for r in csv.DictReader(open(out / "table5_ideal.csv"))}
-    assert float(real["BIFTSMC"]["e_1"]) > float(ideal["BIFTSMC"]["e_1"])
-    assert float(real["BIFTSMC"]["tau_max"]) <= 60.0 + 1e-9
+    real = {r["law"]: r for r in csv.DictReader(open(out / "table5.csv"))}
+    ideal = {r["law"]: r for r in csv.DictReader(open(out / "table5_ideal.csv"))}
+    assert float(real["biftsmc"]["e_1"]) > float(ideal["biftsmc"]["e_1"])
+    assert float(real["biftsmc"]["tau_max"]) <= 60.0 + 1e-9

@@ -160,11 +160,13 @@ def via_montecarlo(doc):
 
     d = copy.deepcopy(doc)
     d["random"] = {"initial.q_offset": {"dist": "uniform", "low": 0.0, "high": 0.0}}
-    (row,) = run_chunk(d, "entry.toml", 7, [(0, [_scenario(doc).law.label])])
+    (row,) = run_chunk(d, "entry.toml", 7, [(0, [_scenario(doc).law.key])])
     entries = parse_random(d["random"], 2, 1, "entry.toml")
     _, noise_seed = draw(entries, 7, 0)
     cols = row[len(BASE_COLUMNS) + 2:]
-    return {"status": row[2], "detail": row[4], "cells": cols, "noise_seed": noise_seed}
+    return {"status": row[BASE_COLUMNS.index("status")],
+            "detail": row[BASE_COLUMNS.index("message")], "cells": cols,
+            "noise_seed": noise_seed}
 
 
 def via_tuning(doc, tmp_path):

@@ -440,8 +440,8 @@ def test_monte_carlo_campaign(tmp_path):
     run_campaign(f, tmp_path / "out", runs=2, seed=1, progress=False, figures=False)
     with open(tmp_path / "out" / "runs.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))
-    assert sorted(r["controller"] for r in rows) == sorted(
-        [get_law(k).label for k in NEW] * 2)
+    assert sorted(r["law"] for r in rows) == sorted(list(NEW) * 2)
+    assert all(r["label"] == get_law(r["law"]).label for r in rows)
     for r in rows:
         assert r["status"] == "ok", r
         assert float(r["e_1"]) < 0.05, r

@@ -138,11 +138,11 @@ def test_monte_carlo_campaign_with_the_new_laws(tmp_path):
     run_campaign(f, tmp_path / "out", runs=2, seed=1, progress=False, figures=False)
     with open(tmp_path / "out" / "runs.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))
-    assert sorted({r["controller"] for r in rows}) == sorted(["SMC", "ASMC", "BIFTSMC",
-                                                              "ABIFTSMC", "PID"])
+    assert sorted({r["law"] for r in rows}) == sorted(["smc", "asmc", "biftsmc", "abiftsmc",
+                                                       "pid"])
     assert len(rows) == 10
     for r in rows:
-        if r["controller"] == "SMC":  # fixed-gain SMC may lose a draw (scale < 0.7)
+        if r["law"] == "smc":  # fixed-gain SMC may lose a draw (scale < 0.7)
             assert r["status"] in ("ok", "lost"), r
         else:
             assert r["status"] == "ok", r

@@ -243,7 +243,7 @@ def test_monte_carlo_campaign(tmp_path):
     run_campaign(f, tmp_path / "out", runs=2, seed=1, progress=False, figures=False)
     with open(tmp_path / "out" / "runs.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))
-    assert [r["controller"] for r in rows] == ["TS-CTC", "TS-CTC"]
+    assert [(r["law"], r["label"]) for r in rows] == [("tsctc", "TS-CTC")] * 2
     assert all(r["status"] == "ok" and float(r["e_x"]) < 0.02 for r in rows), rows
 
 

@@ -268,7 +268,8 @@ def test_two_worker_monte_carlo(tmp_path):
     run_campaign(p, tmp_path / "out", runs=2, seed=1, workers=2, chunk=1, progress=False)
     with open(tmp_path / "out" / "runs.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))
-    mine = [r for r in rows if r["controller"] == "BIFTSMC+NDOB"]
+    mine = [r for r in rows if r["law"] == "biftsmc+ndob"]
+    assert {r["label"] for r in mine} == {"BIFTSMC+NDOB"}
     assert len(mine) == 2 and all(r["status"] == "ok" for r in mine), mine
 
 

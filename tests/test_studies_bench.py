@@ -177,7 +177,7 @@ def test_best_toml_reproduces_its_rows_bit_for_bit(tiny):
     from smcarm.scenario import load_scenarios
     from smcarm.scenario.loader import _read_toml
     from smcarm.scenario.random import apply_draw, draw, parse_random
-    from smcarm.studies.montecarlo import run_chunk
+    from smcarm.studies.montecarlo import BASE_COLUMNS, run_chunk
 
     tracks = {(r["track"], r["law"]): r for r in _rows(tiny / "tracks.csv")}
     for folder, track in (("arm-ideal", "arm/ideal"), ("arm-deployed", "arm/deployed"),
@@ -199,8 +199,8 @@ def test_best_toml_reproduces_its_rows_bit_for_bit(tiny):
                 runs.append(apply_draw(sc, values, ns, {}))
             assert draw(entries, 77, 0)[1] == sc.deployment.seed  # draw 0's noise: the file's
             # smcarm montecarlo's own worker function agrees to its 10 printed digits
-            got = run_chunk(doc, str(path), 77, [(0, [sc.law.label]), (1, [sc.law.label])])
-            col = 5 + sum(e.size for e in entries) + metric_columns(
+            got = run_chunk(doc, str(path), 77, [(0, [sc.law.key]), (1, [sc.law.key])])
+            col = len(BASE_COLUMNS) + sum(e.size for e in entries) + metric_columns(
                 sc.n, task_labels(sc)).index("tau_max")
             for g, m in zip(got, mine, strict=True):
                 assert float(g[col]) == pytest.approx(float(m["tau_max"]), rel=1e-9)

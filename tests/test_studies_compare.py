@@ -30,9 +30,9 @@ def test_lost_run_is_a_lost_row_with_one_warning_line(tmp_path, capsys):
     # the others' one line each: continuous-mode switching laws at 1 ms are step-dependent
     assert len(lines) == 4 and all("ok: step-dependent" in ln for ln in lines if ln not in err)
     rows = {r[0]: r for r in csv.reader((out / "metrics.csv").open())}
-    assert rows["CTC"][1] == "lost" and "RMS e_" in rows["CTC"][2]
-    assert float(rows["CTC"][rows["controller"].index("e_1")]) > 0.1  # measured, still written
-    assert all(rows[k][1] == "ok" for k in ("SMC", "NFTSMC", "BIFTSMC"))
+    assert rows["ctc"][2] == "lost" and "RMS e_" in rows["ctc"][3]
+    assert float(rows["ctc"][rows["law"].index("e_1")]) > 0.1  # measured, still written
+    assert all(rows[k][2] == "ok" for k in ("smc", "nftsmc", "biftsmc"))
 
 
 def test_limit_violation_says_so_in_row_report_and_console(tmp_path, capsys):
@@ -70,8 +70,9 @@ def test_compare_keeps_every_controller_in_order_with_its_status(tmp_path):
     path = tmp_path / "m.csv"
     comp.write_csv(path)
     rows = list(csv.reader(path.open()))
-    assert [r[1] for r in rows[1:]] == [o[1] for o in out]
-    assert not any(np.isnan(float(x)) for r in rows[1:] for x in r[3:-2] if x)
+    assert [r[:3] for r in rows[1:]] == [[comp.key_of(o[0]), o[0], o[1]] for o in out]
+    assert [r[0] for r in rows[1:]] == ["ctc", "smc", "nftsmc", "biftsmc"]
+    assert not any(np.isnan(float(x)) for r in rows[1:] for x in r[4:-2] if x)
 
 
 def test_diverging_run_exit_status(tmp_path):
@@ -124,7 +125,8 @@ def test_cli_reproduce_extended(tmp_path, monkeypatch):
     labels = ["CTC", "SMC", "NFTSMC", "BIFTSMC", "ASMC", "ABIFTSMC", "STSMC", "PID"]
     for f in ("table3.csv", "table5.csv", "table3_ideal.csv", "table5_ideal.csv"):
         rows = list(csv.DictReader((out / f).open()))
-        assert [r["controller"] for r in rows] == labels, f
+        assert [r["label"] for r in rows] == labels, f
+        assert [r["law"] for r in rows] == [lab.lower() for lab in labels], f
         assert all(r["status"] in ("ok", "lost") for r in rows)
     assert len(list(out.glob("fig*.png"))) == 16
     text = (out / "report.md").read_text()

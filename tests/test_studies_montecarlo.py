@@ -87,26 +87,30 @@ def test_campaign_outputs_and_determinism_across_workers(tmp_path):
         assert (tmp_path / "w1" / f).read_bytes() == (tmp_path / "w2" / f).read_bytes(), f
     rows = read_rows(tmp_path / "w1" / "runs.csv")
     head = rows[0]
-    assert head[:5] == ["run", "controller", "status", "t_fail", "message"]
+    assert head[:6] == ["run", "law", "label", "status", "t_fail", "message"]
     assert "nominal.scale" in head and "tv_tau" in head and "initial.q_offset[1]" in head
     assert len(rows) == 1 + 6 * 4
-    assert [(r[0], r[1]) for r in rows[1:5]] == [("0", "CTC"), ("0", "SMC"), ("0", "NFTSMC"),
-                                                ("0", "BIFTSMC")]
+    assert [tuple(r[:3]) for r in rows[1:5]] == [("0", "ctc", "CTC"), ("0", "smc", "SMC"),
+                                                ("0", "nftsmc", "NFTSMC"),
+                                                ("0", "biftsmc", "BIFTSMC")]
     assert all("nan" not in ",".join(r).lower() for r in rows[1:])
     # every run finished; it is 'lost' exactly when a joint's RMS error passes 0.1 rad (SMC and
     # NFTSMC on the draws whose model scale is too low for their Xi, docs/montecarlo.md)
     ie = [head.index(f"e_{j}") for j in (1, 2)]
     for r in rows[1:]:
-        assert r[2] == ("lost" if max(float(r[j]) for j in ie) > 0.1 else "ok"), r[:5]
-    assert any(r[2] == "lost" for r in rows[1:]) and any(r[2] == "ok" for r in rows[1:])
+        assert r[3] == ("lost" if max(float(r[j]) for j in ie) > 0.1 else "ok"), r[:6]
+    assert any(r[3] == "lost" for r in rows[1:]) and any(r[3] == "ok" for r in rows[1:])
     # every controller sees the same draw in a run
     i = head.index("nominal.scale")
     assert len({r[i] for r in rows[1:5]}) == 1
     summ = read_rows(tmp_path / "w1" / "summary.csv")
-    assert summ[0][:7] == ["controller", "runs", "ok", "lost", "diverged", "error",
+    assert summ[0][:8] == ["law", "label", "runs", "ok", "lost", "diverged", "error",
                            "success_rate"]
+    assert [s[:2] for s in summ[1:]] == [["ctc", "CTC"], ["smc", "SMC"], ["nftsmc", "NFTSMC"],
+                                         ["biftsmc", "BIFTSMC"]]
     assert "e_1_median" in summ[0] and "e_1_p95" in summ[0] and "e_1_worst" in summ[0]
-    assert [s["controller"] for s in r1["summary"]] == ["CTC", "SMC", "NFTSMC", "BIFTSMC"]
+    assert [s["law"] for s in r1["summary"]] == ["ctc", "smc", "nftsmc", "biftsmc"]
+    assert [s["label"] for s in r1["summary"]] == ["CTC", "SMC", "NFTSMC", "BIFTSMC"]
     assert (tmp_path / "w1" / "mc_errors.png").stat().st_size > 10_000
     # a different seed gives different draws
     run_campaign(scen, tmp_path / "s4", runs=2, seed=4, workers=1, progress=False,
@@ -136,7 +140,7 @@ def test_batched_rows_equal_the_per_run_rows(tmp_path):
     lost and ok runs; ~15 s, most of it two worker pools' start-up)."""
     rows = _rows_both_ways(short_campaign(tmp_path, 1.0), tmp_path, 5,
                            [(1, None), (1, 2), (2, 1), (2, 3)], seed=3)
-    assert len(rows) == 1 + 5 * 4 and {r[2] for r in rows[1:]} == {"ok", "lost"}
+    assert len(rows) == 1 + 5 * 4 and {r[3] for r in rows[1:]} == {"ok", "lost"}
 
 
 def test_batched_rows_equal_the_per_run_rows_joint_space_and_failures(tmp_path):
@@ -151,7 +155,7 @@ def test_batched_rows_equal_the_per_run_rows_joint_space_and_failures(tmp_path):
     p.write_text(joint)
     rows = _rows_both_ways(p, tmp_path / "joint", 3, [(1, None), (1, 2)],
                            controllers=["ctc", "biftsmc"])
-    assert "e_x" not in rows[0] and {r[2] for r in rows[1:]} == {"ok"}
+    assert "e_x" not in rows[0] and {r[3] for r in rows[1:]} == {"ok"}
     bad = text.replace('"nominal.scale" = { dist = "uniform", low = 0.6, high = 0.8 }',
                        '"nominal.scale" = { dist = "uniform", low = -0.4, high = 0.8 }')
     # 0 to 1e6 N m on joint 1: below about 3e5 the run finishes (lost), above it diverges
@@ -160,7 +164,7 @@ def test_batched_rows_equal_the_per_run_rows_joint_space_and_failures(tmp_path):
     p.write_text(bad)
     rows = _rows_both_ways(p, tmp_path / "bad", 8, [(1, None), (1, 3)], seed=4,
                            controllers=["ctc"])
-    assert {"error", "diverged", "lost"} <= {r[2] for r in rows[1:]}, [r[2] for r in rows]
+    assert {"error", "diverged", "lost"} <= {r[3] for r in rows[1:]}, [r[3] for r in rows]
 
 def test_failed_draws_are_rows_with_messages(tmp_path):
     """A draw the scenario cannot take (nominal.scale <= 0) is an error row, never NaN."""
@@ -171,11 +175,11 @@ def test_failed_draws_are_rows_with_messages(tmp_path):
     p.write_text(text)
     res = run_campaign(p, tmp_path / "neg", runs=4, seed=1, workers=1, progress=False,
                        controllers=["ctc"], figures=False)
-    st = {r[2] for r in res["rows"]}
+    st = {r[3] for r in res["rows"]}
     assert "error" in st
     for r in res["rows"]:
-        if r[2] == "error":
-            assert "nominal.scale" in r[4] and all(v == "" for v in r[-8:])
+        if r[3] == "error":
+            assert "nominal.scale" in r[5] and all(v == "" for v in r[-8:])
     s = res["summary"][0]
     assert 0 <= float(s["success_rate"]) < 1
 
@@ -216,7 +220,7 @@ def test_kill_and_resume_loses_and_repeats_nothing(tmp_path):
     n_before = runs_csv.read_text().count("\n") - 1
     assert 4 * 3 <= n_before < 24 * 4, n_before
     with open(runs_csv, "a") as fh:              # a write torn by the kill
-        fh.write("17,SMC,ok,,,0.7")
+        fh.write("17,smc,SMC,ok,,,0.7")
     p = subprocess.run(cmd + ["--resume"], env=_env(), capture_output=True, text=True)
     assert p.returncode == 0, p.stderr
     assert runs_csv.read_bytes() == (ref / "runs.csv").read_bytes()
@@ -265,9 +269,9 @@ def test_diverging_draws_are_rows_with_time_and_state(tmp_path):
                        controllers=["ctc"], figures=False)
     head = res["columns"]
     for r in res["rows"]:
-        assert r[2] == "diverged"
+        assert r[3] == "diverged"
         assert 0.0 <= float(r[head.index("t_fail")]) < 1.0
-        assert "diverged at t =" in r[4] and "q = [" in r[4]
+        assert "diverged at t =" in r[5] and "q = [" in r[5]
         assert r[head.index("e_1")] == ""
     assert res["summary"][0]["success_rate"] == "0"
 
@@ -434,7 +438,7 @@ def test_lost_runs_are_rows_with_metrics_and_not_successes(tmp_path):
                        controllers=["ctc"], figures=False)
     head = res["columns"]
     for r in res["rows"]:
-        assert r[2] == "lost" and "lost_joint = 1e-12" in r[4]
+        assert r[3] == "lost" and "lost_joint = 1e-12" in r[5]
         assert float(r[head.index("e_1")]) > 1e-12
     s = res["summary"][0]
     assert s["lost"] == "2" and s["ok"] == "0" and s["success_rate"] == "0"
@@ -547,6 +551,76 @@ def test_a_campaign_written_with_the_old_limit_column_names_resumes(tmp_path):
     assert (out / "runs.csv").read_bytes() == (ref / "runs.csv").read_bytes()
 
 
+def _dict_rows(path: Path) -> list[dict]:
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_csvs_name_each_law_by_its_key_and_label(tmp_path):
+    """runs.csv, summary.csv and smcarm run's metrics.csv: ``law`` holds the registry key
+    (TS-CTC's is ``tsctc``, not its label lower-cased), ``label`` the law's label; no
+    ``controller`` column is left."""
+    from smcarm.laws import REGISTRY, get_law
+
+    text = short_campaign(tmp_path, 0.6).read_text()
+    head, rest = text.split("[laws.ctc]")
+    text = head + "[laws.tsctc]\nkp = 400.0\nkd = 40.0\n\n[laws.ctc]" + rest
+    scen = tmp_path / "two.toml"
+    scen.write_text(text)
+    out, run = tmp_path / "mc", tmp_path / "run"
+    run_campaign(scen, out, runs=2, seed=1, progress=False, figures=False,
+                 controllers=["ctc", "tsctc"])
+    assert main(["run", str(scen), "--out", str(run), "--laws", "tsctc,ctc", "--quiet"]) == 0
+    files = {out / "runs.csv": ["run", "law", "label"], out / "summary.csv": ["law", "label"],
+             run / "metrics.csv": ["law", "label"]}
+    for path, first in files.items():
+        rows = _dict_rows(path)
+        assert list(rows[0])[:len(first)] == first and "controller" not in rows[0], path
+        assert {r["law"] for r in rows} == {"ctc", "tsctc"}, path
+        for r in rows:
+            assert r["law"] in REGISTRY and r["label"] == get_law(r["law"]).label, (path, r)
+    assert [r["label"] for r in _dict_rows(out / "summary.csv")] == ["TS-CTC", "CTC"]
+
+
+def _old_layout(path: Path) -> None:
+    """Rewrite ``path`` (runs.csv) as an earlier version wrote it: one ``controller`` column
+    holding the law's label where ``law, label`` are now."""
+    rows = read_rows(path)
+    assert rows[0][1:3] == ["law", "label"]
+    with open(path, "w", newline="") as fh:
+        csv.writer(fh, lineterminator="\n").writerows(
+            [["run", "controller", *rows[0][3:]], *([r[0], *r[2:]] for r in rows[1:])])
+
+
+def test_a_campaign_written_with_the_old_controller_column_resumes(tmp_path, capsys):
+    """runs.csv of a version whose ``controller`` column held labels: --resume maps each label
+    to the campaign's key and finishes to the same runs.csv and summary.csv as an uninterrupted
+    campaign; a label that is no law of the campaign is one line, exit 2."""
+    scen = short_campaign(tmp_path, 1.0)
+    ref, out = tmp_path / "ref", tmp_path / "old"
+    kw = dict(seed=0, workers=1, progress=False, figures=False, controllers=["ctc", "smc"])
+    run_campaign(scen, ref, runs=3, **kw)
+    run_campaign(scen, out, runs=2, **kw)
+    _old_layout(out / "runs.csv")
+    old = (out / "runs.csv").read_text()
+    assert old.startswith("run,controller,status,") and "\n1,SMC," in old
+    res = run_campaign(scen, out, runs=3, resume=True, **kw)
+    assert len(res["rows"]) == 6 and [r[1] for r in res["rows"][:2]] == ["ctc", "smc"]
+    for f in ("runs.csv", "summary.csv"):
+        assert (out / f).read_bytes() == (ref / f).read_bytes(), f
+    # a label of no law of this campaign (BIFTSMC is in the file, not in --laws ctc,smc)
+    (out / "runs.csv").write_text(old.replace("\n1,SMC,", "\n1,BIFTSMC,", 1))
+    argv = ["montecarlo", str(scen), "--runs", "3", "--seed", "0", "--workers", "1",
+            "--laws", "ctc,smc", "--out", str(out), "--resume", "--quiet"]
+    from smcarm.cli import EXIT_USAGE
+
+    capsys.readouterr()
+    assert main(argv) == EXIT_USAGE
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "Traceback" not in err, err
+    assert "runs.csv: line 5: controller 'BIFTSMC' is not a law of this campaign" in err, err
+
+
 def test_a_cap_far_above_the_file_allocates_nothing(tmp_path):
     """runs.csv's default cap (what a million-run campaign can fill) is tens of GB: reading a
     small file under it must read the file, not allocate the cap."""
@@ -639,7 +713,8 @@ def test_a_ur5_campaign_at_the_files_own_scale_equals_smcarm_run(tmp_path):
     (ref,) = [dict(zip(r[0], r[1], strict=True)) for r in
               [read_rows(tmp_path / "run" / "metrics.csv")]]
     assert row["status"] == "ok", row
-    common = [c for c in ref if c in row and c not in ("controller", "status", "scenario")]
+    common = [c for c in ref if c in row and c not in ("status", "scenario")]
+    assert row["law"] == ref["law"] == "ctc" and row["label"] == ref["label"] == "CTC"
     assert len(common) >= 5, common
     for c in common:
         assert row[c] == ref[c], (c, row[c], ref[c])

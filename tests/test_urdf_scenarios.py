@@ -47,14 +47,14 @@ def test_shipped_robot_scenarios_write_metrics_and_figures(tmp_path, name, n, ta
     comp = run_file(scs, tmp_path, progress=False)
     assert not comp.diverged and len(comp.results) == 4
     rows = list(csv.reader((tmp_path / "metrics.csv").open()))
-    expect = (["controller", "status", "status_detail", *task]
+    expect = (["law", "label", "status", "status_detail", *task]
               + [f"e_{i}" for i in range(1, n + 1)] + [f"ev_{i}" for i in range(1, n + 1)]
               + ["tau_max", "tv_tau", "tau_peak_ratio", "dq_peak_ratio", "step_err"])
     assert rows[0] == expect
-    assert [r[0] for r in rows[1:]] == ["CTC", "SMC", "NFTSMC", "BIFTSMC"]
-    assert all(r[1] == "ok" for r in rows[1:])
+    assert [r[0] for r in rows[1:]] == ["ctc", "smc", "nftsmc", "biftsmc"]
+    assert all(r[2] == "ok" for r in rows[1:])
     # tau_peak_ratio / dq_peak_ratio are empty until the model carries the URDF's limits
-    assert all(np.isfinite(float(v)) for r in rows[1:] for v in r[3:-3] + r[-1:])
+    assert all(np.isfinite(float(v)) for r in rows[1:] for v in r[4:-3] + r[-1:])
     assert all(v == "" or float(v) >= 0 for r in rows[1:] for v in r[-3:-1])
     for fig in ("overview.png", "torque.png") + (("path.png",) if task else ()):
         assert (tmp_path / fig).stat().st_size > 10_000

@@ -690,7 +690,7 @@ def _dispatch_command(args) -> int:
         from smcarm.studies.montecarlo import SUCCESS_MEANING
 
         for s in res["summary"]:
-            print(f"{s['controller']:8s} success {float(s['success_rate'] or 0):6.1%}  "
+            print(f"{s['label']:8s} success {float(s['success_rate'] or 0):6.1%}  "
                   f"(ok {s['ok']}, lost {s['lost']}, diverged {s['diverged']}, error "
                   f"{s['error']})  median e_1 {s.get('e_1_median', '-')}  median tv_tau "
                   f"{s.get('tv_tau_median', '-')}")

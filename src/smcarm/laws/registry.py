@@ -295,3 +295,21 @@ def with_observer(law: ControlLaw, kind: str, source: str | None = None,
         except KeyError:
             pass
     return REGISTRY._add(compose(law, kind, source, field), law.origin)
+
+
+def law_of_label(label: str) -> ControlLaw | None:
+    """The law a display label names (``"BIFTSMC"`` → ``biftsmc``, ``"TS-CTC"`` → ``tsctc``,
+    ``"BIFTSMC+NDOB"`` → ``biftsmc+ndob``), or None when no known law has it.
+
+    Output files name a law by its key; files of earlier versions named it by its label only,
+    and this maps them back. A label is looked up as a key first (most labels are their key in
+    capitals; a composed observer law is built on demand), then among the registered laws'
+    labels, the first registered winning.
+    """
+    try:
+        law = get_law(label)
+    except ScenarioError:
+        law = None
+    if law is not None and law.label == label:
+        return law
+    return next((law for law in REGISTRY.values() if law.label == label), None)

@@ -25,12 +25,24 @@ def _cell(v) -> str:
 
 
 def write_metrics_csv(path: Path, rows: Iterable[Mapping[str, float]], columns: list[str],
-                      labels: Iterable[str]) -> None:
-    """One row per controller: ``controller`` then ``columns`` (a missing or NaN value is an
-    empty cell, a string is written as it is)."""
+                      laws: Iterable[tuple[str, str]]) -> None:
+    """One row per law: ``law`` (its registry key), ``label`` (its display name), then
+    ``columns`` (a missing or NaN value is an empty cell, a string is written as it is).
+
+    Parameters
+    ----------
+    path : Path
+        The CSV to write (atomically).
+    rows : iterable of mapping
+        Column → value, one per law.
+    columns : list of str
+        The columns after ``law, label``.
+    laws : iterable of (str, str)
+        ``(key, label)`` of each row's law, in the order of ``rows``.
+    """
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(["controller", *columns])
-    for label, row in zip(labels, rows, strict=True):
-        w.writerow([label, *(_cell(row.get(c)) for c in columns)])
+    w.writerow(["law", "label", *columns])
+    for (key, label), row in zip(laws, rows, strict=True):
+        w.writerow([key, label, *(_cell(row.get(c)) for c in columns)])
     write_text_atomic(Path(path), buf.getvalue())

@@ -40,6 +40,8 @@ class Comparison:
         ``(label, status, detail)`` of every run without a Result (``diverged``, ``error``).
     order : list of str
         Every controller label in the scenario's order (completed or not).
+    keys : dict
+        Label → registry key of each law run (:meth:`key_of`).
     half_dt, sampled : Comparison or None
         The same runs at dt/2 and with a sampled controller (``smcarm reproduce``; else None).
     """
@@ -50,6 +52,7 @@ class Comparison:
     diverged: list[SimulationDiverged] = field(default_factory=list)
     failed: list[tuple[str, str, str]] = field(default_factory=list)
     order: list[str] = field(default_factory=list)
+    keys: dict[str, str] = field(default_factory=dict)
     metric_names: list[str] = field(default_factory=list)
     half_dt: Comparison | None = None
     sampled: Comparison | None = None
@@ -77,6 +80,17 @@ class Comparison:
         order = self.order or [*self.labels, *(f[0] for f in self.failed)]
         return [(lab, *done[lab]) for lab in order if lab in done]
 
+    def key_of(self, label: str) -> str:
+        """The registry key of the law labelled ``label``: the one :func:`compare` ran, else
+        the registry's (:func:`~smcarm.laws.registry.law_of_label`), else ``label`` itself (a
+        hand-built Comparison of a law smcarm does not know)."""
+        if label in self.keys:
+            return self.keys[label]
+        from smcarm.laws.registry import law_of_label
+
+        law = law_of_label(label)
+        return law.key if law is not None else label
+
     def status_lines(self) -> list[str]:
         """One console line per run that is not a plain ``ok``: a warning for a lost run or a
         run over a limit, the reason for a diverged or failed one."""
@@ -90,13 +104,14 @@ class Comparison:
         return bool(self.failed)
 
     def write_csv(self, path: Path, columns: list[str] | None = None) -> None:
-        """``metrics.csv``: ``controller, status, status_detail`` then the metrics; a run that
-        diverged or failed has its status and empty metrics."""
+        """``metrics.csv``: ``law, label, status, status_detail`` then the metrics (``law`` the
+        registry key, ``label`` the display name); a run that diverged or failed has its status
+        and empty metrics."""
         rows = [{"status": st, "status_detail": det, **(m or {})}
                 for _, st, det, m in self.outcomes()]
         cols = columns or self.columns()
         write_metrics_csv(path, rows, ["status", "status_detail", *cols],
-                          [o[0] for o in self.outcomes()])
+                          [(self.key_of(o[0]), o[0]) for o in self.outcomes()])
 
 
 def compare(scenarios: Sequence[Scenario], progress=None) -> Comparison:
@@ -116,6 +131,7 @@ def compare(scenarios: Sequence[Scenario], progress=None) -> Comparison:
         if progress is not None:
             progress.set_description(f"{sc.name} {sc.law.label}")
         comp.order.append(sc.law.label)
+        comp.keys[sc.law.label] = sc.law.key
         try:
             res = simulate(sc)
         except SimulationDiverged as err:

@@ -15,8 +15,13 @@ draw (common random numbers, so controllers are compared on equal terms).
 
 ``runs.csv`` is append-only while the campaign runs (each finished chunk of runs is written with
 one ``write`` then ``flush`` + ``fsync``); a resume drops a torn last line, keeps every complete
-row and runs only the missing ``(run, controller)`` pairs. At the end the file is rewritten sorted
-by ``(run, controller)`` so that it is byte-identical across worker counts.
+row and runs only the missing ``(run, law)`` pairs. At the end the file is rewritten sorted
+by ``(run, law)`` so that it is byte-identical across worker counts.
+
+Both CSVs name a law by its registry key (``law``, e.g. ``biftsmc``) and, beside it, by its
+display label (``label``, e.g. ``BIFTSMC``). A ``runs.csv`` of an earlier version, whose one
+``controller`` column held the label, is resumed: its labels are mapped back to the campaign's
+keys (:data:`OLD_LAW_COLUMN`) and the file rewritten in today's layout.
 """
 
 from __future__ import annotations
@@ -29,10 +34,10 @@ import math
 import os
 import re
 import sys
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -60,7 +65,13 @@ from smcarm.outputs.folders import (
 )
 from smcarm.scenario.random import RandomEntry, apply_draw, draw, parse_random
 
-BASE_COLUMNS = ["run", "controller", "status", "t_fail", "message"]
+BASE_COLUMNS = ["run", "law", "label", "status", "t_fail", "message"]
+#: Where in a row of ``runs.csv`` its law key and status are.
+_LAW, _STATUS = BASE_COLUMNS.index("law"), BASE_COLUMNS.index("status")
+#: The column that named a run's law before it had a key and a label (0.2, 0.3 development
+#: versions): the law's label, read back under ``label`` (the mechanism of
+#: :data:`~smcarm.analysis.metrics.RENAMED_COLUMNS`), its key looked up in the campaign.
+OLD_LAW_COLUMN = {"controller": "label"}
 
 
 @dataclass
@@ -70,7 +81,8 @@ class Campaign:
     doc: dict
     source: str
     entries: list[RandomEntry]
-    controllers: list[str]  # law labels, in file order
+    controllers: list[str]  # law keys, in file order
+    labels: dict[str, str] = field(default_factory=dict)  # law key → display label
 
     @property
     def draw_columns(self) -> list[str]:
@@ -118,7 +130,8 @@ def load_campaign(path: str | Path, controllers: Sequence[str] | None = None) ->
                             str(path), "random")
     n_sines = base[0].plant.disturbance.amplitude.shape[0]
     entries = parse_random(doc["random"], base[0].n, n_sines, str(path))
-    return Campaign(doc, str(path), entries, [sc.law.label for sc in base])
+    return Campaign(doc, str(path), entries, [sc.law.key for sc in base],
+                    {sc.law.key: sc.law.label for sc in base})
 
 
 def show_draw(camp: Campaign, seed: int, run: int) -> list[str]:
@@ -185,7 +198,7 @@ def _connect(scheduler: str, timeout: float | None = None):
 
 def run_chunk(doc: dict, source: str, seed: int, todo: Sequence[tuple[int, Sequence[str]]],
               law_modules: Sequence[str] = (), batch: bool = True) -> list[list[str]]:
-    """Simulate ``todo`` = [(run, [controller labels])]; return formatted CSV rows.
+    """Simulate ``todo`` = [(run, [law keys])]; return formatted CSV rows.
 
     Runs in worker processes (local pool or Dask); everything it needs travels as plain data.
     ``law_modules`` are imported first: the modules whose laws the parent registered at run time
@@ -215,15 +228,15 @@ def run_chunk(doc: dict, source: str, seed: int, todo: Sequence[tuple[int, Seque
     batched = []
     for sc in base:
         if not batch or getattr(sc.plant, "engine", "smcarm") != "smcarm":
-            for run, labels in todo:
-                if sc.law.label in labels:
-                    out[run, sc.law.label] = _simulate_row(sc, run, draws[run], cols)
+            for run, keys in todo:
+                if sc.law.key in keys:
+                    out[run, sc.law.key] = _simulate_row(sc, run, draws[run], cols)
         else:
             batched.append(sc)
     if batched:
         out.update(_batch_rows(batched, todo, draws, cols))
-    return [out[run, sc.law.label] for run, labels in todo for sc in base
-            if sc.law.label in labels]
+    return [out[run, sc.law.key] for run, keys in todo for sc in base
+            if sc.law.key in keys]
 
 
 def _simulate_row(sc, run: int, drawn, cols: list[str]) -> list[str]:
@@ -231,7 +244,7 @@ def _simulate_row(sc, run: int, drawn, cols: list[str]) -> list[str]:
     from smcarm.sim import simulate
 
     values, noise_seed, cells, cache = drawn
-    head = [str(run), sc.law.label]
+    head = [str(run), sc.law.key, sc.law.label]
     try:
         res = simulate(apply_draw(sc, values, noise_seed, cache))
         m = res.metrics()
@@ -285,18 +298,18 @@ def _batch_rows(controllers, todo: Sequence[tuple[int, Sequence[str]]], draws: d
         dist_rows = np.empty((rows, *shape))
         k = 0
         while todo and (cap is None or size < cap):
-            run, labels = todo.pop(0)
+            run, keys = todo.pop(0)
             values, noise_seed, cells, cache = draws[run]
             row = dist_rows[k] if k < rows else None
             k += 1
             for sc in controllers:
-                if sc.law.label not in labels:
+                if sc.law.key not in keys:
                     continue
                 try:
                     p = prepare(apply_draw(sc, values, noise_seed, cache), dist_out=row)
                 except Exception as err:  # noqa: BLE001 - as the plain path records it
-                    out[run, sc.law.label] = _error_row([str(run), sc.law.label], err, cells,
-                                                        cols)
+                    out[run, sc.law.key] = _error_row([str(run), sc.law.key, sc.law.label],
+                                                      err, cells, cols)
                     continue
                 prepared[id(sc)].append(p)
                 members[id(sc)].append(run)
@@ -315,32 +328,32 @@ def _run_batch_rows(sc, prepared: list, runs: list[int], draws: dict, cols: list
     """The rows of one controller's prepared runs, their loops in one batch."""
     from smcarm.engine.batch import finish_batch, run_batch
 
-    lab = sc.law.label
+    key = sc.law.key
     out: dict[tuple[int, str], list[str]] = {}
     try:
         outcomes = finish_batch(prepared, run_batch(prepared))
     except Exception:  # noqa: BLE001 - e.g. a law that fails to compile: the plain path
         for run in runs:  # gives each run its own row, as it always has
-            out[run, lab] = _simulate_row(sc, run, draws[run], cols)
+            out[run, key] = _simulate_row(sc, run, draws[run], cols)
         return out
     for run, o in zip(runs, outcomes, strict=True):
         cells = draws[run][2]
-        head = [str(run), lab]
+        head = [str(run), key, sc.law.label]
         if o.diverged is not None:
-            out[run, lab] = (head + ["diverged", format_number(o.diverged.t), o.detail]
+            out[run, key] = (head + ["diverged", format_number(o.diverged.t), o.detail]
                              + cells + [""] * len(cols))
             continue
         if o.error is not None:
-            out[run, lab] = _error_row(head, o.error, cells, cols)
+            out[run, key] = _error_row(head, o.error, cells, cols)
             continue
         m = o.metrics
         bad = [c for c in cols if c not in OPTIONAL_COLUMNS
                and not math.isfinite(m.get(c, math.nan))]
         if bad:
-            out[run, lab] = _error_row(head, SmcarmError(f"non-finite metric {bad[0]}"),
+            out[run, key] = _error_row(head, SmcarmError(f"non-finite metric {bad[0]}"),
                                        cells, cols)
             continue
-        out[run, lab] = head + [o.status, "", o.detail] + cells + [_cell(m[c]) for c in cols]
+        out[run, key] = head + [o.status, "", o.detail] + cells + [_cell(m[c]) for c in cols]
     return out
 
 
@@ -390,16 +403,21 @@ def _is_number(cell: str) -> bool:
 
 
 def _read_existing(path: Path, header: list[str], controllers: Sequence[str] | None = None,
-                   max_bytes: int | None = None) -> list[list[str]]:
+                   max_bytes: int | None = None,
+                   labels: Mapping[str, str] | None = None) -> list[list[str]]:
     """Complete rows of an interrupted ``runs.csv``; the file is cut back to them.
 
     Only the last line can be torn by a kill (rows are appended whole, then fsync'ed); any other
     damage is reported in one line naming the file and the line (a row of the wrong length, an
-    unknown status or controller, a number that is not one). A header of an earlier version,
-    whose limit columns were named ``tau_over`` / ``dq_over``, is read under today's names and
-    the file rewritten with them. The file must be a regular file of at most ``max_bytes``
-    (a resume passes :func:`_runs_csv_cap` of its campaign; the default is what the largest
-    campaign of ``controllers``, :data:`MAX_RUNS_READ` runs, can fill).
+    unknown status or law, a number that is not one). A header of an earlier version, whose
+    limit columns were named ``tau_over`` / ``dq_over``, is read under today's names and the
+    file rewritten with them. So is one whose law was a ``controller`` column holding its label
+    (:data:`OLD_LAW_COLUMN`): each row gets the key of its label, from ``labels`` (key → label,
+    the campaign's) or else the registry (:func:`~smcarm.laws.registry.law_of_label`); a label
+    that names no law of ``controllers`` is refused in one line. The file must be a regular file
+    of at most ``max_bytes`` (a resume passes :func:`_runs_csv_cap` of its campaign; the
+    default is what the largest campaign of ``controllers``, :data:`MAX_RUNS_READ` runs, can
+    fill).
     """
     from smcarm._files import read_regular
 
@@ -417,24 +435,38 @@ def _read_existing(path: Path, header: list[str], controllers: Sequence[str] | N
     if not rows:  # killed while the header was being written
         write_text_atomic(path, _csv_line(header))
         return []
-    renamed = [RENAMED_COLUMNS.get(c, c) for c in rows[0]]
+    first = rows[0]
+    old = len(first) > _LAW and first[_LAW] in OLD_LAW_COLUMN
+    if old:  # an earlier version's one label column where ``law, label`` are now
+        first = [*first[:_LAW], "law", *(OLD_LAW_COLUMN.get(c, c) for c in first[_LAW:])]
+    renamed = [RENAMED_COLUMNS.get(c, c) for c in first]
     if renamed != header:
         raise SmcarmError(f"{path}: not a runs.csv of this campaign (header differs)")
+    key_of = _label_keys(labels) if old else {}
     statuses = set(STATUSES)
     numeric = range(len(BASE_COLUMNS), len(header))
+    width = len(header) - old  # fields of a row as the file has them
     good = []
     for k, r in enumerate(rows[1:], start=2):
-        if len(r) != len(header):
+        if len(r) != width:
             raise SmcarmError(f"{path}: corrupted runs.csv at line {k} ({len(r)} fields, "
-                              f"expected {len(header)}); move it away to start again")
+                              f"expected {width}); move it away to start again")
+        if old:
+            key = key_of(r[_LAW])
+            if key is None or (controllers is not None and key not in controllers):
+                raise SmcarmError(f"{path}: line {k}: controller {r[_LAW][:40]!r} is not a "
+                                  "law of this campaign (an earlier version's runs.csv names "
+                                  "each law by its label); move it away to start again")
+            r = [*r[:_LAW], key, *r[_LAW:]]
         if not _RUN_NUMBER.fullmatch(r[0]) or (controllers is not None
-                                               and r[1] not in controllers):
+                                               and r[_LAW] not in controllers):
             raise SmcarmError(f"{path}: corrupted runs.csv at line {k} (run {r[0][:40]!r}, "
-                              f"controller {r[1][:40]!r})")
-        if r[2] not in statuses:
-            raise SmcarmError(f"{path}: corrupted runs.csv at line {k} (status {r[2][:40]!r}; "
-                              f"expected one of {', '.join(STATUSES)})")
-        bad = next((i for i in (3, *numeric) if r[i] != "" and not _is_number(r[i])), None)
+                              f"law {r[_LAW][:40]!r})")
+        if r[_STATUS] not in statuses:
+            raise SmcarmError(f"{path}: corrupted runs.csv at line {k} (status "
+                              f"{r[_STATUS][:40]!r}; expected one of {', '.join(STATUSES)})")
+        bad = next((i for i in (_STATUS + 1, *numeric) if r[i] != "" and not _is_number(r[i])),
+                   None)
         if bad is not None:
             raise SmcarmError(f"{path}: corrupted runs.csv at line {k} ({header[bad]} "
                               f"{r[bad][:40]!r} is not a number)")
@@ -442,6 +474,21 @@ def _read_existing(path: Path, header: list[str], controllers: Sequence[str] | N
     if end != len(raw) or len(good) != len(rows) - 1 or rows[0] != header:
         write_text_atomic(path, "".join(_csv_line(r) for r in [header, *good]))
     return good
+
+
+def _label_keys(labels: Mapping[str, str] | None):
+    """Label → law key, for an earlier version's ``runs.csv``: by ``labels`` (key → label)
+    when given, else by the registry's labels; None for a label neither knows."""
+    if labels is not None:
+        by_label = {lab: key for key, lab in labels.items()}
+        return by_label.get
+    from smcarm.laws.registry import law_of_label
+
+    def key_of(label: str) -> str | None:
+        law = law_of_label(label)
+        return None if law is None else law.key
+
+    return key_of
 
 
 def _read_meta(path: Path) -> dict:
@@ -568,7 +615,7 @@ def run_campaign(scenario: str | Path, out_dir: str | Path, runs: int, seed: int
             raise SmcarmError(f"{out}: --resume with a different scenario or seed than the "
                               f"campaign there (seed {old.get('seed')})")
         if runs_csv.exists():
-            existing = _read_existing(runs_csv, header, camp.controllers, cap)
+            existing = _read_existing(runs_csv, header, camp.controllers, cap, camp.labels)
     else:
         if resume and out.is_dir() and runs_csv.exists():
             raise SmcarmError(f"{meta_path}: missing; {out} is not a campaign folder smcarm "
@@ -610,9 +657,9 @@ def _write_provenance(out: Path, camp: Campaign, base, seed: int, runs: int, com
 def _execute(out: Path, camp: Campaign, base, header, existing, runs, seed, workers, scheduler,
              progress, chunk, batch: bool = True,
              scheduler_timeout: float | None = None) -> None:
-    """Run the missing ``(run, controller)`` pairs, appending their rows to ``runs.csv``."""
+    """Run the missing ``(run, law)`` pairs, appending their rows to ``runs.csv``."""
     runs_csv = out / "runs.csv"
-    done = {(int(r[0]), r[1]) for r in existing}
+    done = {(int(r[0]), r[_LAW]) for r in existing}
     todo = []
     for r in range(runs):
         missing = [c for c in camp.controllers if (r, c) not in done]
@@ -677,27 +724,29 @@ def _execute(out: Path, camp: Campaign, base, header, existing, runs, seed, work
 
 def finalize(out: Path, header: list[str], camp: Campaign, cols: list[str],
              figures: bool = True) -> dict:
-    """Sort ``runs.csv`` by (run, controller) and write ``summary.csv`` and the figures."""
-    rows = _read_existing(out / "runs.csv", header, camp.controllers)
+    """Sort ``runs.csv`` by (run, law) and write ``summary.csv`` and the figures."""
+    rows = _read_existing(out / "runs.csv", header, camp.controllers, labels=camp.labels)
     order = {c: i for i, c in enumerate(camp.controllers)}
-    rows = sorted({(r[0], r[1]): r for r in rows}.values(),
-                  key=lambda r: (int(r[0]), order.get(r[1], 99)))
+    rows = sorted({(r[0], r[_LAW]): r for r in rows}.values(),
+                  key=lambda r: (int(r[0]), order.get(r[_LAW], 99)))
     write_text_atomic(out / "runs.csv", "".join(_csv_line(r) for r in [header, *rows]))
-    summary = summarize(rows, header, camp.controllers, cols)
-    shead = ["controller", "runs", "ok", "lost", "diverged", "error", "success_rate"]
+    summary = summarize(rows, header, camp.controllers, cols, camp.labels)
+    shead = ["law", "label", "runs", "ok", "lost", "diverged", "error", "success_rate"]
     shead += [f"{c}_{s}" for c in cols for s in ("median", "p95", "worst")]
     text = _csv_line(shead) + "".join(_csv_line([s.get(k, "") for k in shead]) for s in summary)
     write_text_atomic(out / "summary.csv", text)
     if figures:
         from smcarm.outputs.figures import montecarlo_figure
 
-        data = _metric_arrays(rows, header, camp.controllers, cols)
+        # the figure shows laws by label (its ticks and colours)
+        data = {s["label"]: d for s, d in zip(summary, _metric_arrays(
+            rows, header, camp.controllers, cols).values(), strict=True)}
         for group, names in (("errors", [c for c in cols if c.startswith("e_")]),
                              ("torque", ["tau_max", "tv_tau"])):
             montecarlo_figure(data, names, out / f"mc_{group}.png",
                               title=f"{camp.doc.get('name', 'campaign')}: "
                                     f"{len({r[0] for r in rows})} runs per controller",
-                              counts={s["controller"]: {k: int(s[k]) for k in
+                              counts={s["label"]: {k: int(s[k]) for k in
                                                         ("ok", "lost", "diverged", "error")}
                                       for s in summary})
     return {"rows": rows, "summary": summary, "columns": header}
@@ -708,15 +757,16 @@ MEASURED = ("ok", "lost")
 
 
 def _metric_arrays(rows, header, controllers, cols) -> dict:
-    """Metric values of the runs that finished (``ok`` and ``lost``), per controller."""
+    """Metric values of the runs that finished (``ok`` and ``lost``), per law key (in the
+    order of ``controllers``)."""
     idx = {c: header.index(c) for c in cols}
-    data = {lab: {c: [] for c in cols} for lab in controllers}
+    data = {key: {c: [] for c in cols} for key in controllers}
     for r in rows:
-        if r[2] in MEASURED and r[1] in data:
+        if r[_STATUS] in MEASURED and r[_LAW] in data:
             for c in cols:
                 if r[idx[c]] != "":
-                    data[r[1]][c].append(float(r[idx[c]]))
-    return {lab: {c: np.asarray(v) for c, v in d.items()} for lab, d in data.items()}
+                    data[r[_LAW]][c].append(float(r[idx[c]]))
+    return {key: {c: np.asarray(v) for c, v in d.items()} for key, d in data.items()}
 
 
 #: What ``success_rate`` means, for the summaries.
@@ -724,21 +774,25 @@ SUCCESS_MEANING = ("success = ok runs / all runs (ok: finished with every window
                    "below the lost thresholds); medians over ok and lost runs")
 
 
-def summarize(rows, header, controllers, cols) -> list[dict]:
-    """Per controller: counts per status, success rate (``ok`` runs only, see
+def summarize(rows, header, controllers, cols, labels: Mapping[str, str] | None = None
+              ) -> list[dict]:
+    """Per law (``law``: its key, of ``controllers``; ``label``: ``labels[key]``, default the
+    label its rows carry, else the key): counts per status, success rate (``ok`` runs only, see
     ``SUCCESS_MEANING``), median / 95th percentile / worst of each metric over the runs that
     finished (``ok`` and ``lost``)."""
     data = _metric_arrays(rows, header, controllers, cols)
     out = []
-    for lab in controllers:
-        mine = [r for r in rows if r[1] == lab]
-        st = [r[2] for r in mine]
-        s = {"controller": lab, "runs": str(len(mine)), "ok": str(st.count("ok")),
+    labels = labels or {}
+    for key in controllers:
+        mine = [r for r in rows if r[_LAW] == key]
+        st = [r[_STATUS] for r in mine]
+        label = labels.get(key, mine[0][_LAW + 1] if mine else key)
+        s = {"law": key, "label": label, "runs": str(len(mine)), "ok": str(st.count("ok")),
              "lost": str(st.count("lost")), "diverged": str(st.count("diverged")),
              "error": str(st.count("error")),
              "success_rate": format_number(st.count("ok") / len(mine)) if mine else ""}
         for c in cols:
-            v = data[lab][c]
+            v = data[key][c]
             if len(v):
                 s[f"{c}_median"] = format_number(float(np.median(v)))
                 s[f"{c}_p95"] = format_number(float(np.percentile(v, 95)))
