@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from smcarm.analysis.result import Result
 from smcarm.outputs.figures import plot_comparison, torque_figure
@@ -68,3 +69,17 @@ def test_table_shows_every_status_and_notes_the_failed_runs():
     assert "| NFTSMC | diverged | - |" in table
     notes = "\n".join(status_notes(c))
     assert "SMC: lost" in notes and "NFTSMC: diverged" in notes and "CTC" not in notes
+
+
+def test_metrics_csv_of_a_hand_built_comparison_names_laws_by_key(tmp_path):
+    """A Comparison not built by compare() still writes ``law`` keys: found by label in the
+    registry (TS-CTC → tsctc), the label itself for a law the registry does not know."""
+    import csv
+
+    c = _comparison({"TS-CTC": 1e-4, "BIFTSMC": 1e-8, "Mine": 1e-3})
+    c.write_csv(tmp_path / "m.csv")
+    with open(tmp_path / "m.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [(r["law"], r["label"]) for r in rows] == [("tsctc", "TS-CTC"),
+                                                      ("biftsmc", "BIFTSMC"), ("Mine", "Mine")]
+    assert float(rows[1]["e_1"]) == pytest.approx(c.metrics[1]["e_1"], rel=1e-9)

@@ -63,6 +63,20 @@ def test_register_law_makes_a_law_visible_by_name_and_keeps_builtins():
     assert get_law("ctc").origin == "smcarm"
 
 
+def test_a_label_maps_back_to_its_law():
+    """``law_of_label``: the law of a display label (what CSVs of earlier versions named a
+    law by), a label that is not its key in capitals included; None for no law's label."""
+    from smcarm.laws import REGISTRY
+    from smcarm.laws.registry import law_of_label
+
+    for key, law in list(REGISTRY.items()):
+        assert law_of_label(law.label) is law, key
+    assert law_of_label("TS-CTC").key == "tsctc" and law_of_label("PD+G").key == "pdg"
+    assert law_of_label("BIFTSMC+ESO").key == "biftsmc+eso"  # composed on demand
+    assert law_of_label("ctc") is None  # a key is not a label
+    assert law_of_label("NOSUCHLAW") is None
+
+
 def test_unknown_law_suggests_the_nearest_name():
     with pytest.raises(ScenarioError, match="did you mean 'biftsmc'"):
         get_law("bifsmc")
@@ -102,15 +116,15 @@ def test_installed_plugin_runs_through_the_cli_and_a_two_worker_campaign(sta_sit
              sta_site, tmp_path)
     assert p.returncode == 0, p.stderr
     rows = (tmp_path / "run" / "metrics.csv").read_text().splitlines()
-    sta = next(r for r in rows if r.startswith("STA,"))
-    e1 = float(sta.split(",")[3])
+    sta = next(r for r in rows if r.startswith("sta,STA,"))
+    e1 = float(sta.split(",")[rows[0].split(",").index("e_x")])
     assert 0 < e1 < 1e-4  # super-twisting tracks case 1 (2.7e-6 rad measured)
     p = _run(["-m", "smcarm.cli", "montecarlo", str(scen), "--runs", "4", "--workers", "2",
               "--laws", "sta", "--out", str(tmp_path / "mc"), "--quiet"],
              sta_site, tmp_path)
     assert p.returncode == 0, p.stderr
     runs = (tmp_path / "mc" / "runs.csv").read_text().splitlines()
-    assert len(runs) == 5 and all(",STA,ok," in r for r in runs[1:])
+    assert len(runs) == 5 and all(",sta,STA,ok," in r for r in runs[1:])
 
 
 # ---- plugin modules: --plugin and SMCARM_PLUGINS -----------------------------------------------
@@ -157,7 +171,7 @@ def test_a_plugin_file_makes_its_law_visible_to_every_command(tmp_path, capsys, 
     assert main(["run", str(scen), "--out", str(tmp_path / "run"), "--quiet", "--laws",
                  "pdsat1", "--plugin", str(plug)]) == 0
     rows = (tmp_path / "run" / "metrics.csv").read_text().splitlines()
-    assert len(rows) == 2 and rows[1].startswith("PDSAT1,ok,"), rows
+    assert len(rows) == 2 and rows[1].startswith("pdsat1,PDSAT1,ok,"), rows
     pytest.importorskip("optuna")
     assert main(["tune", str(scen), "--law", "pdsat1", "--trials", "2", "--out",
                  str(tmp_path / "tune"), "--quiet", "--plugin", str(plug)]) == 0
@@ -211,7 +225,7 @@ def test_plugins_reach_spawned_workers_and_the_checking_process(tmp_path):
                        env=env, cwd=tmp_path, timeout=600)
     assert p.returncode == 0, p.stderr
     runs = (tmp_path / "mc" / "runs.csv").read_text().splitlines()
-    assert len(runs) == 3 and all(",PDSAT2,ok," in r for r in runs[1:]), runs
+    assert len(runs) == 3 and all(",pdsat2,PDSAT2,ok," in r for r in runs[1:]), runs
     env.pop("SMCARM_PLUGINS")
     p = subprocess.run([sys.executable, "-m", "smcarm.cli", "laws", "--check", "pdsat2",
                         "--plugin", os.path.relpath(plug, tmp_path)], capture_output=True,
