@@ -251,9 +251,11 @@ class Problem:
         outcome = "ok"
         runs = self._runs(scs)
         if cutoff is not None and len(scs) > FIRST_DRAWS:
-            # the first draws alone (one batch), the others (a generator: nothing runs until
-            # asked) only while the trial can still matter
-            runs = itertools.chain(self._runs(scs[:FIRST_DRAWS]), self._runs(scs[FIRST_DRAWS:]))
+            # the first draws in one batch, then one draw at a time (generators: nothing runs
+            # until asked), each only while the trial can still matter: a batch is no faster
+            # per draw than single runs on these arms (it saves the calls, not the steps)
+            runs = itertools.chain(self._runs(scs[:FIRST_DRAWS]),
+                                   *(self._runs([sc]) for sc in scs[FIRST_DRAWS:]))
         for k, run in enumerate(runs):
             if run is None:  # diverged
                 return Evaluation("diverged", math.nan, [0.0, 0.0, 1.0], metrics=first,
