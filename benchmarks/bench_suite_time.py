@@ -1,110 +1,123 @@
-"""Estimate the wall time of a full ``smcarm bench`` suite from measured per-track run times.
+"""Where a full ``smcarm bench`` suite's time goes: measured (track, law) pairs, and the suite.
 
-For every track of the suite and every law given, it times one warm run of the track's scoring
-scenario (the law at its start gains; the first run compiles or loads the loop and is not
-counted), and the Optuna + storage overhead of a trial (a small study with a dummy-fast
-objective on the journal storage the bench uses). Then, per track and law:
+For a sample of (track, law) pairs of the suite (``--pairs``: one per track by default, the
+laws in rotation so that every law is timed somewhere), it runs each pair in full, exactly as
+the bench does (:func:`smcarm.studies.bench.runner.run_law_on_track`: every tuning seed's
+study at the suite's trials and draws, the scoring runs, the dt/2 check, every robustness
+level), on ``--processes`` local processes, and prints each pair's measured wall time split
+into its phases (``LawTrack.phases``: tuning, scoring, step check, robustness) with the
+outcome counts of its trials (pruned at the prefix, stopped by the exact bound, complete).
 
-    T = S * trials * (overhead + t_run * (PREFIX + d_tune))       (tuning, no trial pruned)
-      + S * d_score * t_run                                       (scoring)
-      + n_rob * robustness_draws * t_run + 2 * t_run              (robustness, dt/2)
+Then the suite: per track, the measured mean over the pairs timed on it, times the number of
+laws; summed over the tracks and divided by the processes, the wall time of the whole suite
+on idle cores at that cost (the bench keeps every process busy until the last pairs). That is
+a projection from measured pairs, and it says so; ``--pairs all`` runs the suite itself.
+A baseline (paper case 1, CTC, 15 s, one run) is timed in the same process first, so that
+numbers from machines under other loads compare; the load average is printed beside it.
 
-with ``d_tune`` = the suite's tuning draws on Monte Carlo tracks (else 1), ``d_score`` the scoring
-draws on stochastic tracks (else 1). Pruned trials cost less, so this is an upper estimate of
-the simulation part. A law's ``t_run`` is the mean over the laws measured when the suite has
-more laws than were timed (``--scale-laws N``). A baseline (paper case 1, CTC, 15 s continuous,
-one run) is timed in the same process so that numbers from loaded machines compare.
-
-Run: ``python benchmarks/bench_suite_time.py [--laws ctc,biftsmc] [--scale-laws 14]``.
+Run: ``python benchmarks/bench_suite_time.py [--suite default] [--pairs 1|2|all]
+[--laws a,b] [--processes 2] [--out DIR]``.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import json
 import os
 import tempfile
 import time
+from collections import Counter
 from pathlib import Path
 
 import smcarm
-from smcarm.laws import get_law
 from smcarm.scenario import load_scenarios
-from smcarm.scenario.writer import dumps
 from smcarm.studies.bench import load_suite
-from smcarm.studies.bench.runner import scoring_draws
-from smcarm.studies.bench.suite import ROBUSTNESS, track_document
-from smcarm.studies.tuning import PREFIX
+from smcarm.studies.bench.runner import _local_pool, default_laws, run_law_on_track
 
 
-def _time(sc, reps: int = 1) -> float:
+def _baseline() -> float:
+    sc = next(s for s in load_scenarios("paper-case1") if s.law.key == "ctc")
     smcarm.simulate(sc)  # compile or load
-    t0 = time.perf_counter()
-    for _ in range(reps):
-        smcarm.simulate(sc)
-    return (time.perf_counter() - t0) / reps
-
-
-def _overhead(n: int = 20) -> float:
-    import optuna
-
-    from smcarm.studies.tuning import open_storage
-
-    optuna.logging.set_verbosity(optuna.logging.WARNING)
-    with tempfile.TemporaryDirectory() as d:
-        st = open_storage(f"journal:{d}/j.journal")
-        study = optuna.create_study(storage=st, sampler=optuna.samplers.TPESampler(seed=0))
-
-        def obj(trial):
-            x = [trial.suggest_float(f"x{i}", 1e-2, 1e2, log=True) for i in range(4)]
-            trial.set_user_attr("smcarm", {"constraints": [-1.0, -1.0, 0.0]})
-            return sum(x)
-
+    best = 1e9
+    for _ in range(3):
         t0 = time.perf_counter()
-        study.optimize(obj, n_trials=n)
-        return (time.perf_counter() - t0) / n
+        smcarm.simulate(sc)
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def _outcomes(lawdir: Path) -> Counter:
+    """Trial outcomes of every study of a pair (its tune-seed<S>/trials.csv)."""
+    import csv
+
+    c: Counter = Counter()
+    for f in sorted(lawdir.glob("tune-seed*/trials.csv")):
+        with open(f, newline="") as fh:
+            for r in csv.DictReader(fh):
+                o = r.get("outcome", "")
+                c["prefix" if o.startswith("prefix:") else o.split(":")[-1] or "?"] += 1
+    return c
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--suite", default=None)
-    ap.add_argument("--laws", default="ctc,biftsmc")
-    ap.add_argument("--scale-laws", type=int, default=None,
-                    help="estimate for this many laws (default: the laws timed)")
+    ap.add_argument("--pairs", default="1", help="pairs per track (a number) or 'all'")
+    ap.add_argument("--laws", default=None, help="laws to rotate over (default: every law)")
+    ap.add_argument("--processes", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--out", default=None, help="keep the pairs' folders here")
     args = ap.parse_args()
     suite = load_suite(args.suite)
-    laws = [get_law(k) for k in args.laws.split(",")]
-    n_laws = args.scale_laws or len(laws)
-    print(f"load average {os.getloadavg()}")
-    base = next(s for s in load_scenarios("paper-case1") if s.law.key == "ctc")
-    print(f"baseline: paper-case1 CTC, 15 s continuous at 1 ms: {_time(base, 3):.3f} s")
-    ov = _overhead()
-    print(f"Optuna + journal storage per trial: {ov * 1e3:.0f} ms")
-    total = 0.0
-    n_rob = len(suite.robustness)
-    print("| track | t_run per law [s] | estimate per law [s] |")
-    print("|---|---|---|")
-    with tempfile.TemporaryDirectory() as d:
-        for track in suite.tracks:
-            runs = []
-            for law in laws:
-                doc = track_document(track, law, suite)
-                p = Path(d) / f"{track.folder}-{law.key}.toml"
-                p.write_text(dumps(doc))
-                sc = load_scenarios(p)[0]
-                sc = scoring_draws(sc, track, suite.score_seed, 1, track.random, str(p))[0]
-                runs.append(_time(sc))
-            t_run = sum(runs) / len(runs)
-            d_tune = suite.tune_draws if track.random is not None else 1
-            d_score = suite.track_draws(track)
-            S = len(suite.seeds)
-            per_law = (S * suite.trials * (ov + t_run * (PREFIX + d_tune))
-                       + S * d_score * t_run + n_rob * suite.robustness_draws * t_run
-                       + 2 * t_run)
-            total += n_laws * per_law
-            print(f"| {track.name} | {t_run:.3f} | {per_law:.0f} |")
-    assert set(suite.robustness) <= set(ROBUSTNESS)
-    print(f"estimated full suite, {n_laws} laws: {total:.0f} s = {total / 3600:.1f} h "
-          f"(one process; load average {os.getloadavg()})")
+    laws = args.laws.split(",") if args.laws else default_laws()
+    per = len(laws) if args.pairs == "all" else int(args.pairs)
+    pairs = [(t, laws[(i * per + j) % len(laws)]) for i, t in enumerate(suite.tracks)
+             for j in range(min(per, len(laws)))]
+    print(f"suite {suite.name} v{suite.version}: {len(suite.tracks)} tracks x {len(laws)} laws, "
+          f"{suite.trials} trials x {len(suite.seeds)} seeds, {suite.tune_draws} draws per "
+          f"candidate; timing {len(pairs)} pairs on {args.processes} processes")
+    print(f"load average {os.getloadavg()}; baseline paper-case1 CTC 15 s: "
+          f"{_baseline():.3f} s")
+    out = Path(args.out or tempfile.mkdtemp(prefix="smcarm-suite-time-"))
+    url = f"journal:{(out / 'studies.journal').resolve()}"
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    with contextlib.ExitStack() as stack:
+        if args.processes > 1:
+            pool = stack.enter_context(_local_pool(args.processes))
+            futures = [pool.submit(run_law_on_track, suite, t, k, out, url) for t, k in pairs]
+            done = [f.result() for f in futures]
+        else:
+            done = [run_law_on_track(suite, t, k, out, url) for t, k in pairs]
+    wall = time.perf_counter() - t0
+    print("| track | law | seconds | tuning | scoring | step | robustness | trials: prefix / "
+          "bound / complete / other |")
+    print("|---|---|---|---|---|---|---|---|")
+    by_track: dict[str, list[float]] = {}
+    phase_tot: Counter = Counter()
+    for (t, k), lt in zip(pairs, done, strict=True):
+        ph = lt.phases
+        phase_tot.update(ph)
+        c = _outcomes(out / t.folder / k)
+        other = sum(v for o, v in c.items() if o not in ("prefix", "bound", "ok"))
+        print(f"| {t.name} | {k} | {lt.seconds:.1f} | {ph.get('tuning', 0):.1f} | "
+              f"{ph.get('scoring', 0):.1f} | {ph.get('step', 0):.1f} | "
+              f"{ph.get('robustness', 0):.1f} | {c['prefix']} / {c['bound']} / {c['ok']} / "
+              f"{other} |" + (f" ({lt.reason[:60]})" if lt.reason else ""))
+        by_track.setdefault(t.name, []).append(lt.seconds)
+    total = sum(sum(v) / len(v) * len(laws) for v in by_track.values())
+    share = {k: v / sum(phase_tot.values()) for k, v in phase_tot.items()}
+    print(f"measured: {len(pairs)} pairs, {sum(lt.seconds for lt in done):.0f} s of process "
+          f"time in {wall:.0f} s wall; phases " + ", ".join(f"{k} {100 * v:.0f} %"
+                                                             for k, v in share.items()))
+    print(f"the suite ({len(suite.tracks) * len(laws)} pairs) at these per-track means: "
+          f"{total:.0f} s of process time = {total / args.processes / 3600:.2f} h wall on "
+          f"{args.processes} idle processes (a projection from the pairs timed; "
+          f"load average {os.getloadavg()})")
+    (out / "suite_time.json").write_text(json.dumps({
+        "pairs": [{"track": t.name, "law": k, "seconds": lt.seconds, "phases": lt.phases}
+                  for (t, k), lt in zip(pairs, done, strict=True)],
+        "projection_s": total, "processes": args.processes, "wall_s": wall}, indent=1))
 
 
 if __name__ == "__main__":

@@ -362,11 +362,15 @@ def test_compare_tuned(tmp_path):
     out = compare_tuned(short_case(tmp_path), 6, out=tmp_path / "c", budget=BUDGET,
                         laws=["ctc", "biftsmc"])
     rows = out["rows"]
-    assert [(r["law"], r["gains"]) for r in rows] == [
-        ("CTC", "scenario"), ("CTC", "tuned"), ("BIFTSMC", "scenario"), ("BIFTSMC", "tuned")]
+    assert [(r["law"], r["label"], r["gains"]) for r in rows] == [
+        ("ctc", "CTC", "scenario"), ("ctc", "CTC", "tuned"), ("biftsmc", "BIFTSMC", "scenario"),
+        ("biftsmc", "BIFTSMC", "tuned")]
+    with open(tmp_path / "c" / "compare.csv", newline="") as fh:  # keys, labels beside them
+        assert [(r["law"], r["label"]) for r in csv.DictReader(fh)][::2] == [
+            ("ctc", "CTC"), ("biftsmc", "BIFTSMC")]
     for law in ("ctc", "biftsmc"):
-        tuned = next(r for r in rows if r["law"] == law.upper() and r["gains"] == "tuned")
-        paper = next(r for r in rows if r["law"] == law.upper() and r["gains"] == "scenario")
+        tuned = next(r for r in rows if r["law"] == law and r["gains"] == "tuned")
+        paper = next(r for r in rows if r["law"] == law and r["gains"] == "scenario")
         # trial 0 is the scenario's gains, so tuning never ends worse when they are feasible
         assert tuned["e_joint"] <= paper["e_joint"]
     doc = tomllib.loads((tmp_path / "c" / "best.toml").read_text())

@@ -147,6 +147,42 @@ def test_empty_and_real_journals_are_opened(tmp_path):
         assert p.read_bytes() == bad and not (tmp_path / "bad.journal.lock").exists()
 
 
+def test_a_journal_is_opened_once_inside_reuse_journals(tmp_path):
+    """Inside reuse_journals one storage serves every open of a journal file, and it sees what
+    another storage appends meanwhile; outside, after the block, for a replaced file and for
+    a file shorter than it was, each open is a new storage."""
+    from smcarm.studies.tuning.storage import _JOURNALS, reuse_journals
+
+    j = tmp_path / "s.journal"
+    url = f"journal:{j}"
+    assert open_storage(url) is not open_storage(url)  # no block: a new one each time
+    with reuse_journals():
+        a = open_storage(url)
+        optuna.create_study(study_name="one", storage=a)
+        assert open_storage(url) is a
+        other = optuna.storages.JournalStorage(  # another process's storage, appending
+            optuna.storages.journal.JournalFileBackend(str(j)))
+        optuna.create_study(study_name="two", storage=other)
+        assert {s.study_name for s in optuna.get_all_study_summaries(open_storage(url))} \
+            == {"one", "two"}
+        with reuse_journals():  # nested: the same storage
+            assert open_storage(url) is a
+        assert open_storage(url) is a
+        j2 = tmp_path / "s2.journal"
+        j2.write_bytes(j.read_bytes())
+        j2.replace(j)  # replaced: another inode
+        b = open_storage(url)
+        assert b is not a and open_storage(url) is b
+        with open(j, "r+b") as fh:  # shorter than when last handed out: not the same journal
+            data = fh.read()
+            fh.seek(0)
+            fh.truncate()
+            fh.write(data[:data.index(b"\n") + 1])
+        assert open_storage(url) is not b
+    assert not _JOURNALS  # forgotten with the outermost block
+    assert open_storage(url) is not open_storage(url)
+
+
 def test_storage_file_over_the_cap_is_refused(tmp_path, monkeypatch):
     from smcarm.errors import ScenarioError
     from smcarm.studies.tuning import storage

@@ -300,7 +300,7 @@ def _tune_command(args) -> int:
     unit = objective_unit(args.objective)
     for r in out["rows"]:
         v = r[args.objective]
-        print(f"{r['law']:8s} {r['gains']:8s} {args.objective} {v:10.4g} {unit}  tau_max "
+        print(f"{r['label']:8s} {r['gains']:8s} {args.objective} {v:10.4g} {unit}  tau_max "
               f"{r['tau_max']:8.4g} N m  tv_tau {r['tv_tau']:10.4g} N m  {r['status']}")
     print(f"wrote {args.out}/compare.csv, report.md, best.toml")
     return 0

@@ -86,6 +86,10 @@ class LawTrack:
         The suite's tuning seeds: the replicates, each one whether it found gains or not.
     draws : int
         Scoring draws per tuning seed on the track.
+    phases : dict
+        Wall seconds per phase: ``tuning`` (every seed's study), ``scoring`` (the start gains,
+        every seed's gains and the budget fractions on the scoring draws), ``step`` (the dt/2
+        check) and ``robustness`` (every graded level). A timing: in no table.
     """
 
     law: str
@@ -105,6 +109,7 @@ class LawTrack:
     seconds: float = 0.0
     tuning_seeds: tuple = ()
     draws: int = 1
+    phases: dict = field(default_factory=dict)
 
     @property
     def failed(self) -> bool:
@@ -519,6 +524,7 @@ def run_law_on_track(suite: Suite, track: Track, key: str, out: Path, storage: s
         lawdir.mkdir(parents=True, exist_ok=True)
         lt.seeds = [_tune_one(suite, track, law, doc, s, lawdir, storage, resume, workers)
                     for s in suite.seeds]
+        lt.phases["tuning"] = time.perf_counter() - t0
     except SmcarmError as err:
         from smcarm.errors import WorkerDied
         from smcarm.outputs.folders import FolderLocked
@@ -553,6 +559,7 @@ def run_law_on_track(suite: Suite, track: Track, key: str, out: Path, storage: s
                 enumerate(scoring_draws(sc, suite.score_seed, draws, table, str(lawdir)))]
 
     # what tuning bought: the start gains (every study's trial 0) on the same scoring draws
+    t1 = time.perf_counter()
     start = {**lt_start_gains(law, suite)}
     lt.start_rows = score(start, -1, "start")
     for s in lt.seeds:
@@ -587,6 +594,9 @@ def run_law_on_track(suite: Suite, track: Track, key: str, out: Path, storage: s
     # dt/2 on draw 0: does the score depend on the integration step?
     from smcarm.studies.comparison import half_step
 
+    t2 = time.perf_counter()
+    lt.phases["scoring"] = t2 - t1
+
     d0 = scoring_draws(rep, suite.score_seed, 1, table, str(path))[0]
     e0 = next(r["e_joint"] for r in lt.rows if r["seed"] == lt.rep_seed and r["draw"] == 0)
     try:
@@ -596,6 +606,8 @@ def run_law_on_track(suite: Suite, track: Track, key: str, out: Path, storage: s
         lt.dt_change = math.nan
     # robustness: every graded level of every condition, on draws of the condition's own seed
     # (common to its levels and to every law)
+    t3 = time.perf_counter()
+    lt.phases["step"] = t3 - t2
     for cond, levels in suite.robustness.items():
         runs = scoring_draws(rep, suite.robustness_seeds[cond], suite.robustness_draws, table,
                              f"{suite.source}: robustness.{cond}")
@@ -611,6 +623,7 @@ def run_law_on_track(suite: Suite, track: Track, key: str, out: Path, storage: s
         lt.levels[cond] = per
         lt.robustness[cond] = (sum(k for _, k, _ in per), sum(n for _, _, n in per))
     lt.seconds = time.perf_counter() - t0
+    lt.phases["robustness"] = time.perf_counter() - t3
     return lt
 
 
@@ -806,6 +819,19 @@ def default_laws() -> list[str]:
     return [k for k in REGISTRY if "+" not in k]
 
 
+def phase_seconds(results: dict) -> dict:
+    """Per track, the seconds its pairs spent in each phase (:attr:`LawTrack.phases`),
+    summed over the laws: where a bench's time went (``run.json``)."""
+    out = {}
+    for t, per in results.items():
+        acc: dict[str, float] = {}
+        for lt in per.values():
+            for k, v in lt.phases.items():
+                acc[k] = acc.get(k, 0.0) + v
+        out[t] = {k: round(v, 3) for k, v in acc.items()}
+    return out
+
+
 def peak_memory(children: int) -> dict:
     """Peak resident memory [MiB] of this process and of its largest finished child process
     (``getrusage``), and ``bound_mib``: this process plus ``children`` processes (those that
@@ -828,10 +854,18 @@ def _local_pool(n: int):
     import os
     from concurrent.futures import ProcessPoolExecutor
 
-    from smcarm._procs import die_with_parent
-
     return ProcessPoolExecutor(n, mp_context=mp.get_context("spawn"),
-                               initializer=die_with_parent, initargs=(os.getpid(),))
+                               initializer=_pool_process, initargs=(os.getpid(),))
+
+
+def _pool_process(parent: int) -> None:
+    """A bench pool process: it ends with the bench's process, and it opens the bench's
+    journal once (:func:`~smcarm.studies.tuning.storage.reuse_journals`)."""
+    from smcarm._procs import die_with_parent
+    from smcarm.studies.tuning.storage import enter_reuse
+
+    die_with_parent(parent)
+    enter_reuse()
 
 
 def _costliest_first(suite: Suite, keys: Sequence[str]) -> list[tuple[Track, str]]:
@@ -884,8 +918,11 @@ def run_pairs(suite: Suite, keys: Sequence[str], outp: Path, url: str,
     """
     import os
 
+    from smcarm.studies.tuning.storage import reuse_journals
+
     pending = {}
     procs = 1  # local processes running pairs at once
+    stack.enter_context(reuse_journals())  # this process opens the journal once too
     if scheduler:  # the workers compile their own loops
         from smcarm.studies.montecarlo import _connect
 
@@ -1034,7 +1071,8 @@ def run_bench(suite: str | Path | Suite | None = None, out: str | Path = "bench"
         return finish_bench(outp, suite, keys, results, track_seconds, t_start,
                             command=command, storage=url, workers=workers,
                             scheduler=scheduler, precompile=compiled, processes=procs,
-                            memory=peak_memory(max(procs, compiled["processes"])))
+                            memory=peak_memory(max(procs, compiled["processes"])),
+                            phase_seconds=phase_seconds(results))
 
 
 def finish_bench(outp: Path, suite: Suite, keys: Sequence[str],

@@ -93,7 +93,7 @@ def compare_tuned(scenario: str | Path, trials: int, seed: int = 0, out: str | P
                     ("tuned", res.best_value if res and res.feasible else math.nan,
                      res.best_gains if res and res.feasible else None,
                      res.best_metrics if res and res.feasible else {}, bool(res and res.feasible))):
-                rows.append({"law": problem.law.label, "gains": kind,
+                rows.append({"law": problem.law.key, "label": problem.law.label, "gains": kind,
                              objective: ev_val, "tau_max": m.get("tau_max", math.nan),
                              "tv_tau": m.get("tv_tau", math.nan),
                              "status": ("meets budget" if ok else
@@ -133,12 +133,12 @@ def _report(path: Path, name: str, rows: list[dict], budget: dict, trials: int, 
              "tv_tau [N·m] | status |",
              "|---|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r['law']} | {r['gains']} | {_fmt(r[objective])} | "
+        lines.append(f"| {r['label']} | {r['gains']} | {_fmt(r[objective])} | "
                      f"{_fmt(r['tau_max'])} | {_fmt(r['tv_tau'])} | {r['status']} |")
     lines += ["", "## Gains", ""]
     for r in rows:
         if r["values"]:
             g = ", ".join(f"{k} = {_fmt(float(v)) if isinstance(v, int | float) else v}"
                           for k, v in r["values"].items())
-            lines.append(f"- {r['law']} ({r['gains']}): {g}")
+            lines.append(f"- {r['label']} ({r['gains']}): {g}")
     write_text_atomic(path, "\n".join(lines) + "\n")

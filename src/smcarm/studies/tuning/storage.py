@@ -3,6 +3,7 @@ records."""
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import random
@@ -164,6 +165,61 @@ def _check_sqlite(path: str, url: str) -> None:
                             "--storage")
 
 
+#: Journal storages this process opened inside :func:`reuse_journals`, by the file's
+#: ``(device, inode)``: ``(storage, size when last handed out)``.
+_JOURNALS: dict = {}
+_REUSE = [0]
+
+
+@contextlib.contextmanager
+def reuse_journals():
+    """Within this block, :func:`open_storage` hands out the journal storage it opened before
+    for the same file, instead of a new one.
+
+    A new :class:`optuna.storages.JournalStorage` replays the whole file, and a bench's one
+    journal holds every study of the suite: opened once per study, the replays grew with the
+    square of the studies (0.85 s per open at 116 studies of the quick suite). One storage per
+    file and process reads each line once; it stays current, as it reads the lines that other
+    processes append before every operation. A file replaced (another inode) or shorter than
+    when last handed out (not the append-only journal it was) gets a new storage, and the
+    storages are forgotten when the outermost block ends. A bench's pool processes keep one
+    block open for their lifetime, which is the bench's (:func:`enter_reuse`).
+    """
+    _REUSE[0] += 1
+    try:
+        yield
+    finally:
+        _REUSE[0] -= 1
+        if not _REUSE[0]:  # the outermost block: nothing is handed out after it
+            _JOURNALS.clear()
+
+
+def enter_reuse() -> None:
+    """Open a :func:`reuse_journals` block for the rest of this process's life (a bench's pool
+    process: it ends with the bench)."""
+    reuse_journals().__enter__()
+
+
+def _reused(path: str):
+    try:
+        info = os.stat(path)
+    except OSError:
+        return None
+    hit = _JOURNALS.get((info.st_dev, info.st_ino))
+    if hit is None or info.st_size < hit[1]:
+        return None
+    _JOURNALS[(info.st_dev, info.st_ino)] = (hit[0], info.st_size)
+    return hit[0]
+
+
+def _remember(path: str, storage) -> None:
+    try:
+        info = os.stat(path)
+    except OSError:
+        return
+    _JOURNALS[(info.st_dev, info.st_ino)] = (storage, info.st_size)
+
+
 def open_storage(url: str):
     """Optuna storage for ``url``: ``memory`` (nothing kept: no resume, one worker; the fast
     choice for short studies), ``journal:PATH`` (Optuna's journal file; the default in a tuning
@@ -198,7 +254,14 @@ def open_storage(url: str):
         if url.startswith("journal:"):
             from optuna.storages.journal import JournalFileBackend
 
-            return optuna.storages.JournalStorage(JournalFileBackend(path, _FlockLock(path)))
+            if _REUSE[0]:
+                hit = _reused(path)
+                if hit is not None:
+                    return hit
+            st = optuna.storages.JournalStorage(JournalFileBackend(path, _FlockLock(path)))
+            if _REUSE[0]:
+                _remember(path, st)
+            return st
         kw = {"connect_args": {"timeout": 60}} if sqlite else {}
         for attempt in range(3):
             try:
