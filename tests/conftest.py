@@ -110,6 +110,50 @@ def sta_site():
     return site
 
 
+# A paper-case-1 CTC run (2 ms, twice in the process) for the cold-compile tests.
+CTC_RUN = ("import smcarm\n"
+           "sc = smcarm.paper_scenario(1, 'ctc').with_sim(t_end=0.002, window=(0, 0.002))\n"
+           "smcarm.simulate(sc); smcarm.simulate(sc)\n")
+
+
+def own_cache_env(cache: Path, **extra: str) -> dict:
+    """The environment of a subprocess whose compile cache is ``cache`` alone: Numba keeps its
+    entries of the generated modules in ``cache/__pycache__``, so a copy of the folder (mtimes
+    kept: ``shutil.copytree``) is a valid cache at its new place."""
+    env = {**os.environ, "SMCARM_CACHE_DIR": str(cache), "PYTHONPATH": str(ROOT / "src"),
+           **extra}
+    env.pop("NUMBA_CACHE_DIR", None)
+    return env
+
+
+@pytest.fixture(scope="session")
+def ctc_cold_compile(request, tmp_path_factory):
+    """One cold compile of the 2R arm's closed loop and the CTC kernels, in a cache folder of
+    its own (:func:`own_cache_env`), done once per test run and shared by its workers: two
+    processes each running :data:`CTC_RUN` with ``SMCARM_COMPILE_NOTICE=1``, the first into
+    the empty folder. Returns the folder (read-only to tests: copy it) and the two processes'
+    ``returncode``, ``stdout``, ``stderr``."""
+    import fcntl
+    from types import SimpleNamespace
+
+    base = tmp_path_factory.getbasetemp()
+    if hasattr(request.config, "workerinput"):
+        base = base.parent  # this run's folder, shared by its workers (and only by them)
+    d, record = base / "ctc-cold-cache", base / "ctc-cold-cache.json"
+    with open(base / "ctc-cold-cache.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # one worker compiles, the others wait and reuse it
+        if not record.is_file():
+            runs = []
+            for _ in range(2):
+                p = subprocess.run([sys.executable, "-c", CTC_RUN],
+                                   env=own_cache_env(d, SMCARM_COMPILE_NOTICE="1"),
+                                   capture_output=True, text=True, timeout=600)
+                runs.append({"returncode": p.returncode, "stdout": p.stdout,
+                             "stderr": p.stderr})
+            record.write_text(json.dumps(runs))
+    return d, [SimpleNamespace(**r) for r in json.loads(record.read_text())]
+
+
 @pytest.fixture
 def rng():
     """A fixed-seed generator, so that random-state tests are reproducible."""

@@ -3,22 +3,24 @@ generated modules, fallbacks, equal results, keys that follow the code."""
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
 from numba import njit
 
 import smcarm
+from conftest import own_cache_env
 from smcarm.engine import cache as _loopcache
 from smcarm.engine import integrity, lawcompile, listing
 from smcarm.laws import ctc
 
 
-@pytest.fixture
-def fresh_cache(tmp_path, monkeypatch):
-    """An empty cache directory and an empty in-process memo (restored afterwards)."""
-    monkeypatch.setenv("SMCARM_CACHE_DIR", str(tmp_path / "cache"))
+@contextlib.contextmanager
+def _empty_cache(folder):
+    """``folder`` as the cache and an empty in-process memo (restored afterwards)."""
     import sys
 
     generated = {k: v for k, v in sys.modules.items() if k.startswith(listing._PREFIXES)}
@@ -28,54 +30,97 @@ def fresh_cache(tmp_path, monkeypatch):
         memo.clear()
     for k in generated:
         del sys.modules[k]
-    yield tmp_path / "cache"
-    for memo, kept in zip(memos, saved, strict=True):
-        memo.clear()
-        memo.update(kept)
-    sys.modules.update(generated)
+    try:
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setenv("SMCARM_CACHE_DIR", str(folder))
+            yield folder
+    finally:
+        for memo, kept in zip(memos, saved, strict=True):
+            memo.clear()
+            memo.update(kept)
+        sys.modules.update(generated)
+
+
+@pytest.fixture
+def fresh_cache(tmp_path):
+    """An empty cache directory and an empty in-process memo (restored afterwards)."""
+    with _empty_cache(tmp_path / "cache") as d:
+        yield d
+
+
+@dataclasses.dataclass
+class FirstRun:
+    """A short CTC run into an empty cache, and the cache's files right after it."""
+
+    cache: Path
+    result: smcarm.Result
+    loops: list[str]
+    laws: list[str]
+    entries: list[tuple[str, str]]
+
+
+@pytest.fixture(scope="module")
+def ctc_compiled(tmp_path_factory) -> FirstRun:
+    """A short CTC run into an empty cache, compiling the 2R loop once for this module's tests
+    of a first run (a loop compile is seconds of CPU), and the cache's files right after it."""
+    with _empty_cache(tmp_path_factory.mktemp("ctc-first") / "cache") as d:
+        res = smcarm.simulate(_short())
+        return FirstRun(d, res, sorted(p.name for p in d.glob("smcarm_loop_*.py")),
+                        sorted(p.name for p in d.glob("smcarm_law_*.py")),
+                        sorted((e["kind"], e["what"]) for e in _loopcache.cache_entries()))
+
+
+@pytest.fixture
+def ctc_first_run(ctc_compiled):
+    """``ctc_compiled``'s cache as the cache, with an empty in-process memo: its modules are
+    imported again and their compiled code loaded from Numba's disk cache. Tests may add laws
+    to it, not loops."""
+    with _empty_cache(ctc_compiled.cache):
+        yield ctc_compiled
 
 
 def _short(key="ctc"):
     return smcarm.paper_scenario(1, key).with_sim(t_end=0.5)
 
 
-def test_generated_module_is_written_and_gives_the_generic_result(fresh_cache):
-    sc = _short()
-    res = smcarm.simulate(sc)
-    loops = sorted(p.name for p in fresh_cache.glob("smcarm_loop_*.py"))
-    laws = sorted(p.name for p in fresh_cache.glob("smcarm_law_*.py"))
+def test_generated_module_is_written_and_gives_the_generic_result(ctc_first_run):
+    """A first run writes the model kind's loop and the law's kernels as modules of their
+    own, which ``smcarm cache`` names."""
+    first = ctc_first_run
+    sc, res, loops, laws = _short(), first.result, first.loops, first.laws
     assert len(loops) == 1 and len(laws) == 1
     # the loop is the model kind's (no law in it); the law's kernels have a module of their own
-    loop_text = (fresh_cache / loops[0]).read_text()
+    loop_text = (first.cache / loops[0]).read_text()
     assert "from smcarm.robots.planar2r import mass_matrix_kernel as M_k" in loop_text
     assert "import torque as" not in loop_text and "smcarm.laws.ctc" not in loop_text
     assert "from smcarm.laws.ctc import torque as law_torque" in \
-        (fresh_cache / laws[0]).read_text()
+        (first.cache / laws[0]).read_text()
     # smcarm cache says what each compiles
-    assert sorted((e["kind"], e["what"]) for e in _loopcache.cache_entries()) == [
-        ("law", "CTC"), ("loop", "planar2r")]
+    assert first.entries == [("law", "CTC"), ("loop", "planar2r")]
     # same kernels -> the same compiled function, no second file
     m = sc.plant.model
     assert _loopcache.loop_module(m.mass_matrix_kernel, m.bias_kernel) is \
         _loopcache.loop_module(m.mass_matrix_kernel, m.bias_kernel)
-    assert len(list(fresh_cache.glob("smcarm_loop_*.py"))) == 1
+    assert len(list(first.cache.glob("smcarm_loop_*.py"))) == 1
     # a law whose kernel cannot be named is compiled in memory and gives the same numbers
     local_torque = njit(ctc.torque.py_func)
     law = dataclasses.replace(sc.law, torque=local_torque)
     assert _loopcache.law_module(law).__name__.startswith("smcarm_law_mem_")
+    law_files = sorted(first.cache.glob("smcarm_law_*.py"))  # another test may have added one
     generic = smcarm.simulate(dataclasses.replace(sc, law=law))
     np.testing.assert_array_equal(generic.q, res.q)
     np.testing.assert_array_equal(generic.tau, res.tau)
-    assert len(list(fresh_cache.glob("smcarm_law_*.py"))) == 1
+    assert sorted(first.cache.glob("smcarm_law_*.py")) == law_files
 
 
-def test_a_second_law_reuses_the_model_kinds_loop(fresh_cache):
+def test_a_second_law_reuses_the_model_kinds_loop(ctc_first_run):
     """One loop per model kind: a second law adds no loop module; both laws run in the one
     compiled loop, with their own kernels' addresses."""
+    cache = ctc_first_run.cache
     smcarm.simulate(_short("ctc"))
-    loops = sorted(fresh_cache.glob("smcarm_loop_*.py"))
+    loops = sorted(cache.glob("smcarm_loop_*.py"))
     res = smcarm.simulate(_short("biftsmc"))
-    assert sorted(fresh_cache.glob("smcarm_loop_*.py")) == loops
+    assert sorted(cache.glob("smcarm_loop_*.py")) == loops
     m = _short().plant.model
     a, b = (_loopcache.closed_loop(m.mass_matrix_kernel, m.bias_kernel, smcarm.LAWS[k])
             for k in ("ctc", "biftsmc"))
@@ -142,15 +187,21 @@ print(repr(float(smcarm.simulate(sc).tau[-1, 0])))
 """
 
 
-@pytest.mark.slow  # two cold compiles in subprocesses, in a cache folder of its own
-def test_an_edited_external_law_is_never_served_stale(tmp_path):
+@pytest.mark.slow  # subprocesses compiling two laws' kernels (the loop is conftest's, copied)
+def test_an_edited_external_law_is_never_served_stale(ctc_cold_compile, tmp_path):
     """Edit a law outside smcarm, start a new process: the new kernel runs (issue 8)."""
     import os
+    import shutil
     import subprocess
     import sys
 
-    env = {**os.environ, "SMCARM_CACHE_DIR": str(tmp_path / "cache"),
-           "PYTHONPATH": os.pathsep.join([str(tmp_path), *sys.path])}
+    cache = tmp_path / "cache"
+    shutil.copytree(ctc_cold_compile[0], cache)  # the 2R loop compiled: no loop compile here
+    laws = set(cache.glob("smcarm_law_*.py"))
+    loops = sorted(cache.glob("smcarm_loop_*.py"))
+    assert len(loops) == 1
+    env = own_cache_env(cache)
+    env["PYTHONPATH"] = os.pathsep.join([str(tmp_path), env["PYTHONPATH"], *sys.path])
     got = []
     for offset in (2.0, 5.0):
         (tmp_path / "constlaw.py").write_text(_LAW_SRC.replace("OFFSET", repr(offset)))
@@ -160,8 +211,8 @@ def test_an_edited_external_law_is_never_served_stale(tmp_path):
         got.append(float(p.stdout.split()[-1]))
     assert got == [2.0, 5.0]
     # the edit gave the law a new kernel module; the model kind's loop stayed the one
-    assert len(list((tmp_path / "cache").glob("smcarm_law_*.py"))) == 2
-    assert len(list((tmp_path / "cache").glob("smcarm_loop_*.py"))) == 1
+    assert len(set(cache.glob("smcarm_law_*.py")) - laws) == 2
+    assert sorted(cache.glob("smcarm_loop_*.py")) == loops
 
 
 _HELPER_SRC = """

@@ -124,15 +124,17 @@ def test_unwritable_cache_compiles_in_memory(tmp_path):
     assert "compiling in memory" in notes[0]
 
 
-def test_closed_loop_heals_a_truncated_entry(tmp_path):
+def test_closed_loop_heals_a_truncated_entry(ctc_cold_compile, tmp_path):
     """The real engine: a truncated compiled loop is rebuilt, and the run equals the run made
-    before the damage (bit for bit)."""
+    before the damage (bit for bit). The cache starts as a copy of conftest's cold compile of
+    this loop (``ctc_cold_compile``, same layout as ``_run``'s), so only the rebuild compiles."""
     code = ("import smcarm, numpy as np\n"
             "r = smcarm.simulate(smcarm.paper_scenario(1, 'ctc').with_sim(t_end=2.0))\n"
             "print(repr(float(np.abs(r.tau).sum())))\n")
     d = tmp_path / "cache"
+    shutil.copytree(ctc_cold_compile[0], d)
     first = _run(d, code)
-    assert first.returncode == 0, first.stderr
+    assert first.returncode == 0 and first.stderr == "", first.stderr  # the copy loads quietly
     loop = next(p for p in (d / "__pycache__").iterdir()
                 if ".loop-" in p.name and p.name.endswith(".nbc"))
     os.truncate(loop, 64)

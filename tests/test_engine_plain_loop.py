@@ -106,27 +106,16 @@ def test_compiled_loop_equals_a_plain_numpy_loop(case):
     assert np.ptp(tau[:, 0]) > 1e-3  # the run did something
 
 
-@pytest.mark.slow  # one cold compile in a subprocess (about 8 s CPU), in a cache of its own
-def test_compile_notice_once_on_a_terminal(tmp_path):
+@pytest.mark.slow  # one cold compile in a subprocess (about 8 s CPU), shared with the heal test
+def test_compile_notice_once_on_a_terminal(ctc_cold_compile):
     """A first compile says so once (a one-time cost and its estimate); the next process,
-    loading the cached loop, says nothing; without a terminal nothing is said."""
-    import os
-    import subprocess
-    import sys
-
-    code = ("import smcarm\n"
-            "sc = smcarm.paper_scenario(1, 'ctc').with_sim(t_end=0.002, window=(0, 0.002))\n"
-            "smcarm.simulate(sc); smcarm.simulate(sc)\n")
-    env = dict(os.environ, SMCARM_CACHE_DIR=str(tmp_path), NUMBA_CACHE_DIR=str(tmp_path),
-               SMCARM_COMPILE_NOTICE="1")
-    first = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
-                           text=True, timeout=600)
+    loading the cached loop, says nothing; without a terminal nothing is said. The two
+    processes are conftest's ``ctc_cold_compile`` (the first into an empty cache folder)."""
+    cache, (first, again) = ctc_cold_compile
     assert first.returncode == 0, first.stderr
     lines = first.stderr.strip().splitlines()
     assert len(lines) == 1 and "one-time cost of about" in lines[0] and "planar2r" in lines[0]
-    assert (tmp_path / "compile-seconds.json").is_file()
-    again = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
-                           text=True, timeout=600)
+    assert (cache / "compile-seconds.json").is_file()
     assert again.returncode == 0 and again.stderr == "", again.stderr
 
 
