@@ -19,9 +19,14 @@ from smcarm.laws import ctc
 
 
 @contextlib.contextmanager
-def _empty_cache(folder):
-    """``folder`` as the cache and an empty in-process memo (restored afterwards)."""
+def _empty_cache(folder, own_layout: bool = False):
+    """``folder`` as the cache and an empty in-process memo (restored afterwards).
+    ``own_layout``: Numba keeps the entries of the generated modules imported meanwhile in
+    ``folder/__pycache__``, not under ``$NUMBA_CACHE_DIR`` (conftest's ``own_cache_env``, in
+    process; Numba's locator reads ``numba.config.CACHE_DIR`` when a dispatcher is made)."""
     import sys
+
+    import numba.core.config
 
     generated = {k: v for k, v in sys.modules.items() if k.startswith(listing._PREFIXES)}
     memos = (integrity._LOADED, lawcompile._LAW_CODE, integrity._GENERATED)
@@ -33,6 +38,8 @@ def _empty_cache(folder):
     try:
         with pytest.MonkeyPatch.context() as mp:
             mp.setenv("SMCARM_CACHE_DIR", str(folder))
+            if own_layout:
+                mp.setattr(numba.core.config, "CACHE_DIR", "")
             yield folder
     finally:
         for memo, kept in zip(memos, saved, strict=True):
@@ -50,7 +57,8 @@ def fresh_cache(tmp_path):
 
 @dataclasses.dataclass
 class FirstRun:
-    """A short CTC run into an empty cache, and the cache's files right after it."""
+    """A cache written by a first CTC run into an empty folder, its files right after it, and
+    a short run loading it."""
 
     cache: Path
     result: smcarm.Result
@@ -60,22 +68,29 @@ class FirstRun:
 
 
 @pytest.fixture(scope="module")
-def ctc_compiled(tmp_path_factory) -> FirstRun:
-    """A short CTC run into an empty cache, compiling the 2R loop once for this module's tests
-    of a first run (a loop compile is seconds of CPU), and the cache's files right after it."""
-    with _empty_cache(tmp_path_factory.mktemp("ctc-first") / "cache") as d:
-        res = smcarm.simulate(_short())
-        return FirstRun(d, res, sorted(p.name for p in d.glob("smcarm_loop_*.py")),
-                        sorted(p.name for p in d.glob("smcarm_law_*.py")),
-                        sorted((e["kind"], e["what"]) for e in _loopcache.cache_entries()))
+def ctc_compiled(ctc_cold_compile, tmp_path_factory) -> FirstRun:
+    """A copy of conftest's ``ctc_cold_compile`` (a first CTC run's cache, in a subprocess:
+    the 2R loop compiled once for the run's tests of a first run), its files, and a short run
+    loading it in this process."""
+    import shutil
+
+    folder, (first, _) = ctc_cold_compile
+    assert first.returncode == 0, first.stderr
+    d = tmp_path_factory.mktemp("ctc-first") / "cache"
+    shutil.copytree(folder, d)
+    with _empty_cache(d, own_layout=True):
+        loops = sorted(p.name for p in d.glob("smcarm_loop_*.py"))
+        laws = sorted(p.name for p in d.glob("smcarm_law_*.py"))
+        entries = sorted((e["kind"], e["what"]) for e in _loopcache.cache_entries())
+        return FirstRun(d, smcarm.simulate(_short()), loops, laws, entries)
 
 
 @pytest.fixture
 def ctc_first_run(ctc_compiled):
     """``ctc_compiled``'s cache as the cache, with an empty in-process memo: its modules are
-    imported again and their compiled code loaded from Numba's disk cache. Tests may add laws
-    to it, not loops."""
-    with _empty_cache(ctc_compiled.cache):
+    imported again and their compiled code loaded from the folder. Tests may add laws to it,
+    not loops."""
+    with _empty_cache(ctc_compiled.cache, own_layout=True):
         yield ctc_compiled
 
 
@@ -85,7 +100,7 @@ def _short(key="ctc"):
 
 def test_generated_module_is_written_and_gives_the_generic_result(ctc_first_run):
     """A first run writes the model kind's loop and the law's kernels as modules of their
-    own, which ``smcarm cache`` names."""
+    own, which ``smcarm cache`` names; a process loading them runs them."""
     first = ctc_first_run
     sc, res, loops, laws = _short(), first.result, first.loops, first.laws
     assert len(loops) == 1 and len(laws) == 1
