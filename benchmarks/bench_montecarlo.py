@@ -128,7 +128,8 @@ def compare(name, path, tmp: Path, runs, workers, target_s, cpu_runs):
           f"{cu:6.1f} s CPU in all processes ({load()})")
     same = ((tmp / f"{name}-batched" / "runs.csv").read_bytes()
             == (tmp / f"{name}-plain" / "runs.csv").read_bytes())
-    ok = sum(r[2] == "ok" for r in rb["rows"])
+    status = rb["columns"].index("status")
+    ok = sum(r[status] == "ok" for r in rb["rows"])
     print(f"  ratio run by run / batched: {wu / wb:.2f}x; runs.csv identical: {same}; "
           f"{ok}/{runs} ok")
     per_1000 = wb * 1000 / runs

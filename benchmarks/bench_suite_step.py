@@ -32,14 +32,14 @@ from smcarm.studies.bench.runner import _dump, _error, default_laws, scoring_dra
 from smcarm.studies.bench.suite import track_document
 
 
-def _timed(sc) -> tuple[float, float, str]:
-    """``(e_joint, best wall time of 3 warm runs, status)``."""
+def _timed(sc, reps: int = 3) -> tuple[float, float, str]:
+    """``(e_joint, best wall time of ``reps`` warm runs, status)``."""
     try:
-        simulate(sc)
+        res = simulate(sc)
     except SimulationDiverged:
         return float("nan"), float("nan"), "diverged"
-    best, res = 1e9, None
-    for _ in range(3):
+    best = float("nan") if not reps else 1e9
+    for _ in range(reps):
         t0 = time.perf_counter()
         res = simulate(sc)
         best = min(best, time.perf_counter() - t0)
@@ -56,10 +56,10 @@ def main() -> None:
     laws = args.laws.split(",") if args.laws else default_laws()
     tracks = [t for t in suite.tracks if not args.tracks or t.name in args.tracks.split(",")]
     print(f"load average {os.getloadavg()}")
-    print("| track | law | e_joint (suite step) | rel. change vs DP5 dt/8 | status same | "
-          "t suite [s] | t DP5 0.5 ms [s] |")
-    print("|---|---|---|---|---|---|---|")
-    rel_all, speed = [], []
+    print("| track | law | e_joint (suite step) | rel. change vs DP5 dt/8 | the same for DP5 "
+          "0.5 ms | status same | t suite [s] | t DP5 0.5 ms [s] |")
+    print("|---|---|---|---|---|---|---|---|")
+    rel_all, rel_old, speed = [], [], []
     with tempfile.TemporaryDirectory() as d:
         for track in tracks:
             for k in laws:
@@ -72,19 +72,24 @@ def main() -> None:
                                    scoring_table(track, suite.heldout_offset), str(p))[0]
                 e, t, st = _timed(sc)
                 fine = replace(sc, sim=replace(sc.sim, dt=sc.sim.dt / 8, method="dp5"))
-                ef, _, stf = _timed(fine)
+                ef, _, stf = _timed(fine, 0)  # the reference: not timed
                 old = replace(sc, sim=replace(sc.sim, dt=0.0005, method="dp5"))
-                _, t_old, _ = _timed(old)
+                eo, t_old, _ = _timed(old)
                 rel = abs(e / ef - 1) if ef > 0 else float("nan")
+                ro = abs(eo / ef - 1) if ef > 0 else float("nan")
                 rel_all.append(rel)
+                rel_old.append(ro)
                 speed.append(t_old / t)
-                print(f"| {track.name} | {k} | {e:.4g} | {rel:.2e} | {st == stf} | {t:.3f} | "
-                      f"{t_old:.3f} |", flush=True)
-    r = np.array(rel_all)
-    print(f"relative change: median {np.nanmedian(r):.1e}, 90th percentile "
-          f"{np.nanpercentile(r, 90):.1e}, max {np.nanmax(r):.1e}, above 1e-2: "
-          f"{int(np.sum(r > 1e-2))} of {len(r)}; speed-up over DP5 at 0.5 ms: median "
-          f"{np.median(speed):.2f}x (load average {os.getloadavg()})")
+                print(f"| {track.name} | {k} | {e:.4g} | {rel:.2e} | {ro:.2e} | {st == stf} | "
+                      f"{t:.3f} | {t_old:.3f} |", flush=True)
+    for name, x in (("suite step", rel_all), ("DP5 at 0.5 ms (suite v2)", rel_old)):
+        r = np.array(x)
+        print(f"relative change of e_joint against DP5 at dt/8, {name}: median "
+              f"{np.nanmedian(r):.1e}, 90th percentile {np.nanpercentile(r, 90):.1e}, max "
+              f"{np.nanmax(r):.1e}, above 1e-2: {int(np.sum(r > 1e-2))} of "
+              f"{int(np.isfinite(r).sum())}")
+    print(f"speed-up of the suite step over DP5 at 0.5 ms: median {np.nanmedian(speed):.2f}x "
+          f"(load average {os.getloadavg()})")
 
 
 if __name__ == "__main__":

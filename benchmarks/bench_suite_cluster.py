@@ -1,0 +1,78 @@
+"""A bench suite on a command-line Dask cluster with a PostgreSQL storage, against a local run.
+
+Starts a scheduler and ``--workers`` worker processes with Dask's command line on this machine,
+and a PostgreSQL server in a temporary folder (``initdb`` + ``pg_ctl``, as the scale-out tests
+do: tests/real_servers.py), runs ``smcarm bench SUITE --scheduler ADDR --storage URL``, and
+compares its tables with those of a local bench folder (``--local DIR``, made beforehand with
+the same suite and laws): every CSV, every ``best.toml`` and ``leaderboard.md``, byte for byte,
+apart from the wall times (the ``seconds`` column, the "Wall time N s." sentence). Prints both
+wall times (the local one from its ``run.json``).
+
+Run: ``python benchmarks/bench_suite_cluster.py --local DIR [--quick] [--suite S]
+[--workers 2] [--out DIR]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import re
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+
+from real_servers import dask_cluster, postgres_server  # noqa: E402
+
+WALL = ("seconds",)
+
+
+def _strip(path: Path) -> str:
+    text = path.read_text(encoding="utf-8")
+    if path.suffix == ".csv":
+        rows = list(csv.reader(text.splitlines()))
+        drop = {i for i, c in enumerate(rows[0]) if c in WALL} if rows else set()
+        return "\n".join(",".join(c for i, c in enumerate(r) if i not in drop) for r in rows)
+    return re.sub(r"Wall time \d+ s\.", "Wall time – s.", text)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--local", required=True, help="a local bench folder of the same suite")
+    ap.add_argument("--suite", default=None)
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--out", default=None)
+    args = ap.parse_args()
+    local = Path(args.local)
+    out = Path(args.out or tempfile.mkdtemp(prefix="smcarm-cluster-")) / "bench"
+    from smcarm.cli import main as smcarm_main
+
+    print(f"load average {os.getloadavg()}")
+    with dask_cluster(args.workers) as addr, postgres_server() as url:
+        cmd = ["bench", *([args.suite] if args.suite else []), *(["--quick"] if args.quick
+                                                                 else []),
+               "--scheduler", addr, "--storage", url, "--out", str(out), "--quiet"]
+        t0 = time.perf_counter()
+        code = smcarm_main(cmd)
+        wall = time.perf_counter() - t0
+    files = sorted(p.relative_to(local) for p in local.rglob("*")
+                   if p.suffix in (".csv", ".md", ".toml") and "tune-seed" not in str(p)
+                   and p.name != "suite.toml")
+    same = [f for f in files if (out / f).is_file() and _strip(local / f) == _strip(out / f)]
+    differ = [str(f) for f in files if f not in same]
+    loc = json.loads((local / "run.json").read_text())
+    print(f"cluster: {args.workers} Dask workers, PostgreSQL storage: exit {code}, "
+          f"{wall:.0f} s wall; local bench ({loc.get('processes', 1)} processes, journal): "
+          f"{loc['seconds']:.0f} s wall")
+    print(f"{len(same)} of {len(files)} files equal byte for byte (wall times aside)"
+          + (f"; differ: {', '.join(differ[:5])}" if differ else ""))
+    print(f"load average {os.getloadavg()}")
+
+
+if __name__ == "__main__":
+    main()
