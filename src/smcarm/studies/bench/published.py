@@ -423,14 +423,14 @@ def bench_against(board: str | Path, laws: Sequence[str], out: str | Path, worke
         already on the board, unknown, or named twice.
     """
     from smcarm.laws import get_law
-    from smcarm.outputs.folders import output_folder, record, write_text_atomic
+    from smcarm.outputs.folders import output_folder
     from smcarm.studies.bench.runner import (
         BENCH_FILES,
         _check_folder,
-        _suite_identity,
         finish_bench,
         peak_memory,
         run_pairs,
+        start_bench_folder,
     )
     from smcarm.studies.bench.scoring import RULES, SCORES_VERSION
     from smcarm.studies.bench.suite import check_suite
@@ -479,15 +479,7 @@ def bench_against(board: str | Path, laws: Sequence[str], out: str | Path, worke
     _check_folder(outp, resume=False)
     t_start = time.perf_counter()
     with output_folder(outp, fresh=True, kind="bench", claims=BENCH_FILES):
-        write_text_atomic(outp / "suite.toml", suite.text)
-        write_text_atomic(outp / "suite.json", json.dumps(_suite_identity(suite), indent=1)
-                          + "\n")
-        url = storage or f"journal:{(outp / 'studies.journal').resolve()}"
-        if storage is None:
-            record(outp / "studies.journal")
-        from smcarm.studies.tuning import open_storage
-
-        open_storage(url)
+        url = start_bench_folder(outp, suite, storage)
         import contextlib
 
         with contextlib.ExitStack() as stack:

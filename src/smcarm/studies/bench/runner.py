@@ -788,6 +788,22 @@ def _check_folder(out: Path, resume: bool) -> None:
                                 "continue the bench there")
 
 
+def start_bench_folder(outp: Path, suite: Suite, storage: str | None) -> str:
+    """In the open bench folder ``outp``: the suite's ``suite.toml`` and ``suite.json``, the
+    default journal recorded as the bench's own file; the storage opened once (an unreachable
+    one fails here, before any study). Returns the storage URL."""
+    from smcarm.outputs.folders import record
+    from smcarm.studies.tuning import open_storage
+
+    write_text_atomic(outp / "suite.toml", suite.text)
+    write_text_atomic(outp / "suite.json", json.dumps(_suite_identity(suite), indent=1) + "\n")
+    url = storage or f"journal:{(outp / 'studies.journal').resolve()}"
+    if storage is None:
+        record(outp / "studies.journal")
+    open_storage(url)
+    return url
+
+
 def _suite_identity(suite: Suite) -> dict:
     """What a resumed bench must share with the one it continues."""
     return {"suite": suite.name, "version": suite.version, "digest": suite.digest,
@@ -1051,17 +1067,7 @@ def run_bench(suite: str | Path | Suite | None = None, out: str | Path = "bench"
     t_start = time.perf_counter()
     with output_folder(outp, fresh=not resume, kind="bench", claims=BENCH_FILES), \
             contextlib.ExitStack() as stack:
-        write_text_atomic(outp / "suite.toml", suite.text)
-        write_text_atomic(outp / "suite.json", json.dumps(_suite_identity(suite), indent=1)
-                          + "\n")
-        url = storage or f"journal:{(outp / 'studies.journal').resolve()}"
-        if storage is None:
-            from smcarm.outputs.folders import record
-
-            record(outp / "studies.journal")
-        from smcarm.studies.tuning import open_storage
-
-        open_storage(url)  # an unreachable storage fails here, before any study
+        url = start_bench_folder(outp, suite, storage)
 
         results, track_seconds, compiled, procs = run_pairs(
             suite, keys, outp, url, stack, resume=resume, workers=workers,
