@@ -151,7 +151,7 @@ def test_a_journal_is_opened_once_inside_reuse_journals(tmp_path):
     """Inside reuse_journals one storage serves every open of a journal file, and it sees what
     another storage appends meanwhile; outside, after the block, for a replaced file and for
     a file shorter than it was, each open is a new storage."""
-    from smcarm.studies.tuning.storage import _JOURNALS, reuse_journals
+    from smcarm.studies.tuning.storage import _JOURNALS, _FlockLock, reuse_journals
 
     j = tmp_path / "s.journal"
     url = f"journal:{j}"
@@ -161,7 +161,7 @@ def test_a_journal_is_opened_once_inside_reuse_journals(tmp_path):
         optuna.create_study(study_name="one", storage=a)
         assert open_storage(url) is a
         other = optuna.storages.JournalStorage(  # another process's storage, appending
-            optuna.storages.journal.JournalFileBackend(str(j)))
+            optuna.storages.journal.JournalFileBackend(str(j), _FlockLock(str(j))))
         optuna.create_study(study_name="two", storage=other)
         assert {s.study_name for s in optuna.get_all_study_summaries(open_storage(url))} \
             == {"one", "two"}
