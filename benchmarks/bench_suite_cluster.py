@@ -15,10 +15,8 @@ Run: ``python benchmarks/bench_suite_cluster.py --local DIR [--quick] [--suite S
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import os
-import re
 import sys
 import tempfile
 import time
@@ -27,17 +25,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 from real_servers import dask_cluster, postgres_server  # noqa: E402
-
-WALL = ("seconds",)
-
-
-def _strip(path: Path) -> str:
-    text = path.read_text(encoding="utf-8")
-    if path.suffix == ".csv":
-        rows = list(csv.reader(text.splitlines()))
-        drop = {i for i, c in enumerate(rows[0]) if c in WALL} if rows else set()
-        return "\n".join(",".join(c for i, c in enumerate(r) if i not in drop) for r in rows)
-    return re.sub(r"Wall time \d+ s\.", "Wall time – s.", text)
+from smcarm.outputs.board import without_wall_times  # noqa: E402
 
 
 def main() -> None:
@@ -63,7 +51,8 @@ def main() -> None:
     files = sorted(p.relative_to(local) for p in local.rglob("*")
                    if p.suffix in (".csv", ".md", ".toml") and "tune-seed" not in str(p)
                    and p.name != "suite.toml")
-    same = [f for f in files if (out / f).is_file() and _strip(local / f) == _strip(out / f)]
+    same = [f for f in files if (out / f).is_file()
+            and without_wall_times(local / f) == without_wall_times(out / f)]
     differ = [str(f) for f in files if f not in same]
     loc = json.loads((local / "run.json").read_text())
     print(f"cluster: {args.workers} Dask workers, PostgreSQL storage: exit {code}, "

@@ -492,14 +492,10 @@ def test_pool_and_one_process_give_the_same_board(tiny, tmp_path):
     files = sorted(p.relative_to(tiny) for p in tiny.rglob("*")
                    if p.suffix in (".csv", ".toml", ".md") and "tune-seed" not in str(p))
     assert len(files) > 10
+    from smcarm.outputs.board import without_wall_times
+
     for f in files:
-        a, b = (tiny / f).read_text(), (one / f).read_text()
-        if f.name == "tracks.csv":  # the seconds each pair ran
-            a, b = ([{k: v for k, v in r.items() if k != "seconds"}
-                     for r in csv.DictReader(x.splitlines())] for x in (a, b))
-        if f.name == "leaderboard.md":
-            a, b = (re.sub(r"Wall time [0-9.]+ s", "", x) for x in (a, b))
-        assert a == b, f
+        assert without_wall_times(tiny / f) == without_wall_times(one / f), f
     pool, alone = (json.loads((d / "run.json").read_text()) for d in (tiny, one))
     assert alone["processes"] == 1
     assert pool["processes"] == min(os.cpu_count() or 1, 6)

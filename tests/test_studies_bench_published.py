@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from smcarm.cli import main
-from smcarm.outputs.board import publish
+from smcarm.outputs.board import publish, without_wall_times
 from smcarm.studies.bench import (
     SCORES_VERSION,
     load_results,
@@ -64,8 +64,6 @@ conditions = ["ideal", "montecarlo"]
 budget = { tau_max = 100.0, tv_rate = 3e4 }
 metrics = { window = [0.2, 1.0] }
 """
-#: The wall-time fields, the only ones an --against board may differ in from a full bench's.
-WALL = {"seconds"}
 
 
 def _rows(path: Path) -> list[dict]:
@@ -212,17 +210,6 @@ def test_the_committed_board_verifies(board):
 
 # ---- --against ---------------------------------------------------------------------------------
 
-def _strip_wall(path: Path) -> str:
-    """A board file with its wall-time fields taken out: the ``seconds`` column of a CSV, the
-    ``Wall time N s.`` sentence of leaderboard.md and index.html."""
-    text = path.read_text(encoding="utf-8")
-    if path.suffix == ".csv":
-        rows = list(csv.reader(text.splitlines()))
-        drop = [i for i, c in enumerate(rows[0]) if c in WALL]
-        return "\n".join(",".join(c for i, c in enumerate(r) if i not in drop) for r in rows)
-    return re.sub(r"Wall time \d+ s\.", "Wall time – s.", text)
-
-
 @pytest.mark.slow  # two subprocess benches with the plugin's law
 def test_against_adds_a_plugin_law_as_a_full_bench_would(mini, sta_site, tmp_path):
     """The board of CTC and PD+G plus the example plugin's law by --against equals a bench of
@@ -245,7 +232,7 @@ def test_against_adds_a_plugin_law_as_a_full_bench_would(mini, sta_site, tmp_pat
     files += [Path("leaderboard.md"), Path("index.html")]
     assert Path("arm-ideal/scores.csv") in files and Path("leaderboard.csv") in files
     for f in files:
-        assert _strip_wall(ag / f) == _strip_wall(full / f), f
+        assert without_wall_times(ag / f) == without_wall_times(full / f), f
     lb = _rows(ag / "leaderboard.csv")
     assert {r["law"] for r in lb} == {"ctc", "pdg", "sta"}
     assert next(r for r in lb if r["law"] == "sta")["origin"] == "smcarm-sta"

@@ -63,6 +63,26 @@ def publish(bench: str | Path, dest: str | Path) -> list[Path]:
     return written
 
 
+#: The columns of a bench's CSV files that hold wall times: the only cells in which two benches
+#: of the same suite and laws may differ (one in a pool and one in a process, a local one and
+#: one on a cluster, a full bench and ``--against``).
+WALL_COLUMNS = ("seconds",)
+_WALL_SENTENCE = re.compile(r"Wall time \d+ s\.")
+
+
+def without_wall_times(path: str | Path) -> str:
+    """The text of a bench file with its wall times taken out: the :data:`WALL_COLUMNS` of a
+    CSV file, and the "Wall time N s." sentence of ``leaderboard.md`` and ``index.html``. Two
+    benches that computed the same results give the same text for every file."""
+    path = Path(path)
+    text = path.read_text(encoding="utf-8")
+    if path.suffix == ".csv":
+        rows = list(csv.reader(text.splitlines()))
+        drop = {i for i, c in enumerate(rows[0]) if c in WALL_COLUMNS} if rows else set()
+        return "\n".join(",".join(c for i, c in enumerate(r) if i not in drop) for r in rows)
+    return _WALL_SENTENCE.sub("Wall time – s.", text)
+
+
 def _rows(path: Path) -> list[dict]:
     with open(path, newline="", encoding="utf-8") as fh:
         return list(csv.DictReader(fh))

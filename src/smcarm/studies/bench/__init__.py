@@ -18,7 +18,8 @@ plugin law can enter (docs/bench.md).
   its laws again (:func:`bench_against`).
 """
 
-from smcarm.studies.bench.published import VerifyResult, bench_against, load_results, verify_board
+from smcarm.studies.bench.published import VerifyResult, bench_against, verify_board
+from smcarm.studies.bench.results import load_results
 from smcarm.studies.bench.runner import (
     BENCH_FILES,
     BenchResult,

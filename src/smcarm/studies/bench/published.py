@@ -8,6 +8,7 @@ A board's results beyond its tables are read back by :mod:`smcarm.studies.bench.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import shutil
@@ -17,16 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from smcarm.errors import ScenarioError
-from smcarm.studies.bench.results import (  # noqa: F401 - the board's readers
-    RESULTS,
-    RESULTS_FORMAT,
-    _cell,
-    _csv,
-    _same,
-    _scores,
-    load_results,
-    write_results,
-)
+from smcarm.studies.bench.results import _csv, load_results
 from smcarm.studies.bench.suite import Suite, Track
 
 # ---- a board: its suite ------------------------------------------------------------------------
@@ -279,8 +271,6 @@ def bench_against(board: str | Path, laws: Sequence[str], out: str | Path, worke
     t_start = time.perf_counter()
     with output_folder(outp, fresh=True, kind="bench", claims=BENCH_FILES):
         url = start_bench_folder(outp, suite, storage)
-        import contextlib
-
         with contextlib.ExitStack() as stack:
             results, track_seconds, compiled, procs = run_pairs(
                 suite, keys, outp, url, stack, workers=workers, processes=processes,

@@ -79,8 +79,6 @@ def _limit(track: Track, sc) -> np.ndarray | None:
     return None if lim is None else np.broadcast_to(np.asarray(lim, float), (sc.n,))
 
 
-
-
 def score_run(sc, track: Track) -> dict:
     """Simulate ``sc`` and score it: status, ``e_joint``, ``tau_ratio`` (peak torque over the
     track's limit), ``tv_rate`` (chattering per second of the window [N·m/s]), ``success`` and

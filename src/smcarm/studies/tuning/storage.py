@@ -200,24 +200,29 @@ def enter_reuse() -> None:
     reuse_journals().__enter__()
 
 
-def _reused(path: str):
+def _file_state(path: str) -> tuple[tuple[int, int], int] | None:
+    """``((device, inode), size)`` of ``path``, or ``None`` when it cannot be read."""
     try:
         info = os.stat(path)
     except OSError:
         return None
-    hit = _JOURNALS.get((info.st_dev, info.st_ino))
-    if hit is None or info.st_size < hit[1]:
+    return (info.st_dev, info.st_ino), info.st_size
+
+
+def _reused(path: str):
+    """The storage handed out before for this file, when it is still the same journal."""
+    state = _file_state(path)
+    hit = None if state is None else _JOURNALS.get(state[0])
+    if hit is None or state[1] < hit[1]:
         return None
-    _JOURNALS[(info.st_dev, info.st_ino)] = (hit[0], info.st_size)
+    _JOURNALS[state[0]] = (hit[0], state[1])
     return hit[0]
 
 
 def _remember(path: str, storage) -> None:
-    try:
-        info = os.stat(path)
-    except OSError:
-        return
-    _JOURNALS[(info.st_dev, info.st_ino)] = (storage, info.st_size)
+    state = _file_state(path)
+    if state is not None:
+        _JOURNALS[state[0]] = (storage, state[1])
 
 
 def open_storage(url: str):
