@@ -511,9 +511,9 @@ def urdf_model(urdf: str | Path | None = None, *, name: str | None = None,
 
 def _compiled_fk(kin: np.ndarray, n: int, reference):
     """``fk(q, p=None)`` by the compiled kinematic tree (:func:`smcarm.robots.rbd.positions`):
-    a whole run's record in one call, where Pinocchio's per-row calls took about 40 % of a
-    15-s UR5 run. ``reference`` (Pinocchio's, the test's reference) is its ``pinocchio``
-    attribute."""
+    a whole run's record in one call, 5.3× faster than Pinocchio's per-row calls on UR5
+    (``benchmarks/bench_fk.py``). ``reference`` (Pinocchio's, the test's reference) is its
+    ``pinocchio`` attribute."""
     m = int(kin[1])
 
     def fk(q, p=None):
