@@ -196,6 +196,9 @@ def _parser() -> argparse.ArgumentParser:
     _scheduler_timeout_arg(b)
     b.add_argument("--quick", action="store_true", help="the suite's reduced form (few "
                    "trials, draws and seeds, short runs)")
+    b.add_argument("--scenarios", metavar="A,B", help="a partial suite: only these of its "
+                   "scenarios (every condition of each), under its whole protocol; its name "
+                   "and digest say so")
     b.add_argument("--verify", metavar="BOARD", help="check a published board instead: run "
                    "--sample of its best.toml files again and compare their rows with its "
                    "scores.csv bit for bit (exit 1 on a difference); no --out")
@@ -339,6 +342,7 @@ def _bench_command(args) -> int:
         res = run_bench(args.suite, args.out, laws=_keys(args.laws, "--laws"),
                         trials=args.trials, draws=args.draws, workers=args.workers,
                         storage=args.storage, resume=args.resume, quick=args.quick,
+                        scenarios=_keys(args.scenarios, "--scenarios", "scenario names"),
                         progress=not args.quiet,
                         command=args.argv, scheduler=args.scheduler,
                         scheduler_timeout=args.scheduler_timeout, processes=args.processes)
@@ -358,13 +362,15 @@ def _bench_command(args) -> int:
     return 0
 
 
-def _keys(arg: str | None, option: str = "--laws") -> list[str] | None:
-    """A comma-separated list of law keys, lower-cased; ``None`` when not given."""
+def _keys(arg: str | None, option: str = "--laws", what: str = "law keys") -> list[str] | None:
+    """A comma-separated list of law keys, lower-cased (other names as given); ``None`` when
+    not given."""
     if arg is None:
         return None
-    keys = [c.strip().lower() for c in arg.split(",") if c.strip()]
+    keys = [c.strip().lower() if what == "law keys" else c.strip()
+            for c in arg.split(",") if c.strip()]
     if not keys:
-        raise ScenarioError(f"{option}: expected comma-separated law keys, got {arg!r}")
+        raise ScenarioError(f"{option}: expected comma-separated {what}, got {arg!r}")
     return keys
 
 
@@ -446,7 +452,8 @@ def _check_bench_args(args) -> None:
     if args.verify is not None:
         given = [o for o, v in (("SUITE", args.suite), ("--out", args.out),
                                 ("--laws", args.laws), ("--resume", args.resume),
-                                ("--quick", args.quick)) if v]
+                                ("--quick", args.quick), ("--scenarios", args.scenarios))
+                 if v]
         if given:
             raise ScenarioError(f"--verify: checks the board's own files; {given[0]} does not "
                                 "apply")
@@ -456,7 +463,8 @@ def _check_bench_args(args) -> None:
     if args.against is not None:
         given = [o for o, v in (("SUITE", args.suite), ("--trials", args.trials),
                                 ("--draws", args.draws), ("--quick", args.quick),
-                                ("--resume", args.resume), ("--scheduler", args.scheduler))
+                                ("--scenarios", args.scenarios), ("--resume", args.resume),
+                                ("--scheduler", args.scheduler))
                  if v]
         if given:
             raise ScenarioError(f"--against: the board's own suite and options are run; "

@@ -52,7 +52,8 @@ def read_board(board: str | Path, option: str = "--verify") -> tuple[Path, dict,
         raise ScenarioError(f"{p / 'suite.json'}: cannot read it ({err})", option) from None
     ov = info.get("overrides") or {}
     suite = load_suite(p / "suite.toml", quick=bool(info.get("quick")),
-                       trials=ov.get("trials"), draws=ov.get("draws"))
+                       trials=ov.get("trials"), draws=ov.get("draws"),
+                       scenarios=info.get("scenarios"))
     if suite.digest != info.get("digest"):
         raise ScenarioError(f"{p / 'suite.toml'}: its digest here is {suite.digest}, "
                             f"suite.json records {info.get('digest')!r}: the board's suite file "

@@ -661,7 +661,8 @@ def _suite_identity(suite: Suite) -> dict:
     """What a resumed bench must share with the one it continues."""
     return {"suite": suite.name, "version": suite.version, "digest": suite.digest,
             "rules": RULES, "scores": SCORES_VERSION, "quick": suite.quick,
-            "overrides": suite.overrides}
+            "overrides": suite.overrides,
+            **({"scenarios": list(suite.scenarios)} if suite.scenarios else {})}
 
 
 def _check_same_suite(outp: Path, suite: Suite) -> None:
@@ -673,8 +674,8 @@ def _check_same_suite(outp: Path, suite: Suite) -> None:
     except (OSError, ValueError):
         return  # killed before it was written: nothing ran yet
     new = _suite_identity(suite)
-    for k in ("suite", "version", "digest", "rules", "quick", "overrides"):
-        if old.get(k) != json.loads(json.dumps(new[k])):
+    for k in ("suite", "version", "digest", "rules", "quick", "overrides", "scenarios"):
+        if old.get(k) != json.loads(json.dumps(new.get(k))):
             raise ScenarioError(f"{outp} holds a bench of {old.get('suite')!r} v"
                                 f"{old.get('version')} ({k} differs: {old.get(k)!r} there, "
                                 f"{new[k]!r} now); --resume continues only the same suite, "
@@ -844,7 +845,8 @@ def run_bench(suite: str | Path | Suite | None = None, out: str | Path = "bench"
               command: Sequence[str] | None = None,
               scheduler: str | None = None,
               scheduler_timeout: float | None = None,
-              processes: int | None = None) -> BenchResult:
+              processes: int | None = None,
+              scenarios: Sequence[str] | None = None) -> BenchResult:
     """Run a bench suite and write its leaderboard (docs/bench.md).
 
     Parameters
@@ -868,6 +870,8 @@ def run_bench(suite: str | Path | Suite | None = None, out: str | Path = "bench"
         Continue a bench in ``out``: finished studies are read back, unfinished ones continue.
     quick : bool
         The suite's ``[quick]`` reduction.
+    scenarios : sequence of str, optional
+        A partial suite: only these scenarios of it (:func:`load_suite`).
     progress : bool
         One line per law and track on stderr.
     command : sequence of str, optional
@@ -893,7 +897,7 @@ def run_bench(suite: str | Path | Suite | None = None, out: str | Path = "bench"
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ScenarioError(f"expected a number of workers >= 1, got {workers!r}", "--workers")
     if not isinstance(suite, Suite):
-        suite = load_suite(suite, quick=quick, trials=trials, draws=draws)
+        suite = load_suite(suite, quick=quick, trials=trials, draws=draws, scenarios=scenarios)
     keys = list(laws) if laws is not None else default_laws()
     if not keys:
         raise ScenarioError("expected at least one law", "--laws")

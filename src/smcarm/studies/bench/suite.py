@@ -142,6 +142,8 @@ class Suite:
     quick: bool = False
     overrides: dict = field(default_factory=dict)
     heldout_offset: float = HELDOUT_OFFSET
+    #: The scenarios a partial suite keeps (``--scenarios``), in the file's order; empty: all.
+    scenarios: tuple[str, ...] = ()
 
     @property
     def robustness_seeds(self) -> dict[str, int]:
@@ -158,6 +160,8 @@ class Suite:
     def digest(self) -> str:
         """Hash of the suite file's text (with the reductions and overrides applied)."""
         extra = repr(sorted(self.overrides.items())) + repr(self.quick)
+        if self.scenarios:  # (a full suite's digest is the one it always had)
+            extra += repr(self.scenarios)
         return hashlib.sha1((self.text + extra).encode()).hexdigest()[:16]
 
     def track_draws(self, track: Track) -> int:
@@ -198,7 +202,7 @@ def suite_path(source: str | Path | None) -> Path:
 
 
 def load_suite(source: str | Path | None = None, quick: bool = False, trials: int | None = None,
-               draws: int | None = None) -> Suite:
+               draws: int | None = None, scenarios: Sequence[str] | None = None) -> Suite:
     """Read and check a suite file.
 
     Parameters
@@ -210,6 +214,10 @@ def load_suite(source: str | Path | None = None, quick: bool = False, trials: in
         first), with fewer trials, seeds, draws and a shorter run.
     trials, draws : int, optional
         Override the suite's trials per study, and its draws (tuning and scoring alike).
+    scenarios : sequence of str, optional
+        A partial suite: only these ``[[scenario]]`` names, every condition of each, under the
+        suite's whole protocol. Its name says so (``smcarm-default[2r-case1+2r-case2]``) and so
+        does its digest, so that its board is never taken for the whole suite's.
 
     Raises
     ------
@@ -295,6 +303,9 @@ def load_suite(source: str | Path | None = None, quick: bool = False, trials: in
     scen = doc.get("scenario")
     if not isinstance(scen, list) or not scen:
         raise ScenarioError("expected at least one [[scenario]] table", src, "scenario")
+    keep: tuple[str, ...] = ()
+    if scenarios is not None:
+        scen, keep = _selected(scen, scenarios, src)
     if quick:
         marked = [s for s in scen if isinstance(s, Mapping) and s.get("quick") is True]
         scen = marked or scen[:1]
@@ -428,10 +439,25 @@ def load_suite(source: str | Path | None = None, quick: bool = False, trials: in
             tracks.append(Track(f"{sname}/{c}", sname, Path(fpath), c, tbudget, sim, met,
                                 dep, rnd, None if tv_rate is None else float(tv_rate), tlim, i))
     text = path.read_text(encoding="utf-8")
-    return Suite(name + ("-quick" if quick else ""), version, str(doc.get("description", "")),
+    label = name + (f"[{'+'.join(keep)}]" if keep else "") + ("-quick" if quick else "")
+    return Suite(label, version, str(doc.get("description", "")),
                  src, text, n_trials, tuple(seeds), tune_draws, objective, score_seed, n_draws,
                  rob_draws, float(tol), rob, {k.lower(): dict(v) for k, v in start.items()},
-                 tuple(tracks), quick, overrides, float(held))
+                 tuple(tracks), quick, overrides, float(held), keep)
+
+
+def _selected(scen: list, names: Sequence[str], src: str) -> tuple[list, tuple[str, ...]]:
+    """The ``[[scenario]]`` tables named, in the file's order, and their names; an unknown,
+    repeated or empty selection is refused in one line naming the suite's scenarios."""
+    have = [s.get("name") for s in scen if isinstance(s, Mapping)]
+    want = [str(n).strip() for n in names]
+    bad = [n for n in want if n not in have]
+    if not want or bad or len(set(want)) != len(want):
+        what = f"unknown {bad}" if bad else ("repeated names" if want else "none given")
+        raise ScenarioError(f"expected distinct scenario names of {src} "
+                            f"({', '.join(map(str, have))}); {what}", "--scenarios")
+    kept = [s for s in scen if isinstance(s, Mapping) and s.get("name") in want]
+    return kept, tuple(s["name"] for s in kept)
 
 
 @functools.lru_cache(maxsize=32)
