@@ -353,7 +353,7 @@ def write_report(out: Path, res, summ: Mapping[str, Mapping[str, dict]],
     folders = {t.name: t.folder for t in suite.tracks}
     labels = {k: next(iter(summ.values()))[k]["label"] for k in res.laws}
     over = _overlap_text(res.ranking, labels, rules)
-    ident = {"suite": suite.name, "suite_version": suite.version, "rules": RULES}
+    ident = {"suite": suite.title, "suite_version": suite.version, "rules": RULES}
 
     rows = []
     for r in res.ranking:
@@ -586,7 +586,7 @@ def _markdown(res, summ, labels, over, names, rules: ReportRules) -> str:
     RULES, SENSITIVITY_RULES, ERROR_FLOOR = rules.name, rules.sensitivity, rules.error_floor
 
     suite = res.suite
-    L = [f"# smcarm bench: {suite.name} v{suite.version}, scoring rules {RULES}", "",
+    L = [f"# smcarm bench: {suite.title} v{suite.version}, scoring rules {RULES}", "",
          f"{len(res.laws)} laws, {len(names)} tracks; per law and track {suite.trials} trials × "
          f"{len(suite.seeds)} tuning seeds {list(suite.seeds)}, scored on fresh draws (seed "
          f"{suite.score_seed}, {suite.draws} held-out draws on every track). "
@@ -686,9 +686,9 @@ def _html(res, summ, labels, over, names, figs, overall_svg, rules: ReportRules)
     e = html.escape
     suite = res.suite
     H = ["<!DOCTYPE html>", "<html lang=\"en\"><head><meta charset=\"utf-8\">",
-         f"<title>smcarm bench: {e(suite.name)} v{suite.version}</title>",
+         f"<title>smcarm bench: {e(suite.title)} v{suite.version}</title>",
          f"<style>{_CSS}</style></head><body>",
-         f"<h1>smcarm bench: {e(suite.name)} v{suite.version}</h1>",
+         f"<h1>smcarm bench: {e(suite.title)} v{suite.version}</h1>",
          f"<p class=\"note\">Scoring rules {e(RULES)}. {len(res.laws)} laws, {len(names)} "
          f"tracks; {suite.trials} trials × {len(suite.seeds)} tuning seeds per law and track, "
          f"scored on fresh draws (seed {suite.score_seed}). Wall time {res.seconds:.0f} s.</p>",

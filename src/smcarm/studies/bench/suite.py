@@ -143,7 +143,16 @@ class Suite:
     overrides: dict = field(default_factory=dict)
     heldout_offset: float = HELDOUT_OFFSET
     #: The scenarios a partial suite keeps (``--scenarios``), in the file's order; empty: all.
+    #: Every (track, law) pair's files are those of the whole suite (they name the suite by
+    #: :attr:`name`), so that partial boards merge into the whole one; the board says
+    #: :attr:`title`.
     scenarios: tuple[str, ...] = ()
+
+    @property
+    def title(self) -> str:
+        """The suite's name on its board: :attr:`name`, and the scenarios a partial suite
+        keeps (``smcarm-default[2r-case1+2r-case2]``)."""
+        return self.name + (f"[{'+'.join(self.scenarios)}]" if self.scenarios else "")
 
     @property
     def robustness_seeds(self) -> dict[str, int]:
@@ -216,8 +225,9 @@ def load_suite(source: str | Path | None = None, quick: bool = False, trials: in
         Override the suite's trials per study, and its draws (tuning and scoring alike).
     scenarios : sequence of str, optional
         A partial suite: only these ``[[scenario]]`` names, every condition of each, under the
-        suite's whole protocol. Its name says so (``smcarm-default[2r-case1+2r-case2]``) and so
-        does its digest, so that its board is never taken for the whole suite's.
+        suite's whole protocol. Its :attr:`Suite.title` says so
+        (``smcarm-default[2r-case1+2r-case2]``) and so does its digest, so that its board is
+        never taken for the whole suite's; its pairs' files are the whole suite's.
 
     Raises
     ------
@@ -439,8 +449,7 @@ def load_suite(source: str | Path | None = None, quick: bool = False, trials: in
             tracks.append(Track(f"{sname}/{c}", sname, Path(fpath), c, tbudget, sim, met,
                                 dep, rnd, None if tv_rate is None else float(tv_rate), tlim, i))
     text = path.read_text(encoding="utf-8")
-    label = name + (f"[{'+'.join(keep)}]" if keep else "") + ("-quick" if quick else "")
-    return Suite(label, version, str(doc.get("description", "")),
+    return Suite(name + ("-quick" if quick else ""), version, str(doc.get("description", "")),
                  src, text, n_trials, tuple(seeds), tune_draws, objective, score_seed, n_draws,
                  rob_draws, float(tol), rob, {k.lower(): dict(v) for k, v in start.items()},
                  tuple(tracks), quick, overrides, float(held), keep)
