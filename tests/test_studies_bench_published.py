@@ -268,3 +268,71 @@ def test_against_refuses_other_rules_or_scores_version_in_one_line(mini, tmp_pat
     assert "pdg is already on the board" in capsys.readouterr().err
     assert main(["bench", "--against", str(board), "--out", str(tmp_path / "o")]) == 2
     assert "expected --laws" in capsys.readouterr().err
+
+
+# ---- a suite in parts: --scenarios and --merge -------------------------------------------------
+
+# two scenarios, one condition each: the parts are one scenario each
+TWO = MINI.replace('conditions = ["ideal", "montecarlo"]', 'conditions = ["ideal"]') + """
+[[scenario]]
+name = "arm2"
+file = "paper-case2"
+conditions = ["ideal"]
+budget = { tau_max = 100.0, tv_rate = 3e4 }
+metrics = { window = [0.2, 1.0] }
+"""
+
+
+def test_the_parts_of_a_suite_merge_into_the_whole_suites_board(tmp_path, capsys):
+    """A bench of each scenario alone (``--scenarios``), merged (``--merge``), gives the board
+    of one bench of both: every CSV, leaderboard.md, index.html and best.toml byte for byte,
+    wall times aside. A part's board says it is a part, and parts that overlap, differ in
+    their laws or are whole boards are refused in one line."""
+    suite = tmp_path / "two.toml"
+    suite.write_text(TWO)
+    laws = ["ctc", "pdg"]
+    run_bench(suite, tmp_path / "full", laws=laws, progress=False)
+    for sc in ("arm", "arm2"):
+        run_bench(suite, tmp_path / f"b-{sc}", laws=laws, progress=False, scenarios=[sc])
+        publish(tmp_path / f"b-{sc}", tmp_path / sc)
+    part = _rows(tmp_path / "arm" / "leaderboard.csv")
+    assert {r["suite"] for r in part} == {"mini[arm]"}
+    info = json.loads((tmp_path / "arm" / "suite.json").read_text())
+    assert info["suite"] == "mini" and info["scenarios"] == ["arm"]
+    assert info["digest"] != load_suite(suite).digest  # never taken for the whole suite's
+    assert main(["bench", "--merge", f"{tmp_path / 'arm2'},{tmp_path / 'arm'}", "--out",
+                 str(tmp_path / "merged"), "--quiet"]) == 0
+    capsys.readouterr()
+    full, merged = tmp_path / "full", tmp_path / "merged"
+    files = sorted(f.relative_to(full) for f in full.rglob("*")
+                   if f.suffix == ".csv" and "tune-seed" not in str(f))
+    files += [Path("leaderboard.md"), Path("index.html")]
+    files += sorted(f.relative_to(full) for f in full.glob("*/*/best.toml"))
+    assert Path("arm2-ideal/scores.csv") in files and Path("arm-ideal/pdg/best.toml") in files
+    for f in files:
+        assert without_wall_times(merged / f) == without_wall_times(full / f), f
+    run = json.loads((merged / "run.json").read_text())
+    assert [p["scenarios"] for p in run["parts"]] == [["arm2"], ["arm"]]
+    assert run["parts_seconds"] == pytest.approx(sum(p["seconds"] for p in run["parts"]))
+    assert json.loads((merged / "suite.json").read_text()) == \
+        json.loads((full / "suite.json").read_text())
+    # refused, one line each: an overlap, a whole board, the laws in another order, one board
+    shutil.copytree(tmp_path / "arm2", tmp_path / "swapped")
+    f = tmp_path / "swapped" / "arm2-ideal" / "results.json"
+    doc = json.loads(f.read_text())
+    doc["laws"].reverse()
+    f.write_text(json.dumps(doc))
+    for boards, word in (([tmp_path / "arm", tmp_path / "arm"], "must not overlap"),
+                         ([tmp_path / "arm", full], "whole suite"),
+                         ([tmp_path / "arm", tmp_path / "swapped"], "same laws"),
+                         ([tmp_path / "arm"], "at least two")):
+        out = tmp_path / f"x-{len(list(tmp_path.iterdir()))}"
+        assert main(["bench", "--merge", ",".join(map(str, boards)), "--out", str(out)]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.count("\n") == 0 and word in err and "Traceback" not in err, err
+        assert not out.exists()
+    # a scenario the suite does not have, named in one line with the ones it has
+    assert main(["bench", str(suite), "--scenarios", "arm,nope", "--out",
+                 str(tmp_path / "nope")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "nope" in err and "arm2" in err, err

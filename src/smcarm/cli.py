@@ -207,6 +207,9 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--against", metavar="BOARD", help="rank --laws against a published board: "
                    "bench only those laws under the board's own suite and rules, and write the "
                    "combined leaderboard into --out (the board's laws are not run again)")
+    b.add_argument("--merge", metavar="A,B", help="join the boards of parts of one suite "
+                   "(benches with --scenarios) into the board of their union, running nothing "
+                   "again; with --out")
     b.add_argument("--out", help="output directory (required unless --verify)")
     b.add_argument("--quiet", action="store_true", help="no progress lines")
     _plugin_arg(b)
@@ -333,7 +336,12 @@ def _bench_command(args) -> int:
 
     if args.verify is not None:
         return _verify_command(args)
-    if args.against is not None:
+    if args.merge is not None:
+        from smcarm.studies.bench.published import merge_boards
+
+        res = merge_boards(_keys(args.merge, "--merge", "board folders"), args.out,
+                           command=args.argv)
+    elif args.against is not None:
         res = bench_against(args.against, _keys(args.laws, "--laws") or [], args.out,
                             workers=args.workers, storage=args.storage,
                             progress=not args.quiet, command=args.argv,
@@ -443,10 +451,22 @@ def _check_args(args) -> None:
 
 
 def _check_bench_args(args) -> None:
-    """``smcarm bench``'s modes: a bench (``--out``), ``--verify BOARD`` (nothing written) and
-    ``--against BOARD --laws ... --out`` (the board's own suite)."""
-    if args.verify is not None and args.against is not None:
-        raise ScenarioError("--verify and --against: expected one of them")
+    """``smcarm bench``'s modes: a bench (``--out``), ``--verify BOARD`` (nothing written),
+    ``--against BOARD --laws ... --out`` (the board's own suite) and ``--merge A,B --out``
+    (the parts' own results)."""
+    modes = [o for o, v in (("--verify", args.verify), ("--against", args.against),
+                            ("--merge", args.merge)) if v is not None]
+    if len(modes) > 1:
+        raise ScenarioError(f"{modes[0]} and {modes[1]}: expected one of them")
+    if args.merge is not None:
+        given = [o for o, v in (("SUITE", args.suite), ("--laws", args.laws),
+                                ("--trials", args.trials), ("--draws", args.draws),
+                                ("--quick", args.quick), ("--scenarios", args.scenarios),
+                                ("--resume", args.resume), ("--scheduler", args.scheduler))
+                 if v]
+        if given:
+            raise ScenarioError(f"--merge: joins the parts' own results; {given[0]} does not "
+                                "apply")
     if args.sample is not None and args.verify is None:
         raise ScenarioError("--sample: only with --verify BOARD")
     if args.verify is not None:

@@ -15,10 +15,16 @@ plugin law can enter (docs/bench.md).
   folder per track with every law's ``best.toml`` (:mod:`smcarm.outputs.bench_report`).
 * **A published board** (:mod:`smcarm.studies.bench.published`): checked against its own
   ``best.toml`` files (:func:`verify_board`), and new laws ranked against it without running
-  its laws again (:func:`bench_against`).
+  its laws again (:func:`bench_against`); the boards of a suite's parts (``--scenarios``)
+  joined into the whole one's (:func:`merge_boards`).
 """
 
-from smcarm.studies.bench.published import VerifyResult, bench_against, verify_board
+from smcarm.studies.bench.published import (
+    VerifyResult,
+    bench_against,
+    merge_boards,
+    verify_board,
+)
 from smcarm.studies.bench.results import load_results
 from smcarm.studies.bench.runner import (
     BENCH_FILES,
@@ -40,5 +46,5 @@ from smcarm.studies.bench.suite import CONDITIONS, ROBUSTNESS, Suite, Track, loa
 
 __all__ = ["BENCH_FILES", "CONDITIONS", "ROBUSTNESS", "RULES", "RULES_VERSION", "SCORES_VERSION",
            "BenchResult", "LawTrack", "Suite", "Track", "VerifyResult", "bench_against",
-           "default_laws", "load_results", "load_suite", "overall_rank", "run_bench",
-           "score_run", "scoring_draws", "track_stats", "verify_board"]
+           "default_laws", "load_results", "load_suite", "merge_boards", "overall_rank",
+           "run_bench", "score_run", "scoring_draws", "track_stats", "verify_board"]

@@ -191,6 +191,25 @@ def verify_board(board: str | Path, sample: int | None = None,
 
 # ---- --against ---------------------------------------------------------------------------------
 
+def _same_scores(p: Path, info: dict, option: str) -> None:
+    """Refuse, in one line, a board scored under other rules or another scores version than this
+    smcarm's: its scores would not be the ones this smcarm computes."""
+    from smcarm.studies.bench.scoring import RULES, SCORES_VERSION
+
+    if info.get("rules") != RULES:
+        raise ScenarioError(f"{p}: the board was scored under rules {info.get('rules')!r}, this "
+                            f"smcarm scores under {RULES!r}: use a board of the same rules",
+                            option)
+    if "scores" not in info:
+        raise ScenarioError(f"{p}: the board records no scores version (published before smcarm "
+                            f"recorded one; this smcarm's is {SCORES_VERSION}): its scores "
+                            "cannot be shown to be this smcarm's; publish a new bench", option)
+    if info.get("scores") != SCORES_VERSION:
+        raise ScenarioError(f"{p}: the board's scores version is {info.get('scores')!r}, this "
+                            f"smcarm's is {SCORES_VERSION!r}: its scores would not be this "
+                            "smcarm's", option)
+
+
 def bench_against(board: str | Path, laws: Sequence[str], out: str | Path, workers: int = 1,
                   storage: str | None = None, progress: bool = True,
                   command: Sequence[str] | None = None, processes: int | None = None):
@@ -224,23 +243,10 @@ def bench_against(board: str | Path, laws: Sequence[str], out: str | Path, worke
         run_pairs,
         start_bench_folder,
     )
-    from smcarm.studies.bench.scoring import RULES, SCORES_VERSION
     from smcarm.studies.bench.suite import check_suite
 
     p, info, suite = read_board(board, "--against")
-    if info.get("rules") != RULES:
-        raise ScenarioError(f"{p}: the board was scored under rules {info.get('rules')!r}, this "
-                            f"smcarm scores under {RULES!r}: rank against a board of the same "
-                            "rules", "--against")
-    if "scores" not in info:
-        raise ScenarioError(f"{p}: the board records no scores version (published before smcarm "
-                            f"recorded one; this smcarm's is {SCORES_VERSION}): its scores "
-                            "cannot be shown to be this smcarm's; publish a new bench",
-                            "--against")
-    if info.get("scores") != SCORES_VERSION:
-        raise ScenarioError(f"{p}: the board's scores version is {info.get('scores')!r}, this "
-                            f"smcarm's is {SCORES_VERSION!r}: its scores would not be this "
-                            "smcarm's", "--against")
+    _same_scores(p, info, "--against")
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ScenarioError(f"expected a number of workers >= 1, got {workers!r}", "--workers")
     keys = [str(k) for k in laws]
@@ -287,3 +293,113 @@ def bench_against(board: str | Path, laws: Sequence[str], out: str | Path, worke
                             precompile=compiled, processes=procs,
                             memory=peak_memory(max(procs, compiled["processes"])),
                             against={"board": str(p), "published": have, "added": keys})
+
+
+# ---- --merge -----------------------------------------------------------------------------------
+
+def merge_boards(boards: Sequence[str | Path], out: str | Path,
+                 command: Sequence[str] | None = None):
+    """Merge the boards of partial suites (``smcarm bench --scenarios``) into the board of their
+    union, without running anything again (docs/bench.md, "A suite in parts").
+
+    The parts must be benches of one suite file, version, rules, scores version, reductions and
+    laws (in one order), over disjoint scenarios. A pair's files do not depend on the rest of
+    the suite, so each part's tracks are the whole suite's; the ranking, statistics, boards,
+    report and ``run.json`` are then :func:`~smcarm.studies.bench.runner.finish_bench`'s over
+    every track, as in one bench of the union. ``run.json`` records every part's wall time,
+    machine and load (``parts``) and their sum (``parts_seconds``).
+
+    Returns
+    -------
+    BenchResult
+
+    Raises
+    ------
+    ScenarioError
+        Fewer than two boards; one that is not a board, is not a partial suite's, or differs
+        from the first in its suite, rules, options or laws; scenarios in two parts.
+    """
+    from smcarm.outputs.folders import output_folder
+    from smcarm.studies.bench.runner import (
+        BENCH_FILES,
+        _check_folder,
+        _write_track,
+        finish_bench,
+        start_bench_folder,
+    )
+    from smcarm.studies.bench.suite import load_suite
+
+    if len(boards) < 2:
+        raise ScenarioError("expected at least two boards of parts of one suite", "--merge")
+    t_start = time.perf_counter()
+    parts = []
+    for b in boards:
+        p, info, suite = read_board(b, "--merge")
+        _same_scores(p, info, "--merge")
+        if not suite.scenarios:
+            raise ScenarioError(f"{p}: a board of the whole suite {suite.name!r}; --merge joins "
+                                "boards of parts (smcarm bench --scenarios)", "--merge")
+        parts.append((p, info, suite))
+    p0, info0, s0 = parts[0]
+    seen: dict[str, Path] = {}
+    laws0 = list(next(iter(load_results(p0, s0).values())))
+    results: dict = {}
+    track_seconds: dict = {}
+    records = []
+    for p, info, suite in parts:
+        for k in ("suite", "version", "quick", "overrides"):
+            if info.get(k) != info0.get(k):
+                raise ScenarioError(f"{p}: its {k} is {info.get(k)!r}, {p0}'s is "
+                                    f"{info0.get(k)!r}: parts of one suite only", "--merge")
+        if suite.text != s0.text:
+            raise ScenarioError(f"{p}: its suite.toml differs from {p0}'s: parts of one suite "
+                                "file only", "--merge")
+        for sc in suite.scenarios:
+            if sc in seen:
+                raise ScenarioError(f"{p}: scenario {sc!r} is in {seen[sc]} too; the parts must "
+                                    "not overlap", "--merge")
+            seen[sc] = p
+        got = load_results(p, suite)
+        laws = list(next(iter(got.values())))
+        if laws != laws0:
+            raise ScenarioError(f"{p}: its laws are {laws}, {p0}'s {laws0}: parts of one bench "
+                                "have the same laws, in the same order", "--merge")
+        results.update(got)
+        run = _run_json(p)
+        track_seconds.update(run.get("track_seconds", {}))
+        records.append({"board": str(p), "scenarios": list(suite.scenarios),
+                        "seconds": run.get("seconds"), "machine": run.get("machine"),
+                        "processes": run.get("processes"), "memory": run.get("memory")})
+    ov = info0.get("overrides") or {}
+    whole = load_suite(p0 / "suite.toml", quick=bool(info0.get("quick")),
+                       trials=ov.get("trials"), draws=ov.get("draws"))
+    every = list(dict.fromkeys(t.scenario for t in whole.tracks))
+    union = [sc for sc in every if sc in seen]
+    suite = whole if union == every else load_suite(
+        p0 / "suite.toml", quick=bool(info0.get("quick")), trials=ov.get("trials"),
+        draws=ov.get("draws"), scenarios=union)
+    outp = Path(out)
+    _check_folder(outp, resume=False)
+    with output_folder(outp, fresh=True, kind="bench", claims=BENCH_FILES):
+        start_bench_folder(outp, suite, "memory")
+        for track in suite.tracks:
+            (outp / track.folder).mkdir(exist_ok=True)
+            _write_track(outp, track, list(results[track.name].values()))
+            src = seen[track.scenario] / track.folder
+            for k in laws0:
+                if (src / k / "best.toml").is_file():
+                    (outp / track.folder / k).mkdir(parents=True, exist_ok=True)
+                    shutil.copyfile(src / k / "best.toml", outp / track.folder / k / "best.toml")
+        total = sum(r["seconds"] or 0.0 for r in records)
+        return finish_bench(outp, suite, laws0, {t.name: results[t.name] for t in suite.tracks},
+                            {t.name: track_seconds.get(t.name) for t in suite.tracks}, t_start,
+                            command=command, storage=None, parts=records,
+                            parts_seconds=total)
+
+
+def _run_json(board: Path) -> dict:
+    try:
+        doc = json.loads((board / "run.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError) as err:
+        raise ScenarioError(f"{board / 'run.json'}: cannot read it ({err})", "--merge") from None
+    return doc if isinstance(doc, dict) else {}
