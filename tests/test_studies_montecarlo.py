@@ -376,7 +376,10 @@ def test_worker_death_is_one_line_and_resumable(tmp_path):
     assert (out / "runs.csv").read_bytes() == (ref / "runs.csv").read_bytes()
 
 
-def test_damaged_campaign_files_get_a_one_line_diagnosis(tmp_path):
+def test_damaged_campaign_files_get_a_one_line_diagnosis(tmp_path, capsys):
+    """Each damage is diagnosed in one line, exit 2: the first from the console (a process of
+    its own, so no traceback can hide), the others through the same ``main`` in this process
+    (a process start each would cost more than the check)."""
     scen = short_campaign(tmp_path, 1.0)
     out = tmp_path / "c"
     run_campaign(scen, out, runs=2, seed=0, workers=1, progress=False, figures=False)
@@ -394,16 +397,20 @@ def test_damaged_campaign_files_get_a_one_line_diagnosis(tmp_path):
                      (b"run,other\n", "runs.csv: not a runs.csv of this campaign")],
     }
     meta = (out / "campaign.json").read_bytes()
-    for name, variants in cases.items():
-        for data, msg in variants:
-            (out / "campaign.json").write_bytes(meta)
-            (out / "runs.csv").write_bytes(good)
-            (out / name).write_bytes(data)
-            p = subprocess.run(_cli(scen, out, "--resume", runs=2, seed=0), env=_env(),
-                               capture_output=True, text=True)
-            err = p.stderr.strip()
-            assert p.returncode == 2 and len(err.splitlines()) == 1, err
-            assert msg in err and "Traceback" not in err, (msg, err)
+    for i, (name, data, msg) in enumerate((name, data, msg) for name, variants in cases.items()
+                                          for data, msg in variants):
+        (out / "campaign.json").write_bytes(meta)
+        (out / "runs.csv").write_bytes(good)
+        (out / name).write_bytes(data)
+        argv = _cli(scen, out, "--resume", runs=2, seed=0)
+        if i == 0:
+            p = subprocess.run(argv, env=_env(), capture_output=True, text=True)
+            code, err = p.returncode, p.stderr.strip()
+        else:
+            code = main(argv[3:])
+            err = capsys.readouterr().err.strip()
+        assert code == 2 and len(err.splitlines()) == 1, err
+        assert msg in err and "Traceback" not in err, (msg, err)
 
 
 def test_a_drawn_disturbance_keeps_the_files_steps():

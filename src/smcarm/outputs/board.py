@@ -116,7 +116,7 @@ def readme_section(board: str | Path, root: str | Path | None = None) -> str:
     budget = _rows(board / "budget.csv") if (board / "budget.csv").is_file() else []
     n = lb[0]["n"] if lb else "0"
     L = [BEGIN.format(path=f"{rel}/leaderboard.csv"), ""]
-    L.append(f"Suite `{suite.get('name')}` v{suite.get('version')}, rules `{lb[0]['rules']}`: "
+    L.append(f"Suite `{lb[0]['suite']}` v{suite.get('version')}, rules `{lb[0]['rules']}`: "
              f"{suite.get('trials')} trials × {len(run.get('seeds', {}).get('tuning', []))} "
              f"tuning seeds per law and track, {suite.get('draws')} held-out scoring draws per "
              f"seed; every law from the same start rule, with the same signals and per-second "
