@@ -155,21 +155,28 @@ def test_robust_uses_the_campaign_draws(tmp_path):
 
 @pytest.mark.parametrize("law,budget", [("ctc", None), ("smc", None),
                                         ("ctc", {"tv_tau": 9.0})])
-def test_robust_batch_evaluates_as_the_runs_one_by_one(tmp_path, law, budget):
-    """A robust trial's draws run in one compiled batch; its evaluation (outcome, value,
-    constraints, tv_tau, the first draw's metrics) equals the draws run one by one through
+def test_robust_batch_evaluates_as_the_runs_one_by_one(tmp_path, monkeypatch, law, budget):
+    """A robust trial's first draws run in one compiled batch, the others one at a time while
+    the trial can still matter; its evaluation (outcome, value, constraints, tv_tau, the first
+    draw's metrics) equals every draw in one batch, and the draws run one by one through
     simulate, bit for bit: all draws feasible (CTC), lost draws (SMC below its model scale),
-    and a budget that a draw breaks, which stops the one-by-one trial early."""
+    and a budget that a draw breaks, which stops the trial early."""
+    from smcarm.studies.tuning import objective
+
     path = short_case(tmp_path, "mc.toml", "paper-case2-montecarlo")
     kw = dict(robust=4, seed=2, budget=budget, prune=False)
     batched, plain = Problem(path, law, **kw), Problem(path, law, batch=False, **kw)
-    assert batched.batch and not plain.batch
+    assert batched.batch and not plain.batch and objective.FIRST_DRAWS < 4
     for gains in ({}, {"kp": 400.0} if law == "ctc" else {"Xi": 12.0}):
         a, b = batched.evaluate(gains), plain.evaluate(gains)
-        assert (a.outcome, a.constraints) == (b.outcome, b.constraints)
-        assert same_metrics(a.metrics, b.metrics)
-        assert a.value == b.value or (math.isnan(a.value) and math.isnan(b.value))
-        assert a.tv_tau == b.tv_tau or (math.isnan(a.tv_tau) and math.isnan(b.tv_tau))
+        with monkeypatch.context() as m:
+            m.setattr(objective, "FIRST_DRAWS", 4)  # every draw in one batch
+            one = batched.evaluate(gains)
+        for x in (b, one):
+            assert (a.outcome, a.constraints) == (x.outcome, x.constraints)
+            assert same_metrics(a.metrics, x.metrics)
+            assert a.value == x.value or (math.isnan(a.value) and math.isnan(x.value))
+            assert a.tv_tau == x.tv_tau or (math.isnan(a.tv_tau) and math.isnan(x.tv_tau))
     if budget:
         assert not a.feasible and a.outcome.startswith("draw")
 

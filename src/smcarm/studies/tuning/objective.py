@@ -21,7 +21,8 @@ from smcarm.studies.tuning.space import OBJECTIVES, parse_budget
 PREFIX = 0.2
 #: The percentile of the draws' errors that is a robust trial's objective.
 PERCENTILE = 95
-#: Draws run first (in one batch) before the others: enough for the objective's lower bound.
+#: Draws run first (in one batch) before the others, which run one at a time: enough for the
+#: objective's lower bound.
 FIRST_DRAWS = 2
 
 
@@ -109,9 +110,11 @@ class Problem:
     prune : bool
         Simulate a prefix first and stop trials it proves infeasible.
     batch : bool
-        Run a trial's draws in one compiled call (:func:`smcarm.engine.batch.run_batch`;
-        default). ``False`` runs them one by one through :func:`smcarm.simulate`; the
-        evaluation is the same, bit for bit (tests/test_studies_tuning.py).
+        Run a trial's first :data:`FIRST_DRAWS` draws in one compiled call
+        (:func:`smcarm.engine.batch.run_batch`; default), the others one at a time, each only
+        while the trial can still matter. ``False`` runs them one by one through
+        :func:`smcarm.simulate`; the evaluation is the same, bit for bit
+        (tests/test_studies_tuning.py).
     """
 
     def __init__(self, path: str | Path, law: str, objective: str = "e_joint",
@@ -250,10 +253,11 @@ class Problem:
         tv_all = []
         outcome = "ok"
         runs = self._runs(scs)
-        if cutoff is not None and len(scs) > FIRST_DRAWS:
+        if len(scs) > FIRST_DRAWS:
             # the first draws in one batch, then one draw at a time (generators: nothing runs
-            # until asked), each only while the trial can still matter: a batch is no faster
-            # per draw than single runs on these arms (it saves the calls, not the steps)
+            # until asked), each only while the trial can still matter: one over the budget
+            # ends it (with or without a cutoff), and so does the bound; the evaluation is the
+            # same, bit for bit, as all draws in one batch (a batch saves calls, not steps)
             runs = itertools.chain(self._runs(scs[:FIRST_DRAWS]),
                                    *(self._runs([sc]) for sc in scs[FIRST_DRAWS:]))
         for k, run in enumerate(runs):
