@@ -314,6 +314,11 @@ def test_the_parts_of_a_suite_merge_into_the_whole_suites_board(tmp_path, capsys
     run = json.loads((merged / "run.json").read_text())
     assert [p["scenarios"] for p in run["parts"]] == [["arm2"], ["arm"]]
     assert run["parts_seconds"] == pytest.approx(sum(p["seconds"] for p in run["parts"]))
+    from smcarm.outputs.board import readme_section
+
+    procs = [p["processes"] for p in run["parts"]]
+    assert (f"Benched in 2 parts (arm2 0 min on {procs[0]} processes, arm 0 min on {procs[1]} "
+            "processes), 0 min of wall time in all (run.json).") in readme_section(merged)
     assert json.loads((merged / "suite.json").read_text()) == \
         json.loads((full / "suite.json").read_text())
     # refused, one line each: an overlap, a whole board, the laws in another order, one board

@@ -133,9 +133,25 @@ def readme_section(board: str | Path, root: str | Path | None = None) -> str:
     L.append("")
     tracks = _rows(board / "tracks.csv") if (board / "tracks.csv").is_file() else []
     L.extend(_sentences(lb, budget, tracks))
+    L.append(_time_sentence(run))
     L.append("")
     L.append(END)
     return "\n".join(L)
+
+
+def _time_sentence(run: dict) -> str:
+    """What the board cost, from its ``run.json``: the bench's wall time, processes and machine,
+    or a merge's parts and the sum of their wall times."""
+    cpus = (run.get("machine") or {}).get("cpus")
+    parts = run.get("parts")
+    if parts:
+        each = ", ".join(f"{'+'.join(p['scenarios'])} {p['seconds'] / 60:.0f} min on "
+                         f"{p.get('processes')} processes" for p in parts)
+        return (f"Benched in {len(parts)} parts ({each}), {run['parts_seconds'] / 60:.0f} min "
+                "of wall time in all (run.json).")
+    comp = (run.get("precompile") or {}).get("seconds", 0.0)
+    return (f"Benched in {run['seconds'] / 60:.0f} min of wall time on {run.get('processes')} "
+            f"processes of a {cpus}-CPU machine, {comp:.0f} s of it compiling (run.json).")
 
 
 def _sentences(lb: Sequence[dict], budget: Sequence[dict],
