@@ -15,8 +15,13 @@ a projection from measured pairs, and it says so; ``--pairs all`` runs the suite
 A baseline (paper case 1, CTC, 15 s, one run) is timed in the same process first, so that
 numbers from machines under other loads compare; the load average is printed beside it.
 
+``--boards A,B`` instead reads benches that ran (whole suites, or parts of one: ``smcarm bench
+--scenarios``) and prints their measured time per track from their ``run.json`` (every pair's
+seconds per phase, summed over the laws, and each bench's wall time), and the tracks of the
+suite that none of them ran: measured, not projected.
+
 Run: ``python benchmarks/bench_suite_time.py [--suite default] [--pairs 1|2|all]
-[--laws a,b] [--processes 2] [--out DIR]``.
+[--laws a,b] [--processes 2] [--out DIR]`` or ``... --boards DIR[,DIR...]``.
 """
 
 from __future__ import annotations
@@ -67,8 +72,12 @@ def main() -> None:
     ap.add_argument("--laws", default=None, help="laws to rotate over (default: every law)")
     ap.add_argument("--processes", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--out", default=None, help="keep the pairs' folders here")
+    ap.add_argument("--boards", default=None, help="benches that ran: their measured times")
     args = ap.parse_args()
     suite = load_suite(args.suite)
+    if args.boards:
+        measured(suite, [Path(b) for b in args.boards.split(",")])
+        return
     laws = args.laws.split(",") if args.laws else default_laws()
     per = len(laws) if args.pairs == "all" else int(args.pairs)
     pairs = [(t, laws[(i * per + j) % len(laws)]) for i, t in enumerate(suite.tracks)
@@ -118,6 +127,37 @@ def main() -> None:
         "pairs": [{"track": t.name, "law": k, "seconds": lt.seconds, "phases": lt.phases}
                   for (t, k), lt in zip(pairs, done, strict=True)],
         "projection_s": total, "processes": args.processes, "wall_s": wall}, indent=1))
+
+
+def measured(suite, boards: list[Path]) -> None:
+    """The measured time of benches that ran, per track, from their ``run.json``."""
+    print("| track | laws | pair seconds, summed | tuning | scoring | step | robustness |")
+    print("|---|---|---|---|---|---|---|")
+    seen, walls, total = set(), [], 0.0
+    for b in boards:
+        info = json.loads((b / "suite.json").read_text())
+        if (info["suite"], info["version"], info.get("quick")) != (suite.name, suite.version,
+                                                                   suite.quick):
+            print(f"{b}: a bench of {info['suite']} v{info['version']}, not of {suite.name} "
+                  f"v{suite.version}: left out")
+            continue
+        run = json.loads((b / "run.json").read_text())
+        walls.append((b, run["seconds"], run.get("processes"), run["machine"]["load_average"]))
+        for t, sec in run["track_seconds"].items():
+            ph = run.get("phase_seconds", {}).get(t, {})
+            seen.add(t)
+            total += sec
+            print(f"| {t} | {len(run['laws'])} | {sec:.0f} | {ph.get('tuning', 0):.0f} | "
+                  f"{ph.get('scoring', 0):.0f} | {ph.get('step', 0):.0f} | "
+                  f"{ph.get('robustness', 0):.0f} |")
+    for b, w, procs, load in walls:
+        print(f"{b}: {w:.0f} s wall ({w / 60:.1f} min) on {procs} processes, load average at "
+              f"its end {load}")
+    print(f"measured: {len(seen)} of the suite's {len(suite.tracks)} tracks, {total:.0f} s of "
+          f"pair time, {sum(w for _, w, _, _ in walls) / 60:.1f} min of wall time in all")
+    left = [t.name for t in suite.tracks if t.name not in seen]
+    if left:
+        print(f"not run: {', '.join(left)}")
 
 
 if __name__ == "__main__":
