@@ -19,28 +19,17 @@ from __future__ import annotations
 
 import argparse
 import os
-import tempfile
-import time
 from collections import Counter
 from pathlib import Path
 
-import optuna
-
 import smcarm.studies.tuning.objective as objective
-from smcarm.laws import get_law
-from smcarm.studies.bench import load_suite
-from smcarm.studies.bench.runner import _track_document, _tune_one
-from smcarm.studies.bench.suite import with_tracks
-from smcarm.studies.tuning import open_storage, trial_info
+from _seed0 import pairs, seed0_study  # benchmarks/_seed0.py, beside this file
+from smcarm.studies.tuning import trial_info
 
 
 def _study(suite, track, key: str, folder: Path, first: int | None):
     """One study; ``first=None``: as smcarm 0.3.0 ran it, lazily only once the exact stop has
     a cutoff (every draw in one batch before)."""
-    law = get_law(key)
-    doc = _track_document(track, law, suite)
-    folder.mkdir(parents=True)
-    url = f"journal:{folder / 'j.journal'}"
     saved, evaluate = objective.FIRST_DRAWS, objective.Problem.evaluate
 
     def before(self, values, cutoff=None):
@@ -52,14 +41,10 @@ def _study(suite, track, key: str, folder: Path, first: int | None):
     else:
         objective.FIRST_DRAWS = first
     try:
-        t0 = time.perf_counter()
-        res = _tune_one(suite, track, law, doc, 0, folder, url, False, 1)
-        seconds = time.perf_counter() - t0
+        seconds, res, st_trials = seed0_study(suite, track, key, folder)
     finally:
         objective.FIRST_DRAWS, objective.Problem.evaluate = saved, evaluate
-    st = optuna.load_study(study_name=f"{suite.name}/{track.name}/{key}/seed0",
-                           storage=open_storage(url))
-    trials = [(t.params, t.value, trial_info(t).get("outcome")) for t in st.trials]
+    trials = [(t.params, t.value, trial_info(t).get("outcome")) for t in st_trials]
     return seconds, res, trials
 
 
@@ -69,25 +54,21 @@ def main() -> None:
     ap.add_argument("--first", default="1,2")
     args = ap.parse_args()
     print(f"load average {os.getloadavg()}")
-    base = load_suite(None)
-    with tempfile.TemporaryDirectory() as d:
-        for i, pair in enumerate(args.pairs.split(",")):
-            name, key = pair.split(":")
-            suite = with_tracks(base, [name])
-            track = suite.tracks[0]
-            variants = [suite.tune_draws, None, *(int(x) for x in args.first.split(","))]
-            out = {f: _study(suite, track, key, Path(d) / f"{i}-{f}", f) for f in variants}
-            s0, r0, t0 = out[suite.tune_draws]
-            outcomes = Counter(o.split(":")[-1] if o else "?" for _, _, o in t0)
-            print(f"{name} {key}, seed 0, {len(t0)} trials ({dict(outcomes)}): every draw of a "
-                  f"trial in one batch {s0:.1f} s", flush=True)
-            for f in variants[1:]:
-                s, r, t = out[f]
-                same = t == t0 and all(r[k] == r0[k] for k in ("value", "best_trial", "curve"))
-                what = ("0.3.0: lazily only with a cutoff" if f is None else
-                        f"first {f} in a batch, then one at a time")
-                print(f"  {what}: {s:.1f} s ({s0 / s:.2f}x); same trials and results: {same}",
-                      flush=True)
+    for suite, track, key, folder in pairs(args.pairs):
+        name = track.name
+        variants = [suite.tune_draws, None, *(int(x) for x in args.first.split(","))]
+        out = {f: _study(suite, track, key, folder / f"{f}", f) for f in variants}
+        s0, r0, t0 = out[suite.tune_draws]
+        outcomes = Counter(o.split(":")[-1] if o else "?" for _, _, o in t0)
+        print(f"{name} {key}, seed 0, {len(t0)} trials ({dict(outcomes)}): every draw of a "
+              f"trial in one batch {s0:.1f} s", flush=True)
+        for f in variants[1:]:
+            s, r, t = out[f]
+            same = t == t0 and all(r[k] == r0[k] for k in ("value", "best_trial", "curve"))
+            what = ("0.3.0: lazily only with a cutoff" if f is None else
+                    f"first {f} in a batch, then one at a time")
+            print(f"  {what}: {s:.1f} s ({s0 / s:.2f}x); same trials and results: {same}",
+                  flush=True)
     print(f"load average {os.getloadavg()}")
 
 

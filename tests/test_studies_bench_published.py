@@ -341,3 +341,20 @@ def test_the_parts_of_a_suite_merge_into_the_whole_suites_board(tmp_path, capsys
                  str(tmp_path / "nope")]) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "nope" in err and "arm2" in err, err
+
+
+def test_each_mode_refuses_the_options_that_do_not_apply_in_one_line(tmp_path, capsys):
+    """--verify, --against and --merge name the first option given that they do not use, and
+    two modes at once are refused, before any board is read."""
+    b = str(tmp_path / "board")
+    for argv, word in ((["--verify", b, "--out", b], "--verify: checks the board's own files; "
+                        "--out does not apply"),
+                       (["--against", b, "--laws", "sta", "--quick", "--out", b],
+                        "--against: the board's own suite and options are run; --quick does "
+                        "not apply"),
+                       (["--merge", f"{b},{b}", "--scenarios", "arm", "--out", b],
+                        "--merge: joins the parts' own results; --scenarios does not apply"),
+                       (["--verify", b, "--merge", b], "--verify and --merge: expected one")):
+        assert main(["bench", *argv]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.count("\n") == 0 and word in err, err

@@ -450,6 +450,13 @@ def _check_args(args) -> None:
         raise ScenarioError(f"--scheduler-timeout: expected seconds in (0, 3600], got {timeout:g}")
 
 
+def _not_with(mode: str, why: str, options) -> None:
+    """Refuse, in one line, the first of ``options`` (``(name, value)``) that was given."""
+    given = [o for o, v in options if v]
+    if given:
+        raise ScenarioError(f"{mode}: {why}; {given[0]} does not apply")
+
+
 def _check_bench_args(args) -> None:
     """``smcarm bench``'s modes: a bench (``--out``), ``--verify BOARD`` (nothing written),
     ``--against BOARD --laws ... --out`` (the board's own suite) and ``--merge A,B --out``
@@ -459,36 +466,24 @@ def _check_bench_args(args) -> None:
     if len(modes) > 1:
         raise ScenarioError(f"{modes[0]} and {modes[1]}: expected one of them")
     if args.merge is not None:
-        given = [o for o, v in (("SUITE", args.suite), ("--laws", args.laws),
-                                ("--trials", args.trials), ("--draws", args.draws),
-                                ("--quick", args.quick), ("--scenarios", args.scenarios),
-                                ("--resume", args.resume), ("--scheduler", args.scheduler))
-                 if v]
-        if given:
-            raise ScenarioError(f"--merge: joins the parts' own results; {given[0]} does not "
-                                "apply")
+        _not_with("--merge", "joins the parts' own results", (
+            ("SUITE", args.suite), ("--laws", args.laws), ("--trials", args.trials),
+            ("--draws", args.draws), ("--quick", args.quick), ("--scenarios", args.scenarios),
+            ("--resume", args.resume), ("--scheduler", args.scheduler)))
     if args.sample is not None and args.verify is None:
         raise ScenarioError("--sample: only with --verify BOARD")
     if args.verify is not None:
-        given = [o for o, v in (("SUITE", args.suite), ("--out", args.out),
-                                ("--laws", args.laws), ("--resume", args.resume),
-                                ("--quick", args.quick), ("--scenarios", args.scenarios))
-                 if v]
-        if given:
-            raise ScenarioError(f"--verify: checks the board's own files; {given[0]} does not "
-                                "apply")
+        _not_with("--verify", "checks the board's own files", (
+            ("SUITE", args.suite), ("--out", args.out), ("--laws", args.laws),
+            ("--resume", args.resume), ("--quick", args.quick), ("--scenarios", args.scenarios)))
         return
     if args.out is None:
         raise ScenarioError("the following arguments are required: --out")
     if args.against is not None:
-        given = [o for o, v in (("SUITE", args.suite), ("--trials", args.trials),
-                                ("--draws", args.draws), ("--quick", args.quick),
-                                ("--scenarios", args.scenarios), ("--resume", args.resume),
-                                ("--scheduler", args.scheduler))
-                 if v]
-        if given:
-            raise ScenarioError(f"--against: the board's own suite and options are run; "
-                                f"{given[0]} does not apply")
+        _not_with("--against", "the board's own suite and options are run", (
+            ("SUITE", args.suite), ("--trials", args.trials), ("--draws", args.draws),
+            ("--quick", args.quick), ("--scenarios", args.scenarios), ("--resume", args.resume),
+            ("--scheduler", args.scheduler)))
         if not args.laws:
             raise ScenarioError("--against: expected --laws, the laws to rank against the "
                                 "board")
