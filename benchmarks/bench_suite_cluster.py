@@ -9,7 +9,8 @@ apart from the wall times (the ``seconds`` column, the "Wall time N s." sentence
 wall times (the local one from its ``run.json``).
 
 Run: ``python benchmarks/bench_suite_cluster.py --local DIR [--quick] [--suite S]
-[--workers 2] [--out DIR]``.
+[--scenarios A,B] [--workers 2] [--out DIR]`` (``--scenarios``: a part of the suite, as
+``smcarm bench --scenarios`` ran the local one).
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ def main() -> None:
     ap.add_argument("--local", required=True, help="a local bench folder of the same suite")
     ap.add_argument("--suite", default=None)
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--scenarios", default=None, help="a part of the suite (as the local one)")
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
@@ -44,6 +46,7 @@ def main() -> None:
     with dask_cluster(args.workers) as addr, postgres_server() as url:
         cmd = ["bench", *([args.suite] if args.suite else []), *(["--quick"] if args.quick
                                                                  else []),
+               *(["--scenarios", args.scenarios] if args.scenarios else []),
                "--scheduler", addr, "--storage", url, "--out", str(out), "--quiet"]
         t0 = time.perf_counter()
         code = smcarm_main(cmd)
