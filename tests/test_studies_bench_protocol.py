@@ -74,7 +74,8 @@ def small(tmp_path_factory):
     """The small suite benched once for the module (CTC and PD+G): its result and folder (the
     tests only read it)."""
     d = tmp_path_factory.mktemp("small")
-    return run_bench(_suite(d), d / "o", laws=["ctc", "pdg"], progress=False), d / "o"
+    return run_bench(_suite(d), d / "o", laws=["ctc", "pdg"], progress=False,
+                     processes=1), d / "o"  # in this process: no pool to start
 
 
 def test_the_scenario_files_gains_do_not_enter_the_leaderboard(small, tmp_path):
@@ -82,7 +83,7 @@ def test_the_scenario_files_gains_do_not_enter_the_leaderboard(small, tmp_path):
     configures the laws (paper case 1 configures CTC at the paper's gains; PD+G it does not)."""
     a, a_dir = small
     b = run_bench(_suite(tmp_path, scenario=_bare_case1(tmp_path), name="t.toml"),
-                  tmp_path / "b", laws=["ctc", "pdg"], progress=False)
+                  tmp_path / "b", laws=["ctc", "pdg"], progress=False, processes=1)
     assert [r["law"] for r in a.ranking] == [r["law"] for r in b.ranking]
     for f in ("arm-ideal/scores.csv", "arm-ideal/anytime.csv"):
         assert (a_dir / f).read_bytes() == (tmp_path / "b" / f).read_bytes(), f

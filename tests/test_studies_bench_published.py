@@ -78,7 +78,8 @@ def mini(tmp_path_factory):
     d = tmp_path_factory.mktemp("mini")
     suite = d / "mini.toml"
     suite.write_text(MINI)
-    res = run_bench(suite, d / "bench", laws=["ctc", "pdg"], progress=False)
+    res = run_bench(suite, d / "bench", laws=["ctc", "pdg"], progress=False,
+                    processes=1)  # in this process: no pool to start
     publish(d / "bench", d / "board")
     return suite, d / "bench", d / "board", res
 
@@ -272,14 +273,16 @@ def test_against_refuses_other_rules_or_scores_version_in_one_line(mini, tmp_pat
 
 # ---- a suite in parts: --scenarios and --merge -------------------------------------------------
 
-# two scenarios, one condition each: the parts are one scenario each
-TWO = MINI.replace('conditions = ["ideal", "montecarlo"]', 'conditions = ["ideal"]') + """
+# two scenarios, one condition each, 0.4-s runs and 3 trials: the parts are one scenario each
+TWO = (MINI.replace('conditions = ["ideal", "montecarlo"]', 'conditions = ["ideal"]')
+       .replace("trials = 6", "trials = 3").replace("t_end = 1.0", "t_end = 0.4")
+       .replace("window = [0.2, 1.0]", "window = [0.1, 0.4]")) + """
 [[scenario]]
 name = "arm2"
 file = "paper-case2"
 conditions = ["ideal"]
 budget = { tau_max = 100.0, tv_rate = 3e4 }
-metrics = { window = [0.2, 1.0] }
+metrics = { window = [0.1, 0.4] }
 """
 
 
@@ -291,9 +294,11 @@ def test_the_parts_of_a_suite_merge_into_the_whole_suites_board(tmp_path, capsys
     suite = tmp_path / "two.toml"
     suite.write_text(TWO)
     laws = ["ctc", "pdg"]
-    run_bench(suite, tmp_path / "full", laws=laws, progress=False)
+    # in this process (no pool: the rows do not depend on it, test_studies_bench.py)
+    run_bench(suite, tmp_path / "full", laws=laws, progress=False, processes=1)
     for sc in ("arm", "arm2"):
-        run_bench(suite, tmp_path / f"b-{sc}", laws=laws, progress=False, scenarios=[sc])
+        run_bench(suite, tmp_path / f"b-{sc}", laws=laws, progress=False, scenarios=[sc],
+                  processes=1)
         publish(tmp_path / f"b-{sc}", tmp_path / sc)
     part = _rows(tmp_path / "arm" / "leaderboard.csv")
     assert {r["suite"] for r in part} == {"mini[arm]"}
@@ -316,9 +321,8 @@ def test_the_parts_of_a_suite_merge_into_the_whole_suites_board(tmp_path, capsys
     assert run["parts_seconds"] == pytest.approx(sum(p["seconds"] for p in run["parts"]))
     from smcarm.outputs.board import readme_section
 
-    procs = [p["processes"] for p in run["parts"]]
-    assert (f"Benched in 2 parts (arm2 0 min on {procs[0]} processes, arm 0 min on {procs[1]} "
-            "processes), 0 min of wall time in all (run.json).") in readme_section(merged)
+    assert ("Benched in 2 parts (arm2 0 min on 1 process, arm 0 min on 1 process), 0 min of "
+            "wall time in all (run.json).") in readme_section(merged)
     assert json.loads((merged / "suite.json").read_text()) == \
         json.loads((full / "suite.json").read_text())
     # refused, one line each: an overlap, a whole board, the laws in another order, one board

@@ -146,12 +146,17 @@ def _time_sentence(run: dict) -> str:
     parts = run.get("parts")
     if parts:
         each = ", ".join(f"{'+'.join(p['scenarios'])} {p['seconds'] / 60:.0f} min on "
-                         f"{p.get('processes')} processes" for p in parts)
+                         f"{_processes(p.get('processes'))}" for p in parts)
         return (f"Benched in {len(parts)} parts ({each}), {run['parts_seconds'] / 60:.0f} min "
                 "of wall time in all (run.json).")
     comp = (run.get("precompile") or {}).get("seconds", 0.0)
-    return (f"Benched in {run['seconds'] / 60:.0f} min of wall time on {run.get('processes')} "
-            f"processes of a {cpus}-CPU machine, {comp:.0f} s of it compiling (run.json).")
+    return (f"Benched in {run['seconds'] / 60:.0f} min of wall time on "
+            f"{_processes(run.get('processes'))} of a {cpus}-CPU machine, {comp:.0f} s of it "
+            "compiling (run.json).")
+
+
+def _processes(n) -> str:
+    return f"{n} process" + ("" if n == 1 else "es")
 
 
 def _sentences(lb: Sequence[dict], budget: Sequence[dict],
