@@ -225,10 +225,48 @@ def test_resume_reads_the_studies_back_and_gives_the_same_leaderboard(tiny, tmp_
     assert main(["bench", str(suite), "--laws", "ctc", "--out", str(tiny), "--quiet"]) == 2
 
 
+def test_a_study_cut_short_starts_again_on_resume(tiny, tmp_path):
+    """A study of the bench's own journal that a kill left with fewer trials than the suite's
+    starts again from its first trial on --resume, so the board is an uninterrupted bench's,
+    byte for byte (continued, its sampler would be seeded again halfway: other trials)."""
+    import optuna
+
+    from smcarm.outputs.board import without_wall_times
+    from smcarm.studies.tuning import open_storage
+
+    out = tmp_path / "cut"
+    shutil.copytree(tiny, out)
+    st = open_storage(f"journal:{(out / 'studies.journal').resolve()}")
+    name = "tiny/arm/ideal/ctc/seed0"
+    old = optuna.load_study(study_name=name, storage=st)
+    kept, attrs = old.trials[:2], old.user_attrs
+    assert len(old.trials) == 3
+    optuna.delete_study(study_name=name, storage=st)
+    cut = optuna.create_study(study_name=name, storage=st)  # as a kill after trial 1 leaves it
+    for k, v in attrs.items():
+        cut.set_user_attr(k, v)
+    cut.add_trials(kept)
+    assert main(["bench", str(tiny.parent / "tiny.toml"), "--laws", "ctc,pdg", "--out",
+                 str(out), "--resume", "--quiet"]) == 0
+    for f in ("arm-ideal/scores.csv", "arm-ideal/anytime.csv", "arm-ideal/ctc/best.toml",
+              "arm-ideal/ctc/tune-seed0/best.toml", "leaderboard.csv"):
+        assert without_wall_times(out / f) == without_wall_times(tiny / f), f
+    # trial after trial, the same gains and outcomes (continued, trial 2 would repeat trial 1)
+    timing = {"seconds_prefix", "seconds_full", "worker", "process"}
+    a, b = (_rows(d / "arm-ideal" / "ctc" / "tune-seed0" / "trials.csv") for d in (out, tiny))
+    assert [{k: v for k, v in r.items() if k not in timing} for r in a] == \
+        [{k: v for k, v in r.items() if k not in timing} for r in b]
+
+
 @pytest.mark.slow  # 40-70 s under load: a bench killed in a subprocess, then resumed
-def test_a_killed_bench_resumes_to_a_full_leaderboard(tmp_path):
+def test_a_killed_bench_resumes_to_a_full_leaderboard(tmp_path, tiny):
+    """A bench killed (SIGKILL) in the middle of its studies resumes to the board of an
+    uninterrupted bench (the module's ``tiny``), byte for byte, wall times aside: the studies
+    the kill cut short start again from their first trial."""
     import signal
     import time
+
+    from smcarm.outputs.board import without_wall_times
 
     suite = tmp_path / "tiny.toml"
     suite.write_text(TINY)
@@ -256,6 +294,12 @@ def test_a_killed_bench_resumes_to_a_full_leaderboard(tmp_path):
                 rows = _rows(out / t / law / f"tune-seed{s}" / "trials.csv")
                 done = [r for r in rows if r["state"] in ("COMPLETE", "PRUNED")]
                 assert len(done) >= 3, (t, law, s)
+    files = sorted(f.relative_to(tiny) for f in tiny.rglob("*")
+                   if f.suffix == ".csv" and "tune-seed" not in str(f) or f.name == "best.toml")
+    files += [Path("leaderboard.md")]
+    assert Path("arm-deployed/scores.csv") in files and Path("arm-ideal/ctc/best.toml") in files
+    for f in files:
+        assert without_wall_times(out / f) == without_wall_times(tiny / f), f
 
 
 class _Page(html.parser.HTMLParser):

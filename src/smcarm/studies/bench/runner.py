@@ -185,6 +185,8 @@ def _tune_one(suite: Suite, track: Track, law, doc: dict, seed: int, lawdir: Pat
 
     dims = len(search_space(law)[0])
     tdir = lawdir / f"tune-seed{seed}"
+    if resume and storage == _own_journal(lawdir.parent.parent):
+        _restart_unfinished(storage, name, suite.trials)
     if resume and tdir.is_dir() and folder_kind(tdir) is None:
         # killed before tune wrote its manifest (so before its study existed): only smcarm's
         # temporary files can be there
@@ -204,6 +206,31 @@ def _tune_one(suite: Suite, track: Track, law, doc: dict, seed: int, lawdir: Pat
             "value": float(res.best_value), "gains": dict(res.best_gains),
             "trials": len(res.rows), "curve": _curve(res.rows, suite.trials),
             "at": {f: _best_within(res, math.ceil(f * suite.trials)) for f in BUDGET_FRACTIONS}}
+
+
+def _own_journal(outp: Path) -> str:
+    """The storage URL of the bench folder ``outp``'s own journal (the default storage)."""
+    return f"journal:{(outp / 'studies.journal').resolve()}"
+
+
+def _restart_unfinished(url: str, name: str, trials: int) -> None:
+    """Delete the study ``name`` from the bench's own journal if a kill cut it short (fewer
+    than ``trials`` trials done), so that ``--resume`` starts it again from its first trial:
+    the same suggestions as an uninterrupted bench (its sampler is seeded), not a sampler
+    started again halfway. Only the bench's own journal: no other process can be working on
+    its studies (the folder is locked), unlike a shared ``--storage``."""
+    import optuna
+
+    from smcarm.studies.tuning import open_storage
+
+    st = open_storage(url)
+    if name not in {x.study_name for x in optuna.get_all_study_summaries(st)}:
+        return
+    done = (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED)
+    trials_done = optuna.load_study(study_name=name, storage=st).get_trials(deepcopy=False,
+                                                                           states=done)
+    if len(trials_done) < trials:
+        optuna.delete_study(study_name=name, storage=st)
 
 
 def _feasible_values(rows: Sequence[dict], trials: int) -> list[float]:
@@ -650,7 +677,7 @@ def start_bench_folder(outp: Path, suite: Suite, storage: str | None) -> str:
 
     write_text_atomic(outp / "suite.toml", suite.text)
     write_text_atomic(outp / "suite.json", json.dumps(_suite_identity(suite), indent=1) + "\n")
-    url = storage or f"journal:{(outp / 'studies.journal').resolve()}"
+    url = storage or _own_journal(outp)
     if storage is None:
         record(outp / "studies.journal")
     open_storage(url)
