@@ -339,7 +339,7 @@ def _bench_command(args) -> int:
     if args.merge is not None:
         from smcarm.studies.bench.published import merge_boards
 
-        res = merge_boards(_keys(args.merge, "--merge", "board folders"), args.out,
+        res = merge_boards(_keys(args.merge, "--merge", "board folders", lower=False), args.out,
                            command=args.argv)
     elif args.against is not None:
         res = bench_against(args.against, _keys(args.laws, "--laws") or [], args.out,
@@ -350,7 +350,8 @@ def _bench_command(args) -> int:
         res = run_bench(args.suite, args.out, laws=_keys(args.laws, "--laws"),
                         trials=args.trials, draws=args.draws, workers=args.workers,
                         storage=args.storage, resume=args.resume, quick=args.quick,
-                        scenarios=_keys(args.scenarios, "--scenarios", "scenario names"),
+                        scenarios=_keys(args.scenarios, "--scenarios", "scenario names",
+                                        lower=False),
                         progress=not args.quiet,
                         command=args.argv, scheduler=args.scheduler,
                         scheduler_timeout=args.scheduler_timeout, processes=args.processes)
@@ -370,13 +371,13 @@ def _bench_command(args) -> int:
     return 0
 
 
-def _keys(arg: str | None, option: str = "--laws", what: str = "law keys") -> list[str] | None:
-    """A comma-separated list of law keys, lower-cased (other names as given); ``None`` when
-    not given."""
+def _keys(arg: str | None, option: str = "--laws", what: str = "law keys",
+          lower: bool = True) -> list[str] | None:
+    """A comma-separated list (law keys, lower-cased; other names with ``lower=False``, as
+    given); ``None`` when not given."""
     if arg is None:
         return None
-    keys = [c.strip().lower() if what == "law keys" else c.strip()
-            for c in arg.split(",") if c.strip()]
+    keys = [c.strip().lower() if lower else c.strip() for c in arg.split(",") if c.strip()]
     if not keys:
         raise ScenarioError(f"{option}: expected comma-separated {what}, got {arg!r}")
     return keys

@@ -34,8 +34,6 @@ def read_board(board: str | Path, option: str = "--verify") -> tuple[Path, dict,
         Not a board: missing, no ``suite.json``, ``suite.toml`` or ``leaderboard.csv``, a
         suite whose digest differs from the one recorded.
     """
-    from smcarm.studies.bench.suite import load_suite
-
     p = Path(board)
     if not p.is_dir():
         raise ScenarioError(f"{p}: no such board folder", option)
@@ -50,15 +48,31 @@ def read_board(board: str | Path, option: str = "--verify") -> tuple[Path, dict,
             raise ValueError("expected an object")
     except (OSError, ValueError) as err:
         raise ScenarioError(f"{p / 'suite.json'}: cannot read it ({err})", option) from None
-    ov = info.get("overrides") or {}
-    suite = load_suite(p / "suite.toml", quick=bool(info.get("quick")),
-                       trials=ov.get("trials"), draws=ov.get("draws"),
-                       scenarios=info.get("scenarios"))
+    suite = _board_suite(p, info, info.get("scenarios"))
     if suite.digest != info.get("digest"):
         raise ScenarioError(f"{p / 'suite.toml'}: its digest here is {suite.digest}, "
                             f"suite.json records {info.get('digest')!r}: the board's suite file "
                             "was changed", option)
     return p, info, suite
+
+
+def _board_suite(p: Path, info: dict, scenarios) -> Suite:
+    """The board ``p``'s own ``suite.toml`` under the reductions its ``suite.json`` records,
+    restricted to ``scenarios`` (None: every scenario of the file)."""
+    from smcarm.studies.bench.suite import load_suite
+
+    ov = info.get("overrides") or {}
+    return load_suite(p / "suite.toml", quick=bool(info.get("quick")), trials=ov.get("trials"),
+                      draws=ov.get("draws"), scenarios=scenarios)
+
+
+def _copy_best(src: Path, dst: Path, laws: Sequence[str]) -> None:
+    """Each law's ``best.toml`` of the track folder ``src`` into the track folder ``dst`` (a
+    law that met no budget there has none)."""
+    for k in laws:
+        if (src / k / "best.toml").is_file():
+            (dst / k).mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(src / k / "best.toml", dst / k / "best.toml")
 
 
 # ---- --verify ----------------------------------------------------------------------------------
@@ -283,11 +297,7 @@ def bench_against(board: str | Path, laws: Sequence[str], out: str | Path, worke
                 suite, keys, outp, url, stack, workers=workers, processes=processes,
                 progress=progress, published=published)
         for track in suite.tracks:  # the published gains, beside the new laws' folders
-            for k in have:
-                src = p / track.folder / k / "best.toml"
-                if src.is_file():
-                    (outp / track.folder / k).mkdir(parents=True, exist_ok=True)
-                    shutil.copyfile(src, outp / track.folder / k / "best.toml")
+            _copy_best(p / track.folder, outp / track.folder, have)
         return finish_bench(outp, suite, [*have, *keys], results, track_seconds, t_start,
                             command=command, storage=url, workers=workers,
                             precompile=compiled, processes=procs,
@@ -327,7 +337,6 @@ def merge_boards(boards: Sequence[str | Path], out: str | Path,
         finish_bench,
         start_bench_folder,
     )
-    from smcarm.studies.bench.suite import load_suite
 
     if len(boards) < 2:
         raise ScenarioError("expected at least two boards of parts of one suite", "--merge")
@@ -342,7 +351,7 @@ def merge_boards(boards: Sequence[str | Path], out: str | Path,
         parts.append((p, info, suite))
     p0, info0, s0 = parts[0]
     seen: dict[str, Path] = {}
-    laws0 = list(next(iter(load_results(p0, s0).values())))
+    laws0: list[str] | None = None  # the first part's, which every other must have
     results: dict = {}
     track_seconds: dict = {}
     records = []
@@ -361,6 +370,7 @@ def merge_boards(boards: Sequence[str | Path], out: str | Path,
             seen[sc] = p
         got = load_results(p, suite)
         laws = list(next(iter(got.values())))
+        laws0 = laws if laws0 is None else laws0
         if laws != laws0:
             raise ScenarioError(f"{p}: its laws are {laws}, {p0}'s {laws0}: parts of one bench "
                                 "have the same laws, in the same order", "--merge")
@@ -370,14 +380,10 @@ def merge_boards(boards: Sequence[str | Path], out: str | Path,
         records.append({"board": str(p), "scenarios": list(suite.scenarios),
                         "seconds": run.get("seconds"), "machine": run.get("machine"),
                         "processes": run.get("processes"), "memory": run.get("memory")})
-    ov = info0.get("overrides") or {}
-    whole = load_suite(p0 / "suite.toml", quick=bool(info0.get("quick")),
-                       trials=ov.get("trials"), draws=ov.get("draws"))
+    whole = _board_suite(p0, info0, None)
     every = list(dict.fromkeys(t.scenario for t in whole.tracks))
     union = [sc for sc in every if sc in seen]
-    suite = whole if union == every else load_suite(
-        p0 / "suite.toml", quick=bool(info0.get("quick")), trials=ov.get("trials"),
-        draws=ov.get("draws"), scenarios=union)
+    suite = whole if union == every else _board_suite(p0, info0, union)
     outp = Path(out)
     _check_folder(outp, resume=False)
     with output_folder(outp, fresh=True, kind="bench", claims=BENCH_FILES):
@@ -385,11 +391,7 @@ def merge_boards(boards: Sequence[str | Path], out: str | Path,
         for track in suite.tracks:
             (outp / track.folder).mkdir(exist_ok=True)
             _write_track(outp, track, list(results[track.name].values()))
-            src = seen[track.scenario] / track.folder
-            for k in laws0:
-                if (src / k / "best.toml").is_file():
-                    (outp / track.folder / k).mkdir(parents=True, exist_ok=True)
-                    shutil.copyfile(src / k / "best.toml", outp / track.folder / k / "best.toml")
+            _copy_best(seen[track.scenario] / track.folder, outp / track.folder, laws0)
         total = sum(r["seconds"] or 0.0 for r in records)
         return finish_bench(outp, suite, laws0, {t.name: results[t.name] for t in suite.tracks},
                             {t.name: track_seconds.get(t.name) for t in suite.tracks}, t_start,
