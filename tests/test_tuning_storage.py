@@ -473,3 +473,37 @@ def test_an_unchecked_schema_keeps_optunas_own_writes(tmp_path, monkeypatch):
     assert storage.rdb_backend(study) is st
     monkeypatch.setattr(storage, "CHECKED_SCHEMAS", frozenset({"v0.0.0"}))
     assert storage.rdb_backend(study) is None
+
+
+class _DeletedMeanwhile(optuna.storages.JournalStorage):
+    """A journal in which another process deletes study ``b`` while this one reads: its trials
+    raise what Optuna raises for a study gone between listing and reading."""
+
+    def get_all_trials(self, study_id, deepcopy=True, states=None):
+        if study_id == self.get_study_id_from_name("b"):
+            raise KeyError("Record does not exist.")
+        return super().get_all_trials(study_id, deepcopy=deepcopy, states=states)
+
+
+def test_a_study_is_found_without_reading_the_others(tmp_path, monkeypatch):
+    """Whether a study exists is asked of that study alone, so another process deleting its own
+    study meanwhile (a bench resuming on two processes) cannot fail this one's lookup or
+    restart; listing every study's summary does fail."""
+    from optuna.storages.journal import JournalFileBackend
+
+    from smcarm.studies.bench import runner
+    from smcarm.studies.tuning.storage import study_id
+
+    path = tmp_path / "s.journal"
+    st = _DeletedMeanwhile(JournalFileBackend(str(path)))
+    a = optuna.create_study(study_name="a", storage=st)
+    a.add_trial(optuna.trial.create_trial(params={}, distributions={}, value=1.0))
+    optuna.create_study(study_name="b", storage=st)
+    with pytest.raises(KeyError):
+        optuna.get_all_study_summaries(st)  # what the lookup did before
+    assert study_id(st, "a") == a._study_id and study_id(st, "nope") is None
+    monkeypatch.setattr("smcarm.studies.tuning.open_storage", lambda url: st)
+    runner._restart_unfinished("journal:x", "a", 1)  # done: kept
+    assert study_id(st, "a") == a._study_id
+    runner._restart_unfinished("journal:x", "a", 2)  # cut short: deleted
+    assert study_id(st, "a") is None and study_id(st, "b") is not None

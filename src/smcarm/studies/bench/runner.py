@@ -222,15 +222,15 @@ def _restart_unfinished(url: str, name: str, trials: int) -> None:
     import optuna
 
     from smcarm.studies.tuning import open_storage
+    from smcarm.studies.tuning.storage import study_id
 
     st = open_storage(url)
-    if name not in {x.study_name for x in optuna.get_all_study_summaries(st)}:
+    sid = study_id(st, name)  # this study only: the other process deletes its own meanwhile
+    if sid is None:
         return
     done = (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED)
-    trials_done = optuna.load_study(study_name=name, storage=st).get_trials(deepcopy=False,
-                                                                           states=done)
-    if len(trials_done) < trials:
-        optuna.delete_study(study_name=name, storage=st)
+    if len(st.get_all_trials(sid, deepcopy=False, states=done)) < trials:
+        st.delete_study(sid)
 
 
 def _feasible_values(rows: Sequence[dict], trials: int) -> list[float]:

@@ -448,6 +448,17 @@ def rdb_has_trial(rdb, study_id: int, number: int) -> bool:
             trials.c.study_id == study_id, trials.c.number == number).limit(1)).first() is not None
 
 
+def study_id(storage, name: str) -> int | None:
+    """The id of the study ``name`` in ``storage``, or ``None`` where it has none. Asks for that
+    study alone: listing every study (``get_all_study_summaries``) reads each one's trials in
+    turn, and raises ``KeyError`` where another process deletes one of them meanwhile (a bench
+    resuming on two processes deletes its cut-short studies)."""
+    try:
+        return storage.get_study_id_from_name(name)
+    except KeyError:
+        return None
+
+
 def finished_trials(path) -> int:
     """Complete and pruned trials in a study file, read without writing to it: an Optuna
     journal (``*.journal``) through Optuna's API, or a SQLite file (``*.db``) opened read-only

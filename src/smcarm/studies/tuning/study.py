@@ -36,6 +36,7 @@ from smcarm.studies.tuning.storage import (
     rdb_backend,
     rdb_has_trial,
     storage_errors,
+    study_id,
     trial_info,
     write_finished_trial,
 )
@@ -458,7 +459,7 @@ def _tune_in(url: str, outp: Path, problem: Problem, dims, fixed, s_args: tuple,
     name = study_name or f"{problem.base.name}/{problem.law.key}"
     s = _Settings(*s_args, url, name, trials, startup_trials)
     meta = s.meta(problem.digest)
-    exists = name in {x.study_name for x in optuna.get_all_study_summaries(st)}
+    exists = study_id(st, name) is not None
     directions = ["minimize", "minimize"] if pareto else ["minimize"]
     if exists:
         if not resume:
