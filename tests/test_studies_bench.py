@@ -300,6 +300,12 @@ def test_a_killed_bench_resumes_to_a_full_leaderboard(tmp_path, tiny):
     assert Path("arm-deployed/scores.csv") in files and Path("arm-ideal/ctc/best.toml") in files
     for f in files:
         assert without_wall_times(out / f) == without_wall_times(tiny / f), f
+    # its wall time is the resumed run's alone, and its run.json and README sentence say so
+    from smcarm.outputs.board import readme_section
+
+    assert json.loads((out / "run.json").read_text())["resumed"] is True
+    assert "resumed" not in json.loads((tiny / "run.json").read_text())
+    assert "; it resumed an earlier run, whose time is not counted." in readme_section(out)
 
 
 class _Page(html.parser.HTMLParser):

@@ -323,6 +323,11 @@ def test_the_parts_of_a_suite_merge_into_the_whole_suites_board(tmp_path, capsys
 
     assert ("Benched in 2 parts (arm2 0 min on 1 process, arm 0 min on 1 process), 0 min of "
             "wall time in all (run.json).") in readme_section(merged)
+    from smcarm.outputs.board import _time_sentence
+
+    run["parts"][1]["resumed"] = True  # as --merge records a part's resumed run
+    assert _time_sentence(run).endswith(
+        "(run.json); 1 of the parts resumed an earlier run, whose time is not counted.")
     assert json.loads((merged / "suite.json").read_text()) == \
         json.loads((full / "suite.json").read_text())
     # refused, one line each: an overlap, a whole board, the laws in another order, one board

@@ -148,11 +148,20 @@ def _time_sentence(run: dict) -> str:
         each = ", ".join(f"{'+'.join(p['scenarios'])} {p['seconds'] / 60:.0f} min on "
                          f"{_processes(p.get('processes'))}" for p in parts)
         return (f"Benched in {len(parts)} parts ({each}), {run['parts_seconds'] / 60:.0f} min "
-                "of wall time in all (run.json).")
+                f"of wall time in all (run.json){_resumed(parts)}.")
     comp = (run.get("precompile") or {}).get("seconds", 0.0)
     return (f"Benched in {run['seconds'] / 60:.0f} min of wall time on "
             f"{_processes(run.get('processes'))} of a {cpus}-CPU machine, {comp:.0f} s of it "
-            "compiling (run.json).")
+            f"compiling (run.json){_resumed([run])}.")
+
+
+def _resumed(runs: Sequence[dict]) -> str:
+    """A resumed bench records its last run's time only: the sentence says so."""
+    n = sum(1 for r in runs if r.get("resumed"))
+    if not n:
+        return ""
+    which = "it resumed" if len(runs) == 1 else f"{n} of the parts resumed"
+    return f"; {which} an earlier run, whose time is not counted"
 
 
 def _processes(n) -> str:

@@ -379,7 +379,8 @@ def merge_boards(boards: Sequence[str | Path], out: str | Path,
         track_seconds.update(run.get("track_seconds", {}))
         records.append({"board": str(p), "scenarios": list(suite.scenarios),
                         "seconds": run.get("seconds"), "machine": run.get("machine"),
-                        "processes": run.get("processes"), "memory": run.get("memory")})
+                        "processes": run.get("processes"), "memory": run.get("memory"),
+                        **({"resumed": True} if run.get("resumed") else {})})
     whole = _board_suite(p0, info0, None)
     every = list(dict.fromkeys(t.scenario for t in whole.tracks))
     union = [sc for sc in every if sc in seen]

@@ -962,7 +962,9 @@ def run_bench(suite: str | Path | Suite | None = None, out: str | Path = "bench"
                             command=command, storage=url, workers=workers,
                             scheduler=scheduler, precompile=compiled, processes=procs,
                             memory=peak_memory(max(procs, compiled["processes"])),
-                            phase_seconds=phase_seconds(results))
+                            phase_seconds=phase_seconds(results),
+                            # its seconds are this run's: the runs it resumed are not counted
+                            **({"resumed": True} if resume else {}))
 
 
 def finish_bench(outp: Path, suite: Suite, keys: Sequence[str],
