@@ -189,7 +189,7 @@ def _legend(svg: str) -> dict[str, tuple[str, str]]:
     leg = svg[svg.index('<g id="legend_1">'):]
     out = {}
     for m in re.finditer(r'<use xlink:href="#(m[0-9a-f]+)"[^>]*style="[^"]*stroke: (#[0-9a-f]+)'
-                         r'.*?<!-- (.*?) -->', leg, re.S):
+                         r'.*?<text[^>]*>(.*?)</text>', leg, re.S):
         out[html.unescape(m.group(3))] = (defs[m.group(1)], m.group(2))
     return out
 
@@ -217,12 +217,16 @@ def test_figure_text_is_ten_point(report):
     out, res, _ = report
     svgs = [(out / t.folder / f"{f}.svg").read_text() for t in res.suite.tracks
             for f in ("error_vs_chattering", "draws")]
+    import xml.etree.ElementTree as ET
+
     for svg in svgs:
-        # text as paths: each string a group scaled by font size / 100 (matplotlib's
-        # text-to-path unit), after a comment naming it
-        sizes = [100 * float(s) for s in re.findall(
-            r'<!-- [^>]*? -->\s*<g transform="[^"]*?scale\(([\d.]+) -[\d.]+\)"', svg)]
+        # text as text, each string at its size in the figure's points (mathtext's exponents,
+        # in tspans, are smaller by design), in one font family named on the root
+        sizes = [float(s) for s in re.findall(r'<text style="font-size: ([\d.]+)px', svg)]
         assert len(sizes) > 20 and min(sizes) >= br.FONT_PT - 1e-9, sorted(sizes)[:3]
+        root = ET.fromstring(svg)  # a file an SVG reader opens: XML, with its namespaces
+        assert root.tag == "{http://www.w3.org/2000/svg}svg"
+        assert "sans-serif" in root.get("style") and svg.count("font-family") == 1
 
 
 def test_budget_line_and_points_in_the_unit_of_the_axis(report):

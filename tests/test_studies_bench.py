@@ -304,7 +304,6 @@ def test_a_killed_bench_resumes_to_a_full_leaderboard(tmp_path, tiny):
     from smcarm.outputs.board import readme_section
 
     assert json.loads((out / "run.json").read_text())["resumed"] is True
-    assert "resumed" not in json.loads((tiny / "run.json").read_text())
     assert "; it resumed an earlier run, whose time is not counted." in readme_section(out)
 
 
@@ -329,7 +328,7 @@ class _Page(html.parser.HTMLParser):
             self.figures[a.get("id")] = 0
         if tag == "svg" and self.stack:
             self.figures[self.stack[-1]] += 1
-        if tag == "path" and self.stack:
+        if tag in ("path", "use", "text") and self.stack:  # drawn: lines, markers, words
             self.paths[self.stack[-1]] = self.paths.get(self.stack[-1], 0) + 1
 
     def handle_endtag(self, tag):

@@ -110,8 +110,14 @@ def test_a_bench_records_anytime_curves_budget_fractions_and_graded_robustness(s
         c = np.asarray(curve, float)
         fin = c[np.isfinite(c)]
         assert fin.size and np.all(np.diff(fin) <= 0)
+    # anytime.csv holds the curves' steps: a row where a seed's best first exists or improves
     rows = [r for r in _read(out / "arm-ideal" / "anytime.csv") if r["law"] == "ctc"]
-    assert len(rows) == res.suite.trials * len(res.suite.seeds)
+    for seed, curve in lt.curves.items():
+        mine = [(int(r["trial"]), float(r["best"])) for r in rows if r["seed"] == str(seed)]
+        c = np.asarray(curve, float)
+        steps = [(k + 1, c[k]) for k in range(len(c)) if np.isfinite(c[k])
+                 and (k == 0 or not np.isfinite(c[k - 1]) or c[k] < c[k - 1])]
+        assert mine == steps, seed
     # the budget fractions: the best within ceil(f T) trials, scored on the same draws
     assert set(lt.fraction_rows) == {0.25, 0.5}
     # every robustness condition at its five graded levels

@@ -325,6 +325,7 @@ def test_the_parts_of_a_suite_merge_into_the_whole_suites_board(tmp_path, capsys
             "wall time in all (run.json).") in readme_section(merged)
     from smcarm.outputs.board import _time_sentence
 
+    assert not any("resumed" in p for p in run["parts"])  # the parts ran uninterrupted
     run["parts"][1]["resumed"] = True  # as --merge records a part's resumed run
     assert _time_sentence(run).endswith(
         "(run.json); 1 of the parts resumed an earlier run, whose time is not counted.")

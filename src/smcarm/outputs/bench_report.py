@@ -84,17 +84,30 @@ def _pct(v) -> str:
 
 def svg_text(fig: Figure) -> str:
     """``fig`` as an inline ``<svg>`` element: no XML prolog, DOCTYPE, metadata block or
-    namespace URIs (an HTML parser needs none), text as paths (no font is loaded)."""
+    namespace URIs (an HTML parser needs none). Text stays text (``svg.fonttype = "none"``),
+    drawn in the reader's own sans-serif font (none is fetched): as glyph outlines, a figure
+    was half as large again, and its words could not be searched or copied."""
     import matplotlib
 
     buf = io.StringIO()
-    with matplotlib.rc_context({"svg.fonttype": "path", "svg.hashsalt": "smcarm-bench"}):
+    with matplotlib.rc_context({"svg.fonttype": "none", "svg.hashsalt": "smcarm-bench"}):
         fig.savefig(buf, format="svg", metadata={"Date": None})
     s = buf.getvalue()
     s = s[s.index("<svg"):]
-    s = re.sub(r"<metadata>.*?</metadata>", "", s, flags=re.S)
+    s = re.sub(r"<metadata>.*?</metadata>|<!--.*?-->", "", s, flags=re.S)
     s = re.sub(r'\s+xmlns(:\w+)?="[^"]*"', "", s, count=0)
+    # Matplotlib names the one font it measured with on every piece of text: named once on the
+    # root instead, with fonts of the same width class after it (not the browser's serif)
+    s = re.sub(r";? ?font-family: [^;\"]*", "", s).replace(
+        "<svg ", "<svg style=\"font-family: 'DejaVu Sans', Verdana, sans-serif\" ", 1)
     return s.strip()
+
+
+def svg_file(svg: str) -> str:
+    """The inline element ``svg`` (:func:`svg_text`) as an SVG file: a file is read as XML,
+    which needs the namespaces an HTML parser does without."""
+    return svg.replace("<svg ", '<svg xmlns="http://www.w3.org/2000/svg" '
+                       'xmlns:xlink="http://www.w3.org/1999/xlink" ', 1) + "\n"
 
 
 @dataclass(frozen=True)
@@ -432,7 +445,7 @@ def write_report(out: Path, res, summ: Mapping[str, Mapping[str, dict]],
                         t, summ[t], order, styles, track.window, track.tv_rate))),
                     ("draws", svg_text(draws_figure(t, res.results[t], order, styles)))]
             for name, svg in pair:
-                write_text_atomic(out / folders[t] / f"{name}.svg", svg + "\n")
+                write_text_atomic(out / folders[t] / f"{name}.svg", svg_file(svg))
             figs[t] = pair
         overall_svg = svg_text(overall_figure(res.ranking, labels, styles))
 

@@ -141,13 +141,30 @@ def _scores(path: Path, folder: str) -> tuple[list[str], dict[str, list[dict]]]:
     return cols, out
 
 
-def _curves(path: Path) -> dict[str, dict[int, list[float]]]:
+def curve_steps(curve: Sequence[float]) -> list[tuple[int, float]]:
+    """The steps of an anytime curve (the best feasible objective after each trial, NaN before
+    the first): ``(index, value)`` where it first exists or changes, the rows of
+    ``anytime.csv``. A curve of 80 trials has a dozen steps or so: the file is a fifth of a row
+    per trial, and no value is written twice."""
+    out, prev = [], math.nan
+    for k, v in enumerate(curve):
+        if not (v == prev or (math.isnan(v) and math.isnan(prev))):
+            out.append((k, v))
+            prev = v
+    return out
+
+
+def _curves(path: Path, trials: int) -> dict[str, dict[int, list[float]]]:
+    """The anytime curves of ``anytime.csv``, ``trials`` long: each row's value holds from its
+    trial until the next row's (NaN before the first). A file with a row for every trial (as
+    boards were first written) reads the same."""
     out: dict[str, dict[int, list[float]]] = {}
     if not path.is_file():
         return out
     for r in _csv(path)[1]:
-        out.setdefault(r["law"], {}).setdefault(int(r["seed"]), []).append(
-            math.nan if r["best"] == "" else float(r["best"]))
+        c = out.setdefault(r["law"], {}).setdefault(int(r["seed"]), [math.nan] * trials)
+        k = int(r["trial"]) - 1
+        c[k:] = [math.nan if r["best"] == "" else float(r["best"])] * (trials - k)
     return out
 
 
@@ -215,7 +232,7 @@ def load_results(folder: str | Path, suite: Suite) -> dict[str, dict[str, LawTra
                                 f"{track.name!r}, got {doc.get('format')!r} of "
                                 f"{doc.get('track')!r}", "--against")
         _, rows = _scores(d / "scores.csv", "--against")
-        curves = _curves(d / "anytime.csv")
+        curves = _curves(d / "anytime.csv", suite.trials)
         out[track.name] = {rec["law"]: _lawtrack(rec, track, rows.get(rec["law"], []),
                                                  curves.get(rec["law"], {}))
                            for rec in doc["laws"]}

@@ -517,11 +517,13 @@ def _budget_text(track: Track) -> str:
 
 def _write_track(out: Path, track: Track, results: Sequence[LawTrack]) -> None:
     from smcarm.outputs.bench_report import csv_text
+    from smcarm.studies.bench.results import curve_steps
 
-    # the anytime curves: each law's best feasible objective after each trial, per seed
+    # the anytime curves: each law's best feasible objective per seed, as its steps (the trial
+    # at which it first exists or improves; it holds until the next row: read_curves)
     arows = [{"law": lt.law, "seed": seed, "trial": k + 1, "best": v}
              for lt in results for seed, curve in lt.curves.items()
-             for k, v in enumerate(curve)]
+             for k, v in curve_steps(curve)]
     write_text_atomic(out / track.folder / "anytime.csv",
                       csv_text(arows, ["law", "seed", "trial", "best"]))
 
