@@ -142,7 +142,10 @@ def measured(suite, boards: list[Path]) -> None:
                   f"v{suite.version}: left out")
             continue
         run = json.loads((b / "run.json").read_text())
-        walls.append((b, run["seconds"], run.get("processes"), run["machine"]["load_average"]))
+        # a merged board: its parts' benches, not the merge, took the time
+        for r in run.get("parts") or [run]:
+            walls.append((Path(r.get("board", b)), r["seconds"], r.get("processes"),
+                          r["machine"]["load_average"]))
         for t, sec in run["track_seconds"].items():
             ph = run.get("phase_seconds", {}).get(t, {})
             seen.add(t)

@@ -319,6 +319,11 @@ def test_the_parts_of_a_suite_merge_into_the_whole_suites_board(tmp_path, capsys
     run = json.loads((merged / "run.json").read_text())
     assert [p["scenarios"] for p in run["parts"]] == [["arm2"], ["arm"]]
     assert run["parts_seconds"] == pytest.approx(sum(p["seconds"] for p in run["parts"]))
+    # each track's time per phase, as its part recorded it
+    for sc in ("arm2", "arm"):
+        part = json.loads((tmp_path / sc / "run.json").read_text())["phase_seconds"]
+        assert part and all(run["phase_seconds"][t] == v for t, v in part.items())
+    assert len(run["phase_seconds"]) == len(load_suite(suite).tracks)
     from smcarm.outputs.board import readme_section
 
     assert ("Benched in 2 parts (arm2 0 min on 1 process, arm 0 min on 1 process), 0 min of "

@@ -317,7 +317,8 @@ def merge_boards(boards: Sequence[str | Path], out: str | Path,
     the suite, so each part's tracks are the whole suite's; the ranking, statistics, boards,
     report and ``run.json`` are then :func:`~smcarm.studies.bench.runner.finish_bench`'s over
     every track, as in one bench of the union. ``run.json`` records every part's wall time,
-    machine and load (``parts``) and their sum (``parts_seconds``).
+    machine and load (``parts``) and their sum (``parts_seconds``), and each track's time per
+    phase as its part recorded it (``phase_seconds``).
 
     Returns
     -------
@@ -354,6 +355,7 @@ def merge_boards(boards: Sequence[str | Path], out: str | Path,
     laws0: list[str] | None = None  # the first part's, which every other must have
     results: dict = {}
     track_seconds: dict = {}
+    phases: dict = {}
     records = []
     for p, info, suite in parts:
         for k in ("suite", "version", "quick", "overrides"):
@@ -377,6 +379,7 @@ def merge_boards(boards: Sequence[str | Path], out: str | Path,
         results.update(got)
         run = _run_json(p)
         track_seconds.update(run.get("track_seconds", {}))
+        phases.update(run.get("phase_seconds", {}))
         records.append({"board": str(p), "scenarios": list(suite.scenarios),
                         "seconds": run.get("seconds"), "machine": run.get("machine"),
                         "processes": run.get("processes"), "memory": run.get("memory"),
@@ -397,7 +400,9 @@ def merge_boards(boards: Sequence[str | Path], out: str | Path,
         return finish_bench(outp, suite, laws0, {t.name: results[t.name] for t in suite.tracks},
                             {t.name: track_seconds.get(t.name) for t in suite.tracks}, t_start,
                             command=command, storage=None, parts=records,
-                            parts_seconds=total)
+                            parts_seconds=total,
+                            phase_seconds={t.name: phases[t.name] for t in suite.tracks
+                                           if t.name in phases})
 
 
 def _run_json(board: Path) -> dict:
