@@ -324,6 +324,10 @@ def test_the_parts_of_a_suite_merge_into_the_whole_suites_board(tmp_path, capsys
         part = json.loads((tmp_path / sc / "run.json").read_text())["phase_seconds"]
         assert part and all(run["phase_seconds"][t] == v for t, v in part.items())
     assert len(run["phase_seconds"]) == len(load_suite(suite).tracks)
+    # merged again with a further part, a merged board brings its parts, not the merge's time
+    from smcarm.studies.bench.published import _part_records
+
+    assert _part_records(merged, run, load_suite(suite)) == run["parts"]
     from smcarm.outputs.board import readme_section
 
     assert ("Benched in 2 parts (arm2 0 min on 1 process, arm 0 min on 1 process), 0 min of "

@@ -380,10 +380,7 @@ def merge_boards(boards: Sequence[str | Path], out: str | Path,
         run = _run_json(p)
         track_seconds.update(run.get("track_seconds", {}))
         phases.update(run.get("phase_seconds", {}))
-        records.append({"board": str(p), "scenarios": list(suite.scenarios),
-                        "seconds": run.get("seconds"), "machine": run.get("machine"),
-                        "processes": run.get("processes"), "memory": run.get("memory"),
-                        **({"resumed": True} if run.get("resumed") else {})})
+        records.extend(_part_records(p, run, suite))
     whole = _board_suite(p0, info0, None)
     every = list(dict.fromkeys(t.scenario for t in whole.tracks))
     union = [sc for sc in every if sc in seen]
@@ -403,6 +400,18 @@ def merge_boards(boards: Sequence[str | Path], out: str | Path,
                             parts_seconds=total,
                             phase_seconds={t.name: phases[t.name] for t in suite.tracks
                                            if t.name in phases})
+
+
+def _part_records(p: Path, run: dict, suite: Suite) -> list[dict]:
+    """What a merge records of the part ``p`` (its ``run.json`` is ``run``): its bench's
+    board, scenarios, wall time, machine, processes, memory and whether it resumed; or, for a
+    merged board, the parts it was merged from (the benches took the time, not the merge)."""
+    if run.get("parts"):
+        return [dict(r) for r in run["parts"]]
+    return [{"board": str(p), "scenarios": list(suite.scenarios),
+             "seconds": run.get("seconds"), "machine": run.get("machine"),
+             "processes": run.get("processes"), "memory": run.get("memory"),
+             **({"resumed": True} if run.get("resumed") else {})}]
 
 
 def _run_json(board: Path) -> dict:
