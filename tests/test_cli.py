@@ -757,6 +757,7 @@ def test_a_second_writer_gets_one_line_naming_the_holder(tmp_path, capsys):
     finally:
         holder.stdin.close()
         assert holder.wait(timeout=60) == 0
+        holder.stdout.close()  # a pipe left open warns when the Popen is freed, in a later test
     assert main(["run", str(scen), "--out", str(out), "--force", "--quiet"]) == 0
 
 
@@ -825,6 +826,7 @@ def test_every_writing_command_waits_for_no_one(tmp_path, capsys, command):
     finally:
         holder.stdin.close()
         assert holder.wait(timeout=60) == 0
+        holder.stdout.close()  # a pipe left open warns when the Popen is freed, in a later test
 
 
 def test_a_lock_file_that_is_a_link_stops_a_command_with_one_line(tmp_path, capsys):

@@ -312,6 +312,7 @@ def test_a_second_writer_is_refused_naming_the_holder(tmp_path):
     finally:
         proc.stdin.close()
         assert proc.wait(timeout=60) == 0
+        proc.stdout.close()  # a pipe left open warns when the Popen is freed, in a later test
     assert not (out / outputs.LOCK).exists()  # removed by the holder at its end
     with output_folder(out, force=True):
         assert (out / outputs.LOCK).read_text().strip() == str(os.getpid())
@@ -354,6 +355,8 @@ def test_a_killed_writer_leaves_no_lock(tmp_path):
     proc = _holder(out)
     proc.send_signal(signal.SIGKILL)
     proc.wait(timeout=60)
+    proc.stdin.close()
+    proc.stdout.close()
     assert (out / outputs.LOCK).exists()  # stale file, no lock behind it
     with output_folder(out, force=True) as p:
         write_text_atomic(p / "a.csv", "1")

@@ -362,6 +362,8 @@ def test_worker_death_is_one_line_and_resumable(tmp_path):
             break
         time.sleep(0.05)
     if not children:
+        proc.kill()
+        proc.communicate(timeout=120)  # its pipes closed: none is left to warn in a later test
         pytest.skip("no pool worker seen (finished too fast or no /proc)")
     os.kill(children[0], signal.SIGKILL)
     _, err = proc.communicate(timeout=120)
