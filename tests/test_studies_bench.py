@@ -304,6 +304,14 @@ def test_a_killed_bench_resumes_to_a_full_leaderboard(tmp_path, tiny):
     from smcarm.outputs.board import readme_section
 
     assert json.loads((out / "run.json").read_text())["resumed"] is True
+    # --resume on a new, an empty or a manifest-less folder starts afresh: nothing resumed
+    from smcarm.studies.bench.runner import _holds_a_bench
+
+    (tmp_path / "empty").mkdir()
+    (tmp_path / "tmp-only").mkdir()
+    (tmp_path / "tmp-only" / ".x.tmp").write_text("")
+    assert _holds_a_bench(out) and not any(
+        _holds_a_bench(tmp_path / d) for d in ("new", "empty", "tmp-only"))
     assert "; it resumed an earlier run, whose time is not counted." in readme_section(out)
 
 

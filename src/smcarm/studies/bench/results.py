@@ -144,8 +144,8 @@ def _scores(path: Path, folder: str) -> tuple[list[str], dict[str, list[dict]]]:
 def curve_steps(curve: Sequence[float]) -> list[tuple[int, float]]:
     """The steps of an anytime curve (the best feasible objective after each trial, NaN before
     the first): ``(index, value)`` where it first exists or changes, the rows of
-    ``anytime.csv``. A curve of 80 trials has a dozen steps or so: the file is a fifth of a row
-    per trial, and no value is written twice."""
+    ``anytime.csv``. A best improves only now and then: the file holds a few rows per curve,
+    not one per trial, and no value is written twice."""
     out, prev = [], math.nan
     for k, v in enumerate(curve):
         if not (v == prev or (math.isnan(v) and math.isnan(prev))):

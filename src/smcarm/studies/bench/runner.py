@@ -520,7 +520,7 @@ def _write_track(out: Path, track: Track, results: Sequence[LawTrack]) -> None:
     from smcarm.studies.bench.results import curve_steps
 
     # the anytime curves: each law's best feasible objective per seed, as its steps (the trial
-    # at which it first exists or improves; it holds until the next row: read_curves)
+    # at which it first exists or improves; it holds until the next row: results._curves)
     arows = [{"law": lt.law, "seed": seed, "trial": k + 1, "best": v}
              for lt in results for seed, curve in lt.curves.items()
              for k, v in curve_steps(curve)]
@@ -668,6 +668,12 @@ def _check_folder(out: Path, resume: bool) -> None:
     if not resume:
         raise OutputExistsError(f"{out}: output directory is not empty; pass --resume to "
                                 "continue the bench there")
+
+
+def _holds_a_bench(out: Path) -> bool:
+    """Whether ``out`` holds a bench that ``--resume`` continues (on a new or empty folder,
+    or one a kill left before its first manifest, ``--resume`` starts afresh)."""
+    return out.is_dir() and folder_kind(out) == "bench"
 
 
 def start_bench_folder(outp: Path, suite: Suite, storage: str | None) -> str:
@@ -950,6 +956,7 @@ def run_bench(suite: str | Path | Suite | None = None, out: str | Path = "bench"
     _check_folder(outp, resume)
     if resume:
         _check_same_suite(outp, suite)
+    resumed = resume and _holds_a_bench(outp)
     t_start = time.perf_counter()
     with output_folder(outp, fresh=not resume, kind="bench", claims=BENCH_FILES), \
             contextlib.ExitStack() as stack:
@@ -966,7 +973,7 @@ def run_bench(suite: str | Path | Suite | None = None, out: str | Path = "bench"
                             memory=peak_memory(max(procs, compiled["processes"])),
                             phase_seconds=phase_seconds(results),
                             # its seconds are this run's: the runs it resumed are not counted
-                            **({"resumed": True} if resume else {}))
+                            **({"resumed": True} if resumed else {}))
 
 
 def finish_bench(outp: Path, suite: Suite, keys: Sequence[str],
