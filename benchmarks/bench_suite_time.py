@@ -18,16 +18,23 @@ numbers from machines under other loads compare; the load average is printed bes
 ``--boards A,B`` instead reads benches that ran (whole suites, or parts of one: ``smcarm bench
 --scenarios``) and prints their measured time per track from their ``run.json`` (every pair's
 seconds per phase, summed over the laws, and each bench's wall time), and the tracks of the
-suite that none of them ran: measured, not projected.
+suite that none of them ran: measured, not projected. With ``--machines N[,M...]`` it then
+projects, from every pair's measured seconds (each track's ``results.json``), the wall time of
+the same suite on N machines of this kind (each running as many processes as the benches did):
+the pairs dealt longest first to the first free process (a Dask cluster hands out tasks as
+workers free up), beside the lower bound (the longest pair, or the pair time over the
+processes). That is a projection from measured pairs and says so; the Dask and storage overhead
+of a cluster is not in it (``bench_suite_cluster.py`` measures it on one machine).
 
 Run: ``python benchmarks/bench_suite_time.py [--suite default] [--pairs 1|2|all]
-[--laws a,b] [--processes 2] [--out DIR]`` or ``... --boards DIR[,DIR...]``.
+[--laws a,b] [--processes 2] [--out DIR]`` or ``... --boards DIR[,DIR...] [--machines 1,10]``.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import heapq
 import json
 import os
 import tempfile
@@ -73,10 +80,14 @@ def main() -> None:
     ap.add_argument("--processes", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--out", default=None, help="keep the pairs' folders here")
     ap.add_argument("--boards", default=None, help="benches that ran: their measured times")
+    ap.add_argument("--machines", default=None,
+                    help="with --boards: project the suite's wall time on these machine counts")
     args = ap.parse_args()
     suite = load_suite(args.suite)
     if args.boards:
-        measured(suite, [Path(b) for b in args.boards.split(",")])
+        pairs, procs = measured(suite, [Path(b) for b in args.boards.split(",")])
+        if args.machines:
+            project(pairs, procs, [int(m) for m in args.machines.split(",")])
         return
     laws = args.laws.split(",") if args.laws else default_laws()
     per = len(laws) if args.pairs == "all" else int(args.pairs)
@@ -129,11 +140,35 @@ def main() -> None:
         "projection_s": total, "processes": args.processes, "wall_s": wall}, indent=1))
 
 
-def measured(suite, boards: list[Path]) -> None:
-    """The measured time of benches that ran, per track, from their ``run.json``."""
+def makespan(seconds: list[float], processes: int) -> float:
+    """Wall time of jobs of these ``seconds`` dealt longest first, each to the process that
+    frees up first (LPT list scheduling: within 4/3 of the best possible order)."""
+    free = [0.0] * processes
+    for s in sorted(seconds, reverse=True):
+        heapq.heappush(free, heapq.heappop(free) + s)
+    return max(free)
+
+
+def project(pairs: list[float], procs: int, machines: list[int]) -> None:
+    """Print the suite's projected wall time on each machine count (``procs`` processes each)."""
+    total, longest = sum(pairs), max(pairs)
+    print(f"projection from {len(pairs)} measured pairs ({total:.0f} s of pair time, the longest "
+          f"{longest:.0f} s), {procs} processes per machine, cluster overhead not included:")
+    print("| machines | processes | projected wall | lower bound |")
+    print("|---|---|---|---|")
+    for m in machines:
+        p = m * procs
+        print(f"| {m} | {p} | {makespan(pairs, p) / 60:.1f} min | "
+              f"{max(longest, total / p) / 60:.1f} min |")
+
+
+def measured(suite, boards: list[Path]) -> tuple[list[float], int]:
+    """The measured time of benches that ran, per track, from their ``run.json``; returns every
+    pair's seconds (each track's ``results.json``) and the processes the benches ran on."""
     print("| track | laws | pair seconds, summed | tuning | scoring | step | robustness |")
     print("|---|---|---|---|---|---|---|")
-    seen, walls, total = set(), [], 0.0
+    seen, walls, total, pairs = set(), [], 0.0, []
+    folders = {t.name: t.folder for t in suite.tracks}
     for b in boards:
         info = json.loads((b / "suite.json").read_text())
         if (info["suite"], info["version"], info.get("quick")) != (suite.name, suite.version,
@@ -150,6 +185,8 @@ def measured(suite, boards: list[Path]) -> None:
             ph = run.get("phase_seconds", {}).get(t, {})
             seen.add(t)
             total += sec
+            res = json.loads((b / folders[t] / "results.json").read_text())
+            pairs += [r["seconds"] for r in res["laws"]]
             print(f"| {t} | {len(run['laws'])} | {sec:.0f} | {ph.get('tuning', 0):.0f} | "
                   f"{ph.get('scoring', 0):.0f} | {ph.get('step', 0):.0f} | "
                   f"{ph.get('robustness', 0):.0f} |")
@@ -161,6 +198,7 @@ def measured(suite, boards: list[Path]) -> None:
     left = [t.name for t in suite.tracks if t.name not in seen]
     if left:
         print(f"not run: {', '.join(left)}")
+    return pairs, max((p or 1 for _, _, p, _ in walls), default=1)
 
 
 if __name__ == "__main__":
