@@ -75,6 +75,25 @@ def test_two_tune_processes_share_one_study_on_postgresql(tmp_path):
         assert trials <= len(done) <= trials + 1
         assert len({trial_info(t)["process"] for t in done}) == 2
         assert sorted(t.number for t in study.trials) == list(range(len(study.trials)))
+        # one storage per server and process: study after study, the connections stay as
+        # many (a storage per study held two more each, until a garbage collection, and ran
+        # a bench's server out of them: "too many clients already")
+        import sqlalchemy as sa
+
+        probe = sa.create_engine(url, poolclass=sa.pool.NullPool)
+
+        def clients() -> int:
+            with probe.connect() as c:
+                return c.execute(sa.text("SELECT count(*) FROM pg_stat_activity WHERE "
+                                         "backend_type = 'client backend'")).scalar()
+
+        counts = []
+        for i in range(8):
+            s = optuna.create_study(study_name=f"more{i}", storage=open_storage(url))
+            s.optimize(lambda t: t.suggest_float("x", 0.0, 1.0), n_trials=1)
+            counts.append(clients())
+        probe.dispose()
+        assert max(counts) == counts[0], counts
 
 
 # ---- an unreachable --scheduler: one line, in bounded time -----------------------------------

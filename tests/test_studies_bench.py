@@ -225,6 +225,36 @@ def test_resume_reads_the_studies_back_and_gives_the_same_leaderboard(tiny, tmp_
     assert main(["bench", str(suite), "--laws", "ctc", "--out", str(tiny), "--quiet"]) == 2
 
 
+@pytest.mark.parametrize("failure", ["refused", "dropped"])
+def test_a_storage_that_fails_stops_the_bench_and_is_never_tabled(tmp_path, monkeypatch, capsys,
+                                                                 failure):
+    """A storage that refuses a study (a server out of connections: StorageError from
+    open_storage) or drops one mid-run (SQLAlchemy's OperationalError) is the machinery's
+    failure, not the law's: the bench stops with one line naming --storage, exit 2, and writes
+    no board. (It was tabled as the law's "cannot run this track", ranked, exit 0.)"""
+    import smcarm.studies.tuning as tuning
+    from smcarm.errors import StorageError
+
+    def broken(*a, **k):
+        if failure == "refused":
+            raise StorageError("cannot open storage 'postgresql://x': FATAL:  sorry, too many "
+                               "clients already", "--storage")
+        from sqlalchemy.exc import OperationalError
+
+        raise OperationalError("SELECT 1", {}, Exception("server closed the connection"))
+
+    monkeypatch.setattr(tuning, "tune", broken)
+    suite = tmp_path / "tiny.toml"
+    suite.write_text(TINY)
+    out = tmp_path / "out"
+    code = main(["bench", str(suite), "--laws", "ctc", "--out", str(out), "--processes", "1",
+                 "--quiet"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1, err
+    assert "--storage" in err[0] and ("too many clients" in err[0] or "closed" in err[0]), err
+    assert not (out / "leaderboard.csv").exists() and not (out / "tracks.csv").exists()
+
+
 def test_a_study_cut_short_starts_again_on_resume(tiny, tmp_path):
     """A study of the bench's own journal that a kill left with fewer trials than the suite's
     starts again from its first trial on --resume, so the board is an uninterrupted bench's,

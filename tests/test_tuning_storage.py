@@ -183,6 +183,33 @@ def test_a_journal_is_opened_once_inside_reuse_journals(tmp_path):
     assert open_storage(url) is not open_storage(url)
 
 
+def test_a_servers_storage_is_opened_once_per_process(tmp_path, monkeypatch):
+    """A database server's URL gets one storage (one engine, one pool of connections) per
+    process, handed out again for every study; another process (another pid) opens its own.
+    SQLite files are opened anew each time (a file replaced or damaged is checked again). A
+    storage per study held its connections until a garbage collection, and ran a PostgreSQL
+    server out of them in a bench (tests/test_scale_out.py counts them on a real server)."""
+    from smcarm.studies.tuning import storage
+
+    made = []
+
+    class Fake:
+        def __init__(self, url, **kw):
+            made.append(url)
+
+    monkeypatch.setattr(optuna.storages, "RDBStorage", Fake)
+    monkeypatch.setattr(storage, "_SERVERS", {})
+    url = "postgresql+psycopg2://u@/db?host=/tmp/x&port=1"
+    a = open_storage(url)
+    assert open_storage(url) is a and made == [url]
+    assert open_storage(url + "1") is not a and len(made) == 2
+    monkeypatch.setattr(os, "getpid", lambda: -1)  # as a forked or spawned process sees it
+    assert open_storage(url) is not a and len(made) == 3
+    monkeypatch.undo()
+    db = f"sqlite:///{tmp_path / 's.db'}"
+    assert open_storage(db) is not open_storage(db)
+
+
 def test_storage_file_over_the_cap_is_refused(tmp_path, monkeypatch):
     from smcarm.errors import ScenarioError
     from smcarm.studies.tuning import storage

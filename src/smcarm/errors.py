@@ -63,6 +63,13 @@ class ScenarioError(SmcarmError, ValueError):
         return f"{prefix}: {self.message}" if prefix else self.message
 
 
+class StorageError(ScenarioError):
+    """A tuning storage cannot be opened, or failed mid-study (named as ``--storage``): a
+    missing driver, a damaged file, a server that refuses or drops the connection. It is the
+    machinery's, not a law's: a bench stops on it (exit 2) rather than table it as the law's
+    result, and ``--resume`` goes on once the storage answers again."""
+
+
 class _Plain(reprlib.Repr):
     """``reprlib`` with NumPy values shown as plain numbers and bounded depth and length."""
 

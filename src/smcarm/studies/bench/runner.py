@@ -406,16 +406,24 @@ def run_law_on_track(suite: Suite, track: Track, key: str, out: Path, storage: s
                     for s in suite.seeds]
         lt.phases["tuning"] = time.perf_counter() - t0
     except SmcarmError as err:
-        from smcarm.errors import WorkerDied
+        from smcarm.errors import StorageError, WorkerDied
         from smcarm.outputs.folders import FolderLocked
 
-        if isinstance(err, OutputExistsError | FolderLocked | WorkerDied):
-            raise  # the folder or a worker, not the law: the bench stops (exit 2 or 4)
+        if isinstance(err, OutputExistsError | FolderLocked | WorkerDied | StorageError):
+            # the folder, a worker or the storage, not the law: the bench stops (exit 2 or 4)
+            # and --resume goes on; tabled, it would rank the law on a machine's failure
+            raise
         lt.reason = f"cannot run this track: {err}"
         lt.seconds = time.perf_counter() - t0
         return lt
     except Exception as err:  # noqa: BLE001 - a law that breaks (a plugin's compile error, ...)
         # is listed with its reason; the other laws go on
+        from smcarm.errors import StorageError
+        from smcarm.studies.tuning.storage import storage_errors
+
+        if isinstance(err, storage_errors()):
+            first = (str(err).strip().splitlines() or [type(err).__name__])[0]
+            raise StorageError(f"storage {storage!r} failed: {first}", "--storage") from None
         lt.reason = f"cannot run this track: {type(err).__name__}: {err}".replace("\n", " ")
         lt.seconds = time.perf_counter() - t0
         return lt

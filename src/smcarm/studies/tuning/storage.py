@@ -11,7 +11,7 @@ import stat
 import time
 import warnings
 
-from smcarm.errors import ScenarioError, SmcarmError
+from smcarm.errors import SmcarmError, StorageError
 
 STUDY_ATTR = "smcarm"
 
@@ -81,13 +81,13 @@ def _check_file(path: str, url: str) -> None:
     except FileNotFoundError:
         return
     except OSError as err:
-        raise ScenarioError(f"cannot open storage {url!r}: {err.strerror or err}",
+        raise StorageError(f"cannot open storage {url!r}: {err.strerror or err}",
                             "--storage") from None
     if not stat.S_ISREG(st.st_mode):
-        raise ScenarioError(f"cannot open storage {url!r}: {path} is not a regular file",
+        raise StorageError(f"cannot open storage {url!r}: {path} is not a regular file",
                             "--storage")
     if st.st_size > MAX_STORAGE_BYTES:
-        raise ScenarioError(f"cannot open storage {url!r}: {path} is {st.st_size} bytes, over "
+        raise StorageError(f"cannot open storage {url!r}: {path} is {st.st_size} bytes, over "
                             f"the {MAX_STORAGE_BYTES >> 20} MiB that smcarm opens", "--storage")
 
 
@@ -108,7 +108,7 @@ def _check_journal(path: str, url: str) -> None:
     except FileNotFoundError:
         return
     except OSError as err:
-        raise ScenarioError(f"cannot open storage {url!r}: {err.strerror or err}",
+        raise StorageError(f"cannot open storage {url!r}: {err.strerror or err}",
                             "--storage") from None
     if not head:
         return  # an empty file: a new journal
@@ -129,7 +129,7 @@ def _check_journal(path: str, url: str) -> None:
     else:
         why = f"its first {_JOURNAL_HEAD} bytes hold no line; Optuna journal records are lines"
     shown = first[:40].decode("utf-8", "replace")
-    raise ScenarioError(f"cannot open storage {url!r}: {path} is not an Optuna journal ({why}; "
+    raise StorageError(f"cannot open storage {url!r}: {path} is not an Optuna journal ({why}; "
                         f"it starts {shown!r}); it is left untouched: name a new file or an "
                         "existing journal", "--storage")
 
@@ -159,11 +159,14 @@ def _check_sqlite(path: str, url: str) -> None:
     except sqlite3.Error as err:
         bad = [str(err)]
     if bad:
-        raise ScenarioError(f"cannot open storage {url!r}: the SQLite file is damaged "
+        raise StorageError(f"cannot open storage {url!r}: the SQLite file is damaged "
                             f"({' '.join(bad[0].split())[:160]}); restore it or start a new "
                             "study elsewhere",
                             "--storage")
 
+
+#: Database servers' storages this process opened, by ``(url, pid)`` (:func:`open_storage`).
+_SERVERS: dict[tuple[str, int], object] = {}
 
 #: Journal storages this process opened inside :func:`reuse_journals`, by the file's
 #: ``(device, inode)``: ``(storage, size when last handed out)``.
@@ -232,12 +235,21 @@ def open_storage(url: str):
 
     Raises
     ------
-    ScenarioError
+    StorageError
         The storage cannot be opened (named as ``--storage``): a missing driver, a damaged file,
         a storage file that is not a regular file or is over :data:`MAX_STORAGE_BYTES`, an
         existing journal file whose first line is not an Optuna journal record, an
         in-memory SQLite URL (``sqlite://``: private to one connection, so the study would
         vanish between two of Optuna's calls).
+
+    Notes
+    -----
+    A database server's storage (an SQLAlchemy URL other than SQLite) is opened once per URL
+    and process and handed out again after (:data:`_SERVERS`). Each storage holds an engine
+    with its own pool of connections, kept open until a garbage collection finds the storage:
+    opened once per study, a bench process held about two connections per study it had run,
+    and PostgreSQL refused the next one ("too many clients already") part-way through the 2R
+    tracks of the default suite.
     """
     optuna = _optuna()
     if url == "memory":
@@ -246,12 +258,12 @@ def open_storage(url: str):
     if url.startswith("journal:"):
         path = url[len("journal:"):]
         if not path:
-            raise ScenarioError("journal:PATH needs a file path", "--storage")
+            raise StorageError("journal:PATH needs a file path", "--storage")
         _check_journal(path, url)
     elif sqlite:
         path = _sqlite_path(url)
         if path is None:
-            raise ScenarioError(f"{url!r} is an in-memory SQLite database, private to one "
+            raise StorageError(f"{url!r} is an in-memory SQLite database, private to one "
                                 "connection; use --storage memory, or sqlite:///PATH for a "
                                 "file", "--storage")
         _check_sqlite(path, url)
@@ -267,6 +279,9 @@ def open_storage(url: str):
             if _REUSE[0]:
                 _remember(path, st)
             return st
+        key = (url, os.getpid())  # a forked process opens its own: connections are not shared
+        if not sqlite and key in _SERVERS:
+            return _SERVERS[key]
         kw = {"connect_args": {"timeout": 60}} if sqlite else {}
         for attempt in range(3):
             try:
@@ -281,10 +296,12 @@ def open_storage(url: str):
                 time.sleep(0.2 * (attempt + 1))
         if sqlite:
             _fast_sqlite(st.engine)
+        else:
+            _SERVERS[key] = st
         return st
     except Exception as err:  # noqa: BLE001 - any driver error: one line for the user
         first = (str(err).strip().splitlines() or [type(err).__name__])[0]
-        raise ScenarioError(f"cannot open storage {url!r}: {first}", "--storage") from None
+        raise StorageError(f"cannot open storage {url!r}: {first}", "--storage") from None
 
 
 def storage_errors() -> tuple[type[BaseException], ...]:

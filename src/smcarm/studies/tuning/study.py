@@ -13,7 +13,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from smcarm.errors import ScenarioError, SmcarmError
+from smcarm.errors import ScenarioError, SmcarmError, StorageError
 from smcarm.outputs.folders import (
     LOCK,
     OutputExistsError,
@@ -433,7 +433,7 @@ def tune(scenario: str | Path, law: str, trials: int, seed: int = 0, out: str | 
                 study_name=study_name, startup_trials=startup_trials, figures=figures)
         except storage_errors() as err:
             first = (str(err).strip().splitlines() or [type(err).__name__])[0]
-            raise ScenarioError(f"storage {url!r} failed: {first}", "--storage") from None
+            raise StorageError(f"storage {url!r} failed: {first}", "--storage") from None
 
 
 #: The default storage in a tuning folder: Optuna's journal file and its lock (``study.db``,
