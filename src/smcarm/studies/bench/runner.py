@@ -842,6 +842,8 @@ def run_pairs(suite: Suite, keys: Sequence[str], outp: Path, url: str,
         from smcarm.studies.montecarlo import _connect
 
         client = _connect(scheduler, scheduler_timeout)
+        # closed on a failed pair too: the scheduler then drops the pairs still queued
+        stack.callback(client.close)
         compiled = {"processes": 0, "pairs": 0, "failed": 0, "seconds": 0.0}
         where = outp.resolve()
         pending = {(t.name, k): client.submit(run_law_on_track, suite, t, k, where, url,
@@ -878,8 +880,6 @@ def run_pairs(suite: Suite, keys: Sequence[str], outp: Path, url: str,
         _write_track(outp, track, list(results[track.name].values()))
         # the seconds its pairs ran, summed (several pairs run at once on a pool)
         track_seconds[track.name] = sum(lt.seconds for lt in results[track.name].values())
-    if scheduler:
-        client.close()
     return results, track_seconds, compiled, procs
 
 
