@@ -12,6 +12,7 @@ use their own folders.
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 import subprocess
@@ -31,15 +32,19 @@ import pytest  # noqa: E402
 
 import smcarm  # noqa: E402
 
-# The compiled code most tests share, built once before the test workers start (pytest-xdist
-# runs this in its controller process) by two processes, so that no two workers compile the same
-# code at the same time: one the 2R arm's loop, the other the URDF trees' loop, each with half
-# of the laws' kernels (a law's kernels serve every model kind). Each entry: (scenario, law); a
-# 2 ms run compiles what it needs.
+# The compiled code most tests share, built once as the test workers start (pytest-xdist runs
+# this in its controller process; no test starts before it ends) by two processes, so that no
+# two workers compile the same code at the same time: one the 2R arm's loop, the other the
+# URDF trees' loop, each with half of the laws' kernels (a law's kernels serve every model
+# kind), and the 2R arm's batched loop (Monte Carlo and robust tuning). Each entry: (scenario,
+# law); a 2 ms run compiles what it needs.
 _LAWS = ("ctc", "smc", "nftsmc", "biftsmc", "asmc", "abiftsmc", "pid", "stsmc", "pdg")
-_HALVES = ([("paper-case1", k) for k in _LAWS[0::2]]
+_HALVES = ([("paper-case1", k + ("*batch" if k == "ctc" else "")) for k in _LAWS[0::2]]
            + [("paper-case1", f"{k}+{o}") for o in ("ndob", "eso") for k in ("ctc", "biftsmc")],
            [("paper-case1-urdf", k) for k in _LAWS[1::2]])
+
+
+_WARMING: list[subprocess.Popen] = []
 
 
 def pytest_sessionstart(session):
@@ -47,11 +52,23 @@ def pytest_sessionstart(session):
                                                                               None):
         return  # a test worker, or a run without workers: tests compile as they go
     code = ROOT / "tests" / "warm_loops.py"
-    procs = [subprocess.Popen([sys.executable, str(code), json.dumps(half)],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-             for half in _HALVES]
-    for p in procs:
+    _WARMING[:] = [subprocess.Popen([sys.executable, str(code), json.dumps(half)],
+                                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                   for half in _HALVES]
+
+
+def _warmed() -> None:
+    for p in _WARMING:
         p.wait(timeout=900)  # a failure here shows up again, with its message, in the tests
+    _WARMING.clear()
+
+
+if importlib.util.find_spec("xdist") is not None:
+    def pytest_xdist_node_collection_finished(node, ids):
+        """The test workers start and collect while the loops compile (collecting compiles
+        nothing); no test is handed out before the compiles end: pytest-xdist schedules once
+        every worker's collection is in, and this runs before it takes each one in."""
+        _warmed()
 
 
 def _by_key(scenarios):

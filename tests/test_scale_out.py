@@ -107,7 +107,7 @@ def _unused_port() -> int:
 
 
 @pytest.mark.skipif(dask_missing() is not None, reason=str(dask_missing()))
-def test_an_unreachable_scheduler_gives_up_within_its_timeout(tmp_path, capsys):
+def test_an_unreachable_scheduler_gives_up_within_its_timeout(tmp_path, capsys, monkeypatch):
     """Dask alone retries for 30 s; the default gives up after SCHEDULER_TIMEOUT (5 s), and
     ``--scheduler-timeout`` sets it, for montecarlo and bench alike."""
     import time
@@ -117,10 +117,15 @@ def test_an_unreachable_scheduler_gives_up_within_its_timeout(tmp_path, capsys):
     from smcarm.studies import montecarlo as mc
 
     addr = f"tcp://127.0.0.1:{_unused_port()}"
+    assert mc.SCHEDULER_TIMEOUT == 5.0  # the documented default
+    # a call without a timeout takes the module's default, read when it is called: set to
+    # 1 s here, so that the test waits 1 s, not 5
+    monkeypatch.setattr(mc, "SCHEDULER_TIMEOUT", 1.0)
     t0 = time.perf_counter()
-    with pytest.raises(SmcarmError, match=f"cannot connect within {mc.SCHEDULER_TIMEOUT:g} s"):
+    with pytest.raises(SmcarmError, match="cannot connect within 1 s"):
         mc._connect(addr)
-    assert time.perf_counter() - t0 < mc.SCHEDULER_TIMEOUT + 2
+    assert time.perf_counter() - t0 < 1.0 + 2
+    monkeypatch.undo()
     suite = tmp_path / "one.toml"
     suite.write_text('suite = "one"\nversion = 3\n[simulation]\ncontrol_period = 0.001\n'
                      '[[scenario]]\nname = "arm"\nfile = "paper-case1"\n'

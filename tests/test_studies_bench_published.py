@@ -223,9 +223,14 @@ def test_against_adds_a_plugin_law_as_a_full_bench_would(mini, sta_site, tmp_pat
                               capture_output=True, text=True, env=env, cwd=tmp_path,
                               timeout=600)
 
-    p = cli("--against", str(board), "--laws", "sta", "--out", str(tmp_path / "ag"))
+    # in one process each: a pool would only add processes to start (the pool gives the same
+    # board: test_pool_and_one_process_give_the_same_board; a plugin reaches its processes:
+    # test_a_plugin_law_enters_the_leaderboard)
+    p = cli("--against", str(board), "--laws", "sta", "--out", str(tmp_path / "ag"),
+            "--processes", "1")
     assert p.returncode == 0, p.stderr
-    p = cli(str(suite), "--laws", "ctc,pdg,sta", "--out", str(tmp_path / "full"))
+    p = cli(str(suite), "--laws", "ctc,pdg,sta", "--out", str(tmp_path / "full"),
+            "--processes", "1")
     assert p.returncode == 0, p.stderr
     ag, full = tmp_path / "ag", tmp_path / "full"
     files = sorted(f.relative_to(full) for f in full.rglob("*")

@@ -1,18 +1,26 @@
 """Compile the given (shipped scenario, law) loops into the test run's shared cache: a 2 ms run
-each. Called by conftest.py before the test workers start."""
+each, and for an entry marked ``*batch`` a batch of two such runs too (the model kind's
+``loop_batch``, which Monte Carlo chunks and robust tuning trials call: once per model kind, not
+per law). Called by conftest.py as the test workers start."""
 
 import json
 import sys
 import warnings
 
 import smcarm
+from smcarm.engine.batch import run_batch
+from smcarm.engine.prepare import prepare
 from smcarm.scenario import load_scenarios, shipped_path
 
 warnings.simplefilter("ignore")
 for name, law in json.loads(sys.argv[1]):
+    law, batch, _ = law.partition("*batch")
     base, _, obs = law.partition("+")
     sc = next(s for s in load_scenarios(shipped_path(name)) if s.law.key == base)
     if obs:
         gain = {"l": 50.0} if obs == "ndob" else {"omega0": 50.0}
         sc = sc.with_law(law, **sc.gains_input, **gain)
-    smcarm.simulate(sc.with_sim(t_end=0.002, window=(0.0, 0.002)))
+    sc = sc.with_sim(t_end=0.002, window=(0.0, 0.002))
+    smcarm.simulate(sc)
+    if batch:
+        run_batch([prepare(sc), prepare(sc)])
