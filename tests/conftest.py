@@ -53,13 +53,20 @@ def pytest_sessionstart(session):
         return  # a test worker, or a run without workers: tests compile as they go
     code = ROOT / "tests" / "warm_loops.py"
     _WARMING[:] = [subprocess.Popen([sys.executable, str(code), json.dumps(half)],
-                                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                                    stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                                    text=True)
                    for half in _HALVES]
 
 
 def _warmed() -> None:
-    for p in _WARMING:
-        p.wait(timeout=900)  # a failure here shows up again, with its message, in the tests
+    import warnings
+
+    for p, half in zip(_WARMING, _HALVES, strict=True):
+        err = p.communicate(timeout=900)[1]
+        if p.returncode:  # the tests still compile what they need, later and maybe twice
+            last = (err.strip().splitlines() or ["?"])[-1]
+            warnings.warn(f"tests/warm_loops.py {half[0]}: exit {p.returncode}: {last}",
+                          stacklevel=1)
     _WARMING.clear()
 
 
