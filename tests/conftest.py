@@ -44,7 +44,7 @@ _HALVES = ([("paper-case1", k + ("*batch" if k == "ctc" else "")) for k in _LAWS
            [("paper-case1-urdf", k) for k in _LAWS[1::2]])
 
 
-_WARMING: list[subprocess.Popen] = []
+_WARMING: list[tuple[subprocess.Popen, list]] = []  # emptied once waited for
 
 
 def pytest_sessionstart(session):
@@ -52,16 +52,16 @@ def pytest_sessionstart(session):
                                                                               None):
         return  # a test worker, or a run without workers: tests compile as they go
     code = ROOT / "tests" / "warm_loops.py"
-    _WARMING[:] = [subprocess.Popen([sys.executable, str(code), json.dumps(half)],
-                                    stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                                    text=True)
+    _WARMING[:] = [(subprocess.Popen([sys.executable, str(code), json.dumps(half)],
+                                     stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                                     text=True), half)
                    for half in _HALVES]
 
 
 def _warmed() -> None:
     import warnings
 
-    for p, half in zip(_WARMING, _HALVES, strict=True):
+    for p, half in _WARMING:
         err = p.communicate(timeout=900)[1]
         if p.returncode:  # the tests still compile what they need, later and maybe twice
             last = (err.strip().splitlines() or ["?"])[-1]
