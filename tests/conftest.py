@@ -34,14 +34,14 @@ import smcarm  # noqa: E402
 
 # The compiled code most tests share, built once as the test workers start (pytest-xdist runs
 # this in its controller process; no test starts before it ends) by two processes, so that no
-# two workers compile the same code at the same time: one the 2R arm's loop, the other the
-# URDF trees' loop, each with half of the laws' kernels (a law's kernels serve every model
-# kind), and the 2R arm's batched loop (Monte Carlo and robust tuning). Each entry: (scenario,
-# law); a 2 ms run compiles what it needs.
-_LAWS = ("ctc", "smc", "nftsmc", "biftsmc", "asmc", "abiftsmc", "pid", "stsmc", "pdg")
-_HALVES = ([("paper-case1", k + ("*batch" if k == "ctc" else "")) for k in _LAWS[0::2]]
-           + [("paper-case1", f"{k}+{o}") for o in ("ndob", "eso") for k in ("ctc", "biftsmc")],
-           [("paper-case1-urdf", k) for k in _LAWS[1::2]])
+# two workers compile the same code at the same time: one the 2R arm's loop and its batched loop
+# (Monte Carlo and robust tuning), the other the URDF trees' loop, each with some of the paper's
+# four laws' kernels (a law's kernels serve every model kind; the halves take about as long).
+# The other laws compile in the tests that use them: warming them all too made the suite slower
+# here (5 min 23 s against 5 min 12 s). Each entry: (scenario, law); a 2 ms run compiles what it
+# needs.
+_HALVES = ([("paper-case1", "ctc*batch"), ("paper-case1", "nftsmc"), ("paper-case1", "smc")],
+           [("paper-case1-urdf", "biftsmc")])
 
 
 _WARMING: list[tuple[subprocess.Popen, list]] = []  # emptied once waited for
