@@ -178,6 +178,17 @@ def ctc_cold_compile(request, tmp_path_factory):
     return d, [SimpleNamespace(**r) for r in json.loads(record.read_text())]
 
 
+def benchmark_module(name: str):
+    """``benchmarks/<name>.py`` imported as a module (the folder is not a package), for tests of
+    a benchmark's own arithmetic."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
 @pytest.fixture
 def rng():
     """A fixed-seed generator, so that random-state tests are reproducible."""

@@ -3,7 +3,6 @@ ratio to it, and says so when it cannot be (no literal floor stands in)."""
 
 from __future__ import annotations
 
-import importlib.util
 import shutil
 from pathlib import Path
 
@@ -11,17 +10,14 @@ import numpy as np
 import pytest
 
 import smcarm
+from conftest import benchmark_module
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
 def bench():
-    spec = importlib.util.spec_from_file_location("bench_single_run",
-                                                  ROOT / "benchmarks" / "bench_single_run.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return benchmark_module("bench_single_run")
 
 
 @pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None,

@@ -4,7 +4,6 @@ in docs/bench.md is the one it computes from the committed board."""
 
 from __future__ import annotations
 
-import importlib.util
 import itertools
 import random
 import re
@@ -12,17 +11,15 @@ from pathlib import Path
 
 import pytest
 
+from conftest import benchmark_module
+
 ROOT = Path(__file__).resolve().parents[1]
 BOARD = ROOT / "leaderboards" / "smcarm-default-v3"
 
 
 @pytest.fixture(scope="module")
 def bench():
-    spec = importlib.util.spec_from_file_location("bench_suite_time",
-                                                  ROOT / "benchmarks" / "bench_suite_time.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return benchmark_module("bench_suite_time")
 
 
 def _best(jobs: list[float], procs: int) -> float:
