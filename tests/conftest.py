@@ -36,12 +36,12 @@ import smcarm  # noqa: E402
 # this in its controller process; no test starts before it ends) by two processes, so that no
 # two workers compile the same code at the same time: one the 2R arm's loop and its batched loop
 # (Monte Carlo and robust tuning), the other the URDF trees' loop, each with some of the paper's
-# four laws' kernels (a law's kernels serve every model kind; the halves take about as long).
-# The other laws compile in the tests that use them: warming them all too made the suite slower
-# here (5 min 23 s against 5 min 12 s). Each entry: (scenario, law); a 2 ms run compiles what it
-# needs.
-_HALVES = ([("paper-case1", "ctc*batch"), ("paper-case1", "nftsmc"), ("paper-case1", "smc")],
-           [("paper-case1-urdf", "biftsmc")])
+# four laws' kernels (a law's kernels serve every model kind). The other laws compile in the
+# tests that use them: warming them all too made the suite slower here, and so did moving SMC
+# to the 2R half (one fresh-clone run each; see the README). Each entry: (scenario, law); a 2 ms
+# run compiles what it needs.
+_HALVES = ([("paper-case1", "ctc*batch"), ("paper-case1", "nftsmc")],
+           [("paper-case1-urdf", "smc"), ("paper-case1-urdf", "biftsmc")])
 
 
 _WARMING: list[tuple[subprocess.Popen, list]] = []  # emptied once waited for
