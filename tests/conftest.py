@@ -37,9 +37,9 @@ import smcarm  # noqa: E402
 # two workers compile the same code at the same time: one the 2R arm's loop and its batched loop
 # (Monte Carlo and robust tuning), the other the URDF trees' loop, each with some of the paper's
 # four laws' kernels (a law's kernels serve every model kind). The other laws compile in the
-# tests that use them: warming them all too made the suite slower here, and so did moving SMC
-# to the 2R half (one fresh-clone run each; see the README). Each entry: (scenario, law); a 2 ms
-# run compiles what it needs.
+# tests that use them: in fresh clones here, warming them all too (5 min 23 s) and moving SMC
+# to the 2R half (5 min 47 s) were slower than this list (5 min 12 s), one run each. Each
+# entry: (scenario, law); a 2 ms run compiles what it needs.
 _HALVES = ([("paper-case1", "ctc*batch"), ("paper-case1", "nftsmc")],
            [("paper-case1-urdf", "smc"), ("paper-case1-urdf", "biftsmc")])
 
