@@ -181,8 +181,6 @@ def ctc_cold_compile(request, tmp_path_factory):
 def benchmark_module(name: str):
     """``benchmarks/<name>.py`` imported as a module (the folder is not a package), for tests of
     a benchmark's own arithmetic."""
-    import importlib.util
-
     spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / f"{name}.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)

@@ -418,14 +418,12 @@ def run_law_on_track(suite: Suite, track: Track, key: str, out: Path, storage: s
         return lt
     except Exception as err:  # noqa: BLE001 - a law that breaks (a plugin's compile error, ...)
         # is listed with its reason; the other laws go on
-        from smcarm.errors import StorageError
-        from smcarm.studies.tuning.storage import storage_errors
+        from smcarm.studies.tuning.storage import storage_errors, storage_failed
 
         # tune names its own storage failures (StorageError, above); this is one raised
         # around it. A JSONDecodeError here is a law's, not a journal line's
         if isinstance(err, storage_errors()) and not isinstance(err, json.JSONDecodeError):
-            first = (str(err).strip().splitlines() or [type(err).__name__])[0]
-            raise StorageError(f"storage {storage!r} failed: {first}", "--storage") from None
+            raise storage_failed(storage, err) from None
         lt.reason = f"cannot run this track: {type(err).__name__}: {err}".replace("\n", " ")
         lt.seconds = time.perf_counter() - t0
         return lt

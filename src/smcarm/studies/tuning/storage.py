@@ -304,6 +304,13 @@ def open_storage(url: str):
         raise StorageError(f"cannot open storage {url!r}: {first}", "--storage") from None
 
 
+def storage_failed(url: str, err: BaseException) -> StorageError:
+    """The one-line :class:`StorageError` for a storage that failed mid-study with ``err`` (the
+    first line of its text: a driver's message can run to a traceback of SQL)."""
+    first = (str(err).strip().splitlines() or [type(err).__name__])[0]
+    return StorageError(f"storage {url!r} failed: {first}", "--storage")
+
+
 def storage_errors() -> tuple[type[BaseException], ...]:
     """What a storage raises when its file or server goes bad mid-study (Optuna's internal
     error, SQLAlchemy's errors, a journal line that does not parse)."""

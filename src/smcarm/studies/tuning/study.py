@@ -13,7 +13,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from smcarm.errors import ScenarioError, SmcarmError, StorageError
+from smcarm.errors import ScenarioError, SmcarmError
 from smcarm.outputs.folders import (
     LOCK,
     OutputExistsError,
@@ -36,6 +36,7 @@ from smcarm.studies.tuning.storage import (
     rdb_backend,
     rdb_has_trial,
     storage_errors,
+    storage_failed,
     study_id,
     trial_info,
     write_finished_trial,
@@ -432,8 +433,7 @@ def tune(scenario: str | Path, law: str, trials: int, seed: int = 0, out: str | 
                 resume=resume, default_storage=default_storage, progress=progress,
                 study_name=study_name, startup_trials=startup_trials, figures=figures)
         except storage_errors() as err:
-            first = (str(err).strip().splitlines() or [type(err).__name__])[0]
-            raise StorageError(f"storage {url!r} failed: {first}", "--storage") from None
+            raise storage_failed(url, err) from None
 
 
 #: The default storage in a tuning folder: Optuna's journal file and its lock (``study.db``,
