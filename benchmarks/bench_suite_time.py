@@ -26,8 +26,19 @@ workers free up), beside the lower bound (the longest pair, or the pair time ove
 processes). That is a projection from measured pairs and says so; the Dask and storage overhead
 of a cluster is not in it (``bench_suite_cluster.py`` measures it on one machine).
 
+``--trials A,B`` reads bench folders that still hold their studies' trials
+(``<track>/<law>/tune-seed<S>/trials.csv``; a published board leaves them out) and splits the
+simulated seconds of every trial (its prefix and its full runs) by what the trial was:
+*improving* (it met the budget and entered the TPE sampler's good group when it ran: the
+``K``-th best value so far, ``K = tpe_gamma(trials)``, or fewer than ``K`` feasible trials
+before it), *complete, out* (met the budget but could not enter it), *bound* (the exact stop),
+*prefix* (the prefix proved it infeasible) and *other* (a draw over the budget, lost or
+diverged). The improving trials are those no exact early stop can shorten: each must run all
+its draws to the end for the study to stay the same (docs/tuning.md, "Exact early stopping").
+
 Run: ``python benchmarks/bench_suite_time.py [--suite default] [--pairs 1|2|all]
-[--laws a,b] [--processes 2] [--out DIR]`` or ``... --boards DIR[,DIR...] [--machines 1,10]``.
+[--laws a,b] [--processes 2] [--out DIR]``, ``... --boards DIR[,DIR...] [--machines 1,10]``
+or ``... --trials DIR[,DIR...]``.
 """
 
 from __future__ import annotations
@@ -36,6 +47,7 @@ import argparse
 import contextlib
 import heapq
 import json
+import math
 import os
 import tempfile
 import time
@@ -82,7 +94,12 @@ def main() -> None:
     ap.add_argument("--boards", default=None, help="benches that ran: their measured times")
     ap.add_argument("--machines", default=None,
                     help="with --boards: project the suite's wall time on these machine counts")
+    ap.add_argument("--trials", default=None,
+                    help="bench folders with their trials: simulated seconds per kind of trial")
     args = ap.parse_args()
+    if args.trials:
+        trial_time([Path(b) for b in args.trials.split(",")])
+        return
     suite = load_suite(args.suite)
     if args.boards:
         pairs, procs = measured(suite, [Path(b) for b in args.boards.split(",")])
@@ -138,6 +155,57 @@ def main() -> None:
         "pairs": [{"track": t.name, "law": k, "seconds": lt.seconds, "phases": lt.phases}
                   for (t, k), lt in zip(pairs, done, strict=True)],
         "projection_s": total, "processes": args.processes, "wall_s": wall}, indent=1))
+
+
+KINDS = ("improving", "complete, out", "bound", "prefix", "other")
+
+
+def trial_kinds(rows: list[dict], trials: int) -> list[tuple[str, float]]:
+    """``(kind, simulated seconds)`` of each trial of one study (its ``trials.csv`` rows, one
+    process: trial numbers are the order they ran in); the kinds are :data:`KINDS`."""
+    from smcarm.studies.tuning.storage import tpe_gamma
+
+    k, good, out = tpe_gamma(trials), [], []
+    for r in sorted(rows, key=lambda r: int(r["number"])):
+        sec = float(r["seconds_prefix"] or 0) + float(r["seconds_full"] or 0)
+        o = r["outcome"]
+        if o == "ok" and r["feasible"] == "True":
+            v = float(r["value"])
+            cut = sorted(good)[k - 1] if len(good) >= k else math.inf
+            out.append(("improving" if v <= cut else "complete, out", sec))
+            good.append(v)
+        elif o == "bound":
+            out.append(("bound", sec))
+        elif o.startswith("prefix:"):
+            out.append(("prefix", sec))
+        else:
+            out.append(("other", sec))
+    return out
+
+
+def trial_time(benches: list[Path]) -> dict[str, Counter]:
+    """Print, per bench folder, its trials' count and simulated seconds per kind
+    (:func:`trial_kinds`); returns the seconds per kind of each."""
+    import csv
+
+    print("| bench | studies | trials | " + " | ".join(f"{k}: trials / s / share"
+                                                       for k in KINDS) + " |")
+    print("|---|---|---|" + "---|" * len(KINDS))
+    found = {}
+    for b in benches:
+        trials = int(json.loads((b / "run.json").read_text())["suite"]["trials"])
+        files = sorted(b.glob("*/*/tune-seed*/trials.csv"))
+        n, sec = Counter(), Counter()
+        for f in files:
+            with open(f, newline="") as fh:
+                for kind, s in trial_kinds(list(csv.DictReader(fh)), trials):
+                    n[kind] += 1
+                    sec[kind] += s
+        tot = sum(sec.values()) or 1.0
+        print(f"| {b} | {len(files)} | {sum(n.values())} | " + " | ".join(
+            f"{n[k]} / {sec[k]:.0f} / {100 * sec[k] / tot:.0f} %" for k in KINDS) + " |")
+        found[str(b)] = sec
+    return found
 
 
 def makespan(seconds: list[float], processes: int) -> float:

@@ -58,3 +58,44 @@ def test_the_docs_table_is_the_projection_of_the_committed_board(bench, capsys):
     total = f"{sum(pairs):,.0f}".replace(",", " ")
     assert (f"{len(pairs)} pairs, {total} s of pair time, the longest {max(pairs):.0f} s"
             in " ".join(section.split()))
+
+
+def _row(number: int, outcome: str, value: float | None = None, pre: float = 0.1,
+         full: float = 1.0) -> dict:
+    return {"number": str(number), "outcome": outcome, "feasible": str(outcome == "ok"),
+            "value": "" if value is None else repr(value), "seconds_prefix": repr(pre),
+            "seconds_full": repr(full)}
+
+
+def test_trials_are_split_by_whether_they_entered_the_good_group(bench):
+    # 20 trials: tpe_gamma(20) = 2, so from the third feasible trial on a trial improves only
+    # if it beats the second best so far; rows out of order are taken by number
+    rows = [_row(0, "ok", 5.0), _row(1, "prefix:lost", pre=0.2, full=0.0), _row(2, "ok", 7.0),
+            _row(3, "ok", 6.0), _row(4, "ok", 9.0), _row(5, "bound", full=0.5),
+            _row(6, "draw3:over_budget"), _row(7, "ok", 7.0), _row(8, "ok", 5.5),
+            _row(9, "ok", 5.9)]
+    got = bench.trial_kinds(list(reversed(rows)), 20)
+    assert [k for k, _ in got] == ["improving", "prefix", "improving", "improving",
+                                   "complete, out", "bound", "other", "complete, out",
+                                   "improving", "complete, out"]
+    # trial 7's 7.0 entered nothing: the second best so far is 6.0; trial 9's 5.9 neither (5.5)
+    assert got[1][1] == 0.2 and got[5][1] == 0.6 and got[0][1] == 1.1
+
+
+def test_the_trial_time_table_reads_a_bench_folder(bench, tmp_path, capsys):
+    import csv
+    import json
+
+    b = tmp_path / "bench"
+    study = b / "track-ideal" / "ctc" / "tune-seed0"
+    study.mkdir(parents=True)
+    (b / "run.json").write_text(json.dumps({"suite": {"trials": 10}}))
+    rows = [_row(0, "ok", 1.0, 0.0, 3.0), _row(1, "prefix:diverged", pre=1.0, full=0.0)]
+    with open(study / "trials.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    sec = bench.trial_time([b])[str(b)]
+    assert dict(sec) == {"improving": 3.0, "prefix": 1.0}
+    out = capsys.readouterr().out
+    assert f"| {b} | 1 | 2 | 1 / 3 / 75 % | 0 / 0 / 0 % | 0 / 0 / 0 % | 1 / 1 / 25 % |" in out
