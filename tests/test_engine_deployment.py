@@ -82,6 +82,31 @@ def test_noise_is_seeded():
     assert not np.array_equal(a, Deployment(noise_q=1e-3, noise_dq=1e-2, seed=6).noise(2, 1000))
 
 
+def test_drawn_noise_is_kept_once_and_handed_out_as_a_copy():
+    """The memo of the drawn noise: each call equals a draw made here with NumPy, bit for bit,
+    and belongs to its caller (writing into it changes no later call); another seed, length or
+    level is drawn anew."""
+    from smcarm.engine.deployment import _drawn_noise
+
+    _drawn_noise.cache_clear()
+    dep = Deployment(noise_q=[1e-3, 3e-3], noise_dq=2e-2, seed=11)
+    want = np.random.default_rng(11).standard_normal((500, 2, 2))
+    want[:, 0] *= [1e-3, 3e-3]
+    want[:, 1] *= 2e-2
+    a = dep.noise(2, 500)
+    assert a.tobytes() == want.tobytes() and a.flags.writeable
+    a[:] = np.nan  # the caller's own array
+    b = dep.noise(2, 500)
+    assert b.tobytes() == want.tobytes() and b is not a
+    assert _drawn_noise.cache_info().hits == 1
+    for other in (Deployment(noise_q=[1e-3, 3e-3], noise_dq=2e-2, seed=12).noise(2, 500),
+                  Deployment(noise_q=[1e-3, 4e-3], noise_dq=2e-2, seed=11).noise(2, 500)):
+        assert not np.array_equal(other, want)
+    assert dep.noise(2, 400).tobytes() == np.random.default_rng(11).standard_normal(
+        (400, 2, 2)).__imul__(np.array([[1e-3, 3e-3], [2e-2, 2e-2]])).tobytes()
+    assert _drawn_noise.cache_info().hits == 1  # every other call drew
+
+
 def test_actuate_saturation_rate_and_delay():
     dep = Deployment(delay_samples=1, torque_limit=[10.0, 1.0], torque_rate_limit=[1e3, 1e9])
     dep_i, dep_f = dep.pack(2, 1e-3)                      # rate 1 N m per sample on joint 1

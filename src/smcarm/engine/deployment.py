@@ -46,6 +46,7 @@ Int. J. Control 76 (2003).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -228,10 +229,21 @@ class Deployment:
         sd = np.broadcast_to(np.asarray(self.noise_dq, float), (n,))
         if not (np.any(sq > 0) or np.any(sd > 0)):
             return np.zeros((samples, 2, n))
-        g = np.random.default_rng(self.seed).standard_normal((samples, 2, n))
-        g[:, 0] *= sq
-        g[:, 1] *= sd
-        return g
+        # a copy: the caller owns its array, the memo keeps the drawn one
+        return _drawn_noise(int(self.seed), int(n), int(samples), sq.tobytes(),
+                            sd.tobytes()).copy()
+
+
+@functools.lru_cache(maxsize=32)
+def _drawn_noise(seed: int, n: int, samples: int, sq: bytes, sd: bytes) -> np.ndarray:
+    """The noise of :meth:`DeploymentSpec.noise`, drawn once per process for each seed, shape
+    and level: a tuning study runs the same draws (so the same noise seeds) in every trial,
+    and the draw costs 1.5 to 4.3 ms per 15-s run (2 to 7 joints), 40 to 90 times its copy.
+    At most 32 arrays are kept (54 MB for 7 joints at 15 001 samples)."""
+    g = np.random.default_rng(seed).standard_normal((samples, 2, n))
+    g[:, 0] *= np.frombuffer(sq)
+    g[:, 1] *= np.frombuffer(sd)
+    return g
 
 
 # ---- compiled pieces, called by the engine (engine/template.py) at control instants ---------
