@@ -3,7 +3,8 @@
 A study runs the same draws in every trial, so the same noise seeds: since this release
 :meth:`smcarm.engine.deployment.DeploymentSpec.noise` draws each seed's noise once per process
 (``_drawn_noise``, a memo of 32 arrays) and hands out copies. For each (track, law) given,
-``smcarm bench``'s own study of seed 0 on that track (benchmarks/_seed0.py) runs once drawing
+``smcarm bench``'s own study of seed 0 on that track (benchmarks/_seed0.py) runs once untimed
+(the compiled loops load), then once drawing
 the noise anew for every run, as before, and once with the memo, alternately ``--repeat``
 times; it prints the CPU time (``process_time``: comparable on a loaded machine) and the wall
 time of each, their ratio, the memo's hits, and whether both suggested the same gains trial
@@ -49,6 +50,8 @@ def main() -> None:
     print(f"load average {os.getloadavg()}")
     for suite, track, key, folder in pairs(args.pairs):
         runs = {False: [], True: []}
+        # untimed first: loading the compiled loops and kernels is not the noise's cost
+        _study(suite, track, key, folder / "warm", True)
         for i in range(args.repeat):
             for memo in (False, True):
                 runs[memo].append(_study(suite, track, key, folder / f"{i}-{memo}", memo))
