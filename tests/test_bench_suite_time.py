@@ -99,3 +99,21 @@ def test_the_trial_time_table_reads_a_bench_folder(bench, tmp_path, capsys):
     assert dict(sec) == {"improving": 3.0, "prefix": 1.0}
     out = capsys.readouterr().out
     assert f"| {b} | 1 | 2 | 1 / 3 / 75 % | 0 / 0 / 0 % | 0 / 0 / 0 % | 1 / 1 / 25 % |" in out
+
+
+def test_the_docs_budget_claim_is_the_committed_board_s():
+    """docs/bench.md's reason not to tune less: the ranking at half and a quarter of the trials
+    against all of them, from the board's budget.csv."""
+    import csv
+
+    with open(BOARD / "budget.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    rank = {f: {int(r["rank"]): r["law"] for r in rows if r["fraction"] == f}
+            for f in ("0.25", "0.5", "1.0")}
+    tau = {f: float(next(r["kendall_tau"] for r in rows if r["fraction"] == f))
+           for f in ("0.25", "0.5")}
+    trials = {f: next(r["trials"] for r in rows if r["fraction"] == f) for f in ("0.25", "0.5")}
+    moved = [k for k in rank["1.0"] if rank["0.5"][k] != rank["1.0"][k]]
+    text = " ".join((ROOT / "docs" / "bench.md").read_text().split())
+    assert (f"Kendall's tau {tau['0.5']:.2f} at {trials['0.5']} trials, {tau['0.25']:.2f} at "
+            f"{trials['0.25']}; ranks {min(moved)} to {max(moved)} change places") in text
