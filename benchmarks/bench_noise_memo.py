@@ -1,7 +1,7 @@
 """The drawn sensor noise kept per process: a tuning study with it and without it, in one run.
 
 A study runs the same draws in every trial, so the same noise seeds: since this release
-:meth:`smcarm.engine.deployment.DeploymentSpec.noise` draws each seed's noise once per process
+:meth:`smcarm.engine.deployment.Deployment.noise` draws each seed's noise once per process
 (``_drawn_noise``, a memo of 32 arrays) and hands out copies. For each (track, law) given,
 ``smcarm bench``'s own study of seed 0 on that track (benchmarks/_seed0.py) runs once untimed
 (the compiled loops load), then once drawing

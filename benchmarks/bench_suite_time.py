@@ -47,7 +47,6 @@ import argparse
 import contextlib
 import heapq
 import json
-import math
 import os
 import tempfile
 import time
@@ -163,16 +162,16 @@ KINDS = ("improving", "complete, out", "bound", "prefix", "other")
 def trial_kinds(rows: list[dict], trials: int) -> list[tuple[str, float]]:
     """``(kind, simulated seconds)`` of each trial of one study (its ``trials.csv`` rows, one
     process: trial numbers are the order they ran in); the kinds are :data:`KINDS`."""
-    from smcarm.studies.tuning.storage import tpe_gamma
+    from smcarm.studies.tuning.study import good_cutoff_of  # the tuner's own rule
 
-    k, good, out = tpe_gamma(trials), [], []
+    good, out = [], []
     for r in sorted(rows, key=lambda r: int(r["number"])):
         sec = float(r["seconds_prefix"] or 0) + float(r["seconds_full"] or 0)
         o = r["outcome"]
         if o == "ok" and r["feasible"] == "True":
             v = float(r["value"])
-            cut = sorted(good)[k - 1] if len(good) >= k else math.inf
-            out.append(("improving" if v <= cut else "complete, out", sec))
+            cut = good_cutoff_of(good, trials)
+            out.append(("improving" if cut is None or v <= cut else "complete, out", sec))
             good.append(v)
         elif o == "bound":
             out.append(("bound", sec))

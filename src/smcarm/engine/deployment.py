@@ -236,7 +236,7 @@ class Deployment:
 
 @functools.lru_cache(maxsize=32)
 def _drawn_noise(seed: int, n: int, samples: int, sq: bytes, sd: bytes) -> np.ndarray:
-    """The noise of :meth:`DeploymentSpec.noise`, drawn once per process for each seed, shape
+    """The noise of :meth:`Deployment.noise`, drawn once per process for each seed, shape
     and level: a tuning study runs the same draws (so the same noise seeds) in every trial,
     and the draw costs 1.5 to 4.3 ms per 15-s run (2 to 7 joints), 40 to 90 times its copy.
     At most 32 arrays are kept (54 MB for 7 joints at 15 001 samples)."""

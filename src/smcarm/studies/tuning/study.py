@@ -165,14 +165,20 @@ def good_cutoff(trials, total: int) -> float | None:
     split, as a complete, an infeasible or a pruned trial alike; it is never the best trial
     either (docs/tuning.md, "Exact early stopping"; tested against the unstopped study).
     """
+    optuna = _optuna()
+    return good_cutoff_of([float(t.value) for t in trials
+                           if t.state == optuna.trial.TrialState.COMPLETE and t.value is not None
+                           and all(c <= 0 for c in trial_info(t).get(_CONSTRAINTS, [1.0]))],
+                          total)
+
+
+def good_cutoff_of(values: Sequence[float], total: int) -> float | None:
+    """:func:`good_cutoff` from the objective values of the complete feasible trials so far
+    (also what ``benchmarks/bench_suite_time.py --trials`` applies to a study's trials.csv)."""
     from smcarm.studies.tuning.storage import tpe_gamma
 
-    optuna = _optuna()
     k = tpe_gamma(total)
-    vals = sorted(float(t.value) for t in trials
-                  if t.state == optuna.trial.TrialState.COMPLETE and t.value is not None
-                  and all(c <= 0 for c in trial_info(t).get(_CONSTRAINTS, [1.0])))
-    return vals[k - 1] if len(vals) >= k else None
+    return sorted(values)[k - 1] if len(values) >= k else None
 
 
 def _build(s: _Settings, worker: int = 0):
