@@ -47,15 +47,54 @@ _HALVES = ([("paper-case1", "ctc*batch"), ("paper-case1", "nftsmc")],
 _WARMING: list[tuple[subprocess.Popen, list]] = []  # emptied once waited for
 
 
+def _compile_bytecode() -> None:
+    """Write the package's bytecode once, before any test process imports it. Where
+    ``PYTHONDONTWRITEBYTECODE`` is set (as on the CI machines) no import writes it, so every
+    subprocess a test starts (a CLI run, a pool worker, a Dask worker) would compile smcarm's
+    sources again: 0.2 s of CPU each. ``compileall`` writes regardless of that setting; a
+    checkout that cannot be written is left as it is."""
+    import compileall
+
+    try:
+        compileall.compile_dir(ROOT / "src", quiet=2, workers=1)
+    except OSError:
+        pass
+
+
 def pytest_sessionstart(session):
-    if hasattr(session.config, "workerinput") or not session.config.getoption("numprocesses",
-                                                                              None):
-        return  # a test worker, or a run without workers: tests compile as they go
+    if hasattr(session.config, "workerinput"):
+        return  # a test worker: the controller did it
+    _compile_bytecode()
+    if not session.config.getoption("numprocesses", None):
+        return  # a run without workers: tests compile as they go
     code = ROOT / "tests" / "warm_loops.py"
     _WARMING[:] = [(subprocess.Popen([sys.executable, str(code), json.dumps(half)],
                                      stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                                      text=True), half)
                    for half in _HALVES]
+    # The 2R half ends well before the URDF trees' loop (about 15 against 26 s of CPU): its
+    # core then makes the cold compile that ``ctc_cold_compile`` hands the tests, instead of a
+    # test worker making it later, and at a lower priority: the URDF half is the one the
+    # tests wait for. The workers' temporary folders are inside this one.
+    import threading
+
+    base = session.config._tmp_path_factory.getbasetemp()
+    first = _WARMING[0][0]
+    _COLD.append(threading.Thread(target=lambda: (first.wait(),
+                                                  _ctc_cold_compile(base, _LOW)),
+                                  daemon=True))
+    _COLD[0].start()
+
+
+_LOW = 10  # the niceness of the cold compile, which no test waits for first
+
+
+_COLD: list = []  # the controller's thread making the cold compile, joined at the end
+
+
+def pytest_sessionfinish(session):
+    for t in _COLD:
+        t.join(timeout=600)
 
 
 def _warmed() -> None:
@@ -157,25 +196,38 @@ def ctc_cold_compile(request, tmp_path_factory):
     processes each running :data:`CTC_RUN` with ``SMCARM_COMPILE_NOTICE=1``, the first into
     the empty folder. Returns the folder (read-only to tests: copy it) and the two processes'
     ``returncode``, ``stdout``, ``stderr``."""
-    import fcntl
     from types import SimpleNamespace
 
     base = tmp_path_factory.getbasetemp()
     if hasattr(request.config, "workerinput"):
         base = base.parent  # this run's folder, shared by its workers (and only by them)
+    d, record = _ctc_cold_compile(base)
+    return d, [SimpleNamespace(**r) for r in json.loads(record.read_text())]
+
+
+def _ctc_cold_compile(base: Path, nice: int = 0) -> tuple[Path, Path]:
+    """The cold compile of :func:`ctc_cold_compile` into ``base``, made once: by whichever
+    comes first of the controller (as the warm compiles end; its processes at niceness
+    ``nice``) and a test worker; the others wait on the lock and reuse it. Returns the cache
+    folder and the record of the runs."""
+    import fcntl
+
     d, record = base / "ctc-cold-cache", base / "ctc-cold-cache.json"
     with open(base / "ctc-cold-cache.lock", "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)  # one worker compiles, the others wait and reuse it
+        fcntl.flock(lock, fcntl.LOCK_EX)
         if not record.is_file():
             runs = []
             for _ in range(2):
-                p = subprocess.run([sys.executable, "-c", CTC_RUN],
-                                   env=own_cache_env(d, SMCARM_COMPILE_NOTICE="1"),
-                                   capture_output=True, text=True, timeout=600)
-                runs.append({"returncode": p.returncode, "stdout": p.stdout,
-                             "stderr": p.stderr})
+                p = subprocess.Popen([sys.executable, "-c", CTC_RUN],
+                                     env=own_cache_env(d, SMCARM_COMPILE_NOTICE="1"),
+                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                     text=True)
+                if nice:
+                    os.setpriority(os.PRIO_PROCESS, p.pid, nice)
+                out, err = p.communicate(timeout=600)
+                runs.append({"returncode": p.returncode, "stdout": out, "stderr": err})
             record.write_text(json.dumps(runs))
-    return d, [SimpleNamespace(**r) for r in json.loads(record.read_text())]
+    return d, record
 
 
 def benchmark_module(name: str):
