@@ -194,8 +194,9 @@ def ctc_cold_compile(request, tmp_path_factory):
     """One cold compile of the 2R arm's closed loop and the CTC kernels, in a cache folder of
     its own (:func:`own_cache_env`), done once per test run and shared by its workers: two
     processes each running :data:`CTC_RUN` with ``SMCARM_COMPILE_NOTICE=1``, the first into
-    the empty folder. Returns the folder (read-only to tests: copy it) and the two processes'
-    ``returncode``, ``stdout``, ``stderr``."""
+    the empty folder (made as the run starts, under ``-n``: :func:`pytest_sessionstart`).
+    Returns the folder (read-only to tests: copy it) and the two processes' ``returncode``,
+    ``stdout``, ``stderr``."""
     from types import SimpleNamespace
 
     base = tmp_path_factory.getbasetemp()
