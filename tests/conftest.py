@@ -49,7 +49,7 @@ _WARMING: list[tuple[subprocess.Popen, list]] = []  # emptied once waited for
 
 def _compile_bytecode() -> None:
     """Write the package's bytecode once, before any test process imports it. Where
-    ``PYTHONDONTWRITEBYTECODE`` is set (as on the CI machines) no import writes it, so every
+    ``PYTHONDONTWRITEBYTECODE`` is set (as on this project's machines) no import writes it, so every
     subprocess a test starts (a CLI run, a pool worker, a Dask worker) would compile smcarm's
     sources again: 0.2 s of CPU each. ``compileall`` writes regardless of that setting; a
     checkout that cannot be written is left as it is."""
@@ -225,7 +225,12 @@ def _ctc_cold_compile(base: Path, nice: int = 0) -> tuple[Path, Path]:
                                      text=True)
                 if nice:
                     os.setpriority(os.PRIO_PROCESS, p.pid, nice)
-                out, err = p.communicate(timeout=600)
+                try:
+                    out, err = p.communicate(timeout=600)
+                except subprocess.TimeoutExpired:  # as subprocess.run does: no process left
+                    p.kill()
+                    p.communicate()
+                    raise
                 runs.append({"returncode": p.returncode, "stdout": out, "stderr": err})
             record.write_text(json.dumps(runs))
     return d, record
