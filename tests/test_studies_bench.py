@@ -343,6 +343,9 @@ def test_a_killed_bench_resumes_to_a_full_leaderboard(tmp_path, tiny):
     assert _holds_a_bench(out) and not any(
         _holds_a_bench(tmp_path / d) for d in ("new", "empty", "tmp-only"))
     assert "; it resumed an earlier run, whose time is not counted." in readme_section(out)
+    secs = json.loads((out / "run.json").read_text())["seconds"]
+    assert (f"Wall time {secs:.0f} s, this run's alone: it resumed an earlier run, whose time "
+            "is not counted.") in (out / "leaderboard.md").read_text()
 
 
 class _Page(html.parser.HTMLParser):

@@ -6,6 +6,7 @@ and writes what a bench of every law writes."""
 from __future__ import annotations
 
 import csv
+import html
 import json
 import math
 import os
@@ -249,6 +250,14 @@ def test_against_adds_a_plugin_law_as_a_full_bench_would(mini, sta_site, tmp_pat
         assert not (ag / t / "ctc" / "tune-seed0").exists()  # the board's laws did not run
     run = json.loads((ag / "run.json").read_text())
     assert run["against"]["published"] == ["ctc", "pdg"] and run["against"]["added"] == ["sta"]
+    # the report's wall time is the added law's, and says so, beside the board's own
+    theirs = json.loads((board / "run.json").read_text())["seconds"]
+    assert run["against"]["board_seconds"] == theirs
+    said = (f"Wall time {run['seconds']:.0f} s, for the 1 law added alone; the board's 2 laws "
+            f"were not run again (their bench: {theirs:.0f} s).")
+    assert said in (ag / "leaderboard.md").read_text()
+    assert html.escape(said) in (ag / "index.html").read_text()
+    assert re.search(r"Wall time \d+ s\.", (full / "leaderboard.md").read_text())
     # a law already on the board, and another scores version, are refused in one line
     p = cli("--against", str(board), "--laws", "ctc", "--out", str(tmp_path / "again"))
     assert p.returncode == 2 and "already on the board" in p.stderr
@@ -324,6 +333,14 @@ def test_the_parts_of_a_suite_merge_into_the_whole_suites_board(tmp_path, capsys
     run = json.loads((merged / "run.json").read_text())
     assert [p["scenarios"] for p in run["parts"]] == [["arm2"], ["arm"]]
     assert run["parts_seconds"] == pytest.approx(sum(p["seconds"] for p in run["parts"]))
+    # the report's wall time is the parts' benches', not the merge's
+    own = [json.loads((tmp_path / sc / "run.json").read_text())["seconds"]
+           for sc in ("arm2", "arm")]
+    said = (f"Wall time {sum(own):.0f} s, the sum of the 2 benches it was merged from (arm2: "
+            f"{own[0]:.0f} s on 1 process; arm: {own[1]:.0f} s on 1 process); the merge took "
+            f"{run['seconds']:.0f} s.")
+    assert said in (merged / "leaderboard.md").read_text()
+    assert said in (merged / "index.html").read_text()
     # each track's time per phase, as its part recorded it
     for sc in ("arm2", "arm"):
         part = json.loads((tmp_path / sc / "run.json").read_text())["phase_seconds"]

@@ -595,6 +595,45 @@ def _extra(r: Mapping) -> list[str]:
             "–" if st is None else str(st)]
 
 
+def wall_sentence(res) -> str:
+    """The report's sentence on the board's wall time (``res``: a
+    :class:`~smcarm.studies.bench.runner.BenchResult`).
+
+    ``res.seconds`` is the time of the command that wrote the board. That is the board's time
+    only for a bench that ran every pair itself: a merge ran none (its parts' benches did), an
+    ``--against`` ran only the laws it added, and a resumed bench counts its last run alone.
+    The sentence says which, with the time it stands for. It begins "Wall time" and has no
+    other full stop, so that :func:`smcarm.outputs.board.without_wall_times` takes it out whole.
+    """
+    wall = getattr(res, "wall", None) or {}
+    own = f"{res.seconds:.0f} s"
+    parts = wall.get("parts")
+    if parts:
+        total = sum(p.get("seconds") or 0.0 for p in parts)
+        each = "; ".join(_part_time(p) for p in parts)
+        return (f"Wall time {total:.0f} s, the sum of the {len(parts)} benches it was merged "
+                f"from ({each}); the merge took {own}.")
+    ag = wall.get("against")
+    if ag:
+        added, have = len(ag.get("added") or ()), len(ag.get("published") or ())
+        board = ag.get("board_seconds")
+        return (f"Wall time {own}, for the {added} law{'' if added == 1 else 's'} added "
+                f"alone; the board's {have} law{' was' if have == 1 else 's were'} not run again"
+                + (f" (their bench: {board:.0f} s)" if board is not None else "") + ".")
+    if wall.get("resumed"):
+        return (f"Wall time {own}, this run's alone: it resumed an earlier run, whose time is "
+                "not counted.")
+    return f"Wall time {own}."
+
+
+def _part_time(part: Mapping) -> str:
+    """One merged part in :func:`wall_sentence`: its scenarios, wall time and processes."""
+    n = part.get("processes")
+    return ("+".join(part.get("scenarios") or ["?"]) + f": {part.get('seconds') or 0.0:.0f} s"
+            + (f" on {n} process{'' if n == 1 else 'es'}" if n else "")
+            + (", resumed (its earlier runs not counted)" if part.get("resumed") else ""))
+
+
 def _markdown(res, summ, labels, over, names, rules: ReportRules) -> str:
     RULES, SENSITIVITY_RULES, ERROR_FLOOR = rules.name, rules.sensitivity, rules.error_floor
 
@@ -603,7 +642,7 @@ def _markdown(res, summ, labels, over, names, rules: ReportRules) -> str:
          f"{len(res.laws)} laws, {len(names)} tracks; per law and track {suite.trials} trials × "
          f"{len(suite.seeds)} tuning seeds {list(suite.seeds)}, scored on fresh draws (seed "
          f"{suite.score_seed}, {suite.draws} held-out draws on every track). "
-         f"Wall time {res.seconds:.0f} s.", "",
+         + wall_sentence(res), "",
          " ".join(protocol_sentences(res, rules)), "",
          "## Overall", "",
          "Score: the interquartile mean of the log errors of every (track, tuning seed) "
@@ -704,7 +743,7 @@ def _html(res, summ, labels, over, names, figs, overall_svg, rules: ReportRules)
          f"<h1>smcarm bench: {e(suite.title)} v{suite.version}</h1>",
          f"<p class=\"note\">Scoring rules {e(RULES)}. {len(res.laws)} laws, {len(names)} "
          f"tracks; {suite.trials} trials × {len(suite.seeds)} tuning seeds per law and track, "
-         f"scored on fresh draws (seed {suite.score_seed}). Wall time {res.seconds:.0f} s.</p>",
+         f"scored on fresh draws (seed {suite.score_seed}). {e(wall_sentence(res))}</p>",
          "<p id=\"protocol\">" + e(" ".join(protocol_sentences(res, rules))) + "</p>",
          "<h2 id=\"leaderboard\">Leaderboard</h2>",
          "<table id=\"leaderboard-table\"><tr>" + "".join(

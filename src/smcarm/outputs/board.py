@@ -67,7 +67,8 @@ def publish(bench: str | Path, dest: str | Path) -> list[Path]:
 #: of the same suite and laws may differ (one in a pool and one in a process, a local one and
 #: one on a cluster, a full bench and ``--against``).
 WALL_COLUMNS = ("seconds",)
-_WALL_SENTENCE = re.compile(r"Wall time \d+ s\.")
+#: :func:`smcarm.outputs.bench_report.wall_sentence`'s sentence, whole: it has no other full stop
+_WALL_SENTENCE = re.compile(r"Wall time \d+ s[^.]*\.")
 
 
 def without_wall_times(path: str | Path) -> str:

@@ -302,7 +302,19 @@ def bench_against(board: str | Path, laws: Sequence[str], out: str | Path, worke
                             command=command, storage=url, workers=workers,
                             precompile=compiled, processes=procs,
                             memory=peak_memory(max(procs, compiled["processes"])),
-                            against={"board": str(p), "published": have, "added": keys})
+                            against={"board": str(p), "published": have, "added": keys,
+                                     "board_seconds": _board_seconds(p)})
+
+
+def _board_seconds(board: Path) -> float | None:
+    """The wall time of the bench (or the benches of its parts) that made ``board``, from its
+    ``run.json``; None where it records none."""
+    try:
+        run = _run_json(board)
+    except ScenarioError:
+        return None
+    s = run.get("parts_seconds", run.get("seconds"))
+    return float(s) if isinstance(s, (int, float)) and not isinstance(s, bool) else None
 
 
 # ---- --merge -----------------------------------------------------------------------------------

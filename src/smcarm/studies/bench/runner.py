@@ -568,6 +568,11 @@ class BenchResult:
     boards : dict
         :func:`protocol_boards`: ``budget`` (the budget-sensitivity rows), ``robustness`` (the
         robustness board) and ``levels`` (every graded level's success count).
+    wall : dict
+        Where ``seconds`` does not hold the whole board's time, what does (the report's wall
+        time sentence): ``parts`` (a merge: each part's ``scenarios``, ``seconds`` and
+        ``processes``), ``against`` (``--against``: the laws ``added`` and ``published``, and
+        the board's ``board_seconds``) or ``resumed`` (a bench that resumed an earlier run).
     """
 
     suite: Suite
@@ -581,6 +586,7 @@ class BenchResult:
     improvements: list = field(default_factory=list)
     profiles: list = field(default_factory=list)
     boards: dict = field(default_factory=dict)
+    wall: dict = field(default_factory=dict)
 
 
 def protocol_boards(results: dict, keys: Sequence[str], names: Sequence[str],
@@ -1052,8 +1058,9 @@ def finish_bench(outp: Path, suite: Suite, keys: Sequence[str],
                  if math.isfinite(results[t][k].dt_change)
                  and results[t][k].dt_change > suite.dt_check_tol] for t in names}
     seconds = time.perf_counter() - t_start
+    wall = {k: run_extra[k] for k in ("parts", "against", "resumed") if k in run_extra}
     res = BenchResult(suite, list(keys), results, ranking, sens, track_seconds, moved,
-                      seconds, improvements, profiles, boards)
+                      seconds, improvements, profiles, boards, wall)
     write_report(outp, res, summ, report_rules())
 
     write_run_json(outp, command, seeds={"tuning": list(suite.seeds),
