@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import smcarm
 from smcarm.cli import main
 from smcarm.outputs.board import publish, without_wall_times
 from smcarm.studies.bench import (
@@ -333,9 +334,14 @@ def test_the_parts_of_a_suite_merge_into_the_whole_suites_board(tmp_path, capsys
     run = json.loads((merged / "run.json").read_text())
     assert [p["scenarios"] for p in run["parts"]] == [["arm2"], ["arm"]]
     assert run["parts_seconds"] == pytest.approx(sum(p["seconds"] for p in run["parts"]))
+    # each part's time with the code and date it was measured with
+    runs = [json.loads((tmp_path / sc / "run.json").read_text()) for sc in ("arm2", "arm")]
+    for part, own in zip(run["parts"], runs, strict=True):
+        assert {k: part.get(k) for k in ("smcarm", "git_commit", "date_utc", "seconds")} == \
+            {k: own.get(k) for k in ("smcarm", "git_commit", "date_utc", "seconds")}
+    assert run["parts"][0]["smcarm"] == smcarm.__version__
     # the report's wall time is the parts' benches', not the merge's
-    own = [json.loads((tmp_path / sc / "run.json").read_text())["seconds"]
-           for sc in ("arm2", "arm")]
+    own = [r["seconds"] for r in runs]
     said = (f"Wall time {sum(own):.0f} s, the sum of the 2 benches it was merged from (arm2: "
             f"{own[0]:.0f} s on 1 process; arm: {own[1]:.0f} s on 1 process); the merge took "
             f"{run['seconds']:.0f} s.")

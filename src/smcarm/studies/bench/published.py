@@ -416,14 +416,18 @@ def merge_boards(boards: Sequence[str | Path], out: str | Path,
 
 def _part_records(p: Path, run: dict, suite: Suite) -> list[dict]:
     """What a merge records of the part ``p`` (its ``run.json`` is ``run``): its bench's
-    board, scenarios, wall time, machine, processes, memory and whether it resumed; or, for a
-    merged board, the parts it was merged from (the benches took the time, not the merge)."""
+    board, scenarios, wall time, machine, processes, memory, whether it resumed, and the code
+    and date it ran with (its ``smcarm`` version, ``git_commit``, ``git_dirty`` and
+    ``date_utc``: the time was measured with that code, not the merge's); or, for a merged
+    board, the parts it was merged from (the benches took the time, not the merge)."""
     if run.get("parts"):
         return [dict(r) for r in run["parts"]]
     return [{"board": str(p), "scenarios": list(suite.scenarios),
              "seconds": run.get("seconds"), "machine": run.get("machine"),
              "processes": run.get("processes"), "memory": run.get("memory"),
-             **({"resumed": True} if run.get("resumed") else {})}]
+             **({"resumed": True} if run.get("resumed") else {}),
+             **{k: run[k] for k in ("smcarm", "git_commit", "git_dirty", "date_utc")
+                if k in run}}]
 
 
 def _run_json(board: Path) -> dict:
