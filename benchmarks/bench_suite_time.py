@@ -247,7 +247,7 @@ def measured(suite, boards: list[Path]) -> tuple[list[float], int]:
         # a merged board: its parts' benches, not the merge, took the time
         for r in run.get("parts") or [run]:
             walls.append((Path(r.get("board", b)), r["seconds"], r.get("processes"),
-                          r["machine"]["load_average"]))
+                          r["machine"]["load_average"], (r.get("git_commit") or "")[:7]))
         for t, sec in run["track_seconds"].items():
             ph = run.get("phase_seconds", {}).get(t, {})
             seen.add(t)
@@ -257,15 +257,15 @@ def measured(suite, boards: list[Path]) -> tuple[list[float], int]:
             print(f"| {t} | {len(run['laws'])} | {sec:.0f} | {ph.get('tuning', 0):.0f} | "
                   f"{ph.get('scoring', 0):.0f} | {ph.get('step', 0):.0f} | "
                   f"{ph.get('robustness', 0):.0f} |")
-    for b, w, procs, load in walls:
+    for b, w, procs, load, code in walls:
         print(f"{b}: {w:.0f} s wall ({w / 60:.1f} min) on {procs} processes, load average at "
-              f"its end {load}")
+              f"its end {load}" + (f", code {code}" if code else ""))
     print(f"measured: {len(seen)} of the suite's {len(suite.tracks)} tracks, {total:.0f} s of "
-          f"pair time, {sum(w for _, w, _, _ in walls) / 60:.1f} min of wall time in all")
+          f"pair time, {sum(w[1] for w in walls) / 60:.1f} min of wall time in all")
     left = [t.name for t in suite.tracks if t.name not in seen]
     if left:
         print(f"not run: {', '.join(left)}")
-    return pairs, max((p or 1 for _, _, p, _ in walls), default=1)
+    return pairs, max((w[2] or 1 for w in walls), default=1)
 
 
 if __name__ == "__main__":
