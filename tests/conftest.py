@@ -45,6 +45,8 @@ _HALVES = ([("paper-case1", "ctc*batch"), ("paper-case1", "nftsmc")],
 
 
 _WARMING: list[tuple[subprocess.Popen, list]] = []  # emptied once waited for
+_COLD: list = []  # the controller's thread making the cold compile, joined at the end
+_LOW = 10  # the niceness of the cold compile, which no test waits for first
 
 
 def _compile_bytecode() -> None:
@@ -80,16 +82,13 @@ def pytest_sessionstart(session):
 
     base = session.config._tmp_path_factory.getbasetemp()
     first = _WARMING[0][0]
-    _COLD.append(threading.Thread(target=lambda: (first.wait(),
-                                                  _ctc_cold_compile(base, _LOW)),
-                                  daemon=True))
+
+    def cold() -> None:
+        first.wait()
+        _ctc_cold_compile(base, _LOW)
+
+    _COLD.append(threading.Thread(target=cold, daemon=True))
     _COLD[0].start()
-
-
-_LOW = 10  # the niceness of the cold compile, which no test waits for first
-
-
-_COLD: list = []  # the controller's thread making the cold compile, joined at the end
 
 
 def pytest_sessionfinish(session):

@@ -605,7 +605,7 @@ def wall_sentence(res) -> str:
     The sentence says which, with the time it stands for. It begins "Wall time" and has no
     other full stop, so that :func:`smcarm.outputs.board.without_wall_times` takes it out whole.
     """
-    wall = getattr(res, "wall", None) or {}
+    wall = res.wall
     own = f"{res.seconds:.0f} s"
     parts = wall.get("parts")
     if parts:
